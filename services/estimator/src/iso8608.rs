@@ -1,0 +1,149 @@
+//! ISO 8608 road classes and their displacement-PSD limits.
+//!
+//! Gd(n) = Gd(n0) · (n/n0)^-w with n0 = 0.1 cycles/m and w = 2. Class k (A = 0) has its
+//! geometric mean at 16·4^k × 10⁻⁶ m³ and spans a factor 4 (limits at the geometric means ×/÷ 2).
+
+use serde::{Deserialize, Serialize};
+
+/// Reference spatial frequency n0 of ISO 8608, cycles/m.
+pub const N0_CYCLES_PER_M: f64 = 0.1;
+/// Waviness exponent w of ISO 8608's simplified spectrum.
+pub const WAVINESS: f64 = 2.0;
+/// Default analysis band of the spatial road, cycles/m (wavelengths ≈ 0.35–100 m).
+pub const DEFAULT_BAND_CYCLES_PER_M: (f64, f64) = (0.01, 2.83);
+
+/// One of ISO 8608's eight road classes, A (smoothest) to H (roughest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum IsoClass {
+    /// Gd(n0) < 32e-6 m³.
+    A,
+    /// 32e-6 … 128e-6 m³.
+    B,
+    /// 128e-6 … 512e-6 m³.
+    C,
+    /// 512e-6 … 2048e-6 m³.
+    D,
+    /// 2048e-6 … 8192e-6 m³.
+    E,
+    /// 8192e-6 … 32768e-6 m³.
+    F,
+    /// 32768e-6 … 131072e-6 m³.
+    G,
+    /// ≥ 131072e-6 m³.
+    H,
+}
+
+impl IsoClass {
+    /// All classes in order A..H.
+    pub const ALL: [IsoClass; 8] = [
+        IsoClass::A,
+        IsoClass::B,
+        IsoClass::C,
+        IsoClass::D,
+        IsoClass::E,
+        IsoClass::F,
+        IsoClass::G,
+        IsoClass::H,
+    ];
+
+    /// 0 for A … 7 for H.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The class with index `i` (0 = A), if any.
+    pub fn from_index(i: usize) -> Option<IsoClass> {
+        Self::ALL.get(i).copied()
+    }
+
+    /// The class's letter.
+    pub fn letter(self) -> char {
+        (b'A' + self as u8) as char
+    }
+
+    /// Parses `A`–`H` (case-insensitive).
+    pub fn from_letter(s: &str) -> Option<IsoClass> {
+        let mut chars = s.trim().chars();
+        let c = chars.next()?.to_ascii_uppercase();
+        if chars.next().is_some() || !('A'..='H').contains(&c) {
+            return None;
+        }
+        Self::from_index((c as u8 - b'A') as usize)
+    }
+
+    /// Geometric mean of the class's Gd(n0), m³ (16e-6 · 4^k).
+    pub fn gd_geometric_mean_m3(self) -> f64 {
+        16e-6 * 4f64.powi(self as i32)
+    }
+
+    /// Lower limit of the class's Gd(n0), m³ (0 for A).
+    pub fn gd_lower_m3(self) -> f64 {
+        if self == IsoClass::A {
+            0.0
+        } else {
+            self.gd_geometric_mean_m3() / 2.0
+        }
+    }
+
+    /// Upper limit of the class's Gd(n0), m³ (infinite for H).
+    pub fn gd_upper_m3(self) -> f64 {
+        if self == IsoClass::H {
+            f64::INFINITY
+        } else {
+            self.gd_geometric_mean_m3() * 2.0
+        }
+    }
+
+    /// The class whose band holds `gd_n0_m3`; `None` for a non-finite or non-positive value.
+    pub fn classify_gd(gd_n0_m3: f64) -> Option<IsoClass> {
+        if !(gd_n0_m3.is_finite() && gd_n0_m3 > 0.0) {
+            return None;
+        }
+        // Continuous class index: 0 at A's geometric mean, one per factor 4.
+        let k = class_coordinate(gd_n0_m3).round();
+        Some(Self::from_index(k.clamp(0.0, 7.0) as usize).unwrap_or(IsoClass::H))
+    }
+}
+
+/// Continuous class coordinate log4(Gd / 16e-6): 0 = A's geometric mean, 3 = D's, boundaries at
+/// half-integers. Used for plots and for ±1-class scoring.
+pub fn class_coordinate(gd_n0_m3: f64) -> f64 {
+    (gd_n0_m3 / 16e-6).ln() / 4f64.ln()
+}
+
+impl std::fmt::Display for IsoClass {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.letter())
+    }
+}
+
+/// Letter of an optional class: `-` for none (the estimate-CSV convention).
+pub fn class_letter(class: Option<IsoClass>) -> char {
+    class.map_or('-', IsoClass::letter)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_match_iso_table() {
+        assert!((IsoClass::D.gd_lower_m3() - 512e-6).abs() < 1e-12);
+        assert!((IsoClass::D.gd_upper_m3() - 2048e-6).abs() < 1e-12);
+        assert!((IsoClass::H.gd_lower_m3() - 131072e-6).abs() < 1e-9);
+        for c in IsoClass::ALL {
+            assert_eq!(IsoClass::classify_gd(c.gd_geometric_mean_m3()), Some(c));
+            assert_eq!(IsoClass::from_letter(&c.to_string()), Some(c));
+            if c != IsoClass::A {
+                assert_eq!(IsoClass::classify_gd(c.gd_lower_m3() * 1.01), Some(c));
+            }
+            if c != IsoClass::H {
+                assert_eq!(IsoClass::classify_gd(c.gd_upper_m3() * 0.99), Some(c));
+            }
+        }
+        assert_eq!(IsoClass::classify_gd(1e-12), Some(IsoClass::A));
+        assert_eq!(IsoClass::classify_gd(f64::NAN), None);
+        assert_eq!(IsoClass::from_letter("I"), None);
+        assert_eq!(IsoClass::from_letter("-"), None);
+    }
+}

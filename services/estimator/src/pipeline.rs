@@ -1,0 +1,178 @@
+//! The per-sample chain observer → classifier, with look-ahead alignment.
+//!
+//! Each stage consumes one input per sample and, once its look-ahead (`lag_samples`) is filled,
+//! emits exactly one output per input, for the input `lag` samples back; `finish` emits the
+//! held-back outputs at the end of a drive. [`Pipeline`] pairs every output with the time and
+//! speed of the sample it belongs to, so replay writes one row per input sample, in order.
+
+use std::collections::VecDeque;
+
+use crate::drive::Measurement;
+use crate::iso8608::IsoClass;
+
+/// One road-height output of an observer.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RoadOutput {
+    /// Estimated road height under the tyre, m (finite; 0 when nothing is known yet).
+    pub z_r_hat_m: f64,
+    /// False when the estimate is not trustworthy (missing observation, reset just happened).
+    pub valid: bool,
+}
+
+/// Counters an observer keeps about its own health.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ObserverHealth {
+    /// Samples with a missing/non-finite channel the observer needed.
+    pub missing_samples: u64,
+    /// Times divergence was detected and the state reset.
+    pub resets: u64,
+}
+
+/// A road observer: sensors in, road height out.
+pub trait RoadObserver: Send {
+    /// Processes one sample; returns the output for the sample `lag_samples()` back, or `None`
+    /// while the look-ahead is filling. Never allocates.
+    fn step(&mut self, m: &Measurement) -> Option<RoadOutput>;
+    /// Look-ahead of this observer, samples (0 = strictly causal).
+    fn lag_samples(&self) -> usize {
+        0
+    }
+    /// Emits the outputs still held back by the look-ahead, in order.
+    fn finish(&mut self, _out: &mut dyn FnMut(RoadOutput)) {}
+    /// Health counters.
+    fn health(&self) -> ObserverHealth;
+    /// Current adaptive parameters (θ for the paper's observer), for plots; empty if none.
+    fn parameters(&self) -> &[f64] {
+        &[]
+    }
+}
+
+/// What a classifier sees per sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ClassifierInput {
+    /// Time of the sample, s.
+    pub t_s: f64,
+    /// Speed, m/s.
+    pub v_mps: f64,
+    /// Road estimate for this sample.
+    pub road: RoadOutput,
+}
+
+/// Roughness figures for one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Roughness {
+    /// Dominant road frequency (eq. 20), Hz; 0 when unknown.
+    pub freq_hz: f64,
+    /// Road amplitude (eqs. 21–22), m; 0 when unknown.
+    pub amplitude_m: f64,
+    /// Roughness PSD (eq. 23), m²/Hz; 0 when unknown.
+    pub psd_m2_per_hz: f64,
+    /// ISO displacement PSD at n0, m³; 0 when unknown.
+    pub gd_n0_m3: f64,
+    /// Decided class; `None` while no decision is made (start-up, standing still, invalid input).
+    pub class: Option<IsoClass>,
+}
+
+/// A roughness classifier: road estimates in, roughness and class out.
+pub trait RoughnessClassifier: Send {
+    /// Processes one sample; returns the output for the sample `lag_samples()` back, or `None`
+    /// while the look-ahead is filling. Never allocates.
+    fn step(&mut self, input: &ClassifierInput) -> Option<Roughness>;
+    /// Look-ahead, samples.
+    fn lag_samples(&self) -> usize {
+        0
+    }
+    /// Emits the outputs still held back, in order.
+    fn finish(&mut self, _out: &mut dyn FnMut(Roughness)) {}
+}
+
+/// One row of the estimate CSV.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimate {
+    /// Time of the sample this row describes, s.
+    pub t_s: f64,
+    /// Speed at that sample, m/s.
+    pub v_mps: f64,
+    /// Road estimate.
+    pub road: RoadOutput,
+    /// Roughness and class.
+    pub roughness: Roughness,
+}
+
+/// Observer and classifier chained, outputs aligned to their input samples.
+pub struct Pipeline {
+    observer: Box<dyn RoadObserver>,
+    classifier: Box<dyn RoughnessClassifier>,
+    /// (t, v) of samples whose road output has not come out of the observer yet.
+    pending_obs: VecDeque<(f64, f64)>,
+    /// Classifier inputs whose roughness has not come out yet.
+    pending_cls: VecDeque<ClassifierInput>,
+}
+
+impl Pipeline {
+    /// Chains `observer` and `classifier`. Allocates its alignment buffers once, here.
+    pub fn new(observer: Box<dyn RoadObserver>, classifier: Box<dyn RoughnessClassifier>) -> Self {
+        let pending_obs = VecDeque::with_capacity(observer.lag_samples() + 2);
+        let pending_cls = VecDeque::with_capacity(classifier.lag_samples() + 2);
+        Pipeline {
+            observer,
+            classifier,
+            pending_obs,
+            pending_cls,
+        }
+    }
+
+    /// Total look-ahead, samples.
+    pub fn lag_samples(&self) -> usize {
+        self.observer.lag_samples() + self.classifier.lag_samples()
+    }
+
+    /// The observer (for health and parameters).
+    pub fn observer(&self) -> &dyn RoadObserver {
+        self.observer.as_ref()
+    }
+
+    /// Processes one sample; returns the estimate for the sample `lag_samples()` back.
+    pub fn push(&mut self, m: &Measurement) -> Option<Estimate> {
+        self.pending_obs.push_back((m.t_s, m.v_mps));
+        let road = self.observer.step(m)?;
+        self.after_observer(road)
+    }
+
+    fn after_observer(&mut self, road: RoadOutput) -> Option<Estimate> {
+        let (t_s, v_mps) = self.pending_obs.pop_front()?;
+        let input = ClassifierInput { t_s, v_mps, road };
+        self.pending_cls.push_back(input);
+        let roughness = self.classifier.step(&input)?;
+        let input = self.pending_cls.pop_front()?;
+        Some(Estimate {
+            t_s: input.t_s,
+            v_mps: input.v_mps,
+            road: input.road,
+            roughness,
+        })
+    }
+
+    /// Flushes everything held back by look-ahead, in order.
+    pub fn finish(&mut self, out: &mut dyn FnMut(Estimate)) {
+        let mut roads = Vec::with_capacity(self.pending_obs.len());
+        self.observer.finish(&mut |r| roads.push(r));
+        for road in roads {
+            if let Some(e) = self.after_observer(road) {
+                out(e);
+            }
+        }
+        let mut rest = Vec::with_capacity(self.pending_cls.len());
+        self.classifier.finish(&mut |r| rest.push(r));
+        for roughness in rest {
+            if let Some(input) = self.pending_cls.pop_front() {
+                out(Estimate {
+                    t_s: input.t_s,
+                    v_mps: input.v_mps,
+                    road: input.road,
+                    roughness,
+                });
+            }
+        }
+    }
+}
