@@ -1,1 +1,2 @@
+//! Criterion benchmarks of the per-sample estimator step (filled in by the observer work).
 fn main() {}

@@ -30,9 +30,9 @@ impl OutputSignal {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArxModel {
-    /// Denominator A, a[0] = 1.
+    /// Denominator A, `a[0] = 1`.
     pub a: Vec<f64>,
-    /// Numerator B, b[0] = 0.
+    /// Numerator B, `b[0] = 0`.
     pub b: Vec<f64>,
     /// Extra integer delay d (samples).
     #[serde(default)]
