@@ -207,7 +207,7 @@ pub fn welch(x: &[f64], fs: f64, settings: &WelchSettings) -> Result<Spectrum> {
         .enumerate()
         .map(|(k, a)| {
             // DC and (even N) Nyquist have no mirror image in the negative frequencies.
-            let one_sided = if k == 0 || (len % 2 == 0 && k == len / 2) {
+            let one_sided = if k == 0 || (len.is_multiple_of(2) && k == len / 2) {
                 1.0
             } else {
                 2.0
@@ -278,6 +278,7 @@ pub fn fit_gd_n0_weighted(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::iso8608::IsoClass;
@@ -314,7 +315,7 @@ mod tests {
                     re += (v - mean) * c * ph.cos();
                     im += (v - mean) * c * ph.sin();
                 }
-                let two = if k == 0 || (len % 2 == 0 && k == len / 2) {
+                let two = if k == 0 || (len.is_multiple_of(2) && k == len / 2) {
                     1.0
                 } else {
                     2.0
