@@ -23,7 +23,7 @@
 //!    (a sliding DFT cannot follow a changing N), one `sin_cos` plus a phasor rotation.
 //! 3. **PSD, eq. (23)** (NOTES #10): Â is RMS-averaged over `rms_window_s` (1 s, as in the text
 //!    under Fig. 13), then S = Â_rms² / (2Δf) with Δf = f_b = fs/N, the one-cycle DFT's bin
-//!    width: for a locally flat one-sided PSD G, E[Â²] = 2·G·f_b, so S is unbiased.
+//!    width: for a locally flat one-sided PSD G, E(Â²) = 2·G·f_b, so S is unbiased.
 //! 4. **Thresholds, eq. (24)** with Table II (NOTES #11), in one of two forms:
 //!    - [`ThresholdForm::Consistent`] (default): Table II's c_r are ISO's Gd(n0) limits × n0²
 //!      (D's upper 2048e-6 m³ × 0.01 ≈ 2.0e-5), i.e. Gd(n) = c_r·n^-2 with n in cycles/m. With
