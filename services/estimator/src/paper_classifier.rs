@@ -49,7 +49,7 @@
 //!
 //! # Outputs and degraded input
 //! `freq_hz` = eq. (20)'s f̂ (unclamped), `amplitude_m` = Â_rms (the value entering eq. 23),
-//! `psd_m2_per_hz` = S, `gd_n0_m3`, `class`. Until one T_f window (and N samples) has been seen
+//! `psd_m2_per_hz` = S (× `psd_correction`), `gd_n0_m3`, `class`. Until one T_f window (and N samples) has been seen
 //! everything is 0 and the class `None`. A sample with `valid == false`, or a non-finite or
 //! absurd (|ẑ| > [`MAX_ABS_ROAD_M`]) height, is not fed: the sums are carried, the last figures
 //! are repeated with `gd_n0_m3 = 0` and class `None`. Below `min_speed_mps` (standing still) the
@@ -233,6 +233,10 @@ pub struct PaperClassifierSettings {
     pub literal_dft_scale: bool,
     /// Take eq. (20)'s Σ z_r² about the window mean (an offset is not roughness).
     pub remove_mean: bool,
+    /// Factor applied to eq. (23)'s S (and so to Gd(n0)) before classifying (0.01–100;
+    /// 1 = the paper). Not in the paper: ≈ 0.51 (= 1/1.95) removes the one-cycle DFT's leakage
+    /// bias on w = 2 roads (see "Known bias").
+    pub psd_correction: f64,
 }
 
 impl Default for PaperClassifierSettings {
@@ -247,6 +251,7 @@ impl Default for PaperClassifierSettings {
             f_max_hz: 50.0,
             literal_dft_scale: false,
             remove_mean: true,
+            psd_correction: 1.0,
         }
     }
 }
@@ -267,6 +272,13 @@ impl PaperClassifierSettings {
         check_range("road_scale", self.road_scale, 1e-3, 1e3, "0.001 .. 1000")?;
         check_range("f_min_hz", self.f_min_hz, 1e-3, 1e5, "0.001 .. 1e5 Hz")?;
         check_range("f_max_hz", self.f_max_hz, 1e-3, 1e5, "0.001 .. 1e5 Hz")?;
+        check_range(
+            "psd_correction",
+            self.psd_correction,
+            0.01,
+            100.0,
+            "0.01 .. 100",
+        )?;
         if self.f_max_hz <= self.f_min_hz {
             return Err(EstimatorError::OutOfRange {
                 name: "f_max_hz",
@@ -603,7 +615,7 @@ impl PaperClassifier {
         let a_rms = self.push_amplitude(amplitude);
         let f_bin = c.fs / n as f64;
         // eq. (23) with Δf = f_b.
-        let psd = a_rms * a_rms / (2.0 * f_bin);
+        let psd = self.settings.psd_correction * a_rms * a_rms / (2.0 * f_bin);
         let scale = self.settings.road_scale;
         let moving = input.v_mps.is_finite() && input.v_mps >= self.settings.min_speed_mps;
         let (gd_n0_m3, class) = if moving && input.v_mps > 0.0 {
@@ -1084,6 +1096,13 @@ mod tests {
             ),
             (PaperClassifierSettings { f_min_hz: 0.0, ..d }, "f_min_hz"),
             (PaperClassifierSettings { f_max_hz: 0.1, ..d }, "f_max_hz"),
+            (
+                PaperClassifierSettings {
+                    psd_correction: 0.0,
+                    ..d
+                },
+                "psd_correction",
+            ),
         ];
         for (s, name) in cases {
             assert_eq!(name_of(s, FS), name);
