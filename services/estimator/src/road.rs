@@ -257,7 +257,7 @@ impl RoadSpec {
             }
         }
         let points = self.full_length_m() / self.dx_m;
-        if !(points < MAX_GRID_POINTS as f64) {
+        if points.is_nan() || points >= MAX_GRID_POINTS as f64 {
             return Err(EstimatorError::OutOfRange {
                 name: "dx_m",
                 value: self.dx_m,
@@ -349,13 +349,9 @@ impl Road {
                             length_m, height_m, ..
                         },
                         None,
-                    ) => {
-                        if x >= start && x <= end {
-                            let s = (x - start) / length_m;
-                            0.5 * height_m * (1.0 - (std::f64::consts::TAU * s).cos())
-                        } else {
-                            0.0
-                        }
+                    ) if x >= start && x <= end => {
+                        let s = (x - start) / length_m;
+                        0.5 * height_m * (1.0 - (std::f64::consts::TAU * s).cos())
                     }
                     _ => 0.0,
                 };
@@ -387,7 +383,7 @@ impl Road {
         let xf = x_m / self.length_scale;
         let last = self.grid.len() - 1;
         let pos = xf / self.dx_m;
-        if !(pos > 0.0) {
+        if pos.is_nan() || pos <= 0.0 {
             // Also catches NaN: the start height is the safe answer.
             return self.height_scale * self.grid[0];
         }
@@ -474,6 +470,7 @@ fn iso_realisation(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use rustfft::FftPlanner;

@@ -98,7 +98,7 @@ impl SpeedProfile {
 
     /// Distance travelled from t = 0 to `t_s`, m (exact integral of the speed; 0 for t ≤ 0).
     pub fn distance_at(&self, t_s: f64) -> f64 {
-        if !(t_s > 0.0) {
+        if t_s.is_nan() || t_s <= 0.0 {
             return 0.0;
         }
         match self.segment(t_s) {
@@ -440,6 +440,7 @@ impl DriveRoad {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::road::RoadPiece;
@@ -470,7 +471,7 @@ mod tests {
             if t >= 45.0 {
                 break;
             }
-            if k % 10_000 == 0 {
+            if k.is_multiple_of(10_000) {
                 assert!(
                     (p.distance_at(t) - d).abs() < 1e-6,
                     "t {t}: {} vs {d}",
