@@ -189,8 +189,8 @@ pub fn identify_arx(
     let n_par = n_a + n_b;
     let mut rows: Vec<usize> = Vec::new();
     let mut run_start = 0usize;
-    for k in 0..n_train {
-        if !finite[k] {
+    for (k, &ok) in finite[..n_train].iter().enumerate() {
+        if !ok {
             run_start = k + 1;
             continue;
         }
@@ -541,6 +541,7 @@ pub fn arx_from_quarter_car(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::rng::Rng;
@@ -810,6 +811,7 @@ mod tests {
 }
 /// Reference check on the shared simulator's calibration drive, when it is present.
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod dataset_tests {
     use super::*;
 

@@ -95,6 +95,10 @@ impl Drive {
         // Round to a whole number of Hz when that is within rounding of the CSV's time column.
         let rate = 1.0 / dt;
         let rounded = rate.round();
-        Some(if (rate - rounded).abs() < 1e-3 * rate { rounded } else { rate })
+        Some(if (rate - rounded).abs() < 1e-3 * rate {
+            rounded
+        } else {
+            rate
+        })
     }
 }

@@ -263,6 +263,7 @@ impl DcBlocker {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 
@@ -284,7 +285,10 @@ mod tests {
                 for &f in &[0.3, 3.0, 17.0, 60.0, 99.0] {
                     let got = lp.response(f).norm();
                     let want = analytic_mag(order, fc, fs, f);
-                    assert!((got - want).abs() < 1e-9, "order {order} f {f}: {got} vs {want}");
+                    assert!(
+                        (got - want).abs() < 1e-9,
+                        "order {order} f {f}: {got} vs {want}"
+                    );
                 }
             }
         }

@@ -241,14 +241,13 @@ pub fn bezout(a: &[f64], b: &[f64], d: usize, p: &[f64]) -> Result<(Vec<f64>, Ve
             *s = 1.0 / norm;
         }
     }
-    for j in 0..n {
-        let s = scale[j];
+    for (j, &s) in scale.iter().enumerate() {
         m.column_mut(j).scale_mut(s);
     }
     let svd = m.clone().svd(true, true);
     let smax = svd.singular_values.max();
     let smin = svd.singular_values.min();
-    if !(smin > 1e-11 * smax) {
+    if smin.is_nan() || smin <= 1e-11 * smax {
         return Err(EstimatorError::Numerical(format!(
             "Bezout: A and z^-d B are (nearly) not coprime (singular-value ratio {:.2e})",
             smin / smax
@@ -266,7 +265,7 @@ pub fn bezout(a: &[f64], b: &[f64], d: usize, p: &[f64]) -> Result<(Vec<f64>, Ve
     let resid = (0..lhs.len().max(p.len()))
         .map(|i| (lhs.get(i).copied().unwrap_or(0.0) - p.get(i).copied().unwrap_or(0.0)).abs())
         .fold(0.0, f64::max);
-    if !(resid <= 1e-8 * pn) {
+    if resid.is_nan() || resid > 1e-8 * pn {
         return Err(EstimatorError::Numerical(format!(
             "Bezout: residual {resid:.2e} too large (ill-conditioned A, B)"
         )));
@@ -285,7 +284,13 @@ pub fn design_p(
     pole_min_damping: f64,
     aux_pole: f64,
 ) -> Result<Vec<f64>> {
-    crate::error::check_range("pole_min_damping", pole_min_damping, 1e-3, 1.0, "0.001 ..= 1")?;
+    crate::error::check_range(
+        "pole_min_damping",
+        pole_min_damping,
+        1e-3,
+        1.0,
+        "0.001 ..= 1",
+    )?;
     crate::error::check_range("aux_pole", aux_pole, 0.0, 0.99, "0 ..= 0.99")?;
     let poles = roots(a)?;
     let max_mod = poles.iter().map(|z| z.norm()).fold(0.0, f64::max);
@@ -324,6 +329,7 @@ pub fn design_p(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

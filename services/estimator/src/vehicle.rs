@@ -149,20 +149,40 @@ impl VehicleConfig {
     /// - `inove`: the paper's 1:5 rig car (m_s 2.27 kg, m_us 0.25 kg, k_s 1396 N/m,
     ///   k_t 12270 N/m, c ≈ 68.8 N·s/m; ER levels 40/68.8/100), roads scaled 1:5.
     pub fn preset(name: &str) -> Result<VehicleConfig> {
-        let (m_s, m_us, k_s, k_t, levels, scale): (f64, f64, f64, f64, [f64; 3], f64) =
-            match name {
-                "sedan" => (315.0, 37.5, 29_500.0, 210_000.0, [800.0, 1500.0, 3000.0], 1.0),
-                "suv" => (520.0, 62.0, 42_000.0, 300_000.0, [1300.0, 2400.0, 4800.0], 1.0),
-                "compact" => (240.0, 30.0, 22_000.0, 180_000.0, [600.0, 1150.0, 2300.0], 1.0),
-                "inove" => (2.27, 0.25, 1396.0, 12_270.0, [40.0, 68.8, 100.0], 0.2),
-                _ => {
-                    return Err(EstimatorError::UnknownName {
-                        kind: "vehicle",
-                        name: name.to_string(),
-                        valid: PRESET_NAMES.join(", "),
-                    });
-                }
-            };
+        let (m_s, m_us, k_s, k_t, levels, scale): (f64, f64, f64, f64, [f64; 3], f64) = match name {
+            "sedan" => (
+                315.0,
+                37.5,
+                29_500.0,
+                210_000.0,
+                [800.0, 1500.0, 3000.0],
+                1.0,
+            ),
+            "suv" => (
+                520.0,
+                62.0,
+                42_000.0,
+                300_000.0,
+                [1300.0, 2400.0, 4800.0],
+                1.0,
+            ),
+            "compact" => (
+                240.0,
+                30.0,
+                22_000.0,
+                180_000.0,
+                [600.0, 1150.0, 2300.0],
+                1.0,
+            ),
+            "inove" => (2.27, 0.25, 1396.0, 12_270.0, [40.0, 68.8, 100.0], 0.2),
+            _ => {
+                return Err(EstimatorError::UnknownName {
+                    kind: "vehicle",
+                    name: name.to_string(),
+                    valid: PRESET_NAMES.join(", "),
+                });
+            }
+        };
         Ok(VehicleConfig {
             name: name.to_string(),
             sample_rate_hz: 200.0,
@@ -182,7 +202,13 @@ impl VehicleConfig {
 
     /// Validates every field, naming the first bad one.
     pub fn validate(&self) -> Result<()> {
-        check_range("sample_rate_hz", self.sample_rate_hz, 10.0, 100_000.0, "10 .. 100000 Hz")?;
+        check_range(
+            "sample_rate_hz",
+            self.sample_rate_hz,
+            10.0,
+            100_000.0,
+            "10 .. 100000 Hz",
+        )?;
         check_range("road_scale", self.road_scale, 1e-3, 1e3, "0.001 .. 1000")?;
         self.quarter_car.validate()?;
         self.noise.validate()?;
