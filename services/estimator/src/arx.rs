@@ -493,6 +493,11 @@ fn expm(m: &DMatrix<f64>) -> DMatrix<f64> {
 /// Faddeev–LeVerrier recursion (the adjugate form avoids subtracting two nearly equal
 /// characteristic polynomials). Lets a preset car run the paper's observer without an
 /// identification.
+///
+/// Caveat: ZOH models a piecewise-constant road. A smooth road sampled at fs is, for this
+/// model, half a sample early, so an observer built on it estimates the road with a phase
+/// error of π·f/fs (≈ 11 % NRMSE on the simulator's 7 Hz sine drive at 200 Hz, against ≈ 4 %
+/// with a model identified from the simulator's data by [`identify_arx`]).
 pub fn arx_from_quarter_car(
     params: &QuarterCarParams,
     c_ns_per_m: f64,

@@ -109,6 +109,11 @@ pub fn roots(p: &[f64]) -> Result<Vec<C64>> {
     for i in 1..m {
         comp[(i, i - 1)] = 1.0;
     }
+    if comp.iter().any(|x| !x.is_finite()) {
+        return Err(EstimatorError::Numerical(
+            "root finding: leading coefficient too small (companion matrix overflows)".into(),
+        ));
+    }
     let schur = Schur::try_new(comp, f64::EPSILON, 10_000).ok_or_else(|| {
         EstimatorError::Numerical("root finding: Schur iteration did not converge".into())
     })?;

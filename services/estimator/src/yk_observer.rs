@@ -36,7 +36,7 @@
 //!   least-squares parameter adaptation with forgetting λ (RLS; the a-posteriori normalised
 //!   form above). [`GainLaw::ScalarBounded`] is the printed scalar recursion
 //!   f(k+1) = f(k)/(λ + f(k)ψᵀψ), used as F in eq. 15 (θ(k+1) = θ(k) + f(k+1)ψε), which keeps the
-//!   step below the text's bound 2[ψᵀψ]⁻¹ (the bound is also applied explicitly).
+//!   step below the text's bound 2·(ψᵀψ)⁻¹ (the bound is also applied explicitly).
 //! - **P** (#7): the model's poles with every complex pair's damping raised to
 //!   ≥ `pole_min_damping` at the same natural frequency, times real poles at `aux_pole` up to
 //!   degree nA + nB + d − 1 ([`crate::poly::design_p`]); then the minimal Bezout solution has
@@ -96,7 +96,7 @@ pub enum GainLaw {
     /// Landau's least-squares parameter adaptation with forgetting (matrix F; default).
     #[default]
     Matrix,
-    /// The printed scalar eq. (17), step bounded by 2[ψᵀψ]⁻¹.
+    /// The printed scalar eq. (17), step bounded by 2·(ψᵀψ)⁻¹.
     ScalarBounded,
 }
 
