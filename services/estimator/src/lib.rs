@@ -17,6 +17,7 @@ pub mod drive;
 pub mod error;
 pub mod filters;
 pub mod iso8608;
+pub mod kalman;
 pub mod metrics;
 pub mod model;
 pub mod paper_classifier;

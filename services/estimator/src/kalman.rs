@@ -1,0 +1,796 @@
+//! Noise-robust road observer: a Kalman filter on the quarter-car state augmented with the road
+//! height, with an optional steady-state fixed-lag smoother for the road.
+//!
+//! # Model
+//! State x = [z_s, ż_s, z_us, ż_us, z_r] (m, m/s). The measured damper force F enters as a known
+//! input, so the model stays linear and exact whatever the damper does (semi-active switching,
+//! non-linear characteristics): the two equations of motion of the quarter car
+//!
+//! ```text
+//! m_s  z̈_s  = −k_s (z_s − z_us) − F
+//! m_us z̈_us =  k_s (z_s − z_us) + F − k_t (z_us − z_r)
+//! ```
+//!
+//! The road is an ISO 8608 road with waviness w = 2 driven at speed v: its slope is white in
+//! distance, so in time the road height is integrated white noise with intensity
+//! q = 2π² n0² Gd(n0) v (one-sided temporal PSD Gd(n0) n0² v / f², the ISO spectrum at f = n v).
+//! A first-order low-frequency cut at the ISO band's lower edge n_c keeps it stationary:
+//! ż_r = −2π n_c v z_r + w_r. Both the intensity and the pole scale with speed.
+//!
+//! Measurements y = [z̈_s, z̈_us, z_def] = H x + D F + noise (the accelerometers and the
+//! deflection sensor, the sensors a production semi-active car has; absolute positions are not
+//! used). Noise levels come from the vehicle's [`SensorNoise`](crate::vehicle::SensorNoise).
+//!
+//! # Discretisation
+//! Exact for the road noise (Van Loan) and first-order-hold for the force, which changes a lot
+//! within one sample at the wheel-hop frequency (a zero-order hold would be a half-sample delay
+//! of a ≈ 100 N signal, far above the 2 N sensor noise). The prediction into sample k therefore
+//! uses F_{k−1} and F_k and runs when sample k arrives. The force noise is entered into the
+//! process noise and the measurement noise as if independent (its small cross-correlation is
+//! neglected; with 2 N on a 315 kg body it is below the accelerometer noise).
+//!
+//! # Gains
+//! Steady-state gains are computed at construction on a log-spaced speed grid by solving the
+//! discrete algebraic Riccati equation with the structure-preserving doubling algorithm
+//! ([`solve_filter_dare`]); per sample the gains of the two neighbouring grid speeds are
+//! interpolated linearly (in log speed), so the per-sample path is a few small fixed-size
+//! matrix-vector products and never allocates.
+//!
+//! # Fixed-lag smoother
+//! For a stationary filter the fixed-lag smoother is an FIR on the innovations (Anderson &
+//! Moore): x̂_{j|k} = x̂_{j|j−1} + Σ_{i=0}^{k−j} Σ⁽ⁱ⁾ Hᵀ S⁻¹ ν_{j+i}, with Σ⁽⁰⁾ = P (prior
+//! covariance) and Σ⁽ⁱ⁺¹⁾ = Σ⁽ⁱ⁾ [Φ (I − K H)]ᵀ. Only the road row is needed, so per sample the
+//! smoother costs 3 (L + 1) multiply-adds per neighbouring grid speed. `finish` flushes the last
+//! L samples with the innovations that exist (fewer terms, i.e. smoothly tending to the filter).
+//!
+//! # Health
+//! A sample with a non-finite channel the filter needs is a missing observation: predict only
+//! (the force is held), the output is flagged invalid and counted. Divergence — a non-finite
+//! state, or the normalised innovation squared above `divergence_nis` for `divergence_samples`
+//! consecutive samples — resets the state and is counted; outputs stay invalid for `settle_s`
+//! after the start and after every reset.
+
+use nalgebra::{DMatrix, SMatrix, SVector};
+
+use crate::drive::Measurement;
+use crate::error::{EstimatorError, Result, check_range};
+use crate::iso8608::N0_CYCLES_PER_M;
+use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
+use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
+
+/// Number of states: z_s, ż_s, z_us, ż_us, z_r.
+pub const N_STATES: usize = 5;
+/// Number of measurements: z̈_s, z̈_us, z_def.
+pub const N_MEAS: usize = 3;
+/// Index of the road height in the state vector.
+pub const ROAD: usize = 4;
+
+type Mat5 = SMatrix<f64, N_STATES, N_STATES>;
+type Mat3 = SMatrix<f64, N_MEAS, N_MEAS>;
+type Mat53 = SMatrix<f64, N_STATES, N_MEAS>;
+type Mat35 = SMatrix<f64, N_MEAS, N_STATES>;
+type Vec5 = SVector<f64, N_STATES>;
+type Vec3 = SVector<f64, N_MEAS>;
+
+/// Settings of the Kalman road observer, physical units.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KalmanSettings {
+    /// Gd(n0) of the road model the gains are designed for, m³ (scaled by the vehicle's
+    /// `road_scale`). Default 1024e-6 (ISO class D, the middle of A–H in log terms); the
+    /// accelerometers see the road with a large margin over their noise, so the estimate
+    /// depends little on this choice.
+    pub design_gd_n0_m3: f64,
+    /// Low-frequency cut of the road model, cycles/m (default 0.01, the ISO analysis band's
+    /// lower edge).
+    pub low_cut_cycles_per_m: f64,
+    /// Fixed-lag smoother look-ahead, s (0 = filter only, strictly causal). Default 0.25.
+    pub smoother_lag_s: f64,
+    /// Lowest speed of the gain table, m/s; slower speeds use its gains (default 0.5).
+    pub min_speed_mps: f64,
+    /// Highest speed of the gain table, m/s (default 80).
+    pub max_speed_mps: f64,
+    /// Number of log-spaced speeds in the gain table (default 48).
+    pub speed_grid_points: usize,
+    /// Outputs stay invalid this long after the start and after a reset, s (default 1).
+    pub settle_s: f64,
+    /// Normalised innovation squared (χ² with 3 degrees of freedom under the model) above which
+    /// a sample counts toward divergence (default 1e6, i.e. a 1000σ innovation).
+    pub divergence_nis: f64,
+    /// Consecutive samples over `divergence_nis` that trigger a reset (default 20).
+    pub divergence_samples: usize,
+    /// Floors on the sensor noise the filter assumes, so that clean (noise-free) data or an
+    /// identification that found no noise still gives a well-posed filter. Default 1e-6 m,
+    /// 1e-3 m/s², 0.1 N.
+    pub noise_floor: SensorNoise,
+}
+
+impl Default for KalmanSettings {
+    fn default() -> Self {
+        KalmanSettings {
+            design_gd_n0_m3: 1024e-6,
+            low_cut_cycles_per_m: 0.01,
+            smoother_lag_s: 0.25,
+            min_speed_mps: 0.5,
+            max_speed_mps: 80.0,
+            speed_grid_points: 48,
+            settle_s: 1.0,
+            divergence_nis: 1e6,
+            divergence_samples: 20,
+            noise_floor: SensorNoise {
+                pos_m: 1e-6,
+                acc_mps2: 1e-3,
+                force_n: 0.1,
+            },
+        }
+    }
+}
+
+impl KalmanSettings {
+    /// Checks every setting, naming the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        check_range("design_gd_n0_m3", self.design_gd_n0_m3, 1e-9, 10.0, "1e-9 .. 10 m³")?;
+        check_range(
+            "low_cut_cycles_per_m",
+            self.low_cut_cycles_per_m,
+            1e-4,
+            1.0,
+            "1e-4 .. 1 cycles/m",
+        )?;
+        check_range("smoother_lag_s", self.smoother_lag_s, 0.0, 2.0, "0 .. 2 s")?;
+        check_range("min_speed_mps", self.min_speed_mps, 0.01, 10.0, "0.01 .. 10 m/s")?;
+        check_range(
+            "max_speed_mps",
+            self.max_speed_mps,
+            self.min_speed_mps * 1.01,
+            1000.0,
+            "> 1.01 × min_speed_mps, ≤ 1000 m/s",
+        )?;
+        check_range(
+            "speed_grid_points",
+            self.speed_grid_points as f64,
+            2.0,
+            1000.0,
+            "2 .. 1000",
+        )?;
+        check_range("settle_s", self.settle_s, 0.0, 60.0, "0 .. 60 s")?;
+        check_range("divergence_nis", self.divergence_nis, 10.0, 1e300, "≥ 10")?;
+        check_range(
+            "divergence_samples",
+            self.divergence_samples as f64,
+            1.0,
+            1e9,
+            "≥ 1",
+        )?;
+        check_range("noise_floor.pos_m", self.noise_floor.pos_m, 1e-12, 1.0, "1e-12 .. 1 m")?;
+        check_range(
+            "noise_floor.acc_mps2",
+            self.noise_floor.acc_mps2,
+            1e-9,
+            100.0,
+            "1e-9 .. 100 m/s²",
+        )?;
+        check_range(
+            "noise_floor.force_n",
+            self.noise_floor.force_n,
+            1e-9,
+            1e5,
+            "1e-9 .. 1e5 N",
+        )?;
+        Ok(())
+    }
+}
+
+/// The discrete quarter-car + road model at one speed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DiscreteModel {
+    /// State transition Φ over one sample.
+    pub phi: Mat5,
+    /// First-order-hold input matrices: x_{k+1} = Φ x_k + Γ0 F_k + Γ1 F_{k+1}.
+    pub gamma0: Vec5,
+    /// See `gamma0`.
+    pub gamma1: Vec5,
+    /// Process noise covariance per sample (road noise exact, force noise through Γ0, Γ1).
+    pub q: Mat5,
+    /// Measurement matrix.
+    pub h: Mat35,
+    /// Feed-through of the force into the measurements.
+    pub d: Vec3,
+    /// Measurement noise covariance.
+    pub r: Mat3,
+}
+
+/// Continuous-time matrices (A, B_F, H, D) of the quarter car with the road pole `alpha`.
+fn continuous(p: &QuarterCarParams, alpha: f64) -> (Mat5, Vec5, Mat35, Vec3) {
+    let (ms, mus, ks, kt) = (p.m_s_kg, p.m_us_kg, p.k_s_n_per_m, p.k_t_n_per_m);
+    let mut a = Mat5::zeros();
+    a[(0, 1)] = 1.0;
+    a[(1, 0)] = -ks / ms;
+    a[(1, 2)] = ks / ms;
+    a[(2, 3)] = 1.0;
+    a[(3, 0)] = ks / mus;
+    a[(3, 2)] = -(ks + kt) / mus;
+    a[(3, 4)] = kt / mus;
+    a[(4, 4)] = -alpha;
+    let b = Vec5::new(0.0, -1.0 / ms, 0.0, 1.0 / mus, 0.0);
+    let mut h = Mat35::zeros();
+    h[(0, 0)] = -ks / ms;
+    h[(0, 2)] = ks / ms;
+    h[(1, 0)] = ks / mus;
+    h[(1, 2)] = -(ks + kt) / mus;
+    h[(1, 4)] = kt / mus;
+    h[(2, 0)] = 1.0;
+    h[(2, 2)] = -1.0;
+    let d = Vec3::new(-1.0 / ms, 1.0 / mus, 0.0);
+    (a, b, h, d)
+}
+
+/// Matrix exponential by scaling and squaring with a Taylor series (construction time only;
+/// our own so no decomposition inside can fail).
+fn expm(m: &DMatrix<f64>) -> DMatrix<f64> {
+    let n = m.nrows();
+    let norm = m.iter().map(|x| x.abs()).fold(0.0, f64::max) * n as f64;
+    let mut s = 0u32;
+    let mut scale = 1.0;
+    while norm * scale > 0.25 && s < 60 {
+        scale *= 0.5;
+        s += 1;
+    }
+    let a = m * scale;
+    let mut result = DMatrix::<f64>::identity(n, n);
+    let mut term = DMatrix::<f64>::identity(n, n);
+    for k in 1..=24 {
+        term = &term * &a / k as f64;
+        result += &term;
+    }
+    for _ in 0..s {
+        result = &result * &result;
+    }
+    result
+}
+
+impl DiscreteModel {
+    /// Discretises the quarter car + ISO road model at `v_mps`, sample period `dt_s`.
+    ///
+    /// `gd_n0_m3` and `low_cut_cycles_per_m` describe the road model (see the module docs);
+    /// `noise` the sensors (already floored by the caller).
+    pub fn new(
+        p: &QuarterCarParams,
+        noise: &SensorNoise,
+        gd_n0_m3: f64,
+        low_cut_cycles_per_m: f64,
+        v_mps: f64,
+        dt_s: f64,
+    ) -> DiscreteModel {
+        let tau = std::f64::consts::TAU;
+        let alpha = tau * low_cut_cycles_per_m * v_mps;
+        // One-sided temporal PSD Gd n0² v / f² of integrated white noise of intensity q: q/(2π² f²).
+        let q_road = 2.0 * std::f64::consts::PI.powi(2) * N0_CYCLES_PER_M.powi(2) * gd_n0_m3 * v_mps;
+        let (a, b, h, d) = continuous(p, alpha);
+        let n = N_STATES;
+
+        // First-order hold: exp([[A dt, B dt, 0], [0, 0, 1], [0, 0, 0]]).
+        let mut m = DMatrix::<f64>::zeros(n + 2, n + 2);
+        for i in 0..n {
+            for j in 0..n {
+                m[(i, j)] = a[(i, j)] * dt_s;
+            }
+            m[(i, n)] = b[i] * dt_s;
+        }
+        m[(n, n + 1)] = 1.0;
+        let e = expm(&m);
+        let mut phi = Mat5::zeros();
+        let mut g1p = Vec5::zeros();
+        let mut g2p = Vec5::zeros();
+        for i in 0..n {
+            for j in 0..n {
+                phi[(i, j)] = e[(i, j)];
+            }
+            g1p[i] = e[(i, n)];
+            g2p[i] = e[(i, n + 1)];
+        }
+        // x_{k+1} = Φ x_k + Γ1' F_k + Γ2' (F_{k+1} − F_k).
+        let gamma0 = g1p - g2p;
+        let gamma1 = g2p;
+
+        // Van Loan: exp([[−A, G Qc Gᵀ], [0, Aᵀ]] dt) = [[·, Φ⁻¹ Qd], [0, Φᵀ]].
+        let mut vl = DMatrix::<f64>::zeros(2 * n, 2 * n);
+        for i in 0..n {
+            for j in 0..n {
+                vl[(i, j)] = -a[(i, j)] * dt_s;
+                vl[(n + i, n + j)] = a[(j, i)] * dt_s;
+            }
+        }
+        vl[(ROAD, n + ROAD)] = q_road * dt_s;
+        let ev = expm(&vl);
+        let mut e12 = Mat5::zeros();
+        for i in 0..n {
+            for j in 0..n {
+                e12[(i, j)] = ev[(i, n + j)];
+            }
+        }
+        let mut q = phi * e12;
+        let sf2 = noise.force_n * noise.force_n;
+        q += (gamma0 * gamma0.transpose() + gamma1 * gamma1.transpose()) * sf2;
+        q = (q + q.transpose()) * 0.5;
+
+        let mut r = Mat3::zeros();
+        r[(0, 0)] = noise.acc_mps2 * noise.acc_mps2;
+        r[(1, 1)] = noise.acc_mps2 * noise.acc_mps2;
+        r[(2, 2)] = noise.pos_m * noise.pos_m;
+        r += d * d.transpose() * sf2;
+        DiscreteModel {
+            phi,
+            gamma0,
+            gamma1,
+            q,
+            h,
+            d,
+            r,
+        }
+    }
+}
+
+/// Stabilising solution P (prior covariance) of the filter DARE
+/// P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q, by the structure-preserving doubling
+/// algorithm (each iteration doubles the horizon of the Riccati difference equation started at
+/// P = 0). Returns `None` if a step is singular or it does not converge.
+pub fn solve_filter_dare(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3) -> Option<Mat5> {
+    let r_inv = r.try_inverse()?;
+    // Dual of the control DARE: A0 = Φᵀ, G0 = Hᵀ R⁻¹ H, H0 = Q.
+    let mut ak = phi.transpose();
+    let mut gk = h.transpose() * r_inv * h;
+    let mut hk = *q;
+    let eye = Mat5::identity();
+    for _ in 0..200 {
+        let w = (eye + gk * hk).try_inverse()?;
+        let a_next = ak * w * ak;
+        let g_next = gk + ak * w * gk * ak.transpose();
+        let h_next = hk + ak.transpose() * hk * w * ak;
+        let change = (h_next - hk).norm();
+        let scale = h_next.norm().max(f64::MIN_POSITIVE);
+        ak = a_next;
+        gk = (g_next + g_next.transpose()) * 0.5;
+        hk = (h_next + h_next.transpose()) * 0.5;
+        if !hk.iter().all(|x| x.is_finite()) {
+            return None;
+        }
+        if change <= 1e-14 * scale {
+            return Some(hk);
+        }
+    }
+    None
+}
+
+/// Steady-state quantities of the filter at one grid speed.
+#[derive(Debug, Clone)]
+struct GridPoint {
+    phi: Mat5,
+    /// Measurement-update gain K = P Hᵀ S⁻¹.
+    k: Mat53,
+    /// Inverse innovation covariance S⁻¹ (for the NIS test).
+    s_inv: Mat3,
+}
+
+/// Steady-state filter design over the speed grid; immutable coefficients (config, not state).
+#[derive(Debug, Clone)]
+struct Design {
+    log_v0: f64,
+    dlog_v: f64,
+    points: Vec<GridPoint>,
+    /// Road rows of the smoother gains, `points.len() × (lag + 1)`: g_i = e_rᵀ Σ⁽ⁱ⁾ Hᵀ S⁻¹.
+    smoother: Vec<[f64; N_MEAS]>,
+    lag: usize,
+    gamma0: Vec5,
+    gamma1: Vec5,
+    h: Mat35,
+    d: Vec3,
+}
+
+impl Design {
+    /// Grid index and weight of the upper neighbour for speed `v`.
+    fn locate(&self, v: f64) -> (usize, f64) {
+        let last = self.points.len() - 1;
+        let u = ((v.abs().max(1e-9).ln() - self.log_v0) / self.dlog_v).clamp(0.0, last as f64);
+        let i = (u.floor() as usize).min(last.saturating_sub(1));
+        (i, (u - i as f64).clamp(0.0, 1.0))
+    }
+}
+
+/// Steady-state gain, prior covariance and innovation covariance of one discrete model.
+fn steady_state(model: &DiscreteModel) -> Result<(Mat5, Mat53, Mat3)> {
+    let p = solve_filter_dare(&model.phi, &model.h, &model.q, &model.r)
+        .ok_or_else(|| EstimatorError::Numerical("Kalman DARE did not converge".into()))?;
+    let s = model.h * p * model.h.transpose() + model.r;
+    let s_inv = s
+        .try_inverse()
+        .ok_or_else(|| EstimatorError::Numerical("singular innovation covariance".into()))?;
+    let k = p * model.h.transpose() * s_inv;
+    Ok((p, k, s_inv))
+}
+
+/// The Kalman road observer (implements [`RoadObserver`]).
+pub struct KalmanObserver {
+    design: Design,
+    settle_samples: usize,
+    divergence_nis: f64,
+    divergence_samples: usize,
+    // --- state ---
+    x_post: Vec5,
+    f_prev: f64,
+    v_prev: f64,
+    started: bool,
+    /// Samples since the start or last reset.
+    since_reset: usize,
+    over_nis: usize,
+    /// Samples processed.
+    k: u64,
+    health: ObserverHealth,
+    // Smoother ring buffers, length lag + 1, indexed by sample number modulo lag + 1.
+    ring_prior_road: Vec<f64>,
+    ring_nu: Vec<[f64; N_MEAS]>,
+    ring_speed: Vec<f64>,
+    ring_valid: Vec<bool>,
+}
+
+impl KalmanObserver {
+    /// Builds the observer for `vehicle` (its quarter-car parameters, sensor noise, sample rate
+    /// and road scale). Solves the Riccati equation on the speed grid: allocates here only.
+    pub fn new(vehicle: &VehicleConfig, settings: &KalmanSettings) -> Result<Self> {
+        vehicle.validate()?;
+        settings.validate()?;
+        let dt = 1.0 / vehicle.sample_rate_hz;
+        let floor = settings.noise_floor;
+        let noise = SensorNoise {
+            pos_m: vehicle.noise.pos_m.max(floor.pos_m),
+            acc_mps2: vehicle.noise.acc_mps2.max(floor.acc_mps2),
+            force_n: vehicle.noise.force_n.max(floor.force_n),
+        };
+        let scale = vehicle.road_scale;
+        // A road scaled by s in height and length has Gd'(n0) = s·Gd(n0) at the same n0 (w = 2).
+        let gd = settings.design_gd_n0_m3 * scale;
+        let low_cut = settings.low_cut_cycles_per_m / scale;
+        let lag = (settings.smoother_lag_s * vehicle.sample_rate_hz).round() as usize;
+        let n_grid = settings.speed_grid_points;
+        let log_v0 = settings.min_speed_mps.ln();
+        let dlog_v = (settings.max_speed_mps.ln() - log_v0) / (n_grid - 1) as f64;
+        let mut points = Vec::with_capacity(n_grid);
+        let mut smoother = Vec::with_capacity(n_grid * (lag + 1));
+        let mut first: Option<DiscreteModel> = None;
+        for i in 0..n_grid {
+            let v = (log_v0 + dlog_v * i as f64).exp();
+            let model = DiscreteModel::new(&vehicle.quarter_car, &noise, gd, low_cut, v, dt);
+            let (p, k, s_inv) = steady_state(&model)?;
+            // Σ⁽⁰⁾ = P, Σ⁽ⁱ⁺¹⁾ = Σ⁽ⁱ⁾ [Φ (I − K H)]ᵀ; only the road row matters.
+            let closed_t = (model.phi * (Mat5::identity() - k * model.h)).transpose();
+            let ht_sinv = model.h.transpose() * s_inv;
+            let mut sigma_row = p.row(ROAD).into_owned();
+            for _ in 0..=lag {
+                let g = sigma_row * ht_sinv;
+                smoother.push([g[0], g[1], g[2]]);
+                sigma_row *= closed_t;
+            }
+            points.push(GridPoint {
+                phi: model.phi,
+                k,
+                s_inv,
+            });
+            if first.is_none() {
+                first = Some(model);
+            }
+        }
+        let first = first.ok_or_else(|| EstimatorError::NotEnoughData("empty grid".into()))?;
+        let design = Design {
+            log_v0,
+            dlog_v,
+            points,
+            smoother,
+            lag,
+            gamma0: first.gamma0,
+            gamma1: first.gamma1,
+            h: first.h,
+            d: first.d,
+        };
+        Ok(KalmanObserver {
+            design,
+            settle_samples: (settings.settle_s * vehicle.sample_rate_hz).round() as usize,
+            divergence_nis: settings.divergence_nis,
+            divergence_samples: settings.divergence_samples,
+            x_post: Vec5::zeros(),
+            f_prev: 0.0,
+            v_prev: 0.0,
+            started: false,
+            since_reset: 0,
+            over_nis: 0,
+            k: 0,
+            health: ObserverHealth::default(),
+            ring_prior_road: vec![0.0; lag + 1],
+            ring_nu: vec![[0.0; N_MEAS]; lag + 1],
+            ring_speed: vec![0.0; lag + 1],
+            ring_valid: vec![false; lag + 1],
+        })
+    }
+
+    /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in `step`).
+    pub fn gain_at(&self, v_mps: f64) -> SMatrix<f64, N_STATES, N_MEAS> {
+        let (i, w) = self.design.locate(v_mps);
+        let p = &self.design.points;
+        p[i].k * (1.0 - w) + p[i + 1].k * w
+    }
+
+    /// Current a-posteriori state estimate [z_s, ż_s, z_us, ż_us, z_r].
+    pub fn state(&self) -> [f64; N_STATES] {
+        [
+            self.x_post[0],
+            self.x_post[1],
+            self.x_post[2],
+            self.x_post[3],
+            self.x_post[4],
+        ]
+    }
+
+    fn reset(&mut self, m: &Measurement) {
+        self.x_post = Vec5::zeros();
+        if m.z_def_m.is_finite() {
+            self.x_post[0] = m.z_def_m;
+        }
+        self.since_reset = 0;
+        self.over_nis = 0;
+        for i in 0..self.ring_nu.len() {
+            self.ring_nu[i] = [0.0; N_MEAS];
+            self.ring_valid[i] = false;
+            self.ring_prior_road[i] = 0.0;
+        }
+    }
+
+    /// Smoothed road for sample `j` given innovations up to sample `last` (j ≤ last ≤ j + lag).
+    fn smoothed(&self, j: u64, last: u64) -> f64 {
+        let len = self.design.lag + 1;
+        let slot = |s: u64| (s % len as u64) as usize;
+        let sj = slot(j);
+        let (gi, w) = self.design.locate(self.ring_speed[sj]);
+        let ga = &self.design.smoother[gi * len..(gi + 1) * len];
+        let gb = &self.design.smoother[(gi + 1) * len..(gi + 2) * len];
+        let (mut sa, mut sb) = (0.0, 0.0);
+        let n = (last - j) as usize;
+        for i in 0..=n {
+            let nu = &self.ring_nu[slot(j + i as u64)];
+            let (a, b) = (&ga[i], &gb[i]);
+            sa += a[0] * nu[0] + a[1] * nu[1] + a[2] * nu[2];
+            sb += b[0] * nu[0] + b[1] * nu[1] + b[2] * nu[2];
+        }
+        let z = self.ring_prior_road[sj] + (1.0 - w) * sa + w * sb;
+        if z.is_finite() { z } else { 0.0 }
+    }
+
+    fn output_for(&self, j: u64, last: u64) -> RoadOutput {
+        let sj = (j % (self.design.lag as u64 + 1)) as usize;
+        RoadOutput {
+            z_r_hat_m: self.smoothed(j, last),
+            valid: self.ring_valid[sj],
+        }
+    }
+}
+
+impl RoadObserver for KalmanObserver {
+    fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
+        let complete = m.v_mps.is_finite()
+            && m.zdd_s_mps2.is_finite()
+            && m.zdd_us_mps2.is_finite()
+            && m.z_def_m.is_finite()
+            && m.f_damper_n.is_finite();
+        let v = if m.v_mps.is_finite() { m.v_mps.abs() } else { self.v_prev };
+        let f = if m.f_damper_n.is_finite() { m.f_damper_n } else { self.f_prev };
+        if !self.started {
+            self.started = true;
+            self.f_prev = f;
+            self.reset(m);
+        }
+        let (gi, w) = self.design.locate(v);
+        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
+        // Prediction into this sample (first-order hold on the force).
+        let phi_x = (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w;
+        let x_prior = phi_x + self.design.gamma0 * self.f_prev + self.design.gamma1 * f;
+        let mut nu = Vec3::zeros();
+        let mut ok = complete;
+        if complete {
+            let y = Vec3::new(m.zdd_s_mps2, m.zdd_us_mps2, m.z_def_m);
+            nu = y - self.design.h * x_prior - self.design.d * f;
+            let nis_a = (nu.transpose() * pa.s_inv * nu)[0];
+            let nis_b = (nu.transpose() * pb.s_inv * nu)[0];
+            let nis = (1.0 - w) * nis_a + w * nis_b;
+            if nis <= self.divergence_nis {
+                self.over_nis = 0;
+            } else {
+                // A gross outlier is not let into the state; persistent ones mean divergence.
+                self.over_nis += 1;
+                nu = Vec3::zeros();
+                ok = false;
+            }
+        } else {
+            self.health.missing_samples += 1;
+        }
+        let k_gain = pa.k * (1.0 - w) + pb.k * w;
+        let x_post = x_prior + k_gain * nu;
+        let diverged = !x_post.iter().all(|x| x.is_finite() && x.abs() < 1e3)
+            || self.over_nis >= self.divergence_samples;
+        let len = self.design.lag as u64 + 1;
+        let slot = (self.k % len) as usize;
+        if diverged {
+            self.health.resets += 1;
+            self.reset(m);
+            ok = false;
+            self.ring_prior_road[slot] = self.x_post[ROAD];
+            self.ring_nu[slot] = [0.0; N_MEAS];
+        } else {
+            self.x_post = x_post;
+            self.ring_prior_road[slot] = x_prior[ROAD];
+            self.ring_nu[slot] = [nu[0], nu[1], nu[2]];
+        }
+        self.ring_speed[slot] = v;
+        self.ring_valid[slot] = ok && self.since_reset >= self.settle_samples;
+        self.since_reset = self.since_reset.saturating_add(1);
+        self.f_prev = f;
+        self.v_prev = v;
+        let k = self.k;
+        self.k += 1;
+        let lag = self.design.lag as u64;
+        if k < lag {
+            return None;
+        }
+        Some(self.output_for(k - lag, k))
+    }
+
+    fn lag_samples(&self) -> usize {
+        self.design.lag
+    }
+
+    fn finish(&mut self, out: &mut dyn FnMut(RoadOutput)) {
+        if self.k == 0 {
+            return;
+        }
+        let last = self.k - 1;
+        let lag = self.design.lag as u64;
+        let first = (last + 1).saturating_sub(lag);
+        for j in first..=last {
+            out(self.output_for(j, last));
+        }
+        // Everything is flushed; a further step starts a new lag window.
+        self.k = 0;
+        self.started = false;
+    }
+
+    fn health(&self) -> ObserverHealth {
+        self.health
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sedan() -> VehicleConfig {
+        let mut v = VehicleConfig::preset("sedan").unwrap();
+        v.noise = SensorNoise::REALISTIC;
+        v
+    }
+
+    /// Iterates the Riccati difference equation until it stops changing: the independent
+    /// computation the doubling solution is checked against.
+    fn riccati_iterate(m: &DiscreteModel) -> Mat5 {
+        let mut p = m.q;
+        for _ in 0..2_000_000 {
+            let s = m.h * p * m.h.transpose() + m.r;
+            let k = p * m.h.transpose() * s.try_inverse().unwrap();
+            let post = (Mat5::identity() - k * m.h) * p;
+            let next = m.phi * post * m.phi.transpose() + m.q;
+            let next = (next + next.transpose()) * 0.5;
+            let change = (next - p).norm() / next.norm();
+            p = next;
+            if change < 1e-13 {
+                break;
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn doubling_gain_matches_riccati_iteration() {
+        let v = sedan();
+        for speed in [3.0, 8.333, 25.0] {
+            let m = DiscreteModel::new(&v.quarter_car, &v.noise, 1024e-6, 0.01, speed, 0.005);
+            let p_sda = solve_filter_dare(&m.phi, &m.h, &m.q, &m.r).unwrap();
+            let p_it = riccati_iterate(&m);
+            let gain = |p: &Mat5| {
+                let s = m.h * p * m.h.transpose() + m.r;
+                p * m.h.transpose() * s.try_inverse().unwrap()
+            };
+            let (k1, k2) = (gain(&p_sda), gain(&p_it));
+            let rel = (k1 - k2).norm() / k2.norm();
+            assert!(rel < 1e-6, "speed {speed}: relative gain difference {rel}");
+            // The DARE residual of the doubling solution is tiny.
+            let s = m.h * p_sda * m.h.transpose() + m.r;
+            let res = m.phi * p_sda * m.phi.transpose()
+                - m.phi * p_sda * m.h.transpose() * s.try_inverse().unwrap() * m.h * p_sda
+                    * m.phi.transpose()
+                + m.q
+                - p_sda;
+            assert!(res.norm() < 1e-9 * p_sda.norm(), "residual {}", res.norm());
+        }
+    }
+
+    #[test]
+    fn discretisation_matches_fine_euler_integration() {
+        let v = sedan();
+        let p = &v.quarter_car;
+        let dt = 0.005;
+        let m = DiscreteModel::new(p, &SensorNoise::NONE, 1e-3, 0.01, 10.0, dt);
+        let (a, b, _, _) = continuous(p, std::f64::consts::TAU * 0.01 * 10.0);
+        // Linear force ramp from f0 to f1 over one sample, integrated with tiny RK4 steps.
+        let (f0, f1) = (120.0, -80.0);
+        let x0 = Vec5::new(0.01, -0.2, 0.003, 0.5, 0.02);
+        let n = 2000;
+        let hstep = dt / n as f64;
+        let mut x = x0;
+        let rhs = |x: &Vec5, t: f64| a * x + b * (f0 + (f1 - f0) * t / dt);
+        for i in 0..n {
+            let t = i as f64 * hstep;
+            let k1 = rhs(&x, t);
+            let k2 = rhs(&(x + k1 * (hstep / 2.0)), t + hstep / 2.0);
+            let k3 = rhs(&(x + k2 * (hstep / 2.0)), t + hstep / 2.0);
+            let k4 = rhs(&(x + k3 * hstep), t + hstep);
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (hstep / 6.0);
+        }
+        let xd = m.phi * x0 + m.gamma0 * f0 + m.gamma1 * f1;
+        assert!((xd - x).norm() < 1e-9 * x.norm(), "{xd} vs {x}");
+    }
+
+    #[test]
+    fn settings_are_validated_by_name() {
+        let s = KalmanSettings {
+            smoother_lag_s: -1.0,
+            ..KalmanSettings::default()
+        };
+        match s.validate() {
+            Err(EstimatorError::OutOfRange { name, .. }) => assert_eq!(name, "smoother_lag_s"),
+            other => panic!("{other:?}"),
+        }
+        KalmanSettings::default().validate().unwrap();
+    }
+
+    #[test]
+    fn missing_and_garbage_inputs_never_give_nan() {
+        let v = sedan();
+        let mut obs = KalmanObserver::new(&v, &KalmanSettings::default()).unwrap();
+        let mut outs = Vec::new();
+        for k in 0..2000 {
+            let mut m = Measurement {
+                t_s: k as f64 * 0.005,
+                v_mps: 10.0,
+                ..Measurement::default()
+            };
+            match k % 7 {
+                0 => m.zdd_us_mps2 = f64::NAN,
+                1 => m.f_damper_n = f64::INFINITY,
+                2 => m.zdd_s_mps2 = 1e300,
+                _ => {}
+            }
+            if (1000..1100).contains(&k) {
+                // A sensor stuck far off: persistent gross innovations, i.e. divergence.
+                m.zdd_us_mps2 = 5e3;
+            }
+            if k > 1500 {
+                m.v_mps = f64::NAN;
+            }
+            if let Some(o) = obs.step(&m) {
+                outs.push(o);
+            }
+        }
+        obs.finish(&mut |o| outs.push(o));
+        assert_eq!(outs.len(), 2000);
+        assert!(outs.iter().all(|o| o.z_r_hat_m.is_finite()));
+        let h = obs.health();
+        assert!(h.missing_samples > 500, "{h:?}");
+        assert!(h.resets >= 1, "{h:?}");
+    }
+}
