@@ -1,0 +1,410 @@
+//! Quarter-car identification from one calibration drive with the true road (`roadprof
+//! identify`): the physical parameters the Kalman observer needs and the sensor noise levels.
+//!
+//! # Parameters
+//! The two equations of motion are static linear relations between signals at the same instant,
+//! so they survive any linear time-invariant pre-filter applied to every signal alike. Each is
+//! fitted by least squares after a band-pass (0.2–30 Hz, 2nd-order Butterworth each side) that
+//! removes offsets and most of the white sensor noise, with the noisiest signal on the
+//! left-hand side so that its noise only adds scatter, not bias (errors in variables):
+//!
+//! ```text
+//! z̈_s            = θ1 z_def + θ2 F                  θ2 = −1/m_s,  θ1 = −k_s/m_s
+//! z_us − z_r      = ψ1 z_def + ψ2 F + ψ3 z̈_us         ψ2 = 1/k_t,   ψ1 = k_s/k_t, ψ3 = −m_us/k_t
+//! ż_def           = F / c                             (c: the drive's mean damping)
+//! ```
+//!
+//! The first gives m_s and k_s, the second k_t and m_us (and a second k_s, reported as a check).
+//! The tyre deflection needs the unsprung position z_us; where that channel is missing it is
+//! taken as z_s − z_def.
+//!
+//! # Noise levels
+//! - positions: the three position channels are measured independently, so
+//!   z_s − z_us − z_def is pure noise with variance 3σ_p² (exact, model-free); without absolute
+//!   positions the second difference of z_def against dt²(z̈_s − z̈_us) is used (variance 6σ_p²).
+//! - force: the white floor of the channel above 0.6 × Nyquist (a 4th-order
+//!   Butterworth high-pass whose white-noise gain is computed exactly) for the force, where the
+//!   damper's response to the road has died out. The accelerometers from the sprung equation's
+//!   raw residual, whose variance is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)² (the unsprung
+//!   accelerometer's floor is masked by the tyre's direct response to the road).
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::drive::DriveSample;
+use crate::error::{EstimatorError, Result, check_range};
+use crate::vehicle::{QuarterCarParams, SensorNoise};
+
+/// Fit quality of one regression.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EquationFit {
+    /// Coefficient of determination of the pre-filtered fit, 0..1.
+    pub r_squared: f64,
+    /// RMS of the pre-filtered residual, in the left-hand side's unit.
+    pub residual_rms: f64,
+}
+
+/// Result of [`identify_quarter_car`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuarterCarIdentification {
+    /// Identified parameters (`c_nominal_ns_per_m` = the drive's mean damping; no levels).
+    pub params: QuarterCarParams,
+    /// Identified sensor noise (standard deviation per sample).
+    pub noise: SensorNoise,
+    /// Sprung equation z̈_s = θ1 z_def + θ2 F (residual in m/s²).
+    pub sprung_fit: EquationFit,
+    /// Tyre equation z_us − z_r = ψ1 z_def + ψ2 F + ψ3 z̈_us (residual in m).
+    pub tyre_fit: EquationFit,
+    /// Damper ż_def = F/c (residual in m/s).
+    pub damper_fit: EquationFit,
+    /// k_s from the tyre equation, N/m (a check of the sprung equation's k_s).
+    pub k_s_from_tyre_n_per_m: f64,
+    /// RMS of the raw (unfiltered) sprung-equation residual, m/s².
+    pub sprung_residual_raw_rms_mps2: f64,
+    /// White floor of z̈_s above 0.6 × Nyquist, m/s² (≥ the accelerometer noise: a check).
+    pub acc_noise_floor_mps2: f64,
+    /// Samples used.
+    pub samples_used: usize,
+}
+
+/// Biquad in transposed direct form II (construction-time filtering of whole signals).
+#[derive(Debug, Clone, Copy)]
+struct Section {
+    b: [f64; 3],
+    a: [f64; 2],
+}
+
+impl Section {
+    fn butter2(f_over_fs: f64, q: f64, high: bool) -> Section {
+        let k = (std::f64::consts::PI * f_over_fs).tan();
+        let norm = 1.0 / (1.0 + k / q + k * k);
+        let a = [2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm];
+        let b = if high {
+            [norm, -2.0 * norm, norm]
+        } else {
+            let b0 = k * k * norm;
+            [b0, 2.0 * b0, b0]
+        };
+        Section { b, a }
+    }
+
+    fn filter(&self, x: &[f64]) -> Vec<f64> {
+        let mut s = [0.0; 2];
+        x.iter()
+            .map(|&xi| {
+                let y = self.b[0] * xi + s[0];
+                s[0] = self.b[1] * xi - self.a[0] * y + s[1];
+                s[1] = self.b[2] * xi - self.a[1] * y;
+                y
+            })
+            .collect()
+    }
+
+    /// Impulse response energy of a cascade (white-noise variance gain).
+    fn noise_gain(sections: &[Section]) -> f64 {
+        let mut x = vec![0.0; 20_000];
+        x[0] = 1.0;
+        for s in sections {
+            x = s.filter(&x);
+        }
+        x.iter().map(|v| v * v).sum()
+    }
+}
+
+fn cascade(sections: &[Section], x: &[f64]) -> Vec<f64> {
+    let mut y = x.to_vec();
+    for s in sections {
+        y = s.filter(&y);
+    }
+    y
+}
+
+/// Least squares y ≈ X θ on rows from `skip` on; returns θ and the fit.
+fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f64>, EquationFit)> {
+    let n = y.len().saturating_sub(skip);
+    let p = cols.len();
+    if n < 10 * p {
+        return Err(EstimatorError::NotEnoughData(format!(
+            "{n} samples for a {p}-parameter regression"
+        )));
+    }
+    let x = DMatrix::from_fn(n, p, |i, j| cols[j][i + skip]);
+    let yv = DVector::from_fn(n, |i, _| y[i + skip]);
+    let xtx = x.transpose() * &x;
+    let xty = x.transpose() * &yv;
+    let theta = xtx
+        .lu()
+        .solve(&xty)
+        .ok_or_else(|| EstimatorError::Numerical("singular regression (no excitation?)".into()))?;
+    let res = &yv - &x * &theta;
+    let ss_res = res.norm_squared();
+    let mean = yv.mean();
+    let ss_tot: f64 = yv.iter().map(|v| (v - mean).powi(2)).sum();
+    let fit = EquationFit {
+        r_squared: if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 0.0 },
+        residual_rms: (ss_res / n as f64).sqrt(),
+    };
+    Ok((theta.iter().copied().collect(), fit))
+}
+
+fn rms(x: &[f64]) -> f64 {
+    if x.is_empty() {
+        return 0.0;
+    }
+    (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+/// Fits quarter-car parameters and sensor noise from a calibration drive with the true road.
+///
+/// Rows with a non-finite channel that the fit needs are dropped (the pre-filters restart after
+/// a gap by treating the kept rows as contiguous, which is harmless for short gaps).
+pub fn identify_quarter_car(
+    samples: &[DriveSample],
+    sample_rate_hz: f64,
+) -> Result<QuarterCarIdentification> {
+    check_range("sample_rate_hz", sample_rate_hz, 10.0, 1e6, "10 .. 1e6 Hz")?;
+    let fs = sample_rate_hz;
+    let dt = 1.0 / fs;
+    let rows: Vec<&DriveSample> = samples
+        .iter()
+        .filter(|s| {
+            let m = &s.m;
+            m.z_def_m.is_finite()
+                && m.zdd_s_mps2.is_finite()
+                && m.zdd_us_mps2.is_finite()
+                && m.f_damper_n.is_finite()
+                && s.z_r_true_m.is_some_and(f64::is_finite)
+                && (m.z_us_m.is_finite() || m.z_s_m.is_finite())
+        })
+        .collect();
+    let n = rows.len();
+    if n < 2000 {
+        return Err(EstimatorError::NotEnoughData(format!(
+            "{n} usable rows with z_r_true; identification needs ≥ 2000 (10 s at 200 Hz)"
+        )));
+    }
+    let col = |f: &dyn Fn(&DriveSample) -> f64| -> Vec<f64> { rows.iter().map(|s| f(s)).collect() };
+    let zdef = col(&|s| s.m.z_def_m);
+    let azs = col(&|s| s.m.zdd_s_mps2);
+    let azus = col(&|s| s.m.zdd_us_mps2);
+    let force = col(&|s| s.m.f_damper_n);
+    let have_abs = rows.iter().all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
+    let zus = col(&|s| {
+        if s.m.z_us_m.is_finite() {
+            s.m.z_us_m
+        } else {
+            s.m.z_s_m - s.m.z_def_m
+        }
+    });
+    let tyre: Vec<f64> = zus
+        .iter()
+        .zip(rows.iter())
+        .map(|(zu, s)| zu - s.z_r_true_m.unwrap_or(0.0))
+        .collect();
+
+    // Band-pass 0.2–30 Hz (30 Hz capped at 0.4 fs for low sample rates).
+    let f_hi = 30.0_f64.min(0.4 * fs);
+    let bp = [
+        Section::butter2(0.2 / fs, std::f64::consts::FRAC_1_SQRT_2, true),
+        Section::butter2(f_hi / fs, std::f64::consts::FRAC_1_SQRT_2, false),
+    ];
+    let skip = (5.0 * fs) as usize; // filter transients
+    let f_zdef = cascade(&bp, &zdef);
+    let f_azs = cascade(&bp, &azs);
+    let f_azus = cascade(&bp, &azus);
+    let f_force = cascade(&bp, &force);
+    let f_tyre = cascade(&bp, &tyre);
+
+    let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
+    let m_s = -1.0 / th[1];
+    let k_s = th[0] / th[1];
+    let (ps, tyre_fit) = regress(&[&f_zdef, &f_force, &f_azus], &f_tyre, skip)?;
+    let k_t = 1.0 / ps[1];
+    let k_s_tyre = ps[0] / ps[1];
+    let m_us = -ps[2] / ps[1];
+    // Deflection rate of the filtered deflection (the filter commutes with d/dt).
+    let mut rate = vec![0.0; n];
+    for i in 1..n - 1 {
+        rate[i] = (f_zdef[i + 1] - f_zdef[i - 1]) / (2.0 * dt);
+    }
+    let (cd, damper_fit) = regress(&[&f_force], &rate, skip)?;
+    let c = 1.0 / cd[0];
+
+    // Noise levels.
+    let pos = if have_abs {
+        let r: Vec<f64> = rows
+            .iter()
+            .map(|s| s.m.z_s_m - s.m.z_us_m - s.m.z_def_m)
+            .collect();
+        let mean = r.iter().sum::<f64>() / n as f64;
+        let c: Vec<f64> = r.iter().map(|v| v - mean).collect();
+        rms(&c) / 3f64.sqrt()
+    } else {
+        let r: Vec<f64> = (1..n - 1)
+            .map(|i| {
+                zdef[i + 1] - 2.0 * zdef[i] + zdef[i - 1] - dt * dt * (azs[i] - azus[i])
+            })
+            .collect();
+        rms(&r) / 6f64.sqrt()
+    };
+    let f_floor = 0.6 * fs / 2.0;
+    let hp = [
+        Section::butter2(f_floor / fs, 0.541_196_100_146_197, true),
+        Section::butter2(f_floor / fs, 1.306_562_964_876_376_7, true),
+    ];
+    let gain = Section::noise_gain(&hp);
+    let floor = |x: &[f64]| rms(&cascade(&hp, x)[skip.min(n / 2)..]) / gain.sqrt();
+    let force_noise = floor(&force);
+    let acc_floor = floor(&azs);
+    let raw: Vec<f64> = (0..n)
+        .map(|i| azs[i] + (k_s * zdef[i] + force[i]) / m_s)
+        .collect();
+    let raw_mean = raw.iter().sum::<f64>() / n as f64;
+    let raw_c: Vec<f64> = raw.iter().map(|v| v - raw_mean).collect();
+    let raw_rms = rms(&raw_c);
+    // The raw sprung residual is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)²: what is left after the
+    // position and force parts is the accelerometer's.
+    let acc_var = raw_rms.powi(2) - (k_s * pos / m_s).powi(2) - (force_noise / m_s).powi(2);
+    let acc = if acc_var > 0.0 { acc_var.sqrt() } else { acc_floor };
+
+    let params = QuarterCarParams {
+        m_s_kg: m_s,
+        m_us_kg: m_us,
+        k_s_n_per_m: k_s,
+        k_t_n_per_m: k_t,
+        c_nominal_ns_per_m: c,
+        damping_levels_ns_per_m: Vec::new(),
+    };
+    params.validate().map_err(|e| {
+        EstimatorError::Numerical(format!("identified parameters are not physical: {e}"))
+    })?;
+    let noise = SensorNoise {
+        pos_m: pos,
+        acc_mps2: acc,
+        force_n: force_noise,
+    };
+    noise.validate()?;
+    Ok(QuarterCarIdentification {
+        params,
+        noise,
+        sprung_fit,
+        tyre_fit,
+        damper_fit,
+        k_s_from_tyre_n_per_m: k_s_tyre,
+        sprung_residual_raw_rms_mps2: raw_rms,
+        acc_noise_floor_mps2: acc_floor,
+        samples_used: n,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drive::Measurement;
+    use crate::rng::Rng;
+
+    /// A calibration drive integrated here (RK4 at 1 kHz, kept every 5th step): the two-mass
+    /// model with a linear damper on a random multisine road, plus white sensor noise.
+    fn synthetic_cal(seconds: f64, noise: SensorNoise, seed: u64) -> Vec<DriveSample> {
+        let (ms, mus, ks, kt, c) = (315.0, 37.5, 29_500.0, 210_000.0, 1500.0);
+        let mut rng = Rng::new(seed);
+        let comps: Vec<(f64, f64, f64)> = (1..=600)
+            .map(|i| {
+                let f = 0.05 * i as f64;
+                // Roughly ISO-like: amplitude ∝ 1/f, ≈ 2 mm RMS above 1 Hz.
+                let a = 1.2e-3 / f.max(1.0);
+                (f, a, rng.uniform_range(0.0, std::f64::consts::TAU))
+            })
+            .collect();
+        let road = |t: f64| -> (f64, f64) {
+            comps.iter().fold((0.0, 0.0), |(z, zd), (f, a, p)| {
+                let w = std::f64::consts::TAU * f;
+                let (s, co) = (w * t + p).sin_cos();
+                (z + a * s, zd + a * w * co)
+            })
+        };
+        let rhs = |x: [f64; 4], t: f64| {
+            let (zr, _) = road(t);
+            let fd = c * (x[1] - x[3]);
+            let def = x[0] - x[2];
+            [
+                x[1],
+                (-ks * def - fd) / ms,
+                x[3],
+                (ks * def + fd - kt * (x[2] - zr)) / mus,
+            ]
+        };
+        let h = 1e-3;
+        let mut x = [0.0; 4];
+        let mut out = Vec::new();
+        let mut nrng = Rng::new(seed + 1);
+        let steps = (seconds / h) as usize;
+        for k in 0..=steps {
+            let t = k as f64 * h;
+            if k % 5 == 0 {
+                let (zr, _) = road(t);
+                let def = x[0] - x[2];
+                let fd = c * (x[1] - x[3]);
+                let mut g = || nrng.gaussian();
+                let m = Measurement {
+                    t_s: t,
+                    v_mps: 8.0,
+                    z_s_m: x[0] + noise.pos_m * g(),
+                    z_us_m: x[2] + noise.pos_m * g(),
+                    z_def_m: def + noise.pos_m * g(),
+                    zdd_s_mps2: (-ks * def - fd) / ms + noise.acc_mps2 * g(),
+                    zdd_us_mps2: (ks * def + fd - kt * (x[2] - zr)) / mus + noise.acc_mps2 * g(),
+                    f_damper_n: fd + noise.force_n * g(),
+                };
+                out.push(DriveSample {
+                    m,
+                    z_r_true_m: Some(zr),
+                    class_true: None,
+                });
+            }
+            let add = |a: [f64; 4], b: [f64; 4], s: f64| {
+                [a[0] + b[0] * s, a[1] + b[1] * s, a[2] + b[2] * s, a[3] + b[3] * s]
+            };
+            let k1 = rhs(x, t);
+            let k2 = rhs(add(x, k1, h / 2.0), t + h / 2.0);
+            let k3 = rhs(add(x, k2, h / 2.0), t + h / 2.0);
+            let k4 = rhs(add(x, k3, h), t + h);
+            for i in 0..4 {
+                x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn recovers_parameters_and_noise_from_a_noisy_calibration_drive() {
+        let data = synthetic_cal(60.0, SensorNoise::REALISTIC, 3);
+        let id = identify_quarter_car(&data, 200.0).unwrap();
+        let p = &id.params;
+        let within = |name: &str, got: f64, want: f64, tol: f64| {
+            assert!((got / want - 1.0).abs() < tol, "{name}: {got} vs {want} ({id:?})");
+        };
+        within("m_s", p.m_s_kg, 315.0, 0.05);
+        within("m_us", p.m_us_kg, 37.5, 0.05);
+        within("k_s", p.k_s_n_per_m, 29_500.0, 0.05);
+        within("k_t", p.k_t_n_per_m, 210_000.0, 0.05);
+        within("c", p.c_nominal_ns_per_m, 1500.0, 0.05);
+        within("k_s (tyre)", id.k_s_from_tyre_n_per_m, 29_500.0, 0.05);
+        within("pos noise", id.noise.pos_m, 1e-4, 0.1);
+        within("acc noise", id.noise.acc_mps2, 0.02, 0.2);
+        within("force noise", id.noise.force_n, 2.0, 0.2);
+        assert!(id.sprung_fit.r_squared > 0.99, "{:?}", id.sprung_fit);
+        assert!(id.acc_noise_floor_mps2 >= 0.9 * id.noise.acc_mps2, "{id:?}");
+    }
+
+    #[test]
+    fn refuses_drives_without_truth() {
+        let mut data = synthetic_cal(12.0, SensorNoise::REALISTIC, 4);
+        for s in &mut data {
+            s.z_r_true_m = None;
+        }
+        assert!(matches!(
+            identify_quarter_car(&data, 200.0),
+            Err(EstimatorError::NotEnoughData(_))
+        ));
+    }
+}
