@@ -1,1 +1,595 @@
-fn main() {}
+//! The `roadprof` command: simulate drives, identify a car, replay and evaluate the road
+//! estimators offline.
+//!
+//! ```text
+//! roadprof simulate --scenario random-iso --vehicle sedan --seed 4 --out drive.csv
+//! roadprof identify calib.csv --out vehicle.toml
+//! roadprof replay drive.csv --vehicle vehicle.toml --out estimates.csv
+//! roadprof evaluate drive.csv --vehicle vehicle.toml [--json] [--report DIR] [--compare]
+//! roadprof demo            # the quick-start main job
+//! ```
+
+mod config;
+mod csv_io;
+mod evaluate;
+mod report;
+mod svg;
+
+use std::fs::File;
+use std::io::{BufWriter, IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use roadprof_estimator::arx::{ArxSettings, Prefilter, identify_arx};
+use roadprof_estimator::methods::{self, MethodSettings};
+use roadprof_estimator::model::OutputSignal;
+use roadprof_estimator::qc_identify::identify_quarter_car;
+use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
+use roadprof_estimator::scenario::{SCENARIO_NAMES, build_scenario};
+use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
+
+use crate::csv_io::{DriveReader, EstimateWriter, read_drive, write_drive};
+
+#[derive(Parser)]
+#[command(
+    name = "roadprof",
+    version,
+    about = "Road profile estimation and ISO 8608 classification from suspension sensors"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate a drive of a quarter car over ISO 8608 roads; writes the drive CSV and a JSON sidecar.
+    Simulate(SimulateArgs),
+    /// Fit the vehicle model (ARX for the paper's observer; physical parameters and sensor noise)
+    /// from a calibration drive that has `z_r_true`; writes a vehicle TOML.
+    Identify(IdentifyArgs),
+    /// Run an estimator over a drive CSV; writes the estimate CSV (one row per input sample).
+    Replay(ReplayArgs),
+    /// Replay a drive with truth and print the paper's metrics (table or JSON), optionally plots.
+    Evaluate(EvaluateArgs),
+    /// The quick-start job: simulate a calibration drive and a noisy random ISO drive, identify the
+    /// car, evaluate the default and the paper's method, and draw the report.
+    Demo(DemoArgs),
+}
+
+#[derive(Args)]
+struct SimulateArgs {
+    /// Scenario name (sine, bumps, damping-steps, random-iso, speed-step, chirp, urban, highway, calibration).
+    #[arg(long)]
+    scenario: String,
+    /// Vehicle preset (sedan, suv, compact, inove) or vehicle TOML.
+    #[arg(long, default_value = "sedan")]
+    vehicle: String,
+    /// Random seed (road, scenario choices, noise).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output drive CSV; the sidecar goes beside it with the extension `.json`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Sensor noise: `none`, `realistic` (0.1 mm, 0.02 m/s², 2 N) or `POS,ACC,FORCE` std values.
+    #[arg(long, default_value = "realistic")]
+    noise: String,
+    /// Multiplies the noise levels.
+    #[arg(long, default_value_t = 1.0)]
+    noise_scale: f64,
+    /// Output sample rate, Hz.
+    #[arg(long, default_value_t = 200.0)]
+    rate: f64,
+    /// Internal RK4 rate, Hz (an integer multiple of --rate, ≥ 1000).
+    #[arg(long, default_value_t = 1000.0)]
+    internal_rate: f64,
+}
+
+#[derive(Args)]
+struct MethodArgs {
+    /// Road observer: `kalman` (default, noise-robust) or `paper` (Youla–Kučera, eqs. 3–17).
+    #[arg(long)]
+    observer: Option<String>,
+    /// Roughness classifier: `spatial` (default), `welch`, or `paper` (eqs. 20–24).
+    #[arg(long)]
+    classifier: Option<String>,
+    /// Method settings TOML (sections [observer.paper], [observer.kalman], [classifier.paper], [classifier.spatial]).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one setting, e.g. `--set observer.paper.lambda=0.999` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+}
+
+impl MethodArgs {
+    fn resolve(&self) -> Result<(String, String, MethodSettings)> {
+        let settings = config::load_settings(self.config.as_deref(), &self.overrides)?;
+        let observer = self
+            .observer
+            .clone()
+            .unwrap_or_else(|| methods::DEFAULT_OBSERVER.to_string());
+        let classifier = self
+            .classifier
+            .clone()
+            .unwrap_or_else(|| methods::DEFAULT_CLASSIFIER.to_string());
+        methods::check_names(&observer, &classifier).map_err(|e| anyhow!("{e}"))?;
+        Ok((observer, classifier, settings))
+    }
+}
+
+#[derive(Args)]
+struct IdentifyArgs {
+    /// Calibration drive CSV with a `z_r_true` column.
+    calib: PathBuf,
+    /// Output vehicle TOML.
+    #[arg(long)]
+    out: PathBuf,
+    /// Name written into the vehicle file (default: the file stem).
+    #[arg(long)]
+    name: Option<String>,
+    /// ARX order nA.
+    #[arg(long, default_value_t = 5)]
+    na: usize,
+    /// ARX order nB.
+    #[arg(long, default_value_t = 5)]
+    nb: usize,
+    /// ARX extra delay d, samples.
+    #[arg(long, default_value_t = 0)]
+    delay: usize,
+    /// Pre-filter cut-off for the ARX fit, Hz (0 disables the pre-filter).
+    #[arg(long, default_value_t = 10.0)]
+    prefilter_hz: f64,
+    /// Share of the drive held out for the fit figure.
+    #[arg(long, default_value_t = 0.3)]
+    holdout: f64,
+    /// ARX output: `def-plus-us` (z_def + z_us, as on the paper's rig) or `z-s`.
+    #[arg(long, default_value = "def-plus-us")]
+    output: String,
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// Drive CSV.
+    drive: PathBuf,
+    /// Vehicle preset or TOML (from `roadprof identify`).
+    #[arg(long)]
+    vehicle: String,
+    /// Output estimate CSV (`-` for standard output).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    methods: MethodArgs,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    /// Drive CSV with truth columns.
+    drive: PathBuf,
+    /// Vehicle preset or TOML.
+    #[arg(long)]
+    vehicle: String,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Draw the report figures (SVG) into this directory.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Run every observer × classifier combination and print one comparison table.
+    #[arg(long)]
+    compare: bool,
+    #[command(flatten)]
+    methods: MethodArgs,
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    /// Directory for the demo's drives, vehicle file and report.
+    #[arg(long, default_value = "out/demo")]
+    dir: PathBuf,
+    /// Vehicle preset.
+    #[arg(long, default_value = "sedan")]
+    vehicle: String,
+    /// Seed of the evaluated drive.
+    #[arg(long, default_value_t = 2026)]
+    seed: u64,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Simulate(a) => cmd_simulate(&a),
+        Command::Identify(a) => cmd_identify(&a),
+        Command::Replay(a) => cmd_replay(&a),
+        Command::Evaluate(a) => cmd_evaluate(&a),
+        Command::Demo(a) => cmd_demo(&a),
+    };
+    if let Err(e) = result {
+        eprintln!("roadprof: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// A progress bar on a terminal, hidden otherwise.
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    if let Ok(style) = ProgressStyle::with_template("{msg:>10} [{bar:40}] {percent:>3}% {eta}") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn parse_noise(text: &str, scale: f64) -> Result<SensorNoise> {
+    let base = match text {
+        "none" => SensorNoise::NONE,
+        "realistic" => SensorNoise::REALISTIC,
+        other => {
+            let parts: Vec<f64> = other
+                .split(',')
+                .map(|p| p.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| {
+                    anyhow!("--noise {other}: expected none, realistic or POS,ACC,FORCE")
+                })?;
+            let [pos_m, acc_mps2, force_n] = parts[..] else {
+                bail!("--noise {other}: expected three values POS,ACC,FORCE");
+            };
+            SensorNoise {
+                pos_m,
+                acc_mps2,
+                force_n,
+            }
+        }
+    };
+    let noise = base.scaled(scale);
+    noise.validate().map_err(|e| anyhow!("--noise: {e}"))?;
+    Ok(noise)
+}
+
+/// Simulates one scenario and writes CSV + sidecar. Returns the drive path.
+fn simulate_to(
+    scenario: &str,
+    vehicle: &VehicleConfig,
+    seed: u64,
+    noise: SensorNoise,
+    rate: f64,
+    internal_rate: f64,
+    out: &Path,
+) -> Result<()> {
+    if !SCENARIO_NAMES.contains(&scenario) {
+        bail!(
+            "unknown scenario '{scenario}'; valid: {}",
+            SCENARIO_NAMES.join(", ")
+        );
+    }
+    let spec = build_scenario(scenario, vehicle, seed).map_err(|e| anyhow!("{e}"))?;
+    let options = SimulationOptions {
+        sample_rate_hz: rate,
+        internal_rate_hz: internal_rate,
+        noise,
+        noise_seed: seed,
+    };
+    let bar = progress(1000, scenario);
+    let mut on_progress = |f: f64| bar.set_position((f * 1000.0) as u64);
+    let drive = simulate(
+        &spec,
+        &vehicle.quarter_car,
+        &options,
+        Some(&mut on_progress),
+    )
+    .map_err(|e| anyhow!("{e}"))?;
+    bar.finish_and_clear();
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut w = BufWriter::with_capacity(1 << 16, file);
+    write_drive(&mut w, &drive).with_context(|| format!("cannot write {}", out.display()))?;
+    w.flush()?;
+    let sidecar = serde_json::json!({
+        "generator": concat!("roadprof ", env!("CARGO_PKG_VERSION")),
+        "inputs": {
+            "vehicle": vehicle,
+            "noise": noise,
+            "sample_rate_hz": rate,
+            "internal_rate_hz": internal_rate,
+            "integrator": "RK4",
+            "columns": "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper (measured) | z_r_true,class_true (truth)",
+        },
+        "truth": { "scenario": spec, "seed": seed },
+        "n_rows": drive.samples.len(),
+    });
+    let json_path = out.with_extension("json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&sidecar)? + "\n")
+        .with_context(|| format!("cannot write {}", json_path.display()))?;
+    Ok(())
+}
+
+fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
+    let vehicle = config::load_vehicle(&a.vehicle)?;
+    let noise = parse_noise(&a.noise, a.noise_scale)?;
+    simulate_to(
+        &a.scenario,
+        &vehicle,
+        a.seed,
+        noise,
+        a.rate,
+        a.internal_rate,
+        &a.out,
+    )?;
+    eprintln!("wrote {} (+ .json sidecar)", a.out.display());
+    Ok(())
+}
+
+/// Identification of everything the estimators need, from one calibration drive.
+fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
+    let (drive, stats) = read_drive(&a.calib)?;
+    if !drive.has_road_truth() {
+        bail!(
+            "{}: identification needs the true road: column 'z_r_true' is missing or has gaps",
+            a.calib.display()
+        );
+    }
+    let output = match a.output.as_str() {
+        "def-plus-us" => OutputSignal::DeflectionPlusUnsprung,
+        "z-s" => OutputSignal::SprungPosition,
+        other => bail!("--output {other}: expected def-plus-us or z-s"),
+    };
+    let fs = drive.sample_rate_hz;
+    let u: Vec<f64> = drive
+        .samples
+        .iter()
+        .map(|s| s.z_r_true_m.unwrap_or(f64::NAN))
+        .collect();
+    let y: Vec<f64> = drive.samples.iter().map(|s| output.of(&s.m)).collect();
+    let settings = ArxSettings {
+        n_a: a.na,
+        n_b: a.nb,
+        d: a.delay,
+        prefilter: (a.prefilter_hz > 0.0).then_some(Prefilter {
+            order: 4,
+            cutoff_hz: a.prefilter_hz,
+        }),
+        holdout_fraction: a.holdout,
+        output,
+    };
+    let arx = identify_arx(&u, &y, fs, &settings).map_err(|e| anyhow!("ARX fit: {e}"))?;
+    let qc =
+        identify_quarter_car(&drive.samples, fs).map_err(|e| anyhow!("quarter-car fit: {e}"))?;
+    let name = a.name.clone().unwrap_or_else(|| {
+        a.out
+            .file_stem()
+            .map_or("vehicle".into(), |s| s.to_string_lossy().into_owned())
+    });
+    let vehicle = VehicleConfig {
+        name,
+        sample_rate_hz: fs,
+        road_scale: 1.0,
+        quarter_car: qc.params.clone(),
+        noise: qc.noise,
+        arx: Some(arx.model.clone()),
+    };
+    vehicle
+        .validate()
+        .map_err(|e| anyhow!("identified vehicle: {e}"))?;
+    let mut text = String::new();
+    use std::fmt::Write as _;
+    let _ = writeln!(
+        text,
+        "identified from {} ({} rows, {} with missing values, {} Hz)",
+        a.calib.display(),
+        stats.rows,
+        stats.missing_rows,
+        fs
+    );
+    let _ = writeln!(
+        text,
+        "ARX nA={} nB={} d={}: fit {:.2} % on held-out data ({:.2} % on training data)",
+        a.na, a.nb, a.delay, arx.fit_percent_holdout, arx.fit_percent_train
+    );
+    let poles: Vec<String> = arx
+        .poles
+        .iter()
+        .map(|(re, im)| format!("{re:.4}{im:+.4}i (|z|={:.4})", re.hypot(*im)))
+        .collect();
+    let _ = writeln!(text, "ARX poles: {}", poles.join(", "));
+    let p = &qc.params;
+    let _ = writeln!(
+        text,
+        "quarter car: m_s {:.2} kg, m_us {:.3} kg, k_s {:.0} N/m, k_t {:.0} N/m, c {:.1} N·s/m (body {:.2} Hz, wheel {:.2} Hz)",
+        p.m_s_kg,
+        p.m_us_kg,
+        p.k_s_n_per_m,
+        p.k_t_n_per_m,
+        p.c_nominal_ns_per_m,
+        p.natural_frequencies_hz().0,
+        p.natural_frequencies_hz().1
+    );
+    let _ = writeln!(
+        text,
+        "fit R²: sprung {:.4}, tyre {:.4}, damper {:.4}; k_s cross-check from the tyre equation {:.0} N/m",
+        qc.sprung_fit.r_squared,
+        qc.tyre_fit.r_squared,
+        qc.damper_fit.r_squared,
+        qc.k_s_from_tyre_n_per_m
+    );
+    let _ = writeln!(
+        text,
+        "sensor noise (std per sample): positions {:.3e} m, accelerations {:.3e} m/s², force {:.3} N",
+        qc.noise.pos_m, qc.noise.acc_mps2, qc.noise.force_n
+    );
+    Ok((vehicle, text))
+}
+
+fn cmd_identify(a: &IdentifyArgs) -> Result<()> {
+    let (vehicle, text) = identify(a)?;
+    print!("{text}");
+    config::save_vehicle(&a.out, &vehicle, &text)?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}
+
+fn cmd_replay(a: &ReplayArgs) -> Result<()> {
+    let vehicle = config::load_vehicle(&a.vehicle)?;
+    let (observer, classifier, settings) = a.methods.resolve()?;
+    let mut reader = DriveReader::open(&a.drive)?;
+    let mut pipeline = methods::build_pipeline(&observer, &classifier, &vehicle, &settings)
+        .map_err(|e| anyhow!("{e}"))?;
+    let sink: Box<dyn Write> = if a.out.as_os_str() == "-" {
+        Box::new(std::io::stdout().lock())
+    } else {
+        let f =
+            File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+        Box::new(f)
+    };
+    let mut writer = EstimateWriter::new(BufWriter::with_capacity(1 << 16, sink))?;
+    let size = std::fs::metadata(&a.drive).map(|m| m.len()).unwrap_or(0);
+    let bar = progress(size / 110 + 1, "replay");
+    let started = Instant::now();
+    let mut rows = 0u64;
+    while let Some(sample) = reader.next_sample()? {
+        if let Some(e) = pipeline.push(&sample.m) {
+            writer.write(&e)?;
+        }
+        rows += 1;
+        if rows % 8192 == 0 {
+            bar.set_position(rows);
+        }
+    }
+    let mut io_err = None;
+    pipeline.finish(&mut |e| {
+        if let Err(err) = writer.write(&e) {
+            io_err.get_or_insert(err);
+        }
+    });
+    if let Some(err) = io_err {
+        return Err(err).context("cannot write estimates");
+    }
+    writer.finish()?;
+    bar.finish_and_clear();
+    if rows == 0 {
+        bail!("{}: no data rows after the header", a.drive.display());
+    }
+    let secs = started.elapsed().as_secs_f64();
+    let health = pipeline.observer().health();
+    eprintln!(
+        "replayed {rows} samples ({observer}/{classifier}, look-ahead {:.3} s) in {secs:.3} s = {:.0} samples/s; missing observations: {}, observer resets: {}",
+        pipeline.lag_samples() as f64 / vehicle.sample_rate_hz,
+        rows as f64 / secs.max(1e-9),
+        reader.stats().missing_rows.max(health.missing_samples),
+        health.resets
+    );
+    Ok(())
+}
+
+fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
+    let vehicle = config::load_vehicle(&a.vehicle)?;
+    let (observer, classifier, settings) = a.methods.resolve()?;
+    let (drive, stats) = read_drive(&a.drive)?;
+    if a.compare {
+        let rows = evaluate::compare(&drive, &vehicle, &settings)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&rows)?);
+        } else {
+            print!("{}", evaluate::format_comparison(&rows));
+        }
+        return Ok(());
+    }
+    let run = evaluate::run(&drive, &vehicle, &observer, &classifier, &settings, true)?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&run.summary_json(&a.drive, stats))?
+        );
+    } else {
+        print!("{}", run.summary_text(&a.drive, stats));
+    }
+    if let Some(dir) = &a.report {
+        let files = report::write_report(dir, &drive, &run)?;
+        eprintln!("report: {} figures in {}", files.len(), dir.display());
+    }
+    Ok(())
+}
+
+fn cmd_demo(a: &DemoArgs) -> Result<()> {
+    std::fs::create_dir_all(&a.dir)
+        .with_context(|| format!("cannot create {}", a.dir.display()))?;
+    let preset = config::load_vehicle(&a.vehicle)?;
+    let noise = SensorNoise::REALISTIC;
+    let calib = a.dir.join("calibration.csv");
+    let drive_path = a.dir.join("random-iso.csv");
+    let vehicle_path = a.dir.join("vehicle.toml");
+    println!(
+        "1/4 simulating a calibration drive of '{}' with realistic sensor noise -> {}",
+        a.vehicle,
+        calib.display()
+    );
+    simulate_to(
+        "calibration",
+        &preset,
+        a.seed.wrapping_add(1),
+        noise,
+        200.0,
+        1000.0,
+        &calib,
+    )?;
+    println!("2/4 identifying the car from it (nothing taken from the simulator's parameters)");
+    let (vehicle, text) = identify(&IdentifyArgs {
+        calib: calib.clone(),
+        out: vehicle_path.clone(),
+        name: Some(format!("{} (identified)", a.vehicle)),
+        na: 5,
+        nb: 5,
+        delay: 0,
+        prefilter_hz: 10.0,
+        holdout: 0.3,
+        output: "def-plus-us".into(),
+    })?;
+    for line in text.lines() {
+        println!("    {line}");
+    }
+    config::save_vehicle(&vehicle_path, &vehicle, &text)?;
+    println!(
+        "3/4 simulating a random ISO A-F drive at 30 km/h (260 s, seed {}) -> {}",
+        a.seed,
+        drive_path.display()
+    );
+    simulate_to(
+        "random-iso",
+        &preset,
+        a.seed,
+        noise,
+        200.0,
+        1000.0,
+        &drive_path,
+    )?;
+    let (drive, stats) = read_drive(&drive_path)?;
+    println!("4/4 evaluating every method on it\n");
+    let settings = MethodSettings::default();
+    let rows = evaluate::compare(&drive, &vehicle, &settings)?;
+    print!("{}", evaluate::format_comparison(&rows));
+    let run = evaluate::run(
+        &drive,
+        &vehicle,
+        methods::DEFAULT_OBSERVER,
+        methods::DEFAULT_CLASSIFIER,
+        &settings,
+        true,
+    )?;
+    println!();
+    print!("{}", run.summary_text(&drive_path, stats));
+    let report_dir = a.dir.join("report");
+    let files = report::write_report(&report_dir, &drive, &run)?;
+    println!(
+        "\nreport: {} SVG figures in {}",
+        files.len(),
+        report_dir.display()
+    );
+    Ok(())
+}

@@ -129,7 +129,13 @@ impl Default for KalmanSettings {
 impl KalmanSettings {
     /// Checks every setting, naming the first bad one.
     pub fn validate(&self) -> Result<()> {
-        check_range("design_gd_n0_m3", self.design_gd_n0_m3, 1e-9, 10.0, "1e-9 .. 10 m³")?;
+        check_range(
+            "design_gd_n0_m3",
+            self.design_gd_n0_m3,
+            1e-9,
+            10.0,
+            "1e-9 .. 10 m³",
+        )?;
         check_range(
             "low_cut_cycles_per_m",
             self.low_cut_cycles_per_m,
@@ -138,7 +144,13 @@ impl KalmanSettings {
             "1e-4 .. 1 cycles/m",
         )?;
         check_range("smoother_lag_s", self.smoother_lag_s, 0.0, 2.0, "0 .. 2 s")?;
-        check_range("min_speed_mps", self.min_speed_mps, 0.01, 10.0, "0.01 .. 10 m/s")?;
+        check_range(
+            "min_speed_mps",
+            self.min_speed_mps,
+            0.01,
+            10.0,
+            "0.01 .. 10 m/s",
+        )?;
         check_range(
             "max_speed_mps",
             self.max_speed_mps,
@@ -162,7 +174,13 @@ impl KalmanSettings {
             1e9,
             "≥ 1",
         )?;
-        check_range("noise_floor.pos_m", self.noise_floor.pos_m, 1e-12, 1.0, "1e-12 .. 1 m")?;
+        check_range(
+            "noise_floor.pos_m",
+            self.noise_floor.pos_m,
+            1e-12,
+            1.0,
+            "1e-12 .. 1 m",
+        )?;
         check_range(
             "noise_floor.acc_mps2",
             self.noise_floor.acc_mps2,
@@ -265,7 +283,8 @@ impl DiscreteModel {
         let tau = std::f64::consts::TAU;
         let alpha = tau * low_cut_cycles_per_m * v_mps;
         // One-sided temporal PSD Gd n0² v / f² of integrated white noise of intensity q: q/(2π² f²).
-        let q_road = 2.0 * std::f64::consts::PI.powi(2) * N0_CYCLES_PER_M.powi(2) * gd_n0_m3 * v_mps;
+        let q_road =
+            2.0 * std::f64::consts::PI.powi(2) * N0_CYCLES_PER_M.powi(2) * gd_n0_m3 * v_mps;
         let (a, b, h, d) = continuous(p, alpha);
         let n = N_STATES;
 
@@ -579,8 +598,16 @@ impl RoadObserver for KalmanObserver {
             && m.zdd_us_mps2.is_finite()
             && m.z_def_m.is_finite()
             && m.f_damper_n.is_finite();
-        let v = if m.v_mps.is_finite() { m.v_mps.abs() } else { self.v_prev };
-        let f = if m.f_damper_n.is_finite() { m.f_damper_n } else { self.f_prev };
+        let v = if m.v_mps.is_finite() {
+            m.v_mps.abs()
+        } else {
+            self.v_prev
+        };
+        let f = if m.f_damper_n.is_finite() {
+            m.f_damper_n
+        } else {
+            self.f_prev
+        };
         if !self.started {
             self.started = true;
             self.f_prev = f;
@@ -711,7 +738,12 @@ mod tests {
             // The DARE residual of the doubling solution is tiny.
             let s = m.h * p_sda * m.h.transpose() + m.r;
             let res = m.phi * p_sda * m.phi.transpose()
-                - m.phi * p_sda * m.h.transpose() * s.try_inverse().unwrap() * m.h * p_sda
+                - m.phi
+                    * p_sda
+                    * m.h.transpose()
+                    * s.try_inverse().unwrap()
+                    * m.h
+                    * p_sda
                     * m.phi.transpose()
                 + m.q
                 - p_sda;

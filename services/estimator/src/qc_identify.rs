@@ -140,7 +140,11 @@ fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f64>, Equatio
     let mean = yv.mean();
     let ss_tot: f64 = yv.iter().map(|v| (v - mean).powi(2)).sum();
     let fit = EquationFit {
-        r_squared: if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 0.0 },
+        r_squared: if ss_tot > 0.0 {
+            1.0 - ss_res / ss_tot
+        } else {
+            0.0
+        },
         residual_rms: (ss_res / n as f64).sqrt(),
     };
     Ok((theta.iter().copied().collect(), fit))
@@ -187,7 +191,9 @@ pub fn identify_quarter_car(
     let azs = col(&|s| s.m.zdd_s_mps2);
     let azus = col(&|s| s.m.zdd_us_mps2);
     let force = col(&|s| s.m.f_damper_n);
-    let have_abs = rows.iter().all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
+    let have_abs = rows
+        .iter()
+        .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
     let zus = col(&|s| {
         if s.m.z_us_m.is_finite() {
             s.m.z_us_m
@@ -240,9 +246,7 @@ pub fn identify_quarter_car(
         rms(&c) / 3f64.sqrt()
     } else {
         let r: Vec<f64> = (1..n - 1)
-            .map(|i| {
-                zdef[i + 1] - 2.0 * zdef[i] + zdef[i - 1] - dt * dt * (azs[i] - azus[i])
-            })
+            .map(|i| zdef[i + 1] - 2.0 * zdef[i] + zdef[i - 1] - dt * dt * (azs[i] - azus[i]))
             .collect();
         rms(&r) / 6f64.sqrt()
     };
@@ -264,7 +268,11 @@ pub fn identify_quarter_car(
     // The raw sprung residual is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)²: what is left after the
     // position and force parts is the accelerometer's.
     let acc_var = raw_rms.powi(2) - (k_s * pos / m_s).powi(2) - (force_noise / m_s).powi(2);
-    let acc = if acc_var > 0.0 { acc_var.sqrt() } else { acc_floor };
+    let acc = if acc_var > 0.0 {
+        acc_var.sqrt()
+    } else {
+        acc_floor
+    };
 
     let params = QuarterCarParams {
         m_s_kg: m_s,
@@ -362,7 +370,12 @@ mod tests {
                 });
             }
             let add = |a: [f64; 4], b: [f64; 4], s: f64| {
-                [a[0] + b[0] * s, a[1] + b[1] * s, a[2] + b[2] * s, a[3] + b[3] * s]
+                [
+                    a[0] + b[0] * s,
+                    a[1] + b[1] * s,
+                    a[2] + b[2] * s,
+                    a[3] + b[3] * s,
+                ]
             };
             let k1 = rhs(x, t);
             let k2 = rhs(add(x, k1, h / 2.0), t + h / 2.0);
@@ -381,7 +394,10 @@ mod tests {
         let id = identify_quarter_car(&data, 200.0).unwrap();
         let p = &id.params;
         let within = |name: &str, got: f64, want: f64, tol: f64| {
-            assert!((got / want - 1.0).abs() < tol, "{name}: {got} vs {want} ({id:?})");
+            assert!(
+                (got / want - 1.0).abs() < tol,
+                "{name}: {got} vs {want} ({id:?})"
+            );
         };
         within("m_s", p.m_s_kg, 315.0, 0.05);
         within("m_us", p.m_us_kg, 37.5, 0.05);

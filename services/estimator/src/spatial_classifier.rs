@@ -135,9 +135,21 @@ impl Default for SpatialClassifierSettings {
 impl SpatialClassifierSettings {
     /// Checks every setting, naming the first bad one.
     pub fn validate(&self) -> Result<()> {
-        check_range("grid_spacing_m", self.grid_spacing_m, 1e-3, 1.0, "0.001 .. 1 m")?;
+        check_range(
+            "grid_spacing_m",
+            self.grid_spacing_m,
+            1e-3,
+            1.0,
+            "0.001 .. 1 m",
+        )?;
         let (lo, hi) = self.band_cycles_per_m;
-        check_range("band_cycles_per_m.0", lo, 1e-3, 10.0, "0.001 .. 10 cycles/m")?;
+        check_range(
+            "band_cycles_per_m.0",
+            lo,
+            1e-3,
+            10.0,
+            "0.001 .. 10 cycles/m",
+        )?;
         check_range(
             "band_cycles_per_m.1",
             hi,
@@ -152,10 +164,34 @@ impl SpatialClassifierSettings {
             0.5,
             "0.01 .. 0.5",
         )?;
-        check_range("min_temporal_hz", self.min_temporal_hz, 0.0, 100.0, "0 .. 100 Hz")?;
-        check_range("block_m", self.block_m, self.grid_spacing_m * 4.0, 100.0, "4 grid steps .. 100 m")?;
-        check_range("max_average_m", self.max_average_m, self.block_m, 1e4, "block_m .. 10 km")?;
-        check_range("history_m", self.history_m, self.block_m * 2.0, 1e4, "2 blocks .. 10 km")?;
+        check_range(
+            "min_temporal_hz",
+            self.min_temporal_hz,
+            0.0,
+            100.0,
+            "0 .. 100 Hz",
+        )?;
+        check_range(
+            "block_m",
+            self.block_m,
+            self.grid_spacing_m * 4.0,
+            100.0,
+            "4 grid steps .. 100 m",
+        )?;
+        check_range(
+            "max_average_m",
+            self.max_average_m,
+            self.block_m,
+            1e4,
+            "block_m .. 10 km",
+        )?;
+        check_range(
+            "history_m",
+            self.history_m,
+            self.block_m * 2.0,
+            1e4,
+            "2 blocks .. 10 km",
+        )?;
         check_range(
             "false_alarms_per_km",
             self.false_alarms_per_km,
@@ -163,9 +199,21 @@ impl SpatialClassifierSettings {
             1e3,
             "1e-9 .. 1000 per km",
         )?;
-        check_range("min_average_m", self.min_average_m, 0.0, self.max_average_m, "0 .. max_average_m")?;
+        check_range(
+            "min_average_m",
+            self.min_average_m,
+            0.0,
+            self.max_average_m,
+            "0 .. max_average_m",
+        )?;
         check_range("lookahead_s", self.lookahead_s, 0.0, 2.0, "0 .. 2 s")?;
-        check_range("min_speed_mps", self.min_speed_mps, 0.0, 100.0, "0 .. 100 m/s")?;
+        check_range(
+            "min_speed_mps",
+            self.min_speed_mps,
+            0.0,
+            100.0,
+            "0 .. 100 m/s",
+        )?;
         check_range("settle_m", self.settle_m, 0.0, 1e3, "0 .. 1000 m")?;
         check_range("road_scale", self.road_scale, 1e-3, 1e3, "0.001 .. 1000")?;
         check_range(
@@ -217,7 +265,10 @@ impl Biquad {
             self.b[0] + self.b[1] * c1 + self.b[2] * c2,
             self.b[1] * s1 + self.b[2] * s2,
         );
-        let den = Complex::new(1.0 + self.a[0] * c1 + self.a[1] * c2, self.a[0] * s1 + self.a[1] * s2);
+        let den = Complex::new(
+            1.0 + self.a[0] * c1 + self.a[1] * c2,
+            self.a[0] * s1 + self.a[1] * s2,
+        );
         num.norm_sqr() / den.norm_sqr()
     }
 
@@ -433,9 +484,7 @@ impl SpatialClassifier {
         let grid_per_block = ((s.block_m / dx).round() as usize).max(1);
         let hist_blocks = match s.mode {
             SpatialMode::SlopeEnergy => (s.history_m / s.block_m).ceil() as usize,
-            SpatialMode::Welch => {
-                (2.0 * s.welch_window_m / s.welch_segment_m).ceil() as usize + 1
-            }
+            SpatialMode::Welch => (2.0 * s.welch_window_m / s.welch_segment_m).ceil() as usize + 1,
         }
         .max(2);
         let alpha_block = (s.false_alarms_per_km * s.block_m / 1000.0).min(0.5);
@@ -517,7 +566,9 @@ impl SpatialClassifier {
 
     /// Gain C of band `i` (E[s_f²] = Gd(n0)·C) and its Gamma shape per metre, for tests/plots.
     pub fn band_constants(&self, i: usize) -> Option<(f64, f64, f64, f64)> {
-        self.bands.get(i).map(|b| (b.lo, b.hi, b.gain, b.kappa_per_m))
+        self.bands
+            .get(i)
+            .map(|b| (b.lo, b.hi, b.gain, b.kappa_per_m))
     }
 
     /// Latest Gd(n0) estimate of the current segment, m³ (0 if none yet), at full road scale.
@@ -644,7 +695,8 @@ impl SpatialClassifier {
         if tainted || count == 0 || !(v_max > 0.0) {
             return;
         }
-        let Some(i) = (0..N_BANDS).find(|&i| self.bands[i].supported(v_min, v_max, self.fs, &self.settings))
+        let Some(i) =
+            (0..N_BANDS).find(|&i| self.bands[i].supported(v_min, v_max, self.fs, &self.settings))
         else {
             return;
         };
@@ -813,7 +865,10 @@ impl SpatialClassifier {
             return Roughness::default();
         }
         let band = &self.bands[seg.band.min(N_BANDS - 1)];
-        let (lo, hi) = (band.lo * self.settings.road_scale, band.hi * self.settings.road_scale);
+        let (lo, hi) = (
+            band.lo * self.settings.road_scale,
+            band.hi * self.settings.road_scale,
+        );
         let n_c = (lo * hi).sqrt();
         let n0 = N0_CYCLES_PER_M;
         let freq_hz = n_c * v.abs();
@@ -846,7 +901,11 @@ impl SpatialClassifier {
 
 impl RoughnessClassifier for SpatialClassifier {
     fn step(&mut self, input: &ClassifierInput) -> Option<Roughness> {
-        let v = if input.v_mps.is_finite() { input.v_mps.abs() } else { 0.0 };
+        let v = if input.v_mps.is_finite() {
+            input.v_mps.abs()
+        } else {
+            0.0
+        };
         let dt = match self.t_prev {
             Some(tp) if input.t_s.is_finite() && input.t_s > tp && input.t_s - tp < 1.0 => {
                 input.t_s - tp
@@ -975,8 +1034,14 @@ mod tests {
         let cls = SpatialClassifier::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
         let (lo, hi, gain, kappa) = cls.band_constants(0).unwrap();
         let ideal = (std::f64::consts::TAU * N0_CYCLES_PER_M).powi(2) * (hi - lo);
-        assert!((gain / ideal - 1.0).abs() < 0.15, "gain {gain} ideal {ideal}");
-        assert!(kappa > 0.8 * (hi - lo) && kappa < 1.5 * (hi - lo), "kappa {kappa}");
+        assert!(
+            (gain / ideal - 1.0).abs() < 0.15,
+            "gain {gain} ideal {ideal}"
+        );
+        assert!(
+            kappa > 0.8 * (hi - lo) && kappa < 1.5 * (hi - lo),
+            "kappa {kappa}"
+        );
     }
 
     #[test]

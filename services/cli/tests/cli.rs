@@ -1,0 +1,308 @@
+//! Tests of the real `roadprof` binary: determinism, error messages, and the team's recorded
+//! drives end to end.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn roadprof(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_roadprof"))
+        .args(args)
+        .output()
+        .expect("roadprof runs")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let out = roadprof(args);
+    assert!(
+        out.status.success(),
+        "roadprof {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn fails_with(args: &[&str], expected: &str) {
+    let out = roadprof(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "roadprof {args:?} should fail");
+    assert!(
+        stderr.contains(expected),
+        "roadprof {args:?}: stderr {stderr:?} should contain {expected:?}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("roadprof-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn simulate_and_replay_are_byte_identical_for_the_same_seed() {
+    let dir = tmp("determinism");
+    let (a, b, c) = (dir.join("a.csv"), dir.join("b.csv"), dir.join("c.csv"));
+    for (path, seed) in [(&a, "7"), (&b, "7"), (&c, "8")] {
+        ok(&[
+            "simulate",
+            "--scenario",
+            "speed-step",
+            "--vehicle",
+            "sedan",
+            "--seed",
+            seed,
+            "--out",
+            s(path),
+        ]);
+    }
+    let read = |p: &Path| std::fs::read(p).unwrap();
+    assert_eq!(read(&a), read(&b), "same seed, same CSV");
+    assert_eq!(
+        read(&a.with_extension("json")),
+        read(&b.with_extension("json"))
+    );
+    assert_ne!(read(&a), read(&c), "another seed, another drive");
+    for method in [["kalman", "spatial"], ["paper", "paper"]] {
+        let (e1, e2) = (dir.join("e1.csv"), dir.join("e2.csv"));
+        for e in [&e1, &e2] {
+            ok(&[
+                "replay",
+                s(&a),
+                "--vehicle",
+                "sedan",
+                "--out",
+                s(e),
+                "--observer",
+                method[0],
+                "--classifier",
+                method[1],
+            ]);
+        }
+        let out = read(&e1);
+        assert_eq!(out, read(&e2), "replay {method:?} twice");
+        let text = String::from_utf8(out).unwrap();
+        let rows = text.lines().count() - 1;
+        let input_rows = String::from_utf8(read(&a)).unwrap().lines().count() - 1;
+        assert_eq!(rows, input_rows, "one estimate row per input row");
+        assert!(
+            !text.contains("nan") && !text.contains("inf"),
+            "no NaN in the output"
+        );
+    }
+}
+
+#[test]
+fn bad_input_is_reported_with_file_line_and_column() {
+    let dir = tmp("bad");
+    let header = "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true\n";
+    let cases = [
+        ("empty.csv", String::new(), "empty.csv: empty file"),
+        (
+            "missing.csv",
+            "t_s,v_mps,z_s\n0,1,2\n".to_string(),
+            "missing.csv:1: missing column 'z_us'",
+        ),
+        (
+            "count.csv",
+            format!("{header}0,1,2,3\n"),
+            "count.csv:2: 4 fields, expected 10",
+        ),
+        (
+            "text.csv",
+            format!("{header}0,8,0,0,0,0,0,x1,0,A\n"),
+            "text.csv:2: column 'f_damper': 'x1' is not a number",
+        ),
+        (
+            "time.csv",
+            format!("{header}0.1,8,0,0,0,0,0,0,0,A\n0.05,8,0,0,0,0,0,0,0,A\n"),
+            "time.csv:3: column 't_s'",
+        ),
+    ];
+    for (name, text, expected) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        fails_with(
+            &[
+                "replay",
+                s(&path),
+                "--vehicle",
+                "sedan",
+                "--out",
+                s(&dir.join("o.csv")),
+            ],
+            expected,
+        );
+        fails_with(&["evaluate", s(&path), "--vehicle", "sedan"], expected);
+    }
+    fails_with(
+        &[
+            "replay",
+            s(&dir.join("absent.csv")),
+            "--vehicle",
+            "sedan",
+            "--out",
+            "-",
+        ],
+        "absent.csv: cannot read",
+    );
+    fails_with(
+        &[
+            "simulate",
+            "--scenario",
+            "moon",
+            "--out",
+            s(&dir.join("x.csv")),
+        ],
+        "sine, bumps, damping-steps, random-iso, speed-step, chirp, urban, highway",
+    );
+    fails_with(
+        &[
+            "replay",
+            s(&dir.join("empty.csv")),
+            "--vehicle",
+            "tractor",
+            "--out",
+            "-",
+        ],
+        "sedan, suv, compact, inove",
+    );
+    fails_with(
+        &[
+            "evaluate",
+            s(&dir.join("empty.csv")),
+            "--vehicle",
+            "sedan",
+            "--observer",
+            "magic",
+        ],
+        "kalman, paper",
+    );
+    fails_with(
+        &[
+            "evaluate",
+            s(&dir.join("empty.csv")),
+            "--vehicle",
+            "sedan",
+            "--set",
+            "observer.paper.lambda=-3",
+        ],
+        "lambda",
+    );
+}
+
+#[test]
+fn missing_values_are_counted_and_never_propagate() {
+    let dir = tmp("nan");
+    let drive = dir.join("d.csv");
+    ok(&[
+        "simulate",
+        "--scenario",
+        "speed-step",
+        "--seed",
+        "3",
+        "--out",
+        s(&drive),
+    ]);
+    let text = std::fs::read_to_string(&drive).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let holes = (200..lines.len()).step_by(97).count();
+    for k in (200..lines.len()).step_by(97) {
+        let mut f: Vec<String> = lines[k].split(',').map(str::to_string).collect();
+        f[2 + k % 6] = if k % 2 == 0 {
+            "nan".into()
+        } else {
+            "inf".into()
+        };
+        lines[k] = f.join(",");
+    }
+    let holed = dir.join("holed.csv");
+    std::fs::write(&holed, lines.join("\n") + "\n").unwrap();
+    for method in [["kalman", "spatial"], ["paper", "paper"]] {
+        let out = dir.join("e.csv");
+        let r = ok(&[
+            "replay",
+            s(&holed),
+            "--vehicle",
+            "sedan",
+            "--out",
+            s(&out),
+            "--observer",
+            method[0],
+            "--classifier",
+            method[1],
+        ]);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            stderr.contains(&format!("missing observations: {holes},")),
+            "{stderr}"
+        );
+        let est = std::fs::read_to_string(&out).unwrap();
+        assert!(!est.contains("nan") && !est.contains("inf"), "{method:?}");
+        assert_eq!(est.lines().count(), lines.len());
+    }
+}
+
+fn datasets() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var_os("ROADPROF_DATASETS").map(PathBuf::from),
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/datasets")),
+    ];
+    candidates
+        .into_iter()
+        .flatten()
+        .find(|p| p.join("MANIFEST.json").exists())
+}
+
+#[test]
+fn every_recorded_drive_loads_replays_and_evaluates() {
+    let Some(dir) = datasets() else {
+        eprintln!("SKIPPED: no datasets (set ROADPROF_DATASETS)");
+        return;
+    };
+    let work = tmp("datasets");
+    let vehicle = work.join("sedan.toml");
+    ok(&[
+        "identify",
+        s(&dir.join("sedan_cal_noise.csv")),
+        "--out",
+        s(&vehicle),
+    ]);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 8, "{files:?}");
+    for file in &files {
+        let out = work.join("est.csv");
+        ok(&[
+            "replay",
+            s(file),
+            "--vehicle",
+            s(&vehicle),
+            "--out",
+            s(&out),
+        ]);
+        let r = ok(&[
+            "evaluate",
+            s(file),
+            "--vehicle",
+            s(&vehicle),
+            "--json",
+            "--observer",
+            "paper",
+            "--classifier",
+            "paper",
+        ]);
+        let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        assert!(
+            v["metrics"]["overall_accuracy"].is_number(),
+            "{file:?}: {v}"
+        );
+    }
+}

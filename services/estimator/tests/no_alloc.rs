@@ -1,0 +1,71 @@
+//! The per-sample path allocates nothing: every method's `Pipeline::push` is run under a
+//! counting global allocator after warm-up.
+#![allow(unsafe_code)] // a GlobalAlloc wrapper is unsafe by signature; it only forwards to System.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use roadprof_estimator::methods::{self, MethodSettings};
+use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
+use roadprof_estimator::scenario::build_scenario;
+use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
+
+struct Counting;
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn pipeline_push_never_allocates() {
+    let vehicle = VehicleConfig::preset("sedan").unwrap();
+    let spec = build_scenario("speed-step", &vehicle, 5).unwrap();
+    let options = SimulationOptions {
+        noise: SensorNoise::REALISTIC,
+        noise_seed: 5,
+        ..SimulationOptions::default()
+    };
+    let drive = simulate(&spec, &vehicle.quarter_car, &options, None).unwrap();
+    let settings = MethodSettings::default();
+    for observer in methods::OBSERVER_NAMES {
+        for classifier in methods::CLASSIFIER_NAMES {
+            let mut pipeline =
+                methods::build_pipeline(observer, classifier, &vehicle, &settings).unwrap();
+            // Warm-up: the first seconds may fill lazily sized buffers.
+            let (warm, rest) = drive.samples.split_at(2000);
+            for s in warm {
+                pipeline.push(&s.m);
+            }
+            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            let mut decided = 0usize;
+            for s in rest {
+                if let Some(e) = pipeline.push(&s.m) {
+                    decided += usize::from(e.roughness.class.is_some());
+                }
+            }
+            let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+            assert_eq!(
+                allocations, 0,
+                "{observer}/{classifier} allocated per sample"
+            );
+            assert!(
+                decided > rest.len() / 2,
+                "{observer}/{classifier} decided {decided}"
+            );
+        }
+    }
+}
