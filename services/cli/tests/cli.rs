@@ -300,9 +300,14 @@ fn every_recorded_drive_loads_replays_and_evaluates() {
             "paper",
         ]);
         let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
-        assert!(
-            v["metrics"]["overall_accuracy"].is_number(),
+        let m = &v["metrics"];
+        assert_eq!(m["total_samples"], v["rows"], "{file:?}");
+        let scored = m["scored_samples"].as_u64().unwrap();
+        assert_eq!(
+            m["overall_accuracy"].is_number(),
+            scored > 0,
             "{file:?}: {v}"
         );
+        assert!(m["road_nrmse"].is_number(), "{file:?}: {v}");
     }
 }
