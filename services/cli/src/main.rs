@@ -359,7 +359,26 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         holdout_fraction: a.holdout,
         output,
     };
-    let arx = identify_arx(&u, &y, fs, &settings).map_err(|e| anyhow!("ARX fit: {e}"))?;
+    let arx = match identify_arx(&u, &y, fs, &settings) {
+        Ok(fit) => fit,
+        Err(e) => {
+            // Refuse, but say which lower order would have worked (an over-sized model on clean
+            // data typically gets a spurious unstable pole-zero pair).
+            let hint = (1..a.na.min(a.nb))
+                .rev()
+                .find_map(|n| {
+                    let lower = ArxSettings { n_a: n, n_b: n, ..settings };
+                    identify_arx(&u, &y, fs, &lower).ok().map(|fit| {
+                        format!(
+                            "; ARX nA={n} nB={n} is stable with {:.2} % held-out fit: rerun with --na {n} --nb {n}",
+                            fit.fit_percent_holdout
+                        )
+                    })
+                })
+                .unwrap_or_default();
+            bail!("ARX fit of {}: {e}{hint}", a.calib.display());
+        }
+    };
     let qc =
         identify_quarter_car(&drive.samples, fs).map_err(|e| anyhow!("quarter-car fit: {e}"))?;
     let name = a.name.clone().unwrap_or_else(|| {

@@ -246,6 +246,74 @@ fn missing_values_are_counted_and_never_propagate() {
     }
 }
 
+#[test]
+fn paper_sine_test_converges_fast_and_rebuilds_the_road() {
+    // The paper's Test #1: 7 Hz, 10 cm sine, passive suspension, nQ = 2, clean sensors.
+    let dir = tmp("sine");
+    let (calib, vehicle, sine) = (
+        dir.join("cal.csv"),
+        dir.join("car.toml"),
+        dir.join("sine.csv"),
+    );
+    ok(&[
+        "simulate",
+        "--scenario",
+        "calibration",
+        "--noise",
+        "none",
+        "--seed",
+        "4",
+        "--out",
+        s(&calib),
+    ]);
+    // On noise-free data the 5/5 model is over-sized: identify must refuse its unstable fit and
+    // name the order that works.
+    fails_with(
+        &["identify", s(&calib), "--out", s(&vehicle)],
+        "rerun with --na 4 --nb 4",
+    );
+    assert!(!vehicle.exists(), "nothing written on refusal");
+    ok(&[
+        "identify",
+        s(&calib),
+        "--out",
+        s(&vehicle),
+        "--na",
+        "4",
+        "--nb",
+        "4",
+    ]);
+    ok(&[
+        "simulate",
+        "--scenario",
+        "sine",
+        "--noise",
+        "none",
+        "--seed",
+        "4",
+        "--out",
+        s(&sine),
+    ]);
+    let r = ok(&[
+        "evaluate",
+        s(&sine),
+        "--vehicle",
+        s(&vehicle),
+        "--json",
+        "--observer",
+        "paper",
+        "--classifier",
+        "paper",
+        "--set",
+        "observer.paper.n_q=2",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    let convergence = v["metrics"]["theta_convergence_s"].as_f64().unwrap();
+    let nrmse = v["metrics"]["road_nrmse"].as_f64().unwrap();
+    assert!(convergence < 3.0, "θ converged after {convergence} s");
+    assert!(nrmse < 0.05, "road NRMSE {nrmse}");
+}
+
 fn datasets() -> Option<PathBuf> {
     let candidates = [
         std::env::var_os("ROADPROF_DATASETS").map(PathBuf::from),
