@@ -1,4 +1,5 @@
-//! Cost of one sample of the paper's observer (`YkObserver::step`) at the default nQ = 12.
+//! Cost of one sample of the paper's observer (`YkObserver::step`) at nQ = 2 and the default
+//! nQ = 12, and of one whole observer + classifier step for each method pair.
 //!
 //! Run: `cargo bench -p roadprof-estimator --bench step`. Target: < 250 ns per step.
 
@@ -7,8 +8,12 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use roadprof_estimator::arx::{arx_from_quarter_car, simulate_arx};
 use roadprof_estimator::drive::Measurement;
+use roadprof_estimator::methods::{MethodSettings, build_pipeline};
 use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::pipeline::RoadObserver;
+use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
+use roadprof_estimator::scenario::build_scenario;
+use roadprof_estimator::vehicle::SensorNoise;
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_estimator::yk_observer::{PaperObserverSettings, YkObserver};
 
@@ -60,5 +65,51 @@ fn bench_step(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench_step);
+/// One sample through observer + classifier (`Pipeline::push`) for every method pair, on a
+/// simulated noisy drive (the per-sample cost that replay and the services pay).
+fn bench_pipeline(c: &mut Criterion) {
+    let vehicle = match VehicleConfig::preset("sedan") {
+        Ok(v) => v,
+        Err(e) => panic!("preset: {e}"),
+    };
+    let spec = match build_scenario("random-iso", &vehicle, 9) {
+        Ok(s) => s,
+        Err(e) => panic!("scenario: {e}"),
+    };
+    let options = SimulationOptions {
+        noise: SensorNoise::REALISTIC,
+        noise_seed: 9,
+        ..SimulationOptions::default()
+    };
+    let drive = match simulate(&spec, &vehicle.quarter_car, &options, None) {
+        Ok(d) => d,
+        Err(e) => panic!("simulate: {e}"),
+    };
+    let samples: Vec<Measurement> = drive.samples.iter().map(|s| s.m).collect();
+    let settings = MethodSettings::default();
+    for (observer, classifier) in [
+        ("paper", "paper"),
+        ("kalman", "spatial"),
+        ("kalman", "welch"),
+    ] {
+        let mut pipeline = match build_pipeline(observer, classifier, &vehicle, &settings) {
+            Ok(p) => p,
+            Err(e) => panic!("pipeline: {e}"),
+        };
+        let mut k = 0usize;
+        c.bench_function(&format!("pipeline_push_{observer}_{classifier}"), |b| {
+            b.iter(|| {
+                // Time keeps increasing across laps of the drive so the classifier's distance
+                // grid never sees time run backwards.
+                let lap = (k / samples.len()) as f64 * spec.duration_s;
+                let mut m = samples[k % samples.len()];
+                m.t_s += lap + 1.0;
+                k = k.wrapping_add(1);
+                black_box(pipeline.push(black_box(&m)))
+            })
+        });
+    }
+}
+
+criterion_group!(benches, bench_step, bench_pipeline);
 criterion_main!(benches);

@@ -99,26 +99,132 @@ pub struct Estimate {
     pub roughness: Roughness,
 }
 
-/// Observer and classifier chained, outputs aligned to their input samples.
-pub struct Pipeline {
+/// A road output paired with the time and speed of the sample it belongs to: what the observer
+/// stage hands to the classifier stage (in one process, or across processes as a message).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AlignedRoad {
+    /// Time of the sample, s.
+    pub t_s: f64,
+    /// Speed at the sample, m/s.
+    pub v_mps: f64,
+    /// The road estimate for that sample.
+    pub road: RoadOutput,
+}
+
+/// An observer with its look-ahead alignment: one [`AlignedRoad`] out per sample in, delayed by
+/// the observer's lag. The observer service runs exactly this; offline replay runs it inside
+/// [`Pipeline`], so both give the same bits.
+pub struct ObserverStage {
     observer: Box<dyn RoadObserver>,
-    classifier: Box<dyn RoughnessClassifier>,
     /// (t, v) of samples whose road output has not come out of the observer yet.
-    pending_obs: VecDeque<(f64, f64)>,
-    /// Classifier inputs whose roughness has not come out yet.
-    pending_cls: VecDeque<ClassifierInput>,
+    pending: VecDeque<(f64, f64)>,
+}
+
+impl ObserverStage {
+    /// Wraps `observer`; allocates its alignment buffer once, here.
+    pub fn new(observer: Box<dyn RoadObserver>) -> Self {
+        let pending = VecDeque::with_capacity(observer.lag_samples() + 2);
+        ObserverStage { observer, pending }
+    }
+
+    /// The observer (for health and parameters).
+    pub fn observer(&self) -> &dyn RoadObserver {
+        self.observer.as_ref()
+    }
+
+    /// Look-ahead, samples.
+    pub fn lag_samples(&self) -> usize {
+        self.observer.lag_samples()
+    }
+
+    /// Processes one sample; returns the aligned output for the sample `lag_samples()` back.
+    pub fn push(&mut self, m: &Measurement) -> Option<AlignedRoad> {
+        self.pending.push_back((m.t_s, m.v_mps));
+        let road = self.observer.step(m)?;
+        let (t_s, v_mps) = self.pending.pop_front()?;
+        Some(AlignedRoad { t_s, v_mps, road })
+    }
+
+    /// Flushes the outputs held back by the look-ahead (end of drive), in order.
+    pub fn finish(&mut self, out: &mut dyn FnMut(AlignedRoad)) {
+        let pending = &mut self.pending;
+        self.observer.finish(&mut |road| {
+            if let Some((t_s, v_mps)) = pending.pop_front() {
+                out(AlignedRoad { t_s, v_mps, road });
+            }
+        });
+        self.pending.clear();
+    }
+}
+
+/// A classifier with its look-ahead alignment: one [`Estimate`] out per [`AlignedRoad`] in.
+pub struct ClassifierStage {
+    classifier: Box<dyn RoughnessClassifier>,
+    /// Inputs whose roughness has not come out yet.
+    pending: VecDeque<AlignedRoad>,
+}
+
+impl ClassifierStage {
+    /// Wraps `classifier`; allocates its alignment buffer once, here.
+    pub fn new(classifier: Box<dyn RoughnessClassifier>) -> Self {
+        let pending = VecDeque::with_capacity(classifier.lag_samples() + 2);
+        ClassifierStage {
+            classifier,
+            pending,
+        }
+    }
+
+    /// Look-ahead, samples.
+    pub fn lag_samples(&self) -> usize {
+        self.classifier.lag_samples()
+    }
+
+    /// Processes one aligned road sample; returns the estimate for the one `lag_samples()` back.
+    pub fn push(&mut self, input: &AlignedRoad) -> Option<Estimate> {
+        self.pending.push_back(*input);
+        let roughness = self.classifier.step(&ClassifierInput {
+            t_s: input.t_s,
+            v_mps: input.v_mps,
+            road: input.road,
+        })?;
+        let a = self.pending.pop_front()?;
+        Some(Estimate {
+            t_s: a.t_s,
+            v_mps: a.v_mps,
+            road: a.road,
+            roughness,
+        })
+    }
+
+    /// Flushes the estimates held back by the look-ahead (end of drive), in order.
+    pub fn finish(&mut self, out: &mut dyn FnMut(Estimate)) {
+        let pending = &mut self.pending;
+        self.classifier.finish(&mut |roughness| {
+            if let Some(a) = pending.pop_front() {
+                out(Estimate {
+                    t_s: a.t_s,
+                    v_mps: a.v_mps,
+                    road: a.road,
+                    roughness,
+                });
+            }
+        });
+        self.pending.clear();
+    }
+}
+
+/// Observer and classifier stages chained, outputs aligned to their input samples.
+pub struct Pipeline {
+    observer: ObserverStage,
+    classifier: ClassifierStage,
 }
 
 impl Pipeline {
-    /// Chains `observer` and `classifier`. Allocates its alignment buffers once, here.
+    /// Chains `observer` and `classifier`.
     pub fn new(observer: Box<dyn RoadObserver>, classifier: Box<dyn RoughnessClassifier>) -> Self {
-        let pending_obs = VecDeque::with_capacity(observer.lag_samples() + 2);
-        let pending_cls = VecDeque::with_capacity(classifier.lag_samples() + 2);
         Pipeline {
-            observer,
-            classifier,
-            pending_obs,
-            pending_cls,
+            observer: ObserverStage::new(observer),
+            classifier: ClassifierStage::new(classifier),
         }
     }
 
@@ -129,50 +235,23 @@ impl Pipeline {
 
     /// The observer (for health and parameters).
     pub fn observer(&self) -> &dyn RoadObserver {
-        self.observer.as_ref()
+        self.observer.observer()
     }
 
     /// Processes one sample; returns the estimate for the sample `lag_samples()` back.
     pub fn push(&mut self, m: &Measurement) -> Option<Estimate> {
-        self.pending_obs.push_back((m.t_s, m.v_mps));
-        let road = self.observer.step(m)?;
-        self.after_observer(road)
-    }
-
-    fn after_observer(&mut self, road: RoadOutput) -> Option<Estimate> {
-        let (t_s, v_mps) = self.pending_obs.pop_front()?;
-        let input = ClassifierInput { t_s, v_mps, road };
-        self.pending_cls.push_back(input);
-        let roughness = self.classifier.step(&input)?;
-        let input = self.pending_cls.pop_front()?;
-        Some(Estimate {
-            t_s: input.t_s,
-            v_mps: input.v_mps,
-            road: input.road,
-            roughness,
-        })
+        let aligned = self.observer.push(m)?;
+        self.classifier.push(&aligned)
     }
 
     /// Flushes everything held back by look-ahead, in order.
     pub fn finish(&mut self, out: &mut dyn FnMut(Estimate)) {
-        let mut roads = Vec::with_capacity(self.pending_obs.len());
-        self.observer.finish(&mut |r| roads.push(r));
-        for road in roads {
-            if let Some(e) = self.after_observer(road) {
+        let classifier = &mut self.classifier;
+        self.observer.finish(&mut |aligned| {
+            if let Some(e) = classifier.push(&aligned) {
                 out(e);
             }
-        }
-        let mut rest = Vec::with_capacity(self.pending_cls.len());
-        self.classifier.finish(&mut |r| rest.push(r));
-        for roughness in rest {
-            if let Some(input) = self.pending_cls.pop_front() {
-                out(Estimate {
-                    t_s: input.t_s,
-                    v_mps: input.v_mps,
-                    road: input.road,
-                    roughness,
-                });
-            }
-        }
+        });
+        self.classifier.finish(out);
     }
 }
