@@ -1,1 +1,1194 @@
-//! placeholder
+//! # roadprof-proto — every cross-process contract of roadprof
+//!
+//! The services exchange fixed-size `#[repr(C)]` messages over iceoryx2 shared memory:
+//!
+//! | service name (per vehicle id `V`) | payload | publisher → subscribers |
+//! |---|---|---|
+//! | `roadprof/V/samples` | [`CornerSample`] (96 B) | acquisition → observer, `tap`, gateway |
+//! | `roadprof/V/estimates` | [`RoadEstimate`] (56 B) | observer → classifier, `tap`, gateway |
+//! | `roadprof/V/states` | [`RoadState`] (96 B) | classifier → `up`, `tap`, gateway, damper controller |
+//! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
+//! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: `up`/gateway → service |
+//!
+//! Each data service has an iceoryx2 *event* service of the same name: a publisher notifies
+//! [`EVENT_NEW_DATA`] after each send burst so that subscribers sleep in a WaitSet instead of
+//! polling.
+//!
+//! # Wire rules
+//! - Every message starts with `seq` (per corner for the per-corner streams, per publisher for
+//!   heartbeats; +1 per message, so a gap in `seq` is a lost message) and `t_ns`, the publish
+//!   time on the host's `CLOCK_MONOTONIC` in nanoseconds (one clock for every process on the
+//!   host, so `t_ns` differences are latencies).
+//! - Units are in the field names (`z_def_m`, `zdd_s_mps2`, `v_mps`, `gd_n0_m3`).
+//! - No NaN or infinity ever crosses a process boundary: a missing or out-of-range channel is
+//!   sent as `0.0` with its bit set in the message's `invalid` mask / a cleared `VALID` flag.
+//!   The receiving service turns a flagged channel back into the estimator core's own
+//!   "missing" marker (a non-finite value in [`Measurement`]), so the services run the core on
+//!   exactly the values offline replay gives it.
+//! - Enumerations travel as `u8` (corner, class) so that any byte pattern is a valid message;
+//!   unknown values are rejected by the `TryFrom` conversions.
+//! - Type names are versioned (`roadprof.CornerSample.v1`): a peer built with another layout
+//!   fails to open the service instead of misreading bytes. Change a layout ⇒ bump the version.
+//! - Every f64 of [`RoadEstimate`] and [`RoadState`] is the core's value bit for bit, so the
+//!   classifier service rebuilds the [`AlignedRoad`] the offline pipeline would have passed, and
+//!   `tap states` writes the same CSV bytes as `roadprof replay`.
+//!
+//! # QoS (defined once here; the first process to create a service fixes them)
+//! History 0 on the data streams: a restarted service must not receive stale samples twice.
+//! Subscriber buffers hold [`DATA_SUBSCRIBER_BUFFER`] messages, one second of 4 corners ×
+//! 1 kHz, so a subscriber can be descheduled for a second without loss; when a buffer is
+//! full the oldest message is dropped (safe overflow) and the publisher never waits — the
+//! subscriber sees the drop as a `seq` gap and counts it.
+//!
+//! Conversions to and from the estimator's types live here too (this crate depends on
+//! `roadprof-estimator` for them), so that the mapping is written once for every process.
+
+use iceoryx2::prelude::ZeroCopySend;
+use roadprof_estimator::IsoClass;
+use roadprof_estimator::drive::{DriveSample, Measurement};
+use roadprof_estimator::pipeline::{AlignedRoad, Estimate, RoadOutput, Roughness};
+use serde::{Deserialize, Serialize};
+
+/// Largest number of suspension corners a vehicle has.
+pub const MAX_CORNERS: usize = 4;
+/// Wire value of "no class" in `class` / `class_true` fields.
+pub const CLASS_NONE: u8 = 0xFF;
+/// Event id notified on a data service's event after new messages were sent.
+pub const EVENT_NEW_DATA: usize = 1;
+/// Largest event id any roadprof event service uses.
+pub const EVENT_ID_MAX: usize = 7;
+
+// ---------------------------------------------------------------------------------------------
+// Corners
+// ---------------------------------------------------------------------------------------------
+
+/// A suspension corner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Corner {
+    /// Front left.
+    FL = 0,
+    /// Front right.
+    FR = 1,
+    /// Rear left.
+    RL = 2,
+    /// Rear right.
+    RR = 3,
+}
+
+impl Corner {
+    /// Every corner, in wire order.
+    pub const ALL: [Corner; MAX_CORNERS] = [Corner::FL, Corner::FR, Corner::RL, Corner::RR];
+
+    /// Wire index (0..4).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Short name (`FL`, `FR`, `RL`, `RR`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Corner::FL => "FL",
+            Corner::FR => "FR",
+            Corner::RL => "RL",
+            Corner::RR => "RR",
+        }
+    }
+
+    /// True for the rear corners.
+    pub fn is_rear(self) -> bool {
+        matches!(self, Corner::RL | Corner::RR)
+    }
+
+    /// Parses a short name (case-insensitive).
+    pub fn from_name(name: &str) -> Option<Corner> {
+        Corner::ALL
+            .into_iter()
+            .find(|c| c.name().eq_ignore_ascii_case(name))
+    }
+}
+
+impl TryFrom<u8> for Corner {
+    type Error = ProtoError;
+    fn try_from(v: u8) -> Result<Corner, ProtoError> {
+        Corner::ALL
+            .get(usize::from(v))
+            .copied()
+            .ok_or(ProtoError::BadCorner(v))
+    }
+}
+
+/// A wire value that does not decode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ProtoError {
+    /// Corner byte outside 0..4.
+    #[error("corner {0} is not a corner (expected 0..=3)")]
+    BadCorner(u8),
+    /// Class byte outside 0..8 and not [`CLASS_NONE`].
+    #[error("class {0} is not an ISO class index (expected 0..=7 or 255)")]
+    BadClass(u8),
+    /// A vehicle id that cannot be part of a service name.
+    #[error("vehicle id '{0}' is invalid: use 1-32 characters of A-Z a-z 0-9 _ -")]
+    BadVehicleId(String),
+}
+
+/// Class to its wire byte.
+pub fn class_to_wire(class: Option<IsoClass>) -> u8 {
+    class.map_or(CLASS_NONE, |c| c.index() as u8)
+}
+
+/// Wire byte to class.
+pub fn class_from_wire(v: u8) -> Result<Option<IsoClass>, ProtoError> {
+    if v == CLASS_NONE {
+        return Ok(None);
+    }
+    IsoClass::from_index(usize::from(v))
+        .map(Some)
+        .ok_or(ProtoError::BadClass(v))
+}
+
+// ---------------------------------------------------------------------------------------------
+// CornerSample
+// ---------------------------------------------------------------------------------------------
+
+/// Bits of [`CornerSample::invalid`]: one per measured channel.
+pub mod channel {
+    /// Speed `v_mps`.
+    pub const V: u16 = 1 << 0;
+    /// Sprung position `z_s_m`.
+    pub const Z_S: u16 = 1 << 1;
+    /// Unsprung position `z_us_m`.
+    pub const Z_US: u16 = 1 << 2;
+    /// Deflection `z_def_m`.
+    pub const Z_DEF: u16 = 1 << 3;
+    /// Sprung acceleration `zdd_s_mps2`.
+    pub const ZDD_S: u16 = 1 << 4;
+    /// Unsprung acceleration `zdd_us_mps2`.
+    pub const ZDD_US: u16 = 1 << 5;
+    /// Damper force `f_damper_n`.
+    pub const F_DAMPER: u16 = 1 << 6;
+    /// Names in bit order.
+    pub const NAMES: [&str; 7] = [
+        "v_mps",
+        "z_s_m",
+        "z_us_m",
+        "z_def_m",
+        "zdd_s_mps2",
+        "zdd_us_mps2",
+        "f_damper_n",
+    ];
+}
+
+/// Bits of [`CornerSample::flags`].
+pub mod sample_flags {
+    /// Not a measurement: the drive is over; downstream stages flush their look-ahead.
+    pub const END_OF_DRIVE: u8 = 1 << 0;
+    /// `z_r_true_m` and `class_true` carry ground truth (simulated or rig data).
+    pub const HAS_TRUTH: u8 = 1 << 1;
+    /// `z_r_true_m` was present but not finite: sent as 0.
+    pub const TRUTH_INVALID: u8 = 1 << 2;
+}
+
+/// Physical plausibility limits of the measured channels: a finite value outside them is an
+/// out-of-range channel, flagged and treated as missing like a NaN.
+///
+/// Generous on purpose (a sensor fault, not a rough road, should trip them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChannelLimits {
+    /// Largest speed magnitude, m/s (negative speeds are out of range).
+    pub v_max_mps: f64,
+    /// Largest position/deflection magnitude, m.
+    pub position_max_m: f64,
+    /// Largest acceleration magnitude, m/s².
+    pub accel_max_mps2: f64,
+    /// Largest damper force magnitude, N.
+    pub force_max_n: f64,
+}
+
+impl ChannelLimits {
+    /// The limits every acquisition source applies.
+    pub const DEFAULT: ChannelLimits = ChannelLimits {
+        v_max_mps: 120.0,
+        position_max_m: 2.0,
+        accel_max_mps2: 2000.0,
+        force_max_n: 1e6,
+    };
+}
+
+/// One sample of one corner's sensors: the drive-CSV channels, SI units.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.CornerSample.v1")]
+#[repr(C)]
+pub struct CornerSample {
+    /// Per-corner message counter (+1 per message, end-of-drive markers included).
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Time since the start of the drive, s.
+    pub t_s: f64,
+    /// Speed, m/s.
+    pub v_mps: f64,
+    /// Sprung-mass position, m.
+    pub z_s_m: f64,
+    /// Unsprung-mass position, m.
+    pub z_us_m: f64,
+    /// Suspension deflection, m.
+    pub z_def_m: f64,
+    /// Sprung-mass acceleration, m/s².
+    pub zdd_s_mps2: f64,
+    /// Unsprung-mass acceleration, m/s².
+    pub zdd_us_mps2: f64,
+    /// Damper force, N.
+    pub f_damper_n: f64,
+    /// True road height under the tyre, m (when `HAS_TRUTH`; else 0).
+    pub z_r_true_m: f64,
+    /// Missing/out-of-range channels ([`channel`] bits); such channels are sent as 0.
+    pub invalid: u16,
+    /// [`Corner`] as its wire index.
+    pub corner: u8,
+    /// True class index (0 = A … 7 = H) or [`CLASS_NONE`].
+    pub class_true: u8,
+    /// [`sample_flags`] bits.
+    pub flags: u8,
+    /// Zero.
+    pub reserved: [u8; 3],
+}
+
+impl Default for CornerSample {
+    fn default() -> Self {
+        CornerSample {
+            seq: 0,
+            t_ns: 0,
+            t_s: 0.0,
+            v_mps: 0.0,
+            z_s_m: 0.0,
+            z_us_m: 0.0,
+            z_def_m: 0.0,
+            zdd_s_mps2: 0.0,
+            zdd_us_mps2: 0.0,
+            f_damper_n: 0.0,
+            z_r_true_m: 0.0,
+            invalid: 0,
+            corner: 0,
+            class_true: CLASS_NONE,
+            flags: 0,
+            reserved: [0; 3],
+        }
+    }
+}
+
+/// `value` if finite and |value| ≤ `max` (and ≥ 0 when `non_negative`), else (0, bit).
+fn checked(value: f64, max: f64, non_negative: bool, bit: u16) -> (f64, u16) {
+    let ok = value.is_finite() && value.abs() <= max && (!non_negative || value >= 0.0);
+    if ok { (value, 0) } else { (0.0, bit) }
+}
+
+impl CornerSample {
+    /// The wire form of a drive sample: every channel checked against `limits`, bad ones sent
+    /// as 0 with their bit set. `seq` and `t_ns` are left for the publisher to fill.
+    pub fn from_drive_sample(corner: Corner, s: &DriveSample, limits: &ChannelLimits) -> Self {
+        let m = &s.m;
+        let mut invalid = 0u16;
+        let mut take = |v: f64, max: f64, nonneg: bool, bit: u16| {
+            let (x, b) = checked(v, max, nonneg, bit);
+            invalid |= b;
+            x
+        };
+        let v_mps = take(m.v_mps, limits.v_max_mps, true, channel::V);
+        let z_s_m = take(m.z_s_m, limits.position_max_m, false, channel::Z_S);
+        let z_us_m = take(m.z_us_m, limits.position_max_m, false, channel::Z_US);
+        let z_def_m = take(m.z_def_m, limits.position_max_m, false, channel::Z_DEF);
+        let zdd_s_mps2 = take(m.zdd_s_mps2, limits.accel_max_mps2, false, channel::ZDD_S);
+        let zdd_us_mps2 = take(m.zdd_us_mps2, limits.accel_max_mps2, false, channel::ZDD_US);
+        let f_damper_n = take(m.f_damper_n, limits.force_max_n, false, channel::F_DAMPER);
+        let mut flags = 0u8;
+        let z_r_true_m = match s.z_r_true_m {
+            Some(z) if z.is_finite() => {
+                flags |= sample_flags::HAS_TRUTH;
+                z
+            }
+            Some(_) => {
+                flags |= sample_flags::HAS_TRUTH | sample_flags::TRUTH_INVALID;
+                0.0
+            }
+            None => 0.0,
+        };
+        CornerSample {
+            t_s: if m.t_s.is_finite() { m.t_s } else { 0.0 },
+            v_mps,
+            z_s_m,
+            z_us_m,
+            z_def_m,
+            zdd_s_mps2,
+            zdd_us_mps2,
+            f_damper_n,
+            z_r_true_m,
+            invalid,
+            corner: corner as u8,
+            class_true: class_to_wire(s.class_true),
+            flags,
+            ..CornerSample::default()
+        }
+    }
+
+    /// An end-of-drive marker for `corner` at drive time `t_s`.
+    pub fn end_of_drive(corner: Corner, t_s: f64) -> Self {
+        CornerSample {
+            t_s,
+            corner: corner as u8,
+            flags: sample_flags::END_OF_DRIVE,
+            ..CornerSample::default()
+        }
+    }
+
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & sample_flags::END_OF_DRIVE != 0
+    }
+
+    /// The measurement the estimator core sees: flagged channels become NaN, the core's
+    /// marker of a missing channel (exactly what offline replay passes for a NaN cell).
+    pub fn measurement(&self) -> Measurement {
+        let f = |v: f64, bit: u16| if self.invalid & bit != 0 { f64::NAN } else { v };
+        Measurement {
+            t_s: self.t_s,
+            v_mps: f(self.v_mps, channel::V),
+            z_s_m: f(self.z_s_m, channel::Z_S),
+            z_us_m: f(self.z_us_m, channel::Z_US),
+            z_def_m: f(self.z_def_m, channel::Z_DEF),
+            zdd_s_mps2: f(self.zdd_s_mps2, channel::ZDD_S),
+            zdd_us_mps2: f(self.zdd_us_mps2, channel::ZDD_US),
+            f_damper_n: f(self.f_damper_n, channel::F_DAMPER),
+        }
+    }
+
+    /// The drive sample (measurement plus truth where present).
+    pub fn drive_sample(&self) -> DriveSample {
+        let truth = self.flags & sample_flags::HAS_TRUTH != 0
+            && self.flags & sample_flags::TRUTH_INVALID == 0;
+        DriveSample {
+            m: self.measurement(),
+            z_r_true_m: truth.then_some(self.z_r_true_m),
+            class_true: class_from_wire(self.class_true).ok().flatten(),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// RoadEstimate
+// ---------------------------------------------------------------------------------------------
+
+/// Bits of [`RoadEstimate::flags`] and [`RoadState::flags`].
+pub mod estimate_flags {
+    /// The road estimate is trustworthy (the core's `RoadOutput::valid`).
+    pub const VALID: u8 = 1 << 0;
+    /// Not an estimate: the drive is over and every held-back output has been sent before it.
+    pub const END_OF_DRIVE: u8 = 1 << 1;
+    /// The sample's speed was missing: `v_mps` is sent as 0.
+    pub const V_MISSING: u8 = 1 << 2;
+    /// The core returned a non-finite number (never expected): sent as 0, counted.
+    pub const SANITISED: u8 = 1 << 3;
+}
+
+/// The observer's road height for one sample of one corner, aligned to that sample.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.RoadEstimate.v1")]
+#[repr(C)]
+pub struct RoadEstimate {
+    /// Per-corner message counter.
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Publish time of the sample whose arrival produced this output (`t_ns` of that
+    /// [`CornerSample`]): `t_ns − source_t_ns` is the observer's latency.
+    pub source_t_ns: u64,
+    /// Time of the sample this estimate describes, s (bit-exact from the core).
+    pub t_s: f64,
+    /// Speed at that sample, m/s (bit-exact; 0 with `V_MISSING` when the speed was missing).
+    pub v_mps: f64,
+    /// Estimated road height, m (bit-exact).
+    pub z_r_hat_m: f64,
+    /// [`Corner`] wire index.
+    pub corner: u8,
+    /// [`estimate_flags`] bits.
+    pub flags: u8,
+    /// Zero.
+    pub reserved: [u8; 6],
+}
+
+impl Default for RoadEstimate {
+    fn default() -> Self {
+        RoadEstimate {
+            seq: 0,
+            t_ns: 0,
+            source_t_ns: 0,
+            t_s: 0.0,
+            v_mps: 0.0,
+            z_r_hat_m: 0.0,
+            corner: 0,
+            flags: 0,
+            reserved: [0; 6],
+        }
+    }
+}
+
+impl RoadEstimate {
+    /// Wire form of an aligned observer output (`seq`, `t_ns` left for the publisher).
+    pub fn from_aligned(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> Self {
+        let mut flags = 0u8;
+        if a.road.valid {
+            flags |= estimate_flags::VALID;
+        }
+        let v_mps = if a.v_mps.is_finite() {
+            a.v_mps
+        } else {
+            flags |= estimate_flags::V_MISSING;
+            0.0
+        };
+        let z_r_hat_m = if a.road.z_r_hat_m.is_finite() {
+            a.road.z_r_hat_m
+        } else {
+            flags = (flags | estimate_flags::SANITISED) & !estimate_flags::VALID;
+            0.0
+        };
+        RoadEstimate {
+            source_t_ns,
+            t_s: a.t_s,
+            v_mps,
+            z_r_hat_m,
+            corner: corner as u8,
+            flags,
+            ..RoadEstimate::default()
+        }
+    }
+
+    /// An end-of-drive marker.
+    pub fn end_of_drive(corner: Corner, t_s: f64, source_t_ns: u64) -> Self {
+        RoadEstimate {
+            source_t_ns,
+            t_s,
+            corner: corner as u8,
+            flags: estimate_flags::END_OF_DRIVE,
+            ..RoadEstimate::default()
+        }
+    }
+
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & estimate_flags::END_OF_DRIVE != 0
+    }
+
+    /// The [`AlignedRoad`] the offline pipeline would pass to its classifier stage.
+    pub fn aligned(&self) -> AlignedRoad {
+        AlignedRoad {
+            t_s: self.t_s,
+            v_mps: if self.flags & estimate_flags::V_MISSING != 0 {
+                f64::NAN
+            } else {
+                self.v_mps
+            },
+            road: RoadOutput {
+                z_r_hat_m: self.z_r_hat_m,
+                valid: self.flags & estimate_flags::VALID != 0,
+            },
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// RoadState
+// ---------------------------------------------------------------------------------------------
+
+/// What roadprof knows about the road under one corner at one sample: the classifier's output,
+/// every field of the core's [`Estimate`] plus distance and latency stamps.
+///
+/// Also the JSON record remote subscribers get (serde, field names as here).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("roadprof.RoadState.v1")]
+#[repr(C)]
+pub struct RoadState {
+    /// Per-corner message counter.
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Acquisition publish time of the sample whose arrival produced this state: `t_ns −
+    /// source_t_ns` is the end-to-end latency acquisition → classifier.
+    pub source_t_ns: u64,
+    /// Time of the sample this state describes, s.
+    pub t_s: f64,
+    /// Speed, m/s (0 with `V_MISSING` when missing).
+    pub v_mps: f64,
+    /// Distance travelled by this corner since the start of the drive, m (trapezoidal
+    /// integral of `v_mps` over `t_s`).
+    pub distance_m: f64,
+    /// Estimated road height, m.
+    pub z_r_hat_m: f64,
+    /// Dominant road frequency (eq. 20), Hz; 0 when unknown.
+    pub freq_hz: f64,
+    /// Road amplitude (eqs. 21–22), m; 0 when unknown.
+    pub amplitude_m: f64,
+    /// Roughness PSD (eq. 23), m²/Hz; 0 when unknown.
+    pub psd_m2_per_hz: f64,
+    /// ISO displacement PSD at n0 = 0.1 cycles/m, m³; 0 when unknown.
+    pub gd_n0_m3: f64,
+    /// [`Corner`] wire index.
+    pub corner: u8,
+    /// ISO class index (0 = A … 7 = H) or [`CLASS_NONE`] while no decision is made.
+    pub class: u8,
+    /// [`estimate_flags`] bits.
+    pub flags: u8,
+    /// Zero.
+    pub reserved: [u8; 5],
+}
+
+impl Default for RoadState {
+    fn default() -> Self {
+        RoadState {
+            seq: 0,
+            t_ns: 0,
+            source_t_ns: 0,
+            t_s: 0.0,
+            v_mps: 0.0,
+            distance_m: 0.0,
+            z_r_hat_m: 0.0,
+            freq_hz: 0.0,
+            amplitude_m: 0.0,
+            psd_m2_per_hz: 0.0,
+            gd_n0_m3: 0.0,
+            corner: 0,
+            class: CLASS_NONE,
+            flags: 0,
+            reserved: [0; 5],
+        }
+    }
+}
+
+impl RoadState {
+    /// Wire form of a core estimate (`seq`, `t_ns` left for the publisher).
+    pub fn from_estimate(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u64) -> Self {
+        let mut flags = 0u8;
+        if e.road.valid {
+            flags |= estimate_flags::VALID;
+        }
+        let mut fin = |v: f64| {
+            if v.is_finite() {
+                v
+            } else {
+                flags |= estimate_flags::SANITISED;
+                0.0
+            }
+        };
+        let r = &e.roughness;
+        let z_r_hat_m = fin(e.road.z_r_hat_m);
+        let freq_hz = fin(r.freq_hz);
+        let amplitude_m = fin(r.amplitude_m);
+        let psd_m2_per_hz = fin(r.psd_m2_per_hz);
+        let gd_n0_m3 = fin(r.gd_n0_m3);
+        let distance_m = fin(distance_m);
+        let v_mps = if e.v_mps.is_finite() {
+            e.v_mps
+        } else {
+            flags |= estimate_flags::V_MISSING;
+            0.0
+        };
+        if flags & estimate_flags::SANITISED != 0 {
+            flags &= !estimate_flags::VALID;
+        }
+        RoadState {
+            source_t_ns,
+            t_s: e.t_s,
+            v_mps,
+            distance_m,
+            z_r_hat_m,
+            freq_hz,
+            amplitude_m,
+            psd_m2_per_hz,
+            gd_n0_m3,
+            corner: corner as u8,
+            class: class_to_wire(r.class),
+            flags,
+            ..RoadState::default()
+        }
+    }
+
+    /// An end-of-drive marker.
+    pub fn end_of_drive(corner: Corner, t_s: f64, distance_m: f64, source_t_ns: u64) -> Self {
+        RoadState {
+            source_t_ns,
+            t_s,
+            distance_m,
+            corner: corner as u8,
+            flags: estimate_flags::END_OF_DRIVE,
+            ..RoadState::default()
+        }
+    }
+
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & estimate_flags::END_OF_DRIVE != 0
+    }
+
+    /// The decided class.
+    pub fn class(&self) -> Option<IsoClass> {
+        class_from_wire(self.class).ok().flatten()
+    }
+
+    /// The core's [`Estimate`] this state carries (the estimate-CSV row of `roadprof replay`).
+    pub fn estimate(&self) -> Estimate {
+        Estimate {
+            t_s: self.t_s,
+            v_mps: if self.flags & estimate_flags::V_MISSING != 0 {
+                f64::NAN
+            } else {
+                self.v_mps
+            },
+            road: RoadOutput {
+                z_r_hat_m: self.z_r_hat_m,
+                valid: self.flags & estimate_flags::VALID != 0,
+            },
+            roughness: Roughness {
+                freq_hz: self.freq_hz,
+                amplitude_m: self.amplitude_m,
+                psd_m2_per_hz: self.psd_m2_per_hz,
+                gd_n0_m3: self.gd_n0_m3,
+                class: self.class(),
+            },
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Heartbeat
+// ---------------------------------------------------------------------------------------------
+
+/// Which process sent a heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum ServiceKind {
+    /// `roadprof-acquisition`.
+    Acquisition = 0,
+    /// `roadprof-observer`.
+    Observer = 1,
+    /// `roadprof-classifier`.
+    Classifier = 2,
+    /// `roadprof-gateway`.
+    Gateway = 3,
+}
+
+impl ServiceKind {
+    /// Every kind, in wire order.
+    pub const ALL: [ServiceKind; 4] = [
+        ServiceKind::Acquisition,
+        ServiceKind::Observer,
+        ServiceKind::Classifier,
+        ServiceKind::Gateway,
+    ];
+
+    /// The name (also the binary's suffix: `roadprof-<name>`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ServiceKind::Acquisition => "acquisition",
+            ServiceKind::Observer => "observer",
+            ServiceKind::Classifier => "classifier",
+            ServiceKind::Gateway => "gateway",
+        }
+    }
+
+    /// From the wire byte.
+    pub fn from_wire(v: u8) -> Option<ServiceKind> {
+        ServiceKind::ALL.get(usize::from(v)).copied()
+    }
+}
+
+/// Bits of [`Heartbeat::state`].
+pub mod heartbeat_state {
+    /// Running normally.
+    pub const RUNNING: u8 = 0;
+    /// The source has finished its drive (acquisition) / the last end-of-drive went through.
+    pub const DRIVE_DONE: u8 = 1;
+    /// The source stopped on an error (e.g. a malformed CSV).
+    pub const SOURCE_ERROR: u8 = 2;
+    /// The process is shutting down (last heartbeat).
+    pub const STOPPING: u8 = 3;
+}
+
+/// Liveness and counters of one service, published about once a second (and on changes of
+/// `state`). Per-corner arrays are indexed by [`Corner::index`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.Heartbeat.v1")]
+#[repr(C)]
+pub struct Heartbeat {
+    /// Per-publisher heartbeat counter.
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// When the process started, `CLOCK_MONOTONIC` ns.
+    pub started_ns: u64,
+    /// Messages received per corner (acquisition: samples produced).
+    pub received: [u64; MAX_CORNERS],
+    /// Messages published per corner.
+    pub published: [u64; MAX_CORNERS],
+    /// Upstream messages lost per corner: the sum of `seq` gaps seen.
+    pub lost: [u64; MAX_CORNERS],
+    /// Samples with a missing/out-of-range channel per corner (flagged, treated as missing).
+    pub invalid: [u64; MAX_CORNERS],
+    /// Sends that failed (no loan available, …).
+    pub publish_errors: u64,
+    /// Settings changes applied since start.
+    pub settings_changes: u64,
+    /// Process id.
+    pub pid: u32,
+    /// [`ServiceKind`] wire value.
+    pub service: u8,
+    /// [`heartbeat_state`] value.
+    pub state: u8,
+    /// Number of corners this service handles.
+    pub corners: u8,
+    /// Zero.
+    pub reserved: u8,
+}
+
+impl Default for Heartbeat {
+    fn default() -> Self {
+        Heartbeat {
+            seq: 0,
+            t_ns: 0,
+            started_ns: 0,
+            received: [0; MAX_CORNERS],
+            published: [0; MAX_CORNERS],
+            lost: [0; MAX_CORNERS],
+            invalid: [0; MAX_CORNERS],
+            publish_errors: 0,
+            settings_changes: 0,
+            pid: 0,
+            service: 0,
+            state: heartbeat_state::RUNNING,
+            corners: 0,
+            reserved: 0,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Live settings
+// ---------------------------------------------------------------------------------------------
+
+/// Longest settings path, bytes (`observer.kalman.smoother_lag_s`).
+pub const SETTINGS_KEY_LEN: usize = 64;
+/// Longest reason text in a response, bytes.
+pub const SETTINGS_MESSAGE_LEN: usize = 160;
+
+/// What a [`SettingsRequest`] asks.
+pub mod settings_op {
+    /// Read the effective value of `key`.
+    pub const GET: u8 = 0;
+    /// Set `key` to `value` (validated; applied between samples).
+    pub const SET: u8 = 1;
+}
+
+/// Outcome of a [`SettingsRequest`].
+pub mod settings_status {
+    /// Done; `value` is the effective value.
+    pub const OK: u8 = 0;
+    /// Applied with a coerced value (e.g. rounded to an integer); `value` is effective.
+    pub const COERCED: u8 = 1;
+    /// Refused (out of range, not live-tunable, wrong service); nothing changed. `message` says why.
+    pub const REJECTED: u8 = 2;
+    /// No such setting.
+    pub const UNKNOWN_KEY: u8 = 3;
+}
+
+/// A path-addressed live-settings request, e.g. `observer.kalman.smoother_lag_s = 0.3`.
+///
+/// Settings paths are those of the method-settings TOML (`[observer.kalman]` …); numbers are
+/// sent as f64 and coerced to the setting's type (integer, boolean 0/1).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.SettingsRequest.v1")]
+#[repr(C)]
+pub struct SettingsRequest {
+    /// Per-client request counter (echoed).
+    pub seq: u64,
+    /// Send time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// New value (for SET).
+    pub value: f64,
+    /// UTF-8 path, zero padded.
+    pub key: [u8; SETTINGS_KEY_LEN],
+    /// [`settings_op`] value.
+    pub op: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+impl SettingsRequest {
+    /// A request for `key` (longer keys are cut at [`SETTINGS_KEY_LEN`] bytes and will not match).
+    pub fn new(op: u8, key: &str, value: f64) -> Self {
+        SettingsRequest {
+            seq: 0,
+            t_ns: 0,
+            value,
+            key: fixed_str(key),
+            op,
+            reserved: [0; 7],
+        }
+    }
+
+    /// The key as text (invalid UTF-8 gives "").
+    pub fn key(&self) -> &str {
+        str_of(&self.key)
+    }
+}
+
+/// The answer to a [`SettingsRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.SettingsResponse.v1")]
+#[repr(C)]
+pub struct SettingsResponse {
+    /// `seq` of the request answered.
+    pub seq: u64,
+    /// Answer time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// The effective value after the request (unchanged on rejection; 0 for unknown keys).
+    pub value: f64,
+    /// Total settings changes applied by this service so far.
+    pub changes: u64,
+    /// The key answered (zero padded).
+    pub key: [u8; SETTINGS_KEY_LEN],
+    /// Reason or note, UTF-8, zero padded.
+    pub message: [u8; SETTINGS_MESSAGE_LEN],
+    /// [`settings_status`] value.
+    pub status: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+impl SettingsResponse {
+    /// A response.
+    pub fn new(seq: u64, key: &str, status: u8, value: f64, message: &str) -> Self {
+        SettingsResponse {
+            seq,
+            t_ns: 0,
+            value,
+            changes: 0,
+            key: fixed_str(key),
+            message: fixed_str(message),
+            status,
+            reserved: [0; 7],
+        }
+    }
+
+    /// The key as text.
+    pub fn key(&self) -> &str {
+        str_of(&self.key)
+    }
+
+    /// The message as text.
+    pub fn message(&self) -> &str {
+        str_of(&self.message)
+    }
+}
+
+/// `s` in a zero-padded fixed array, cut at a character boundary.
+fn fixed_str<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut end = s.len().min(N);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&s.as_bytes()[..end]);
+    out
+}
+
+fn str_of(bytes: &[u8]) -> &str {
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
+    std::str::from_utf8(&bytes[..end]).unwrap_or("")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Service names and QoS
+// ---------------------------------------------------------------------------------------------
+
+/// Checks a vehicle id: 1–32 characters of `A-Z a-z 0-9 _ -`.
+pub fn check_vehicle_id(id: &str) -> Result<(), ProtoError> {
+    let ok = !id.is_empty()
+        && id.len() <= 32
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(ProtoError::BadVehicleId(id.to_string()))
+    }
+}
+
+/// iceoryx2 service names of one vehicle.
+pub mod names {
+    /// `roadprof/<vehicle>/samples` ([`super::CornerSample`]).
+    pub fn samples(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/samples")
+    }
+    /// `roadprof/<vehicle>/estimates` ([`super::RoadEstimate`]).
+    pub fn estimates(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/estimates")
+    }
+    /// `roadprof/<vehicle>/states` ([`super::RoadState`]).
+    pub fn states(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/states")
+    }
+    /// `roadprof/<vehicle>/heartbeat` ([`super::Heartbeat`]).
+    pub fn heartbeat(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/heartbeat")
+    }
+    /// `roadprof/<vehicle>/settings/<service>` (request-response).
+    pub fn settings(vehicle: &str, service: &str) -> String {
+        format!("roadprof/{vehicle}/settings/{service}")
+    }
+}
+
+/// Quality-of-service constants every process uses when it opens or creates a service.
+pub mod qos {
+    /// History of the data streams: none (a restarted subscriber must not see old samples).
+    pub const DATA_HISTORY: usize = 0;
+    /// Subscriber buffer of the data streams: 1 s of 4 corners × 1 kHz.
+    pub const DATA_SUBSCRIBER_BUFFER: usize = 4096;
+    /// Publishers per data stream: the producer plus room for a restarted one whose dead
+    /// predecessor is not cleaned up yet.
+    pub const DATA_MAX_PUBLISHERS: usize = 4;
+    /// Subscribers per data stream: the next stage, `up`, the gateway and several `tap`s.
+    pub const DATA_MAX_SUBSCRIBERS: usize = 12;
+    /// Nodes per service.
+    pub const MAX_NODES: usize = 24;
+    /// Heartbeat history: a few, so a late `up`/gateway sees the services' last heartbeats at once.
+    pub const HEARTBEAT_HISTORY: usize = 4;
+    /// Heartbeat subscriber buffer.
+    pub const HEARTBEAT_SUBSCRIBER_BUFFER: usize = 64;
+    /// Heartbeat publishers: every service, restarts included.
+    pub const HEARTBEAT_MAX_PUBLISHERS: usize = 16;
+    /// Heartbeat subscribers.
+    pub const HEARTBEAT_MAX_SUBSCRIBERS: usize = 12;
+    /// Notifiers per event service.
+    pub const EVENT_MAX_NOTIFIERS: usize = 16;
+    /// Listeners per event service.
+    pub const EVENT_MAX_LISTENERS: usize = 16;
+    /// Settings clients per service (`up`, gateway, command-line tools).
+    pub const SETTINGS_MAX_CLIENTS: usize = 8;
+    /// Settings servers per service (the service, plus a restarted one).
+    pub const SETTINGS_MAX_SERVERS: usize = 2;
+    /// Heartbeat period, ms.
+    pub const HEARTBEAT_PERIOD_MS: u64 = 500;
+}
+
+pub use qos::DATA_SUBSCRIBER_BUFFER;
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn layouts_are_pinned() {
+        assert_eq!(size_of::<CornerSample>(), 96);
+        assert_eq!(align_of::<CornerSample>(), 8);
+        assert_eq!(offset_of!(CornerSample, seq), 0);
+        assert_eq!(offset_of!(CornerSample, t_ns), 8);
+        assert_eq!(offset_of!(CornerSample, invalid), 88);
+        assert_eq!(offset_of!(CornerSample, corner), 90);
+        assert_eq!(offset_of!(CornerSample, flags), 92);
+
+        assert_eq!(size_of::<RoadEstimate>(), 56);
+        assert_eq!(align_of::<RoadEstimate>(), 8);
+        assert_eq!(offset_of!(RoadEstimate, t_s), 24);
+        assert_eq!(offset_of!(RoadEstimate, corner), 48);
+
+        assert_eq!(size_of::<RoadState>(), 96);
+        assert_eq!(align_of::<RoadState>(), 8);
+        assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
+        assert_eq!(offset_of!(RoadState, corner), 88);
+        assert_eq!(offset_of!(RoadState, class), 89);
+
+        assert_eq!(size_of::<Heartbeat>(), 176);
+        assert_eq!(align_of::<Heartbeat>(), 8);
+        assert_eq!(offset_of!(Heartbeat, pid), 168);
+
+        assert_eq!(size_of::<SettingsRequest>(), 96);
+        assert_eq!(align_of::<SettingsRequest>(), 8);
+        assert_eq!(size_of::<SettingsResponse>(), 264);
+        assert_eq!(align_of::<SettingsResponse>(), 8);
+    }
+
+    #[test]
+    fn type_names_are_versioned() {
+        use iceoryx2::prelude::ZeroCopySend;
+        // SAFETY-free: `type_name` is an unsafe fn of the trait only by signature.
+        let names = [
+            type_name_of::<CornerSample>(),
+            type_name_of::<RoadEstimate>(),
+            type_name_of::<RoadState>(),
+            type_name_of::<Heartbeat>(),
+            type_name_of::<SettingsRequest>(),
+            type_name_of::<SettingsResponse>(),
+        ];
+        assert_eq!(
+            names,
+            [
+                "roadprof.CornerSample.v1",
+                "roadprof.RoadEstimate.v1",
+                "roadprof.RoadState.v1",
+                "roadprof.Heartbeat.v1",
+                "roadprof.SettingsRequest.v1",
+                "roadprof.SettingsResponse.v1"
+            ]
+        );
+        fn type_name_of<T: ZeroCopySend>() -> &'static str {
+            #[allow(unsafe_code)]
+            // The trait marks it unsafe because implementors promise layout stability; reading
+            // the name has no precondition.
+            unsafe {
+                <T as ZeroCopySend>::type_name()
+            }
+        }
+    }
+
+    fn sample(v: f64, z_def: f64) -> DriveSample {
+        DriveSample {
+            m: Measurement {
+                t_s: 1.25,
+                v_mps: v,
+                z_s_m: 0.01,
+                z_us_m: -0.002,
+                z_def_m: z_def,
+                zdd_s_mps2: 0.5,
+                zdd_us_mps2: -3.0,
+                f_damper_n: 120.0,
+            },
+            z_r_true_m: Some(0.003),
+            class_true: Some(IsoClass::C),
+        }
+    }
+
+    #[test]
+    fn bad_channels_are_flagged_and_never_sent_as_nan() {
+        let lim = ChannelLimits::DEFAULT;
+        let good = CornerSample::from_drive_sample(Corner::RL, &sample(8.0, 0.012), &lim);
+        assert_eq!(good.invalid, 0);
+        assert_eq!(good.corner, 2);
+        assert_eq!(good.class_true, 2);
+        assert_eq!(good.drive_sample(), sample(8.0, 0.012));
+
+        for (v, z, bits) in [
+            (f64::NAN, 0.0, channel::V),
+            (8.0, f64::INFINITY, channel::Z_DEF),
+            (-1.0, 5.0, channel::V | channel::Z_DEF),
+        ] {
+            let s = CornerSample::from_drive_sample(Corner::FL, &sample(v, z), &lim);
+            assert_eq!(s.invalid, bits);
+            let fields = [
+                s.t_s,
+                s.v_mps,
+                s.z_s_m,
+                s.z_us_m,
+                s.z_def_m,
+                s.zdd_s_mps2,
+                s.zdd_us_mps2,
+                s.f_damper_n,
+                s.z_r_true_m,
+            ];
+            assert!(fields.iter().all(|x| x.is_finite()));
+            // Back to the core: flagged channels are missing again.
+            let m = s.measurement();
+            assert!(!m.is_complete());
+            assert_eq!(m.v_mps.is_nan(), bits & channel::V != 0);
+            assert_eq!(m.z_def_m.is_nan(), bits & channel::Z_DEF != 0);
+        }
+    }
+
+    #[test]
+    fn estimates_and_states_round_trip_bit_exactly() {
+        let a = AlignedRoad {
+            t_s: 0.1 + 0.2,
+            v_mps: 8.333333333333334,
+            road: RoadOutput {
+                z_r_hat_m: -1.2345678901234567e-3,
+                valid: true,
+            },
+        };
+        let w = RoadEstimate::from_aligned(Corner::FR, &a, 42);
+        assert_eq!(w.aligned(), a);
+        assert_eq!(w.source_t_ns, 42);
+        let missing_v = AlignedRoad {
+            v_mps: f64::NAN,
+            ..a
+        };
+        let w = RoadEstimate::from_aligned(Corner::FR, &missing_v, 0);
+        assert_eq!(w.v_mps, 0.0);
+        assert!(w.aligned().v_mps.is_nan());
+
+        let e = Estimate {
+            t_s: a.t_s,
+            v_mps: a.v_mps,
+            road: a.road,
+            roughness: Roughness {
+                freq_hz: 3.3,
+                amplitude_m: 1e-3,
+                psd_m2_per_hz: 2.2e-7,
+                gd_n0_m3: 5.1e-5,
+                class: Some(IsoClass::B),
+            },
+        };
+        let s = RoadState::from_estimate(Corner::RR, &e, 12.5, 7);
+        assert_eq!(s.estimate(), e);
+        assert_eq!(s.class, 1);
+        assert_eq!(s.corner, 3);
+        let none = RoadState::from_estimate(
+            Corner::RR,
+            &Estimate {
+                roughness: Roughness {
+                    class: None,
+                    ..e.roughness
+                },
+                ..e
+            },
+            0.0,
+            0,
+        );
+        assert_eq!(none.class, CLASS_NONE);
+        assert_eq!(none.class(), None);
+        let json = serde_json::to_string(&s).unwrap();
+        let back: RoadState = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, s);
+        assert!(json.contains("\"gd_n0_m3\":"), "{json}");
+    }
+
+    #[test]
+    fn wire_enums_reject_unknown_values() {
+        assert_eq!(Corner::try_from(3).unwrap(), Corner::RR);
+        assert!(Corner::try_from(4).is_err());
+        assert_eq!(class_from_wire(7).unwrap(), Some(IsoClass::H));
+        assert!(class_from_wire(8).is_err());
+        assert_eq!(Corner::from_name("rl"), Some(Corner::RL));
+    }
+
+    #[test]
+    fn names_and_ids() {
+        assert_eq!(names::samples("car-1"), "roadprof/car-1/samples");
+        assert_eq!(
+            names::settings("car-1", "observer"),
+            "roadprof/car-1/settings/observer"
+        );
+        assert!(check_vehicle_id("test_42-a").is_ok());
+        for bad in ["", "a/b", "with space", &"x".repeat(33)] {
+            assert!(check_vehicle_id(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn settings_strings_are_fixed_and_cut_safely() {
+        let r = SettingsRequest::new(settings_op::SET, "observer.kalman.smoother_lag_s", 0.3);
+        assert_eq!(r.key(), "observer.kalman.smoother_lag_s");
+        let long = "é".repeat(100);
+        let resp = SettingsResponse::new(1, "k", settings_status::REJECTED, 0.0, &long);
+        assert_eq!(resp.message().chars().count(), SETTINGS_MESSAGE_LEN / 2);
+    }
+}
