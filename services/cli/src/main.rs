@@ -58,6 +58,18 @@ enum Command {
     /// The quick-start job: simulate a calibration drive and a noisy random ISO drive, identify the
     /// car, evaluate the default and the paper's method, and draw the report.
     Demo(DemoArgs),
+    /// Print the effective method settings (defaults, `--config` file and `--set` overrides) as TOML.
+    Settings(SettingsArgs),
+}
+
+#[derive(Args)]
+struct SettingsArgs {
+    /// Method settings TOML to start from.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one setting (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
 }
 
 #[derive(Args)]
@@ -205,6 +217,7 @@ fn main() {
         Command::Replay(a) => cmd_replay(&a),
         Command::Evaluate(a) => cmd_evaluate(&a),
         Command::Demo(a) => cmd_demo(&a),
+        Command::Settings(a) => cmd_settings(&a),
     };
     if let Err(e) = result {
         eprintln!("roadprof: error: {e:#}");
@@ -610,5 +623,11 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         files.len(),
         report_dir.display()
     );
+    Ok(())
+}
+
+fn cmd_settings(a: &SettingsArgs) -> Result<()> {
+    let settings = config::load_settings(a.config.as_deref(), &a.overrides)?;
+    print!("{}", toml::to_string(&settings).context("cannot encode settings")?);
     Ok(())
 }

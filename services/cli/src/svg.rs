@@ -284,7 +284,8 @@ impl Chart {
         // Legend.
         for (i, series) in self.series.iter().enumerate() {
             let y = MARGIN_T + 14.0 + i as f64 * 16.0;
-            let x = MARGIN_L + pw + 6.0;
+            // Band labels sit right of the plot: keep the legend clear of them.
+            let x = MARGIN_L + pw + if self.bands.is_empty() { 6.0 } else { 28.0 };
             let _ = writeln!(
                 s,
                 r#"<rect x="{x:.2}" y="{:.2}" width="14" height="4" fill="{}"/><text x="{:.2}" y="{:.2}">{}</text>"#,
