@@ -628,6 +628,9 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
 
 fn cmd_settings(a: &SettingsArgs) -> Result<()> {
     let settings = config::load_settings(a.config.as_deref(), &a.overrides)?;
-    print!("{}", toml::to_string(&settings).context("cannot encode settings")?);
+    print!(
+        "{}",
+        toml::to_string(&settings).context("cannot encode settings")?
+    );
     Ok(())
 }
