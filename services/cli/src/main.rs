@@ -14,6 +14,8 @@ mod csv_io;
 mod evaluate;
 mod report;
 mod svg;
+mod tap;
+mod up;
 
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
@@ -60,6 +62,13 @@ enum Command {
     Demo(DemoArgs),
     /// Print the effective method settings (defaults, `--config` file and `--set` overrides) as TOML.
     Settings(SettingsArgs),
+    /// Run the pipeline (acquisition, observer, classifier) as supervised processes over iceoryx2.
+    Up(up::UpArgs),
+    /// Subscribe to a running pipeline's samples, estimates or states and write them as CSV.
+    Tap(tap::TapArgs),
+    /// Run one service in this process (used by `up` when the service binaries are not installed).
+    #[command(hide = true)]
+    Service(up::ServiceArgs),
 }
 
 #[derive(Args)]
@@ -218,6 +227,9 @@ fn main() {
         Command::Evaluate(a) => cmd_evaluate(&a),
         Command::Demo(a) => cmd_demo(&a),
         Command::Settings(a) => cmd_settings(&a),
+        Command::Up(a) => up::cmd_up(&a),
+        Command::Tap(a) => tap::cmd_tap(&a),
+        Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {
         eprintln!("roadprof: error: {e:#}");

@@ -134,10 +134,15 @@ pub struct AcquisitionConfig {
     /// Pacing: `realtime` (the drive's own time), `max` (as fast as the pipeline goes,
     /// lossless) or a number N (N samples per second per corner).
     pub rate: String,
-    /// Simulator drive length, s; 0 = endless (scenarios chained).
+    /// Simulator drive length, s; 0 = endless.
     pub duration_s: f64,
-    /// Simulator scenarios, driven in turn (see `roadprof simulate`).
-    pub scenarios: Vec<String>,
+    /// The simulated drive is a chain of segments this long, s (each a fresh road with its own
+    /// ISO pieces and speed changes, built while driving; short segments keep memory small).
+    pub segment_s: f64,
+    /// ISO classes the simulated roads are drawn from (letters A-H).
+    pub classes: Vec<String>,
+    /// Simulated speed range, km/h.
+    pub speed_kmh: [f64; 2],
     /// Simulator seed (roads, speeds, noise).
     pub seed: u64,
     /// Simulator sensor noise: `none`, `realistic`, or `POS,ACC,FORCE` standard deviations.
@@ -146,6 +151,9 @@ pub struct AcquisitionConfig {
     pub wheelbase_m: f64,
     /// Before the first sample, wait this long for the observer to subscribe, s.
     pub wait_for_subscriber_s: f64,
+    /// After the end of a finite drive, wait this long for the observer to pass the
+    /// end-of-drive marker on before exiting (so nothing buffered is dropped), s.
+    pub drain_timeout_s: f64,
 }
 
 impl Default for AcquisitionConfig {
@@ -154,11 +162,14 @@ impl Default for AcquisitionConfig {
             source: "sim".into(),
             rate: "realtime".into(),
             duration_s: 0.0,
-            scenarios: vec!["urban".into(), "highway".into(), "random-iso".into()],
+            segment_s: 60.0,
+            classes: ["A", "B", "C", "D", "E"].map(String::from).to_vec(),
+            speed_kmh: [20.0, 100.0],
             seed: 1,
             noise: "realistic".into(),
             wheelbase_m: 2.7,
             wait_for_subscriber_s: 10.0,
+            drain_timeout_s: 30.0,
         }
     }
 }
@@ -368,19 +379,25 @@ impl BootConfig {
                 "expected 0 (endless) .. 1e7 s".into(),
             );
         }
-        if a.scenarios.is_empty() {
-            return bad("acquisition.scenarios", "at least one scenario".into());
+        if !(a.segment_s.is_finite() && (5.0..=600.0).contains(&a.segment_s)) {
+            return bad("acquisition.segment_s", "expected 5 .. 600 s".into());
         }
-        for s in &a.scenarios {
-            if !roadprof_estimator::scenario::SCENARIO_NAMES.contains(&s.as_str()) {
-                return bad(
-                    "acquisition.scenarios",
-                    format!(
-                        "unknown scenario '{s}'; valid: {}",
-                        roadprof_estimator::scenario::SCENARIO_NAMES.join(", ")
-                    ),
-                );
-            }
+        if a.classes.is_empty()
+            || a.classes
+                .iter()
+                .any(|c| roadprof_estimator::IsoClass::from_letter(c).is_none())
+        {
+            return bad(
+                "acquisition.classes",
+                format!("{:?}: expected one or more of A-H", a.classes),
+            );
+        }
+        let [lo, hi] = a.speed_kmh;
+        if !(lo.is_finite() && hi.is_finite() && 1.0 <= lo && lo <= hi && hi <= 250.0) {
+            return bad(
+                "acquisition.speed_kmh",
+                "expected [low, high] with 1 <= low <= high <= 250 km/h".into(),
+            );
         }
         if let Err(e) = crate::parse_noise(&a.noise) {
             return bad("acquisition.noise", e);
@@ -395,6 +412,9 @@ impl BootConfig {
                 "acquisition.wait_for_subscriber_s",
                 "expected 0 .. 3600 s".into(),
             );
+        }
+        if !(a.drain_timeout_s.is_finite() && (0.0..=3600.0).contains(&a.drain_timeout_s)) {
+            return bad("acquisition.drain_timeout_s", "expected 0 .. 3600 s".into());
         }
         let s = &self.supervisor;
         for name in &s.services {

@@ -1,0 +1,358 @@
+//! `roadprof-acquisition`: publishes `CornerSample`s of 1–4 corners on
+//! `roadprof/<vehicle>/samples`, from the built-in simulator or a drive CSV.
+//!
+//! ```text
+//! roadprof-acquisition [--config roadprof.toml] [--source sim|csv:FILE] [--rate realtime|max|N]
+//!                      [--duration S] [--vehicle-id ID] [--corners N] [--sample-rate HZ]
+//! ```
+//!
+//! Pacing: `realtime` follows the drive's own time column, `N` publishes N samples per second
+//! per corner, both against absolute deadlines on the monotonic clock (a late tick is caught
+//! up, never accumulated as drift); `max` publishes as fast as the pipeline takes them (run
+//! the pipeline with `--lossless` so nothing is dropped). Every channel is checked: NaN, inf
+//! and out-of-range values are sent as 0 with their invalid bit set, and counted. At the end
+//! of a finite drive an end-of-drive marker per corner lets the downstream stages flush their
+//! look-ahead. A CSV error stops the source: the rows before it are flushed, the error is
+//! printed with file:line, and the process exits with status 2 (not restarted by `up`).
+//!
+//! Exit status: 0 = drive done or stopped by SIGINT/SIGTERM; 2 = configuration or source error.
+
+pub mod sim;
+
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use roadprof_estimator::IsoClass;
+use roadprof_estimator::drive::DriveSample;
+use roadprof_proto::{
+    ChannelLimits, Corner, CornerSample, RoadEstimate, ServiceKind, heartbeat_state, names,
+};
+use roadprof_service::config::{Rate, Source};
+use roadprof_service::csv_io::DriveReader;
+use roadprof_service::{BootConfig, CommonArgs, Ipc, flow_of, log};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "roadprof-acquisition",
+    version,
+    about = "roadprof acquisition service: publishes corner samples"
+)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Source: `sim` or `csv:FILE`.
+    #[arg(long)]
+    source: Option<String>,
+    /// Pacing: `realtime`, `max` or samples per second per corner.
+    #[arg(long)]
+    rate: Option<String>,
+    /// Simulated drive length, s (0 = endless).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Simulator seed.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+/// How the run ended.
+enum Ended {
+    /// The drive is over (end-of-drive sent).
+    Done,
+    /// SIGINT/SIGTERM.
+    Stopped,
+}
+
+/// Why the run failed: message, and whether `up` may restart it.
+struct Failure {
+    message: String,
+    permanent: bool,
+}
+
+impl Failure {
+    fn permanent(message: impl Into<String>) -> Self {
+        Failure {
+            message: message.into(),
+            permanent: true,
+        }
+    }
+    fn transient(message: impl Into<String>) -> Self {
+        Failure {
+            message: message.into(),
+            permanent: false,
+        }
+    }
+}
+
+/// Entry point of the `roadprof-acquisition` binary (and of `roadprof service acquisition`): parses
+/// `argv` (program name first) and runs; returns the exit status.
+pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
+    log::init("roadprof-acquisition");
+    let args = match Args::try_parse_from(argv) {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    let config = match load(&args) {
+        Ok(c) => c,
+        Err(e) => {
+            log::error(&e);
+            return 2;
+        }
+    };
+    match run(&config) {
+        Ok(Ended::Done) => {
+            log::info("drive done");
+            0
+        }
+        Ok(Ended::Stopped) => {
+            log::info("stopped");
+            0
+        }
+        Err(f) => {
+            log::error(&f.message);
+            if f.permanent { 2 } else { 1 }
+        }
+    }
+}
+
+fn load(args: &Args) -> Result<BootConfig, String> {
+    let mut c = BootConfig::load(args.common.config.as_deref()).map_err(|e| e.to_string())?;
+    args.common.apply(&mut c);
+    if let Some(s) = &args.source {
+        c.acquisition.source = s.clone();
+    }
+    if let Some(r) = &args.rate {
+        c.acquisition.rate = r.clone();
+    }
+    if let Some(d) = args.duration {
+        c.acquisition.duration_s = d;
+    }
+    if let Some(s) = args.seed {
+        c.acquisition.seed = s;
+    }
+    c.validate().map_err(|e| e.to_string())?;
+    Ok(c)
+}
+
+/// Where the samples come from.
+enum Samples {
+    Sim(Box<sim::SimSource>),
+    Csv(Box<DriveReader<std::io::BufReader<std::fs::File>>>),
+}
+
+impl Samples {
+    /// Fills one sample per corner; `Ok(false)` at the end.
+    fn next(&mut self, out: &mut [DriveSample]) -> Result<bool, String> {
+        match self {
+            Samples::Sim(s) => s.next(out),
+            Samples::Csv(r) => match r.next_sample() {
+                Ok(Some(s)) => {
+                    // A recording is one corner's channels: every configured corner gets it.
+                    out.fill(s);
+                    Ok(true)
+                }
+                Ok(None) => Ok(false),
+                Err(e) => Err(e.to_string()),
+            },
+        }
+    }
+}
+
+fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, Failure> {
+    let vehicle = c.vehicle().map_err(|e| Failure::permanent(e.to_string()))?;
+    match c.source().map_err(|e| Failure::permanent(e.to_string()))? {
+        Source::Sim => {
+            let a = &c.acquisition;
+            let tour = sim::TourSettings {
+                segment_s: a.segment_s,
+                classes: a
+                    .classes
+                    .iter()
+                    .filter_map(|s| IsoClass::from_letter(s))
+                    .collect(),
+                speed_mps: sim::kmh(a.speed_kmh),
+                seed: a.seed,
+                noise: roadprof_service::parse_noise(&a.noise).map_err(Failure::permanent)?,
+                wheelbase_m: a.wheelbase_m,
+                duration_s: a.duration_s,
+            };
+            let s =
+                sim::SimSource::new(vehicle, tour, corners.to_vec()).map_err(Failure::permanent)?;
+            log::info(&format!(
+                "simulator: {} Hz, {} corners, {}",
+                s.sample_rate_hz(),
+                corners.len(),
+                if a.duration_s > 0.0 {
+                    format!("{} s", a.duration_s)
+                } else {
+                    "endless".to_string()
+                }
+            ));
+            Ok(Samples::Sim(Box::new(s)))
+        }
+        Source::Csv(path) => {
+            let r = DriveReader::open(&path)
+                .map_err(|e| Failure::permanent(format!("csv source: {e}")))?;
+            log::info(&format!("csv source: {}", path.display()));
+            Ok(Samples::Csv(Box::new(r)))
+        }
+    }
+}
+
+/// Absolute-deadline pacing on the monotonic clock.
+struct Pacer {
+    rate: Rate,
+    start: Option<(Instant, f64)>,
+    n: u64,
+}
+
+impl Pacer {
+    /// When the sample at drive time `t_s` is due (None = now).
+    fn deadline(&mut self, t_s: f64) -> Option<Instant> {
+        let (start, t0) = *self.start.get_or_insert((Instant::now(), t_s));
+        let offset_s = match self.rate {
+            Rate::Max => return None,
+            Rate::Realtime => t_s - t0,
+            Rate::Hz(hz) => self.n as f64 / hz,
+        };
+        self.n += 1;
+        Some(start + Duration::from_secs_f64(offset_s.max(0.0)))
+    }
+}
+
+fn run(c: &BootConfig) -> Result<Ended, Failure> {
+    let corners: Vec<Corner> = Corner::ALL[..c.pipeline.corners].to_vec();
+    let mut source = open_source(c, &corners)?;
+    let vid = &c.pipeline.vehicle_id;
+    let ipc =
+        Ipc::new(&c.iceoryx2, vid, "acquisition").map_err(|e| Failure::transient(e.to_string()))?;
+    let mut publisher = ipc
+        .publisher::<CornerSample>(&names::samples(vid), flow_of(c))
+        .map_err(|e| Failure::transient(e.to_string()))?;
+    let mut hb = ipc
+        .heartbeat_publisher(ServiceKind::Acquisition, corners.len())
+        .map_err(|e| Failure::transient(e.to_string()))?;
+    // The observer's output, watched only to know when the end-of-drive has passed through it.
+    let downstream = ipc
+        .subscriber::<RoadEstimate>(&names::estimates(vid))
+        .map_err(|e| Failure::transient(e.to_string()))?;
+    let mut flushed = [false; roadprof_proto::MAX_CORNERS];
+    let watch = |flushed: &mut [bool; roadprof_proto::MAX_CORNERS]| {
+        let _ = downstream.drain(|e| {
+            if e.is_end_of_drive()
+                && let Some(f) = flushed.get_mut(usize::from(e.corner))
+            {
+                *f = true;
+            }
+        });
+    };
+    let _ = hb.publish();
+
+    // Nothing is kept for late subscribers (history 0): wait for the observer.
+    let wait_until = Instant::now() + Duration::from_secs_f64(c.acquisition.wait_for_subscriber_s);
+    while publisher.subscribers() == 0 && Instant::now() < wait_until {
+        if !ipc.sleep(Duration::from_millis(5)) {
+            return Ok(Ended::Stopped);
+        }
+        let _ = hb.maybe_publish();
+    }
+    if publisher.subscribers() == 0 {
+        log::warn("no subscriber on the samples yet; publishing anyway");
+    }
+
+    let rate = c.rate().map_err(|e| Failure::permanent(e.to_string()))?;
+    let mut pacer = Pacer {
+        rate,
+        start: None,
+        n: 0,
+    };
+    let limits = ChannelLimits::DEFAULT;
+    let mut buf = vec![DriveSample::default(); corners.len()];
+    let mut seq = [0u64; roadprof_proto::MAX_CORNERS];
+    let mut last_t_s = 0.0;
+    let mut ticks = 0u64;
+    let mut source_error = None;
+    loop {
+        match source.next(&mut buf) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => {
+                source_error = Some(e);
+                break;
+            }
+        }
+        ticks += 1;
+        if let Some(deadline) = pacer.deadline(buf[0].m.t_s) {
+            let now = Instant::now();
+            if deadline > now && !ipc.sleep(deadline - now) {
+                return Ok(Ended::Stopped);
+            }
+        } else if ticks.is_multiple_of(1024) && ipc.stop_requested() {
+            return Ok(Ended::Stopped);
+        }
+        last_t_s = buf[0].m.t_s;
+        for (corner, s) in corners.iter().zip(&buf) {
+            let c = corner.index();
+            let mut m = CornerSample::from_drive_sample(*corner, s, &limits);
+            m.seq = seq[c];
+            seq[c] += 1;
+            hb.beat.received[c] += 1;
+            if m.invalid != 0 {
+                hb.beat.invalid[c] += 1;
+            }
+            if publisher.send(m).is_ok() {
+                hb.beat.published[c] += 1;
+            }
+        }
+        let _ = publisher.flush();
+        hb.beat.publish_errors = publisher.errors();
+        let _ = hb.maybe_publish();
+        watch(&mut flushed);
+    }
+    // End of drive (also after a source error: the rows read so far are flushed downstream).
+    for corner in &corners {
+        let c = corner.index();
+        let mut m = CornerSample::end_of_drive(*corner, last_t_s);
+        m.seq = seq[c];
+        seq[c] += 1;
+        if publisher.send(m).is_ok() {
+            hb.beat.published[c] += 1;
+        }
+    }
+    let _ = publisher.flush();
+    // Stay until the observer has passed the marker on: it has then consumed every sample.
+    flushed = [false; roadprof_proto::MAX_CORNERS];
+    let drain_until = Instant::now() + Duration::from_secs_f64(c.acquisition.drain_timeout_s);
+    loop {
+        watch(&mut flushed);
+        if corners.iter().all(|k| flushed[k.index()]) {
+            break;
+        }
+        if Instant::now() >= drain_until {
+            log::warn("the observer did not pass the end-of-drive on before the drain timeout");
+            break;
+        }
+        if downstream.wait(Duration::from_millis(50)).is_err() || ipc.stop_requested() {
+            break;
+        }
+        let _ = hb.maybe_publish();
+    }
+    let invalid: u64 = hb.beat.invalid.iter().sum();
+    hb.beat.state = if source_error.is_some() {
+        heartbeat_state::SOURCE_ERROR
+    } else {
+        heartbeat_state::DRIVE_DONE
+    };
+    let _ = hb.publish();
+    log::info(&format!(
+        "published {} samples per corner; {invalid} with missing/out-of-range channels; {} failed sends",
+        seq[0].saturating_sub(1),
+        publisher.errors()
+    ));
+    match source_error {
+        Some(e) => Err(Failure::permanent(format!("source stopped: {e}"))),
+        None => Ok(Ended::Done),
+    }
+}

@@ -1,0 +1,314 @@
+//! `roadprof tap samples|estimates|states`: subscribe to a running pipeline and print or write
+//! its messages as CSV.
+//!
+//! - `states` are written in the estimate-CSV columns by the same writer as `roadprof replay`,
+//!   so a drive pushed through the services and tapped here gives `replay`'s bytes (use
+//!   `--corner` to pick one corner when several run).
+//! - `samples` are written in the drive-CSV columns (a flagged channel as `nan`), plus
+//!   `corner,seq,invalid`: a tapped corner can be replayed offline.
+//! - `estimates`: `corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us`.
+//!
+//! Waits on the subscriber's wake-up event (no polling); exits after `--count` messages, at
+//! the end of the drive (`--until-end`), after `--timeout` seconds without a message, or on
+//! Ctrl-C. End-of-drive markers are not rows. Lost messages (`seq` gaps) are counted and
+//! reported on exit.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, ValueEnum};
+use roadprof_proto::{Corner, CornerSample, RoadEstimate, RoadState, names};
+use roadprof_service::csv_io::EstimateWriter;
+use roadprof_service::ipc::{DataSubscriber, Message};
+use roadprof_service::seq::SeqTracker;
+use roadprof_service::{CommonArgs, Ipc};
+
+/// Which stream to tap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Stream {
+    /// `roadprof/<vehicle>/samples`.
+    Samples,
+    /// `roadprof/<vehicle>/estimates`.
+    Estimates,
+    /// `roadprof/<vehicle>/states`.
+    States,
+}
+
+/// `roadprof tap` arguments.
+#[derive(Debug, Args)]
+pub struct TapArgs {
+    /// Stream to tap.
+    #[arg(value_enum)]
+    stream: Stream,
+    /// Exit after this many messages (end-of-drive markers not counted).
+    #[arg(long)]
+    count: Option<u64>,
+    /// Write CSV here instead of standard output.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Only this corner (FL, FR, RL, RR).
+    #[arg(long)]
+    corner: Option<String>,
+    /// Exit once every tapped corner has sent its end-of-drive marker.
+    #[arg(long)]
+    until_end: bool,
+    /// Exit with an error after this many seconds without a message (0 = wait for ever).
+    #[arg(long, default_value_t = 0.0)]
+    timeout: f64,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+/// Rows out.
+enum Sink {
+    States(EstimateWriter<BufWriter<Box<dyn Write>>>),
+    Plain(BufWriter<Box<dyn Write>>, ryu::Buffer, String),
+}
+
+fn push_num(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
+    if v.is_finite() {
+        line.push_str(buf.format_finite(v));
+    } else {
+        line.push_str("nan");
+    }
+}
+
+impl Sink {
+    fn row_sample(&mut self, s: &CornerSample) -> std::io::Result<()> {
+        let Sink::Plain(out, buf, line) = self else {
+            return Ok(());
+        };
+        line.clear();
+        let m = s.measurement();
+        let truth = s.drive_sample().z_r_true_m.unwrap_or(f64::NAN);
+        for (i, v) in [
+            m.t_s,
+            m.v_mps,
+            m.z_s_m,
+            m.z_us_m,
+            m.z_def_m,
+            m.zdd_s_mps2,
+            m.zdd_us_mps2,
+            m.f_damper_n,
+            truth,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if i > 0 {
+                line.push(',');
+            }
+            push_num(line, buf, v);
+        }
+        let class = roadprof_proto::class_from_wire(s.class_true).ok().flatten();
+        line.push(',');
+        line.push(roadprof_estimator::iso8608::class_letter(class));
+        let corner = Corner::try_from(s.corner).map_or("?", Corner::name);
+        line.push_str(&format!(",{corner},{},{}\n", s.seq, s.invalid));
+        out.write_all(line.as_bytes())
+    }
+
+    fn row_estimate(&mut self, e: &RoadEstimate) -> std::io::Result<()> {
+        let Sink::Plain(out, buf, line) = self else {
+            return Ok(());
+        };
+        line.clear();
+        let a = e.aligned();
+        let corner = Corner::try_from(e.corner).map_or("?", Corner::name);
+        line.push_str(&format!("{corner},{},", e.seq));
+        push_num(line, buf, a.t_s);
+        line.push(',');
+        push_num(line, buf, a.v_mps);
+        line.push(',');
+        push_num(line, buf, a.road.z_r_hat_m);
+        let latency_us = e.t_ns.saturating_sub(e.source_t_ns) as f64 / 1e3;
+        line.push_str(&format!(",{},{latency_us:.1}\n", u8::from(a.road.valid)));
+        out.write_all(line.as_bytes())
+    }
+
+    fn row_state(&mut self, s: &RoadState) -> std::io::Result<()> {
+        match self {
+            Sink::States(w) => w.write(&s.estimate()),
+            Sink::Plain(..) => Ok(()),
+        }
+    }
+}
+
+struct Tap<'a> {
+    args: &'a TapArgs,
+    corner: Option<Corner>,
+    corners: usize,
+    rows: u64,
+    ended: [bool; roadprof_proto::MAX_CORNERS],
+    tracker: SeqTracker,
+}
+
+impl Tap<'_> {
+    /// Counts one message; true when the tap is done.
+    fn take<T: Message>(
+        &mut self,
+        m: &T,
+        end: bool,
+        sink: &mut Sink,
+        write: fn(&mut Sink, &T) -> std::io::Result<()>,
+    ) -> Result<bool> {
+        let Ok(corner) = Corner::try_from(m.corner_byte()) else {
+            return Ok(false);
+        };
+        if self.corner.is_some_and(|c| c != corner) {
+            return Ok(false);
+        }
+        self.tracker.observe(corner.index(), m.seq());
+        if end {
+            self.ended[corner.index()] = true;
+        } else {
+            write(sink, m)?;
+            self.rows += 1;
+        }
+        let all_ended = match self.corner {
+            Some(c) => self.ended[c.index()],
+            None => self.ended[..self.corners].iter().all(|e| *e),
+        };
+        Ok(self.args.count.is_some_and(|n| self.rows >= n) || (self.args.until_end && all_ended))
+    }
+}
+
+fn pump<T: Message>(
+    ipc: &Ipc,
+    sub: &DataSubscriber<T>,
+    tap: &mut Tap,
+    sink: &mut Sink,
+    is_end: fn(&T) -> bool,
+    write: fn(&mut Sink, &T) -> std::io::Result<()>,
+) -> Result<()> {
+    let timeout = (tap.args.timeout > 0.0).then(|| Duration::from_secs_f64(tap.args.timeout));
+    let mut last = Instant::now();
+    let mut failure: Option<anyhow::Error> = None;
+    loop {
+        let mut done = false;
+        let n = sub
+            .drain(|m| {
+                if done || failure.is_some() {
+                    return;
+                }
+                match tap.take(m, is_end(m), sink, write) {
+                    Ok(d) => done = d,
+                    Err(e) => failure = Some(e),
+                }
+            })
+            .map_err(|e| anyhow!("{e}"))?;
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        if done {
+            return Ok(());
+        }
+        if n > 0 {
+            last = Instant::now();
+        } else if let Some(t) = timeout
+            && last.elapsed() >= t
+        {
+            bail!("no message for {:.1} s", t.as_secs_f64());
+        }
+        if ipc.stop_requested() {
+            return Ok(());
+        }
+        sub.wait(Duration::from_millis(200))
+            .map_err(|e| anyhow!("{e}"))?;
+    }
+}
+
+/// Runs `roadprof tap`.
+pub fn cmd_tap(args: &TapArgs) -> Result<()> {
+    let config = args.common.load()?;
+    let vid = &config.pipeline.vehicle_id;
+    let corner = match &args.corner {
+        Some(c) => Some(
+            Corner::from_name(c)
+                .ok_or_else(|| anyhow!("--corner {c}: expected FL, FR, RL or RR"))?,
+        ),
+        None => None,
+    };
+    let node = format!("tap-{}", std::process::id());
+    let ipc = Ipc::new(&config.iceoryx2, vid, &node)?;
+    let dest: Box<dyn Write> = match &args.out {
+        Some(p) => {
+            Box::new(File::create(p).with_context(|| format!("cannot create {}", p.display()))?)
+        }
+        None => Box::new(std::io::stdout().lock()),
+    };
+    let out = BufWriter::with_capacity(1 << 16, dest);
+    let mut tap = Tap {
+        args,
+        corner,
+        corners: config.pipeline.corners,
+        rows: 0,
+        ended: [false; roadprof_proto::MAX_CORNERS],
+        tracker: SeqTracker::default(),
+    };
+    let name;
+    let mut sink;
+    match args.stream {
+        Stream::Samples => {
+            name = names::samples(vid);
+            let sub = ipc.subscriber::<CornerSample>(&name)?;
+            eprintln!("tap: subscribed to {name}");
+            let mut w = out;
+            writeln!(
+                w,
+                "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,corner,seq,invalid"
+            )?;
+            sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(256));
+            pump(
+                &ipc,
+                &sub,
+                &mut tap,
+                &mut sink,
+                CornerSample::is_end_of_drive,
+                Sink::row_sample,
+            )?;
+        }
+        Stream::Estimates => {
+            name = names::estimates(vid);
+            let sub = ipc.subscriber::<RoadEstimate>(&name)?;
+            eprintln!("tap: subscribed to {name}");
+            let mut w = out;
+            writeln!(w, "corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us")?;
+            sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(128));
+            pump(
+                &ipc,
+                &sub,
+                &mut tap,
+                &mut sink,
+                RoadEstimate::is_end_of_drive,
+                Sink::row_estimate,
+            )?;
+        }
+        Stream::States => {
+            name = names::states(vid);
+            let sub = ipc.subscriber::<RoadState>(&name)?;
+            eprintln!("tap: subscribed to {name}");
+            sink = Sink::States(EstimateWriter::new(out)?);
+            pump(
+                &ipc,
+                &sub,
+                &mut tap,
+                &mut sink,
+                RoadState::is_end_of_drive,
+                Sink::row_state,
+            )?;
+        }
+    }
+    match sink {
+        Sink::States(w) => {
+            w.finish()?;
+        }
+        Sink::Plain(mut w, ..) => w.flush()?,
+    }
+    let lost: u64 = tap.tracker.lost.iter().sum();
+    eprintln!("tap: {} rows from {name}; {lost} lost (seq gaps)", tap.rows);
+    Ok(())
+}
