@@ -93,8 +93,9 @@ pub struct SpatialClassifierSettings {
     /// Distance that must be covered after the start of a segment before it is decided, m
     /// (default 2: at least two blocks).
     pub min_average_m: f64,
-    /// Look-ahead of the decision, s (default 0.25; with the Kalman smoother's 0.25 s the total
-    /// stays at 0.5 s; 0 = strictly causal).
+    /// Look-ahead of the decision, s (default 0.45; with the Kalman smoother's 0.05 s the total
+    /// is the 0.5 s budget; 0 = strictly causal). Lets the decision boundary sit on a detected
+    /// change instead of a detection delay after it.
     pub lookahead_s: f64,
     /// Below this speed the car is standing still and no class is given, m/s (default 1).
     pub min_speed_mps: f64,
@@ -122,7 +123,7 @@ impl Default for SpatialClassifierSettings {
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             min_average_m: 2.0,
-            lookahead_s: 0.25,
+            lookahead_s: 0.45,
             min_speed_mps: 1.0,
             settle_m: 2.0,
             road_scale: 1.0,
