@@ -113,7 +113,10 @@ fn main() {
         v.noise = SensorNoise::REALISTIC.scaled(args.noise_scale);
         v
     } else {
-        let cal = args.cal.as_deref().unwrap_or("../shared/datasets/sedan_cal_noise.csv");
+        let cal = args
+            .cal
+            .as_deref()
+            .unwrap_or("../shared/datasets/sedan_cal_noise.csv");
         let samples = read_csv(cal).unwrap_or_else(|e| panic!("{e}"));
         let rate = roadprof_estimator::drive::Drive::rate_from_time(&samples).unwrap_or(200.0);
         let t0 = Instant::now();
@@ -154,7 +157,10 @@ fn main() {
         q.m_us_kg *= args.scale_params;
         q.k_s_n_per_m *= args.scale_params;
         q.k_t_n_per_m /= args.scale_params;
-        println!("parameters perturbed: masses and k_s ×{0}, k_t ÷{0}", args.scale_params);
+        println!(
+            "parameters perturbed: masses and k_s ×{0}, k_t ÷{0}",
+            args.scale_params
+        );
     }
     let ks = KalmanSettings {
         smoother_lag_s: args.obs_lag,
@@ -238,7 +244,11 @@ fn main() {
             let tn = n - tp[i] - fp[i] - fneg[i];
             let acc = 100.0 * (tp[i] + tn) as f64 / n as f64;
             let neg = n - tp[i] - fneg[i];
-            let pfa = if neg > 0 { 100.0 * fp[i] as f64 / neg as f64 } else { 0.0 };
+            let pfa = if neg > 0 {
+                100.0 * fp[i] as f64 / neg as f64
+            } else {
+                0.0
+            };
             min_acc = min_acc.min(acc);
             max_pfa = max_pfa.max(pfa);
             per += &format!(" {c}:{acc:.1}/{pfa:.1}");
