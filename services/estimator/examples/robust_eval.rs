@@ -1,23 +1,29 @@
 //! Development harness for the robust estimator (Kalman observer + spatial classifier).
 //!
 //! ```text
+//! # recorded drives, the car identified from a calibration drive (never from the sidecar):
 //! cargo run --release -p roadprof-estimator --example robust_eval -- \
-//!     --cal ../shared/datasets/sedan_cal_noise.csv ../shared/datasets/sedan_T4_noise.csv [more.csv]
-//!     [--obs-lag 0.25] [--cls-lag 0.25] [--causal] [--welch] [--preset sedan] [--scale-params 1.1]
+//!     --cal ../shared/datasets/sedan_cal_noise.csv ../shared/datasets/sedan_T4_noise.csv ...
+//!     [--obs-lag 0.05] [--cls-lag 0.45] [--causal] [--welch] [--perturb mix+|mix-|all+|all-]
+//! # simulated robustness suite (vehicles × scenarios × seeds × noise × parameter errors):
+//! cargo run --release -p roadprof-estimator --example robust_eval -- --suite
 //! ```
 //!
-//! Identifies the car from the calibration drive (unless `--preset` is given), runs
-//! observer + classifier through `pipeline::Pipeline` on each drive and prints overall accuracy,
-//! ±1 class, per-class binary accuracy and Pfa, road NRMSE and samples/s. Simple CSV parsing:
-//! the real reader lives in the CLI.
+//! Runs observer + classifier through `pipeline::Pipeline` and scores with `metrics::evaluate`:
+//! overall accuracy, ±1 class, lowest per-class accuracy, highest Pfa, road NRMSE, samples/s.
+//! Simple CSV parsing: the real reader lives in the CLI.
 
 use std::time::Instant;
 
-use roadprof_estimator::drive::{DriveSample, Measurement};
+use roadprof_estimator::drive::{Drive, DriveSample, Measurement};
 use roadprof_estimator::iso8608::IsoClass;
 use roadprof_estimator::kalman::{KalmanObserver, KalmanSettings};
+use roadprof_estimator::metrics::{Evaluation, EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::{Estimate, Pipeline};
 use roadprof_estimator::qc_identify::identify_quarter_car;
+use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
+use roadprof_estimator::road::GdChoice;
+use roadprof_estimator::scenario::{ScenarioOptions, build_scenario_with};
 use roadprof_estimator::spatial_classifier::{
     SpatialClassifier, SpatialClassifierSettings, SpatialMode,
 };
@@ -31,7 +37,7 @@ fn read_csv(path: &str) -> Result<Vec<DriveSample>, String> {
     let cols = [
         "t_s", "v_mps", "z_s", "z_us", "z_def", "zdd_s", "zdd_us", "f_damper",
     ]
-    .map(|c| idx(c));
+    .map(idx);
     let (zr, cls) = (idx("z_r_true"), idx("class_true"));
     let mut out = Vec::new();
     for line in lines {
@@ -63,67 +69,14 @@ fn read_csv(path: &str) -> Result<Vec<DriveSample>, String> {
     Ok(out)
 }
 
-struct Args {
-    cal: Option<String>,
-    preset: Option<String>,
-    drives: Vec<String>,
-    obs_lag: f64,
-    cls_lag: f64,
-    welch: bool,
-    scale_params: f64,
-    noise_scale: f64,
-}
-
-fn parse_args() -> Args {
-    let mut a = Args {
-        cal: None,
-        preset: None,
-        drives: Vec::new(),
-        obs_lag: KalmanSettings::default().smoother_lag_s,
-        cls_lag: SpatialClassifierSettings::default().lookahead_s,
-        welch: false,
-        scale_params: 1.0,
-        noise_scale: 1.0,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(x) = it.next() {
-        let mut val = || it.next().unwrap_or_default();
-        match x.as_str() {
-            "--cal" => a.cal = Some(val()),
-            "--preset" => a.preset = Some(val()),
-            "--obs-lag" => a.obs_lag = val().parse().unwrap_or(0.0),
-            "--cls-lag" => a.cls_lag = val().parse().unwrap_or(0.0),
-            "--causal" => {
-                a.obs_lag = 0.0;
-                a.cls_lag = 0.0;
-            }
-            "--welch" => a.welch = true,
-            "--scale-params" => a.scale_params = val().parse().unwrap_or(1.0),
-            "--noise-scale" => a.noise_scale = val().parse().unwrap_or(1.0),
-            _ => a.drives.push(x),
-        }
-    }
-    a
-}
-
-fn main() {
-    let args = parse_args();
-    let mut vehicle = if let Some(p) = &args.preset {
-        let mut v = VehicleConfig::preset(p).unwrap_or_else(|e| panic!("{e}"));
-        v.noise = SensorNoise::REALISTIC.scaled(args.noise_scale);
-        v
-    } else {
-        let cal = args
-            .cal
-            .as_deref()
-            .unwrap_or("../shared/datasets/sedan_cal_noise.csv");
-        let samples = read_csv(cal).unwrap_or_else(|e| panic!("{e}"));
-        let rate = roadprof_estimator::drive::Drive::rate_from_time(&samples).unwrap_or(200.0);
-        let t0 = Instant::now();
-        let id = identify_quarter_car(&samples, rate).unwrap_or_else(|e| panic!("{e}"));
+/// Identifies the car from a calibration drive; `print` shows the fit.
+fn identified(base: &VehicleConfig, cal: &[DriveSample], rate: f64, print: bool) -> VehicleConfig {
+    let t0 = Instant::now();
+    let id = identify_quarter_car(cal, rate).unwrap_or_else(|e| panic!("identify: {e}"));
+    if print {
         let p = &id.params;
         println!(
-            "identified from {cal} in {:.2} s: m_s {:.2} kg, m_us {:.3} kg, k_s {:.0} N/m (tyre eq. {:.0}), k_t {:.0} N/m, c {:.1} N·s/m",
+            "identified in {:.2} s: m_s {:.2} kg, m_us {:.3} kg, k_s {:.0} N/m (tyre eq. {:.0}), k_t {:.0} N/m, c {:.1} N·s/m",
             t0.elapsed().as_secs_f64(),
             p.m_s_kg,
             p.m_us_kg,
@@ -144,46 +97,281 @@ fn main() {
             id.tyre_fit.residual_rms,
             id.damper_fit.residual_rms
         );
-        let mut v = VehicleConfig::preset("sedan").unwrap_or_else(|e| panic!("{e}"));
-        v.name = "identified".into();
-        v.sample_rate_hz = rate;
-        v.quarter_car = id.params;
-        v.noise = id.noise;
-        v
+    }
+    let mut v = base.clone();
+    v.name = format!("{} (identified)", base.name);
+    v.sample_rate_hz = rate;
+    v.quarter_car = id.params;
+    v.noise = id.noise;
+    v
+}
+
+/// Parameter errors: `mix+` = m_s +10 %, m_us −10 %, k_s −10 %, k_t +10 %; `mix-` the opposite;
+/// `all+`/`all-` every parameter ±10 %.
+fn perturbed(v: &VehicleConfig, how: &str) -> VehicleConfig {
+    let mut v = v.clone();
+    let q = &mut v.quarter_car;
+    let f: [f64; 4] = match how {
+        "mix+" => [1.1, 0.9, 0.9, 1.1],
+        "mix-" => [0.9, 1.1, 1.1, 0.9],
+        "all+" => [1.1; 4],
+        "all-" => [0.9; 4],
+        _ => [1.0; 4],
     };
-    if args.scale_params != 1.0 {
-        let q = &mut vehicle.quarter_car;
-        q.m_s_kg *= args.scale_params;
-        q.m_us_kg *= args.scale_params;
-        q.k_s_n_per_m *= args.scale_params;
-        q.k_t_n_per_m /= args.scale_params;
-        println!(
-            "parameters perturbed: masses and k_s ×{0}, k_t ÷{0}",
-            args.scale_params
+    q.m_s_kg *= f[0];
+    q.m_us_kg *= f[1];
+    q.k_s_n_per_m *= f[2];
+    q.k_t_n_per_m *= f[3];
+    v
+}
+
+struct Run {
+    eval: Evaluation,
+    samples_per_s: f64,
+    resets: u64,
+}
+
+fn run(
+    vehicle: &VehicleConfig,
+    samples: &[DriveSample],
+    ks: &KalmanSettings,
+    cs: &SpatialClassifierSettings,
+) -> Run {
+    let obs = KalmanObserver::new(vehicle, ks).unwrap_or_else(|e| panic!("{e}"));
+    let cls = SpatialClassifier::new(cs, vehicle.sample_rate_hz).unwrap_or_else(|e| panic!("{e}"));
+    let mut pipe = Pipeline::new(Box::new(obs), Box::new(cls));
+    let mut est: Vec<Estimate> = Vec::with_capacity(samples.len());
+    let t0 = Instant::now();
+    for s in samples {
+        if let Some(e) = pipe.push(&s.m) {
+            est.push(e);
+        }
+    }
+    pipe.finish(&mut |e| est.push(e));
+    let secs = t0.elapsed().as_secs_f64();
+    let scored: Vec<ScoredSample> = samples
+        .iter()
+        .zip(&est)
+        .map(|(s, e)| ScoredSample {
+            t_s: s.m.t_s,
+            v_mps: s.m.v_mps,
+            class_true: s.class_true,
+            class_hat: e.roughness.class,
+            z_r_true_m: s.z_r_true_m,
+            z_r_hat_m: e.road.z_r_hat_m,
+        })
+        .collect();
+    if std::env::var("RUNS").is_ok() {
+        print_wrong_runs(&scored);
+    }
+    Run {
+        eval: evaluate(&scored, None, &EvaluationOptions::default()),
+        samples_per_s: samples.len() as f64 / secs,
+        resets: pipe.observer().health().resets,
+    }
+}
+
+/// Runs of wrong decisions (start time, samples, truth, decided), for diagnosis.
+fn print_wrong_runs(scored: &[ScoredSample]) {
+    let letter = roadprof_estimator::iso8608::class_letter;
+    let mut run: Option<(f64, usize, char, char)> = None;
+    let mut flush = |r: &mut Option<(f64, usize, char, char)>| {
+        if let Some(x) = r.take() {
+            println!("  wrong t={:.2} n={} truth {} got {}", x.0, x.1, x.2, x.3);
+        }
+    };
+    for s in scored {
+        let Some(truth) = s.class_true else { continue };
+        let wrong = s.class_hat != Some(truth);
+        let g = letter(s.class_hat);
+        match (&mut run, wrong) {
+            (Some(r), true) if r.3 == g && r.2 == truth.letter() => r.1 += 1,
+            (r, true) => {
+                flush(r);
+                *r = Some((s.t_s, 1, truth.letter(), g));
+            }
+            (r, false) => flush(r),
+        }
+    }
+    flush(&mut run);
+}
+
+fn pct(x: Option<f64>) -> f64 {
+    100.0 * x.unwrap_or(f64::NAN)
+}
+
+fn row(name: &str, r: &Run, causal: Option<&Run>) -> String {
+    let e = &r.eval;
+    let mut per = String::new();
+    for c in &e.per_class {
+        per += &format!(
+            " {}:{:.1}/{:.1}",
+            c.class,
+            100.0 * c.accuracy,
+            pct(c.pfa)
         );
     }
-    let ks = KalmanSettings {
-        smoother_lag_s: args.obs_lag,
-        ..KalmanSettings::default()
-    };
-    let cs = SpatialClassifierSettings {
-        lookahead_s: args.cls_lag,
-        mode: if args.welch {
-            SpatialMode::Welch
-        } else {
-            SpatialMode::SlopeEnergy
+    format!(
+        "{:<34} {:>7.2} {:>6.2} {:>7.2} {:>7.2} {:>7.3} {:>5} {:>9.0} {:>8}  {}",
+        name,
+        pct(e.overall_accuracy),
+        pct(e.within_one_class),
+        pct(e.lowest_class_accuracy.map(|c| c.value)),
+        pct(e.highest_pfa.map(|c| c.value)),
+        e.road_nrmse.unwrap_or(f64::NAN),
+        r.resets,
+        r.samples_per_s,
+        causal.map_or("-".to_string(), |c| format!(
+            "{:.2}",
+            pct(c.eval.overall_accuracy)
+        )),
+        per
+    )
+}
+
+fn header() {
+    println!(
+        "{:<34} {:>7} {:>6} {:>7} {:>7} {:>7} {:>5} {:>9} {:>8}  per-class acc/Pfa %",
+        "drive", "acc%", "±1%", "minAcc%", "maxPfa%", "NRMSE", "reset", "samples/s", "causal%"
+    );
+}
+
+fn causal_settings(
+    ks: &KalmanSettings,
+    cs: &SpatialClassifierSettings,
+) -> (KalmanSettings, SpatialClassifierSettings) {
+    (
+        KalmanSettings {
+            smoother_lag_s: 0.0,
+            ..ks.clone()
         },
-        ..SpatialClassifierSettings::default()
+        SpatialClassifierSettings {
+            lookahead_s: 0.0,
+            ..cs.clone()
+        },
+    )
+}
+
+fn suite(ks: &KalmanSettings, cs: &SpatialClassifierSettings) {
+    let (kc, cc) = causal_settings(ks, cs);
+    header();
+    let sim = |vehicle: &VehicleConfig, scenario: &str, seed: u64, noise_k: f64, gd: GdChoice| {
+        let spec = build_scenario_with(
+            scenario,
+            vehicle,
+            seed,
+            &ScenarioOptions { gd_choice: gd },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let opts = SimulationOptions {
+            noise: SensorNoise::REALISTIC.scaled(noise_k),
+            noise_seed: seed + 1000,
+            ..SimulationOptions::default()
+        };
+        simulate(&spec, &vehicle.quarter_car, &opts, None).unwrap_or_else(|e| panic!("{e}"))
     };
+    let mut worst = (f64::INFINITY, String::new());
+    for name in ["sedan", "suv", "compact"] {
+        let truth = VehicleConfig::preset(name).unwrap_or_else(|e| panic!("{e}"));
+        for noise_k in [1.0, 2.0] {
+            let cal: Drive = sim(&truth, "calibration", 7, noise_k, GdChoice::GeometricMean);
+            let ident = identified(&truth, &cal.samples, cal.sample_rate_hz, false);
+            let rel = |a: f64, b: f64| 100.0 * (a / b - 1.0);
+            println!(
+                "{name} noise ×{noise_k}: identified m_s {:+.1} %, m_us {:+.1} %, k_s {:+.1} %, k_t {:+.1} %; noise pos {:.2e} acc {:.3} force {:.2}",
+                rel(ident.quarter_car.m_s_kg, truth.quarter_car.m_s_kg),
+                rel(ident.quarter_car.m_us_kg, truth.quarter_car.m_us_kg),
+                rel(ident.quarter_car.k_s_n_per_m, truth.quarter_car.k_s_n_per_m),
+                rel(ident.quarter_car.k_t_n_per_m, truth.quarter_car.k_t_n_per_m),
+                ident.noise.pos_m,
+                ident.noise.acc_mps2,
+                ident.noise.force_n
+            );
+            let seeds: &[u64] = if noise_k == 1.0 { &[1, 2] } else { &[3] };
+            for scenario in ["random-iso", "speed-step", "urban", "highway"] {
+                for &seed in seeds {
+                    for gd in [GdChoice::GeometricMean, GdChoice::LogUniform] {
+                        if gd == GdChoice::LogUniform && seed != seeds[0] {
+                            continue;
+                        }
+                        let drive = sim(&truth, scenario, seed, noise_k, gd);
+                        let perturbations: &[&str] =
+                            if noise_k == 1.0 && seed == 1 && gd == GdChoice::GeometricMean {
+                                &["", "mix+", "mix-", "all+", "all-"]
+                            } else {
+                                &[""]
+                            };
+                        for how in perturbations {
+                            let v = perturbed(&ident, how);
+                            let r = run(&v, &drive.samples, ks, cs);
+                            let c = run(&v, &drive.samples, &kc, &cc);
+                            let label = format!(
+                                "{name} {scenario} s{seed} n×{noise_k}{}{}",
+                                if gd == GdChoice::LogUniform { " logU" } else { "" },
+                                if how.is_empty() {
+                                    String::new()
+                                } else {
+                                    format!(" {how}")
+                                }
+                            );
+                            let acc = pct(r.eval.overall_accuracy);
+                            if acc < worst.0 {
+                                worst = (acc, label.clone());
+                            }
+                            println!("{}", row(&label, &r, Some(&c)));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    println!("worst: {:.2} % ({})", worst.0, worst.1);
+}
+
+fn main() {
+    let mut cal = None;
+    let mut drives = Vec::new();
+    let mut ks = KalmanSettings::default();
+    let mut cs = SpatialClassifierSettings::default();
+    let mut perturb = String::new();
+    let mut do_suite = false;
+    let mut it = std::env::args().skip(1);
+    while let Some(x) = it.next() {
+        let mut val = || it.next().unwrap_or_default();
+        match x.as_str() {
+            "--cal" => cal = Some(val()),
+            "--obs-lag" => ks.smoother_lag_s = val().parse().unwrap_or(0.0),
+            "--cls-lag" => cs.lookahead_s = val().parse().unwrap_or(0.0),
+            "--causal" => {
+                ks.smoother_lag_s = 0.0;
+                cs.lookahead_s = 0.0;
+            }
+            "--welch" => cs.mode = SpatialMode::Welch,
+            "--perturb" => perturb = val(),
+            "--suite" => do_suite = true,
+            _ => drives.push(x),
+        }
+    }
     println!(
-        "look-ahead: observer {:.3} s + classifier {:.3} s; classifier {:?}",
-        args.obs_lag, args.cls_lag, cs.mode
+        "look-ahead: observer {:.3} s + classifier {:.3} s = {:.3} s; classifier {:?}",
+        ks.smoother_lag_s,
+        cs.lookahead_s,
+        ks.smoother_lag_s + cs.lookahead_s,
+        cs.mode
     );
-    println!(
-        "{:<28} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>10}  per-class acc/Pfa",
-        "drive", "acc%", "±1%", "minAcc%", "maxPfa%", "NRMSE", "resets", "samples/s"
-    );
-    for path in &args.drives {
+    if do_suite {
+        suite(&ks, &cs);
+        return;
+    }
+    let cal = cal.unwrap_or_else(|| "../shared/datasets/sedan_cal_noise.csv".into());
+    let cal_samples = read_csv(&cal).unwrap_or_else(|e| panic!("{e}"));
+    let rate = Drive::rate_from_time(&cal_samples).unwrap_or(200.0);
+    let mut base = VehicleConfig::preset("sedan").unwrap_or_else(|e| panic!("{e}"));
+    base.name = "calibrated".into();
+    println!("calibration drive: {cal}");
+    let vehicle = perturbed(&identified(&base, &cal_samples, rate, true), &perturb);
+    header();
+    for path in &drives {
         let samples = match read_csv(path) {
             Ok(s) => s,
             Err(e) => {
@@ -191,127 +379,13 @@ fn main() {
                 continue;
             }
         };
-        let rate = roadprof_estimator::drive::Drive::rate_from_time(&samples).unwrap_or(200.0);
-        vehicle.sample_rate_hz = rate;
-        let obs = KalmanObserver::new(&vehicle, &ks).unwrap_or_else(|e| panic!("{e}"));
-        let cls = SpatialClassifier::new(&cs, rate).unwrap_or_else(|e| panic!("{e}"));
-        let mut pipe = Pipeline::new(Box::new(obs), Box::new(cls));
-        let mut est: Vec<Estimate> = Vec::with_capacity(samples.len());
-        let t0 = Instant::now();
-        for s in &samples {
-            if let Some(e) = pipe.push(&s.m) {
-                est.push(e);
-            }
-        }
-        pipe.finish(&mut |e| est.push(e));
-        let secs = t0.elapsed().as_secs_f64();
-        let health = pipe.observer().health();
-        // Scores.
-        let mut n = 0usize;
-        let mut right = 0usize;
-        let mut within1 = 0usize;
-        let mut tp = [0usize; 8];
-        let mut fp = [0usize; 8];
-        let mut fneg = [0usize; 8];
-        let mut present = [false; 8];
-        for (s, e) in samples.iter().zip(&est) {
-            let Some(truth) = s.class_true else { continue };
-            n += 1;
-            present[truth.index()] = true;
-            let got = e.roughness.class;
-            if got == Some(truth) {
-                right += 1;
-                tp[truth.index()] += 1;
-            } else {
-                fneg[truth.index()] += 1;
-                if let Some(g) = got {
-                    fp[g.index()] += 1;
-                }
-            }
-            if let Some(g) = got {
-                if (g.index() as i32 - truth.index() as i32).abs() <= 1 {
-                    within1 += 1;
-                }
-            }
-        }
-        let mut per = String::new();
-        let (mut min_acc, mut max_pfa) = (100.0f64, 0.0f64);
-        for c in IsoClass::ALL {
-            let i = c.index();
-            if !present[i] && fp[i] == 0 {
-                continue;
-            }
-            let tn = n - tp[i] - fp[i] - fneg[i];
-            let acc = 100.0 * (tp[i] + tn) as f64 / n as f64;
-            let neg = n - tp[i] - fneg[i];
-            let pfa = if neg > 0 {
-                100.0 * fp[i] as f64 / neg as f64
-            } else {
-                0.0
-            };
-            min_acc = min_acc.min(acc);
-            max_pfa = max_pfa.max(pfa);
-            per += &format!(" {c}:{acc:.1}/{pfa:.1}");
-        }
-        // NRMSE of the road (mean removed) where the truth is known.
-        let (mut se, mut ss, mut m_t, mut m_e, mut cnt) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for (s, e) in samples.iter().zip(&est) {
-            if let Some(z) = s.z_r_true_m {
-                m_t += z;
-                m_e += e.road.z_r_hat_m;
-                cnt += 1.0;
-            }
-        }
-        if cnt > 0.0 {
-            m_t /= cnt;
-            m_e /= cnt;
-        }
-        for (s, e) in samples.iter().zip(&est) {
-            if let Some(z) = s.z_r_true_m {
-                se += (e.road.z_r_hat_m - m_e - (z - m_t)).powi(2);
-                ss += (z - m_t).powi(2);
-            }
-        }
-        let nrmse = if ss > 0.0 { (se / ss).sqrt() } else { f64::NAN };
-        if std::env::var("RUNS").is_ok() {
-            // Runs of wrong decisions: start time, length, truth, decided.
-            let mut run: Option<(f64, usize, char, char)> = None;
-            for (s, e) in samples.iter().zip(&est) {
-                let Some(truth) = s.class_true else { continue };
-                let got = e.roughness.class;
-                let wrong = got != Some(truth);
-                let g = roadprof_estimator::iso8608::class_letter(got);
-                match (&mut run, wrong) {
-                    (Some(r), true) if r.3 == g && r.2 == truth.letter() => r.1 += 1,
-                    (r, true) => {
-                        if let Some(x) = r.take() {
-                            println!("  wrong t={:.2} n={} truth {} got {}", x.0, x.1, x.2, x.3);
-                        }
-                        *r = Some((s.m.t_s, 1, truth.letter(), g));
-                    }
-                    (r, false) => {
-                        if let Some(x) = r.take() {
-                            println!("  wrong t={:.2} n={} truth {} got {}", x.0, x.1, x.2, x.3);
-                        }
-                    }
-                }
-            }
-        }
+        let mut v = vehicle.clone();
+        v.sample_rate_hz = Drive::rate_from_time(&samples).unwrap_or(200.0);
+        let r = run(&v, &samples, &ks, &cs);
         let name = std::path::Path::new(path)
             .file_name()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
-        println!(
-            "{:<28} {:>7.2} {:>7.2} {:>8.2} {:>8.2} {:>8.4} {:>7} {:>10.0} {}",
-            name,
-            100.0 * right as f64 / n.max(1) as f64,
-            100.0 * within1 as f64 / n.max(1) as f64,
-            min_acc,
-            max_pfa,
-            nrmse,
-            health.resets,
-            samples.len() as f64 / secs,
-            per
-        );
+        println!("{}", row(&name, &r, None));
     }
 }
