@@ -5,8 +5,10 @@
 //! cargo run --release -p roadprof-estimator --example robust_eval -- \
 //!     --cal ../shared/datasets/sedan_cal_noise.csv ../shared/datasets/sedan_T4_noise.csv ...
 //!     [--obs-lag 0.05] [--cls-lag 0.45] [--causal] [--welch] [--perturb mix+|mix-|all+|all-]
+//!     [--max-avg 15] [--fa 1]
 //! # simulated robustness suite (vehicles × scenarios × seeds × noise × parameter errors):
-//! cargo run --release -p roadprof-estimator --example robust_eval -- --suite
+//! cargo run --release -p roadprof-estimator --example robust_eval -- --suite \
+//!     [--vehicles sedan,suv,compact] [--scenarios random-iso,speed-step,urban,highway]
 //! ```
 //!
 //! Runs observer + classifier through `pipeline::Pipeline` and scores with `metrics::evaluate`:
@@ -175,7 +177,7 @@ fn run(
 fn print_wrong_runs(scored: &[ScoredSample]) {
     let letter = roadprof_estimator::iso8608::class_letter;
     let mut run: Option<(f64, usize, char, char)> = None;
-    let mut flush = |r: &mut Option<(f64, usize, char, char)>| {
+    let flush = |r: &mut Option<(f64, usize, char, char)>| {
         if let Some(x) = r.take() {
             println!("  wrong t={:.2} n={} truth {} got {}", x.0, x.1, x.2, x.3);
         }
@@ -204,12 +206,7 @@ fn row(name: &str, r: &Run, causal: Option<&Run>) -> String {
     let e = &r.eval;
     let mut per = String::new();
     for c in &e.per_class {
-        per += &format!(
-            " {}:{:.1}/{:.1}",
-            c.class,
-            100.0 * c.accuracy,
-            pct(c.pfa)
-        );
+        per += &format!(" {}:{:.1}/{:.1}", c.class, 100.0 * c.accuracy, pct(c.pfa));
     }
     format!(
         "{:<34} {:>7.2} {:>6.2} {:>7.2} {:>7.2} {:>7.3} {:>5} {:>9.0} {:>8}  {}",
@@ -252,17 +249,17 @@ fn causal_settings(
     )
 }
 
-fn suite(ks: &KalmanSettings, cs: &SpatialClassifierSettings) {
+fn suite(
+    ks: &KalmanSettings,
+    cs: &SpatialClassifierSettings,
+    vehicles: &[String],
+    scenarios: &[String],
+) {
     let (kc, cc) = causal_settings(ks, cs);
     header();
     let sim = |vehicle: &VehicleConfig, scenario: &str, seed: u64, noise_k: f64, gd: GdChoice| {
-        let spec = build_scenario_with(
-            scenario,
-            vehicle,
-            seed,
-            &ScenarioOptions { gd_choice: gd },
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+        let spec = build_scenario_with(scenario, vehicle, seed, &ScenarioOptions { gd_choice: gd })
+            .unwrap_or_else(|e| panic!("{e}"));
         let opts = SimulationOptions {
             noise: SensorNoise::REALISTIC.scaled(noise_k),
             noise_seed: seed + 1000,
@@ -271,7 +268,7 @@ fn suite(ks: &KalmanSettings, cs: &SpatialClassifierSettings) {
         simulate(&spec, &vehicle.quarter_car, &opts, None).unwrap_or_else(|e| panic!("{e}"))
     };
     let mut worst = (f64::INFINITY, String::new());
-    for name in ["sedan", "suv", "compact"] {
+    for name in vehicles.iter().map(String::as_str) {
         let truth = VehicleConfig::preset(name).unwrap_or_else(|e| panic!("{e}"));
         for noise_k in [1.0, 2.0] {
             let cal: Drive = sim(&truth, "calibration", 7, noise_k, GdChoice::GeometricMean);
@@ -288,7 +285,7 @@ fn suite(ks: &KalmanSettings, cs: &SpatialClassifierSettings) {
                 ident.noise.force_n
             );
             let seeds: &[u64] = if noise_k == 1.0 { &[1, 2] } else { &[3] };
-            for scenario in ["random-iso", "speed-step", "urban", "highway"] {
+            for scenario in scenarios.iter().map(String::as_str) {
                 for &seed in seeds {
                     for gd in [GdChoice::GeometricMean, GdChoice::LogUniform] {
                         if gd == GdChoice::LogUniform && seed != seeds[0] {
@@ -307,7 +304,11 @@ fn suite(ks: &KalmanSettings, cs: &SpatialClassifierSettings) {
                             let c = run(&v, &drive.samples, &kc, &cc);
                             let label = format!(
                                 "{name} {scenario} s{seed} n×{noise_k}{}{}",
-                                if gd == GdChoice::LogUniform { " logU" } else { "" },
+                                if gd == GdChoice::LogUniform {
+                                    " logU"
+                                } else {
+                                    ""
+                                },
                                 if how.is_empty() {
                                     String::new()
                                 } else {
@@ -335,6 +336,9 @@ fn main() {
     let mut cs = SpatialClassifierSettings::default();
     let mut perturb = String::new();
     let mut do_suite = false;
+    let list = |s: &str| s.split(',').map(str::to_string).collect::<Vec<_>>();
+    let mut vehicles = list("sedan,suv,compact");
+    let mut scenarios = list("random-iso,speed-step,urban,highway");
     let mut it = std::env::args().skip(1);
     while let Some(x) = it.next() {
         let mut val = || it.next().unwrap_or_default();
@@ -349,6 +353,10 @@ fn main() {
             "--welch" => cs.mode = SpatialMode::Welch,
             "--perturb" => perturb = val(),
             "--suite" => do_suite = true,
+            "--vehicles" => vehicles = list(&val()),
+            "--scenarios" => scenarios = list(&val()),
+            "--max-avg" => cs.max_average_m = val().parse().unwrap_or(15.0),
+            "--fa" => cs.false_alarms_per_km = val().parse().unwrap_or(1.0),
             _ => drives.push(x),
         }
     }
@@ -360,7 +368,7 @@ fn main() {
         cs.mode
     );
     if do_suite {
-        suite(&ks, &cs);
+        suite(&ks, &cs, &vehicles, &scenarios);
         return;
     }
     let cal = cal.unwrap_or_else(|| "../shared/datasets/sedan_cal_noise.csv".into());

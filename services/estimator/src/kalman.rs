@@ -132,8 +132,9 @@ pub struct KalmanSettings {
     /// Consecutive samples over `divergence_nis` that trigger a reset (default 20).
     pub divergence_samples: usize,
     /// Floors on the sensor noise the filter assumes, so that clean (noise-free) data or an
-    /// identification that found no noise still gives a well-posed filter. Default 1e-6 m,
-    /// 1e-3 m/s², 0.1 N.
+    /// identification that found no noise still gives a well-posed filter. Default 1e-5 m,
+    /// 1e-3 m/s², 0.1 N (a tenth of a good sensor or less; with all three floors lower the
+    /// covariance spans more than f64 resolves and the Riccati solution loses convergence).
     pub noise_floor: SensorNoise,
 }
 
@@ -152,7 +153,7 @@ impl Default for KalmanSettings {
             divergence_nis: 1e6,
             divergence_samples: 20,
             noise_floor: SensorNoise {
-                pos_m: 1e-6,
+                pos_m: 1e-5,
                 acc_mps2: 1e-3,
                 force_n: 0.1,
             },
@@ -436,7 +437,9 @@ impl DiscreteModel {
 /// Stabilising solution P (prior covariance) of the filter DARE
 /// P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q, by the structure-preserving doubling
 /// algorithm (each iteration doubles the horizon of the Riccati difference equation started at
-/// P = 0). Returns `None` if a step is singular or it does not converge.
+/// P = 0). Where rounding keeps the doubling from settling (a covariance spanning many decades,
+/// as with very quiet sensors at high speed), the Riccati difference equation is iterated from
+/// its best iterate instead. Returns `None` if neither converges.
 pub fn solve_filter_dare(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3) -> Option<Mat5> {
     let r_inv = r.try_inverse()?;
     // Dual of the control DARE: A0 = Φᵀ, G0 = Hᵀ R⁻¹ H, H0 = Q.
@@ -444,21 +447,46 @@ pub fn solve_filter_dare(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3) -> Option<Ma
     let mut gk = h.transpose() * r_inv * h;
     let mut hk = *q;
     let eye = Mat5::identity();
-    for _ in 0..200 {
-        let w = (eye + gk * hk).try_inverse()?;
+    let mut best = (f64::INFINITY, hk);
+    for _ in 0..64 {
+        let Some(w) = (eye + gk * hk).try_inverse() else {
+            break;
+        };
         let a_next = ak * w * ak;
         let g_next = gk + ak * w * gk * ak.transpose();
         let h_next = hk + ak.transpose() * hk * w * ak;
-        let change = (h_next - hk).norm();
-        let scale = h_next.norm().max(f64::MIN_POSITIVE);
+        let change = (h_next - hk).norm() / h_next.norm().max(f64::MIN_POSITIVE);
         ak = a_next;
         gk = (g_next + g_next.transpose()) * 0.5;
         hk = (h_next + h_next.transpose()) * 0.5;
         if !hk.iter().all(|x| x.is_finite()) {
+            break;
+        }
+        if change < best.0 {
+            best = (change, hk);
+        }
+        if change <= 1e-14 {
+            return Some(hk);
+        }
+    }
+    riccati_iterate(phi, h, q, r, &best.1)
+}
+
+/// The Riccati difference equation iterated from `p0` until it stops changing (≤ 200 000 steps).
+fn riccati_iterate(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3, p0: &Mat5) -> Option<Mat5> {
+    let mut p = *p0;
+    for _ in 0..200_000 {
+        let s_inv = (h * p * h.transpose() + r).try_inverse()?;
+        let k = p * h.transpose() * s_inv;
+        let next = phi * ((Mat5::identity() - k * h) * p) * phi.transpose() + q;
+        let next = (next + next.transpose()) * 0.5;
+        if !next.iter().all(|x| x.is_finite()) {
             return None;
         }
-        if change <= 1e-14 * scale {
-            return Some(hk);
+        let change = (next - p).norm() / next.norm().max(f64::MIN_POSITIVE);
+        p = next;
+        if change <= 1e-13 {
+            return Some(p);
         }
     }
     None
@@ -781,6 +809,7 @@ impl RoadObserver for KalmanObserver {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pipeline::Estimate;
 
     fn prior() -> RoadPrior {
         RoadPrior::from_settings(&KalmanSettings::default(), 1.0)
@@ -922,5 +951,165 @@ mod tests {
         let h = obs.health();
         assert!(h.missing_samples > 500, "{h:?}");
         assert!(h.resets >= 1, "{h:?}");
+    }
+
+    /// A noisy simulated drive from the crate's own simulator (independent of this module).
+    fn simulated(scenario: &str, seed: u64) -> Vec<crate::drive::DriveSample> {
+        let v = VehicleConfig::preset("sedan").unwrap();
+        let spec = crate::scenario::build_scenario(scenario, &v, seed).unwrap();
+        let opts = crate::quarter_car::SimulationOptions {
+            noise: SensorNoise::REALISTIC,
+            noise_seed: seed + 100,
+            ..Default::default()
+        };
+        crate::quarter_car::simulate(&spec, &v.quarter_car, &opts, None)
+            .unwrap()
+            .samples
+    }
+
+    #[test]
+    fn fixed_lag_smoother_matches_a_batch_rts_smoother() {
+        // Constant speed, and a gain table whose middle point is exactly that speed, so the
+        // observer runs the very steady-state filter the reference below is built from.
+        let mut v = sedan();
+        let drive: Vec<_> = simulated("random-iso", 3).into_iter().take(1200).collect();
+        let speed = drive[0].m.v_mps;
+        v.noise = SensorNoise::REALISTIC;
+        let lag = 100;
+        let settings = KalmanSettings {
+            smoother_lag_s: lag as f64 / 200.0,
+            min_speed_mps: speed / 1.01,
+            max_speed_mps: speed * 1.01,
+            speed_grid_points: 3,
+            ..KalmanSettings::default()
+        };
+        let mut obs = KalmanObserver::new(&v, &settings).unwrap();
+        let mut out = Vec::new();
+        for s in &drive {
+            assert_eq!(s.m.v_mps, speed);
+            if let Some(o) = obs.step(&s.m) {
+                out.push(o.z_r_hat_m);
+            }
+        }
+        obs.finish(&mut |o| out.push(o.z_r_hat_m));
+        assert_eq!(out.len(), drive.len());
+
+        // Reference: forward steady-state filter, then Rauch–Tung–Striebel backwards with
+        // C = P⁺ Φᵀ (P⁻)⁻¹, over the whole record.
+        let floor = settings.noise_floor;
+        let noise = SensorNoise {
+            pos_m: v.noise.pos_m.max(floor.pos_m),
+            acc_mps2: v.noise.acc_mps2.max(floor.acc_mps2),
+            force_n: v.noise.force_n.max(floor.force_n),
+        };
+        let m = DiscreteModel::new(&v.quarter_car, &noise, &prior(), speed, 0.005);
+        let p = solve_filter_dare(&m.phi, &m.h, &m.q, &m.r).unwrap();
+        let s_inv = (m.h * p * m.h.transpose() + m.r).try_inverse().unwrap();
+        let k = p * m.h.transpose() * s_inv;
+        let p_post = (Mat5::identity() - k * m.h) * p;
+        // Cᵀ = (P⁻)⁻¹ Φ P⁺ by an LU solve (P⁻ is symmetric).
+        let c = p.lu().solve(&(m.phi * p_post)).unwrap().transpose();
+        let mut x_post = Vec5::zeros();
+        x_post[0] = drive[0].m.z_def_m;
+        let mut f_prev = drive[0].m.f_damper_n;
+        let (mut priors, mut posts) = (Vec::new(), Vec::new());
+        for s in &drive {
+            let f = s.m.f_damper_n;
+            let x_prior = m.phi * x_post + m.gamma0 * f_prev + m.gamma1 * f;
+            let y = Vec3::new(s.m.zdd_s_mps2, s.m.zdd_us_mps2, s.m.z_def_m);
+            x_post = x_prior + k * (y - m.h * x_prior - m.d * f);
+            priors.push(x_prior);
+            posts.push(x_post);
+            f_prev = f;
+        }
+        let n = drive.len();
+        let road = |x: &Vec5| x[ROAD_LO] + x[ROAD_HI];
+        let truth_rms = (drive
+            .iter()
+            .map(|s| s.z_r_true_m.unwrap().powi(2))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
+        // The fixed-lag estimate of sample j uses the data up to j + lag: it must equal the
+        // batch smoother run over exactly that record.
+        let mut worst = 0.0f64;
+        for j in 0..n - lag {
+            let mut sm = posts[j + lag];
+            for i in (j..j + lag).rev() {
+                sm = posts[i] + c * (sm - priors[i + 1]);
+            }
+            worst = worst.max((out[j] - road(&sm)).abs());
+        }
+        assert!(
+            worst < 1e-4 * truth_rms,
+            "worst difference {worst} vs rms {truth_rms}"
+        );
+    }
+
+    fn replay(drive: &[crate::drive::DriveSample], settings: &KalmanSettings) -> Vec<Estimate> {
+        use crate::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings};
+        let mut v = sedan();
+        v.noise = SensorNoise::REALISTIC;
+        let obs = KalmanObserver::new(&v, settings).unwrap();
+        let cls = SpatialClassifier::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
+        let mut pipe = crate::pipeline::Pipeline::new(Box::new(obs), Box::new(cls));
+        let mut out = Vec::new();
+        for s in drive {
+            if let Some(e) = pipe.push(&s.m) {
+                out.push(e);
+            }
+        }
+        pipe.finish(&mut |e| out.push(e));
+        out
+    }
+
+    #[test]
+    fn two_class_drive_at_changing_speed_is_classified_end_to_end() {
+        // A for 15 s, then D, 30 → 80 km/h (the paper's speed-step test), with sensor noise.
+        let drive = simulated("speed-step", 9);
+        let out = replay(&drive, &KalmanSettings::default());
+        assert_eq!(out.len(), drive.len());
+        let (mut scored, mut right) = (0usize, 0usize);
+        for (s, e) in drive.iter().zip(&out) {
+            if let Some(truth) = s.class_true {
+                scored += 1;
+                right += usize::from(e.roughness.class == Some(truth));
+            }
+        }
+        let acc = right as f64 / scored as f64;
+        assert!(acc >= 0.9, "accuracy {acc}");
+    }
+
+    #[test]
+    fn replaying_a_drive_twice_is_bit_identical() {
+        let drive: Vec<_> = simulated("urban", 4).into_iter().take(8000).collect();
+        let a = replay(&drive, &KalmanSettings::default());
+        let b = replay(&drive, &KalmanSettings::default());
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.road.z_r_hat_m.to_bits(), y.road.z_r_hat_m.to_bits());
+            assert_eq!(
+                x.roughness.gd_n0_m3.to_bits(),
+                y.roughness.gd_n0_m3.to_bits()
+            );
+            assert_eq!(x.roughness.class, y.roughness.class);
+        }
+    }
+
+    #[test]
+    fn builds_for_every_preset_even_without_sensor_noise() {
+        for name in crate::vehicle::PRESET_NAMES {
+            let v = VehicleConfig::preset(name).unwrap();
+            assert_eq!(v.noise, SensorNoise::NONE);
+            for lag in [0.0, 0.05, 0.5] {
+                let s = KalmanSettings {
+                    smoother_lag_s: lag,
+                    ..KalmanSettings::default()
+                };
+                if let Err(e) = KalmanObserver::new(&v, &s) {
+                    panic!("{name} lag {lag}: {e}");
+                }
+            }
+        }
     }
 }

@@ -423,4 +423,35 @@ mod tests {
             Err(EstimatorError::NotEnoughData(_))
         ));
     }
+
+    #[test]
+    fn recovers_the_crate_simulators_parameters_from_its_calibration_drive() {
+        // The crate's own RK4 simulator (independent of the synthetic drive above), suv preset.
+        let v = crate::vehicle::VehicleConfig::preset("suv").unwrap();
+        let spec = crate::scenario::build_scenario("calibration", &v, 21).unwrap();
+        let opts = crate::quarter_car::SimulationOptions {
+            noise: SensorNoise::REALISTIC,
+            noise_seed: 22,
+            ..Default::default()
+        };
+        let drive = crate::quarter_car::simulate(&spec, &v.quarter_car, &opts, None).unwrap();
+        let id = identify_quarter_car(&drive.samples, drive.sample_rate_hz).unwrap();
+        let (p, q) = (&id.params, &v.quarter_car);
+        for (name, got, want) in [
+            ("m_s", p.m_s_kg, q.m_s_kg),
+            ("m_us", p.m_us_kg, q.m_us_kg),
+            ("k_s", p.k_s_n_per_m, q.k_s_n_per_m),
+            ("k_t", p.k_t_n_per_m, q.k_t_n_per_m),
+            ("c", p.c_nominal_ns_per_m, q.c_nominal_ns_per_m),
+        ] {
+            assert!((got / want - 1.0).abs() < 0.05, "{name}: {got} vs {want}");
+        }
+        assert!((id.noise.pos_m / 1e-4 - 1.0).abs() < 0.1, "{:?}", id.noise);
+        assert!(
+            (id.noise.acc_mps2 / 0.02 - 1.0).abs() < 0.2,
+            "{:?}",
+            id.noise
+        );
+        assert!((id.noise.force_n / 2.0 - 1.0).abs() < 0.3, "{:?}", id.noise);
+    }
 }

@@ -84,7 +84,11 @@ pub struct SpatialClassifierSettings {
     pub min_temporal_hz: f64,
     /// Block length of the slope-energy statistic, m (default 1).
     pub block_m: f64,
-    /// Longest average on a stable stretch, m (default 15).
+    /// Longest average on a stable stretch, m (default 50). The change detector, not this cap,
+    /// is what follows class changes; the cap only bounds how long a gradual drift of roughness
+    /// is smoothed. Longer averages pay on roads whose Gd(n0) lies near a class limit: on
+    /// simulated roads with Gd(n0) log-uniform inside each class, 15 m gave 84–92 %, 50–60 m
+    /// 90–97 % (at the geometric means both give 98–99.5 %).
     pub max_average_m: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
@@ -119,7 +123,7 @@ impl Default for SpatialClassifierSettings {
             max_cycles_per_sample: 0.25,
             min_temporal_hz: 0.5,
             block_m: 1.0,
-            max_average_m: 15.0,
+            max_average_m: 50.0,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             min_average_m: 2.0,
@@ -623,7 +627,7 @@ impl SpatialClassifier {
             return;
         }
         let (g_all, k_all, _) = self.pooled(start, self.n_blocks);
-        if !(g_all > 0.0) {
+        if g_all.is_nan() || g_all <= 0.0 {
             return;
         }
         let ll = |k: f64, g: f64| if k > 0.0 && g > 0.0 { k * g.ln() } else { 0.0 };
@@ -693,7 +697,7 @@ impl SpatialClassifier {
         self.block_x_start = self.next_grid_x;
         self.block_v_min = f64::INFINITY;
         self.block_v_max = 0.0;
-        if tainted || count == 0 || !(v_max > 0.0) {
+        if tainted || count == 0 || v_max.is_nan() || v_max <= 0.0 {
             return;
         }
         let Some(i) =
@@ -829,7 +833,7 @@ impl SpatialClassifier {
         let z0 = self.hist[0].1;
         let z3 = self.hist[3].1;
         let span = x2 - x1;
-        if !(span > 1e-9) {
+        if span.is_nan() || span <= 1e-9 {
             return;
         }
         // Bound the work per sample on absurd speed jumps (stays allocation-free and finite).
@@ -854,7 +858,7 @@ impl SpatialClassifier {
 
     /// The decision for a sample at distance `x` with speed `v`.
     fn decide(&self, x: f64, v: f64) -> Roughness {
-        if !(v.abs() >= self.settings.min_speed_mps) {
+        if v.is_nan() || v.abs() < self.settings.min_speed_mps {
             return Roughness::default();
         }
         // The newest decided segment that starts at or before x: segments are newest first.
