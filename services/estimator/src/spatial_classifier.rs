@@ -889,18 +889,20 @@ impl SpatialClassifier {
         }
     }
 
+    /// Queues (x, v) of the newest input; returns the input `lookahead` samples back once the
+    /// queue holds that many (immediately with no look-ahead).
     fn pending_push(&mut self, x: f64, v: f64) -> Option<(f64, f64)> {
         let cap = self.pending.len();
-        let mut out = None;
-        if self.pending_len == cap {
-            out = Some(self.pending[self.pending_head]);
-            self.pending_head = (self.pending_head + 1) % cap;
-            self.pending_len -= 1;
-        }
         let tail = (self.pending_head + self.pending_len) % cap;
         self.pending[tail] = (x, v);
         self.pending_len += 1;
-        out
+        if self.pending_len < cap {
+            return None;
+        }
+        let out = self.pending[self.pending_head];
+        self.pending_head = (self.pending_head + 1) % cap;
+        self.pending_len -= 1;
+        Some(out)
     }
 }
 
@@ -1124,6 +1126,38 @@ mod tests {
             if *v == 0.0 {
                 assert_eq!(r.class, None);
             }
+        }
+    }
+
+    #[test]
+    fn look_ahead_is_exactly_the_configured_number_of_samples() {
+        for lookahead_s in [0.0, 0.005, 0.45] {
+            let settings = SpatialClassifierSettings {
+                lookahead_s,
+                ..SpatialClassifierSettings::default()
+            };
+            let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+            let lag = cls.lag_samples();
+            assert_eq!(lag, (lookahead_s * 200.0).round() as usize);
+            let mut first = None;
+            let mut n_out = 0;
+            for k in 0..500 {
+                let input = ClassifierInput {
+                    t_s: k as f64 / 200.0,
+                    v_mps: 10.0,
+                    road: RoadOutput {
+                        z_r_hat_m: 0.0,
+                        valid: true,
+                    },
+                };
+                if cls.step(&input).is_some() {
+                    first.get_or_insert(k);
+                    n_out += 1;
+                }
+            }
+            assert_eq!(first, Some(lag), "lookahead {lookahead_s}");
+            cls.finish(&mut |_| n_out += 1);
+            assert_eq!(n_out, 500);
         }
     }
 }
