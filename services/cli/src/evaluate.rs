@@ -58,14 +58,14 @@ pub fn run(
         if let Some(e) = pipeline.push(&s.m) {
             estimates.push(e);
         }
-        if keep_theta && k % theta_every == 0 {
+        if keep_theta && k.is_multiple_of(theta_every) {
             let p = pipeline.observer().parameters();
             if !p.is_empty() {
                 theta.times_s.push(s.m.t_s);
                 theta.values.push(p.to_vec());
             }
         }
-        if k % 16384 == 0 {
+        if k.is_multiple_of(16384) {
             bar.set_position(k as u64);
         }
     }
@@ -170,22 +170,39 @@ pub fn compare(
     for observer in methods::OBSERVER_NAMES {
         for classifier in methods::CLASSIFIER_NAMES {
             let r = run(drive, vehicle, observer, classifier, settings, false)?;
-            let e = &r.evaluation;
-            rows.push(ComparisonRow {
-                observer: observer.to_string(),
-                classifier: classifier.to_string(),
-                look_ahead_s: r.lag_s,
-                overall_accuracy: e.overall_accuracy,
-                within_one_class: e.within_one_class,
-                lowest_class_accuracy: e.lowest_class_accuracy.as_ref().map(|c| c.value),
-                highest_pfa: e.highest_pfa.as_ref().map(|c| c.value),
-                road_nrmse: e.road_nrmse,
-                samples_per_s: r.samples_per_s,
-                observer_resets: r.health.resets,
-            });
+            rows.push(row(&r, ""));
         }
     }
+    // The default method without any look-ahead: strictly causal figures.
+    let mut causal = settings.clone();
+    causal.observer.kalman.smoother_lag_s = 0.0;
+    causal.classifier.spatial.lookahead_s = 0.0;
+    let r = run(
+        drive,
+        vehicle,
+        methods::DEFAULT_OBSERVER,
+        methods::DEFAULT_CLASSIFIER,
+        &causal,
+        false,
+    )?;
+    rows.push(row(&r, " (causal)"));
     Ok(rows)
+}
+
+fn row(r: &Run, variant: &str) -> ComparisonRow {
+    let e = &r.evaluation;
+    ComparisonRow {
+        observer: r.observer.clone(),
+        classifier: format!("{}{variant}", r.classifier),
+        look_ahead_s: r.lag_s,
+        overall_accuracy: e.overall_accuracy,
+        within_one_class: e.within_one_class,
+        lowest_class_accuracy: e.lowest_class_accuracy.as_ref().map(|c| c.value),
+        highest_pfa: e.highest_pfa.as_ref().map(|c| c.value),
+        road_nrmse: e.road_nrmse,
+        samples_per_s: r.samples_per_s,
+        observer_resets: r.health.resets,
+    }
 }
 
 /// The comparison as a fixed-width table.
@@ -194,7 +211,7 @@ pub fn format_comparison(rows: &[ComparisonRow]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<8} {:<10} {:>6} {:>8} {:>6} {:>9} {:>8} {:>7} {:>12} {:>6}",
+        "{:<8} {:<19} {:>6} {:>8} {:>6} {:>9} {:>8} {:>7} {:>12} {:>6}",
         "observer",
         "classifier",
         "lag s",
@@ -209,7 +226,7 @@ pub fn format_comparison(rows: &[ComparisonRow]) -> String {
     for r in rows {
         let _ = writeln!(
             s,
-            "{:<8} {:<10} {:>6.2} {:>8} {:>6} {:>9} {:>8} {:>7} {:>12.0} {:>6}",
+            "{:<8} {:<19} {:>6.2} {:>8} {:>6} {:>9} {:>8} {:>7} {:>12.0} {:>6}",
             r.observer,
             r.classifier,
             r.look_ahead_s,

@@ -490,7 +490,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             writer.write(&e)?;
         }
         rows += 1;
-        if rows % 8192 == 0 {
+        if rows.is_multiple_of(8192) {
             bar.set_position(rows);
         }
     }
@@ -628,6 +628,9 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
 
 fn cmd_settings(a: &SettingsArgs) -> Result<()> {
     let settings = config::load_settings(a.config.as_deref(), &a.overrides)?;
-    print!("{}", toml::to_string(&settings).context("cannot encode settings")?);
+    print!(
+        "{}",
+        toml::to_string(&settings).context("cannot encode settings")?
+    );
     Ok(())
 }

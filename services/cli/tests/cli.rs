@@ -1,6 +1,8 @@
 //! Tests of the real `roadprof` binary: determinism, error messages, and the team's recorded
 //! drives end to end.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers may panic: that is a failed test
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

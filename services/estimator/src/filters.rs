@@ -41,8 +41,51 @@ impl Biquad {
         (self.b[0] + zi * self.b[1] + zi2 * self.b[2]) / (1.0 + zi * self.a[0] + zi2 * self.a[1])
     }
 
+    /// Second-order low-pass section by the bilinear transform with pre-warping: cutoff
+    /// `f_over_fs` (fraction of the sample rate, < 0.5) and quality factor `q` (1/√2 =
+    /// Butterworth).
+    pub fn lowpass(f_over_fs: f64, q: f64) -> Biquad {
+        let (k, norm, a) = Self::prewarped_poles(f_over_fs, q);
+        let b0 = k * k * norm;
+        Biquad {
+            b: [b0, 2.0 * b0, b0],
+            a,
+        }
+    }
+
+    /// Second-order high-pass section, the counterpart of [`Biquad::lowpass`].
+    pub fn highpass(f_over_fs: f64, q: f64) -> Biquad {
+        let (_, norm, a) = Self::prewarped_poles(f_over_fs, q);
+        Biquad {
+            b: [norm, -2.0 * norm, norm],
+            a,
+        }
+    }
+
+    fn prewarped_poles(f_over_fs: f64, q: f64) -> (f64, f64, [f64; 2]) {
+        let k = (std::f64::consts::PI * f_over_fs).tan();
+        let norm = 1.0 / (1.0 + k / q + k * k);
+        (
+            k,
+            norm,
+            [2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm],
+        )
+    }
+
+    /// |H|² at the normalised angular frequency ω (rad/sample).
+    pub fn power(&self, w: f64) -> f64 {
+        self.response(w).norm_sqr()
+    }
+
+    /// Filters a whole signal from a zero state (construction-time use; allocates).
+    pub fn filter_slice(&self, x: &[f64]) -> Vec<f64> {
+        let mut s = [0.0; 2];
+        x.iter().map(|&v| self.process(&mut s, v)).collect()
+    }
+
+    /// One sample through the section in transposed direct form II, with delay line `s`.
     #[inline]
-    fn process(&self, s: &mut [f64; 2], x: f64) -> f64 {
+    pub fn process(&self, s: &mut [f64; 2], x: f64) -> f64 {
         let y = self.b[0] * x + s[0];
         s[0] = self.b[1] * x - self.a[0] * y + s[1];
         s[1] = self.b[2] * x - self.a[1] * y;
@@ -101,13 +144,7 @@ impl ButterworthLowpass {
         for (i, sec) in sections.iter_mut().enumerate().take(n_pairs) {
             // Pole pair angle from the negative real axis: (2i+1)π/(2n); 1/Q = 2 sin(..).
             let theta = (2 * i + 1) as f64 * std::f64::consts::PI / (2 * order) as f64;
-            let inv_q = 2.0 * theta.sin();
-            let norm = 1.0 / (1.0 + k * inv_q + k * k);
-            let b0 = k * k * norm;
-            *sec = Biquad {
-                b: [b0, 2.0 * b0, b0],
-                a: [2.0 * (k * k - 1.0) * norm, (1.0 - k * inv_q + k * k) * norm],
-            };
+            *sec = Biquad::lowpass(cutoff_hz / sample_rate_hz, 0.5 / theta.sin());
         }
         let mut n_sections = n_pairs;
         if order % 2 == 1 {

@@ -78,6 +78,10 @@ pub const MAX_ABS_ROAD_M: f64 = 100.0;
 /// Eq. (24)'s f0 as printed: 1/(2π) cycles/m.
 pub const LITERAL_F0_CYCLES_PER_M: f64 = 1.0 / (2.0 * std::f64::consts::PI);
 
+fn unit_scale() -> f64 {
+    1.0
+}
+
 /// Which reading of eq. (24) classifies (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -222,7 +226,9 @@ pub struct PaperClassifierSettings {
     /// Below this speed no class is decided (standing still), m/s (0–100).
     pub min_speed_mps: f64,
     /// Geometric scale of the driven road relative to a full-size road (0.001–1000; 0.2 for a
-    /// 1:5 rig): heights and lengths are divided by it before classifying.
+    /// 1:5 rig): heights and lengths are divided by it before classifying. Taken from the vehicle
+    /// file, so not read from settings files.
+    #[serde(skip, default = "crate::paper_classifier::unit_scale")]
     pub road_scale: f64,
     /// Lowest frequency the one-cycle DFT window follows, Hz (> 0, < `f_max_hz`; sets the
     /// longest window fs/f_min, at most 10⁶ samples).

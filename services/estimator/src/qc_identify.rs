@@ -32,6 +32,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::drive::DriveSample;
 use crate::error::{EstimatorError, Result, check_range};
+use crate::filters::Biquad;
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Fit quality of one regression.
@@ -66,54 +67,20 @@ pub struct QuarterCarIdentification {
     pub samples_used: usize,
 }
 
-/// Biquad in transposed direct form II (construction-time filtering of whole signals).
-#[derive(Debug, Clone, Copy)]
-struct Section {
-    b: [f64; 3],
-    a: [f64; 2],
+/// Impulse response energy of a cascade (white-noise variance gain).
+fn noise_gain(sections: &[Biquad]) -> f64 {
+    let mut x = vec![0.0; 20_000];
+    x[0] = 1.0;
+    for s in sections {
+        x = s.filter_slice(&x);
+    }
+    x.iter().map(|v| v * v).sum()
 }
 
-impl Section {
-    fn butter2(f_over_fs: f64, q: f64, high: bool) -> Section {
-        let k = (std::f64::consts::PI * f_over_fs).tan();
-        let norm = 1.0 / (1.0 + k / q + k * k);
-        let a = [2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm];
-        let b = if high {
-            [norm, -2.0 * norm, norm]
-        } else {
-            let b0 = k * k * norm;
-            [b0, 2.0 * b0, b0]
-        };
-        Section { b, a }
-    }
-
-    fn filter(&self, x: &[f64]) -> Vec<f64> {
-        let mut s = [0.0; 2];
-        x.iter()
-            .map(|&xi| {
-                let y = self.b[0] * xi + s[0];
-                s[0] = self.b[1] * xi - self.a[0] * y + s[1];
-                s[1] = self.b[2] * xi - self.a[1] * y;
-                y
-            })
-            .collect()
-    }
-
-    /// Impulse response energy of a cascade (white-noise variance gain).
-    fn noise_gain(sections: &[Section]) -> f64 {
-        let mut x = vec![0.0; 20_000];
-        x[0] = 1.0;
-        for s in sections {
-            x = s.filter(&x);
-        }
-        x.iter().map(|v| v * v).sum()
-    }
-}
-
-fn cascade(sections: &[Section], x: &[f64]) -> Vec<f64> {
+fn cascade(sections: &[Biquad], x: &[f64]) -> Vec<f64> {
     let mut y = x.to_vec();
     for s in sections {
-        y = s.filter(&y);
+        y = s.filter_slice(&y);
     }
     y
 }
@@ -210,8 +177,8 @@ pub fn identify_quarter_car(
     // Band-pass 0.2–30 Hz (30 Hz capped at 0.4 fs for low sample rates).
     let f_hi = 30.0_f64.min(0.4 * fs);
     let bp = [
-        Section::butter2(0.2 / fs, std::f64::consts::FRAC_1_SQRT_2, true),
-        Section::butter2(f_hi / fs, std::f64::consts::FRAC_1_SQRT_2, false),
+        Biquad::highpass(0.2 / fs, std::f64::consts::FRAC_1_SQRT_2),
+        Biquad::lowpass(f_hi / fs, std::f64::consts::FRAC_1_SQRT_2),
     ];
     let skip = (5.0 * fs) as usize; // filter transients
     let f_zdef = cascade(&bp, &zdef);
@@ -252,10 +219,10 @@ pub fn identify_quarter_car(
     };
     let f_floor = 0.6 * fs / 2.0;
     let hp = [
-        Section::butter2(f_floor / fs, 0.541_196_100_146_197, true),
-        Section::butter2(f_floor / fs, 1.306_562_964_876_376_7, true),
+        Biquad::highpass(f_floor / fs, 0.541_196_100_146_197),
+        Biquad::highpass(f_floor / fs, 1.306_562_964_876_376_7),
     ];
-    let gain = Section::noise_gain(&hp);
+    let gain = noise_gain(&hp);
     let floor = |x: &[f64]| rms(&cascade(&hp, x)[skip.min(n / 2)..]) / gain.sqrt();
     let force_noise = floor(&force);
     let acc_floor = floor(&azs);

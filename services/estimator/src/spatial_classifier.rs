@@ -51,8 +51,13 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
 use crate::error::{Result, check_range};
+use crate::filters::Biquad;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M};
 use crate::pipeline::{ClassifierInput, Roughness, RoughnessClassifier};
+
+fn unit_scale() -> f64 {
+    1.0
+}
 
 /// Which roughness statistic the classifier computes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -69,7 +74,9 @@ pub enum SpatialMode {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SpatialClassifierSettings {
-    /// Statistic (default slope energy).
+    /// Statistic (default slope energy). Chosen by the classifier's name (`spatial` or
+    /// `welch`), so not read from settings files.
+    #[serde(skip)]
     pub mode: SpatialMode,
     /// Distance-grid spacing, m (default 0.05: grid Nyquist 10 cycles/m, far above the band).
     pub grid_spacing_m: f64,
@@ -106,7 +113,9 @@ pub struct SpatialClassifierSettings {
     /// Distance after an invalid road sample whose blocks are discarded (filter settling), m
     /// (default 2).
     pub settle_m: f64,
-    /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1).
+    /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1). Taken
+    /// from the vehicle file, so not read from settings files.
+    #[serde(skip, default = "crate::spatial_classifier::unit_scale")]
     pub road_scale: f64,
     /// Welch mode: segment length, m (default 4).
     pub welch_segment_m: f64,
@@ -239,54 +248,6 @@ impl SpatialClassifierSettings {
     }
 }
 
-/// A biquad section, b/a normalised (a0 = 1).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Biquad {
-    b: [f64; 3],
-    a: [f64; 2],
-}
-
-impl Biquad {
-    /// Butterworth-type low-pass (`high = false`) or high-pass section by the bilinear transform
-    /// with pre-warping; `f` is the cutoff as a fraction of the sample rate.
-    fn design(f: f64, q: f64, high: bool) -> Biquad {
-        let k = (std::f64::consts::PI * f).tan();
-        let norm = 1.0 / (1.0 + k / q + k * k);
-        let a = [2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm];
-        let b = if high {
-            [norm, -2.0 * norm, norm]
-        } else {
-            let b0 = k * k * norm;
-            [b0, 2.0 * b0, b0]
-        };
-        Biquad { b, a }
-    }
-
-    /// |H(e^{iθ})|².
-    fn power(&self, theta: f64) -> f64 {
-        let (c1, s1) = (theta.cos(), -theta.sin());
-        let (c2, s2) = ((2.0 * theta).cos(), -(2.0 * theta).sin());
-        let num = Complex::new(
-            self.b[0] + self.b[1] * c1 + self.b[2] * c2,
-            self.b[1] * s1 + self.b[2] * s2,
-        );
-        let den = Complex::new(
-            1.0 + self.a[0] * c1 + self.a[1] * c2,
-            self.a[0] * s1 + self.a[1] * s2,
-        );
-        num.norm_sqr() / den.norm_sqr()
-    }
-
-    /// One step of the transposed direct form II with state `s`.
-    #[inline]
-    fn run(&self, s: &mut [f64; 2], x: f64) -> f64 {
-        let y = self.b[0] * x + s[0];
-        s[0] = self.b[1] * x - self.a[0] * y + s[1];
-        s[1] = self.b[2] * x - self.a[1] * y;
-        y
-    }
-}
-
 /// A band of the bank: coefficients and what follows from them (config, not state).
 #[derive(Debug, Clone, PartialEq)]
 struct Band {
@@ -305,9 +266,9 @@ const Q_BUTTER4: [f64; 2] = [0.541_196_100_146_197, 1.306_562_964_876_376_7];
 impl Band {
     fn new(lo: f64, hi: f64, dx: f64) -> Band {
         let sections = [
-            Biquad::design(lo * dx, std::f64::consts::FRAC_1_SQRT_2, true),
-            Biquad::design(hi * dx, Q_BUTTER4[0], false),
-            Biquad::design(hi * dx, Q_BUTTER4[1], false),
+            Biquad::highpass(lo * dx, std::f64::consts::FRAC_1_SQRT_2),
+            Biquad::lowpass(hi * dx, Q_BUTTER4[0]),
+            Biquad::lowpass(hi * dx, Q_BUTTER4[1]),
         ];
         // G(n) = (n0/n)² |D(n)|² |H(n)|² over the ISO band, integrated in log n (Simpson).
         let (a, b) = DEFAULT_BAND_CYCLES_PER_M;
@@ -735,7 +696,7 @@ impl SpatialClassifier {
                 for (bi, band) in self.bands.iter().enumerate() {
                     let mut y = slope;
                     for (si, sec) in band.sections.iter().enumerate() {
-                        y = sec.run(&mut self.filt[bi][si], y);
+                        y = sec.process(&mut self.filt[bi][si], y);
                     }
                     self.block_sum[bi] += y * y;
                 }
