@@ -109,6 +109,13 @@ mod tests {
     }
 
     #[test]
+    fn documented_defaults_file_is_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/methods.toml");
+        let loaded = load_settings(Some(&path), &[]).unwrap();
+        assert_eq!(loaded, MethodSettings::default());
+    }
+
+    #[test]
     fn unknown_vehicle_lists_presets() {
         let err = load_vehicle("tractor").unwrap_err().to_string();
         assert!(err.contains("sedan, suv, compact, inove"), "{err}");
