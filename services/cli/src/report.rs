@@ -21,7 +21,6 @@ pub fn write_report(dir: &Path, drive: &Drive, run: &Run) -> Result<Vec<PathBuf>
         files.push(path);
         Ok(())
     };
-    let t: Vec<f64> = drive.samples.iter().map(|s| s.m.t_s).collect();
     let mm = |v: f64| v * 1e3;
 
     // Fig. 10a: road estimate vs truth, whole drive and a zoom into each class.
@@ -235,7 +234,6 @@ pub fn write_report(dir: &Path, drive: &Drive, run: &Run) -> Result<Vec<PathBuf>
         ));
     }
     put("roc.svg", roc.to_svg())?;
-    let _ = t;
     Ok(files)
 }
 
