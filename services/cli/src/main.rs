@@ -502,7 +502,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             writer.write(&e)?;
         }
         rows += 1;
-        if rows % 8192 == 0 {
+        if rows.is_multiple_of(8192) {
             bar.set_position(rows);
         }
     }

@@ -51,8 +51,13 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
 use crate::error::{Result, check_range};
+use crate::filters::Biquad;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M};
 use crate::pipeline::{ClassifierInput, Roughness, RoughnessClassifier};
+
+fn unit_scale() -> f64 {
+    1.0
+}
 
 /// Which roughness statistic the classifier computes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -69,7 +74,9 @@ pub enum SpatialMode {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SpatialClassifierSettings {
-    /// Statistic (default slope energy).
+    /// Statistic (default slope energy). Chosen by the classifier's name (`spatial` or
+    /// `welch`), so not read from settings files.
+    #[serde(skip)]
     pub mode: SpatialMode,
     /// Distance-grid spacing, m (default 0.05: grid Nyquist 10 cycles/m, far above the band).
     pub grid_spacing_m: f64,
@@ -84,7 +91,11 @@ pub struct SpatialClassifierSettings {
     pub min_temporal_hz: f64,
     /// Block length of the slope-energy statistic, m (default 1).
     pub block_m: f64,
-    /// Longest average on a stable stretch, m (default 15).
+    /// Longest average on a stable stretch, m (default 50). The change detector, not this cap,
+    /// is what follows class changes; the cap only bounds how long a gradual drift of roughness
+    /// is smoothed. Longer averages pay on roads whose Gd(n0) lies near a class limit: on
+    /// simulated roads with Gd(n0) log-uniform inside each class, 15 m gave 84–92 %, 50–60 m
+    /// 90–97 % (at the geometric means both give 98–99.5 %).
     pub max_average_m: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
@@ -93,15 +104,18 @@ pub struct SpatialClassifierSettings {
     /// Distance that must be covered after the start of a segment before it is decided, m
     /// (default 2: at least two blocks).
     pub min_average_m: f64,
-    /// Look-ahead of the decision, s (default 0.25; with the Kalman smoother's 0.25 s the total
-    /// stays at 0.5 s; 0 = strictly causal).
+    /// Look-ahead of the decision, s (default 0.45; with the Kalman smoother's 0.05 s the total
+    /// is the 0.5 s budget; 0 = strictly causal). Lets the decision boundary sit on a detected
+    /// change instead of a detection delay after it.
     pub lookahead_s: f64,
     /// Below this speed the car is standing still and no class is given, m/s (default 1).
     pub min_speed_mps: f64,
     /// Distance after an invalid road sample whose blocks are discarded (filter settling), m
     /// (default 2).
     pub settle_m: f64,
-    /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1).
+    /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1). Taken
+    /// from the vehicle file, so not read from settings files.
+    #[serde(skip, default = "crate::spatial_classifier::unit_scale")]
     pub road_scale: f64,
     /// Welch mode: segment length, m (default 4).
     pub welch_segment_m: f64,
@@ -118,11 +132,11 @@ impl Default for SpatialClassifierSettings {
             max_cycles_per_sample: 0.25,
             min_temporal_hz: 0.5,
             block_m: 1.0,
-            max_average_m: 15.0,
+            max_average_m: 50.0,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             min_average_m: 2.0,
-            lookahead_s: 0.25,
+            lookahead_s: 0.45,
             min_speed_mps: 1.0,
             settle_m: 2.0,
             road_scale: 1.0,
@@ -234,54 +248,6 @@ impl SpatialClassifierSettings {
     }
 }
 
-/// A biquad section, b/a normalised (a0 = 1).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Biquad {
-    b: [f64; 3],
-    a: [f64; 2],
-}
-
-impl Biquad {
-    /// Butterworth-type low-pass (`high = false`) or high-pass section by the bilinear transform
-    /// with pre-warping; `f` is the cutoff as a fraction of the sample rate.
-    fn design(f: f64, q: f64, high: bool) -> Biquad {
-        let k = (std::f64::consts::PI * f).tan();
-        let norm = 1.0 / (1.0 + k / q + k * k);
-        let a = [2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm];
-        let b = if high {
-            [norm, -2.0 * norm, norm]
-        } else {
-            let b0 = k * k * norm;
-            [b0, 2.0 * b0, b0]
-        };
-        Biquad { b, a }
-    }
-
-    /// |H(e^{iθ})|².
-    fn power(&self, theta: f64) -> f64 {
-        let (c1, s1) = (theta.cos(), -theta.sin());
-        let (c2, s2) = ((2.0 * theta).cos(), -(2.0 * theta).sin());
-        let num = Complex::new(
-            self.b[0] + self.b[1] * c1 + self.b[2] * c2,
-            self.b[1] * s1 + self.b[2] * s2,
-        );
-        let den = Complex::new(
-            1.0 + self.a[0] * c1 + self.a[1] * c2,
-            self.a[0] * s1 + self.a[1] * s2,
-        );
-        num.norm_sqr() / den.norm_sqr()
-    }
-
-    /// One step of the transposed direct form II with state `s`.
-    #[inline]
-    fn run(&self, s: &mut [f64; 2], x: f64) -> f64 {
-        let y = self.b[0] * x + s[0];
-        s[0] = self.b[1] * x - self.a[0] * y + s[1];
-        s[1] = self.b[2] * x - self.a[1] * y;
-        y
-    }
-}
-
 /// A band of the bank: coefficients and what follows from them (config, not state).
 #[derive(Debug, Clone, PartialEq)]
 struct Band {
@@ -300,9 +266,9 @@ const Q_BUTTER4: [f64; 2] = [0.541_196_100_146_197, 1.306_562_964_876_376_7];
 impl Band {
     fn new(lo: f64, hi: f64, dx: f64) -> Band {
         let sections = [
-            Biquad::design(lo * dx, std::f64::consts::FRAC_1_SQRT_2, true),
-            Biquad::design(hi * dx, Q_BUTTER4[0], false),
-            Biquad::design(hi * dx, Q_BUTTER4[1], false),
+            Biquad::highpass(lo * dx, std::f64::consts::FRAC_1_SQRT_2),
+            Biquad::lowpass(hi * dx, Q_BUTTER4[0]),
+            Biquad::lowpass(hi * dx, Q_BUTTER4[1]),
         ];
         // G(n) = (n0/n)² |D(n)|² |H(n)|² over the ISO band, integrated in log n (Simpson).
         let (a, b) = DEFAULT_BAND_CYCLES_PER_M;
@@ -622,7 +588,7 @@ impl SpatialClassifier {
             return;
         }
         let (g_all, k_all, _) = self.pooled(start, self.n_blocks);
-        if !(g_all > 0.0) {
+        if g_all.is_nan() || g_all <= 0.0 {
             return;
         }
         let ll = |k: f64, g: f64| if k > 0.0 && g > 0.0 { k * g.ln() } else { 0.0 };
@@ -692,7 +658,7 @@ impl SpatialClassifier {
         self.block_x_start = self.next_grid_x;
         self.block_v_min = f64::INFINITY;
         self.block_v_max = 0.0;
-        if tainted || count == 0 || !(v_max > 0.0) {
+        if tainted || count == 0 || v_max.is_nan() || v_max <= 0.0 {
             return;
         }
         let Some(i) =
@@ -730,7 +696,7 @@ impl SpatialClassifier {
                 for (bi, band) in self.bands.iter().enumerate() {
                     let mut y = slope;
                     for (si, sec) in band.sections.iter().enumerate() {
-                        y = sec.run(&mut self.filt[bi][si], y);
+                        y = sec.process(&mut self.filt[bi][si], y);
                     }
                     self.block_sum[bi] += y * y;
                 }
@@ -828,7 +794,7 @@ impl SpatialClassifier {
         let z0 = self.hist[0].1;
         let z3 = self.hist[3].1;
         let span = x2 - x1;
-        if !(span > 1e-9) {
+        if span.is_nan() || span <= 1e-9 {
             return;
         }
         // Bound the work per sample on absurd speed jumps (stays allocation-free and finite).
@@ -853,7 +819,7 @@ impl SpatialClassifier {
 
     /// The decision for a sample at distance `x` with speed `v`.
     fn decide(&self, x: f64, v: f64) -> Roughness {
-        if !(v.abs() >= self.settings.min_speed_mps) {
+        if v.is_nan() || v.abs() < self.settings.min_speed_mps {
             return Roughness::default();
         }
         // The newest decided segment that starts at or before x: segments are newest first.
@@ -884,18 +850,20 @@ impl SpatialClassifier {
         }
     }
 
+    /// Queues (x, v) of the newest input; returns the input `lookahead` samples back once the
+    /// queue holds that many (immediately with no look-ahead).
     fn pending_push(&mut self, x: f64, v: f64) -> Option<(f64, f64)> {
         let cap = self.pending.len();
-        let mut out = None;
-        if self.pending_len == cap {
-            out = Some(self.pending[self.pending_head]);
-            self.pending_head = (self.pending_head + 1) % cap;
-            self.pending_len -= 1;
-        }
         let tail = (self.pending_head + self.pending_len) % cap;
         self.pending[tail] = (x, v);
         self.pending_len += 1;
-        out
+        if self.pending_len < cap {
+            return None;
+        }
+        let out = self.pending[self.pending_head];
+        self.pending_head = (self.pending_head + 1) % cap;
+        self.pending_len -= 1;
+        Some(out)
     }
 }
 
@@ -1119,6 +1087,38 @@ mod tests {
             if *v == 0.0 {
                 assert_eq!(r.class, None);
             }
+        }
+    }
+
+    #[test]
+    fn look_ahead_is_exactly_the_configured_number_of_samples() {
+        for lookahead_s in [0.0, 0.005, 0.45] {
+            let settings = SpatialClassifierSettings {
+                lookahead_s,
+                ..SpatialClassifierSettings::default()
+            };
+            let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+            let lag = cls.lag_samples();
+            assert_eq!(lag, (lookahead_s * 200.0).round() as usize);
+            let mut first = None;
+            let mut n_out = 0;
+            for k in 0..500 {
+                let input = ClassifierInput {
+                    t_s: k as f64 / 200.0,
+                    v_mps: 10.0,
+                    road: RoadOutput {
+                        z_r_hat_m: 0.0,
+                        valid: true,
+                    },
+                };
+                if cls.step(&input).is_some() {
+                    first.get_or_insert(k);
+                    n_out += 1;
+                }
+            }
+            assert_eq!(first, Some(lag), "lookahead {lookahead_s}");
+            cls.finish(&mut |_| n_out += 1);
+            assert_eq!(n_out, 500);
         }
     }
 }
