@@ -216,8 +216,10 @@ fn pump<T: Message>(
         if ipc.stop_requested() {
             return Ok(());
         }
-        sub.wait(Duration::from_millis(200))
-            .map_err(|e| anyhow!("{e}"))?;
+        // An interrupted wait (e.g. SIGCONT after SIGSTOP) is not an error: drain again.
+        if sub.wait(Duration::from_millis(200)).is_err() && !ipc.sleep(Duration::from_millis(10)) {
+            return Ok(());
+        }
     }
 }
 
@@ -249,11 +251,9 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         ended: [false; roadprof_proto::MAX_CORNERS],
         tracker: SeqTracker::default(),
     };
-    let name;
-    let mut sink;
-    match args.stream {
+    let (name, mut sink, result) = match args.stream {
         Stream::Samples => {
-            name = names::samples(vid);
+            let name = names::samples(vid);
             let sub = ipc.subscriber::<CornerSample>(&name)?;
             eprintln!("tap: subscribed to {name}");
             let mut w = out;
@@ -261,54 +261,55 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
                 w,
                 "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,corner,seq,invalid"
             )?;
-            sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(256));
-            pump(
+            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(256));
+            let r = pump(
                 &ipc,
                 &sub,
                 &mut tap,
                 &mut sink,
                 CornerSample::is_end_of_drive,
                 Sink::row_sample,
-            )?;
+            );
+            (name, sink, r)
         }
         Stream::Estimates => {
-            name = names::estimates(vid);
+            let name = names::estimates(vid);
             let sub = ipc.subscriber::<RoadEstimate>(&name)?;
             eprintln!("tap: subscribed to {name}");
             let mut w = out;
             writeln!(w, "corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us")?;
-            sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(128));
-            pump(
+            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(128));
+            let r = pump(
                 &ipc,
                 &sub,
                 &mut tap,
                 &mut sink,
                 RoadEstimate::is_end_of_drive,
                 Sink::row_estimate,
-            )?;
+            );
+            (name, sink, r)
         }
         Stream::States => {
-            name = names::states(vid);
+            let name = names::states(vid);
             let sub = ipc.subscriber::<RoadState>(&name)?;
             eprintln!("tap: subscribed to {name}");
-            sink = Sink::States(EstimateWriter::new(out)?);
-            pump(
+            let mut sink = Sink::States(EstimateWriter::new(out)?);
+            let r = pump(
                 &ipc,
                 &sub,
                 &mut tap,
                 &mut sink,
                 RoadState::is_end_of_drive,
                 Sink::row_state,
-            )?;
+            );
+            (name, sink, r)
         }
-    }
-    match sink {
-        Sink::States(w) => {
-            w.finish()?;
-        }
-        Sink::Plain(mut w, ..) => w.flush()?,
+    };
+    match &mut sink {
+        Sink::States(w) => w.flush()?,
+        Sink::Plain(w, ..) => w.flush()?,
     }
     let lost: u64 = tap.tracker.lost.iter().sum();
     eprintln!("tap: {} rows from {name}; {lost} lost (seq gaps)", tap.rows);
-    Ok(())
+    result
 }

@@ -428,9 +428,9 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
             },
             Duration::from_millis(sup.status_period_ms),
         );
-        let signalled = !matches!(
+        let signalled = matches!(
             result,
-            Ok(WaitSetRunResult::AllEventsHandled) | Ok(WaitSetRunResult::StopRequest)
+            Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt)
         ) || ipc.stop_requested();
         if signalled {
             break;

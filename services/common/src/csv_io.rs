@@ -455,6 +455,11 @@ impl<W: Write> EstimateWriter<W> {
         self.out.write_all(self.line.as_bytes())
     }
 
+    /// Flushes the inner writer.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
     /// Flushes and returns the inner writer.
     pub fn finish(mut self) -> std::io::Result<W> {
         self.out.flush()?;

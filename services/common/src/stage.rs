@@ -92,7 +92,7 @@ pub fn run_stage<S: Stage>(
     let mut bad_corner = 0u64;
     let mut last_send_error: u64 = 0;
 
-    let result = waitset.wait_and_process(|id| {
+    let mut on_event = |id: WaitSetAttachmentId<crate::ipc::Svc>| {
         let data = id.has_event_from(&data_guard);
         let ticked = id.has_event_from(&tick);
         if data || ticked {
@@ -166,7 +166,15 @@ pub fn run_stage<S: Stage>(
             }
         }
         CallbackProgression::Continue
-    });
+    };
+    let result = loop {
+        match waitset.wait_and_process(&mut on_event) {
+            // A wait interrupted by a signal that is not a termination request (SIGCONT,
+            // SIGWINCH, ...) is not a reason to stop.
+            Err(_) if !ipc.stop_requested() => continue,
+            other => break other,
+        }
+    };
     heartbeat.beat.state = heartbeat_state::STOPPING;
     let _ = heartbeat.publish();
     if bad_corner > 0 {

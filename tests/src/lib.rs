@@ -1,0 +1,329 @@
+//! Helpers of the multi-process tests: the real binaries, unique ids, processes with
+//! timeouts, and the shared-memory check.
+//!
+//! The binaries are built once per test run with the test's own profile (`cargo build`
+//! from inside the test: cargo holds no lock while tests run), because a test package cannot
+//! depend on other packages' binaries. Every test uses its own vehicle id and iceoryx2
+//! prefix, so tests run in parallel and can check that they left nothing behind.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::time::{Duration, Instant};
+
+/// Directory holding `roadprof` and the `roadprof-<service>` binaries (built on first use).
+pub fn bin_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        // target/<profile>/deps/<test-binary>
+        let exe = std::env::current_exe().expect("test executable");
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("target/<profile>")
+            .to_path_buf();
+        let target_dir = profile_dir.parent().expect("target").to_path_buf();
+        let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .expect("workspace")
+            .to_path_buf();
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.current_dir(&workspace)
+            .args([
+                "build",
+                "--bins",
+                "-p",
+                "roadprof",
+                "-p",
+                "roadprof-acquisition",
+                "-p",
+                "roadprof-observer",
+                "-p",
+                "roadprof-classifier",
+            ])
+            .arg("--target-dir")
+            .arg(&target_dir);
+        if profile_dir.file_name().is_some_and(|n| n == "release") {
+            cmd.arg("--release");
+        }
+        let status = cmd.status().expect("cargo build runs");
+        assert!(status.success(), "building the binaries failed");
+        profile_dir
+    })
+}
+
+/// Path of one binary.
+pub fn bin(name: &str) -> PathBuf {
+    bin_dir().join(name)
+}
+
+/// A unique id for this test: used as vehicle id and in the iceoryx2 prefix.
+pub fn unique(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "{tag}{}x{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// The iceoryx2 prefix of test id `id`.
+pub fn prefix(id: &str) -> String {
+    format!("rpt{id}_")
+}
+
+/// The common arguments of a test pipeline.
+pub fn ipc_args(id: &str) -> Vec<String> {
+    vec![
+        "--vehicle-id".into(),
+        id.into(),
+        "--iox-prefix".into(),
+        prefix(id),
+    ]
+}
+
+/// A scratch directory for one test.
+pub fn scratch(id: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("roadprof-tests-{id}"));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A child process whose stderr lines are collected; killed when dropped.
+pub struct Proc {
+    /// The child.
+    pub child: Child,
+    lines: Receiver<String>,
+    /// Every stderr line read so far.
+    pub log: Vec<String>,
+    name: String,
+}
+
+impl Proc {
+    /// Starts `program args`.
+    pub fn start(program: &Path, args: &[String]) -> Proc {
+        let mut child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", program.display()));
+        let err = child.stderr.take().unwrap();
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Proc {
+            child,
+            lines: rx,
+            log: Vec::new(),
+            name: program
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        }
+    }
+
+    /// Waits up to `timeout` for a stderr line containing `needle`; returns it.
+    pub fn wait_line(&mut self, needle: &str, timeout: Duration) -> String {
+        if let Some(l) = self.log.iter().find(|l| l.contains(needle)) {
+            return l.clone();
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    let hit = line.contains(needle);
+                    self.log.push(line.clone());
+                    if hit {
+                        return line;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => {
+                    panic!(
+                        "{}: no line with {needle:?} within {timeout:?}; log:\n{}",
+                        self.name,
+                        self.log.join("\n")
+                    )
+                }
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for the process to exit; returns its exit code (None = signal).
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                // Collect the rest of the log.
+                while let Ok(line) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                    self.log.push(line);
+                }
+                return status.code();
+            }
+            if Instant::now() >= deadline {
+                let _ = self.child.kill();
+                panic!(
+                    "{} did not exit within {timeout:?}; log:\n{}",
+                    self.name,
+                    self.log.join("\n")
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The whole log so far as one string.
+    pub fn text(&self) -> String {
+        self.log.join("\n")
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Sends `signal` (a `kill` signal name such as "KILL", "STOP", "CONT") to `pid`.
+pub fn signal(pid: u32, signal: &str) {
+    let status = Command::new("kill")
+        .arg(format!("-{signal}"))
+        .arg(pid.to_string())
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill -{signal} {pid}");
+}
+
+/// Files of iceoryx2 prefix `prefix` in /dev/shm and under the iceoryx2 root, except the
+/// domain's persistent node counter (`*.global_mgmt`, iceoryx2's own, kept by design),
+/// which this removes.
+pub fn leftovers(prefix: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for dir in [PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")] {
+        walk(&dir, &mut |p| {
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            if name.starts_with(prefix) {
+                if name.ends_with(".global_mgmt") {
+                    let _ = std::fs::remove_file(p);
+                } else {
+                    found.push(p.display().to_string());
+                }
+            }
+        });
+    }
+    found
+}
+
+fn walk(dir: &Path, f: &mut dyn FnMut(&Path)) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            walk(&p, f);
+        } else {
+            f(&p);
+        }
+    }
+}
+
+/// Simulates a drive with `roadprof simulate` into `dir/name.csv`.
+pub fn simulate(dir: &Path, name: &str, scenario: &str, seed: u64) -> PathBuf {
+    let out = dir.join(format!("{name}.csv"));
+    let status = Command::new(bin("roadprof"))
+        .args([
+            "simulate",
+            "--scenario",
+            scenario,
+            "--vehicle",
+            "sedan",
+            "--seed",
+            &seed.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    out
+}
+
+/// Offline replay of `drive` into `out`.
+pub fn replay(drive: &Path, out: &Path) {
+    let status = Command::new(bin("roadprof"))
+        .arg("replay")
+        .arg(drive)
+        .args(["--vehicle", "sedan", "--out"])
+        .arg(out)
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+/// Keeps the header and the first `rows` data rows of a CSV, editing row `i` (0-based data
+/// row) with `edit` (column name → new text).
+pub fn edit_csv(src: &Path, dst: &Path, rows: usize, edit: &dyn Fn(usize, &str) -> Option<String>) {
+    let text = std::fs::read_to_string(src).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    let names: Vec<&str> = header.split(',').collect();
+    let mut out = String::from(header);
+    out.push('\n');
+    for (i, line) in lines.take(rows).enumerate() {
+        let fields: Vec<String> = line
+            .split(',')
+            .zip(&names)
+            .map(|(v, n)| edit(i, n).unwrap_or_else(|| v.to_string()))
+            .collect();
+        out.push_str(&fields.join(","));
+        out.push('\n');
+    }
+    std::fs::write(dst, out).unwrap();
+}
+
+/// Parses the number after `key` in `line` (e.g. `"12 lost"` with key `"lost"` → 12 is
+/// taken from before the key when `before`).
+pub fn number_before(line: &str, key: &str) -> u64 {
+    let i = line
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} not in {line:?}"));
+    line[..i]
+        .split_whitespace()
+        .last()
+        .and_then(|w| w.trim_matches(|c: char| !c.is_ascii_digit()).parse().ok())
+        .unwrap_or_else(|| panic!("no number before {key:?} in {line:?}"))
+}
+
+/// Parses the number right after `key` in `line`.
+pub fn number_after(line: &str, key: &str) -> u64 {
+    let i = line
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} not in {line:?}"));
+    line[i + key.len()..]
+        .split_whitespace()
+        .next()
+        .and_then(|w| w.trim_matches(|c: char| !c.is_ascii_digit()).parse().ok())
+        .unwrap_or_else(|| panic!("no number after {key:?} in {line:?}"))
+}

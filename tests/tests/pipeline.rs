@@ -1,0 +1,498 @@
+//! Multi-process tests: the real `roadprof`, `roadprof-acquisition`, `roadprof-observer` and
+//! `roadprof-classifier` binaries talking over iceoryx2. Each test has its own vehicle id and
+//! iceoryx2 prefix (so they run in parallel), every wait has a timeout, and no assertion is
+//! about time.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::time::Duration;
+
+use roadprof_proto::{ServiceKind, SettingsRequest, settings_op, settings_status};
+use roadprof_service::Ipc;
+use roadprof_service::config::IpcConfig;
+use roadprof_tests::*;
+
+const LONG: Duration = Duration::from_secs(300);
+const SHORT: Duration = Duration::from_secs(60);
+
+fn args(list: &[&str], id: &str) -> Vec<String> {
+    let mut v: Vec<String> = list.iter().map(|s| s.to_string()).collect();
+    v.extend(ipc_args(id));
+    v
+}
+
+fn csv_arg(p: &Path) -> String {
+    format!("csv:{}", p.display())
+}
+
+/// Starts `roadprof tap STREAM --out FILE ...` and waits until it is subscribed.
+fn tap(stream: &str, out: &Path, extra: &[&str], id: &str) -> Proc {
+    let mut a = vec![
+        "tap".to_string(),
+        stream.into(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a.extend(ipc_args(id));
+    let mut p = Proc::start(&bin("roadprof"), &a);
+    p.wait_line("tap: subscribed", SHORT);
+    p
+}
+
+fn assert_clean(id: &str) {
+    let left = leftovers(&prefix(id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
+
+#[test]
+fn replay_through_the_services_equals_offline_replay_bit_for_bit() {
+    let id = unique("exact");
+    let dir = scratch(&id);
+    let full = simulate(&dir, "full", "speed-step", 5);
+    let drive = dir.join("drive.csv");
+    // Missing observations (NaN, inf, empty) are part of the contract too.
+    edit_csv(&full, &drive, 6000, &|i, col| match (i, col) {
+        (1000, "z_def") => Some("nan".into()),
+        (1001, "zdd_s") => Some("inf".into()),
+        (2000, "f_damper") => Some(String::new()),
+        _ => None,
+    });
+    let reference = dir.join("reference.csv");
+    replay(&drive, &reference);
+
+    let got = dir.join("states.csv");
+    let mut tapper = tap(
+        "states",
+        &got,
+        &["--until-end", "--timeout", "120", "--corners", "1"],
+        &id,
+    );
+    let mut up = Proc::start(
+        &bin("roadprof"),
+        &args(
+            &[
+                "up",
+                "--source",
+                &csv_arg(&drive),
+                "--rate",
+                "max",
+                "--corners",
+                "1",
+                "--quiet",
+            ],
+            &id,
+        ),
+    );
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    let a = std::fs::read(&reference).unwrap();
+    let b = std::fs::read(&got).unwrap();
+    assert_eq!(a.len(), b.len(), "row counts differ");
+    assert!(a == b, "the services' states differ from offline replay");
+    assert!(tapper.text().contains("6000 rows"), "{}", tapper.text());
+    assert!(tapper.text().contains("0 lost"), "{}", tapper.text());
+    assert_clean(&id);
+}
+
+fn pid_of(p: &mut Proc, service: &str) -> u32 {
+    let line = p.wait_line(&format!("roadprof-{service}["), SHORT);
+    let start = line.find('[').unwrap() + 1;
+    let end = line.find(']').unwrap();
+    line[start..end].parse().unwrap()
+}
+
+#[test]
+fn sigkilled_observer_is_restarted_and_the_gap_is_counted() {
+    let id = unique("kill");
+    let dir = scratch(&id);
+    let got = dir.join("states.csv");
+    let mut tapper = tap(
+        "states",
+        &got,
+        &["--corner", "FL", "--until-end", "--timeout", "120"],
+        &id,
+    );
+    let duration_s = 12;
+    let mut up = Proc::start(
+        &bin("roadprof"),
+        &args(
+            &[
+                "up",
+                "--duration",
+                &duration_s.to_string(),
+                "--corners",
+                "2",
+                "--quiet",
+            ],
+            &id,
+        ),
+    );
+    up.wait_line("running for vehicle", SHORT);
+    let observer = pid_of(&mut up, "observer");
+    let classifier = pid_of(&mut up, "classifier");
+    // Let states flow for a while, then kill the observer mid-drive.
+    std::thread::sleep(Duration::from_secs(3));
+    signal(observer, "KILL");
+    let crashed = up.wait_line("observer crashed", SHORT);
+    assert!(
+        crashed.contains("signal 9") && crashed.contains("restarting in 100 ms"),
+        "{crashed}"
+    );
+    let restarted = up.wait_line("observer restarted", SHORT);
+    assert!(!restarted.contains(&format!("pid {observer}")));
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    let log = up.text();
+    assert!(!log.contains("classifier crashed"), "{log}");
+    // The classifier kept its process and resumed: states after the gap, up to the end.
+    assert!(
+        log.contains(&format!("roadprof-classifier[{classifier}]: stopped")),
+        "{log}"
+    );
+    let summary = tapper.wait_line("rows from", SHORT);
+    let rows = number_before(&summary, "rows");
+    let lost = number_before(&summary, "lost");
+    assert!(lost > 0, "the restart must show as a seq gap: {summary}");
+    assert_eq!(rows + lost, duration_s * 200 + 1, "{summary}");
+    let text = std::fs::read_to_string(&got).unwrap();
+    let last_t: f64 = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        (last_t - duration_s as f64).abs() < 1e-9,
+        "last state at {last_t}"
+    );
+    let gaps = up.wait_line("state seq gaps", SHORT);
+    assert!(number_after(&gaps, "state seq gaps") > 0, "{gaps}");
+    assert_clean(&id);
+}
+
+#[test]
+fn a_stopped_subscriber_never_blocks_the_publisher_and_its_losses_are_counted() {
+    let id = unique("slow");
+    let dir = scratch(&id);
+    let slow_out = dir.join("slow.csv");
+    let mut slow = tap(
+        "samples",
+        &slow_out,
+        &["--until-end", "--timeout", "120", "--corners", "2"],
+        &id,
+    );
+    signal(slow.child.id(), "STOP");
+    let fast_out = dir.join("fast.csv");
+    let mut fast = tap(
+        "states",
+        &fast_out,
+        &["--corner", "FL", "--count", "3000"],
+        &id,
+    );
+    // 20 s of drive at 1000 samples/s per corner, 2 corners: far more than the stopped
+    // subscriber's 4096-message buffer.
+    let mut up = Proc::start(
+        &bin("roadprof"),
+        &args(
+            &[
+                "up",
+                "--duration",
+                "20",
+                "--rate",
+                "1000",
+                "--corners",
+                "2",
+                "--quiet",
+            ],
+            &id,
+        ),
+    );
+    // Resume the stopped subscriber only once the pipeline has gone well past its buffer.
+    assert_eq!(fast.wait_exit(LONG), Some(0), "{}", fast.text());
+    signal(slow.child.id(), "CONT");
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(slow.wait_exit(LONG), Some(0), "{}", slow.text());
+    let total = 2 * (20 * 200 + 1);
+    // The pipeline lost nothing.
+    let gaps = up.wait_line("state seq gaps", SHORT);
+    assert_eq!(number_after(&gaps, "state seq gaps"), 0, "{gaps}");
+    assert_eq!(number_after(&gaps, "states"), total, "{gaps}");
+    // The stopped subscriber missed messages, and counted exactly those.
+    let summary = slow.wait_line("rows from", SHORT);
+    let rows = number_before(&summary, "rows");
+    let lost = number_before(&summary, "lost");
+    assert!(lost > 0, "{summary}");
+    assert_eq!(rows + lost, total, "{summary}");
+    assert_clean(&id);
+}
+
+#[test]
+fn bad_channels_are_flagged_counted_and_never_propagated() {
+    let id = unique("nan");
+    let dir = scratch(&id);
+    let full = simulate(&dir, "full", "speed-step", 7);
+    let drive = dir.join("drive.csv");
+    edit_csv(&full, &drive, 3000, &|i, col| match (i, col) {
+        (500, "z_def") => Some("nan".into()),
+        (501, "zdd_us") => Some("-inf".into()),
+        (502, "z_def") => Some("5.0".into()),
+        (503, "f_damper") => Some("1e9".into()),
+        _ => None,
+    });
+    let samples = dir.join("samples.csv");
+    let states = dir.join("states.csv");
+    let mut tap_samples = tap(
+        "samples",
+        &samples,
+        &["--until-end", "--timeout", "120", "--corners", "1"],
+        &id,
+    );
+    let mut tap_states = tap(
+        "states",
+        &states,
+        &["--until-end", "--timeout", "120", "--corners", "1"],
+        &id,
+    );
+    let mut up = Proc::start(
+        &bin("roadprof"),
+        &args(
+            &[
+                "up",
+                "--source",
+                &csv_arg(&drive),
+                "--rate",
+                "max",
+                "--corners",
+                "1",
+                "--quiet",
+            ],
+            &id,
+        ),
+    );
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tap_samples.wait_exit(SHORT), Some(0));
+    assert_eq!(tap_states.wait_exit(SHORT), Some(0));
+    assert!(
+        up.text().contains("4 with missing/out-of-range channels"),
+        "{}",
+        up.text()
+    );
+    // On the wire: flagged, in the right channel.
+    let text = std::fs::read_to_string(&samples).unwrap();
+    let invalid: Vec<u32> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(invalid.len(), 3000);
+    let flagged: Vec<(usize, u32)> = invalid
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, b)| *b != 0)
+        .collect();
+    use roadprof_proto::channel;
+    assert_eq!(
+        flagged,
+        vec![
+            (500, u32::from(channel::Z_DEF)),
+            (501, u32::from(channel::ZDD_US)),
+            (502, u32::from(channel::Z_DEF)),
+            (503, u32::from(channel::F_DAMPER)),
+        ]
+    );
+    // Downstream: every number finite, one state per sample.
+    let text = std::fs::read_to_string(&states).unwrap();
+    let mut rows = 0;
+    for line in text.lines().skip(1) {
+        rows += 1;
+        for (k, f) in line.split(',').enumerate() {
+            if k == 5 {
+                continue; // class letter
+            }
+            let v: f64 = f.parse().unwrap_or_else(|_| panic!("{f:?} in {line}"));
+            assert!(v.is_finite(), "non-finite {f} in {line}");
+        }
+    }
+    assert_eq!(rows, 3000);
+    assert_clean(&id);
+}
+
+#[test]
+fn a_csv_error_stops_the_source_with_a_clear_message() {
+    let id = unique("csverr");
+    let dir = scratch(&id);
+    let full = simulate(&dir, "full", "speed-step", 8);
+    let drive = dir.join("drive.csv");
+    edit_csv(&full, &drive, 1000, &|i, col| {
+        (i == 300 && col == "zdd_s").then(|| "abc".into())
+    });
+    let states = dir.join("states.csv");
+    let mut tap_states = tap(
+        "states",
+        &states,
+        &["--until-end", "--timeout", "120", "--corners", "1"],
+        &id,
+    );
+    let mut up = Proc::start(
+        &bin("roadprof"),
+        &args(
+            &[
+                "up",
+                "--source",
+                &csv_arg(&drive),
+                "--rate",
+                "max",
+                "--corners",
+                "1",
+                "--quiet",
+            ],
+            &id,
+        ),
+    );
+    assert_eq!(up.wait_exit(LONG), Some(1), "{}", up.text());
+    let log = up.text();
+    assert!(
+        log.contains("drive.csv:302: column 'zdd_s': 'abc' is not a number"),
+        "{log}"
+    );
+    assert!(log.contains("acquisition ended (exit status 2)"), "{log}");
+    assert!(!log.contains("crashed"), "{log}");
+    // The rows before the error went through and were flushed.
+    assert_eq!(tap_states.wait_exit(SHORT), Some(0));
+    assert!(
+        tap_states.text().contains("300 rows"),
+        "{}",
+        tap_states.text()
+    );
+    assert_clean(&id);
+}
+
+#[test]
+fn two_vehicles_on_one_host_do_not_see_each_other() {
+    let a = unique("veha");
+    let b = unique("vehb");
+    let dir = scratch(&a);
+    // Same iceoryx2 prefix, different vehicle ids: separated by the service names alone.
+    let shared = vec!["--iox-prefix".to_string(), prefix(&a)];
+    let with = |list: &[&str], vid: &str| -> Vec<String> {
+        let mut v: Vec<String> = list.iter().map(|s| s.to_string()).collect();
+        v.extend(["--vehicle-id".into(), vid.into()]);
+        v.extend(shared.clone());
+        v
+    };
+    let mut drives = Vec::new();
+    for (k, vid) in [&a, &b].into_iter().enumerate() {
+        let full = simulate(&dir, &format!("full{k}"), "speed-step", 20 + k as u64);
+        let drive = dir.join(format!("drive{k}.csv"));
+        edit_csv(&full, &drive, 3000, &|_, _| None);
+        let reference = dir.join(format!("ref{k}.csv"));
+        replay(&drive, &reference);
+        let out = dir.join(format!("states{k}.csv"));
+        let tap_args = with(
+            &[
+                "tap",
+                "states",
+                "--out",
+                &out.display().to_string(),
+                "--until-end",
+                "--timeout",
+                "120",
+                "--corners",
+                "1",
+            ],
+            vid,
+        );
+        let mut t = Proc::start(&bin("roadprof"), &tap_args);
+        t.wait_line("tap: subscribed", SHORT);
+        drives.push((drive, reference, out, t, vid.clone()));
+    }
+    let mut ups: Vec<Proc> = drives
+        .iter()
+        .map(|(drive, _, _, _, vid)| {
+            Proc::start(
+                &bin("roadprof"),
+                &with(
+                    &[
+                        "up",
+                        "--source",
+                        &csv_arg(drive),
+                        "--rate",
+                        "max",
+                        "--corners",
+                        "1",
+                        "--quiet",
+                    ],
+                    vid,
+                ),
+            )
+        })
+        .collect();
+    for up in &mut ups {
+        assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    }
+    for (_, reference, out, t, _) in &mut drives {
+        assert_eq!(t.wait_exit(SHORT), Some(0), "{}", t.text());
+        assert!(std::fs::read(&*reference).unwrap() == std::fs::read(&*out).unwrap());
+    }
+    assert!(std::fs::read(&drives[0].1).unwrap() != std::fs::read(&drives[1].2).unwrap());
+    assert_clean(&a);
+}
+
+#[test]
+fn live_settings_are_validated_applied_and_answered_with_effective_values() {
+    let id = unique("live");
+    let mut observer = Proc::start(&bin("roadprof-observer"), &args(&["--corners", "1"], &id));
+    observer.wait_line("ready", SHORT);
+    {
+        let cfg = IpcConfig {
+            prefix: prefix(&id),
+            ..IpcConfig::default()
+        };
+        let ipc = Ipc::new(&cfg, &id, "settings-test").unwrap();
+        let mut client = ipc.settings_client(ServiceKind::Observer).unwrap();
+        let mut call = |op, key: &str, v: f64| {
+            client
+                .call(SettingsRequest::new(op, key, v), SHORT)
+                .unwrap()
+        };
+        let key = "observer.kalman.smoother_lag_s";
+        let v0 = call(settings_op::GET, key, 0.0);
+        assert_eq!(v0.status, settings_status::OK);
+        let set = call(settings_op::SET, key, v0.value + 0.1);
+        assert_eq!(set.status, settings_status::OK, "{}", set.message());
+        assert_eq!(set.value, v0.value + 0.1);
+        assert_eq!(set.changes, 1);
+        let bad = call(settings_op::SET, "observer.kalman.smoother_lag_s", -5.0);
+        assert_eq!(bad.status, settings_status::REJECTED);
+        assert!(
+            bad.message().contains("smoother_lag_s"),
+            "{}",
+            bad.message()
+        );
+        assert_eq!(
+            bad.value,
+            v0.value + 0.1,
+            "a rejected change reports the unchanged value"
+        );
+        let after = call(settings_op::GET, key, 0.0);
+        assert_eq!(after.value, v0.value + 0.1);
+        assert_eq!(after.changes, 1, "the rejected change altered nothing");
+        let other = call(settings_op::SET, "classifier.spatial.block_m", 10.0);
+        assert_eq!(other.status, settings_status::REJECTED);
+        let unknown = call(settings_op::GET, "observer.kalman.no_such", 0.0);
+        assert_eq!(unknown.status, settings_status::UNKNOWN_KEY);
+    }
+    signal(observer.child.id(), "TERM");
+    assert_eq!(observer.wait_exit(SHORT), Some(0), "{}", observer.text());
+    assert!(observer.text().contains(&format!(
+        "settings: {} = ",
+        "observer.kalman.smoother_lag_s"
+    )));
+    assert_clean(&id);
+}
