@@ -577,6 +577,30 @@ mod tests {
     }
 
     #[test]
+    fn the_deployed_file_documents_every_key_with_its_default() {
+        let text = include_str!("../../../deploy/roadprof.toml");
+        let c = BootConfig::parse(text, Path::new("deploy/roadprof.toml")).unwrap();
+        c.validate().unwrap();
+        assert_eq!(c, BootConfig::default());
+        // Every key of every section appears, preceded by a comment.
+        let tree = toml::Value::try_from(BootConfig::default()).unwrap();
+        for (section, table) in tree.as_table().unwrap() {
+            assert!(
+                text.contains(&format!("[{section}]")),
+                "[{section}] missing"
+            );
+            for key in table.as_table().unwrap().keys() {
+                let at = text
+                    .lines()
+                    .position(|l| l.starts_with(&format!("{key} =")))
+                    .unwrap_or_else(|| panic!("{section}.{key} is not in the file"));
+                let prev = text.lines().nth(at - 1).unwrap();
+                assert!(prev.starts_with('#'), "{section}.{key} is not documented");
+            }
+        }
+    }
+
+    #[test]
     fn sources_and_rates_parse() {
         assert_eq!("sim".parse::<Source>().unwrap(), Source::Sim);
         assert_eq!(
