@@ -15,10 +15,14 @@
 //! polling.
 //!
 //! # Wire rules
-//! - Every message starts with `seq` (per corner for the per-corner streams, per publisher for
-//!   heartbeats; +1 per message, so a gap in `seq` is a lost message) and `t_ns`, the publish
-//!   time on the host's `CLOCK_MONOTONIC` in nanoseconds (one clock for every process on the
-//!   host, so `t_ns` differences are latencies).
+//! - Every message starts with `seq` and `t_ns`. On the per-corner streams `seq` is the
+//!   acquisition's per-corner sample counter (+1 per sample, end-of-drive markers included),
+//!   carried through the pipeline: an estimate or a state has the `seq` of the sample it
+//!   describes, so a sample lost anywhere upstream (or held in a crashed stage) shows as the
+//!   same gap downstream. `seq` going backwards means a new drive or a restarted source.
+//!   Heartbeats count per publisher. `t_ns` is the publish time on the host's
+//!   `CLOCK_MONOTONIC` in nanoseconds (one clock for every process on the host, so `t_ns`
+//!   differences are latencies).
 //! - Units are in the field names (`z_def_m`, `zdd_s_mps2`, `v_mps`, `gd_n0_m3`).
 //! - No NaN or infinity ever crosses a process boundary: a missing or out-of-range channel is
 //!   sent as `0.0` with its bit set in the message's `invalid` mask / a cleared `VALID` flag.
@@ -220,7 +224,8 @@ impl ChannelLimits {
 #[type_name("roadprof.CornerSample.v1")]
 #[repr(C)]
 pub struct CornerSample {
-    /// Per-corner message counter (+1 per message, end-of-drive markers included).
+    /// Per-corner sample counter (+1 per message, end-of-drive markers included; from 0 at
+    /// the start of each drive).
     pub seq: u64,
     /// Publish time, `CLOCK_MONOTONIC` ns.
     pub t_ns: u64,
@@ -395,7 +400,7 @@ pub mod estimate_flags {
 #[type_name("roadprof.RoadEstimate.v1")]
 #[repr(C)]
 pub struct RoadEstimate {
-    /// Per-corner message counter.
+    /// `seq` of the [`CornerSample`] this estimate describes.
     pub seq: u64,
     /// Publish time, `CLOCK_MONOTONIC` ns.
     pub t_ns: u64,
@@ -507,7 +512,7 @@ impl RoadEstimate {
 #[type_name("roadprof.RoadState.v1")]
 #[repr(C)]
 pub struct RoadState {
-    /// Per-corner message counter.
+    /// `seq` of the [`CornerSample`] this state describes.
     pub seq: u64,
     /// Publish time, `CLOCK_MONOTONIC` ns.
     pub t_ns: u64,

@@ -278,6 +278,7 @@ mod tests {
         assert_eq!(o.advance(0.0, 10.0), 0.0);
         assert_eq!(o.advance(1.0, 20.0), 15.0);
         assert_eq!(o.advance(1.5, f64::NAN), 15.0);
-        assert_eq!(o.advance(2.0, 20.0), 25.0);
+        // The gap is bridged from the last valid (t, v).
+        assert_eq!(o.advance(2.0, 20.0), 35.0);
     }
 }

@@ -55,6 +55,10 @@ pub struct TapArgs {
     /// Exit once every tapped corner has sent its end-of-drive marker.
     #[arg(long)]
     until_end: bool,
+    /// Also measure latency (estimates: acquisition → observer publish; states: acquisition →
+    /// classifier publish) and print p50/p99/max on exit.
+    #[arg(long)]
+    latency: bool,
     /// Exit with an error after this many seconds without a message (0 = wait for ever).
     #[arg(long, default_value_t = 0.0)]
     timeout: f64,
@@ -144,6 +148,8 @@ struct Tap<'a> {
     rows: u64,
     ended: [bool; roadprof_proto::MAX_CORNERS],
     tracker: SeqTracker,
+    /// Latencies, ns (with `--latency`).
+    latencies: Vec<u64>,
 }
 
 impl Tap<'_> {
@@ -167,6 +173,11 @@ impl Tap<'_> {
         } else {
             write(sink, m)?;
             self.rows += 1;
+            if self.args.latency
+                && let Some(source) = m.source_t_ns()
+            {
+                self.latencies.push(m.t_ns().saturating_sub(source));
+            }
         }
         let all_ended = match self.corner {
             Some(c) => self.ended[c.index()],
@@ -250,6 +261,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         rows: 0,
         ended: [false; roadprof_proto::MAX_CORNERS],
         tracker: SeqTracker::default(),
+        latencies: Vec::new(),
     };
     let (name, mut sink, result) = match args.stream {
         Stream::Samples => {
@@ -311,5 +323,18 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
     }
     let lost: u64 = tap.tracker.lost.iter().sum();
     eprintln!("tap: {} rows from {name}; {lost} lost (seq gaps)", tap.rows);
+    if args.latency && !tap.latencies.is_empty() {
+        let l = &mut tap.latencies;
+        l.sort_unstable();
+        let q = |p: f64| l[((l.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
+        eprintln!(
+            "tap: latency from the acquisition's publish: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us over {} messages",
+            q(0.5),
+            q(0.99),
+            q(0.999),
+            q(1.0),
+            l.len()
+        );
+    }
     result
 }

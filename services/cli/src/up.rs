@@ -388,9 +388,18 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     );
 
     let waitset = ipc.waitset()?;
-    let states_guard = waitset
-        .attach_notification(states.listener())
-        .map_err(|e| anyhow!("attach states: {e:?}"))?;
+    // Live, the states are read on the status tick (the 1 s buffers hold far more than a
+    // tick's worth), so `up` does not wake with every sample; lossless, a full buffer would
+    // hold the classifier back, so `up` reads them as they come.
+    let _states_guard = if c.pipeline.lossless {
+        Some(
+            waitset
+                .attach_notification(states.listener())
+                .map_err(|e| anyhow!("attach states: {e:?}"))?,
+        )
+    } else {
+        None
+    };
     let beats_guard = waitset
         .attach_notification(beats.listener())
         .map_err(|e| anyhow!("attach heartbeats: {e:?}"))?;
@@ -399,6 +408,7 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
         .map_err(|e| anyhow!("attach interval: {e:?}"))?;
 
     let mut drawn = 0usize;
+    let mut last_draw = Instant::now();
     let mut last_plain = Instant::now();
     let mut acquisition_done_at: Option<Instant> = None;
     let mut failure: Option<String> = None;
@@ -406,21 +416,6 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     loop {
         let result = waitset.wait_and_process_once_with_timeout(
             |id| {
-                if id.has_event_from(&states_guard) {
-                    let _ = states.drain(|s| {
-                        let Ok(corner) = Corner::try_from(s.corner) else {
-                            return;
-                        };
-                        let v = &mut corners[corner.index()];
-                        tracker.observe(corner.index(), s.seq);
-                        if s.is_end_of_drive() {
-                            v.ended = true;
-                        } else {
-                            v.states += 1;
-                            v.last = Some(*s);
-                        }
-                    });
-                }
                 if id.has_event_from(&beats_guard) {
                     let _ = beats.drain(|b| record_beat(&mut services, b));
                 }
@@ -428,6 +423,19 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
             },
             Duration::from_millis(sup.status_period_ms),
         );
+        let _ = states.drain(|s| {
+            let Ok(corner) = Corner::try_from(s.corner) else {
+                return;
+            };
+            let v = &mut corners[corner.index()];
+            tracker.observe(corner.index(), s.seq);
+            if s.is_end_of_drive() {
+                v.ended = true;
+            } else {
+                v.states += 1;
+                v.last = Some(*s);
+            }
+        });
         let signalled = matches!(
             result,
             Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt)
@@ -493,16 +501,23 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
         }
         // A restart must come within its delay, not the next status tick.
         let next_restart = services.iter().filter_map(|s| s.restart_at).min();
-        // Output: clear the block, print logs and events, redraw.
-        if terminal {
+        // Output: clear the block, print logs and events, redraw (at most once per period).
+        let period = Duration::from_millis(sup.status_period_ms);
+        let redraw = !events.is_empty() || last_draw.elapsed() >= period;
+        if redraw {
+            last_draw = Instant::now();
+        }
+        if redraw && terminal {
             clear_block(drawn);
             drawn = 0;
         }
-        print_logs(&log_rx, false, 0);
+        if redraw || !terminal {
+            print_logs(&log_rx, false, 0);
+        }
         for e in &events {
             eprintln!("{e}");
         }
-        if !a.quiet {
+        if redraw && !a.quiet {
             let lines = status_lines(&corners[..ncorners], &tracker, &services, vid);
             if terminal {
                 let mut err = std::io::stderr().lock();

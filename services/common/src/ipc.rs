@@ -73,10 +73,20 @@ pub trait Message: Debug + Copy + ZeroCopySend + 'static {
     fn t_ns(&self) -> u64;
     /// The corner byte (0 for messages that have none).
     fn corner_byte(&self) -> u8;
+    /// Acquisition publish time of the sample that produced this message, if it carries one.
+    fn source_t_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 macro_rules! impl_message {
+    ($t:ty, $corner:expr, source) => {
+        impl_message!(@impl $t, $corner, fn source_t_ns(&self) -> Option<u64> { Some(self.source_t_ns) });
+    };
     ($t:ty, $corner:expr) => {
+        impl_message!(@impl $t, $corner,);
+    };
+    (@impl $t:ty, $corner:expr, $($extra:tt)*) => {
         impl Message for $t {
             fn seq(&self) -> u64 {
                 self.seq
@@ -91,12 +101,13 @@ macro_rules! impl_message {
                 #[allow(clippy::redundant_closure_call)]
                 ($corner)(self)
             }
+            $($extra)*
         }
     };
 }
 impl_message!(CornerSample, |m: &CornerSample| m.corner);
-impl_message!(RoadEstimate, |m: &RoadEstimate| m.corner);
-impl_message!(RoadState, |m: &RoadState| m.corner);
+impl_message!(RoadEstimate, |m: &RoadEstimate| m.corner, source);
+impl_message!(RoadState, |m: &RoadState| m.corner, source);
 impl_message!(Heartbeat, |_m: &Heartbeat| 0);
 
 /// Quality of service of one publish-subscribe service.

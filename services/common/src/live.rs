@@ -262,7 +262,14 @@ mod tests {
     #[test]
     fn vehicle_owned_settings_are_not_live() {
         let mut live = LiveSettings::new("classifier", MethodSettings::default());
+        let before = live.settings.clone();
         let r = live.handle(&set("classifier.spatial.road_scale", 0.5), |_| Ok(()));
-        assert_eq!(r.response.status, settings_status::REJECTED);
+        // Refused either way (not tunable, or not part of the settings file at all).
+        assert!(
+            [settings_status::REJECTED, settings_status::UNKNOWN_KEY].contains(&r.response.status),
+            "{}",
+            r.response.message()
+        );
+        assert_eq!(live.settings, before);
     }
 }
