@@ -9,22 +9,21 @@ use anyhow::{Context, Result, anyhow, bail};
 use roadprof_estimator::methods::MethodSettings;
 use roadprof_estimator::vehicle::VehicleConfig;
 
-/// Resolves `--vehicle NAME|FILE`: a preset name, or a path to a vehicle TOML.
+/// Resolves `--vehicle NAME|FILE`: a preset name, or a path to a vehicle TOML (the services'
+/// rule, so offline and live runs build the same vehicle).
 pub fn load_vehicle(spec: &str) -> Result<VehicleConfig> {
-    let path = Path::new(spec);
-    let looks_like_file = path.exists() || spec.ends_with(".toml") || spec.contains('/');
-    if !looks_like_file {
-        return VehicleConfig::preset(spec)
-            .map_err(|e| anyhow!("{e} (or give a vehicle TOML file)"));
+    roadprof_service::config::load_vehicle(spec).map_err(|e| anyhow!("--vehicle {spec}: {e}"))
+}
+
+/// The vehicle as the estimators must see it for a drive sampled at `sample_rate_hz`: the
+/// physical model is rediscretised at the drive's rate (a preset or identified car runs at any
+/// rate); an identified ARX model, which only exists at its own rate, is checked when the
+/// paper's observer is built.
+pub fn vehicle_for_rate(vehicle: &VehicleConfig, sample_rate_hz: f64) -> VehicleConfig {
+    VehicleConfig {
+        sample_rate_hz,
+        ..vehicle.clone()
     }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read vehicle file {}", path.display()))?;
-    let vehicle: VehicleConfig =
-        toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    vehicle
-        .validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok(vehicle)
 }
 
 /// Writes a vehicle TOML with a short header explaining where it came from.

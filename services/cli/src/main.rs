@@ -26,6 +26,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use roadprof_estimator::arx::{ArxSettings, Prefilter, identify_arx};
+use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::qc_identify::identify_quarter_car;
@@ -479,10 +480,28 @@ fn cmd_identify(a: &IdentifyArgs) -> Result<()> {
     Ok(())
 }
 
+/// Rows read to find a drive's sample rate (median time step), in replay and evaluate alike.
+const RATE_PROBE_ROWS: usize = 64;
+
+/// The sample rate of a drive from its first rows; the vehicle's when there are too few.
+fn drive_rate(samples: &[DriveSample], vehicle: &VehicleConfig) -> f64 {
+    Drive::rate_from_time(&samples[..samples.len().min(RATE_PROBE_ROWS)])
+        .unwrap_or(vehicle.sample_rate_hz)
+}
+
 fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let (observer, classifier, settings) = a.methods.resolve()?;
     let mut reader = DriveReader::open(&a.drive)?;
+    // The first rows fix the sample rate the estimators are designed for.
+    let mut head = Vec::with_capacity(RATE_PROBE_ROWS);
+    while head.len() < RATE_PROBE_ROWS {
+        match reader.next_sample()? {
+            Some(s) => head.push(s),
+            None => break,
+        }
+    }
+    let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&head, &vehicle));
     let mut pipeline = methods::build_pipeline(&observer, &classifier, &vehicle, &settings)
         .map_err(|e| anyhow!("{e}"))?;
     let sink: Box<dyn Write> = if a.out.as_os_str() == "-" {
@@ -497,7 +516,11 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let bar = progress(size / 110 + 1, "replay");
     let started = Instant::now();
     let mut rows = 0u64;
-    while let Some(sample) = reader.next_sample()? {
+    let mut head = head.into_iter();
+    while let Some(sample) = match head.next() {
+        Some(s) => Some(s),
+        None => reader.next_sample()?,
+    } {
         if let Some(e) = pipeline.push(&sample.m) {
             writer.write(&e)?;
         }
@@ -536,6 +559,7 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let (observer, classifier, settings) = a.methods.resolve()?;
     let (drive, stats) = read_drive(&a.drive)?;
+    let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&drive.samples, &vehicle));
     if a.compare {
         let rows = evaluate::compare(&drive, &vehicle, &settings)?;
         if a.json {

@@ -469,7 +469,22 @@ pub fn solve_filter_dare(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3) -> Option<Ma
             return Some(hk);
         }
     }
+    // Rounding can keep the doubling's relative change just above 1e-14 on stiff models (high
+    // sample rates, slow road modes): accept its best iterate when it satisfies the Riccati
+    // equation itself to working precision, else refine it by the difference equation.
+    if dare_residual(phi, h, q, r, &best.1).is_some_and(|res| res <= 1e-9) {
+        return Some(best.1);
+    }
+
     riccati_iterate(phi, h, q, r, &best.1)
+}
+
+/// Relative residual ‖Φ(P − PHᵀ(HPHᵀ + R)⁻¹HP)Φᵀ + Q − P‖ / ‖P‖ of the filter DARE.
+fn dare_residual(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3, p: &Mat5) -> Option<f64> {
+    let s_inv = (h * p * h.transpose() + r).try_inverse()?;
+    let next = phi * (p - p * h.transpose() * s_inv * h * p) * phi.transpose() + q;
+    let res = (next - p).norm() / p.norm().max(f64::MIN_POSITIVE);
+    res.is_finite().then_some(res)
 }
 
 /// The Riccati difference equation iterated from `p0` until it stops changing (≤ 200 000 steps).
@@ -489,7 +504,11 @@ fn riccati_iterate(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3, p0: &Mat5) -> Opti
             return Some(p);
         }
     }
-    None
+    // Stiff models (fast sampling, quiet sensors) can stall above that tolerance on rounding;
+    // a P that satisfies the equation to 1e-5 still gives the steady-state gain to ~1e-5.
+    dare_residual(phi, h, q, r, &p)
+        .is_some_and(|res| res <= 1e-5)
+        .then_some(p)
 }
 
 /// Steady-state quantities of the filter at one grid speed.
@@ -1110,6 +1129,17 @@ mod tests {
                     panic!("{name} lag {lag}: {e}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn builds_at_the_top_sample_rate_without_sensor_noise() {
+        // 1 kHz with only the noise floors is the stiffest case (the doubling stalls on
+        // rounding; the refined solution must still be accepted).
+        let mut v = VehicleConfig::preset("sedan").unwrap();
+        v.sample_rate_hz = 1000.0;
+        if let Err(e) = KalmanObserver::new(&v, &KalmanSettings::default()) {
+            panic!("1 kHz: {e}");
         }
     }
 }

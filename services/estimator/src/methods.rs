@@ -100,6 +100,16 @@ pub fn build_observer(
     match name {
         "paper" => {
             let model = match &vehicle.arx {
+                Some(m)
+                    if (m.sample_rate_hz - vehicle.sample_rate_hz).abs()
+                        > 1e-6 * vehicle.sample_rate_hz =>
+                {
+                    return Err(EstimatorError::OutOfRange {
+                        name: "arx.sample_rate_hz",
+                        value: m.sample_rate_hz,
+                        expected: "the drive's sample rate: identify the car from a drive at the rate it will run at",
+                    });
+                }
                 Some(m) => m.clone(),
                 None => arx_from_quarter_car(
                     &vehicle.quarter_car,
