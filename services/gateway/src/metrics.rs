@@ -1,0 +1,359 @@
+//! Prometheus metrics, via prometheus-client (OpenMetrics text on `GET /metrics`).
+//!
+//! The services only count (cumulative counters in their heartbeats, latest values in their
+//! messages); the gateway turns that into metrics. A heartbeat's counters are cumulative since
+//! the service started: the gateway adds the increase to its own counters, and after a restart
+//! (a counter went down) the new value, so the exported counters never go backwards across a
+//! service restart. Labels are bounded: `service` (3 values) and `corner` (4).
+
+use std::collections::BTreeMap;
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::{Registry, Unit};
+use std::sync::atomic::AtomicU64;
+
+use crate::model::{Corner, CornerState, Counters, ServiceKind};
+
+/// `service` label.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ServiceLabel {
+    /// Service name.
+    pub service: &'static str,
+}
+
+/// `corner` label.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct CornerLabel {
+    /// Corner name.
+    pub corner: &'static str,
+}
+
+/// `kind` label of the gateway's own publications.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct KindLabel {
+    /// `state` or `road`.
+    pub kind: &'static str,
+}
+
+type FGauge = Gauge<f64, AtomicU64>;
+
+/// Every metric the gateway exports.
+#[derive(Debug)]
+pub struct Metrics {
+    registry: Registry,
+    samples: Family<ServiceLabel, Counter>,
+    invalid: Family<ServiceLabel, Counter>,
+    dropped: Family<ServiceLabel, Counter>,
+    observer_resets: Counter,
+    service_up: Family<ServiceLabel, Gauge>,
+    heartbeat_age: Family<ServiceLabel, FGauge>,
+    states: Family<CornerLabel, Counter>,
+    class: Family<CornerLabel, Gauge>,
+    gd: Family<CornerLabel, FGauge>,
+    speed: Family<CornerLabel, FGauge>,
+    latency: Histogram,
+    publications: Family<KindLabel, Counter>,
+    publish_drops: Counter,
+    last_counters: BTreeMap<ServiceKind, Counters>,
+}
+
+/// Buckets of the end-to-end latency, s: 10 µs … ≈ 5 s, ×2.
+fn latency_buckets() -> impl Iterator<Item = f64> {
+    exponential_buckets(10e-6, 2.0, 20)
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Metrics {
+    /// Registers every metric under the `roadprof` prefix.
+    pub fn new() -> Metrics {
+        let mut registry = Registry::with_prefix("roadprof");
+        let m = Metrics {
+            samples: Family::default(),
+            invalid: Family::default(),
+            dropped: Family::default(),
+            observer_resets: Counter::default(),
+            service_up: Family::default(),
+            heartbeat_age: Family::default(),
+            states: Family::default(),
+            class: Family::default(),
+            gd: Family::default(),
+            speed: Family::default(),
+            latency: Histogram::new(latency_buckets()),
+            publications: Family::default(),
+            publish_drops: Counter::default(),
+            last_counters: BTreeMap::new(),
+            registry: Registry::default(),
+        };
+        registry.register(
+            "samples",
+            "Samples processed, per service",
+            m.samples.clone(),
+        );
+        registry.register(
+            "invalid_samples",
+            "Invalid samples (NaN/inf/out of range, treated as missing observations), per service",
+            m.invalid.clone(),
+        );
+        registry.register(
+            "dropped",
+            "Messages lost upstream (sequence gaps) or dropped by a full buffer, per service",
+            m.dropped.clone(),
+        );
+        registry.register(
+            "observer_resets",
+            "Observer resets after a detected divergence",
+            m.observer_resets.clone(),
+        );
+        registry.register(
+            "service_up",
+            "1 while the service's heartbeat is fresh, else 0",
+            m.service_up.clone(),
+        );
+        registry.register_with_unit(
+            "heartbeat_age",
+            "Age of the service's last heartbeat (NaN before the first)",
+            Unit::Seconds,
+            m.heartbeat_age.clone(),
+        );
+        registry.register(
+            "states",
+            "Road states received from the classifier, per corner",
+            m.states.clone(),
+        );
+        registry.register(
+            "class",
+            "ISO 8608 road class per corner: 1 = A ... 8 = H, 0 = no decision",
+            m.class.clone(),
+        );
+        registry.register(
+            "gd_n0_cubic_meters",
+            "Displacement PSD Gd(n0) at n0 = 0.1 cycles/m per corner, m^3 (NaN when unknown)",
+            m.gd.clone(),
+        );
+        registry.register(
+            "speed_meters_per_second",
+            "Vehicle speed seen by each corner, m/s",
+            m.speed.clone(),
+        );
+        registry.register_with_unit(
+            "end_to_end_latency",
+            "Time from acquisition publishing a sample to the gateway receiving its road state",
+            Unit::Seconds,
+            m.latency.clone(),
+        );
+        registry.register(
+            "gateway_publications",
+            "Zenoh publications of the gateway, per kind",
+            m.publications.clone(),
+        );
+        registry.register(
+            "gateway_publish_drops",
+            "Publications dropped because the Zenoh side lagged",
+            m.publish_drops.clone(),
+        );
+        Metrics { registry, ..m }
+    }
+
+    /// Records a road state from the classifier; `latency_s` when its origin time is known.
+    pub fn on_state(&self, s: &CornerState, latency_s: Option<f64>) {
+        let label = CornerLabel {
+            corner: s.corner.as_str(),
+        };
+        self.states.get_or_create(&label).inc();
+        self.class
+            .get_or_create(&label)
+            .set(s.class.map_or(0, |c| c.index() as i64 + 1));
+        self.gd
+            .get_or_create(&label)
+            .set(if s.gd_n0_m3.is_finite() {
+                s.gd_n0_m3
+            } else {
+                f64::NAN
+            });
+        self.speed.get_or_create(&label).set(s.speed_mps);
+        if let Some(l) = latency_s.filter(|l| l.is_finite() && *l >= 0.0) {
+            self.latency.observe(l);
+        }
+    }
+
+    /// Records a service's cumulative counters from its heartbeat.
+    pub fn on_counters(&mut self, service: ServiceKind, now: Counters) {
+        let last = self.last_counters.insert(service, now).unwrap_or_default();
+        let grow = |new: u64, old: u64| if new >= old { new - old } else { new };
+        let label = ServiceLabel {
+            service: service.as_str(),
+        };
+        self.samples
+            .get_or_create(&label)
+            .inc_by(grow(now.samples, last.samples));
+        self.invalid
+            .get_or_create(&label)
+            .inc_by(grow(now.invalid, last.invalid));
+        self.dropped
+            .get_or_create(&label)
+            .inc_by(grow(now.dropped, last.dropped));
+        if service == ServiceKind::Observer {
+            self.observer_resets.inc_by(grow(now.resets, last.resets));
+        }
+    }
+
+    /// Sets a service's liveness gauges (called when rendering).
+    pub fn set_service(&self, service: ServiceKind, up: bool, age_s: Option<f64>) {
+        let label = ServiceLabel {
+            service: service.as_str(),
+        };
+        self.service_up.get_or_create(&label).set(i64::from(up));
+        self.heartbeat_age
+            .get_or_create(&label)
+            .set(age_s.unwrap_or(f64::NAN));
+    }
+
+    /// Counts a publication.
+    pub fn on_publication(&self, kind: &'static str) {
+        self.publications.get_or_create(&KindLabel { kind }).inc();
+    }
+
+    /// Counts a publication dropped before Zenoh.
+    pub fn on_publish_drop(&self) {
+        self.publish_drops.inc();
+    }
+
+    /// Every corner seen so far has its per-corner series; make the four exist from the start so
+    /// dashboards and alerts see 0 rather than nothing.
+    pub fn touch_corners(&self, corners: &[Corner]) {
+        for c in corners {
+            let label = CornerLabel { corner: c.as_str() };
+            let _ = self.states.get_or_create(&label);
+            let _ = self.class.get_or_create(&label);
+        }
+    }
+
+    /// The OpenMetrics text.
+    pub fn render(&self) -> String {
+        let mut out = String::with_capacity(8 * 1024);
+        // Writing into a String does not fail.
+        let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use roadprof_estimator::iso8608::IsoClass;
+
+    /// The value of the series whose line starts with `prefix` (name and labels).
+    fn value(text: &str, prefix: &str) -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(prefix).map(|v| v.trim().parse::<f64>()))
+            .unwrap_or_else(|| panic!("no {prefix} in\n{text}"))
+            .unwrap()
+    }
+
+    fn state(corner: Corner, class: Option<IsoClass>, gd: f64) -> CornerState {
+        CornerState {
+            corner,
+            seq: 1,
+            t_s: 0.0,
+            distance_m: 0.0,
+            speed_mps: 12.5,
+            class,
+            gd_n0_m3: gd,
+            freq_hz: 1.0,
+            amplitude_m: 0.01,
+            confidence: 1.0,
+            status: crate::model::Status::Ok,
+            acquired_unix_ns: 0,
+            published_unix_ns: 0,
+        }
+    }
+
+    #[test]
+    fn counters_add_increases_and_survive_restarts() {
+        let mut m = Metrics::new();
+        let c = |samples, invalid, dropped, resets| Counters {
+            samples,
+            invalid,
+            dropped,
+            resets,
+        };
+        m.on_counters(ServiceKind::Observer, c(100, 2, 1, 0));
+        m.on_counters(ServiceKind::Observer, c(250, 3, 1, 1));
+        // Restart: the counters start again from 0; 40 new samples.
+        m.on_counters(ServiceKind::Observer, c(40, 0, 0, 0));
+        m.on_counters(ServiceKind::Acquisition, c(7, 7, 7, 7));
+        let t = m.render();
+        assert_eq!(
+            value(&t, r#"roadprof_samples_total{service="observer"}"#),
+            290.0
+        );
+        assert_eq!(
+            value(&t, r#"roadprof_invalid_samples_total{service="observer"}"#),
+            3.0
+        );
+        assert_eq!(
+            value(&t, r#"roadprof_dropped_total{service="acquisition"}"#),
+            7.0
+        );
+        // Only the observer's resets are observer resets.
+        assert_eq!(value(&t, "roadprof_observer_resets_total "), 1.0);
+    }
+
+    #[test]
+    fn per_corner_values_and_latency() {
+        let m = Metrics::new();
+        m.touch_corners(&Corner::ALL);
+        m.on_state(&state(Corner::FL, Some(IsoClass::C), 3e-4), Some(0.002));
+        m.on_state(&state(Corner::RR, None, f64::NAN), Some(f64::NAN));
+        m.set_service(ServiceKind::Classifier, true, Some(0.25));
+        m.set_service(ServiceKind::Observer, false, None);
+        let t = m.render();
+        assert_eq!(value(&t, r#"roadprof_class{corner="FL"}"#), 3.0);
+        assert_eq!(value(&t, r#"roadprof_class{corner="RR"}"#), 0.0);
+        assert_eq!(value(&t, r#"roadprof_class{corner="FR"}"#), 0.0);
+        assert_eq!(
+            value(&t, r#"roadprof_gd_n0_cubic_meters{corner="FL"}"#),
+            3e-4
+        );
+        assert!(value(&t, r#"roadprof_gd_n0_cubic_meters{corner="RR"}"#).is_nan());
+        assert_eq!(value(&t, r#"roadprof_states_total{corner="FL"}"#), 1.0);
+        assert_eq!(
+            value(&t, r#"roadprof_service_up{service="classifier"}"#),
+            1.0
+        );
+        assert_eq!(value(&t, r#"roadprof_service_up{service="observer"}"#), 0.0);
+        assert_eq!(
+            value(
+                &t,
+                r#"roadprof_heartbeat_age_seconds{service="classifier"}"#
+            ),
+            0.25
+        );
+        // Only the finite latency was observed; it falls in the (1.28 ms, 2.56 ms] bucket.
+        assert_eq!(value(&t, "roadprof_end_to_end_latency_seconds_count "), 1.0);
+        assert_eq!(
+            value(
+                &t,
+                r#"roadprof_end_to_end_latency_seconds_bucket{le="0.00128"}"#
+            ),
+            0.0
+        );
+        assert_eq!(
+            value(
+                &t,
+                r#"roadprof_end_to_end_latency_seconds_bucket{le="0.00256"}"#
+            ),
+            1.0
+        );
+        assert!(t.ends_with("# EOF\n"));
+    }
+}

@@ -1,0 +1,39 @@
+//! The live page at `GET /`: class per corner, the Gd(n0) track over the ISO 8608 class bands,
+//! updated by server-sent events (`/api/v1/events`).
+//!
+//! One self-contained HTML file (inline CSS and JS, an SVG drawn by the script; no external
+//! assets, so it works on a vehicle without internet). The gateway renders each corner's
+//! current class into the HTML itself, so the page shows the state even before (or without)
+//! its script running, and a DOM dump of the loaded page has every corner's class.
+
+use crate::http::state_body;
+use crate::hub::Shared;
+use crate::model::Corner;
+use crate::wire::StateMessage;
+
+const TEMPLATE: &str = include_str!("page.html");
+
+/// The page with the current states filled in.
+pub fn render(shared: &Shared) -> String {
+    let body = state_body(shared);
+    let states = shared.states();
+    let mut cards = String::new();
+    for corner in Corner::ALL {
+        let s = states
+            .iter()
+            .find(|s| s.corner == corner)
+            .map(|s| StateMessage::from_state(shared.vehicle(), s));
+        let class = s.as_ref().and_then(|m| m.class).map_or('-', |c| c.letter());
+        cards.push_str(&format!(
+            r#"<div class="corner" id="corner-{corner}"><h2>{corner}</h2><div class="class" id="class-{corner}">{class}</div><div class="detail" id="detail-{corner}">{}</div></div>"#,
+            if s.is_some() { "" } else { "no data yet" }
+        ));
+    }
+    // The JSON holds only numbers, fixed words and the validated vehicle id, but a `</` inside a
+    // script element would end it: escape it anyway.
+    let json = body.to_string().replace("</", "<\\/");
+    TEMPLATE
+        .replace("{{VEHICLE}}", shared.vehicle())
+        .replace("{{CARDS}}", &cards)
+        .replace("{{INITIAL_JSON}}", &json)
+}
