@@ -556,7 +556,8 @@ mod tests {
             r#"{{"observer":{{"paper":{{"lambda":0.99{}}}}}}}"#,
             "9".repeat(20_000)
         );
-        let cases: [(&str, &[(&str, &str)], String, StatusCode); 5] = [
+        type Case<'a> = (&'a str, &'a [(&'a str, &'a str)], String, StatusCode);
+        let cases: [Case; 5] = [
             ("oversized", &[], big, StatusCode::PAYLOAD_TOO_LARGE),
             (
                 "malformed",

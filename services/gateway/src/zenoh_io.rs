@@ -132,7 +132,7 @@ async fn publish(
         } else {
             &mut roads
         };
-        if !map.contains_key(&corner) {
+        if let std::collections::btree_map::Entry::Vacant(slot) = map.entry(corner) {
             let (key, cc) = if kind == "state" {
                 (state_key(&vehicle, corner), CongestionControl::Block)
             } else {
@@ -140,7 +140,7 @@ async fn publish(
             };
             match declare(&session, key, cc).await {
                 Some(p) => {
-                    map.insert(corner, p);
+                    slot.insert(p);
                 }
                 None => continue,
             }

@@ -1,0 +1,241 @@
+//! The gateway's Zenoh side with a real Rust Zenoh client over tcp loopback: publications, the
+//! queryable, and the liveliness token across a stop and a restart. Unique ports per test,
+//! scouting off, every wait bounded.
+
+use std::future::IntoFuture;
+use std::time::Duration;
+
+use roadprof_estimator::iso8608::IsoClass;
+use roadprof_gateway::model::{Corner, Input, RoadPoint};
+use roadprof_gateway::testing::{default_effective, settings_responder, state};
+use roadprof_gateway::wire::{decode_road, decode_state};
+use roadprof_gateway::{Gateway, GatewayConfig};
+use tokio::sync::mpsc;
+use zenoh::sample::SampleKind;
+
+const WAIT: Duration = Duration::from_secs(20);
+
+async fn within<T>(what: &str, f: impl IntoFuture<Output = T>) -> T {
+    tokio::time::timeout(WAIT, f.into_future())
+        .await
+        .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn config(vehicle: &str, zenoh_port: u16) -> GatewayConfig {
+    let mut c = GatewayConfig::default();
+    c.vehicle_id = vehicle.into();
+    c.http.listen = "127.0.0.1:0".parse().unwrap();
+    c.zenoh.listen = vec![format!("tcp/127.0.0.1:{zenoh_port}")];
+    c
+}
+
+async fn start(c: GatewayConfig) -> (Gateway, mpsc::Sender<Input>) {
+    let (tx, rx) = mpsc::channel(1024);
+    let g = within(
+        "gateway start",
+        Gateway::start(c, rx, settings_responder(default_effective())),
+    )
+    .await
+    .unwrap();
+    (g, tx)
+}
+
+async fn client(zenoh_port: u16) -> zenoh::Session {
+    let json = serde_json::json!({
+        "mode": "peer",
+        "listen": { "endpoints": [] },
+        "connect": { "endpoints": [format!("tcp/127.0.0.1:{zenoh_port}")] },
+        "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
+    });
+    let c = zenoh::Config::from_json5(&json.to_string()).unwrap();
+    within("client session", zenoh::open(c)).await.unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn subscriber_gets_class_changes_and_query_gets_latest() {
+    let port = free_port();
+    let (gateway, inputs) = start(config("zt-pub", port)).await;
+    let session = client(port).await;
+    let sub = within(
+        "subscriber",
+        session.declare_subscriber("roadprof/zt-pub/*/state"),
+    )
+    .await
+    .unwrap();
+    // The subscription must have reached the gateway before we publish: feed a first state and
+    // wait until it arrives (states repeat at 10 Hz until then).
+    let mut seq = 0;
+    let first = within("first state", async {
+        loop {
+            seq += 1;
+            inputs
+                .send(Input::State(state(Corner::FL, seq, Some(IsoClass::B))))
+                .await
+                .unwrap();
+            if let Ok(Ok(s)) =
+                tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await
+            {
+                break s;
+            }
+        }
+    })
+    .await;
+    assert_eq!(first.key_expr().as_str(), "roadprof/zt-pub/FL/state");
+    let m = decode_state(&first.payload().to_bytes()).unwrap();
+    assert_eq!(
+        (m.vehicle.as_str(), m.corner, m.class),
+        ("zt-pub", Corner::FL, Some(IsoClass::B))
+    );
+
+    // A class change on another corner is published at once, and received.
+    inputs
+        .send(Input::State(state(Corner::RR, 500, Some(IsoClass::D))))
+        .await
+        .unwrap();
+    let got = within("RR state", async {
+        loop {
+            let s = sub.recv_async().await.unwrap();
+            let m = decode_state(&s.payload().to_bytes()).unwrap();
+            if m.corner == Corner::RR {
+                break m;
+            }
+        }
+    })
+    .await;
+    assert_eq!((got.seq, got.class), (500, Some(IsoClass::D)));
+
+    // The queryable answers each corner's latest state, filtered by the selector.
+    inputs
+        .send(Input::State(state(Corner::RR, 501, Some(IsoClass::D))))
+        .await
+        .unwrap();
+    let latest = within("latest state in the hub", async {
+        loop {
+            let replies = session.get("roadprof/zt-pub/**").await.unwrap();
+            let mut got = Vec::new();
+            while let Ok(r) = replies.recv_async().await {
+                let s = r.result().unwrap();
+                got.push((
+                    s.key_expr().to_string(),
+                    decode_state(&s.payload().to_bytes()).unwrap(),
+                ));
+            }
+            got.sort_by_key(|(k, _)| k.clone());
+            if got.iter().any(|(_, m)| m.seq == 501) {
+                break got;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await;
+    let keys: Vec<&str> = latest.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(
+        keys,
+        ["roadprof/zt-pub/FL/state", "roadprof/zt-pub/RR/state"]
+    );
+    assert_eq!(latest[1].1.class, Some(IsoClass::D));
+    let replies = within("RR query", session.get("roadprof/zt-pub/RR/state"))
+        .await
+        .unwrap();
+    let mut n = 0;
+    while let Ok(r) = within("reply", replies.recv_async()).await {
+        let s = r.result().unwrap();
+        assert_eq!(s.key_expr().as_str(), "roadprof/zt-pub/RR/state");
+        n += 1;
+    }
+    assert_eq!(n, 1);
+    within("close", session.close()).await.unwrap();
+    within("stop", gateway.stop()).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn road_estimates_published_when_configured() {
+    let port = free_port();
+    let mut c = config("zt-road", port);
+    c.zenoh.road_hz = 50.0;
+    let (gateway, inputs) = start(c).await;
+    let session = client(port).await;
+    let sub = within(
+        "subscriber",
+        session.declare_subscriber("roadprof/zt-road/FR/road"),
+    )
+    .await
+    .unwrap();
+    let got = within("a road estimate", async {
+        let mut seq = 0u64;
+        loop {
+            // 200 Hz of drive time; every 4th is due at 50 Hz.
+            for _ in 0..8 {
+                seq += 1;
+                inputs
+                    .send(Input::Road(RoadPoint {
+                        corner: roadprof_gateway::model::Corner::FR,
+                        seq,
+                        t_s: seq as f64 / 200.0,
+                        distance_m: seq as f64 * 0.05,
+                        z_r_m: 0.001,
+                        valid: true,
+                    }))
+                    .await
+                    .unwrap();
+            }
+            if let Ok(Ok(s)) =
+                tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await
+            {
+                break decode_road(&s.payload().to_bytes()).unwrap();
+            }
+        }
+    })
+    .await;
+    assert_eq!(got.corner, Corner::FR);
+    assert_eq!(got.z_r_m, Some(0.001));
+    within("close", session.close()).await.unwrap();
+    within("stop", gateway.stop()).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn liveliness_token_follows_the_gateway() {
+    let port = free_port();
+    let session_port = port;
+    let (gateway, _inputs) = start(config("zt-live", port)).await;
+    let session = client(session_port).await;
+    let live = within(
+        "liveliness subscriber",
+        session
+            .liveliness()
+            .declare_subscriber("roadprof/zt-live/gateway")
+            .history(true),
+    )
+    .await
+    .unwrap();
+    let s = within("token appears", live.recv_async()).await.unwrap();
+    assert_eq!(s.kind(), SampleKind::Put);
+    assert_eq!(s.key_expr().as_str(), "roadprof/zt-live/gateway");
+
+    within("stop", gateway.stop()).await.unwrap();
+    let s = within("token disappears", live.recv_async()).await.unwrap();
+    assert_eq!(s.kind(), SampleKind::Delete);
+    // A liveliness query finds no gateway now.
+    let replies = within(
+        "liveliness get",
+        session.liveliness().get("roadprof/zt-live/gateway"),
+    )
+    .await
+    .unwrap();
+    assert!(within("no reply", replies.recv_async()).await.is_err());
+
+    // Restart on the same port: the client reconnects and sees the token again.
+    let (gateway, _inputs) = start(config("zt-live", port)).await;
+    let s = within("token returns", live.recv_async()).await.unwrap();
+    assert_eq!(s.kind(), SampleKind::Put);
+    within("close", session.close()).await.unwrap();
+    within("stop", gateway.stop()).await.unwrap();
+}
