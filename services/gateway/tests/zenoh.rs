@@ -2,6 +2,8 @@
 //! queryable, and the liveliness token across a stop and a restart. Unique ports per test,
 //! scouting off, every wait bounded.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::field_reassign_with_default)]
+
 use std::future::IntoFuture;
 use std::time::Duration;
 
