@@ -43,6 +43,8 @@
 //! Conversions to and from the estimator's types live here too (this crate depends on
 //! `roadprof-estimator` for them), so that the mapping is written once for every process.
 
+pub mod zenoh;
+
 use iceoryx2::prelude::ZeroCopySend;
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::{DriveSample, Measurement};

@@ -54,6 +54,9 @@ pub struct BootConfig {
     pub acquisition: AcquisitionConfig,
     /// `roadprof up`'s supervision.
     pub supervisor: SupervisorConfig,
+    /// `[gateway]`: kept as a table here and parsed strictly by `roadprof-gateway` itself
+    /// (`roadprof_gateway::GatewayConfig`), so the other services need not know its keys.
+    pub gateway: toml::Table,
 }
 
 /// `[pipeline]`.

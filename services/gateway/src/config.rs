@@ -13,35 +13,21 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::model::ServiceKind;
-use crate::wire::valid_vehicle_id;
+use crate::model::{ServiceKind, service_from_name};
 
 /// Environment variable that supplies the settings token when the config has none.
 pub const TOKEN_ENV: &str = "ROADPROF_TOKEN";
 
 /// The `[gateway]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct GatewayConfig {
-    /// Vehicle id: the second chunk of every Zenoh key (`roadprof/<vehicle>/...`).
-    pub vehicle_id: String,
     /// HTTP server.
     pub http: HttpConfig,
     /// Zenoh session and publications.
     pub zenoh: ZenohConfig,
     /// Health: which services must be alive and when a heartbeat is stale.
     pub health: HealthConfig,
-}
-
-impl Default for GatewayConfig {
-    fn default() -> Self {
-        GatewayConfig {
-            vehicle_id: "car-1".to_string(),
-            http: HttpConfig::default(),
-            zenoh: ZenohConfig::default(),
-            health: HealthConfig::default(),
-        }
-    }
 }
 
 /// `[gateway.http]`.
@@ -112,8 +98,8 @@ impl Default for ZenohConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HealthConfig {
-    /// Services whose heartbeat `/health` requires.
-    pub services: Vec<ServiceKind>,
+    /// Services whose heartbeat `/health` requires (`acquisition`, `observer`, `classifier`).
+    pub services: Vec<String>,
     /// A heartbeat older than this is stale (and `/health` answers 503), s.
     pub stale_after_s: f64,
 }
@@ -121,7 +107,10 @@ pub struct HealthConfig {
 impl Default for HealthConfig {
     fn default() -> Self {
         HealthConfig {
-            services: ServiceKind::ALL.to_vec(),
+            services: crate::model::PIPELINE_SERVICES
+                .iter()
+                .map(|k| k.name().to_string())
+                .collect(),
             stale_after_s: 3.0,
         }
     }
@@ -132,12 +121,16 @@ impl GatewayConfig {
     /// other services'; a file without `[gateway]` gives the defaults).
     pub fn from_toml_str(text: &str) -> Result<GatewayConfig> {
         let mut table: toml::Table = toml::from_str(text).context("not valid TOML")?;
-        let config = match table.remove("gateway") {
-            None => GatewayConfig::default(),
-            Some(section) => section
-                .try_into()
-                .map_err(|e: toml::de::Error| anyhow::anyhow!("[gateway]: {e}"))?,
-        };
+        Self::from_section(table.remove("gateway").map_or_else(toml::Table::new, |v| {
+            v.as_table().cloned().unwrap_or_default()
+        }))
+    }
+
+    /// Parses the `[gateway]` table (as the boot config carries it, unparsed).
+    pub fn from_section(section: toml::Table) -> Result<GatewayConfig> {
+        let config: GatewayConfig = toml::Value::Table(section)
+            .try_into()
+            .map_err(|e: toml::de::Error| anyhow::anyhow!("[gateway]: {e}"))?;
         config.validate()?;
         Ok(config)
     }
@@ -151,11 +144,15 @@ impl GatewayConfig {
 
     /// Checks what serde cannot, naming the key.
     pub fn validate(&self) -> Result<()> {
-        if !valid_vehicle_id(&self.vehicle_id) {
-            bail!(
-                "gateway.vehicle_id = {:?}: 1-64 characters of A-Z a-z 0-9 - _ .",
-                self.vehicle_id
-            );
+        for name in &self.health.services {
+            if !crate::model::PIPELINE_SERVICES
+                .iter()
+                .any(|k| k.name() == name)
+            {
+                bail!(
+                    "gateway.health.services: unknown service {name:?}; valid: acquisition, observer, classifier"
+                );
+            }
         }
         if !matches!(self.zenoh.mode.as_str(), "peer" | "client") {
             bail!(
@@ -190,6 +187,19 @@ impl GatewayConfig {
             bail!("gateway.http.settings_timeout_ms: expected 1 ..= 60000");
         }
         Ok(())
+    }
+
+    /// The services `/health` requires.
+    pub fn health_services(&self) -> Vec<ServiceKind> {
+        let mut v: Vec<ServiceKind> = self
+            .health
+            .services
+            .iter()
+            .filter_map(|n| service_from_name(n))
+            .collect();
+        v.sort_by_key(|k| *k as u8);
+        v.dedup();
+        v
     }
 
     /// The settings token: the config's, else `ROADPROF_TOKEN`'s; `None` when neither is set.
@@ -249,8 +259,6 @@ mod tests {
             r#"
             [observer]
             whatever = 1
-            [gateway]
-            vehicle_id = "van-7"
             [gateway.zenoh]
             listen = []
             connect = ["tcp/127.0.0.1:7448"]
@@ -261,11 +269,10 @@ mod tests {
             "#,
         )
         .unwrap();
-        assert_eq!(c.vehicle_id, "van-7");
         assert_eq!(c.zenoh.mode, "client");
         assert_eq!(c.zenoh.road_hz, 20.0);
         assert_eq!(
-            c.health.services,
+            c.health_services(),
             vec![ServiceKind::Observer, ServiceKind::Classifier]
         );
         c.zenoh_config().unwrap();
@@ -276,7 +283,6 @@ mod tests {
         for (text, needle) in [
             ("[gateway]\nvehicle = \"x\"", "vehicle"),
             ("[gateway.http]\nlisten = \"nowhere\"", "listen"),
-            ("[gateway]\nvehicle_id = \"a/b\"", "vehicle_id"),
             ("[gateway.zenoh]\nmode = \"router\"", "mode"),
             ("[gateway.zenoh]\nstate_hz = -1", "state_hz"),
             ("[gateway.zenoh]\nmode = \"client\"", "connect"),

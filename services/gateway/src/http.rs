@@ -30,10 +30,10 @@ use tokio::sync::{oneshot, watch};
 use tokio_stream::wrappers::BroadcastStream;
 use tower_http::timeout::TimeoutLayer;
 
-use crate::hub::Shared;
+use crate::hub::{Shared, state_message};
 use crate::model::{EffectiveSettings, ForwardError, SettingsCommand};
 use crate::settings::{FieldError, apply_patch, settings_json};
-use crate::wire::{StateMessage, WIRE_VERSION};
+use roadprof_proto::zenoh::{StateMessage, WIRE_VERSION};
 
 /// The one error type of the HTTP edge.
 #[derive(Debug, thiserror::Error)]
@@ -89,6 +89,14 @@ impl ApiError {
 impl From<ForwardError> for ApiError {
     fn from(e: ForwardError) -> Self {
         match e {
+            // The service checks what the gateway cannot (limits that depend on the sample
+            // rate, what is live-tunable): a refusal is the caller's invalid value.
+            ForwardError::Refused { field, reason, .. } if !field.is_empty() => {
+                ApiError::InvalidSettings(vec![FieldError {
+                    field,
+                    message: reason,
+                }])
+            }
             ForwardError::Refused { .. } => ApiError::BadGateway(e.to_string()),
             ForwardError::Unavailable { .. } => ApiError::Unavailable(e.to_string()),
         }
@@ -169,7 +177,7 @@ async fn health(State(app): State<AppState>) -> Response {
         .iter()
         .map(|(k, age, fresh)| {
             json!({
-                "service": k.as_str(),
+                "service": k.name(),
                 "heartbeat_age_s": age.map(|a| a.as_secs_f64()),
                 "fresh": fresh,
             })
@@ -193,7 +201,7 @@ pub fn state_body(shared: &Shared) -> Value {
     let corners: Vec<StateMessage> = shared
         .states()
         .iter()
-        .map(|s| StateMessage::from_state(shared.vehicle(), s))
+        .map(|s| state_message(shared.vehicle(), s))
         .collect();
     json!({ "v": WIRE_VERSION, "vehicle": shared.vehicle(), "corners": corners })
 }
@@ -331,7 +339,7 @@ mod tests {
     const TOKEN: &str = "s3cret-token";
 
     fn shared_with(config: GatewayConfig) -> Arc<Shared> {
-        Shared::new(config, settings_responder(default_effective()))
+        Shared::new("car-1", config, settings_responder(default_effective()))
     }
 
     fn shared() -> Arc<Shared> {
@@ -447,7 +455,7 @@ mod tests {
         let v: Value = serde_json::from_str(&body).unwrap();
         assert_eq!(v["status"], "stale");
         assert_eq!(v["services"][0]["heartbeat_age_s"], Value::Null);
-        for k in ServiceKind::ALL {
+        for k in crate::model::PIPELINE_SERVICES {
             s.record_heartbeat(k, Counters::default());
         }
         let (status, body) = get(&s, "/health").await;
@@ -461,7 +469,7 @@ mod tests {
     async fn health_goes_stale() {
         let mut config = GatewayConfig::default();
         config.health.stale_after_s = 0.01;
-        config.health.services = vec![ServiceKind::Observer];
+        config.health.services = vec!["observer".into()];
         let s = shared_with(config);
         s.record_heartbeat(ServiceKind::Observer, Counters::default());
         // Wait (bounded) until the heartbeat has aged past 10 ms.
@@ -483,7 +491,11 @@ mod tests {
         assert_eq!(status, StatusCode::OK);
         let v: Value = serde_json::from_str(&body).unwrap();
         assert_eq!(v["active"]["observer"], "kalman");
-        assert_eq!(v["classifier"]["spatial"]["max_average_m"], 15.0);
+        let default = roadprof_estimator::methods::MethodSettings::default();
+        assert_eq!(
+            v["classifier"]["spatial"]["max_average_m"],
+            default.classifier.spatial.max_average_m
+        );
 
         let (status, v) = put_settings(
             &s,
@@ -606,7 +618,7 @@ mod tests {
         config.http.settings_timeout_ms = 50;
         // A link that never answers.
         let (tx, rx) = tokio::sync::mpsc::channel(8);
-        let s = Shared::new(config, tx);
+        let s = Shared::new("car-1", config, tx);
         let (status, body) = get(&s, "/api/v1/settings").await;
         assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
         assert!(body.contains("no acknowledgement within 50 ms"), "{body}");

@@ -8,7 +8,6 @@
 //! estimates are decimated on drive time so the same drive gives the same publications. The
 //! decision logic ([`Scheduler`]) is plain data, tested without tasks or clocks.
 
-use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -19,13 +18,51 @@ use tokio::time::{Instant, MissedTickBehavior};
 use crate::config::GatewayConfig;
 use crate::metrics::Metrics;
 use crate::model::{Corner, CornerState, Counters, Input, RoadPoint, ServiceKind, SettingsCommand};
-use crate::wire::{StateMessage, encode_state};
+use roadprof_proto::zenoh::{StateMessage, WIRE_VERSION, encode_state};
+use roadprof_service::clock::monotonic_ns;
 
 /// Nanoseconds since the Unix epoch now (0 if the clock is before 1970).
 pub fn unix_now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// A host-monotonic stamp as Unix-epoch ns (0 stays 0): what remote hosts can compare.
+pub fn monotonic_to_unix_ns(t_ns: u64) -> u64 {
+    if t_ns == 0 {
+        return 0;
+    }
+    let (unix, mono) = (unix_now_ns(), monotonic_ns());
+    unix.saturating_sub(mono.saturating_sub(t_ns))
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+fn finite_or_zero(x: f64) -> f64 {
+    if x.is_finite() { x } else { 0.0 }
+}
+
+/// The Zenoh/HTTP JSON of a corner's state.
+pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
+    StateMessage {
+        v: WIRE_VERSION,
+        vehicle: vehicle.to_string(),
+        corner: s.corner,
+        seq: s.seq,
+        t_s: finite_or_zero(s.t_s),
+        distance_m: finite_or_zero(s.distance_m),
+        speed_mps: finite_or_zero(s.speed_mps),
+        class: s.class,
+        gd_n0_m3: finite(s.gd_n0_m3),
+        freq_hz: finite(s.freq_hz),
+        amplitude_m: finite(s.amplitude_m),
+        confidence: finite_or_zero(s.confidence).clamp(0.0, 1.0),
+        status: s.status,
+        stamp_ns: monotonic_to_unix_ns(s.t_ns),
+    }
 }
 
 /// A service's liveness as the gateway knows it.
@@ -42,13 +79,14 @@ pub struct ServiceSeen {
 pub struct Latest {
     /// Latest state per corner.
     pub states: [Option<CornerState>; 4],
-    /// Latest heartbeat per service.
-    pub services: BTreeMap<ServiceKind, ServiceSeen>,
+    /// Latest heartbeat per service, indexed by its wire value.
+    pub services: [Option<ServiceSeen>; ServiceKind::ALL.len()],
 }
 
 /// State shared by the hub, the HTTP handlers and the Zenoh queryable.
 #[derive(Debug)]
 pub struct Shared {
+    vehicle: String,
     /// Boot configuration.
     pub config: GatewayConfig,
     /// Settings token (config or `ROADPROF_TOKEN`); `None` disables settings changes.
@@ -72,12 +110,17 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 
 impl Shared {
     /// New shared state.
-    pub fn new(config: GatewayConfig, settings: mpsc::Sender<SettingsCommand>) -> Arc<Shared> {
+    pub fn new(
+        vehicle: &str,
+        config: GatewayConfig,
+        settings: mpsc::Sender<SettingsCommand>,
+    ) -> Arc<Shared> {
         let token = config.token();
         let metrics = Metrics::new();
         metrics.touch_corners(&Corner::ALL);
         let (events, _) = broadcast::channel(256);
         Arc::new(Shared {
+            vehicle: vehicle.to_string(),
             config,
             token,
             metrics: Mutex::new(metrics),
@@ -90,7 +133,7 @@ impl Shared {
 
     /// The vehicle id.
     pub fn vehicle(&self) -> &str {
-        &self.config.vehicle_id
+        &self.vehicle
     }
 
     /// Every corner's latest state, in corner order.
@@ -108,13 +151,11 @@ impl Shared {
         let now = Instant::now();
         let stale = Duration::from_secs_f64(self.config.health.stale_after_s);
         let latest = lock(&self.latest);
-        let mut kinds: Vec<ServiceKind> = self.config.health.services.clone();
-        kinds.sort();
-        kinds.dedup();
-        kinds
+        self.config
+            .health_services()
             .into_iter()
             .map(|k| {
-                let age = latest.services.get(&k).map(|s| now.duration_since(s.at));
+                let age = latest.services[k as usize].map(|s| now.duration_since(s.at));
                 (k, age, age.is_some_and(|a| a <= stale))
             })
             .collect()
@@ -133,26 +174,23 @@ impl Shared {
     /// Records a corner's new state (latest value and metrics).
     pub fn record_state(&self, s: &CornerState) {
         lock(&self.latest).states[s.corner.index()] = Some(*s);
-        let latency = (s.acquired_unix_ns > 0)
-            .then(|| (unix_now_ns() as f64 - s.acquired_unix_ns as f64) * 1e-9);
+        let latency =
+            (s.source_t_ns > 0).then(|| (monotonic_ns() as f64 - s.source_t_ns as f64) * 1e-9);
         lock(&self.metrics).on_state(s, latency);
     }
 
     /// Records a service's heartbeat.
     pub fn record_heartbeat(&self, service: ServiceKind, counters: Counters) {
-        lock(&self.latest).services.insert(
-            service,
-            ServiceSeen {
-                at: Instant::now(),
-                counters,
-            },
-        );
+        lock(&self.latest).services[service as usize] = Some(ServiceSeen {
+            at: Instant::now(),
+            counters,
+        });
         lock(&self.metrics).on_counters(service, counters);
     }
 
     /// The JSON a published state goes out as.
     pub fn state_json(&self, s: &CornerState) -> String {
-        encode_state(&StateMessage::from_state(self.vehicle(), s))
+        encode_state(&state_message(self.vehicle(), s))
     }
 }
 
@@ -213,6 +251,11 @@ impl Scheduler {
             .iter_mut()
             .filter_map(|c| c.pending.take())
             .collect()
+    }
+
+    /// The corner's pending state, now (end of a drive).
+    pub fn flush(&mut self, corner: Corner) -> Option<CornerState> {
+        self.corners[corner.index()].pending.take()
     }
 
     /// A new road estimate: `Some` when it is due.
@@ -285,6 +328,14 @@ pub async fn run_hub(
                 Some(Input::Heartbeat { service, counters }) => {
                     shared.record_heartbeat(service, counters);
                 }
+                Some(Input::EndOfDrive { corner }) => {
+                    if let Some(s) = scheduler.flush(corner) {
+                        send(Outgoing::State(s));
+                    }
+                }
+                Some(Input::ObserverReset { corner }) => {
+                    lock(&shared.metrics).on_observer_reset(corner);
+                }
             },
             _ = tick.tick() => {
                 for s in scheduler.on_tick() {
@@ -326,8 +377,8 @@ mod tests {
             amplitude_m: 0.01,
             confidence: 1.0,
             status: Status::Ok,
-            acquired_unix_ns: 0,
-            published_unix_ns: 0,
+            t_ns: 0,
+            source_t_ns: 0,
         }
     }
 
@@ -336,7 +387,6 @@ mod tests {
             corner,
             seq: 0,
             t_s,
-            distance_m: 0.0,
             z_r_m: 0.0,
             valid: true,
         }
@@ -392,7 +442,7 @@ mod tests {
         let mut config = GatewayConfig::default();
         config.zenoh.state_hz = 0.0;
         let (settings_tx, _settings_rx) = mpsc::channel(1);
-        let shared = Shared::new(config, settings_tx);
+        let shared = Shared::new("car-1", config, settings_tx);
         let (in_tx, in_rx) = mpsc::channel(16);
         let (out_tx, mut out_rx) = mpsc::channel(16);
         let (stop_tx, stop_rx) = watch::channel(false);

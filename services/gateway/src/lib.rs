@@ -7,7 +7,7 @@
 //!   and at `state_hz` (10 Hz by default), `roadprof/<vehicle>/<corner>/road` decimated to
 //!   `road_hz` (off by default), a queryable on `roadprof/<vehicle>/**` answering each corner's
 //!   latest state, and the liveliness token `roadprof/<vehicle>/gateway`. The JSON is versioned
-//!   (`"v": 1`) and pinned by golden tests ([`wire`]).
+//!   (`"v": 1`, [`roadprof_proto::zenoh`]) and pinned by golden tests there.
 //! - **HTTP** (axum, `127.0.0.1:9650` by default) for operators: `/metrics`, `/health`,
 //!   `/api/v1/state`, `/api/v1/events`, `/api/v1/settings` and the live page `/` ([`http`]).
 //!
@@ -19,12 +19,12 @@
 pub mod config;
 pub mod http;
 pub mod hub;
+pub mod ipc_input;
 pub mod metrics;
 pub mod model;
 pub mod page;
 pub mod settings;
 pub mod testing;
-pub mod wire;
 pub mod zenoh_io;
 
 use std::net::SocketAddr;
@@ -56,6 +56,7 @@ impl Gateway {
     /// Binds HTTP, opens Zenoh and starts consuming `inputs`; settings requests go to
     /// `settings`.
     pub async fn start(
+        vehicle: &str,
         config: GatewayConfig,
         inputs: mpsc::Receiver<Input>,
         settings: mpsc::Sender<SettingsCommand>,
@@ -64,7 +65,7 @@ impl Gateway {
             .await
             .with_context(|| format!("binding HTTP on {}", config.http.listen))?;
         let http_addr = listener.local_addr().context("HTTP local address")?;
-        let shared = Shared::new(config, settings);
+        let shared = Shared::new(vehicle, config, settings);
         let (stop, stop_rx) = watch::channel(false);
         let (out_tx, out_rx) = mpsc::channel(OUT_CAPACITY);
         let zenoh = zenoh_io::start(shared.clone(), out_rx).await?;

@@ -2,34 +2,32 @@
 //! for one vehicle's pipeline.
 //!
 //! ```text
-//! roadprof-gateway [--config deploy/roadprof.toml] [--vehicle-id ID] [--http ADDR]
+//! roadprof-gateway [--config deploy/roadprof.toml] [--vehicle-id ID] [--iox-prefix P]
+//!                  [--http ADDR] [--zenoh-listen ENDPOINT]...
 //! ```
 //!
-//! Reads the `[gateway]` section of the config (defaults: HTTP on 127.0.0.1:9650, Zenoh peer
-//! listening on tcp/127.0.0.1:7447, scouting off), then serves until SIGINT/SIGTERM.
+//! Reads the boot configuration (the pipeline's vehicle id and iceoryx2 set-up, and the
+//! `[gateway]` section: HTTP on 127.0.0.1:9650, Zenoh peer on tcp/127.0.0.1:7447 with scouting
+//! off by default), subscribes to the pipeline over iceoryx2 and serves until SIGINT/SIGTERM.
+//! `roadprof up` starts it with the other services.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use roadprof_gateway::model::{ForwardError, SettingsCommand};
-use roadprof_gateway::{Gateway, GatewayConfig};
-use tokio::sync::mpsc;
+use roadprof_gateway::{Gateway, GatewayConfig, ipc_input};
+use roadprof_service::CommonArgs;
+use tokio::sync::{mpsc, oneshot};
 
 #[derive(Parser)]
 #[command(
     name = "roadprof-gateway",
     version,
-    about = "roadprof's network edge: Zenoh and HTTP"
+    about = "roadprof's network edge: Zenoh publications and HTTP (metrics, health, state, settings, live page)"
 )]
 struct Args {
-    /// Config file (its `[gateway]` section; other sections are ignored).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Vehicle id (overrides `gateway.vehicle_id`).
-    #[arg(long)]
-    vehicle_id: Option<String>,
+    #[command(flatten)]
+    common: CommonArgs,
     /// HTTP listen address (overrides `gateway.http.listen`).
     #[arg(long)]
     http: Option<SocketAddr>,
@@ -37,6 +35,9 @@ struct Args {
     #[arg(long)]
     zenoh_listen: Vec<String>,
 }
+
+/// Capacity of the input channel: a second of 4 corners × 1 kHz of states.
+const INPUT_CAPACITY: usize = 4096;
 
 fn main() -> Result<()> {
     let args = Args::parse();
@@ -47,13 +48,8 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let mut config = match &args.config {
-        Some(path) => GatewayConfig::load(path)?,
-        None => GatewayConfig::default(),
-    };
-    if let Some(id) = args.vehicle_id {
-        config.vehicle_id = id;
-    }
+    let boot = args.common.load().context("boot configuration")?;
+    let mut config = GatewayConfig::from_section(boot.gateway.clone())?;
     if let Some(addr) = args.http {
         config.http.listen = addr;
     }
@@ -66,53 +62,48 @@ fn main() -> Result<()> {
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    runtime.block_on(run(config))
+    runtime.block_on(run(boot, config))
 }
 
-async fn run(config: GatewayConfig) -> Result<()> {
-    let (_input_tx, input_rx) = mpsc::channel(4096);
-    let (settings_tx, mut settings_rx) = mpsc::channel::<SettingsCommand>(8);
-    tokio::spawn(async move {
-        while let Some(cmd) = settings_rx.recv().await {
-            let err = ForwardError::Unavailable {
-                service: "observer",
-                reason: "no pipeline link".into(),
-            };
-            match cmd {
-                SettingsCommand::Get { reply } | SettingsCommand::Apply { reply, .. } => {
-                    let _ = reply.send(Err(err));
-                }
-            }
-        }
-    });
-    let gateway = Gateway::start(config, input_rx, settings_tx).await?;
+async fn run(boot: roadprof_service::BootConfig, config: GatewayConfig) -> Result<()> {
+    let (input_tx, input_rx) = mpsc::channel(INPUT_CAPACITY);
+    let (settings_tx, settings_rx) = mpsc::channel(8);
+    let (exited_tx, exited_rx) = oneshot::channel::<()>();
+    let vehicle = boot.pipeline.vehicle_id.clone();
+    let road = config.zenoh.road_hz > 0.0;
+    let input = ipc_input::spawn(boot, road, input_tx, settings_rx, move || {
+        let _ = exited_tx.send(());
+    })?;
+    let gateway = Gateway::start(&vehicle, config, input_rx, settings_tx).await?;
+    // The one line `roadprof up` and users look for.
     println!(
-        "roadprof-gateway: live page http://{}/",
+        "roadprof-gateway: live page http://{}/ (vehicle {vehicle})",
         gateway.http_addr()
     );
-    shutdown_signal().await;
+    tokio::select! {
+        _ = shutdown_signal() => {}
+        // iceoryx2 caught the signal first (or the input side failed).
+        _ = exited_rx => {}
+    }
     tracing::info!("stopping");
-    gateway.stop().await
+    let stopped = gateway.stop().await;
+    let input = tokio::task::spawn_blocking(move || input.stop())
+        .await
+        .context("input thread")?;
+    stopped.and(input)
 }
 
 async fn shutdown_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = ctrl_c => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = ctrl_c.await;
+    use tokio::signal::unix::{SignalKind, signal};
+    match signal(SignalKind::terminate()) {
+        Ok(mut term) => {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
             }
         }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
+        Err(_) => {
+            let _ = tokio::signal::ctrl_c().await;
+        }
     }
 }

@@ -6,8 +6,6 @@
 //! (a counter went down) the new value, so the exported counters never go backwards across a
 //! service restart. Labels are bounded: `service` (3 values) and `corner` (4).
 
-use std::collections::BTreeMap;
-
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
@@ -48,7 +46,7 @@ pub struct Metrics {
     samples: Family<ServiceLabel, Counter>,
     invalid: Family<ServiceLabel, Counter>,
     dropped: Family<ServiceLabel, Counter>,
-    observer_resets: Counter,
+    observer_resets: Family<CornerLabel, Counter>,
     service_up: Family<ServiceLabel, Gauge>,
     heartbeat_age: Family<ServiceLabel, FGauge>,
     states: Family<CornerLabel, Counter>,
@@ -58,7 +56,7 @@ pub struct Metrics {
     latency: Histogram,
     publications: Family<KindLabel, Counter>,
     publish_drops: Counter,
-    last_counters: BTreeMap<ServiceKind, Counters>,
+    last_counters: [Counters; ServiceKind::ALL.len()],
 }
 
 /// Buckets of the end-to-end latency, s: 10 µs … ≈ 5 s, ×2.
@@ -80,7 +78,7 @@ impl Metrics {
             samples: Family::default(),
             invalid: Family::default(),
             dropped: Family::default(),
-            observer_resets: Counter::default(),
+            observer_resets: Family::default(),
             service_up: Family::default(),
             heartbeat_age: Family::default(),
             states: Family::default(),
@@ -90,7 +88,7 @@ impl Metrics {
             latency: Histogram::new(latency_buckets()),
             publications: Family::default(),
             publish_drops: Counter::default(),
-            last_counters: BTreeMap::new(),
+            last_counters: Default::default(),
             registry: Registry::default(),
         };
         registry.register(
@@ -110,7 +108,7 @@ impl Metrics {
         );
         registry.register(
             "observer_resets",
-            "Observer resets after a detected divergence",
+            "Times the observer's road estimate of a corner stopped being valid (a reset after a detected divergence, or a gap in its input)",
             m.observer_resets.clone(),
         );
         registry.register(
@@ -166,7 +164,7 @@ impl Metrics {
     /// Records a road state from the classifier; `latency_s` when its origin time is known.
     pub fn on_state(&self, s: &CornerState, latency_s: Option<f64>) {
         let label = CornerLabel {
-            corner: s.corner.as_str(),
+            corner: s.corner.name(),
         };
         self.states.get_or_create(&label).inc();
         self.class
@@ -187,10 +185,10 @@ impl Metrics {
 
     /// Records a service's cumulative counters from its heartbeat.
     pub fn on_counters(&mut self, service: ServiceKind, now: Counters) {
-        let last = self.last_counters.insert(service, now).unwrap_or_default();
+        let last = std::mem::replace(&mut self.last_counters[service as usize], now);
         let grow = |new: u64, old: u64| if new >= old { new - old } else { new };
         let label = ServiceLabel {
-            service: service.as_str(),
+            service: service.name(),
         };
         self.samples
             .get_or_create(&label)
@@ -201,15 +199,21 @@ impl Metrics {
         self.dropped
             .get_or_create(&label)
             .inc_by(grow(now.dropped, last.dropped));
-        if service == ServiceKind::Observer {
-            self.observer_resets.inc_by(grow(now.resets, last.resets));
-        }
+    }
+
+    /// Counts an observer reset of `corner`.
+    pub fn on_observer_reset(&self, corner: Corner) {
+        self.observer_resets
+            .get_or_create(&CornerLabel {
+                corner: corner.name(),
+            })
+            .inc();
     }
 
     /// Sets a service's liveness gauges (called when rendering).
     pub fn set_service(&self, service: ServiceKind, up: bool, age_s: Option<f64>) {
         let label = ServiceLabel {
-            service: service.as_str(),
+            service: service.name(),
         };
         self.service_up.get_or_create(&label).set(i64::from(up));
         self.heartbeat_age
@@ -231,9 +235,10 @@ impl Metrics {
     /// dashboards and alerts see 0 rather than nothing.
     pub fn touch_corners(&self, corners: &[Corner]) {
         for c in corners {
-            let label = CornerLabel { corner: c.as_str() };
+            let label = CornerLabel { corner: c.name() };
             let _ = self.states.get_or_create(&label);
             let _ = self.class.get_or_create(&label);
+            let _ = self.observer_resets.get_or_create(&label);
         }
     }
 
@@ -272,25 +277,25 @@ mod tests {
             amplitude_m: 0.01,
             confidence: 1.0,
             status: crate::model::Status::Ok,
-            acquired_unix_ns: 0,
-            published_unix_ns: 0,
+            t_ns: 0,
+            source_t_ns: 0,
         }
     }
 
     #[test]
     fn counters_add_increases_and_survive_restarts() {
         let mut m = Metrics::new();
-        let c = |samples, invalid, dropped, resets| Counters {
+        let c = |samples, invalid, dropped| Counters {
             samples,
             invalid,
             dropped,
-            resets,
         };
-        m.on_counters(ServiceKind::Observer, c(100, 2, 1, 0));
-        m.on_counters(ServiceKind::Observer, c(250, 3, 1, 1));
+        m.on_counters(ServiceKind::Observer, c(100, 2, 1));
+        m.on_counters(ServiceKind::Observer, c(250, 3, 1));
         // Restart: the counters start again from 0; 40 new samples.
-        m.on_counters(ServiceKind::Observer, c(40, 0, 0, 0));
-        m.on_counters(ServiceKind::Acquisition, c(7, 7, 7, 7));
+        m.on_counters(ServiceKind::Observer, c(40, 0, 0));
+        m.on_counters(ServiceKind::Acquisition, c(7, 7, 7));
+        m.on_observer_reset(Corner::RL);
         let t = m.render();
         assert_eq!(
             value(&t, r#"roadprof_samples_total{service="observer"}"#),
@@ -304,8 +309,10 @@ mod tests {
             value(&t, r#"roadprof_dropped_total{service="acquisition"}"#),
             7.0
         );
-        // Only the observer's resets are observer resets.
-        assert_eq!(value(&t, "roadprof_observer_resets_total "), 1.0);
+        assert_eq!(
+            value(&t, r#"roadprof_observer_resets_total{corner="RL"}"#),
+            1.0
+        );
     }
 
     #[test]

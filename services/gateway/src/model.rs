@@ -7,73 +7,21 @@
 
 use roadprof_estimator::iso8608::IsoClass;
 use roadprof_estimator::methods::MethodSettings;
-use serde::{Deserialize, Serialize};
 use tokio::sync::oneshot;
 
-/// A suspension corner.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-pub enum Corner {
-    /// Front left.
-    FL,
-    /// Front right.
-    FR,
-    /// Rear left.
-    RL,
-    /// Rear right.
-    RR,
-}
+pub use roadprof_proto::zenoh::Status;
+pub use roadprof_proto::{Corner, ServiceKind};
 
-impl Corner {
-    /// Every corner, in index order.
-    pub const ALL: [Corner; 4] = [Corner::FL, Corner::FR, Corner::RL, Corner::RR];
+/// The services whose heartbeats the gateway follows (not itself).
+pub const PIPELINE_SERVICES: [ServiceKind; 3] = [
+    ServiceKind::Acquisition,
+    ServiceKind::Observer,
+    ServiceKind::Classifier,
+];
 
-    /// 0 = FL … 3 = RR.
-    pub fn index(self) -> usize {
-        self as usize
-    }
-
-    /// The corner with index `i`, if any.
-    pub fn from_index(i: usize) -> Option<Corner> {
-        Self::ALL.get(i).copied()
-    }
-
-    /// The corner's name as it appears in keys and labels (`FL`).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Corner::FL => "FL",
-            Corner::FR => "FR",
-            Corner::RL => "RL",
-            Corner::RR => "RR",
-        }
-    }
-
-    /// Parses `FL`/`FR`/`RL`/`RR` (case-insensitive).
-    pub fn parse(s: &str) -> Option<Corner> {
-        Self::ALL
-            .into_iter()
-            .find(|c| c.as_str().eq_ignore_ascii_case(s))
-    }
-}
-
-impl std::fmt::Display for Corner {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-/// What the classifier says about its decision (the `status` of the wire JSON).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum Status {
-    /// A class is decided from valid data.
-    #[default]
-    Ok,
-    /// Not enough road seen yet (start-up, after a reset): no class.
-    Settling,
-    /// The car stands still: classification paused, no class.
-    Standing,
-    /// The input sample was invalid (missing observation): the estimate carries on.
-    Invalid,
+/// The service named `name` (`observer`).
+pub fn service_from_name(name: &str) -> Option<ServiceKind> {
+    ServiceKind::ALL.into_iter().find(|k| k.name() == name)
 }
 
 /// The latest road state of one corner (what the classifier publishes per sample).
@@ -101,11 +49,11 @@ pub struct CornerState {
     pub confidence: f64,
     /// Decision status.
     pub status: Status,
-    /// When acquisition published the sample, ns since the Unix epoch (0 = unknown): the start of
-    /// the end-to-end latency.
-    pub acquired_unix_ns: u64,
-    /// When the classifier published this state, ns since the Unix epoch (0 = unknown).
-    pub published_unix_ns: u64,
+    /// When the classifier published this state, host `CLOCK_MONOTONIC` ns (0 = unknown).
+    pub t_ns: u64,
+    /// When acquisition published the sample behind it, host `CLOCK_MONOTONIC` ns (0 =
+    /// unknown): the start of the end-to-end latency.
+    pub source_t_ns: u64,
 }
 
 /// One road-height estimate of one corner (what the observer publishes per sample).
@@ -117,47 +65,10 @@ pub struct RoadPoint {
     pub seq: u64,
     /// Drive time, s.
     pub t_s: f64,
-    /// Distance driven, m.
-    pub distance_m: f64,
     /// Estimated road height, m.
     pub z_r_m: f64,
     /// Whether the estimate is valid (settled, from a valid sample).
     pub valid: bool,
-}
-
-/// One of the pipeline's services.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ServiceKind {
-    /// Sensor acquisition (simulator, CSV replay).
-    Acquisition,
-    /// Road observer.
-    Observer,
-    /// Roughness classifier.
-    Classifier,
-}
-
-impl ServiceKind {
-    /// Every service, in pipeline order.
-    pub const ALL: [ServiceKind; 3] = [
-        ServiceKind::Acquisition,
-        ServiceKind::Observer,
-        ServiceKind::Classifier,
-    ];
-
-    /// The service's name (`observer`).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ServiceKind::Acquisition => "acquisition",
-            ServiceKind::Observer => "observer",
-            ServiceKind::Classifier => "classifier",
-        }
-    }
-
-    /// Parses a service name.
-    pub fn parse(s: &str) -> Option<ServiceKind> {
-        Self::ALL.into_iter().find(|k| k.as_str() == s)
-    }
 }
 
 /// A service's heartbeat: it is alive, and its cumulative counters since it started.
@@ -167,10 +78,8 @@ pub struct Counters {
     pub samples: u64,
     /// Invalid samples (NaN/inf/out of range: missing observations).
     pub invalid: u64,
-    /// Messages lost upstream (`seq` gaps) or dropped by a full buffer.
+    /// Messages lost upstream (`seq` gaps) plus failed sends.
     pub dropped: u64,
-    /// Estimator resets (divergence detected).
-    pub resets: u64,
 }
 
 /// Everything the input side delivers to the gateway.
@@ -186,6 +95,16 @@ pub enum Input {
         service: ServiceKind,
         /// Its counters since it started (a decrease means it restarted).
         counters: Counters,
+    },
+    /// The drive of a corner is over (a recorded drive went through): publish what is pending.
+    EndOfDrive {
+        /// Which corner.
+        corner: Corner,
+    },
+    /// The observer's estimate of a corner stopped being valid (a reset or a gap).
+    ObserverReset {
+        /// Which corner.
+        corner: Corner,
     },
 }
 
@@ -203,11 +122,14 @@ pub struct EffectiveSettings {
 /// Why the services did not take or report settings.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ForwardError {
-    /// A service refused the change (it names the field); nothing was applied.
-    #[error("{service} refused the settings: {reason}")]
+    /// A service refused the change of `field`; nothing was applied (earlier fields of the
+    /// same change were put back).
+    #[error("{service} refused {field}: {reason}")]
     Refused {
         /// Which service.
         service: &'static str,
+        /// The dotted settings path.
+        field: String,
         /// Its reason.
         reason: String,
     },

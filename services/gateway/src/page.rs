@@ -7,9 +7,8 @@
 //! its script running, and a DOM dump of the loaded page has every corner's class.
 
 use crate::http::state_body;
-use crate::hub::Shared;
+use crate::hub::{Shared, state_message};
 use crate::model::Corner;
-use crate::wire::StateMessage;
 
 const TEMPLATE: &str = include_str!("page.html");
 
@@ -22,8 +21,9 @@ pub fn render(shared: &Shared) -> String {
         let s = states
             .iter()
             .find(|s| s.corner == corner)
-            .map(|s| StateMessage::from_state(shared.vehicle(), s));
+            .map(|s| state_message(shared.vehicle(), s));
         let class = s.as_ref().and_then(|m| m.class).map_or('-', |c| c.letter());
+        let corner = corner.name();
         cards.push_str(&format!(
             r#"<div class="corner" id="corner-{corner}"><h2>{corner}</h2><div class="class" id="class-{corner}">{class}</div><div class="detail" id="detail-{corner}">{}</div></div>"#,
             if s.is_some() { "" } else { "no data yet" }

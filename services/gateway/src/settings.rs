@@ -215,6 +215,23 @@ pub fn apply_patch(
             }
         }
     }
+    // Only numbers and switches are live (the services' path-addressed protocol carries an
+    // f64); a few leaves are set from the vehicle or the method name.
+    changes.retain(|(path, _)| {
+        let current = path.iter().try_fold(&base, |node, key| node.get(key));
+        let leaf = path.last().map_or("", String::as_str);
+        let why = if crate::ipc_input::NOT_LIVE.contains(&leaf) {
+            Some("set from the vehicle or the method name; not live-tunable")
+        } else if !matches!(current, Some(Value::Number(_) | Value::Bool(_))) {
+            Some("not a number or switch: not live-tunable (set it in the methods file)")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            errors.push(FieldError::new(dotted(path), why));
+        }
+        why.is_none()
+    });
     // Each change alone: its own type and range errors.
     for (path, value) in &changes {
         let mut tree = base.clone();
@@ -367,6 +384,34 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(fields(&e), ["observer.kalman.max_speed_mps"]);
+    }
+
+    #[test]
+    fn only_numbers_and_switches_are_live() {
+        let e = apply_patch(
+            &effective("paper", "spatial"),
+            &json!({
+                "observer": {"paper": {"gain_law": "scalar"}},
+                "classifier": {"spatial": {"road_scale": 0.2, "band_cycles_per_m": [0.3, 2.0], "mode": "welch"}}
+            }),
+        )
+        .unwrap_err();
+        let mut f = fields(&e);
+        f.sort();
+        assert_eq!(
+            f,
+            [
+                "classifier.spatial.band_cycles_per_m",
+                "classifier.spatial.mode",
+                "classifier.spatial.road_scale",
+                "observer.paper.gain_law",
+            ]
+        );
+        apply_patch(
+            &effective("paper", "paper"),
+            &json!({"classifier": {"remove_mean": false}}),
+        )
+        .unwrap();
     }
 
     #[test]

@@ -26,6 +26,7 @@ pub fn settings_responder(mut effective: EffectiveSettings) -> mpsc::Sender<Sett
                         }
                         Err(e) => Err(ForwardError::Refused {
                             service: "observer",
+                            field: String::new(),
                             reason: e.to_string(),
                         }),
                     };
@@ -65,7 +66,7 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         } else {
             Status::Settling
         },
-        acquired_unix_ns: 0,
-        published_unix_ns: 0,
+        t_ns: 0,
+        source_t_ns: 0,
     }
 }

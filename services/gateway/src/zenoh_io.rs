@@ -19,7 +19,9 @@ use zenoh::qos::CongestionControl;
 
 use crate::hub::{Outgoing, Shared};
 use crate::model::Corner;
-use crate::wire::{RoadMessage, encode_road, liveliness_key, query_key, road_key, state_key};
+use roadprof_proto::zenoh::{
+    RoadMessage, WIRE_VERSION, encode_road, liveliness_key, query_key, road_key, state_key,
+};
 
 fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error + '_ {
     move |e| anyhow!("zenoh: {what}: {e}")
@@ -124,7 +126,14 @@ async fn publish(
             Outgoing::Road(p) => (
                 p.corner,
                 "road",
-                encode_road(&RoadMessage::from_point(&vehicle, &p)),
+                encode_road(&RoadMessage {
+                    v: WIRE_VERSION,
+                    vehicle: vehicle.clone(),
+                    corner: p.corner,
+                    seq: p.seq,
+                    t_s: p.t_s,
+                    z_r_m: (p.valid && p.z_r_m.is_finite()).then_some(p.z_r_m),
+                }),
             ),
         };
         let map = if kind == "state" {
@@ -152,7 +161,7 @@ async fn publish(
                         m.on_publication(kind);
                     }
                 }
-                Err(e) => tracing::warn!("zenoh: publishing {kind} of {corner}: {e}"),
+                Err(e) => tracing::warn!("zenoh: publishing {kind} of {}: {e}", corner.name()),
             }
         }
     }

@@ -2,7 +2,11 @@
 //! queryable, and the liveliness token across a stop and a restart. Unique ports per test,
 //! scouting off, every wait bounded.
 
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::field_reassign_with_default)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::field_reassign_with_default
+)]
 
 use std::future::IntoFuture;
 use std::time::Duration;
@@ -10,8 +14,8 @@ use std::time::Duration;
 use roadprof_estimator::iso8608::IsoClass;
 use roadprof_gateway::model::{Corner, Input, RoadPoint};
 use roadprof_gateway::testing::{default_effective, settings_responder, state};
-use roadprof_gateway::wire::{decode_road, decode_state};
 use roadprof_gateway::{Gateway, GatewayConfig};
+use roadprof_proto::zenoh::{decode_road, decode_state};
 use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
 
@@ -31,19 +35,18 @@ fn free_port() -> u16 {
         .port()
 }
 
-fn config(vehicle: &str, zenoh_port: u16) -> GatewayConfig {
+fn config(zenoh_port: u16) -> GatewayConfig {
     let mut c = GatewayConfig::default();
-    c.vehicle_id = vehicle.into();
     c.http.listen = "127.0.0.1:0".parse().unwrap();
     c.zenoh.listen = vec![format!("tcp/127.0.0.1:{zenoh_port}")];
     c
 }
 
-async fn start(c: GatewayConfig) -> (Gateway, mpsc::Sender<Input>) {
+async fn start(vehicle: &str, c: GatewayConfig) -> (Gateway, mpsc::Sender<Input>) {
     let (tx, rx) = mpsc::channel(1024);
     let g = within(
         "gateway start",
-        Gateway::start(c, rx, settings_responder(default_effective())),
+        Gateway::start(vehicle, c, rx, settings_responder(default_effective())),
     )
     .await
     .unwrap();
@@ -64,7 +67,7 @@ async fn client(zenoh_port: u16) -> zenoh::Session {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn subscriber_gets_class_changes_and_query_gets_latest() {
     let port = free_port();
-    let (gateway, inputs) = start(config("zt-pub", port)).await;
+    let (gateway, inputs) = start("zt-pub", config(port)).await;
     let session = client(port).await;
     let sub = within(
         "subscriber",
@@ -161,9 +164,9 @@ async fn subscriber_gets_class_changes_and_query_gets_latest() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn road_estimates_published_when_configured() {
     let port = free_port();
-    let mut c = config("zt-road", port);
+    let mut c = config(port);
     c.zenoh.road_hz = 50.0;
-    let (gateway, inputs) = start(c).await;
+    let (gateway, inputs) = start("zt-road", c).await;
     let session = client(port).await;
     let sub = within(
         "subscriber",
@@ -179,10 +182,9 @@ async fn road_estimates_published_when_configured() {
                 seq += 1;
                 inputs
                     .send(Input::Road(RoadPoint {
-                        corner: roadprof_gateway::model::Corner::FR,
+                        corner: Corner::FR,
                         seq,
                         t_s: seq as f64 / 200.0,
-                        distance_m: seq as f64 * 0.05,
                         z_r_m: 0.001,
                         valid: true,
                     }))
@@ -207,7 +209,7 @@ async fn road_estimates_published_when_configured() {
 async fn liveliness_token_follows_the_gateway() {
     let port = free_port();
     let session_port = port;
-    let (gateway, _inputs) = start(config("zt-live", port)).await;
+    let (gateway, _inputs) = start("zt-live", config(port)).await;
     let session = client(session_port).await;
     let live = within(
         "liveliness subscriber",
@@ -235,7 +237,7 @@ async fn liveliness_token_follows_the_gateway() {
     assert!(within("no reply", replies.recv_async()).await.is_err());
 
     // Restart on the same port: the client reconnects and sees the token again.
-    let (gateway, _inputs) = start(config("zt-live", port)).await;
+    let (gateway, _inputs) = start("zt-live", config(port)).await;
     let s = within("token returns", live.recv_async()).await.unwrap();
     assert_eq!(s.kind(), SampleKind::Put);
     within("close", session.close()).await.unwrap();

@@ -1,0 +1,249 @@
+//! What remote subscribers receive over Zenoh: key expressions and the versioned JSON of each
+//! message (published by `roadprof-gateway`).
+//!
+//! | key | payload |
+//! |---|---|
+//! | `roadprof/<vehicle>/<corner>/state` | [`StateMessage`], on every class change and at the gateway's `state_hz` |
+//! | `roadprof/<vehicle>/<corner>/road` | [`RoadMessage`], decimated road estimate (off by default) |
+//! | `roadprof/<vehicle>/gateway` | liveliness token: present while the gateway runs |
+//! | `roadprof/<vehicle>/**` | queryable: each corner's latest [`StateMessage`] |
+//!
+//! Every message carries `"v": 1` ([`WIRE_VERSION`]). An incompatible change bumps it; adding
+//! a field at the end is compatible (readers ignore unknown fields, so decoding here does not
+//! deny them). JSON has no NaN: unknown numbers are `null`. [`encode_state`]/[`decode_state`]
+//! (and the road pair) are the only way in and out; the golden tests pin their bytes.
+
+use roadprof_estimator::IsoClass;
+use serde::{Deserialize, Serialize};
+
+use crate::Corner;
+
+/// Version of the JSON below.
+pub const WIRE_VERSION: u32 = 1;
+
+/// Key of a corner's state publications.
+pub fn state_key(vehicle: &str, corner: Corner) -> String {
+    format!("roadprof/{vehicle}/{}/state", corner.name())
+}
+
+/// Key of a corner's road-estimate publications.
+pub fn road_key(vehicle: &str, corner: Corner) -> String {
+    format!("roadprof/{vehicle}/{}/road", corner.name())
+}
+
+/// Key of the gateway's liveliness token.
+pub fn liveliness_key(vehicle: &str) -> String {
+    format!("roadprof/{vehicle}/gateway")
+}
+
+/// Key expression the gateway's queryable serves.
+pub fn query_key(vehicle: &str) -> String {
+    format!("roadprof/{vehicle}/**")
+}
+
+/// What the classifier's decision is (`status` of a [`StateMessage`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    /// A class is decided.
+    #[default]
+    Ok,
+    /// No class yet: not enough valid road seen (start-up, after a reset or a gap).
+    Settling,
+    /// No class: the car stands still (classification paused, not guessed).
+    Standing,
+    /// No class: the sample's speed was missing or the classifier output was not finite.
+    Invalid,
+}
+
+/// `roadprof/<vehicle>/<corner>/state`, version 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateMessage {
+    /// Wire version, [`WIRE_VERSION`].
+    pub v: u32,
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Corner (`FL`, `FR`, `RL`, `RR`).
+    pub corner: Corner,
+    /// Per-corner sequence number of the classifier's state (gaps = states not received).
+    pub seq: u64,
+    /// Drive time of the sample, s.
+    pub t_s: f64,
+    /// Distance driven by this corner, m.
+    pub distance_m: f64,
+    /// Speed, m/s.
+    pub speed_mps: f64,
+    /// ISO 8608 class `A`–`H`, or `null` while no decision is made.
+    pub class: Option<IsoClass>,
+    /// Displacement PSD Gd(n0) at n0 = 0.1 cycles/m, m³ (`null` when unknown).
+    pub gd_n0_m3: Option<f64>,
+    /// Dominant temporal frequency of the road, Hz (`null` when unknown).
+    pub freq_hz: Option<f64>,
+    /// Road amplitude, m (`null` when unknown).
+    pub amplitude_m: Option<f64>,
+    /// How deep Gd(n0) lies inside the class's band, 0..=1: 1 at the band's geometric centre,
+    /// 0 at (or beyond) a class boundary; 0 without a class.
+    pub confidence: f64,
+    /// `ok`, `settling`, `standing` or `invalid`.
+    pub status: Status,
+    /// When the classifier published the state, ns since the Unix epoch (0 = unknown), so a
+    /// subscriber with a synchronised clock can measure delivery latency.
+    pub stamp_ns: u64,
+}
+
+/// `roadprof/<vehicle>/<corner>/road`, version 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoadMessage {
+    /// Wire version, [`WIRE_VERSION`].
+    pub v: u32,
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Corner.
+    pub corner: Corner,
+    /// Per-corner sequence number of the observer's estimate.
+    pub seq: u64,
+    /// Drive time, s.
+    pub t_s: f64,
+    /// Estimated road height, m (`null` while the estimate is not valid).
+    pub z_r_m: Option<f64>,
+}
+
+/// Why a message could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum DecodeError {
+    /// Not the JSON of this message.
+    #[error("malformed message: {0}")]
+    Json(#[from] serde_json::Error),
+    /// Another wire version.
+    #[error("wire version {found}, expected {WIRE_VERSION}")]
+    Version {
+        /// The version found.
+        found: u32,
+    },
+}
+
+/// Encodes a state message (compact JSON, fields in declaration order).
+pub fn encode_state(m: &StateMessage) -> String {
+    // Plain fields into a String cannot fail to serialise (and serde_json writes a non-finite
+    // float as null); an empty object rather than a panic should that ever change.
+    serde_json::to_string(m).unwrap_or_else(|_| String::from("{}"))
+}
+
+/// Decodes a state message, checking its version.
+pub fn decode_state(bytes: &[u8]) -> Result<StateMessage, DecodeError> {
+    let m: StateMessage = serde_json::from_slice(bytes)?;
+    if m.v != WIRE_VERSION {
+        return Err(DecodeError::Version { found: m.v });
+    }
+    Ok(m)
+}
+
+/// Encodes a road message.
+pub fn encode_road(m: &RoadMessage) -> String {
+    serde_json::to_string(m).unwrap_or_else(|_| String::from("{}"))
+}
+
+/// Decodes a road message, checking its version.
+pub fn decode_road(bytes: &[u8]) -> Result<RoadMessage, DecodeError> {
+    let m: RoadMessage = serde_json::from_slice(bytes)?;
+    if m.v != WIRE_VERSION {
+        return Err(DecodeError::Version { found: m.v });
+    }
+    Ok(m)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn message() -> StateMessage {
+        StateMessage {
+            v: WIRE_VERSION,
+            vehicle: "car-1".into(),
+            corner: Corner::RL,
+            seq: 4242,
+            t_s: 21.205,
+            distance_m: 176.7,
+            speed_mps: 8.333333333333334,
+            class: Some(IsoClass::C),
+            gd_n0_m3: Some(2.56e-4),
+            freq_hz: Some(3.5),
+            amplitude_m: Some(0.0042),
+            confidence: 0.875,
+            status: Status::Ok,
+            stamp_ns: 1_767_225_600_123_456_789,
+        }
+    }
+
+    /// The bytes remote subscribers parse: change them only with a version bump (or by adding
+    /// a field at the end) and say so in the README.
+    #[test]
+    fn state_json_golden() {
+        assert_eq!(
+            encode_state(&message()),
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789}"#
+        );
+    }
+
+    #[test]
+    fn state_json_without_decision_golden() {
+        let m = StateMessage {
+            class: None,
+            status: Status::Standing,
+            gd_n0_m3: None,
+            freq_hz: None,
+            confidence: 0.0,
+            ..message()
+        };
+        assert_eq!(
+            encode_state(&m),
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789}"#
+        );
+    }
+
+    #[test]
+    fn road_json_golden() {
+        let m = RoadMessage {
+            v: WIRE_VERSION,
+            vehicle: "car-1".into(),
+            corner: Corner::FL,
+            seq: 7,
+            t_s: 0.035,
+            z_r_m: Some(-0.00125),
+        };
+        let text = encode_road(&m);
+        assert_eq!(
+            text,
+            r#"{"v":1,"vehicle":"car-1","corner":"FL","seq":7,"t_s":0.035,"z_r_m":-0.00125}"#
+        );
+        assert_eq!(decode_road(text.as_bytes()).unwrap(), m);
+    }
+
+    #[test]
+    fn state_round_trips_and_checks_version() {
+        let m = message();
+        let text = encode_state(&m);
+        assert_eq!(decode_state(text.as_bytes()).unwrap(), m);
+        let v2 = text.replace(r#""v":1"#, r#""v":2"#);
+        assert!(matches!(
+            decode_state(v2.as_bytes()),
+            Err(DecodeError::Version { found: 2 })
+        ));
+        assert!(matches!(
+            decode_state(b"{\"v\":1"),
+            Err(DecodeError::Json(_))
+        ));
+        // A later compatible version may add fields.
+        let extra = text.replace(r#""v":1,"#, r#""v":1,"new_field":[1,2],"#);
+        assert_eq!(decode_state(extra.as_bytes()).unwrap(), m);
+    }
+
+    #[test]
+    fn keys() {
+        assert_eq!(state_key("car-1", Corner::FR), "roadprof/car-1/FR/state");
+        assert_eq!(road_key("car-1", Corner::RR), "roadprof/car-1/RR/road");
+        assert_eq!(liveliness_key("v"), "roadprof/v/gateway");
+        assert_eq!(query_key("v"), "roadprof/v/**");
+    }
+}

@@ -1,0 +1,567 @@
+//! The input thread: iceoryx2 subscriptions and settings clients, feeding the async side.
+//!
+//! iceoryx2 ports are not `Send`, so one OS thread owns the node and every port. It sleeps in a
+//! WaitSet on the wake-up events of the states, estimates and heartbeat streams, plus a 5 ms
+//! interval on which it answers settings commands from HTTP, publishes the gateway's own
+//! heartbeat and checks for shutdown. Every message becomes an [`Input`] on the tokio channel;
+//! when that channel is full the thread waits (the iceoryx2 buffer behind it holds one second),
+//! so a lossless drive loses nothing and a live one drops in iceoryx2, where it is counted.
+//!
+//! Live settings are path-addressed over iceoryx2 request-response (one key per request, see
+//! `roadprof_service::live`). The thread keeps the effective settings in a cache, read once with
+//! one GET per numeric leaf and refreshed when a service restarts or another client changed
+//! something (the heartbeat's `started_ns` and `settings_changes` say so). A change is sent as
+//! one SET per changed leaf; if a service refuses one, the leaves already set are put back, so
+//! a refused change alters nothing.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow};
+use iceoryx2::prelude::*;
+use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
+use roadprof_estimator::methods::MethodSettings;
+use roadprof_proto::{
+    Corner, Heartbeat, MAX_CORNERS, RoadEstimate, RoadState, ServiceKind, SettingsRequest,
+    estimate_flags, heartbeat_state, names, settings_op, settings_status,
+};
+use roadprof_service::BootConfig;
+use roadprof_service::ipc::{Ipc, SettingsClient};
+use serde_json::Value;
+use tokio::sync::mpsc;
+
+use crate::model::{
+    CornerState, Counters, EffectiveSettings, ForwardError, Input, RoadPoint, SettingsCommand,
+    Status,
+};
+
+/// Below this speed (m/s) a state without class means the car stands still (the classifiers'
+/// default `min_speed_mps`).
+const STANDING_MPS: f64 = 1.0;
+/// Settings commands, heartbeat and stop are looked at this often.
+const TICK: Duration = Duration::from_millis(5);
+/// Time limit of one settings request.
+const SETTINGS_CALL: Duration = Duration::from_millis(250);
+/// Leaves the services set themselves (mirrors `roadprof_service::live`): not live-tunable.
+pub const NOT_LIVE: [&str; 2] = ["road_scale", "mode"];
+
+/// How far `gd` lies inside `class`'s band: 1 at its geometric centre, 0 at a boundary or
+/// beyond (class coordinate: one unit per class, boundaries at half-integers).
+pub fn band_confidence(class: Option<IsoClass>, gd_n0_m3: f64) -> f64 {
+    match class {
+        Some(c) if gd_n0_m3.is_finite() && gd_n0_m3 > 0.0 => {
+            let offset = (class_coordinate(gd_n0_m3) - c.index() as f64).abs();
+            (1.0 - 2.0 * offset).clamp(0.0, 1.0)
+        }
+        _ => 0.0,
+    }
+}
+
+/// The gateway's view of a classifier state; `None` for an end-of-drive marker or a bad corner.
+pub fn corner_state(rs: &RoadState) -> Option<CornerState> {
+    if rs.is_end_of_drive() {
+        return None;
+    }
+    let corner = Corner::try_from(rs.corner).ok()?;
+    let class = rs.class();
+    let unknown = |x: f64| if x > 0.0 { x } else { f64::NAN };
+    let status = if class.is_some() {
+        Status::Ok
+    } else if rs.flags & (estimate_flags::V_MISSING | estimate_flags::SANITISED) != 0 {
+        Status::Invalid
+    } else if rs.v_mps < STANDING_MPS {
+        Status::Standing
+    } else {
+        Status::Settling
+    };
+    Some(CornerState {
+        corner,
+        seq: rs.seq,
+        t_s: rs.t_s,
+        distance_m: rs.distance_m,
+        speed_mps: rs.v_mps,
+        class,
+        // The wire sends "unknown" as 0.
+        gd_n0_m3: unknown(rs.gd_n0_m3),
+        freq_hz: unknown(rs.freq_hz),
+        amplitude_m: unknown(rs.amplitude_m),
+        confidence: band_confidence(class, rs.gd_n0_m3),
+        status,
+        t_ns: rs.t_ns,
+        source_t_ns: rs.source_t_ns,
+    })
+}
+
+/// A service's counters from its heartbeat.
+pub fn counters(hb: &Heartbeat) -> Counters {
+    Counters {
+        samples: hb.received.iter().sum(),
+        invalid: hb.invalid.iter().sum(),
+        dropped: hb.lost.iter().sum::<u64>() + hb.publish_errors,
+    }
+}
+
+/// Numeric and boolean leaves of the settings tree: `(dotted path, value)`.
+pub fn numeric_leaves(settings: &MethodSettings) -> Vec<(String, Value)> {
+    fn walk(prefix: &str, v: &Value, out: &mut Vec<(String, Value)>) {
+        match v {
+            Value::Object(map) => {
+                for (k, sub) in map {
+                    let p = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&p, sub, out);
+                }
+            }
+            Value::Number(_) | Value::Bool(_) => out.push((prefix.to_string(), v.clone())),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk(
+        "",
+        &serde_json::to_value(settings).unwrap_or(Value::Null),
+        &mut out,
+    );
+    out
+}
+
+fn as_f64(v: &Value) -> f64 {
+    match v {
+        Value::Bool(b) => f64::from(u8::from(*b)),
+        other => other.as_f64().unwrap_or(f64::NAN),
+    }
+}
+
+/// `value` in the JSON type of `like` (integers and switches travel as f64).
+fn typed(like: &Value, value: f64) -> Value {
+    match like {
+        Value::Bool(_) => Value::Bool(value != 0.0),
+        Value::Number(n) if n.is_u64() && value >= 0.0 => Value::from(value.round() as u64),
+        Value::Number(n) if n.is_i64() => Value::from(value.round() as i64),
+        _ => Value::from(value),
+    }
+}
+
+fn set_path(tree: &mut Value, path: &str, value: Value) {
+    let mut node = tree;
+    for part in path.split('.') {
+        let Some(next) = node.get_mut(part) else {
+            return;
+        };
+        node = next;
+    }
+    *node = value;
+}
+
+fn service_of(key: &str) -> ServiceKind {
+    if key.starts_with("classifier.") {
+        ServiceKind::Classifier
+    } else {
+        ServiceKind::Observer
+    }
+}
+
+/// Settings clients of observer and classifier and the cache of what they run.
+struct SettingsLink<'a> {
+    observer: SettingsClient<'a>,
+    classifier: SettingsClient<'a>,
+    methods: (String, String),
+    template: MethodSettings,
+    cache: Option<MethodSettings>,
+    /// `(started_ns, settings_changes)` per service as last seen in a heartbeat, and as they
+    /// were when the cache was filled (or after our own changes).
+    seen: [(u64, u64); 2],
+    cached: [(u64, u64); 2],
+}
+
+fn slot(kind: ServiceKind) -> usize {
+    usize::from(kind == ServiceKind::Classifier)
+}
+
+impl SettingsLink<'_> {
+    fn call(
+        &mut self,
+        kind: ServiceKind,
+        req: SettingsRequest,
+    ) -> Result<roadprof_proto::SettingsResponse, ForwardError> {
+        let client = if kind == ServiceKind::Classifier {
+            &mut self.classifier
+        } else {
+            &mut self.observer
+        };
+        client
+            .call(req, SETTINGS_CALL)
+            .map_err(|e| ForwardError::Unavailable {
+                service: kind.name(),
+                reason: e.to_string(),
+            })
+    }
+
+    fn on_heartbeat(&mut self, hb: &Heartbeat) {
+        if let Some(kind @ (ServiceKind::Observer | ServiceKind::Classifier)) =
+            ServiceKind::from_wire(hb.service)
+        {
+            self.seen[slot(kind)] = (hb.started_ns, hb.settings_changes);
+        }
+    }
+
+    fn effective(&self, settings: MethodSettings) -> EffectiveSettings {
+        EffectiveSettings {
+            observer_method: self.methods.0.clone(),
+            classifier_method: self.methods.1.clone(),
+            settings,
+        }
+    }
+
+    /// The effective settings, read again when a service restarted or was changed by another
+    /// client since the cache was filled.
+    fn get(&mut self) -> Result<EffectiveSettings, ForwardError> {
+        if let Some(c) = &self.cache
+            && self.seen == self.cached
+        {
+            return Ok(self.effective(c.clone()));
+        }
+        let mut tree = serde_json::to_value(&self.template).unwrap_or(Value::Null);
+        let seen_before = self.seen;
+        for (key, like) in numeric_leaves(&self.template) {
+            let kind = service_of(&key);
+            let r = self.call(kind, SettingsRequest::new(settings_op::GET, &key, 0.0))?;
+            if r.status == settings_status::OK {
+                set_path(&mut tree, &key, typed(&like, r.value));
+            }
+        }
+        let settings: MethodSettings =
+            serde_json::from_value(tree).map_err(|e| ForwardError::Unavailable {
+                service: "observer",
+                reason: format!("effective settings do not decode: {e}"),
+            })?;
+        self.cache = Some(settings.clone());
+        self.cached = seen_before;
+        Ok(self.effective(settings))
+    }
+
+    /// Sets every leaf that differs from the effective settings; on a refusal puts back what
+    /// was already set.
+    fn apply(&mut self, new: &MethodSettings) -> Result<EffectiveSettings, ForwardError> {
+        let current = self.get()?.settings;
+        let old: Vec<(String, Value)> = numeric_leaves(&current);
+        let mut tree = serde_json::to_value(&current).unwrap_or(Value::Null);
+        let mut done: Vec<(String, Value)> = Vec::new();
+        for ((key, was), (_, want)) in old.iter().zip(numeric_leaves(new)) {
+            if *was == want {
+                continue;
+            }
+            let kind = service_of(key);
+            let outcome = self.call(
+                kind,
+                SettingsRequest::new(settings_op::SET, key, as_f64(&want)),
+            );
+            let refused = match &outcome {
+                Ok(r) if r.status <= settings_status::COERCED => {
+                    set_path(&mut tree, key, typed(was, r.value));
+                    self.cached[slot(kind)].1 = r.changes;
+                    self.seen[slot(kind)].1 = self.seen[slot(kind)].1.max(r.changes);
+                    done.push((key.clone(), was.clone()));
+                    None
+                }
+                Ok(r) => Some(ForwardError::Refused {
+                    service: kind.name(),
+                    field: key.clone(),
+                    reason: r.message().to_string(),
+                }),
+                Err(e) => Some(e.clone()),
+            };
+            if let Some(e) = refused {
+                for (k, v) in done.iter().rev() {
+                    let kind = service_of(k);
+                    if let Ok(r) =
+                        self.call(kind, SettingsRequest::new(settings_op::SET, k, as_f64(v)))
+                    {
+                        self.cached[slot(kind)].1 = r.changes;
+                    }
+                }
+                // What the services run now is read again on the next request.
+                self.cache = None;
+                return Err(e);
+            }
+        }
+        let settings: MethodSettings =
+            serde_json::from_value(tree).map_err(|e| ForwardError::Unavailable {
+                service: "observer",
+                reason: format!("effective settings do not decode: {e}"),
+            })?;
+        self.cache = Some(settings.clone());
+        Ok(self.effective(settings))
+    }
+}
+
+/// A running input thread.
+#[derive(Debug)]
+pub struct InputThread {
+    stop: Arc<AtomicBool>,
+    join: std::thread::JoinHandle<Result<()>>,
+}
+
+impl InputThread {
+    /// Asks the thread to stop and waits for it (it drops its ports and node, removing their
+    /// shared memory).
+    pub fn stop(self) -> Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.join
+            .join()
+            .map_err(|_| anyhow!("the input thread panicked"))?
+    }
+}
+
+/// Starts the input thread for the pipeline of `boot`. `road` subscribes to road estimates
+/// for publication; `on_exit` runs when the thread ends by itself (a termination signal that
+/// iceoryx2 caught, or an error), so the caller can stop the rest.
+pub fn spawn(
+    boot: BootConfig,
+    road: bool,
+    inputs: mpsc::Sender<Input>,
+    settings: mpsc::Receiver<SettingsCommand>,
+    on_exit: impl FnOnce() + Send + 'static,
+) -> Result<InputThread> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let join = std::thread::Builder::new()
+        .name("roadprof-iox".into())
+        .spawn(move || {
+            let result = run(&boot, road, &inputs, settings, &flag, &ready_tx);
+            if let Err(e) = &result {
+                let _ = ready_tx.send(Err(anyhow!("{e:#}")));
+            }
+            on_exit();
+            result
+        })
+        .context("starting the input thread")?;
+    // Report a failure to open iceoryx2 at start, not later.
+    match ready_rx.recv_timeout(Duration::from_secs(30)) {
+        Ok(Ok(())) => Ok(InputThread { stop, join }),
+        Ok(Err(e)) => Err(e),
+        Err(_) => Err(anyhow!("the input thread did not start")),
+    }
+}
+
+fn run(
+    boot: &BootConfig,
+    road: bool,
+    inputs: &mpsc::Sender<Input>,
+    mut settings_rx: mpsc::Receiver<SettingsCommand>,
+    stop: &AtomicBool,
+    ready: &std::sync::mpsc::Sender<Result<()>>,
+) -> Result<()> {
+    let vehicle = &boot.pipeline.vehicle_id;
+    let ipc = Ipc::new(&boot.iceoryx2, vehicle, "gateway")?;
+    let mut heartbeat = ipc.heartbeat_publisher(ServiceKind::Gateway, boot.pipeline.corners)?;
+    let states = ipc.subscriber::<RoadState>(&names::states(vehicle))?;
+    let estimates = ipc.subscriber::<RoadEstimate>(&names::estimates(vehicle))?;
+    let beats = ipc.heartbeat_subscriber()?;
+    let mut link = SettingsLink {
+        observer: ipc.settings_client(ServiceKind::Observer)?,
+        classifier: ipc.settings_client(ServiceKind::Classifier)?,
+        methods: (
+            boot.observer_name().to_string(),
+            boot.classifier_name().to_string(),
+        ),
+        template: boot.method_settings()?,
+        cache: None,
+        seen: [(0, 0); 2],
+        cached: [(0, 0); 2],
+    };
+    let waitset = ipc.waitset()?;
+    let g_states = waitset
+        .attach_notification(states.listener())
+        .map_err(|e| anyhow!("attach states: {e:?}"))?;
+    let g_estimates = waitset
+        .attach_notification(estimates.listener())
+        .map_err(|e| anyhow!("attach estimates: {e:?}"))?;
+    let g_beats = waitset
+        .attach_notification(beats.listener())
+        .map_err(|e| anyhow!("attach heartbeats: {e:?}"))?;
+    let tick = waitset
+        .attach_interval(TICK)
+        .map_err(|e| anyhow!("attach interval: {e:?}"))?;
+    heartbeat.publish()?;
+    let _ = ready.send(Ok(()));
+    tracing::info!(vehicle = %vehicle, "iceoryx2 input ready");
+
+    let mut valid = [false; MAX_CORNERS];
+    let mut closed = false;
+    let deliver = |input: Input, closed: &mut bool| {
+        // Wait when the hub lags (the iceoryx2 buffer behind holds a second); stop feeding
+        // once the async side is gone.
+        if !*closed && inputs.blocking_send(input).is_err() {
+            *closed = true;
+        }
+    };
+    let result = waitset.wait_and_process(|id| {
+        let ticked = id.has_event_from(&tick);
+        if id.has_event_from(&g_states) || ticked {
+            let beat = &mut heartbeat.beat;
+            let _ = states.drain(|rs| {
+                let c = usize::from(rs.corner).min(MAX_CORNERS - 1);
+                beat.received[c] += 1;
+                if rs.is_end_of_drive() {
+                    if let Ok(corner) = Corner::try_from(rs.corner) {
+                        deliver(Input::EndOfDrive { corner }, &mut closed);
+                    }
+                } else if let Some(s) = corner_state(rs) {
+                    deliver(Input::State(s), &mut closed);
+                }
+            });
+        }
+        if id.has_event_from(&g_estimates) || ticked {
+            let _ = estimates.drain(|e| {
+                let Ok(corner) = Corner::try_from(e.corner) else {
+                    return;
+                };
+                if e.is_end_of_drive() {
+                    valid[corner.index()] = false;
+                    return;
+                }
+                let is_valid = e.flags & estimate_flags::VALID != 0;
+                if valid[corner.index()] && !is_valid {
+                    deliver(Input::ObserverReset { corner }, &mut closed);
+                }
+                valid[corner.index()] = is_valid;
+                if road {
+                    deliver(
+                        Input::Road(RoadPoint {
+                            corner,
+                            seq: e.seq,
+                            t_s: e.t_s,
+                            z_r_m: e.z_r_hat_m,
+                            valid: is_valid,
+                        }),
+                        &mut closed,
+                    );
+                }
+            });
+        }
+        if id.has_event_from(&g_beats) || ticked {
+            let _ = beats.drain(|hb| {
+                link.on_heartbeat(hb);
+                match ServiceKind::from_wire(hb.service) {
+                    Some(ServiceKind::Gateway) | None => {}
+                    Some(service) => {
+                        deliver(
+                            Input::Heartbeat {
+                                service,
+                                counters: counters(hb),
+                            },
+                            &mut closed,
+                        );
+                        if hb.state == heartbeat_state::STOPPING {
+                            tracing::info!("{} is stopping", service.name());
+                        }
+                    }
+                }
+            });
+        }
+        if ticked {
+            while let Ok(cmd) = settings_rx.try_recv() {
+                match cmd {
+                    SettingsCommand::Get { reply } => {
+                        let _ = reply.send(link.get());
+                    }
+                    SettingsCommand::Apply { settings, reply } => {
+                        let _ = reply.send(link.apply(&settings));
+                    }
+                }
+            }
+            let _ = heartbeat.maybe_publish();
+            if stop.load(Ordering::Relaxed) {
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    heartbeat.beat.state = heartbeat_state::STOPPING;
+    let _ = heartbeat.publish();
+    result.map_err(|e| anyhow!("iceoryx2 wait: {e:?}"))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn confidence_is_the_band_margin() {
+        let c = IsoClass::C;
+        assert!((band_confidence(Some(c), c.gd_geometric_mean_m3()) - 1.0).abs() < 1e-12);
+        // Halfway between the centre and the upper boundary: 0.5.
+        let q = c.gd_geometric_mean_m3() * 2f64.sqrt();
+        assert!((band_confidence(Some(c), q) - 0.5).abs() < 1e-9);
+        assert_eq!(band_confidence(Some(c), c.gd_upper_m3()), 0.0);
+        assert_eq!(band_confidence(Some(c), 1.0), 0.0);
+        assert_eq!(band_confidence(None, 1e-4), 0.0);
+        assert_eq!(band_confidence(Some(c), 0.0), 0.0);
+    }
+
+    #[test]
+    fn states_map_status_and_unknowns() {
+        let mut rs = RoadState {
+            corner: 2,
+            class: 3,
+            v_mps: 10.0,
+            gd_n0_m3: 1e-3,
+            freq_hz: 2.0,
+            amplitude_m: 0.01,
+            flags: estimate_flags::VALID,
+            ..RoadState::default()
+        };
+        let s = corner_state(&rs).unwrap();
+        assert_eq!(
+            (s.corner, s.class, s.status),
+            (Corner::RL, Some(IsoClass::D), Status::Ok)
+        );
+        rs.class = roadprof_proto::CLASS_NONE;
+        rs.gd_n0_m3 = 0.0;
+        let s = corner_state(&rs).unwrap();
+        assert_eq!(s.status, Status::Settling);
+        assert!(s.gd_n0_m3.is_nan());
+        rs.v_mps = 0.2;
+        assert_eq!(corner_state(&rs).unwrap().status, Status::Standing);
+        rs.flags |= estimate_flags::V_MISSING;
+        assert_eq!(corner_state(&rs).unwrap().status, Status::Invalid);
+        rs.flags = estimate_flags::END_OF_DRIVE;
+        assert!(corner_state(&rs).is_none());
+        rs.flags = 0;
+        rs.corner = 9;
+        assert!(corner_state(&rs).is_none());
+    }
+
+    #[test]
+    fn leaves_are_the_numeric_settings() {
+        let leaves = numeric_leaves(&MethodSettings::default());
+        let keys: Vec<&str> = leaves.iter().map(|(k, _)| k.as_str()).collect();
+        assert!(keys.contains(&"observer.paper.lambda"));
+        assert!(keys.contains(&"observer.kalman.noise_floor.pos_m"));
+        assert!(keys.contains(&"classifier.paper.remove_mean"));
+        // Enumerations and pairs are not numbers: not live over iceoryx2.
+        assert!(!keys.contains(&"observer.paper.gain_law"));
+        assert!(!keys.iter().any(|k| k.contains("band_cycles_per_m")));
+        let mut tree = serde_json::to_value(MethodSettings::default()).unwrap();
+        set_path(
+            &mut tree,
+            "observer.paper.n_q",
+            typed(&Value::from(12u64), 8.0),
+        );
+        set_path(
+            &mut tree,
+            "classifier.paper.remove_mean",
+            typed(&Value::Bool(true), 0.0),
+        );
+        let s: MethodSettings = serde_json::from_value(tree).unwrap();
+        assert_eq!(s.observer.paper.n_q, 8);
+        assert!(!s.classifier.paper.remove_mean);
+    }
+}
