@@ -59,6 +59,9 @@ pub struct UpArgs {
     /// No status block (log lines only).
     #[arg(long)]
     quiet: bool,
+    /// Do not start the gateway (no network: no Zenoh, no HTTP).
+    #[arg(long)]
+    no_gateway: bool,
 }
 
 /// The resolved configuration plus the argument lists for the children.
@@ -283,6 +286,18 @@ fn status_lines(
     lines
 }
 
+/// The gateway's page address from `[gateway.http] listen` (the gateway's default otherwise;
+/// with port 0 the gateway's own log line has the port it got).
+fn page_address(c: &BootConfig) -> String {
+    let listen = c
+        .gateway
+        .get("http")
+        .and_then(|h| h.get("listen"))
+        .and_then(|l| l.as_str())
+        .unwrap_or(roadprof_gateway::config::DEFAULT_HTTP_LISTEN);
+    format!("http://{listen}/")
+}
+
 /// Runs `roadprof up`.
 pub fn cmd_up(a: &UpArgs) -> Result<()> {
     let plan = plan(a)?;
@@ -296,6 +311,9 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
 
     let mut services = Vec::new();
     for name in &sup.services {
+        if a.no_gateway && name == "gateway" {
+            continue;
+        }
         let (program, mut args) = match program_for(name, &sup.bin_dir) {
             Ok(x) => x,
             Err(e) if name == "gateway" => {
@@ -338,7 +356,8 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
 
     // Start in order; each must say it is up (first heartbeat) before the next starts.
     let start_timeout = Duration::from_secs_f64(sup.start_timeout_s);
-    for i in 0..services.len() {
+    let mut i = 0;
+    while i < services.len() {
         services[i].spawn(&log_tx)?;
         let deadline = Instant::now() + start_timeout;
         loop {
@@ -352,6 +371,16 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
                 .as_mut()
                 .and_then(|ch| ch.try_wait().ok().flatten())
             {
+                // The pipeline runs without its network edge (e.g. its port is taken).
+                if services[i].kind == ServiceKind::Gateway {
+                    print_logs(&log_rx, true, 100);
+                    eprintln!(
+                        "roadprof up: gateway failed to start ({}); running without it",
+                        describe(&status)
+                    );
+                    services.remove(i);
+                    break;
+                }
                 stop_all(&mut services, sup.stop_timeout_ms, &ipc);
                 print_logs(&log_rx, false, 0);
                 bail!(
@@ -374,6 +403,9 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
             }
             let _ = beats.wait(Duration::from_millis(20));
         }
+        if services.get(i).is_some_and(|s| s.last_beat.is_some()) {
+            i += 1;
+        }
     }
     eprintln!(
         "roadprof up: {} running for vehicle '{vid}' ({} corners, source {}, rate {}); Ctrl-C stops",
@@ -386,6 +418,9 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
         c.acquisition.source,
         c.acquisition.rate
     );
+    if services.iter().any(|s| s.kind == ServiceKind::Gateway) {
+        eprintln!("roadprof up: live page {}", page_address(c));
+    }
 
     let waitset = ipc.waitset()?;
     let states_guard = waitset
@@ -616,7 +651,7 @@ fn stop_all(services: &mut [Supervised], timeout_ms: u64, ipc: &Ipc) {
 /// `roadprof service <name> [ARGS]` (hidden).
 #[derive(Debug, Args)]
 pub struct ServiceArgs {
-    /// acquisition, observer or classifier.
+    /// acquisition, observer, classifier or gateway.
     name: String,
     /// The service's own arguments.
     #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -630,7 +665,10 @@ pub fn run_service(a: ServiceArgs) -> Result<()> {
         "acquisition" => roadprof_acquisition::cli_main(argv),
         "observer" => roadprof_observer::cli_main(argv),
         "classifier" => roadprof_classifier::cli_main(argv),
-        other => bail!("unknown service '{other}'; valid: acquisition, observer, classifier"),
+        "gateway" => roadprof_gateway::cli::cli_main(argv),
+        other => {
+            bail!("unknown service '{other}'; valid: acquisition, observer, classifier, gateway")
+        }
     };
     std::process::exit(code);
 }

@@ -202,7 +202,12 @@ pub struct SupervisorConfig {
 impl Default for SupervisorConfig {
     fn default() -> Self {
         SupervisorConfig {
-            services: vec!["classifier".into(), "observer".into(), "acquisition".into()],
+            services: vec![
+                "gateway".into(),
+                "classifier".into(),
+                "observer".into(),
+                "acquisition".into(),
+            ],
             bin_dir: String::new(),
             restart_initial_ms: 100,
             restart_max_ms: 5000,
@@ -584,6 +589,11 @@ mod tests {
         let text = include_str!("../../../deploy/roadprof.toml");
         let c = BootConfig::parse(text, Path::new("deploy/roadprof.toml")).unwrap();
         c.validate().unwrap();
+        // `[gateway]` is the gateway's own: roadprof-gateway's tests check its keys.
+        let c = BootConfig {
+            gateway: toml::Table::new(),
+            ..c
+        };
         assert_eq!(c, BootConfig::default());
         // Every key of every section appears, preceded by a comment.
         let tree = toml::Value::try_from(BootConfig::default()).unwrap();

@@ -15,6 +15,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{ServiceKind, service_from_name};
 
+/// Where HTTP listens unless `[gateway.http] listen` says otherwise.
+pub const DEFAULT_HTTP_LISTEN: &str = "127.0.0.1:9650";
+
 /// Environment variable that supplies the settings token when the config has none.
 pub const TOKEN_ENV: &str = "ROADPROF_TOKEN";
 
@@ -50,7 +53,9 @@ pub struct HttpConfig {
 impl Default for HttpConfig {
     fn default() -> Self {
         HttpConfig {
-            listen: SocketAddr::from(([127, 0, 0, 1], 9650)),
+            listen: DEFAULT_HTTP_LISTEN
+                .parse()
+                .unwrap_or(SocketAddr::from(([127, 0, 0, 1], 9650))),
             token: String::new(),
             body_limit_bytes: 16 * 1024,
             request_timeout_ms: 5_000,
@@ -293,6 +298,33 @@ mod tests {
         ] {
             let e = format!("{:#}", GatewayConfig::from_toml_str(text).unwrap_err());
             assert!(e.contains(needle), "{text:?}: {e}");
+        }
+    }
+
+    /// deploy/roadprof.toml documents every gateway key with its default.
+    #[test]
+    fn deployed_file_documents_every_key_with_its_default() {
+        let text = include_str!("../../../deploy/roadprof.toml");
+        let c = GatewayConfig::from_toml_str(text).unwrap();
+        assert_eq!(c, GatewayConfig::default());
+        let tree = toml::Value::try_from(GatewayConfig::default()).unwrap();
+        for (section, table) in tree.as_table().unwrap() {
+            let header = format!("[gateway.{section}]");
+            let start = text
+                .find(&header)
+                .unwrap_or_else(|| panic!("{header} missing"));
+            let body = &text[start..];
+            for key in table.as_table().unwrap().keys() {
+                let lines: Vec<&str> = body.lines().collect();
+                let at = lines
+                    .iter()
+                    .position(|l| l.starts_with(&format!("{key} =")))
+                    .unwrap_or_else(|| panic!("gateway.{section}.{key} is not in the file"));
+                assert!(
+                    lines[at - 1].starts_with('#'),
+                    "gateway.{section}.{key} has no comment"
+                );
+            }
         }
     }
 

@@ -27,7 +27,7 @@ use roadprof_proto::{
     estimate_flags, heartbeat_state, names, settings_op, settings_status,
 };
 use roadprof_service::BootConfig;
-use roadprof_service::ipc::{Ipc, SettingsClient};
+use roadprof_service::ipc::{DataSubscriber, Ipc, SettingsClient};
 use serde_json::Value;
 use tokio::sync::mpsc;
 
@@ -349,6 +349,25 @@ pub fn spawn(
     }
 }
 
+fn drain_states(
+    states: &DataSubscriber<RoadState>,
+    beat: &mut Heartbeat,
+    deliver: &impl Fn(Input, &mut bool),
+    closed: &mut bool,
+) {
+    let _ = states.drain(|rs| {
+        let c = usize::from(rs.corner).min(MAX_CORNERS - 1);
+        beat.received[c] += 1;
+        if rs.is_end_of_drive() {
+            if let Ok(corner) = Corner::try_from(rs.corner) {
+                deliver(Input::EndOfDrive { corner }, closed);
+            }
+        } else if let Some(s) = corner_state(rs) {
+            deliver(Input::State(s), closed);
+        }
+    });
+}
+
 fn run(
     boot: &BootConfig,
     road: bool,
@@ -404,18 +423,7 @@ fn run(
     let result = waitset.wait_and_process(|id| {
         let ticked = id.has_event_from(&tick);
         if id.has_event_from(&g_states) || ticked {
-            let beat = &mut heartbeat.beat;
-            let _ = states.drain(|rs| {
-                let c = usize::from(rs.corner).min(MAX_CORNERS - 1);
-                beat.received[c] += 1;
-                if rs.is_end_of_drive() {
-                    if let Ok(corner) = Corner::try_from(rs.corner) {
-                        deliver(Input::EndOfDrive { corner }, &mut closed);
-                    }
-                } else if let Some(s) = corner_state(rs) {
-                    deliver(Input::State(s), &mut closed);
-                }
-            });
+            drain_states(&states, &mut heartbeat.beat, &deliver, &mut closed);
         }
         if id.has_event_from(&g_estimates) || ticked {
             let _ = estimates.drain(|e| {
@@ -483,6 +491,8 @@ fn run(
         }
         CallbackProgression::Continue
     });
+    // What arrived while stopping still goes out.
+    drain_states(&states, &mut heartbeat.beat, &deliver, &mut closed);
     heartbeat.beat.state = heartbeat_state::STOPPING;
     let _ = heartbeat.publish();
     result.map_err(|e| anyhow!("iceoryx2 wait: {e:?}"))?;

@@ -16,6 +16,7 @@
 //! are the two network edges; [`settings`] validates live changes with the estimator's own
 //! settings types before they are forwarded to observer and classifier.
 
+pub mod cli;
 pub mod config;
 pub mod http;
 pub mod hub;
