@@ -240,6 +240,9 @@ impl Metrics {
             let _ = self.class.get_or_create(&label);
             let _ = self.observer_resets.get_or_create(&label);
         }
+        for kind in ["state", "road"] {
+            let _ = self.publications.get_or_create(&KindLabel { kind });
+        }
     }
 
     /// The OpenMetrics text.
