@@ -2,10 +2,10 @@
 //!
 //! - Starts the services of `[supervisor] services` in order (downstream first), each waited
 //!   for until its first heartbeat, so nothing is published before its consumer listens.
-//! - Service programs: `roadprof-<name>` in `[supervisor] bin_dir` or beside this executable
-//!   (as `cargo build --workspace` or an install lays them out), otherwise this executable's
-//!   hidden `roadprof service <name>` (so `cargo run -p roadprof -- up` works from a fresh
-//!   clone). Either way every service is its own process.
+//! - Service programs: `roadprof-<name>` in `[supervisor] bin_dir` when set (an installed
+//!   deployment), otherwise this executable's hidden `roadprof service <name>` (the same build
+//!   as `up`, so `cargo run -p roadprof -- up` works from a fresh clone and a stale binary in
+//!   target/ is never used). Either way every service is its own process.
 //! - A service that crashes (non-zero exit or killed by a signal) is restarted after a backoff
 //!   (`restart_initial_ms`, doubling per crash in a row up to `restart_max_ms`, reset after
 //!   `stable_after_s` of running). Exit status 2 means a permanent error (configuration, bad
@@ -136,9 +136,8 @@ fn program_for(name: &str, bin_dir: &str) -> Result<(PathBuf, Vec<String>)> {
         }
         return Ok((p, vec![]));
     }
-    if let Some(beside) = exe.parent().map(|d| d.join(&file)).filter(|p| p.is_file()) {
-        return Ok((beside, vec![]));
-    }
+    // Without an explicit bin_dir, this very executable runs the service: it is the same build
+    // as `up` itself, so a stale `roadprof-<name>` left in target/ can never be picked up.
     Ok((exe, vec!["service".into(), name.into()]))
 }
 

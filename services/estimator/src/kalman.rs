@@ -469,14 +469,16 @@ pub fn solve_filter_dare(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3) -> Option<Ma
             return Some(hk);
         }
     }
-    // Rounding can keep the doubling's relative change just above 1e-14 on stiff models (high
-    // sample rates, slow road modes): accept its best iterate when it satisfies the Riccati
-    // equation itself to working precision, else refine it by the difference equation.
-    if dare_residual(phi, h, q, r, &best.1).is_some_and(|res| res <= 1e-9) {
-        return Some(best.1);
-    }
-
-    riccati_iterate(phi, h, q, r, &best.1)
+    // Rounding can keep the doubling's relative change above 1e-14 on stiff models (high sample
+    // rates, slow road modes, quiet sensors). Its best iterate is then refined by the Riccati
+    // difference equation: briefly when it already satisfies the equation to 1e-4, at length
+    // otherwise; the result must satisfy the equation to 1e-5 (the steady-state gain is then
+    // within ~1e-5 of the optimum, far below what the model's own accuracy allows).
+    let good_start = dare_residual(phi, h, q, r, &best.1).is_some_and(|res| res <= 1e-4);
+    let steps = if good_start { 20_000 } else { 200_000 };
+    let p = riccati_iterate(phi, h, q, r, &best.1, steps)?;
+    let residual = dare_residual(phi, h, q, r, &p)?;
+    (residual <= 1e-5).then_some(p)
 }
 
 /// Relative residual ‖Φ(P − PHᵀ(HPHᵀ + R)⁻¹HP)Φᵀ + Q − P‖ / ‖P‖ of the filter DARE.
@@ -487,10 +489,18 @@ fn dare_residual(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3, p: &Mat5) -> Option<
     res.is_finite().then_some(res)
 }
 
-/// The Riccati difference equation iterated from `p0` until it stops changing (≤ 200 000 steps).
-fn riccati_iterate(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3, p0: &Mat5) -> Option<Mat5> {
+/// The Riccati difference equation iterated from `p0` until it stops changing or `max_steps`
+/// have run; `None` if it blows up.
+fn riccati_iterate(
+    phi: &Mat5,
+    h: &Mat35,
+    q: &Mat5,
+    r: &Mat3,
+    p0: &Mat5,
+    max_steps: usize,
+) -> Option<Mat5> {
     let mut p = *p0;
-    for _ in 0..200_000 {
+    for _ in 0..max_steps {
         let s_inv = (h * p * h.transpose() + r).try_inverse()?;
         let k = p * h.transpose() * s_inv;
         let next = phi * ((Mat5::identity() - k * h) * p) * phi.transpose() + q;
@@ -501,14 +511,10 @@ fn riccati_iterate(phi: &Mat5, h: &Mat35, q: &Mat5, r: &Mat3, p0: &Mat5) -> Opti
         let change = (next - p).norm() / next.norm().max(f64::MIN_POSITIVE);
         p = next;
         if change <= 1e-13 {
-            return Some(p);
+            break;
         }
     }
-    // Stiff models (fast sampling, quiet sensors) can stall above that tolerance on rounding;
-    // a P that satisfies the equation to 1e-5 still gives the steady-state gain to ~1e-5.
-    dare_residual(phi, h, q, r, &p)
-        .is_some_and(|res| res <= 1e-5)
-        .then_some(p)
+    Some(p)
 }
 
 /// Steady-state quantities of the filter at one grid speed.
