@@ -45,6 +45,7 @@ def main():
     p.add_argument("--count", type=int, default=0, help="exit after this many states (0 = no limit)")
     p.add_argument("--exit-when-gone", action="store_true", help="exit when the gateway's liveliness token goes away")
     p.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds (0 = never)")
+    p.add_argument("--latency", action="store_true", help="print delivery latency percentiles at the end (same-clock hosts only)")
     args = p.parse_args()
     if not args.connect and not args.listen:
         args.connect = ["tcp/127.0.0.1:7447"]
@@ -53,9 +54,11 @@ def main():
     done = threading.Event()
     lock = threading.Lock()
     counts = {"states": 0, "bad": 0}
+    latencies = []
     seen_gateway = threading.Event()
 
     def on_state(sample):
+        now_ns = time.time_ns()
         text = sample.payload.to_string()
         try:
             msg = json.loads(text)
@@ -67,6 +70,9 @@ def main():
             return
         with lock:
             counts["states"] += 1
+            if args.latency and msg.get("stamp_ns"):
+                # stamp_ns: when the classifier published the state (Unix ns).
+                latencies.append(now_ns - msg["stamp_ns"])
             if out:
                 out.write(text + "\n")
             else:
@@ -116,6 +122,15 @@ def main():
     if out:
         out.close()
     print(f"received {counts['states']} states, {counts['bad']} malformed", file=sys.stderr, flush=True)
+    if args.latency and latencies:
+        latencies.sort()
+        pick = lambda q: latencies[min(len(latencies) - 1, int(q * len(latencies)))] / 1e6
+        print(
+            f"latency classifier -> subscriber over {len(latencies)} states: "
+            f"p50 {pick(0.5):.3f} ms, p99 {pick(0.99):.3f} ms, max {latencies[-1] / 1e6:.3f} ms",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0 if counts["bad"] == 0 else 1
 
 

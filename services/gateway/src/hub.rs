@@ -74,9 +74,14 @@ pub struct ServiceSeen {
     pub counters: Counters,
 }
 
+/// Points of the live page's Gd track kept per corner (a minute at 10 Hz).
+pub const TRACK_POINTS: usize = 600;
+
 /// What the hub knows, behind a mutex held only for copies.
 #[derive(Debug, Default)]
 pub struct Latest {
+    /// Recently published `(t_s, gd_n0_m3)` per corner, for the live page's track.
+    pub track: [std::collections::VecDeque<(f64, f64)>; 4],
     /// Latest state per corner.
     pub states: [Option<CornerState>; 4],
     /// Latest heartbeat per service, indexed by its wire value.
@@ -159,6 +164,23 @@ impl Shared {
                 (k, age, age.is_some_and(|a| a <= stale))
             })
             .collect()
+    }
+
+    /// The recent Gd track of every corner (published states with a finite Gd).
+    pub fn track(&self) -> [Vec<(f64, f64)>; 4] {
+        let latest = lock(&self.latest);
+        std::array::from_fn(|i| latest.track[i].iter().copied().collect())
+    }
+
+    fn record_published(&self, s: &CornerState) {
+        if s.gd_n0_m3.is_finite() && s.gd_n0_m3 > 0.0 {
+            let mut latest = lock(&self.latest);
+            let t = &mut latest.track[s.corner.index()];
+            if t.len() == TRACK_POINTS {
+                t.pop_front();
+            }
+            t.push_back((s.t_s, s.gd_n0_m3));
+        }
     }
 
     /// The metrics text, with the liveness gauges brought up to date.
@@ -297,6 +319,7 @@ pub async fn run_hub(
     let mut inputs_open = true;
     let send = |o: Outgoing| {
         if let Outgoing::State(s) = &o {
+            shared.record_published(s);
             // No live page listening is the normal case: ignore "no receivers".
             let _ = shared.events.send(Arc::from(shared.state_json(s)));
         }

@@ -36,9 +36,6 @@ use crate::model::{
     Status,
 };
 
-/// Below this speed (m/s) a state without class means the car stands still (the classifiers'
-/// default `min_speed_mps`).
-const STANDING_MPS: f64 = 1.0;
 /// Settings commands, heartbeat and stop are looked at this often.
 const TICK: Duration = Duration::from_millis(5);
 /// Time limit of one settings request.
@@ -58,8 +55,18 @@ pub fn band_confidence(class: Option<IsoClass>, gd_n0_m3: f64) -> f64 {
     }
 }
 
+/// The speed below which the running classifier gives no class (its `min_speed_mps`), m/s.
+pub fn standing_speed(classifier: &str, s: &MethodSettings) -> f64 {
+    if classifier == "paper" {
+        s.classifier.paper.min_speed_mps
+    } else {
+        s.classifier.spatial.min_speed_mps
+    }
+}
+
 /// The gateway's view of a classifier state; `None` for an end-of-drive marker or a bad corner.
-pub fn corner_state(rs: &RoadState) -> Option<CornerState> {
+/// A state without class below `standing_mps` is `standing`.
+pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
     if rs.is_end_of_drive() {
         return None;
     }
@@ -70,7 +77,7 @@ pub fn corner_state(rs: &RoadState) -> Option<CornerState> {
         Status::Ok
     } else if rs.flags & (estimate_flags::V_MISSING | estimate_flags::SANITISED) != 0 {
         Status::Invalid
-    } else if rs.v_mps < STANDING_MPS {
+    } else if rs.v_mps < standing_mps {
         Status::Standing
     } else {
         Status::Settling
@@ -207,6 +214,14 @@ impl SettingsLink<'_> {
         {
             self.seen[slot(kind)] = (hb.started_ns, hb.settings_changes);
         }
+    }
+
+    /// The running classifier's standing-still speed, as far as the gateway knows.
+    fn standing_mps(&self) -> f64 {
+        standing_speed(
+            &self.methods.1,
+            self.cache.as_ref().unwrap_or(&self.template),
+        )
     }
 
     fn effective(&self, settings: MethodSettings) -> EffectiveSettings {
@@ -351,6 +366,7 @@ pub fn spawn(
 
 fn drain_states(
     states: &DataSubscriber<RoadState>,
+    standing_mps: f64,
     beat: &mut Heartbeat,
     deliver: &impl Fn(Input, &mut bool),
     closed: &mut bool,
@@ -362,7 +378,7 @@ fn drain_states(
             if let Ok(corner) = Corner::try_from(rs.corner) {
                 deliver(Input::EndOfDrive { corner }, closed);
             }
-        } else if let Some(s) = corner_state(rs) {
+        } else if let Some(s) = corner_state(rs, standing_mps) {
             deliver(Input::State(s), closed);
         }
     });
@@ -423,7 +439,14 @@ fn run(
     let result = waitset.wait_and_process(|id| {
         let ticked = id.has_event_from(&tick);
         if id.has_event_from(&g_states) || ticked {
-            drain_states(&states, &mut heartbeat.beat, &deliver, &mut closed);
+            let standing = link.standing_mps();
+            drain_states(
+                &states,
+                standing,
+                &mut heartbeat.beat,
+                &deliver,
+                &mut closed,
+            );
         }
         if id.has_event_from(&g_estimates) || ticked {
             let _ = estimates.drain(|e| {
@@ -492,7 +515,13 @@ fn run(
         CallbackProgression::Continue
     });
     // What arrived while stopping still goes out.
-    drain_states(&states, &mut heartbeat.beat, &deliver, &mut closed);
+    drain_states(
+        &states,
+        link.standing_mps(),
+        &mut heartbeat.beat,
+        &deliver,
+        &mut closed,
+    );
     heartbeat.beat.state = heartbeat_state::STOPPING;
     let _ = heartbeat.publish();
     result.map_err(|e| anyhow!("iceoryx2 wait: {e:?}"))?;
@@ -528,25 +557,27 @@ mod tests {
             flags: estimate_flags::VALID,
             ..RoadState::default()
         };
-        let s = corner_state(&rs).unwrap();
+        let s = corner_state(&rs, 1.0).unwrap();
         assert_eq!(
             (s.corner, s.class, s.status),
             (Corner::RL, Some(IsoClass::D), Status::Ok)
         );
         rs.class = roadprof_proto::CLASS_NONE;
         rs.gd_n0_m3 = 0.0;
-        let s = corner_state(&rs).unwrap();
+        let s = corner_state(&rs, 1.0).unwrap();
         assert_eq!(s.status, Status::Settling);
+        // Below the classifier's (changed) standing-still speed.
+        assert_eq!(corner_state(&rs, 90.0).unwrap().status, Status::Standing);
         assert!(s.gd_n0_m3.is_nan());
         rs.v_mps = 0.2;
-        assert_eq!(corner_state(&rs).unwrap().status, Status::Standing);
+        assert_eq!(corner_state(&rs, 1.0).unwrap().status, Status::Standing);
         rs.flags |= estimate_flags::V_MISSING;
-        assert_eq!(corner_state(&rs).unwrap().status, Status::Invalid);
+        assert_eq!(corner_state(&rs, 1.0).unwrap().status, Status::Invalid);
         rs.flags = estimate_flags::END_OF_DRIVE;
-        assert!(corner_state(&rs).is_none());
+        assert!(corner_state(&rs, 1.0).is_none());
         rs.flags = 0;
         rs.corner = 9;
-        assert!(corner_state(&rs).is_none());
+        assert!(corner_state(&rs, 1.0).is_none());
     }
 
     #[test]

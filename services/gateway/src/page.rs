@@ -14,7 +14,15 @@ const TEMPLATE: &str = include_str!("page.html");
 
 /// The page with the current states filled in.
 pub fn render(shared: &Shared) -> String {
-    let body = state_body(shared);
+    let mut body = state_body(shared);
+    let track = shared.track();
+    if let serde_json::Value::Object(map) = &mut body {
+        let history: serde_json::Map<String, serde_json::Value> = Corner::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), serde_json::json!(track[c.index()])))
+            .collect();
+        map.insert("track".into(), serde_json::Value::Object(history));
+    }
     let states = shared.states();
     let mut cards = String::new();
     for corner in Corner::ALL {

@@ -21,7 +21,10 @@ fn deploy(path: &str) -> String {
 
 #[test]
 fn zenoh_configs_are_valid() {
-    for file in ["zenoh/zenohd-cloud.json5", "zenoh/access-control-read-only.json5"] {
+    for file in [
+        "zenoh/zenohd-cloud.json5",
+        "zenoh/access-control-read-only.json5",
+    ] {
         let text = deploy(file);
         let config = zenoh::Config::from_json5(&text).unwrap_or_else(|e| panic!("{file}: {e}"));
         let acl = config.get_json("access_control").unwrap();
@@ -58,7 +61,8 @@ async fn grafana_queries_only_exported_metrics() {
         shared.record_heartbeat(k, Counters::default());
     }
     let metrics = shared.render_metrics();
-    let dashboard: serde_json::Value = serde_json::from_str(&deploy("grafana/roadprof.json")).unwrap();
+    let dashboard: serde_json::Value =
+        serde_json::from_str(&deploy("grafana/roadprof.json")).unwrap();
     let text = dashboard.to_string();
     let mut names: Vec<&str> = text
         .match_indices("roadprof_")

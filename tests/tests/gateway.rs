@@ -1,0 +1,521 @@
+//! System tests of the gateway with the real parts: `roadprof up` (and so the real service
+//! binaries over iceoryx2) with the gateway, and the real external clients: a Python
+//! eclipse-zenoh subscriber, Debian's Prometheus and headless Chromium.
+//!
+//! The external programs come from `.ci/install-test-deps.sh`; a test whose program is missing
+//! fails and says so, unless `ROADPROF_SKIP_EXTERNAL=1` is set. Unique vehicle id, iceoryx2
+//! prefix and ports per test; every wait bounded; no assertion on time.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use roadprof_tests::*;
+use serde_json::Value;
+
+const LONG: Duration = Duration::from_secs(300);
+const SHORT: Duration = Duration::from_secs(60);
+const TOKEN: &str = "gateway-test-token";
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// True if `program args` runs; otherwise fails the test (or skips it with
+/// `ROADPROF_SKIP_EXTERNAL=1`).
+fn external(program: &str, args: &[&str]) -> bool {
+    let ok = Command::new(program)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if ok {
+        return true;
+    }
+    if std::env::var("ROADPROF_SKIP_EXTERNAL").is_ok_and(|v| v == "1") {
+        eprintln!("skipped: {program} is not available (ROADPROF_SKIP_EXTERNAL=1)");
+        return false;
+    }
+    panic!(
+        "{program} is not available: run .ci/install-test-deps.sh (or set ROADPROF_SKIP_EXTERNAL=1 to skip this test)"
+    );
+}
+
+/// The binaries, the gateway's included (so `up` never runs a stale one beside it).
+fn binaries() -> &'static Path {
+    static BUILT: OnceLock<()> = OnceLock::new();
+    let dir = bin_dir();
+    BUILT.get_or_init(|| {
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.current_dir(workspace())
+            .args(["build", "--bins", "-p", "roadprof-gateway", "--target-dir"])
+            .arg(dir.parent().unwrap());
+        if dir.file_name().is_some_and(|n| n == "release") {
+            cmd.arg("--release");
+        }
+        assert!(cmd.status().unwrap().success(), "building roadprof-gateway");
+    });
+    dir
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// One HTTP/1.1 request over loopback; (status, body).
+fn http(
+    port: u16,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> (u16, String) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    s.set_write_timeout(Some(Duration::from_secs(30))).unwrap();
+    let mut req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    req.push_str("\r\n");
+    s.write_all(req.as_bytes()).unwrap();
+    // A server may answer (413) before reading an oversized body and close: ignore that.
+    let _ = s.write_all(body.as_bytes());
+    let mut raw = Vec::new();
+    let _ = s.read_to_end(&mut raw);
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let status = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no HTTP status in {text:?}"));
+    let body = text
+        .split_once("\r\n\r\n")
+        .map_or("", |(_, b)| b)
+        .to_string();
+    (status, body)
+}
+
+fn json(body: &str) -> Value {
+    serde_json::from_str(body).unwrap_or_else(|e| panic!("{e}: {body}"))
+}
+
+/// Polls `f` every 100 ms until it returns `Some`, at most `timeout`.
+fn eventually<T>(what: &str, timeout: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(x) = f() {
+            return x;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// A boot configuration for test `id`: its own vehicle, iceoryx2 prefix and ports.
+fn write_config(dir: &Path, id: &str, corners: usize, http: u16, zenoh: &str) -> PathBuf {
+    let path = dir.join("roadprof.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"[pipeline]
+vehicle_id = "{id}"
+corners = {corners}
+[iceoryx2]
+prefix = "{prefix}"
+[gateway.http]
+listen = "127.0.0.1:{http}"
+token = "{TOKEN}"
+[gateway.zenoh]
+{zenoh}
+"#,
+            prefix = prefix(id)
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn up(config: &Path, extra: &[&str]) -> Proc {
+    let mut args = vec![
+        "up".to_string(),
+        "--config".into(),
+        config.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    Proc::start(&binaries().join("roadprof"), &args)
+}
+
+/// Classes per drive time of an estimate CSV (`-` = none).
+fn reference_classes(csv: &Path) -> Vec<(f64, Option<String>)> {
+    let text = std::fs::read_to_string(csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let t = header.iter().position(|h| *h == "t_s").unwrap();
+    let c = header.iter().position(|h| *h == "class").unwrap();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let class = (f[c] != "-").then(|| f[c].to_string());
+            (f[t].parse().unwrap(), class)
+        })
+        .collect()
+}
+
+fn runs<T: PartialEq + Clone>(v: &[T]) -> Vec<T> {
+    let mut out: Vec<T> = Vec::new();
+    for x in v {
+        if out.last() != Some(x) {
+            out.push(x.clone());
+        }
+    }
+    out
+}
+
+#[test]
+fn python_subscriber_receives_the_drive_with_the_classes_of_offline_replay() {
+    if !external("python3", &["-c", "import zenoh"]) {
+        return;
+    }
+    let id = unique("gwpy");
+    let dir = scratch(&id);
+    binaries();
+    let drive = simulate(&dir, "drive", "random-iso", 4);
+    let reference = dir.join("reference.csv");
+    replay(&drive, &reference);
+    let expected = reference_classes(&reference);
+    // The subscriber listens, the gateway connects to it: it is there before the first state.
+    let zport = free_port();
+    let config = write_config(
+        &dir,
+        &id,
+        1,
+        free_port(),
+        &format!("listen = []\nconnect = [\"tcp/127.0.0.1:{zport}\"]"),
+    );
+    let received = dir.join("states.jsonl");
+    let mut python = Proc::start(
+        Path::new("python3"),
+        &[
+            workspace()
+                .join("examples/python/subscriber.py")
+                .display()
+                .to_string(),
+            "--listen".into(),
+            format!("tcp/127.0.0.1:{zport}"),
+            "--vehicle".into(),
+            id.clone(),
+            "--jsonl".into(),
+            received.display().to_string(),
+            "--exit-when-gone".into(),
+            "--timeout".into(),
+            "280".into(),
+        ],
+    );
+    python.wait_line("subscribed to", SHORT);
+    let mut pipeline = up(
+        &config,
+        &[
+            "--source",
+            &format!("csv:{}", drive.display()),
+            "--rate",
+            "max",
+            "--quiet",
+        ],
+    );
+    assert_eq!(pipeline.wait_exit(LONG), Some(0), "{}", pipeline.text());
+    assert!(pipeline.text().contains("live page"), "{}", pipeline.text());
+    // The subscriber ends when the gateway's liveliness token goes away.
+    assert_eq!(python.wait_exit(LONG), Some(0), "{}", python.text());
+    assert!(python.text().contains("gateway gone"), "{}", python.text());
+
+    let by_time: BTreeMap<u64, Option<String>> = expected
+        .iter()
+        .map(|(t, c)| (t.to_bits(), c.clone()))
+        .collect();
+    let text = std::fs::read_to_string(&received).unwrap();
+    let mut got = Vec::new();
+    for line in text.lines() {
+        let m = json(line);
+        assert_eq!(m["v"], 1);
+        assert_eq!(m["corner"], "FL");
+        let t = m["t_s"].as_f64().unwrap();
+        let class = m["class"].as_str().map(str::to_string);
+        let offline = by_time
+            .get(&t.to_bits())
+            .unwrap_or_else(|| panic!("a state at t = {t} s, which offline replay has not"));
+        assert_eq!(&class, offline, "class at t = {t} s");
+        got.push((t, class));
+    }
+    // Every class change is published at once, so the subscriber saw every one, in order,
+    // and the last state of the drive.
+    let classes: Vec<Option<String>> = got.iter().map(|(_, c)| c.clone()).collect();
+    let offline: Vec<Option<String>> = expected.iter().map(|(_, c)| c.clone()).collect();
+    assert!(
+        runs(&offline).len() > 3,
+        "the drive should change class a few times"
+    );
+    assert_eq!(runs(&classes), runs(&offline));
+    assert_eq!(got.last().map(|x| x.0), expected.last().map(|x| x.0));
+    assert!(
+        got.windows(2).all(|w| w[0].0 < w[1].0),
+        "states out of order"
+    );
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
+
+fn chromium_dom(dir: &Path, port: u16) -> String {
+    let profile = dir.join("chromium-profile");
+    std::fs::create_dir_all(&profile).unwrap();
+    let mut cmd = Command::new("chromium");
+    cmd.args([
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--dump-dom",
+    ])
+    .arg(format!("--user-data-dir={}", profile.display()))
+    .arg(format!("http://127.0.0.1:{port}/"))
+    .stdout(Stdio::piped())
+    .stderr(Stdio::null());
+    let mut child = cmd.spawn().unwrap();
+    let mut stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut out = String::new();
+        let _ = stdout.read_to_string(&mut out);
+        out
+    });
+    let deadline = Instant::now() + SHORT;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("chromium did not exit within {SHORT:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    reader.join().unwrap()
+}
+
+fn prometheus_query(port: u16, query: &str) -> Option<f64> {
+    let q: String = query
+        .bytes()
+        .map(|b| {
+            if b.is_ascii_alphanumeric() || b"_-.".contains(&b) {
+                (b as char).to_string()
+            } else {
+                format!("%{b:02X}")
+            }
+        })
+        .collect();
+    let (status, body) = http(port, "GET", &format!("/api/v1/query?query={q}"), &[], "");
+    if status != 200 {
+        return None;
+    }
+    let v = json(&body);
+    v["data"]["result"][0]["value"][1]
+        .as_str()
+        .and_then(|s| s.parse().ok())
+}
+
+#[test]
+fn live_pipeline_prometheus_chromium_and_settings() {
+    let have = external("prometheus", &["--version"]) && external("chromium", &["--version"]);
+    if !have {
+        return;
+    }
+    let id = unique("gwlive");
+    let dir = scratch(&id);
+    let port = free_port();
+    let zport = free_port();
+    let config = write_config(
+        &dir,
+        &id,
+        4,
+        port,
+        &format!("listen = [\"tcp/127.0.0.1:{zport}\"]"),
+    );
+    let mut pipeline = up(&config, &["--duration", "600", "--quiet"]);
+    pipeline.wait_line("roadprof up: live page", SHORT);
+    let corners = ["FL", "FR", "RL", "RR"];
+    // Every corner has a class (the simulator drives at 20-100 km/h).
+    eventually("a class on every corner", LONG, || {
+        let (s, body) = http(port, "GET", "/api/v1/state", &[], "");
+        let v = json(&body);
+        let n = v["corners"]
+            .as_array()?
+            .iter()
+            .filter(|c| c["class"].is_string())
+            .count();
+        (s == 200 && n == 4).then_some(())
+    });
+    assert_eq!(http(port, "GET", "/health", &[], "").0, 200);
+
+    // The live page in a real browser shows every corner's class.
+    let dom = chromium_dom(&dir, port);
+    for c in corners {
+        let needle = format!("id=\"class-{c}\">");
+        let at = dom
+            .find(&needle)
+            .unwrap_or_else(|| panic!("no class of {c} in the page:\n{dom}"));
+        let letter = dom[at + needle.len()..].chars().next().unwrap();
+        assert!(('A'..='H').contains(&letter), "{c}: {letter:?}");
+    }
+    assert!(dom.contains("id=\"gd\""), "no Gd track");
+    // The class bands are drawn by the page's script: it ran.
+    assert!(
+        dom.contains("<rect"),
+        "the page's script did not run:\n{dom}"
+    );
+
+    // Prometheus with the deployed scrape config (target and interval adjusted).
+    let scrape = std::fs::read_to_string(workspace().join("deploy/prometheus/prometheus.yml"))
+        .unwrap()
+        .replace("127.0.0.1:9650", &format!("127.0.0.1:{port}"))
+        .replace("scrape_interval: 5s", "scrape_interval: 1s");
+    std::fs::write(dir.join("prometheus.yml"), scrape).unwrap();
+    let pport = free_port();
+    let mut prometheus = Proc::start(
+        Path::new("prometheus"),
+        &[
+            format!("--config.file={}", dir.join("prometheus.yml").display()),
+            format!("--storage.tsdb.path={}", dir.join("tsdb").display()),
+            format!("--web.listen-address=127.0.0.1:{pport}"),
+        ],
+    );
+    prometheus.wait_line("Server is ready to receive web requests", SHORT);
+    let deadline = Instant::now() + SHORT;
+    while prometheus_query(pport, "up{job=\"roadprof\"}") != Some(1.0) {
+        if Instant::now() >= deadline {
+            let targets = http(pport, "GET", "/api/v1/targets", &[], "").1;
+            panic!("Prometheus does not see the gateway up: {targets}");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    eventually("roadprof_service_up of the classifier = 1", SHORT, || {
+        (prometheus_query(
+            pport,
+            "roadprof_service_up{service=\"classifier\",vehicle=\"car\"}",
+        )? == 1.0)
+            .then_some(())
+    });
+    let states = eventually("a states counter", SHORT, || {
+        prometheus_query(pport, "roadprof_states_total{corner=\"FL\"}").filter(|v| *v > 0.0)
+    });
+    assert!(states > 0.0);
+    signal(prometheus.child.id(), "TERM");
+    prometheus.wait_exit(SHORT);
+
+    // Settings: the token, validation that changes nothing, a change the classifier shows.
+    let auth = format!("Bearer {TOKEN}");
+    let json_type = ("content-type", "application/json");
+    let before = http(port, "GET", "/api/v1/settings", &[], "");
+    assert_eq!(before.0, 200, "{}", before.1);
+    let body = r#"{"classifier":{"min_speed_mps":90}}"#;
+    assert_eq!(
+        http(port, "PUT", "/api/v1/settings", &[json_type], body).0,
+        401
+    );
+    let (s, b) = http(
+        port,
+        "PUT",
+        "/api/v1/settings",
+        &[json_type, ("authorization", &auth)],
+        r#"{"observer":{"lambda":-3}}"#,
+    );
+    assert_eq!(s, 400, "{b}");
+    assert!(
+        json(&b)["fields"][0]["field"]
+            .as_str()
+            .unwrap()
+            .contains("lambda"),
+        "{b}"
+    );
+    assert_eq!(
+        http(port, "GET", "/api/v1/settings", &[], "").1,
+        before.1,
+        "a rejected change changed something"
+    );
+    // Standing-still threshold above the simulator's speeds: the classifier stops classifying.
+    let (s, b) = http(
+        port,
+        "PUT",
+        "/api/v1/settings",
+        &[json_type, ("authorization", &auth)],
+        body,
+    );
+    assert_eq!(s, 200, "{b}");
+    assert_eq!(json(&b)["classifier"]["spatial"]["min_speed_mps"], 90.0);
+    eventually("every corner standing after the change", SHORT, || {
+        let v = json(&http(port, "GET", "/api/v1/state", &[], "").1);
+        let all = v["corners"]
+            .as_array()?
+            .iter()
+            .all(|c| c["class"].is_null() && c["status"] == "standing");
+        all.then_some(())
+    });
+    let previous = json(&before.1)["classifier"]["spatial"]["min_speed_mps"].clone();
+    let (s, b) = http(
+        port,
+        "PUT",
+        "/api/v1/settings",
+        &[json_type, ("authorization", &auth)],
+        &format!(r#"{{"classifier":{{"spatial":{{"min_speed_mps":{previous}}}}}}}"#),
+    );
+    assert_eq!(s, 200, "{b}");
+
+    // Bad input: 4xx with a message, and the gateway keeps serving.
+    let big = format!(
+        r#"{{"observer":{{"paper":{{"lambda":0.9{}}}}}}}"#,
+        "9".repeat(40_000)
+    );
+    for (what, body, want) in [
+        ("oversized", big.as_str(), 413),
+        ("malformed", "{\"classifier\": {", 400),
+        (
+            "unknown field",
+            r#"{"classifier":{"spatial":{"colour":"red"}}}"#,
+            400,
+        ),
+    ] {
+        let (s, b) = http(
+            port,
+            "PUT",
+            "/api/v1/settings",
+            &[json_type, ("authorization", &auth)],
+            body,
+        );
+        assert_eq!(s, want, "{what}: {b}");
+        assert!(!json(&b)["error"].as_str().unwrap().is_empty(), "{what}");
+    }
+    assert_eq!(http(port, "GET", "/health", &[], "").0, 200);
+    assert_eq!(http(port, "GET", "/api/v1/settings", &[], "").1, before.1);
+
+    signal(pipeline.child.id(), "TERM");
+    assert_eq!(pipeline.wait_exit(SHORT), Some(0), "{}", pipeline.text());
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
