@@ -35,6 +35,7 @@ corners = 4
 prefix = "rgb$$_$name"
 [gateway.http]
 listen = "127.0.0.1:$http"
+token = "bench"
 [gateway.zenoh]
 listen = ["tcp/127.0.0.1:$zport"]
 state_hz = $hz
@@ -54,6 +55,15 @@ TOML
     sleep $(((secs - 15) / 2))
     t1=$(date +%s.%N); c1=$(awk '{print $14+$15}' "/proc/$gw/stat")
     if [ "$name" = "default" ]; then
+        # Settings: the first GET reads every leaf from the services (cache fill), then a PUT of
+        # one leaf (one SET round trip per service touched).
+        echo "[$name] GET /api/v1/settings (cache fill): $(curl -s -o /dev/null -w '%{time_total}' "127.0.0.1:$http/api/v1/settings") s"
+        echo "[$name] GET /api/v1/settings (cached): $(curl -s -o /dev/null -w '%{time_total}' "127.0.0.1:$http/api/v1/settings") s"
+        for v in 20 15 20 15 20; do
+            echo "[$name] PUT classifier.spatial.max_average_m=$v: $(curl -s -o /dev/null -w '%{http_code} %{time_total}' -X PUT \
+                -H 'Authorization: Bearer bench' -H 'content-type: application/json' \
+                -d "{\"classifier\":{\"spatial\":{\"max_average_m\":$v}}}" "127.0.0.1:$http/api/v1/settings") s"
+        done
         python3 services/gateway/bench/metrics_load.py --port "$http" --rate 200 --duration $(((secs - 15) / 2 - 2))
     fi
     wait "$sub" || true
