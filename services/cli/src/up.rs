@@ -90,6 +90,12 @@ fn plan(a: &UpArgs) -> Result<Plan> {
     if let Some(s) = a.seed {
         config.acquisition.seed = s;
     }
+    // A drive CSV is the recording of one corner: replay it on one corner unless --corners says
+    // otherwise (copies on four corners only load the machine and, pushed lossless at --rate max,
+    // make the corners contend for the same subscriber buffers).
+    if a.source.as_deref().is_some_and(|s| s.starts_with("csv:")) && a.common.corners.is_none() {
+        config.pipeline.corners = 1;
+    }
     if config.rate()? == Rate::Max {
         config.pipeline.lossless = true;
     }
