@@ -159,3 +159,36 @@ pub fn parse_noise(text: &str) -> Result<SensorNoise, String> {
     noise.validate().map_err(|e| e.to_string())?;
     Ok(noise)
 }
+
+/// The common shape of a service binary's `cli_main`: parse `argv` (program name first), set
+/// up, run; returns the exit status. 0 = clean end (or `--help`), 2 = bad arguments or
+/// configuration (a permanent error `roadprof up` does not restart), 1 = failure while running.
+pub fn service_main<A: clap::Parser, T>(
+    program: &str,
+    argv: impl IntoIterator<Item = String>,
+    setup: impl FnOnce(&A) -> Result<T, String>,
+    run: impl FnOnce(T) -> Result<(), String>,
+) -> i32 {
+    log::init(program);
+    let args = match A::try_parse_from(argv) {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    let ready = match setup(&args) {
+        Ok(x) => x,
+        Err(e) => {
+            log::error(&e);
+            return 2;
+        }
+    };
+    match run(ready) {
+        Ok(()) => 0,
+        Err(e) => {
+            log::error(&e);
+            1
+        }
+    }
+}

@@ -172,28 +172,9 @@ impl Stage for ObserverService {
 /// Entry point of the `roadprof-observer` binary (and of `roadprof service observer`): parses
 /// `argv` (program name first) and runs; returns the exit status.
 pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
-    log::init("roadprof-observer");
-    let args = match Args::try_parse_from(argv) {
-        Ok(a) => a,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() { 2 } else { 0 };
-        }
-    };
-    let (config, service) = match setup(&args) {
-        Ok(x) => x,
-        Err(e) => {
-            log::error(&e);
-            return 2;
-        }
-    };
-    match run(&config, service) {
-        Ok(()) => 0,
-        Err(e) => {
-            log::error(&e);
-            1
-        }
-    }
+    roadprof_service::service_main("roadprof-observer", argv, setup, |(config, service)| {
+        run(&config, service)
+    })
 }
 
 fn setup(args: &Args) -> Result<(BootConfig, ObserverService), String> {
