@@ -4,7 +4,9 @@
 //! SI units (m, s, N, kg; spatial frequencies in cycles/m) and names carry their unit.
 //!
 //! - Roads and drives: [`iso8608`] classes, [`road`] spatial ISO 8608 roads, [`speed`] profiles,
-//!   [`quarter_car`] simulation (RK4), [`scenario`] the named test drives of the paper.
+//!   [`quarter_car`] simulation (RK4), [`scenario`] the named test drives of the paper;
+//!   [`road_ifft`] an independent generator (any waviness, in-class Gd(n0), potholes, bumps,
+//!   joints) for the real-world robustness suite.
 //! - Models and identification: [`model`], [`poly`] (polynomials, Bezout), [`filters`],
 //!   [`arx`] least-squares identification of eqs. (1)–(2).
 //! - Estimation: [`yk_observer`] the paper's Youla–Kučera adaptive observer (eqs. 3–17),
@@ -29,6 +31,7 @@ pub mod qc_identify;
 pub mod quarter_car;
 pub mod rng;
 pub mod road;
+pub mod road_ifft;
 pub mod scenario;
 pub mod spatial_classifier;
 pub mod speed;

@@ -4,9 +4,10 @@
 //! ```text
 //! m_s  z̈_s  = −k_s (z_s − z_us) − F_d
 //! m_us z̈_us =  k_s (z_s − z_us) + F_d − k_t (z_us − z_r)
-//! F_d = c(t) (ż_s − ż_us)
+//! F_d = c(t) (ż_s − ż_us)                        (linear damper, the default)
+//! F_d = g(v) c(t) v + F_c tanh(v / v_c),  v = ż_s − ż_us   (with a [`DamperModel`])
 //! ```
-//! Point-contact tyre, no tyre damping, linear damper; positions are measured from the static
+//! Point-contact tyre, no tyre damping; positions are measured from the static
 //! equilibrium (gravity drops out of a linear model). The drive starts at rest on the road:
 //! z_s = z_us = z_r(0), zero velocities.
 //!
@@ -29,11 +30,20 @@
 //!
 //! [`DriveSimulator`] is the streaming form (allocation-free [`DriveSimulator::next_sample`], for
 //! a live acquisition service); [`simulate`] collects a whole [`Drive`].
+//!
+//! # Other roads, real dampers
+//! The simulator drives any [`RoadInput`] (height, speed and true class over time), not only the
+//! built-in [`DriveRoad`]: [`DriveSimulator::from_road`]. [`DriveSimulator::with_damper`] makes
+//! the damper nonlinear (Coulomb friction smoothed by tanh, rebound/compression asymmetry); the
+//! damper-force channel then carries the actual force, friction and asymmetry included, as a load
+//! cell on a real strut would. Without a [`DamperModel`] the force is computed by exactly the
+//! linear expression above, so existing drives stay bit-identical.
 
 use serde::{Deserialize, Serialize};
 
 use crate::drive::{Drive, DriveSample, Measurement};
 use crate::error::{EstimatorError, Result, check_range};
+use crate::iso8608::IsoClass;
 use crate::rng::Rng;
 use crate::scenario::ScenarioSpec;
 use crate::speed::DriveRoad;
@@ -121,6 +131,105 @@ impl From<DampingSchedule> for Vec<(f64, f64)> {
     }
 }
 
+/// A road as the tyre meets it in time: what the simulator needs from any road generator.
+pub trait RoadInput {
+    /// Road height under the tyre at time `t_s`, m.
+    fn height_at(&self, t_s: f64) -> f64;
+    /// Vehicle speed at `t_s`, m/s.
+    fn speed_at(&self, t_s: f64) -> f64;
+    /// True ISO class under the tyre at `t_s` (`None` = not an ISO road); speed not considered.
+    fn class_at(&self, t_s: f64) -> Option<IsoClass>;
+}
+
+impl RoadInput for DriveRoad {
+    fn height_at(&self, t_s: f64) -> f64 {
+        DriveRoad::height_at(self, t_s)
+    }
+    fn speed_at(&self, t_s: f64) -> f64 {
+        DriveRoad::speed_at(self, t_s)
+    }
+    fn class_at(&self, t_s: f64) -> Option<IsoClass> {
+        DriveRoad::class_at(self, t_s)
+    }
+}
+
+/// A real damper: Coulomb friction and rebound/compression asymmetry on top of the scheduled
+/// coefficient c(t).
+///
+/// `F_d = g(v)·c(t)·v + F_c·tanh(v / v_c)` with v = ż_s − ż_us (positive = extension, rebound),
+/// g = `rebound_factor` for v > 0 and `compression_factor` otherwise. The tanh keeps the force
+/// smooth (RK4 needs a Lipschitz right-hand side; a sign function would chatter at v = 0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DamperModel {
+    /// Coulomb friction force F_c, N (≥ 0).
+    pub friction_n: f64,
+    /// Velocity v_c over which the friction builds up (tanh smoothing), m/s (> 0).
+    pub friction_smoothing_mps: f64,
+    /// Factor on c in rebound (extension, v > 0).
+    pub rebound_factor: f64,
+    /// Factor on c in compression (v ≤ 0).
+    pub compression_factor: f64,
+}
+
+impl Default for DamperModel {
+    /// The linear damper: no friction, symmetric.
+    fn default() -> Self {
+        DamperModel {
+            friction_n: 0.0,
+            friction_smoothing_mps: 0.01,
+            rebound_factor: 1.0,
+            compression_factor: 1.0,
+        }
+    }
+}
+
+impl DamperModel {
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        check_range("damper.friction_n", self.friction_n, 0.0, 1e5, "0 .. 1e5 N")?;
+        check_range(
+            "damper.friction_smoothing_mps",
+            self.friction_smoothing_mps,
+            1e-6,
+            10.0,
+            "1e-6 .. 10 m/s",
+        )?;
+        check_range(
+            "damper.rebound_factor",
+            self.rebound_factor,
+            0.0,
+            10.0,
+            "0 .. 10",
+        )?;
+        check_range(
+            "damper.compression_factor",
+            self.compression_factor,
+            0.0,
+            10.0,
+            "0 .. 10",
+        )?;
+        Ok(())
+    }
+
+    /// Damper force at coefficient `c` and relative velocity `v` = ż_s − ż_us, N.
+    #[inline]
+    pub fn force(&self, c: f64, v: f64) -> f64 {
+        let g = if v > 0.0 {
+            self.rebound_factor
+        } else {
+            self.compression_factor
+        };
+        g * c * v + self.friction_n * (v / self.friction_smoothing_mps).tanh()
+    }
+
+    /// Largest slope dF/dv at coefficient `c`, N·s/m (for the RK4 stability bound).
+    fn max_slope(&self, c: f64) -> f64 {
+        c * self.rebound_factor.max(self.compression_factor)
+            + self.friction_n / self.friction_smoothing_mps
+    }
+}
+
 /// How to sample and perturb a simulated drive.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -186,13 +295,18 @@ struct Plant {
     m_us: f64,
     k_s: f64,
     k_t: f64,
+    /// `None`: the linear damper F_d = c·v.
+    damper: Option<DamperModel>,
 }
 
 impl Plant {
     /// Accelerations (z̈_s, z̈_us) and damper force for state x = [z_s, ż_s, z_us, ż_us].
     #[inline]
     fn accel(&self, x: &[f64; 4], z_r: f64, c: f64) -> (f64, f64, f64) {
-        let f_d = c * (x[1] - x[3]);
+        let f_d = match &self.damper {
+            None => c * (x[1] - x[3]),
+            Some(d) => d.force(c, x[1] - x[3]),
+        };
         let f_s = self.k_s * (x[0] - x[2]);
         let a_s = (-f_s - f_d) / self.m_s;
         let a_us = (f_s + f_d - self.k_t * (x[2] - z_r)) / self.m_us;
@@ -208,7 +322,8 @@ impl Plant {
     /// Upper bound on the spectral radius of the linear system at damping `c`, 1/s.
     fn spectral_radius_bound(&self, c: f64) -> f64 {
         // ‖·‖∞-style bound: stiffness part ≤ sqrt of the largest row sum of M⁻¹K, damping part
-        // ≤ the largest row sum of M⁻¹C.
+        // ≤ the largest row sum of M⁻¹C (a nonlinear damper: its steepest slope).
+        let c = self.damper.map_or(c, |d| d.max_slope(c));
         let stiff = ((self.k_s + self.k_t) / self.m_us + self.k_s / self.m_s).sqrt();
         let damp = c * (1.0 / self.m_s + 1.0 / self.m_us);
         stiff + damp
@@ -226,9 +341,11 @@ fn axpy(x: &[f64; 4], a: f64, k: &[f64; 4]) -> [f64; 4] {
 }
 
 /// Streaming quarter-car simulator: one [`DriveSample`] per call, allocation-free.
+///
+/// Generic over the road (any [`RoadInput`]); the default is the built-in [`DriveRoad`].
 #[derive(Debug, Clone)]
-pub struct DriveSimulator {
-    road: DriveRoad,
+pub struct DriveSimulator<R = DriveRoad> {
+    road: R,
     damping: DampingSchedule,
     plant: Plant,
     internal_rate_hz: f64,
@@ -268,6 +385,20 @@ impl DriveSimulator {
         params: &QuarterCarParams,
         opts: &SimulationOptions,
     ) -> Result<DriveSimulator> {
+        DriveSimulator::from_road(road, damping, duration_s, params, opts)
+    }
+}
+
+impl<R: RoadInput> DriveSimulator<R> {
+    /// A simulator over any road, for `duration_s` seconds (samples at 0, 1/fs, …, duration:
+    /// `round(duration·fs) + 1` of them), with the linear damper.
+    pub fn from_road(
+        road: R,
+        damping: DampingSchedule,
+        duration_s: f64,
+        params: &QuarterCarParams,
+        opts: &SimulationOptions,
+    ) -> Result<DriveSimulator<R>> {
         params.validate()?;
         opts.validate()?;
         check_range(
@@ -282,6 +413,7 @@ impl DriveSimulator {
             m_us: params.m_us_kg,
             k_s: params.k_s_n_per_m,
             k_t: params.k_t_n_per_m,
+            damper: None,
         };
         let h = 1.0 / opts.internal_rate_hz;
         if h * plant.spectral_radius_bound(damping.max_level()) > RK4_MAX_H_RHO {
@@ -318,6 +450,26 @@ impl DriveSimulator {
         })
     }
 
+    /// This simulator with a nonlinear damper (friction, asymmetry); call before the first
+    /// sample. Refused when invalid or too stiff for RK4 at the internal rate.
+    pub fn with_damper(mut self, damper: DamperModel) -> Result<DriveSimulator<R>> {
+        damper.validate()?;
+        let plant = Plant {
+            damper: Some(damper),
+            ..self.plant
+        };
+        let c_max = self.c_override.unwrap_or(0.0).max(self.damping.max_level());
+        if plant.spectral_radius_bound(c_max) / self.internal_rate_hz > RK4_MAX_H_RHO {
+            return Err(EstimatorError::OutOfRange {
+                name: "damper.friction_smoothing_mps",
+                value: damper.friction_smoothing_mps,
+                expected: "a damper soft enough for RK4 stability at this internal rate",
+            });
+        }
+        self.plant = plant;
+        Ok(self)
+    }
+
     /// Number of samples the drive has in total.
     pub fn n_samples(&self) -> usize {
         self.n_samples
@@ -339,7 +491,7 @@ impl DriveSimulator {
     }
 
     /// The road being driven.
-    pub fn road(&self) -> &DriveRoad {
+    pub fn road(&self) -> &R {
         &self.road
     }
 
@@ -442,7 +594,7 @@ impl DriveSimulator {
     }
 }
 
-impl Iterator for DriveSimulator {
+impl<R: RoadInput> Iterator for DriveSimulator<R> {
     type Item = DriveSample;
     fn next(&mut self) -> Option<DriveSample> {
         self.next_sample()
@@ -462,8 +614,8 @@ pub fn simulate(
 }
 
 /// Runs a streaming simulator to its end and collects the drive.
-pub fn collect(
-    mut sim: DriveSimulator,
+pub fn collect<R: RoadInput>(
+    mut sim: DriveSimulator<R>,
     mut progress: Option<&mut dyn FnMut(f64)>,
 ) -> Result<Drive> {
     let n = sim.n_samples();
@@ -818,5 +970,138 @@ mod tests {
         assert!(fractions.windows(2).all(|w| w[0] <= w[1]));
         assert_eq!(fractions.last(), Some(&1.0));
         assert!(fractions.len() >= 50);
+    }
+
+    /// The built-in road behind the generic interface, to check the generic path.
+    struct Wrapped(DriveRoad);
+    impl RoadInput for Wrapped {
+        fn height_at(&self, t_s: f64) -> f64 {
+            self.0.height_at(t_s)
+        }
+        fn speed_at(&self, t_s: f64) -> f64 {
+            self.0.speed_at(t_s)
+        }
+        fn class_at(&self, t_s: f64) -> Option<IsoClass> {
+            self.0.class_at(t_s)
+        }
+    }
+
+    fn iso_road() -> DriveRoad {
+        let spatial = RoadSpec::new(5, vec![RoadPiece::iso(IsoClass::D, 400.0)]);
+        DriveRoad::build(
+            &DriveRoadSpec {
+                spatial: Some(spatial),
+                temporal: None,
+            },
+            SpeedProfile::constant(12.0).unwrap(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn any_road_and_a_linear_damper_model_give_the_same_drive() {
+        let opts = SimulationOptions {
+            noise: SensorNoise::REALISTIC,
+            noise_seed: 3,
+            ..SimulationOptions::default()
+        };
+        let damping = DampingSchedule::new(vec![(0.0, 800.0), (5.0, 3000.0)]).unwrap();
+        let run = |sim: DriveSimulator| collect(sim, None).unwrap().samples;
+        let built_in =
+            run(
+                DriveSimulator::from_parts(iso_road(), damping.clone(), 10.0, &sedan(), &opts)
+                    .unwrap(),
+            );
+        let generic =
+            DriveSimulator::from_road(Wrapped(iso_road()), damping.clone(), 10.0, &sedan(), &opts)
+                .unwrap();
+        assert_eq!(collect(generic, None).unwrap().samples, built_in);
+        let linear_model = DriveSimulator::from_parts(iso_road(), damping, 10.0, &sedan(), &opts)
+            .unwrap()
+            .with_damper(DamperModel::default())
+            .unwrap();
+        assert_eq!(run(linear_model), built_in);
+    }
+
+    #[test]
+    fn a_real_damper_shows_in_the_measured_force() {
+        let p = sedan();
+        let damper = DamperModel {
+            friction_n: 40.0,
+            friction_smoothing_mps: 0.01,
+            rebound_factor: 1.5,
+            compression_factor: 0.5,
+        };
+        let drive = |d: Option<DamperModel>| {
+            let road = DriveRoad::build(
+                &DriveRoadSpec {
+                    spatial: None,
+                    temporal: Some(TemporalRoadSpec::Sine {
+                        freq_hz: 3.0,
+                        amp_m: 0.01,
+                    }),
+                },
+                SpeedProfile::constant(8.0).unwrap(),
+            )
+            .unwrap();
+            let mut sim = DriveSimulator::from_parts(
+                road,
+                DampingSchedule::constant(1500.0).unwrap(),
+                20.0,
+                &p,
+                &SimulationOptions::default(),
+            )
+            .unwrap();
+            if let Some(d) = d {
+                sim = sim.with_damper(d).unwrap();
+            }
+            collect(sim, None).unwrap().samples
+        };
+        let ratio = |s: &[DriveSample]| {
+            let tail = &s[2000..];
+            let max = tail.iter().map(|x| x.m.f_damper_n).fold(f64::MIN, f64::max);
+            let min = tail.iter().map(|x| x.m.f_damper_n).fold(f64::MAX, f64::min);
+            max / -min
+        };
+        let real = drive(Some(damper));
+        // Rebound 1.5 vs compression 0.5: the force peaks ~3× higher in extension.
+        let r = ratio(&real);
+        assert!(
+            (1.5..5.0).contains(&r),
+            "rebound/compression peak ratio {r}"
+        );
+        let lin = ratio(&drive(None));
+        assert!((lin - 1.0).abs() < 0.1, "linear damper peak ratio {lin}");
+        // The sprung equation holds with the measured (actual) force.
+        for s in &real {
+            let m = s.m;
+            let a_s = (-p.k_s_n_per_m * m.z_def_m - m.f_damper_n) / p.m_s_kg;
+            assert!((m.zdd_s_mps2 - a_s).abs() < 1e-9 * (1.0 + a_s.abs()));
+        }
+        let bad = DamperModel {
+            friction_smoothing_mps: 0.0,
+            ..damper
+        };
+        let sim = DriveSimulator::from_parts(
+            iso_road(),
+            DampingSchedule::constant(1500.0).unwrap(),
+            1.0,
+            &p,
+            &SimulationOptions::default(),
+        )
+        .unwrap();
+        match sim.clone().with_damper(bad).unwrap_err() {
+            EstimatorError::OutOfRange { name, .. } => {
+                assert_eq!(name, "damper.friction_smoothing_mps")
+            }
+            other => panic!("{other:?}"),
+        }
+        // Friction so sharp that RK4 at 1 kHz would go unstable is refused, not simulated.
+        let stiff = DamperModel {
+            friction_n: 5000.0,
+            friction_smoothing_mps: 1e-4,
+            ..damper
+        };
+        assert!(sim.with_damper(stiff).is_err());
     }
 }

@@ -1,0 +1,980 @@
+//! Real-world robustness suite (issue 8): cars that differ from their calibration, on roads from
+//! an independent generator ([`roadprof_estimator::road_ifft`]), scored per condition.
+//!
+//! ```text
+//! cargo run --release -p roadprof-estimator --example realworld_suite -- \
+//!     [--quick] [--seeds N] [--cars sedan,suv,compact,inove] [--conditions urban,highway,...]
+//!     [--duration S] [--jobs N] [--out DIR]
+//! ```
+//!
+//! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
+//! (default `out/realworld-suite`). The full run is 12 conditions × 4 cars × 3 seeds of 300 s;
+//! `--quick` is 1 seed of 150 s.
+//!
+//! # What is simulated
+//! - Roads: stretches of ISO classes A–E, Gd(n0) at the class's geometric mean or log-uniform
+//!   inside it, waviness w per stretch, smooth joins; potholes (2–6 cm deep, 0.3–1 m long), speed
+//!   bumps, expansion joints at known places (the class truth around them is the stretch's).
+//! - Cars: the truth car differs from the car that was calibrated: payload (sprung mass),
+//!   tyre stiffness, damper friction (Coulomb, smoothed) and rebound/compression asymmetry. The
+//!   damper-force channel is the actual force (friction included): it stays the input.
+//! - Each car (preset) is calibrated from its own simulated calibration drive (an ordinary
+//!   drive on an unknown road, at its calibration load) through [`calibrate`], the single
+//!   identification entry point; the estimator never sees the truth car.
+//! - Every drive runs through the default methods, built as the CLI builds them
+//!   ([`methods::build_pipeline`] with default settings), with realistic sensor noise.
+//!
+//! # Scores per condition (pooled over cars and seeds)
+//! Exact and ±1-class accuracy ([`metrics::evaluate`], time-based, scored = moving samples on an
+//! ISO road), the median and 90th percentile of |log4(Ĝd/Gd)| over decided samples (Ĝd the
+//! estimate's `gd_n0_m3`, Gd the stretch's true Gd(n0); 1 = one class), and the waviness error
+//! once the estimate carries one.
+//!
+//! Conditions that share a geometry (urban, highway, mixed) and a seed share the same class
+//! sequence, stretch lengths, realisation phases, speed profile and damping schedule, so the
+//! cost of each one-at-a-time condition against `centre` can be read directly.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+use roadprof_estimator::drive::{Drive, DriveSample};
+use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
+use roadprof_estimator::methods::{self, MethodSettings};
+use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
+use roadprof_estimator::pipeline::Estimate;
+use roadprof_estimator::qc_identify::identify_quarter_car;
+use roadprof_estimator::quarter_car::{
+    DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, collect,
+};
+use roadprof_estimator::rng::Rng;
+use roadprof_estimator::road_ifft::{
+    EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
+    random_speed_profile,
+};
+use roadprof_estimator::speed::KMH_TO_MPS;
+use roadprof_estimator::vehicle::{PRESET_NAMES, QuarterCarParams, SensorNoise, VehicleConfig};
+
+/// How the cars are calibrated today; printed with every table.
+// Switch at merge: when `calibrate` uses the self-calibration (no truth), change this label.
+const CALIBRATION_LABEL: &str = "calibrated with truth — to be replaced";
+/// Standard gravity, m/s² (friction is set as a fraction of the sprung weight).
+const G_MPS2: f64 = 9.806_65;
+/// Driven road beyond the drive's distance, m.
+const ROAD_MARGIN_M: f64 = 20.0;
+
+type Res<T> = std::result::Result<T, String>;
+
+/// The single identification entry point of the suite: a vehicle file from a calibration drive.
+///
+/// Today: `qc_identify::identify_quarter_car`, as `roadprof identify` does — it reads the drive's
+/// `z_r_true` (hence [`CALIBRATION_LABEL`]). At merge, replace the body by the self-calibration
+/// (sensor columns only). `road_scale` is the rig's geometry (1:5 for inove), a given of the
+/// test set-up, not something identified.
+fn calibrate(cal: &Drive, road_scale: f64, name: &str) -> Res<VehicleConfig> {
+    let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
+        .map_err(|e| format!("{name}: identification: {e}"))?;
+    let v = VehicleConfig {
+        name: format!("{name} (calibrated)"),
+        sample_rate_hz: cal.sample_rate_hz,
+        road_scale,
+        quarter_car: id.params,
+        noise: id.noise,
+        arx: None,
+    };
+    v.validate()
+        .map_err(|e| format!("{name}: identified vehicle: {e}"))?;
+    Ok(v)
+}
+
+/// Drive geometry: speeds, stretch lengths, damping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+enum Geometry {
+    /// 20–70 km/h, one stop, 60–200 m stretches, damping switched among the levels.
+    Urban,
+    /// 80–130 km/h, no stop, 200–600 m stretches, nominal damping.
+    Highway,
+    /// 10–130 km/h, two stops, 60–400 m stretches, damping switched.
+    Mixed,
+    /// The calibration drive: 25–90 km/h, one stop, 60–200 m stretches, damping switched.
+    Calibration,
+}
+
+impl Geometry {
+    fn salt(self) -> u64 {
+        match self {
+            Geometry::Urban => 1,
+            Geometry::Highway => 2,
+            Geometry::Mixed => 3,
+            Geometry::Calibration => 4,
+        }
+    }
+    /// (speed range km/h, max accel m/s², stops, stretch lengths m, switched damping).
+    fn params(self) -> ((f64, f64), f64, usize, (f64, f64), bool) {
+        match self {
+            Geometry::Urban => ((20.0, 70.0), 2.0, 1, (60.0, 200.0), true),
+            Geometry::Highway => ((80.0, 130.0), 1.0, 0, (200.0, 600.0), false),
+            Geometry::Mixed => ((10.0, 130.0), 2.0, 2, (60.0, 400.0), true),
+            Geometry::Calibration => ((25.0, 90.0), 2.0, 1, (60.0, 200.0), true),
+        }
+    }
+}
+
+/// One condition of the suite.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Condition {
+    name: &'static str,
+    what: &'static str,
+    geometry: Geometry,
+    /// Gd(n0) log-uniform inside the class (else the geometric mean).
+    in_class_gd: bool,
+    /// Waviness range per stretch.
+    waviness: (f64, f64),
+    /// Sprung-mass change vs calibration, fraction (range drawn per drive).
+    payload: (f64, f64),
+    /// Tyre-stiffness change vs calibration, fraction.
+    k_t: (f64, f64),
+    /// Damper friction and asymmetry.
+    friction: bool,
+    /// Potholes per km (driven, full-size).
+    potholes_per_km: f64,
+    /// Speed bumps and expansion joints.
+    bumps_joints: bool,
+    /// The issue's target for exact accuracy, %.
+    target_exact_pct: Option<f64>,
+}
+
+const BASE: Condition = Condition {
+    name: "",
+    what: "",
+    geometry: Geometry::Urban,
+    in_class_gd: false,
+    waviness: (2.0, 2.0),
+    payload: (0.0, 0.0),
+    k_t: (0.0, 0.0),
+    friction: false,
+    potholes_per_km: 0.0,
+    bumps_joints: false,
+    target_exact_pct: None,
+};
+
+fn conditions() -> Vec<Condition> {
+    vec![
+        Condition {
+            name: "centre",
+            what: "urban, class centres, w = 2, calibration load, linear damper",
+            target_exact_pct: Some(98.5),
+            ..BASE
+        },
+        Condition {
+            name: "centre-highway",
+            what: "highway, class centres, w = 2, calibration load",
+            geometry: Geometry::Highway,
+            target_exact_pct: Some(98.5),
+            ..BASE
+        },
+        Condition {
+            name: "waviness",
+            what: "centre + w 1.8–2.3 per stretch",
+            waviness: (1.8, 2.3),
+            ..BASE
+        },
+        Condition {
+            name: "payload",
+            what: "centre + sprung mass +20 %",
+            payload: (0.2, 0.2),
+            ..BASE
+        },
+        Condition {
+            name: "in-class-gd",
+            what: "centre + Gd(n0) log-uniform in class",
+            in_class_gd: true,
+            ..BASE
+        },
+        Condition {
+            name: "potholes",
+            what: "centre + potholes (2–6 cm, 0.3–1 m), ~2 per km",
+            potholes_per_km: 2.0,
+            ..BASE
+        },
+        Condition {
+            name: "k_t+15",
+            what: "centre + tyre stiffness +15 %",
+            k_t: (0.15, 0.15),
+            ..BASE
+        },
+        Condition {
+            name: "k_t-15",
+            what: "centre + tyre stiffness −15 %",
+            k_t: (-0.15, -0.15),
+            ..BASE
+        },
+        Condition {
+            name: "friction",
+            what: "centre + damper friction 0.5–1.5 % of sprung weight, rebound/compression asymmetry",
+            friction: true,
+            ..BASE
+        },
+        Condition {
+            name: "urban",
+            what: "urban: in-class Gd, w 1.8–2.3, +20 % payload, friction, potholes",
+            in_class_gd: true,
+            waviness: (1.8, 2.3),
+            payload: (0.2, 0.2),
+            friction: true,
+            potholes_per_km: 2.0,
+            target_exact_pct: Some(90.0),
+            ..BASE
+        },
+        Condition {
+            name: "highway",
+            what: "highway 80–130 km/h: in-class Gd, w 1.8–2.3, potholes, joints; calibration load",
+            geometry: Geometry::Highway,
+            in_class_gd: true,
+            waviness: (1.8, 2.3),
+            potholes_per_km: 1.0,
+            bumps_joints: true,
+            target_exact_pct: Some(94.0),
+            ..BASE
+        },
+        Condition {
+            name: "anything",
+            what: "10–130 km/h, 2 stops: in-class Gd, w 1.5–2.5, payload −10…+35 %, k_t ±15 %, friction, potholes, bumps, joints",
+            geometry: Geometry::Mixed,
+            in_class_gd: true,
+            waviness: (1.5, 2.5),
+            payload: (-0.1, 0.35),
+            k_t: (-0.15, 0.15),
+            friction: true,
+            potholes_per_km: 2.0,
+            bumps_joints: true,
+            ..BASE
+        },
+    ]
+}
+
+/// Random damping levels with dwell times in `dwell` s, never the same level twice in a row.
+fn switched_damping(rng: &mut Rng, levels: &[f64], duration_s: f64) -> Res<DampingSchedule> {
+    let n = levels.len() as u64;
+    let mut idx = rng.below(n);
+    let mut out = vec![(0.0, levels[idx as usize])];
+    let mut t = 0.0;
+    loop {
+        t += rng.uniform_range(10.0, 30.0);
+        if t >= duration_s {
+            break;
+        }
+        if n > 1 {
+            idx = (idx + 1 + rng.below(n - 1)) % n;
+        }
+        out.push((t, levels[idx as usize]));
+    }
+    DampingSchedule::new(out).map_err(|e| e.to_string())
+}
+
+/// Events along `length_full_m` (full-size): potholes at `per_km`, plus bumps and joints.
+fn place_events(
+    rng: &mut Rng,
+    length_full_m: f64,
+    potholes_per_km: f64,
+    bumps_joints: bool,
+    geometry: Geometry,
+) -> Vec<RoadEvent> {
+    let km = length_full_m / 1000.0;
+    let mut want: Vec<EventKind> = Vec::new();
+    let n_potholes = (potholes_per_km * km).round() as usize;
+    want.extend(std::iter::repeat_n(EventKind::Pothole, n_potholes));
+    if bumps_joints {
+        // Speed bumps only where the geometry has slow streets; joints on fast roads.
+        let (bumps, joints) = match geometry {
+            Geometry::Urban | Geometry::Calibration => ((1.0 * km).round() as usize, 0),
+            Geometry::Highway => (0, (1.0 * km).round() as usize),
+            Geometry::Mixed => ((0.5 * km).round() as usize, (0.5 * km).round() as usize),
+        };
+        want.extend(std::iter::repeat_n(EventKind::SpeedBump, bumps));
+        want.extend(std::iter::repeat_n(EventKind::ExpansionJoint, joints));
+    }
+    // Evenly spread slots with jitter: never overlapping, never at the road's ends.
+    let n = want.len();
+    let mut out = Vec::with_capacity(n);
+    for (i, kind) in want.into_iter().enumerate() {
+        let slot = length_full_m / (n as f64 + 1.0);
+        let start = slot * (i as f64 + 1.0) + rng.uniform_range(-0.3, 0.3) * slot;
+        let (length_m, height_m) = match kind {
+            EventKind::Pothole => (rng.uniform_range(0.3, 1.0), -rng.uniform_range(0.02, 0.06)),
+            EventKind::SpeedBump => (rng.uniform_range(2.0, 4.0), rng.uniform_range(0.05, 0.08)),
+            EventKind::ExpansionJoint => (
+                rng.uniform_range(0.03, 0.08),
+                -rng.uniform_range(0.01, 0.02),
+            ),
+        };
+        out.push(RoadEvent {
+            kind,
+            start_m: start,
+            length_m,
+            height_m,
+        });
+    }
+    // Bumps, potholes and joints were drawn by kind; shuffle their places so that kinds mix.
+    for i in (1..out.len()).rev() {
+        let j = rng.below(i as u64 + 1) as usize;
+        let (a, b) = (out[i].start_m, out[j].start_m);
+        out[i].start_m = b;
+        out[j].start_m = a;
+    }
+    out
+}
+
+/// Everything one simulated drive needs, drawn from the seed.
+struct DrivePlan {
+    drive: RoughDrive,
+    damping: DampingSchedule,
+    truth: QuarterCarParams,
+    damper: Option<DamperModel>,
+    duration_s: f64,
+}
+
+/// Streams of one drive's random choices, so that conditions differ only where they should.
+fn stream(seed: u64, geometry: Geometry, what: u64) -> Rng {
+    Rng::stream(seed.wrapping_mul(0x100) ^ geometry.salt(), what)
+}
+
+fn plan(
+    cond: &Condition,
+    car: &VehicleConfig,
+    seed: u64,
+    duration_s: f64,
+    classes: &[IsoClass],
+) -> Res<DrivePlan> {
+    let g = cond.geometry;
+    let ((v_lo, v_hi), accel, stops, (len_lo, len_hi), switched) = g.params();
+    let mut r_speed = stream(seed, g, 1);
+    let speed = random_speed_profile(
+        &mut r_speed,
+        duration_s,
+        (v_lo * KMH_TO_MPS, v_hi * KMH_TO_MPS),
+        accel,
+        stops,
+    )
+    .map_err(|e| e.to_string())?;
+    let scale = car.road_scale;
+    let total_driven = speed.distance_at(duration_s) + ROAD_MARGIN_M;
+    let (mut r_layout, mut r_gd, mut r_w) =
+        (stream(seed, g, 2), stream(seed, g, 3), stream(seed, g, 4));
+    let mut stretches = Vec::new();
+    let mut driven = 0.0;
+    let mut prev: Option<IsoClass> = None;
+    while driven < total_driven {
+        let len = r_layout.uniform_range(len_lo, len_hi);
+        let pool: Vec<IsoClass> = classes
+            .iter()
+            .copied()
+            .filter(|c| Some(*c) != prev)
+            .collect();
+        let class = pool[r_layout.below(pool.len() as u64) as usize];
+        prev = Some(class);
+        // Draw both always, so that switching a condition on does not move the other draws.
+        let (lo, hi) = class_band_m3(class);
+        let gd_draw = r_gd.uniform_range(lo.ln(), hi.ln()).exp();
+        let w_draw = r_w.uniform_range(cond.waviness.0, cond.waviness.1);
+        stretches.push(Stretch {
+            class,
+            length_m: len / scale,
+            gd_n0_m3: if cond.in_class_gd {
+                gd_draw
+            } else {
+                class.gd_geometric_mean_m3()
+            },
+            waviness: w_draw,
+        });
+        driven += len;
+    }
+    let mut spec = RoughRoadSpec::new(stream(seed, g, 5).next_u64(), stretches);
+    spec.height_scale = scale;
+    spec.length_scale = scale;
+    spec.events = place_events(
+        &mut stream(seed, g, 6),
+        spec.full_length_m(),
+        cond.potholes_per_km,
+        cond.bumps_joints,
+        g,
+    );
+    let road = RoughRoad::build(&spec).map_err(|e| e.to_string())?;
+    let q = &car.quarter_car;
+    let damping = if switched && !q.damping_levels_ns_per_m.is_empty() {
+        switched_damping(
+            &mut stream(seed, g, 7),
+            &q.damping_levels_ns_per_m,
+            duration_s,
+        )?
+    } else {
+        DampingSchedule::constant(q.c_nominal_ns_per_m).map_err(|e| e.to_string())?
+    };
+    let mut r_car = stream(seed, g, 8);
+    let payload = r_car.uniform_range(cond.payload.0, cond.payload.1);
+    let kt = r_car.uniform_range(cond.k_t.0, cond.k_t.1);
+    let friction_frac = r_car.uniform_range(0.005, 0.015);
+    let rebound = r_car.uniform_range(1.2, 1.5);
+    let compression = r_car.uniform_range(0.6, 0.8);
+    let mut truth = q.clone();
+    truth.m_s_kg *= 1.0 + payload;
+    truth.k_t_n_per_m *= 1.0 + kt;
+    let damper = cond.friction.then(|| DamperModel {
+        friction_n: friction_frac * q.m_s_kg * G_MPS2,
+        // Friction builds up within a few mm/s of stroke speed (scaled with the rig).
+        friction_smoothing_mps: 0.01 * scale.sqrt(),
+        rebound_factor: rebound,
+        compression_factor: compression,
+    });
+    Ok(DrivePlan {
+        drive: RoughDrive { road, speed },
+        damping,
+        truth,
+        damper,
+        duration_s,
+    })
+}
+
+fn simulate(p: &DrivePlan, noise_seed: u64) -> Res<Drive> {
+    let opts = SimulationOptions {
+        noise: SensorNoise::REALISTIC,
+        noise_seed,
+        ..SimulationOptions::default()
+    };
+    let mut sim = DriveSimulator::from_road(
+        p.drive.clone(),
+        p.damping.clone(),
+        p.duration_s,
+        &p.truth,
+        &opts,
+    )
+    .map_err(|e| e.to_string())?;
+    if let Some(d) = p.damper {
+        sim = sim.with_damper(d).map_err(|e| e.to_string())?;
+    }
+    collect(sim, None).map_err(|e| e.to_string())
+}
+
+/// The calibration drive of `car`: an ordinary 150 s drive at 25–90 km/h with one stop on an
+/// unknown B–D road (in-class Gd, w 1.8–2.3), damping switched, calibration load, linear damper.
+fn calibration_drive(car: &VehicleConfig, seed: u64) -> Res<Drive> {
+    let cond = Condition {
+        geometry: Geometry::Calibration,
+        in_class_gd: true,
+        waviness: (1.8, 2.3),
+        ..BASE
+    };
+    let p = plan(
+        &cond,
+        car,
+        seed,
+        150.0,
+        &[IsoClass::B, IsoClass::C, IsoClass::D],
+    )?;
+    simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1)
+}
+
+/// Per-drive scores, summed per condition later.
+#[derive(Debug, Clone, Default)]
+struct Tally {
+    drives: usize,
+    scored: u64,
+    right: u64,
+    within_one: u64,
+    /// |log4(Ĝd/Gd)| on decided samples.
+    gd_err: Vec<f32>,
+    /// |ŵ − w| on decided samples (empty until the estimate has a waviness).
+    w_err: Vec<f32>,
+    event_samples: u64,
+    event_right: u64,
+}
+
+impl Tally {
+    fn add(&mut self, o: &Tally) {
+        self.drives += o.drives;
+        self.scored += o.scored;
+        self.right += o.right;
+        self.within_one += o.within_one;
+        self.gd_err.extend_from_slice(&o.gd_err);
+        self.w_err.extend_from_slice(&o.w_err);
+        self.event_samples += o.event_samples;
+        self.event_right += o.event_right;
+    }
+}
+
+fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Estimate>> {
+    let mut pipe = methods::build_pipeline(
+        methods::DEFAULT_OBSERVER,
+        methods::DEFAULT_CLASSIFIER,
+        vehicle,
+        &MethodSettings::default(),
+    )
+    .map_err(|e| e.to_string())?;
+    let mut est = Vec::with_capacity(samples.len());
+    for s in samples {
+        if let Some(e) = pipe.push(&s.m) {
+            est.push(e);
+        }
+    }
+    pipe.finish(&mut |e| est.push(e));
+    if est.len() != samples.len() {
+        return Err(format!(
+            "pipeline gave {} estimates for {} samples",
+            est.len(),
+            samples.len()
+        ));
+    }
+    Ok(est)
+}
+
+fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
+    let scored: Vec<ScoredSample> = drive
+        .samples
+        .iter()
+        .zip(est)
+        .map(|(s, e)| ScoredSample {
+            t_s: s.m.t_s,
+            v_mps: s.m.v_mps,
+            class_true: s.class_true,
+            class_hat: e.roughness.class,
+            z_r_true_m: s.z_r_true_m,
+            z_r_hat_m: e.road.z_r_hat_m,
+        })
+        .collect();
+    let ev = evaluate(&scored, None, &EvaluationOptions::default());
+    let count = |f: Option<f64>| (f.unwrap_or(0.0) * ev.scored_samples as f64).round() as u64;
+    let mut t = Tally {
+        drives: 1,
+        scored: ev.scored_samples,
+        right: count(ev.overall_accuracy),
+        within_one: count(ev.within_one_class),
+        ..Tally::default()
+    };
+    for (s, e) in drive.samples.iter().zip(est) {
+        let Some(truth) = s.class_true else { continue };
+        let x = plan.drive.distance_at(s.m.t_s);
+        if plan.drive.road.event_at(x).is_some() {
+            t.event_samples += 1;
+            t.event_right += u64::from(e.roughness.class == Some(truth));
+        }
+        let g_hat = e.roughness.gd_n0_m3;
+        if let (Some(_), Some(st)) = (e.roughness.class, plan.drive.road.stretch_at(x))
+            && g_hat > 0.0
+            && g_hat.is_finite()
+        {
+            t.gd_err
+                .push((class_coordinate(g_hat) - class_coordinate(st.gd_n0_m3)).abs() as f32);
+            // WAVINESS: when `Roughness` gains a waviness estimate (branch road), push
+            // |ŵ − st.waviness| into `t.w_err` here; the table then fills its "w err" columns.
+        }
+    }
+    t
+}
+
+/// Quantile `q` (0..1) of `v` by the nearest-rank rule; `None` when empty.
+fn quantile(v: &mut [f32], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f32::total_cmp);
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    Some(f64::from(v[i]))
+}
+
+/// One identification, compared with the preset it was simulated from.
+#[derive(Debug, Clone, Serialize)]
+struct CalibrationRow {
+    car: String,
+    seed: u64,
+    m_s_err_pct: f64,
+    m_us_err_pct: f64,
+    k_s_err_pct: f64,
+    k_t_err_pct: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct ConditionRow {
+    name: String,
+    what: String,
+    drives: usize,
+    scored_samples: u64,
+    exact_pct: Option<f64>,
+    within_one_pct: Option<f64>,
+    gd_err_median_class: Option<f64>,
+    gd_err_p90_class: Option<f64>,
+    w_err_median: Option<f64>,
+    w_err_p90: Option<f64>,
+    event_samples: u64,
+    event_exact_pct: Option<f64>,
+    target_exact_pct: Option<f64>,
+    /// Exact accuracy per car, %.
+    per_car_exact_pct: Vec<(String, Option<f64>)>,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    title: String,
+    calibration: String,
+    date_utc: String,
+    command: String,
+    seeds: Vec<u64>,
+    cars: Vec<String>,
+    duration_s: f64,
+    conditions: Vec<ConditionRow>,
+    calibrations: Vec<CalibrationRow>,
+    wall_time_s: f64,
+}
+
+fn pct(num: u64, den: u64) -> Option<f64> {
+    (den > 0).then(|| 100.0 * num as f64 / den as f64)
+}
+
+fn fmt(x: Option<f64>, digits: usize) -> String {
+    x.map_or("n/a".to_string(), |v| format!("{v:.digits$}"))
+}
+
+fn markdown(r: &Report) -> String {
+    let mut s = String::new();
+    s += &format!(
+        "Real-world robustness suite — {} ({}), {}; cars {}; seeds {:?}; {} s drives; `{}`\n\n",
+        r.title,
+        r.calibration,
+        r.date_utc,
+        r.cars.join(", "),
+        r.seeds,
+        r.duration_s,
+        r.command
+    );
+    s += "| condition | drives | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | p90 | w err median | w err p90 | on events exact % | target exact % |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|\n";
+    for c in &r.conditions {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            c.name,
+            c.drives,
+            fmt(c.exact_pct, 2),
+            fmt(c.within_one_pct, 2),
+            fmt(c.gd_err_median_class, 3),
+            fmt(c.gd_err_p90_class, 3),
+            fmt(c.w_err_median, 3),
+            fmt(c.w_err_p90, 3),
+            if c.event_samples > 0 {
+                format!(
+                    "{} ({} samples)",
+                    fmt(c.event_exact_pct, 1),
+                    c.event_samples
+                )
+            } else {
+                "—".into()
+            },
+            c.target_exact_pct.map_or("—".into(), |t| format!("≥ {t}"))
+        );
+    }
+    s += "\nExact accuracy per car, %:\n\n| condition |";
+    for car in &r.cars {
+        s += &format!(" {car} |");
+    }
+    s += "\n|---|";
+    s += &"---|".repeat(r.cars.len());
+    s += "\n";
+    for c in &r.conditions {
+        s += &format!("| {} |", c.name);
+        for (_, v) in &c.per_car_exact_pct {
+            s += &format!(" {} |", fmt(*v, 2));
+        }
+        s += "\n";
+    }
+    s += "\nConditions:\n\n";
+    for c in &r.conditions {
+        s += &format!("- `{}`: {}\n", c.name, c.what);
+    }
+    s += "\nIdentification errors (calibration drive → identified, vs the preset it was simulated from), %:\n\n| car | seed | m_s | m_us | k_s | k_t |\n|---|---|---|---|---|---|\n";
+    for c in &r.calibrations {
+        s += &format!(
+            "| {} | {} | {:+.2} | {:+.2} | {:+.2} | {:+.2} |\n",
+            c.car, c.seed, c.m_s_err_pct, c.m_us_err_pct, c.k_s_err_pct, c.k_t_err_pct
+        );
+    }
+    s += &format!(
+        "\nw err: the estimate has no waviness field yet (n/a). Wall time {:.0} s.\n",
+        r.wall_time_s
+    );
+    s
+}
+
+fn utc_now() -> String {
+    // Civil date from the Unix time (Howard Hinnant's days-from-civil inverse): no date crate.
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02} UTC",
+        rem / 3600,
+        (rem % 3600) / 60
+    )
+}
+
+struct Args {
+    quick: bool,
+    seeds: u64,
+    cars: Vec<String>,
+    conditions: Option<Vec<String>>,
+    duration_s: Option<f64>,
+    jobs: usize,
+    out: std::path::PathBuf,
+}
+
+fn parse_args() -> Res<Args> {
+    let mut a = Args {
+        quick: false,
+        seeds: 3,
+        cars: PRESET_NAMES.iter().map(|s| s.to_string()).collect(),
+        conditions: None,
+        duration_s: None,
+        jobs: std::thread::available_parallelism().map_or(2, |n| n.get().min(2)),
+        out: "out/realworld-suite".into(),
+    };
+    let list = |s: String| s.split(',').map(str::to_string).collect::<Vec<_>>();
+    let mut it = std::env::args().skip(1);
+    let mut seeds_given = false;
+    while let Some(x) = it.next() {
+        let mut val = || it.next().ok_or(format!("{x}: missing value"));
+        let num = |v: String, what: &str| -> Res<f64> {
+            v.parse::<f64>()
+                .ok()
+                .filter(|n| n.is_finite() && *n > 0.0)
+                .ok_or(format!("{what} {v}: expected a positive number"))
+        };
+        match x.as_str() {
+            "--quick" => a.quick = true,
+            "--seeds" => {
+                a.seeds = num(val()?, "--seeds")? as u64;
+                seeds_given = true;
+            }
+            "--cars" => a.cars = list(val()?),
+            "--conditions" => a.conditions = Some(list(val()?)),
+            "--duration" => a.duration_s = Some(num(val()?, "--duration")?),
+            "--jobs" => a.jobs = num(val()?, "--jobs")? as usize,
+            "--out" => a.out = val()?.into(),
+            "-h" | "--help" => {
+                return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR]"
+                    .into());
+            }
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    if a.quick && !seeds_given {
+        a.seeds = 1;
+    }
+    Ok(a)
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("realworld_suite: {e}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Res<()> {
+    let args = parse_args()?;
+    let t0 = Instant::now();
+    let duration = args
+        .duration_s
+        .unwrap_or(if args.quick { 150.0 } else { 300.0 });
+    let mut conds = conditions();
+    if let Some(names) = &args.conditions {
+        for n in names {
+            if !conds.iter().any(|c| c.name == n) {
+                let valid: Vec<&str> = conds.iter().map(|c| c.name).collect();
+                return Err(format!(
+                    "unknown condition {n}; valid: {}",
+                    valid.join(", ")
+                ));
+            }
+        }
+        conds.retain(|c| names.iter().any(|n| n == c.name));
+    }
+    let cars: Vec<VehicleConfig> = args
+        .cars
+        .iter()
+        .map(|n| VehicleConfig::preset(n).map_err(|e| e.to_string()))
+        .collect::<Res<_>>()?;
+    let seeds: Vec<u64> = (1..=args.seeds).collect();
+    let classes = [
+        IsoClass::A,
+        IsoClass::B,
+        IsoClass::C,
+        IsoClass::D,
+        IsoClass::E,
+    ];
+
+    let n_cal = cars.len() * seeds.len();
+    let n_drives = n_cal * conds.len();
+    let bar = ProgressBar::new((n_cal + n_drives) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} eta {eta} {msg}")
+            .map_err(|e| e.to_string())?
+            .progress_chars("=> "),
+    );
+    let run_jobs = |n: usize, f: &(dyn Fn(usize) -> Res<()> + Sync)| -> Res<()> {
+        let next = AtomicUsize::new(0);
+        let failure: Mutex<Option<String>> = Mutex::new(None);
+        std::thread::scope(|s| {
+            for _ in 0..args.jobs.max(1) {
+                s.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= n {
+                            break;
+                        }
+                        if let Err(e) = f(i) {
+                            if let Ok(mut g) = failure.lock() {
+                                g.get_or_insert(e);
+                            }
+                            next.store(n, Ordering::Relaxed);
+                        }
+                        bar.inc(1);
+                    }
+                });
+            }
+        });
+        match failure.into_inner() {
+            Ok(Some(e)) => Err(e),
+            _ => Ok(()),
+        }
+    };
+
+    // 1. Calibrations, one per car and seed.
+    let calibrated: Vec<Mutex<Option<(VehicleConfig, CalibrationRow)>>> =
+        (0..n_cal).map(|_| Mutex::new(None)).collect();
+    bar.set_message("calibrating");
+    run_jobs(n_cal, &|i| {
+        let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
+        let cal = calibration_drive(car, seed)?;
+        let v = calibrate(&cal, car.road_scale, &car.name)?;
+        let rel = |a: f64, b: f64| 100.0 * (a / b - 1.0);
+        let (p, q) = (&v.quarter_car, &car.quarter_car);
+        let row = CalibrationRow {
+            car: car.name.clone(),
+            seed,
+            m_s_err_pct: rel(p.m_s_kg, q.m_s_kg),
+            m_us_err_pct: rel(p.m_us_kg, q.m_us_kg),
+            k_s_err_pct: rel(p.k_s_n_per_m, q.k_s_n_per_m),
+            k_t_err_pct: rel(p.k_t_n_per_m, q.k_t_n_per_m),
+        };
+        if let Ok(mut g) = calibrated[i].lock() {
+            *g = Some((v, row));
+        }
+        Ok(())
+    })?;
+    let calibrated: Vec<(VehicleConfig, CalibrationRow)> = calibrated
+        .into_iter()
+        .map(|m| m.into_inner().ok().flatten().ok_or("calibration missing"))
+        .collect::<std::result::Result<_, _>>()?;
+
+    // 2. Drives: condition × car × seed.
+    let tallies: Vec<Mutex<Tally>> = (0..n_drives)
+        .map(|_| Mutex::new(Tally::default()))
+        .collect();
+    bar.set_message("driving");
+    run_jobs(n_drives, &|i| {
+        let (ci, rest) = (i / n_cal, i % n_cal);
+        let (cond, car, seed) = (
+            &conds[ci],
+            &cars[rest / seeds.len()],
+            seeds[rest % seeds.len()],
+        );
+        let vehicle = &calibrated[rest].0;
+        let p = plan(cond, car, seed, duration, &classes)?;
+        // The same sensor noise for every condition of a car and seed: only the condition moves.
+        let drive = simulate(&p, seed.wrapping_mul(7919) ^ ((rest as u64) << 32))
+            .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;
+        let mut v = vehicle.clone();
+        v.sample_rate_hz = drive.sample_rate_hz;
+        let est = run_pipeline(&v, &drive.samples)?;
+        let t = score(&p, &drive, &est);
+        if let Ok(mut g) = tallies[i].lock() {
+            *g = t;
+        }
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    let tallies: Vec<Tally> = tallies
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_default())
+        .collect();
+
+    let mut rows = Vec::new();
+    for (ci, cond) in conds.iter().enumerate() {
+        let mut all = Tally::default();
+        let mut per_car = Vec::new();
+        for (k, car) in cars.iter().enumerate() {
+            let mut c = Tally::default();
+            for si in 0..seeds.len() {
+                c.add(&tallies[ci * n_cal + k * seeds.len() + si]);
+            }
+            per_car.push((car.name.clone(), pct(c.right, c.scored)));
+            all.add(&c);
+        }
+        rows.push(ConditionRow {
+            name: cond.name.into(),
+            what: cond.what.into(),
+            drives: all.drives,
+            scored_samples: all.scored,
+            exact_pct: pct(all.right, all.scored),
+            within_one_pct: pct(all.within_one, all.scored),
+            gd_err_median_class: quantile(&mut all.gd_err, 0.5),
+            gd_err_p90_class: quantile(&mut all.gd_err, 0.9),
+            w_err_median: quantile(&mut all.w_err, 0.5),
+            w_err_p90: quantile(&mut all.w_err, 0.9),
+            event_samples: all.event_samples,
+            event_exact_pct: pct(all.event_right, all.event_samples),
+            target_exact_pct: cond.target_exact_pct,
+            per_car_exact_pct: per_car,
+        });
+    }
+    let command: Vec<String> = std::env::args().skip(1).collect();
+    let report = Report {
+        title: if args.quick { "quick" } else { "full" }.into(),
+        calibration: CALIBRATION_LABEL.into(),
+        date_utc: utc_now(),
+        command: format!(
+            "cargo run --release -p roadprof-estimator --example realworld_suite --{}{}",
+            if command.is_empty() { "" } else { " " },
+            command.join(" ")
+        ),
+        seeds,
+        cars: cars.iter().map(|c| c.name.clone()).collect(),
+        duration_s: duration,
+        conditions: rows,
+        calibrations: calibrated.into_iter().map(|c| c.1).collect(),
+        wall_time_s: t0.elapsed().as_secs_f64(),
+    };
+    let md = markdown(&report);
+    print!("{md}");
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let md_path = args.out.join("realworld_suite.md");
+    let json_path = args.out.join("realworld_suite.json");
+    std::fs::write(&md_path, &md).map_err(|e| format!("{}: {e}", md_path.display()))?;
+    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+    std::fs::write(&json_path, json).map_err(|e| format!("{}: {e}", json_path.display()))?;
+    eprintln!("wrote {} and {}", md_path.display(), json_path.display());
+    Ok(())
+}
