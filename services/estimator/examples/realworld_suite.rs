@@ -8,8 +8,8 @@
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
-//! (default `out/realworld-suite`). The full run is 12 conditions × 4 cars × 3 seeds of 300 s;
-//! `--quick` is 1 seed of 150 s.
+//! (default `out/realworld-suite`). The full run is 12 conditions × 4 cars × 5 seeds of 300 s
+//! (240 drives + 20 calibration drives, a few minutes on 2 cores); `--quick` is 2 seeds of 150 s.
 //!
 //! # What is simulated
 //! - Roads: stretches of ISO classes A–E, Gd(n0) at the class's geometric mean or log-uniform
@@ -742,7 +742,7 @@ struct Args {
 fn parse_args() -> Res<Args> {
     let mut a = Args {
         quick: false,
-        seeds: 3,
+        seeds: 5,
         cars: PRESET_NAMES.iter().map(|s| s.to_string()).collect(),
         conditions: None,
         duration_s: None,
@@ -780,7 +780,7 @@ fn parse_args() -> Res<Args> {
         }
     }
     if a.quick && !seeds_given {
-        a.seeds = 1;
+        a.seeds = 2;
     }
     Ok(a)
 }
