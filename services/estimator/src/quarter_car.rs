@@ -1021,6 +1021,19 @@ mod tests {
             .with_damper(DamperModel::default())
             .unwrap();
         assert_eq!(run(linear_model), built_in);
+        // The default road type keeps the services' spelling compiling (acquisition holds a
+        // `Vec<DriveSimulator>` and checks `.any(DriveSimulator::failed)`).
+        let sims: Vec<DriveSimulator> = vec![
+            DriveSimulator::from_parts(
+                iso_road(),
+                DampingSchedule::constant(1500.0).unwrap(),
+                1.0,
+                &sedan(),
+                &opts,
+            )
+            .unwrap(),
+        ];
+        assert!(!sims.iter().any(DriveSimulator::failed));
     }
 
     #[test]
