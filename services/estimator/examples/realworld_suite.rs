@@ -257,7 +257,7 @@ fn conditions() -> Vec<Condition> {
     ]
 }
 
-/// Random damping levels with dwell times in `dwell` s, never the same level twice in a row.
+/// Random damping levels held 10–30 s each, never the same level twice in a row.
 fn switched_damping(rng: &mut Rng, levels: &[f64], duration_s: f64) -> Res<DampingSchedule> {
     let n = levels.len() as u64;
     let mut idx = rng.below(n);
