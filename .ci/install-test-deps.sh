@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
 # Installs the external programs the gateway's system tests use: Debian's prometheus and
 # chromium, and the eclipse-zenoh Python package. Non-interactive and idempotent: what is
-# already installed is left as it is. Called by .ci/run; run it by hand before
-# `cargo test -p roadprof-gateway` on a fresh machine (or set ROADPROF_SKIP_EXTERNAL=1 to skip
-# those tests).
+# already installed is left as it is. Called by scripts/test.sh before it runs those tests
+# (`cargo test --workspace --test gateway -- --ignored`).
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
 

@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# Runs every test of the workspace: `cargo test --workspace`. The gateway's system tests talk to
-# real external programs (Debian's prometheus and chromium, Python eclipse-zenoh); they are
-# installed first when missing (needs root for apt-get, as on CI and the team's machines).
+# Runs every test of the workspace: `cargo test --workspace`, then the gateway's system tests
+# that talk to real external programs (Debian's prometheus and chromium, Python eclipse-zenoh).
+# Those are `#[ignore]`d in a plain `cargo test`; here they are installed first when missing
+# (needs root for apt-get, as on CI and the team's machines) and run with `--ignored`, in the
+# same build. ROADPROF_SKIP_EXTERNAL=1 skips the install and those tests (and says so).
+# Extra arguments go to both `cargo test` runs (e.g. `--release`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if [ "${ROADPROF_SKIP_EXTERNAL:-0}" != 1 ]; then
-    bash .ci/install-test-deps.sh
-fi
 cargo test --workspace "$@"
+if [ "${ROADPROF_SKIP_EXTERNAL:-0}" = 1 ]; then
+    echo "scripts/test.sh: ROADPROF_SKIP_EXTERNAL=1: the gateway's external-program tests were NOT run" >&2
+    exit 0
+fi
+bash .ci/install-test-deps.sh
+# `--workspace` keeps the feature set of the first run: nothing is rebuilt.
+cargo test --workspace --test gateway "$@" -- --ignored

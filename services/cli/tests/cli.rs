@@ -1,5 +1,5 @@
-//! Tests of the real `roadprof` binary: determinism, error messages, and the team's recorded
-//! drives end to end.
+//! Tests of the real `roadprof` binary: determinism, error messages, the paper's sine test, and
+//! every scenario and the drives committed under `tests/data` end to end.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers may panic: that is a failed test
 
@@ -316,68 +316,113 @@ fn paper_sine_test_converges_fast_and_rebuilds_the_road() {
     assert!(nrmse < 0.05, "road NRMSE {nrmse}");
 }
 
-fn datasets() -> Option<PathBuf> {
-    let candidates = [
-        std::env::var_os("ROADPROF_DATASETS").map(PathBuf::from),
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/datasets")),
-    ];
-    candidates
-        .into_iter()
-        .flatten()
-        .find(|p| p.join("MANIFEST.json").exists())
+/// A drive committed under `tests/data`: a file written by an earlier build must keep reading.
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+}
+
+/// `replay` and `evaluate --json` (the paper's method, which exercises every figure) of `drive`
+/// with `vehicle`: one estimate row per drive row, and metrics over every row.
+fn replays_and_evaluates(drive: &Path, vehicle: &str, work: &Path) {
+    let rows = std::fs::read_to_string(drive).unwrap().lines().count() - 1;
+    let out = work.join("est.csv");
+    ok(&["replay", s(drive), "--vehicle", vehicle, "--out", s(&out)]);
+    let est = std::fs::read_to_string(&out).unwrap();
+    let mut lines = est.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let class = header.iter().position(|h| *h == "class").unwrap();
+    let mut n = 0;
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), header.len(), "{drive:?}: {line}");
+        assert!(
+            ["-", "A", "B", "C", "D", "E", "F", "G", "H"].contains(&fields[class]),
+            "{drive:?}: {line}"
+        );
+        assert!(
+            !line.contains("NaN") && !line.contains("inf"),
+            "{drive:?}: {line}"
+        );
+        n += 1;
+    }
+    assert_eq!(n, rows, "{drive:?}: one estimate per drive row");
+    let r = ok(&[
+        "evaluate",
+        s(drive),
+        "--vehicle",
+        vehicle,
+        "--json",
+        "--observer",
+        "paper",
+        "--classifier",
+        "paper",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    let m = &v["metrics"];
+    assert_eq!(m["total_samples"], v["rows"], "{drive:?}");
+    assert_eq!(v["rows"].as_u64(), Some(rows as u64), "{drive:?}");
+    let scored = m["scored_samples"].as_u64().unwrap();
+    assert_eq!(
+        m["overall_accuracy"].is_number(),
+        scored > 0,
+        "{drive:?}: {v}"
+    );
+    assert!(m["road_nrmse"].is_number(), "{drive:?}: {v}");
 }
 
 #[test]
-fn every_recorded_drive_loads_replays_and_evaluates() {
-    let Some(dir) = datasets() else {
-        eprintln!("SKIPPED: no datasets (set ROADPROF_DATASETS)");
-        return;
-    };
-    let work = tmp("datasets");
+fn committed_drives_load_replay_and_evaluate() {
+    let work = tmp("committed");
+    for name in ["urban_noisy.csv", "rig_inove_sine.csv"] {
+        let drive = data(name);
+        assert!(drive.exists(), "{drive:?} is part of the repository");
+        let vehicle = if name.contains("inove") {
+            "inove"
+        } else {
+            "sedan"
+        };
+        replays_and_evaluates(&drive, vehicle, &work);
+    }
+}
+
+#[test]
+fn every_scenario_simulates_identifies_replays_and_evaluates() {
+    let work = tmp("scenarios");
+    let cal = work.join("cal.csv");
     let vehicle = work.join("sedan.toml");
     ok(&[
-        "identify",
-        s(&dir.join("sedan_cal_noise.csv")),
+        "simulate",
+        "--scenario",
+        "calibration",
+        "--seed",
+        "8",
         "--out",
-        s(&vehicle),
+        s(&cal),
     ]);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "csv"))
-        .collect();
-    files.sort();
-    assert!(files.len() >= 8, "{files:?}");
-    for file in &files {
-        let out = work.join("est.csv");
+    ok(&["identify", s(&cal), "--out", s(&vehicle)]);
+    for scenario in [
+        "sine",
+        "bumps",
+        "damping-steps",
+        "random-iso",
+        "speed-step",
+        "chirp",
+        "urban",
+        "highway",
+        "calibration",
+    ] {
+        let drive = work.join(format!("{scenario}.csv"));
         ok(&[
-            "replay",
-            s(file),
-            "--vehicle",
-            s(&vehicle),
+            "simulate",
+            "--scenario",
+            scenario,
+            "--seed",
+            "9",
             "--out",
-            s(&out),
+            s(&drive),
         ]);
-        let r = ok(&[
-            "evaluate",
-            s(file),
-            "--vehicle",
-            s(&vehicle),
-            "--json",
-            "--observer",
-            "paper",
-            "--classifier",
-            "paper",
-        ]);
-        let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
-        let m = &v["metrics"];
-        assert_eq!(m["total_samples"], v["rows"], "{file:?}");
-        let scored = m["scored_samples"].as_u64().unwrap();
-        assert_eq!(
-            m["overall_accuracy"].is_number(),
-            scored > 0,
-            "{file:?}: {v}"
-        );
-        assert!(m["road_nrmse"].is_number(), "{file:?}: {v}");
+        replays_and_evaluates(&drive, s(&vehicle), &work);
     }
 }

@@ -1,4 +1,4 @@
-//! Drive CSV in, estimate CSV out (the contracts of DESIGN.md).
+//! Drive CSV in, estimate CSV out (the contracts of docs/architecture.md).
 //!
 //! The reader streams: one [`DriveSample`] per row, with every problem reported as file:line
 //! (and column) plus what was expected. A non-finite or empty sensor value is not an error: it

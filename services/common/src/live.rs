@@ -263,13 +263,40 @@ mod tests {
     fn vehicle_owned_settings_are_not_live() {
         let mut live = LiveSettings::new("classifier", MethodSettings::default());
         let before = live.settings.clone();
-        let r = live.handle(&set("classifier.spatial.road_scale", 0.5), |_| Ok(()));
-        // Refused either way (not tunable, or not part of the settings file at all).
-        assert!(
-            [settings_status::REJECTED, settings_status::UNKNOWN_KEY].contains(&r.response.status),
-            "{}",
-            r.response.message()
-        );
+        // 0.5 is a value the core accepts (the 1:5 rig car uses 0.2), so only the guard can
+        // refuse these requests.
+        let mut valid = before.clone();
+        valid.classifier.paper.road_scale = 0.5;
+        valid.classifier.spatial.road_scale = 0.5;
+        assert!(valid.validate().is_ok());
+        for key in [
+            "classifier.paper.road_scale",
+            "classifier.spatial.road_scale",
+        ] {
+            let r = live.handle(&set(key, 0.5), |_| Ok(()));
+            assert_eq!(
+                r.response.status,
+                settings_status::REJECTED,
+                "{key}: {}",
+                r.response.message()
+            );
+            assert!(
+                r.response.message().contains("not tunable"),
+                "{key}: refused for another reason: {}",
+                r.response.message()
+            );
+            assert_eq!(r.response.value, 1.0, "{key}: the unchanged value");
+            assert!(r.changed.is_none(), "{key}");
+            assert_eq!(live.changes, 0, "{key}");
+        }
         assert_eq!(live.settings, before);
+        // A tunable neighbour in the same group goes through: the refusal above is the guard.
+        let ok = live.handle(&set("classifier.paper.t_f_s", 1.5), |_| Ok(()));
+        assert_eq!(
+            ok.response.status,
+            settings_status::OK,
+            "{}",
+            ok.response.message()
+        );
     }
 }

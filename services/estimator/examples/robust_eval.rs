@@ -1,9 +1,10 @@
 //! Development harness for the robust estimator (Kalman observer + spatial classifier).
 //!
 //! ```text
-//! # recorded drives, the car identified from a calibration drive (never from the sidecar):
+//! # drive CSVs (recorded, or from `roadprof simulate`), the car identified from a calibration
+//! # drive (never from the sidecar):
 //! cargo run --release -p roadprof-estimator --example robust_eval -- \
-//!     --cal ../shared/datasets/sedan_cal_noise.csv ../shared/datasets/sedan_T4_noise.csv ...
+//!     --cal cal.csv drive1.csv drive2.csv ...
 //!     [--obs-lag 0.05] [--cls-lag 0.45] [--causal] [--welch] [--perturb mix+|mix-|all+|all-]
 //!     [--max-avg 15] [--fa 1]
 //! # simulated robustness suite (vehicles × scenarios × seeds × noise × parameter errors):
@@ -371,7 +372,10 @@ fn main() {
         suite(&ks, &cs, &vehicles, &scenarios);
         return;
     }
-    let cal = cal.unwrap_or_else(|| "../shared/datasets/sedan_cal_noise.csv".into());
+    let Some(cal) = cal else {
+        eprintln!("robust_eval: --cal CAL.csv DRIVE.csv ... or --suite (see the file's docs)");
+        std::process::exit(2);
+    };
     let cal_samples = read_csv(&cal).unwrap_or_else(|e| panic!("{e}"));
     let rate = Drive::rate_from_time(&cal_samples).unwrap_or(200.0);
     let mut base = VehicleConfig::preset("sedan").unwrap_or_else(|e| panic!("{e}"));

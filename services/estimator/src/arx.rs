@@ -8,7 +8,7 @@
 //! ```
 //!
 //! Design choices and their reasons:
-//! - **Pre-filter** (NOTES #13): plain least squares is biased when y carries sensor noise
+//! - **Pre-filter** (docs/paper.md #13): plain least squares is biased when y carries sensor noise
 //!   (η is then coloured by A). Both u and y go through the *same* Butterworth low-pass
 //!   (default 4th order, 10 Hz) before the fit; a common LTI filter leaves the ARX relation
 //!   intact and removes the out-of-band noise that causes the bias. Each run of finite samples
@@ -63,7 +63,7 @@ pub struct ArxSettings {
     pub n_b: usize,
     /// Extra delay d, samples (0..=16). Default 0 (the paper: "in this case d = 0").
     pub d: usize,
-    /// Common low-pass on u and y before the fit; default 4th order at 10 Hz (NOTES #13).
+    /// Common low-pass on u and y before the fit; default 4th order at 10 Hz (docs/paper.md #13).
     pub prefilter: Option<Prefilter>,
     /// Fraction of the data (at the end) held out for the fit score, 0.05..=0.9. Default 0.3.
     pub holdout_fraction: f64,
@@ -420,7 +420,7 @@ pub fn max_pole_modulus(model: &ArxModel) -> f64 {
 ///
 /// **Do not use it as a default**: as printed it is unstable (a pole pair at |z| ≈ 1.06 near
 /// 7.6 Hz), its static gain is ≈ 0 (B has a zero near z = 1, while z_s/z_r needs gain 1) and
-/// it has a zero outside the unit circle (NOTES #12; the coefficients are rounded to three
+/// it has a zero outside the unit circle (docs/paper.md #12; the coefficients are rounded to three
 /// decimals, which this sensitive a polynomial cannot survive). Kept for documentation and tests.
 pub fn paper_fig4_model() -> ArxModel {
     ArxModel {
@@ -814,54 +814,58 @@ mod tests {
         }
     }
 }
-/// Reference check on the shared simulator's calibration drive, when it is present.
+/// The pre-filter's effect on a noisy calibration drive made by the simulator in the test.
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
-mod dataset_tests {
+pub(crate) mod simulated_drive_tests {
     use super::*;
+    use crate::quarter_car::{SimulationOptions, simulate};
+    use crate::scenario::build_scenario;
+    use crate::vehicle::{SensorNoise, VehicleConfig};
 
-    fn load(name: &str) -> Option<(Vec<f64>, Vec<f64>)> {
-        let text = std::fs::read_to_string(format!("/work/shared/datasets/{name}")).ok()?;
-        let (mut u, mut y) = (vec![], vec![]);
-        for line in text.lines().skip(1) {
-            let f: Vec<&str> = line.split(',').collect();
-            let p = |i: usize| {
-                f.get(i)
-                    .and_then(|s| s.parse::<f64>().ok())
-                    .unwrap_or(f64::NAN)
-            };
-            u.push(p(8));
-            y.push(p(4) + p(3));
-        }
-        Some((u, y))
+    /// (u, y) of scenario `name` driven by the sedan: u the true road, y = z_def + z_us (the
+    /// observer's default output), with the given sensor noise.
+    pub(crate) fn drive(name: &str, seed: u64, noise: SensorNoise) -> (Vec<f64>, Vec<f64>) {
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let spec = build_scenario(name, &car, seed).unwrap();
+        let opts = SimulationOptions {
+            noise,
+            noise_seed: seed + 1,
+            ..SimulationOptions::default()
+        };
+        let d = simulate(&spec, &car.quarter_car, &opts, None).unwrap();
+        d.samples
+            .iter()
+            .map(|s| (s.z_r_true_m.unwrap(), s.m.z_def_m + s.m.z_us_m))
+            .unzip()
     }
 
     #[test]
-    fn sedan_calibration_drive_fits_well_with_prefilter_only() {
-        let Some((u, y)) = load("sedan_cal_noise.csv") else {
-            return;
-        };
-        let with = identify_arx(&u, &y, 200.0, &ArxSettings::default()).unwrap();
-        let without = identify_arx(
-            &u,
-            &y,
-            200.0,
-            &ArxSettings {
-                prefilter: None,
-                ..ArxSettings::default()
-            },
-        )
-        .unwrap();
-        assert!(
-            with.fit_percent_holdout > 98.0,
-            "{}",
-            with.fit_percent_holdout
-        );
-        assert!(
-            without.fit_percent_holdout < with.fit_percent_holdout - 5.0,
-            "{} vs {}",
-            without.fit_percent_holdout,
-            with.fit_percent_holdout
-        );
+    fn noisy_calibration_drive_fits_well_with_prefilter_only() {
+        for seed in [3, 17] {
+            let (u, y) = drive("calibration", seed, SensorNoise::REALISTIC);
+            let with = identify_arx(&u, &y, 200.0, &ArxSettings::default()).unwrap();
+            let without = identify_arx(
+                &u,
+                &y,
+                200.0,
+                &ArxSettings {
+                    prefilter: None,
+                    ..ArxSettings::default()
+                },
+            )
+            .unwrap();
+            assert!(
+                with.fit_percent_holdout > 98.0,
+                "seed {seed}: {}",
+                with.fit_percent_holdout
+            );
+            assert!(
+                without.fit_percent_holdout < with.fit_percent_holdout - 5.0,
+                "seed {seed}: {} vs {}",
+                without.fit_percent_holdout,
+                with.fit_percent_holdout
+            );
+        }
     }
 }

@@ -1,6 +1,6 @@
 //! Butterworth low-pass (and a first-order DC blocker), coefficients kept apart from state.
 //!
-//! Used to pre-filter both signals of the ARX identification (NOTES #13: plain least squares is
+//! Used to pre-filter both signals of the ARX identification (docs/paper.md #13: plain least squares is
 //! biased under sensor noise; the same low-pass on u and y keeps the ARX relation and removes
 //! most of the noise).
 //!
@@ -9,7 +9,7 @@
 //! filter is exactly −3 dB at `cutoff_hz`, and each conjugate pair becomes one biquad through
 //! the bilinear transform (an odd order adds one first-order section). Sections are run in
 //! transposed direct form II. Coefficients ([`ButterworthLowpass`]) are immutable and `Copy`;
-//! the delay line ([`CascadeState`]) is separate (STYLE point 3), so a retune can keep or reset
+//! the delay line ([`CascadeState`]) is separate (design apart from state), so a retune can keep or reset
 //! the state deliberately.
 
 use crate::error::{EstimatorError, Result, check_range};

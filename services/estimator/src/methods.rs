@@ -5,7 +5,7 @@
 //! default), `welch` (Welch PSD over a sliding spatial window + Gd(n0) fit) and `paper`
 //! (eqs. 20–24). Any observer combines with any classifier.
 //!
-//! Settings are grouped by service, as in the live-settings JSON of DESIGN.md:
+//! Settings are grouped by service, as in the live-settings JSON (docs/architecture.md):
 //! `[observer.paper]`, `[observer.kalman]`, `[classifier.paper]`, `[classifier.spatial]`.
 
 use serde::{Deserialize, Serialize};

@@ -14,17 +14,17 @@
 //!    estimate does not drag f̂ down. Running sums over a ring buffer, recomputed exactly from
 //!    the buffer once per window so rounding cannot accumulate. Zero energy (variance below
 //!    [`ENERGY_FLOOR_M2`]) → f̂ unknown.
-//! 2. **Amplitude, eqs. (21)–(22)** (NOTES #9): a running one-cycle DFT of ẑ_r over the last
+//! 2. **Amplitude, eqs. (21)–(22)** (docs/paper.md #9): a running one-cycle DFT of ẑ_r over the last
 //!    N = round(fs / f̂) samples (f̂ clamped to `[f_min_hz, f_max_hz]`),
 //!    α = c·Σ_j ẑ(k−N+1+j)·cos(2πj/N), β = c·Σ_j ẑ(k−N+1+j)·sin(2πj/N), Â = sqrt(α² + β²).
 //!    The printed c = 1/N gives half a sinusoid's amplitude; we use c = 2/N (the Fourier-series
 //!    coefficient), keeping 1/N behind `literal_dft_scale`. The window holds exactly one cycle of
 //!    the bin frequency f_b = fs/N, so a DC offset is rejected exactly. O(N) per sample
 //!    (a sliding DFT cannot follow a changing N), one `sin_cos` plus a phasor rotation.
-//! 3. **PSD, eq. (23)** (NOTES #10): Â is RMS-averaged over `rms_window_s` (1 s, as in the text
+//! 3. **PSD, eq. (23)** (docs/paper.md #10): Â is RMS-averaged over `rms_window_s` (1 s, as in the text
 //!    under Fig. 13), then S = Â_rms² / (2Δf) with Δf = f_b = fs/N, the one-cycle DFT's bin
 //!    width: for a locally flat one-sided PSD G, E(Â²) = 2·G·f_b, so S is unbiased.
-//! 4. **Thresholds, eq. (24)** with Table II (NOTES #11), in one of two forms:
+//! 4. **Thresholds, eq. (24)** with Table II (docs/paper.md #11), in one of two forms:
 //!    - [`ThresholdForm::Consistent`] (default): Table II's c_r are ISO's Gd(n0) limits × n0²
 //!      (D's upper 2048e-6 m³ × 0.01 ≈ 2.0e-5), i.e. Gd(n) = c_r·n^-2 with n in cycles/m. With
 //!      f0 = 1 cycle/m and w = 2, eq. (24) reads S_TH = c_r·v/f², so comparing S with it is
@@ -62,8 +62,8 @@
 //! cancels), so the strong low frequencies leak into Â and Gd(n0) comes out biased high:
 //! integrating the window's response over an n^-2 road gives ×1.95 at f_b = 2.5–5 Hz; fed the
 //! true road of ISO D at 30 km/h (sum of harmonics, 0.011–2.83 cycles/m) we measure a geometric
-//! mean ×2.2 (47 % of samples exactly D, 97 % within one class, f̂ ≈ 3.4 Hz). NOTES reports
-//! ≈ ×1.7 behind the observer, which attenuates part of the band. About half a class high.
+//! mean ×2.2 (47 % of samples exactly D, 97 % within one class, f̂ ≈ 3.4 Hz). Behind the observer,
+//! which attenuates part of the band, it is ≈ ×1.7. About half a class high.
 
 use serde::{Deserialize, Serialize};
 

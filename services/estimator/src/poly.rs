@@ -15,7 +15,7 @@
 //!   square Sylvester system of nA + nB + d − 1 equations; it is singular exactly when A and
 //!   z^-d B share a root, which is reported as [`EstimatorError::Numerical`] (judged by the
 //!   singular values, not by a failed pivot, so near-common roots are caught too).
-//! - **P** (NOTES #7, the paper does not give it): the model's own poles, each complex pair
+//! - **P** (docs/paper.md #7, the paper does not give it): the model's own poles, each complex pair
 //!   damped to at least `pole_min_damping` at the same natural frequency (mapped through
 //!   s = ln z, so no sample time is needed), times auxiliary real poles at `aux_pole` up to the
 //!   degree nA + nB + d − 1 of the minimal Bezout solution. Keeping the natural frequencies
@@ -278,7 +278,7 @@ pub fn bezout(a: &[f64], b: &[f64], d: usize, p: &[f64]) -> Result<(Vec<f64>, Ve
     Ok((s0, r0))
 }
 
-/// The closed-loop polynomial P of eq. (3) chosen as in NOTES #7 (see the module docs).
+/// The closed-loop polynomial P of eq. (3) chosen as in docs/paper.md #7 (see the module docs).
 ///
 /// Errors with [`EstimatorError::UnstableModel`] if A has a root with |z| ≥ 1, and
 /// [`EstimatorError::OutOfRange`] for a damping outside (0, 1] or an aux pole outside [0, 1).

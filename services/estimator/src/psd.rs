@@ -432,7 +432,7 @@ mod tests {
         }
     }
 
-    /// Spatial ISO road by sum of harmonics (NOTES): h(x) = Σ √(2 Gd(n_i) Δn) cos(2π n_i x + φ_i).
+    /// Spatial ISO road by sum of harmonics: h(x) = Σ √(2 Gd(n_i) Δn) cos(2π n_i x + φ_i).
     pub(crate) fn iso_profile(gd_n0: f64, dx: f64, samples: usize, seed: u64) -> Vec<f64> {
         let mut rng = Rng::new(seed);
         let dn = 0.002;

@@ -4,7 +4,7 @@
 //! # The algorithm as implemented
 //!
 //! Nothing is controlled on the car, so the "closed loop" of Fig. 1 is a *virtual* loop around
-//! the identified model G_y = z^-d B/A (NOTES #1, after Landau et al. 2005): the estimate û
+//! the identified model G_y = z^-d B/A (docs/paper.md #1, after Landau et al. 2005): the estimate û
 //! plays the part of the control input, ŷ = z^-d B/A · û is the model's response to it and
 //! the central controller (R0, S0) closes the loop with the poles P = A·S0 + z^-d B·R0
 //! (eq. 3). Per sample k, with y(k) the measured output (`model.output`, default z_def + z_us):
@@ -12,16 +12,16 @@
 //! ```text
 //! ŷ(k)  = z^-d B/A · û(k)                              model simulation      (eq. 9)
 //! e(k)  = y(k) − ŷ(k)                                  estimation error      (eq. 9)
-//! w(k)  = A·y(k)                                       disturbance signal    (eq. 12, NOTES #2)
+//! w(k)  = A·y(k)                                       disturbance signal    (eq. 12, docs/paper.md #2)
 //! ψ(k)  = [1, z⁻¹, …, z^-(nQ−1)] · (z^-d B/P) w(k)     regressor             (eq. 13)
 //! ε(k)  = (S0/P) w(k) − θ(k)ᵀψ(k)                      a-priori error        (eq. 13)
 //! θ(k+1)= θ(k) + F(k)ψ(k)ε(k)/(λ + ψᵀF(k)ψ)            adaptation            (eq. 15)
-//! F(k+1)= (1/λ)[F − Fψψᵀ F/(λ + ψᵀFψ)]                 gain                  (eq. 17, NOTES #6)
+//! F(k+1)= (1/λ)[F − Fψψᵀ F/(λ + ψᵀFψ)]                 gain                  (eq. 17, docs/paper.md #6)
 //! û(k)  = θ(k+1)ᵀφ(k) + R0·e(k) − (S0 − 1)·û(k)        road estimate         (eq. 16)
 //! φ(k)  = [w(k), …, w(k−nQ+1)]
 //! ```
 //!
-//! # How each open point of the paper is resolved (NOTES table), and why
+//! # How each open point of the paper is resolved (docs/paper.md), and why
 //!
 //! - **Virtual loop** (#1): as above. Its poles are those of P, so it is stable by
 //!   construction whenever the model is stable — an unstable model is refused in
@@ -53,7 +53,7 @@
 //! largest ψ a sinusoidal road of that amplitude can produce). With f0 = 1e3 the prior is
 //! forgotten as soon as the road is more than a few percent of the reference amplitude.
 //!
-//! # Robustness (STYLE point 8)
+//! # Robustness
 //!
 //! - A sample whose output channel is non-finite, or beyond `divergence_limit_m` (not a
 //!   physical suspension position), is a *missing observation*: y is predicted one step ahead
@@ -104,7 +104,7 @@ pub enum GainLaw {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PaperObserverSettings {
-    /// Number of Q parameters nQ (deg Q = nQ − 1, NOTES #4): 2 rejects one sinusoid, 12 six.
+    /// Number of Q parameters nQ (deg Q = nQ − 1, docs/paper.md #4): 2 rejects one sinusoid, 12 six.
     /// 1..=32; default 12 as in the paper's Fig. 9b.
     pub n_q: usize,
     /// Forgetting factor λ of the gain (eq. 17): 1 keeps all the past (the paper's Sec. IV);
@@ -117,7 +117,7 @@ pub struct PaperObserverSettings {
     pub reference_road_m: f64,
     /// Gain law of eq. (17). Default [`GainLaw::Matrix`].
     pub gain_law: GainLaw,
-    /// Minimum damping ratio of P's complex poles (NOTES #7), 0.001..=1; default 0.8.
+    /// Minimum damping ratio of P's complex poles (docs/paper.md #7), 0.001..=1; default 0.8.
     pub pole_min_damping: f64,
     /// Auxiliary real pole of P, 0..=0.99; default 0.6.
     pub aux_pole: f64,
@@ -512,7 +512,7 @@ impl YkObserver {
             y
         };
         let e = y_k - y_hat;
-        // w(k) = A·y(k) (eq. 12 with û, NOTES #2).
+        // w(k) = A·y(k) (eq. 12 with û, docs/paper.md #2).
         let mut w = y_k;
         for i in 1..=c.n_a {
             w += c.a[i] * s.y[i - 1];
@@ -530,7 +530,7 @@ impl YkObserver {
         for j in 1..=c.n_s {
             ws += c.s0[j] * s.w[j - 1];
         }
-        // ψ(k) = [wf(k), …, wf(k−nQ+1)]; ε(k) a priori (NOTES #5).
+        // ψ(k) = [wf(k), …, wf(k−nQ+1)]; ε(k) a priori (docs/paper.md #5).
         s.psi[0] = wf;
         s.psi[1..nq].copy_from_slice(&s.wf[..nq - 1]);
         let mut eps = ws;
@@ -996,36 +996,20 @@ mod tests {
     }
 }
 
-/// Checks against the shared simulator's drives, when they are present.
+/// The observer on a car identified from a noisy simulated calibration drive, tracking the
+/// simulator's clean sine road (both drives made in the test).
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
-mod dataset_tests {
+mod simulated_drive_tests {
     use super::*;
+    use crate::arx::simulated_drive_tests::drive;
     use crate::arx::{ArxSettings, identify_arx};
-
-    fn load(name: &str) -> Option<(Vec<f64>, Vec<f64>)> {
-        let text = std::fs::read_to_string(format!("/work/shared/datasets/{name}")).ok()?;
-        let (mut u, mut y) = (vec![], vec![]);
-        for line in text.lines().skip(1) {
-            let f: Vec<&str> = line.split(',').collect();
-            let p = |i: usize| {
-                f.get(i)
-                    .and_then(|s| s.parse::<f64>().ok())
-                    .unwrap_or(f64::NAN)
-            };
-            u.push(p(8));
-            y.push(p(4) + p(3));
-        }
-        Some((u, y))
-    }
+    use crate::vehicle::SensorNoise;
 
     #[test]
     fn identified_sedan_tracks_the_simulators_sine_road() {
-        let (Some((cu, cy)), Some((u, y))) =
-            (load("sedan_cal_noise.csv"), load("sedan_T1_clean.csv"))
-        else {
-            return;
-        };
+        let (cu, cy) = drive("calibration", 5, SensorNoise::REALISTIC);
+        let (u, y) = drive("sine", 6, SensorNoise::NONE);
         let model = identify_arx(&cu, &cy, 200.0, &ArxSettings::default())
             .unwrap()
             .model;

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Pipeline benchmarks (figures for the docs, not tests). Run from the workspace root after
-#   cargo build --release -p roadprof -p roadprof-acquisition -p roadprof-observer -p roadprof-classifier
+#   cargo build --release -p roadprof
+# (`roadprof up` runs every service as `roadprof service <name>`).
 #
-#   tests/bench/pipeline_bench.sh latency [SECONDS]  # 4 corners x 1 kHz: end-to-end latency p50/p99/max
-#   tests/bench/pipeline_bench.sh cpu [SECONDS]      # 4 corners x 200 Hz: CPU % of one core and RSS per service
-#   tests/bench/pipeline_bench.sh soak [SECONDS]     # 4 corners x 1 kHz: samples lost (default 600 s)
+#   scripts/pipeline_bench.sh latency [SECONDS]  # 4 corners x 1 kHz: end-to-end latency p50/p99/max
+#   scripts/pipeline_bench.sh cpu [SECONDS]      # 4 corners x 200 Hz: CPU % of one core and RSS per service
+#   scripts/pipeline_bench.sh soak [SECONDS]     # 4 corners x 1 kHz: samples lost (default 600 s)
 #
 # Latency = RoadState.t_ns - RoadState.source_t_ns: from the acquisition publishing a sample to
 # the classifier publishing the state it triggered (both CLOCK_MONOTONIC). Lost samples = gaps in
@@ -45,14 +46,14 @@ case "$mode" in
     secs=${2:-60}
     run_pipeline 200 $((secs + 15)) "${CONFIG:-}"
     sleep 10
-    pids=$(pgrep -f "roadprof-(acquisition|observer|classifier) .*--vehicle-id $id" || true)
+    pids=$(pgrep -f "roadprof(-| service )(acquisition|observer|classifier) .*--vehicle-id $id" || true)
     tck=$(getconf CLK_TCK)
     declare -A t0
     for p in $pids; do t0[$p]=$(awk '{print $14+$15}' "/proc/$p/stat"); done
     sleep "$secs"
     for p in $pids; do
       t1=$(awk '{print $14+$15}' "/proc/$p/stat")
-      name=$(tr '\0' ' ' < "/proc/$p/cmdline" | awk '{print $1}' | xargs basename)
+      name=$(tr '\0' ' ' < "/proc/$p/cmdline" | awk '{print ($2 == "service") ? $3 : $1}' | xargs basename)
       rss=$(awk '/VmRSS/{print $2}' "/proc/$p/status")
       hwm=$(awk '/VmHWM/{print $2}' "/proc/$p/status")
       awk -v n="$name" -v a="${t0[$p]}" -v b="$t1" -v t="$tck" -v s="$secs" -v r="$rss" -v h="$hwm" \

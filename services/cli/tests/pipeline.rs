@@ -1,5 +1,5 @@
-//! Multi-process tests: the real `roadprof`, `roadprof-acquisition`, `roadprof-observer` and
-//! `roadprof-classifier` binaries talking over iceoryx2. Each test has its own vehicle id and
+//! Multi-process tests: the real `roadprof` binary, its acquisition, observer and classifier
+//! services (`roadprof service <name>`) as separate processes talking over iceoryx2. Each test has its own vehicle id and
 //! iceoryx2 prefix (so they run in parallel), every wait has a timeout, and no assertion is
 //! about time.
 
@@ -11,7 +11,8 @@ use std::time::Duration;
 use roadprof_proto::{ServiceKind, SettingsRequest, settings_op, settings_status};
 use roadprof_service::Ipc;
 use roadprof_service::config::IpcConfig;
-use roadprof_tests::*;
+mod common;
+use common::*;
 
 const LONG: Duration = Duration::from_secs(300);
 const SHORT: Duration = Duration::from_secs(60);
@@ -36,7 +37,7 @@ fn tap(stream: &str, out: &Path, extra: &[&str], id: &str) -> Proc {
     ];
     a.extend(extra.iter().map(|s| s.to_string()));
     a.extend(ipc_args(id));
-    let mut p = Proc::start(&bin("roadprof"), &a);
+    let mut p = Proc::start(roadprof(), &a);
     p.wait_line("tap: subscribed", SHORT);
     p
 }
@@ -70,7 +71,7 @@ fn replay_through_the_services_equals_offline_replay_bit_for_bit() {
         &id,
     );
     let mut up = Proc::start(
-        &bin("roadprof"),
+        roadprof(),
         &args(
             &[
                 "up",
@@ -116,7 +117,7 @@ fn sigkilled_observer_is_restarted_and_the_gap_is_counted() {
     );
     let duration_s = 12;
     let mut up = Proc::start(
-        &bin("roadprof"),
+        roadprof(),
         &args(
             &[
                 "up",
@@ -197,7 +198,7 @@ fn a_stopped_subscriber_never_blocks_the_publisher_and_its_losses_are_counted() 
     // 20 s of drive at 1000 samples/s per corner, 2 corners: far more than the stopped
     // subscriber's 4096-message buffer.
     let mut up = Proc::start(
-        &bin("roadprof"),
+        roadprof(),
         &args(
             &[
                 "up",
@@ -259,7 +260,7 @@ fn bad_channels_are_flagged_counted_and_never_propagated() {
         &id,
     );
     let mut up = Proc::start(
-        &bin("roadprof"),
+        roadprof(),
         &args(
             &[
                 "up",
@@ -340,7 +341,7 @@ fn a_csv_error_stops_the_source_with_a_clear_message() {
         &id,
     );
     let mut up = Proc::start(
-        &bin("roadprof"),
+        roadprof(),
         &args(
             &[
                 "up",
@@ -408,7 +409,7 @@ fn two_vehicles_on_one_host_do_not_see_each_other() {
             ],
             vid,
         );
-        let mut t = Proc::start(&bin("roadprof"), &tap_args);
+        let mut t = Proc::start(roadprof(), &tap_args);
         t.wait_line("tap: subscribed", SHORT);
         drives.push((drive, reference, out, t, vid.clone()));
     }
@@ -416,7 +417,7 @@ fn two_vehicles_on_one_host_do_not_see_each_other() {
         .iter()
         .map(|(drive, _, _, _, vid)| {
             Proc::start(
-                &bin("roadprof"),
+                roadprof(),
                 &with(
                     &[
                         "up",
@@ -447,7 +448,10 @@ fn two_vehicles_on_one_host_do_not_see_each_other() {
 #[test]
 fn live_settings_are_validated_applied_and_answered_with_effective_values() {
     let id = unique("live");
-    let mut observer = Proc::start(&bin("roadprof-observer"), &args(&["--corners", "1"], &id));
+    let mut observer = Proc::start(
+        roadprof(),
+        &service_args("observer", args(&["--corners", "1"], &id)),
+    );
     observer.wait_line("ready", SHORT);
     {
         let cfg = IpcConfig {

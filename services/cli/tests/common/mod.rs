@@ -1,65 +1,32 @@
-//! Helpers of the multi-process tests: the real binaries, unique ids, processes with
-//! timeouts, and the shared-memory check.
+//! Helpers of the multi-process tests (`pipeline.rs`, `gateway.rs`): the real binary, unique
+//! ids, processes with timeouts, and the shared-memory check.
 //!
-//! The binaries are built once per test run with the test's own profile (`cargo build`
-//! from inside the test: cargo holds no lock while tests run), because a test package cannot
-//! depend on other packages' binaries. Every test uses its own vehicle id and iceoryx2
-//! prefix, so tests run in parallel and can check that they left nothing behind.
+//! These tests live in the package of the `roadprof` binary so that Cargo builds it for them
+//! (`CARGO_BIN_EXE_roadprof`) in the same build as everything else: `roadprof up` runs every
+//! service as `roadprof service <name>`, so no other binary is needed and no test builds
+//! anything. Every test uses its own vehicle id and iceoryx2 prefix, so tests run in parallel
+//! and can check that they left nothing behind.
 
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, dead_code)] // each test file uses a part
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
 use std::time::{Duration, Instant};
 
-/// Directory holding `roadprof` and the `roadprof-<service>` binaries (built on first use).
-pub fn bin_dir() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        // target/<profile>/deps/<test-binary>
-        let exe = std::env::current_exe().expect("test executable");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>")
-            .to_path_buf();
-        let target_dir = profile_dir.parent().expect("target").to_path_buf();
-        let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .parent()
-            .expect("workspace")
-            .to_path_buf();
-        let mut cmd = Command::new(env!("CARGO"));
-        cmd.current_dir(&workspace)
-            .args([
-                "build",
-                "--bins",
-                "-p",
-                "roadprof",
-                "-p",
-                "roadprof-acquisition",
-                "-p",
-                "roadprof-observer",
-                "-p",
-                "roadprof-classifier",
-            ])
-            .arg("--target-dir")
-            .arg(&target_dir);
-        if profile_dir.file_name().is_some_and(|n| n == "release") {
-            cmd.arg("--release");
-        }
-        let status = cmd.status().expect("cargo build runs");
-        assert!(status.success(), "building the binaries failed");
-        profile_dir
-    })
+/// The `roadprof` binary Cargo built for this test run.
+pub fn roadprof() -> &'static Path {
+    Path::new(env!("CARGO_BIN_EXE_roadprof"))
 }
 
-/// Path of one binary.
-pub fn bin(name: &str) -> PathBuf {
-    bin_dir().join(name)
+/// Arguments that run service `name` (acquisition, observer, classifier, gateway) in a
+/// `roadprof` process, followed by `args`.
+pub fn service_args(name: &str, args: Vec<String>) -> Vec<String> {
+    let mut v = vec!["service".to_string(), name.to_string()];
+    v.extend(args);
+    v
 }
 
 /// A unique id for this test: used as vehicle id and in the iceoryx2 prefix.
@@ -250,7 +217,7 @@ fn walk(dir: &Path, f: &mut dyn FnMut(&Path)) {
 /// Simulates a drive with `roadprof simulate` into `dir/name.csv`.
 pub fn simulate(dir: &Path, name: &str, scenario: &str, seed: u64) -> PathBuf {
     let out = dir.join(format!("{name}.csv"));
-    let status = Command::new(bin("roadprof"))
+    let status = Command::new(roadprof())
         .args([
             "simulate",
             "--scenario",
@@ -271,7 +238,7 @@ pub fn simulate(dir: &Path, name: &str, scenario: &str, seed: u64) -> PathBuf {
 
 /// Offline replay of `drive` into `out`.
 pub fn replay(drive: &Path, out: &Path) {
-    let status = Command::new(bin("roadprof"))
+    let status = Command::new(roadprof())
         .arg("replay")
         .arg(drive)
         .args(["--vehicle", "sedan", "--out"])

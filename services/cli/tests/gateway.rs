@@ -2,8 +2,9 @@
 //! binaries over iceoryx2) with the gateway, and the real external clients: a Python
 //! eclipse-zenoh subscriber, Debian's Prometheus and headless Chromium.
 //!
-//! The external programs come from `.ci/install-test-deps.sh`; a test whose program is missing
-//! fails and says so, unless `ROADPROF_SKIP_EXTERNAL=1` is set. Unique vehicle id, iceoryx2
+//! The external programs come from `.ci/install-test-deps.sh`. These tests are `#[ignore]`d so
+//! that a plain `cargo test` does not need them; `scripts/test.sh` installs the programs and
+//! runs them with `--ignored`, and a test whose program is missing fails and says which. Unique vehicle id, iceoryx2
 //! prefix and ports per test; every wait bounded; no assertion on time.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -13,59 +14,34 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use roadprof_tests::*;
+mod common;
+use common::*;
 use serde_json::Value;
 
 const LONG: Duration = Duration::from_secs(300);
 const SHORT: Duration = Duration::from_secs(60);
 const TOKEN: &str = "gateway-test-token";
 
+/// The workspace root (this package is `services/cli`).
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
-/// True if `program args` runs; otherwise fails the test (or skips it with
-/// `ROADPROF_SKIP_EXTERNAL=1`).
-fn external(program: &str, args: &[&str]) -> bool {
+/// Fails the test, naming the program and how to install it, unless `program args` runs.
+fn require(program: &str, args: &[&str]) {
     let ok = Command::new(program)
         .args(args)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success());
-    if ok {
-        return true;
-    }
-    if std::env::var("ROADPROF_SKIP_EXTERNAL").is_ok_and(|v| v == "1") {
-        eprintln!("skipped: {program} is not available (ROADPROF_SKIP_EXTERNAL=1)");
-        return false;
-    }
-    panic!(
-        "{program} is not available: run .ci/install-test-deps.sh (or set ROADPROF_SKIP_EXTERNAL=1 to skip this test)"
+    assert!(
+        ok,
+        "{program} {} does not run: install the test programs with .ci/install-test-deps.sh",
+        args.join(" ")
     );
-}
-
-/// The binaries, the gateway's included (so `up` never runs a stale one beside it).
-fn binaries() -> &'static Path {
-    static BUILT: OnceLock<()> = OnceLock::new();
-    let dir = bin_dir();
-    BUILT.get_or_init(|| {
-        let mut cmd = Command::new(env!("CARGO"));
-        cmd.current_dir(workspace())
-            .args(["build", "--bins", "-p", "roadprof-gateway", "--target-dir"])
-            .arg(dir.parent().unwrap());
-        if dir.file_name().is_some_and(|n| n == "release") {
-            cmd.arg("--release");
-        }
-        assert!(cmd.status().unwrap().success(), "building roadprof-gateway");
-    });
-    dir
 }
 
 fn free_port() -> u16 {
@@ -160,7 +136,7 @@ fn up(config: &Path, extra: &[&str]) -> Proc {
         config.display().to_string(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
-    Proc::start(&binaries().join("roadprof"), &args)
+    Proc::start(roadprof(), &args)
 }
 
 /// Classes per drive time of an estimate CSV (`-` = none).
@@ -190,13 +166,11 @@ fn runs<T: PartialEq + Clone>(v: &[T]) -> Vec<T> {
 }
 
 #[test]
+#[ignore = "needs python3 with eclipse-zenoh (.ci/install-test-deps.sh); scripts/test.sh runs it"]
 fn python_subscriber_receives_the_drive_with_the_classes_of_offline_replay() {
-    if !external("python3", &["-c", "import zenoh"]) {
-        return;
-    }
+    require("python3", &["-c", "import zenoh"]);
     let id = unique("gwpy");
     let dir = scratch(&id);
-    binaries();
     let drive = simulate(&dir, "drive", "random-iso", 4);
     let reference = dir.join("reference.csv");
     replay(&drive, &reference);
@@ -342,11 +316,10 @@ fn prometheus_query(port: u16, query: &str) -> Option<f64> {
 }
 
 #[test]
+#[ignore = "needs prometheus and chromium (.ci/install-test-deps.sh); scripts/test.sh runs it"]
 fn live_pipeline_prometheus_chromium_and_settings() {
-    let have = external("prometheus", &["--version"]) && external("chromium", &["--version"]);
-    if !have {
-        return;
-    }
+    require("prometheus", &["--version"]);
+    require("chromium", &["--version"]);
     let id = unique("gwlive");
     let dir = scratch(&id);
     let port = free_port();
