@@ -312,8 +312,9 @@ fn paper_sine_test_converges_fast_and_rebuilds_the_road() {
     let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
     let convergence = v["metrics"]["theta_convergence_s"].as_f64().unwrap();
     let nrmse = v["metrics"]["road_nrmse"].as_f64().unwrap();
-    assert!(convergence < 3.0, "θ converged after {convergence} s");
-    assert!(nrmse < 0.05, "road NRMSE {nrmse}");
+    // The figures of docs/results.md ("own sine", 0.185 s and 0.34 % when set), with a margin.
+    assert!(convergence < 0.5, "θ converged after {convergence} s");
+    assert!(nrmse < 0.01, "road NRMSE {nrmse}");
 }
 
 /// A drive committed under `tests/data`: a file written by an earlier build must keep reading.
@@ -324,8 +325,9 @@ fn data(name: &str) -> PathBuf {
 }
 
 /// `replay` and `evaluate --json` (the paper's method, which exercises every figure) of `drive`
-/// with `vehicle`: one estimate row per drive row, and metrics over every row.
-fn replays_and_evaluates(drive: &Path, vehicle: &str, work: &Path) {
+/// with `vehicle`: one estimate row per drive row, and metrics over every row (the road NRMSE
+/// too when `long`: a drive of a few seconds is shorter than the start-up it leaves out).
+fn replays_and_evaluates(drive: &Path, vehicle: &str, work: &Path, long: bool) {
     let rows = std::fs::read_to_string(drive).unwrap().lines().count() - 1;
     let out = work.join("est.csv");
     ok(&["replay", s(drive), "--vehicle", vehicle, "--out", s(&out)]);
@@ -369,7 +371,7 @@ fn replays_and_evaluates(drive: &Path, vehicle: &str, work: &Path) {
         scored > 0,
         "{drive:?}: {v}"
     );
-    assert!(m["road_nrmse"].is_number(), "{drive:?}: {v}");
+    assert_eq!(m["road_nrmse"].is_number(), long, "{drive:?}: {v}");
 }
 
 #[test]
@@ -383,7 +385,7 @@ fn committed_drives_load_replay_and_evaluate() {
         } else {
             "sedan"
         };
-        replays_and_evaluates(&drive, vehicle, &work);
+        replays_and_evaluates(&drive, vehicle, &work, false);
     }
 }
 
@@ -423,6 +425,6 @@ fn every_scenario_simulates_identifies_replays_and_evaluates() {
             "--out",
             s(&drive),
         ]);
-        replays_and_evaluates(&drive, s(&vehicle), &work);
+        replays_and_evaluates(&drive, s(&vehicle), &work, true);
     }
 }

@@ -68,12 +68,13 @@ fn default_method_on_noisy_simulated_drives_meets_the_documented_accuracy() {
     let vehicle = dir.join("sedan.toml");
     let cal = simulate(&dir, "calibration", 1);
     roadprof(&["identify", s(&cal), "--out", s(&vehicle)]);
-    // (scenario, seed, lower bound of the overall accuracy, of ±1 class); measured: see
-    // docs/results.md, "Pinned by a test".
+    // (scenario, seed, lower bounds of the overall accuracy and of ±1 class). Measured when set:
+    // random-iso 98.9 / 99.6 %, speed-step 99.5 / 99.5 %, urban 98.4 / 99.4 %
+    // (docs/results.md, "Pinned by a test").
     for (scenario, seed, overall, within_one) in [
-        ("random-iso", 2, 0.95, 0.98),
-        ("speed-step", 3, 0.95, 0.98),
-        ("urban", 4, 0.95, 0.98),
+        ("random-iso", 2, 0.96, 0.98),
+        ("speed-step", 3, 0.96, 0.98),
+        ("urban", 4, 0.96, 0.98),
     ] {
         let drive = simulate(&dir, scenario, seed);
         let m = metrics(&drive, &vehicle);

@@ -261,36 +261,36 @@ mod tests {
 
     #[test]
     fn vehicle_owned_settings_are_not_live() {
+        // What keeps the vehicle's road scale and the method's mode out of reach is that they
+        // are not part of the settings tree at all (`#[serde(skip)]`, filled from the vehicle
+        // file and the method name when a stage is built): a request for one is an unknown key.
+        // (The `NOT_LIVE` leaf check above is a second line that no current setting reaches.)
         let mut live = LiveSettings::new("classifier", MethodSettings::default());
         let before = live.settings.clone();
-        // 0.5 is a value the core accepts (the 1:5 rig car uses 0.2), so only the guard can
-        // refuse these requests.
-        let mut valid = before.clone();
-        valid.classifier.paper.road_scale = 0.5;
-        valid.classifier.spatial.road_scale = 0.5;
-        assert!(valid.validate().is_ok());
+        let tree = toml::Value::try_from(&before).unwrap();
         for key in [
             "classifier.paper.road_scale",
             "classifier.spatial.road_scale",
+            "classifier.spatial.mode",
         ] {
+            let path: Vec<&str> = key.split('.').collect();
+            assert!(
+                lookup(&tree, &path).is_none(),
+                "{key} is in the settings tree"
+            );
             let r = live.handle(&set(key, 0.5), |_| Ok(()));
             assert_eq!(
                 r.response.status,
-                settings_status::REJECTED,
+                settings_status::UNKNOWN_KEY,
                 "{key}: {}",
                 r.response.message()
             );
-            assert!(
-                r.response.message().contains("not tunable"),
-                "{key}: refused for another reason: {}",
-                r.response.message()
-            );
-            assert_eq!(r.response.value, 1.0, "{key}: the unchanged value");
             assert!(r.changed.is_none(), "{key}");
-            assert_eq!(live.changes, 0, "{key}");
         }
+        assert_eq!(live.changes, 0);
         assert_eq!(live.settings, before);
-        // A tunable neighbour in the same group goes through: the refusal above is the guard.
+        // A tunable neighbour in the same group goes through: the refusals above are about
+        // those keys, not the group.
         let ok = live.handle(&set("classifier.paper.t_f_s", 1.5), |_| Ok(()));
         assert_eq!(
             ok.response.status,
