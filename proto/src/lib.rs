@@ -8,7 +8,7 @@
 //! | `roadprof/V/estimates` | [`RoadEstimate`] (56 B) | observer → classifier, `tap`, gateway |
 //! | `roadprof/V/states` | [`RoadState`] (96 B) | classifier → `up`, `tap`, gateway, damper controller |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
-//! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: `up`/gateway → service |
+//! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: gateway, tools → service; one JSON change per request |
 //!
 //! Each data service has an iceoryx2 *event* service of the same name: a publisher notifies
 //! [`EVENT_NEW_DATA`] after each send burst so that subscribers sleep in a WaitSet instead of
@@ -136,6 +136,9 @@ pub enum ProtoError {
     /// A vehicle id that cannot be part of a service name.
     #[error("vehicle id '{0}' is invalid: use 1-32 characters of A-Z a-z 0-9 _ -")]
     BadVehicleId(String),
+    /// A settings document longer than a settings message holds.
+    #[error("settings document of {0} bytes; at most {SETTINGS_DOC_LEN} fit in a message")]
+    DocTooLong(usize),
 }
 
 /// Class to its wire byte.
@@ -780,119 +783,167 @@ impl Default for Heartbeat {
 // Live settings
 // ---------------------------------------------------------------------------------------------
 
-/// Longest settings path, bytes (`observer.kalman.smoother_lag_s`).
-pub const SETTINGS_KEY_LEN: usize = 64;
+/// Longest settings document in a request or response, bytes (UTF-8 JSON).
+pub const SETTINGS_DOC_LEN: usize = 4096;
+/// Longest field path in a response, bytes (`observer.kalman.smoother_lag_s`).
+pub const SETTINGS_FIELD_LEN: usize = 64;
 /// Longest reason text in a response, bytes.
-pub const SETTINGS_MESSAGE_LEN: usize = 160;
+pub const SETTINGS_MESSAGE_LEN: usize = 256;
 
 /// What a [`SettingsRequest`] asks.
 pub mod settings_op {
-    /// Read the effective value of `key`.
+    /// Read the service's effective settings (the response's document).
     pub const GET: u8 = 0;
-    /// Set `key` to `value` (validated; applied between samples).
-    pub const SET: u8 = 1;
+    /// Validate the change and build the service's stages from it, without applying it.
+    pub const CHECK: u8 = 1;
+    /// Validate the change completely, then apply all of it at once, between two samples (one
+    /// rebuild); a change that fails anywhere applies nothing.
+    pub const APPLY: u8 = 2;
 }
 
 /// Outcome of a [`SettingsRequest`].
 pub mod settings_status {
-    /// Done; `value` is the effective value.
+    /// Done (for APPLY: applied); the document is the effective settings.
     pub const OK: u8 = 0;
-    /// Applied with a coerced value (e.g. rounded to an integer); `value` is effective.
-    pub const COERCED: u8 = 1;
-    /// Refused (out of range, not live-tunable, wrong service); nothing changed. `message` says why.
+    /// Refused (out of range, wrong type, not live-tunable, wrong service, does not build);
+    /// nothing changed. `field` and `message` say what and why.
     pub const REJECTED: u8 = 2;
-    /// No such setting.
-    pub const UNKNOWN_KEY: u8 = 3;
+    /// A field that does not exist; nothing changed.
+    pub const UNKNOWN_FIELD: u8 = 3;
 }
 
-/// A path-addressed live-settings request, e.g. `observer.kalman.smoother_lag_s = 0.3`.
+/// A live-settings request carrying a whole change: a JSON document grouped like the
+/// method-settings file, e.g. `{"observer":{"kalman":{"smoother_lag_s":0.3,"settle_s":2}}}`.
 ///
-/// Settings paths are those of the method-settings TOML (`[observer.kalman]` …); numbers are
-/// sent as f64 and coerced to the setting's type (integer, boolean 0/1).
+/// One request is one atomic change: the service validates every field of it, builds its
+/// stages from the result, and only then applies it (`APPLY`), or answers without applying
+/// (`CHECK`, the first phase of a change across several services).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.SettingsRequest.v1")]
+#[type_name("roadprof.SettingsRequest.v2")]
 #[repr(C)]
 pub struct SettingsRequest {
     /// Per-client request counter (echoed).
     pub seq: u64,
     /// Send time, `CLOCK_MONOTONIC` ns.
     pub t_ns: u64,
-    /// New value (for SET).
-    pub value: f64,
-    /// UTF-8 path, zero padded.
-    pub key: [u8; SETTINGS_KEY_LEN],
     /// [`settings_op`] value.
     pub op: u8,
     /// Zero.
-    pub reserved: [u8; 7],
+    pub reserved: [u8; 3],
+    /// Bytes of `doc` used.
+    pub len: u32,
+    /// The change (CHECK, APPLY), UTF-8 JSON; empty for GET.
+    pub doc: [u8; SETTINGS_DOC_LEN],
 }
 
 impl SettingsRequest {
-    /// A request for `key` (longer keys are cut at [`SETTINGS_KEY_LEN`] bytes and will not match).
-    pub fn new(op: u8, key: &str, value: f64) -> Self {
+    /// A request to read the effective settings.
+    pub fn get() -> Self {
         SettingsRequest {
             seq: 0,
             t_ns: 0,
-            value,
-            key: fixed_str(key),
-            op,
-            reserved: [0; 7],
+            op: settings_op::GET,
+            reserved: [0; 3],
+            len: 0,
+            doc: [0; SETTINGS_DOC_LEN],
         }
     }
 
-    /// The key as text (invalid UTF-8 gives "").
-    pub fn key(&self) -> &str {
-        str_of(&self.key)
+    /// A request `op` carrying the change `doc`; a document too long for the message is an
+    /// error, never cut.
+    pub fn with_doc(op: u8, doc: &str) -> Result<Self, ProtoError> {
+        let mut r = SettingsRequest::get();
+        r.op = op;
+        r.len = copy_doc(&mut r.doc, doc)?;
+        Ok(r)
+    }
+
+    /// The document as text (`""` when the length or the UTF-8 is broken).
+    pub fn doc(&self) -> &str {
+        doc_of(&self.doc, self.len)
     }
 }
 
 /// The answer to a [`SettingsRequest`].
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.SettingsResponse.v1")]
+#[type_name("roadprof.SettingsResponse.v2")]
 #[repr(C)]
 pub struct SettingsResponse {
     /// `seq` of the request answered.
     pub seq: u64,
     /// Answer time, `CLOCK_MONOTONIC` ns.
     pub t_ns: u64,
-    /// The effective value after the request (unchanged on rejection; 0 for unknown keys).
-    pub value: f64,
     /// Total settings changes applied by this service so far.
     pub changes: u64,
-    /// The key answered (zero padded).
-    pub key: [u8; SETTINGS_KEY_LEN],
-    /// Reason or note, UTF-8, zero padded.
-    pub message: [u8; SETTINGS_MESSAGE_LEN],
     /// [`settings_status`] value.
     pub status: u8,
     /// Zero.
-    pub reserved: [u8; 7],
+    pub reserved: [u8; 3],
+    /// Bytes of `doc` used.
+    pub len: u32,
+    /// The (first) field refused, dotted path, zero padded; empty when not about one field.
+    pub field: [u8; SETTINGS_FIELD_LEN],
+    /// Reason or note, UTF-8, zero padded.
+    pub message: [u8; SETTINGS_MESSAGE_LEN],
+    /// The service's effective settings after the request, UTF-8 JSON of its group
+    /// (`{"observer":{...}}`).
+    pub doc: [u8; SETTINGS_DOC_LEN],
 }
 
 impl SettingsResponse {
-    /// A response.
-    pub fn new(seq: u64, key: &str, status: u8, value: f64, message: &str) -> Self {
+    /// A response without a document (texts longer than their fields are cut at a character
+    /// boundary).
+    pub fn new(seq: u64, status: u8, field: &str, message: &str) -> Self {
         SettingsResponse {
             seq,
             t_ns: 0,
-            value,
             changes: 0,
-            key: fixed_str(key),
-            message: fixed_str(message),
             status,
-            reserved: [0; 7],
+            reserved: [0; 3],
+            len: 0,
+            field: fixed_str(field),
+            message: fixed_str(message),
+            doc: [0; SETTINGS_DOC_LEN],
         }
     }
 
-    /// The key as text.
-    pub fn key(&self) -> &str {
-        str_of(&self.key)
+    /// Sets the document; one too long for the message is an error, never cut.
+    pub fn set_doc(&mut self, doc: &str) -> Result<(), ProtoError> {
+        self.len = copy_doc(&mut self.doc, doc)?;
+        Ok(())
+    }
+
+    /// The field refused, as text.
+    pub fn field(&self) -> &str {
+        str_of(&self.field)
     }
 
     /// The message as text.
     pub fn message(&self) -> &str {
         str_of(&self.message)
     }
+
+    /// The document as text (`""` when the length or the UTF-8 is broken).
+    pub fn doc(&self) -> &str {
+        doc_of(&self.doc, self.len)
+    }
+}
+
+fn copy_doc(dst: &mut [u8; SETTINGS_DOC_LEN], doc: &str) -> Result<u32, ProtoError> {
+    if doc.len() > SETTINGS_DOC_LEN {
+        return Err(ProtoError::DocTooLong(doc.len()));
+    }
+    dst[..doc.len()].copy_from_slice(doc.as_bytes());
+    dst[doc.len()..].fill(0);
+    // SETTINGS_DOC_LEN fits in u32.
+    Ok(doc.len() as u32)
+}
+
+fn doc_of(bytes: &[u8], len: u32) -> &str {
+    bytes
+        .get(..len as usize)
+        .and_then(|b| std::str::from_utf8(b).ok())
+        .unwrap_or("")
 }
 
 /// `s` in a zero-padded fixed array, cut at a character boundary.
@@ -1019,9 +1070,9 @@ mod tests {
         assert_eq!(align_of::<Heartbeat>(), 8);
         assert_eq!(offset_of!(Heartbeat, pid), 168);
 
-        assert_eq!(size_of::<SettingsRequest>(), 96);
+        assert_eq!(size_of::<SettingsRequest>(), 4120);
         assert_eq!(align_of::<SettingsRequest>(), 8);
-        assert_eq!(size_of::<SettingsResponse>(), 264);
+        assert_eq!(size_of::<SettingsResponse>(), 4448);
         assert_eq!(align_of::<SettingsResponse>(), 8);
     }
 
@@ -1044,8 +1095,8 @@ mod tests {
                 "roadprof.RoadEstimate.v1",
                 "roadprof.RoadState.v1",
                 "roadprof.Heartbeat.v1",
-                "roadprof.SettingsRequest.v1",
-                "roadprof.SettingsResponse.v1"
+                "roadprof.SettingsRequest.v2",
+                "roadprof.SettingsResponse.v2"
             ]
         );
         fn type_name_of<T: ZeroCopySend>() -> &'static str {
@@ -1191,11 +1242,26 @@ mod tests {
     }
 
     #[test]
-    fn settings_strings_are_fixed_and_cut_safely() {
-        let r = SettingsRequest::new(settings_op::SET, "observer.kalman.smoother_lag_s", 0.3);
-        assert_eq!(r.key(), "observer.kalman.smoother_lag_s");
-        let long = "é".repeat(100);
-        let resp = SettingsResponse::new(1, "k", settings_status::REJECTED, 0.0, &long);
+    fn settings_texts_are_cut_safely_and_documents_never() {
+        let doc = r#"{"observer":{"kalman":{"smoother_lag_s":0.3}}}"#;
+        let r = SettingsRequest::with_doc(settings_op::APPLY, doc).unwrap();
+        assert_eq!((r.op, r.doc()), (settings_op::APPLY, doc));
+        assert_eq!(SettingsRequest::get().doc(), "");
+        let long = "é".repeat(200);
+        let mut resp = SettingsResponse::new(1, settings_status::REJECTED, &long, &long);
         assert_eq!(resp.message().chars().count(), SETTINGS_MESSAGE_LEN / 2);
+        assert_eq!(resp.field().chars().count(), SETTINGS_FIELD_LEN / 2);
+        // A document that does not fit is refused whole, not cut into invalid JSON.
+        let big = "x".repeat(SETTINGS_DOC_LEN + 1);
+        assert!(matches!(
+            SettingsRequest::with_doc(settings_op::CHECK, &big),
+            Err(ProtoError::DocTooLong(n)) if n == SETTINGS_DOC_LEN + 1
+        ));
+        assert!(resp.set_doc(&big).is_err());
+        resp.set_doc(doc).unwrap();
+        assert_eq!(resp.doc(), doc);
+        // A corrupt length reads as empty, not out of bounds.
+        resp.len = u32::MAX;
+        assert_eq!(resp.doc(), "");
     }
 }

@@ -87,13 +87,27 @@ fn replay_through_the_services_equals_offline_replay_bit_for_bit() {
     );
     assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
     assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
-    let a = std::fs::read(&reference).unwrap();
-    let b = std::fs::read(&got).unwrap();
+    let a = std::fs::read_to_string(&reference).unwrap();
+    let b = without_corner(&got, "FL");
     assert_eq!(a.len(), b.len(), "row counts differ");
     assert!(a == b, "the services' states differ from offline replay");
     assert!(tapper.text().contains("6000 rows"), "{}", tapper.text());
     assert!(tapper.text().contains("0 lost"), "{}", tapper.text());
     assert_clean(&id);
+}
+
+/// A `tap states` file without its first column (checked to be the corner `corner` on every
+/// row): the bytes `roadprof replay` writes.
+fn without_corner(tapped: &Path, corner: &str) -> String {
+    let text = std::fs::read_to_string(tapped).unwrap();
+    let mut out = String::with_capacity(text.len());
+    for (i, line) in text.lines().enumerate() {
+        let (c, rest) = line.split_once(',').unwrap();
+        assert_eq!(c, if i == 0 { "corner" } else { corner }, "{line}");
+        out.push_str(rest);
+        out.push('\n');
+    }
+    out
 }
 
 fn pid_of(p: &mut Proc, service: &str) -> u32 {
@@ -162,7 +176,7 @@ fn sigkilled_observer_is_restarted_and_the_gap_is_counted() {
         .last()
         .unwrap()
         .split(',')
-        .next()
+        .nth(1)
         .unwrap()
         .parse()
         .unwrap();
@@ -312,8 +326,8 @@ fn bad_channels_are_flagged_counted_and_never_propagated() {
     for line in text.lines().skip(1) {
         rows += 1;
         for (k, f) in line.split(',').enumerate() {
-            if k == 5 {
-                continue; // class letter
+            if k == 0 || k == 6 {
+                continue; // corner, class letter
             }
             let v: f64 = f.parse().unwrap_or_else(|_| panic!("{f:?} in {line}"));
             assert!(v.is_finite(), "non-finite {f} in {line}");
@@ -438,9 +452,9 @@ fn two_vehicles_on_one_host_do_not_see_each_other() {
     }
     for (_, reference, out, t, _) in &mut drives {
         assert_eq!(t.wait_exit(SHORT), Some(0), "{}", t.text());
-        assert!(std::fs::read(&*reference).unwrap() == std::fs::read(&*out).unwrap());
+        assert!(std::fs::read_to_string(&*reference).unwrap() == without_corner(out, "FL"));
     }
-    assert!(std::fs::read(&drives[0].1).unwrap() != std::fs::read(&drives[1].2).unwrap());
+    assert!(std::fs::read_to_string(&drives[0].1).unwrap() != without_corner(&drives[1].2, "FL"));
     assert_clean(&a);
 }
 
@@ -456,43 +470,75 @@ fn live_settings_are_validated_applied_and_answered_with_effective_values() {
         };
         let ipc = Ipc::new(&cfg, &id, "settings-test").unwrap();
         let mut client = ipc.settings_client(ServiceKind::Observer).unwrap();
-        let mut call = |op, key: &str, v: f64| {
-            client
-                .call(SettingsRequest::new(op, key, v), SHORT)
-                .unwrap()
+        let mut call = |op, doc: serde_json::Value| {
+            let req = if op == settings_op::GET {
+                SettingsRequest::get()
+            } else {
+                SettingsRequest::with_doc(op, &doc.to_string()).unwrap()
+            };
+            client.call(req, SHORT).unwrap()
         };
-        let key = "observer.kalman.smoother_lag_s";
-        let v0 = call(settings_op::GET, key, 0.0);
+        let lag = |r: &roadprof_proto::SettingsResponse| -> f64 {
+            let v: serde_json::Value = serde_json::from_str(r.doc()).unwrap();
+            v["observer"]["kalman"]["smoother_lag_s"].as_f64().unwrap()
+        };
+        let settle = |r: &roadprof_proto::SettingsResponse| -> f64 {
+            let v: serde_json::Value = serde_json::from_str(r.doc()).unwrap();
+            v["observer"]["kalman"]["settle_s"].as_f64().unwrap()
+        };
+        let v0 = call(settings_op::GET, serde_json::Value::Null);
         assert_eq!(v0.status, settings_status::OK);
-        let set = call(settings_op::SET, key, v0.value + 0.1);
+        let (lag0, settle0) = (lag(&v0), settle(&v0));
+        // Two fields in one request: one change.
+        let set = call(
+            settings_op::APPLY,
+            serde_json::json!({"observer": {"kalman": {
+                "smoother_lag_s": lag0 + 0.1, "settle_s": settle0 + 1.0
+            }}}),
+        );
         assert_eq!(set.status, settings_status::OK, "{}", set.message());
-        assert_eq!(set.value, v0.value + 0.1);
+        assert_eq!((lag(&set), settle(&set)), (lag0 + 0.1, settle0 + 1.0));
         assert_eq!(set.changes, 1);
-        let bad = call(settings_op::SET, "observer.kalman.smoother_lag_s", -5.0);
+        // One good and one bad field: nothing applies, the bad one is named.
+        let bad = call(
+            settings_op::APPLY,
+            serde_json::json!({"observer": {"kalman": {"smoother_lag_s": -5.0, "settle_s": 9.0}}}),
+        );
         assert_eq!(bad.status, settings_status::REJECTED);
-        assert!(
-            bad.message().contains("smoother_lag_s"),
+        assert_eq!(
+            bad.field(),
+            "observer.kalman.smoother_lag_s",
             "{}",
             bad.message()
         );
         assert_eq!(
-            bad.value,
-            v0.value + 0.1,
-            "a rejected change reports the unchanged value"
+            (lag(&bad), settle(&bad)),
+            (lag0 + 0.1, settle0 + 1.0),
+            "a rejected change reports the unchanged values"
         );
-        let after = call(settings_op::GET, key, 0.0);
-        assert_eq!(after.value, v0.value + 0.1);
+        let after = call(settings_op::GET, serde_json::Value::Null);
+        assert_eq!(settle(&after), settle0 + 1.0);
         assert_eq!(after.changes, 1, "the rejected change altered nothing");
-        let other = call(settings_op::SET, "classifier.spatial.block_m", 10.0);
+        let other = call(
+            settings_op::APPLY,
+            serde_json::json!({"classifier": {"spatial": {"block_m": 10.0}}}),
+        );
         assert_eq!(other.status, settings_status::REJECTED);
-        let unknown = call(settings_op::GET, "observer.kalman.no_such", 0.0);
-        assert_eq!(unknown.status, settings_status::UNKNOWN_KEY);
+        let unknown = call(
+            settings_op::CHECK,
+            serde_json::json!({"observer": {"kalman": {"no_such": 1}}}),
+        );
+        assert_eq!(unknown.status, settings_status::UNKNOWN_FIELD);
+        assert_eq!(unknown.field(), "observer.kalman.no_such");
     }
     signal(observer.child.id(), "TERM");
     assert_eq!(observer.wait_exit(SHORT), Some(0), "{}", observer.text());
-    assert!(observer.text().contains(&format!(
-        "settings: {} = ",
-        "observer.kalman.smoother_lag_s"
-    )));
+    let log = observer.text();
+    assert_eq!(
+        log.matches("settings applied (change ").count(),
+        1,
+        "one request, one change: {log}"
+    );
+    assert!(log.contains("settings refused: "), "{log}");
     assert_clean(&id);
 }

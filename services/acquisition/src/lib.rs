@@ -29,7 +29,9 @@ use roadprof_proto::{
 };
 use roadprof_service::config::{Rate, Source};
 use roadprof_service::csv_io::DriveReader;
-use roadprof_service::{BootConfig, CommonArgs, Ipc, flow_of, log};
+use roadprof_service::{
+    BootConfig, CommonArgs, ConfigError, Ended, Ipc, ServiceError, flow_of, log,
+};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -54,71 +56,14 @@ struct Args {
     seed: Option<u64>,
 }
 
-/// How the run ended.
-enum Ended {
-    /// The drive is over (end-of-drive sent).
-    Done,
-    /// SIGINT/SIGTERM.
-    Stopped,
-}
-
-/// Why the run failed: message, and whether `up` may restart it.
-struct Failure {
-    message: String,
-    permanent: bool,
-}
-
-impl Failure {
-    fn permanent(message: impl Into<String>) -> Self {
-        Failure {
-            message: message.into(),
-            permanent: true,
-        }
-    }
-    fn transient(message: impl Into<String>) -> Self {
-        Failure {
-            message: message.into(),
-            permanent: false,
-        }
-    }
-}
-
 /// Entry point of the `roadprof-acquisition` binary (and of `roadprof service acquisition`): parses
 /// `argv` (program name first) and runs; returns the exit status.
 pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
-    log::init("roadprof-acquisition");
-    let args = match Args::try_parse_from(argv) {
-        Ok(a) => a,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() { 2 } else { 0 };
-        }
-    };
-    let config = match load(&args) {
-        Ok(c) => c,
-        Err(e) => {
-            log::error(&e);
-            return 2;
-        }
-    };
-    match run(&config) {
-        Ok(Ended::Done) => {
-            log::info("drive done");
-            0
-        }
-        Ok(Ended::Stopped) => {
-            log::info("stopped");
-            0
-        }
-        Err(f) => {
-            log::error(&f.message);
-            if f.permanent { 2 } else { 1 }
-        }
-    }
+    roadprof_service::service_main::<Args, _>("roadprof-acquisition", None, argv, load, |c| run(&c))
 }
 
-fn load(args: &Args) -> Result<BootConfig, String> {
-    let mut c = BootConfig::load(args.common.config.as_deref()).map_err(|e| e.to_string())?;
+fn load(args: &Args) -> Result<BootConfig, ServiceError> {
+    let mut c = BootConfig::load(args.common.config.as_deref())?;
     args.common.apply(&mut c);
     if let Some(s) = &args.source {
         c.acquisition.source = s.clone();
@@ -132,7 +77,7 @@ fn load(args: &Args) -> Result<BootConfig, String> {
     if let Some(s) = args.seed {
         c.acquisition.seed = s;
     }
-    c.validate().map_err(|e| e.to_string())?;
+    c.validate()?;
     Ok(c)
 }
 
@@ -144,25 +89,24 @@ enum Samples {
 
 impl Samples {
     /// Fills one sample per corner; `Ok(false)` at the end.
-    fn next(&mut self, out: &mut [DriveSample]) -> Result<bool, String> {
+    fn next(&mut self, out: &mut [DriveSample]) -> Result<bool, ServiceError> {
         match self {
-            Samples::Sim(s) => s.next(out),
-            Samples::Csv(r) => match r.next_sample() {
-                Ok(Some(s)) => {
+            Samples::Sim(s) => s.next(out).map_err(ServiceError::Source),
+            Samples::Csv(r) => match r.next_sample()? {
+                Some(s) => {
                     // A recording is one corner's channels: every configured corner gets it.
                     out.fill(s);
                     Ok(true)
                 }
-                Ok(None) => Ok(false),
-                Err(e) => Err(e.to_string()),
+                None => Ok(false),
             },
         }
     }
 }
 
-fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, Failure> {
-    let vehicle = c.vehicle().map_err(|e| Failure::permanent(e.to_string()))?;
-    match c.source().map_err(|e| Failure::permanent(e.to_string()))? {
+fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceError> {
+    let vehicle = c.vehicle()?;
+    match c.source()? {
         Source::Sim => {
             let a = &c.acquisition;
             let tour = sim::TourSettings {
@@ -174,12 +118,17 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, Failure> {
                     .collect(),
                 speed_mps: sim::kmh(a.speed_kmh),
                 seed: a.seed,
-                noise: roadprof_service::parse_noise(&a.noise).map_err(Failure::permanent)?,
+                noise: roadprof_service::parse_noise(&a.noise).map_err(|message| {
+                    ConfigError::Invalid {
+                        key: "acquisition.noise".into(),
+                        message,
+                    }
+                })?,
                 wheelbase_m: a.wheelbase_m,
                 duration_s: a.duration_s,
             };
-            let s =
-                sim::SimSource::new(vehicle, tour, corners.to_vec()).map_err(Failure::permanent)?;
+            let s = sim::SimSource::new(vehicle, tour, corners.to_vec())
+                .map_err(ServiceError::Source)?;
             log::info(&format!(
                 "simulator: {} Hz, {} corners, {}",
                 s.sample_rate_hz(),
@@ -193,8 +142,7 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, Failure> {
             Ok(Samples::Sim(Box::new(s)))
         }
         Source::Csv(path) => {
-            let r = DriveReader::open(&path)
-                .map_err(|e| Failure::permanent(format!("csv source: {e}")))?;
+            let r = DriveReader::open(&path)?;
             log::info(&format!("csv source: {}", path.display()));
             Ok(Samples::Csv(Box::new(r)))
         }
@@ -222,22 +170,15 @@ impl Pacer {
     }
 }
 
-fn run(c: &BootConfig) -> Result<Ended, Failure> {
+fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
     let corners: Vec<Corner> = Corner::ALL[..c.pipeline.corners].to_vec();
     let mut source = open_source(c, &corners)?;
     let vid = &c.pipeline.vehicle_id;
-    let ipc =
-        Ipc::new(&c.iceoryx2, vid, "acquisition").map_err(|e| Failure::transient(e.to_string()))?;
-    let mut publisher = ipc
-        .publisher::<CornerSample>(&names::samples(vid), flow_of(c))
-        .map_err(|e| Failure::transient(e.to_string()))?;
-    let mut hb = ipc
-        .heartbeat_publisher(ServiceKind::Acquisition, corners.len())
-        .map_err(|e| Failure::transient(e.to_string()))?;
+    let ipc = Ipc::new(&c.iceoryx2, vid, "acquisition")?;
+    let mut publisher = ipc.publisher::<CornerSample>(&names::samples(vid), flow_of(c))?;
+    let mut hb = ipc.heartbeat_publisher(ServiceKind::Acquisition, corners.len())?;
     // The observer's output, watched only to know when the end-of-drive has passed through it.
-    let downstream = ipc
-        .subscriber::<RoadEstimate>(&names::estimates(vid))
-        .map_err(|e| Failure::transient(e.to_string()))?;
+    let downstream = ipc.subscriber::<RoadEstimate>(&names::estimates(vid))?;
     let mut flushed = [false; roadprof_proto::MAX_CORNERS];
     let watch = |flushed: &mut [bool; roadprof_proto::MAX_CORNERS]| {
         let _ = downstream.drain(|e| {
@@ -262,7 +203,7 @@ fn run(c: &BootConfig) -> Result<Ended, Failure> {
         log::warn("no subscriber on the samples yet; publishing anyway");
     }
 
-    let rate = c.rate().map_err(|e| Failure::permanent(e.to_string()))?;
+    let rate = c.rate()?;
     let mut pacer = Pacer {
         rate,
         start: None,
@@ -352,7 +293,7 @@ fn run(c: &BootConfig) -> Result<Ended, Failure> {
         publisher.errors()
     ));
     match source_error {
-        Some(e) => Err(Failure::permanent(format!("source stopped: {e}"))),
-        None => Ok(Ended::Done),
+        Some(e) => Err(e),
+        None => Ok(Ended::DriveDone),
     }
 }

@@ -5,9 +5,10 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow};
 use roadprof_estimator::methods::MethodSettings;
 use roadprof_estimator::vehicle::VehicleConfig;
+use roadprof_service::settings_tree::{self, Scope};
 
 /// Resolves `--vehicle NAME|FILE`: a preset name, or a path to a vehicle TOML (the services'
 /// rule, so offline and live runs build the same vehicle).
@@ -41,43 +42,36 @@ pub fn save_vehicle(path: &Path, vehicle: &VehicleConfig, header: &str) -> Resul
 }
 
 /// Loads method settings from an optional TOML file, then applies `--set a.b.c=value`
-/// overrides (value parsed as TOML: numbers, booleans, strings, arrays), then validates.
+/// overrides (value parsed as TOML: numbers, booleans, strings, arrays) as one change through
+/// the settings tree (the services' and the gateway's validation), naming every bad field.
 pub fn load_settings(file: Option<&Path>, overrides: &[String]) -> Result<MethodSettings> {
-    let mut table: toml::Table = match file {
+    let base: MethodSettings = match file {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read settings file {}", path.display()))?;
-            text.parse()
-                .map_err(|e| anyhow!("{}: {e}", path.display()))?
+            let settings: MethodSettings =
+                toml::from_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+            settings
+                .validate()
+                .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+            settings
         }
-        None => toml::Table::new(),
+        None => MethodSettings::default(),
     };
+    let mut patch = serde_json::Value::Object(serde_json::Map::new());
     for item in overrides {
         let (key, value) = item.split_once('=').ok_or_else(|| {
             anyhow!("--set {item}: expected KEY=VALUE, e.g. observer.paper.lambda=0.999")
         })?;
-        let value = parse_value(value.trim());
-        let parts: Vec<&str> = key.trim().split('.').collect();
-        if parts.iter().any(|p| p.is_empty()) {
-            bail!("--set {item}: empty key segment");
-        }
-        let mut node = &mut table;
-        for part in &parts[..parts.len() - 1] {
-            let entry = node
-                .entry(part.to_string())
-                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-            node = entry
-                .as_table_mut()
-                .ok_or_else(|| anyhow!("--set {item}: '{part}' is not a table"))?;
-        }
-        node.insert(parts[parts.len() - 1].to_string(), value);
+        let value = serde_json::to_value(parse_value(value.trim()))
+            .map_err(|e| anyhow!("--set {item}: {e}"))?;
+        let one = settings_tree::patch_at(key, value).map_err(|e| anyhow!("--set {item}: {e}"))?;
+        settings_tree::merge(&mut patch, one);
     }
-    let where_ = file.map_or_else(|| "--set".to_string(), |p| p.display().to_string());
-    let settings: MethodSettings = toml::Value::Table(table)
-        .try_into()
-        .map_err(|e| anyhow!("{where_}: {e}"))?;
-    settings.validate().map_err(|e| anyhow!("{where_}: {e}"))?;
-    Ok(settings)
+    settings_tree::apply_patch(&base, &patch, None, Scope::Offline).map_err(|errors| {
+        let all: Vec<String> = errors.iter().map(|e| format!("--set {e}")).collect();
+        anyhow!("{}", all.join("\n"))
+    })
 }
 
 fn parse_value(text: &str) -> toml::Value {
@@ -105,6 +99,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("no_such_knob"), "{err}");
+        // Several overrides are one change: every bad one is named, cross-field rules hold.
+        let err = load_settings(
+            None,
+            &[
+                "observer.paper.lambda=-3".into(),
+                "classifier.spatial.colour=red".into(),
+            ],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("--set observer.paper.lambda:")
+                && err.contains("--set classifier.spatial.colour:"),
+            "{err}"
+        );
+        let s = load_settings(
+            None,
+            &[
+                "classifier.spatial.band_cycles_per_m=[0.3, 2.0]".into(),
+                "observer.paper.gain_law=scalar_bounded".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(s.classifier.spatial.band_cycles_per_m, (0.3, 2.0));
     }
 
     #[test]

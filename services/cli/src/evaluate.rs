@@ -40,8 +40,8 @@ pub struct Run {
 pub fn run(
     drive: &Drive,
     vehicle: &VehicleConfig,
-    observer: &str,
-    classifier: &str,
+    observer: methods::ObserverMethod,
+    classifier: methods::ClassifierMethod,
     settings: &MethodSettings,
     keep_theta: bool,
 ) -> Result<Run> {
@@ -52,7 +52,7 @@ pub fn run(
     // θ is recorded at most ~20 000 times so long drives stay small in memory and in the plots.
     let theta_every = n.div_ceil(20_000).max(1);
     let mut theta = ThetaHistory::default();
-    let bar = crate::progress(n as u64, observer);
+    let bar = crate::progress(n as u64, observer.name());
     let started = Instant::now();
     for (k, s) in drive.samples.iter().enumerate() {
         if let Some(e) = pipeline.push(&s.m) {
@@ -167,8 +167,8 @@ pub fn compare(
     settings: &MethodSettings,
 ) -> Result<Vec<ComparisonRow>> {
     let mut rows = Vec::new();
-    for observer in methods::OBSERVER_NAMES {
-        for classifier in methods::CLASSIFIER_NAMES {
+    for observer in methods::ObserverMethod::ALL {
+        for classifier in methods::ClassifierMethod::ALL {
             let r = run(drive, vehicle, observer, classifier, settings, false)?;
             rows.push(row(&r, ""));
         }
@@ -180,8 +180,8 @@ pub fn compare(
     let r = run(
         drive,
         vehicle,
-        methods::DEFAULT_OBSERVER,
-        methods::DEFAULT_CLASSIFIER,
+        methods::ObserverMethod::default(),
+        methods::ClassifierMethod::default(),
         &causal,
         false,
     )?;

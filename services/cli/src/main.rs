@@ -113,11 +113,11 @@ struct SimulateArgs {
 #[derive(Args)]
 struct MethodArgs {
     /// Road observer: `kalman` (default, noise-robust) or `paper` (Youla–Kučera, eqs. 3–17).
-    #[arg(long)]
-    observer: Option<String>,
+    #[arg(long, value_parser = str::parse::<methods::ObserverMethod>)]
+    observer: Option<methods::ObserverMethod>,
     /// Roughness classifier: `spatial` (default), `welch`, or `paper` (eqs. 20–24).
-    #[arg(long)]
-    classifier: Option<String>,
+    #[arg(long, value_parser = str::parse::<methods::ClassifierMethod>)]
+    classifier: Option<methods::ClassifierMethod>,
     /// Method settings TOML (sections [observer.paper], [observer.kalman], [classifier.paper], [classifier.spatial]).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -127,18 +127,19 @@ struct MethodArgs {
 }
 
 impl MethodArgs {
-    fn resolve(&self) -> Result<(String, String, MethodSettings)> {
+    fn resolve(
+        &self,
+    ) -> Result<(
+        methods::ObserverMethod,
+        methods::ClassifierMethod,
+        MethodSettings,
+    )> {
         let settings = config::load_settings(self.config.as_deref(), &self.overrides)?;
-        let observer = self
-            .observer
-            .clone()
-            .unwrap_or_else(|| methods::DEFAULT_OBSERVER.to_string());
-        let classifier = self
-            .classifier
-            .clone()
-            .unwrap_or_else(|| methods::DEFAULT_CLASSIFIER.to_string());
-        methods::check_names(&observer, &classifier).map_err(|e| anyhow!("{e}"))?;
-        Ok((observer, classifier, settings))
+        Ok((
+            self.observer.unwrap_or_default(),
+            self.classifier.unwrap_or_default(),
+            settings,
+        ))
     }
 }
 
@@ -502,7 +503,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         }
     }
     let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&head, &vehicle));
-    let mut pipeline = methods::build_pipeline(&observer, &classifier, &vehicle, &settings)
+    let mut pipeline = methods::build_pipeline(observer, classifier, &vehicle, &settings)
         .map_err(|e| anyhow!("{e}"))?;
     let sink: Box<dyn Write> = if a.out.as_os_str() == "-" {
         Box::new(std::io::stdout().lock())
@@ -569,7 +570,7 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let run = evaluate::run(&drive, &vehicle, &observer, &classifier, &settings, true)?;
+    let run = evaluate::run(&drive, &vehicle, observer, classifier, &settings, true)?;
     if a.json {
         println!(
             "{}",
@@ -645,8 +646,8 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
     let run = evaluate::run(
         &drive,
         &vehicle,
-        methods::DEFAULT_OBSERVER,
-        methods::DEFAULT_CLASSIFIER,
+        methods::ObserverMethod::default(),
+        methods::ClassifierMethod::default(),
         &settings,
         true,
     )?;

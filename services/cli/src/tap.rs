@@ -1,9 +1,9 @@
 //! `roadprof tap samples|estimates|states`: subscribe to a running pipeline and print or write
 //! its messages as CSV.
 //!
-//! - `states` are written in the estimate-CSV columns by the same writer as `roadprof replay`,
-//!   so a drive pushed through the services and tapped here gives `replay`'s bytes (use
-//!   `--corner` to pick one corner when several run).
+//! - `states`: `corner`, then the estimate-CSV columns written by the same writer as
+//!   `roadprof replay`, so a drive pushed through the services and tapped here gives `replay`'s
+//!   bytes after the first column (use `--corner` to pick one corner when several run).
 //! - `samples` are written in the drive-CSV columns (a flagged channel as `nan`), plus
 //!   `corner,seq,invalid`: a tapped corner can be replayed offline.
 //! - `estimates`: `corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us`.
@@ -13,9 +13,11 @@
 //! Ctrl-C. End-of-drive markers are not rows. Lost messages (`seq` gaps) are counted and
 //! reported on exit.
 
+use std::cell::Cell;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -66,9 +68,45 @@ pub struct TapArgs {
     common: CommonArgs,
 }
 
+/// A writer that starts every line with `label,`: the corner column in front of the rows of
+/// the estimate writer (which stays the one `replay` uses, so the rest of a row is its bytes).
+struct Labelled<W: Write> {
+    inner: W,
+    label: Rc<Cell<&'static str>>,
+    at_line_start: bool,
+}
+
+impl<W: Write> Write for Labelled<W> {
+    fn write(&mut self, mut buf: &[u8]) -> std::io::Result<usize> {
+        let n = buf.len();
+        while !buf.is_empty() {
+            if self.at_line_start {
+                self.inner.write_all(self.label.get().as_bytes())?;
+                self.inner.write_all(b",")?;
+                self.at_line_start = false;
+            }
+            let end = buf
+                .iter()
+                .position(|b| *b == b'\n')
+                .map_or(buf.len(), |i| i + 1);
+            self.inner.write_all(&buf[..end])?;
+            self.at_line_start = buf[end - 1] == b'\n';
+            buf = &buf[end..];
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
 /// Rows out.
 enum Sink {
-    States(EstimateWriter<BufWriter<Box<dyn Write>>>),
+    States(
+        EstimateWriter<Labelled<BufWriter<Box<dyn Write>>>>,
+        Rc<Cell<&'static str>>,
+    ),
     Plain(BufWriter<Box<dyn Write>>, ryu::Buffer, String),
 }
 
@@ -135,7 +173,10 @@ impl Sink {
 
     fn row_state(&mut self, s: &RoadState) -> std::io::Result<()> {
         match self {
-            Sink::States(w) => w.write(&s.estimate()),
+            Sink::States(w, label) => {
+                label.set(Corner::try_from(s.corner).map_or("?", Corner::name));
+                w.write(&s.estimate())
+            }
             Sink::Plain(..) => Ok(()),
         }
     }
@@ -305,7 +346,13 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
             let name = names::states(vid);
             let sub = ipc.subscriber::<RoadState>(&name)?;
             eprintln!("tap: subscribed to {name}");
-            let mut sink = Sink::States(EstimateWriter::new(out)?);
+            let label = Rc::new(Cell::new("corner"));
+            let labelled = Labelled {
+                inner: out,
+                label: Rc::clone(&label),
+                at_line_start: true,
+            };
+            let mut sink = Sink::States(EstimateWriter::new(labelled)?, label);
             let r = pump(
                 &ipc,
                 &sub,
@@ -318,7 +365,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         }
     };
     match &mut sink {
-        Sink::States(w) => w.flush()?,
+        Sink::States(w, _) => w.flush()?,
         Sink::Plain(w, ..) => w.flush()?,
     }
     let lost: u64 = tap.tracker.lost.iter().sum();
@@ -337,4 +384,30 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         );
     }
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_line_gets_the_label_current_when_it_starts() {
+        let label = Rc::new(Cell::new("corner"));
+        let mut w = Labelled {
+            inner: Vec::new(),
+            label: Rc::clone(&label),
+            at_line_start: true,
+        };
+        w.write_all(b"t_s,x\n").unwrap();
+        label.set("FL");
+        // A row written in pieces is labelled once, at its start.
+        w.write_all(b"0.1,").unwrap();
+        w.write_all(b"2\n").unwrap();
+        label.set("RR");
+        w.write_all(b"0.2,3\n0.3,4\n").unwrap();
+        assert_eq!(
+            String::from_utf8(w.inner).unwrap(),
+            "corner,t_s,x\nFL,0.1,2\nRR,0.2,3\nRR,0.3,4\n"
+        );
+    }
 }

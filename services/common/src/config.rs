@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use roadprof_estimator::methods::{self, MethodSettings};
+use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, ObserverMethod};
 use roadprof_estimator::vehicle::VehicleConfig;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -348,10 +348,8 @@ impl BootConfig {
                 ),
             );
         }
-        let (o, c) = (self.observer_name(), self.classifier_name());
-        if let Err(e) = methods::check_names(o, c) {
-            return bad("pipeline.observer/classifier", e.to_string());
-        }
+        self.observer_method()?;
+        self.classifier_method()?;
         if !(1..=600_000).contains(&p.lossless_timeout_ms) {
             return bad(
                 "pipeline.lossless_timeout_ms",
@@ -467,22 +465,32 @@ impl BootConfig {
         Ok(())
     }
 
-    /// The observer's name (the core's default when empty).
-    pub fn observer_name(&self) -> &str {
-        if self.pipeline.observer.is_empty() {
-            methods::DEFAULT_OBSERVER
-        } else {
-            &self.pipeline.observer
+    /// The observer (the core's default when `pipeline.observer` is empty).
+    pub fn observer_method(&self) -> Result<ObserverMethod, ConfigError> {
+        let name = &self.pipeline.observer;
+        if name.is_empty() {
+            return Ok(ObserverMethod::default());
         }
+        name.parse().map_err(
+            |e: roadprof_estimator::EstimatorError| ConfigError::Invalid {
+                key: "pipeline.observer".into(),
+                message: e.to_string(),
+            },
+        )
     }
 
-    /// The classifier's name (the core's default when empty).
-    pub fn classifier_name(&self) -> &str {
-        if self.pipeline.classifier.is_empty() {
-            methods::DEFAULT_CLASSIFIER
-        } else {
-            &self.pipeline.classifier
+    /// The classifier (the core's default when `pipeline.classifier` is empty).
+    pub fn classifier_method(&self) -> Result<ClassifierMethod, ConfigError> {
+        let name = &self.pipeline.classifier;
+        if name.is_empty() {
+            return Ok(ClassifierMethod::default());
         }
+        name.parse().map_err(
+            |e: roadprof_estimator::EstimatorError| ConfigError::Invalid {
+                key: "pipeline.classifier".into(),
+                message: e.to_string(),
+            },
+        )
     }
 
     /// The parsed source.

@@ -67,6 +67,10 @@ pub fn parse_log_level(s: &str) -> Option<LogLevel> {
 pub trait Message: Debug + Copy + ZeroCopySend + 'static {
     /// `seq`.
     fn seq(&self) -> u64;
+    /// Sets `seq` (a stage's output carries the `seq` of the sample it describes).
+    fn set_seq(&mut self, seq: u64);
+    /// True for an end-of-drive marker (never for messages that have none).
+    fn is_end_of_drive(&self) -> bool;
     /// Sets `t_ns`.
     fn set_t_ns(&mut self, t_ns: u64);
     /// `t_ns`.
@@ -80,16 +84,23 @@ pub trait Message: Debug + Copy + ZeroCopySend + 'static {
 }
 
 macro_rules! impl_message {
-    ($t:ty, $corner:expr, source) => {
-        impl_message!(@impl $t, $corner, fn source_t_ns(&self) -> Option<u64> { Some(self.source_t_ns) });
+    ($t:ty, $corner:expr, $end:expr, source) => {
+        impl_message!(@impl $t, $corner, $end, fn source_t_ns(&self) -> Option<u64> { Some(self.source_t_ns) });
     };
-    ($t:ty, $corner:expr) => {
-        impl_message!(@impl $t, $corner,);
+    ($t:ty, $corner:expr, $end:expr) => {
+        impl_message!(@impl $t, $corner, $end,);
     };
-    (@impl $t:ty, $corner:expr, $($extra:tt)*) => {
+    (@impl $t:ty, $corner:expr, $end:expr, $($extra:tt)*) => {
         impl Message for $t {
             fn seq(&self) -> u64 {
                 self.seq
+            }
+            fn set_seq(&mut self, seq: u64) {
+                self.seq = seq;
+            }
+            fn is_end_of_drive(&self) -> bool {
+                #[allow(clippy::redundant_closure_call)]
+                ($end)(self)
             }
             fn set_t_ns(&mut self, t_ns: u64) {
                 self.t_ns = t_ns;
@@ -105,10 +116,24 @@ macro_rules! impl_message {
         }
     };
 }
-impl_message!(CornerSample, |m: &CornerSample| m.corner);
-impl_message!(RoadEstimate, |m: &RoadEstimate| m.corner, source);
-impl_message!(RoadState, |m: &RoadState| m.corner, source);
-impl_message!(Heartbeat, |_m: &Heartbeat| 0);
+impl_message!(
+    CornerSample,
+    |m: &CornerSample| m.corner,
+    CornerSample::is_end_of_drive
+);
+impl_message!(
+    RoadEstimate,
+    |m: &RoadEstimate| m.corner,
+    RoadEstimate::is_end_of_drive,
+    source
+);
+impl_message!(
+    RoadState,
+    |m: &RoadState| m.corner,
+    RoadState::is_end_of_drive,
+    source
+);
+impl_message!(Heartbeat, |_m: &Heartbeat| 0, |_m: &Heartbeat| false);
 
 /// Quality of service of one publish-subscribe service.
 #[derive(Debug, Clone, Copy)]

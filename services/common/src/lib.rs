@@ -5,19 +5,27 @@
 //! - [`ipc`]: the iceoryx2 node, publishers/subscribers paired with wake-up events, heartbeats,
 //!   live-settings request-response; QoS from `roadprof-proto`.
 //! - [`stage`]: the WaitSet event loop of a processing service.
-//! - [`live`]: validated path-addressed live settings.
+//! - [`adapter`]: the per-corner service both processing services are (seq pairing, end of
+//!   drive, live-settings rebuild, entry and exit).
+//! - [`error`]: [`ServiceError`], a failure with its transient/permanent class and exit status.
+//! - [`live`]: live settings: one request, one validated, atomic change.
+//! - [`settings_tree`]: the one walker/merger/validator of the method-settings tree (live
+//!   settings, the gateway's JSON, the command line's `--set`).
 //! - [`seq`]: lost-message counting from `seq` gaps.
 //! - [`csv_io`]: the drive-CSV reader and the estimate-CSV writer (also used by the `roadprof`
 //!   command, so `tap states` writes the bytes `roadprof replay` writes).
 //! - [`clock`]: the host-wide monotonic clock of `t_ns`.
 
+pub mod adapter;
 pub mod clock;
 pub mod config;
 pub mod csv_io;
+pub mod error;
 pub mod ipc;
 pub mod live;
 pub mod log;
 pub mod seq;
+pub mod settings_tree;
 pub mod stage;
 
 use std::path::PathBuf;
@@ -26,6 +34,7 @@ use std::time::Duration;
 use roadprof_estimator::vehicle::SensorNoise;
 
 pub use config::{BootConfig, ConfigError};
+pub use error::ServiceError;
 pub use ipc::{Flow, Ipc, IpcError};
 
 /// Options every roadprof service binary accepts (they override the config file).
@@ -160,35 +169,56 @@ pub fn parse_noise(text: &str) -> Result<SensorNoise, String> {
     Ok(noise)
 }
 
-/// The common shape of a service binary's `cli_main`: parse `argv` (program name first), set
-/// up, run; returns the exit status. 0 = clean end (or `--help`), 2 = bad arguments or
-/// configuration (a permanent error `roadprof up` does not restart), 1 = failure while running.
+/// How a service's run ended without an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ended {
+    /// SIGINT/SIGTERM (or a stop request).
+    Stopped,
+    /// A finite drive is over.
+    DriveDone,
+}
+
+/// The common shape of a service binary's `cli_main`: parse `argv` (program name first) as
+/// `program` (with `about` for `--help` if given), set up, run; returns the exit status.
+/// 0 = clean end (or `--help`); 2 = bad arguments or a permanent error (configuration, method,
+/// source), which `roadprof up` and systemd do not restart; 1 = a transient failure.
 pub fn service_main<A: clap::Parser, T>(
-    program: &str,
+    program: &'static str,
+    about: Option<&'static str>,
     argv: impl IntoIterator<Item = String>,
-    setup: impl FnOnce(&A) -> Result<T, String>,
-    run: impl FnOnce(T) -> Result<(), String>,
+    setup: impl FnOnce(&A) -> Result<T, ServiceError>,
+    run: impl FnOnce(T) -> Result<Ended, ServiceError>,
 ) -> i32 {
     log::init(program);
-    let args = match A::try_parse_from(argv) {
+    let mut command = <A as clap::CommandFactory>::command()
+        .name(program)
+        .bin_name(program);
+    if let Some(about) = about {
+        command = command.about(about);
+    }
+    let args = match command
+        .try_get_matches_from(argv)
+        .and_then(|m| <A as clap::FromArgMatches>::from_arg_matches(&m))
+    {
         Ok(a) => a,
         Err(e) => {
             let _ = e.print();
             return if e.use_stderr() { 2 } else { 0 };
         }
     };
-    let ready = match setup(&args) {
-        Ok(x) => x,
-        Err(e) => {
-            log::error(&e);
-            return 2;
+    let outcome = setup(&args).and_then(run);
+    match outcome {
+        Ok(Ended::Stopped) => {
+            log::info("stopped");
+            0
         }
-    };
-    match run(ready) {
-        Ok(()) => 0,
+        Ok(Ended::DriveDone) => {
+            log::info("drive done");
+            0
+        }
         Err(e) => {
-            log::error(&e);
-            1
+            log::error(&e.to_string());
+            e.exit_status()
         }
     }
 }

@@ -1,275 +1,372 @@
-//! Live settings: a path-addressed, validated change of the method settings.
+//! Live settings: one request carries one whole change, validated completely before any of it
+//! applies.
 //!
-//! A request names a setting by its path in the method-settings TOML
-//! (`observer.kalman.smoother_lag_s`). The change is made on a copy, the copy is validated
-//! by the core (`MethodSettings::validate`) and by building the service's stage from it; only
-//! if all of that succeeds does the service swap it in, between two samples. A rejected change
-//! alters nothing; every answer carries the effective value.
+//! A request's document is a patch of the method-settings tree restricted to the service's own
+//! group (`{"observer":{"kalman":{"smoother_lag_s":0.3,"settle_s":2}}}`). The service merges it
+//! into a copy of its settings with [`crate::settings_tree::apply_patch`] (every field checked,
+//! alone and together), then builds its stage from the copy; only if all of that succeeds does
+//! an `APPLY` swap the copy in, once, between two samples. A refused change alters nothing and
+//! the answer names the field. `CHECK` does the same without applying and keeps what it built,
+//! so the `APPLY` that follows (the second phase of a change across services) does not build
+//! again. Every answer carries the service's effective settings.
 
 use roadprof_estimator::methods::MethodSettings;
-use roadprof_proto::{SettingsRequest, SettingsResponse, settings_op, settings_status};
+use roadprof_proto::{
+    ServiceKind, SettingsRequest, SettingsResponse, settings_op, settings_status,
+};
+use serde_json::Value;
 
-/// Leaf names the services set themselves (from the vehicle or the method name).
-const NOT_LIVE: [&str; 2] = ["road_scale", "mode"];
+use crate::settings_tree::{self, FieldError, Scope};
 
 /// The outcome of a request.
-pub struct Outcome {
+pub struct Outcome<B> {
     /// The answer.
     pub response: SettingsResponse,
-    /// The new settings when the request changed something (already validated and built).
-    pub changed: Option<MethodSettings>,
+    /// What the service's build made of the new settings, when an `APPLY` changed something
+    /// (validated, built, and already recorded as the settings in effect).
+    pub built: Option<B>,
 }
 
-/// The settings a service runs with, and its group (`observer` or `classifier`).
-#[derive(Debug, Clone)]
-pub struct LiveSettings {
+/// The settings a service runs with, its group (`observer` or `classifier`), and a change
+/// checked and built but not yet applied (`B`: what the service builds).
+pub struct LiveSettings<B> {
     group: &'static str,
     /// Current settings.
     pub settings: MethodSettings,
     /// Changes applied so far.
     pub changes: u64,
+    staged: Option<(MethodSettings, B)>,
 }
 
-fn lookup<'a>(v: &'a toml::Value, path: &[&str]) -> Option<&'a toml::Value> {
-    path.iter().try_fold(v, |node, part| node.get(*part))
+/// Every error in one line (the response cuts it to its message length).
+fn describe(errors: &[FieldError]) -> String {
+    errors
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
-fn lookup_mut<'a>(v: &'a mut toml::Value, path: &[&str]) -> Option<&'a mut toml::Value> {
-    path.iter().try_fold(v, |node, part| node.get_mut(*part))
-}
-
-fn as_number(v: &toml::Value) -> Option<f64> {
-    match v {
-        toml::Value::Float(f) => Some(*f),
-        toml::Value::Integer(i) => Some(*i as f64),
-        toml::Value::Boolean(b) => Some(f64::from(u8::from(*b))),
-        _ => None,
-    }
-}
-
-impl LiveSettings {
-    /// Settings of the `group` service starting from `settings`.
-    pub fn new(group: &'static str, settings: MethodSettings) -> Self {
+impl<B> LiveSettings<B> {
+    /// Settings of the `service` (its group of keys: `observer` or `classifier`) starting from
+    /// `settings`.
+    pub fn new(service: ServiceKind, settings: MethodSettings) -> Self {
         LiveSettings {
-            group,
+            group: service.name(),
             settings,
             changes: 0,
+            staged: None,
         }
     }
 
-    fn reply(&self, req: &SettingsRequest, status: u8, value: f64, msg: &str) -> Outcome {
-        let mut response = SettingsResponse::new(req.seq, req.key(), status, value, msg);
+    fn reply(&self, req: &SettingsRequest, status: u8, field: &str, msg: &str) -> Outcome<B> {
+        let mut response = SettingsResponse::new(req.seq, status, field, msg);
         response.changes = self.changes;
+        let doc = settings_tree::service_tree(&self.settings, self.group).to_string();
+        if response.set_doc(&doc).is_err() {
+            // Cannot happen with the settings of today (pinned by a test); say so if it does.
+            response = SettingsResponse::new(
+                req.seq,
+                status,
+                field,
+                "effective settings too long for a settings message",
+            );
+            response.changes = self.changes;
+        }
         Outcome {
             response,
-            changed: None,
+            built: None,
         }
     }
 
-    /// Handles `req`; `try_build` must build the service's stage from the candidate settings
-    /// (so that an accepted change is one the service can run) and say why not otherwise.
-    /// On success the caller swaps in `Outcome::changed`; [`LiveSettings`] records it.
+    /// Handles `req`; `try_build` builds the service's stage from the candidate settings (so
+    /// that an accepted change is one the service can run) and says why not otherwise. After
+    /// an applied change, `Outcome::built` holds that build, and [`LiveSettings::settings`] the
+    /// new settings.
     pub fn handle(
         &mut self,
         req: &SettingsRequest,
-        try_build: impl FnOnce(&MethodSettings) -> Result<(), String>,
-    ) -> Outcome {
-        let key = req.key().trim();
-        let path: Vec<&str> = key.split('.').collect();
-        if path.first() != Some(&self.group) || path.len() < 2 || path.iter().any(|p| p.is_empty())
-        {
-            return self.reply(
-                req,
-                settings_status::REJECTED,
-                0.0,
-                &format!(
-                    "this is the {} service: keys start with '{}.'",
-                    self.group, self.group
-                ),
-            );
-        }
-        let Ok(mut tree) = toml::Value::try_from(&self.settings) else {
-            return self.reply(
-                req,
-                settings_status::REJECTED,
-                0.0,
-                "settings not encodable",
-            );
-        };
-        let Some(current) = lookup(&tree, &path).cloned() else {
-            return self.reply(req, settings_status::UNKNOWN_KEY, 0.0, "no such setting");
-        };
-        let Some(current_value) = as_number(&current) else {
-            return self.reply(
-                req,
-                settings_status::REJECTED,
-                0.0,
-                "not a number: not live-tunable (use the settings file)",
-            );
-        };
-        if req.op == settings_op::GET {
-            return self.reply(req, settings_status::OK, current_value, "");
-        }
-        if req.op != settings_op::SET {
-            return self.reply(req, settings_status::REJECTED, current_value, "unknown op");
-        }
-        if path.last().is_some_and(|leaf| NOT_LIVE.contains(leaf)) {
-            return self.reply(
-                req,
-                settings_status::REJECTED,
-                current_value,
-                "set by the vehicle / method name, not tunable",
-            );
-        }
-        let v = req.value;
-        if !v.is_finite() {
-            return self.reply(req, settings_status::REJECTED, current_value, "not finite");
-        }
-        let (new_value, coerced) = match current {
-            toml::Value::Float(_) => (toml::Value::Float(v), false),
-            toml::Value::Integer(_) => {
-                let r = v.round();
-                if !(-9.0e15..=9.0e15).contains(&r) {
-                    return self.reply(req, settings_status::REJECTED, current_value, "too large");
-                }
-                (toml::Value::Integer(r as i64), r != v)
-            }
-            toml::Value::Boolean(_) => {
-                if v != 0.0 && v != 1.0 {
-                    return self.reply(
-                        req,
-                        settings_status::REJECTED,
-                        current_value,
-                        "a switch: 0 or 1",
-                    );
-                }
-                (toml::Value::Boolean(v == 1.0), false)
-            }
-            _ => {
+        try_build: impl FnOnce(&MethodSettings) -> Result<B, String>,
+    ) -> Outcome<B> {
+        let staged = self.staged.take();
+        let apply = match req.op {
+            settings_op::GET => return self.reply(req, settings_status::OK, "", ""),
+            settings_op::CHECK => false,
+            settings_op::APPLY => true,
+            op => {
                 return self.reply(
                     req,
                     settings_status::REJECTED,
-                    current_value,
-                    "not a number",
+                    "",
+                    &format!("unknown op {op}"),
                 );
             }
         };
-        if let Some(slot) = lookup_mut(&mut tree, &path) {
-            *slot = new_value;
-        }
-        let candidate: MethodSettings = match tree.try_into() {
-            Ok(s) => s,
+        let patch: Value = match serde_json::from_str(req.doc()) {
+            Ok(p) => p,
             Err(e) => {
                 return self.reply(
                     req,
                     settings_status::REJECTED,
-                    current_value,
-                    &format!("{e}"),
+                    "",
+                    &format!("the change is not JSON: {e}"),
                 );
             }
         };
-        if let Err(e) = candidate.validate() {
-            return self.reply(
-                req,
-                settings_status::REJECTED,
-                current_value,
-                &e.to_string(),
+        if let Some(other) = settings_tree::services_of(&patch)
+            .into_iter()
+            .find(|s| *s != self.group)
+        {
+            let msg = format!(
+                "this is the {0} service: a change is {{\"{0}\": {{...}}}}",
+                self.group
             );
+            return self.reply(req, settings_status::REJECTED, other, &msg);
         }
-        if let Err(e) = try_build(&candidate) {
-            return self.reply(req, settings_status::REJECTED, current_value, &e);
-        }
-        let effective = toml::Value::try_from(&candidate)
-            .ok()
-            .and_then(|t| lookup(&t, &path).and_then(as_number))
-            .unwrap_or(v);
-        self.settings = candidate.clone();
-        self.changes += 1;
-        let status = if coerced {
-            settings_status::COERCED
-        } else {
-            settings_status::OK
+        let candidate = match settings_tree::apply_patch(&self.settings, &patch, None, Scope::Live)
+        {
+            Ok(c) => c,
+            Err(errors) => {
+                let status = if errors.iter().all(FieldError::is_unknown_field) {
+                    settings_status::UNKNOWN_FIELD
+                } else {
+                    settings_status::REJECTED
+                };
+                let field = errors.first().map_or("", |e| e.field.as_str());
+                return self.reply(req, status, field, &describe(&errors));
+            }
         };
-        let mut out = self.reply(req, status, effective, if coerced { "rounded" } else { "" });
-        out.changed = Some(candidate);
+        if candidate == self.settings {
+            // Nothing changes: no rebuild, the state carries on.
+            return self.reply(req, settings_status::OK, "", "unchanged");
+        }
+        let built = match staged {
+            Some((s, b)) if s == candidate => b,
+            _ => match try_build(&candidate) {
+                Ok(b) => b,
+                Err(e) => {
+                    return self.reply(
+                        req,
+                        settings_status::REJECTED,
+                        "",
+                        &format!("does not build: {e}"),
+                    );
+                }
+            },
+        };
+        if !apply {
+            let out = self.reply(req, settings_status::OK, "", "checked, not applied");
+            self.staged = Some((candidate, built));
+            return out;
+        }
+        self.settings = candidate;
+        self.changes += 1;
+        let mut out = self.reply(req, settings_status::OK, "", "");
+        out.built = Some(built);
         out
     }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use serde_json::json;
 
-    fn set(key: &str, v: f64) -> SettingsRequest {
-        SettingsRequest::new(settings_op::SET, key, v)
+    fn req(op: u8, doc: Value) -> SettingsRequest {
+        SettingsRequest::with_doc(op, &doc.to_string()).unwrap()
+    }
+
+    fn effective(r: &SettingsResponse) -> MethodSettings {
+        let mut tree = settings_tree::to_tree(&MethodSettings::default());
+        settings_tree::merge(&mut tree, serde_json::from_str(r.doc()).unwrap());
+        settings_tree::from_tree(tree).unwrap()
     }
 
     #[test]
-    fn accepted_rejected_coerced() {
-        let mut live = LiveSettings::new("observer", MethodSettings::default());
-        let before = live.settings.clone();
-        let lag0 = before.observer.kalman.smoother_lag_s;
-
-        let ok = live.handle(&set("observer.kalman.smoother_lag_s", lag0 + 0.05), |_| {
-            Ok(())
+    fn one_request_changes_several_fields_at_once_and_builds_once() {
+        let mut live = LiveSettings::new(ServiceKind::Observer, MethodSettings::default());
+        let k0 = live.settings.observer.kalman.clone();
+        let change = json!({"observer": {"kalman": {
+            "smoother_lag_s": k0.smoother_lag_s + 0.05,
+            "settle_s": k0.settle_s + 1.0
+        }}});
+        let mut builds = 0;
+        let r = live.handle(&req(settings_op::APPLY, change), |_| {
+            builds += 1;
+            Ok(7)
         });
-        assert_eq!(ok.response.status, settings_status::OK);
-        assert_eq!(ok.response.value, lag0 + 0.05);
-        assert_eq!(live.settings.observer.kalman.smoother_lag_s, lag0 + 0.05);
-        assert_eq!(live.changes, 1);
-
-        // Rejected by the core's validation: nothing changes.
-        let snapshot = live.settings.clone();
-        let bad = live.handle(&set("observer.paper.lambda", -2.0), |_| Ok(()));
-        assert_eq!(bad.response.status, settings_status::REJECTED);
-        assert!(
-            bad.response.message().contains("lambda"),
+        assert_eq!(
+            r.response.status,
+            settings_status::OK,
             "{}",
-            bad.response.message()
+            r.response.message()
         );
-        assert!(bad.changed.is_none());
-        assert_eq!(live.settings, snapshot);
-        assert_eq!(bad.response.value, snapshot.observer.paper.lambda);
+        assert_eq!(r.built, Some(7));
+        assert_eq!(builds, 1);
+        assert_eq!(live.changes, 1);
+        assert_eq!(r.response.changes, 1);
+        assert_eq!(
+            live.settings.observer.kalman.smoother_lag_s,
+            k0.smoother_lag_s + 0.05
+        );
+        assert_eq!(live.settings.observer.kalman.settle_s, k0.settle_s + 1.0);
+        assert_eq!(effective(&r.response), live.settings);
+    }
 
-        // Rejected by the build: nothing changes.
-        let refused = live.handle(&set("observer.paper.lambda", 0.99), |_| Err("no".into()));
-        assert_eq!(refused.response.status, settings_status::REJECTED);
-        assert_eq!(live.settings, snapshot);
+    #[test]
+    fn a_change_with_one_bad_field_applies_nothing() {
+        let mut live = LiveSettings::new(ServiceKind::Observer, MethodSettings::default());
+        let before = live.settings.clone();
+        let change = json!({"observer": {
+            "kalman": {"smoother_lag_s": 0.1},
+            "paper": {"lambda": -2.0}
+        }});
+        let r = live.handle(&req(settings_op::APPLY, change), |_| -> Result<(), _> {
+            panic!("an invalid change is not built")
+        });
+        assert_eq!(r.response.status, settings_status::REJECTED);
+        assert_eq!(r.response.field(), "observer.paper.lambda");
+        assert!(
+            r.response.message().contains("lambda"),
+            "{}",
+            r.response.message()
+        );
+        assert!(r.built.is_none());
+        assert_eq!(live.settings, before);
+        assert_eq!(live.changes, 0);
+        assert_eq!(effective(&r.response), before);
+    }
 
-        // Integers are rounded and say so.
-        let c = live.handle(&set("observer.kalman.speed_grid_points", 12.4), |_| Ok(()));
-        assert_eq!(c.response.status, settings_status::COERCED);
-        assert_eq!(c.response.value, 12.0);
-        assert_eq!(live.settings.observer.kalman.speed_grid_points, 12);
-
-        for (key, status) in [
-            ("classifier.spatial.block_m", settings_status::REJECTED),
-            ("observer.kalman.nope", settings_status::UNKNOWN_KEY),
-            ("observer.kalman.noise_floor", settings_status::REJECTED),
-            ("observer", settings_status::REJECTED),
-        ] {
-            let r = live.handle(&set(key, 1.0), |_| Ok(()));
-            assert_eq!(r.response.status, status, "{key}: {}", r.response.message());
+    #[test]
+    fn refusals_name_what_and_why() {
+        let mut live: LiveSettings<()> =
+            LiveSettings::new(ServiceKind::Observer, MethodSettings::default());
+        let before = live.settings.clone();
+        let cases = [
+            (
+                json!({"classifier": {"spatial": {"block_m": 1}}}),
+                settings_status::REJECTED,
+                "classifier",
+            ),
+            (
+                json!({"observer": {"kalman": {"nope": 1}}}),
+                settings_status::UNKNOWN_FIELD,
+                "observer.kalman.nope",
+            ),
+            (
+                json!({"observer": {"kalman": {"noise_floor": "x"}}}),
+                settings_status::REJECTED,
+                "observer.kalman.noise_floor",
+            ),
+            (
+                json!({"observer": {"kalman": {"speed_grid_points": 12.4}}}),
+                settings_status::REJECTED,
+                "observer.kalman.speed_grid_points",
+            ),
+            (
+                json!({"observer": 1}),
+                settings_status::REJECTED,
+                "observer",
+            ),
+            (json!([1, 2]), settings_status::REJECTED, ""),
+        ];
+        for (doc, status, field) in cases {
+            let r = live.handle(&req(settings_op::APPLY, doc.clone()), |_| Ok(()));
+            assert_eq!(
+                (r.response.status, r.response.field()),
+                (status, field),
+                "{doc}: {}",
+                r.response.message()
+            );
+            assert!(!r.response.message().is_empty(), "{doc}");
         }
-        let get = live.handle(
-            &SettingsRequest::new(settings_op::GET, "observer.kalman.smoother_lag_s", 0.0),
-            |_| Err("not called".into()),
+        let bad_json = SettingsRequest::with_doc(settings_op::APPLY, "{\"observer\":").unwrap();
+        let r = live.handle(&bad_json, |_| Ok(()));
+        assert!(
+            r.response.message().contains("not JSON"),
+            "{}",
+            r.response.message()
         );
-        assert_eq!(get.response.status, settings_status::OK);
-        assert_eq!(get.response.value, lag0 + 0.05);
+        let refused = live.handle(
+            &req(
+                settings_op::APPLY,
+                json!({"observer": {"paper": {"lambda": 0.99}}}),
+            ),
+            |_| Err("no".into()),
+        );
+        assert_eq!(refused.response.status, settings_status::REJECTED);
+        assert!(refused.response.message().contains("does not build: no"));
+        assert_eq!(live.settings, before);
+        assert_eq!(live.changes, 0);
+    }
+
+    #[test]
+    fn check_applies_nothing_and_its_build_is_reused_by_the_apply() {
+        let mut live = LiveSettings::new(ServiceKind::Classifier, MethodSettings::default());
+        let before = live.settings.clone();
+        let change = json!({"classifier": {"spatial": {"max_average_m": 21.0}}});
+        let mut builds = 0;
+        let r = live.handle(&req(settings_op::CHECK, change.clone()), |_| {
+            builds += 1;
+            Ok("built")
+        });
+        assert_eq!(r.response.status, settings_status::OK);
+        assert!(r.built.is_none());
+        assert_eq!(live.settings, before);
+        assert_eq!(live.changes, 0);
+        let r = live.handle(&req(settings_op::APPLY, change.clone()), |_| {
+            builds += 1;
+            Ok("again")
+        });
+        assert_eq!(r.built, Some("built"));
+        assert_eq!(builds, 1);
+        assert_eq!(live.settings.classifier.spatial.max_average_m, 21.0);
+        // The same change again is no change: nothing to rebuild.
+        let r = live.handle(&req(settings_op::APPLY, change), |_| Ok("no"));
+        assert_eq!(r.response.status, settings_status::OK);
+        assert!(r.built.is_none());
+        assert_eq!(live.changes, 1);
+        let get = live.handle(&SettingsRequest::get(), |_| Err("not called".into()));
+        assert_eq!(effective(&get.response), live.settings);
+        assert_eq!(get.response.changes, 1);
     }
 
     #[test]
     fn vehicle_owned_settings_are_not_live() {
-        let mut live = LiveSettings::new("classifier", MethodSettings::default());
+        let mut live: LiveSettings<()> =
+            LiveSettings::new(ServiceKind::Classifier, MethodSettings::default());
         let before = live.settings.clone();
-        let r = live.handle(&set("classifier.spatial.road_scale", 0.5), |_| Ok(()));
-        // Refused either way (not tunable, or not part of the settings file at all).
+        let r = live.handle(
+            &req(
+                settings_op::APPLY,
+                json!({"classifier": {"spatial": {"road_scale": 0.5}}}),
+            ),
+            |_| Ok(()),
+        );
+        // Not a setting (the vehicle file sets it), and the answer says so.
+        assert_eq!(r.response.status, settings_status::UNKNOWN_FIELD);
+        assert_eq!(r.response.field(), "classifier.spatial.road_scale");
         assert!(
-            [settings_status::REJECTED, settings_status::UNKNOWN_KEY].contains(&r.response.status),
+            r.response.message().contains("set from the vehicle file"),
             "{}",
             r.response.message()
         );
         assert_eq!(live.settings, before);
+        assert_eq!(live.changes, 0);
+    }
+
+    #[test]
+    fn effective_settings_fit_a_message_with_room_to_spare() {
+        for kind in [ServiceKind::Observer, ServiceKind::Classifier] {
+            let doc =
+                settings_tree::service_tree(&MethodSettings::default(), kind.name()).to_string();
+            assert!(
+                doc.len() * 2 < roadprof_proto::SETTINGS_DOC_LEN,
+                "{}: {} bytes",
+                kind.name(),
+                doc.len()
+            );
+        }
     }
 }

@@ -8,6 +8,7 @@
 //! once. Settings are handled between two drains, i.e. between samples. SIGINT/SIGTERM end
 //! the wait; the ports and the node are dropped on return, which removes their shared memory.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
@@ -49,6 +50,9 @@ pub struct StagePorts<'a> {
     pub corners: usize,
     /// Output flow.
     pub flow: Flow,
+    /// Stop when this is set (checked on every heartbeat tick), besides SIGINT/SIGTERM: for a
+    /// stage run inside another process.
+    pub stop: Option<&'a AtomicBool>,
 }
 
 /// Why the loop ended.
@@ -56,6 +60,8 @@ pub struct StagePorts<'a> {
 pub enum Stopped {
     /// SIGTERM/SIGINT.
     Signal,
+    /// [`StagePorts::stop`] was set.
+    Requested,
 }
 
 /// Runs `stage` until a termination signal.
@@ -91,6 +97,7 @@ pub fn run_stage<S: Stage>(
     let mut failure: Option<IpcError> = None;
     let mut bad_corner = 0u64;
     let mut last_send_error: u64 = 0;
+    let mut requested = false;
 
     let mut on_event = |id: WaitSetAttachmentId<crate::ipc::Svc>| {
         let data = id.has_event_from(&data_guard);
@@ -135,14 +142,19 @@ pub fn run_stage<S: Stage>(
                 for (p, f) in beat.published.iter_mut().zip(flushed) {
                     *p += f;
                 }
-                if resp.status <= roadprof_proto::settings_status::COERCED {
-                    beat.settings_changes = resp.changes;
-                    log::info(&format!("settings: {} = {}", resp.key(), resp.value));
-                } else {
+                let before = beat.settings_changes;
+                beat.settings_changes = resp.changes;
+                if resp.status != roadprof_proto::settings_status::OK {
                     log::info(&format!(
-                        "settings: {} refused: {}",
-                        req.key(),
-                        resp.message()
+                        "settings refused: {} (change {})",
+                        resp.message(),
+                        req.doc()
+                    ));
+                } else if resp.changes > before {
+                    log::info(&format!(
+                        "settings applied (change {}): {}",
+                        resp.changes,
+                        req.doc()
                     ));
                 }
                 resp
@@ -162,6 +174,10 @@ pub fn run_stage<S: Stage>(
             }
             if let Err(e) = heartbeat.publish() {
                 failure.get_or_insert(e);
+                return CallbackProgression::Stop;
+            }
+            if ports.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                requested = true;
                 return CallbackProgression::Stop;
             }
         }
@@ -186,6 +202,7 @@ pub fn run_stage<S: Stage>(
         return Err(e);
     }
     match result {
+        Ok(_) if requested => Ok(Stopped::Requested),
         Ok(_) => Ok(Stopped::Signal),
         Err(e) => Err(IpcError::new("wait", e)),
     }

@@ -8,7 +8,9 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use roadprof_estimator::arx::{arx_from_quarter_car, simulate_arx};
 use roadprof_estimator::drive::Measurement;
-use roadprof_estimator::methods::{MethodSettings, build_pipeline};
+use roadprof_estimator::methods::{
+    ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline,
+};
 use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::pipeline::RoadObserver;
 use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
@@ -88,9 +90,9 @@ fn bench_pipeline(c: &mut Criterion) {
     let samples: Vec<Measurement> = drive.samples.iter().map(|s| s.m).collect();
     let settings = MethodSettings::default();
     for (observer, classifier) in [
-        ("paper", "paper"),
-        ("kalman", "spatial"),
-        ("kalman", "welch"),
+        (ObserverMethod::Paper, ClassifierMethod::Paper),
+        (ObserverMethod::Kalman, ClassifierMethod::Spatial),
+        (ObserverMethod::Kalman, ClassifierMethod::Welch),
     ] {
         let mut pipeline = match build_pipeline(observer, classifier, &vehicle, &settings) {
             Ok(p) => p,

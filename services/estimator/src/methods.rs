@@ -19,14 +19,121 @@ use crate::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings, Sp
 use crate::vehicle::VehicleConfig;
 use crate::yk_observer::{PaperObserverSettings, YkObserver};
 
-/// Observer names, default first.
-pub const OBSERVER_NAMES: [&str; 2] = ["kalman", "paper"];
-/// Classifier names, default first.
-pub const CLASSIFIER_NAMES: [&str; 3] = ["spatial", "welch", "paper"];
-/// The observer used when none is named: the best measured.
-pub const DEFAULT_OBSERVER: &str = OBSERVER_NAMES[0];
-/// The classifier used when none is named: the best measured.
-pub const DEFAULT_CLASSIFIER: &str = CLASSIFIER_NAMES[0];
+/// A road observer, by its name in settings, on the command line and on the wire
+/// (`kalman`, `paper`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObserverMethod {
+    /// The noise-robust Kalman road observer (the default: the best measured).
+    #[default]
+    Kalman,
+    /// The paper's Youla–Kučera observer, eqs. (3)–(17).
+    Paper,
+}
+
+/// A roughness classifier, by name (`spatial`, `welch`, `paper`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClassifierMethod {
+    /// Slope energy on a distance grid with change detection (the default: the best measured).
+    #[default]
+    Spatial,
+    /// Welch PSD over a sliding spatial window and a Gd(n0) fit.
+    Welch,
+    /// The paper's classifier, eqs. (20)–(24).
+    Paper,
+}
+
+impl ObserverMethod {
+    /// Every observer, default first.
+    pub const ALL: [ObserverMethod; 2] = [ObserverMethod::Kalman, ObserverMethod::Paper];
+
+    /// The name (`kalman`, `paper`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ObserverMethod::Kalman => "kalman",
+            ObserverMethod::Paper => "paper",
+        }
+    }
+
+    /// The `[observer.<group>]` settings table this observer reads.
+    pub fn settings_group(self) -> &'static str {
+        self.name()
+    }
+}
+
+impl ClassifierMethod {
+    /// Every classifier, default first.
+    pub const ALL: [ClassifierMethod; 3] = [
+        ClassifierMethod::Spatial,
+        ClassifierMethod::Welch,
+        ClassifierMethod::Paper,
+    ];
+
+    /// The name (`spatial`, `welch`, `paper`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ClassifierMethod::Spatial => "spatial",
+            ClassifierMethod::Welch => "welch",
+            ClassifierMethod::Paper => "paper",
+        }
+    }
+
+    /// The `[classifier.<group>]` settings table this classifier reads (`welch` is a mode of
+    /// the spatial classifier and shares its table).
+    pub fn settings_group(self) -> &'static str {
+        match self {
+            ClassifierMethod::Spatial | ClassifierMethod::Welch => "spatial",
+            ClassifierMethod::Paper => "paper",
+        }
+    }
+}
+
+fn names_of<T: Copy>(all: &[T], name: fn(T) -> &'static str) -> String {
+    all.iter().map(|m| name(*m)).collect::<Vec<_>>().join(", ")
+}
+
+impl std::str::FromStr for ObserverMethod {
+    type Err = EstimatorError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| EstimatorError::UnknownName {
+                kind: "observer",
+                name: s.to_string(),
+                valid: names_of(&Self::ALL, Self::name),
+            })
+    }
+}
+
+impl std::str::FromStr for ClassifierMethod {
+    type Err = EstimatorError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| EstimatorError::UnknownName {
+                kind: "classifier",
+                name: s.to_string(),
+                valid: names_of(&Self::ALL, Self::name),
+            })
+    }
+}
+
+impl std::fmt::Display for ObserverMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::fmt::Display for ClassifierMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// Settings of every observer.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -69,36 +176,17 @@ impl MethodSettings {
     }
 }
 
-fn unknown(kind: &'static str, name: &str, valid: &[&str]) -> EstimatorError {
-    EstimatorError::UnknownName {
-        kind,
-        name: name.to_string(),
-        valid: valid.join(", "),
-    }
-}
-
-/// Checks both names, listing the valid ones on failure.
-pub fn check_names(observer: &str, classifier: &str) -> Result<()> {
-    if !OBSERVER_NAMES.contains(&observer) {
-        return Err(unknown("observer", observer, &OBSERVER_NAMES));
-    }
-    if !CLASSIFIER_NAMES.contains(&classifier) {
-        return Err(unknown("classifier", classifier, &CLASSIFIER_NAMES));
-    }
-    Ok(())
-}
-
-/// Builds the named observer for `vehicle`.
+/// Builds `method` for `vehicle`.
 ///
 /// The paper's observer needs an ARX model: the vehicle file's identified one, or else the exact
 /// discretisation of the nominal quarter car at nominal damping.
 pub fn build_observer(
-    name: &str,
+    method: ObserverMethod,
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Box<dyn RoadObserver>> {
-    match name {
-        "paper" => {
+    match method {
+        ObserverMethod::Paper => {
             let model = match &vehicle.arx {
                 Some(m)
                     if (m.sample_rate_hz - vehicle.sample_rate_hz).abs()
@@ -120,51 +208,84 @@ pub fn build_observer(
             };
             Ok(Box::new(YkObserver::new(&model, &settings.observer.paper)?))
         }
-        "kalman" => Ok(Box::new(KalmanObserver::new(
+        ObserverMethod::Kalman => Ok(Box::new(KalmanObserver::new(
             vehicle,
             &settings.observer.kalman,
         )?)),
-        other => Err(unknown("observer", other, &OBSERVER_NAMES)),
     }
 }
 
-/// Builds the named classifier for `vehicle`.
+/// Builds `method` for `vehicle`.
 pub fn build_classifier(
-    name: &str,
+    method: ClassifierMethod,
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Box<dyn RoughnessClassifier>> {
     let fs = vehicle.sample_rate_hz;
-    match name {
-        "paper" => {
+    match method {
+        ClassifierMethod::Paper => {
             let mut s = settings.classifier.paper;
             s.road_scale = vehicle.road_scale;
             Ok(Box::new(PaperClassifier::new(s, fs)?))
         }
-        "spatial" | "welch" => {
+        ClassifierMethod::Spatial | ClassifierMethod::Welch => {
             let mut s = settings.classifier.spatial.clone();
             s.road_scale = vehicle.road_scale;
-            s.mode = if name == "welch" {
+            s.mode = if method == ClassifierMethod::Welch {
                 SpatialMode::Welch
             } else {
                 SpatialMode::SlopeEnergy
             };
             Ok(Box::new(SpatialClassifier::new(&s, fs)?))
         }
-        other => Err(unknown("classifier", other, &CLASSIFIER_NAMES)),
     }
 }
 
-/// Observer and classifier by name, chained.
+/// Observer and classifier, chained.
 pub fn build_pipeline(
-    observer: &str,
-    classifier: &str,
+    observer: ObserverMethod,
+    classifier: ClassifierMethod,
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Pipeline> {
-    check_names(observer, classifier)?;
     Ok(Pipeline::new(
         build_observer(observer, vehicle, settings)?,
         build_classifier(classifier, vehicle, settings)?,
     ))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_through_text_and_serde() {
+        use serde::de::IntoDeserializer;
+        use serde::de::value::{Error as DeError, StrDeserializer};
+        fn from_serde<'de, T: Deserialize<'de>>(name: &'de str) -> Option<T> {
+            let d: StrDeserializer<'de, DeError> = name.into_deserializer();
+            T::deserialize(d).ok()
+        }
+        for m in ObserverMethod::ALL {
+            assert_eq!(m.name().parse::<ObserverMethod>().ok(), Some(m));
+            assert_eq!(from_serde::<ObserverMethod>(m.name()), Some(m));
+        }
+        for m in ClassifierMethod::ALL {
+            assert_eq!(m.to_string().parse::<ClassifierMethod>().ok(), Some(m));
+            assert_eq!(from_serde::<ClassifierMethod>(m.name()), Some(m));
+        }
+        assert_eq!(from_serde::<ObserverMethod>("Kalman"), None);
+        assert_eq!(ObserverMethod::default(), ObserverMethod::ALL[0]);
+        assert_eq!(ClassifierMethod::default(), ClassifierMethod::ALL[0]);
+        assert_eq!(ClassifierMethod::Welch.settings_group(), "spatial");
+    }
+
+    #[test]
+    fn an_unknown_name_lists_the_valid_ones() {
+        let e = "kalmann".parse::<ObserverMethod>().unwrap_err().to_string();
+        assert!(e.contains("kalmann") && e.contains("kalman, paper"), "{e}");
+        let e = "fft".parse::<ClassifierMethod>().unwrap_err().to_string();
+        assert!(e.contains("spatial, welch, paper"), "{e}");
+    }
 }

@@ -41,8 +41,8 @@ fn pipeline_push_never_allocates() {
     };
     let drive = simulate(&spec, &vehicle.quarter_car, &options, None).unwrap();
     let settings = MethodSettings::default();
-    for observer in methods::OBSERVER_NAMES {
-        for classifier in methods::CLASSIFIER_NAMES {
+    for observer in methods::ObserverMethod::ALL {
+        for classifier in methods::ClassifierMethod::ALL {
             let mut pipeline =
                 methods::build_pipeline(observer, classifier, &vehicle, &settings).unwrap();
             // Warm-up: the first seconds may fill lazily sized buffers.

@@ -7,12 +7,14 @@
 //! when that channel is full the thread waits (the iceoryx2 buffer behind it holds one second),
 //! so a lossless drive loses nothing and a live one drops in iceoryx2, where it is counted.
 //!
-//! Live settings are path-addressed over iceoryx2 request-response (one key per request, see
-//! `roadprof_service::live`). The thread keeps the effective settings in a cache, read once with
-//! one GET per numeric leaf and refreshed when a service restarts or another client changed
-//! something (the heartbeat's `started_ns` and `settings_changes` say so). A change is sent as
-//! one SET per changed leaf; if a service refuses one, the leaves already set are put back, so
-//! a refused change alters nothing.
+//! Live settings go over iceoryx2 request-response, one whole change per request (see
+//! `roadprof_service::live`). The thread keeps the effective settings in a cache, read with one
+//! GET per service and refreshed when a service restarts or another client changed something
+//! (the heartbeat's `started_ns` and `settings_changes` say so). A change is sent in two
+//! phases: every service concerned first CHECKs its part (validates it completely and builds
+//! its stages from it, applying nothing), and only when all accepted does each APPLY its part
+//! (swapping in what it built, once). If an APPLY still fails (the service restarted between
+//! the phases), the parts already applied are put back, so a refused change alters nothing.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,13 +23,14 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
 use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
-use roadprof_estimator::methods::MethodSettings;
+use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, ObserverMethod};
 use roadprof_proto::{
     Corner, Heartbeat, MAX_CORNERS, RoadEstimate, RoadState, ServiceKind, SettingsRequest,
     estimate_flags, heartbeat_state, names, settings_op, settings_status,
 };
 use roadprof_service::BootConfig;
 use roadprof_service::ipc::{DataSubscriber, Ipc, SettingsClient};
+use roadprof_service::settings_tree;
 use serde_json::Value;
 use tokio::sync::mpsc;
 
@@ -38,10 +41,8 @@ use crate::model::{
 
 /// Settings commands, heartbeat and stop are looked at this often.
 const TICK: Duration = Duration::from_millis(5);
-/// Time limit of one settings request.
-const SETTINGS_CALL: Duration = Duration::from_millis(250);
-/// Leaves the services set themselves (mirrors `roadprof_service::live`): not live-tunable.
-pub const NOT_LIVE: [&str; 2] = ["road_scale", "mode"];
+/// Time limit of one settings request (a CHECK builds the service's stages).
+const SETTINGS_CALL: Duration = Duration::from_millis(1000);
 
 /// How far `gd` lies inside `class`'s band: 1 at its geometric centre, 0 at a boundary or
 /// beyond (class coordinate: one unit per class, boundaries at half-integers).
@@ -56,11 +57,10 @@ pub fn band_confidence(class: Option<IsoClass>, gd_n0_m3: f64) -> f64 {
 }
 
 /// The speed below which the running classifier gives no class (its `min_speed_mps`), m/s.
-pub fn standing_speed(classifier: &str, s: &MethodSettings) -> f64 {
-    if classifier == "paper" {
-        s.classifier.paper.min_speed_mps
-    } else {
-        s.classifier.spatial.min_speed_mps
+pub fn standing_speed(classifier: ClassifierMethod, s: &MethodSettings) -> f64 {
+    match classifier {
+        ClassifierMethod::Paper => s.classifier.paper.min_speed_mps,
+        ClassifierMethod::Spatial | ClassifierMethod::Welch => s.classifier.spatial.min_speed_mps,
     }
 }
 
@@ -109,74 +109,11 @@ pub fn counters(hb: &Heartbeat) -> Counters {
     }
 }
 
-/// Numeric and boolean leaves of the settings tree: `(dotted path, value)`.
-pub fn numeric_leaves(settings: &MethodSettings) -> Vec<(String, Value)> {
-    fn walk(prefix: &str, v: &Value, out: &mut Vec<(String, Value)>) {
-        match v {
-            Value::Object(map) => {
-                for (k, sub) in map {
-                    let p = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    walk(&p, sub, out);
-                }
-            }
-            Value::Number(_) | Value::Bool(_) => out.push((prefix.to_string(), v.clone())),
-            _ => {}
-        }
-    }
-    let mut out = Vec::new();
-    walk(
-        "",
-        &serde_json::to_value(settings).unwrap_or(Value::Null),
-        &mut out,
-    );
-    out
-}
-
-fn as_f64(v: &Value) -> f64 {
-    match v {
-        Value::Bool(b) => f64::from(u8::from(*b)),
-        other => other.as_f64().unwrap_or(f64::NAN),
-    }
-}
-
-/// `value` in the JSON type of `like` (integers and switches travel as f64).
-fn typed(like: &Value, value: f64) -> Value {
-    match like {
-        Value::Bool(_) => Value::Bool(value != 0.0),
-        Value::Number(n) if n.is_u64() && value >= 0.0 => Value::from(value.round() as u64),
-        Value::Number(n) if n.is_i64() => Value::from(value.round() as i64),
-        _ => Value::from(value),
-    }
-}
-
-fn set_path(tree: &mut Value, path: &str, value: Value) {
-    let mut node = tree;
-    for part in path.split('.') {
-        let Some(next) = node.get_mut(part) else {
-            return;
-        };
-        node = next;
-    }
-    *node = value;
-}
-
-fn service_of(key: &str) -> ServiceKind {
-    if key.starts_with("classifier.") {
-        ServiceKind::Classifier
-    } else {
-        ServiceKind::Observer
-    }
-}
-
 /// Settings clients of observer and classifier and the cache of what they run.
 struct SettingsLink<'a> {
     observer: SettingsClient<'a>,
     classifier: SettingsClient<'a>,
-    methods: (String, String),
+    methods: (ObserverMethod, ClassifierMethod),
     template: MethodSettings,
     cache: Option<MethodSettings>,
     /// `(started_ns, settings_changes)` per service as last seen in a heartbeat, and as they
@@ -219,15 +156,15 @@ impl SettingsLink<'_> {
     /// The running classifier's standing-still speed, as far as the gateway knows.
     fn standing_mps(&self) -> f64 {
         standing_speed(
-            &self.methods.1,
+            self.methods.1,
             self.cache.as_ref().unwrap_or(&self.template),
         )
     }
 
     fn effective(&self, settings: MethodSettings) -> EffectiveSettings {
         EffectiveSettings {
-            observer_method: self.methods.0.clone(),
-            classifier_method: self.methods.1.clone(),
+            observer_method: self.methods.0,
+            classifier_method: self.methods.1,
             settings,
         }
     }
@@ -240,77 +177,104 @@ impl SettingsLink<'_> {
         {
             return Ok(self.effective(c.clone()));
         }
-        let mut tree = serde_json::to_value(&self.template).unwrap_or(Value::Null);
         let seen_before = self.seen;
-        for (key, like) in numeric_leaves(&self.template) {
-            let kind = service_of(&key);
-            let r = self.call(kind, SettingsRequest::new(settings_op::GET, &key, 0.0))?;
-            if r.status == settings_status::OK {
-                set_path(&mut tree, &key, typed(&like, r.value));
-            }
+        let mut tree = settings_tree::to_tree(&self.template);
+        for kind in SETTINGS_SERVICES {
+            let r = self.call(kind, SettingsRequest::get())?;
+            let doc: Value = serde_json::from_str(r.doc()).map_err(|e| undecodable(kind, e))?;
+            settings_tree::merge(&mut tree, doc);
         }
-        let settings: MethodSettings =
-            serde_json::from_value(tree).map_err(|e| ForwardError::Unavailable {
-                service: "observer",
-                reason: format!("effective settings do not decode: {e}"),
-            })?;
+        let settings =
+            settings_tree::from_tree(tree).map_err(|e| undecodable(ServiceKind::Observer, e))?;
         self.cache = Some(settings.clone());
         self.cached = seen_before;
         Ok(self.effective(settings))
     }
 
-    /// Sets every leaf that differs from the effective settings; on a refusal puts back what
-    /// was already set.
+    /// One request to `kind` with `doc`; a refusal names the service and the field.
+    fn send_part(
+        &mut self,
+        kind: ServiceKind,
+        op: u8,
+        doc: &Value,
+    ) -> Result<roadprof_proto::SettingsResponse, ForwardError> {
+        let req =
+            SettingsRequest::with_doc(op, &doc.to_string()).map_err(|e| ForwardError::Refused {
+                service: kind.name(),
+                field: String::new(),
+                reason: e.to_string(),
+            })?;
+        let r = self.call(kind, req)?;
+        if r.status != settings_status::OK {
+            return Err(ForwardError::Refused {
+                service: kind.name(),
+                field: r.field().to_string(),
+                reason: r.message().to_string(),
+            });
+        }
+        if op == settings_op::APPLY {
+            self.cached[slot(kind)].1 = r.changes;
+            self.seen[slot(kind)].1 = self.seen[slot(kind)].1.max(r.changes);
+        }
+        Ok(r)
+    }
+
+    /// Changes the services' settings to `new` (validated by the caller): each service
+    /// concerned gets its part of the difference in one request, checked everywhere before it
+    /// is applied anywhere.
     fn apply(&mut self, new: &MethodSettings) -> Result<EffectiveSettings, ForwardError> {
         let current = self.get()?.settings;
-        let old: Vec<(String, Value)> = numeric_leaves(&current);
-        let mut tree = serde_json::to_value(&current).unwrap_or(Value::Null);
-        let mut done: Vec<(String, Value)> = Vec::new();
-        for ((key, was), (_, want)) in old.iter().zip(numeric_leaves(new)) {
-            if *was == want {
-                continue;
-            }
-            let kind = service_of(key);
-            let outcome = self.call(
-                kind,
-                SettingsRequest::new(settings_op::SET, key, as_f64(&want)),
-            );
-            let refused = match &outcome {
-                Ok(r) if r.status <= settings_status::COERCED => {
-                    set_path(&mut tree, key, typed(was, r.value));
-                    self.cached[slot(kind)].1 = r.changes;
-                    self.seen[slot(kind)].1 = self.seen[slot(kind)].1.max(r.changes);
-                    done.push((key.clone(), was.clone()));
-                    None
+        let change = settings_tree::diff(&current, new);
+        let undo = settings_tree::diff(new, &current);
+        let parts: Vec<(ServiceKind, Value, Value)> = SETTINGS_SERVICES
+            .into_iter()
+            .filter_map(|kind| {
+                let part = change.get(kind.name())?;
+                let mut one = serde_json::Map::new();
+                one.insert(kind.name().to_string(), part.clone());
+                let mut back = serde_json::Map::new();
+                back.insert(
+                    kind.name().to_string(),
+                    undo.get(kind.name()).cloned().unwrap_or(Value::Null),
+                );
+                Some((kind, Value::Object(one), Value::Object(back)))
+            })
+            .collect();
+        for (kind, part, _) in &parts {
+            self.send_part(*kind, settings_op::CHECK, part)?;
+        }
+        let mut tree = settings_tree::to_tree(&current);
+        for (i, (kind, part, _)) in parts.iter().enumerate() {
+            match self.send_part(*kind, settings_op::APPLY, part) {
+                Ok(r) => {
+                    let doc: Value =
+                        serde_json::from_str(r.doc()).map_err(|e| undecodable(*kind, e))?;
+                    settings_tree::merge(&mut tree, doc);
                 }
-                Ok(r) => Some(ForwardError::Refused {
-                    service: kind.name(),
-                    field: key.clone(),
-                    reason: r.message().to_string(),
-                }),
-                Err(e) => Some(e.clone()),
-            };
-            if let Some(e) = refused {
-                for (k, v) in done.iter().rev() {
-                    let kind = service_of(k);
-                    if let Ok(r) =
-                        self.call(kind, SettingsRequest::new(settings_op::SET, k, as_f64(v)))
-                    {
-                        self.cached[slot(kind)].1 = r.changes;
+                Err(e) => {
+                    for (kind, _, back) in parts[..i].iter().rev() {
+                        let _ = self.send_part(*kind, settings_op::APPLY, back);
                     }
+                    // What the services run now is read again on the next request.
+                    self.cache = None;
+                    return Err(e);
                 }
-                // What the services run now is read again on the next request.
-                self.cache = None;
-                return Err(e);
             }
         }
-        let settings: MethodSettings =
-            serde_json::from_value(tree).map_err(|e| ForwardError::Unavailable {
-                service: "observer",
-                reason: format!("effective settings do not decode: {e}"),
-            })?;
+        let settings =
+            settings_tree::from_tree(tree).map_err(|e| undecodable(ServiceKind::Observer, e))?;
         self.cache = Some(settings.clone());
         Ok(self.effective(settings))
+    }
+}
+
+/// The services with live settings.
+const SETTINGS_SERVICES: [ServiceKind; 2] = [ServiceKind::Observer, ServiceKind::Classifier];
+
+fn undecodable(kind: ServiceKind, e: impl std::fmt::Display) -> ForwardError {
+    ForwardError::Unavailable {
+        service: kind.name(),
+        reason: format!("effective settings do not decode: {e}"),
     }
 }
 
@@ -401,10 +365,7 @@ fn run(
     let mut link = SettingsLink {
         observer: ipc.settings_client(ServiceKind::Observer)?,
         classifier: ipc.settings_client(ServiceKind::Classifier)?,
-        methods: (
-            boot.observer_name().to_string(),
-            boot.classifier_name().to_string(),
-        ),
+        methods: (boot.observer_method()?, boot.classifier_method()?),
         template: boot.method_settings()?,
         cache: None,
         seen: [(0, 0); 2],
@@ -578,31 +539,5 @@ mod tests {
         rs.flags = 0;
         rs.corner = 9;
         assert!(corner_state(&rs, 1.0).is_none());
-    }
-
-    #[test]
-    fn leaves_are_the_numeric_settings() {
-        let leaves = numeric_leaves(&MethodSettings::default());
-        let keys: Vec<&str> = leaves.iter().map(|(k, _)| k.as_str()).collect();
-        assert!(keys.contains(&"observer.paper.lambda"));
-        assert!(keys.contains(&"observer.kalman.noise_floor.pos_m"));
-        assert!(keys.contains(&"classifier.paper.remove_mean"));
-        // Enumerations and pairs are not numbers: not live over iceoryx2.
-        assert!(!keys.contains(&"observer.paper.gain_law"));
-        assert!(!keys.iter().any(|k| k.contains("band_cycles_per_m")));
-        let mut tree = serde_json::to_value(MethodSettings::default()).unwrap();
-        set_path(
-            &mut tree,
-            "observer.paper.n_q",
-            typed(&Value::from(12u64), 8.0),
-        );
-        set_path(
-            &mut tree,
-            "classifier.paper.remove_mean",
-            typed(&Value::Bool(true), 0.0),
-        );
-        let s: MethodSettings = serde_json::from_value(tree).unwrap();
-        assert_eq!(s.observer.paper.n_q, 8);
-        assert!(!s.classifier.paper.remove_mean);
     }
 }

@@ -6,7 +6,7 @@
 //! benchmarks feed the same channel directly, so everything above it runs without shared memory.
 
 use roadprof_estimator::iso8608::IsoClass;
-use roadprof_estimator::methods::MethodSettings;
+use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, ObserverMethod};
 use tokio::sync::oneshot;
 
 pub use roadprof_proto::zenoh::Status;
@@ -111,10 +111,10 @@ pub enum Input {
 /// The methods a pipeline runs and their effective settings, as the services report them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EffectiveSettings {
-    /// The observer's method name (`kalman`, `paper`).
-    pub observer_method: String,
-    /// The classifier's method name (`spatial`, `welch`, `paper`).
-    pub classifier_method: String,
+    /// The observer's method.
+    pub observer_method: ObserverMethod,
+    /// The classifier's method.
+    pub classifier_method: ClassifierMethod,
     /// Every group's settings.
     pub settings: MethodSettings,
 }

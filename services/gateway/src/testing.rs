@@ -41,8 +41,8 @@ pub fn settings_responder(mut effective: EffectiveSettings) -> mpsc::Sender<Sett
 /// The default methods with default settings.
 pub fn default_effective() -> EffectiveSettings {
     EffectiveSettings {
-        observer_method: roadprof_estimator::methods::DEFAULT_OBSERVER.to_string(),
-        classifier_method: roadprof_estimator::methods::DEFAULT_CLASSIFIER.to_string(),
+        observer_method: Default::default(),
+        classifier_method: Default::default(),
         settings: MethodSettings::default(),
     }
 }

@@ -84,3 +84,106 @@ async fn grafana_queries_only_exported_metrics() {
         );
     }
 }
+
+/// `key=value` lines of a systemd unit, in order (comments and section headers skipped).
+fn unit_lines(text: &str) -> Vec<(String, String)> {
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#') && !l.starts_with('['))
+        .filter_map(|l| l.split_once('='))
+        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+        .collect()
+}
+
+fn unit_value<'a>(lines: &'a [(String, String)], key: &str) -> Vec<&'a str> {
+    lines
+        .iter()
+        .filter(|(k, _)| k == key)
+        .map(|(_, v)| v.as_str())
+        .collect()
+}
+
+/// The sandbox every unit shares: the same values in each (the gateway differs only in the
+/// address families and the loopback allowance it needs for HTTP and Zenoh).
+const SANDBOX: [&str; 25] = [
+    "User",
+    "Group",
+    "NoNewPrivileges",
+    "CapabilityBoundingSet",
+    "AmbientCapabilities",
+    "ProtectSystem",
+    "ProtectHome",
+    "PrivateTmp",
+    "ReadWritePaths",
+    "ReadOnlyPaths",
+    "ProtectKernelTunables",
+    "ProtectKernelModules",
+    "ProtectKernelLogs",
+    "ProtectControlGroups",
+    "ProtectClock",
+    "ProtectHostname",
+    "ProtectProc",
+    "IPAddressDeny",
+    "RestrictNamespaces",
+    "RestrictSUIDSGID",
+    "LockPersonality",
+    "MemoryDenyWriteExecute",
+    "SystemCallArchitectures",
+    "SystemCallFilter",
+    "RuntimeDirectory",
+];
+
+#[test]
+fn every_service_has_a_sandboxed_unit_in_the_target() {
+    let target = unit_lines(&deploy("systemd/roadprof.target"));
+    let wants: Vec<&str> = unit_value(&target, "Wants")
+        .iter()
+        .flat_map(|v| v.split_whitespace())
+        .collect();
+    let reference = unit_lines(&deploy("systemd/roadprof-observer.service"));
+    for service in ["acquisition", "observer", "classifier", "gateway"] {
+        let name = format!("roadprof-{service}.service");
+        assert!(
+            wants.contains(&name.as_str()),
+            "roadprof.target does not want {name}"
+        );
+        let unit = unit_lines(&deploy(&format!("systemd/{name}")));
+        let exec = unit_value(&unit, "ExecStart");
+        assert_eq!(exec.len(), 1, "{name}: {exec:?}");
+        assert!(
+            exec[0].starts_with(&format!("/usr/local/bin/roadprof-{service} ")),
+            "{name}: {}",
+            exec[0]
+        );
+        // Every service uses the same boot file and iceoryx2 root, or they would not meet.
+        assert!(
+            exec[0].contains("--config /etc/roadprof/roadprof.toml")
+                && exec[0].contains("--iox-root /run/roadprof/iceoryx2/"),
+            "{name}: {}",
+            exec[0]
+        );
+        assert_eq!(unit_value(&unit, "PartOf"), ["roadprof.target"], "{name}");
+        assert_eq!(unit_value(&unit, "WantedBy"), ["roadprof.target"], "{name}");
+        assert_eq!(
+            unit_value(&unit, "RestartPreventExitStatus"),
+            ["2"],
+            "{name}"
+        );
+        for key in SANDBOX {
+            let want = unit_value(&reference, key);
+            assert_eq!(want.len(), 1, "observer unit: {key}");
+            assert_eq!(unit_value(&unit, key), want, "{name}: {key}");
+        }
+        let families = unit_value(&unit, "RestrictAddressFamilies");
+        let allow = unit_value(&unit, "IPAddressAllow");
+        if service == "gateway" {
+            assert_eq!(families, ["AF_UNIX AF_INET AF_INET6"], "{name}");
+            // The default [gateway] addresses are loopback; nothing wider by default.
+            assert_eq!(allow, ["localhost"], "{name}");
+            assert!(DEFAULT_HTTP_LISTEN.starts_with("127.0.0.1:"));
+        } else {
+            assert_eq!(families, ["AF_UNIX"], "{name}");
+            assert!(allow.is_empty(), "{name}: {allow:?}");
+        }
+    }
+}

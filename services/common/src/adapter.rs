@@ -1,0 +1,301 @@
+//! The per-corner service adapter: everything a processing service (observer, classifier) does
+//! around the core stage it runs per corner.
+//!
+//! A service supplies a [`CornerStage`]: how to build its core stage from the method, the vehicle
+//! and the settings, how one input becomes (perhaps later) one output, and its end-of-drive
+//! marker. [`CornerAdapter`] does the rest, the same way for both services:
+//!
+//! - **`seq` pairing**: a stage with look-ahead releases the output of an earlier input; a small
+//!   queue per corner gives each output the `seq` of the input it describes, so a gap upstream
+//!   stays the same gap downstream.
+//! - **End of drive**: the marker flushes the look-ahead, is passed on with its `seq`, and the
+//!   corner starts afresh (as a new offline replay would).
+//! - **Live settings**: a request is validated completely and the stage built from the result
+//!   ([`crate::live`]) before anything changes; then every corner is flushed and rebuilt once,
+//!   between two samples, keeping what the stage says survives a rebuild
+//!   ([`CornerStage::carry_over`]).
+//! - **Entry and exit**: [`corner_service_main`] parses the common options, loads the boot
+//!   configuration, builds, runs the WaitSet loop of [`crate::stage`] on the service's topics and
+//!   maps errors to exit statuses ([`crate::service_main`]).
+
+use std::collections::VecDeque;
+use std::fmt::Display;
+use std::sync::atomic::AtomicBool;
+
+use roadprof_estimator::EstimatorError;
+use roadprof_estimator::methods::MethodSettings;
+use roadprof_estimator::vehicle::VehicleConfig;
+use roadprof_proto::{Corner, MAX_CORNERS, ServiceKind, SettingsRequest, SettingsResponse};
+
+use crate::config::{BootConfig, ConfigError};
+use crate::error::ServiceError;
+use crate::ipc::{Ipc, Message};
+use crate::live::LiveSettings;
+use crate::stage::{Stage, StagePorts, Stopped, run_stage};
+use crate::{CommonArgs, Ended, flow_of, log};
+
+/// What one per-corner service does with one corner's messages; the rest is [`CornerAdapter`].
+pub trait CornerStage: Sized {
+    /// Input message.
+    type In: Message;
+    /// Output message.
+    type Out: Message;
+    /// The method kind the service runs (e.g. `ObserverMethod`).
+    type Method: Copy + Display;
+
+    /// The service (heartbeats, settings service name, node name).
+    const KIND: ServiceKind;
+    /// Program name for `--help` and log lines (`roadprof-observer`).
+    const PROGRAM: &'static str;
+    /// One-line description for `--help`.
+    const ABOUT: &'static str;
+
+    /// Input and output service names for `vehicle`.
+    fn topics(vehicle: &str) -> (String, String);
+    /// The method the boot configuration selects.
+    fn method(config: &BootConfig) -> Result<Self::Method, ConfigError>;
+    /// Builds one corner's stage (state fresh).
+    fn build(
+        method: Self::Method,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+    ) -> Result<Self, EstimatorError>;
+    /// Look-ahead, samples.
+    fn lag_samples(&self) -> usize;
+    /// True when the input carries a missing/invalid observation (counted in heartbeats).
+    fn is_invalid(input: &Self::In) -> bool;
+    /// Feeds one input that is not an end-of-drive marker; returns the output released by the
+    /// core, if any (its `seq` is set by the adapter).
+    fn push(&mut self, corner: Corner, input: &Self::In) -> Option<Self::Out>;
+    /// Emits every held-back output, in order, stamped with `source_t_ns`.
+    fn finish(&mut self, corner: Corner, source_t_ns: u64, out: &mut dyn FnMut(Self::Out));
+    /// The acquisition publish time to stamp on the outputs flushed by the marker `input`.
+    fn source_t_ns(input: &Self::In) -> u64;
+    /// The marker passed on for the end-of-drive marker `input`, after `self` was flushed.
+    fn end_of_drive(&self, corner: Corner, input: &Self::In) -> Self::Out;
+    /// Takes over what survives a settings rebuild from the stage it replaces (default: nothing,
+    /// the new coefficients would not fit the old state).
+    fn carry_over(&mut self, _old: &Self) {}
+}
+
+/// One corner: its stage and the `seq`s of the inputs whose outputs are still held back.
+struct Slot<S> {
+    stage: S,
+    pending: VecDeque<u64>,
+}
+
+impl<S: CornerStage> Slot<S> {
+    fn new(stage: S) -> Self {
+        // Allocated once per build; per sample the queue never grows past the look-ahead.
+        let pending = VecDeque::with_capacity(stage.lag_samples() + 2);
+        Slot { stage, pending }
+    }
+
+    /// Emits every held-back output with its input's `seq`.
+    fn flush(&mut self, corner: Corner, source_t_ns: u64, out: &mut dyn FnMut(S::Out)) {
+        let pending = &mut self.pending;
+        self.stage.finish(corner, source_t_ns, &mut |mut o| {
+            if let Some(seq) = pending.pop_front() {
+                o.set_seq(seq);
+                out(o);
+            }
+        });
+        pending.clear();
+    }
+}
+
+/// A per-corner service: [`CornerStage`] `S` on every corner, with `seq` pairing, end of
+/// drive, and atomic live settings. Implements [`Stage`] for [`run_stage`].
+pub struct CornerAdapter<S: CornerStage> {
+    method: S::Method,
+    vehicle: VehicleConfig,
+    live: LiveSettings<S>,
+    corners: Vec<Slot<S>>,
+    rebuilds: u64,
+}
+
+impl<S: CornerStage> CornerAdapter<S> {
+    /// Builds `method` for every corner from `settings` (validated first).
+    pub fn new(
+        method: S::Method,
+        vehicle: VehicleConfig,
+        settings: MethodSettings,
+    ) -> Result<Self, ServiceError> {
+        let stage = S::KIND.name();
+        settings
+            .validate()
+            .map_err(|source| ServiceError::Method { stage, source })?;
+        let corners = (0..MAX_CORNERS)
+            .map(|_| S::build(method, &vehicle, &settings).map(Slot::new))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|source| ServiceError::Method { stage, source })?;
+        Ok(CornerAdapter {
+            method,
+            vehicle,
+            live: LiveSettings::new(S::KIND, settings),
+            corners,
+            rebuilds: 0,
+        })
+    }
+
+    /// The method run.
+    pub fn method(&self) -> S::Method {
+        self.method
+    }
+
+    /// The vehicle the stages are built for.
+    pub fn vehicle(&self) -> &VehicleConfig {
+        &self.vehicle
+    }
+
+    /// The settings in effect.
+    pub fn settings(&self) -> &MethodSettings {
+        &self.live.settings
+    }
+
+    /// Look-ahead of the stages, samples.
+    pub fn lag_samples(&self) -> usize {
+        self.corners.first().map_or(0, |s| s.stage.lag_samples())
+    }
+
+    /// How many times a settings change rebuilt the corners (once per applied request).
+    pub fn rebuilds(&self) -> u64 {
+        self.rebuilds
+    }
+
+    fn fresh(&self) -> Result<S, EstimatorError> {
+        S::build(self.method, &self.vehicle, &self.live.settings)
+    }
+}
+
+impl<S: CornerStage> Stage for CornerAdapter<S> {
+    type In = S::In;
+    type Out = S::Out;
+
+    fn push(&mut self, corner: Corner, input: &S::In, out: &mut dyn FnMut(S::Out)) {
+        let c = corner.index();
+        if input.is_end_of_drive() {
+            self.corners[c].flush(corner, S::source_t_ns(input), out);
+            let mut marker = self.corners[c].stage.end_of_drive(corner, input);
+            marker.set_seq(input.seq());
+            out(marker);
+            // The next drive starts from a fresh stage, as a new offline replay would.
+            match self.fresh() {
+                Ok(stage) => self.corners[c] = Slot::new(stage),
+                Err(e) => log::error(&format!(
+                    "cannot rebuild the {} of {}: {e}; it carries on",
+                    S::KIND.name(),
+                    corner.name()
+                )),
+            }
+            return;
+        }
+        let slot = &mut self.corners[c];
+        slot.pending.push_back(input.seq());
+        if let Some(mut o) = slot.stage.push(corner, input)
+            && let Some(seq) = slot.pending.pop_front()
+        {
+            o.set_seq(seq);
+            out(o);
+        }
+    }
+
+    fn is_invalid(&self, input: &S::In) -> bool {
+        S::is_invalid(input)
+    }
+
+    fn settings(&mut self, req: &SettingsRequest, out: &mut dyn FnMut(S::Out)) -> SettingsResponse {
+        let (method, vehicle) = (self.method, &self.vehicle);
+        let outcome = self.live.handle(req, |candidate| {
+            S::build(method, vehicle, candidate).map_err(|e| e.to_string())
+        });
+        let Some(first) = outcome.built else {
+            return outcome.response;
+        };
+        // The request was validated completely and built once: flush every corner's held-back
+        // outputs and swap in stages of the new settings, all between the same two samples.
+        let now = crate::clock::monotonic_ns();
+        let mut first = Some(first);
+        for (slot, corner) in self.corners.iter_mut().zip(Corner::ALL) {
+            slot.flush(corner, now, out);
+            let stage = match first.take() {
+                Some(s) => Ok(s),
+                None => S::build(self.method, &self.vehicle, &self.live.settings),
+            };
+            match stage {
+                Ok(mut stage) => {
+                    stage.carry_over(&slot.stage);
+                    *slot = Slot::new(stage);
+                }
+                Err(e) => log::error(&format!(
+                    "rebuild of {} after a validated change failed: {e}",
+                    corner.name()
+                )),
+            }
+        }
+        self.rebuilds += 1;
+        outcome.response
+    }
+}
+
+/// Options of a per-corner service binary.
+#[derive(clap::Parser, Debug)]
+#[command(version)]
+pub struct StageArgs {
+    /// Options every service accepts.
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// Loads the configuration of `args` and builds the adapter of `S` from it.
+pub fn setup<S: CornerStage>(
+    args: &StageArgs,
+) -> Result<(BootConfig, CornerAdapter<S>), ServiceError> {
+    let config = args.common.load()?;
+    let vehicle = config.vehicle()?;
+    let settings = config.method_settings()?;
+    let method = S::method(&config)?;
+    let adapter = CornerAdapter::new(method, vehicle, settings)?;
+    Ok((config, adapter))
+}
+
+/// Runs `adapter` on the service's topics until SIGINT/SIGTERM or until `stop` is set (checked
+/// on every heartbeat tick; for running a service inside another process, e.g. a test).
+pub fn run<S: CornerStage>(
+    config: &BootConfig,
+    adapter: &mut CornerAdapter<S>,
+    stop: Option<&AtomicBool>,
+) -> Result<Stopped, ServiceError> {
+    let vid = &config.pipeline.vehicle_id;
+    let ipc = Ipc::new(&config.iceoryx2, vid, S::KIND.name())?;
+    log::info(&format!(
+        "{} {} for '{}' at {} Hz, look-ahead {} samples",
+        adapter.method,
+        S::KIND.name(),
+        adapter.vehicle.name,
+        adapter.vehicle.sample_rate_hz,
+        adapter.lag_samples()
+    ));
+    let (input, output) = S::topics(vid);
+    let ports = StagePorts {
+        kind: S::KIND,
+        input: &input,
+        output: &output,
+        corners: config.pipeline.corners,
+        flow: flow_of(config),
+        stop,
+    };
+    Ok(run_stage(&ipc, &ports, adapter)?)
+}
+
+/// The whole `main` of a per-corner service binary: parse `argv` (program name first), set up,
+/// run until SIGINT/SIGTERM; returns the exit status (see [`crate::service_main`]).
+pub fn corner_service_main<S: CornerStage>(argv: impl IntoIterator<Item = String>) -> i32 {
+    crate::service_main::<StageArgs, _>(
+        S::PROGRAM,
+        Some(S::ABOUT),
+        argv,
+        setup::<S>,
+        |(config, mut adapter)| run(&config, &mut adapter, None).map(|_| Ended::Stopped),
+    )
+}
