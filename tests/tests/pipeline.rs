@@ -542,3 +542,78 @@ fn live_settings_are_validated_applied_and_answered_with_effective_values() {
     assert!(log.contains("settings refused: "), "{log}");
     assert_clean(&id);
 }
+
+/// A free loopback TCP port.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
+    let id = unique("four");
+    let dir = scratch(&id);
+    let full = simulate(&dir, "full", "random-iso", 11);
+    let drive = dir.join("drive.csv");
+    let rows = 6000;
+    edit_csv(&full, &drive, rows, &|_, _| None);
+    // The whole default pipeline, gateway included (on its own ports), as `roadprof up` runs it.
+    let config = dir.join("roadprof.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[gateway.http]\nlisten = \"127.0.0.1:{}\"\n[gateway.zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n",
+            free_port(),
+            free_port()
+        ),
+    )
+    .unwrap();
+    let states = dir.join("states.csv");
+    let mut tapper = tap(
+        "states",
+        &states,
+        &["--until-end", "--timeout", "120", "--corners", "4"],
+        &id,
+    );
+    let mut up = Proc::start(
+        &bin("roadprof"),
+        &args(
+            &[
+                "up",
+                "--config",
+                &config.display().to_string(),
+                "--source",
+                &csv_arg(&drive),
+                "--rate",
+                "max",
+                "--corners",
+                "4",
+                "--quiet",
+            ],
+            &id,
+        ),
+    );
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    let log = up.text();
+    assert!(log.contains("live page"), "the gateway must be part of the run: {log}");
+    // Every state of every corner arrived, at `up` and at an independent tap, counted by seq.
+    let gaps = up.wait_line("state seq gaps", SHORT);
+    assert_eq!(number_after(&gaps, "state seq gaps"), 0, "{gaps}");
+    assert_eq!(number_after(&gaps, "states"), 4 * rows as u64, "{gaps}");
+    let summary = tapper.wait_line("rows from", SHORT);
+    assert_eq!(number_before(&summary, "rows"), 4 * rows as u64, "{summary}");
+    assert_eq!(number_before(&summary, "lost"), 0, "{summary}");
+    let text = std::fs::read_to_string(&states).unwrap();
+    for corner in ["FL", "FR", "RL", "RR"] {
+        let n = text
+            .lines()
+            .filter(|l| l.starts_with(&format!("{corner},")))
+            .count();
+        assert_eq!(n, rows, "{corner}");
+    }
+    assert_clean(&id);
+}
