@@ -599,13 +599,20 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
     assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
     let log = up.text();
-    assert!(log.contains("live page"), "the gateway must be part of the run: {log}");
+    assert!(
+        log.contains("live page"),
+        "the gateway must be part of the run: {log}"
+    );
     // Every state of every corner arrived, at `up` and at an independent tap, counted by seq.
     let gaps = up.wait_line("state seq gaps", SHORT);
     assert_eq!(number_after(&gaps, "state seq gaps"), 0, "{gaps}");
     assert_eq!(number_after(&gaps, "states"), 4 * rows as u64, "{gaps}");
     let summary = tapper.wait_line("rows from", SHORT);
-    assert_eq!(number_before(&summary, "rows"), 4 * rows as u64, "{summary}");
+    assert_eq!(
+        number_before(&summary, "rows"),
+        4 * rows as u64,
+        "{summary}"
+    );
     assert_eq!(number_before(&summary, "lost"), 0, "{summary}");
     let text = std::fs::read_to_string(&states).unwrap();
     for corner in ["FL", "FR", "RL", "RR"] {
