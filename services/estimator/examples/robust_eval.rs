@@ -258,8 +258,16 @@ fn suite(
     let (kc, cc) = causal_settings(ks, cs);
     header();
     let sim = |vehicle: &VehicleConfig, scenario: &str, seed: u64, noise_k: f64, gd: GdChoice| {
-        let spec = build_scenario_with(scenario, vehicle, seed, &ScenarioOptions { gd_choice: gd })
-            .unwrap_or_else(|e| panic!("{e}"));
+        let spec = build_scenario_with(
+            scenario,
+            vehicle,
+            seed,
+            &ScenarioOptions {
+                gd_choice: gd,
+                ..ScenarioOptions::default()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         let opts = SimulationOptions {
             noise: SensorNoise::REALISTIC.scaled(noise_k),
             noise_seed: seed + 1000,

@@ -642,6 +642,9 @@ impl PaperClassifier {
             psd_m2_per_hz: psd,
             gd_n0_m3,
             class,
+            // Eqs. (20)–(24) assume ISO's simplified spectrum and fit no waviness: unknown.
+            waviness: 0.0,
+            event: None,
         }
     }
 }

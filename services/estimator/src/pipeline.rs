@@ -9,6 +9,7 @@ use std::collections::VecDeque;
 
 use crate::drive::Measurement;
 use crate::iso8608::IsoClass;
+use crate::road::FeatureKind;
 
 /// One road-height output of an observer.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -71,6 +72,35 @@ pub struct Roughness {
     pub gd_n0_m3: f64,
     /// Decided class; `None` while no decision is made (start-up, standing still, invalid input).
     pub class: Option<IsoClass>,
+    /// Fitted ISO 8608 waviness w of Gd(n) = Gd(n0)·(n/n0)^-w; 0 when unknown (never NaN).
+    pub waviness: f64,
+    /// A short event (pothole, bump, joint) found at or just before this sample's distance;
+    /// reported on one sample only.
+    pub event: Option<RoadEvent>,
+}
+
+/// A short event on the road, kept out of the roughness estimate and reported on its own.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoadEvent {
+    /// Pothole, bump or expansion joint.
+    pub kind: FeatureKind,
+    /// Extreme height relative to the road around it, m (negative = a hole).
+    pub height_m: f64,
+    /// Length along the road, m.
+    pub length_m: f64,
+    /// Distance travelled at the event's start, m (the classifier's own odometer).
+    pub distance_m: f64,
+}
+
+impl Default for RoadEvent {
+    fn default() -> Self {
+        RoadEvent {
+            kind: FeatureKind::Pothole,
+            height_m: 0.0,
+            length_m: 0.0,
+            distance_m: 0.0,
+        }
+    }
 }
 
 /// A roughness classifier: road estimates in, roughness and class out.

@@ -55,6 +55,17 @@ pub enum GdChoice {
     LogUniform,
 }
 
+fn default_waviness() -> f64 {
+    WAVINESS
+}
+
+// Kept out of sidecars when it is the default, so drives made before waviness existed
+// reproduce byte for byte.
+#[allow(clippy::trivially_copy_pass_by_ref)]
+fn is_default_waviness(w: &f64) -> bool {
+    *w == WAVINESS
+}
+
 /// Bounds of the Gd(n0) range a piece of `class` may carry, m³ (finite for A and H too).
 pub fn class_gd_range_m3(class: IsoClass) -> (f64, f64) {
     let g = class.gd_geometric_mean_m3();
@@ -73,6 +84,13 @@ pub enum RoadPiece {
         length_m: f64,
         /// Displacement PSD at n0, m³ (inside the class).
         gd_n0_m3: f64,
+        /// Waviness w of Gd(n) = Gd(n0)·(n/n0)^-w (default 2, ISO 8608's simplified spectrum;
+        /// real roads lie around 1.5–2.5).
+        #[serde(
+            default = "default_waviness",
+            skip_serializing_if = "is_default_waviness"
+        )]
+        waviness: f64,
     },
     /// A perfectly flat road (height 0).
     Flat {
@@ -95,7 +113,16 @@ impl RoadPiece {
             class,
             length_m,
             gd_n0_m3: class.gd_geometric_mean_m3(),
+            waviness: WAVINESS,
         }
+    }
+
+    /// This piece with waviness `w` (no effect on non-ISO pieces).
+    pub fn with_waviness(mut self, w: f64) -> RoadPiece {
+        if let RoadPiece::Iso { waviness, .. } = &mut self {
+            *waviness = w;
+        }
+        self
     }
 
     /// An ISO piece whose Gd(n0) is chosen by `choice` (drawing from `rng` for `LogUniform`).
@@ -111,6 +138,7 @@ impl RoadPiece {
             class,
             length_m,
             gd_n0_m3,
+            waviness: WAVINESS,
         }
     }
 
@@ -135,8 +163,12 @@ impl RoadPiece {
         check_range("length_m", self.length_m(), 1e-3, 1e7, "1 mm .. 10000 km")?;
         match *self {
             RoadPiece::Iso {
-                class, gd_n0_m3, ..
+                class,
+                gd_n0_m3,
+                waviness,
+                ..
             } => {
+                check_range("waviness", waviness, 1.0, 3.5, "1 .. 3.5")?;
                 let (lo, hi) = class_gd_range_m3(class);
                 check_range(
                     "gd_n0_m3",
@@ -151,6 +183,75 @@ impl RoadPiece {
             }
             RoadPiece::Flat { .. } => {}
         }
+        Ok(())
+    }
+}
+
+/// What kind of short event a [`RoadFeature`] is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureKind {
+    /// A hole with a flat bottom and raised-cosine edges (negative height).
+    Pothole,
+    /// A 1−cos speed bump (positive height).
+    Bump,
+    /// An expansion joint: a short slot across the road (like a narrow pothole).
+    Joint,
+}
+
+impl FeatureKind {
+    /// Lower-case name (`pothole`, `bump`, `joint`), as in the estimate CSV's `event` column.
+    pub fn name(self) -> &'static str {
+        match self {
+            FeatureKind::Pothole => "pothole",
+            FeatureKind::Bump => "bump",
+            FeatureKind::Joint => "joint",
+        }
+    }
+}
+
+/// A short event laid over the road (added to whatever piece lies under it), full-size metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoadFeature {
+    /// Kind of event.
+    pub kind: FeatureKind,
+    /// Where the event starts, m from the road's start.
+    pub at_m: f64,
+    /// Its length along the road, m.
+    pub length_m: f64,
+    /// Peak height, m (negative for potholes and joints).
+    pub height_m: f64,
+}
+
+impl RoadFeature {
+    /// Height offset at `s` metres into the feature (0 outside it).
+    fn height(&self, s: f64) -> f64 {
+        if !(0.0..=self.length_m).contains(&s) {
+            return 0.0;
+        }
+        let u = s / self.length_m;
+        match self.kind {
+            FeatureKind::Bump => 0.5 * self.height_m * (1.0 - (std::f64::consts::TAU * u).cos()),
+            FeatureKind::Pothole | FeatureKind::Joint => {
+                // Edges over 15 % of the length each side: a pothole is steep but not a step.
+                let e = 0.15;
+                let r = (u.min(1.0 - u) / e).min(1.0);
+                self.height_m * 0.5 * (1.0 - (std::f64::consts::PI * r).cos())
+            }
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        check_range("events.at_m", self.at_m, 0.0, 1e7, "0 .. 10000 km")?;
+        check_range(
+            "events.length_m",
+            self.length_m,
+            1e-3,
+            100.0,
+            "1 mm .. 100 m",
+        )?;
+        check_range("events.height_m", self.height_m, -1.0, 1.0, "-1 .. 1 m")?;
         Ok(())
     }
 }
@@ -173,6 +274,9 @@ pub struct RoadSpec {
     pub height_scale: f64,
     /// Factor on every length (1 = full size).
     pub length_scale: f64,
+    /// Short events laid over the pieces (potholes, bumps, joints), in driving order or not.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub events: Vec<RoadFeature>,
 }
 
 impl RoadSpec {
@@ -186,7 +290,14 @@ impl RoadSpec {
             transition_m: DEFAULT_TRANSITION_M,
             height_scale: 1.0,
             length_scale: 1.0,
+            events: Vec::new(),
         }
+    }
+
+    /// This spec with `events` laid over it.
+    pub fn with_events(mut self, events: Vec<RoadFeature>) -> RoadSpec {
+        self.events = events;
+        self
     }
 
     /// This spec with both heights and lengths scaled by `scale` (a geometric scale model).
@@ -256,6 +367,16 @@ impl RoadSpec {
                 });
             }
         }
+        for e in &self.events {
+            e.validate()?;
+            if e.at_m + e.length_m > self.full_length_m() {
+                return Err(EstimatorError::OutOfRange {
+                    name: "events.at_m",
+                    value: e.at_m,
+                    expected: "an event that ends on the road (at_m + length_m <= road length)",
+                });
+            }
+        }
         let points = self.full_length_m() / self.dx_m;
         if points.is_nan() || points >= MAX_GRID_POINTS as f64 {
             return Err(EstimatorError::OutOfRange {
@@ -282,6 +403,7 @@ pub struct Road {
     /// Start of each piece, full-size m (ascending, first = 0).
     starts_m: Vec<f64>,
     classes: Vec<Option<IsoClass>>,
+    events: Vec<RoadFeature>,
     full_length_m: f64,
     height_scale: f64,
     length_scale: f64,
@@ -327,11 +449,14 @@ impl Road {
             let next_random = i + 1 < n_pieces && spec.pieces[i + 1].class().is_some();
             let random = piece.class().is_some();
             let realisation: Option<Vec<f64>> = match *piece {
-                RoadPiece::Iso { gd_n0_m3, .. } => {
+                RoadPiece::Iso {
+                    gd_n0_m3, waviness, ..
+                } => {
                     let mut rng = Rng::stream(spec.seed, i as u64);
                     Some(iso_realisation(
                         &mut planner,
                         gd_n0_m3,
+                        waviness,
                         spec.band_cycles_per_m,
                         dx,
                         j1 - j0 + 1,
@@ -367,9 +492,17 @@ impl Road {
                 grid[j] += w * raw;
             }
         }
+        for e in &spec.events {
+            let j0 = (e.at_m / dx).floor().max(0.0) as usize;
+            let j1 = (((e.at_m + e.length_m) / dx).ceil() as usize).min(n_grid - 1);
+            for (j, g) in grid.iter_mut().enumerate().take(j1 + 1).skip(j0) {
+                *g += e.height(j as f64 * dx - e.at_m);
+            }
+        }
         Ok(Road {
             grid,
             dx_m: dx,
+            events: spec.events.clone(),
             starts_m: starts,
             classes: spec.pieces.iter().map(RoadPiece::class).collect(),
             full_length_m: full_length,
@@ -425,6 +558,16 @@ impl Road {
         self.dx_m
     }
 
+    /// The short events laid over the road, as driven (positions, lengths and heights scaled).
+    pub fn events(&self) -> impl Iterator<Item = RoadFeature> + '_ {
+        self.events.iter().map(|e| RoadFeature {
+            at_m: e.at_m * self.length_scale,
+            length_m: e.length_m * self.length_scale,
+            height_m: e.height_m * self.height_scale,
+            ..*e
+        })
+    }
+
     /// Start of each piece as driven, m.
     pub fn piece_starts_m(&self) -> impl Iterator<Item = f64> + '_ {
         self.starts_m.iter().map(|s| s * self.length_scale)
@@ -444,6 +587,7 @@ fn fade_u(x: f64, join: f64, transition: f64) -> f64 {
 fn iso_realisation(
     planner: &mut FftPlanner<f64>,
     gd_n0_m3: f64,
+    waviness: f64,
     (lo, hi): (f64, f64),
     dx: f64,
     n_points: usize,
@@ -458,7 +602,7 @@ fn iso_realisation(
     let k_hi = ((hi / dn).floor() as usize).min(n / 2 - 1);
     for (k, bin) in spec.iter_mut().enumerate().take(k_hi + 1).skip(k_lo) {
         let nk = k as f64 * dn;
-        let gd = gd_n0_m3 * (nk / N0_CYCLES_PER_M).powf(-WAVINESS);
+        let gd = gd_n0_m3 * (nk / N0_CYCLES_PER_M).powf(-waviness);
         let amp = (2.0 * gd * dn).sqrt();
         let phi = std::f64::consts::TAU * rng.uniform();
         // Only positive bins: Re Σ a e^{i(2πkj/N + φ)} = Σ a cos(2πkj/N + φ).
@@ -673,7 +817,8 @@ mod tests {
                 vec![RoadPiece::Iso {
                     class: IsoClass::B,
                     length_m: 5.0,
-                    gd_n0_m3: 1.0
+                    gd_n0_m3: 1.0,
+                    waviness: 2.0,
                 }]
             )),
             "gd_n0_m3"

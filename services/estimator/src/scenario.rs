@@ -36,7 +36,7 @@ use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::IsoClass;
 use crate::quarter_car::DampingSchedule;
 use crate::rng::Rng;
-use crate::road::{GdChoice, RoadPiece, RoadSpec};
+use crate::road::{FeatureKind, GdChoice, RoadFeature, RoadPiece, RoadSpec};
 use crate::speed::{DriveRoadSpec, KMH_TO_MPS, SpeedProfile, TemporalRoadSpec};
 use crate::vehicle::VehicleConfig;
 
@@ -102,11 +102,59 @@ impl ScenarioSpec {
 }
 
 /// Options of the scenario builder.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ScenarioOptions {
     /// How each ISO segment's Gd(n0) is chosen inside its class.
     pub gd_choice: GdChoice,
+    /// Waviness w of each ISO segment, drawn uniformly in (lo, hi) (default (2, 2): ISO's
+    /// simplified spectrum). Drawn from its own generator, so the other choices do not move.
+    pub waviness_range: (f64, f64),
+    /// Short events (potholes 2–6 cm deep and 0.3–1 m long, speed bumps, expansion joints) per
+    /// km of road, laid at random places over the ISO pieces (default 0).
+    pub events_per_km: f64,
+}
+
+impl Default for ScenarioOptions {
+    fn default() -> Self {
+        ScenarioOptions {
+            gd_choice: GdChoice::GeometricMean,
+            waviness_range: (2.0, 2.0),
+            events_per_km: 0.0,
+        }
+    }
+}
+
+/// A random short event starting at `at_m` (full-size m): half potholes (2–6 cm deep,
+/// 0.3–1 m long), a quarter speed bumps (5–8 cm high, 0.5–4 m long), a quarter expansion
+/// joints (1–2 cm deep, 5–10 cm long).
+pub fn random_feature(rng: &mut Rng, at_m: f64) -> RoadFeature {
+    let u = rng.uniform();
+    let (kind, length_m, height_m) = if u < 0.5 {
+        (
+            FeatureKind::Pothole,
+            rng.uniform_range(0.3, 1.0),
+            -rng.uniform_range(0.02, 0.06),
+        )
+    } else if u < 0.75 {
+        (
+            FeatureKind::Bump,
+            rng.uniform_range(0.5, 4.0),
+            rng.uniform_range(0.05, 0.08),
+        )
+    } else {
+        (
+            FeatureKind::Joint,
+            rng.uniform_range(0.05, 0.1),
+            -rng.uniform_range(0.01, 0.02),
+        )
+    };
+    RoadFeature {
+        kind,
+        at_m,
+        length_m,
+        height_m,
+    }
 }
 
 /// Builds the named scenario for `vehicle` with the default options.
@@ -395,13 +443,38 @@ impl Builder {
 
     /// A scaled ISO road from (class, driven length) segments.
     fn iso_road(&mut self, segments: Vec<(IsoClass, f64)>) -> RoadSpec {
-        let pieces = segments
+        // Own generators for waviness and events: default drives stay bit-identical.
+        let mut w_rng = Rng::stream(self.aux_seed, 0x7761_7679);
+        let (w_lo, w_hi) = self.opts.waviness_range;
+        let pieces: Vec<RoadPiece> = segments
             .into_iter()
             .map(|(c, len)| {
-                RoadPiece::iso_with(c, len / self.scale, self.opts.gd_choice, &mut self.gd_rng)
+                let p =
+                    RoadPiece::iso_with(c, len / self.scale, self.opts.gd_choice, &mut self.gd_rng);
+                if w_hi > w_lo {
+                    p.with_waviness(w_rng.uniform_range(w_lo, w_hi))
+                } else if w_lo != 2.0 {
+                    p.with_waviness(w_lo)
+                } else {
+                    p
+                }
             })
             .collect();
-        RoadSpec::new(self.road_seed, pieces).scaled(self.scale)
+        let mut events = Vec::new();
+        if self.opts.events_per_km > 0.0 {
+            let mut e_rng = Rng::stream(self.aux_seed, 0x6576_656e);
+            let total: f64 = pieces.iter().map(RoadPiece::length_m).sum();
+            // Exponential gaps, at least 30 m apart and away from the road's ends.
+            let mean_gap = 1000.0 / self.opts.events_per_km;
+            let mut x = 20.0 + e_rng.uniform() * mean_gap;
+            while x + 10.0 < total {
+                events.push(random_feature(&mut e_rng, x));
+                x += 30.0 - mean_gap * (1.0 - e_rng.uniform()).ln();
+            }
+        }
+        RoadSpec::new(self.road_seed, pieces)
+            .with_events(events)
+            .scaled(self.scale)
     }
 
     /// Random (class, driven length) segments covering `total_m` plus the margin; no class
@@ -684,6 +757,7 @@ mod tests {
             44,
             &ScenarioOptions {
                 gd_choice: GdChoice::LogUniform,
+                ..ScenarioOptions::default()
             },
         )
         .unwrap();

@@ -1,49 +1,79 @@
-//! Speed-independent roughness estimate: the road estimate resampled onto a distance grid, a
-//! per-metre slope-energy statistic proportional to Gd(n0), and a change detector that lets the
-//! estimate average only the blocks after the latest level shift.
+//! Speed-independent roughness estimate: the road estimate resampled onto a distance grid,
+//! per-metre slope energies in contiguous octaves, a joint maximum-likelihood fit of the ISO 8608
+//! level Gd(n0) and waviness w, a change detector that lets the estimate average only the blocks
+//! after the latest level shift, and a robust block test that reports short events (potholes,
+//! bumps, joints) and keeps them out of the average.
 //!
-//! # Why slope energy
-//! For an ISO 8608 road with w = 2 the spatial slope dz/dx has a flat one-sided spectrum
-//! (2π n0)² Gd(n0) per cycle/m. The mean square of the slope band-limited by a filter H over
-//! [n_lo, n_hi] is therefore Gd(n0) · C with
+//! # Why slope energy, and why octaves
+//! For an ISO 8608 road Gd(n) = Gd(n0)·(n/n0)^-w the spatial slope dz/dx has the one-sided
+//! spectrum (2π n)² Gd(n). The mean square of the slope band-limited by a filter H_b is
+//! Gd(n0)·C_b(w) with
 //!
 //! ```text
-//! C = ∫_band (n0/n)² |D(n)|² |H(n)|² dn,        D(n) = 2 sin(π n Δx)/Δx  (first difference)
+//! C_b(w) = ∫ (n/n0)^-w |D(n)|² |H_b(n)|² dn,        D(n) = 2 sin(π n Δx)/Δx  (first difference)
 //! ```
 //!
-//! computed once from the ISO spectrum and the filters' exact digital responses (nothing is
-//! fitted to data). Each block of `block_m` metres gives one estimate Gd_b = mean(s²)/C, which is
-//! (approximately) Gamma-distributed with shape κ = block_m · (∫G)²/∫G², G the filtered spectrum
-//! shape: a band of B cycles/m gives ≈ B independent values per metre.
+//! computed once, on a grid of w, from the filters' exact digital responses (nothing is fitted to
+//! data). For w = 2 the slope spectrum is flat and one wide band would do; for w ≠ 2 a constant
+//! computed at w = 2 extrapolates the level measured around 0.3–2 cycles/m to n0 = 0.1 with the
+//! wrong slope. So the band `band_cycles_per_m` is split into contiguous octaves (the top one
+//! ends at the band's top), each with its own band-pass and C_b(w) table. One block of `block_m`
+//! metres gives, per octave, a mean square E_b that is (approximately) Gamma-distributed with
+//! mean Gd(n0)·C_b(w) and shape κ_b = block_m·(∫G_b)²/∫G_b² (≈ the octave's width in cycles/m
+//! per metre).
 //!
-//! # Which band
+//! # The fit (ISO 8608's straight line in log-log, done as a likelihood)
+//! On the current segment's pooled sums K_b = Σκ_b, T_b = Σκ_b E_b the Gamma log-likelihood is
+//! ℓ(G, w) = −Σ_b [K_b ln(G C_b(w)) + T_b/(G C_b(w))]. The level profiles out in closed form,
+//! Ĝ(w) = Σ_b T_b/C_b(w) / Σ_b K_b, leaving a 1-D search over the w grid of
+//! ℓ(w) = −K ln Ĝ(w) − Σ_b K_b ln C_b(w) − (w − 2)²/(2 σ_w²), the last term a weak prior around
+//! ISO's w = 2 (`waviness_prior_sd`; 0 fixes w = 2). The waviness needs much more road than the
+//! level (a w error δw moves ln Gd(n0) by δw·ln(n_c/n0), n_c ≈ 1 cycle/m the centre of the
+//! information), so w is fitted on up to `waviness_window_m` of the segment and the level, given
+//! ŵ, on up to `max_average_m`. Low octaves carry the lever arm: each octave reaches as low as the
+//! speed allows (see below), and an octave's blocks are only used one settling length (two of its
+//! longest wavelengths) after a segment start, an event or a gap in its support, so its filter's
+//! memory of another road does not leak into the fit.
+//!
+//! # Which octaves
 //! The distance grid (spacing `grid_spacing_m`, Catmull–Rom interpolation of the samples) is
-//! speed-independent, so are the filters. What depends on speed is which part of the ISO band the
-//! samples support: the top edge must stay below `max_cycles_per_sample` × (samples per metre)
-//! (= fs/v), the bottom edge's temporal frequency n_lo·v above `min_temporal_hz` (where the road
-//! estimate from double-integrated accelerations is trustworthy). A small bank of bands runs in
-//! parallel; each block uses the widest band its speed range supports.
+//! speed-independent, so are the filters. What depends on speed is which octaves the samples
+//! support: an octave's top must stay below `max_cycles_per_sample` × (samples per metre)
+//! (= fs/v), its bottom's temporal frequency n_lo·v above `min_temporal_hz` (where the road
+//! estimate from double-integrated accelerations is trustworthy). All octaves run all the time;
+//! each block records which were supported.
 //!
 //! # Change detection
 //! Among the blocks since the current segment's start (at most `history_m` of them), a
 //! generalised likelihood-ratio test for one level shift of the Gamma mean:
-//! LR(j) = 2 [K ln Ḡ − K₁ ln Ḡ₁ − K₂ ln Ḡ₂] (K = Σκ, Ḡ = κ-weighted mean, before/after j).
+//! LR(j) = 2 [K ln Ḡ − K₁ ln Ḡ₁ − K₂ ln Ḡ₂] (K = Σκ, Ḡ = κ-weighted mean, before/after j), on
+//! each block's level Gd_k = Σ_b κ_b E_b/C_b(ŵ) / Σ_b κ_b at the segment's current ŵ (so a speed
+//! change that moves the octaves in use does not look like a level shift on a w ≠ 2 road).
 //! Under no change LR(j) ~ χ²₁; the threshold is the χ²₁ quantile at the per-block false-alarm
 //! probability (from `false_alarms_per_km`) split Bonferroni-wise over the candidate splits.
-//! When it is exceeded at the MLE split j*, the segment restarts at j*; the estimate is the
-//! κ-weighted mean over the current segment's blocks, at most `max_average_m` of them, so it
-//! re-converges within a few metres after a change and averages `max_average_m` on a stable
-//! stretch. Samples behind the detected change point (inside the look-ahead) are decided with the
-//! previous segment's estimate, so the look-ahead moves the decision boundary back onto the
-//! change.
+//! When it is exceeded at the MLE split j*, the segment restarts at j*; the estimate is re-fitted
+//! on the current segment's blocks, so it re-converges within a few metres after a change and
+//! averages `max_average_m` on a stable stretch. Samples behind the detected change point (inside
+//! the look-ahead) are decided with the previous segment's estimate, so the look-ahead moves the
+//! decision boundary back onto the change.
+//!
+//! # Short events
+//! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
+//! segment's level by more than the Gamma quantile at `event_false_per_km` is held back. If the
+//! run of such blocks ends within `event_max_m` it was a short event: its blocks never enter the
+//! fit or the change detector, every octave skips its settling length after it, and the event is
+//! reported on the first decided sample at or after its start: kind, height (from the road
+//! estimate: the extreme deviation from the straight line through the heights just before and
+//! after it), length (where the deviation exceeds half the extreme) and distance. A longer run
+//! is a change of road: its blocks are released in order and the change detector sees them.
 //!
 //! # Welch variant
 //! [`SpatialMode::Welch`]: the classic estimate instead — Hann-windowed periodograms of the grid
 //! slope (pre-whitened, so the steep height spectrum cannot leak) on `welch_segment_m` segments
 //! with 50 % overlap, Gd(n0) from each as the mean of P(n)/((2π n0)² r(n)) over the supported
 //! band (r the first difference's response), averaged over a sliding `welch_window_m` window, no
-//! change detection. Own FFT plan and buffers (allocated in `new`), since the shared `psd`
-//! functions allocate per call.
+//! change detection, w = 2 (reported as such), no events. Own FFT plan and buffers (allocated in
+//! `new`), since the shared `psd` functions allocate per call.
 
 use std::sync::Arc;
 
@@ -52,8 +82,9 @@ use rustfft::{Fft, FftPlanner};
 
 use crate::error::{Result, check_range};
 use crate::filters::Biquad;
-use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M};
-use crate::pipeline::{ClassifierInput, Roughness, RoughnessClassifier};
+use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M, WAVINESS};
+use crate::pipeline::{ClassifierInput, RoadEvent, Roughness, RoughnessClassifier};
+use crate::road::FeatureKind;
 
 fn unit_scale() -> f64 {
     1.0
@@ -63,7 +94,7 @@ fn unit_scale() -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SpatialMode {
-    /// Per-block slope energy with level-shift detection (the default).
+    /// Per-block octave slope energies, (Gd(n0), w) fit, level-shift detection (the default).
     #[default]
     SlopeEnergy,
     /// Welch periodograms over a sliding spatial window, Gd(n0) fit with w = 2.
@@ -80,23 +111,28 @@ pub struct SpatialClassifierSettings {
     pub mode: SpatialMode,
     /// Distance-grid spacing, m (default 0.05: grid Nyquist 10 cycles/m, far above the band).
     pub grid_spacing_m: f64,
-    /// Preferred spatial band (lo, hi), cycles/m (default 0.25–2.0, inside the ISO band
-    /// 0.011–2.83 with the low-pass's roll-off kept below its top). Narrower bands (halved,
-    /// quartered; and (2 lo, hi) at low speed) are used when the speed does not support it.
+    /// Analysis band (lo, hi), cycles/m, split into contiguous octaves from hi down (at most 8;
+    /// default 1/32–2, inside the ISO band 0.011–2.83 with the low-pass's roll-off kept below
+    /// its top). Each block uses the octaves its speed supports.
     pub band_cycles_per_m: (f64, f64),
     /// Highest band edge per sample, cycles/sample (n_hi · v / fs ≤ this; default 0.25 where the
     /// Catmull–Rom interpolation still passes ≈ 97 % of the power).
     pub max_cycles_per_sample: f64,
-    /// Lowest temporal frequency of the band edge n_lo · v, Hz (default 0.5).
+    /// Lowest temporal frequency of an octave's lower edge n_lo · v, Hz (default 0.5).
     pub min_temporal_hz: f64,
     /// Block length of the slope-energy statistic, m (default 1).
     pub block_m: f64,
-    /// Longest average on a stable stretch, m (default 50). The change detector, not this cap,
-    /// is what follows class changes; the cap only bounds how long a gradual drift of roughness
-    /// is smoothed. Longer averages pay on roads whose Gd(n0) lies near a class limit: on
-    /// simulated roads with Gd(n0) log-uniform inside each class, 15 m gave 84–92 %, 50–60 m
-    /// 90–97 % (at the geometric means both give 98–99.5 %).
+    /// Longest average of the level on a stable stretch, m (default 50). The change detector,
+    /// not this cap, is what follows class changes; the cap only bounds how long a gradual drift
+    /// of roughness is smoothed. Longer averages pay on roads whose Gd(n0) lies near a class
+    /// limit: on simulated roads with Gd(n0) log-uniform inside each class, 15 m gave 84–92 %,
+    /// 50–60 m 90–97 % (at the geometric means both give 98–99.5 %).
     pub max_average_m: f64,
+    /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
+    pub waviness_window_m: f64,
+    /// Standard deviation of the prior on w around 2 (default 0.3; 0 = w fixed at 2). Shrinks
+    /// the fit towards ISO's simplified spectrum on short segments; on long ones the data rule.
+    pub waviness_prior_sd: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
     /// Tolerated false change detections per km of road without changes (default 1).
@@ -113,6 +149,14 @@ pub struct SpatialClassifierSettings {
     /// Distance after an invalid road sample whose blocks are discarded (filter settling), m
     /// (default 2).
     pub settle_m: f64,
+    /// Octaves at and above this frequency make the short-event test, cycles/m (default 0.5:
+    /// potholes, joints and short bumps are mostly above it).
+    pub event_band_lo_cycles_per_m: f64,
+    /// Tolerated false event reports per km of road without events (default 0.5).
+    pub event_false_per_km: f64,
+    /// Longest run of outlying blocks that is still a short event, m (default 2; a longer run is
+    /// a change of road). Also the delay a detected change to a much rougher road can take.
+    pub event_max_m: f64,
     /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1). Taken
     /// from the vehicle file, so not read from settings files.
     #[serde(skip, default = "crate::spatial_classifier::unit_scale")]
@@ -128,17 +172,22 @@ impl Default for SpatialClassifierSettings {
         SpatialClassifierSettings {
             mode: SpatialMode::SlopeEnergy,
             grid_spacing_m: 0.05,
-            band_cycles_per_m: (0.25, 2.0),
+            band_cycles_per_m: (1.0 / 32.0, 2.0),
             max_cycles_per_sample: 0.25,
             min_temporal_hz: 0.5,
             block_m: 1.0,
             max_average_m: 50.0,
+            waviness_window_m: 200.0,
+            waviness_prior_sd: 0.3,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             min_average_m: 2.0,
             lookahead_s: 0.45,
             min_speed_mps: 1.0,
             settle_m: 2.0,
+            event_band_lo_cycles_per_m: 1.0,
+            event_false_per_km: 0.5,
+            event_max_m: 3.0,
             road_scale: 1.0,
             welch_segment_m: 4.0,
             welch_window_m: 15.0,
@@ -168,8 +217,8 @@ impl SpatialClassifierSettings {
             "band_cycles_per_m.1",
             hi,
             lo * 2.0,
-            0.4 / self.grid_spacing_m,
-            "2 × lo .. 0.4 / grid_spacing_m cycles/m",
+            (0.4 / self.grid_spacing_m).min(lo * 2f64.powi(MAX_OCT as i32) * (1.0 + 1e-9)),
+            "2 × lo .. min(0.4 / grid_spacing_m, 256 × lo) cycles/m (at most 8 octaves)",
         )?;
         check_range(
             "max_cycles_per_sample",
@@ -198,6 +247,20 @@ impl SpatialClassifierSettings {
             self.block_m,
             1e4,
             "block_m .. 10 km",
+        )?;
+        check_range(
+            "waviness_window_m",
+            self.waviness_window_m,
+            self.block_m,
+            1e4,
+            "block_m .. 10 km",
+        )?;
+        check_range(
+            "waviness_prior_sd",
+            self.waviness_prior_sd,
+            0.0,
+            10.0,
+            "0 (w fixed at 2) .. 10",
         )?;
         check_range(
             "history_m",
@@ -229,6 +292,27 @@ impl SpatialClassifierSettings {
             "0 .. 100 m/s",
         )?;
         check_range("settle_m", self.settle_m, 0.0, 1e3, "0 .. 1000 m")?;
+        check_range(
+            "event_band_lo_cycles_per_m",
+            self.event_band_lo_cycles_per_m,
+            lo,
+            hi / 2.0,
+            "band lo .. band hi / 2 cycles/m",
+        )?;
+        check_range(
+            "event_false_per_km",
+            self.event_false_per_km,
+            1e-9,
+            1e3,
+            "1e-9 .. 1000 per km",
+        )?;
+        check_range(
+            "event_max_m",
+            self.event_max_m,
+            0.0,
+            (MAX_HELD as f64) * self.block_m,
+            "0 .. 16 blocks",
+        )?;
         check_range("road_scale", self.road_scale, 1e-3, 1e3, "0.001 .. 1000")?;
         check_range(
             "welch_segment_m",
@@ -248,64 +332,161 @@ impl SpatialClassifierSettings {
     }
 }
 
-/// A band of the bank: coefficients and what follows from them (config, not state).
+/// Most octaves in the bank.
+const MAX_OCT: usize = 8;
+/// Waviness grid of the gain tables: W_MIN + i·W_STEP, i < N_W (1.0 ..= 3.0).
+const W_MIN: f64 = 1.0;
+const W_STEP: f64 = 0.01;
+const N_W: usize = 201;
+/// Most blocks held back as a possible short event.
+const MAX_HELD: usize = 16;
+/// Blocks of the current segment before the event test starts.
+const EVENT_MIN_BLOCKS: usize = 5;
+/// Settling length of an octave's filter, in its longest wavelengths.
+const SETTLE_WAVELENGTHS: f64 = 2.0;
+const Q_BUTTER4: [f64; 2] = [0.541_196_100_146_197, 1.306_562_964_876_376_7];
+
+fn w_of(i: usize) -> f64 {
+    W_MIN + W_STEP * i as f64
+}
+
+/// The grid index nearest to w = 2.
+fn w2_index() -> usize {
+    ((WAVINESS - W_MIN) / W_STEP).round() as usize
+}
+
+/// The grid index nearest to `w` (clamped to the grid).
+fn w_index(w: f64) -> usize {
+    if w.is_nan() {
+        return w2_index();
+    }
+    (((w - W_MIN) / W_STEP).round().max(0.0) as usize).min(N_W - 1)
+}
+
+/// One octave of the bank: coefficients and what follows from them (config, not state).
 #[derive(Debug, Clone, PartialEq)]
-struct Band {
+struct Octave {
     lo: f64,
     hi: f64,
     sections: [Biquad; 3],
-    /// E[s_f²] = Gd(n0) · gain.
-    gain: f64,
-    /// Gamma shape of one metre's mean square.
+    /// ln C_b(w) on the w grid: E[s_f²] = Gd(n0) · C_b(w).
+    ln_gain: [f64; N_W],
+    /// 1 / C_b(w).
+    inv_gain: [f64; N_W],
+    /// Gamma shape of one metre's mean square (at w = 2).
     kappa_per_m: f64,
+    /// Settling length of the filter, m.
+    settle_m: f64,
 }
 
-const N_BANDS: usize = 4;
-const Q_BUTTER4: [f64; 2] = [0.541_196_100_146_197, 1.306_562_964_876_376_7];
-
-impl Band {
-    fn new(lo: f64, hi: f64, dx: f64) -> Band {
+impl Octave {
+    fn new(lo: f64, hi: f64, dx: f64) -> Octave {
         let sections = [
             Biquad::highpass(lo * dx, std::f64::consts::FRAC_1_SQRT_2),
             Biquad::lowpass(hi * dx, Q_BUTTER4[0]),
             Biquad::lowpass(hi * dx, Q_BUTTER4[1]),
         ];
-        // G(n) = (n0/n)² |D(n)|² |H(n)|² over the ISO band, integrated in log n (Simpson).
+        // C_b(w) = ∫ (n/n0)^-w |D(n)|² |H(n)|² dn over the ISO band, integrated in log n
+        // (Simpson); the response part is computed once per n, the power per w.
         let (a, b) = DEFAULT_BAND_CYCLES_PER_M;
-        let steps = 4000;
+        let steps = 1200;
         let (la, lb) = (a.ln(), b.ln());
         let hstep = (lb - la) / steps as f64;
-        let (mut s1, mut s2) = (0.0, 0.0);
+        let mut s1 = [0.0; N_W];
+        let mut s2 = 0.0;
+        let i2 = w2_index();
         for i in 0..=steps {
-            let n = (la + hstep * i as f64).exp();
+            let ln_n = la + hstep * i as f64;
+            let n = ln_n.exp();
             let theta = std::f64::consts::TAU * n * dx;
             let d2 = (2.0 * (std::f64::consts::PI * n * dx).sin() / dx).powi(2);
             let h2: f64 = sections.iter().map(|s| s.power(theta)).product();
-            let g = (N0_CYCLES_PER_M / n).powi(2) * d2 * h2;
-            let w = if i == 0 || i == steps {
+            let simpson = if i == 0 || i == steps {
                 1.0
             } else if i % 2 == 1 {
                 4.0
             } else {
                 2.0
             };
+            let ln_ratio = ln_n - N0_CYCLES_PER_M.ln();
             // dn = n d(ln n)
-            s1 += w * g * n;
-            s2 += w * g * g * n;
+            let base = simpson * d2 * h2 * n;
+            for (wi, s) in s1.iter_mut().enumerate() {
+                let g = (-w_of(wi) * ln_ratio).exp();
+                *s += base * g;
+                if wi == i2 {
+                    s2 += base * g * g * d2 * h2;
+                }
+            }
         }
-        let gain = s1 * hstep / 3.0;
+        let mut ln_gain = [0.0; N_W];
+        let mut inv_gain = [0.0; N_W];
+        for wi in 0..N_W {
+            let c = s1[wi] * hstep / 3.0;
+            ln_gain[wi] = c.ln();
+            inv_gain[wi] = 1.0 / c;
+        }
+        let gain2 = s1[i2] * hstep / 3.0;
         let g2 = s2 * hstep / 3.0;
-        Band {
+        Octave {
             lo,
             hi,
             sections,
-            gain,
-            kappa_per_m: gain * gain / g2,
+            ln_gain,
+            inv_gain,
+            kappa_per_m: gain2 * gain2 / g2,
+            settle_m: SETTLE_WAVELENGTHS / lo,
         }
     }
 
     fn supported(&self, v_min: f64, v_max: f64, fs: f64, s: &SpatialClassifierSettings) -> bool {
         self.hi * v_max <= s.max_cycles_per_sample * fs && self.lo * v_min >= s.min_temporal_hz
+    }
+}
+/// κ_eff / Σκ_b of the combined level Y = Σ_b κ_b E_b/C_b / Σκ_b at w = 2, where
+/// Cov(E_b, E_c)·L = ∫ G_b G_c dn (Gaussian road; phases of the two filters ignored, which
+/// makes the correction conservative): κ_eff = (Σκ)² / Σ_bc κ_b κ_c X_bc/(C_b C_c).
+fn overlap_factor(octaves: &[Octave], dx: f64) -> f64 {
+    let m = octaves.len();
+    let (a, b) = DEFAULT_BAND_CYCLES_PER_M;
+    let steps = 1200;
+    let (la, lb) = (a.ln(), b.ln());
+    let hstep = (lb - la) / steps as f64;
+    let i2 = w2_index();
+    let mut x = [[0.0; MAX_OCT]; MAX_OCT];
+    let mut g = [0.0; MAX_OCT];
+    for i in 0..=steps {
+        let n = (la + hstep * i as f64).exp();
+        let theta = std::f64::consts::TAU * n * dx;
+        let d2 = (2.0 * (std::f64::consts::PI * n * dx).sin() / dx).powi(2);
+        let simpson = if i == 0 || i == steps {
+            1.0
+        } else if i % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        };
+        for (gb, o) in g.iter_mut().zip(octaves) {
+            let h2: f64 = o.sections.iter().map(|s| s.power(theta)).product();
+            *gb = (N0_CYCLES_PER_M / n).powi(2) * d2 * h2;
+        }
+        for bi in 0..m {
+            for ci in 0..m {
+                x[bi][ci] += simpson * g[bi] * g[ci] * n * hstep / 3.0;
+            }
+        }
+    }
+    let k_sum: f64 = octaves.iter().map(|o| o.kappa_per_m).sum();
+    let mut var = 0.0;
+    for (bi, ob) in octaves.iter().enumerate() {
+        for (ci, oc) in octaves.iter().enumerate() {
+            var += ob.kappa_per_m * oc.kappa_per_m * x[bi][ci] * ob.inv_gain[i2] * oc.inv_gain[i2];
+        }
+    }
+    if var > 0.0 && k_sum > 0.0 {
+        (k_sum * k_sum / var / k_sum).clamp(0.05, 1.0)
+    } else {
+        1.0
     }
 }
 
@@ -357,22 +538,36 @@ fn normal_quantile(p: f64) -> f64 {
     }
 }
 
-/// One finished block (or Welch segment): a Gd(n0) estimate with its Gamma shape.
+/// One finished block: per-octave mean squares (slope energy mode) or one Gd(n0) estimate with
+/// its Gamma shape (Welch mode).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Block {
-    gd: f64,
-    kappa: f64,
+    /// Mean square of each octave's output over the block.
+    e: [f64; MAX_OCT],
+    /// Octaves whose value may be used (bit b = octave b).
+    mask: u8,
+    /// Length of the block, m.
+    len_m: f64,
     /// Distance at the block's start, m.
     x_start: f64,
-    band: usize,
+    /// Welch mode: the segment's Gd(n0) estimate and its Gamma shape.
+    gd: f64,
+    kappa: f64,
+    /// Welch mode: lowest and highest octave of the band used.
+    oct_lo: u8,
+    oct_hi: u8,
 }
 
-/// A decided stretch: from `x_start` on, `gd` (0 = not decidable yet).
+/// A decided stretch: from `x_start` on, level `gd` (0 = not decidable yet) and waviness `w`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Segment {
     x_start: f64,
     gd: f64,
-    band: usize,
+    /// Index into the waviness grid.
+    wi: usize,
+    /// Lowest and highest octave the level used.
+    oct_lo: usize,
+    oct_hi: usize,
 }
 
 /// Welch-mode buffers (allocated in `new`).
@@ -391,18 +586,31 @@ struct WelchState {
     scratch: Vec<Complex<f64>>,
 }
 
+/// Pooled sufficient statistics of a run of blocks: per octave K_b = Σκ and T_b = Σκ E.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pooled {
+    k: [f64; MAX_OCT],
+    t: [f64; MAX_OCT],
+}
+
 /// The spatial roughness classifier (implements [`RoughnessClassifier`]).
 pub struct SpatialClassifier {
     settings: SpatialClassifierSettings,
     fs: f64,
     dx: f64,
-    bands: [Band; N_BANDS],
+    octaves: [Octave; MAX_OCT],
+    n_oct: usize,
     grid_per_block: usize,
     lookahead: usize,
     max_avg_blocks: usize,
+    w_blocks: usize,
+    hist_blocks: usize,
     min_avg_blocks: usize,
+    held_max: usize,
     /// χ² threshold by number of candidate splits (index = count).
     thresholds: Vec<f64>,
+    /// Factor over the segment's level that makes a block an outlier.
+    event_factor: f64,
     // --- state ---
     x_m: f64,
     /// Last four (distance, height) samples for the interpolation, oldest first.
@@ -410,14 +618,16 @@ pub struct SpatialClassifier {
     n_hist: usize,
     next_grid_x: f64,
     prev_grid_z: Option<f64>,
-    filt: [[[f64; 2]; 3]; N_BANDS],
-    block_sum: [f64; N_BANDS],
+    filt: [[[f64; 2]; 3]; MAX_OCT],
+    block_sum: [f64; MAX_OCT],
     block_count: usize,
     block_x_start: f64,
     block_v_min: f64,
     block_v_max: f64,
     taint_until_x: f64,
     block_tainted: bool,
+    /// Per octave: blocks starting before this distance are not used (filter settling).
+    valid_from_x: [f64; MAX_OCT],
     blocks: Vec<Block>,
     blocks_head: usize,
     blocks_len: usize,
@@ -425,6 +635,15 @@ pub struct SpatialClassifier {
     /// Absolute index of the next block.
     n_blocks: usize,
     segments: [Segment; 4],
+    /// Blocks held back as a possible short event.
+    held: [Block; MAX_HELD],
+    held_len: usize,
+    /// Recent grid heights (distance, height) for the event's size, a ring.
+    zring: Vec<(f64, f64)>,
+    zring_pos: usize,
+    /// Events found but not yet attached to a decided sample, oldest first.
+    events: [RoadEvent; 4],
+    events_len: usize,
     welch: Option<WelchState>,
     /// Look-ahead ring of (x, v) of inputs not yet decided.
     pending: Vec<(f64, f64)>,
@@ -441,18 +660,26 @@ impl SpatialClassifier {
         let s = settings.clone();
         let dx = s.grid_spacing_m;
         let (lo, hi) = s.band_cycles_per_m;
-        let bands = [
-            Band::new(lo, hi, dx),
-            Band::new(lo / 2.0, hi / 2.0, dx),
-            Band::new(lo / 4.0, hi / 4.0, dx),
-            Band::new(lo * 2.0, hi, dx),
-        ];
+        // Contiguous octaves from the top down; the last one may be narrower to end at lo.
+        let n_oct = ((hi / lo).log2() - 1e-9).ceil().clamp(1.0, MAX_OCT as f64) as usize;
+        let mut octaves: [Octave; MAX_OCT] = std::array::from_fn(|i| {
+            let k = i.min(n_oct - 1);
+            let top = hi / 2f64.powi(k as i32);
+            Octave::new((top / 2.0).max(lo), top, dx)
+        });
+        // Neighbouring octaves' skirts overlap, so their energies are correlated and Σκ_b
+        // overstates the information; scale every κ so the combined level has its true shape.
+        let rho = overlap_factor(&octaves[..n_oct], dx);
+        for o in &mut octaves {
+            o.kappa_per_m *= rho;
+        }
         let grid_per_block = ((s.block_m / dx).round() as usize).max(1);
         let hist_blocks = match s.mode {
             SpatialMode::SlopeEnergy => (s.history_m / s.block_m).ceil() as usize,
             SpatialMode::Welch => (2.0 * s.welch_window_m / s.welch_segment_m).ceil() as usize + 1,
         }
         .max(2);
+        let w_blocks = ((s.waviness_window_m / s.block_m).round() as usize).max(1);
         let alpha_block = (s.false_alarms_per_km * s.block_m / 1000.0).min(0.5);
         let thresholds = (0..=hist_blocks)
             .map(|n| {
@@ -460,6 +687,7 @@ impl SpatialClassifier {
                 normal_quantile(a / 2.0).powi(2)
             })
             .collect();
+        let alpha_event = (s.event_false_per_km * s.block_m / 1000.0).min(0.5);
         let welch = match s.mode {
             SpatialMode::SlopeEnergy => None,
             SpatialMode::Welch => {
@@ -492,35 +720,55 @@ impl SpatialClassifier {
             SpatialMode::SlopeEnergy => s.block_m,
             SpatialMode::Welch => s.welch_segment_m / 2.0,
         };
+        let max_avg_blocks = ((avg_m / unit_m).round() as usize).max(1);
+        let ring_blocks = hist_blocks.max(w_blocks).max(max_avg_blocks);
+        let held_max = ((s.event_max_m / s.block_m).floor() as usize).min(MAX_HELD);
+        // Heights kept for an event's size: the held run plus a block and a metre each side.
+        let zring_len = (((s.event_max_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
         let lookahead = (s.lookahead_s * sample_rate_hz).round() as usize;
         Ok(SpatialClassifier {
             fs: sample_rate_hz,
             dx,
-            bands,
+            octaves,
+            n_oct,
             grid_per_block,
             lookahead,
-            max_avg_blocks: ((avg_m / unit_m).round() as usize).max(1),
+            max_avg_blocks,
+            w_blocks,
+            hist_blocks,
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
+            held_max,
             thresholds,
+            // The heaviest tail a block's energy can have is one complex degree of freedom (an
+            // exponential, P(E > q·mean) = e^-q): a Gamma tail at the blocks' mean shape κ
+            // would flag the band-pass road's own peaks several times per km.
+            event_factor: -alpha_event.ln(),
             x_m: 0.0,
             hist: [(0.0, 0.0); 4],
             n_hist: 0,
             next_grid_x: 0.0,
             prev_grid_z: None,
-            filt: [[[0.0; 2]; 3]; N_BANDS],
-            block_sum: [0.0; N_BANDS],
+            filt: [[[0.0; 2]; 3]; MAX_OCT],
+            block_sum: [0.0; MAX_OCT],
             block_count: 0,
             block_x_start: 0.0,
             block_v_min: f64::INFINITY,
             block_v_max: 0.0,
             taint_until_x: 0.0,
             block_tainted: false,
-            blocks: vec![Block::default(); hist_blocks],
+            valid_from_x: [0.0; MAX_OCT],
+            blocks: vec![Block::default(); ring_blocks],
             blocks_head: 0,
             blocks_len: 0,
             seg_start: 0,
             n_blocks: 0,
             segments: [Segment::default(); 4],
+            held: [Block::default(); MAX_HELD],
+            held_len: 0,
+            zring: vec![(f64::NAN, 0.0); zring_len],
+            zring_pos: 0,
+            events: [RoadEvent::default(); 4],
+            events_len: 0,
             welch,
             pending: vec![(0.0, 0.0); lookahead + 1],
             pending_head: 0,
@@ -530,22 +778,54 @@ impl SpatialClassifier {
         })
     }
 
-    /// Gain C of band `i` (E[s_f²] = Gd(n0)·C) and its Gamma shape per metre, for tests/plots.
+    /// Octave `i` of the bank: (lo, hi, gain C at w = 2, Gamma shape per metre), for
+    /// tests/plots; `None` past the last octave.
     pub fn band_constants(&self, i: usize) -> Option<(f64, f64, f64, f64)> {
-        self.bands
-            .get(i)
-            .map(|b| (b.lo, b.hi, b.gain, b.kappa_per_m))
+        if i >= self.n_oct {
+            return None;
+        }
+        let o = &self.octaves[i];
+        Some((o.lo, o.hi, o.ln_gain[w2_index()].exp(), o.kappa_per_m))
+    }
+
+    /// Gain C_b(w) of octave `i` at waviness `w` (nearest grid point), for tests.
+    pub fn octave_gain(&self, i: usize, w: f64) -> Option<f64> {
+        let o = self.octaves.get(i).filter(|_| i < self.n_oct)?;
+        Some(o.ln_gain[w_index(w)].exp())
     }
 
     /// Latest Gd(n0) estimate of the current segment, m³ (0 if none yet), at full road scale.
     pub fn current_gd_n0_m3(&self) -> f64 {
-        self.segments[0].gd / self.settings.road_scale
+        self.full_scale_gd(&self.segments[0])
+    }
+
+    /// Latest waviness estimate of the current segment (0 if none yet).
+    pub fn current_waviness(&self) -> f64 {
+        if self.segments[0].gd > 0.0 {
+            w_of(self.segments[0].wi)
+        } else {
+            0.0
+        }
+    }
+
+    /// Gd(n0) of a segment at full road scale: a scale model's heights and lengths both scale by
+    /// s, so its fitted level is s^(3−w) times the full-size one.
+    fn full_scale_gd(&self, seg: &Segment) -> f64 {
+        let s = self.settings.road_scale;
+        if s == 1.0 {
+            return seg.gd;
+        }
+        seg.gd / s.powf(3.0 - w_of(seg.wi))
     }
 
     /// Block `i` of the ring, 0 = oldest kept.
     fn block(&self, i: usize) -> &Block {
         let cap = self.blocks.len();
         &self.blocks[(self.blocks_head + cap - self.blocks_len + i) % cap]
+    }
+
+    fn oldest_abs(&self) -> usize {
+        self.n_blocks - self.blocks_len
     }
 
     fn push_block(&mut self, b: Block) {
@@ -556,7 +836,7 @@ impl SpatialClassifier {
             self.blocks_len += 1;
         }
         self.n_blocks += 1;
-        let oldest_abs = self.n_blocks - self.blocks_len;
+        let oldest_abs = self.oldest_abs();
         if self.seg_start < oldest_abs {
             self.seg_start = oldest_abs;
         }
@@ -566,28 +846,156 @@ impl SpatialClassifier {
         self.update_current();
     }
 
-    /// κ-weighted mean of blocks with absolute indices [from, to).
-    fn pooled(&self, from: usize, to: usize) -> (f64, f64, usize) {
-        let oldest_abs = self.n_blocks - self.blocks_len;
+    /// Level and Gamma shape of one block at waviness index `wi`, from the octaves in `mask`
+    /// (Welch mode: the block's own estimate).
+    fn block_level(&self, b: &Block, wi: usize, mask: u8) -> (f64, f64) {
+        if self.settings.mode == SpatialMode::Welch {
+            return (b.gd, b.kappa);
+        }
         let (mut k, mut ky) = (0.0, 0.0);
-        let mut band = 0;
+        for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+            if b.mask & mask & (1 << o) != 0 {
+                let kb = oct.kappa_per_m * b.len_m;
+                k += kb;
+                ky += kb * b.e[o] * oct.inv_gain[wi];
+            }
+        }
+        (if k > 0.0 { ky / k } else { 0.0 }, k)
+    }
+
+    /// Sufficient statistics of blocks with absolute indices [from, to); octave b only from
+    /// `x0 + settle_b` on (its filter's memory of the road before `x0`).
+    fn pool(&self, from: usize, to: usize, x0: f64) -> Pooled {
+        let oldest_abs = self.oldest_abs();
+        let mut p = Pooled::default();
         for abs in from.max(oldest_abs)..to {
             let b = self.block(abs - oldest_abs);
-            k += b.kappa;
-            ky += b.kappa * b.gd;
-            band = b.band;
+            for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+                if b.mask & (1 << o) != 0 && b.x_start >= x0 + oct.settle_m {
+                    let kb = oct.kappa_per_m * b.len_m;
+                    p.k[o] += kb;
+                    p.t[o] += kb * b.e[o];
+                }
+            }
         }
-        (if k > 0.0 { ky / k } else { 0.0 }, k, band)
+        p
+    }
+
+    /// Level Ĝ(w) = Σ T_b/C_b(w) / Σ K_b given the waviness index (0 when nothing pooled), with
+    /// the lowest and highest octave that contributed.
+    fn level(&self, p: &Pooled, wi: usize) -> (f64, usize, usize) {
+        let (mut k, mut t) = (0.0, 0.0);
+        let (mut lo, mut hi) = (0, usize::MAX);
+        for o in 0..self.n_oct {
+            if p.k[o] > 0.0 {
+                k += p.k[o];
+                t += p.t[o] * self.octaves[o].inv_gain[wi];
+                lo = o;
+                if hi == usize::MAX {
+                    hi = o;
+                }
+            }
+        }
+        if k > 0.0 {
+            (t / k, lo, hi)
+        } else {
+            (0.0, 0, 0)
+        }
+    }
+
+    /// Maximum a-posteriori waviness index of pooled statistics: the profile Gamma
+    /// log-likelihood ℓ(w) = −K ln Ĝ(w) − Σ K_b ln C_b(w) plus the prior around w = 2.
+    fn fit_waviness(&self, p: &Pooled) -> usize {
+        let sd = self.settings.waviness_prior_sd;
+        let i2 = w2_index();
+        let k: f64 = p.k.iter().take(self.n_oct).sum();
+        let used = p.k.iter().take(self.n_oct).filter(|&&k| k > 0.0).count();
+        if sd <= 0.0 || used < 2 || k <= 0.0 {
+            return i2;
+        }
+        let inv_var = 1.0 / (sd * sd);
+        let (mut best, mut best_i) = (f64::NEG_INFINITY, i2);
+        for wi in 0..N_W {
+            let (mut t, mut kl) = (0.0, 0.0);
+            for o in 0..self.n_oct {
+                if p.k[o] > 0.0 {
+                    t += p.t[o] * self.octaves[o].inv_gain[wi];
+                    kl += p.k[o] * self.octaves[o].ln_gain[wi];
+                }
+            }
+            if !(t > 0.0 && t.is_finite()) {
+                continue;
+            }
+            let dw = w_of(wi) - WAVINESS;
+            let ll = -k * t.ln() - kl - 0.5 * dw * dw * inv_var;
+            if ll > best {
+                best = ll;
+                best_i = wi;
+            }
+        }
+        best_i
+    }
+
+    /// The (level, waviness, octaves) fit of the segment whose blocks are [start, end), starting
+    /// at distance `x0`.
+    fn fit_segment(&self, start: usize, end: usize, x0: f64) -> Segment {
+        if self.settings.mode == SpatialMode::Welch {
+            let from = end.saturating_sub(self.max_avg_blocks).max(start);
+            let oldest_abs = self.oldest_abs();
+            let (mut k, mut ky) = (0.0, 0.0);
+            for abs in from.max(oldest_abs)..end {
+                let b = self.block(abs - oldest_abs);
+                k += b.kappa;
+                ky += b.kappa * b.gd;
+            }
+            let (oct_lo, oct_hi) = if end > oldest_abs {
+                let b = self.block(end - 1 - oldest_abs);
+                (b.oct_lo as usize, b.oct_hi as usize)
+            } else {
+                (0, 0)
+            };
+            return Segment {
+                x_start: x0,
+                gd: if k > 0.0 { ky / k } else { 0.0 },
+                wi: w2_index(),
+                oct_lo,
+                oct_hi,
+            };
+        }
+        let w_from = end.saturating_sub(self.w_blocks).max(start);
+        let wi = self.fit_waviness(&self.pool(w_from, end, x0));
+        let g_from = end.saturating_sub(self.max_avg_blocks).max(start);
+        let (gd, oct_lo, oct_hi) = self.level(&self.pool(g_from, end, x0), wi);
+        Segment {
+            x_start: x0,
+            gd,
+            wi,
+            oct_lo,
+            oct_hi,
+        }
     }
 
     fn detect_change(&mut self) {
-        let oldest_abs = self.n_blocks - self.blocks_len;
-        let start = self.seg_start.max(oldest_abs);
+        let oldest_abs = self.oldest_abs();
+        let start = self
+            .seg_start
+            .max(oldest_abs)
+            .max(self.n_blocks.saturating_sub(self.hist_blocks));
         let n = self.n_blocks - start;
         if n < 2 {
             return;
         }
-        let (g_all, k_all, _) = self.pooled(start, self.n_blocks);
+        let wi = self.segments[0].wi;
+        let (mut k_all, mut ky_all) = (0.0, 0.0);
+        for abs in start..self.n_blocks {
+            let (g, k) = self.block_level(self.block(abs - oldest_abs), wi, u8::MAX);
+            k_all += k;
+            ky_all += k * g;
+        }
+        if k_all <= 0.0 {
+            return;
+        }
+        let g_all = ky_all / k_all;
         if g_all.is_nan() || g_all <= 0.0 {
             return;
         }
@@ -597,15 +1005,15 @@ impl SpatialClassifier {
         let (mut k1, mut ky1) = (0.0, 0.0);
         let (mut best, mut best_j) = (0.0, 0);
         for j in 1..n {
-            let b = *self.block(start + j - 1 - oldest_abs);
-            k1 += b.kappa;
-            ky1 += b.kappa * b.gd;
+            let (g, k) = self.block_level(self.block(start + j - 1 - oldest_abs), wi, u8::MAX);
+            k1 += k;
+            ky1 += k * g;
             let k2 = k_all - k1;
-            if k2 <= 0.0 || k1 <= 0.0 {
+            if k2 <= 1e-12 || k1 <= 1e-12 {
                 continue;
             }
             let g1 = ky1 / k1;
-            let g2 = (k_all * g_all - ky1) / k2;
+            let g2 = (ky_all - ky1) / k2;
             let lr = 2.0 * (full - ll(k1, g1) - ll(k2, g2));
             if lr > best {
                 best = lr;
@@ -615,17 +1023,20 @@ impl SpatialClassifier {
         let h = self.thresholds[(n - 1).min(self.thresholds.len() - 1)];
         if best > h && best_j > 0 {
             let split = start + best_j;
-            let from = split.saturating_sub(self.max_avg_blocks).max(start);
-            let (g_prev, _, band) = self.pooled(from, split);
             let x_split = self.block(split - oldest_abs).x_start;
             // The old segment, from its start up to the split, keeps its final estimate.
+            let old = self.fit_segment(self.seg_start, split, self.segments[0].x_start);
             self.segments.copy_within(0..3, 1);
-            self.segments[1].gd = g_prev;
-            self.segments[1].band = band;
+            self.segments[1] = Segment {
+                x_start: self.segments[1].x_start,
+                ..old
+            };
             self.segments[0] = Segment {
                 x_start: x_split,
                 gd: 0.0,
-                band: 0,
+                wi: old.wi,
+                oct_lo: 0,
+                oct_hi: 0,
             };
             self.seg_start = split;
         }
@@ -634,14 +1045,16 @@ impl SpatialClassifier {
     fn update_current(&mut self) {
         let start = self.seg_start;
         let n = self.n_blocks - start;
-        let from = self.n_blocks.saturating_sub(self.max_avg_blocks).max(start);
-        let (g, _, band) = self.pooled(from, self.n_blocks);
+        let fit = self.fit_segment(start, self.n_blocks, self.segments[0].x_start);
         // Only the drive's first segment waits for `min_average_m`; a detected change already
         // carries the evidence of its blocks.
         let first_segment = self.segments[1].gd <= 0.0;
-        let decided = n >= 1 && (!first_segment || n >= self.min_avg_blocks);
-        self.segments[0].gd = if decided { g } else { 0.0 };
-        self.segments[0].band = band;
+        let decided = n >= 1 && (!first_segment || n >= self.min_avg_blocks) && fit.gd > 0.0;
+        if decided {
+            self.segments[0] = fit;
+        } else {
+            self.segments[0].gd = 0.0;
+        }
     }
 
     /// Closes the running block if it is full.
@@ -652,35 +1065,209 @@ impl SpatialClassifier {
         let tainted = self.block_tainted;
         let x_start = self.block_x_start;
         let sums = self.block_sum;
-        self.block_sum = [0.0; N_BANDS];
+        self.block_sum = [0.0; MAX_OCT];
         self.block_count = 0;
         self.block_tainted = false;
         self.block_x_start = self.next_grid_x;
         self.block_v_min = f64::INFINITY;
         self.block_v_max = 0.0;
-        if tainted || count == 0 || v_max.is_nan() || v_max <= 0.0 {
-            return;
-        }
-        let Some(i) =
-            (0..N_BANDS).find(|&i| self.bands[i].supported(v_min, v_max, self.fs, &self.settings))
-        else {
-            return;
-        };
-        let band = &self.bands[i];
-        let gd = sums[i] / count as f64 / band.gain;
         let len_m = count as f64 * self.dx;
-        if gd.is_finite() && gd > 0.0 {
-            self.push_block(Block {
-                gd,
-                kappa: band.kappa_per_m * len_m,
-                x_start,
-                band: i,
-            });
+        let x_end = x_start + len_m;
+        let bad = tainted || count == 0 || v_max.is_nan() || v_max <= 0.0;
+        let mut b = Block {
+            len_m,
+            x_start,
+            ..Block::default()
+        };
+        for o in 0..self.n_oct {
+            let oct = &self.octaves[o];
+            let e = sums[o] / count.max(1) as f64;
+            if bad || !oct.supported(v_min, v_max, self.fs, &self.settings) || !e.is_finite() {
+                // The octave's filter must settle again before its output counts.
+                self.valid_from_x[o] = x_end + oct.settle_m;
+                continue;
+            }
+            b.e[o] = e;
+            if x_start >= self.valid_from_x[o] {
+                b.mask |= 1 << o;
+            }
         }
+        if bad {
+            self.held_len = 0;
+            return;
+        }
+        if b.mask == 0 {
+            return;
+        }
+        self.screen_block(b);
+    }
+
+    /// The short-event test: a block far above the segment's level in the event octaves is held
+    /// back; a short run of them is an event, a long one a change of road.
+    fn screen_block(&mut self, mut b: Block) {
+        let seg = self.segments[0];
+        let mut event_mask = self.event_mask() & b.mask;
+        if event_mask == 0 {
+            // At speeds where the event octaves are not supported: the highest one that is.
+            event_mask = b.mask & b.mask.wrapping_neg();
+        }
+        // Test only against a level with a few metres of evidence behind it.
+        let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
+        let outlier = seg.gd > 0.0 && evidence && {
+            let (g, k) = self.block_level(&b, seg.wi, event_mask);
+            k > 0.0 && g > self.event_factor * seg.gd
+        };
+        if outlier && self.held_max > 0 {
+            if self.held_len < self.held_max {
+                self.held[self.held_len] = b;
+                self.held_len += 1;
+                return;
+            }
+            // Too long for a short event: a change of road; release the run in order.
+            for i in 0..self.held_len {
+                let h = self.held[i];
+                self.push_block(h);
+            }
+            self.held_len = 0;
+            self.push_block(b);
+            return;
+        }
+        if self.held_len > 0 {
+            let first = self.held[0];
+            let last = self.held[self.held_len - 1];
+            let x_end = last.x_start + last.len_m;
+            self.held_len = 0;
+            self.report_event(first.x_start, x_end);
+            // Every octave's filter rings after the event; skip its settling length.
+            for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+                self.valid_from_x[o] = self.valid_from_x[o].max(x_end + oct.settle_m);
+                if b.x_start < self.valid_from_x[o] {
+                    b.mask &= !(1 << o);
+                }
+            }
+            if b.mask == 0 {
+                return;
+            }
+        }
+        self.push_block(b);
+    }
+
+    /// Octaves of the short-event test.
+    fn event_mask(&self) -> u8 {
+        let mut m = 0u8;
+        for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+            if oct.lo >= self.settings.event_band_lo_cycles_per_m * (1.0 - 1e-9) {
+                m |= 1 << o;
+            }
+        }
+        m
+    }
+
+    /// Sizes the event whose outlying blocks span [xa, xb] from the recent road heights and
+    /// queues it for the decision.
+    fn report_event(&mut self, xa: f64, xb: f64) {
+        // The band-pass lags its input: the event may begin up to half a block earlier.
+        let (a, b) = (xa - 0.5 * self.settings.block_m, xb);
+        let (mut s0, mut n0, mut s1, mut n1) = (0.0, 0usize, 0.0, 0usize);
+        for &(x, z) in &self.zring {
+            if x.is_nan() {
+                continue;
+            }
+            if x < a && x >= a - 1.0 {
+                s0 += z;
+                n0 += 1;
+            } else if x > b && x <= b + 1.0 {
+                s1 += z;
+                n1 += 1;
+            }
+        }
+        let base = |x: f64| -> f64 {
+            match (n0, n1) {
+                (0, 0) => 0.0,
+                (_, 0) => s0 / n0 as f64,
+                (0, _) => s1 / n1 as f64,
+                _ => {
+                    let (z0, z1) = (s0 / n0 as f64, s1 / n1 as f64);
+                    let (c0, c1) = (a - 0.5, b + 0.5);
+                    z0 + (z1 - z0) * (x - c0) / (c1 - c0)
+                }
+            }
+        };
+        let (mut lo, mut hi) = ((0.0, a), (0.0, a));
+        for &(x, z) in &self.zring {
+            if x.is_nan() || x < a || x > b {
+                continue;
+            }
+            let d = z - base(x);
+            if d < lo.0 {
+                lo = (d, x);
+            }
+            if d > hi.0 {
+                hi = (d, x);
+            }
+        }
+        let (height, x_peak) = if -lo.0 > hi.0 { lo } else { hi };
+        if height == 0.0 || !height.is_finite() {
+            return;
+        }
+        // Length: the contiguous run around the extreme beyond half of it (ring is oldest first,
+        // so distances ascend).
+        let (mut x_from, mut x_to) = (x_peak, x_peak);
+        let mut run_start: Option<f64> = None;
+        let n = self.zring.len();
+        for i in 0..=n {
+            let p = (i < n).then(|| self.zring[(self.zring_pos + i) % n]);
+            let inside = p.is_some_and(|(x, z)| {
+                !x.is_nan()
+                    && x >= a
+                    && x <= b
+                    && (z - base(x)) * height.signum() >= 0.5 * height.abs()
+            });
+            match (inside, run_start, p) {
+                (true, None, Some((x, _))) => run_start = Some(x),
+                (false, Some(x0), _) => {
+                    let x1 = if i > 0 {
+                        self.zring[(self.zring_pos + i - 1) % n].0
+                    } else {
+                        x0
+                    };
+                    if x0 <= x_peak && x_peak <= x1 {
+                        x_from = x0;
+                        x_to = x1;
+                    }
+                    run_start = None;
+                }
+                _ => {}
+            }
+        }
+        let length_m = x_to - x_from + self.dx;
+        let kind = if height > 0.0 {
+            FeatureKind::Bump
+        } else if length_m < 0.2 * self.settings.road_scale {
+            FeatureKind::Joint
+        } else {
+            FeatureKind::Pothole
+        };
+        let ev = RoadEvent {
+            kind,
+            height_m: height,
+            length_m,
+            distance_m: x_from,
+        };
+        if self.events_len == self.events.len() {
+            // Keep the newest; the oldest cannot have a sample left to ride on anyway.
+            self.events.copy_within(1.., 0);
+            self.events_len -= 1;
+        }
+        self.events[self.events_len] = ev;
+        self.events_len += 1;
     }
 
     /// One grid point of height `z` at distance `x`.
     fn grid_point(&mut self, z: f64, v: f64, tainted: bool) {
+        let n = self.zring.len();
+        self.zring[self.zring_pos] = (self.next_grid_x, z);
+        self.zring_pos = (self.zring_pos + 1) % n;
         let Some(zp) = self.prev_grid_z.replace(z) else {
             return;
         };
@@ -693,12 +1280,12 @@ impl SpatialClassifier {
         self.block_v_max = self.block_v_max.max(v);
         match self.settings.mode {
             SpatialMode::SlopeEnergy => {
-                for (bi, band) in self.bands.iter().enumerate() {
+                for (oi, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
                     let mut y = slope;
-                    for (si, sec) in band.sections.iter().enumerate() {
-                        y = sec.process(&mut self.filt[bi][si], y);
+                    for (si, sec) in oct.sections.iter().enumerate() {
+                        y = sec.process(&mut self.filt[oi][si], y);
                     }
-                    self.block_sum[bi] += y * y;
+                    self.block_sum[oi] += y * y;
                 }
                 self.block_count += 1;
                 if self.block_count >= self.grid_per_block {
@@ -738,15 +1325,16 @@ impl SpatialClassifier {
         self.block_v_max = 0.0;
         self.block_tainted = false;
         self.block_count = 0;
-        let Some(bi) =
-            (0..N_BANDS).find(|&i| self.bands[i].supported(v_min, v_max, self.fs, &self.settings))
+        // The supported octaves (contiguous: support falls off at both ends of the bank).
+        let sup = |o: &usize| self.octaves[*o].supported(v_min, v_max, self.fs, &self.settings);
+        let (Some(top), Some(bottom)) = ((0..self.n_oct).find(sup), (0..self.n_oct).rfind(sup))
         else {
             return;
         };
         if tainted {
             return;
         }
-        let (lo, hi) = (self.bands[bi].lo, self.bands[bi].hi);
+        let (lo, hi) = (self.octaves[bottom].lo, self.octaves[top].hi);
         let df = 1.0 / (n as f64 * self.dx);
         let fs_x = 1.0 / self.dx;
         let mut sum = 0.0;
@@ -772,7 +1360,9 @@ impl SpatialClassifier {
                 // Hann bins are correlated pairwise: about half as many independent values.
                 kappa: (bins as f64 / 2.0).max(1.0),
                 x_start,
-                band: bi,
+                oct_lo: bottom as u8,
+                oct_hi: top as u8,
+                ..Block::default()
             });
         }
     }
@@ -817,36 +1407,56 @@ impl SpatialClassifier {
         }
     }
 
-    /// The decision for a sample at distance `x` with speed `v`.
-    fn decide(&self, x: f64, v: f64) -> Roughness {
+    /// The decision for a sample at distance `x` with speed `v`; a queued event at or before
+    /// `x` rides on it.
+    fn decide(&mut self, x: f64, v: f64) -> Roughness {
+        let event = if self.events_len > 0 && x >= self.events[0].distance_m {
+            let e = self.events[0];
+            self.events.copy_within(1.., 0);
+            self.events_len -= 1;
+            Some(e)
+        } else {
+            None
+        };
+        let unknown = Roughness {
+            event,
+            ..Roughness::default()
+        };
         if v.is_nan() || v.abs() < self.settings.min_speed_mps {
-            return Roughness::default();
+            return unknown;
         }
         // The newest decided segment that starts at or before x: segments are newest first.
         let Some(seg) = self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start) else {
-            return Roughness::default();
+            return unknown;
         };
-        let gd = seg.gd / self.settings.road_scale;
+        let gd = self.full_scale_gd(seg);
         if !(gd > 0.0 && gd.is_finite()) {
-            return Roughness::default();
+            return unknown;
         }
-        let band = &self.bands[seg.band.min(N_BANDS - 1)];
+        let w = w_of(seg.wi);
+        let scale = self.settings.road_scale;
         let (lo, hi) = (
-            band.lo * self.settings.road_scale,
-            band.hi * self.settings.road_scale,
+            self.octaves[seg.oct_lo.min(MAX_OCT - 1)].lo * scale,
+            self.octaves[seg.oct_hi.min(MAX_OCT - 1)].hi * scale,
         );
         let n_c = (lo * hi).sqrt();
         let n0 = N0_CYCLES_PER_M;
         let freq_hz = n_c * v.abs();
+        // RMS road height over the band: ∫ Gd(n0) (n/n0)^-w dn.
+        let band_int = if (w - 1.0).abs() < 1e-9 {
+            n0 * (hi / lo).ln()
+        } else {
+            n0.powf(w) * (lo.powf(1.0 - w) - hi.powf(1.0 - w)) / (w - 1.0)
+        };
         Roughness {
             freq_hz,
-            // RMS road height over the band: ∫ Gd(n0) (n0/n)² dn.
-            amplitude_m: (gd * n0 * n0 * (1.0 / lo - 1.0 / hi)).max(0.0).sqrt()
-                * self.settings.road_scale,
-            // Temporal displacement PSD at freq_hz: Gd(n)/v.
-            psd_m2_per_hz: gd * (n0 / n_c).powi(2) / v.abs(),
+            amplitude_m: (gd * band_int).max(0.0).sqrt() * scale,
+            // Temporal displacement PSD at freq_hz: Gd(n_c)/v.
+            psd_m2_per_hz: gd * (n_c / n0).powf(-w) / v.abs(),
             gd_n0_m3: gd,
             class: IsoClass::classify_gd(gd),
+            waviness: w,
+            event,
         }
     }
 
@@ -908,7 +1518,8 @@ impl RoughnessClassifier for SpatialClassifier {
         let cap = self.pending.len();
         for i in 0..self.pending_len {
             let (x, v) = self.pending[(self.pending_head + i) % cap];
-            out(self.decide(x, v));
+            let r = self.decide(x, v);
+            out(r);
         }
         self.pending_len = 0;
         self.pending_head = 0;
@@ -1006,9 +1617,21 @@ mod tests {
             (gain / ideal - 1.0).abs() < 0.15,
             "gain {gain} ideal {ideal}"
         );
+        assert!(kappa > 0.0, "kappa {kappa}");
+        // The octaves together carry about as many degrees of freedom per metre as the whole
+        // band's width (the overlap correction removes the skirts' double counting).
+        let mut total = 0.0;
+        let mut i = 0;
+        while let Some((_, _, _, k)) = cls.band_constants(i) {
+            total += k;
+            i += 1;
+        }
+        let (blo, bhi) = SpatialClassifierSettings::default().band_cycles_per_m;
+        eprintln!("octaves {i}, total kappa {total}, band width {}", bhi - blo);
+        assert_eq!(i, 6);
         assert!(
-            kappa > 0.8 * (hi - lo) && kappa < 1.5 * (hi - lo),
-            "kappa {kappa}"
+            total > 0.7 * (bhi - blo) && total < 1.5 * (bhi - blo),
+            "total kappa {total}"
         );
     }
 
