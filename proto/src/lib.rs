@@ -6,7 +6,7 @@
 //! |---|---|---|
 //! | `roadprof/V/samples` | [`CornerSample`] (96 B) | acquisition → observer, `tap`, gateway |
 //! | `roadprof/V/estimates` | [`RoadEstimate`] (56 B) | observer → classifier, `tap`, gateway |
-//! | `roadprof/V/states` | [`RoadState`] (96 B) | classifier → `up`, `tap`, gateway, damper controller |
+//! | `roadprof/V/states` | [`RoadState`] (128 B) | classifier → `up`, `tap`, gateway, damper controller |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
 //! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: `up`/gateway → service |
 //!
@@ -52,7 +52,8 @@ pub mod zenoh;
 use iceoryx2::prelude::ZeroCopySend;
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::{DriveSample, Measurement};
-use roadprof_estimator::pipeline::{AlignedRoad, Estimate, RoadOutput, Roughness};
+use roadprof_estimator::pipeline::{AlignedRoad, Estimate, RoadEvent, RoadOutput, Roughness};
+use roadprof_estimator::road::FeatureKind;
 use serde::{Deserialize, Serialize};
 
 /// Largest number of suspension corners a vehicle has.
@@ -395,6 +396,21 @@ pub mod estimate_flags {
     pub const V_MISSING: u8 = 1 << 2;
     /// The core returned a non-finite number (never expected): sent as 0, counted.
     pub const SANITISED: u8 = 1 << 3;
+    /// [`super::RoadState`] only: a short event (pothole, bump, joint) was reported on this
+    /// sample; `event_*` fields describe it.
+    pub const EVENT: u8 = 1 << 4;
+}
+
+/// Wire codes of [`RoadState::event_kind`].
+pub mod event_kind {
+    /// No event.
+    pub const NONE: u8 = 0;
+    /// A pothole.
+    pub const POTHOLE: u8 = 1;
+    /// A speed bump.
+    pub const BUMP: u8 = 2;
+    /// An expansion joint.
+    pub const JOINT: u8 = 3;
 }
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
@@ -511,7 +527,7 @@ impl RoadEstimate {
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("roadprof.RoadState.v1")]
+#[type_name("roadprof.RoadState.v2")]
 #[repr(C)]
 pub struct RoadState {
     /// `seq` of the [`CornerSample`] this state describes.
@@ -538,14 +554,24 @@ pub struct RoadState {
     pub psd_m2_per_hz: f64,
     /// ISO displacement PSD at n0 = 0.1 cycles/m, m³; 0 when unknown.
     pub gd_n0_m3: f64,
+    /// Fitted ISO 8608 waviness w; 0 when unknown.
+    pub waviness: f64,
+    /// With `EVENT`: the event's height relative to the road around it, m (negative = a hole).
+    pub event_depth_m: f64,
+    /// With `EVENT`: the event's length along the road, m.
+    pub event_length_m: f64,
+    /// With `EVENT`: the classifier's distance at the event's start, m.
+    pub event_distance_m: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// ISO class index (0 = A … 7 = H) or [`CLASS_NONE`] while no decision is made.
     pub class: u8,
     /// [`estimate_flags`] bits.
     pub flags: u8,
+    /// [`event_kind`] code (`NONE` without `EVENT`).
+    pub event_kind: u8,
     /// Zero.
-    pub reserved: [u8; 5],
+    pub reserved: [u8; 4],
 }
 
 impl Default for RoadState {
@@ -562,10 +588,15 @@ impl Default for RoadState {
             amplitude_m: 0.0,
             psd_m2_per_hz: 0.0,
             gd_n0_m3: 0.0,
+            waviness: 0.0,
+            event_depth_m: 0.0,
+            event_length_m: 0.0,
+            event_distance_m: 0.0,
             corner: 0,
             class: CLASS_NONE,
             flags: 0,
-            reserved: [0; 5],
+            event_kind: event_kind::NONE,
+            reserved: [0; 4],
         }
     }
 }
@@ -591,7 +622,22 @@ impl RoadState {
         let amplitude_m = fin(r.amplitude_m);
         let psd_m2_per_hz = fin(r.psd_m2_per_hz);
         let gd_n0_m3 = fin(r.gd_n0_m3);
+        let waviness = fin(r.waviness);
         let distance_m = fin(distance_m);
+        let (mut kind, mut depth, mut length, mut at) = (event_kind::NONE, 0.0, 0.0, 0.0);
+        if let Some(ev) = &r.event {
+            kind = match ev.kind {
+                FeatureKind::Pothole => event_kind::POTHOLE,
+                FeatureKind::Bump => event_kind::BUMP,
+                FeatureKind::Joint => event_kind::JOINT,
+            };
+            depth = fin(ev.height_m);
+            length = fin(ev.length_m);
+            at = fin(ev.distance_m);
+        }
+        if kind != event_kind::NONE {
+            flags |= estimate_flags::EVENT;
+        }
         let v_mps = if e.v_mps.is_finite() {
             e.v_mps
         } else {
@@ -611,9 +657,14 @@ impl RoadState {
             amplitude_m,
             psd_m2_per_hz,
             gd_n0_m3,
+            waviness,
+            event_depth_m: depth,
+            event_length_m: length,
+            event_distance_m: at,
             corner: corner as u8,
             class: class_to_wire(r.class),
             flags,
+            event_kind: kind,
             ..RoadState::default()
         }
     }
@@ -659,8 +710,29 @@ impl RoadState {
                 psd_m2_per_hz: self.psd_m2_per_hz,
                 gd_n0_m3: self.gd_n0_m3,
                 class: self.class(),
+                waviness: self.waviness,
+                event: self.event(),
             },
         }
+    }
+
+    /// The short event reported on this sample, if any.
+    pub fn event(&self) -> Option<RoadEvent> {
+        if self.flags & estimate_flags::EVENT == 0 {
+            return None;
+        }
+        let kind = match self.event_kind {
+            event_kind::POTHOLE => FeatureKind::Pothole,
+            event_kind::BUMP => FeatureKind::Bump,
+            event_kind::JOINT => FeatureKind::Joint,
+            _ => return None,
+        };
+        Some(RoadEvent {
+            kind,
+            height_m: self.event_depth_m,
+            length_m: self.event_length_m,
+            distance_m: self.event_distance_m,
+        })
     }
 }
 
@@ -1009,11 +1081,15 @@ mod tests {
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
         assert_eq!(offset_of!(RoadEstimate, corner), 48);
 
-        assert_eq!(size_of::<RoadState>(), 96);
+        assert_eq!(size_of::<RoadState>(), 128);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
-        assert_eq!(offset_of!(RoadState, corner), 88);
-        assert_eq!(offset_of!(RoadState, class), 89);
+        assert_eq!(offset_of!(RoadState, waviness), 88);
+        assert_eq!(offset_of!(RoadState, event_depth_m), 96);
+        assert_eq!(offset_of!(RoadState, event_distance_m), 112);
+        assert_eq!(offset_of!(RoadState, corner), 120);
+        assert_eq!(offset_of!(RoadState, class), 121);
+        assert_eq!(offset_of!(RoadState, event_kind), 123);
 
         assert_eq!(size_of::<Heartbeat>(), 176);
         assert_eq!(align_of::<Heartbeat>(), 8);
@@ -1042,7 +1118,7 @@ mod tests {
             [
                 "roadprof.CornerSample.v1",
                 "roadprof.RoadEstimate.v1",
-                "roadprof.RoadState.v1",
+                "roadprof.RoadState.v2",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v1",
                 "roadprof.SettingsResponse.v1"
@@ -1142,10 +1218,29 @@ mod tests {
                 psd_m2_per_hz: 2.2e-7,
                 gd_n0_m3: 5.1e-5,
                 class: Some(IsoClass::B),
+                waviness: 2.17,
+                event: None,
             },
         };
         let s = RoadState::from_estimate(Corner::RR, &e, 12.5, 7);
         assert_eq!(s.estimate(), e);
+        assert_eq!(s.flags & estimate_flags::EVENT, 0);
+        let pothole = Estimate {
+            roughness: Roughness {
+                event: Some(RoadEvent {
+                    kind: FeatureKind::Pothole,
+                    height_m: -0.034,
+                    length_m: 0.55,
+                    distance_m: 12.1,
+                }),
+                ..e.roughness
+            },
+            ..e
+        };
+        let p = RoadState::from_estimate(Corner::RR, &pothole, 12.5, 7);
+        assert_ne!(p.flags & estimate_flags::EVENT, 0);
+        assert_eq!(p.event_kind, event_kind::POTHOLE);
+        assert_eq!(p.estimate(), pothole);
         assert_eq!(s.class, 1);
         assert_eq!(s.corner, 3);
         let none = RoadState::from_estimate(

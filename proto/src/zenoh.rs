@@ -14,6 +14,7 @@
 //! (and the road pair) are the only way in and out; the golden tests pin their bytes.
 
 use roadprof_estimator::IsoClass;
+use roadprof_estimator::road::FeatureKind;
 use serde::{Deserialize, Serialize};
 
 use crate::Corner;
@@ -89,6 +90,26 @@ pub struct StateMessage {
     /// When the classifier published the state, ns since the Unix epoch (0 = unknown), so a
     /// subscriber with a synchronised clock can measure delivery latency.
     pub stamp_ns: u64,
+    /// Fitted ISO 8608 waviness w (`null` when unknown). Added at the end: older readers ignore
+    /// it, and older messages decode with `null`.
+    #[serde(default)]
+    pub waviness: Option<f64>,
+    /// A short event reported on this state's sample (`null` when none).
+    #[serde(default)]
+    pub event: Option<EventMessage>,
+}
+
+/// A short event on the road (pothole, bump, joint), part of a [`StateMessage`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EventMessage {
+    /// `pothole`, `bump` or `joint`.
+    pub kind: FeatureKind,
+    /// Height relative to the road around it, m (negative = a hole).
+    pub height_m: f64,
+    /// Length along the road, m.
+    pub length_m: f64,
+    /// Distance driven by this corner at the event's start, m.
+    pub distance_m: f64,
 }
 
 /// `roadprof/<vehicle>/<corner>/road`, version 1.
@@ -173,6 +194,13 @@ mod tests {
             confidence: 0.875,
             status: Status::Ok,
             stamp_ns: 1_767_225_600_123_456_789,
+            waviness: Some(2.125),
+            event: Some(EventMessage {
+                kind: FeatureKind::Pothole,
+                height_m: -0.034,
+                length_m: 0.55,
+                distance_m: 176.25,
+            }),
         }
     }
 
@@ -182,7 +210,7 @@ mod tests {
     fn state_json_golden() {
         assert_eq!(
             encode_state(&message()),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789,"waviness":2.125,"event":{"kind":"pothole","height_m":-0.034,"length_m":0.55,"distance_m":176.25}}"#
         );
     }
 
@@ -194,11 +222,13 @@ mod tests {
             gd_n0_m3: None,
             freq_hz: None,
             confidence: 0.0,
+            waviness: None,
+            event: None,
             ..message()
         };
         assert_eq!(
             encode_state(&m),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789,"waviness":null,"event":null}"#
         );
     }
 
@@ -234,6 +264,10 @@ mod tests {
             decode_state(b"{\"v\":1"),
             Err(DecodeError::Json(_))
         ));
+        // A message from before `waviness` and `event` decodes with both unknown.
+        let old = r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":1,"t_s":0.5,"distance_m":1.0,"speed_mps":2.0,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":null,"confidence":0.0,"status":"settling","stamp_ns":0}"#;
+        let d = decode_state(old.as_bytes()).unwrap();
+        assert_eq!((d.waviness, d.event), (None, None));
         // A later compatible version may add fields.
         let extra = text.replace(r#""v":1,"#, r#""v":1,"new_field":[1,2],"#);
         assert_eq!(decode_state(extra.as_bytes()).unwrap(), m);

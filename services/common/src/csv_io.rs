@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::{Drive, DriveSample, Measurement};
 use roadprof_estimator::iso8608::class_letter;
-use roadprof_estimator::pipeline::Estimate;
+use roadprof_estimator::pipeline::{Estimate, RoadEvent};
 use thiserror::Error;
 
 /// Columns every drive CSV must have.
@@ -20,7 +20,7 @@ pub const REQUIRED_COLUMNS: [&str; 8] = [
 ];
 /// The header of the estimate CSV written by replay.
 pub const ESTIMATE_HEADER: &str =
-    "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid";
+    "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event";
 
 /// What can be wrong with a drive CSV. Every variant names the file and, where it applies, the
 /// line (1-based, header = line 1) and column.
@@ -406,6 +406,18 @@ fn push_number(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
     }
 }
 
+/// The `event` column of a row with an event: `KIND:HEIGHT_M:LENGTH_M:DISTANCE_M`, e.g.
+/// `pothole:-0.034:0.55:176.3` (kind `pothole`, `bump` or `joint`; height relative to the road
+/// around it, negative for a hole; length along the road; distance travelled at its start, all
+/// in m). Empty on rows without an event.
+fn push_event(line: &mut String, buf: &mut ryu::Buffer, ev: &RoadEvent) {
+    line.push_str(ev.kind.name());
+    for v in [ev.height_m, ev.length_m, ev.distance_m] {
+        line.push(':');
+        push_number(line, buf, v);
+    }
+}
+
 /// Writes estimate-CSV rows; holds its buffers so rows cost no allocation.
 pub struct EstimateWriter<W: Write> {
     out: W,
@@ -451,6 +463,12 @@ impl<W: Write> EstimateWriter<W> {
         push_number(&mut self.line, &mut self.buf, r.psd_m2_per_hz);
         self.line.push(',');
         self.line.push(if e.road.valid { '1' } else { '0' });
+        self.line.push(',');
+        push_number(&mut self.line, &mut self.buf, r.waviness);
+        self.line.push(',');
+        if let Some(ev) = &r.event {
+            push_event(&mut self.line, &mut self.buf, ev);
+        }
         self.line.push('\n');
         self.out.write_all(self.line.as_bytes())
     }
@@ -470,6 +488,52 @@ impl<W: Write> EstimateWriter<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use roadprof_estimator::pipeline::{RoadOutput, Roughness};
+    use roadprof_estimator::road::FeatureKind;
+
+    #[test]
+    fn estimate_rows_end_with_waviness_and_event() {
+        let row = |waviness: f64, event: Option<RoadEvent>| {
+            let mut w = EstimateWriter::new(Vec::new()).unwrap();
+            w.write(&Estimate {
+                t_s: 1.5,
+                v_mps: 10.0,
+                road: RoadOutput {
+                    z_r_hat_m: 0.001,
+                    valid: true,
+                },
+                roughness: Roughness {
+                    gd_n0_m3: 6.4e-5,
+                    class: Some(IsoClass::B),
+                    waviness,
+                    event,
+                    ..Roughness::default()
+                },
+            })
+            .unwrap();
+            String::from_utf8(w.finish().unwrap()).unwrap()
+        };
+        let plain = row(2.13, None);
+        let mut lines = plain.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(header[header.len() - 2..], ["waviness", "event"]);
+        let fields: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(fields.len(), header.len());
+        assert_eq!(fields[header.len() - 2], "2.13");
+        assert_eq!(fields[header.len() - 1], "");
+        let with = row(
+            0.0,
+            Some(RoadEvent {
+                kind: FeatureKind::Pothole,
+                height_m: -0.034,
+                length_m: 0.55,
+                distance_m: 176.25,
+            }),
+        );
+        let last = with.lines().nth(1).unwrap().rsplit(',').next().unwrap();
+        assert_eq!(last, "pothole:-0.034:0.55:176.25");
+        assert!(with.lines().nth(1).unwrap().contains(",0.0,pothole"));
+    }
 
     fn parse(text: &str) -> Result<Vec<DriveSample>, CsvError> {
         let mut r = DriveReader::new(Path::new("drive.csv"), text.as_bytes())?;

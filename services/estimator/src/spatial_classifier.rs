@@ -75,6 +75,9 @@
 //! change detection, w = 2 (reported as such), no events. Own FFT plan and buffers (allocated in
 //! `new`), since the shared `psd` functions allocate per call.
 
+// Several arrays are indexed by octave in parallel (sums, gains, masks); index loops say so.
+#![allow(clippy::needless_range_loop)]
+
 use std::sync::Arc;
 
 use rustfft::num_complex::Complex;
@@ -130,8 +133,11 @@ pub struct SpatialClassifierSettings {
     pub max_average_m: f64,
     /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
     pub waviness_window_m: f64,
-    /// Standard deviation of the prior on w around 2 (default 0.3; 0 = w fixed at 2). Shrinks
+    /// Standard deviation of the prior on w around 2 (default 0.5; 0 = w fixed at 2). Shrinks
     /// the fit towards ISO's simplified spectrum on short segments; on long ones the data rule.
+    /// Measured on simulated drives with w = 1.5…2.5 (docs/results.md): 0.2–0.3 win at w ≈ 2
+    /// and lose up to 10 points at w = 1.5 or 2.5; 0.5 keeps the accuracy within 2.5 points
+    /// over the whole range.
     pub waviness_prior_sd: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
@@ -178,7 +184,7 @@ impl Default for SpatialClassifierSettings {
             block_m: 1.0,
             max_average_m: 50.0,
             waviness_window_m: 200.0,
-            waviness_prior_sd: 0.3,
+            waviness_prior_sd: 0.5,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             min_average_m: 2.0,
@@ -1541,6 +1547,9 @@ mod tests {
 
     impl Harmonics {
         fn new(gd: f64, length_m: f64, seed: u64) -> Harmonics {
+            Harmonics::with_w(gd, 2.0, length_m, seed)
+        }
+        fn with_w(gd: f64, w: f64, length_m: f64, seed: u64) -> Harmonics {
             let mut rng = Rng::new(seed);
             let dn = 1.0 / length_m;
             let (a, b) = DEFAULT_BAND_CYCLES_PER_M;
@@ -1549,7 +1558,7 @@ mod tests {
             while k * dn <= b {
                 let ni = k * dn;
                 n.push(ni);
-                amp.push((2.0 * gd * (N0_CYCLES_PER_M / ni).powi(2) * dn).sqrt());
+                amp.push((2.0 * gd * (ni / N0_CYCLES_PER_M).powf(-w) * dn).sqrt());
                 phase.push(rng.uniform_range(0.0, std::f64::consts::TAU));
                 k += 1.0;
             }
@@ -1657,6 +1666,143 @@ mod tests {
                     "{class} {mode:?}: estimate {est} vs {gd}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn waviness_away_from_two_is_fitted_and_the_class_stays_right() {
+        // Over 400 m of the true road at 12 m/s; the fixed-w = 2 constant would read the
+        // w = 1.6 road ≈ 0.6 class high and the w = 2.4 road ≈ 0.6 class low.
+        for (i, (w, class)) in [
+            (1.6, IsoClass::C),
+            (2.4, IsoClass::D),
+            (1.6, IsoClass::B),
+            (2.4, IsoClass::E),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let gd = class.gd_geometric_mean_m3();
+            let road = Harmonics::with_w(gd, w, 600.0, 40 + i as u64);
+            let settings = SpatialClassifierSettings {
+                lookahead_s: 0.0,
+                ..SpatialClassifierSettings::default()
+            };
+            let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+            let out = run(&mut cls, &|x| road.at(x), &|_| 12.0, 34.0, 200.0);
+            let late: Vec<&Roughness> = out
+                .iter()
+                .filter(|(x, _)| *x > 200.0)
+                .map(|(_, r)| r)
+                .collect();
+            let right = late.iter().filter(|r| r.class == Some(class)).count();
+            let w_hat = cls.current_waviness();
+            let err = (cls.current_gd_n0_m3() / gd).log(4.0);
+            eprintln!(
+                "w {w} {class}: w_hat {w_hat:.3}, log4 error {err:.3}, right {right}/{}",
+                late.len()
+            );
+            assert!((w_hat - w).abs() < 0.15, "w {w}: fitted {w_hat}");
+            assert!(err.abs() < 0.25, "w {w}: log4 error {err}");
+            assert!(
+                right as f64 > 0.9 * late.len() as f64,
+                "w {w}: {right}/{}",
+                late.len()
+            );
+            assert!(late.iter().all(|r| r.waviness > 1.0 && r.waviness < 3.0));
+            // With w fixed at 2 the same road is read a class off or more often than not.
+            let fixed = SpatialClassifierSettings {
+                waviness_prior_sd: 0.0,
+                ..settings.clone()
+            };
+            let mut cls2 = SpatialClassifier::new(&fixed, 200.0).unwrap();
+            run(&mut cls2, &|x| road.at(x), &|_| 12.0, 34.0, 200.0);
+            let err2 = (cls2.current_gd_n0_m3() / gd).log(4.0);
+            assert!(
+                err2.abs() > 2.0 * err.abs().max(0.1),
+                "fixed-w error {err2} vs {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_pothole_is_reported_and_does_not_move_the_class() {
+        let class = IsoClass::B;
+        let gd = class.gd_geometric_mean_m3();
+        let road = Harmonics::new(gd, 400.0, 77);
+        // 4 cm deep, 0.5 m long, flat bottom, at 150 m.
+        let hole = |x: f64| {
+            let s = x - 150.0;
+            if (0.0..=0.5).contains(&s) {
+                let r = (s.min(0.5 - s) / 0.075).min(1.0);
+                -0.04 * 0.5 * (1.0 - (std::f64::consts::PI * r).cos())
+            } else {
+                0.0
+            }
+        };
+        let settings = SpatialClassifierSettings::default();
+        let mut with = SpatialClassifier::new(&settings, 200.0).unwrap();
+        let mut without = SpatialClassifier::new(&settings, 200.0).unwrap();
+        let a = run(&mut with, &|x| road.at(x) + hole(x), &|_| 10.0, 30.0, 200.0);
+        let b = run(&mut without, &|x| road.at(x), &|_| 10.0, 30.0, 200.0);
+        let events: Vec<(f64, RoadEvent)> = a
+            .iter()
+            .filter_map(|(x, r)| r.event.map(|e| (*x, e)))
+            .collect();
+        assert_eq!(events.len(), 1, "{events:?}");
+        let (x, e) = events[0];
+        assert_eq!(e.kind, FeatureKind::Pothole);
+        assert!((e.distance_m - 150.0).abs() < 1.0, "{e:?}");
+        assert!((x - e.distance_m).abs() < 0.5, "reported at {x}");
+        assert!(e.height_m < -0.025 && e.height_m > -0.055, "{e:?}");
+        assert!(e.length_m > 0.2 && e.length_m < 0.8, "{e:?}");
+        assert!(b.iter().all(|(_, r)| r.event.is_none()));
+        // The road around it keeps its class and (almost) its level.
+        for ((x, ra), (_, rb)) in a.iter().zip(&b) {
+            if *x > 20.0 {
+                assert_eq!(ra.class, Some(class), "at {x}");
+            }
+            if *x > 140.0 && *x < 200.0 {
+                let r = ra.gd_n0_m3 / rb.gd_n0_m3;
+                assert!(
+                    r > 0.8 && r < 1.25,
+                    "at {x}: {} vs {}",
+                    ra.gd_n0_m3,
+                    rb.gd_n0_m3
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn replay_is_bit_identical() {
+        let road = Harmonics::with_w(IsoClass::C.gd_geometric_mean_m3(), 2.3, 300.0, 9);
+        let go = || {
+            let mut cls =
+                SpatialClassifier::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
+            run(
+                &mut cls,
+                &|x| {
+                    road.at(x)
+                        + if (100.0..100.4).contains(&x) {
+                            -0.03
+                        } else {
+                            0.0
+                        }
+                },
+                &|t| 8.0 + 0.3 * t,
+                25.0,
+                200.0,
+            )
+        };
+        let (a, b) = (go(), go());
+        assert_eq!(a.len(), b.len());
+        for ((xa, ra), (xb, rb)) in a.iter().zip(&b) {
+            assert_eq!(xa.to_bits(), xb.to_bits());
+            assert_eq!(ra.gd_n0_m3.to_bits(), rb.gd_n0_m3.to_bits());
+            assert_eq!(ra.waviness.to_bits(), rb.waviness.to_bits());
+            assert_eq!(ra.event, rb.event);
+            assert_eq!(ra.class, rb.class);
         }
     }
 

@@ -62,6 +62,8 @@ pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
         confidence: finite_or_zero(s.confidence).clamp(0.0, 1.0),
         status: s.status,
         stamp_ns: monotonic_to_unix_ns(s.t_ns),
+        waviness: finite(s.waviness).filter(|w| *w > 0.0),
+        event: s.event,
     }
 }
 
@@ -399,6 +401,8 @@ mod tests {
             freq_hz: 1.0,
             amplitude_m: 0.01,
             confidence: 1.0,
+            waviness: 2.0,
+            event: None,
             status: Status::Ok,
             t_ns: 0,
             source_t_ns: 0,

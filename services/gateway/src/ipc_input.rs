@@ -94,6 +94,13 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         freq_hz: unknown(rs.freq_hz),
         amplitude_m: unknown(rs.amplitude_m),
         confidence: band_confidence(class, rs.gd_n0_m3),
+        waviness: unknown(rs.waviness),
+        event: rs.event().map(|e| EventMessage {
+            kind: e.kind,
+            height_m: e.height_m,
+            length_m: e.length_m,
+            distance_m: e.distance_m,
+        }),
         status,
         t_ns: rs.t_ns,
         source_t_ns: rs.source_t_ns,

@@ -279,6 +279,8 @@ mod tests {
             freq_hz: 1.0,
             amplitude_m: 0.01,
             confidence: 1.0,
+            waviness: 2.0,
+            event: None,
             status: crate::model::Status::Ok,
             t_ns: 0,
             source_t_ns: 0,

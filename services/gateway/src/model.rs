@@ -9,7 +9,7 @@ use roadprof_estimator::iso8608::IsoClass;
 use roadprof_estimator::methods::MethodSettings;
 use tokio::sync::oneshot;
 
-pub use roadprof_proto::zenoh::Status;
+pub use roadprof_proto::zenoh::{EventMessage, Status};
 pub use roadprof_proto::{Corner, ServiceKind};
 
 /// The services whose heartbeats the gateway follows (not itself).
@@ -47,6 +47,10 @@ pub struct CornerState {
     pub amplitude_m: f64,
     /// Confidence of the class, 0..=1.
     pub confidence: f64,
+    /// Fitted ISO 8608 waviness (NaN when unknown).
+    pub waviness: f64,
+    /// A short event reported on this state's sample.
+    pub event: Option<EventMessage>,
     /// Decision status.
     pub status: Status,
     /// When the classifier published this state, host `CLOCK_MONOTONIC` ns (0 = unknown).

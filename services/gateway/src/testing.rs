@@ -61,6 +61,8 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         freq_hz: 2.0,
         amplitude_m: 0.005,
         confidence: if class.is_some() { 0.9 } else { 0.0 },
+        waviness: if class.is_some() { 2.0 } else { f64::NAN },
+        event: None,
         status: if class.is_some() {
             Status::Ok
         } else {
