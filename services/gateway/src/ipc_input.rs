@@ -32,8 +32,8 @@ use serde_json::Value;
 use tokio::sync::mpsc;
 
 use crate::model::{
-    CornerState, Counters, EffectiveSettings, ForwardError, Input, RoadPoint, SettingsCommand,
-    Status,
+    CornerState, Counters, EffectiveSettings, EventMessage, ForwardError, Input, RoadPoint,
+    SettingsCommand, Status,
 };
 
 /// Settings commands, heartbeat and stop are looked at this often.
