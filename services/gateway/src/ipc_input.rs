@@ -35,8 +35,8 @@ use serde_json::Value;
 use tokio::sync::mpsc;
 
 use crate::model::{
-    CornerState, Counters, EffectiveSettings, ForwardError, Input, RoadPoint, SettingsCommand,
-    Status,
+    CornerState, Counters, EffectiveSettings, EventMessage, ForwardError, Input, RoadPoint,
+    SettingsCommand, Status,
 };
 
 /// Settings commands, heartbeat and stop are looked at this often.
@@ -94,6 +94,13 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         freq_hz: unknown(rs.freq_hz),
         amplitude_m: unknown(rs.amplitude_m),
         confidence: band_confidence(class, rs.gd_n0_m3),
+        waviness: unknown(rs.waviness),
+        event: rs.event().map(|e| EventMessage {
+            kind: e.kind,
+            height_m: e.height_m,
+            length_m: e.length_m,
+            distance_m: e.distance_m,
+        }),
         status,
         t_ns: rs.t_ns,
         source_t_ns: rs.source_t_ns,
