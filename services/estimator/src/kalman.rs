@@ -65,6 +65,7 @@ use nalgebra::{DMatrix, SMatrix, SVector};
 use crate::drive::Measurement;
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
+use crate::mass_adapt::{MassAdaptSettings, MassAdapter};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
 
@@ -136,6 +137,9 @@ pub struct KalmanSettings {
     /// 1e-3 m/s², 0.1 N (a tenth of a good sensor or less; with all three floors lower the
     /// covariance spans more than f64 resolves and the Riccati solution loses convergence).
     pub noise_floor: SensorNoise,
+    /// Online adaptation of the sprung mass (see [`crate::mass_adapt`]); the model's Φ, Γ, H
+    /// and D follow the estimate, the gains stay those of the calibrated mass.
+    pub mass_adaptation: MassAdaptSettings,
 }
 
 impl Default for KalmanSettings {
@@ -157,6 +161,7 @@ impl Default for KalmanSettings {
                 acc_mps2: 1e-3,
                 force_n: 0.1,
             },
+            mass_adaptation: MassAdaptSettings::default(),
         }
     }
 }
@@ -244,6 +249,7 @@ impl KalmanSettings {
             1e5,
             "1e-9 .. 1e5 N",
         )?;
+        self.mass_adaptation.validate()?;
         Ok(())
     }
 }
@@ -350,6 +356,54 @@ fn expm(m: &DMatrix<f64>) -> DMatrix<f64> {
     result
 }
 
+/// First-order-hold discretisation of ẋ = A x + B F over `dt_s`: (Φ, Γ0, Γ1) with
+/// x_{k+1} = Φ x_k + Γ0 F_k + Γ1 F_{k+1}.
+fn hold_discretisation(a: &Mat5, b: &Vec5, dt_s: f64) -> (Mat5, Vec5, Vec5) {
+    let n = N_STATES;
+    // exp([[A dt, B dt, 0], [0, 0, 1], [0, 0, 0]]).
+    let mut m = DMatrix::<f64>::zeros(n + 2, n + 2);
+    for i in 0..n {
+        for j in 0..n {
+            m[(i, j)] = a[(i, j)] * dt_s;
+        }
+        m[(i, n)] = b[i] * dt_s;
+    }
+    m[(n, n + 1)] = 1.0;
+    let e = expm(&m);
+    let mut phi = Mat5::zeros();
+    let mut g1p = Vec5::zeros();
+    let mut g2p = Vec5::zeros();
+    for i in 0..n {
+        for j in 0..n {
+            phi[(i, j)] = e[(i, j)];
+        }
+        g1p[i] = e[(i, n)];
+        g2p[i] = e[(i, n + 1)];
+    }
+    // x_{k+1} = Φ x_k + Γ1' F_k + Γ2' (F_{k+1} − F_k).
+    (phi, g1p - g2p, g2p)
+}
+
+/// Transition matrix and force inputs of the model with sprung mass `m_s_kg` at `v_mps`: what a
+/// sprung-mass change alters (Q, R and the gains stay those of the design).
+fn transition_at_mass(
+    p: &QuarterCarParams,
+    road: &RoadPrior,
+    m_s_kg: f64,
+    v_mps: f64,
+    dt_s: f64,
+) -> (Mat5, Vec5, Vec5) {
+    let tau = std::f64::consts::TAU;
+    let alpha = tau * road.low_cut_cycles_per_m * v_mps;
+    let beta = tau * road.detail_from_cycles_per_m * v_mps;
+    let q = QuarterCarParams {
+        m_s_kg,
+        ..p.clone()
+    };
+    let (a, b, _, _) = continuous(&q, alpha, beta);
+    hold_discretisation(&a, &b, dt_s)
+}
+
 impl DiscreteModel {
     /// Discretises the quarter car + ISO road model at `v_mps`, sample period `dt_s`.
     ///
@@ -370,30 +424,7 @@ impl DiscreteModel {
             |gd: f64| 2.0 * std::f64::consts::PI.powi(2) * N0_CYCLES_PER_M.powi(2) * gd * v_mps;
         let (a, b, h, d) = continuous(p, alpha, beta);
         let n = N_STATES;
-
-        // First-order hold: exp([[A dt, B dt, 0], [0, 0, 1], [0, 0, 0]]).
-        let mut m = DMatrix::<f64>::zeros(n + 2, n + 2);
-        for i in 0..n {
-            for j in 0..n {
-                m[(i, j)] = a[(i, j)] * dt_s;
-            }
-            m[(i, n)] = b[i] * dt_s;
-        }
-        m[(n, n + 1)] = 1.0;
-        let e = expm(&m);
-        let mut phi = Mat5::zeros();
-        let mut g1p = Vec5::zeros();
-        let mut g2p = Vec5::zeros();
-        for i in 0..n {
-            for j in 0..n {
-                phi[(i, j)] = e[(i, j)];
-            }
-            g1p[i] = e[(i, n)];
-            g2p[i] = e[(i, n + 1)];
-        }
-        // x_{k+1} = Φ x_k + Γ1' F_k + Γ2' (F_{k+1} − F_k).
-        let gamma0 = g1p - g2p;
-        let gamma1 = g2p;
+        let (phi, gamma0, gamma1) = hold_discretisation(&a, &b, dt_s);
 
         // Van Loan: exp([[−A, G Qc Gᵀ], [0, Aᵀ]] dt) = [[·, Φ⁻¹ Qd], [0, Φᵀ]].
         let mut vl = DMatrix::<f64>::zeros(2 * n, 2 * n);
@@ -540,6 +571,46 @@ struct Design {
     gamma1: Vec5,
     h: Mat35,
     d: Vec3,
+    /// Φ, Γ over the sprung mass, when it is adapted.
+    mass: Option<MassTable>,
+}
+
+/// Transition matrices tabulated over μ = 1/m_s between the adaptation's bounds. The model's A
+/// is linear in μ, so Φ(μ) is smooth and linear interpolation between close points is accurate
+/// (measured in the tests); H and D are exactly linear in μ and computed directly.
+#[derive(Debug, Clone)]
+struct MassTable {
+    mu0: f64,
+    dmu: f64,
+    n: usize,
+    /// Φ at grid speed i and μ point j: `phi[i * n + j]`.
+    phi: Vec<Mat5>,
+    /// Γ0 and Γ1 at μ point j (they do not depend on the speed: the force drives the car's
+    /// states only, and those do not feel the road poles).
+    gamma: Vec<(Vec5, Vec5)>,
+}
+
+impl MassTable {
+    /// μ point index and weight of the upper neighbour for the sprung mass `m_s_kg`.
+    fn locate(&self, m_s_kg: f64) -> (usize, f64) {
+        let last = self.n - 1;
+        let u = ((1.0 / m_s_kg - self.mu0) / self.dmu).clamp(0.0, last as f64);
+        let j = (u.floor() as usize).min(last.saturating_sub(1));
+        (j, (u - j as f64).clamp(0.0, 1.0))
+    }
+}
+
+/// The model's parts that follow the sprung mass, at one value of it.
+#[derive(Debug, Clone, Copy)]
+struct MassCell {
+    m_s_kg: f64,
+    /// μ point index and upper weight in the [`MassTable`].
+    j: usize,
+    u: f64,
+    gamma0: Vec5,
+    gamma1: Vec5,
+    h: Mat35,
+    d: Vec3,
 }
 
 impl Design {
@@ -587,6 +658,40 @@ pub struct KalmanObserver {
     ring_nu: Vec<[f64; N_MEAS]>,
     ring_speed: Vec<f64>,
     ring_valid: Vec<bool>,
+    /// The calibrated car (k_s for the mass-dependent rows).
+    quarter_car: QuarterCarParams,
+    /// Online sprung-mass estimator (None when adaptation is off).
+    adapter: Option<MassAdapter>,
+    /// The model at the current sprung mass.
+    cell: MassCell,
+}
+
+/// The model's mass-dependent parts at `m_s_kg`: Γ interpolated in the table (exact without
+/// one), H and D exactly (rows of the body acceleration, linear in 1/m_s).
+fn mass_cell(design: &Design, p: &QuarterCarParams, m_s_kg: f64) -> MassCell {
+    let (j, u, gamma0, gamma1) = match &design.mass {
+        Some(t) => {
+            let (j, u) = t.locate(m_s_kg);
+            let (a, b) = (&t.gamma[j], &t.gamma[j + 1]);
+            (j, u, a.0 * (1.0 - u) + b.0 * u, a.1 * (1.0 - u) + b.1 * u)
+        }
+        None => (0, 0.0, design.gamma0, design.gamma1),
+    };
+    let mut h = design.h;
+    let mut d = design.d;
+    let ks = p.k_s_n_per_m;
+    h[(0, 0)] = -ks / m_s_kg;
+    h[(0, 2)] = ks / m_s_kg;
+    d[0] = -1.0 / m_s_kg;
+    MassCell {
+        m_s_kg,
+        j,
+        u,
+        gamma0,
+        gamma1,
+        h,
+        d,
+    }
 }
 
 impl KalmanObserver {
@@ -634,6 +739,40 @@ impl KalmanObserver {
             }
         }
         let first = first.ok_or_else(|| EstimatorError::NotEnoughData("empty grid".into()))?;
+        let ma = &settings.mass_adaptation;
+        let (mass, adapter) = if ma.enabled {
+            let p = &vehicle.quarter_car;
+            let mu0 = 1.0 / (ma.max_ratio * p.m_s_kg);
+            let mu1 = 1.0 / (ma.min_ratio * p.m_s_kg);
+            let n = ma.grid_points;
+            let dmu = (mu1 - mu0) / (n - 1) as f64;
+            let mut phi = Vec::with_capacity(n_grid * n);
+            for i in 0..n_grid {
+                let v = (log_v0 + dlog_v * i as f64).exp();
+                for j in 0..n {
+                    let m = 1.0 / (mu0 + dmu * j as f64);
+                    phi.push(transition_at_mass(p, &road, m, v, dt).0);
+                }
+            }
+            let gamma = (0..n)
+                .map(|j| {
+                    let m = 1.0 / (mu0 + dmu * j as f64);
+                    let (_, g0, g1) = transition_at_mass(p, &road, m, settings.min_speed_mps, dt);
+                    (g0, g1)
+                })
+                .collect();
+            let table = MassTable {
+                mu0,
+                dmu,
+                n,
+                phi,
+                gamma,
+            };
+            let adapter = MassAdapter::new(ma, p, &noise, vehicle.sample_rate_hz)?;
+            (Some(table), Some(adapter))
+        } else {
+            (None, None)
+        };
         let design = Design {
             log_v0,
             dlog_v,
@@ -644,7 +783,9 @@ impl KalmanObserver {
             gamma1: first.gamma1,
             h: first.h,
             d: first.d,
+            mass,
         };
+        let cell = mass_cell(&design, &vehicle.quarter_car, vehicle.quarter_car.m_s_kg);
         Ok(KalmanObserver {
             design,
             settle_samples: (settings.settle_s * vehicle.sample_rate_hz).round() as usize,
@@ -663,7 +804,20 @@ impl KalmanObserver {
             ring_nu: vec![[0.0; N_MEAS]; lag + 1],
             ring_speed: vec![0.0; lag + 1],
             ring_valid: vec![false; lag + 1],
+            adapter,
+            cell,
+            quarter_car: vehicle.quarter_car.clone(),
         })
+    }
+
+    /// The sprung mass the model uses now, kg (the online estimate when adapting).
+    pub fn sprung_mass(&self) -> f64 {
+        self.cell.m_s_kg
+    }
+
+    /// The mass adaptation, when enabled (its raw estimate and bounds, for diagnosis).
+    pub fn mass_adapter(&self) -> Option<&MassAdapter> {
+        self.adapter.as_ref()
     }
 
     /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in `step`).
@@ -753,14 +907,26 @@ impl RoadObserver for KalmanObserver {
         }
         let (gi, w) = self.design.locate(v);
         let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
+        let cell = self.cell;
         // Prediction into this sample (first-order hold on the force).
-        let phi_x = (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w;
-        let x_prior = phi_x + self.design.gamma0 * self.f_prev + self.design.gamma1 * f;
+        let phi_x = match &self.design.mass {
+            None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
+            Some(t) => {
+                // Bilinear in (log speed, 1/m_s).
+                let (j, u, n) = (cell.j, cell.u, t.n);
+                let at = |i: usize| {
+                    (t.phi[i * n + j] * self.x_post) * (1.0 - u)
+                        + (t.phi[i * n + j + 1] * self.x_post) * u
+                };
+                at(gi) * (1.0 - w) + at(gi + 1) * w
+            }
+        };
+        let x_prior = phi_x + cell.gamma0 * self.f_prev + cell.gamma1 * f;
         let mut nu = Vec3::zeros();
         let mut ok = complete;
         if complete {
             let y = Vec3::new(m.zdd_s_mps2, m.zdd_us_mps2, m.z_def_m);
-            nu = y - self.design.h * x_prior - self.design.d * f;
+            nu = y - cell.h * x_prior - cell.d * f;
             let nis_a = (nu.transpose() * pa.s_inv * nu)[0];
             let nis_b = (nu.transpose() * pb.s_inv * nu)[0];
             let nis = (1.0 - w) * nis_a + w * nis_b;
@@ -795,6 +961,13 @@ impl RoadObserver for KalmanObserver {
         }
         self.ring_speed[slot] = v;
         self.ring_valid[slot] = ok && self.since_reset >= self.settle_samples;
+        if let Some(a) = self.adapter.as_mut() {
+            // The new mass applies from the next prediction on.
+            if a.update(m) {
+                self.cell = mass_cell(&self.design, &self.quarter_car, a.m_s_kg());
+            }
+            self.health.adaptation_resets = a.resets();
+        }
         self.since_reset = self.since_reset.saturating_add(1);
         self.f_prev = f;
         self.v_prev = v;
@@ -828,6 +1001,10 @@ impl RoadObserver for KalmanObserver {
 
     fn health(&self) -> ObserverHealth {
         self.health
+    }
+
+    fn sprung_mass_kg(&self) -> Option<f64> {
+        Some(self.cell.m_s_kg)
     }
 }
 
@@ -1118,7 +1295,106 @@ mod tests {
                 y.roughness.gd_n0_m3.to_bits()
             );
             assert_eq!(x.roughness.class, y.roughness.class);
+            assert_eq!(x.m_s_kg.to_bits(), y.m_s_kg.to_bits());
         }
+    }
+
+    /// A drive of the sedan with its sprung mass scaled by `factor`, from the crate's
+    /// simulator (the observer is built with the calibrated, unscaled car).
+    fn loaded(scenario: &str, seed: u64, factor: f64) -> Vec<crate::drive::DriveSample> {
+        let v = VehicleConfig::preset("sedan").unwrap();
+        let spec = crate::scenario::build_scenario(scenario, &v, seed).unwrap();
+        let mut truth = v.quarter_car.clone();
+        truth.m_s_kg *= factor;
+        let opts = crate::quarter_car::SimulationOptions {
+            noise: SensorNoise::REALISTIC,
+            noise_seed: seed + 100,
+            ..Default::default()
+        };
+        crate::quarter_car::simulate(&spec, &truth, &opts, None)
+            .unwrap()
+            .samples
+    }
+
+    #[test]
+    fn sprung_mass_tracks_a_30_percent_payload() {
+        let drive = loaded("urban", 2, 1.3);
+        let m_true = 1.3 * sedan().quarter_car.m_s_kg;
+        let out = replay(&drive, &KalmanSettings::default());
+        // Rate limit 5 %/s: 30 % takes ≥ 6 s; on this drive it is in within 20 s.
+        let late: Vec<f64> = out
+            .iter()
+            .filter(|e| e.t_s > 20.0)
+            .map(|e| e.m_s_kg / m_true - 1.0)
+            .collect();
+        assert!(late.len() > 10_000);
+        let worst = late.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        assert!(
+            worst < 0.03,
+            "m_s off by up to {:.2} % after 20 s",
+            100.0 * worst
+        );
+        // Without adaptation the model keeps the calibrated mass.
+        let mut fixed = KalmanSettings::default();
+        fixed.mass_adaptation.enabled = false;
+        let off = replay(&drive, &fixed);
+        assert!(off.iter().all(|e| e.m_s_kg == sedan().quarter_car.m_s_kg));
+    }
+
+    #[test]
+    fn adapted_model_matches_a_model_built_at_the_true_mass() {
+        // Φ interpolated bilinearly in (log v, 1/m_s) against the exact discretisation.
+        let v = sedan();
+        let obs = KalmanObserver::new(&v, &KalmanSettings::default()).unwrap();
+        let t = obs.design.mass.as_ref().unwrap();
+        let road = RoadPrior::from_settings(&KalmanSettings::default(), 1.0);
+        let mut worst = 0.0f64;
+        for factor in [0.73, 0.9, 1.13, 1.27, 1.41, 1.58] {
+            let m = factor * v.quarter_car.m_s_kg;
+            let cell = mass_cell(&obs.design, &v.quarter_car, m);
+            for speed in [1.3, 7.7, 33.0] {
+                let (gi, w) = obs.design.locate(speed);
+                let n = t.n;
+                let at = |i: usize| {
+                    t.phi[i * n + cell.j] * (1.0 - cell.u) + t.phi[i * n + cell.j + 1] * cell.u
+                };
+                let phi = at(gi) * (1.0 - w) + at(gi + 1) * w;
+                // Reference at the grid speed's exact value (speed interpolation is the
+                // design's own, unchanged approximation).
+                let vg = (obs.design.log_v0 + obs.design.dlog_v * gi as f64).exp();
+                let (phi_ref, g0, g1) = transition_at_mass(&v.quarter_car, &road, m, vg, 0.005);
+                let phi_g = at(gi);
+                let rel = (phi_g - phi_ref).norm() / (phi_ref - Mat5::identity()).norm();
+                worst = worst.max(rel);
+                assert!(phi.iter().all(|x| x.is_finite()));
+                let rg = ((cell.gamma0 - g0).norm() + (cell.gamma1 - g1).norm())
+                    / (g0.norm() + g1.norm());
+                assert!(rg < 2e-3, "×{factor}: Γ off by {rg}");
+            }
+        }
+        assert!(worst < 2e-3, "Φ off by {worst} of its step");
+    }
+
+    #[test]
+    fn garbage_force_keeps_the_mass_in_bounds_and_counts_resets() {
+        let drive = loaded("random-iso", 4, 1.0);
+        let v = sedan();
+        let s = KalmanSettings::default();
+        let m0 = v.quarter_car.m_s_kg;
+        let (lo, hi) = (
+            s.mass_adaptation.min_ratio * m0,
+            s.mass_adaptation.max_ratio * m0,
+        );
+        let mut obs = KalmanObserver::new(&v, &s).unwrap();
+        for d in drive.iter().take(16_000) {
+            let mut m = d.m;
+            m.f_damper_n *= 10.0;
+            let o = obs.step(&m);
+            assert!(o.is_none_or(|o| o.z_r_hat_m.is_finite()));
+            let ms = obs.sprung_mass();
+            assert!(ms >= lo && ms <= hi, "m_s {ms} outside {lo}..{hi}");
+        }
+        assert!(obs.health().adaptation_resets >= 1, "{:?}", obs.health());
     }
 
     #[test]

@@ -18,6 +18,7 @@ pub mod error;
 pub mod filters;
 pub mod iso8608;
 pub mod kalman;
+pub mod mass_adapt;
 pub mod methods;
 pub mod metrics;
 pub mod model;

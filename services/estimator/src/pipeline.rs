@@ -26,6 +26,9 @@ pub struct ObserverHealth {
     pub missing_samples: u64,
     /// Times divergence was detected and the state reset.
     pub resets: u64,
+    /// Times the online parameter adaptation (sprung mass) diverged and was reset to the
+    /// calibrated value.
+    pub adaptation_resets: u64,
 }
 
 /// A road observer: sensors in, road height out.
@@ -44,6 +47,11 @@ pub trait RoadObserver: Send {
     /// Current adaptive parameters (θ for the paper's observer), for plots; empty if none.
     fn parameters(&self) -> &[f64] {
         &[]
+    }
+    /// Sprung mass the observer's model uses now, kg (the online estimate when it adapts, else
+    /// the calibrated value); `None` for an observer without a physical model (the paper's).
+    fn sprung_mass_kg(&self) -> Option<f64> {
+        None
     }
 }
 
@@ -97,6 +105,9 @@ pub struct Estimate {
     pub road: RoadOutput,
     /// Roughness and class.
     pub roughness: Roughness,
+    /// Sprung mass of the observer's model when this row came out of the observer, kg; 0 when
+    /// the observer has none (see [`RoadObserver::sprung_mass_kg`]).
+    pub m_s_kg: f64,
 }
 
 /// A road output paired with the time and speed of the sample it belongs to: what the observer
@@ -109,6 +120,9 @@ pub struct AlignedRoad {
     pub v_mps: f64,
     /// The road estimate for that sample.
     pub road: RoadOutput,
+    /// Sprung mass of the observer's model when the estimate came out, kg; 0 when the
+    /// observer has none (see [`RoadObserver::sprung_mass_kg`]).
+    pub m_s_kg: f64,
 }
 
 /// An observer with its look-ahead alignment: one [`AlignedRoad`] out per sample in, delayed by
@@ -142,15 +156,27 @@ impl ObserverStage {
         self.pending.push_back((m.t_s, m.v_mps));
         let road = self.observer.step(m)?;
         let (t_s, v_mps) = self.pending.pop_front()?;
-        Some(AlignedRoad { t_s, v_mps, road })
+        let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
+        Some(AlignedRoad {
+            t_s,
+            v_mps,
+            road,
+            m_s_kg,
+        })
     }
 
     /// Flushes the outputs held back by the look-ahead (end of drive), in order.
     pub fn finish(&mut self, out: &mut dyn FnMut(AlignedRoad)) {
         let pending = &mut self.pending;
+        let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
         self.observer.finish(&mut |road| {
             if let Some((t_s, v_mps)) = pending.pop_front() {
-                out(AlignedRoad { t_s, v_mps, road });
+                out(AlignedRoad {
+                    t_s,
+                    v_mps,
+                    road,
+                    m_s_kg,
+                });
             }
         });
         self.pending.clear();
@@ -193,6 +219,7 @@ impl ClassifierStage {
             v_mps: a.v_mps,
             road: a.road,
             roughness,
+            m_s_kg: a.m_s_kg,
         })
     }
 
@@ -206,6 +233,7 @@ impl ClassifierStage {
                     v_mps: a.v_mps,
                     road: a.road,
                     roughness,
+                    m_s_kg: a.m_s_kg,
                 });
             }
         });
