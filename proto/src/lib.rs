@@ -5,8 +5,8 @@
 //! | service name (per vehicle id `V`) | payload | publisher → subscribers |
 //! |---|---|---|
 //! | `roadprof/V/samples` | [`CornerSample`] (96 B) | acquisition → observer, `tap`, gateway |
-//! | `roadprof/V/estimates` | [`RoadEstimate`] (56 B) | observer → classifier, `tap`, gateway |
-//! | `roadprof/V/states` | [`RoadState`] (96 B) | classifier → `up`, `tap`, gateway, damper controller |
+//! | `roadprof/V/estimates` | [`RoadEstimate`] (64 B) | observer → classifier, `tap`, gateway |
+//! | `roadprof/V/states` | [`RoadState`] (104 B) | classifier → `up`, `tap`, gateway, damper controller |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
 //! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: `up`/gateway → service |
 //!
@@ -399,7 +399,7 @@ pub mod estimate_flags {
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.RoadEstimate.v1")]
+#[type_name("roadprof.RoadEstimate.v2")]
 #[repr(C)]
 pub struct RoadEstimate {
     /// `seq` of the [`CornerSample`] this estimate describes.
@@ -415,12 +415,17 @@ pub struct RoadEstimate {
     pub v_mps: f64,
     /// Estimated road height, m (bit-exact).
     pub z_r_hat_m: f64,
+    /// Sprung mass of the observer's model, kg (the online estimate when it adapts); 0 for an
+    /// observer without one (the paper's). Bit-exact.
+    pub m_s_kg: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// [`estimate_flags`] bits.
     pub flags: u8,
     /// Zero.
-    pub reserved: [u8; 6],
+    pub reserved: [u8; 2],
+    /// Times the observer's online adaptation reset to the calibrated car so far.
+    pub adaptation_resets: u32,
 }
 
 impl Default for RoadEstimate {
@@ -432,9 +437,11 @@ impl Default for RoadEstimate {
             t_s: 0.0,
             v_mps: 0.0,
             z_r_hat_m: 0.0,
+            m_s_kg: 0.0,
             corner: 0,
             flags: 0,
-            reserved: [0; 6],
+            reserved: [0; 2],
+            adaptation_resets: 0,
         }
     }
 }
@@ -458,11 +465,15 @@ impl RoadEstimate {
             flags = (flags | estimate_flags::SANITISED) & !estimate_flags::VALID;
             0.0
         };
+        // The core never gives a non-finite mass; a corrupt one is sent as "none" (0).
+        let m_s_kg = if a.m_s_kg.is_finite() { a.m_s_kg } else { 0.0 };
         RoadEstimate {
             source_t_ns,
             t_s: a.t_s,
             v_mps,
             z_r_hat_m,
+            m_s_kg,
+            adaptation_resets: a.adaptation_resets,
             corner: corner as u8,
             flags,
             ..RoadEstimate::default()
@@ -498,6 +509,8 @@ impl RoadEstimate {
                 z_r_hat_m: self.z_r_hat_m,
                 valid: self.flags & estimate_flags::VALID != 0,
             },
+            m_s_kg: self.m_s_kg,
+            adaptation_resets: self.adaptation_resets,
         }
     }
 }
@@ -511,7 +524,7 @@ impl RoadEstimate {
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("roadprof.RoadState.v1")]
+#[type_name("roadprof.RoadState.v2")]
 #[repr(C)]
 pub struct RoadState {
     /// `seq` of the [`CornerSample`] this state describes.
@@ -538,6 +551,9 @@ pub struct RoadState {
     pub psd_m2_per_hz: f64,
     /// ISO displacement PSD at n0 = 0.1 cycles/m, m³; 0 when unknown.
     pub gd_n0_m3: f64,
+    /// Sprung mass of the observer's model, kg (the online estimate when it adapts); 0 for an
+    /// observer without one (the paper's).
+    pub m_s_kg: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// ISO class index (0 = A … 7 = H) or [`CLASS_NONE`] while no decision is made.
@@ -545,7 +561,9 @@ pub struct RoadState {
     /// [`estimate_flags`] bits.
     pub flags: u8,
     /// Zero.
-    pub reserved: [u8; 5],
+    pub reserved: u8,
+    /// Times the observer's online adaptation reset to the calibrated car so far.
+    pub adaptation_resets: u32,
 }
 
 impl Default for RoadState {
@@ -562,10 +580,12 @@ impl Default for RoadState {
             amplitude_m: 0.0,
             psd_m2_per_hz: 0.0,
             gd_n0_m3: 0.0,
+            m_s_kg: 0.0,
             corner: 0,
             class: CLASS_NONE,
             flags: 0,
-            reserved: [0; 5],
+            reserved: 0,
+            adaptation_resets: 0,
         }
     }
 }
@@ -592,6 +612,7 @@ impl RoadState {
         let psd_m2_per_hz = fin(r.psd_m2_per_hz);
         let gd_n0_m3 = fin(r.gd_n0_m3);
         let distance_m = fin(distance_m);
+        let m_s_kg = fin(e.m_s_kg);
         let v_mps = if e.v_mps.is_finite() {
             e.v_mps
         } else {
@@ -611,6 +632,8 @@ impl RoadState {
             amplitude_m,
             psd_m2_per_hz,
             gd_n0_m3,
+            m_s_kg,
+            adaptation_resets: e.adaptation_resets,
             corner: corner as u8,
             class: class_to_wire(r.class),
             flags,
@@ -660,6 +683,8 @@ impl RoadState {
                 gd_n0_m3: self.gd_n0_m3,
                 class: self.class(),
             },
+            m_s_kg: self.m_s_kg,
+            adaptation_resets: self.adaptation_resets,
         }
     }
 }
@@ -1004,16 +1029,20 @@ mod tests {
         assert_eq!(offset_of!(CornerSample, corner), 90);
         assert_eq!(offset_of!(CornerSample, flags), 92);
 
-        assert_eq!(size_of::<RoadEstimate>(), 56);
+        assert_eq!(size_of::<RoadEstimate>(), 64);
         assert_eq!(align_of::<RoadEstimate>(), 8);
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
-        assert_eq!(offset_of!(RoadEstimate, corner), 48);
+        assert_eq!(offset_of!(RoadEstimate, m_s_kg), 48);
+        assert_eq!(offset_of!(RoadEstimate, corner), 56);
+        assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 60);
 
-        assert_eq!(size_of::<RoadState>(), 96);
+        assert_eq!(size_of::<RoadState>(), 104);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
-        assert_eq!(offset_of!(RoadState, corner), 88);
-        assert_eq!(offset_of!(RoadState, class), 89);
+        assert_eq!(offset_of!(RoadState, m_s_kg), 88);
+        assert_eq!(offset_of!(RoadState, corner), 96);
+        assert_eq!(offset_of!(RoadState, class), 97);
+        assert_eq!(offset_of!(RoadState, adaptation_resets), 100);
 
         assert_eq!(size_of::<Heartbeat>(), 176);
         assert_eq!(align_of::<Heartbeat>(), 8);
@@ -1041,8 +1070,8 @@ mod tests {
             names,
             [
                 "roadprof.CornerSample.v1",
-                "roadprof.RoadEstimate.v1",
-                "roadprof.RoadState.v1",
+                "roadprof.RoadEstimate.v2",
+                "roadprof.RoadState.v2",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v1",
                 "roadprof.SettingsResponse.v1"
@@ -1120,6 +1149,8 @@ mod tests {
                 z_r_hat_m: -1.2345678901234567e-3,
                 valid: true,
             },
+            m_s_kg: 412.3456789,
+            adaptation_resets: 3,
         };
         let w = RoadEstimate::from_aligned(Corner::FR, &a, 42);
         assert_eq!(w.aligned(), a);
@@ -1143,6 +1174,8 @@ mod tests {
                 gd_n0_m3: 5.1e-5,
                 class: Some(IsoClass::B),
             },
+            m_s_kg: a.m_s_kg,
+            adaptation_resets: a.adaptation_resets,
         };
         let s = RoadState::from_estimate(Corner::RR, &e, 12.5, 7);
         assert_eq!(s.estimate(), e);
@@ -1166,6 +1199,7 @@ mod tests {
         let back: RoadState = serde_json::from_str(&json).unwrap();
         assert_eq!(back, s);
         assert!(json.contains("\"gd_n0_m3\":"), "{json}");
+        assert!(json.contains("\"m_s_kg\":412.3456789"), "{json}");
     }
 
     #[test]

@@ -89,6 +89,11 @@ pub struct StateMessage {
     /// When the classifier published the state, ns since the Unix epoch (0 = unknown), so a
     /// subscriber with a synchronised clock can measure delivery latency.
     pub stamp_ns: u64,
+    /// Sprung mass the observer's model uses for this corner, kg (the online estimate when it
+    /// adapts); `null` for an observer without one. Added at the end, so version 1 still
+    /// decodes (a message without it reads as `null`).
+    #[serde(default)]
+    pub m_s_kg: Option<f64>,
 }
 
 /// `roadprof/<vehicle>/<corner>/road`, version 1.
@@ -173,6 +178,7 @@ mod tests {
             confidence: 0.875,
             status: Status::Ok,
             stamp_ns: 1_767_225_600_123_456_789,
+            m_s_kg: Some(412.5),
         }
     }
 
@@ -182,7 +188,7 @@ mod tests {
     fn state_json_golden() {
         assert_eq!(
             encode_state(&message()),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789,"m_s_kg":412.5}"#
         );
     }
 
@@ -194,11 +200,12 @@ mod tests {
             gd_n0_m3: None,
             freq_hz: None,
             confidence: 0.0,
+            m_s_kg: None,
             ..message()
         };
         assert_eq!(
             encode_state(&m),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789,"m_s_kg":null}"#
         );
     }
 
@@ -234,6 +241,9 @@ mod tests {
             decode_state(b"{\"v\":1"),
             Err(DecodeError::Json(_))
         ));
+        // A sender from before `m_s_kg` still decodes, as "no mass".
+        let old = text.replace(r#","m_s_kg":412.5"#, "");
+        assert_eq!(decode_state(old.as_bytes()).unwrap().m_s_kg, None);
         // A later compatible version may add fields.
         let extra = text.replace(r#""v":1,"#, r#""v":1,"new_field":[1,2],"#);
         assert_eq!(decode_state(extra.as_bytes()).unwrap(), m);

@@ -20,7 +20,7 @@ pub const REQUIRED_COLUMNS: [&str; 8] = [
 ];
 /// The header of the estimate CSV written by replay.
 pub const ESTIMATE_HEADER: &str =
-    "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid";
+    "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,m_s_kg";
 
 /// What can be wrong with a drive CSV. Every variant names the file and, where it applies, the
 /// line (1-based, header = line 1) and column.
@@ -451,6 +451,9 @@ impl<W: Write> EstimateWriter<W> {
         push_number(&mut self.line, &mut self.buf, r.psd_m2_per_hz);
         self.line.push(',');
         self.line.push(if e.road.valid { '1' } else { '0' });
+        // The observer model's sprung mass (0 = the observer has none), kept last.
+        self.line.push(',');
+        push_number(&mut self.line, &mut self.buf, e.m_s_kg);
         self.line.push('\n');
         self.out.write_all(self.line.as_bytes())
     }
@@ -481,6 +484,24 @@ mod tests {
     }
 
     const HEADER: &str = "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true\n";
+
+    #[test]
+    fn estimate_rows_end_with_the_sprung_mass() {
+        let mut w = EstimateWriter::new(Vec::new()).unwrap();
+        let e = Estimate {
+            t_s: 1.5,
+            v_mps: 10.0,
+            m_s_kg: 412.5,
+            ..Estimate::default()
+        };
+        w.write(&e).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let mut lines = text.lines();
+        assert!(lines.next().unwrap().ends_with(",valid,m_s_kg"));
+        let row = lines.next().unwrap();
+        assert_eq!(row.split(',').count(), ESTIMATE_HEADER.split(',').count());
+        assert!(row.ends_with(",0,412.5"), "{row}");
+    }
 
     #[test]
     fn reads_columns_in_any_order_and_ignores_extras() {

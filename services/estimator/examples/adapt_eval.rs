@@ -3,7 +3,12 @@
 //! ```text
 //! cargo run --release -p roadprof-estimator --example adapt_eval -- \
 //!     [--vehicles sedan,suv] [--scenarios urban,highway,random-iso] [--seeds 1,2,3] [--logu]
+//!     [--grid N]
+//! cargo run --release -p roadprof-estimator --example adapt_eval -- --startup
 //! ```
+//!
+//! `--grid N` tabulates Φ at N values of 1/m_s instead of the default; `--startup` times the
+//! observer's construction (sedan, 200 Hz and 1 kHz, with and without the adaptation's table).
 //!
 //! For every car preset, scenario and seed the drive is simulated with the car changed after
 //! calibration (sprung mass −10, 0, +20, +35 %; tyre stiffness ±15 %), with realistic sensor
@@ -100,6 +105,7 @@ fn main() {
     let mut scenarios = list("urban,highway,random-iso");
     let mut seeds: Vec<u64> = vec![1, 2, 3];
     let mut gd = GdChoice::GeometricMean;
+    let mut grid = KalmanSettings::default().mass_adaptation.grid_points;
     let mut it = std::env::args().skip(1);
     while let Some(x) = it.next() {
         let mut val = || it.next().unwrap_or_default();
@@ -108,6 +114,8 @@ fn main() {
             "--scenarios" => scenarios = list(&val()),
             "--seeds" => seeds = val().split(',').filter_map(|s| s.parse().ok()).collect(),
             "--logu" => gd = GdChoice::LogUniform,
+            "--grid" => grid = val().parse().unwrap_or(9),
+            "--startup" => return startup(),
             other => panic!("unknown argument {other}"),
         }
     }
@@ -120,7 +128,8 @@ fn main() {
         ("k_t −15 %", 1.0, 0.85),
         ("k_t +15 %", 1.0, 1.15),
     ];
-    let adapt = KalmanSettings::default();
+    let mut adapt = KalmanSettings::default();
+    adapt.mass_adaptation.grid_points = grid;
     let mut fixed = KalmanSettings::default();
     fixed.mass_adaptation.enabled = false;
     println!(
@@ -202,6 +211,31 @@ fn main() {
                     pool.resets
                 );
             }
+        }
+    }
+}
+
+/// Construction time of the observer (median of 5), with and without the mass table.
+fn startup() {
+    for rate in [200.0, 1000.0] {
+        for enabled in [false, true] {
+            let mut v = VehicleConfig::preset("sedan").unwrap_or_else(|e| panic!("{e}"));
+            v.noise = SensorNoise::REALISTIC;
+            v.sample_rate_hz = rate;
+            let mut s = KalmanSettings::default();
+            s.mass_adaptation.enabled = enabled;
+            let mut t: Vec<f64> = (0..5)
+                .map(|_| {
+                    let t0 = std::time::Instant::now();
+                    let o = KalmanObserver::new(&v, &s).unwrap_or_else(|e| panic!("{e}"));
+                    std::hint::black_box(&o);
+                    t0.elapsed().as_secs_f64()
+                })
+                .collect();
+            println!(
+                "{rate} Hz, adaptation {enabled}: {:.1} ms",
+                1e3 * median(&mut t)
+            );
         }
     }
 }

@@ -108,6 +108,8 @@ pub struct Estimate {
     /// Sprung mass of the observer's model when this row came out of the observer, kg; 0 when
     /// the observer has none (see [`RoadObserver::sprung_mass_kg`]).
     pub m_s_kg: f64,
+    /// The observer's adaptation resets so far, saturated (see [`AlignedRoad`]).
+    pub adaptation_resets: u32,
 }
 
 /// A road output paired with the time and speed of the sample it belongs to: what the observer
@@ -123,6 +125,13 @@ pub struct AlignedRoad {
     /// Sprung mass of the observer's model when the estimate came out, kg; 0 when the
     /// observer has none (see [`RoadObserver::sprung_mass_kg`]).
     pub m_s_kg: f64,
+    /// The observer's adaptation resets so far ([`ObserverHealth::adaptation_resets`],
+    /// saturated), so that it reaches the services downstream.
+    pub adaptation_resets: u32,
+}
+
+fn saturated(n: u64) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
 }
 
 /// An observer with its look-ahead alignment: one [`AlignedRoad`] out per sample in, delayed by
@@ -157,11 +166,13 @@ impl ObserverStage {
         let road = self.observer.step(m)?;
         let (t_s, v_mps) = self.pending.pop_front()?;
         let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
+        let adaptation_resets = saturated(self.observer.health().adaptation_resets);
         Some(AlignedRoad {
             t_s,
             v_mps,
             road,
             m_s_kg,
+            adaptation_resets,
         })
     }
 
@@ -169,6 +180,7 @@ impl ObserverStage {
     pub fn finish(&mut self, out: &mut dyn FnMut(AlignedRoad)) {
         let pending = &mut self.pending;
         let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
+        let adaptation_resets = saturated(self.observer.health().adaptation_resets);
         self.observer.finish(&mut |road| {
             if let Some((t_s, v_mps)) = pending.pop_front() {
                 out(AlignedRoad {
@@ -176,6 +188,7 @@ impl ObserverStage {
                     v_mps,
                     road,
                     m_s_kg,
+                    adaptation_resets,
                 });
             }
         });
@@ -220,6 +233,7 @@ impl ClassifierStage {
             road: a.road,
             roughness,
             m_s_kg: a.m_s_kg,
+            adaptation_resets: a.adaptation_resets,
         })
     }
 
@@ -234,6 +248,7 @@ impl ClassifierStage {
                     road: a.road,
                     roughness,
                     m_s_kg: a.m_s_kg,
+                    adaptation_resets: a.adaptation_resets,
                 });
             }
         });
