@@ -10,7 +10,7 @@
 //!   (`restart_initial_ms`, doubling per crash in a row up to `restart_max_ms`, reset after
 //!   `stable_after_s` of running). Exit status 2 means a permanent error (configuration, bad
 //!   CSV): not restarted. A clean exit (0) is not a crash.
-//! - On a terminal, a live status block: one line per corner (speed, class, Gd(n0), states,
+//! - On a terminal, a live status block: one line per corner (speed, class, Gd(n0), m_s, states,
 //!   drops = `seq` gaps seen anywhere downstream of acquisition, invalid samples) under one line
 //!   of service health. Children's log lines are printed above it.
 //! - Ctrl-C / SIGTERM: SIGTERM to every child (acquisition first), SIGKILL after
@@ -274,10 +274,11 @@ fn status_lines(
             Some(s) => {
                 let class = s.class().map_or('-', |c| c.letter());
                 format!(
-                    "  {}  v {:6.1} km/h  class {class}  Gd {:9.3e} m³  {:8.0} m  states {:9}  drops {:6}  invalid {:6}",
+                    "  {}  v {:6.1} km/h  class {class}  Gd {:9.3e} m³  m_s {:5.0} kg  {:8.0} m  states {:9}  drops {:6}  invalid {:6}",
                     corner.name(),
                     s.v_mps * 3.6,
                     s.gd_n0_m3,
+                    s.m_s_kg,
                     s.distance_m,
                     view.states,
                     drops,

@@ -62,6 +62,7 @@ pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
         confidence: finite_or_zero(s.confidence).clamp(0.0, 1.0),
         status: s.status,
         stamp_ns: monotonic_to_unix_ns(s.t_ns),
+        m_s_kg: finite(s.m_s_kg),
     }
 }
 
@@ -402,6 +403,8 @@ mod tests {
             status: Status::Ok,
             t_ns: 0,
             source_t_ns: 0,
+            m_s_kg: 400.0,
+            adaptation_resets: 0,
         }
     }
 

@@ -97,6 +97,8 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         status,
         t_ns: rs.t_ns,
         source_t_ns: rs.source_t_ns,
+        m_s_kg: unknown(rs.m_s_kg),
+        adaptation_resets: rs.adaptation_resets,
     })
 }
 

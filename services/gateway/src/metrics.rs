@@ -12,7 +12,7 @@ use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::{Registry, Unit};
-use std::sync::atomic::AtomicU64;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::model::{Corner, CornerState, Counters, ServiceKind};
 
@@ -53,6 +53,10 @@ pub struct Metrics {
     class: Family<CornerLabel, Gauge>,
     gd: Family<CornerLabel, FGauge>,
     speed: Family<CornerLabel, FGauge>,
+    sprung_mass: Family<CornerLabel, FGauge>,
+    adaptation_resets: Family<CornerLabel, Counter>,
+    /// Last cumulative adaptation-reset count seen per corner ([`Corner::index`]).
+    last_adaptation_resets: [AtomicU64; 4],
     latency: Histogram,
     publications: Family<KindLabel, Counter>,
     publish_drops: Counter,
@@ -85,6 +89,9 @@ impl Metrics {
             class: Family::default(),
             gd: Family::default(),
             speed: Family::default(),
+            sprung_mass: Family::default(),
+            adaptation_resets: Family::default(),
+            last_adaptation_resets: Default::default(),
             latency: Histogram::new(latency_buckets()),
             publications: Family::default(),
             publish_drops: Counter::default(),
@@ -142,6 +149,16 @@ impl Metrics {
             "Vehicle speed seen by each corner, m/s",
             m.speed.clone(),
         );
+        registry.register(
+            "sprung_mass_kg",
+            "Sprung mass the observer's model uses per corner (online-adapted), kg (NaN when the observer has none)",
+            m.sprung_mass.clone(),
+        );
+        registry.register(
+            "mass_adaptation_resets",
+            "Times the observer's sprung-mass adaptation diverged and was reset to the calibrated value, per corner",
+            m.adaptation_resets.clone(),
+        );
         registry.register_with_unit(
             "end_to_end_latency",
             "Time from acquisition publishing a sample to the gateway receiving its road state",
@@ -178,6 +195,19 @@ impl Metrics {
                 f64::NAN
             });
         self.speed.get_or_create(&label).set(s.speed_mps);
+        self.sprung_mass
+            .get_or_create(&label)
+            .set(if s.m_s_kg.is_finite() {
+                s.m_s_kg
+            } else {
+                f64::NAN
+            });
+        // Cumulative in the states: add the increase (the new value after an observer restart).
+        let now = u64::from(s.adaptation_resets);
+        let slot = &self.last_adaptation_resets[s.corner.index() % 4];
+        let last = slot.swap(now, Ordering::Relaxed);
+        let grow = if now >= last { now - last } else { now };
+        self.adaptation_resets.get_or_create(&label).inc_by(grow);
         if let Some(l) = latency_s.filter(|l| l.is_finite() && *l >= 0.0) {
             self.latency.observe(l);
         }
@@ -239,6 +269,7 @@ impl Metrics {
             let _ = self.states.get_or_create(&label);
             let _ = self.class.get_or_create(&label);
             let _ = self.observer_resets.get_or_create(&label);
+            let _ = self.adaptation_resets.get_or_create(&label);
         }
         for kind in ["state", "road"] {
             let _ = self.publications.get_or_create(&KindLabel { kind });
@@ -282,6 +313,8 @@ mod tests {
             status: crate::model::Status::Ok,
             t_ns: 0,
             source_t_ns: 0,
+            m_s_kg: 400.0,
+            adaptation_resets: 0,
         }
     }
 
@@ -324,6 +357,15 @@ mod tests {
         m.touch_corners(&Corner::ALL);
         m.on_state(&state(Corner::FL, Some(IsoClass::C), 3e-4), Some(0.002));
         m.on_state(&state(Corner::RR, None, f64::NAN), Some(f64::NAN));
+        let reset = |n| CornerState {
+            adaptation_resets: n,
+            m_s_kg: f64::NAN,
+            ..state(Corner::FR, None, f64::NAN)
+        };
+        m.on_state(&reset(2), None);
+        m.on_state(&reset(3), None);
+        // Observer restarted: its count starts again.
+        m.on_state(&reset(1), None);
         m.set_service(ServiceKind::Classifier, true, Some(0.25));
         m.set_service(ServiceKind::Observer, false, None);
         let t = m.render();
@@ -336,6 +378,16 @@ mod tests {
         );
         assert!(value(&t, r#"roadprof_gd_n0_cubic_meters{corner="RR"}"#).is_nan());
         assert_eq!(value(&t, r#"roadprof_states_total{corner="FL"}"#), 1.0);
+        assert_eq!(value(&t, r#"roadprof_sprung_mass_kg{corner="FL"}"#), 400.0);
+        assert!(value(&t, r#"roadprof_sprung_mass_kg{corner="FR"}"#).is_nan());
+        assert_eq!(
+            value(&t, r#"roadprof_mass_adaptation_resets_total{corner="FR"}"#),
+            4.0
+        );
+        assert_eq!(
+            value(&t, r#"roadprof_mass_adaptation_resets_total{corner="RL"}"#),
+            0.0
+        );
         assert_eq!(
             value(&t, r#"roadprof_service_up{service="classifier"}"#),
             1.0

@@ -54,6 +54,12 @@ pub struct CornerState {
     /// When acquisition published the sample behind it, host `CLOCK_MONOTONIC` ns (0 =
     /// unknown): the start of the end-to-end latency.
     pub source_t_ns: u64,
+    /// Sprung mass the observer's model uses for this corner, kg (online-adapted); NaN when
+    /// the observer has none.
+    pub m_s_kg: f64,
+    /// Times the observer's online adaptation reset to the calibrated car so far (cumulative
+    /// since the observer started).
+    pub adaptation_resets: u32,
 }
 
 /// One road-height estimate of one corner (what the observer publishes per sample).

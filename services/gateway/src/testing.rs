@@ -68,5 +68,7 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         },
         t_ns: 0,
         source_t_ns: 0,
+        m_s_kg: 400.0,
+        adaptation_resets: 0,
     }
 }
