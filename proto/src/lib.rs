@@ -5,8 +5,8 @@
 //! | service name (per vehicle id `V`) | payload | publisher → subscribers |
 //! |---|---|---|
 //! | `roadprof/V/samples` | [`CornerSample`] (96 B) | acquisition → observer, `tap`, gateway |
-//! | `roadprof/V/estimates` | [`RoadEstimate`] (56 B) | observer → classifier, `tap`, gateway |
-//! | `roadprof/V/states` | [`RoadState`] (128 B) | classifier → `up`, `tap`, gateway, damper controller |
+//! | `roadprof/V/estimates` | [`RoadEstimate`] (64 B) | observer → classifier, `tap`, gateway |
+//! | `roadprof/V/states` | [`RoadState`] (136 B) | classifier → `up`, `tap`, gateway, damper controller |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
 //! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: gateway, tools → service; one JSON change per request |
 //!
@@ -418,7 +418,7 @@ pub mod event_kind {
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.RoadEstimate.v1")]
+#[type_name("roadprof.RoadEstimate.v2")]
 #[repr(C)]
 pub struct RoadEstimate {
     /// `seq` of the [`CornerSample`] this estimate describes.
@@ -434,12 +434,17 @@ pub struct RoadEstimate {
     pub v_mps: f64,
     /// Estimated road height, m (bit-exact).
     pub z_r_hat_m: f64,
+    /// Sprung mass of the observer's model, kg (the online estimate when it adapts); 0 for an
+    /// observer without one (the paper's). Bit-exact.
+    pub m_s_kg: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// [`estimate_flags`] bits.
     pub flags: u8,
     /// Zero.
-    pub reserved: [u8; 6],
+    pub reserved: [u8; 2],
+    /// Times the observer's online adaptation reset to the calibrated car so far.
+    pub adaptation_resets: u32,
 }
 
 impl Default for RoadEstimate {
@@ -451,9 +456,11 @@ impl Default for RoadEstimate {
             t_s: 0.0,
             v_mps: 0.0,
             z_r_hat_m: 0.0,
+            m_s_kg: 0.0,
             corner: 0,
             flags: 0,
-            reserved: [0; 6],
+            reserved: [0; 2],
+            adaptation_resets: 0,
         }
     }
 }
@@ -477,11 +484,15 @@ impl RoadEstimate {
             flags = (flags | estimate_flags::SANITISED) & !estimate_flags::VALID;
             0.0
         };
+        // The core never gives a non-finite mass; a corrupt one is sent as "none" (0).
+        let m_s_kg = if a.m_s_kg.is_finite() { a.m_s_kg } else { 0.0 };
         RoadEstimate {
             source_t_ns,
             t_s: a.t_s,
             v_mps,
             z_r_hat_m,
+            m_s_kg,
+            adaptation_resets: a.adaptation_resets,
             corner: corner as u8,
             flags,
             ..RoadEstimate::default()
@@ -517,6 +528,8 @@ impl RoadEstimate {
                 z_r_hat_m: self.z_r_hat_m,
                 valid: self.flags & estimate_flags::VALID != 0,
             },
+            m_s_kg: self.m_s_kg,
+            adaptation_resets: self.adaptation_resets,
         }
     }
 }
@@ -565,6 +578,9 @@ pub struct RoadState {
     pub event_length_m: f64,
     /// With `EVENT`: the classifier's distance at the event's start, m.
     pub event_distance_m: f64,
+    /// Sprung mass of the observer's model, kg (the online estimate when it adapts); 0 for an
+    /// observer without one (the paper's).
+    pub m_s_kg: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// ISO class index (0 = A … 7 = H) or [`CLASS_NONE`] while no decision is made.
@@ -574,7 +590,8 @@ pub struct RoadState {
     /// [`event_kind`] code (`NONE` without `EVENT`).
     pub event_kind: u8,
     /// Zero.
-    pub reserved: [u8; 4],
+    /// Times the observer's online adaptation reset to the calibrated car so far.
+    pub adaptation_resets: u32,
 }
 
 impl Default for RoadState {
@@ -595,11 +612,12 @@ impl Default for RoadState {
             event_depth_m: 0.0,
             event_length_m: 0.0,
             event_distance_m: 0.0,
+            m_s_kg: 0.0,
             corner: 0,
             class: CLASS_NONE,
             flags: 0,
             event_kind: event_kind::NONE,
-            reserved: [0; 4],
+            adaptation_resets: 0,
         }
     }
 }
@@ -641,6 +659,7 @@ impl RoadState {
         if kind != event_kind::NONE {
             flags |= estimate_flags::EVENT;
         }
+        let m_s_kg = fin(e.m_s_kg);
         let v_mps = if e.v_mps.is_finite() {
             e.v_mps
         } else {
@@ -664,6 +683,8 @@ impl RoadState {
             event_depth_m: depth,
             event_length_m: length,
             event_distance_m: at,
+            m_s_kg,
+            adaptation_resets: e.adaptation_resets,
             corner: corner as u8,
             class: class_to_wire(r.class),
             flags,
@@ -716,6 +737,8 @@ impl RoadState {
                 waviness: self.waviness,
                 event: self.event(),
             },
+            m_s_kg: self.m_s_kg,
+            adaptation_resets: self.adaptation_resets,
         }
     }
 
@@ -1127,20 +1150,24 @@ mod tests {
         assert_eq!(offset_of!(CornerSample, corner), 90);
         assert_eq!(offset_of!(CornerSample, flags), 92);
 
-        assert_eq!(size_of::<RoadEstimate>(), 56);
+        assert_eq!(size_of::<RoadEstimate>(), 64);
         assert_eq!(align_of::<RoadEstimate>(), 8);
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
-        assert_eq!(offset_of!(RoadEstimate, corner), 48);
+        assert_eq!(offset_of!(RoadEstimate, m_s_kg), 48);
+        assert_eq!(offset_of!(RoadEstimate, corner), 56);
+        assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 60);
 
-        assert_eq!(size_of::<RoadState>(), 128);
+        assert_eq!(size_of::<RoadState>(), 136);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
         assert_eq!(offset_of!(RoadState, waviness), 88);
         assert_eq!(offset_of!(RoadState, event_depth_m), 96);
         assert_eq!(offset_of!(RoadState, event_distance_m), 112);
-        assert_eq!(offset_of!(RoadState, corner), 120);
-        assert_eq!(offset_of!(RoadState, class), 121);
-        assert_eq!(offset_of!(RoadState, event_kind), 123);
+        assert_eq!(offset_of!(RoadState, m_s_kg), 120);
+        assert_eq!(offset_of!(RoadState, corner), 128);
+        assert_eq!(offset_of!(RoadState, class), 129);
+        assert_eq!(offset_of!(RoadState, event_kind), 131);
+        assert_eq!(offset_of!(RoadState, adaptation_resets), 132);
 
         assert_eq!(size_of::<Heartbeat>(), 176);
         assert_eq!(align_of::<Heartbeat>(), 8);
@@ -1168,7 +1195,7 @@ mod tests {
             names,
             [
                 "roadprof.CornerSample.v1",
-                "roadprof.RoadEstimate.v1",
+                "roadprof.RoadEstimate.v2",
                 "roadprof.RoadState.v2",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v2",
@@ -1247,6 +1274,8 @@ mod tests {
                 z_r_hat_m: -1.2345678901234567e-3,
                 valid: true,
             },
+            m_s_kg: 412.3456789,
+            adaptation_resets: 3,
         };
         let w = RoadEstimate::from_aligned(Corner::FR, &a, 42);
         assert_eq!(w.aligned(), a);
@@ -1272,6 +1301,8 @@ mod tests {
                 waviness: 2.17,
                 event: None,
             },
+            m_s_kg: a.m_s_kg,
+            adaptation_resets: a.adaptation_resets,
         };
         let s = RoadState::from_estimate(Corner::RR, &e, 12.5, 7);
         assert_eq!(s.estimate(), e);
@@ -1312,6 +1343,7 @@ mod tests {
         let back: RoadState = serde_json::from_str(&json).unwrap();
         assert_eq!(back, s);
         assert!(json.contains("\"gd_n0_m3\":"), "{json}");
+        assert!(json.contains("\"m_s_kg\":412.3456789"), "{json}");
     }
 
     #[test]

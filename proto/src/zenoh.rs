@@ -97,6 +97,11 @@ pub struct StateMessage {
     /// A short event reported on this state's sample (`null` when none).
     #[serde(default)]
     pub event: Option<EventMessage>,
+    /// Sprung mass the observer's model uses for this corner, kg (the online estimate when it
+    /// adapts); `null` for an observer without one. Added at the end, so version 1 still
+    /// decodes (a message without it reads as `null`).
+    #[serde(default)]
+    pub m_s_kg: Option<f64>,
 }
 
 /// A short event on the road (pothole, bump, joint), part of a [`StateMessage`].
@@ -201,6 +206,7 @@ mod tests {
                 length_m: 0.55,
                 distance_m: 176.25,
             }),
+            m_s_kg: Some(412.5),
         }
     }
 
@@ -210,7 +216,7 @@ mod tests {
     fn state_json_golden() {
         assert_eq!(
             encode_state(&message()),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789,"waviness":2.125,"event":{"kind":"pothole","height_m":-0.034,"length_m":0.55,"distance_m":176.25}}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789,"waviness":2.125,"event":{"kind":"pothole","height_m":-0.034,"length_m":0.55,"distance_m":176.25},"m_s_kg":412.5}"#
         );
     }
 
@@ -224,11 +230,12 @@ mod tests {
             confidence: 0.0,
             waviness: None,
             event: None,
+            m_s_kg: None,
             ..message()
         };
         assert_eq!(
             encode_state(&m),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789,"waviness":null,"event":null}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789,"waviness":null,"event":null,"m_s_kg":null}"#
         );
     }
 
@@ -268,6 +275,9 @@ mod tests {
         let old = r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":1,"t_s":0.5,"distance_m":1.0,"speed_mps":2.0,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":null,"confidence":0.0,"status":"settling","stamp_ns":0}"#;
         let d = decode_state(old.as_bytes()).unwrap();
         assert_eq!((d.waviness, d.event), (None, None));
+        // A sender from before `m_s_kg` still decodes, as "no mass".
+        let old = text.replace(r#","m_s_kg":412.5"#, "");
+        assert_eq!(decode_state(old.as_bytes()).unwrap().m_s_kg, None);
         // A later compatible version may add fields.
         let extra = text.replace(r#""v":1,"#, r#""v":1,"new_field":[1,2],"#);
         assert_eq!(decode_state(extra.as_bytes()).unwrap(), m);

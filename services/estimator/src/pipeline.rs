@@ -27,6 +27,9 @@ pub struct ObserverHealth {
     pub missing_samples: u64,
     /// Times divergence was detected and the state reset.
     pub resets: u64,
+    /// Times the online parameter adaptation (sprung mass) diverged and was reset to the
+    /// calibrated value.
+    pub adaptation_resets: u64,
 }
 
 /// A road observer: sensors in, road height out.
@@ -45,6 +48,11 @@ pub trait RoadObserver: Send {
     /// Current adaptive parameters (θ for the paper's observer), for plots; empty if none.
     fn parameters(&self) -> &[f64] {
         &[]
+    }
+    /// Sprung mass the observer's model uses now, kg (the online estimate when it adapts, else
+    /// the calibrated value); `None` for an observer without a physical model (the paper's).
+    fn sprung_mass_kg(&self) -> Option<f64> {
+        None
     }
 }
 
@@ -127,6 +135,11 @@ pub struct Estimate {
     pub road: RoadOutput,
     /// Roughness and class.
     pub roughness: Roughness,
+    /// Sprung mass of the observer's model when this row came out of the observer, kg; 0 when
+    /// the observer has none (see [`RoadObserver::sprung_mass_kg`]).
+    pub m_s_kg: f64,
+    /// The observer's adaptation resets so far, saturated (see [`AlignedRoad`]).
+    pub adaptation_resets: u32,
 }
 
 /// A road output paired with the time and speed of the sample it belongs to: what the observer
@@ -139,6 +152,16 @@ pub struct AlignedRoad {
     pub v_mps: f64,
     /// The road estimate for that sample.
     pub road: RoadOutput,
+    /// Sprung mass of the observer's model when the estimate came out, kg; 0 when the
+    /// observer has none (see [`RoadObserver::sprung_mass_kg`]).
+    pub m_s_kg: f64,
+    /// The observer's adaptation resets so far ([`ObserverHealth::adaptation_resets`],
+    /// saturated), so that it reaches the services downstream.
+    pub adaptation_resets: u32,
+}
+
+fn saturated(n: u64) -> u32 {
+    u32::try_from(n).unwrap_or(u32::MAX)
 }
 
 /// An observer with its look-ahead alignment: one [`AlignedRoad`] out per sample in, delayed by
@@ -172,15 +195,31 @@ impl ObserverStage {
         self.pending.push_back((m.t_s, m.v_mps));
         let road = self.observer.step(m)?;
         let (t_s, v_mps) = self.pending.pop_front()?;
-        Some(AlignedRoad { t_s, v_mps, road })
+        let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
+        let adaptation_resets = saturated(self.observer.health().adaptation_resets);
+        Some(AlignedRoad {
+            t_s,
+            v_mps,
+            road,
+            m_s_kg,
+            adaptation_resets,
+        })
     }
 
     /// Flushes the outputs held back by the look-ahead (end of drive), in order.
     pub fn finish(&mut self, out: &mut dyn FnMut(AlignedRoad)) {
         let pending = &mut self.pending;
+        let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
+        let adaptation_resets = saturated(self.observer.health().adaptation_resets);
         self.observer.finish(&mut |road| {
             if let Some((t_s, v_mps)) = pending.pop_front() {
-                out(AlignedRoad { t_s, v_mps, road });
+                out(AlignedRoad {
+                    t_s,
+                    v_mps,
+                    road,
+                    m_s_kg,
+                    adaptation_resets,
+                });
             }
         });
         self.pending.clear();
@@ -223,6 +262,8 @@ impl ClassifierStage {
             v_mps: a.v_mps,
             road: a.road,
             roughness,
+            m_s_kg: a.m_s_kg,
+            adaptation_resets: a.adaptation_resets,
         })
     }
 
@@ -236,6 +277,8 @@ impl ClassifierStage {
                     v_mps: a.v_mps,
                     road: a.road,
                     roughness,
+                    m_s_kg: a.m_s_kg,
+                    adaptation_resets: a.adaptation_resets,
                 });
             }
         });

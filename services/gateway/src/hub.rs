@@ -64,6 +64,7 @@ pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
         stamp_ns: monotonic_to_unix_ns(s.t_ns),
         waviness: finite(s.waviness).filter(|w| *w > 0.0),
         event: s.event,
+        m_s_kg: finite(s.m_s_kg),
     }
 }
 
@@ -406,6 +407,8 @@ mod tests {
             status: Status::Ok,
             t_ns: 0,
             source_t_ns: 0,
+            m_s_kg: 400.0,
+            adaptation_resets: 0,
         }
     }
 
