@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! roadprof simulate --scenario random-iso --vehicle sedan --seed 4 --out drive.csv
-//! roadprof identify calib.csv --out vehicle.toml
+//! roadprof identify calib.csv --out vehicle.toml      # from the sensor columns alone
 //! roadprof replay drive.csv --vehicle vehicle.toml --out estimates.csv
 //! roadprof evaluate drive.csv --vehicle vehicle.toml [--json] [--report DIR] [--compare]
 //! roadprof demo            # the quick-start main job
@@ -27,11 +27,13 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use roadprof_estimator::arx::{ArxSettings, Prefilter, identify_arx};
 use roadprof_estimator::drive::{Drive, DriveSample};
+use roadprof_estimator::kalman::KalmanSettings;
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::qc_identify::identify_quarter_car;
 use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
 use roadprof_estimator::scenario::{SCENARIO_NAMES, build_scenario};
+use roadprof_estimator::self_calib::{SelfCalibSettings, kalman_road, self_calibrate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 use crate::csv_io::{DriveReader, EstimateWriter, read_drive, write_drive};
@@ -51,8 +53,8 @@ struct Cli {
 enum Command {
     /// Simulate a drive of a quarter car over ISO 8608 roads; writes the drive CSV and a JSON sidecar.
     Simulate(SimulateArgs),
-    /// Fit the vehicle model (ARX for the paper's observer; physical parameters and sensor noise)
-    /// from a calibration drive that has `z_r_true`; writes a vehicle TOML.
+    /// Fit the vehicle model (physical parameters with standard errors, sensor noise, ARX for the
+    /// paper's observer) from the sensor columns of an ordinary drive; writes a vehicle TOML.
     Identify(IdentifyArgs),
     /// Run an estimator over a drive CSV; writes the estimate CSV (one row per input sample).
     Replay(ReplayArgs),
@@ -144,8 +146,17 @@ impl MethodArgs {
 
 #[derive(Args)]
 struct IdentifyArgs {
-    /// Calibration drive CSV with a `z_r_true` column.
+    /// Calibration drive CSV: about two minutes of ordinary driving. Only the sensor columns are
+    /// used; `z_r_true`, when present, only reports the identification's error.
     calib: PathBuf,
+    /// Fit against the true road (`z_r_true`, the old path, for comparison) instead of from the
+    /// sensors alone.
+    #[arg(long)]
+    with_truth: bool,
+    /// Geometric scale of the drive's roads (1 = full size, 0.2 for the paper's 1:5 rig car),
+    /// written into the vehicle file.
+    #[arg(long, default_value_t = 1.0)]
+    road_scale: f64,
     /// Output vehicle TOML.
     #[arg(long)]
     out: PathBuf,
@@ -353,14 +364,31 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
     Ok(())
 }
 
-/// Identification of everything the estimators need, from one calibration drive.
+/// `value ± se unit (truth-based fit: t, +x %)` for the identification report.
+fn with_error(value: f64, se: f64, truth: Option<f64>, unit: &str, digits: usize) -> String {
+    let mut out = format!("{value:.digits$} ± {se:.digits$} {unit}");
+    if let Some(t) = truth {
+        out += &format!(
+            " (truth-based fit: {t:.digits$}, {:+.1} %)",
+            100.0 * (value / t - 1.0)
+        );
+    }
+    out
+}
+
+/// Identification of everything the estimators need, from one calibration drive: from the
+/// sensor columns alone (default) or against the true road (`--with-truth`).
 fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
     let (drive, stats) = read_drive(&a.calib)?;
-    if !drive.has_road_truth() {
+    let has_truth = drive.has_road_truth();
+    if a.with_truth && !has_truth {
         bail!(
-            "{}: identification needs the true road: column 'z_r_true' is missing or has gaps",
+            "{}: --with-truth needs the true road: column 'z_r_true' is missing or has gaps",
             a.calib.display()
         );
+    }
+    if !(a.road_scale.is_finite() && (1e-3..=1e3).contains(&a.road_scale)) {
+        bail!("--road-scale {}: expected 0.001 .. 1000", a.road_scale);
     }
     let output = match a.output.as_str() {
         "def-plus-us" => OutputSignal::DeflectionPlusUnsprung,
@@ -368,11 +396,154 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         other => bail!("--output {other}: expected def-plus-us or z-s"),
     };
     let fs = drive.sample_rate_hz;
-    let u: Vec<f64> = drive
-        .samples
-        .iter()
-        .map(|s| s.z_r_true_m.unwrap_or(f64::NAN))
-        .collect();
+    let name = a.name.clone().unwrap_or_else(|| {
+        a.out
+            .file_stem()
+            .map_or("vehicle".into(), |s| s.to_string_lossy().into_owned())
+    });
+    // The truth-based fit: the identification itself with --with-truth, else only a reference.
+    let truth_fit = if has_truth {
+        Some(identify_quarter_car(&drive.samples, fs))
+    } else {
+        None
+    };
+    let mut text = String::new();
+    use std::fmt::Write as _;
+    let _ = writeln!(
+        text,
+        "identified from {} ({} rows, {} with missing values, {} Hz), {}",
+        a.calib.display(),
+        stats.rows,
+        stats.missing_rows,
+        fs,
+        if a.with_truth {
+            "against the true road (--with-truth)"
+        } else {
+            "from the sensor columns alone"
+        }
+    );
+    let (params, noise) = if a.with_truth {
+        let qc = match truth_fit.clone() {
+            Some(Ok(qc)) => qc,
+            Some(Err(e)) => bail!("quarter-car fit: {e}"),
+            None => bail!("quarter-car fit: no true road"),
+        };
+        let p = &qc.params;
+        let _ = writeln!(
+            text,
+            "quarter car: m_s {:.2} kg, m_us {:.3} kg, k_s {:.0} N/m, k_t {:.0} N/m, c {:.1} N·s/m",
+            p.m_s_kg, p.m_us_kg, p.k_s_n_per_m, p.k_t_n_per_m, p.c_nominal_ns_per_m
+        );
+        let _ = writeln!(
+            text,
+            "fit R²: sprung {:.4}, tyre {:.4}, damper {:.4}; k_s cross-check from the tyre equation {:.0} N/m",
+            qc.sprung_fit.r_squared,
+            qc.tyre_fit.r_squared,
+            qc.damper_fit.r_squared,
+            qc.k_s_from_tyre_n_per_m
+        );
+        (qc.params, qc.noise)
+    } else {
+        let settings = SelfCalibSettings {
+            road_scale: a.road_scale,
+            ..SelfCalibSettings::default()
+        };
+        let sc = self_calibrate(&drive.samples, fs, &settings)
+            .map_err(|e| anyhow!("{}: {e}", a.calib.display()))?;
+        let t = match &truth_fit {
+            Some(Ok(t)) => Some(&t.params),
+            _ => None,
+        };
+        let _ = writeln!(
+            text,
+            "m_s  {}",
+            with_error(sc.m_s.value, sc.m_s.std_err, t.map(|t| t.m_s_kg), "kg", 2)
+        );
+        let _ = writeln!(
+            text,
+            "m_us {}",
+            with_error(
+                sc.m_us.value,
+                sc.m_us.std_err,
+                t.map(|t| t.m_us_kg),
+                "kg",
+                3
+            )
+        );
+        let _ = writeln!(
+            text,
+            "k_s  {}",
+            with_error(
+                sc.k_s.value,
+                sc.k_s.std_err,
+                t.map(|t| t.k_s_n_per_m),
+                "N/m",
+                0
+            )
+        );
+        let _ = writeln!(
+            text,
+            "k_t  {}",
+            with_error(
+                sc.k_t.value,
+                sc.k_t.std_err,
+                t.map(|t| t.k_t_n_per_m),
+                "N/m",
+                0
+            )
+        );
+        let _ = writeln!(
+            text,
+            "c    {} (the drive's mean damping)",
+            with_error(
+                sc.c.value,
+                sc.c.std_err,
+                t.map(|t| t.c_nominal_ns_per_m),
+                "N·s/m",
+                1
+            )
+        );
+        let _ = writeln!(
+            text,
+            "fit: sprung R² {:.4}, damper R² {:.4}; wheel: instrumental variables on {} rows ({:.1} s above walking pace)",
+            sc.sprung_fit.r_squared, sc.damper_fit.r_squared, sc.wheel_rows, sc.moving_s
+        );
+        if let Some(Err(e)) = &truth_fit {
+            let _ = writeln!(text, "(truth-based reference fit failed: {e})");
+        }
+        (sc.params, sc.noise)
+    };
+    let mut vehicle = VehicleConfig {
+        name,
+        sample_rate_hz: fs,
+        road_scale: a.road_scale,
+        quarter_car: params,
+        noise,
+        arx: None,
+    };
+    vehicle
+        .validate()
+        .map_err(|e| anyhow!("identified vehicle: {e}"))?;
+    let p = &vehicle.quarter_car;
+    let (body, wheel) = p.natural_frequencies_hz();
+    let _ = writeln!(
+        text,
+        "modes: body {body:.2} Hz, wheel {wheel:.2} Hz; sensor noise (std per sample): positions {:.3e} m, accelerations {:.3e} m/s², force {:.3} N",
+        vehicle.noise.pos_m, vehicle.noise.acc_mps2, vehicle.noise.force_n
+    );
+
+    // The paper observer's ARX model: its input is the true road with --with-truth, else the
+    // Kalman road estimate of the self-calibrated car.
+    let u: Vec<f64> = if a.with_truth {
+        drive
+            .samples
+            .iter()
+            .map(|s| s.z_r_true_m.unwrap_or(f64::NAN))
+            .collect()
+    } else {
+        kalman_road(&vehicle, &drive.samples, &KalmanSettings::default())
+            .map_err(|e| anyhow!("Kalman road for the ARX fit: {e}"))?
+    };
     let y: Vec<f64> = drive.samples.iter().map(|s| output.of(&s.m)).collect();
     let settings = ArxSettings {
         n_a: a.na,
@@ -405,38 +576,19 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
             bail!("ARX fit of {}: {e}{hint}", a.calib.display());
         }
     };
-    let qc =
-        identify_quarter_car(&drive.samples, fs).map_err(|e| anyhow!("quarter-car fit: {e}"))?;
-    let name = a.name.clone().unwrap_or_else(|| {
-        a.out
-            .file_stem()
-            .map_or("vehicle".into(), |s| s.to_string_lossy().into_owned())
-    });
-    let vehicle = VehicleConfig {
-        name,
-        sample_rate_hz: fs,
-        road_scale: 1.0,
-        quarter_car: qc.params.clone(),
-        noise: qc.noise,
-        arx: Some(arx.model.clone()),
-    };
-    vehicle
-        .validate()
-        .map_err(|e| anyhow!("identified vehicle: {e}"))?;
-    let mut text = String::new();
-    use std::fmt::Write as _;
     let _ = writeln!(
         text,
-        "identified from {} ({} rows, {} with missing values, {} Hz)",
-        a.calib.display(),
-        stats.rows,
-        stats.missing_rows,
-        fs
-    );
-    let _ = writeln!(
-        text,
-        "ARX nA={} nB={} d={}: fit {:.2} % on held-out data ({:.2} % on training data)",
-        a.na, a.nb, a.delay, arx.fit_percent_holdout, arx.fit_percent_train
+        "ARX nA={} nB={} d={} (input: {}): fit {:.2} % on held-out data ({:.2} % on training data)",
+        a.na,
+        a.nb,
+        a.delay,
+        if a.with_truth {
+            "z_r_true"
+        } else {
+            "the Kalman road estimate"
+        },
+        arx.fit_percent_holdout,
+        arx.fit_percent_train
     );
     let poles: Vec<String> = arx
         .poles
@@ -444,31 +596,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         .map(|(re, im)| format!("{re:.4}{im:+.4}i (|z|={:.4})", re.hypot(*im)))
         .collect();
     let _ = writeln!(text, "ARX poles: {}", poles.join(", "));
-    let p = &qc.params;
-    let _ = writeln!(
-        text,
-        "quarter car: m_s {:.2} kg, m_us {:.3} kg, k_s {:.0} N/m, k_t {:.0} N/m, c {:.1} N·s/m (body {:.2} Hz, wheel {:.2} Hz)",
-        p.m_s_kg,
-        p.m_us_kg,
-        p.k_s_n_per_m,
-        p.k_t_n_per_m,
-        p.c_nominal_ns_per_m,
-        p.natural_frequencies_hz().0,
-        p.natural_frequencies_hz().1
-    );
-    let _ = writeln!(
-        text,
-        "fit R²: sprung {:.4}, tyre {:.4}, damper {:.4}; k_s cross-check from the tyre equation {:.0} N/m",
-        qc.sprung_fit.r_squared,
-        qc.tyre_fit.r_squared,
-        qc.damper_fit.r_squared,
-        qc.k_s_from_tyre_n_per_m
-    );
-    let _ = writeln!(
-        text,
-        "sensor noise (std per sample): positions {:.3e} m, accelerations {:.3e} m/s², force {:.3} N",
-        qc.noise.pos_m, qc.noise.acc_mps2, qc.noise.force_n
-    );
+    vehicle.arx = Some(arx.model.clone());
     Ok((vehicle, text))
 }
 
@@ -612,6 +740,8 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         calib: calib.clone(),
         out: vehicle_path.clone(),
         name: Some(format!("{} (identified)", a.vehicle)),
+        with_truth: false,
+        road_scale: preset.road_scale,
         na: 5,
         nb: 5,
         delay: 0,

@@ -270,8 +270,9 @@ fn paper_sine_test_converges_fast_and_rebuilds_the_road() {
     ]);
     // On noise-free data the 5/5 model is over-sized: identify must refuse its unstable fit and
     // name the order that works.
+    // The paper's rig identifies against the known road: --with-truth.
     fails_with(
-        &["identify", s(&calib), "--out", s(&vehicle)],
+        &["identify", s(&calib), "--out", s(&vehicle), "--with-truth"],
         "rerun with --na 4 --nb 4",
     );
     assert!(!vehicle.exists(), "nothing written on refusal");
@@ -280,6 +281,7 @@ fn paper_sine_test_converges_fast_and_rebuilds_the_road() {
         s(&calib),
         "--out",
         s(&vehicle),
+        "--with-truth",
         "--na",
         "4",
         "--nb",
@@ -380,4 +382,115 @@ fn every_recorded_drive_loads_replays_and_evaluates() {
         );
         assert!(m["road_nrmse"].is_number(), "{file:?}: {v}");
     }
+}
+
+/// Copies a drive CSV keeping only the sensor columns (what a production car records).
+fn strip_truth(from: &Path, to: &Path, max_rows: Option<usize>) {
+    let text = std::fs::read_to_string(from).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !matches!(h.trim(), "z_r_true" | "class_true"))
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(keep.len(), 8, "{header:?}");
+    let pick = |line: &str| {
+        let f: Vec<&str> = line.split(',').collect();
+        keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
+    };
+    let mut out = pick(&header.join(",")) + "\n";
+    for line in lines.take(max_rows.unwrap_or(usize::MAX)) {
+        out += &pick(line);
+        out.push('\n');
+    }
+    std::fs::write(to, out).unwrap();
+}
+
+#[test]
+fn identify_without_truth_writes_a_car_that_evaluates_well() {
+    let dir = tmp("selfcal");
+    let (cal, blind, vehicle, drive) = (
+        dir.join("cal.csv"),
+        dir.join("blind.csv"),
+        dir.join("car.toml"),
+        dir.join("drive.csv"),
+    );
+    ok(&[
+        "simulate",
+        "--scenario",
+        "highway",
+        "--vehicle",
+        "suv",
+        "--noise",
+        "realistic",
+        "--seed",
+        "31",
+        "--out",
+        s(&cal),
+    ]);
+    strip_truth(&cal, &blind, None);
+    let out = ok(&["identify", s(&blind), "--out", s(&vehicle)]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("from the sensor columns alone"), "{text}");
+    assert!(text.contains("k_t") && text.contains(" ± "), "{text}");
+    assert!(
+        !text.contains("truth-based"),
+        "no truth, no comparison: {text}"
+    );
+    let toml = std::fs::read_to_string(&vehicle).unwrap();
+    assert!(toml.contains("k_t_n_per_m"), "{toml}");
+    // With truth columns present they only report the error.
+    let out = ok(&["identify", s(&cal), "--out", s(&dir.join("car2.toml"))]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("truth-based fit"), "{text}");
+    ok(&[
+        "simulate",
+        "--scenario",
+        "random-iso",
+        "--vehicle",
+        "suv",
+        "--noise",
+        "realistic",
+        "--seed",
+        "32",
+        "--out",
+        s(&drive),
+    ]);
+    let r = ok(&["evaluate", s(&drive), "--vehicle", s(&vehicle), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    let acc = v["metrics"]["overall_accuracy"].as_f64().unwrap();
+    assert!(acc > 0.97, "self-calibrated suv: accuracy {acc}");
+}
+
+#[test]
+fn identify_refuses_a_drive_that_cannot_identify_the_car() {
+    let dir = tmp("selfcal-refuse");
+    let (cal, short, vehicle) = (
+        dir.join("cal.csv"),
+        dir.join("short.csv"),
+        dir.join("car.toml"),
+    );
+    ok(&[
+        "simulate",
+        "--scenario",
+        "calibration",
+        "--noise",
+        "realistic",
+        "--seed",
+        "33",
+        "--out",
+        s(&cal),
+    ]);
+    strip_truth(&cal, &short, Some(4000));
+    fails_with(
+        &["identify", s(&short), "--out", s(&vehicle)],
+        "drive too short",
+    );
+    assert!(!vehicle.exists(), "nothing written on refusal");
+    fails_with(
+        &["identify", s(&short), "--out", s(&vehicle), "--with-truth"],
+        "--with-truth needs the true road",
+    );
 }

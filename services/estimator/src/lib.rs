@@ -6,6 +6,7 @@
 //! - Roads and drives: [`iso8608`] classes, [`road`] spatial ISO 8608 roads, [`speed`] profiles,
 //!   [`quarter_car`] simulation (RK4), [`scenario`] the named test drives of the paper.
 //! - Models and identification: [`model`], [`poly`] (polynomials, Bezout), [`filters`],
+//!   [`qc_identify`] (quarter car against a known road), [`self_calib`] (from the sensors alone),
 //!   [`arx`] least-squares identification of eqs. (1)–(2).
 //! - Estimation: [`yk_observer`] the paper's Youla–Kučera adaptive observer (eqs. 3–17),
 //!   [`paper_classifier`] its roughness estimation and classification (eqs. 20–24), [`psd`],
@@ -30,6 +31,7 @@ pub mod quarter_car;
 pub mod rng;
 pub mod road;
 pub mod scenario;
+pub mod self_calib;
 pub mod spatial_classifier;
 pub mod speed;
 pub mod vehicle;

@@ -68,7 +68,7 @@ pub struct QuarterCarIdentification {
 }
 
 /// Impulse response energy of a cascade (white-noise variance gain).
-fn noise_gain(sections: &[Biquad]) -> f64 {
+pub(crate) fn noise_gain(sections: &[Biquad]) -> f64 {
     let mut x = vec![0.0; 20_000];
     x[0] = 1.0;
     for s in sections {
@@ -77,7 +77,7 @@ fn noise_gain(sections: &[Biquad]) -> f64 {
     x.iter().map(|v| v * v).sum()
 }
 
-fn cascade(sections: &[Biquad], x: &[f64]) -> Vec<f64> {
+pub(crate) fn cascade(sections: &[Biquad], x: &[f64]) -> Vec<f64> {
     let mut y = x.to_vec();
     for s in sections {
         y = s.filter_slice(&y);
@@ -86,7 +86,7 @@ fn cascade(sections: &[Biquad], x: &[f64]) -> Vec<f64> {
 }
 
 /// Least squares y ≈ X θ on rows from `skip` on; returns θ and the fit.
-fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f64>, EquationFit)> {
+pub(crate) fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f64>, EquationFit)> {
     let n = y.len().saturating_sub(skip);
     let p = cols.len();
     if n < 10 * p {
@@ -117,11 +117,86 @@ fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f64>, Equatio
     Ok((theta.iter().copied().collect(), fit))
 }
 
-fn rms(x: &[f64]) -> f64 {
+pub(crate) fn rms(x: &[f64]) -> f64 {
     if x.is_empty() {
         return 0.0;
     }
     (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+/// The sensor channels the noise estimate reads (rows already filtered, same length).
+pub(crate) struct NoiseInputs<'a> {
+    pub z_s: &'a [f64],
+    pub z_us: &'a [f64],
+    pub z_def: &'a [f64],
+    pub zdd_s: &'a [f64],
+    pub zdd_us: &'a [f64],
+    pub force: &'a [f64],
+    /// True when z_s and z_us are measured on every row (else z_us = z_s − z_def was filled in).
+    pub have_abs: bool,
+}
+
+/// Sensor noise levels and the two checks they come with.
+pub(crate) struct NoiseLevels {
+    pub noise: SensorNoise,
+    pub sprung_raw_rms: f64,
+    pub acc_floor: f64,
+}
+
+/// Sensor noise levels from the road-free relations of the module docs (no road needed).
+pub(crate) fn noise_levels(
+    x: &NoiseInputs<'_>,
+    m_s: f64,
+    k_s: f64,
+    fs: f64,
+    skip: usize,
+) -> NoiseLevels {
+    let n = x.z_def.len();
+    let dt = 1.0 / fs;
+    let (zdef, azs, azus, force) = (x.z_def, x.zdd_s, x.zdd_us, x.force);
+    let pos = if x.have_abs {
+        let r: Vec<f64> = (0..n).map(|i| x.z_s[i] - x.z_us[i] - zdef[i]).collect();
+        let mean = r.iter().sum::<f64>() / n as f64;
+        let c: Vec<f64> = r.iter().map(|v| v - mean).collect();
+        rms(&c) / 3f64.sqrt()
+    } else {
+        let r: Vec<f64> = (1..n - 1)
+            .map(|i| zdef[i + 1] - 2.0 * zdef[i] + zdef[i - 1] - dt * dt * (azs[i] - azus[i]))
+            .collect();
+        rms(&r) / 6f64.sqrt()
+    };
+    let f_floor = 0.6 * fs / 2.0;
+    let hp = [
+        Biquad::highpass(f_floor / fs, 0.541_196_100_146_197),
+        Biquad::highpass(f_floor / fs, 1.306_562_964_876_376_7),
+    ];
+    let gain = noise_gain(&hp);
+    let floor = |x: &[f64]| rms(&cascade(&hp, x)[skip.min(n / 2)..]) / gain.sqrt();
+    let force_noise = floor(force);
+    let acc_floor = floor(azs);
+    let raw: Vec<f64> = (0..n)
+        .map(|i| azs[i] + (k_s * zdef[i] + force[i]) / m_s)
+        .collect();
+    let raw_mean = raw.iter().sum::<f64>() / n as f64;
+    let raw_c: Vec<f64> = raw.iter().map(|v| v - raw_mean).collect();
+    let raw_rms = rms(&raw_c);
+    // The raw sprung residual is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)²: what is left after the
+    // position and force parts is the accelerometer's.
+    let acc_var = raw_rms.powi(2) - (k_s * pos / m_s).powi(2) - (force_noise / m_s).powi(2);
+    let acc = if acc_var > 0.0 {
+        acc_var.sqrt()
+    } else {
+        acc_floor
+    };
+    NoiseLevels {
+        noise: SensorNoise {
+            pos_m: pos,
+            acc_mps2: acc,
+            force_n: force_noise,
+        },
+        sprung_raw_rms: raw_rms,
+        acc_floor,
+    }
 }
 
 /// Fits quarter-car parameters and sensor noise from a calibration drive with the true road.
@@ -202,45 +277,22 @@ pub fn identify_quarter_car(
     let (cd, damper_fit) = regress(&[&f_force], &rate, skip)?;
     let c = 1.0 / cd[0];
 
-    // Noise levels.
-    let pos = if have_abs {
-        let r: Vec<f64> = rows
-            .iter()
-            .map(|s| s.m.z_s_m - s.m.z_us_m - s.m.z_def_m)
-            .collect();
-        let mean = r.iter().sum::<f64>() / n as f64;
-        let c: Vec<f64> = r.iter().map(|v| v - mean).collect();
-        rms(&c) / 3f64.sqrt()
-    } else {
-        let r: Vec<f64> = (1..n - 1)
-            .map(|i| zdef[i + 1] - 2.0 * zdef[i] + zdef[i - 1] - dt * dt * (azs[i] - azus[i]))
-            .collect();
-        rms(&r) / 6f64.sqrt()
-    };
-    let f_floor = 0.6 * fs / 2.0;
-    let hp = [
-        Biquad::highpass(f_floor / fs, 0.541_196_100_146_197),
-        Biquad::highpass(f_floor / fs, 1.306_562_964_876_376_7),
-    ];
-    let gain = noise_gain(&hp);
-    let floor = |x: &[f64]| rms(&cascade(&hp, x)[skip.min(n / 2)..]) / gain.sqrt();
-    let force_noise = floor(&force);
-    let acc_floor = floor(&azs);
-    let raw: Vec<f64> = (0..n)
-        .map(|i| azs[i] + (k_s * zdef[i] + force[i]) / m_s)
-        .collect();
-    let raw_mean = raw.iter().sum::<f64>() / n as f64;
-    let raw_c: Vec<f64> = raw.iter().map(|v| v - raw_mean).collect();
-    let raw_rms = rms(&raw_c);
-    // The raw sprung residual is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)²: what is left after the
-    // position and force parts is the accelerometer's.
-    let acc_var = raw_rms.powi(2) - (k_s * pos / m_s).powi(2) - (force_noise / m_s).powi(2);
-    let acc = if acc_var > 0.0 {
-        acc_var.sqrt()
-    } else {
-        acc_floor
-    };
-
+    let levels = noise_levels(
+        &NoiseInputs {
+            z_s: &col(&|s| s.m.z_s_m),
+            z_us: &zus,
+            z_def: &zdef,
+            zdd_s: &azs,
+            zdd_us: &azus,
+            force: &force,
+            have_abs,
+        },
+        m_s,
+        k_s,
+        fs,
+        skip,
+    );
+    let (noise, raw_rms, acc_floor) = (levels.noise, levels.sprung_raw_rms, levels.acc_floor);
     let params = QuarterCarParams {
         m_s_kg: m_s,
         m_us_kg: m_us,
@@ -252,11 +304,6 @@ pub fn identify_quarter_car(
     params.validate().map_err(|e| {
         EstimatorError::Numerical(format!("identified parameters are not physical: {e}"))
     })?;
-    let noise = SensorNoise {
-        pos_m: pos,
-        acc_mps2: acc,
-        force_n: force_noise,
-    };
     noise.validate()?;
     Ok(QuarterCarIdentification {
         params,

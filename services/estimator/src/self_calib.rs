@@ -1,0 +1,933 @@
+//! Self-calibration: the quarter car and its sensor noise from the sensor columns of an ordinary
+//! drive on an unknown road (`roadprof identify` without `z_r_true`).
+//!
+//! # Method
+//! The model is the simulator's and the Kalman observer's (see [`crate::kalman`]):
+//!
+//! ```text
+//! m_s  z̈_s  = −k_s z_def − F                       (sprung mass: no road)
+//! m_us z̈_us =  k_s z_def + F − k_t (z_us − z_r)     (wheel: the unknown road)
+//! ```
+//!
+//! 1. **Road-free part.** The sprung equation holds no road, and F is measured in N, so
+//!    z̈_s = θ1 z_def + θ2 F gives m_s = −1/θ2 and k_s = θ1/θ2 by least squares after the
+//!    0.2–30 Hz band-pass of [`crate::qc_identify`]; ż_def = F/c gives the drive's mean damping
+//!    c. The sensor noise levels come from the road-free relations of that module (the
+//!    position identity z_s − z_us − z_def, the force channel's white floor, the sprung
+//!    residual). Standard errors: batch means over contiguous blocks (each block fitted on its
+//!    own; SE = SD/√B), which holds for the coloured residuals a plain regression SE ignores.
+//! 2. **Wheel part: instrumental variables on a distance grid.** Any (k_t, m_us) explains the
+//!    data with *some* road (the road is an arbitrary input), so the wheel is identifiable only
+//!    through what a road looks like: an ISO 8608 road (w = 2) has a white slope in distance,
+//!    i.e. uncorrelated height increments over equal distances. With P = k_s z_def + F (known
+//!    once k_s is) the wheel equation, differenced over a distance Δx (signals read at the
+//!    instant the wheel was Δx back, by linear interpolation in time), is
+//!
+//!    ```text
+//!    Δz̈_us = (1/m_us) ΔP − (k_t/m_us) Δz_us + (k_t/m_us) Δz_r
+//!    ```
+//!
+//!    Ordinary least squares is biased (z̈_us answers the road at once, so ΔP and Δz_us
+//!    correlate with the error, and z_us's sensor noise attenuates its coefficient); the
+//!    increments of z̈_us, P and z_us over the Δx-steps 2..6 back are instruments: they
+//!    depend on the road behind that point only, which is uncorrelated with the current road
+//!    increment, and on sensor noise of other samples. Two-stage least squares gives m_us and
+//!    k_t. The distance grid makes the increments uncorrelated whatever the speed profile;
+//!    Δx = 0.3 m (default) is coarser than half the shortest ISO analysis wavelength (1/2.83
+//!    m), so a road without shorter waves still has uncorrelated increments, and white road
+//!    heights (MA(1) increments) are also covered from lag 2 on. Every sample gives a row
+//!    (interleaved grids).
+//! 3. **Uncertainty.** Every standard error is a batch-means one: the drive is cut into
+//!    contiguous blocks of about `block_s` of driving, each fitted on its own, SE = SD/√B. It
+//!    holds for the coloured residuals a regression formula would ignore.
+//!
+//! Measured on the project's simulator (`examples/self_calib_eval.rs`, `docs/results.md`):
+//! k_t and m_us within a few % on calibration, random-ISO and highway drives. Known limits:
+//! waviness w ≠ 2 correlates the road increments (bias grows with |w − 2|); a road with no
+//! waves shorter than 2 Δx biases k_t; stop-and-go drives give larger standard errors.
+//!
+//! # Refusals
+//! Before anything is written the drive must be long enough and fast enough, carry a damper
+//! force that moves, and excite the wheel above its sensor noise; after the fit every
+//! parameter must lie inside physical ranges (mass and stiffness ratios, natural frequencies,
+//! body damping ratio) and be determined to a stated relative standard error. Each refusal is
+//! a [`Refusal`] with what was measured and what would help.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::drive::DriveSample;
+use crate::error::{EstimatorError, check_range};
+use crate::filters::Biquad;
+use crate::qc_identify::{EquationFit, NoiseInputs, cascade, noise_levels, regress, rms};
+use crate::vehicle::{QuarterCarParams, SensorNoise};
+
+/// Settings of [`self_calibrate`], physical units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SelfCalibSettings {
+    /// Least driving time above `min_speed_mps`, s (default 60: the wheel fit needs many
+    /// independent road stretches; the standard errors shrink as 1/√duration).
+    pub min_moving_s: f64,
+    /// Walking pace, m/s: slower samples are not used for the wheel (default 2.0; the road's
+    /// temporal spectrum vanishes with the speed and the wheel sees no road).
+    pub min_speed_mps: f64,
+    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.2: the
+    /// default observer loses < 0.3 points of accuracy for ±10 % parameter errors).
+    pub max_rel_std_err: f64,
+    /// Block length for the batch-means standard errors, s of driving (default 10; at least 4
+    /// and at most 64 blocks).
+    pub block_s: f64,
+    /// Smallest lag of the instruments, in grid steps Δx (default 2: the increment one step
+    /// back shares a point, and its sensor noise, with the current one).
+    pub iv_first_lag: usize,
+    /// Number of instrument lags from `iv_first_lag` on (default 5).
+    pub iv_lags: usize,
+    /// Spacing of the distance grid the wheel equation is evaluated on, m of full-size road
+    /// (default 0.3: coarser than half the shortest ISO 8608 analysis wavelength, 1/2.83 m, so
+    /// even a road without shorter waves has nearly uncorrelated increments on it; 0.2 m
+    /// biased k_t by up to +40 % on such roads, 0.5 m left too weak instruments).
+    pub iv_grid_m: f64,
+    /// Geometric scale of the drive's roads (1 = full size, 0.2 for the 1:5 rig car); scales
+    /// the grid.
+    pub road_scale: f64,
+    /// Floor on the accelerometer noise the excitation check compares against, m/s²
+    /// (default 1e-3, the Kalman observer's floor).
+    pub acc_noise_floor_mps2: f64,
+}
+
+impl Default for SelfCalibSettings {
+    fn default() -> Self {
+        SelfCalibSettings {
+            min_moving_s: 60.0,
+            min_speed_mps: 2.0,
+            max_rel_std_err: 0.2,
+            block_s: 10.0,
+            iv_first_lag: 2,
+            iv_lags: 5,
+            iv_grid_m: 0.3,
+            road_scale: 1.0,
+            acc_noise_floor_mps2: 1e-3,
+        }
+    }
+}
+
+/// One identified parameter with its standard error.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ParamEstimate {
+    /// Estimate, in the parameter's unit.
+    pub value: f64,
+    /// Standard error, same unit.
+    pub std_err: f64,
+}
+
+impl ParamEstimate {
+    /// Standard error relative to the value.
+    pub fn rel_std_err(&self) -> f64 {
+        if self.value != 0.0 {
+            (self.std_err / self.value).abs()
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// Why a drive cannot identify the car.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// A sensor channel the identification needs is absent (non-finite on most rows).
+    MissingChannel,
+    /// Too little driving time.
+    TooShort,
+    /// Too little of the drive is above walking pace.
+    SpeedTooLow,
+    /// The damper force channel is missing.
+    DamperForceMissing,
+    /// The damper force does not move above its own noise.
+    DamperForceConstant,
+    /// The road is too smooth: the wheel's response is within its sensor noise.
+    TooSmooth,
+    /// The parameters are not determined well enough (no excitation of the mode they set).
+    NotDetermined,
+    /// The identification lands outside physical ranges.
+    NotPhysical,
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Refusal::MissingChannel => "channel missing",
+            Refusal::TooShort => "drive too short",
+            Refusal::SpeedTooLow => "speed too low",
+            Refusal::DamperForceMissing => "damper force missing",
+            Refusal::DamperForceConstant => "damper force constant",
+            Refusal::TooSmooth => "road too smooth",
+            Refusal::NotDetermined => "not enough excitation",
+            Refusal::NotPhysical => "identification outside physical ranges",
+        })
+    }
+}
+
+/// Error of [`self_calibrate`]: a refusal with its reason, or a failure of the core.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SelfCalibError {
+    /// The drive cannot identify the car.
+    #[error("cannot identify the car: {reason}: {detail}; {help}")]
+    Refused {
+        /// Why, as a kind.
+        reason: Refusal,
+        /// What was measured.
+        detail: String,
+        /// What would help.
+        help: &'static str,
+    },
+    /// A computation of the core failed.
+    #[error(transparent)]
+    Estimator(#[from] EstimatorError),
+}
+
+fn refuse<T>(reason: Refusal, detail: String, help: &'static str) -> Result<T, SelfCalibError> {
+    Err(SelfCalibError::Refused {
+        reason,
+        detail,
+        help,
+    })
+}
+
+/// Result of [`self_calibrate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SelfCalibration {
+    /// Identified parameters (`c_nominal_ns_per_m` = the drive's mean damping; no levels).
+    pub params: QuarterCarParams,
+    /// Identified sensor noise (standard deviation per sample).
+    pub noise: SensorNoise,
+    /// Sprung mass, kg.
+    pub m_s: ParamEstimate,
+    /// Unsprung mass, kg.
+    pub m_us: ParamEstimate,
+    /// Suspension stiffness, N/m.
+    pub k_s: ParamEstimate,
+    /// Tyre stiffness, N/m.
+    pub k_t: ParamEstimate,
+    /// Mean damping, N·s/m.
+    pub c: ParamEstimate,
+    /// Sprung equation fit (pre-filtered).
+    pub sprung_fit: EquationFit,
+    /// Damper fit (pre-filtered).
+    pub damper_fit: EquationFit,
+    /// Rows of the wheel equation's instrumental-variable fit.
+    pub wheel_rows: usize,
+    /// Driving time above walking pace, s.
+    pub moving_s: f64,
+    /// Rows used.
+    pub samples_used: usize,
+}
+
+/// Two-stage least squares y ≈ X β with instruments Z on the rows `rows`; `None` when a
+/// normal matrix is singular.
+fn iv_fit(x: &[Vec<f64>], z: &[Vec<f64>], y: &[f64], rows: &[usize]) -> Option<Vec<f64>> {
+    let (p, q) = (x.len(), z.len());
+    let n = rows.len();
+    if n < 10 * q {
+        return None;
+    }
+    let xm = DMatrix::from_fn(n, p, |i, j| x[j][rows[i]]);
+    let zm = DMatrix::from_fn(n, q, |i, j| z[j][rows[i]]);
+    let yv = DVector::from_fn(n, |i, _| y[rows[i]]);
+    let ztz = zm.transpose() * &zm;
+    let ztz_inv = ztz.try_inverse()?;
+    let zx = zm.transpose() * &xm;
+    let zy = zm.transpose() * &yv;
+    let a = zx.transpose() * &ztz_inv * &zx;
+    let b = zx.transpose() * &ztz_inv * zy;
+    let beta = a.lu().solve(&b)?;
+    beta.iter()
+        .all(|v| v.is_finite())
+        .then(|| beta.iter().copied().collect())
+}
+
+/// Batch-means standard error of `param(θ)` over `blocks` contiguous blocks of the regression.
+fn block_std_err(
+    cols: &[&[f64]],
+    y: &[f64],
+    skip: usize,
+    blocks: usize,
+    param: &dyn Fn(&[f64]) -> f64,
+) -> f64 {
+    let n = y.len().saturating_sub(skip);
+    let len = n / blocks.max(1);
+    let mut vals = Vec::with_capacity(blocks);
+    for b in 0..blocks {
+        let (lo, hi) = (skip + b * len, skip + (b + 1) * len);
+        let sub: Vec<&[f64]> = cols.iter().map(|c| &c[lo..hi]).collect();
+        if let Ok((th, _)) = regress(&sub, &y[lo..hi], 0) {
+            let v = param(&th);
+            if v.is_finite() {
+                vals.push(v);
+            }
+        }
+    }
+    if vals.len() < 2 {
+        return f64::INFINITY;
+    }
+    let m = vals.iter().sum::<f64>() / vals.len() as f64;
+    let var = vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (vals.len() - 1) as f64;
+    (var / vals.len() as f64).sqrt()
+}
+
+/// Identifies the quarter car and the sensor noise from the sensor columns of one drive
+/// (no road truth is read). See the module docs for the method and the refusals.
+pub fn self_calibrate(
+    samples: &[DriveSample],
+    sample_rate_hz: f64,
+    settings: &SelfCalibSettings,
+) -> Result<SelfCalibration, SelfCalibError> {
+    check_range("sample_rate_hz", sample_rate_hz, 10.0, 1e6, "10 .. 1e6 Hz")?;
+    check_range(
+        "min_moving_s",
+        settings.min_moving_s,
+        10.0,
+        1e6,
+        "10 .. 1e6 s",
+    )?;
+    check_range(
+        "min_speed_mps",
+        settings.min_speed_mps,
+        0.1,
+        50.0,
+        "0.1 .. 50 m/s",
+    )?;
+    check_range(
+        "max_rel_std_err",
+        settings.max_rel_std_err,
+        1e-4,
+        1.0,
+        "1e-4 .. 1",
+    )?;
+    check_range("block_s", settings.block_s, 1.0, 600.0, "1 .. 600 s")?;
+    check_range(
+        "iv_first_lag",
+        settings.iv_first_lag as f64,
+        2.0,
+        100.0,
+        "2 .. 100 samples",
+    )?;
+    check_range("iv_lags", settings.iv_lags as f64, 1.0, 50.0, "1 .. 50")?;
+    check_range("iv_grid_m", settings.iv_grid_m, 0.01, 5.0, "0.01 .. 5 m")?;
+    check_range(
+        "road_scale",
+        settings.road_scale,
+        1e-3,
+        1e3,
+        "0.001 .. 1000",
+    )?;
+    check_range(
+        "acc_noise_floor_mps2",
+        settings.acc_noise_floor_mps2,
+        0.0,
+        10.0,
+        "0 .. 10 m/s²",
+    )?;
+    let fs = sample_rate_hz;
+    let dt = 1.0 / fs;
+    let n_all = samples.len();
+
+    // Channels.
+    let finite_share = |f: &dyn Fn(&DriveSample) -> f64| {
+        samples.iter().filter(|s| f(s).is_finite()).count() as f64 / n_all.max(1) as f64
+    };
+    type Channel<'a> = (&'a str, &'a dyn Fn(&DriveSample) -> f64);
+    let channels: [Channel<'_>; 5] = [
+        ("v_mps", &|s| s.m.v_mps),
+        ("z_def", &|s| s.m.z_def_m),
+        ("zdd_s", &|s| s.m.zdd_s_mps2),
+        ("zdd_us", &|s| s.m.zdd_us_mps2),
+        ("f_damper", &|s| s.m.f_damper_n),
+    ];
+    for (name, f) in channels {
+        let share = finite_share(f);
+        if share < 0.5 {
+            let (reason, help) = if name == "f_damper" {
+                (
+                    Refusal::DamperForceMissing,
+                    "the sprung-mass equation needs the measured damper force in N: record f_damper",
+                )
+            } else {
+                (
+                    Refusal::MissingChannel,
+                    "record every sensor column (v_mps, z_def, zdd_s, zdd_us, f_damper)",
+                )
+            };
+            return refuse(
+                reason,
+                format!(
+                    "column '{name}' has a value on {:.0} % of the {n_all} rows",
+                    100.0 * share
+                ),
+                help,
+            );
+        }
+    }
+    let complete = |s: &DriveSample| {
+        let m = &s.m;
+        m.v_mps.is_finite()
+            && m.z_def_m.is_finite()
+            && m.zdd_s_mps2.is_finite()
+            && m.zdd_us_mps2.is_finite()
+            && m.f_damper_n.is_finite()
+    };
+    let moving = samples
+        .iter()
+        .filter(|s| complete(s) && s.m.v_mps.abs() >= settings.min_speed_mps)
+        .count();
+    let moving_s = moving as f64 * dt;
+    let total_s = n_all as f64 * dt;
+    if moving_s < settings.min_moving_s {
+        if total_s < settings.min_moving_s {
+            return refuse(
+                Refusal::TooShort,
+                format!(
+                    "{total_s:.1} s of data, identification needs ≥ {:.0} s of driving",
+                    settings.min_moving_s
+                ),
+                "record about two minutes of ordinary driving",
+            );
+        }
+        return refuse(
+            Refusal::SpeedTooLow,
+            format!(
+                "{moving_s:.1} s of the {total_s:.1} s are above {:.1} m/s; identification needs ≥ {:.0} s",
+                settings.min_speed_mps, settings.min_moving_s
+            ),
+            "drive faster than walking pace for longer (the wheel sees the road only in motion)",
+        );
+    }
+
+    // Road-free part on the complete rows (the sprung equation holds at any speed).
+    let rows: Vec<&DriveSample> = samples.iter().filter(|s| complete(s)).collect();
+    let n = rows.len();
+    let col = |f: &dyn Fn(&DriveSample) -> f64| -> Vec<f64> { rows.iter().map(|s| f(s)).collect() };
+    let zdef = col(&|s| s.m.z_def_m);
+    let azs = col(&|s| s.m.zdd_s_mps2);
+    let azus = col(&|s| s.m.zdd_us_mps2);
+    let force = col(&|s| s.m.f_damper_n);
+    let have_abs = rows
+        .iter()
+        .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
+    let zs = col(&|s| s.m.z_s_m);
+    let zus = col(&|s| {
+        if s.m.z_us_m.is_finite() {
+            s.m.z_us_m
+        } else {
+            s.m.z_s_m - s.m.z_def_m
+        }
+    });
+    let f_hi = 30.0_f64.min(0.4 * fs);
+    let bp = [
+        Biquad::highpass(0.2 / fs, std::f64::consts::FRAC_1_SQRT_2),
+        Biquad::lowpass(f_hi / fs, std::f64::consts::FRAC_1_SQRT_2),
+    ];
+    let skip = (5.0 * fs) as usize;
+    let f_zdef = cascade(&bp, &zdef);
+    let f_azs = cascade(&bp, &azs);
+    let f_azus = cascade(&bp, &azus);
+    let f_force = cascade(&bp, &force);
+
+    // Noise first: the force and excitation checks compare against it.
+    let provisional = noise_levels(
+        &NoiseInputs {
+            z_s: &zs,
+            z_us: &zus,
+            z_def: &zdef,
+            zdd_s: &azs,
+            zdd_us: &azus,
+            force: &force,
+            have_abs,
+        },
+        1.0,
+        0.0,
+        fs,
+        skip,
+    );
+    // A flat road moves nothing: refuse that first (the force would look constant too).
+    let wheel_band = rms(&f_azus[skip.min(n)..]);
+    let acc_floor = provisional.acc_floor.max(settings.acc_noise_floor_mps2);
+    if wheel_band < 5.0 * acc_floor {
+        return refuse(
+            Refusal::TooSmooth,
+            format!(
+                "the wheel's acceleration is {wheel_band:.4} m/s² rms in 0.2–30 Hz, {:.1}× its sensor noise {acc_floor:.4} m/s²",
+                wheel_band / acc_floor
+            ),
+            "drive a rougher road or faster (the wheel must move well above its sensor noise)",
+        );
+    }
+    let force_band = rms(&f_force[skip.min(n)..]);
+    let force_floor = provisional.noise.force_n.max(1e-9);
+    // White noise alone puts √(2·30 Hz/fs) ≈ 0.55 of its σ into the band: 1.5× is a force that
+    // follows something.
+    let force_mean = force.iter().sum::<f64>() / n.max(1) as f64;
+    let force_sd =
+        (force.iter().map(|f| (f - force_mean).powi(2)).sum::<f64>() / n.max(1) as f64).sqrt();
+    if force_band <= 1.5 * force_floor || force_sd <= 1.5 * force_floor {
+        return refuse(
+            Refusal::DamperForceConstant,
+            format!(
+                "damper force {force_band:.3} N rms in 0.2–30 Hz against a noise floor of {force_floor:.3} N"
+            ),
+            "check the force sensor: it must follow the damper (N, sign F = c·(ż_s − ż_us))",
+        );
+    }
+    let blocks = ((moving_s / settings.block_s).floor() as usize).clamp(4, 64);
+    let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
+    let m_s = -1.0 / th[1];
+    let k_s = th[0] / th[1];
+    let cols: [&[f64]; 2] = [&f_zdef, &f_force];
+    let m_s_se = block_std_err(&cols, &f_azs, skip, blocks, &|t| -1.0 / t[1]);
+    let k_s_se = block_std_err(&cols, &f_azs, skip, blocks, &|t| t[0] / t[1]);
+    let mut rate = vec![0.0; n];
+    for i in 1..n.saturating_sub(1) {
+        rate[i] = (f_zdef[i + 1] - f_zdef[i - 1]) / (2.0 * dt);
+    }
+    let (cd, damper_fit) = regress(&[&f_force], &rate, skip)?;
+    let c = 1.0 / cd[0];
+    let c_se = block_std_err(&[&f_force], &rate, skip, blocks, &|t| 1.0 / t[0]);
+    if !(m_s.is_finite() && m_s > 0.0 && k_s.is_finite() && k_s > 0.0 && c.is_finite() && c > 0.0) {
+        return refuse(
+            Refusal::NotPhysical,
+            format!("sprung-mass equation gives m_s {m_s:.4} kg, k_s {k_s:.1} N/m, c {c:.1} N·s/m"),
+            "check the sign conventions: z_def = z_s − z_us, F = c·(ż_s − ż_us) opposes the body's motion",
+        );
+    }
+    let levels = noise_levels(
+        &NoiseInputs {
+            z_s: &zs,
+            z_us: &zus,
+            z_def: &zdef,
+            zdd_s: &azs,
+            zdd_us: &azus,
+            force: &force,
+            have_abs,
+        },
+        m_s,
+        k_s,
+        fs,
+        skip,
+    );
+    let noise = levels.noise;
+    noise.validate()?;
+    // Wheel part: instrumental variables on the differenced wheel equation.
+    let first_lag = settings.iv_first_lag;
+    let last_lag = first_lag + settings.iv_lags - 1;
+    let take = |f: &dyn Fn(&DriveSample) -> f64| -> Vec<f64> { samples.iter().map(f).collect() };
+    let a_raw = take(&|s| s.m.zdd_us_mps2);
+    let p_raw = take(&|s| k_s * s.m.z_def_m + s.m.f_damper_n);
+    let u_raw = take(&|s| {
+        if s.m.z_us_m.is_finite() {
+            s.m.z_us_m
+        } else {
+            s.m.z_s_m - s.m.z_def_m
+        }
+    });
+    let ok: Vec<bool> = samples
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            complete(s) && s.m.v_mps.abs() >= settings.min_speed_mps && u_raw[k].is_finite()
+        })
+        .collect();
+    // The equation holds at every instant; it is differenced over a distance Δx (not a time
+    // step) and instrumented by the signals' distance-increments 2Δx, 3Δx, ... back, read off
+    // by interpolation at the instants the wheel passed those points. On a distance grid the
+    // road increments are white (w = 2) or MA(1) (white heights) whatever the speed, and Δx is
+    // coarse enough that a road without waves shorter than 2 Δx still has uncorrelated
+    // increments. Every sample gives a row (interleaved grids), so nothing is thrown away.
+    let dx = settings.iv_grid_m * settings.road_scale;
+    let mut dist = vec![0.0; n_all];
+    for k in 1..n_all {
+        let (v0, v1) = (samples[k - 1].m.v_mps.abs(), samples[k].m.v_mps.abs());
+        let step = if v0.is_finite() && v1.is_finite() {
+            0.5 * (v0 + v1) * dt
+        } else {
+            0.0
+        };
+        dist[k] = dist[k - 1] + step;
+    }
+    let n_back = last_lag + 2;
+    // back[j][k]: (index, weight) of the point j·Δx behind sample k, if its samples are valid.
+    let mut ptr = vec![0usize; n_back];
+    let mut rows_ok = vec![false; n_all];
+    let mut interp: Vec<Vec<(usize, f64)>> = vec![vec![(0, 0.0); n_all]; n_back];
+    for k in 0..n_all {
+        let mut good = ok[k];
+        for j in 1..n_back {
+            let target = dist[k] - j as f64 * dx;
+            if target < 0.0 {
+                good = false;
+                continue;
+            }
+            let p = &mut ptr[j];
+            while *p + 1 < k && dist[*p + 1] <= target {
+                *p += 1;
+            }
+            let (i0, i1) = (*p, *p + 1);
+            let span = dist[i1] - dist[i0];
+            if !(span > 0.0 && ok[i0] && ok[i1] && dist[i0] <= target && target <= dist[i1]) {
+                good = false;
+                continue;
+            }
+            interp[j][k] = (i0, (target - dist[i0]) / span);
+        }
+        interp[0][k] = (k, 0.0);
+        rows_ok[k] = good;
+    }
+    let value = |x: &[f64], j: usize, k: usize| -> f64 {
+        let (i, w) = interp[j][k];
+        if w == 0.0 {
+            x[i]
+        } else {
+            x[i] + w * (x[i + 1] - x[i])
+        }
+    };
+    let incr = |x: &[f64], j: usize| -> Vec<f64> {
+        (0..n_all)
+            .map(|k| {
+                if rows_ok[k] {
+                    value(x, j, k) - value(x, j + 1, k)
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    };
+    let (da, dp, du) = (incr(&a_raw, 0), incr(&p_raw, 0), incr(&u_raw, 0));
+    let usable: Vec<usize> = (0..n_all).filter(|&k| rows_ok[k]).collect();
+    if (usable.len() as f64) < 0.5 * settings.min_moving_s * fs {
+        return refuse(
+            Refusal::TooShort,
+            format!(
+                "{:.1} s of continuous driving above {:.1} m/s with every channel present",
+                usable.len() as f64 * dt,
+                settings.min_speed_mps,
+            ),
+            "drive longer without stops or sensor gaps",
+        );
+    }
+    let mut inst = Vec::new();
+    for l in first_lag..=last_lag {
+        inst.push(incr(&p_raw, l));
+        inst.push(incr(&u_raw, l));
+        inst.push(incr(&a_raw, l));
+    }
+    let regs = vec![dp.clone(), du.clone()];
+    let wheel = |beta: &[f64]| -> (f64, f64) {
+        let m_us = 1.0 / beta[0];
+        (m_us, -beta[1] * m_us)
+    };
+    let Some(beta) = iv_fit(&regs, &inst, &da, &usable) else {
+        return refuse(
+            Refusal::NotDetermined,
+            "the wheel equation's instruments are singular (the wheel does not move)".into(),
+            "drive a rougher road or faster",
+        );
+    };
+    let (m_us, k_t) = wheel(&beta);
+    let chunk = usable.len() / blocks;
+    let (mut mus_b, mut kt_b) = (Vec::new(), Vec::new());
+    for b in 0..blocks {
+        if let Some(bb) = iv_fit(&regs, &inst, &da, &usable[b * chunk..(b + 1) * chunk]) {
+            let (mu, kt) = wheel(&bb);
+            if mu.is_finite() && kt.is_finite() {
+                mus_b.push(mu);
+                kt_b.push(kt);
+            }
+        }
+    }
+    let batch_se = |v: &[f64]| -> f64 {
+        if v.len() < 2 {
+            return f64::INFINITY;
+        }
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
+        (var / v.len() as f64).sqrt()
+    };
+    let k_t_e = ParamEstimate {
+        value: k_t,
+        std_err: batch_se(&kt_b),
+    };
+    let m_us_e = ParamEstimate {
+        value: m_us,
+        std_err: batch_se(&mus_b),
+    };
+    let m_s_e = ParamEstimate {
+        value: m_s,
+        std_err: m_s_se,
+    };
+    let k_s_e = ParamEstimate {
+        value: k_s,
+        std_err: k_s_se,
+    };
+    let c_e = ParamEstimate {
+        value: c,
+        std_err: c_se,
+    };
+    let params = QuarterCarParams {
+        m_s_kg: m_s,
+        m_us_kg: m_us,
+        k_s_n_per_m: k_s,
+        k_t_n_per_m: k_t,
+        c_nominal_ns_per_m: c,
+        damping_levels_ns_per_m: Vec::new(),
+    };
+    check_physical(&params)?;
+    for (name, e) in [
+        ("m_s", &m_s_e),
+        ("k_s", &k_s_e),
+        ("k_t", &k_t_e),
+        ("m_us", &m_us_e),
+    ] {
+        let rel = e.rel_std_err();
+        if rel.is_nan() || rel > settings.max_rel_std_err {
+            return refuse(
+                Refusal::NotDetermined,
+                format!(
+                    "{name} = {:.4e} ± {:.2e} ({:.1} % standard error, at most {:.1} % accepted)",
+                    e.value,
+                    e.std_err,
+                    100.0 * e.rel_std_err(),
+                    100.0 * settings.max_rel_std_err
+                ),
+                "drive longer, on a rougher road or faster (the wheel-hop mode must be excited well above the sensor noise)",
+            );
+        }
+    }
+    Ok(SelfCalibration {
+        params,
+        noise,
+        m_s: m_s_e,
+        m_us: m_us_e,
+        k_s: k_s_e,
+        k_t: k_t_e,
+        c: c_e,
+        sprung_fit,
+        damper_fit,
+        wheel_rows: usable.len(),
+        moving_s,
+        samples_used: n,
+    })
+}
+
+/// Physical-range checks of an identified quarter car (ratios and frequencies, so any size of
+/// car, the paper's 1:5 rig car included, passes when it is a car).
+pub fn check_physical(p: &QuarterCarParams) -> Result<(), SelfCalibError> {
+    p.validate()?;
+    let help = "the drive does not determine the car: check units and signs of the columns, or drive longer on a rougher road";
+    let (body, wheel) = p.natural_frequencies_hz();
+    let zeta = p.c_nominal_ns_per_m / (2.0 * (p.k_s_n_per_m * p.m_s_kg).sqrt());
+    let checks = [
+        ("m_us/m_s", p.m_us_kg / p.m_s_kg, 0.03, 0.5),
+        ("k_t/k_s", p.k_t_n_per_m / p.k_s_n_per_m, 2.0, 40.0),
+        ("body frequency (Hz)", body, 0.3, 6.0),
+        ("wheel-hop frequency (Hz)", wheel, 3.0, 60.0),
+        ("body damping ratio", zeta, 0.02, 3.0),
+    ];
+    for (name, v, lo, hi) in checks {
+        if !(v.is_finite() && v >= lo && v <= hi) {
+            return refuse(
+                Refusal::NotPhysical,
+                format!("{name} = {v:.4} outside {lo} .. {hi}"),
+                help,
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The Kalman observer's road estimate for every sample of a drive (one value per sample, in
+/// order; invalid outputs are kept as the observer gave them). Used as the input of the
+/// paper observer's ARX fit when no road truth exists: the self-calibrated car's best road.
+pub fn kalman_road(
+    vehicle: &crate::vehicle::VehicleConfig,
+    samples: &[DriveSample],
+    settings: &crate::kalman::KalmanSettings,
+) -> Result<Vec<f64>, EstimatorError> {
+    use crate::pipeline::RoadObserver;
+    let mut obs = crate::kalman::KalmanObserver::new(vehicle, settings)?;
+    let mut out = Vec::with_capacity(samples.len());
+    for s in samples {
+        if let Some(o) = obs.step(&s.m) {
+            out.push(o.z_r_hat_m);
+        }
+    }
+    obs.finish(&mut |o| out.push(o.z_r_hat_m));
+    if out.len() != samples.len() {
+        return Err(EstimatorError::Numerical(format!(
+            "Kalman road: {} outputs for {} samples",
+            out.len(),
+            samples.len()
+        )));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::quarter_car::{SimulationOptions, simulate};
+    use crate::scenario::build_scenario;
+    use crate::vehicle::VehicleConfig;
+
+    /// A noisy simulated drive of `car` with the truth columns removed.
+    fn blind_drive(car: &VehicleConfig, scenario: &str, seed: u64) -> Vec<DriveSample> {
+        let spec = build_scenario(scenario, car, seed).unwrap();
+        let opts = SimulationOptions {
+            noise: SensorNoise::REALISTIC,
+            noise_seed: seed + 1000,
+            ..Default::default()
+        };
+        let mut drive = simulate(&spec, &car.quarter_car, &opts, None).unwrap();
+        for s in &mut drive.samples {
+            s.z_r_true_m = None;
+            s.class_true = None;
+        }
+        drive.samples
+    }
+
+    fn reason(r: Result<SelfCalibration, SelfCalibError>) -> Refusal {
+        match r {
+            Err(SelfCalibError::Refused { reason, .. }) => reason,
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn recovers_two_cars_without_the_road() {
+        // Tolerances: the sprung-mass equation is exact up to noise (1 %); the wheel's
+        // instrumental variables have standard errors of 2–6 % on a two-minute drive, so 12 %
+        // is about 2–3 standard errors; the reported standard error must be honest (the error
+        // within 4 of them) and small.
+        for (name, scenario, seed) in [("sedan", "calibration", 5), ("suv", "random-iso", 6)] {
+            let car = VehicleConfig::preset(name).unwrap();
+            let data = blind_drive(&car, scenario, seed);
+            let id = self_calibrate(&data, 200.0, &SelfCalibSettings::default()).unwrap();
+            let q = &car.quarter_car;
+            // c is the drive's mean damping (its fit differentiates a noisy deflection, a few %
+            // high): checked for the value only.
+            let c_rel = id.c.value / q.c_nominal_ns_per_m - 1.0;
+            assert!(c_rel.abs() < 0.05, "{name} c: {:?}", id.c);
+            for (param, e, want, tol) in [
+                ("m_s", id.m_s, q.m_s_kg, 0.01),
+                ("k_s", id.k_s, q.k_s_n_per_m, 0.01),
+                ("m_us", id.m_us, q.m_us_kg, 0.12),
+                ("k_t", id.k_t, q.k_t_n_per_m, 0.12),
+            ] {
+                let rel = e.value / want - 1.0;
+                assert!(
+                    rel.abs() < tol,
+                    "{name} {param}: {} vs {want} ({rel:+.3})",
+                    e.value
+                );
+                assert!(
+                    e.std_err > 0.0 && e.rel_std_err() < 0.1,
+                    "{name} {param}: standard error {e:?}"
+                );
+                assert!(
+                    (e.value - want).abs() < 4.0 * e.std_err + 0.002 * want,
+                    "{name} {param}: error {} beyond 4 standard errors {e:?}",
+                    e.value - want
+                );
+            }
+            let p = &id.params;
+            assert_eq!(p.m_us_kg, id.m_us.value);
+            assert!((id.noise.pos_m / 1e-4 - 1.0).abs() < 0.1, "{:?}", id.noise);
+            check_physical(p).unwrap();
+        }
+    }
+
+    #[test]
+    fn refuses_with_the_reason() {
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let data = blind_drive(&car, "calibration", 7);
+        let st = SelfCalibSettings::default();
+        // Too short: 30 s.
+        assert_eq!(
+            reason(self_calibrate(&data[..6000], 200.0, &st)),
+            Refusal::TooShort
+        );
+        // Damper force missing.
+        let mut no_force = data.clone();
+        for s in &mut no_force {
+            s.m.f_damper_n = f64::NAN;
+        }
+        assert_eq!(
+            reason(self_calibrate(&no_force, 200.0, &st)),
+            Refusal::DamperForceMissing
+        );
+        // Damper force stuck at a constant (the sensor reads nothing).
+        let mut stuck = data.clone();
+        for s in &mut stuck {
+            s.m.f_damper_n = 12.0;
+        }
+        assert_eq!(
+            reason(self_calibrate(&stuck, 200.0, &st)),
+            Refusal::DamperForceConstant
+        );
+        // A channel missing.
+        let mut no_acc = data.clone();
+        for s in &mut no_acc {
+            s.m.zdd_us_mps2 = f64::NAN;
+        }
+        assert_eq!(
+            reason(self_calibrate(&no_acc, 200.0, &st)),
+            Refusal::MissingChannel
+        );
+        // Creeping: the same drive at walking pace or below.
+        let mut slow = data.clone();
+        for s in &mut slow {
+            s.m.v_mps = 1.0;
+        }
+        assert_eq!(
+            reason(self_calibrate(&slow, 200.0, &st)),
+            Refusal::SpeedTooLow
+        );
+        // A flat road: the car stands still on its springs; only sensor noise.
+        let mut spec = build_scenario("calibration", &car, 7).unwrap();
+        spec.road.spatial = None;
+        spec.road.temporal = None;
+        let opts = SimulationOptions {
+            noise: SensorNoise::REALISTIC,
+            noise_seed: 8,
+            ..Default::default()
+        };
+        let flat = simulate(&spec, &car.quarter_car, &opts, None).unwrap();
+        let err = self_calibrate(&flat.samples, 200.0, &st).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                SelfCalibError::Refused {
+                    reason: Refusal::TooSmooth,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().contains("road too smooth"), "{err}");
+        assert!(err.to_string().contains("rougher road"), "{err}");
+    }
+
+    #[test]
+    fn physical_ranges_refuse_a_car_that_is_not_one() {
+        let mut p = VehicleConfig::preset("sedan").unwrap().quarter_car;
+        check_physical(&p).unwrap();
+        p.m_us_kg = 0.8 * p.m_s_kg;
+        let err = check_physical(&p).unwrap_err();
+        assert!(err.to_string().contains("m_us/m_s"), "{err}");
+        let mut p = VehicleConfig::preset("inove").unwrap().quarter_car;
+        check_physical(&p).unwrap();
+        p.k_t_n_per_m = p.k_s_n_per_m;
+        assert!(
+            check_physical(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("k_t/k_s")
+        );
+    }
+}
