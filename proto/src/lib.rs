@@ -645,6 +645,7 @@ impl RoadState {
         let gd_n0_m3 = fin(r.gd_n0_m3);
         let waviness = fin(r.waviness);
         let distance_m = fin(distance_m);
+        let m_s_kg = fin(e.m_s_kg);
         let (mut kind, mut depth, mut length, mut at) = (event_kind::NONE, 0.0, 0.0, 0.0);
         if let Some(ev) = &r.event {
             kind = match ev.kind {
@@ -659,7 +660,6 @@ impl RoadState {
         if kind != event_kind::NONE {
             flags |= estimate_flags::EVENT;
         }
-        let m_s_kg = fin(e.m_s_kg);
         let v_mps = if e.v_mps.is_finite() {
             e.v_mps
         } else {

@@ -495,7 +495,7 @@ mod tests {
     use roadprof_estimator::road::FeatureKind;
 
     #[test]
-    fn estimate_rows_end_with_waviness_and_event() {
+    fn estimate_rows_end_with_waviness_event_and_mass() {
         let row = |waviness: f64, event: Option<RoadEvent>| {
             let mut w = EstimateWriter::new(Vec::new()).unwrap();
             w.write(&Estimate {
@@ -512,6 +512,8 @@ mod tests {
                     event,
                     ..Roughness::default()
                 },
+                m_s_kg: 412.5,
+                adaptation_resets: 0,
             })
             .unwrap();
             String::from_utf8(w.finish().unwrap()).unwrap()
@@ -519,11 +521,12 @@ mod tests {
         let plain = row(2.13, None);
         let mut lines = plain.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        assert_eq!(header[header.len() - 2..], ["waviness", "event"]);
+        assert_eq!(header[header.len() - 3..], ["waviness", "event", "m_s_kg"]);
         let fields: Vec<&str> = lines.next().unwrap().split(',').collect();
         assert_eq!(fields.len(), header.len());
-        assert_eq!(fields[header.len() - 2], "2.13");
-        assert_eq!(fields[header.len() - 1], "");
+        assert_eq!(fields[header.len() - 3], "2.13");
+        assert_eq!(fields[header.len() - 2], "");
+        assert_eq!(fields[header.len() - 1], "412.5");
         let with = row(
             0.0,
             Some(RoadEvent {
@@ -533,8 +536,8 @@ mod tests {
                 distance_m: 176.25,
             }),
         );
-        let last = with.lines().nth(1).unwrap().rsplit(',').next().unwrap();
-        assert_eq!(last, "pothole:-0.034:0.55:176.25");
+        let event = with.lines().nth(1).unwrap().rsplit(',').nth(1).unwrap();
+        assert_eq!(event, "pothole:-0.034:0.55:176.25");
         assert!(with.lines().nth(1).unwrap().contains(",0.0,pothole"));
     }
 

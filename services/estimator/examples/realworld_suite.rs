@@ -508,8 +508,8 @@ impl Tally {
 
 fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Estimate>> {
     let mut pipe = methods::build_pipeline(
-        methods::DEFAULT_OBSERVER,
-        methods::DEFAULT_CLASSIFIER,
+        methods::ObserverMethod::default(),
+        methods::ClassifierMethod::default(),
         vehicle,
         &MethodSettings::default(),
     )

@@ -8,6 +8,7 @@
 //!   [`road_ifft`] an independent generator (any waviness, in-class Gd(n0), potholes, bumps,
 //!   joints) for the real-world robustness suite.
 //! - Models and identification: [`model`], [`poly`] (polynomials, Bezout), [`filters`],
+//!   [`qc_identify`] (quarter car against a known road), [`self_calib`] (from the sensors alone),
 //!   [`arx`] least-squares identification of eqs. (1)–(2).
 //! - Estimation: [`yk_observer`] the paper's Youla–Kučera adaptive observer (eqs. 3–17),
 //!   [`paper_classifier`] its roughness estimation and classification (eqs. 20–24), [`psd`],
@@ -34,6 +35,7 @@ pub mod rng;
 pub mod road;
 pub mod road_ifft;
 pub mod scenario;
+pub mod self_calib;
 pub mod spatial_classifier;
 pub mod speed;
 pub mod vehicle;

@@ -58,8 +58,8 @@ fn class_centre_stretches_with_a_real_damper_are_classified() {
     let d = collect(sim, None).unwrap();
     car.noise = SensorNoise::REALISTIC;
     let mut pipe = methods::build_pipeline(
-        methods::DEFAULT_OBSERVER,
-        methods::DEFAULT_CLASSIFIER,
+        methods::ObserverMethod::default(),
+        methods::ClassifierMethod::default(),
         &car,
         &MethodSettings::default(),
     )
