@@ -29,7 +29,7 @@
 //!
 //! Measurements y = [z̈_s, z̈_us, z_def] = H x + D F + noise (the accelerometers and the
 //! deflection sensor, the sensors a production semi-active car has; absolute positions are not
-//! used). Noise levels come from the vehicle's [`SensorNoise`](crate::vehicle::SensorNoise).
+//! used). Noise levels come from the vehicle's [`crate::vehicle::SensorNoise`].
 //!
 //! # Discretisation
 //! Exact for the road noise (Van Loan) and first-order-hold for the force, which changes a lot

@@ -530,7 +530,7 @@ impl SpatialClassifier {
         })
     }
 
-    /// Gain C of band `i` (E[s_f²] = Gd(n0)·C) and its Gamma shape per metre, for tests/plots.
+    /// Gain C of band `i` (E\[s_f²\] = Gd(n0)·C) and its Gamma shape per metre, for tests/plots.
     pub fn band_constants(&self, i: usize) -> Option<(f64, f64, f64, f64)> {
         self.bands
             .get(i)

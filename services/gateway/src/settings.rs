@@ -2,7 +2,7 @@
 //! field.
 //!
 //! The JSON is grouped by service, then by method, exactly as
-//! [`MethodSettings`](roadprof_estimator::methods::MethodSettings) serialises (the same types and
+//! [`MethodSettings`] serialises (the same types and
 //! `validate()` the services use, so gateway and services cannot disagree on what is valid):
 //! `{"observer":{"paper":{"lambda":0.999}},"classifier":{"spatial":{"max_average_m":15}}}`.
 //! A shorthand without the method level applies to the method the service runs:
