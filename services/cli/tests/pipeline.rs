@@ -583,7 +583,7 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
         &id,
     );
     let mut up = Proc::start(
-        &bin("roadprof"),
+        roadprof(),
         &args(
             &[
                 "up",

@@ -150,7 +150,10 @@ fn main() {
                         scenario,
                         &cal,
                         seed,
-                        &ScenarioOptions { gd_choice: gd },
+                        &ScenarioOptions {
+                            gd_choice: gd,
+                            ..ScenarioOptions::default()
+                        },
                     )
                     .unwrap_or_else(|e| panic!("{e}"));
                     let opts = SimulationOptions {

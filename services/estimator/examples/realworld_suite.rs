@@ -46,7 +46,7 @@ use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::qc_identify::identify_quarter_car;
+use roadprof_estimator::self_calib::{SelfCalibSettings, self_calibrate};
 use roadprof_estimator::quarter_car::{
     DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, collect,
 };
@@ -60,7 +60,7 @@ use roadprof_estimator::vehicle::{PRESET_NAMES, QuarterCarParams, SensorNoise, V
 
 /// How the cars are calibrated today; printed with every table.
 // Switch at merge: when `calibrate` uses the self-calibration (no truth), change this label.
-const CALIBRATION_LABEL: &str = "calibrated with truth — to be replaced";
+const CALIBRATION_LABEL: &str = "self-calibrated from the sensor columns of its own calibration drive (no truth)";
 /// Standard gravity, m/s² (friction is set as a fraction of the sprung weight).
 const G_MPS2: f64 = 9.806_65;
 /// Driven road beyond the drive's distance, m.
@@ -70,15 +70,18 @@ type Res<T> = std::result::Result<T, String>;
 
 /// The single identification entry point of the suite: a vehicle file from a calibration drive.
 ///
-/// Today: `qc_identify::identify_quarter_car`, as `roadprof identify` does — it reads the drive's
-/// `z_r_true` (hence [`CALIBRATION_LABEL`]). At merge, replace the body by the self-calibration
-/// (sensor columns only). `road_scale` is the rig's geometry (1:5 for inove), a given of the
-/// test set-up, not something identified.
+/// `self_calib::self_calibrate`, as `roadprof identify` does: the sensor columns only, never the
+/// drive's `z_r_true`. `road_scale` is the rig's geometry (1:5 for inove), a given of the test
+/// set-up, not something identified.
 fn calibrate(cal: &Drive, road_scale: f64, name: &str) -> Res<VehicleConfig> {
-    let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
-        .map_err(|e| format!("{name}: identification: {e}"))?;
+    let settings = SelfCalibSettings {
+        road_scale,
+        ..SelfCalibSettings::default()
+    };
+    let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
+        .map_err(|e| format!("{name}: self-calibration: {e}"))?;
     let v = VehicleConfig {
-        name: format!("{name} (calibrated)"),
+        name: format!("{name} (self-calibrated)"),
         sample_rate_hz: cal.sample_rate_hz,
         road_scale,
         quarter_car: id.params,
@@ -568,8 +571,10 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
         {
             t.gd_err
                 .push((class_coordinate(g_hat) - class_coordinate(st.gd_n0_m3)).abs() as f32);
-            // WAVINESS: when `Roughness` gains a waviness estimate (branch road), push
-            // |ŵ − st.waviness| into `t.w_err` here; the table then fills its "w err" columns.
+            let w_hat = e.roughness.waviness;
+            if w_hat > 0.0 && w_hat.is_finite() {
+                t.w_err.push((w_hat - st.waviness).abs() as f32);
+            }
         }
     }
     t
