@@ -19,8 +19,7 @@ pub const REQUIRED_COLUMNS: [&str; 8] = [
     "t_s", "v_mps", "z_s", "z_us", "z_def", "zdd_s", "zdd_us", "f_damper",
 ];
 /// The header of the estimate CSV written by replay.
-pub const ESTIMATE_HEADER: &str =
-    "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event,m_s_kg";
+pub const ESTIMATE_HEADER: &str = "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event,m_s_kg";
 
 /// What can be wrong with a drive CSV. Every variant names the file and, where it applies, the
 /// line (1-based, header = line 1) and column.

@@ -46,7 +46,6 @@ use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::self_calib::{SelfCalibSettings, self_calibrate};
 use roadprof_estimator::quarter_car::{
     DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, collect,
 };
@@ -55,12 +54,14 @@ use roadprof_estimator::road_ifft::{
     EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
     random_speed_profile,
 };
+use roadprof_estimator::self_calib::{SelfCalibSettings, self_calibrate};
 use roadprof_estimator::speed::KMH_TO_MPS;
 use roadprof_estimator::vehicle::{PRESET_NAMES, QuarterCarParams, SensorNoise, VehicleConfig};
 
 /// How the cars are calibrated today; printed with every table.
 // Switch at merge: when `calibrate` uses the self-calibration (no truth), change this label.
-const CALIBRATION_LABEL: &str = "self-calibrated from the sensor columns of its own calibration drive (no truth)";
+const CALIBRATION_LABEL: &str =
+    "self-calibrated from the sensor columns of its own calibration drive (no truth)";
 /// Standard gravity, m/s² (friction is set as a fraction of the sprung weight).
 const G_MPS2: f64 = 9.806_65;
 /// Driven road beyond the drive's distance, m.

@@ -78,8 +78,8 @@ fn sim(v: &VehicleConfig, scenario: &str, seed: u64) -> Drive {
 
 fn accuracy(vehicle: &VehicleConfig, samples: &[DriveSample]) -> f64 {
     let mut pipe = methods::build_pipeline(
-        methods::DEFAULT_OBSERVER,
-        methods::DEFAULT_CLASSIFIER,
+        methods::ObserverMethod::default(),
+        methods::ClassifierMethod::default(),
         vehicle,
         &MethodSettings::default(),
     )
