@@ -405,7 +405,8 @@ fn every_scenario_simulates_identifies_replays_and_evaluates() {
         "--out",
         s(&cal),
     ]);
-    ok(&["identify", s(&cal), "--out", s(&vehicle)]);
+    // The paper observer in this loop needs the ARX model fitted against the true road.
+    ok(&["identify", s(&cal), "--out", s(&vehicle), "--with-truth"]);
     for scenario in [
         "sine",
         "bumps",

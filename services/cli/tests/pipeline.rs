@@ -324,11 +324,12 @@ fn bad_channels_are_flagged_counted_and_never_propagated() {
     // Downstream: every number finite, one state per sample.
     let text = std::fs::read_to_string(&states).unwrap();
     let mut rows = 0;
+    let header: Vec<&str> = text.lines().next().unwrap_or_default().split(',').collect();
     for line in text.lines().skip(1) {
         rows += 1;
         for (k, f) in line.split(',').enumerate() {
-            if k == 0 || k == 6 {
-                continue; // corner, class letter
+            if matches!(header.get(k), Some(&("corner" | "class" | "event"))) {
+                continue; // text columns
             }
             let v: f64 = f.parse().unwrap_or_else(|_| panic!("{f:?} in {line}"));
             assert!(v.is_finite(), "non-finite {f} in {line}");

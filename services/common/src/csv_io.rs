@@ -563,10 +563,15 @@ mod tests {
         w.write(&e).unwrap();
         let text = String::from_utf8(w.finish().unwrap()).unwrap();
         let mut lines = text.lines();
-        assert!(lines.next().unwrap().ends_with(",valid,m_s_kg"));
+        assert!(
+            lines
+                .next()
+                .unwrap()
+                .ends_with(",valid,waviness,event,m_s_kg")
+        );
         let row = lines.next().unwrap();
         assert_eq!(row.split(',').count(), ESTIMATE_HEADER.split(',').count());
-        assert!(row.ends_with(",0,412.5"), "{row}");
+        assert!(row.ends_with(",0,0.0,,412.5"), "{row}");
     }
 
     #[test]

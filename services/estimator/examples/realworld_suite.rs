@@ -46,6 +46,7 @@ use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::Estimate;
+use roadprof_estimator::qc_identify::identify_quarter_car;
 use roadprof_estimator::quarter_car::{
     DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, collect,
 };
@@ -62,6 +63,8 @@ use roadprof_estimator::vehicle::{PRESET_NAMES, QuarterCarParams, SensorNoise, V
 // Switch at merge: when `calibrate` uses the self-calibration (no truth), change this label.
 const CALIBRATION_LABEL: &str =
     "self-calibrated from the sensor columns of its own calibration drive (no truth)";
+/// Label of `--calibration truth` (the truth-based fit, for comparison only).
+const TRUTH_CALIBRATION_LABEL: &str = "calibrated with the road truth (comparison run)";
 /// Standard gravity, m/s² (friction is set as a fraction of the sprung weight).
 const G_MPS2: f64 = 9.806_65;
 /// Driven road beyond the drive's distance, m.
@@ -74,19 +77,26 @@ type Res<T> = std::result::Result<T, String>;
 /// `self_calib::self_calibrate`, as `roadprof identify` does: the sensor columns only, never the
 /// drive's `z_r_true`. `road_scale` is the rig's geometry (1:5 for inove), a given of the test
 /// set-up, not something identified.
-fn calibrate(cal: &Drive, road_scale: f64, name: &str) -> Res<VehicleConfig> {
-    let settings = SelfCalibSettings {
-        road_scale,
-        ..SelfCalibSettings::default()
+fn calibrate(cal: &Drive, road_scale: f64, name: &str, with_truth: bool) -> Res<VehicleConfig> {
+    let (params, noise) = if with_truth {
+        let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
+            .map_err(|e| format!("{name}: identification with truth: {e}"))?;
+        (id.params, id.noise)
+    } else {
+        let settings = SelfCalibSettings {
+            road_scale,
+            ..SelfCalibSettings::default()
+        };
+        let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
+            .map_err(|e| format!("{name}: self-calibration: {e}"))?;
+        (id.params, id.noise)
     };
-    let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
-        .map_err(|e| format!("{name}: self-calibration: {e}"))?;
     let v = VehicleConfig {
         name: format!("{name} (self-calibrated)"),
         sample_rate_hz: cal.sample_rate_hz,
         road_scale,
-        quarter_car: id.params,
-        noise: id.noise,
+        quarter_car: params,
+        noise,
         arx: None,
     };
     v.validate()
@@ -510,12 +520,16 @@ impl Tally {
     }
 }
 
+/// Method settings of the run: the defaults unless `--prior-sd`/`--band-lo` change them.
+static METHOD_SETTINGS: std::sync::OnceLock<MethodSettings> = std::sync::OnceLock::new();
+
 fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Estimate>> {
+    let defaults = MethodSettings::default();
     let mut pipe = methods::build_pipeline(
         methods::ObserverMethod::default(),
         methods::ClassifierMethod::default(),
         vehicle,
-        &MethodSettings::default(),
+        METHOD_SETTINGS.get().unwrap_or(&defaults),
     )
     .map_err(|e| e.to_string())?;
     let mut est = Vec::with_capacity(samples.len());
@@ -743,6 +757,10 @@ struct Args {
     duration_s: Option<f64>,
     jobs: usize,
     out: std::path::PathBuf,
+    /// `--calibration truth`: the truth-based fit instead of the self-calibration.
+    with_truth: bool,
+    /// Method settings (defaults; `--prior-sd`, `--band-lo`).
+    settings: MethodSettings,
 }
 
 fn parse_args() -> Res<Args> {
@@ -754,6 +772,8 @@ fn parse_args() -> Res<Args> {
         duration_s: None,
         jobs: std::thread::available_parallelism().map_or(2, |n| n.get().min(2)),
         out: "out/realworld-suite".into(),
+        with_truth: false,
+        settings: MethodSettings::default(),
     };
     let list = |s: String| s.split(',').map(str::to_string).collect::<Vec<_>>();
     let mut it = std::env::args().skip(1);
@@ -777,14 +797,31 @@ fn parse_args() -> Res<Args> {
             "--duration" => a.duration_s = Some(num(val()?, "--duration")?),
             "--jobs" => a.jobs = num(val()?, "--jobs")? as usize,
             "--out" => a.out = val()?.into(),
+            "--prior-sd" => {
+                let v: f64 = val()?
+                    .parse()
+                    .map_err(|_| "--prior-sd: expected a number")?;
+                a.settings.classifier.spatial.waviness_prior_sd = v;
+            }
+            "--band-lo" => {
+                a.settings.classifier.spatial.band_cycles_per_m.0 = num(val()?, "--band-lo")?;
+            }
+            "--calibration" => {
+                a.with_truth = match val()?.as_str() {
+                    "self" => false,
+                    "truth" => true,
+                    v => return Err(format!("--calibration {v}: expected self or truth")),
+                }
+            }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR]"
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
         }
     }
+    a.settings.validate().map_err(|e| e.to_string())?;
     if a.quick && !seeds_given {
         a.seeds = 2;
     }
@@ -800,6 +837,7 @@ fn main() {
 
 fn real_main() -> Res<()> {
     let args = parse_args()?;
+    let _ = METHOD_SETTINGS.set(args.settings.clone());
     let t0 = Instant::now();
     let duration = args
         .duration_s
@@ -868,13 +906,23 @@ fn real_main() -> Res<()> {
     };
 
     // 1. Calibrations, one per car and seed.
+    let refusals: Mutex<Vec<String>> = Mutex::new(Vec::new());
     let calibrated: Vec<Mutex<Option<(VehicleConfig, CalibrationRow)>>> =
         (0..n_cal).map(|_| Mutex::new(None)).collect();
     bar.set_message("calibrating");
     run_jobs(n_cal, &|i| {
         let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
         let cal = calibration_drive(car, seed)?;
-        let v = calibrate(&cal, car.road_scale, &car.name)?;
+        let v = match calibrate(&cal, car.road_scale, &car.name, args.with_truth) {
+            Ok(v) => v,
+            Err(e) => {
+                // A refused calibration is a result: reported, its car's drives left unscored.
+                if let Ok(mut r) = refusals.lock() {
+                    r.push(format!("{} seed {seed}: {e}", car.name));
+                }
+                return Ok(());
+            }
+        };
         let rel = |a: f64, b: f64| 100.0 * (a / b - 1.0);
         let (p, q) = (&v.quarter_car, &car.quarter_car);
         let row = CalibrationRow {
@@ -890,10 +938,12 @@ fn real_main() -> Res<()> {
         }
         Ok(())
     })?;
-    let calibrated: Vec<(VehicleConfig, CalibrationRow)> = calibrated
+    let calibrated: Vec<Option<(VehicleConfig, CalibrationRow)>> = calibrated
         .into_iter()
-        .map(|m| m.into_inner().ok().flatten().ok_or("calibration missing"))
-        .collect::<std::result::Result<_, _>>()?;
+        .map(|m| m.into_inner().ok().flatten())
+        .collect();
+    let mut refusals = refusals.into_inner().unwrap_or_default();
+    refusals.sort();
 
     // 2. Drives: condition × car × seed.
     let tallies: Vec<Mutex<Tally>> = (0..n_drives)
@@ -907,7 +957,9 @@ fn real_main() -> Res<()> {
             &cars[rest / seeds.len()],
             seeds[rest % seeds.len()],
         );
-        let vehicle = &calibrated[rest].0;
+        let Some((vehicle, _)) = &calibrated[rest] else {
+            return Ok(());
+        };
         let p = plan(cond, car, seed, duration, &classes)?;
         // The same sensor noise for every condition of a car and seed: only the condition moves.
         let drive = simulate(&p, seed.wrapping_mul(7919) ^ ((rest as u64) << 32))
@@ -959,7 +1011,12 @@ fn real_main() -> Res<()> {
     let command: Vec<String> = std::env::args().skip(1).collect();
     let report = Report {
         title: if args.quick { "quick" } else { "full" }.into(),
-        calibration: CALIBRATION_LABEL.into(),
+        calibration: if args.with_truth {
+            TRUTH_CALIBRATION_LABEL
+        } else {
+            CALIBRATION_LABEL
+        }
+        .into(),
         date_utc: utc_now(),
         command: format!(
             "cargo run --release -p roadprof-estimator --example realworld_suite --{}{}",
@@ -970,10 +1027,16 @@ fn real_main() -> Res<()> {
         cars: cars.iter().map(|c| c.name.clone()).collect(),
         duration_s: duration,
         conditions: rows,
-        calibrations: calibrated.into_iter().map(|c| c.1).collect(),
+        calibrations: calibrated.into_iter().flatten().map(|c| c.1).collect(),
         wall_time_s: t0.elapsed().as_secs_f64(),
     };
-    let md = markdown(&report);
+    let mut md = markdown(&report);
+    if !refusals.is_empty() {
+        md.push_str("\nRefused calibrations (those cars' drives of that seed are not scored):\n\n");
+        for r in &refusals {
+            md.push_str(&format!("- {r}\n"));
+        }
+    }
     print!("{md}");
     std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
     let md_path = args.out.join("realworld_suite.md");

@@ -70,8 +70,10 @@ pub struct SelfCalibSettings {
     /// Walking pace, m/s: slower samples are not used for the wheel (default 2.0; the road's
     /// temporal spectrum vanishes with the speed and the wheel sees no road).
     pub min_speed_mps: f64,
-    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.2: the
-    /// default observer loses < 0.3 points of accuracy for ±10 % parameter errors).
+    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.35: the
+    /// default observer loses < 0.3 points of accuracy for ±10 % parameter errors and stays
+    /// within 0.1 point of the truth-calibrated car for m_us/k_t errors up to 17 %; 0.2 refused
+    /// 2.5-minute urban calibration drives on B–D roads whose cars then classified well).
     pub max_rel_std_err: f64,
     /// Block length for the batch-means standard errors, s of driving (default 10; at least 4
     /// and at most 64 blocks).
@@ -99,7 +101,7 @@ impl Default for SelfCalibSettings {
         SelfCalibSettings {
             min_moving_s: 60.0,
             min_speed_mps: 2.0,
-            max_rel_std_err: 0.2,
+            max_rel_std_err: 0.35,
             block_s: 10.0,
             iv_first_lag: 2,
             iv_lags: 5,

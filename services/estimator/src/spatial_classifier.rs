@@ -115,8 +115,9 @@ pub struct SpatialClassifierSettings {
     /// Distance-grid spacing, m (default 0.05: grid Nyquist 10 cycles/m, far above the band).
     pub grid_spacing_m: f64,
     /// Analysis band (lo, hi), cycles/m, split into contiguous octaves from hi down (at most 8;
-    /// default 1/32–2, inside the ISO band 0.011–2.83 with the low-pass's roll-off kept below
-    /// its top). Each block uses the octaves its speed supports.
+    /// default 1/16–2, inside the ISO band 0.011–2.83 with the low-pass's roll-off kept below
+    /// its top). Each block uses the octaves its speed supports. The realworld_suite example
+    /// (docs/results.md) measured 1/32 and 1/8 worse on urban and mixed drives.
     pub band_cycles_per_m: (f64, f64),
     /// Highest band edge per sample, cycles/sample (n_hi · v / fs ≤ this; default 0.25 where the
     /// Catmull–Rom interpolation still passes ≈ 97 % of the power).
@@ -133,11 +134,12 @@ pub struct SpatialClassifierSettings {
     pub max_average_m: f64,
     /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
     pub waviness_window_m: f64,
-    /// Standard deviation of the prior on w around 2 (default 0.5; 0 = w fixed at 2). Shrinks
+    /// Standard deviation of the prior on w around 2 (default 0.15; 0 = w fixed at 2). Shrinks
     /// the fit towards ISO's simplified spectrum on short segments; on long ones the data rule.
-    /// Measured on simulated drives with w = 1.5…2.5 (docs/results.md): 0.2–0.3 win at w ≈ 2
-    /// and lose up to 10 points at w = 1.5 or 2.5; 0.5 keeps the accuracy within 2.5 points
-    /// over the whole range.
+    /// Measured with the realworld_suite example (independent IFFT roads, docs/results.md):
+    /// 0 (fixed w) is best at class centres with w = 2 but loses 20 points on mixed drives with
+    /// w = 1.5–2.5; 0.5 loses 7–9 points at class centres and in-class roads; 0.15 is within
+    /// 2 points of the best on every condition but one.
     pub waviness_prior_sd: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
@@ -178,13 +180,13 @@ impl Default for SpatialClassifierSettings {
         SpatialClassifierSettings {
             mode: SpatialMode::SlopeEnergy,
             grid_spacing_m: 0.05,
-            band_cycles_per_m: (1.0 / 32.0, 2.0),
+            band_cycles_per_m: (1.0 / 16.0, 2.0),
             max_cycles_per_sample: 0.25,
             min_temporal_hz: 0.5,
             block_m: 1.0,
             max_average_m: 50.0,
             waviness_window_m: 200.0,
-            waviness_prior_sd: 0.5,
+            waviness_prior_sd: 0.15,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             min_average_m: 2.0,
@@ -1637,7 +1639,7 @@ mod tests {
         }
         let (blo, bhi) = SpatialClassifierSettings::default().band_cycles_per_m;
         eprintln!("octaves {i}, total kappa {total}, band width {}", bhi - blo);
-        assert_eq!(i, 6);
+        assert_eq!(i, ((bhi / blo).log2().round() as usize).min(8));
         assert!(
             total > 0.7 * (bhi - blo) && total < 1.5 * (bhi - blo),
             "total kappa {total}"
