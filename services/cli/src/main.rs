@@ -455,55 +455,27 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
             Some(Ok(t)) => Some(&t.params),
             _ => None,
         };
-        let _ = writeln!(
-            text,
-            "m_s  {}",
-            with_error(sc.m_s.value, sc.m_s.std_err, t.map(|t| t.m_s_kg), "kg", 2)
-        );
-        let _ = writeln!(
-            text,
-            "m_us {}",
-            with_error(
-                sc.m_us.value,
-                sc.m_us.std_err,
-                t.map(|t| t.m_us_kg),
-                "kg",
-                3
-            )
-        );
-        let _ = writeln!(
-            text,
-            "k_s  {}",
-            with_error(
-                sc.k_s.value,
-                sc.k_s.std_err,
-                t.map(|t| t.k_s_n_per_m),
-                "N/m",
-                0
-            )
-        );
-        let _ = writeln!(
-            text,
-            "k_t  {}",
-            with_error(
-                sc.k_t.value,
-                sc.k_t.std_err,
-                t.map(|t| t.k_t_n_per_m),
-                "N/m",
-                0
-            )
-        );
-        let _ = writeln!(
-            text,
-            "c    {} (the drive's mean damping)",
-            with_error(
-                sc.c.value,
-                sc.c.std_err,
+        let rows = [
+            ("m_s ", &sc.m_s, t.map(|t| t.m_s_kg), "kg", 2, ""),
+            ("m_us", &sc.m_us, t.map(|t| t.m_us_kg), "kg", 3, ""),
+            ("k_s ", &sc.k_s, t.map(|t| t.k_s_n_per_m), "N/m", 0, ""),
+            ("k_t ", &sc.k_t, t.map(|t| t.k_t_n_per_m), "N/m", 0, ""),
+            (
+                "c   ",
+                &sc.c,
                 t.map(|t| t.c_nominal_ns_per_m),
                 "N·s/m",
-                1
-            )
-        );
+                1,
+                " (the drive's mean damping)",
+            ),
+        ];
+        for (name, e, truth, unit, digits, note) in rows {
+            let _ = writeln!(
+                text,
+                "{name} {}{note}",
+                with_error(e.value, e.std_err, truth, unit, digits)
+            );
+        }
         let _ = writeln!(
             text,
             "fit: sprung R² {:.4}, damper R² {:.4}; wheel: instrumental variables on {} rows ({:.1} s above walking pace)",

@@ -29,6 +29,15 @@ pub struct Measurement {
 }
 
 impl Measurement {
+    /// Unsprung-mass position, m: the `z_us` channel, or z_s − z_def where it is missing.
+    pub fn unsprung_position_m(&self) -> f64 {
+        if self.z_us_m.is_finite() {
+            self.z_us_m
+        } else {
+            self.z_s_m - self.z_def_m
+        }
+    }
+
     /// True when every sensor channel and the speed are finite.
     pub fn is_complete(&self) -> bool {
         [

@@ -236,13 +236,7 @@ pub fn identify_quarter_car(
     let have_abs = rows
         .iter()
         .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
-    let zus = col(&|s| {
-        if s.m.z_us_m.is_finite() {
-            s.m.z_us_m
-        } else {
-            s.m.z_s_m - s.m.z_def_m
-        }
-    });
+    let zus = col(&|s| s.m.unsprung_position_m());
     let tyre: Vec<f64> = zus
         .iter()
         .zip(rows.iter())

@@ -415,13 +415,7 @@ pub fn self_calibrate(
         .iter()
         .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
     let zs = col(&|s| s.m.z_s_m);
-    let zus = col(&|s| {
-        if s.m.z_us_m.is_finite() {
-            s.m.z_us_m
-        } else {
-            s.m.z_s_m - s.m.z_def_m
-        }
-    });
+    let zus = col(&|s| s.m.unsprung_position_m());
     let f_hi = 30.0_f64.min(0.4 * fs);
     let bp = [
         Biquad::highpass(0.2 / fs, std::f64::consts::FRAC_1_SQRT_2),
@@ -522,13 +516,7 @@ pub fn self_calibrate(
     let take = |f: &dyn Fn(&DriveSample) -> f64| -> Vec<f64> { samples.iter().map(f).collect() };
     let a_raw = take(&|s| s.m.zdd_us_mps2);
     let p_raw = take(&|s| k_s * s.m.z_def_m + s.m.f_damper_n);
-    let u_raw = take(&|s| {
-        if s.m.z_us_m.is_finite() {
-            s.m.z_us_m
-        } else {
-            s.m.z_s_m - s.m.z_def_m
-        }
-    });
+    let u_raw = take(&|s| s.m.unsprung_position_m());
     let ok: Vec<bool> = samples
         .iter()
         .enumerate()
