@@ -557,9 +557,10 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// Lossless flow on four corners: every link must connect before its first burst fills a
+/// buffer, and a long burst must wake its consumer before the publisher waits on it (both
+/// lost states here once: ~15 % with gaps, or a pipeline that did not drain).
 #[test]
-#[ignore = "known bug, open (issue 12 item 6): at --rate max on 4 corners `up` reports 'did not drain' \
-            with ~934 of 6000 states per corner; run with --ignored to reproduce"]
 fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     let id = unique("four");
     let dir = scratch(&id);
@@ -612,7 +613,12 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     );
     // Every state of every corner arrived, at `up` and at an independent tap, counted by seq.
     let gaps = up.wait_line("state seq gaps", SHORT);
-    assert_eq!(number_after(&gaps, "state seq gaps"), 0, "{gaps}");
+    assert_eq!(
+        number_after(&gaps, "state seq gaps"),
+        0,
+        "{gaps}\n{}",
+        up.text()
+    );
     assert_eq!(number_after(&gaps, "states"), 4 * rows as u64, "{gaps}");
     let summary = tapper.wait_line("rows from", SHORT);
     assert_eq!(

@@ -316,11 +316,19 @@ impl Ipc {
             .notifier_builder()
             .create()
             .map_err(|e| IpcError::new(format!("create notifier on {name}"), e))?;
+        // A subscriber connects to a publisher that appeared after it only when it next
+        // receives; until then a full buffer is dropped for it even in lossless flow. Wake the
+        // subscribers now so that they connect before the first burst (`send` wakes them again
+        // on its first message).
+        notifier
+            .notify_with_custom_event_id(EventId::new(EVENT_NEW_DATA))
+            .map_err(|e| IpcError::new(format!("notify on {name}"), e))?;
         Ok(DataPublisher {
             service,
             publisher,
             notifier,
-            unnotified: false,
+            unnotified: 0,
+            sent: 0,
             errors: 0,
         })
     }
@@ -459,12 +467,23 @@ pub struct DataPublisher<T: Message> {
     service: PubSubFactory<Svc, T, ()>,
     publisher: Publisher<Svc, T, ()>,
     notifier: Notifier<Svc>,
-    unnotified: bool,
+    /// Messages sent since subscribers were last woken.
+    unnotified: usize,
+    /// Messages sent so far.
+    sent: u64,
     errors: u64,
 }
 
+/// A long burst wakes its subscribers every this many messages, not only at its end: a
+/// lossless publisher that fills a subscriber's buffer would otherwise wait for a consumer it
+/// never woke (which then only drains on its own timer), and the waits add up along the
+/// pipeline until the lossless timeout drops messages. A small fraction of the subscriber
+/// buffer keeps the wake-ups cheap (one per this many messages) and the consumer ahead.
+const NOTIFY_EVERY: usize = qos::DATA_SUBSCRIBER_BUFFER / 16;
+
 impl<T: Message> DataPublisher<T> {
-    /// Stamps `t_ns` and sends (zero-copy loan); call [`DataPublisher::flush`] after a burst.
+    /// Stamps `t_ns` and sends (zero-copy loan); call [`DataPublisher::flush`] after a burst
+    /// (a long burst also wakes the subscribers every [`NOTIFY_EVERY`] messages).
     /// A failed send is counted ([`DataPublisher::errors`]) and reported.
     pub fn send(&mut self, mut msg: T) -> Result<(), IpcError> {
         msg.set_t_ns(monotonic_ns());
@@ -477,19 +496,24 @@ impl<T: Message> DataPublisher<T> {
                     .send()
                     .map_err(|e| IpcError::new("send sample", e))
             });
-        self.unnotified = true;
+        self.unnotified += 1;
         if result.is_err() {
             self.errors += 1;
         }
-        result.map(|_| ())
+        result?;
+        self.sent += 1;
+        if self.unnotified >= NOTIFY_EVERY || self.sent == 1 {
+            self.flush()?;
+        }
+        Ok(())
     }
 
     /// Wakes the subscribers if anything was sent since the last flush.
     pub fn flush(&mut self) -> Result<(), IpcError> {
-        if !self.unnotified {
+        if self.unnotified == 0 {
             return Ok(());
         }
-        self.unnotified = false;
+        self.unnotified = 0;
         self.notifier
             .notify_with_custom_event_id(EventId::new(EVENT_NEW_DATA))
             .map(|_| ())

@@ -2,10 +2,10 @@
 //! output stream out, heartbeats and live settings, woken by a WaitSet.
 //!
 //! The loop sleeps in an iceoryx2 WaitSet on three attachments: the input's wake-up event
-//! (the publisher notifies after each burst), the settings event (clients notify after a
-//! request) and a heartbeat interval. On a data wake-up it drains every buffered message,
-//! processes each (per corner, in order) and publishes the outputs, then notifies downstream
-//! once. Settings are handled between two drains, i.e. between samples. SIGINT/SIGTERM end
+//! (the publisher notifies when it appears, after each burst and every few hundred messages
+//! within one), the settings event (clients notify after a request) and a heartbeat interval.
+//! On a data wake-up it drains every buffered message, processes each (per corner, in order)
+//! and publishes the outputs, then notifies downstream. Settings are handled between two drains, i.e. between samples. SIGINT/SIGTERM end
 //! the wait; the ports and the node are dropped on return, which removes their shared memory.
 
 use std::sync::atomic::{AtomicBool, Ordering};
