@@ -28,7 +28,7 @@ use roadprof_proto::{
     ChannelLimits, Corner, CornerSample, RoadEstimate, ServiceKind, heartbeat_state, names,
 };
 use roadprof_service::config::{Rate, Source};
-use roadprof_service::csv_io::DriveReader;
+use roadprof_service::csv_io::{CsvError, DriveReader, read_drive_corners};
 use roadprof_service::{
     BootConfig, CommonArgs, ConfigError, Ended, Ipc, ServiceError, flow_of, log,
 };
@@ -42,18 +42,46 @@ use roadprof_service::{
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
-    /// Source: `sim` or `csv:FILE`.
+    #[command(flatten)]
+    source: SourceArgs,
+}
+
+/// Where the samples come from and how fast: the options of the acquisition service, also
+/// taken by `roadprof up` (which passes them on).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SourceArgs {
+    /// Source: `sim` (default) or `csv:FILE`.
     #[arg(long)]
-    source: Option<String>,
-    /// Pacing: `realtime`, `max` or samples per second per corner.
+    pub source: Option<String>,
+    /// Pacing: `realtime`, `max` (lossless, as fast as it goes) or samples per second per
+    /// corner.
     #[arg(long)]
-    rate: Option<String>,
+    pub rate: Option<String>,
     /// Simulated drive length, s (0 = endless).
     #[arg(long)]
-    duration: Option<f64>,
+    pub duration: Option<f64>,
     /// Simulator seed.
     #[arg(long)]
-    seed: Option<u64>,
+    pub seed: Option<u64>,
+}
+
+impl SourceArgs {
+    /// Writes the options given into `c` (the `[acquisition]` section).
+    pub fn apply(&self, c: &mut BootConfig) {
+        let a = &mut c.acquisition;
+        if let Some(s) = &self.source {
+            a.source = s.clone();
+        }
+        if let Some(r) = &self.rate {
+            a.rate = r.clone();
+        }
+        if let Some(d) = self.duration {
+            a.duration_s = d;
+        }
+        if let Some(s) = self.seed {
+            a.seed = s;
+        }
+    }
 }
 
 /// Entry point of the `roadprof-acquisition` binary (and of `roadprof service acquisition`): parses
@@ -65,18 +93,7 @@ pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
 fn load(args: &Args) -> Result<BootConfig, ServiceError> {
     let mut c = BootConfig::load(args.common.config.as_deref())?;
     args.common.apply(&mut c);
-    if let Some(s) = &args.source {
-        c.acquisition.source = s.clone();
-    }
-    if let Some(r) = &args.rate {
-        c.acquisition.rate = r.clone();
-    }
-    if let Some(d) = args.duration {
-        c.acquisition.duration_s = d;
-    }
-    if let Some(s) = args.seed {
-        c.acquisition.seed = s;
-    }
+    args.source.apply(&mut c);
     c.validate()?;
     Ok(c)
 }
@@ -84,22 +101,62 @@ fn load(args: &Args) -> Result<BootConfig, ServiceError> {
 /// Where the samples come from.
 enum Samples {
     Sim(Box<sim::SimSource>),
+    /// One corner's recording, streamed; every configured corner gets its channels.
     Csv(Box<DriveReader<std::io::BufReader<std::fs::File>>>),
+    /// A drive of several corners (a `corner` column), read whole: each configured corner gets
+    /// its own rows, step by step.
+    CsvCorners {
+        drives: Vec<Vec<DriveSample>>,
+        step: usize,
+        path: std::path::PathBuf,
+    },
 }
 
 impl Samples {
-    /// Fills one sample per corner; `Ok(false)` at the end.
-    fn next(&mut self, out: &mut [DriveSample]) -> Result<bool, ServiceError> {
+    /// Fills one sample per corner and marks the corners that still have one in `live`;
+    /// `Ok(false)` once no corner has.
+    fn next(&mut self, out: &mut [DriveSample], live: &mut [bool]) -> Result<bool, ServiceError> {
         match self {
-            Samples::Sim(s) => s.next(out).map_err(ServiceError::Source),
+            Samples::Sim(s) => {
+                live.fill(true);
+                s.next(out).map_err(ServiceError::Source)
+            }
             Samples::Csv(r) => match r.next_sample()? {
                 Some(s) => {
-                    // A recording is one corner's channels: every configured corner gets it.
                     out.fill(s);
+                    live.fill(true);
                     Ok(true)
                 }
                 None => Ok(false),
             },
+            Samples::CsvCorners { drives, step, path } => {
+                let k = *step;
+                *step += 1;
+                let mut t_first: Option<(usize, f64)> = None;
+                for (i, d) in drives.iter().enumerate() {
+                    live[i] = k < d.len();
+                    if !live[i] {
+                        continue;
+                    }
+                    out[i] = d[k];
+                    let t = d[k].m.t_s;
+                    match t_first {
+                        None => t_first = Some((i, t)),
+                        // The corners of one step must share their time (the file's contract).
+                        Some((j, t0)) if t != t0 => {
+                            return Err(ServiceError::Source(format!(
+                                "{}: row {} of corner {} has t_s = {t}, of corner {} t_s = {t0}: the corners of a drive must share t_s",
+                                path.display(),
+                                k + 1,
+                                Corner::ALL[i].name(),
+                                Corner::ALL[j].name(),
+                            )));
+                        }
+                        Some(_) => {}
+                    }
+                }
+                Ok(t_first.is_some())
+            }
         }
     }
 }
@@ -144,9 +201,49 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceErr
         Source::Csv(path) => {
             let r = DriveReader::open(&path)?;
             log::info(&format!("csv source: {}", path.display()));
-            Ok(Samples::Csv(Box::new(r)))
+            if !r.has_corner_column() {
+                return Ok(Samples::Csv(Box::new(r)));
+            }
+            let mut found = read_drive_corners(&path)?;
+            let names = found.names();
+            for line in found.early_ends() {
+                log::warn(&format!("{}: {line}", path.display()));
+            }
+            // Every configured corner needs its own rows, and every corner of the file a
+            // configured corner: nothing is replayed on a corner it was not recorded at.
+            if found.drives.len() != corners.len() {
+                return Err(ConfigError::Invalid {
+                    key: "pipeline.corners".into(),
+                    message: format!(
+                        "{} has corners {names}, the pipeline runs {} ({}); set --corners to match",
+                        path.display(),
+                        corners.len(),
+                        corner_list(corners)
+                    ),
+                }
+                .into());
+            }
+            let mut drives = Vec::with_capacity(corners.len());
+            for c in corners {
+                let drive = found.take(&path, Some(*c)).map_err(CsvError::from)?;
+                drives.push(drive.samples);
+            }
+            Ok(Samples::CsvCorners {
+                drives,
+                step: 0,
+                path,
+            })
         }
     }
+}
+
+/// `FL, FR, ...`.
+fn corner_list(corners: &[Corner]) -> String {
+    corners
+        .iter()
+        .map(|c| c.name())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Absolute-deadline pacing on the monotonic clock.
@@ -211,12 +308,14 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
     };
     let limits = ChannelLimits::DEFAULT;
     let mut buf = vec![DriveSample::default(); corners.len()];
+    let mut live = vec![true; corners.len()];
+    let mut ended = [false; roadprof_proto::MAX_CORNERS];
     let mut seq = [0u64; roadprof_proto::MAX_CORNERS];
     let mut last_t_s = 0.0;
     let mut ticks = 0u64;
     let mut source_error = None;
     loop {
-        match source.next(&mut buf) {
+        match source.next(&mut buf, &mut live) {
             Ok(true) => {}
             Ok(false) => break,
             Err(e) => {
@@ -225,7 +324,12 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
             }
         }
         ticks += 1;
-        if let Some(deadline) = pacer.deadline(buf[0].m.t_s) {
+        let t_s = buf
+            .iter()
+            .zip(&live)
+            .find_map(|(s, l)| l.then_some(s.m.t_s))
+            .unwrap_or(last_t_s);
+        if let Some(deadline) = pacer.deadline(t_s) {
             let now = Instant::now();
             if deadline > now && !ipc.sleep(deadline - now) {
                 return Ok(Ended::Stopped);
@@ -233,9 +337,23 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
         } else if ticks.is_multiple_of(1024) && ipc.stop_requested() {
             return Ok(Ended::Stopped);
         }
-        last_t_s = buf[0].m.t_s;
-        for (corner, s) in corners.iter().zip(&buf) {
+        last_t_s = t_s;
+        for ((corner, s), live) in corners.iter().zip(&buf).zip(&live) {
             let c = corner.index();
+            if !live {
+                // A corner whose recording ended before the others: its end-of-drive now, so
+                // the stages downstream flush it; nothing more is sent for it.
+                if !ended[c] {
+                    ended[c] = true;
+                    let mut m = CornerSample::end_of_drive(*corner, t_s);
+                    m.seq = seq[c];
+                    seq[c] += 1;
+                    if publisher.send(m).is_ok() {
+                        hb.beat.published[c] += 1;
+                    }
+                }
+                continue;
+            }
             let mut m = CornerSample::from_drive_sample(*corner, s, &limits);
             m.seq = seq[c];
             seq[c] += 1;
@@ -253,7 +371,7 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
         watch(&mut flushed);
     }
     // End of drive (also after a source error: the rows read so far are flushed downstream).
-    for corner in &corners {
+    for corner in corners.iter().filter(|c| !ended[c.index()]) {
         let c = corner.index();
         let mut m = CornerSample::end_of_drive(*corner, last_t_s);
         m.seq = seq[c];
@@ -287,9 +405,23 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
         heartbeat_state::DRIVE_DONE
     };
     let _ = hb.publish();
+    // Each corner's count without its end-of-drive marker.
+    let counts: Vec<u64> = corners
+        .iter()
+        .map(|c| seq[c.index()].saturating_sub(1))
+        .collect();
+    let published = if counts.iter().all(|n| *n == counts[0]) {
+        format!("{} samples per corner", counts[0])
+    } else {
+        let each: Vec<String> = corners
+            .iter()
+            .zip(&counts)
+            .map(|(c, n)| format!("{} {n}", c.name()))
+            .collect();
+        format!("samples {}", each.join(", "))
+    };
     log::info(&format!(
-        "published {} samples per corner; {invalid} with missing/out-of-range channels; {} failed sends",
-        seq[0].saturating_sub(1),
+        "published {published}; {invalid} with missing/out-of-range channels; {} failed sends",
         publisher.errors()
     ));
     match source_error {

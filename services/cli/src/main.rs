@@ -35,8 +35,11 @@ use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
 use roadprof_estimator::scenario::{SCENARIO_NAMES, build_scenario};
 use roadprof_estimator::self_calib::{SelfCalibSettings, kalman_road, self_calibrate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
+use roadprof_proto::{Corner, MAX_CORNERS};
 
-use crate::csv_io::{DriveReader, EstimateWriter, read_drive, write_drive};
+use crate::csv_io::{
+    DriveReader, EstimateWriter, ReadStats, read_drive, read_drive_corners, write_drive,
+};
 
 #[derive(Parser)]
 #[command(
@@ -154,6 +157,9 @@ struct IdentifyArgs {
     /// sensors alone.
     #[arg(long)]
     with_truth: bool,
+    /// The corner to identify from a drive of several (`FL`, `FR`, `RL`, `RR`).
+    #[arg(long)]
+    corner: Option<String>,
     /// Geometric scale of the drive's roads (1 = full size, 0.2 for the paper's 1:5 rig car),
     /// written into the vehicle file.
     #[arg(long, default_value_t = 1.0)]
@@ -214,6 +220,9 @@ struct EvaluateArgs {
     /// Run every observer × classifier combination and print one comparison table.
     #[arg(long)]
     compare: bool,
+    /// Only this corner of a drive of several (`FL`, `FR`, `RL`, `RR`); default: every corner.
+    #[arg(long)]
+    corner: Option<String>,
     #[command(flatten)]
     methods: MethodArgs,
 }
@@ -264,29 +273,12 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
 }
 
 fn parse_noise(text: &str, scale: f64) -> Result<SensorNoise> {
-    let base = match text {
-        "none" => SensorNoise::NONE,
-        "realistic" => SensorNoise::REALISTIC,
-        other => {
-            let parts: Vec<f64> = other
-                .split(',')
-                .map(|p| p.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .map_err(|_| {
-                    anyhow!("--noise {other}: expected none, realistic or POS,ACC,FORCE")
-                })?;
-            let [pos_m, acc_mps2, force_n] = parts[..] else {
-                bail!("--noise {other}: expected three values POS,ACC,FORCE");
-            };
-            SensorNoise {
-                pos_m,
-                acc_mps2,
-                force_n,
-            }
-        }
-    };
-    let noise = base.scaled(scale);
-    noise.validate().map_err(|e| anyhow!("--noise: {e}"))?;
+    let noise = roadprof_service::parse_noise(text)
+        .map_err(|e| anyhow!("--noise {e}"))?
+        .scaled(scale);
+    noise
+        .validate()
+        .map_err(|e| anyhow!("--noise-scale {scale}: {e}"))?;
     Ok(noise)
 }
 
@@ -380,7 +372,10 @@ fn with_error(value: f64, se: f64, truth: Option<f64>, unit: &str, digits: usize
 /// Identification of everything the estimators need, from one calibration drive: from the
 /// sensor columns alone (default) or against the true road (`--with-truth`).
 fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
-    let (drive, stats) = read_drive(&a.calib)?;
+    let mut drives = read_drive_corners(&a.calib)?;
+    let stats = drives.stats;
+    let corner = a.corner.as_deref().map(parse_corner).transpose()?;
+    let drive = drives.take(&a.calib, corner)?;
     let has_truth = drive.has_road_truth();
     if a.with_truth && !has_truth {
         bail!(
@@ -594,17 +589,26 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let (observer, classifier, settings) = a.methods.resolve()?;
     let mut reader = DriveReader::open(&a.drive)?;
-    // The first rows fix the sample rate the estimators are designed for.
+    // The first rows fix the sample rate the estimators are designed for (from the first
+    // corner's rows in them, for a drive of several corners).
     let mut head = Vec::with_capacity(RATE_PROBE_ROWS);
     while head.len() < RATE_PROBE_ROWS {
-        match reader.next_sample()? {
-            Some(s) => head.push(s),
+        match reader.next_row()? {
+            Some(row) => head.push(row),
             None => break,
         }
     }
-    let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&head, &vehicle));
-    let mut pipeline = methods::build_pipeline(observer, classifier, &vehicle, &settings)
-        .map_err(|e| anyhow!("{e}"))?;
+    let first_corner = head.first().and_then(|(c, _)| *c);
+    let probe: Vec<DriveSample> = head
+        .iter()
+        .filter(|(c, _)| *c == first_corner)
+        .map(|(_, s)| *s)
+        .collect();
+    let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&probe, &vehicle));
+    let build = || {
+        methods::build_pipeline(observer, classifier, &vehicle, &settings)
+            .map_err(|e| anyhow!("{e}"))
+    };
     let sink: Box<dyn Write> = if a.out.as_os_str() == "-" {
         Box::new(std::io::stdout().lock())
     } else {
@@ -612,18 +616,37 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
         Box::new(f)
     };
-    let mut writer = EstimateWriter::new(BufWriter::with_capacity(1 << 16, sink))?;
+    let sink = BufWriter::with_capacity(1 << 16, sink);
+    // A drive of several corners keeps its corner column; each corner has its own estimators
+    // and its rows come out in the order its estimates are due.
+    let mut writer = if reader.has_corner_column() {
+        EstimateWriter::with_corner_column(sink)?
+    } else {
+        EstimateWriter::new(sink)?
+    };
+    let mut corners: [Option<CornerReplay>; MAX_CORNERS] = Default::default();
     let size = std::fs::metadata(&a.drive).map(|m| m.len()).unwrap_or(0);
     let bar = progress(size / 110 + 1, "replay");
     let started = Instant::now();
     let mut rows = 0u64;
     let mut head = head.into_iter();
-    while let Some(sample) = match head.next() {
-        Some(s) => Some(s),
-        None => reader.next_sample()?,
+    while let Some((corner, sample)) = match head.next() {
+        Some(row) => Some(row),
+        None => reader.next_row()?,
     } {
-        if let Some(e) = pipeline.push(&sample.m) {
-            writer.write(&e)?;
+        let slot = &mut corners[corner.map_or(0, Corner::index)];
+        if slot.is_none() {
+            *slot = Some(CornerReplay {
+                pipeline: build()?,
+                rows: 0,
+                last_t_s: f64::NAN,
+            });
+        }
+        let Some(c) = slot else { continue };
+        c.rows += 1;
+        c.last_t_s = sample.m.t_s;
+        if let Some(e) = c.pipeline.push(&sample.m) {
+            writer.write_corner(corner.unwrap_or(Corner::FL), &e)?;
         }
         rows += 1;
         if rows.is_multiple_of(8192) {
@@ -631,11 +654,15 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         }
     }
     let mut io_err = None;
-    pipeline.finish(&mut |e| {
-        if let Err(err) = writer.write(&e) {
-            io_err.get_or_insert(err);
+    for (corner, c) in Corner::ALL.into_iter().zip(&mut corners) {
+        if let Some(c) = c {
+            c.pipeline.finish(&mut |e| {
+                if let Err(err) = writer.write_corner(corner, &e) {
+                    io_err.get_or_insert(err);
+                }
+            });
         }
-    });
+    }
     if let Some(err) = io_err {
         return Err(err).context("cannot write estimates");
     }
@@ -645,45 +672,122 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         bail!("{}: no data rows after the header", a.drive.display());
     }
     let secs = started.elapsed().as_secs_f64();
-    let health = pipeline.observer().health();
+    let (mut missing, mut resets, mut lag) = (0, 0, 0);
+    for c in corners.iter().flatten() {
+        let health = c.pipeline.observer().health();
+        missing += health.missing_samples;
+        resets += health.resets;
+        lag = c.pipeline.lag_samples();
+    }
     eprintln!(
         "replayed {rows} samples ({observer}/{classifier}, look-ahead {:.3} s) in {secs:.3} s = {:.0} samples/s; missing observations: {}, observer resets: {}",
-        pipeline.lag_samples() as f64 / vehicle.sample_rate_hz,
+        lag as f64 / vehicle.sample_rate_hz,
         rows as f64 / secs.max(1e-9),
-        reader.stats().missing_rows.max(health.missing_samples),
-        health.resets
+        reader.stats().missing_rows.max(missing),
+        resets
     );
+    if reader.has_corner_column() {
+        report_corners(&corners, vehicle.sample_rate_hz);
+    }
     Ok(())
+}
+
+/// One corner of a replay: its estimators and what it has read.
+struct CornerReplay {
+    pipeline: roadprof_estimator::pipeline::Pipeline,
+    rows: u64,
+    last_t_s: f64,
+}
+
+/// Prints the rows of each corner of a multi-corner replay, and which corners end early.
+fn report_corners(corners: &[Option<CornerReplay>; MAX_CORNERS], rate_hz: f64) {
+    let last = corners
+        .iter()
+        .flatten()
+        .map(|c| c.last_t_s)
+        .fold(f64::NEG_INFINITY, f64::max);
+    for (corner, c) in Corner::ALL.into_iter().zip(corners) {
+        let Some(c) = c else { continue };
+        let early = if c.last_t_s < last - 1.5 / rate_hz {
+            format!(
+                "; ends at t_s = {} s, {:.3} s before the last corner",
+                c.last_t_s,
+                last - c.last_t_s
+            )
+        } else {
+            String::new()
+        };
+        eprintln!("  corner {}: {} rows{early}", corner.name(), c.rows);
+    }
 }
 
 fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let (observer, classifier, settings) = a.methods.resolve()?;
-    let (drive, stats) = read_drive(&a.drive)?;
-    let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&drive.samples, &vehicle));
-    if a.compare {
-        let rows = evaluate::compare(&drive, &vehicle, &settings)?;
-        if a.json {
-            println!("{}", serde_json::to_string_pretty(&rows)?);
-        } else {
-            print!("{}", evaluate::format_comparison(&rows));
+    let mut drives = read_drive_corners(&a.drive)?;
+    if let Some(name) = &a.corner {
+        let corner = parse_corner(name)?;
+        let drive = drives.take(&a.drive, Some(corner))?;
+        drives.drives = vec![(Some(corner), drive)];
+    }
+    let stats = drives.stats;
+    for line in drives.early_ends() {
+        eprintln!("{}: {line}", a.drive.display());
+    }
+    // One corner: the table (or JSON) of that drive; several: one per corner, in corner order.
+    let several = drives.drives.len() > 1;
+    let mut json = serde_json::Map::new();
+    for (corner, drive) in &drives.drives {
+        let name = corner.map_or("-", Corner::name);
+        let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&drive.samples, &vehicle));
+        if several && !a.json {
+            println!("corner {name}");
         }
-        return Ok(());
+        if a.compare {
+            let rows = evaluate::compare(drive, &vehicle, &settings)?;
+            if a.json {
+                json.insert(name.into(), serde_json::to_value(&rows)?);
+            } else {
+                print!("{}", evaluate::format_comparison(&rows));
+            }
+            continue;
+        }
+        let run = evaluate::run(drive, &vehicle, observer, classifier, &settings, true)?;
+        let corner_stats = ReadStats {
+            rows: drive.samples.len() as u64,
+            missing_rows: if several {
+                drive.samples.iter().filter(|s| !s.m.is_complete()).count() as u64
+            } else {
+                stats.missing_rows
+            },
+        };
+        if a.json {
+            json.insert(name.into(), run.summary_json(&a.drive, corner_stats));
+        } else {
+            print!("{}", run.summary_text(&a.drive, corner_stats));
+        }
+        if let Some(dir) = &a.report {
+            let dir = if several { dir.join(name) } else { dir.clone() };
+            let files = report::write_report(&dir, drive, &run)?;
+            eprintln!("report: {} figures in {}", files.len(), dir.display());
+        }
     }
-    let run = evaluate::run(&drive, &vehicle, observer, classifier, &settings, true)?;
     if a.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&run.summary_json(&a.drive, stats))?
-        );
-    } else {
-        print!("{}", run.summary_text(&a.drive, stats));
-    }
-    if let Some(dir) = &a.report {
-        let files = report::write_report(dir, &drive, &run)?;
-        eprintln!("report: {} figures in {}", files.len(), dir.display());
+        let out = if several {
+            serde_json::json!({ "drive": a.drive.display().to_string(), "corners": json })
+        } else {
+            json.into_iter()
+                .next()
+                .map_or(serde_json::Value::Null, |(_, one)| one)
+        };
+        println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(())
+}
+
+/// A corner name given on the command line.
+fn parse_corner(name: &str) -> Result<Corner> {
+    Corner::from_name(name).ok_or_else(|| anyhow!("--corner {name}: expected FL, FR, RL or RR"))
 }
 
 fn cmd_demo(a: &DemoArgs) -> Result<()> {
@@ -714,6 +818,7 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         out: vehicle_path.clone(),
         name: Some(format!("{} (identified)", a.vehicle)),
         with_truth: false,
+        corner: None,
         road_scale: preset.road_scale,
         na: 5,
         nb: 5,

@@ -140,7 +140,7 @@ pub fn write_report(dir: &Path, drive: &Drive, run: &Run) -> Result<Vec<PathBuf>
         1,
         Style::Line,
     ));
-    rough.series.push(Series::new(
+    let true_class = Series::new(
         "true class",
         drive
             .samples
@@ -149,23 +149,15 @@ pub fn write_report(dir: &Path, drive: &Drive, run: &Run) -> Result<Vec<PathBuf>
             .collect(),
         0,
         Style::Step,
-    ));
+    );
+    rough.series.push(true_class.clone());
     put("roughness.svg", rough.to_svg())?;
 
     // Fig. 13b: class timeline vs truth.
     let mut classes = Chart::new("Classification outcome vs truth", "time [s]", "ISO class");
     classes.y_range = Some((-0.5, 7.5));
     classes.y_tick_labels = rough.y_tick_labels.clone();
-    classes.series.push(Series::new(
-        "true class",
-        drive
-            .samples
-            .iter()
-            .map(|s| (s.m.t_s, s.class_true.map_or(f64::NAN, |c| c.index() as f64)))
-            .collect(),
-        0,
-        Style::Step,
-    ));
+    classes.series.push(true_class);
     let mut est = Series::new(
         "estimated class",
         run.estimates

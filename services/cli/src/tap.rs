@@ -13,17 +13,15 @@
 //! Ctrl-C. End-of-drive markers are not rows. Lost messages (`seq` gaps) are counted and
 //! reported on exit.
 
-use std::cell::Cell;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
-use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, ValueEnum};
 use roadprof_proto::{Corner, CornerSample, RoadEstimate, RoadState, names};
-use roadprof_service::csv_io::EstimateWriter;
+use roadprof_service::csv_io::{EstimateWriter, push_drive_row, push_number};
 use roadprof_service::ipc::{DataSubscriber, Message};
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{CommonArgs, Ipc};
@@ -68,115 +66,43 @@ pub struct TapArgs {
     common: CommonArgs,
 }
 
-/// A writer that starts every line with `label,`: the corner column in front of the rows of
-/// the estimate writer (which stays the one `replay` uses, so the rest of a row is its bytes).
-struct Labelled<W: Write> {
-    inner: W,
-    label: Rc<Cell<&'static str>>,
-    at_line_start: bool,
-}
-
-impl<W: Write> Write for Labelled<W> {
-    fn write(&mut self, mut buf: &[u8]) -> std::io::Result<usize> {
-        let n = buf.len();
-        while !buf.is_empty() {
-            if self.at_line_start {
-                self.inner.write_all(self.label.get().as_bytes())?;
-                self.inner.write_all(b",")?;
-                self.at_line_start = false;
-            }
-            let end = buf
-                .iter()
-                .position(|b| *b == b'\n')
-                .map_or(buf.len(), |i| i + 1);
-            self.inner.write_all(&buf[..end])?;
-            self.at_line_start = buf[end - 1] == b'\n';
-            buf = &buf[end..];
-        }
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
-    }
-}
-
 /// Rows out.
 enum Sink {
-    States(
-        EstimateWriter<Labelled<BufWriter<Box<dyn Write>>>>,
-        Rc<Cell<&'static str>>,
-    ),
+    States(EstimateWriter<BufWriter<Box<dyn Write>>>),
     Plain(BufWriter<Box<dyn Write>>, ryu::Buffer, String),
 }
 
-fn push_num(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
-    if v.is_finite() {
-        line.push_str(buf.format_finite(v));
-    } else {
-        line.push_str("nan");
-    }
-}
-
 impl Sink {
-    fn row_sample(&mut self, s: &CornerSample) -> std::io::Result<()> {
+    fn row_sample(&mut self, corner: Corner, s: &CornerSample) -> std::io::Result<()> {
         let Sink::Plain(out, buf, line) = self else {
             return Ok(());
         };
         line.clear();
-        let m = s.measurement();
-        let truth = s.drive_sample().z_r_true_m.unwrap_or(f64::NAN);
-        for (i, v) in [
-            m.t_s,
-            m.v_mps,
-            m.z_s_m,
-            m.z_us_m,
-            m.z_def_m,
-            m.zdd_s_mps2,
-            m.zdd_us_mps2,
-            m.f_damper_n,
-            truth,
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            if i > 0 {
-                line.push(',');
-            }
-            push_num(line, buf, v);
-        }
-        let class = roadprof_proto::class_from_wire(s.class_true).ok().flatten();
-        line.push(',');
-        line.push(roadprof_estimator::iso8608::class_letter(class));
-        let corner = Corner::try_from(s.corner).map_or("?", Corner::name);
-        line.push_str(&format!(",{corner},{},{}\n", s.seq, s.invalid));
+        push_drive_row(line, buf, &s.drive_sample());
+        line.push_str(&format!(",{},{},{}\n", corner.name(), s.seq, s.invalid));
         out.write_all(line.as_bytes())
     }
 
-    fn row_estimate(&mut self, e: &RoadEstimate) -> std::io::Result<()> {
+    fn row_estimate(&mut self, corner: Corner, e: &RoadEstimate) -> std::io::Result<()> {
         let Sink::Plain(out, buf, line) = self else {
             return Ok(());
         };
         line.clear();
         let a = e.aligned();
-        let corner = Corner::try_from(e.corner).map_or("?", Corner::name);
-        line.push_str(&format!("{corner},{},", e.seq));
-        push_num(line, buf, a.t_s);
+        line.push_str(&format!("{},{},", corner.name(), e.seq));
+        push_number(line, buf, a.t_s);
         line.push(',');
-        push_num(line, buf, a.v_mps);
+        push_number(line, buf, a.v_mps);
         line.push(',');
-        push_num(line, buf, a.road.z_r_hat_m);
+        push_number(line, buf, a.road.z_r_hat_m);
         let latency_us = e.t_ns.saturating_sub(e.source_t_ns) as f64 / 1e3;
         line.push_str(&format!(",{},{latency_us:.1}\n", u8::from(a.road.valid)));
         out.write_all(line.as_bytes())
     }
 
-    fn row_state(&mut self, s: &RoadState) -> std::io::Result<()> {
+    fn row_state(&mut self, corner: Corner, s: &RoadState) -> std::io::Result<()> {
         match self {
-            Sink::States(w, label) => {
-                label.set(Corner::try_from(s.corner).map_or("?", Corner::name));
-                w.write(&s.estimate())
-            }
+            Sink::States(w) => w.write_corner(corner, &s.estimate()),
             Sink::Plain(..) => Ok(()),
         }
     }
@@ -200,7 +126,7 @@ impl Tap<'_> {
         m: &T,
         end: bool,
         sink: &mut Sink,
-        write: fn(&mut Sink, &T) -> std::io::Result<()>,
+        write: fn(&mut Sink, Corner, &T) -> std::io::Result<()>,
     ) -> Result<bool> {
         let Ok(corner) = Corner::try_from(m.corner_byte()) else {
             return Ok(false);
@@ -212,7 +138,7 @@ impl Tap<'_> {
         if end {
             self.ended[corner.index()] = true;
         } else {
-            write(sink, m)?;
+            write(sink, corner, m)?;
             self.rows += 1;
             if self.args.latency
                 && let Some(source) = m.source_t_ns()
@@ -234,7 +160,7 @@ fn pump<T: Message>(
     tap: &mut Tap,
     sink: &mut Sink,
     is_end: fn(&T) -> bool,
-    write: fn(&mut Sink, &T) -> std::io::Result<()>,
+    write: fn(&mut Sink, Corner, &T) -> std::io::Result<()>,
 ) -> Result<()> {
     let timeout = (tap.args.timeout > 0.0).then(|| Duration::from_secs_f64(tap.args.timeout));
     let mut last = Instant::now();
@@ -346,13 +272,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
             let name = names::states(vid);
             let sub = ipc.subscriber::<RoadState>(&name)?;
             eprintln!("tap: subscribed to {name}");
-            let label = Rc::new(Cell::new("corner"));
-            let labelled = Labelled {
-                inner: out,
-                label: Rc::clone(&label),
-                at_line_start: true,
-            };
-            let mut sink = Sink::States(EstimateWriter::new(labelled)?, label);
+            let mut sink = Sink::States(EstimateWriter::with_corner_column(out)?);
             let r = pump(
                 &ipc,
                 &sub,
@@ -365,7 +285,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         }
     };
     match &mut sink {
-        Sink::States(w, _) => w.flush()?,
+        Sink::States(w) => w.flush()?,
         Sink::Plain(w, ..) => w.flush()?,
     }
     let lost: u64 = tap.tracker.lost.iter().sum();
@@ -384,30 +304,4 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         );
     }
     result
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_line_gets_the_label_current_when_it_starts() {
-        let label = Rc::new(Cell::new("corner"));
-        let mut w = Labelled {
-            inner: Vec::new(),
-            label: Rc::clone(&label),
-            at_line_start: true,
-        };
-        w.write_all(b"t_s,x\n").unwrap();
-        label.set("FL");
-        // A row written in pieces is labelled once, at its start.
-        w.write_all(b"0.1,").unwrap();
-        w.write_all(b"2\n").unwrap();
-        label.set("RR");
-        w.write_all(b"0.2,3\n0.3,4\n").unwrap();
-        assert_eq!(
-            String::from_utf8(w.inner).unwrap(),
-            "corner,t_s,x\nFL,0.1,2\nRR,0.2,3\nRR,0.3,4\n"
-        );
-    }
 }

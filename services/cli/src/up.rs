@@ -32,10 +32,12 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2_bb_posix::process::{Process, ProcessId};
 use iceoryx2_bb_posix::signal::Signal;
+use roadprof_acquisition::SourceArgs;
 use roadprof_proto::{
     Corner, Heartbeat, MAX_CORNERS, RoadState, ServiceKind, heartbeat_state, names,
 };
 use roadprof_service::config::Rate;
+use roadprof_service::csv_io::count_corners;
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{BootConfig, CommonArgs, Ipc};
 
@@ -44,18 +46,8 @@ use roadprof_service::{BootConfig, CommonArgs, Ipc};
 pub struct UpArgs {
     #[command(flatten)]
     common: CommonArgs,
-    /// Source: `sim` (default) or `csv:FILE`.
-    #[arg(long)]
-    source: Option<String>,
-    /// Pacing: `realtime`, `max` (lossless, as fast as it goes) or samples per second.
-    #[arg(long)]
-    rate: Option<String>,
-    /// Simulated drive length, s (0 = endless).
-    #[arg(long)]
-    duration: Option<f64>,
-    /// Simulator seed.
-    #[arg(long)]
-    seed: Option<u64>,
+    #[command(flatten)]
+    source: SourceArgs,
     /// No status block (log lines only).
     #[arg(long)]
     quiet: bool,
@@ -78,23 +70,18 @@ struct Plan {
 fn plan(a: &UpArgs) -> Result<Plan> {
     let mut config = BootConfig::load(a.common.config.as_deref())?;
     a.common.apply(&mut config);
-    if let Some(s) = &a.source {
-        config.acquisition.source = s.clone();
-    }
-    if let Some(r) = &a.rate {
-        config.acquisition.rate = r.clone();
-    }
-    if let Some(d) = a.duration {
-        config.acquisition.duration_s = d;
-    }
-    if let Some(s) = a.seed {
-        config.acquisition.seed = s;
-    }
-    // A drive CSV is the recording of one corner: replay it on one corner unless --corners says
-    // otherwise (copies on four corners only load the machine and, pushed lossless at --rate max,
-    // make the corners contend for the same subscriber buffers).
-    if a.source.as_deref().is_some_and(|s| s.starts_with("csv:")) && a.common.corners.is_none() {
-        config.pipeline.corners = 1;
+    a.source.apply(&mut config);
+    // A drive CSV without a `corner` column is the recording of one corner: replay it on one
+    // corner unless --corners says otherwise (copies on four corners only load the machine).
+    // A drive of several corners runs on as many.
+    if let Some(path) = a
+        .source
+        .source
+        .as_deref()
+        .and_then(|s| s.strip_prefix("csv:"))
+        && a.common.corners.is_none()
+    {
+        config.pipeline.corners = count_corners(Path::new(path))?.unwrap_or(1);
     }
     if config.rate()? == Rate::Max {
         config.pipeline.lossless = true;

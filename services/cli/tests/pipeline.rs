@@ -27,6 +27,33 @@ fn csv_arg(p: &Path) -> String {
     format!("csv:{}", p.display())
 }
 
+/// `tap` options for a whole drive on `corners` corners.
+fn whole_drive(corners: &str) -> [&str; 5] {
+    ["--until-end", "--timeout", "120", "--corners", corners]
+}
+
+/// Starts `roadprof up` replaying `drive` lossless (`--rate max`) on `corners` corners, quiet,
+/// with `extra` options and the iceoryx2 options `ipc`.
+fn up_csv(drive: &Path, corners: &str, extra: &[&str], ipc: &[String]) -> Proc {
+    let source = csv_arg(drive);
+    let mut a: Vec<String> = [
+        "up",
+        "--source",
+        &source,
+        "--rate",
+        "max",
+        "--corners",
+        corners,
+        "--quiet",
+    ]
+    .iter()
+    .chain(extra)
+    .map(|s| s.to_string())
+    .collect();
+    a.extend_from_slice(ipc);
+    Proc::start(roadprof(), &a)
+}
+
 /// Starts `roadprof tap STREAM --out FILE ...` and waits until it is subscribed.
 fn tap(stream: &str, out: &Path, extra: &[&str], id: &str) -> Proc {
     let mut a = vec![
@@ -64,28 +91,8 @@ fn replay_through_the_services_equals_offline_replay_bit_for_bit() {
     replay(&drive, &reference);
 
     let got = dir.join("states.csv");
-    let mut tapper = tap(
-        "states",
-        &got,
-        &["--until-end", "--timeout", "120", "--corners", "1"],
-        &id,
-    );
-    let mut up = Proc::start(
-        roadprof(),
-        &args(
-            &[
-                "up",
-                "--source",
-                &csv_arg(&drive),
-                "--rate",
-                "max",
-                "--corners",
-                "1",
-                "--quiet",
-            ],
-            &id,
-        ),
-    );
+    let mut tapper = tap("states", &got, &whole_drive("1"), &id);
+    let mut up = up_csv(&drive, "1", &[], &ipc_args(&id));
     assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
     assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
     let a = std::fs::read_to_string(&reference).unwrap();
@@ -195,12 +202,7 @@ fn a_stopped_subscriber_never_blocks_the_publisher_and_its_losses_are_counted() 
     let id = unique("slow");
     let dir = scratch(&id);
     let slow_out = dir.join("slow.csv");
-    let mut slow = tap(
-        "samples",
-        &slow_out,
-        &["--until-end", "--timeout", "120", "--corners", "2"],
-        &id,
-    );
+    let mut slow = tap("samples", &slow_out, &whole_drive("2"), &id);
     signal(slow.child.id(), "STOP");
     let fast_out = dir.join("fast.csv");
     let mut fast = tap(
@@ -261,34 +263,9 @@ fn bad_channels_are_flagged_counted_and_never_propagated() {
     });
     let samples = dir.join("samples.csv");
     let states = dir.join("states.csv");
-    let mut tap_samples = tap(
-        "samples",
-        &samples,
-        &["--until-end", "--timeout", "120", "--corners", "1"],
-        &id,
-    );
-    let mut tap_states = tap(
-        "states",
-        &states,
-        &["--until-end", "--timeout", "120", "--corners", "1"],
-        &id,
-    );
-    let mut up = Proc::start(
-        roadprof(),
-        &args(
-            &[
-                "up",
-                "--source",
-                &csv_arg(&drive),
-                "--rate",
-                "max",
-                "--corners",
-                "1",
-                "--quiet",
-            ],
-            &id,
-        ),
-    );
+    let mut tap_samples = tap("samples", &samples, &whole_drive("1"), &id);
+    let mut tap_states = tap("states", &states, &whole_drive("1"), &id);
+    let mut up = up_csv(&drive, "1", &[], &ipc_args(&id));
     assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
     assert_eq!(tap_samples.wait_exit(SHORT), Some(0));
     assert_eq!(tap_states.wait_exit(SHORT), Some(0));
@@ -349,28 +326,8 @@ fn a_csv_error_stops_the_source_with_a_clear_message() {
         (i == 300 && col == "zdd_s").then(|| "abc".into())
     });
     let states = dir.join("states.csv");
-    let mut tap_states = tap(
-        "states",
-        &states,
-        &["--until-end", "--timeout", "120", "--corners", "1"],
-        &id,
-    );
-    let mut up = Proc::start(
-        roadprof(),
-        &args(
-            &[
-                "up",
-                "--source",
-                &csv_arg(&drive),
-                "--rate",
-                "max",
-                "--corners",
-                "1",
-                "--quiet",
-            ],
-            &id,
-        ),
-    );
+    let mut tap_states = tap("states", &states, &whole_drive("1"), &id);
+    let mut up = up_csv(&drive, "1", &[], &ipc_args(&id));
     assert_eq!(up.wait_exit(LONG), Some(1), "{}", up.text());
     let log = up.text();
     assert!(
@@ -430,24 +387,7 @@ fn two_vehicles_on_one_host_do_not_see_each_other() {
     }
     let mut ups: Vec<Proc> = drives
         .iter()
-        .map(|(drive, _, _, _, vid)| {
-            Proc::start(
-                roadprof(),
-                &with(
-                    &[
-                        "up",
-                        "--source",
-                        &csv_arg(drive),
-                        "--rate",
-                        "max",
-                        "--corners",
-                        "1",
-                        "--quiet",
-                    ],
-                    vid,
-                ),
-            )
-        })
+        .map(|(drive, _, _, _, vid)| up_csv(drive, "1", &[], &with(&[], vid)))
         .collect();
     for up in &mut ups {
         assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
@@ -548,15 +488,6 @@ fn live_settings_are_validated_applied_and_answered_with_effective_values() {
     assert_clean(&id);
 }
 
-/// A free loopback TCP port.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Lossless flow on four corners: every link must connect before its first burst fills a
 /// buffer, and a long burst must wake its consumer before the publisher waits on it (both
 /// lost states here once: ~15 % with gaps, or a pipeline that did not drain).
@@ -580,29 +511,12 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     )
     .unwrap();
     let states = dir.join("states.csv");
-    let mut tapper = tap(
-        "states",
-        &states,
-        &["--until-end", "--timeout", "120", "--corners", "4"],
-        &id,
-    );
-    let mut up = Proc::start(
-        roadprof(),
-        &args(
-            &[
-                "up",
-                "--config",
-                &config.display().to_string(),
-                "--source",
-                &csv_arg(&drive),
-                "--rate",
-                "max",
-                "--corners",
-                "4",
-                "--quiet",
-            ],
-            &id,
-        ),
+    let mut tapper = tap("states", &states, &whole_drive("4"), &id);
+    let mut up = up_csv(
+        &drive,
+        "4",
+        &["--config", &config.display().to_string()],
+        &ipc_args(&id),
     );
     assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
     assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());

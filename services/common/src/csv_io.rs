@@ -3,6 +3,10 @@
 //! The reader streams: one [`DriveSample`] per row, with every problem reported as file:line
 //! (and column) plus what was expected. A non-finite or empty sensor value is not an error: it
 //! makes that sample a missing observation, counted in [`ReadStats`]; the estimators carry on.
+//!
+//! A drive of several corners has a `corner` column (`FL`, `FR`, `RL`, `RR`); the rows of the
+//! corners share `t_s` and may come grouped by time or by corner (time increases within each
+//! corner). A file without that column is one corner's recording.
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Write};
@@ -12,6 +16,7 @@ use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::{Drive, DriveSample, Measurement};
 use roadprof_estimator::iso8608::class_letter;
 use roadprof_estimator::pipeline::{Estimate, RoadEvent};
+use roadprof_proto::{Corner, MAX_CORNERS};
 use thiserror::Error;
 
 /// Columns every drive CSV must have.
@@ -99,9 +104,12 @@ pub enum CsvError {
         /// The text found.
         value: String,
     },
+    /// A problem with the `corner` column.
+    #[error(transparent)]
+    Corner(#[from] CornerError),
     /// Time does not increase strictly, or is not finite.
     #[error(
-        "{path}:{line}: column 't_s': {t} does not increase (previous row {prev}); expected strictly increasing finite time"
+        "{path}:{line}: column 't_s': {t} does not increase (previous row{of_corner} {prev}); expected strictly increasing finite time"
     )]
     TimeNotIncreasing {
         /// File.
@@ -112,6 +120,59 @@ pub enum CsvError {
         t: f64,
         /// Previous row's time.
         prev: f64,
+        /// ` of corner XX` in a multi-corner file, else empty.
+        of_corner: String,
+    },
+}
+
+/// What can be wrong with the `corner` column of a multi-corner drive CSV.
+#[derive(Debug, Error)]
+pub enum CornerError {
+    /// A corner name that is not FL, FR, RL or RR.
+    #[error(
+        "{path}:{line}: column 'corner': '{value}' is not a corner (expected FL, FR, RL or RR)"
+    )]
+    Unknown {
+        /// File.
+        path: PathBuf,
+        /// Line.
+        line: u64,
+        /// The text found.
+        value: String,
+    },
+    /// A second row of the same corner at the same time.
+    #[error("{path}:{line}: corner {corner} at t_s = {t} again (first at line {first_line})")]
+    Duplicate {
+        /// File.
+        path: PathBuf,
+        /// Line.
+        line: u64,
+        /// The corner.
+        corner: &'static str,
+        /// The time.
+        t: f64,
+        /// Line of the first row with this corner and time.
+        first_line: u64,
+    },
+    /// A command that takes one corner was given a drive of several.
+    #[error(
+        "{path}: a drive of {corners} ('corner' column); this command takes one corner's recording (select one with --corner)"
+    )]
+    SeveralCorners {
+        /// File.
+        path: PathBuf,
+        /// The corners found, e.g. `FL, FR`.
+        corners: String,
+    },
+    /// The corner asked for is not in the file.
+    #[error("{path}: no rows of corner {corner}; the file has {corners}")]
+    Absent {
+        /// File.
+        path: PathBuf,
+        /// The corner asked for.
+        corner: &'static str,
+        /// The corners found.
+        corners: String,
     },
 }
 
@@ -130,6 +191,7 @@ struct Layout {
     required: [usize; 8],
     z_r_true: Option<usize>,
     class_true: Option<usize>,
+    corner: Option<usize>,
     fields: usize,
 }
 
@@ -140,7 +202,8 @@ pub struct DriveReader<R: BufRead> {
     layout: Layout,
     line_no: u64,
     line: String,
-    prev_t: f64,
+    /// Time and line of the previous row, per corner (index 0 without a `corner` column).
+    prev: [(f64, u64); MAX_CORNERS],
     stats: ReadStats,
     /// Field boundaries of the current line, reused between rows.
     fields: Vec<(usize, usize)>,
@@ -197,6 +260,7 @@ impl<R: BufRead> DriveReader<R> {
             required,
             z_r_true: find("z_r_true"),
             class_true: find("class_true"),
+            corner: find("corner"),
             fields: names.len(),
         };
         Ok(DriveReader {
@@ -205,7 +269,7 @@ impl<R: BufRead> DriveReader<R> {
             layout,
             line_no: 1,
             line: String::with_capacity(256),
-            prev_t: f64::NEG_INFINITY,
+            prev: [(f64::NEG_INFINITY, 0); MAX_CORNERS],
             stats: ReadStats::default(),
             fields: Vec::with_capacity(layout.fields + 1),
         })
@@ -216,8 +280,33 @@ impl<R: BufRead> DriveReader<R> {
         self.stats
     }
 
-    /// The next sample, `Ok(None)` at the end of the file.
+    /// True when the file has a `corner` column (a drive of one or several corners).
+    pub fn has_corner_column(&self) -> bool {
+        self.layout.corner.is_some()
+    }
+
+    /// The next sample of a one-corner recording, `Ok(None)` at the end of the file. A file
+    /// with a `corner` column is read with [`DriveReader::next_row`] instead; here it is an
+    /// error once a second corner appears.
     pub fn next_sample(&mut self) -> Result<Option<DriveSample>, CsvError> {
+        let first = self.prev.iter().position(|p| p.1 > 0);
+        match self.next_row()? {
+            None => Ok(None),
+            Some((Some(corner), sample)) => match first {
+                Some(i) if i != corner.index() => Err(CornerError::SeveralCorners {
+                    path: self.path.clone(),
+                    corners: format!("{} and {}", Corner::ALL[i].name(), corner.name()),
+                }
+                .into()),
+                _ => Ok(Some(sample)),
+            },
+            Some((None, sample)) => Ok(Some(sample)),
+        }
+    }
+
+    /// The next row: its corner (`None` without a `corner` column) and sample; `Ok(None)` at
+    /// the end of the file.
+    pub fn next_row(&mut self) -> Result<Option<(Option<Corner>, DriveSample)>, CsvError> {
         loop {
             self.line.clear();
             let n = self
@@ -263,16 +352,41 @@ impl<R: BufRead> DriveReader<R> {
             *value = self.number(field(col), REQUIRED_COLUMNS[k])?;
             missing |= !value.is_finite();
         }
+        let corner = match self.layout.corner {
+            Some(col) => {
+                let text = field(col);
+                Some(Corner::from_name(text).ok_or_else(|| CornerError::Unknown {
+                    path: self.path.clone(),
+                    line: self.line_no,
+                    value: text.chars().take(40).collect(),
+                })?)
+            }
+            None => None,
+        };
         let t = values[0];
-        if !(t.is_finite() && t > self.prev_t) {
+        let (prev_t, prev_line) = self.prev[corner.map_or(0, Corner::index)];
+        if t == prev_t
+            && let Some(corner) = corner
+        {
+            return Err(CornerError::Duplicate {
+                path: self.path.clone(),
+                line: self.line_no,
+                corner: corner.name(),
+                t,
+                first_line: prev_line,
+            }
+            .into());
+        }
+        if !(t.is_finite() && t > prev_t) {
             return Err(CsvError::TimeNotIncreasing {
                 path: self.path.clone(),
                 line: self.line_no,
                 t,
-                prev: self.prev_t,
+                prev: prev_t,
+                of_corner: corner.map_or(String::new(), |c| format!(" of corner {}", c.name())),
             });
         }
-        self.prev_t = t;
+        self.prev[corner.map_or(0, Corner::index)] = (t, self.line_no);
         let z_r_true_m = match self.layout.z_r_true {
             Some(col) => {
                 let v = self.number(field(col), "z_r_true")?;
@@ -301,20 +415,23 @@ impl<R: BufRead> DriveReader<R> {
         if missing {
             self.stats.missing_rows += 1;
         }
-        Ok(Some(DriveSample {
-            m: Measurement {
-                t_s: t,
-                v_mps: values[1],
-                z_s_m: values[2],
-                z_us_m: values[3],
-                z_def_m: values[4],
-                zdd_s_mps2: values[5],
-                zdd_us_mps2: values[6],
-                f_damper_n: values[7],
+        Ok(Some((
+            corner,
+            DriveSample {
+                m: Measurement {
+                    t_s: t,
+                    v_mps: values[1],
+                    z_s_m: values[2],
+                    z_us_m: values[3],
+                    z_def_m: values[4],
+                    zdd_s_mps2: values[5],
+                    zdd_us_mps2: values[6],
+                    f_damper_n: values[7],
+                },
+                z_r_true_m,
+                class_true,
             },
-            z_r_true_m,
-            class_true,
-        }))
+        )))
     }
 
     /// Parses one numeric field: empty → missing (NaN); `nan`/`inf` accepted as missing values.
@@ -331,26 +448,136 @@ impl<R: BufRead> DriveReader<R> {
     }
 }
 
-/// Reads a whole drive CSV into memory, with the reader's counters.
+/// Reads a whole one-corner drive CSV into memory, with the reader's counters (a file with a
+/// `corner` column must hold a single corner; see [`read_drive_corners`] for several).
 pub fn read_drive(path: &Path) -> Result<(Drive, ReadStats), CsvError> {
-    let mut reader = DriveReader::open(path)?;
-    let mut samples = Vec::new();
-    while let Some(s) = reader.next_sample()? {
-        samples.push(s);
+    let mut drives = read_drive_corners(path)?;
+    let stats = drives.stats;
+    Ok((drives.take(path, None)?, stats))
+}
+
+/// A drive of one or several corners: each corner's rows as its own [`Drive`], in corner order
+/// (FL, FR, RL, RR). A file without a `corner` column gives one entry with corner `None`.
+#[derive(Debug, Clone)]
+pub struct CornerDrives {
+    /// The corners' drives.
+    pub drives: Vec<(Option<Corner>, Drive)>,
+    /// The reader's counters over all rows.
+    pub stats: ReadStats,
+}
+
+impl CornerDrives {
+    /// The corners found, e.g. `FL, FR, RL, RR` (`-` for a file without a `corner` column).
+    pub fn names(&self) -> String {
+        let names: Vec<&str> = self
+            .drives
+            .iter()
+            .map(|(c, _)| c.map_or("-", Corner::name))
+            .collect();
+        names.join(", ")
     }
-    if samples.is_empty() {
+
+    /// A line per corner that ends well before the others (more than one sample period): its
+    /// rows are all used, but it has no data after its end. Empty when all end together.
+    pub fn early_ends(&self) -> Vec<String> {
+        let end = |d: &Drive| d.samples.last().map_or(f64::NEG_INFINITY, |s| s.m.t_s);
+        let last = self
+            .drives
+            .iter()
+            .map(|(_, d)| end(d))
+            .fold(f64::NEG_INFINITY, f64::max);
+        self.drives
+            .iter()
+            .filter(|(_, d)| end(d) < last - 1.5 / d.sample_rate_hz)
+            .map(|(c, d)| {
+                format!(
+                    "corner {} ends at t_s = {} s after {} rows, {:.3} s before the last corner",
+                    c.map_or("-", Corner::name),
+                    end(d),
+                    d.samples.len(),
+                    last - end(d)
+                )
+            })
+            .collect()
+    }
+
+    /// Removes and returns the drive of `corner`, or of the only corner when `corner` is `None`.
+    pub fn take(&mut self, path: &Path, corner: Option<Corner>) -> Result<Drive, CornerError> {
+        let names = self.names();
+        let index = match corner {
+            None if self.drives.len() == 1 => Some(0),
+            None => {
+                return Err(CornerError::SeveralCorners {
+                    path: path.to_path_buf(),
+                    corners: names,
+                });
+            }
+            Some(c) => self.drives.iter().position(|(k, _)| *k == Some(c)),
+        };
+        match index {
+            Some(i) => Ok(self.drives.swap_remove(i).1),
+            None => Err(CornerError::Absent {
+                path: path.to_path_buf(),
+                corner: corner.map_or("-", Corner::name),
+                corners: names,
+            }),
+        }
+    }
+}
+
+/// How many corners a drive CSV holds: `None` for a file without a `corner` column (one
+/// corner's recording), else the number of distinct corners in its rows (the whole file is
+/// checked on the way, so a bad row is reported here).
+pub fn count_corners(path: &Path) -> Result<Option<usize>, CsvError> {
+    let mut reader = DriveReader::open(path)?;
+    if !reader.has_corner_column() {
+        return Ok(None);
+    }
+    let mut seen = [false; MAX_CORNERS];
+    while let Some((corner, _)) = reader.next_row()? {
+        if let Some(c) = corner {
+            seen[c.index()] = true;
+        }
+    }
+    Ok(Some(seen.iter().filter(|s| **s).count()))
+}
+
+/// Reads a drive CSV of one or several corners into memory (see the module doc).
+pub fn read_drive_corners(path: &Path) -> Result<CornerDrives, CsvError> {
+    let mut reader = DriveReader::open(path)?;
+    let mut per_corner: [Vec<DriveSample>; MAX_CORNERS] = Default::default();
+    let mut plain = Vec::new();
+    while let Some((corner, s)) = reader.next_row()? {
+        match corner {
+            Some(c) => per_corner[c.index()].push(s),
+            None => plain.push(s),
+        }
+    }
+    let drive = |samples: Vec<DriveSample>| Drive {
+        sample_rate_hz: Drive::rate_from_time(&samples).unwrap_or(200.0),
+        samples,
+    };
+    let drives: Vec<(Option<Corner>, Drive)> = if reader.has_corner_column() {
+        Corner::ALL
+            .into_iter()
+            .zip(per_corner)
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(c, v)| (Some(c), drive(v)))
+            .collect()
+    } else if plain.is_empty() {
+        Vec::new()
+    } else {
+        vec![(None, drive(plain))]
+    };
+    if drives.is_empty() {
         return Err(CsvError::NoRows {
             path: path.to_path_buf(),
         });
     }
-    let sample_rate_hz = Drive::rate_from_time(&samples).unwrap_or(200.0);
-    Ok((
-        Drive {
-            samples,
-            sample_rate_hz,
-        },
-        reader.stats(),
-    ))
+    Ok(CornerDrives {
+        drives,
+        stats: reader.stats(),
+    })
 }
 
 /// Writes a drive (with truth columns) as a drive CSV. Numbers use the shortest representation
@@ -364,36 +591,41 @@ pub fn write_drive<W: Write>(out: &mut W, drive: &Drive) -> std::io::Result<()> 
     let mut line = String::with_capacity(256);
     for s in &drive.samples {
         line.clear();
-        let m = &s.m;
-        for (i, v) in [
-            m.t_s,
-            m.v_mps,
-            m.z_s_m,
-            m.z_us_m,
-            m.z_def_m,
-            m.zdd_s_mps2,
-            m.zdd_us_mps2,
-            m.f_damper_n,
-            s.z_r_true_m.unwrap_or(f64::NAN),
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            if i > 0 {
-                line.push(',');
-            }
-            push_number(&mut line, &mut buf, v);
-        }
-        line.push(',');
-        line.push(class_letter(s.class_true));
+        push_drive_row(&mut line, &mut buf, s);
         line.push('\n');
         out.write_all(line.as_bytes())?;
     }
     Ok(())
 }
 
+/// Appends the ten drive-CSV columns of `s` (no newline), in [`write_drive`]'s number format.
+pub fn push_drive_row(line: &mut String, buf: &mut ryu::Buffer, s: &DriveSample) {
+    let m = &s.m;
+    for (i, v) in [
+        m.t_s,
+        m.v_mps,
+        m.z_s_m,
+        m.z_us_m,
+        m.z_def_m,
+        m.zdd_s_mps2,
+        m.zdd_us_mps2,
+        m.f_damper_n,
+        s.z_r_true_m.unwrap_or(f64::NAN),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        if i > 0 {
+            line.push(',');
+        }
+        push_number(line, buf, v);
+    }
+    line.push(',');
+    line.push(class_letter(s.class_true));
+}
+
 /// Appends `v` in shortest round-trip form (`nan`/`inf` spelled out).
-fn push_number(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
+pub fn push_number(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
     if v.is_finite() {
         line.push_str(buf.format_finite(v));
     } else if v.is_nan() {
@@ -422,22 +654,51 @@ pub struct EstimateWriter<W: Write> {
     out: W,
     buf: ryu::Buffer,
     line: String,
+    with_corner: bool,
 }
 
 impl<W: Write> EstimateWriter<W> {
-    /// Writes the header.
-    pub fn new(mut out: W) -> std::io::Result<Self> {
-        writeln!(out, "{ESTIMATE_HEADER}")?;
+    /// Writes the header of a one-corner estimate CSV ([`ESTIMATE_HEADER`]).
+    pub fn new(out: W) -> std::io::Result<Self> {
+        Self::with_header(out, false)
+    }
+
+    /// Writes the header of a multi-corner estimate CSV: `corner` first, then
+    /// [`ESTIMATE_HEADER`]; rows go through [`EstimateWriter::write_corner`].
+    pub fn with_corner_column(out: W) -> std::io::Result<Self> {
+        Self::with_header(out, true)
+    }
+
+    fn with_header(mut out: W, with_corner: bool) -> std::io::Result<Self> {
+        let corner = if with_corner { "corner," } else { "" };
+        writeln!(out, "{corner}{ESTIMATE_HEADER}")?;
         Ok(EstimateWriter {
             out,
             buf: ryu::Buffer::new(),
             line: String::with_capacity(256),
+            with_corner,
         })
     }
 
-    /// Writes one row.
+    /// Writes one row of a one-corner file.
     pub fn write(&mut self, e: &Estimate) -> std::io::Result<()> {
         self.line.clear();
+        self.push_row(e);
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    /// Writes one row of `corner` (with its corner column when the writer has one).
+    pub fn write_corner(&mut self, corner: Corner, e: &Estimate) -> std::io::Result<()> {
+        self.line.clear();
+        if self.with_corner {
+            self.line.push_str(corner.name());
+            self.line.push(',');
+        }
+        self.push_row(e);
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    fn push_row(&mut self, e: &Estimate) {
         let r = &e.roughness;
         for (i, v) in [
             e.t_s,
@@ -472,7 +733,6 @@ impl<W: Write> EstimateWriter<W> {
         self.line.push(',');
         push_number(&mut self.line, &mut self.buf, e.m_s_kg);
         self.line.push('\n');
-        self.out.write_all(self.line.as_bytes())
     }
 
     /// Flushes the inner writer.
@@ -668,5 +928,160 @@ mod tests {
         write_drive(&mut bytes, &drive).unwrap();
         let back = parse(std::str::from_utf8(&bytes).unwrap()).unwrap();
         assert_eq!(back, drive.samples);
+    }
+
+    const CORNER_HEADER: &str = "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,corner";
+
+    fn row(t: f64, corner: &str) -> String {
+        format!("{t},10,0.01,0.002,0.008,0.1,0.2,5,{corner}\n")
+    }
+
+    fn rows_of(text: &str) -> Result<Vec<(Option<Corner>, f64)>, CsvError> {
+        let mut r = DriveReader::new(Path::new("four.csv"), text.as_bytes())?;
+        let mut out = Vec::new();
+        while let Some((c, s)) = r.next_row()? {
+            out.push((c, s.m.t_s));
+        }
+        Ok(out)
+    }
+
+    #[test]
+    fn corners_share_time_grouped_by_time_or_by_corner() {
+        let mut by_time = format!("{CORNER_HEADER}\n");
+        let mut by_corner = format!("{CORNER_HEADER}\n");
+        for k in 0..3 {
+            for c in ["FL", "RR"] {
+                by_time.push_str(&row(k as f64 * 0.005, c));
+            }
+        }
+        for c in ["RR", "FL"] {
+            for k in 0..3 {
+                by_corner.push_str(&row(k as f64 * 0.005, c));
+            }
+        }
+        let a = rows_of(&by_time).unwrap();
+        let b = rows_of(&by_corner).unwrap();
+        assert_eq!(a.len(), 6);
+        assert_eq!(a[1], (Some(Corner::RR), 0.0));
+        assert_eq!(b[0], (Some(Corner::RR), 0.0));
+        let per_corner = |rows: &[(Option<Corner>, f64)], c| {
+            rows.iter()
+                .filter(|(k, _)| *k == Some(c))
+                .map(|(_, t)| *t)
+                .collect::<Vec<_>>()
+        };
+        for c in [Corner::FL, Corner::RR] {
+            assert_eq!(per_corner(&a, c), per_corner(&b, c));
+        }
+    }
+
+    #[test]
+    fn bad_corner_rows_name_file_and_line() {
+        let bad = format!("{CORNER_HEADER}\n{}{}", row(0.0, "FL"), row(0.0, "XX"));
+        let e = rows_of(&bad).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "four.csv:3: column 'corner': 'XX' is not a corner (expected FL, FR, RL or RR)"
+        );
+        let twice = format!(
+            "{CORNER_HEADER}\n{}{}{}",
+            row(0.0, "FL"),
+            row(0.0, "FR"),
+            row(0.0, "FL")
+        );
+        let e = rows_of(&twice).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "four.csv:4: corner FL at t_s = 0 again (first at line 2)"
+        );
+        let back = format!(
+            "{CORNER_HEADER}\n{}{}{}",
+            row(0.01, "RL"),
+            row(0.0, "FL"),
+            row(0.005, "RL")
+        );
+        let e = rows_of(&back).unwrap_err().to_string();
+        assert!(
+            e.starts_with(
+                "four.csv:4: column 't_s': 0.005 does not increase (previous row of corner RL 0.01)"
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_one_corner_reader_refuses_a_second_corner() {
+        let two = format!("{CORNER_HEADER}\n{}{}", row(0.0, "FL"), row(0.0, "RR"));
+        let mut r = DriveReader::new(Path::new("four.csv"), two.as_bytes()).unwrap();
+        assert!(r.next_sample().unwrap().is_some());
+        let e = r.next_sample().unwrap_err().to_string();
+        assert!(e.contains("a drive of FL and RR"), "{e}");
+        // One corner in a corner column is a one-corner recording.
+        let one = format!("{CORNER_HEADER}\n{}{}", row(0.0, "RL"), row(0.005, "RL"));
+        let mut r = DriveReader::new(Path::new("one.csv"), one.as_bytes()).unwrap();
+        assert!(r.next_sample().unwrap().is_some());
+        assert!(r.next_sample().unwrap().is_some());
+        assert!(r.next_sample().unwrap().is_none());
+    }
+
+    #[test]
+    fn a_drive_of_corners_splits_and_reports_a_corner_that_ends_early() {
+        let dir = std::env::temp_dir().join(format!("roadprof-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("four.csv");
+        let mut text = format!("{CORNER_HEADER}\n");
+        for k in 0..400 {
+            let t = k as f64 * 0.005;
+            for c in ["FL", "FR", "RL", "RR"] {
+                if c != "RR" || k < 200 {
+                    text.push_str(&row(t, c));
+                }
+            }
+        }
+        std::fs::write(&path, text).unwrap();
+        assert_eq!(count_corners(&path).unwrap(), Some(4));
+        let mut drives = read_drive_corners(&path).unwrap();
+        assert_eq!(drives.names(), "FL, FR, RL, RR");
+        assert_eq!(drives.stats.rows, 3 * 400 + 200);
+        let early = drives.early_ends();
+        assert_eq!(early.len(), 1, "{early:?}");
+        assert!(
+            early[0].starts_with("corner RR ends at t_s = 0.995 s after 200 rows"),
+            "{early:?}"
+        );
+        let rr = drives.take(&path, Some(Corner::RR)).unwrap();
+        assert_eq!(rr.samples.len(), 200);
+        assert!((rr.sample_rate_hz - 200.0).abs() < 1e-6);
+        let e = drives
+            .take(&path, Some(Corner::RR))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.ends_with("no rows of corner RR; the file has FL, FR, RL"),
+            "{e}"
+        );
+        let e = read_drive(&path).unwrap_err().to_string();
+        assert!(e.contains("a drive of FL, FR, RL, RR"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_corner_column_comes_first_when_asked_for() {
+        let e = Estimate {
+            t_s: 0.5,
+            ..Estimate::default()
+        };
+        let mut one = EstimateWriter::new(Vec::new()).unwrap();
+        one.write(&e).unwrap();
+        let one = String::from_utf8(one.finish().unwrap()).unwrap();
+        let mut four = EstimateWriter::with_corner_column(Vec::new()).unwrap();
+        four.write_corner(Corner::RL, &e).unwrap();
+        let four = String::from_utf8(four.finish().unwrap()).unwrap();
+        let prefixed: String = one
+            .lines()
+            .zip(["corner", "RL"])
+            .map(|(l, c)| format!("{c},{l}\n"))
+            .collect();
+        assert_eq!(four, prefixed);
     }
 }

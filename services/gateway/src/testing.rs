@@ -74,3 +74,11 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         adaptation_resets: 0,
     }
 }
+
+/// A loopback TCP port that was free a moment ago (the OS picks it), for tests that must pass
+/// a port number to another process or to a Zenoh endpoint.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}

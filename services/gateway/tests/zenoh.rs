@@ -19,20 +19,16 @@ use roadprof_proto::zenoh::{decode_road, decode_state};
 use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
 
+fn free_port() -> u16 {
+    roadprof_gateway::testing::free_loopback_port().unwrap()
+}
+
 const WAIT: Duration = Duration::from_secs(20);
 
 async fn within<T>(what: &str, f: impl IntoFuture<Output = T>) -> T {
     tokio::time::timeout(WAIT, f.into_future())
         .await
         .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn config(zenoh_port: u16) -> GatewayConfig {

@@ -294,3 +294,46 @@ pub fn number_after(line: &str, key: &str) -> u64 {
         .and_then(|w| w.trim_matches(|c: char| !c.is_ascii_digit()).parse().ok())
         .unwrap_or_else(|| panic!("no number after {key:?} in {line:?}"))
 }
+
+/// A loopback TCP port that was free a moment ago.
+pub fn free_port() -> u16 {
+    roadprof_gateway::testing::free_loopback_port().unwrap()
+}
+
+/// Writes a drive of several corners into `dst`: the first `rows` data rows of each
+/// one-corner drive `(corner, src, rows)`, with a `corner` column, grouped by time.
+pub fn merge_corners(parts: &[(&str, &Path, usize)], dst: &Path) {
+    let texts: Vec<String> = parts
+        .iter()
+        .map(|(_, p, _)| std::fs::read_to_string(p).unwrap())
+        .collect();
+    let lines: Vec<Vec<&str>> = texts.iter().map(|t| t.lines().collect()).collect();
+    let mut out = format!("{},corner\n", lines[0][0]);
+    let longest = parts.iter().map(|p| p.2).max().unwrap_or(0);
+    for k in 1..=longest {
+        for ((corner, _, rows), l) in parts.iter().zip(&lines) {
+            if k <= *rows {
+                out.push_str(&format!("{},{corner}\n", l[k]));
+            }
+        }
+    }
+    std::fs::write(dst, out).unwrap();
+}
+
+/// The rows of `corner` in a CSV whose first column is `corner`, without that column, after
+/// the header (also without it).
+pub fn rows_of_corner(file: &Path, corner: &str) -> String {
+    let text = std::fs::read_to_string(file).unwrap();
+    let mut lines = text.lines();
+    let (first, header) = lines.next().unwrap().split_once(',').unwrap();
+    assert_eq!(first, "corner");
+    let mut out = format!("{header}\n");
+    for line in lines {
+        let (c, rest) = line.split_once(',').unwrap();
+        if c == corner {
+            out.push_str(rest);
+            out.push('\n');
+        }
+    }
+    out
+}
