@@ -272,6 +272,9 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
     let mut source = open_source(c, &corners)?;
     let vid = &c.pipeline.vehicle_id;
     let ipc = Ipc::new(&c.iceoryx2, vid, "acquisition")?;
+    for line in c.realtime.apply() {
+        log::info(&line);
+    }
     let mut publisher = ipc.publisher::<CornerSample>(&names::samples(vid), flow_of(c))?;
     let mut hb = ipc.heartbeat_publisher(ServiceKind::Acquisition, corners.len())?;
     // The observer's output, watched only to know when the end-of-drive has passed through it.

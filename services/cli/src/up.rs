@@ -97,6 +97,9 @@ fn plan(a: &UpArgs) -> Result<Plan> {
         corners: Some(p.corners),
         sample_rate: Some(p.sample_rate_hz),
         lossless: p.lossless,
+        rt_priority: Some(config.realtime.priority).filter(|p| *p > 0),
+        cpus: Some(config.realtime.cpus.clone()).filter(|c| !c.is_empty()),
+        lock_memory: config.realtime.lock_memory,
     };
     let acq = &config.acquisition;
     let acquisition = vec![

@@ -551,3 +551,90 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     }
     assert_clean(&id);
 }
+
+/// Scheduler policy, real-time priority, allowed cores and locked memory of `pid`, from /proc.
+fn sched_of(pid: u32) -> (u32, u32, String, u64) {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    // Fields after the parenthesised command name: state is field 3, rt_priority 40, policy 41.
+    let after = &stat[stat.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let rt_priority = f[40 - 3].parse().unwrap();
+    let policy = f[41 - 3].parse().unwrap();
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let field = |key: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .unwrap()
+            .trim()
+            .to_string()
+    };
+    let locked_kb = field("VmLck:")
+        .trim_end_matches(" kB")
+        .trim()
+        .parse()
+        .unwrap();
+    (policy, rt_priority, field("Cpus_allowed_list:"), locked_kb)
+}
+
+#[test]
+fn real_time_options_are_applied_where_permitted_and_reported_either_way() {
+    let id = unique("rt");
+    let mut up = Proc::start(
+        roadprof(),
+        &args(
+            &[
+                "up",
+                "--duration",
+                "8",
+                "--corners",
+                "1",
+                "--quiet",
+                "--no-gateway",
+                "--rt-priority",
+                "10",
+                "--cpus",
+                "0",
+                "--lock-memory",
+            ],
+            &id,
+        ),
+    );
+    up.wait_line("running for vehicle", SHORT);
+    for service in ["observer", "classifier", "acquisition"] {
+        let pid = pid_of(&mut up, service);
+        let me = format!("roadprof-{service}[{pid}]: real time: ");
+        // The three lines come in this order: scheduler, cores, memory.
+        let memory = up.wait_line(&format!("{me}memory"), SHORT);
+        let text = up.text();
+        let line = |what: &str| {
+            text.lines()
+                .find(|l| l.starts_with(&me) && l.contains(what))
+                .unwrap_or_else(|| panic!("no {what:?} line of {service}: {text}"))
+                .to_string()
+        };
+        let fifo = line("SCHED_FIFO");
+        let cores = line("to cores");
+        let (policy, priority, allowed, locked_kb) = sched_of(pid);
+        // What the service says is what the kernel has: SCHED_FIFO = policy 1.
+        if fifo.ends_with("SCHED_FIFO priority 10") {
+            assert_eq!((policy, priority), (1, 10), "{fifo}");
+        } else {
+            assert!(fifo.contains("not set"), "{fifo}");
+            assert_eq!(policy, 0, "{fifo}");
+        }
+        if cores.ends_with("pinned to cores 0") {
+            assert_eq!(allowed, "0", "{cores}");
+        } else {
+            assert!(cores.contains("not pinned"), "{cores}");
+        }
+        if memory.ends_with("memory locked") {
+            assert!(locked_kb > 0, "{memory}");
+        } else {
+            assert!(memory.contains("not locked"), "{memory}");
+            assert_eq!(locked_kb, 0, "{memory}");
+        }
+    }
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_clean(&id);
+}

@@ -268,6 +268,9 @@ pub fn run<S: CornerStage>(
 ) -> Result<Stopped, ServiceError> {
     let vid = &config.pipeline.vehicle_id;
     let ipc = Ipc::new(&config.iceoryx2, vid, S::KIND.name())?;
+    for line in config.realtime.apply() {
+        log::info(&line);
+    }
     log::info(&format!(
         "{} {} for '{}' at {} Hz, look-ahead {} samples",
         adapter.method,

@@ -54,6 +54,8 @@ pub struct BootConfig {
     pub acquisition: AcquisitionConfig,
     /// `roadprof up`'s supervision.
     pub supervisor: SupervisorConfig,
+    /// Real-time options of the sample-path services.
+    pub realtime: crate::realtime::RealtimeConfig,
     /// `[gateway]`: kept as a table here and parsed strictly by `roadprof-gateway` itself
     /// (`roadprof_gateway::GatewayConfig`), so the other services need not know its keys.
     pub gateway: toml::Table,
@@ -332,6 +334,7 @@ impl BootConfig {
                 message,
             })
         };
+        self.realtime.validate()?;
         let p = &self.pipeline;
         if let Err(e) = roadprof_proto::check_vehicle_id(&p.vehicle_id) {
             return bad("pipeline.vehicle_id", e.to_string());

@@ -24,6 +24,7 @@ pub mod error;
 pub mod ipc;
 pub mod live;
 pub mod log;
+pub mod realtime;
 pub mod seq;
 pub mod settings_tree;
 pub mod stage;
@@ -64,6 +65,15 @@ pub struct CommonArgs {
     /// Lossless flow (publishers wait for slow subscribers); for pushing recorded drives.
     #[arg(long)]
     pub lossless: bool,
+    /// SCHED_FIFO priority of the sample-path services, 1-99 (0 = normal scheduling).
+    #[arg(long)]
+    pub rt_priority: Option<u8>,
+    /// CPU cores the sample-path services run on, e.g. `1` or `0,1`.
+    #[arg(long, value_delimiter = ',')]
+    pub cpus: Option<Vec<usize>>,
+    /// Lock the sample-path services' memory against paging.
+    #[arg(long)]
+    pub lock_memory: bool,
 }
 
 impl CommonArgs {
@@ -98,6 +108,15 @@ impl CommonArgs {
         if self.lossless {
             c.pipeline.lossless = true;
         }
+        if let Some(v) = self.rt_priority {
+            c.realtime.priority = v;
+        }
+        if let Some(v) = &self.cpus {
+            c.realtime.cpus = v.clone();
+        }
+        if self.lock_memory {
+            c.realtime.lock_memory = true;
+        }
     }
 
     /// These options as command-line arguments (for `roadprof up` to pass to its children).
@@ -130,6 +149,18 @@ impl CommonArgs {
         }
         if self.lossless {
             a.push("--lossless".into());
+        }
+        if let Some(v) = self.rt_priority {
+            a.push("--rt-priority".into());
+            a.push(v.to_string());
+        }
+        if let Some(v) = &self.cpus {
+            let list: Vec<String> = v.iter().map(|c| c.to_string()).collect();
+            a.push("--cpus".into());
+            a.push(list.join(","));
+        }
+        if self.lock_memory {
+            a.push("--lock-memory".into());
         }
         a
     }
