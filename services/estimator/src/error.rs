@@ -30,6 +30,16 @@ pub enum EstimatorError {
     /// A numerical step failed (singular matrix, no Bezout solution, ...).
     #[error("numerical failure: {0}")]
     Numerical(String),
+    /// One sample of an input series is unusable (not a finite number); `index` counts from 0.
+    #[error("{name}[{index}] = {value} is not a finite number")]
+    BadSample {
+        /// Series name (`z_m`, ...).
+        name: &'static str,
+        /// Position of the sample in the series, from 0.
+        index: u64,
+        /// The rejected value.
+        value: f64,
+    },
     /// A name (scenario, vehicle preset, method) is not known; lists the valid ones.
     #[error("unknown {kind} '{name}'; valid: {valid}")]
     UnknownName {

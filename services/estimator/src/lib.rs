@@ -13,12 +13,14 @@
 //! - Estimation: [`yk_observer`] the paper's Youla–Kučera adaptive observer (eqs. 3–17),
 //!   [`paper_classifier`] its roughness estimation and classification (eqs. 20–24), [`psd`],
 //!   chained by [`pipeline`].
-//! - Scoring: [`metrics`] the paper's classification metrics and road NRMSE.
+//! - Scoring: [`metrics`] the paper's classification metrics and road NRMSE; [`iri`] the
+//!   International Roughness Index of a profile (Golden Car, TP 46).
 
 pub mod arx;
 pub mod drive;
 pub mod error;
 pub mod filters;
+pub mod iri;
 pub mod iso8608;
 pub mod kalman;
 pub mod mass_adapt;
