@@ -7,11 +7,13 @@
 //! roadprof replay drive.csv --vehicle vehicle.toml --out estimates.csv
 //! roadprof evaluate drive.csv --vehicle vehicle.toml [--json] [--report DIR] [--compare]
 //! roadprof demo            # the quick-start main job
+//! roadprof iri profile.csv --segment 100   # International Roughness Index of a profile
 //! ```
 
 mod config;
 mod csv_io;
 mod evaluate;
+mod iri;
 mod report;
 mod svg;
 mod tap;
@@ -63,6 +65,8 @@ enum Command {
     /// The quick-start job: simulate a calibration drive and a noisy random ISO drive, identify the
     /// car, evaluate the default and the paper's method, and draw the report.
     Demo(DemoArgs),
+    /// International Roughness Index (Golden Car, TP 46) of a profile CSV `x_m,z_m`, per segment.
+    Iri(iri::IriArgs),
     /// Print the effective method settings (defaults, `--config` file and `--set` overrides) as TOML.
     Settings(SettingsArgs),
     /// Run the pipeline (acquisition, observer, classifier) as supervised processes over iceoryx2.
@@ -240,6 +244,7 @@ fn main() {
         Command::Evaluate(a) => cmd_evaluate(&a),
         Command::Demo(a) => cmd_demo(&a),
         Command::Settings(a) => cmd_settings(&a),
+        Command::Iri(a) => iri::cmd_iri(&a),
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Service(a) => up::run_service(a),

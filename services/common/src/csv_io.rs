@@ -99,6 +99,20 @@ pub enum CsvError {
         /// The text found.
         value: String,
     },
+    /// A value that is a number but not an acceptable one (non-finite, out of order, ...).
+    #[error("{path}:{line}: column '{column}': {value}: {expected}")]
+    BadValue {
+        /// File.
+        path: PathBuf,
+        /// Line.
+        line: u64,
+        /// Column name.
+        column: &'static str,
+        /// The value found, as text.
+        value: String,
+        /// What was expected instead, in words.
+        expected: String,
+    },
     /// Time does not increase strictly, or is not finite.
     #[error(
         "{path}:{line}: column 't_s': {t} does not increase (previous row {prev}); expected strictly increasing finite time"
@@ -124,42 +138,34 @@ pub struct ReadStats {
     pub missing_rows: u64,
 }
 
-/// Indices of the known columns in the file's header.
-#[derive(Debug, Clone, Copy)]
-struct Layout {
-    required: [usize; 8],
-    z_r_true: Option<usize>,
-    class_true: Option<usize>,
-    fields: usize,
-}
-
-/// Streams [`DriveSample`]s out of a drive CSV.
-pub struct DriveReader<R: BufRead> {
+/// A CSV file read row by row against its header: the header's checks (empty file, duplicate
+/// and missing columns) and each row's (field count, numbers), every problem named as
+/// file:line and column. Blank lines are skipped. Shared by the drive reader and other tables.
+pub struct CsvRows<R: BufRead> {
     path: PathBuf,
     input: R,
-    layout: Layout,
+    names: Vec<String>,
     line_no: u64,
     line: String,
-    prev_t: f64,
-    stats: ReadStats,
     /// Field boundaries of the current line, reused between rows.
-    fields: Vec<(usize, usize)>,
+    spans: Vec<(usize, usize)>,
 }
 
-impl DriveReader<BufReader<File>> {
-    /// Opens `path` and reads its header.
-    pub fn open(path: &Path) -> Result<Self, CsvError> {
+impl CsvRows<BufReader<File>> {
+    /// Opens `path` and reads its header, which must hold every column of `required`.
+    pub fn open(path: &Path, required: &[&'static str]) -> Result<Self, CsvError> {
         let file = File::open(path).map_err(|source| CsvError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        DriveReader::new(path, BufReader::with_capacity(1 << 16, file))
+        CsvRows::new(path, BufReader::with_capacity(1 << 16, file), required)
     }
 }
 
-impl<R: BufRead> DriveReader<R> {
-    /// Reads the header from `input`; `path` is used in messages.
-    pub fn new(path: &Path, mut input: R) -> Result<Self, CsvError> {
+impl<R: BufRead> CsvRows<R> {
+    /// Reads the header from `input` (`path` is used in messages); it must hold every column of
+    /// `required`.
+    pub fn new(path: &Path, mut input: R, required: &[&'static str]) -> Result<Self, CsvError> {
         let path = path.to_path_buf();
         let mut header = String::new();
         let n = input
@@ -172,52 +178,63 @@ impl<R: BufRead> DriveReader<R> {
         if n == 0 || header.is_empty() {
             return Err(CsvError::Empty {
                 path,
-                expected: REQUIRED_COLUMNS.join(","),
+                expected: required.join(","),
             });
         }
-        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let names: Vec<String> = header.split(',').map(|n| n.trim().to_string()).collect();
         for (i, name) in names.iter().enumerate() {
             if names[..i].contains(name) {
                 return Err(CsvError::DuplicateColumn {
                     path,
-                    column: (*name).to_string(),
+                    column: name.clone(),
                 });
             }
         }
-        let find = |c: &str| names.iter().position(|n| *n == c);
-        let mut required = [0usize; 8];
-        for (slot, column) in required.iter_mut().zip(REQUIRED_COLUMNS) {
-            *slot = find(column).ok_or_else(|| CsvError::MissingColumn {
-                path: path.clone(),
+        if let Some(column) = required.iter().find(|c| !names.iter().any(|n| n == *c)) {
+            return Err(CsvError::MissingColumn {
+                path,
                 column,
                 found: header.to_string(),
-            })?;
+            });
         }
-        let layout = Layout {
-            required,
-            z_r_true: find("z_r_true"),
-            class_true: find("class_true"),
-            fields: names.len(),
-        };
-        Ok(DriveReader {
+        let fields = names.len();
+        Ok(CsvRows {
             path,
             input,
-            layout,
+            names,
             line_no: 1,
             line: String::with_capacity(256),
-            prev_t: f64::NEG_INFINITY,
-            stats: ReadStats::default(),
-            fields: Vec::with_capacity(layout.fields + 1),
+            spans: Vec::with_capacity(fields + 1),
         })
     }
 
-    /// Counters so far.
-    pub fn stats(&self) -> ReadStats {
-        self.stats
+    /// Index of column `name` in the header.
+    pub fn column(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
     }
 
-    /// The next sample, `Ok(None)` at the end of the file.
-    pub fn next_sample(&mut self) -> Result<Option<DriveSample>, CsvError> {
+    /// Index of a column the header was checked to hold (`required` of [`CsvRows::new`]).
+    pub fn required_column(&self, name: &'static str) -> Result<usize, CsvError> {
+        self.column(name).ok_or_else(|| CsvError::MissingColumn {
+            path: self.path.clone(),
+            column: name,
+            found: self.names.join(","),
+        })
+    }
+
+    /// The file, for messages.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Line number of the current row (1-based, header = line 1).
+    pub fn line_no(&self) -> u64 {
+        self.line_no
+    }
+
+    /// Advances to the next non-blank row; `Ok(false)` at the end of the file. Checks its
+    /// field count against the header.
+    pub fn next_row(&mut self) -> Result<bool, CsvError> {
         loop {
             self.line.clear();
             let n = self
@@ -228,7 +245,7 @@ impl<R: BufRead> DriveReader<R> {
                     source,
                 })?;
             if n == 0 {
-                return Ok(None);
+                return Ok(false);
             }
             self.line_no += 1;
             if !self.line.trim().is_empty() {
@@ -236,60 +253,130 @@ impl<R: BufRead> DriveReader<R> {
             }
         }
         let line = self.line.trim_end_matches(['\n', '\r']);
-        self.fields.clear();
+        self.spans.clear();
         let mut start = 0;
         for (i, b) in line.bytes().enumerate() {
             if b == b',' {
-                self.fields.push((start, i));
+                self.spans.push((start, i));
                 start = i + 1;
             }
         }
-        self.fields.push((start, line.len()));
-        if self.fields.len() != self.layout.fields {
+        self.spans.push((start, line.len()));
+        if self.spans.len() != self.names.len() {
             return Err(CsvError::FieldCount {
                 path: self.path.clone(),
                 line: self.line_no,
-                expected: self.layout.fields,
-                found: self.fields.len(),
+                expected: self.names.len(),
+                found: self.spans.len(),
             });
         }
-        let field = |i: usize| {
-            let (a, b) = self.fields[i];
-            line[a..b].trim()
-        };
+        Ok(true)
+    }
+
+    /// Field `i` of the current row, trimmed.
+    pub fn field(&self, i: usize) -> &str {
+        let (a, b) = self.spans[i];
+        self.line[a..b].trim()
+    }
+
+    /// Field `i` of the current row as a number: empty → missing (NaN); `nan`/`inf` accepted
+    /// (as missing values for the caller to judge); anything else names file:line:column.
+    pub fn number(&self, i: usize, column: &'static str) -> Result<f64, CsvError> {
+        let text = self.field(i);
+        if text.is_empty() {
+            return Ok(f64::NAN);
+        }
+        text.parse::<f64>().map_err(|_| CsvError::NotNumeric {
+            path: self.path.clone(),
+            line: self.line_no,
+            column,
+            value: text.chars().take(40).collect(),
+        })
+    }
+}
+
+/// Streams [`DriveSample`]s out of a drive CSV.
+pub struct DriveReader<R: BufRead> {
+    rows: CsvRows<R>,
+    required: [usize; 8],
+    z_r_true: Option<usize>,
+    class_true: Option<usize>,
+    prev_t: f64,
+    stats: ReadStats,
+}
+
+impl DriveReader<BufReader<File>> {
+    /// Opens `path` and reads its header.
+    pub fn open(path: &Path) -> Result<Self, CsvError> {
+        DriveReader::from_rows(CsvRows::open(path, &REQUIRED_COLUMNS)?)
+    }
+}
+
+impl<R: BufRead> DriveReader<R> {
+    /// Reads the header from `input`; `path` is used in messages.
+    pub fn new(path: &Path, input: R) -> Result<Self, CsvError> {
+        DriveReader::from_rows(CsvRows::new(path, input, &REQUIRED_COLUMNS)?)
+    }
+
+    fn from_rows(rows: CsvRows<R>) -> Result<Self, CsvError> {
+        let mut required = [0usize; 8];
+        for (slot, column) in required.iter_mut().zip(REQUIRED_COLUMNS) {
+            *slot = rows.required_column(column)?;
+        }
+        Ok(DriveReader {
+            z_r_true: rows.column("z_r_true"),
+            class_true: rows.column("class_true"),
+            rows,
+            required,
+            prev_t: f64::NEG_INFINITY,
+            stats: ReadStats::default(),
+        })
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> ReadStats {
+        self.stats
+    }
+
+    /// The next sample, `Ok(None)` at the end of the file.
+    pub fn next_sample(&mut self) -> Result<Option<DriveSample>, CsvError> {
+        if !self.rows.next_row()? {
+            return Ok(None);
+        }
+        let rows = &self.rows;
         let mut values = [0.0f64; 8];
         let mut missing = false;
-        for (k, (value, &col)) in values.iter_mut().zip(&self.layout.required).enumerate() {
-            *value = self.number(field(col), REQUIRED_COLUMNS[k])?;
+        for (k, (value, &col)) in values.iter_mut().zip(&self.required).enumerate() {
+            *value = rows.number(col, REQUIRED_COLUMNS[k])?;
             missing |= !value.is_finite();
         }
         let t = values[0];
         if !(t.is_finite() && t > self.prev_t) {
             return Err(CsvError::TimeNotIncreasing {
-                path: self.path.clone(),
-                line: self.line_no,
+                path: rows.path().to_path_buf(),
+                line: rows.line_no(),
                 t,
                 prev: self.prev_t,
             });
         }
         self.prev_t = t;
-        let z_r_true_m = match self.layout.z_r_true {
+        let z_r_true_m = match self.z_r_true {
             Some(col) => {
-                let v = self.number(field(col), "z_r_true")?;
+                let v = rows.number(col, "z_r_true")?;
                 v.is_finite().then_some(v)
             }
             None => None,
         };
-        let class_true = match self.layout.class_true {
+        let class_true = match self.class_true {
             Some(col) => {
-                let text = field(col);
+                let text = rows.field(col);
                 if text == "-" || text.is_empty() {
                     None
                 } else {
                     Some(
                         IsoClass::from_letter(text).ok_or_else(|| CsvError::BadClass {
-                            path: self.path.clone(),
-                            line: self.line_no,
+                            path: rows.path().to_path_buf(),
+                            line: rows.line_no(),
                             value: text.to_string(),
                         })?,
                     )
@@ -315,19 +402,6 @@ impl<R: BufRead> DriveReader<R> {
             z_r_true_m,
             class_true,
         }))
-    }
-
-    /// Parses one numeric field: empty → missing (NaN); `nan`/`inf` accepted as missing values.
-    fn number(&self, text: &str, column: &'static str) -> Result<f64, CsvError> {
-        if text.is_empty() {
-            return Ok(f64::NAN);
-        }
-        text.parse::<f64>().map_err(|_| CsvError::NotNumeric {
-            path: self.path.clone(),
-            line: self.line_no,
-            column,
-            value: text.chars().take(40).collect(),
-        })
     }
 }
 
