@@ -396,6 +396,16 @@ fn run() -> Res<()> {
             band_errs[k].extend(errors(&t, &truth, dx, seg)?);
         }
         let p = pairs(&est, &truth, dx, seg)?;
+        for (k, (e, t)) in p.iter().enumerate() {
+            if (e / t - 1.0).abs() > 0.08 {
+                println!(
+                    "seed {seed}: segment {:.0}–{:.0} m misses 8 %: estimate {e:.2} m/km, truth {t:.2} m/km ({:+.1} %)",
+                    k as f64 * seg,
+                    (k + 1) as f64 * seg,
+                    100.0 * (e / t - 1.0)
+                );
+            }
+        }
         let mean_true = p.iter().map(|p| p.1).sum::<f64>() / p.len() as f64;
         println!(
             "seed {seed}: {:.0} m, {} segments, true IRI mean {mean_true:.2} m/km (range {:.2}–{:.2})",
