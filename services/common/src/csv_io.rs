@@ -107,6 +107,20 @@ pub enum CsvError {
     /// A problem with the `corner` column.
     #[error(transparent)]
     Corner(#[from] CornerError),
+    /// A value that is a number but not an acceptable one (non-finite, out of order, ...).
+    #[error("{path}:{line}: column '{column}': {value}: {expected}")]
+    BadValue {
+        /// File.
+        path: PathBuf,
+        /// Line.
+        line: u64,
+        /// Column name.
+        column: &'static str,
+        /// The value found, as text.
+        value: String,
+        /// What was expected instead, in words.
+        expected: String,
+    },
     /// Time does not increase strictly, or is not finite.
     #[error(
         "{path}:{line}: column 't_s': {t} does not increase (previous row{of_corner} {prev}); expected strictly increasing finite time"
@@ -185,44 +199,34 @@ pub struct ReadStats {
     pub missing_rows: u64,
 }
 
-/// Indices of the known columns in the file's header.
-#[derive(Debug, Clone, Copy)]
-struct Layout {
-    required: [usize; 8],
-    z_r_true: Option<usize>,
-    class_true: Option<usize>,
-    corner: Option<usize>,
-    fields: usize,
-}
-
-/// Streams [`DriveSample`]s out of a drive CSV.
-pub struct DriveReader<R: BufRead> {
+/// A CSV file read row by row against its header: the header's checks (empty file, duplicate
+/// and missing columns) and each row's (field count, numbers), every problem named as
+/// file:line and column. Blank lines are skipped. Shared by the drive reader and other tables.
+pub struct CsvRows<R: BufRead> {
     path: PathBuf,
     input: R,
-    layout: Layout,
+    names: Vec<String>,
     line_no: u64,
     line: String,
-    /// Time and line of the previous row, per corner (index 0 without a `corner` column).
-    prev: [(f64, u64); MAX_CORNERS],
-    stats: ReadStats,
     /// Field boundaries of the current line, reused between rows.
-    fields: Vec<(usize, usize)>,
+    spans: Vec<(usize, usize)>,
 }
 
-impl DriveReader<BufReader<File>> {
-    /// Opens `path` and reads its header.
-    pub fn open(path: &Path) -> Result<Self, CsvError> {
+impl CsvRows<BufReader<File>> {
+    /// Opens `path` and reads its header, which must hold every column of `required`.
+    pub fn open(path: &Path, required: &[&'static str]) -> Result<Self, CsvError> {
         let file = File::open(path).map_err(|source| CsvError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        DriveReader::new(path, BufReader::with_capacity(1 << 16, file))
+        CsvRows::new(path, BufReader::with_capacity(1 << 16, file), required)
     }
 }
 
-impl<R: BufRead> DriveReader<R> {
-    /// Reads the header from `input`; `path` is used in messages.
-    pub fn new(path: &Path, mut input: R) -> Result<Self, CsvError> {
+impl<R: BufRead> CsvRows<R> {
+    /// Reads the header from `input` (`path` is used in messages); it must hold every column of
+    /// `required`.
+    pub fn new(path: &Path, mut input: R, required: &[&'static str]) -> Result<Self, CsvError> {
         let path = path.to_path_buf();
         let mut header = String::new();
         let n = input
@@ -235,43 +239,161 @@ impl<R: BufRead> DriveReader<R> {
         if n == 0 || header.is_empty() {
             return Err(CsvError::Empty {
                 path,
-                expected: REQUIRED_COLUMNS.join(","),
+                expected: required.join(","),
             });
         }
-        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let names: Vec<String> = header.split(',').map(|n| n.trim().to_string()).collect();
         for (i, name) in names.iter().enumerate() {
             if names[..i].contains(name) {
                 return Err(CsvError::DuplicateColumn {
                     path,
-                    column: (*name).to_string(),
+                    column: name.clone(),
                 });
             }
         }
-        let find = |c: &str| names.iter().position(|n| *n == c);
-        let mut required = [0usize; 8];
-        for (slot, column) in required.iter_mut().zip(REQUIRED_COLUMNS) {
-            *slot = find(column).ok_or_else(|| CsvError::MissingColumn {
-                path: path.clone(),
+        if let Some(column) = required.iter().find(|c| !names.iter().any(|n| n == *c)) {
+            return Err(CsvError::MissingColumn {
+                path,
                 column,
                 found: header.to_string(),
-            })?;
+            });
         }
-        let layout = Layout {
-            required,
-            z_r_true: find("z_r_true"),
-            class_true: find("class_true"),
-            corner: find("corner"),
-            fields: names.len(),
-        };
-        Ok(DriveReader {
+        let fields = names.len();
+        Ok(CsvRows {
             path,
             input,
-            layout,
+            names,
             line_no: 1,
             line: String::with_capacity(256),
+            spans: Vec::with_capacity(fields + 1),
+        })
+    }
+
+    /// Index of column `name` in the header.
+    pub fn column(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    /// Index of a column the header was checked to hold (`required` of [`CsvRows::new`]).
+    pub fn required_column(&self, name: &'static str) -> Result<usize, CsvError> {
+        self.column(name).ok_or_else(|| CsvError::MissingColumn {
+            path: self.path.clone(),
+            column: name,
+            found: self.names.join(","),
+        })
+    }
+
+    /// The file, for messages.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Line number of the current row (1-based, header = line 1).
+    pub fn line_no(&self) -> u64 {
+        self.line_no
+    }
+
+    /// Advances to the next non-blank row; `Ok(false)` at the end of the file. Checks its
+    /// field count against the header.
+    pub fn next_row(&mut self) -> Result<bool, CsvError> {
+        loop {
+            self.line.clear();
+            let n = self
+                .input
+                .read_line(&mut self.line)
+                .map_err(|source| CsvError::Io {
+                    path: self.path.clone(),
+                    source,
+                })?;
+            if n == 0 {
+                return Ok(false);
+            }
+            self.line_no += 1;
+            if !self.line.trim().is_empty() {
+                break;
+            }
+        }
+        let line = self.line.trim_end_matches(['\n', '\r']);
+        self.spans.clear();
+        let mut start = 0;
+        for (i, b) in line.bytes().enumerate() {
+            if b == b',' {
+                self.spans.push((start, i));
+                start = i + 1;
+            }
+        }
+        self.spans.push((start, line.len()));
+        if self.spans.len() != self.names.len() {
+            return Err(CsvError::FieldCount {
+                path: self.path.clone(),
+                line: self.line_no,
+                expected: self.names.len(),
+                found: self.spans.len(),
+            });
+        }
+        Ok(true)
+    }
+
+    /// Field `i` of the current row, trimmed.
+    pub fn field(&self, i: usize) -> &str {
+        let (a, b) = self.spans[i];
+        self.line[a..b].trim()
+    }
+
+    /// Field `i` of the current row as a number: empty → missing (NaN); `nan`/`inf` accepted
+    /// (as missing values for the caller to judge); anything else names file:line:column.
+    pub fn number(&self, i: usize, column: &'static str) -> Result<f64, CsvError> {
+        let text = self.field(i);
+        if text.is_empty() {
+            return Ok(f64::NAN);
+        }
+        text.parse::<f64>().map_err(|_| CsvError::NotNumeric {
+            path: self.path.clone(),
+            line: self.line_no,
+            column,
+            value: text.chars().take(40).collect(),
+        })
+    }
+}
+
+/// Streams [`DriveSample`]s out of a drive CSV.
+pub struct DriveReader<R: BufRead> {
+    rows: CsvRows<R>,
+    required: [usize; 8],
+    z_r_true: Option<usize>,
+    class_true: Option<usize>,
+    corner: Option<usize>,
+    /// Time and line of the previous row, per corner (index 0 without a `corner` column).
+    prev: [(f64, u64); MAX_CORNERS],
+    stats: ReadStats,
+}
+
+impl DriveReader<BufReader<File>> {
+    /// Opens `path` and reads its header.
+    pub fn open(path: &Path) -> Result<Self, CsvError> {
+        DriveReader::from_rows(CsvRows::open(path, &REQUIRED_COLUMNS)?)
+    }
+}
+
+impl<R: BufRead> DriveReader<R> {
+    /// Reads the header from `input`; `path` is used in messages.
+    pub fn new(path: &Path, input: R) -> Result<Self, CsvError> {
+        DriveReader::from_rows(CsvRows::new(path, input, &REQUIRED_COLUMNS)?)
+    }
+
+    fn from_rows(rows: CsvRows<R>) -> Result<Self, CsvError> {
+        let mut required = [0usize; 8];
+        for (slot, column) in required.iter_mut().zip(REQUIRED_COLUMNS) {
+            *slot = rows.required_column(column)?;
+        }
+        Ok(DriveReader {
+            z_r_true: rows.column("z_r_true"),
+            class_true: rows.column("class_true"),
+            corner: rows.column("corner"),
+            rows,
+            required,
             prev: [(f64::NEG_INFINITY, 0); MAX_CORNERS],
             stats: ReadStats::default(),
-            fields: Vec::with_capacity(layout.fields + 1),
         })
     }
 
@@ -282,7 +404,7 @@ impl<R: BufRead> DriveReader<R> {
 
     /// True when the file has a `corner` column (a drive of one or several corners).
     pub fn has_corner_column(&self) -> bool {
-        self.layout.corner.is_some()
+        self.corner.is_some()
     }
 
     /// The next sample of a one-corner recording, `Ok(None)` at the end of the file. A file
@@ -294,7 +416,7 @@ impl<R: BufRead> DriveReader<R> {
             None => Ok(None),
             Some((Some(corner), sample)) => match first {
                 Some(i) if i != corner.index() => Err(CornerError::SeveralCorners {
-                    path: self.path.clone(),
+                    path: self.rows.path().to_path_buf(),
                     corners: format!("{} and {}", Corner::ALL[i].name(), corner.name()),
                 }
                 .into()),
@@ -307,57 +429,22 @@ impl<R: BufRead> DriveReader<R> {
     /// The next row: its corner (`None` without a `corner` column) and sample; `Ok(None)` at
     /// the end of the file.
     pub fn next_row(&mut self) -> Result<Option<(Option<Corner>, DriveSample)>, CsvError> {
-        loop {
-            self.line.clear();
-            let n = self
-                .input
-                .read_line(&mut self.line)
-                .map_err(|source| CsvError::Io {
-                    path: self.path.clone(),
-                    source,
-                })?;
-            if n == 0 {
-                return Ok(None);
-            }
-            self.line_no += 1;
-            if !self.line.trim().is_empty() {
-                break;
-            }
+        if !self.rows.next_row()? {
+            return Ok(None);
         }
-        let line = self.line.trim_end_matches(['\n', '\r']);
-        self.fields.clear();
-        let mut start = 0;
-        for (i, b) in line.bytes().enumerate() {
-            if b == b',' {
-                self.fields.push((start, i));
-                start = i + 1;
-            }
-        }
-        self.fields.push((start, line.len()));
-        if self.fields.len() != self.layout.fields {
-            return Err(CsvError::FieldCount {
-                path: self.path.clone(),
-                line: self.line_no,
-                expected: self.layout.fields,
-                found: self.fields.len(),
-            });
-        }
-        let field = |i: usize| {
-            let (a, b) = self.fields[i];
-            line[a..b].trim()
-        };
+        let rows = &self.rows;
         let mut values = [0.0f64; 8];
         let mut missing = false;
-        for (k, (value, &col)) in values.iter_mut().zip(&self.layout.required).enumerate() {
-            *value = self.number(field(col), REQUIRED_COLUMNS[k])?;
+        for (k, (value, &col)) in values.iter_mut().zip(&self.required).enumerate() {
+            *value = rows.number(col, REQUIRED_COLUMNS[k])?;
             missing |= !value.is_finite();
         }
-        let corner = match self.layout.corner {
+        let corner = match self.corner {
             Some(col) => {
-                let text = field(col);
+                let text = rows.field(col);
                 Some(Corner::from_name(text).ok_or_else(|| CornerError::Unknown {
-                    path: self.path.clone(),
-                    line: self.line_no,
+                    path: rows.path().to_path_buf(),
+                    line: rows.line_no(),
                     value: text.chars().take(40).collect(),
                 })?)
             }
@@ -369,8 +456,8 @@ impl<R: BufRead> DriveReader<R> {
             && let Some(corner) = corner
         {
             return Err(CornerError::Duplicate {
-                path: self.path.clone(),
-                line: self.line_no,
+                path: rows.path().to_path_buf(),
+                line: rows.line_no(),
                 corner: corner.name(),
                 t,
                 first_line: prev_line,
@@ -379,31 +466,31 @@ impl<R: BufRead> DriveReader<R> {
         }
         if !(t.is_finite() && t > prev_t) {
             return Err(CsvError::TimeNotIncreasing {
-                path: self.path.clone(),
-                line: self.line_no,
+                path: rows.path().to_path_buf(),
+                line: rows.line_no(),
                 t,
                 prev: prev_t,
                 of_corner: corner.map_or(String::new(), |c| format!(" of corner {}", c.name())),
             });
         }
-        self.prev[corner.map_or(0, Corner::index)] = (t, self.line_no);
-        let z_r_true_m = match self.layout.z_r_true {
+        self.prev[corner.map_or(0, Corner::index)] = (t, rows.line_no());
+        let z_r_true_m = match self.z_r_true {
             Some(col) => {
-                let v = self.number(field(col), "z_r_true")?;
+                let v = rows.number(col, "z_r_true")?;
                 v.is_finite().then_some(v)
             }
             None => None,
         };
-        let class_true = match self.layout.class_true {
+        let class_true = match self.class_true {
             Some(col) => {
-                let text = field(col);
+                let text = rows.field(col);
                 if text == "-" || text.is_empty() {
                     None
                 } else {
                     Some(
                         IsoClass::from_letter(text).ok_or_else(|| CsvError::BadClass {
-                            path: self.path.clone(),
-                            line: self.line_no,
+                            path: rows.path().to_path_buf(),
+                            line: rows.line_no(),
                             value: text.to_string(),
                         })?,
                     )
@@ -432,19 +519,6 @@ impl<R: BufRead> DriveReader<R> {
                 class_true,
             },
         )))
-    }
-
-    /// Parses one numeric field: empty → missing (NaN); `nan`/`inf` accepted as missing values.
-    fn number(&self, text: &str, column: &'static str) -> Result<f64, CsvError> {
-        if text.is_empty() {
-            return Ok(f64::NAN);
-        }
-        text.parse::<f64>().map_err(|_| CsvError::NotNumeric {
-            path: self.path.clone(),
-            line: self.line_no,
-            column,
-            value: text.chars().take(40).collect(),
-        })
     }
 }
 
