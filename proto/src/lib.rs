@@ -52,8 +52,8 @@ pub mod zenoh;
 use iceoryx2::prelude::ZeroCopySend;
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::{DriveSample, Measurement};
+use roadprof_estimator::pipeline::FeatureKind;
 use roadprof_estimator::pipeline::{AlignedRoad, Estimate, RoadEvent, RoadOutput, Roughness};
-use roadprof_estimator::road::FeatureKind;
 use serde::{Deserialize, Serialize};
 
 /// Largest number of suspension corners a vehicle has.

@@ -14,7 +14,7 @@
 //! (and the road pair) are the only way in and out; the golden tests pin their bytes.
 
 use roadprof_estimator::IsoClass;
-use roadprof_estimator::road::FeatureKind;
+use roadprof_estimator::pipeline::FeatureKind;
 use serde::{Deserialize, Serialize};
 
 use crate::Corner;

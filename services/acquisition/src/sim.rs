@@ -24,11 +24,10 @@ use std::thread::JoinHandle;
 
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::DriveSample;
-use roadprof_estimator::quarter_car::{DampingSchedule, DriveSimulator, SimulationOptions};
-use roadprof_estimator::rng::Rng;
-use roadprof_estimator::road::{DEFAULT_DX_M, DEFAULT_TRANSITION_M, RoadPiece, RoadSpec};
-use roadprof_estimator::scenario::ScenarioSpec;
-use roadprof_estimator::speed::{DriveRoadSpec, KMH_TO_MPS, SpeedProfile};
+use roadprof_estimator::sim::{
+    DEFAULT_DX_M, DEFAULT_TRANSITION_M, DampingSchedule, DriveRoadSpec, DriveSimulator, KMH_TO_MPS,
+    Rng, RoadPiece, RoadSpec, ScenarioSpec, SimulationOptions, SpeedProfile,
+};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::Corner;
 

@@ -25,15 +25,15 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use roadprof_estimator::arx::{ArxSettings, Prefilter, identify_arx};
 use roadprof_estimator::drive::{Drive, DriveSample};
-use roadprof_estimator::kalman::KalmanSettings;
+use roadprof_estimator::identify::{
+    ArxSettings, Prefilter, SelfCalibSettings, identify_arx, identify_quarter_car, kalman_road,
+    self_calibrate,
+};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
-use roadprof_estimator::qc_identify::identify_quarter_car;
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::scenario::{SCENARIO_NAMES, build_scenario};
-use roadprof_estimator::self_calib::{SelfCalibSettings, kalman_road, self_calibrate};
+use roadprof_estimator::observe::KalmanSettings;
+use roadprof_estimator::sim::{SCENARIO_NAMES, SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 use crate::csv_io::{DriveReader, EstimateWriter, read_drive, write_drive};

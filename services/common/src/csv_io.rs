@@ -490,8 +490,8 @@ impl<W: Write> EstimateWriter<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use roadprof_estimator::pipeline::FeatureKind;
     use roadprof_estimator::pipeline::{RoadOutput, Roughness};
-    use roadprof_estimator::road::FeatureKind;
 
     #[test]
     fn estimate_rows_end_with_waviness_event_and_mass() {

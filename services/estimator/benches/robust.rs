@@ -8,14 +8,13 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use roadprof_estimator::classify::{SpatialClassifier, SpatialClassifierSettings};
 use roadprof_estimator::drive::DriveSample;
-use roadprof_estimator::kalman::{KalmanObserver, KalmanSettings};
+use roadprof_estimator::observe::{KalmanObserver, KalmanSettings};
 use roadprof_estimator::pipeline::{
     ClassifierInput, RoadObserver, RoadOutput, RoughnessClassifier,
 };
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::scenario::build_scenario;
-use roadprof_estimator::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings};
+use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 fn drive(vehicle: &VehicleConfig) -> Vec<DriveSample> {

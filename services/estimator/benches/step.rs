@@ -6,18 +6,17 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use roadprof_estimator::arx::{arx_from_quarter_car, simulate_arx};
 use roadprof_estimator::drive::Measurement;
+use roadprof_estimator::identify::{arx_from_quarter_car, simulate_arx};
 use roadprof_estimator::methods::{
     ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline,
 };
 use roadprof_estimator::model::OutputSignal;
+use roadprof_estimator::observe::{PaperObserverSettings, YkObserver};
 use roadprof_estimator::pipeline::RoadObserver;
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::scenario::build_scenario;
+use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::SensorNoise;
 use roadprof_estimator::vehicle::VehicleConfig;
-use roadprof_estimator::yk_observer::{PaperObserverSettings, YkObserver};
 
 fn bench_step(c: &mut Criterion) {
     let car = match VehicleConfig::preset("sedan") {

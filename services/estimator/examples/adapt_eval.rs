@@ -21,13 +21,13 @@
 //! the truth, its median and 90th-percentile error over the second half of the drive, and the
 //! adaptation resets.
 
+use roadprof_estimator::classify::{SpatialClassifier, SpatialClassifierSettings};
 use roadprof_estimator::drive::DriveSample;
-use roadprof_estimator::kalman::{KalmanObserver, KalmanSettings};
+use roadprof_estimator::observe::{KalmanObserver, KalmanSettings};
 use roadprof_estimator::pipeline::{Estimate, Pipeline};
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::road::GdChoice;
-use roadprof_estimator::scenario::{ScenarioOptions, build_scenario_with};
-use roadprof_estimator::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings};
+use roadprof_estimator::sim::{
+    GdChoice, ScenarioOptions, SimulationOptions, build_scenario_with, simulate,
+};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 struct Outcome {

@@ -1,5 +1,5 @@
 //! Real-world robustness suite (issue 8): cars that differ from their calibration, on roads from
-//! an independent generator ([`roadprof_estimator::road_ifft`]), scored per condition.
+//! an independent generator ([`roadprof_estimator::sim::road_ifft`]), scored per condition.
 //!
 //! ```text
 //! cargo run --release -p roadprof-estimator --example realworld_suite -- \
@@ -42,21 +42,18 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use roadprof_estimator::drive::{Drive, DriveSample};
+use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self_calibrate};
 use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::qc_identify::identify_quarter_car;
-use roadprof_estimator::quarter_car::{
-    DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, collect,
-};
-use roadprof_estimator::rng::Rng;
-use roadprof_estimator::road_ifft::{
+use roadprof_estimator::sim::road_ifft::{
     EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
     random_speed_profile,
 };
-use roadprof_estimator::self_calib::{SelfCalibSettings, self_calibrate};
-use roadprof_estimator::speed::KMH_TO_MPS;
+use roadprof_estimator::sim::{
+    DamperModel, DampingSchedule, DriveSimulator, KMH_TO_MPS, Rng, SimulationOptions, collect,
+};
 use roadprof_estimator::vehicle::{PRESET_NAMES, QuarterCarParams, SensorNoise, VehicleConfig};
 
 /// How the cars are calibrated today; printed with every table.

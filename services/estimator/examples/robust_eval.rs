@@ -18,17 +18,15 @@
 
 use std::time::Instant;
 
+use roadprof_estimator::classify::{SpatialClassifier, SpatialClassifierSettings, SpatialMode};
 use roadprof_estimator::drive::{Drive, DriveSample, Measurement};
+use roadprof_estimator::identify::identify_quarter_car;
 use roadprof_estimator::iso8608::IsoClass;
-use roadprof_estimator::kalman::{KalmanObserver, KalmanSettings};
 use roadprof_estimator::metrics::{Evaluation, EvaluationOptions, ScoredSample, evaluate};
+use roadprof_estimator::observe::{KalmanObserver, KalmanSettings};
 use roadprof_estimator::pipeline::{Estimate, Pipeline};
-use roadprof_estimator::qc_identify::identify_quarter_car;
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::road::GdChoice;
-use roadprof_estimator::scenario::{ScenarioOptions, build_scenario_with};
-use roadprof_estimator::spatial_classifier::{
-    SpatialClassifier, SpatialClassifierSettings, SpatialMode,
+use roadprof_estimator::sim::{
+    GdChoice, ScenarioOptions, SimulationOptions, build_scenario_with, simulate,
 };
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 

@@ -17,13 +17,11 @@
 use std::time::Instant;
 
 use roadprof_estimator::drive::{Drive, DriveSample};
+use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self_calibrate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::qc_identify::identify_quarter_car;
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::scenario::build_scenario;
-use roadprof_estimator::self_calib::{SelfCalibSettings, self_calibrate};
+use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 fn car(spec: &str) -> VehicleConfig {

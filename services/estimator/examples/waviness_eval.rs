@@ -13,15 +13,16 @@
 //! |log4(Ĝd/Gd)| on decided samples, mean and RMS of ŵ − w, and for drives with events the
 //! share of events reported within 3 m and the reports that match no event.
 
+use roadprof_estimator::classify::{SpatialClassifier, SpatialClassifierSettings};
 use roadprof_estimator::drive::DriveSample;
-use roadprof_estimator::kalman::{KalmanObserver, KalmanSettings};
+use roadprof_estimator::identify::identify_quarter_car;
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
+use roadprof_estimator::observe::{KalmanObserver, KalmanSettings};
 use roadprof_estimator::pipeline::{Estimate, Pipeline};
-use roadprof_estimator::qc_identify::identify_quarter_car;
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::road::{GdChoice, RoadPiece, RoadSpec};
-use roadprof_estimator::scenario::{ScenarioOptions, build_scenario_with};
-use roadprof_estimator::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings};
+use roadprof_estimator::sim::{
+    GdChoice, RoadPiece, RoadSpec, ScenarioOptions, SimulationOptions, build_scenario_with,
+    simulate,
+};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 /// Truth (Gd(n0), w) per driven distance, from the road spec's pieces.

@@ -3,43 +3,48 @@
 //! No I/O, no IPC, deterministic, allocation-free on the per-sample path. Everything here is in
 //! SI units (m, s, N, kg; spatial frequencies in cycles/m) and names carry their unit.
 //!
-//! - Roads and drives: [`iso8608`] classes, [`road`] spatial ISO 8608 roads, [`speed`] profiles,
-//!   [`quarter_car`] simulation (RK4), [`scenario`] the named test drives of the paper;
-//!   [`road_ifft`] an independent generator (any waviness, in-class Gd(n0), potholes, bumps,
-//!   joints) for the real-world robustness suite.
-//! - Models and identification: [`model`], [`poly`] (polynomials, Bezout), [`filters`],
-//!   [`qc_identify`] (quarter car against a known road), [`self_calib`] (from the sensors alone),
-//!   [`arx`] least-squares identification of eqs. (1)–(2).
-//! - Estimation: [`yk_observer`] the paper's Youla–Kučera adaptive observer (eqs. 3–17),
-//!   [`paper_classifier`] its roughness estimation and classification (eqs. 20–24), [`psd`],
-//!   chained by [`pipeline`].
-//! - Scoring: [`metrics`] the paper's classification metrics and road NRMSE.
+//! # Layout
+//! The folders are the estimator's parts; each shows its public surface at its top (`pub use`),
+//! its implementation modules stay inside it:
+//!
+//! - [`sim`]: roads, speed profiles, quarter-car simulation (RK4) and the named test drives of
+//!   the paper, plus an independent road generator for the real-world robustness suite.
+//! - [`identify`]: the models the observers need, identified from drives (ARX for the paper's
+//!   observer, the physical quarter car with or without the true road).
+//! - [`observe`]: road observers — the noise-robust Kalman observer (the default, with online
+//!   sprung-mass adaptation) and the paper's Youla–Kučera observer (eqs. 3–17).
+//! - [`classify`]: roughness classifiers — the spatial slope-energy classifier (the default,
+//!   with its Welch variant) and the paper's classifier (eqs. 20–24).
+//! - [`dsp`]: filters, polynomials (Bezout), power spectral densities.
+//!
+//! At the top stand the crate's own vocabulary, which every part shares, and what ties the parts
+//! together:
+//!
+//! - [`iso8608`] road classes, [`drive`] samples (what the sensors measured, and the truth),
+//!   [`vehicle`] descriptions, [`model`] discrete-time models, [`error`].
+//! - [`pipeline`]: the observer and classifier traits and their per-sample chain with
+//!   look-ahead alignment; [`methods`]: the methods by name, their settings, and their designs
+//!   (built once per vehicle and shared by the corners of a car).
+//! - [`metrics`]: the paper's classification metrics and road NRMSE.
+//!
+//! Dependencies run downwards: `dsp` and the vocabulary are the ground; `sim` and `identify`
+//! stand on them (identification uses the simulator only in its tests), `observe` and
+//! `classify` on `dsp`, `identify` (the paper's observer builds on ARX models) and `pipeline`;
+//! `methods` on all of these.
 
-pub mod arx;
+pub mod classify;
 pub mod drive;
+pub mod dsp;
 pub mod error;
-pub mod filters;
+pub mod identify;
 pub mod iso8608;
-pub mod kalman;
-pub mod mass_adapt;
 pub mod methods;
 pub mod metrics;
 pub mod model;
-pub mod paper_classifier;
+pub mod observe;
 pub mod pipeline;
-pub mod poly;
-pub mod psd;
-pub mod qc_identify;
-pub mod quarter_car;
-pub mod rng;
-pub mod road;
-pub mod road_ifft;
-pub mod scenario;
-pub mod self_calib;
-pub mod spatial_classifier;
-pub mod speed;
+pub mod sim;
 pub mod vehicle;
-pub mod yk_observer;
 
 pub use error::{EstimatorError, Result};
 pub use iso8608::IsoClass;

@@ -10,14 +10,16 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::arx::arx_from_quarter_car;
+use crate::classify::paper_classifier::{PaperClassifier, PaperClassifierSettings};
+use crate::classify::spatial_classifier::{
+    SpatialClassifier, SpatialClassifierSettings, SpatialMode,
+};
 use crate::error::{EstimatorError, Result};
-use crate::kalman::{KalmanObserver, KalmanSettings};
-use crate::paper_classifier::{PaperClassifier, PaperClassifierSettings};
+use crate::identify::arx::arx_from_quarter_car;
+use crate::observe::kalman::{KalmanObserver, KalmanSettings};
+use crate::observe::yk_observer::{PaperObserverSettings, YkObserver};
 use crate::pipeline::{Pipeline, RoadObserver, RoughnessClassifier};
-use crate::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings, SpatialMode};
 use crate::vehicle::VehicleConfig;
-use crate::yk_observer::{PaperObserverSettings, YkObserver};
 
 /// A road observer, by its name in settings, on the command line and on the wire
 /// (`kalman`, `paper`).

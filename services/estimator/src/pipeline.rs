@@ -9,7 +9,6 @@ use std::collections::VecDeque;
 
 use crate::drive::Measurement;
 use crate::iso8608::IsoClass;
-use crate::road::FeatureKind;
 
 /// One road-height output of an observer.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -85,6 +84,30 @@ pub struct Roughness {
     /// A short event (pothole, bump, joint) found at or just before this sample's distance;
     /// reported on one sample only.
     pub event: Option<RoadEvent>,
+}
+
+/// What kind of short event a road feature is: laid on a simulated road
+/// ([`crate::sim::RoadFeature`]) or found by a classifier ([`RoadEvent`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureKind {
+    /// A hole with a flat bottom and raised-cosine edges (negative height).
+    Pothole,
+    /// A 1−cos speed bump (positive height).
+    Bump,
+    /// An expansion joint: a short slot across the road (like a narrow pothole).
+    Joint,
+}
+
+impl FeatureKind {
+    /// Lower-case name (`pothole`, `bump`, `joint`), as in the estimate CSV's `event` column.
+    pub fn name(self) -> &'static str {
+        match self {
+            FeatureKind::Pothole => "pothole",
+            FeatureKind::Bump => "bump",
+            FeatureKind::Joint => "joint",
+        }
+    }
 }
 
 /// A short event on the road, kept out of the roughness estimate and reported on its own.

@@ -6,8 +6,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use roadprof_estimator::methods::{self, MethodSettings};
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::scenario::build_scenario;
+use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 struct Counting;

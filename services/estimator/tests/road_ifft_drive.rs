@@ -5,11 +5,10 @@
 
 use roadprof_estimator::iso8608::IsoClass;
 use roadprof_estimator::methods::{self, MethodSettings};
-use roadprof_estimator::quarter_car::{
-    DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, collect,
+use roadprof_estimator::sim::road_ifft::{RoughDrive, RoughRoad, RoughRoadSpec, Stretch};
+use roadprof_estimator::sim::{
+    DamperModel, DampingSchedule, DriveSimulator, SimulationOptions, SpeedProfile, collect,
 };
-use roadprof_estimator::road_ifft::{RoughDrive, RoughRoad, RoughRoadSpec, Stretch};
-use roadprof_estimator::speed::SpeedProfile;
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
 #[test]

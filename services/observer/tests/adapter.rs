@@ -13,8 +13,7 @@ use std::time::{Duration, Instant};
 
 use roadprof_estimator::methods::{MethodSettings, ObserverMethod, build_observer};
 use roadprof_estimator::pipeline::ObserverStage;
-use roadprof_estimator::quarter_car::{SimulationOptions, simulate};
-use roadprof_estimator::scenario::build_scenario;
+use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::SensorNoise;
 use roadprof_observer::ObserverCorner;
 use roadprof_proto::{

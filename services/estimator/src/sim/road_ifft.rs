@@ -2,8 +2,8 @@
 //! waviness, Gd(n0) anywhere inside a class, and short events (potholes, speed bumps, expansion
 //! joints) at known places; plus the random speed profiles the suite drives them at.
 //!
-//! Separate code from [`crate::road`] on purpose: the suite judges the estimator on roads it was
-//! not developed against.
+//! Separate code from the simulator's [`RoadSpec`](crate::sim::RoadSpec) on purpose: the suite
+//! judges the estimator on roads it was not developed against.
 //!
 //! # Generation
 //! - Spectrum (ISO 8608, general form): Gd(n) = Gd(n0)·(n/n0)^-w, n0 = 0.1 cycles/m, with a
@@ -31,9 +31,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M};
-use crate::quarter_car::RoadInput;
-use crate::rng::Rng;
-use crate::speed::SpeedProfile;
+use crate::sim::quarter_car::RoadInput;
+use crate::sim::rng::Rng;
+use crate::sim::speed::SpeedProfile;
 
 /// Default grid step, m (full-size): ≥ 70 points per shortest ISO wavelength, 60 per 0.3 m pothole.
 pub const DEFAULT_DX_M: f64 = 0.005;

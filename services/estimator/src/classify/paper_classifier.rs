@@ -228,7 +228,7 @@ pub struct PaperClassifierSettings {
     /// Geometric scale of the driven road relative to a full-size road (0.001–1000; 0.2 for a
     /// 1:5 rig): heights and lengths are divided by it before classifying. Taken from the vehicle
     /// file, so not read from settings files.
-    #[serde(skip, default = "crate::paper_classifier::unit_scale")]
+    #[serde(skip, default = "crate::classify::paper_classifier::unit_scale")]
     pub road_scale: f64,
     /// Lowest frequency the one-cycle DFT window follows, Hz (> 0, < `f_max_hz`; sets the
     /// longest window fs/f_min, at most 10⁶ samples).
@@ -672,7 +672,7 @@ mod tests {
     use super::*;
     use crate::iso8608::class_coordinate;
     use crate::pipeline::RoadOutput;
-    use crate::rng::Rng;
+    use crate::sim::rng::Rng;
     use std::f64::consts::{PI, TAU};
 
     const FS: f64 = 200.0;

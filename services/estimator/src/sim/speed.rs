@@ -22,8 +22,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::IsoClass;
-use crate::rng::Rng;
-use crate::road::{Road, RoadSpec};
+use crate::sim::rng::Rng;
+use crate::sim::road::{Road, RoadSpec};
 
 /// Conversion factor from km/h to m/s.
 pub const KMH_TO_MPS: f64 = 1.0 / 3.6;
@@ -443,7 +443,7 @@ impl DriveRoad {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::road::RoadPiece;
+    use crate::sim::road::RoadPiece;
 
     fn urbanish() -> SpeedProfile {
         SpeedProfile::new(vec![

@@ -282,7 +282,7 @@ pub fn fit_gd_n0_weighted(
 mod tests {
     use super::*;
     use crate::iso8608::IsoClass;
-    use crate::rng::Rng;
+    use crate::sim::rng::Rng;
 
     fn rel(a: f64, b: f64) -> f64 {
         (a - b).abs() / b.abs()

@@ -1,7 +1,7 @@
 //! Online estimation of the sprung mass m_s from the sprung-mass equation, without road truth.
 //!
 //! # Equation
-//! The body's equation of motion holds no road (the convention of [`crate::kalman`]):
+//! The body's equation of motion holds no road (the convention of [`crate::observe::kalman`]):
 //!
 //! ```text
 //! m_s z̈_s = −k_s z_def − F        ⇔        z̈_s = μ u,   μ = 1/m_s,   u = −(k_s z_def + F)
@@ -41,8 +41,8 @@
 //! [`max_ratio`]: MassAdaptSettings::max_ratio
 
 use crate::drive::Measurement;
+use crate::dsp::filters::Biquad;
 use crate::error::{Result, check_range};
-use crate::filters::Biquad;
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of the online sprung-mass adaptation, physical units.
@@ -396,8 +396,8 @@ impl MassAdapter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::quarter_car::{SimulationOptions, simulate};
-    use crate::scenario::build_scenario;
+    use crate::sim::quarter_car::{SimulationOptions, simulate};
+    use crate::sim::scenario::build_scenario;
     use crate::vehicle::VehicleConfig;
 
     fn drive(truth: &QuarterCarParams, scenario: &str, seed: u64) -> Vec<Measurement> {

@@ -12,8 +12,8 @@
 //! the delay line ([`CascadeState`]) is separate (design apart from state), so a retune can keep or reset
 //! the state deliberately.
 
+use crate::dsp::poly::C64;
 use crate::error::{EstimatorError, Result, check_range};
-use crate::poly::C64;
 
 /// Highest supported order (4 biquads).
 pub const MAX_ORDER: usize = 8;
@@ -214,7 +214,7 @@ impl ButterworthLowpass {
 
     /// Filters a whole slice, starting in the steady state of its first sample (so that a
     /// non-zero offset does not ring). Non-finite samples are passed through the filter as-is;
-    /// callers split the data at gaps first (see [`crate::arx`]).
+    /// callers split the data at gaps first (see [`identify_arx`](crate::identify::identify_arx)).
     pub fn filter_slice(&self, x: &[f64]) -> Vec<f64> {
         let mut st = match x.first() {
             Some(&x0) if x0.is_finite() => self.steady_state(x0),

@@ -39,8 +39,8 @@
 //!   step below the text's bound 2·(ψᵀψ)⁻¹ (the bound is also applied explicitly).
 //! - **P** (#7): the model's poles with every complex pair's damping raised to
 //!   ≥ `pole_min_damping` at the same natural frequency, times real poles at `aux_pole` up to
-//!   degree nA + nB + d − 1 ([`crate::poly::design_p`]); then the minimal Bezout solution has
-//!   deg S0 = nB + d − 1, deg R0 = nA − 1 ([`crate::poly::bezout`]).
+//!   degree nA + nB + d − 1 ([`crate::dsp::poly::design_p`]); then the minimal Bezout solution
+//!   has deg S0 = nB + d − 1, deg R0 = nA − 1 ([`crate::dsp::poly::bezout`]).
 //! - **Eq. 16** (#8): S0·û = θᵀφ + R0·e with φ = [w(k) … w(k−nQ+1)], as printed.
 //!
 //! # Scaling of the initial gain
@@ -77,10 +77,10 @@
 use serde::{Deserialize, Serialize};
 
 use crate::drive::Measurement;
+use crate::dsp::poly::{self, C64};
 use crate::error::{EstimatorError, Result, check_range};
 use crate::model::{ArxModel, OutputSignal};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
-use crate::poly::{self, C64};
 
 /// Highest polynomial degree of A, z^-d B, S0, R0 and P.
 pub const MAX_POLY_DEGREE: usize = 16;
@@ -683,7 +683,7 @@ impl RoadObserver for YkObserver {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::arx::{arx_from_quarter_car, paper_fig4_model, simulate_arx};
+    use crate::identify::arx::{arx_from_quarter_car, paper_fig4_model, simulate_arx};
     use crate::vehicle::VehicleConfig;
 
     const FS: f64 = 200.0;
@@ -1002,8 +1002,8 @@ mod tests {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod simulated_drive_tests {
     use super::*;
-    use crate::arx::simulated_drive_tests::drive;
-    use crate::arx::{ArxSettings, identify_arx};
+    use crate::identify::arx::simulated_drive_tests::drive;
+    use crate::identify::arx::{ArxSettings, identify_arx};
     use crate::vehicle::SensorNoise;
 
     #[test]

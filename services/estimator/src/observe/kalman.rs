@@ -65,7 +65,7 @@ use nalgebra::{DMatrix, SMatrix, SVector};
 use crate::drive::Measurement;
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
-use crate::mass_adapt::{MassAdaptSettings, MassAdapter};
+use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
 
@@ -137,8 +137,9 @@ pub struct KalmanSettings {
     /// 1e-3 m/s², 0.1 N (a tenth of a good sensor or less; with all three floors lower the
     /// covariance spans more than f64 resolves and the Riccati solution loses convergence).
     pub noise_floor: SensorNoise,
-    /// Online adaptation of the sprung mass (see [`crate::mass_adapt`]); the model's Φ, Γ, H
-    /// and D follow the estimate, the gains stay those of the calibrated mass.
+    /// Online adaptation of the sprung mass (see [`MassAdapter`](crate::observe::MassAdapter));
+    /// the model's Φ, Γ, H and D follow the estimate, the gains stay those of the calibrated
+    /// mass.
     pub mass_adaptation: MassAdaptSettings,
 }
 
@@ -1158,13 +1159,13 @@ mod tests {
     /// A noisy simulated drive from the crate's own simulator (independent of this module).
     fn simulated(scenario: &str, seed: u64) -> Vec<crate::drive::DriveSample> {
         let v = VehicleConfig::preset("sedan").unwrap();
-        let spec = crate::scenario::build_scenario(scenario, &v, seed).unwrap();
-        let opts = crate::quarter_car::SimulationOptions {
+        let spec = crate::sim::scenario::build_scenario(scenario, &v, seed).unwrap();
+        let opts = crate::sim::quarter_car::SimulationOptions {
             noise: SensorNoise::REALISTIC,
             noise_seed: seed + 100,
             ..Default::default()
         };
-        crate::quarter_car::simulate(&spec, &v.quarter_car, &opts, None)
+        crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None)
             .unwrap()
             .samples
     }
@@ -1249,7 +1250,7 @@ mod tests {
     }
 
     fn replay(drive: &[crate::drive::DriveSample], settings: &KalmanSettings) -> Vec<Estimate> {
-        use crate::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings};
+        use crate::classify::spatial_classifier::{SpatialClassifier, SpatialClassifierSettings};
         let mut v = sedan();
         v.noise = SensorNoise::REALISTIC;
         let obs = KalmanObserver::new(&v, settings).unwrap();
@@ -1303,15 +1304,15 @@ mod tests {
     /// simulator (the observer is built with the calibrated, unscaled car).
     fn loaded(scenario: &str, seed: u64, factor: f64) -> Vec<crate::drive::DriveSample> {
         let v = VehicleConfig::preset("sedan").unwrap();
-        let spec = crate::scenario::build_scenario(scenario, &v, seed).unwrap();
+        let spec = crate::sim::scenario::build_scenario(scenario, &v, seed).unwrap();
         let mut truth = v.quarter_car.clone();
         truth.m_s_kg *= factor;
-        let opts = crate::quarter_car::SimulationOptions {
+        let opts = crate::sim::quarter_car::SimulationOptions {
             noise: SensorNoise::REALISTIC,
             noise_seed: seed + 100,
             ..Default::default()
         };
-        crate::quarter_car::simulate(&spec, &truth, &opts, None)
+        crate::sim::quarter_car::simulate(&spec, &truth, &opts, None)
             .unwrap()
             .samples
     }

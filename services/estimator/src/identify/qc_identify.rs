@@ -31,8 +31,8 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::drive::DriveSample;
+use crate::dsp::filters::Biquad;
 use crate::error::{EstimatorError, Result, check_range};
-use crate::filters::Biquad;
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Fit quality of one regression.
@@ -316,7 +316,7 @@ pub fn identify_quarter_car(
 mod tests {
     use super::*;
     use crate::drive::Measurement;
-    use crate::rng::Rng;
+    use crate::sim::rng::Rng;
 
     /// A calibration drive integrated here (RK4 at 1 kHz, kept every 5th step): the two-mass
     /// model with a linear damper on a random multisine road, plus white sensor noise.
@@ -436,13 +436,13 @@ mod tests {
     fn recovers_the_crate_simulators_parameters_from_its_calibration_drive() {
         // The crate's own RK4 simulator (independent of the synthetic drive above), suv preset.
         let v = crate::vehicle::VehicleConfig::preset("suv").unwrap();
-        let spec = crate::scenario::build_scenario("calibration", &v, 21).unwrap();
-        let opts = crate::quarter_car::SimulationOptions {
+        let spec = crate::sim::scenario::build_scenario("calibration", &v, 21).unwrap();
+        let opts = crate::sim::quarter_car::SimulationOptions {
             noise: SensorNoise::REALISTIC,
             noise_seed: 22,
             ..Default::default()
         };
-        let drive = crate::quarter_car::simulate(&spec, &v.quarter_car, &opts, None).unwrap();
+        let drive = crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None).unwrap();
         let id = identify_quarter_car(&drive.samples, drive.sample_rate_hz).unwrap();
         let (p, q) = (&id.params, &v.quarter_car);
         for (name, got, want) in [

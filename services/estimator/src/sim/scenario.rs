@@ -34,10 +34,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::IsoClass;
-use crate::quarter_car::DampingSchedule;
-use crate::rng::Rng;
-use crate::road::{FeatureKind, GdChoice, RoadFeature, RoadPiece, RoadSpec};
-use crate::speed::{DriveRoadSpec, KMH_TO_MPS, SpeedProfile, TemporalRoadSpec};
+use crate::pipeline::FeatureKind;
+use crate::sim::quarter_car::DampingSchedule;
+use crate::sim::rng::Rng;
+use crate::sim::road::{GdChoice, RoadFeature, RoadPiece, RoadSpec};
+use crate::sim::speed::{DriveRoadSpec, KMH_TO_MPS, SpeedProfile, TemporalRoadSpec};
 use crate::vehicle::VehicleConfig;
 
 /// Names of the built-in scenarios.
@@ -629,7 +630,7 @@ impl Builder {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::quarter_car::{SimulationOptions, simulate};
+    use crate::sim::quarter_car::{SimulationOptions, simulate};
     use crate::vehicle::PRESET_NAMES;
 
     fn sedan() -> VehicleConfig {

@@ -44,9 +44,9 @@ use serde::{Deserialize, Serialize};
 use crate::drive::{Drive, DriveSample, Measurement};
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::IsoClass;
-use crate::rng::Rng;
-use crate::scenario::ScenarioSpec;
-use crate::speed::DriveRoad;
+use crate::sim::rng::Rng;
+use crate::sim::scenario::ScenarioSpec;
+use crate::sim::speed::DriveRoad;
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Below this speed the true class is `None` (standing or creeping: not scored), m/s.
@@ -656,8 +656,8 @@ pub fn collect<R: RoadInput>(
 mod tests {
     use super::*;
     use crate::iso8608::IsoClass;
-    use crate::road::{RoadPiece, RoadSpec};
-    use crate::speed::{DriveRoadSpec, SpeedProfile, TemporalRoadSpec};
+    use crate::sim::road::{RoadPiece, RoadSpec};
+    use crate::sim::speed::{DriveRoadSpec, SpeedProfile, TemporalRoadSpec};
     use crate::vehicle::VehicleConfig;
     use rustfft::num_complex::Complex64;
 

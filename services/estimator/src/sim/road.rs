@@ -33,7 +33,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M, WAVINESS};
-use crate::rng::Rng;
+use crate::pipeline::FeatureKind;
+use crate::sim::rng::Rng;
 
 /// Default grid step of the generated road, m (full-size).
 pub const DEFAULT_DX_M: f64 = 0.005;
@@ -184,29 +185,6 @@ impl RoadPiece {
             RoadPiece::Flat { .. } => {}
         }
         Ok(())
-    }
-}
-
-/// What kind of short event a [`RoadFeature`] is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FeatureKind {
-    /// A hole with a flat bottom and raised-cosine edges (negative height).
-    Pothole,
-    /// A 1−cos speed bump (positive height).
-    Bump,
-    /// An expansion joint: a short slot across the road (like a narrow pothole).
-    Joint,
-}
-
-impl FeatureKind {
-    /// Lower-case name (`pothole`, `bump`, `joint`), as in the estimate CSV's `event` column.
-    pub fn name(self) -> &'static str {
-        match self {
-            FeatureKind::Pothole => "pothole",
-            FeatureKind::Bump => "bump",
-            FeatureKind::Joint => "joint",
-        }
     }
 }
 

@@ -83,11 +83,11 @@ use std::sync::Arc;
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
+use crate::dsp::filters::Biquad;
 use crate::error::{Result, check_range};
-use crate::filters::Biquad;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M, WAVINESS};
+use crate::pipeline::FeatureKind;
 use crate::pipeline::{ClassifierInput, RoadEvent, Roughness, RoughnessClassifier};
-use crate::road::FeatureKind;
 
 fn unit_scale() -> f64 {
     1.0
@@ -167,7 +167,7 @@ pub struct SpatialClassifierSettings {
     pub event_max_m: f64,
     /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1). Taken
     /// from the vehicle file, so not read from settings files.
-    #[serde(skip, default = "crate::spatial_classifier::unit_scale")]
+    #[serde(skip, default = "crate::classify::spatial_classifier::unit_scale")]
     pub road_scale: f64,
     /// Welch mode: segment length, m (default 4).
     pub welch_segment_m: f64,
@@ -1538,7 +1538,7 @@ impl RoughnessClassifier for SpatialClassifier {
 mod tests {
     use super::*;
     use crate::pipeline::RoadOutput;
-    use crate::rng::Rng;
+    use crate::sim::rng::Rng;
 
     /// Sum-of-harmonics ISO road (w = 2) over the ISO band, evaluated at distance x.
     struct Harmonics {

@@ -34,10 +34,10 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
+use crate::dsp::filters::ButterworthLowpass;
+use crate::dsp::poly::{self, C64};
 use crate::error::{EstimatorError, Result, check_range};
-use crate::filters::ButterworthLowpass;
 use crate::model::{ArxModel, OutputSignal};
-use crate::poly::{self, C64};
 use crate::vehicle::QuarterCarParams;
 
 /// Highest order accepted for nA, nB and d.
@@ -549,7 +549,7 @@ pub fn arx_from_quarter_car(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use crate::sim::rng::Rng;
     use crate::vehicle::VehicleConfig;
 
     fn test_model() -> ArxModel {
@@ -819,8 +819,8 @@ mod tests {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 pub(crate) mod simulated_drive_tests {
     use super::*;
-    use crate::quarter_car::{SimulationOptions, simulate};
-    use crate::scenario::build_scenario;
+    use crate::sim::quarter_car::{SimulationOptions, simulate};
+    use crate::sim::scenario::build_scenario;
     use crate::vehicle::{SensorNoise, VehicleConfig};
 
     /// (u, y) of scenario `name` driven by the sedan: u the true road, y = z_def + z_us (the

@@ -2,7 +2,7 @@
 //! drive on an unknown road (`roadprof identify` without `z_r_true`).
 //!
 //! # Method
-//! The model is the simulator's and the Kalman observer's (see [`crate::kalman`]):
+//! The model is the simulator's and the Kalman observer's (see [`crate::observe::kalman`]):
 //!
 //! ```text
 //! m_s  z̈_s  = −k_s z_def − F                       (sprung mass: no road)
@@ -11,8 +11,8 @@
 //!
 //! 1. **Road-free part.** The sprung equation holds no road, and F is measured in N, so
 //!    z̈_s = θ1 z_def + θ2 F gives m_s = −1/θ2 and k_s = θ1/θ2 by least squares after the
-//!    0.2–30 Hz band-pass of [`crate::qc_identify`]; ż_def = F/c gives the drive's mean damping
-//!    c. The sensor noise levels come from the road-free relations of that module (the
+//!    0.2–30 Hz band-pass of [`crate::identify::qc_identify`]; ż_def = F/c gives the drive's mean
+//!    damping c. The sensor noise levels come from the road-free relations of that module (the
 //!    position identity z_s − z_us − z_def, the force channel's white floor, the sprung
 //!    residual). Standard errors: batch means over contiguous blocks (each block fitted on its
 //!    own; SE = SD/√B), which holds for the coloured residuals a plain regression SE ignores.
@@ -56,9 +56,9 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::drive::DriveSample;
+use crate::dsp::filters::Biquad;
 use crate::error::{EstimatorError, check_range};
-use crate::filters::Biquad;
-use crate::qc_identify::{EquationFit, NoiseInputs, cascade, noise_levels, regress, rms};
+use crate::identify::qc_identify::{EquationFit, NoiseInputs, cascade, noise_levels, regress, rms};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of [`self_calibrate`], physical units.
@@ -737,10 +737,10 @@ pub fn check_physical(p: &QuarterCarParams) -> Result<(), SelfCalibError> {
 pub fn kalman_road(
     vehicle: &crate::vehicle::VehicleConfig,
     samples: &[DriveSample],
-    settings: &crate::kalman::KalmanSettings,
+    settings: &crate::observe::kalman::KalmanSettings,
 ) -> Result<Vec<f64>, EstimatorError> {
     use crate::pipeline::RoadObserver;
-    let mut obs = crate::kalman::KalmanObserver::new(vehicle, settings)?;
+    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, settings)?;
     let mut out = Vec::with_capacity(samples.len());
     for s in samples {
         if let Some(o) = obs.step(&s.m) {
@@ -761,8 +761,8 @@ pub fn kalman_road(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::quarter_car::{SimulationOptions, simulate};
-    use crate::scenario::build_scenario;
+    use crate::sim::quarter_car::{SimulationOptions, simulate};
+    use crate::sim::scenario::build_scenario;
     use crate::vehicle::VehicleConfig;
 
     /// A noisy simulated drive of `car` with the truth columns removed.

@@ -1,0 +1,16 @@
+//! Road observers: sensors in, road height out (each implements
+//! [`RoadObserver`](crate::pipeline::RoadObserver)).
+//!
+//! - [`KalmanObserver`]: the noise-robust default, a Kalman filter on the quarter-car state
+//!   augmented with the road under a speed-dependent ISO 8608 prior, steady-state gains
+//!   tabulated over speed, an optional fixed-lag smoother, and the online sprung-mass estimate
+//!   of [`MassAdapter`].
+//! - [`YkObserver`]: the paper's Youla–Kučera adaptive observer, eqs. (3)–(17).
+
+pub(crate) mod kalman;
+pub(crate) mod mass_adapt;
+pub(crate) mod yk_observer;
+
+pub use kalman::{DiscreteModel, KalmanObserver, KalmanSettings, RoadPrior, solve_filter_dare};
+pub use mass_adapt::{MassAdaptSettings, MassAdapter};
+pub use yk_observer::{GainLaw, PaperObserverSettings, YkObserver};
