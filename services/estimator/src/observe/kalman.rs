@@ -60,6 +60,8 @@
 //! consecutive samples — resets the state and is counted; outputs stay invalid for `settle_s`
 //! after the start and after every reset.
 
+use std::sync::Arc;
+
 use nalgebra::{DMatrix, SMatrix, SVector};
 
 use crate::drive::Measurement;
@@ -559,9 +561,14 @@ struct GridPoint {
     s_inv: Mat3,
 }
 
-/// Steady-state filter design over the speed grid; immutable coefficients (config, not state).
+/// The Kalman observer's design for one vehicle, its settings and sample rate: steady-state
+/// gains and smoother gains over the speed grid, the sprung-mass tables, the health thresholds.
+///
+/// Immutable once built: [`KalmanDesign::new`] solves the Riccati equation at every grid speed
+/// (the costly part), and any number of corners share the result through an `Arc`
+/// ([`KalmanObserver::from_design`]), each with its own state.
 #[derive(Debug, Clone)]
-struct Design {
+pub struct KalmanDesign {
     log_v0: f64,
     dlog_v: f64,
     points: Vec<GridPoint>,
@@ -574,6 +581,17 @@ struct Design {
     d: Vec3,
     /// Φ, Γ over the sprung mass, when it is adapted.
     mass: Option<MassTable>,
+    /// Outputs stay invalid this many samples after the start and after a reset.
+    settle_samples: usize,
+    divergence_nis: f64,
+    divergence_samples: usize,
+    /// The calibrated car (k_s for the mass-dependent rows).
+    quarter_car: QuarterCarParams,
+    /// The model at the calibrated sprung mass, where every corner starts.
+    calibrated: MassCell,
+    /// The sprung-mass adaptation at its start (None when adaptation is off); every corner
+    /// runs a copy of it.
+    adapter: Option<MassAdapter>,
 }
 
 /// Transition matrices tabulated over μ = 1/m_s between the adaptation's bounds. The model's A
@@ -602,7 +620,7 @@ impl MassTable {
 }
 
 /// The model's parts that follow the sprung mass, at one value of it.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 struct MassCell {
     m_s_kg: f64,
     /// μ point index and upper weight in the [`MassTable`].
@@ -614,7 +632,7 @@ struct MassCell {
     d: Vec3,
 }
 
-impl Design {
+impl KalmanDesign {
     /// Grid index and weight of the upper neighbour for speed `v`.
     fn locate(&self, v: f64) -> (usize, f64) {
         let last = self.points.len() - 1;
@@ -636,13 +654,11 @@ fn steady_state(model: &DiscreteModel) -> Result<(Mat5, Mat53, Mat3)> {
     Ok((p, k, s_inv))
 }
 
-/// The Kalman road observer (implements [`RoadObserver`]).
+/// The Kalman road observer of one corner (implements [`RoadObserver`]): a shared
+/// [`KalmanDesign`] and this corner's state.
 pub struct KalmanObserver {
-    design: Design,
-    settle_samples: usize,
-    divergence_nis: f64,
-    divergence_samples: usize,
-    // --- state ---
+    design: Arc<KalmanDesign>,
+    // --- this corner's state ---
     x_post: Vec5,
     f_prev: f64,
     v_prev: f64,
@@ -659,8 +675,6 @@ pub struct KalmanObserver {
     ring_nu: Vec<[f64; N_MEAS]>,
     ring_speed: Vec<f64>,
     ring_valid: Vec<bool>,
-    /// The calibrated car (k_s for the mass-dependent rows).
-    quarter_car: QuarterCarParams,
     /// Online sprung-mass estimator (None when adaptation is off).
     adapter: Option<MassAdapter>,
     /// The model at the current sprung mass.
@@ -669,7 +683,7 @@ pub struct KalmanObserver {
 
 /// The model's mass-dependent parts at `m_s_kg`: Γ interpolated in the table (exact without
 /// one), H and D exactly (rows of the body acceleration, linear in 1/m_s).
-fn mass_cell(design: &Design, p: &QuarterCarParams, m_s_kg: f64) -> MassCell {
+fn mass_cell(design: &KalmanDesign, m_s_kg: f64) -> MassCell {
     let (j, u, gamma0, gamma1) = match &design.mass {
         Some(t) => {
             let (j, u) = t.locate(m_s_kg);
@@ -680,7 +694,7 @@ fn mass_cell(design: &Design, p: &QuarterCarParams, m_s_kg: f64) -> MassCell {
     };
     let mut h = design.h;
     let mut d = design.d;
-    let ks = p.k_s_n_per_m;
+    let ks = design.quarter_car.k_s_n_per_m;
     h[(0, 0)] = -ks / m_s_kg;
     h[(0, 2)] = ks / m_s_kg;
     d[0] = -1.0 / m_s_kg;
@@ -695,9 +709,9 @@ fn mass_cell(design: &Design, p: &QuarterCarParams, m_s_kg: f64) -> MassCell {
     }
 }
 
-impl KalmanObserver {
-    /// Builds the observer for `vehicle` (its quarter-car parameters, sensor noise, sample rate
-    /// and road scale). Solves the Riccati equation on the speed grid: allocates here only.
+impl KalmanDesign {
+    /// Designs the observer for `vehicle` (its quarter-car parameters, sensor noise, sample rate
+    /// and road scale): solves the Riccati equation on the speed grid.
     pub fn new(vehicle: &VehicleConfig, settings: &KalmanSettings) -> Result<Self> {
         vehicle.validate()?;
         settings.validate()?;
@@ -774,7 +788,7 @@ impl KalmanObserver {
         } else {
             (None, None)
         };
-        let design = Design {
+        let mut design = KalmanDesign {
             log_v0,
             dlog_v,
             points,
@@ -785,13 +799,45 @@ impl KalmanObserver {
             h: first.h,
             d: first.d,
             mass,
-        };
-        let cell = mass_cell(&design, &vehicle.quarter_car, vehicle.quarter_car.m_s_kg);
-        Ok(KalmanObserver {
-            design,
             settle_samples: (settings.settle_s * vehicle.sample_rate_hz).round() as usize,
             divergence_nis: settings.divergence_nis,
             divergence_samples: settings.divergence_samples,
+            quarter_car: vehicle.quarter_car.clone(),
+            calibrated: MassCell::default(),
+            adapter,
+        };
+        design.calibrated = mass_cell(&design, vehicle.quarter_car.m_s_kg);
+        Ok(design)
+    }
+
+    /// Look-ahead of the fixed-lag smoother, samples.
+    pub fn lag_samples(&self) -> usize {
+        self.lag
+    }
+
+    /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in the
+    /// observer's step).
+    pub fn gain_at(&self, v_mps: f64) -> SMatrix<f64, N_STATES, N_MEAS> {
+        let (i, w) = self.locate(v_mps);
+        let p = &self.points;
+        p[i].k * (1.0 - w) + p[i + 1].k * w
+    }
+}
+
+impl KalmanObserver {
+    /// Designs the observer for `vehicle` and starts one corner on it
+    /// ([`KalmanDesign::new`], then [`KalmanObserver::from_design`]).
+    pub fn new(vehicle: &VehicleConfig, settings: &KalmanSettings) -> Result<Self> {
+        let design = KalmanDesign::new(vehicle, settings)?;
+        Ok(KalmanObserver::from_design(Arc::new(design)))
+    }
+
+    /// One corner on `design`, its state fresh; allocates the smoother's buffers here only.
+    pub fn from_design(design: Arc<KalmanDesign>) -> Self {
+        let lag = design.lag;
+        KalmanObserver {
+            adapter: design.adapter.clone(),
+            cell: design.calibrated,
             x_post: Vec5::zeros(),
             f_prev: 0.0,
             v_prev: 0.0,
@@ -805,10 +851,13 @@ impl KalmanObserver {
             ring_nu: vec![[0.0; N_MEAS]; lag + 1],
             ring_speed: vec![0.0; lag + 1],
             ring_valid: vec![false; lag + 1],
-            adapter,
-            cell,
-            quarter_car: vehicle.quarter_car.clone(),
-        })
+            design,
+        }
+    }
+
+    /// The design this corner runs on (shared with the other corners built from it).
+    pub fn design(&self) -> &Arc<KalmanDesign> {
+        &self.design
     }
 
     /// The sprung mass the model uses now, kg (the online estimate when adapting).
@@ -819,13 +868,6 @@ impl KalmanObserver {
     /// The mass adaptation, when enabled (its raw estimate and bounds, for diagnosis).
     pub fn mass_adapter(&self) -> Option<&MassAdapter> {
         self.adapter.as_ref()
-    }
-
-    /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in `step`).
-    pub fn gain_at(&self, v_mps: f64) -> SMatrix<f64, N_STATES, N_MEAS> {
-        let (i, w) = self.design.locate(v_mps);
-        let p = &self.design.points;
-        p[i].k * (1.0 - w) + p[i + 1].k * w
     }
 
     /// Normalised innovation squared of the latest complete sample (χ²₃ under the model: mean 3
@@ -932,7 +974,7 @@ impl RoadObserver for KalmanObserver {
             let nis_b = (nu.transpose() * pb.s_inv * nu)[0];
             let nis = (1.0 - w) * nis_a + w * nis_b;
             self.last_nis = if nis.is_finite() { nis } else { f64::MAX };
-            if nis <= self.divergence_nis {
+            if nis <= self.design.divergence_nis {
                 self.over_nis = 0;
             } else {
                 // A gross outlier is not let into the state; persistent ones mean divergence.
@@ -946,7 +988,7 @@ impl RoadObserver for KalmanObserver {
         let k_gain = pa.k * (1.0 - w) + pb.k * w;
         let x_post = x_prior + k_gain * nu;
         let diverged = !x_post.iter().all(|x| x.is_finite() && x.abs() < 1e3)
-            || self.over_nis >= self.divergence_samples;
+            || self.over_nis >= self.design.divergence_samples;
         let len = self.design.lag as u64 + 1;
         let slot = (self.k % len) as usize;
         if diverged {
@@ -961,11 +1003,11 @@ impl RoadObserver for KalmanObserver {
             self.ring_nu[slot] = [nu[0], nu[1], nu[2]];
         }
         self.ring_speed[slot] = v;
-        self.ring_valid[slot] = ok && self.since_reset >= self.settle_samples;
+        self.ring_valid[slot] = ok && self.since_reset >= self.design.settle_samples;
         if let Some(a) = self.adapter.as_mut() {
             // The new mass applies from the next prediction on.
             if a.update(m) {
-                self.cell = mass_cell(&self.design, &self.quarter_car, a.m_s_kg());
+                self.cell = mass_cell(&self.design, a.m_s_kg());
             }
             self.health.adaptation_resets = a.resets();
         }
@@ -1118,6 +1160,28 @@ mod tests {
             other => panic!("{other:?}"),
         }
         KalmanSettings::default().validate().unwrap();
+    }
+
+    #[test]
+    fn corners_sharing_a_design_run_as_if_each_were_built_alone() {
+        let v = sedan();
+        let settings = KalmanSettings::default();
+        let design = Arc::new(KalmanDesign::new(&v, &settings).unwrap());
+        let mut front = KalmanObserver::from_design(Arc::clone(&design));
+        let mut rear = KalmanObserver::from_design(Arc::clone(&design));
+        let mut alone = KalmanObserver::new(&v, &settings).unwrap();
+        // Two different drives interleaved on one design: neither sees the other's state.
+        let (a, b) = (simulated("speed-step", 3), simulated("bumps", 4));
+        let mut compared = 0;
+        for (sa, sb) in a.iter().zip(b.iter().cycle()) {
+            let out = front.step(&sa.m);
+            rear.step(&sb.m);
+            assert_eq!(out, alone.step(&sa.m));
+            compared += usize::from(out.is_some());
+        }
+        assert!(compared > a.len() / 2);
+        assert_eq!(front.sprung_mass_kg(), alone.sprung_mass_kg());
+        assert!(Arc::ptr_eq(front.design(), rear.design()));
     }
 
     #[test]
@@ -1352,7 +1416,7 @@ mod tests {
         let mut worst = 0.0f64;
         for factor in [0.73, 0.9, 1.13, 1.27, 1.41, 1.58] {
             let m = factor * v.quarter_car.m_s_kg;
-            let cell = mass_cell(&obs.design, &v.quarter_car, m);
+            let cell = mass_cell(&obs.design, m);
             for speed in [1.3, 7.7, 33.0] {
                 let (gi, w) = obs.design.locate(speed);
                 let n = t.n;

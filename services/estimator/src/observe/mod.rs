@@ -11,6 +11,8 @@ pub(crate) mod kalman;
 pub(crate) mod mass_adapt;
 pub(crate) mod yk_observer;
 
-pub use kalman::{DiscreteModel, KalmanObserver, KalmanSettings, RoadPrior, solve_filter_dare};
+pub use kalman::{
+    DiscreteModel, KalmanDesign, KalmanObserver, KalmanSettings, RoadPrior, solve_filter_dare,
+};
 pub use mass_adapt::{MassAdaptSettings, MassAdapter};
 pub use yk_observer::{GainLaw, PaperObserverSettings, YkObserver};
