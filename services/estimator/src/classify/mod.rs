@@ -16,4 +16,6 @@ pub use paper_classifier::{
     classify_literal, consistent_band_m2_per_hz, eq24_threshold_m2_per_hz, gd_n0_from_psd,
     literal_band_m2_per_hz,
 };
-pub use spatial_classifier::{SpatialClassifier, SpatialClassifierSettings, SpatialMode};
+pub use spatial_classifier::{
+    SpatialClassifier, SpatialClassifierSettings, SpatialDesign, SpatialMode,
+};

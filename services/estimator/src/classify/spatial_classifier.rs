@@ -578,20 +578,38 @@ struct Segment {
     oct_hi: usize,
 }
 
-/// Welch-mode buffers (allocated in `new`).
-struct WelchState {
+/// Welch mode's design: the FFT plan and the window of one segment.
+struct WelchDesign {
     fft: Arc<dyn Fft<f64>>,
     window: Vec<f64>,
     /// Σ w².
     window_power: f64,
+    hop: usize,
+}
+
+/// Welch mode's buffers, one corner's (allocated with the classifier).
+struct WelchState {
     /// Ring of the latest grid slopes, one segment long.
     ring: Vec<f64>,
     pos: usize,
     filled: usize,
-    hop: usize,
     since_hop: usize,
     buf: Vec<Complex<f64>>,
     scratch: Vec<Complex<f64>>,
+}
+
+impl WelchState {
+    fn new(d: &WelchDesign) -> WelchState {
+        let n = d.window.len();
+        WelchState {
+            ring: vec![0.0; n],
+            pos: 0,
+            filled: 0,
+            since_hop: 0,
+            buf: vec![Complex::new(0.0, 0.0); n],
+            scratch: vec![Complex::new(0.0, 0.0); d.fft.get_inplace_scratch_len()],
+        }
+    }
 }
 
 /// Pooled sufficient statistics of a run of blocks: per octave K_b = Σκ and T_b = Σκ E.
@@ -601,8 +619,13 @@ struct Pooled {
     t: [f64; MAX_OCT],
 }
 
-/// The spatial roughness classifier (implements [`RoughnessClassifier`]).
-pub struct SpatialClassifier {
+/// The spatial classifier's design for its settings and sample rate: the octave filter bank
+/// with its gains over the waviness grid, the block, window and threshold sizes, Welch mode's
+/// FFT plan.
+///
+/// Immutable once built ([`SpatialDesign::new`]); any number of corners share it through an
+/// `Arc` ([`SpatialClassifier::from_design`]), each with its own state.
+pub struct SpatialDesign {
     settings: SpatialClassifierSettings,
     fs: f64,
     dx: f64,
@@ -619,7 +642,18 @@ pub struct SpatialClassifier {
     thresholds: Vec<f64>,
     /// Factor over the segment's level that makes a block an outlier.
     event_factor: f64,
-    // --- state ---
+    /// Blocks kept in the ring.
+    ring_blocks: usize,
+    /// Grid heights kept for an event's size.
+    zring_len: usize,
+    welch: Option<WelchDesign>,
+}
+
+/// The spatial roughness classifier of one corner (implements [`RoughnessClassifier`]): a
+/// shared [`SpatialDesign`] and this corner's state.
+pub struct SpatialClassifier {
+    design: Arc<SpatialDesign>,
+    // --- this corner's state ---
     x_m: f64,
     /// Last four (distance, height) samples for the interpolation, oldest first.
     hist: [(f64, f64); 4],
@@ -660,8 +694,8 @@ pub struct SpatialClassifier {
     t_prev: Option<f64>,
 }
 
-impl SpatialClassifier {
-    /// Builds the classifier for samples at `sample_rate_hz`; allocates its buffers here only.
+impl SpatialDesign {
+    /// Designs the classifier for samples at `sample_rate_hz`.
     pub fn new(settings: &SpatialClassifierSettings, sample_rate_hz: f64) -> Result<Self> {
         settings.validate()?;
         check_range("sample_rate_hz", sample_rate_hz, 1.0, 1e6, "1 .. 1e6 Hz")?;
@@ -705,18 +739,11 @@ impl SpatialClassifier {
                     .map(|i| 0.5 - 0.5 * (std::f64::consts::TAU * i as f64 / n as f64).cos())
                     .collect();
                 let window_power = window.iter().map(|w| w * w).sum();
-                let scratch = vec![Complex::new(0.0, 0.0); fft.get_inplace_scratch_len()];
-                Some(WelchState {
+                Some(WelchDesign {
                     fft,
                     window,
                     window_power,
-                    ring: vec![0.0; n],
-                    pos: 0,
-                    filled: 0,
                     hop: (n / 2).max(1),
-                    since_hop: 0,
-                    buf: vec![Complex::new(0.0, 0.0); n],
-                    scratch,
                 })
             }
         };
@@ -734,7 +761,7 @@ impl SpatialClassifier {
         // Heights kept for an event's size: the held run plus a block and a metre each side.
         let zring_len = (((s.event_max_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
         let lookahead = (s.lookahead_s * sample_rate_hz).round() as usize;
-        Ok(SpatialClassifier {
+        Ok(SpatialDesign {
             fs: sample_rate_hz,
             dx,
             octaves,
@@ -751,38 +778,10 @@ impl SpatialClassifier {
             // exponential, P(E > q·mean) = e^-q): a Gamma tail at the blocks' mean shape κ
             // would flag the band-pass road's own peaks several times per km.
             event_factor: -alpha_event.ln(),
-            x_m: 0.0,
-            hist: [(0.0, 0.0); 4],
-            n_hist: 0,
-            next_grid_x: 0.0,
-            prev_grid_z: None,
-            filt: [[[0.0; 2]; 3]; MAX_OCT],
-            block_sum: [0.0; MAX_OCT],
-            block_count: 0,
-            block_x_start: 0.0,
-            block_v_min: f64::INFINITY,
-            block_v_max: 0.0,
-            taint_until_x: 0.0,
-            block_tainted: false,
-            valid_from_x: [0.0; MAX_OCT],
-            blocks: vec![Block::default(); ring_blocks],
-            blocks_head: 0,
-            blocks_len: 0,
-            seg_start: 0,
-            n_blocks: 0,
-            segments: [Segment::default(); 4],
-            held: [Block::default(); MAX_HELD],
-            held_len: 0,
-            zring: vec![(f64::NAN, 0.0); zring_len],
-            zring_pos: 0,
-            events: [RoadEvent::default(); 4],
-            events_len: 0,
-            welch,
-            pending: vec![(0.0, 0.0); lookahead + 1],
-            pending_head: 0,
-            pending_len: 0,
-            t_prev: None,
             settings: s,
+            ring_blocks,
+            zring_len,
+            welch,
         })
     }
 
@@ -802,6 +801,64 @@ impl SpatialClassifier {
         Some(o.ln_gain[w_index(w)].exp())
     }
 
+    /// Look-ahead, samples.
+    pub fn lag_samples(&self) -> usize {
+        self.lookahead
+    }
+}
+
+impl SpatialClassifier {
+    /// Designs the classifier and starts one corner on it ([`SpatialDesign::new`], then
+    /// [`SpatialClassifier::from_design`]).
+    pub fn new(settings: &SpatialClassifierSettings, sample_rate_hz: f64) -> Result<Self> {
+        let design = SpatialDesign::new(settings, sample_rate_hz)?;
+        Ok(SpatialClassifier::from_design(Arc::new(design)))
+    }
+
+    /// One corner on `design`, its state fresh; allocates its buffers here only.
+    pub fn from_design(design: Arc<SpatialDesign>) -> Self {
+        let d = &*design;
+        SpatialClassifier {
+            x_m: 0.0,
+            hist: [(0.0, 0.0); 4],
+            n_hist: 0,
+            next_grid_x: 0.0,
+            prev_grid_z: None,
+            filt: [[[0.0; 2]; 3]; MAX_OCT],
+            block_sum: [0.0; MAX_OCT],
+            block_count: 0,
+            block_x_start: 0.0,
+            block_v_min: f64::INFINITY,
+            block_v_max: 0.0,
+            taint_until_x: 0.0,
+            block_tainted: false,
+            valid_from_x: [0.0; MAX_OCT],
+            blocks: vec![Block::default(); d.ring_blocks],
+            blocks_head: 0,
+            blocks_len: 0,
+            seg_start: 0,
+            n_blocks: 0,
+            segments: [Segment::default(); 4],
+            held: [Block::default(); MAX_HELD],
+            held_len: 0,
+            zring: vec![(f64::NAN, 0.0); d.zring_len],
+            zring_pos: 0,
+            events: [RoadEvent::default(); 4],
+            events_len: 0,
+            welch: d.welch.as_ref().map(WelchState::new),
+            pending: vec![(0.0, 0.0); d.lookahead + 1],
+            pending_head: 0,
+            pending_len: 0,
+            t_prev: None,
+            design,
+        }
+    }
+
+    /// The design this corner runs on (shared with the other corners built from it).
+    pub fn design(&self) -> &Arc<SpatialDesign> {
+        &self.design
+    }
+
     /// Latest Gd(n0) estimate of the current segment, m³ (0 if none yet), at full road scale.
     pub fn current_gd_n0_m3(&self) -> f64 {
         self.full_scale_gd(&self.segments[0])
@@ -819,7 +876,7 @@ impl SpatialClassifier {
     /// Gd(n0) of a segment at full road scale: a scale model's heights and lengths both scale by
     /// s, so its fitted level is s^(3−w) times the full-size one.
     fn full_scale_gd(&self, seg: &Segment) -> f64 {
-        let s = self.settings.road_scale;
+        let s = self.design.settings.road_scale;
         if s == 1.0 {
             return seg.gd;
         }
@@ -848,7 +905,7 @@ impl SpatialClassifier {
         if self.seg_start < oldest_abs {
             self.seg_start = oldest_abs;
         }
-        if self.settings.mode == SpatialMode::SlopeEnergy {
+        if self.design.settings.mode == SpatialMode::SlopeEnergy {
             self.detect_change();
         }
         self.update_current();
@@ -857,11 +914,17 @@ impl SpatialClassifier {
     /// Level and Gamma shape of one block at waviness index `wi`, from the octaves in `mask`
     /// (Welch mode: the block's own estimate).
     fn block_level(&self, b: &Block, wi: usize, mask: u8) -> (f64, f64) {
-        if self.settings.mode == SpatialMode::Welch {
+        if self.design.settings.mode == SpatialMode::Welch {
             return (b.gd, b.kappa);
         }
         let (mut k, mut ky) = (0.0, 0.0);
-        for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+        for (o, oct) in self
+            .design
+            .octaves
+            .iter()
+            .enumerate()
+            .take(self.design.n_oct)
+        {
             if b.mask & mask & (1 << o) != 0 {
                 let kb = oct.kappa_per_m * b.len_m;
                 k += kb;
@@ -878,7 +941,13 @@ impl SpatialClassifier {
         let mut p = Pooled::default();
         for abs in from.max(oldest_abs)..to {
             let b = self.block(abs - oldest_abs);
-            for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+            for (o, oct) in self
+                .design
+                .octaves
+                .iter()
+                .enumerate()
+                .take(self.design.n_oct)
+            {
                 if b.mask & (1 << o) != 0 && b.x_start >= x0 + oct.settle_m {
                     let kb = oct.kappa_per_m * b.len_m;
                     p.k[o] += kb;
@@ -894,10 +963,10 @@ impl SpatialClassifier {
     fn level(&self, p: &Pooled, wi: usize) -> (f64, usize, usize) {
         let (mut k, mut t) = (0.0, 0.0);
         let (mut lo, mut hi) = (0, usize::MAX);
-        for o in 0..self.n_oct {
+        for o in 0..self.design.n_oct {
             if p.k[o] > 0.0 {
                 k += p.k[o];
-                t += p.t[o] * self.octaves[o].inv_gain[wi];
+                t += p.t[o] * self.design.octaves[o].inv_gain[wi];
                 lo = o;
                 if hi == usize::MAX {
                     hi = o;
@@ -914,10 +983,14 @@ impl SpatialClassifier {
     /// Maximum a-posteriori waviness index of pooled statistics: the profile Gamma
     /// log-likelihood ℓ(w) = −K ln Ĝ(w) − Σ K_b ln C_b(w) plus the prior around w = 2.
     fn fit_waviness(&self, p: &Pooled) -> usize {
-        let sd = self.settings.waviness_prior_sd;
+        let sd = self.design.settings.waviness_prior_sd;
         let i2 = w2_index();
-        let k: f64 = p.k.iter().take(self.n_oct).sum();
-        let used = p.k.iter().take(self.n_oct).filter(|&&k| k > 0.0).count();
+        let k: f64 = p.k.iter().take(self.design.n_oct).sum();
+        let used =
+            p.k.iter()
+                .take(self.design.n_oct)
+                .filter(|&&k| k > 0.0)
+                .count();
         if sd <= 0.0 || used < 2 || k <= 0.0 {
             return i2;
         }
@@ -925,10 +998,10 @@ impl SpatialClassifier {
         let (mut best, mut best_i) = (f64::NEG_INFINITY, i2);
         for wi in 0..N_W {
             let (mut t, mut kl) = (0.0, 0.0);
-            for o in 0..self.n_oct {
+            for o in 0..self.design.n_oct {
                 if p.k[o] > 0.0 {
-                    t += p.t[o] * self.octaves[o].inv_gain[wi];
-                    kl += p.k[o] * self.octaves[o].ln_gain[wi];
+                    t += p.t[o] * self.design.octaves[o].inv_gain[wi];
+                    kl += p.k[o] * self.design.octaves[o].ln_gain[wi];
                 }
             }
             if !(t > 0.0 && t.is_finite()) {
@@ -947,8 +1020,8 @@ impl SpatialClassifier {
     /// The (level, waviness, octaves) fit of the segment whose blocks are [start, end), starting
     /// at distance `x0`.
     fn fit_segment(&self, start: usize, end: usize, x0: f64) -> Segment {
-        if self.settings.mode == SpatialMode::Welch {
-            let from = end.saturating_sub(self.max_avg_blocks).max(start);
+        if self.design.settings.mode == SpatialMode::Welch {
+            let from = end.saturating_sub(self.design.max_avg_blocks).max(start);
             let oldest_abs = self.oldest_abs();
             let (mut k, mut ky) = (0.0, 0.0);
             for abs in from.max(oldest_abs)..end {
@@ -970,9 +1043,9 @@ impl SpatialClassifier {
                 oct_hi,
             };
         }
-        let w_from = end.saturating_sub(self.w_blocks).max(start);
+        let w_from = end.saturating_sub(self.design.w_blocks).max(start);
         let wi = self.fit_waviness(&self.pool(w_from, end, x0));
-        let g_from = end.saturating_sub(self.max_avg_blocks).max(start);
+        let g_from = end.saturating_sub(self.design.max_avg_blocks).max(start);
         let (gd, oct_lo, oct_hi) = self.level(&self.pool(g_from, end, x0), wi);
         Segment {
             x_start: x0,
@@ -988,7 +1061,7 @@ impl SpatialClassifier {
         let start = self
             .seg_start
             .max(oldest_abs)
-            .max(self.n_blocks.saturating_sub(self.hist_blocks));
+            .max(self.n_blocks.saturating_sub(self.design.hist_blocks));
         let n = self.n_blocks - start;
         if n < 2 {
             return;
@@ -1028,7 +1101,7 @@ impl SpatialClassifier {
                 best_j = j;
             }
         }
-        let h = self.thresholds[(n - 1).min(self.thresholds.len() - 1)];
+        let h = self.design.thresholds[(n - 1).min(self.design.thresholds.len() - 1)];
         if best > h && best_j > 0 {
             let split = start + best_j;
             let x_split = self.block(split - oldest_abs).x_start;
@@ -1057,7 +1130,7 @@ impl SpatialClassifier {
         // Only the drive's first segment waits for `min_average_m`; a detected change already
         // carries the evidence of its blocks.
         let first_segment = self.segments[1].gd <= 0.0;
-        let decided = n >= 1 && (!first_segment || n >= self.min_avg_blocks) && fit.gd > 0.0;
+        let decided = n >= 1 && (!first_segment || n >= self.design.min_avg_blocks) && fit.gd > 0.0;
         if decided {
             self.segments[0] = fit;
         } else {
@@ -1079,7 +1152,7 @@ impl SpatialClassifier {
         self.block_x_start = self.next_grid_x;
         self.block_v_min = f64::INFINITY;
         self.block_v_max = 0.0;
-        let len_m = count as f64 * self.dx;
+        let len_m = count as f64 * self.design.dx;
         let x_end = x_start + len_m;
         let bad = tainted || count == 0 || v_max.is_nan() || v_max <= 0.0;
         let mut b = Block {
@@ -1087,10 +1160,13 @@ impl SpatialClassifier {
             x_start,
             ..Block::default()
         };
-        for o in 0..self.n_oct {
-            let oct = &self.octaves[o];
+        for o in 0..self.design.n_oct {
+            let oct = &self.design.octaves[o];
             let e = sums[o] / count.max(1) as f64;
-            if bad || !oct.supported(v_min, v_max, self.fs, &self.settings) || !e.is_finite() {
+            if bad
+                || !oct.supported(v_min, v_max, self.design.fs, &self.design.settings)
+                || !e.is_finite()
+            {
                 // The octave's filter must settle again before its output counts.
                 self.valid_from_x[o] = x_end + oct.settle_m;
                 continue;
@@ -1123,10 +1199,10 @@ impl SpatialClassifier {
         let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
         let outlier = seg.gd > 0.0 && evidence && {
             let (g, k) = self.block_level(&b, seg.wi, event_mask);
-            k > 0.0 && g > self.event_factor * seg.gd
+            k > 0.0 && g > self.design.event_factor * seg.gd
         };
-        if outlier && self.held_max > 0 {
-            if self.held_len < self.held_max {
+        if outlier && self.design.held_max > 0 {
+            if self.held_len < self.design.held_max {
                 self.held[self.held_len] = b;
                 self.held_len += 1;
                 return;
@@ -1147,7 +1223,13 @@ impl SpatialClassifier {
             self.held_len = 0;
             self.report_event(first.x_start, x_end);
             // Every octave's filter rings after the event; skip its settling length.
-            for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+            for (o, oct) in self
+                .design
+                .octaves
+                .iter()
+                .enumerate()
+                .take(self.design.n_oct)
+            {
                 self.valid_from_x[o] = self.valid_from_x[o].max(x_end + oct.settle_m);
                 if b.x_start < self.valid_from_x[o] {
                     b.mask &= !(1 << o);
@@ -1163,8 +1245,14 @@ impl SpatialClassifier {
     /// Octaves of the short-event test.
     fn event_mask(&self) -> u8 {
         let mut m = 0u8;
-        for (o, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
-            if oct.lo >= self.settings.event_band_lo_cycles_per_m * (1.0 - 1e-9) {
+        for (o, oct) in self
+            .design
+            .octaves
+            .iter()
+            .enumerate()
+            .take(self.design.n_oct)
+        {
+            if oct.lo >= self.design.settings.event_band_lo_cycles_per_m * (1.0 - 1e-9) {
                 m |= 1 << o;
             }
         }
@@ -1175,7 +1263,7 @@ impl SpatialClassifier {
     /// queues it for the decision.
     fn report_event(&mut self, xa: f64, xb: f64) {
         // The band-pass lags its input: the event may begin up to half a block earlier.
-        let (a, b) = (xa - 0.5 * self.settings.block_m, xb);
+        let (a, b) = (xa - 0.5 * self.design.settings.block_m, xb);
         let (mut s0, mut n0, mut s1, mut n1) = (0.0, 0usize, 0.0, 0usize);
         for &(x, z) in &self.zring {
             if x.is_nan() {
@@ -1248,10 +1336,10 @@ impl SpatialClassifier {
                 _ => {}
             }
         }
-        let length_m = x_to - x_from + self.dx;
+        let length_m = x_to - x_from + self.design.dx;
         let kind = if height > 0.0 {
             FeatureKind::Bump
-        } else if length_m < 0.2 * self.settings.road_scale {
+        } else if length_m < 0.2 * self.design.settings.road_scale {
             FeatureKind::Joint
         } else {
             FeatureKind::Pothole
@@ -1279,16 +1367,22 @@ impl SpatialClassifier {
         let Some(zp) = self.prev_grid_z.replace(z) else {
             return;
         };
-        let slope = (z - zp) / self.dx;
+        let slope = (z - zp) / self.design.dx;
         if self.block_count == 0 {
             self.block_x_start = self.next_grid_x;
         }
         self.block_tainted |= tainted;
         self.block_v_min = self.block_v_min.min(v);
         self.block_v_max = self.block_v_max.max(v);
-        match self.settings.mode {
+        match self.design.settings.mode {
             SpatialMode::SlopeEnergy => {
-                for (oi, oct) in self.octaves.iter().enumerate().take(self.n_oct) {
+                for (oi, oct) in self
+                    .design
+                    .octaves
+                    .iter()
+                    .enumerate()
+                    .take(self.design.n_oct)
+                {
                     let mut y = slope;
                     for (si, sec) in oct.sections.iter().enumerate() {
                         y = sec.process(&mut self.filt[oi][si], y);
@@ -1296,7 +1390,7 @@ impl SpatialClassifier {
                     self.block_sum[oi] += y * y;
                 }
                 self.block_count += 1;
-                if self.block_count >= self.grid_per_block {
+                if self.block_count >= self.design.grid_per_block {
                     self.finish_block();
                 }
             }
@@ -1305,7 +1399,7 @@ impl SpatialClassifier {
     }
 
     fn welch_point(&mut self, slope: f64) {
-        let Some(w) = self.welch.as_mut() else {
+        let (Some(w), Some(wd)) = (self.welch.as_mut(), self.design.welch.as_ref()) else {
             return;
         };
         let n = w.ring.len();
@@ -1314,7 +1408,7 @@ impl SpatialClassifier {
         w.filled = (w.filled + 1).min(n);
         w.since_hop += 1;
         self.block_count += 1;
-        if w.filled < n || w.since_hop < w.hop {
+        if w.filled < n || w.since_hop < wd.hop {
             return;
         }
         w.since_hop = 0;
@@ -1322,29 +1416,33 @@ impl SpatialClassifier {
         let mean = w.ring.iter().sum::<f64>() / n as f64;
         for i in 0..n {
             let v = w.ring[(w.pos + i) % n] - mean;
-            w.buf[i] = Complex::new(v * w.window[i], 0.0);
+            w.buf[i] = Complex::new(v * wd.window[i], 0.0);
         }
-        w.fft.process_with_scratch(&mut w.buf, &mut w.scratch);
+        wd.fft.process_with_scratch(&mut w.buf, &mut w.scratch);
         let v_min = self.block_v_min;
         let v_max = self.block_v_max;
         let tainted = self.block_tainted;
-        let x_start = self.next_grid_x - n as f64 * self.dx;
+        let x_start = self.next_grid_x - n as f64 * self.design.dx;
         self.block_v_min = f64::INFINITY;
         self.block_v_max = 0.0;
         self.block_tainted = false;
         self.block_count = 0;
         // The supported octaves (contiguous: support falls off at both ends of the bank).
-        let sup = |o: &usize| self.octaves[*o].supported(v_min, v_max, self.fs, &self.settings);
-        let (Some(top), Some(bottom)) = ((0..self.n_oct).find(sup), (0..self.n_oct).rfind(sup))
-        else {
+        let sup = |o: &usize| {
+            self.design.octaves[*o].supported(v_min, v_max, self.design.fs, &self.design.settings)
+        };
+        let (Some(top), Some(bottom)) = (
+            (0..self.design.n_oct).find(sup),
+            (0..self.design.n_oct).rfind(sup),
+        ) else {
             return;
         };
         if tainted {
             return;
         }
-        let (lo, hi) = (self.octaves[bottom].lo, self.octaves[top].hi);
-        let df = 1.0 / (n as f64 * self.dx);
-        let fs_x = 1.0 / self.dx;
+        let (lo, hi) = (self.design.octaves[bottom].lo, self.design.octaves[top].hi);
+        let df = 1.0 / (n as f64 * self.design.dx);
+        let fs_x = 1.0 / self.design.dx;
         let mut sum = 0.0;
         let mut bins = 0usize;
         let k_lo = (lo / df).ceil().max(1.0) as usize;
@@ -1352,8 +1450,8 @@ impl SpatialClassifier {
         for k in k_lo..=k_hi {
             let nk = k as f64 * df;
             // One-sided PSD of the difference slope, whitened by its ideal ISO level.
-            let p = 2.0 * w.buf[k].norm_sqr() / (fs_x * w.window_power);
-            let arg = std::f64::consts::PI * nk * self.dx;
+            let p = 2.0 * w.buf[k].norm_sqr() / (fs_x * wd.window_power);
+            let arg = std::f64::consts::PI * nk * self.design.dx;
             let r = (arg.sin() / arg).powi(2);
             sum += p / ((std::f64::consts::TAU * N0_CYCLES_PER_M).powi(2) * r);
             bins += 1;
@@ -1408,10 +1506,10 @@ impl SpatialClassifier {
                     + (2.0 * z0 - 5.0 * z1 + 4.0 * z2 - z3) * mu2
                     + (-z0 + 3.0 * z1 - 3.0 * z2 + z3) * mu3);
             self.grid_point(zi, v, tainted);
-            self.next_grid_x += self.dx;
+            self.next_grid_x += self.design.dx;
         }
         if guard >= 100_000 {
-            self.next_grid_x = x2 + self.dx;
+            self.next_grid_x = x2 + self.design.dx;
         }
     }
 
@@ -1430,7 +1528,7 @@ impl SpatialClassifier {
             event,
             ..Roughness::default()
         };
-        if v.is_nan() || v.abs() < self.settings.min_speed_mps {
+        if v.is_nan() || v.abs() < self.design.settings.min_speed_mps {
             return unknown;
         }
         // The newest decided segment that starts at or before x: segments are newest first.
@@ -1442,10 +1540,10 @@ impl SpatialClassifier {
             return unknown;
         }
         let w = w_of(seg.wi);
-        let scale = self.settings.road_scale;
+        let scale = self.design.settings.road_scale;
         let (lo, hi) = (
-            self.octaves[seg.oct_lo.min(MAX_OCT - 1)].lo * scale,
-            self.octaves[seg.oct_hi.min(MAX_OCT - 1)].hi * scale,
+            self.design.octaves[seg.oct_lo.min(MAX_OCT - 1)].lo * scale,
+            self.design.octaves[seg.oct_hi.min(MAX_OCT - 1)].hi * scale,
         );
         let n_c = (lo * hi).sqrt();
         let n0 = N0_CYCLES_PER_M;
@@ -1496,7 +1594,7 @@ impl RoughnessClassifier for SpatialClassifier {
             Some(tp) if input.t_s.is_finite() && input.t_s > tp && input.t_s - tp < 1.0 => {
                 input.t_s - tp
             }
-            _ => 1.0 / self.fs,
+            _ => 1.0 / self.design.fs,
         };
         if input.t_s.is_finite() {
             self.t_prev = Some(input.t_s);
@@ -1507,10 +1605,10 @@ impl RoughnessClassifier for SpatialClassifier {
             self.x_m += v * dt;
         }
         if !valid {
-            self.taint_until_x = self.x_m + self.settings.settle_m;
+            self.taint_until_x = self.x_m + self.design.settings.settle_m;
         }
         let tainted = !valid || self.x_m < self.taint_until_x;
-        if v >= self.settings.min_speed_mps || self.n_hist == 0 {
+        if v >= self.design.settings.min_speed_mps || self.n_hist == 0 {
             self.feed(self.x_m, if z.is_finite() { z } else { 0.0 }, v, tainted);
         }
         let x = self.x_m;
@@ -1519,7 +1617,7 @@ impl RoughnessClassifier for SpatialClassifier {
     }
 
     fn lag_samples(&self) -> usize {
-        self.lookahead
+        self.design.lookahead
     }
 
     fn finish(&mut self, out: &mut dyn FnMut(Roughness)) {
@@ -1622,7 +1720,7 @@ mod tests {
         // An ideal band [lo, hi] on a flat slope spectrum would give (2π n0)² (hi − lo);
         // the Butterworth edges and the difference make it close to that, not equal.
         let cls = SpatialClassifier::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
-        let (lo, hi, gain, kappa) = cls.band_constants(0).unwrap();
+        let (lo, hi, gain, kappa) = cls.design().band_constants(0).unwrap();
         let ideal = (std::f64::consts::TAU * N0_CYCLES_PER_M).powi(2) * (hi - lo);
         assert!(
             (gain / ideal - 1.0).abs() < 0.15,
@@ -1633,7 +1731,7 @@ mod tests {
         // band's width (the overlap correction removes the skirts' double counting).
         let mut total = 0.0;
         let mut i = 0;
-        while let Some((_, _, _, k)) = cls.band_constants(i) {
+        while let Some((_, _, _, k)) = cls.design().band_constants(i) {
             total += k;
             i += 1;
         }
@@ -1773,6 +1871,44 @@ mod tests {
                     rb.gd_n0_m3
                 );
             }
+        }
+    }
+
+    #[test]
+    fn corners_sharing_a_design_run_as_if_each_were_built_alone() {
+        let fs = 200.0;
+        for mode in [SpatialMode::SlopeEnergy, SpatialMode::Welch] {
+            let settings = SpatialClassifierSettings {
+                mode,
+                ..SpatialClassifierSettings::default()
+            };
+            let design = Arc::new(SpatialDesign::new(&settings, fs).unwrap());
+            let mut front = SpatialClassifier::from_design(Arc::clone(&design));
+            let mut rear = SpatialClassifier::from_design(Arc::clone(&design));
+            let mut alone = SpatialClassifier::new(&settings, fs).unwrap();
+            // Two different roads interleaved on one design: neither sees the other's state.
+            let (a, b) = (
+                Harmonics::new(IsoClass::C.gd_geometric_mean_m3(), 300.0, 3),
+                Harmonics::new(IsoClass::E.gd_geometric_mean_m3(), 300.0, 4),
+            );
+            let mut decided = 0;
+            for k in 0..(30.0 * fs) as usize {
+                let t = k as f64 / fs;
+                let input = |h: &Harmonics| ClassifierInput {
+                    t_s: t,
+                    v_mps: 10.0,
+                    road: RoadOutput {
+                        z_r_hat_m: h.at(10.0 * t),
+                        valid: true,
+                    },
+                };
+                let out = front.step(&input(&a));
+                rear.step(&input(&b));
+                assert_eq!(out, alone.step(&input(&a)));
+                decided += usize::from(out.is_some_and(|r| r.class.is_some()));
+            }
+            assert!(decided > 1000, "{mode:?}: {decided}");
+            assert!(Arc::ptr_eq(front.design(), rear.design()));
         }
     }
 
