@@ -16,7 +16,7 @@
 //! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
 
 use roadprof_estimator::EstimatorError;
-use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, build_classifier};
+use roadprof_estimator::methods::{ClassifierDesign, ClassifierMethod, MethodSettings};
 use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, RoadEstimate, RoadState, ServiceKind, estimate_flags, names};
@@ -59,6 +59,7 @@ impl CornerStage for ClassifierCorner {
     type In = RoadEstimate;
     type Out = RoadState;
     type Method = ClassifierMethod;
+    type Design = ClassifierDesign;
 
     const KIND: ServiceKind = ServiceKind::Classifier;
     const PROGRAM: &'static str = "roadprof-classifier";
@@ -72,15 +73,19 @@ impl CornerStage for ClassifierCorner {
         config.classifier_method()
     }
 
-    fn build(
+    fn design(
         method: ClassifierMethod,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
-    ) -> Result<Self, EstimatorError> {
-        Ok(ClassifierCorner {
-            stage: ClassifierStage::new(build_classifier(method, vehicle, settings)?),
+    ) -> Result<ClassifierDesign, EstimatorError> {
+        ClassifierDesign::new(method, vehicle, settings)
+    }
+
+    fn build(design: &ClassifierDesign) -> Self {
+        ClassifierCorner {
+            stage: ClassifierStage::new(design.classifier()),
             odometer: Odometer::default(),
-        })
+        }
     }
 
     fn lag_samples(&self) -> usize {

@@ -1,18 +1,23 @@
 //! The per-corner service adapter: everything a processing service (observer, classifier) does
 //! around the core stage it runs per corner.
 //!
-//! A service supplies a [`CornerStage`]: how to build its core stage from the method, the vehicle
-//! and the settings, how one input becomes (perhaps later) one output, and its end-of-drive
-//! marker. [`CornerAdapter`] does the rest, the same way for both services:
+//! A service supplies a [`CornerStage`]: how to design its core stage from the method, the
+//! vehicle and the settings, how to start one corner on that design, how one input becomes
+//! (perhaps later) one output, and its end-of-drive marker. [`CornerAdapter`] does the rest, the
+//! same way for both services:
+//!
+//! - **One design, every corner**: the design (the costly part: the Kalman observer's Riccati
+//!   solutions, the spatial classifier's filter bank) is built once and shared by the corners;
+//!   each corner's stage holds only its own state.
 //!
 //! - **`seq` pairing**: a stage with look-ahead releases the output of an earlier input; a small
 //!   queue per corner gives each output the `seq` of the input it describes, so a gap upstream
 //!   stays the same gap downstream.
 //! - **End of drive**: the marker flushes the look-ahead, is passed on with its `seq`, and the
-//!   corner starts afresh (as a new offline replay would).
-//! - **Live settings**: a request is validated completely and the stage built from the result
-//!   ([`crate::live`]) before anything changes; then every corner is flushed and rebuilt once,
-//!   between two samples, keeping what the stage says survives a rebuild
+//!   corner starts afresh on the same design (as a new offline replay would).
+//! - **Live settings**: a request is validated completely and the design built from the result
+//!   ([`crate::live`]) before anything changes; then every corner is flushed and started once on
+//!   the new design, between two samples, keeping what the stage says survives a rebuild
 //!   ([`CornerStage::carry_over`]).
 //! - **Entry and exit**: [`corner_service_main`] parses the common options, loads the boot
 //!   configuration, builds, runs the WaitSet loop of [`crate::stage`] on the service's topics and
@@ -42,6 +47,9 @@ pub trait CornerStage: Sized {
     type Out: Message;
     /// The method kind the service runs (e.g. `ObserverMethod`).
     type Method: Copy + Display;
+    /// What the corners share: the stage designed for the method, vehicle and settings (e.g.
+    /// `ObserverDesign`).
+    type Design;
 
     /// The service (heartbeats, settings service name, node name).
     const KIND: ServiceKind;
@@ -54,12 +62,14 @@ pub trait CornerStage: Sized {
     fn topics(vehicle: &str) -> (String, String);
     /// The method the boot configuration selects.
     fn method(config: &BootConfig) -> Result<Self::Method, ConfigError>;
-    /// Builds one corner's stage (state fresh).
-    fn build(
+    /// Designs the stage for every corner (validating what the settings leave to it).
+    fn design(
         method: Self::Method,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
-    ) -> Result<Self, EstimatorError>;
+    ) -> Result<Self::Design, EstimatorError>;
+    /// Starts one corner's stage on `design` (state fresh).
+    fn build(design: &Self::Design) -> Self;
     /// Look-ahead, samples.
     fn lag_samples(&self) -> usize;
     /// True when the input carries a missing/invalid observation (counted in heartbeats).
@@ -104,18 +114,20 @@ impl<S: CornerStage> Slot<S> {
     }
 }
 
-/// A per-corner service: [`CornerStage`] `S` on every corner, with `seq` pairing, end of
-/// drive, and atomic live settings. Implements [`Stage`] for [`run_stage`].
+/// A per-corner service: [`CornerStage`] `S` on every corner, one design shared, with `seq`
+/// pairing, end of drive, and atomic live settings. Implements [`Stage`] for [`run_stage`].
 pub struct CornerAdapter<S: CornerStage> {
     method: S::Method,
     vehicle: VehicleConfig,
-    live: LiveSettings<S>,
+    live: LiveSettings<S::Design>,
+    /// The design every corner's stage runs on.
+    design: S::Design,
     corners: Vec<Slot<S>>,
     rebuilds: u64,
 }
 
 impl<S: CornerStage> CornerAdapter<S> {
-    /// Builds `method` for every corner from `settings` (validated first).
+    /// Designs `method` from `settings` (validated first) and starts every corner on it.
     pub fn new(
         method: S::Method,
         vehicle: VehicleConfig,
@@ -125,14 +137,16 @@ impl<S: CornerStage> CornerAdapter<S> {
         settings
             .validate()
             .map_err(|source| ServiceError::Method { stage, source })?;
-        let corners = (0..MAX_CORNERS)
-            .map(|_| S::build(method, &vehicle, &settings).map(Slot::new))
-            .collect::<Result<Vec<_>, _>>()
+        let design = S::design(method, &vehicle, &settings)
             .map_err(|source| ServiceError::Method { stage, source })?;
+        let corners = (0..MAX_CORNERS)
+            .map(|_| Slot::new(S::build(&design)))
+            .collect();
         Ok(CornerAdapter {
             method,
             vehicle,
             live: LiveSettings::new(S::KIND, settings),
+            design,
             corners,
             rebuilds: 0,
         })
@@ -162,10 +176,6 @@ impl<S: CornerStage> CornerAdapter<S> {
     pub fn rebuilds(&self) -> u64 {
         self.rebuilds
     }
-
-    fn fresh(&self) -> Result<S, EstimatorError> {
-        S::build(self.method, &self.vehicle, &self.live.settings)
-    }
 }
 
 impl<S: CornerStage> Stage for CornerAdapter<S> {
@@ -180,14 +190,7 @@ impl<S: CornerStage> Stage for CornerAdapter<S> {
             marker.set_seq(input.seq());
             out(marker);
             // The next drive starts from a fresh stage, as a new offline replay would.
-            match self.fresh() {
-                Ok(stage) => self.corners[c] = Slot::new(stage),
-                Err(e) => log::error(&format!(
-                    "cannot rebuild the {} of {}: {e}; it carries on",
-                    S::KIND.name(),
-                    corner.name()
-                )),
-            }
+            self.corners[c] = Slot::new(S::build(&self.design));
             return;
         }
         let slot = &mut self.corners[c];
@@ -207,32 +210,22 @@ impl<S: CornerStage> Stage for CornerAdapter<S> {
     fn settings(&mut self, req: &SettingsRequest, out: &mut dyn FnMut(S::Out)) -> SettingsResponse {
         let (method, vehicle) = (self.method, &self.vehicle);
         let outcome = self.live.handle(req, |candidate| {
-            S::build(method, vehicle, candidate).map_err(|e| e.to_string())
+            S::design(method, vehicle, candidate).map_err(|e| e.to_string())
         });
-        let Some(first) = outcome.built else {
+        let Some(design) = outcome.built else {
             return outcome.response;
         };
-        // The request was validated completely and built once: flush every corner's held-back
-        // outputs and swap in stages of the new settings, all between the same two samples.
+        // The request was validated completely and designed once: flush every corner's
+        // held-back outputs and start every corner on the new design, all between the same two
+        // samples.
         let now = crate::clock::monotonic_ns();
-        let mut first = Some(first);
         for (slot, corner) in self.corners.iter_mut().zip(Corner::ALL) {
             slot.flush(corner, now, out);
-            let stage = match first.take() {
-                Some(s) => Ok(s),
-                None => S::build(self.method, &self.vehicle, &self.live.settings),
-            };
-            match stage {
-                Ok(mut stage) => {
-                    stage.carry_over(&slot.stage);
-                    *slot = Slot::new(stage);
-                }
-                Err(e) => log::error(&format!(
-                    "rebuild of {} after a validated change failed: {e}",
-                    corner.name()
-                )),
-            }
+            let mut stage = S::build(&design);
+            stage.carry_over(&slot.stage);
+            *slot = Slot::new(stage);
         }
+        self.design = design;
         self.rebuilds += 1;
         outcome.response
     }

@@ -1,4 +1,5 @@
-//! The estimation methods by name, their settings, and building a [`Pipeline`] from them.
+//! The estimation methods by name, their settings, their designs (built once per vehicle and
+//! shared by the corners of a car), and building a [`Pipeline`] from them.
 //!
 //! Observers: `kalman` (noise-robust, the default) and `paper` (the Youla–Kučera observer of
 //! eqs. 3–17). Classifiers: `spatial` (slope-energy on a distance grid with change detection, the
@@ -8,16 +9,19 @@
 //! Settings are grouped by service, as in the live-settings JSON (docs/architecture.md):
 //! `[observer.paper]`, `[observer.kalman]`, `[classifier.paper]`, `[classifier.spatial]`.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
-use crate::classify::paper_classifier::{PaperClassifier, PaperClassifierSettings};
-use crate::classify::spatial_classifier::{
-    SpatialClassifier, SpatialClassifierSettings, SpatialMode,
+use crate::classify::{
+    PaperClassifier, PaperClassifierSettings, SpatialClassifier, SpatialClassifierSettings,
+    SpatialDesign, SpatialMode,
 };
 use crate::error::{EstimatorError, Result};
-use crate::identify::arx::arx_from_quarter_car;
-use crate::observe::kalman::{KalmanObserver, KalmanSettings};
-use crate::observe::yk_observer::{PaperObserverSettings, YkObserver};
+use crate::identify::arx_from_quarter_car;
+use crate::observe::{
+    KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings, YkObserver,
+};
 use crate::pipeline::{Pipeline, RoadObserver, RoughnessClassifier};
 use crate::vehicle::VehicleConfig;
 
@@ -178,69 +182,146 @@ impl MethodSettings {
     }
 }
 
-/// Builds `method` for `vehicle`.
+/// An observer designed for one vehicle and its settings: what the corners of a car share.
 ///
-/// The paper's observer needs an ARX model: the vehicle file's identified one, or else the exact
-/// discretisation of the nominal quarter car at nominal damping.
+/// Built once ([`ObserverDesign::new`]: the costly part, e.g. the Kalman observer's Riccati
+/// solutions over speed); [`ObserverDesign::observer`] then starts any number of corners on it,
+/// each with its own state.
+#[derive(Clone)]
+pub enum ObserverDesign {
+    /// The Kalman observer's tables, shared by every corner.
+    Kalman(Arc<KalmanDesign>),
+    /// The paper's observer at rest: its coefficients are a few hundred bytes, so each corner
+    /// starts from a copy.
+    Paper(Box<YkObserver>),
+}
+
+impl ObserverDesign {
+    /// Designs `method` for `vehicle`.
+    ///
+    /// The paper's observer needs an ARX model: the vehicle file's identified one, or else the
+    /// exact discretisation of the nominal quarter car at nominal damping.
+    pub fn new(
+        method: ObserverMethod,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+    ) -> Result<ObserverDesign> {
+        match method {
+            ObserverMethod::Paper => {
+                let model = match &vehicle.arx {
+                    Some(m)
+                        if (m.sample_rate_hz - vehicle.sample_rate_hz).abs()
+                            > 1e-6 * vehicle.sample_rate_hz =>
+                    {
+                        return Err(EstimatorError::OutOfRange {
+                            name: "arx.sample_rate_hz",
+                            value: m.sample_rate_hz,
+                            expected: "the drive's sample rate: identify the car from a drive at the rate it will run at",
+                        });
+                    }
+                    Some(m) => m.clone(),
+                    None => arx_from_quarter_car(
+                        &vehicle.quarter_car,
+                        vehicle.quarter_car.c_nominal_ns_per_m,
+                        vehicle.sample_rate_hz,
+                        Default::default(),
+                    )?,
+                };
+                let observer = YkObserver::new(&model, &settings.observer.paper)?;
+                Ok(ObserverDesign::Paper(Box::new(observer)))
+            }
+            ObserverMethod::Kalman => Ok(ObserverDesign::Kalman(Arc::new(KalmanDesign::new(
+                vehicle,
+                &settings.observer.kalman,
+            )?))),
+        }
+    }
+
+    /// The method designed.
+    pub fn method(&self) -> ObserverMethod {
+        match self {
+            ObserverDesign::Kalman(_) => ObserverMethod::Kalman,
+            ObserverDesign::Paper(_) => ObserverMethod::Paper,
+        }
+    }
+
+    /// One corner on this design, its state fresh.
+    pub fn observer(&self) -> Box<dyn RoadObserver> {
+        match self {
+            ObserverDesign::Kalman(d) => Box::new(KalmanObserver::from_design(Arc::clone(d))),
+            ObserverDesign::Paper(at_rest) => at_rest.clone(),
+        }
+    }
+}
+
+/// A classifier designed for one vehicle and its settings: what the corners of a car share
+/// (see [`ObserverDesign`]).
+#[derive(Clone)]
+pub enum ClassifierDesign {
+    /// The spatial classifier's octave bank and sizes (`spatial` and `welch`), shared by every
+    /// corner.
+    Spatial(Arc<SpatialDesign>),
+    /// The paper's classifier at rest: its coefficients are a handful of sizes, so each corner
+    /// starts from a copy.
+    Paper(Box<PaperClassifier>),
+}
+
+impl ClassifierDesign {
+    /// Designs `method` for `vehicle`.
+    pub fn new(
+        method: ClassifierMethod,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+    ) -> Result<ClassifierDesign> {
+        let fs = vehicle.sample_rate_hz;
+        match method {
+            ClassifierMethod::Paper => {
+                let mut s = settings.classifier.paper;
+                s.road_scale = vehicle.road_scale;
+                Ok(ClassifierDesign::Paper(Box::new(PaperClassifier::new(
+                    s, fs,
+                )?)))
+            }
+            ClassifierMethod::Spatial | ClassifierMethod::Welch => {
+                let mut s = settings.classifier.spatial.clone();
+                s.road_scale = vehicle.road_scale;
+                s.mode = if method == ClassifierMethod::Welch {
+                    SpatialMode::Welch
+                } else {
+                    SpatialMode::SlopeEnergy
+                };
+                Ok(ClassifierDesign::Spatial(Arc::new(SpatialDesign::new(
+                    &s, fs,
+                )?)))
+            }
+        }
+    }
+
+    /// One corner on this design, its state fresh.
+    pub fn classifier(&self) -> Box<dyn RoughnessClassifier> {
+        match self {
+            ClassifierDesign::Spatial(d) => Box::new(SpatialClassifier::from_design(Arc::clone(d))),
+            ClassifierDesign::Paper(at_rest) => at_rest.clone(),
+        }
+    }
+}
+
+/// Builds `method` for `vehicle`: one corner on a design of its own (see [`ObserverDesign`]).
 pub fn build_observer(
     method: ObserverMethod,
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Box<dyn RoadObserver>> {
-    match method {
-        ObserverMethod::Paper => {
-            let model = match &vehicle.arx {
-                Some(m)
-                    if (m.sample_rate_hz - vehicle.sample_rate_hz).abs()
-                        > 1e-6 * vehicle.sample_rate_hz =>
-                {
-                    return Err(EstimatorError::OutOfRange {
-                        name: "arx.sample_rate_hz",
-                        value: m.sample_rate_hz,
-                        expected: "the drive's sample rate: identify the car from a drive at the rate it will run at",
-                    });
-                }
-                Some(m) => m.clone(),
-                None => arx_from_quarter_car(
-                    &vehicle.quarter_car,
-                    vehicle.quarter_car.c_nominal_ns_per_m,
-                    vehicle.sample_rate_hz,
-                    Default::default(),
-                )?,
-            };
-            Ok(Box::new(YkObserver::new(&model, &settings.observer.paper)?))
-        }
-        ObserverMethod::Kalman => Ok(Box::new(KalmanObserver::new(
-            vehicle,
-            &settings.observer.kalman,
-        )?)),
-    }
+    Ok(ObserverDesign::new(method, vehicle, settings)?.observer())
 }
 
-/// Builds `method` for `vehicle`.
+/// Builds `method` for `vehicle`: one corner on a design of its own (see [`ClassifierDesign`]).
 pub fn build_classifier(
     method: ClassifierMethod,
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Box<dyn RoughnessClassifier>> {
-    let fs = vehicle.sample_rate_hz;
-    match method {
-        ClassifierMethod::Paper => {
-            let mut s = settings.classifier.paper;
-            s.road_scale = vehicle.road_scale;
-            Ok(Box::new(PaperClassifier::new(s, fs)?))
-        }
-        ClassifierMethod::Spatial | ClassifierMethod::Welch => {
-            let mut s = settings.classifier.spatial.clone();
-            s.road_scale = vehicle.road_scale;
-            s.mode = if method == ClassifierMethod::Welch {
-                SpatialMode::Welch
-            } else {
-                SpatialMode::SlopeEnergy
-            };
-            Ok(Box::new(SpatialClassifier::new(&s, fs)?))
-        }
-    }
+    Ok(ClassifierDesign::new(method, vehicle, settings)?.classifier())
 }
 
 /// Observer and classifier, chained.

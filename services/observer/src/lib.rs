@@ -15,7 +15,7 @@
 //! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
 
 use roadprof_estimator::EstimatorError;
-use roadprof_estimator::methods::{MethodSettings, ObserverMethod, build_observer};
+use roadprof_estimator::methods::{MethodSettings, ObserverDesign, ObserverMethod};
 use roadprof_estimator::pipeline::ObserverStage;
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, CornerSample, RoadEstimate, ServiceKind, names};
@@ -31,6 +31,7 @@ impl CornerStage for ObserverCorner {
     type In = CornerSample;
     type Out = RoadEstimate;
     type Method = ObserverMethod;
+    type Design = ObserverDesign;
 
     const KIND: ServiceKind = ServiceKind::Observer;
     const PROGRAM: &'static str = "roadprof-observer";
@@ -44,14 +45,18 @@ impl CornerStage for ObserverCorner {
         config.observer_method()
     }
 
-    fn build(
+    fn design(
         method: ObserverMethod,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
-    ) -> Result<Self, EstimatorError> {
-        Ok(ObserverCorner {
-            stage: ObserverStage::new(build_observer(method, vehicle, settings)?),
-        })
+    ) -> Result<ObserverDesign, EstimatorError> {
+        ObserverDesign::new(method, vehicle, settings)
+    }
+
+    fn build(design: &ObserverDesign) -> Self {
+        ObserverCorner {
+            stage: ObserverStage::new(design.observer()),
+        }
     }
 
     fn lag_samples(&self) -> usize {
