@@ -27,14 +27,14 @@
 //! - No NaN or infinity ever crosses a process boundary: a missing or out-of-range channel is
 //!   sent as `0.0` with its bit set in the message's `invalid` mask / a cleared `VALID` flag.
 //!   The receiving service turns a flagged channel back into the estimator core's own
-//!   "missing" marker (a non-finite value in [`Measurement`]), so the services run the core on
-//!   exactly the values offline replay gives it.
+//!   "missing" marker (a non-finite value in its `Measurement`), so the services run the core
+//!   on exactly the values offline replay gives it.
 //! - Enumerations travel as `u8` (corner, class) so that any byte pattern is a valid message;
 //!   unknown values are rejected by the `TryFrom` conversions.
 //! - Type names are versioned (`roadprof.CornerSample.v1`): a peer built with another layout
 //!   fails to open the service instead of misreading bytes. Change a layout ⇒ bump the version.
 //! - Every f64 of [`RoadEstimate`] and [`RoadState`] is the core's value bit for bit, so the
-//!   classifier service rebuilds the [`AlignedRoad`] the offline pipeline would have passed, and
+//!   classifier service rebuilds the `AlignedRoad` the offline pipeline would have passed, and
 //!   `tap states` writes the same CSV bytes as `roadprof replay`.
 //!
 //! # QoS (defined once here; the first process to create a service fixes them)
@@ -44,16 +44,14 @@
 //! full the oldest message is dropped (safe overflow) and the publisher never waits — the
 //! subscriber sees the drop as a `seq` gap and counts it.
 //!
-//! Conversions to and from the estimator's types live here too (this crate depends on
-//! `roadprof-estimator` for them), so that the mapping is written once for every process.
+//! This crate knows nothing of the estimator: a program that only wants the wire types builds
+//! no numerics. It has its own wire-level vocabulary ([`WireClass`], [`EventKind`]); the
+//! conversions between these messages and the estimator core's types live with the service
+//! glue (`roadprof-service`, its `wire` module), written once for every process.
 
 pub mod zenoh;
 
 use iceoryx2::prelude::ZeroCopySend;
-use roadprof_estimator::IsoClass;
-use roadprof_estimator::drive::{DriveSample, Measurement};
-use roadprof_estimator::pipeline::FeatureKind;
-use roadprof_estimator::pipeline::{AlignedRoad, Estimate, RoadEvent, RoadOutput, Roughness};
 use serde::{Deserialize, Serialize};
 
 /// Largest number of suspension corners a vehicle has.
@@ -142,19 +140,105 @@ pub enum ProtoError {
     DocTooLong(usize),
 }
 
+/// An ISO 8608 road class as the wire carries it: its index (A = 0 … H = 7) in a `class` byte,
+/// its letter in JSON. The estimator's `IsoClass` in wire form (the service glue converts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum WireClass {
+    /// Class A (index 0).
+    A,
+    /// Class B.
+    B,
+    /// Class C.
+    C,
+    /// Class D.
+    D,
+    /// Class E.
+    E,
+    /// Class F.
+    F,
+    /// Class G.
+    G,
+    /// Class H (index 7).
+    H,
+}
+
+impl WireClass {
+    /// Every class in order A..H.
+    pub const ALL: [WireClass; 8] = [
+        WireClass::A,
+        WireClass::B,
+        WireClass::C,
+        WireClass::D,
+        WireClass::E,
+        WireClass::F,
+        WireClass::G,
+        WireClass::H,
+    ];
+
+    /// 0 for A … 7 for H.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The class with index `i` (0 = A), if any.
+    pub fn from_index(i: usize) -> Option<WireClass> {
+        Self::ALL.get(i).copied()
+    }
+
+    /// The class's letter.
+    pub fn letter(self) -> char {
+        (b'A' + self as u8) as char
+    }
+}
+
 /// Class to its wire byte.
-pub fn class_to_wire(class: Option<IsoClass>) -> u8 {
+pub fn class_to_wire(class: Option<WireClass>) -> u8 {
     class.map_or(CLASS_NONE, |c| c.index() as u8)
 }
 
 /// Wire byte to class.
-pub fn class_from_wire(v: u8) -> Result<Option<IsoClass>, ProtoError> {
+pub fn class_from_wire(v: u8) -> Result<Option<WireClass>, ProtoError> {
     if v == CLASS_NONE {
         return Ok(None);
     }
-    IsoClass::from_index(usize::from(v))
+    WireClass::from_index(usize::from(v))
         .map(Some)
         .ok_or(ProtoError::BadClass(v))
+}
+
+/// What kind of short road event a state reports: an [`event_kind`] code in a [`RoadState`],
+/// its name (`pothole`, `bump`, `joint`) in JSON. The estimator's `FeatureKind` in wire form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// A pothole.
+    Pothole,
+    /// A speed bump.
+    Bump,
+    /// An expansion joint.
+    Joint,
+}
+
+impl EventKind {
+    /// Its [`event_kind`] code.
+    pub fn code(self) -> u8 {
+        match self {
+            EventKind::Pothole => event_kind::POTHOLE,
+            EventKind::Bump => event_kind::BUMP,
+            EventKind::Joint => event_kind::JOINT,
+        }
+    }
+
+    /// The kind of an [`event_kind`] code; `None` for `NONE` and unknown codes.
+    pub fn from_code(code: u8) -> Option<EventKind> {
+        match code {
+            event_kind::POTHOLE => Some(EventKind::Pothole),
+            event_kind::BUMP => Some(EventKind::Bump),
+            event_kind::JOINT => Some(EventKind::Joint),
+            _ => None,
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -288,60 +372,7 @@ impl Default for CornerSample {
     }
 }
 
-/// `value` if finite and |value| ≤ `max` (and ≥ 0 when `non_negative`), else (0, bit).
-fn checked(value: f64, max: f64, non_negative: bool, bit: u16) -> (f64, u16) {
-    let ok = value.is_finite() && value.abs() <= max && (!non_negative || value >= 0.0);
-    if ok { (value, 0) } else { (0.0, bit) }
-}
-
 impl CornerSample {
-    /// The wire form of a drive sample: every channel checked against `limits`, bad ones sent
-    /// as 0 with their bit set. `seq` and `t_ns` are left for the publisher to fill.
-    pub fn from_drive_sample(corner: Corner, s: &DriveSample, limits: &ChannelLimits) -> Self {
-        let m = &s.m;
-        let mut invalid = 0u16;
-        let mut take = |v: f64, max: f64, nonneg: bool, bit: u16| {
-            let (x, b) = checked(v, max, nonneg, bit);
-            invalid |= b;
-            x
-        };
-        let v_mps = take(m.v_mps, limits.v_max_mps, true, channel::V);
-        let z_s_m = take(m.z_s_m, limits.position_max_m, false, channel::Z_S);
-        let z_us_m = take(m.z_us_m, limits.position_max_m, false, channel::Z_US);
-        let z_def_m = take(m.z_def_m, limits.position_max_m, false, channel::Z_DEF);
-        let zdd_s_mps2 = take(m.zdd_s_mps2, limits.accel_max_mps2, false, channel::ZDD_S);
-        let zdd_us_mps2 = take(m.zdd_us_mps2, limits.accel_max_mps2, false, channel::ZDD_US);
-        let f_damper_n = take(m.f_damper_n, limits.force_max_n, false, channel::F_DAMPER);
-        let mut flags = 0u8;
-        let z_r_true_m = match s.z_r_true_m {
-            Some(z) if z.is_finite() => {
-                flags |= sample_flags::HAS_TRUTH;
-                z
-            }
-            Some(_) => {
-                flags |= sample_flags::HAS_TRUTH | sample_flags::TRUTH_INVALID;
-                0.0
-            }
-            None => 0.0,
-        };
-        CornerSample {
-            t_s: if m.t_s.is_finite() { m.t_s } else { 0.0 },
-            v_mps,
-            z_s_m,
-            z_us_m,
-            z_def_m,
-            zdd_s_mps2,
-            zdd_us_mps2,
-            f_damper_n,
-            z_r_true_m,
-            invalid,
-            corner: corner as u8,
-            class_true: class_to_wire(s.class_true),
-            flags,
-            ..CornerSample::default()
-        }
-    }
-
     /// An end-of-drive marker for `corner` at drive time `t_s`.
     pub fn end_of_drive(corner: Corner, t_s: f64) -> Self {
         CornerSample {
@@ -355,33 +386,6 @@ impl CornerSample {
     /// True for an end-of-drive marker.
     pub fn is_end_of_drive(&self) -> bool {
         self.flags & sample_flags::END_OF_DRIVE != 0
-    }
-
-    /// The measurement the estimator core sees: flagged channels become NaN, the core's
-    /// marker of a missing channel (exactly what offline replay passes for a NaN cell).
-    pub fn measurement(&self) -> Measurement {
-        let f = |v: f64, bit: u16| if self.invalid & bit != 0 { f64::NAN } else { v };
-        Measurement {
-            t_s: self.t_s,
-            v_mps: f(self.v_mps, channel::V),
-            z_s_m: f(self.z_s_m, channel::Z_S),
-            z_us_m: f(self.z_us_m, channel::Z_US),
-            z_def_m: f(self.z_def_m, channel::Z_DEF),
-            zdd_s_mps2: f(self.zdd_s_mps2, channel::ZDD_S),
-            zdd_us_mps2: f(self.zdd_us_mps2, channel::ZDD_US),
-            f_damper_n: f(self.f_damper_n, channel::F_DAMPER),
-        }
-    }
-
-    /// The drive sample (measurement plus truth where present).
-    pub fn drive_sample(&self) -> DriveSample {
-        let truth = self.flags & sample_flags::HAS_TRUTH != 0
-            && self.flags & sample_flags::TRUTH_INVALID == 0;
-        DriveSample {
-            m: self.measurement(),
-            z_r_true_m: truth.then_some(self.z_r_true_m),
-            class_true: class_from_wire(self.class_true).ok().flatten(),
-        }
     }
 }
 
@@ -466,39 +470,6 @@ impl Default for RoadEstimate {
 }
 
 impl RoadEstimate {
-    /// Wire form of an aligned observer output (`seq`, `t_ns` left for the publisher).
-    pub fn from_aligned(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> Self {
-        let mut flags = 0u8;
-        if a.road.valid {
-            flags |= estimate_flags::VALID;
-        }
-        let v_mps = if a.v_mps.is_finite() {
-            a.v_mps
-        } else {
-            flags |= estimate_flags::V_MISSING;
-            0.0
-        };
-        let z_r_hat_m = if a.road.z_r_hat_m.is_finite() {
-            a.road.z_r_hat_m
-        } else {
-            flags = (flags | estimate_flags::SANITISED) & !estimate_flags::VALID;
-            0.0
-        };
-        // The core never gives a non-finite mass; a corrupt one is sent as "none" (0).
-        let m_s_kg = if a.m_s_kg.is_finite() { a.m_s_kg } else { 0.0 };
-        RoadEstimate {
-            source_t_ns,
-            t_s: a.t_s,
-            v_mps,
-            z_r_hat_m,
-            m_s_kg,
-            adaptation_resets: a.adaptation_resets,
-            corner: corner as u8,
-            flags,
-            ..RoadEstimate::default()
-        }
-    }
-
     /// An end-of-drive marker.
     pub fn end_of_drive(corner: Corner, t_s: f64, source_t_ns: u64) -> Self {
         RoadEstimate {
@@ -514,24 +485,6 @@ impl RoadEstimate {
     pub fn is_end_of_drive(&self) -> bool {
         self.flags & estimate_flags::END_OF_DRIVE != 0
     }
-
-    /// The [`AlignedRoad`] the offline pipeline would pass to its classifier stage.
-    pub fn aligned(&self) -> AlignedRoad {
-        AlignedRoad {
-            t_s: self.t_s,
-            v_mps: if self.flags & estimate_flags::V_MISSING != 0 {
-                f64::NAN
-            } else {
-                self.v_mps
-            },
-            road: RoadOutput {
-                z_r_hat_m: self.z_r_hat_m,
-                valid: self.flags & estimate_flags::VALID != 0,
-            },
-            m_s_kg: self.m_s_kg,
-            adaptation_resets: self.adaptation_resets,
-        }
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -539,7 +492,7 @@ impl RoadEstimate {
 // ---------------------------------------------------------------------------------------------
 
 /// What roadprof knows about the road under one corner at one sample: the classifier's output,
-/// every field of the core's [`Estimate`] plus distance and latency stamps.
+/// every field of the core's `Estimate` plus distance and latency stamps.
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
@@ -623,76 +576,6 @@ impl Default for RoadState {
 }
 
 impl RoadState {
-    /// Wire form of a core estimate (`seq`, `t_ns` left for the publisher).
-    pub fn from_estimate(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u64) -> Self {
-        let mut flags = 0u8;
-        if e.road.valid {
-            flags |= estimate_flags::VALID;
-        }
-        let mut fin = |v: f64| {
-            if v.is_finite() {
-                v
-            } else {
-                flags |= estimate_flags::SANITISED;
-                0.0
-            }
-        };
-        let r = &e.roughness;
-        let z_r_hat_m = fin(e.road.z_r_hat_m);
-        let freq_hz = fin(r.freq_hz);
-        let amplitude_m = fin(r.amplitude_m);
-        let psd_m2_per_hz = fin(r.psd_m2_per_hz);
-        let gd_n0_m3 = fin(r.gd_n0_m3);
-        let waviness = fin(r.waviness);
-        let distance_m = fin(distance_m);
-        let m_s_kg = fin(e.m_s_kg);
-        let (mut kind, mut depth, mut length, mut at) = (event_kind::NONE, 0.0, 0.0, 0.0);
-        if let Some(ev) = &r.event {
-            kind = match ev.kind {
-                FeatureKind::Pothole => event_kind::POTHOLE,
-                FeatureKind::Bump => event_kind::BUMP,
-                FeatureKind::Joint => event_kind::JOINT,
-            };
-            depth = fin(ev.height_m);
-            length = fin(ev.length_m);
-            at = fin(ev.distance_m);
-        }
-        if kind != event_kind::NONE {
-            flags |= estimate_flags::EVENT;
-        }
-        let v_mps = if e.v_mps.is_finite() {
-            e.v_mps
-        } else {
-            flags |= estimate_flags::V_MISSING;
-            0.0
-        };
-        if flags & estimate_flags::SANITISED != 0 {
-            flags &= !estimate_flags::VALID;
-        }
-        RoadState {
-            source_t_ns,
-            t_s: e.t_s,
-            v_mps,
-            distance_m,
-            z_r_hat_m,
-            freq_hz,
-            amplitude_m,
-            psd_m2_per_hz,
-            gd_n0_m3,
-            waviness,
-            event_depth_m: depth,
-            event_length_m: length,
-            event_distance_m: at,
-            m_s_kg,
-            adaptation_resets: e.adaptation_resets,
-            corner: corner as u8,
-            class: class_to_wire(r.class),
-            flags,
-            event_kind: kind,
-            ..RoadState::default()
-        }
-    }
-
     /// An end-of-drive marker.
     pub fn end_of_drive(corner: Corner, t_s: f64, distance_m: f64, source_t_ns: u64) -> Self {
         RoadState {
@@ -711,54 +594,17 @@ impl RoadState {
     }
 
     /// The decided class.
-    pub fn class(&self) -> Option<IsoClass> {
+    pub fn class(&self) -> Option<WireClass> {
         class_from_wire(self.class).ok().flatten()
     }
 
-    /// The core's [`Estimate`] this state carries (the estimate-CSV row of `roadprof replay`).
-    pub fn estimate(&self) -> Estimate {
-        Estimate {
-            t_s: self.t_s,
-            v_mps: if self.flags & estimate_flags::V_MISSING != 0 {
-                f64::NAN
-            } else {
-                self.v_mps
-            },
-            road: RoadOutput {
-                z_r_hat_m: self.z_r_hat_m,
-                valid: self.flags & estimate_flags::VALID != 0,
-            },
-            roughness: Roughness {
-                freq_hz: self.freq_hz,
-                amplitude_m: self.amplitude_m,
-                psd_m2_per_hz: self.psd_m2_per_hz,
-                gd_n0_m3: self.gd_n0_m3,
-                class: self.class(),
-                waviness: self.waviness,
-                event: self.event(),
-            },
-            m_s_kg: self.m_s_kg,
-            adaptation_resets: self.adaptation_resets,
-        }
-    }
-
-    /// The short event reported on this sample, if any.
-    pub fn event(&self) -> Option<RoadEvent> {
+    /// The kind of the short event reported on this sample, if any (its size is in the
+    /// `event_*` fields).
+    pub fn event_kind(&self) -> Option<EventKind> {
         if self.flags & estimate_flags::EVENT == 0 {
             return None;
         }
-        let kind = match self.event_kind {
-            event_kind::POTHOLE => FeatureKind::Pothole,
-            event_kind::BUMP => FeatureKind::Bump,
-            event_kind::JOINT => FeatureKind::Joint,
-            _ => return None,
-        };
-        Some(RoadEvent {
-            kind,
-            height_m: self.event_depth_m,
-            length_m: self.event_length_m,
-            distance_m: self.event_distance_m,
-        })
+        EventKind::from_code(self.event_kind)
     }
 }
 
@@ -1212,145 +1058,11 @@ mod tests {
         }
     }
 
-    fn sample(v: f64, z_def: f64) -> DriveSample {
-        DriveSample {
-            m: Measurement {
-                t_s: 1.25,
-                v_mps: v,
-                z_s_m: 0.01,
-                z_us_m: -0.002,
-                z_def_m: z_def,
-                zdd_s_mps2: 0.5,
-                zdd_us_mps2: -3.0,
-                f_damper_n: 120.0,
-            },
-            z_r_true_m: Some(0.003),
-            class_true: Some(IsoClass::C),
-        }
-    }
-
-    #[test]
-    fn bad_channels_are_flagged_and_never_sent_as_nan() {
-        let lim = ChannelLimits::DEFAULT;
-        let good = CornerSample::from_drive_sample(Corner::RL, &sample(8.0, 0.012), &lim);
-        assert_eq!(good.invalid, 0);
-        assert_eq!(good.corner, 2);
-        assert_eq!(good.class_true, 2);
-        assert_eq!(good.drive_sample(), sample(8.0, 0.012));
-
-        for (v, z, bits) in [
-            (f64::NAN, 0.0, channel::V),
-            (8.0, f64::INFINITY, channel::Z_DEF),
-            (-1.0, 5.0, channel::V | channel::Z_DEF),
-        ] {
-            let s = CornerSample::from_drive_sample(Corner::FL, &sample(v, z), &lim);
-            assert_eq!(s.invalid, bits);
-            let fields = [
-                s.t_s,
-                s.v_mps,
-                s.z_s_m,
-                s.z_us_m,
-                s.z_def_m,
-                s.zdd_s_mps2,
-                s.zdd_us_mps2,
-                s.f_damper_n,
-                s.z_r_true_m,
-            ];
-            assert!(fields.iter().all(|x| x.is_finite()));
-            // Back to the core: flagged channels are missing again.
-            let m = s.measurement();
-            assert!(!m.is_complete());
-            assert_eq!(m.v_mps.is_nan(), bits & channel::V != 0);
-            assert_eq!(m.z_def_m.is_nan(), bits & channel::Z_DEF != 0);
-        }
-    }
-
-    #[test]
-    fn estimates_and_states_round_trip_bit_exactly() {
-        let a = AlignedRoad {
-            t_s: 0.1 + 0.2,
-            v_mps: 8.333333333333334,
-            road: RoadOutput {
-                z_r_hat_m: -1.2345678901234567e-3,
-                valid: true,
-            },
-            m_s_kg: 412.3456789,
-            adaptation_resets: 3,
-        };
-        let w = RoadEstimate::from_aligned(Corner::FR, &a, 42);
-        assert_eq!(w.aligned(), a);
-        assert_eq!(w.source_t_ns, 42);
-        let missing_v = AlignedRoad {
-            v_mps: f64::NAN,
-            ..a
-        };
-        let w = RoadEstimate::from_aligned(Corner::FR, &missing_v, 0);
-        assert_eq!(w.v_mps, 0.0);
-        assert!(w.aligned().v_mps.is_nan());
-
-        let e = Estimate {
-            t_s: a.t_s,
-            v_mps: a.v_mps,
-            road: a.road,
-            roughness: Roughness {
-                freq_hz: 3.3,
-                amplitude_m: 1e-3,
-                psd_m2_per_hz: 2.2e-7,
-                gd_n0_m3: 5.1e-5,
-                class: Some(IsoClass::B),
-                waviness: 2.17,
-                event: None,
-            },
-            m_s_kg: a.m_s_kg,
-            adaptation_resets: a.adaptation_resets,
-        };
-        let s = RoadState::from_estimate(Corner::RR, &e, 12.5, 7);
-        assert_eq!(s.estimate(), e);
-        assert_eq!(s.flags & estimate_flags::EVENT, 0);
-        let pothole = Estimate {
-            roughness: Roughness {
-                event: Some(RoadEvent {
-                    kind: FeatureKind::Pothole,
-                    height_m: -0.034,
-                    length_m: 0.55,
-                    distance_m: 12.1,
-                }),
-                ..e.roughness
-            },
-            ..e
-        };
-        let p = RoadState::from_estimate(Corner::RR, &pothole, 12.5, 7);
-        assert_ne!(p.flags & estimate_flags::EVENT, 0);
-        assert_eq!(p.event_kind, event_kind::POTHOLE);
-        assert_eq!(p.estimate(), pothole);
-        assert_eq!(s.class, 1);
-        assert_eq!(s.corner, 3);
-        let none = RoadState::from_estimate(
-            Corner::RR,
-            &Estimate {
-                roughness: Roughness {
-                    class: None,
-                    ..e.roughness
-                },
-                ..e
-            },
-            0.0,
-            0,
-        );
-        assert_eq!(none.class, CLASS_NONE);
-        assert_eq!(none.class(), None);
-        let json = serde_json::to_string(&s).unwrap();
-        let back: RoadState = serde_json::from_str(&json).unwrap();
-        assert_eq!(back, s);
-        assert!(json.contains("\"gd_n0_m3\":"), "{json}");
-        assert!(json.contains("\"m_s_kg\":412.3456789"), "{json}");
-    }
-
     #[test]
     fn wire_enums_reject_unknown_values() {
         assert_eq!(Corner::try_from(3).unwrap(), Corner::RR);
         assert!(Corner::try_from(4).is_err());
-        assert_eq!(class_from_wire(7).unwrap(), Some(IsoClass::H));
+        assert_eq!(class_from_wire(7).unwrap(), Some(WireClass::H));
         assert!(class_from_wire(8).is_err());
         assert_eq!(Corner::from_name("rl"), Some(Corner::RL));
     }

@@ -13,11 +13,9 @@
 //! deny them). JSON has no NaN: unknown numbers are `null`. [`encode_state`]/[`decode_state`]
 //! (and the road pair) are the only way in and out; the golden tests pin their bytes.
 
-use roadprof_estimator::IsoClass;
-use roadprof_estimator::pipeline::FeatureKind;
 use serde::{Deserialize, Serialize};
 
-use crate::Corner;
+use crate::{Corner, EventKind, WireClass};
 
 /// Version of the JSON below.
 pub const WIRE_VERSION: u32 = 1;
@@ -75,7 +73,7 @@ pub struct StateMessage {
     /// Speed, m/s.
     pub speed_mps: f64,
     /// ISO 8608 class `A`–`H`, or `null` while no decision is made.
-    pub class: Option<IsoClass>,
+    pub class: Option<WireClass>,
     /// Displacement PSD Gd(n0) at n0 = 0.1 cycles/m, m³ (`null` when unknown).
     pub gd_n0_m3: Option<f64>,
     /// Dominant temporal frequency of the road, Hz (`null` when unknown).
@@ -108,7 +106,7 @@ pub struct StateMessage {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EventMessage {
     /// `pothole`, `bump` or `joint`.
-    pub kind: FeatureKind,
+    pub kind: EventKind,
     /// Height relative to the road around it, m (negative = a hole).
     pub height_m: f64,
     /// Length along the road, m.
@@ -192,7 +190,7 @@ mod tests {
             t_s: 21.205,
             distance_m: 176.7,
             speed_mps: 8.333333333333334,
-            class: Some(IsoClass::C),
+            class: Some(WireClass::C),
             gd_n0_m3: Some(2.56e-4),
             freq_hz: Some(3.5),
             amplitude_m: Some(0.0042),
@@ -201,7 +199,7 @@ mod tests {
             stamp_ns: 1_767_225_600_123_456_789,
             waviness: Some(2.125),
             event: Some(EventMessage {
-                kind: FeatureKind::Pothole,
+                kind: EventKind::Pothole,
                 height_m: -0.034,
                 length_m: 0.55,
                 distance_m: 176.25,

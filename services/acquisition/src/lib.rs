@@ -29,6 +29,7 @@ use roadprof_proto::{
 };
 use roadprof_service::config::{Rate, Source};
 use roadprof_service::csv_io::DriveReader;
+use roadprof_service::wire;
 use roadprof_service::{
     BootConfig, CommonArgs, ConfigError, Ended, Ipc, ServiceError, flow_of, log,
 };
@@ -236,7 +237,7 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
         last_t_s = buf[0].m.t_s;
         for (corner, s) in corners.iter().zip(&buf) {
             let c = corner.index();
-            let mut m = CornerSample::from_drive_sample(*corner, s, &limits);
+            let mut m = wire::corner_sample(*corner, s, &limits);
             m.seq = seq[c];
             seq[c] += 1;
             hb.beat.received[c] += 1;

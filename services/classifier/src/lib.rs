@@ -21,6 +21,7 @@ use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, RoadEstimate, RoadState, ServiceKind, estimate_flags, names};
 use roadprof_service::adapter::{CornerStage, corner_service_main};
+use roadprof_service::wire;
 use roadprof_service::{BootConfig, ConfigError};
 
 /// Distance travelled, integrated over the states' (t, v).
@@ -52,7 +53,7 @@ pub struct ClassifierCorner {
 
 fn state_of(corner: Corner, e: &Estimate, odometer: &mut Odometer, source_t_ns: u64) -> RoadState {
     let distance = odometer.advance(e.t_s, e.v_mps);
-    RoadState::from_estimate(corner, e, distance, source_t_ns)
+    wire::road_state(corner, e, distance, source_t_ns)
 }
 
 impl CornerStage for ClassifierCorner {
@@ -97,7 +98,7 @@ impl CornerStage for ClassifierCorner {
     }
 
     fn push(&mut self, corner: Corner, input: &RoadEstimate) -> Option<RoadState> {
-        let e = self.stage.push(&input.aligned())?;
+        let e = self.stage.push(&wire::aligned_road(input))?;
         Some(state_of(corner, &e, &mut self.odometer, input.source_t_ns))
     }
 

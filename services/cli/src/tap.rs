@@ -22,11 +22,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, ValueEnum};
-use roadprof_proto::{Corner, CornerSample, RoadEstimate, RoadState, names};
+use roadprof_proto::{Corner, CornerSample, RoadEstimate, RoadState, WireClass, names};
 use roadprof_service::csv_io::EstimateWriter;
 use roadprof_service::ipc::{DataSubscriber, Message};
 use roadprof_service::seq::SeqTracker;
-use roadprof_service::{CommonArgs, Ipc};
+use roadprof_service::{CommonArgs, Ipc, wire};
 
 /// Which stream to tap.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -124,8 +124,8 @@ impl Sink {
             return Ok(());
         };
         line.clear();
-        let m = s.measurement();
-        let truth = s.drive_sample().z_r_true_m.unwrap_or(f64::NAN);
+        let m = wire::measurement(s);
+        let truth = wire::drive_sample(s).z_r_true_m.unwrap_or(f64::NAN);
         for (i, v) in [
             m.t_s,
             m.v_mps,
@@ -147,7 +147,7 @@ impl Sink {
         }
         let class = roadprof_proto::class_from_wire(s.class_true).ok().flatten();
         line.push(',');
-        line.push(roadprof_estimator::iso8608::class_letter(class));
+        line.push(class.map_or('-', WireClass::letter));
         let corner = Corner::try_from(s.corner).map_or("?", Corner::name);
         line.push_str(&format!(",{corner},{},{}\n", s.seq, s.invalid));
         out.write_all(line.as_bytes())
@@ -158,7 +158,7 @@ impl Sink {
             return Ok(());
         };
         line.clear();
-        let a = e.aligned();
+        let a = wire::aligned_road(e);
         let corner = Corner::try_from(e.corner).map_or("?", Corner::name);
         line.push_str(&format!("{corner},{},", e.seq));
         push_num(line, buf, a.t_s);
@@ -175,7 +175,7 @@ impl Sink {
         match self {
             Sink::States(w, label) => {
                 label.set(Corner::try_from(s.corner).map_or("?", Corner::name));
-                w.write(&s.estimate())
+                w.write(&wire::estimate(s))
             }
             Sink::Plain(..) => Ok(()),
         }

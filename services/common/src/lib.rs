@@ -14,6 +14,8 @@
 //! - [`seq`]: lost-message counting from `seq` gaps.
 //! - [`csv_io`]: the drive-CSV reader and the estimate-CSV writer (also used by the `roadprof`
 //!   command, so `tap states` writes the bytes `roadprof replay` writes).
+//! - [`wire`]: conversions between the wire messages of `roadprof-proto` and the estimator
+//!   core's types.
 //! - [`clock`]: the host-wide monotonic clock of `t_ns`.
 
 pub mod adapter;
@@ -27,6 +29,7 @@ pub mod log;
 pub mod seq;
 pub mod settings_tree;
 pub mod stage;
+pub mod wire;
 
 use std::path::PathBuf;
 use std::time::Duration;

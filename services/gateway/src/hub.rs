@@ -20,6 +20,7 @@ use crate::metrics::Metrics;
 use crate::model::{Corner, CornerState, Counters, Input, RoadPoint, ServiceKind, SettingsCommand};
 use roadprof_proto::zenoh::{StateMessage, WIRE_VERSION, encode_state};
 use roadprof_service::clock::monotonic_ns;
+use roadprof_service::wire;
 
 /// Nanoseconds since the Unix epoch now (0 if the clock is before 1970).
 pub fn unix_now_ns() -> u64 {
@@ -55,7 +56,7 @@ pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
         t_s: finite_or_zero(s.t_s),
         distance_m: finite_or_zero(s.distance_m),
         speed_mps: finite_or_zero(s.speed_mps),
-        class: s.class,
+        class: s.class.map(wire::wire_class),
         gd_n0_m3: finite(s.gd_n0_m3),
         freq_hz: finite(s.freq_hz),
         amplitude_m: finite(s.amplitude_m),

@@ -30,7 +30,7 @@ use roadprof_proto::{
 };
 use roadprof_service::BootConfig;
 use roadprof_service::ipc::{DataSubscriber, Ipc, SettingsClient};
-use roadprof_service::settings_tree;
+use roadprof_service::{settings_tree, wire};
 use serde_json::Value;
 use tokio::sync::mpsc;
 
@@ -71,7 +71,7 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         return None;
     }
     let corner = Corner::try_from(rs.corner).ok()?;
-    let class = rs.class();
+    let class = wire::state_class(rs);
     let unknown = |x: f64| if x > 0.0 { x } else { f64::NAN };
     let status = if class.is_some() {
         Status::Ok
@@ -95,11 +95,11 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         amplitude_m: unknown(rs.amplitude_m),
         confidence: band_confidence(class, rs.gd_n0_m3),
         waviness: unknown(rs.waviness),
-        event: rs.event().map(|e| EventMessage {
-            kind: e.kind,
-            height_m: e.height_m,
-            length_m: e.length_m,
-            distance_m: e.distance_m,
+        event: rs.event_kind().map(|kind| EventMessage {
+            kind,
+            height_m: rs.event_depth_m,
+            length_m: rs.event_length_m,
+            distance_m: rs.event_distance_m,
         }),
         status,
         t_ns: rs.t_ns,

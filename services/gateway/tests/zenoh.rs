@@ -15,6 +15,7 @@ use roadprof_estimator::iso8608::IsoClass;
 use roadprof_gateway::model::{Corner, Input, RoadPoint};
 use roadprof_gateway::testing::{default_effective, settings_responder, state};
 use roadprof_gateway::{Gateway, GatewayConfig};
+use roadprof_proto::WireClass;
 use roadprof_proto::zenoh::{decode_road, decode_state};
 use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
@@ -97,7 +98,7 @@ async fn subscriber_gets_class_changes_and_query_gets_latest() {
     let m = decode_state(&first.payload().to_bytes()).unwrap();
     assert_eq!(
         (m.vehicle.as_str(), m.corner, m.class),
-        ("zt-pub", Corner::FL, Some(IsoClass::B))
+        ("zt-pub", Corner::FL, Some(WireClass::B))
     );
 
     // A class change on another corner is published at once, and received.
@@ -115,7 +116,7 @@ async fn subscriber_gets_class_changes_and_query_gets_latest() {
         }
     })
     .await;
-    assert_eq!((got.seq, got.class), (500, Some(IsoClass::D)));
+    assert_eq!((got.seq, got.class), (500, Some(WireClass::D)));
 
     // The queryable answers each corner's latest state, filtered by the selector.
     inputs
@@ -146,7 +147,7 @@ async fn subscriber_gets_class_changes_and_query_gets_latest() {
         keys,
         ["roadprof/zt-pub/FL/state", "roadprof/zt-pub/RR/state"]
     );
-    assert_eq!(latest[1].1.class, Some(IsoClass::D));
+    assert_eq!(latest[1].1.class, Some(WireClass::D));
     let replies = within("RR query", session.get("roadprof/zt-pub/RR/state"))
         .await
         .unwrap();

@@ -20,6 +20,7 @@ use roadprof_estimator::pipeline::ObserverStage;
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, CornerSample, RoadEstimate, ServiceKind, names};
 use roadprof_service::adapter::{CornerStage, corner_service_main};
+use roadprof_service::wire;
 use roadprof_service::{BootConfig, ConfigError};
 
 /// One corner of the observer service: the core's observer stage.
@@ -69,13 +70,13 @@ impl CornerStage for ObserverCorner {
 
     fn push(&mut self, corner: Corner, input: &CornerSample) -> Option<RoadEstimate> {
         // The estimate is stamped with the publish time of the sample that released it.
-        let a = self.stage.push(&input.measurement())?;
-        Some(RoadEstimate::from_aligned(corner, &a, input.t_ns))
+        let a = self.stage.push(&wire::measurement(input))?;
+        Some(wire::road_estimate(corner, &a, input.t_ns))
     }
 
     fn finish(&mut self, corner: Corner, source_t_ns: u64, out: &mut dyn FnMut(RoadEstimate)) {
         self.stage
-            .finish(&mut |a| out(RoadEstimate::from_aligned(corner, &a, source_t_ns)));
+            .finish(&mut |a| out(wire::road_estimate(corner, &a, source_t_ns)));
     }
 
     fn source_t_ns(input: &CornerSample) -> u64 {

@@ -23,7 +23,7 @@ use roadprof_proto::{
 use roadprof_service::adapter::{CornerAdapter, run};
 use roadprof_service::ipc::{Flow, Ipc};
 use roadprof_service::stage::Stopped;
-use roadprof_service::{BootConfig, flow_of};
+use roadprof_service::{BootConfig, flow_of, wire};
 
 const TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -51,7 +51,7 @@ fn offline(
                 ObserverStage::new(build_observer(ObserverMethod::Kalman, vehicle, after).unwrap());
         }
         pending.push_back(s.seq);
-        if let Some(a) = stage.push(&s.measurement()) {
+        if let Some(a) = stage.push(&wire::measurement(s)) {
             rows.push((pending.pop_front().unwrap(), format!("{a:?}")));
         }
     }
@@ -84,7 +84,7 @@ fn recorded_samples_through_the_adapter_equal_the_offline_stage() {
         (0..n)
             .filter(|k| corner == Corner::FL || !(700..720).contains(k))
             .map(|k| {
-                let mut m = CornerSample::from_drive_sample(
+                let mut m = wire::corner_sample(
                     corner,
                     &drive.samples[(k + shift).min(drive.samples.len() - 1)],
                     &limits,
@@ -150,7 +150,7 @@ fn recorded_samples_through_the_adapter_equal_the_offline_stage() {
                 if e.is_end_of_drive() {
                     ended[c] = true;
                 } else {
-                    got[c].push((e.seq, format!("{:?}", e.aligned())));
+                    got[c].push((e.seq, format!("{:?}", wire::aligned_road(e))));
                 }
             })
             .unwrap();
