@@ -27,10 +27,11 @@
 //!   (built once per vehicle and shared by the corners of a car).
 //! - [`metrics`]: the paper's classification metrics and road NRMSE.
 //!
-//! Dependencies run downwards: `dsp` and the vocabulary are the ground; `sim` and `identify`
-//! stand on them (identification uses the simulator only in its tests), `observe` and
-//! `classify` on `dsp`, `identify` (the paper's observer builds on ARX models) and `pipeline`;
-//! `methods` on all of these.
+//! Dependencies run downwards: `dsp` and the vocabulary are the ground (with `pipeline`'s
+//! traits and output types); `sim`, `observe` and `classify` stand on them and not on each
+//! other; `identify` stands on `observe` too (self-calibration checks its model by running the
+//! Kalman observer); `methods` builds the observers and classifiers, with the ARX model the
+//! paper's observer needs. The simulator is used by the other parts' tests only.
 
 pub mod classify;
 pub mod drive;
