@@ -16,11 +16,12 @@
 //! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
 
 use roadprof_estimator::EstimatorError;
-use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, build_classifier};
+use roadprof_estimator::methods::{ClassifierDesign, ClassifierMethod, MethodSettings};
 use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, RoadEstimate, RoadState, ServiceKind, estimate_flags, names};
 use roadprof_service::adapter::{CornerStage, corner_service_main};
+use roadprof_service::wire;
 use roadprof_service::{BootConfig, ConfigError};
 
 /// Distance travelled, integrated over the states' (t, v).
@@ -52,13 +53,14 @@ pub struct ClassifierCorner {
 
 fn state_of(corner: Corner, e: &Estimate, odometer: &mut Odometer, source_t_ns: u64) -> RoadState {
     let distance = odometer.advance(e.t_s, e.v_mps);
-    RoadState::from_estimate(corner, e, distance, source_t_ns)
+    wire::road_state(corner, e, distance, source_t_ns)
 }
 
 impl CornerStage for ClassifierCorner {
     type In = RoadEstimate;
     type Out = RoadState;
     type Method = ClassifierMethod;
+    type Design = ClassifierDesign;
 
     const KIND: ServiceKind = ServiceKind::Classifier;
     const PROGRAM: &'static str = "roadprof-classifier";
@@ -72,15 +74,19 @@ impl CornerStage for ClassifierCorner {
         config.classifier_method()
     }
 
-    fn build(
+    fn design(
         method: ClassifierMethod,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
-    ) -> Result<Self, EstimatorError> {
-        Ok(ClassifierCorner {
-            stage: ClassifierStage::new(build_classifier(method, vehicle, settings)?),
+    ) -> Result<ClassifierDesign, EstimatorError> {
+        ClassifierDesign::new(method, vehicle, settings)
+    }
+
+    fn build(design: &ClassifierDesign) -> Self {
+        ClassifierCorner {
+            stage: ClassifierStage::new(design.classifier()),
             odometer: Odometer::default(),
-        })
+        }
     }
 
     fn lag_samples(&self) -> usize {
@@ -92,7 +98,7 @@ impl CornerStage for ClassifierCorner {
     }
 
     fn push(&mut self, corner: Corner, input: &RoadEstimate) -> Option<RoadState> {
-        let e = self.stage.push(&input.aligned())?;
+        let e = self.stage.push(&wire::aligned_road(input))?;
         Some(state_of(corner, &e, &mut self.odometer, input.source_t_ns))
     }
 

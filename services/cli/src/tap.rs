@@ -24,7 +24,7 @@ use roadprof_proto::{Corner, CornerSample, RoadEstimate, RoadState, names};
 use roadprof_service::csv_io::{EstimateWriter, push_drive_row, push_number};
 use roadprof_service::ipc::{DataSubscriber, Message};
 use roadprof_service::seq::SeqTracker;
-use roadprof_service::{CommonArgs, Ipc};
+use roadprof_service::{CommonArgs, Ipc, wire};
 
 /// Which stream to tap.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -78,7 +78,7 @@ impl Sink {
             return Ok(());
         };
         line.clear();
-        push_drive_row(line, buf, &s.drive_sample());
+        push_drive_row(line, buf, &wire::drive_sample(s));
         line.push_str(&format!(",{},{},{}\n", corner.name(), s.seq, s.invalid));
         out.write_all(line.as_bytes())
     }
@@ -88,7 +88,7 @@ impl Sink {
             return Ok(());
         };
         line.clear();
-        let a = e.aligned();
+        let a = wire::aligned_road(e);
         line.push_str(&format!("{},{},", corner.name(), e.seq));
         push_number(line, buf, a.t_s);
         line.push(',');
@@ -102,7 +102,7 @@ impl Sink {
 
     fn row_state(&mut self, corner: Corner, s: &RoadState) -> std::io::Result<()> {
         match self {
-            Sink::States(w) => w.write_corner(corner, &s.estimate()),
+            Sink::States(w) => w.write_corner(corner, &wire::estimate(s)),
             Sink::Plain(..) => Ok(()),
         }
     }

@@ -483,7 +483,7 @@ const NOTIFY_EVERY: usize = qos::DATA_SUBSCRIBER_BUFFER / 16;
 
 impl<T: Message> DataPublisher<T> {
     /// Stamps `t_ns` and sends (zero-copy loan); call [`DataPublisher::flush`] after a burst
-    /// (a long burst also wakes the subscribers every [`NOTIFY_EVERY`] messages).
+    /// (a long burst also wakes the subscribers every 256 messages).
     /// A failed send is counted ([`DataPublisher::errors`]) and reported.
     pub fn send(&mut self, mut msg: T) -> Result<(), IpcError> {
         msg.set_t_ns(monotonic_ns());

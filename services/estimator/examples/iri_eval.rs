@@ -29,19 +29,17 @@
 
 use roadprof_estimator::drive::Drive;
 use roadprof_estimator::drive::DriveSample;
+use roadprof_estimator::identify::{SelfCalibSettings, self_calibrate};
 use roadprof_estimator::iri::iri_profile;
 use roadprof_estimator::iso8608::IsoClass;
 use roadprof_estimator::methods::{self, MethodSettings};
-use roadprof_estimator::quarter_car::{
-    DampingSchedule, DriveSimulator, SimulationOptions, collect,
-};
-use roadprof_estimator::rng::Rng;
-use roadprof_estimator::road_ifft::{
+use roadprof_estimator::sim::road_ifft::{
     EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
     random_speed_profile,
 };
-use roadprof_estimator::self_calib::{SelfCalibSettings, self_calibrate};
-use roadprof_estimator::speed::KMH_TO_MPS;
+use roadprof_estimator::sim::{
+    DampingSchedule, DriveSimulator, KMH_TO_MPS, Rng, SimulationOptions, collect,
+};
 use roadprof_estimator::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
 
 type Res<T> = std::result::Result<T, String>;

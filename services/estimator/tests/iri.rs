@@ -9,7 +9,7 @@ use std::f64::consts::PI;
 use nalgebra::Complex;
 use roadprof_estimator::iri::{Discretisation, IriMeter, base_samples, iri_profile};
 use roadprof_estimator::iso8608::IsoClass;
-use roadprof_estimator::road_ifft::{EventKind, RoadEvent, RoughRoad, RoughRoadSpec, Stretch};
+use roadprof_estimator::sim::road_ifft::{EventKind, RoadEvent, RoughRoad, RoughRoadSpec, Stretch};
 
 /// Golden Car constants and speed, written out again here on purpose (TP 46).
 const K1: f64 = 653.0;

@@ -15,11 +15,12 @@
 //! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
 
 use roadprof_estimator::EstimatorError;
-use roadprof_estimator::methods::{MethodSettings, ObserverMethod, build_observer};
+use roadprof_estimator::methods::{MethodSettings, ObserverDesign, ObserverMethod};
 use roadprof_estimator::pipeline::ObserverStage;
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, CornerSample, RoadEstimate, ServiceKind, names};
 use roadprof_service::adapter::{CornerStage, corner_service_main};
+use roadprof_service::wire;
 use roadprof_service::{BootConfig, ConfigError};
 
 /// One corner of the observer service: the core's observer stage.
@@ -31,6 +32,7 @@ impl CornerStage for ObserverCorner {
     type In = CornerSample;
     type Out = RoadEstimate;
     type Method = ObserverMethod;
+    type Design = ObserverDesign;
 
     const KIND: ServiceKind = ServiceKind::Observer;
     const PROGRAM: &'static str = "roadprof-observer";
@@ -44,14 +46,18 @@ impl CornerStage for ObserverCorner {
         config.observer_method()
     }
 
-    fn build(
+    fn design(
         method: ObserverMethod,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
-    ) -> Result<Self, EstimatorError> {
-        Ok(ObserverCorner {
-            stage: ObserverStage::new(build_observer(method, vehicle, settings)?),
-        })
+    ) -> Result<ObserverDesign, EstimatorError> {
+        ObserverDesign::new(method, vehicle, settings)
+    }
+
+    fn build(design: &ObserverDesign) -> Self {
+        ObserverCorner {
+            stage: ObserverStage::new(design.observer()),
+        }
     }
 
     fn lag_samples(&self) -> usize {
@@ -64,13 +70,13 @@ impl CornerStage for ObserverCorner {
 
     fn push(&mut self, corner: Corner, input: &CornerSample) -> Option<RoadEstimate> {
         // The estimate is stamped with the publish time of the sample that released it.
-        let a = self.stage.push(&input.measurement())?;
-        Some(RoadEstimate::from_aligned(corner, &a, input.t_ns))
+        let a = self.stage.push(&wire::measurement(input))?;
+        Some(wire::road_estimate(corner, &a, input.t_ns))
     }
 
     fn finish(&mut self, corner: Corner, source_t_ns: u64, out: &mut dyn FnMut(RoadEstimate)) {
         self.stage
-            .finish(&mut |a| out(RoadEstimate::from_aligned(corner, &a, source_t_ns)));
+            .finish(&mut |a| out(wire::road_estimate(corner, &a, source_t_ns)));
     }
 
     fn source_t_ns(input: &CornerSample) -> u64 {
