@@ -15,6 +15,7 @@ mod csv_io;
 mod evaluate;
 mod iri;
 mod report;
+mod segments;
 mod svg;
 mod tap;
 mod up;
@@ -70,6 +71,9 @@ enum Command {
     Demo(DemoArgs),
     /// International Roughness Index (Golden Car, TP 46) of a profile CSV `x_m,z_m`, per segment.
     Iri(iri::IriArgs),
+    /// Road segments of a drive: per corner and stretch of road its class, Gd(n0), waviness,
+    /// IRI, events and position.
+    Segments(SegmentsArgs),
     /// Print the effective method settings (defaults, `--config` file and `--set` overrides) as TOML.
     Settings(SettingsArgs),
     /// Run the pipeline (acquisition, observer, classifier) as supervised processes over iceoryx2.
@@ -79,6 +83,23 @@ enum Command {
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
+}
+
+#[derive(Args)]
+struct SegmentsArgs {
+    /// Drive CSV (one corner, or several with a `corner` column; optional `lat_deg,lon_deg`).
+    drive: PathBuf,
+    /// Vehicle preset or TOML.
+    #[arg(long)]
+    vehicle: String,
+    /// Segment length, m.
+    #[arg(long, default_value_t = 100.0)]
+    length: f64,
+    /// Output CSV (`-` for standard output).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    methods: MethodArgs,
 }
 
 #[derive(Args)]
@@ -168,6 +189,13 @@ struct IdentifyArgs {
     /// written into the vehicle file.
     #[arg(long, default_value_t = 1.0)]
     road_scale: f64,
+    /// Wheelbase, m (front to rear axle; the sensors cannot tell), written into the vehicle
+    /// file for the rear-axle preview and the fused vehicle state.
+    #[arg(long, default_value_t = 2.7)]
+    wheelbase: f64,
+    /// Track, m (left to right wheel), written into the vehicle file.
+    #[arg(long, default_value_t = 1.55)]
+    track: f64,
     /// Output vehicle TOML.
     #[arg(long)]
     out: PathBuf,
@@ -254,6 +282,7 @@ fn main() {
         Command::Demo(a) => cmd_demo(&a),
         Command::Settings(a) => cmd_settings(&a),
         Command::Iri(a) => iri::cmd_iri(&a),
+        Command::Segments(a) => cmd_segments(&a),
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Service(a) => up::run_service(a),
@@ -493,6 +522,8 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         quarter_car: params,
         noise,
         arx: None,
+        wheelbase_m: a.wheelbase,
+        track_m: a.track,
     };
     vehicle
         .validate()
@@ -734,6 +765,7 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
         let corner = parse_corner(name)?;
         let drive = drives.take(&a.drive, Some(corner))?;
         drives.drives = vec![(Some(corner), drive)];
+        drives.fixes = vec![Vec::new()];
     }
     let stats = drives.stats;
     for line in drives.early_ends() {
@@ -790,6 +822,38 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     Ok(())
 }
 
+fn cmd_segments(a: &SegmentsArgs) -> Result<()> {
+    let vehicle = config::load_vehicle(&a.vehicle)?;
+    let (observer, classifier, settings) = a.methods.resolve()?;
+    let drives = read_drive_corners(&a.drive)?;
+    for line in drives.early_ends() {
+        eprintln!("{}: {line}", a.drive.display());
+    }
+    let sink: Box<dyn Write> = if a.out.as_os_str() == "-" {
+        Box::new(std::io::stdout().lock())
+    } else {
+        Box::new(
+            File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?,
+        )
+    };
+    let mut sink = BufWriter::new(sink);
+    let vehicle_for =
+        |d: &Drive| config::vehicle_for_rate(&vehicle, drive_rate(&d.samples, &vehicle));
+    let methods = segments::Methods {
+        observer,
+        classifier,
+        settings: &settings,
+    };
+    let rows = segments::write_segments(&drives, &vehicle_for, &methods, a.length, &mut sink)?;
+    eprintln!(
+        "{rows} segments of {} m from {} ({})",
+        a.length,
+        a.drive.display(),
+        drives.names()
+    );
+    Ok(())
+}
+
 /// A corner name given on the command line.
 fn parse_corner(name: &str) -> Result<Corner> {
     Corner::from_name(name).ok_or_else(|| anyhow!("--corner {name}: expected FL, FR, RL or RR"))
@@ -825,6 +889,8 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         with_truth: false,
         corner: None,
         road_scale: preset.road_scale,
+        wheelbase: preset.wheelbase_m,
+        track: preset.track_m,
         na: 5,
         nb: 5,
         delay: 0,

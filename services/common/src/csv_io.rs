@@ -363,6 +363,10 @@ pub struct DriveReader<R: BufRead> {
     z_r_true: Option<usize>,
     class_true: Option<usize>,
     corner: Option<usize>,
+    /// `lat_deg` and `lon_deg` columns (both or neither).
+    position: Option<(usize, usize)>,
+    /// The current row's position fix, when it has one.
+    fix: Option<(f64, f64)>,
     /// Time and line of the previous row, per corner (index 0 without a `corner` column).
     prev: [(f64, u64); MAX_CORNERS],
     stats: ReadStats,
@@ -386,10 +390,20 @@ impl<R: BufRead> DriveReader<R> {
         for (slot, column) in required.iter_mut().zip(REQUIRED_COLUMNS) {
             *slot = rows.required_column(column)?;
         }
+        let position = match (rows.column("lat_deg"), rows.column("lon_deg")) {
+            (Some(lat), Some(lon)) => Some((lat, lon)),
+            (None, None) => None,
+            // A position needs both: the missing one is named, with the header.
+            // (`required_column` fails here, naming the absent one.)
+            (Some(_), None) => rows.required_column("lon_deg").map(|_| None)?,
+            (None, Some(_)) => rows.required_column("lat_deg").map(|_| None)?,
+        };
         Ok(DriveReader {
             z_r_true: rows.column("z_r_true"),
             class_true: rows.column("class_true"),
             corner: rows.column("corner"),
+            position,
+            fix: None,
             rows,
             required,
             prev: [(f64::NEG_INFINITY, 0); MAX_CORNERS],
@@ -400,6 +414,17 @@ impl<R: BufRead> DriveReader<R> {
     /// Counters so far.
     pub fn stats(&self) -> ReadStats {
         self.stats
+    }
+
+    /// The position fix of the row last read (`lat_deg`, `lon_deg`), when it has one: GNSS
+    /// fixes come at their own rate, so most rows have none.
+    pub fn position(&self) -> Option<(f64, f64)> {
+        self.fix
+    }
+
+    /// True when the file has position columns.
+    pub fn has_positions(&self) -> bool {
+        self.position.is_some()
     }
 
     /// True when the file has a `corner` column (a drive of one or several corners).
@@ -474,6 +499,10 @@ impl<R: BufRead> DriveReader<R> {
             });
         }
         self.prev[corner.map_or(0, Corner::index)] = (t, rows.line_no());
+        self.fix = match self.position {
+            Some((lat, lon)) => position_fix(rows, lat, lon)?,
+            None => None,
+        };
         let z_r_true_m = match self.z_r_true {
             Some(col) => {
                 let v = rows.number(col, "z_r_true")?;
@@ -522,6 +551,59 @@ impl<R: BufRead> DriveReader<R> {
     }
 }
 
+/// The `lat_deg`/`lon_deg` fields of the current row: both empty = no fix; both in range = a
+/// fix; anything else names file:line:column.
+fn position_fix<R: BufRead>(
+    rows: &CsvRows<R>,
+    lat_col: usize,
+    lon_col: usize,
+) -> Result<Option<(f64, f64)>, CsvError> {
+    let (lat_text, lon_text) = (rows.field(lat_col), rows.field(lon_col));
+    if lat_text.is_empty() && lon_text.is_empty() {
+        return Ok(None);
+    }
+    let bad = |column: &'static str, value: &str, expected: &str| CsvError::BadValue {
+        path: rows.path().to_path_buf(),
+        line: rows.line_no(),
+        column,
+        value: if value.is_empty() {
+            "empty".into()
+        } else {
+            value.chars().take(40).collect()
+        },
+        expected: expected.into(),
+    };
+    if lat_text.is_empty() || lon_text.is_empty() {
+        let (column, other) = if lat_text.is_empty() {
+            ("lat_deg", "lon_deg")
+        } else {
+            ("lon_deg", "lat_deg")
+        };
+        return Err(bad(
+            column,
+            "",
+            &format!("expected a value where {other} has one (a fix has both, or neither)"),
+        ));
+    }
+    let lat = rows.number(lat_col, "lat_deg")?;
+    let lon = rows.number(lon_col, "lon_deg")?;
+    if !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
+        return Err(bad(
+            "lat_deg",
+            lat_text,
+            "expected a latitude in -90..90 degrees",
+        ));
+    }
+    if !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
+        return Err(bad(
+            "lon_deg",
+            lon_text,
+            "expected a longitude in -180..180 degrees",
+        ));
+    }
+    Ok(Some((lat, lon)))
+}
+
 /// Reads a whole one-corner drive CSV into memory, with the reader's counters (a file with a
 /// `corner` column must hold a single corner; see [`read_drive_corners`] for several).
 pub fn read_drive(path: &Path) -> Result<(Drive, ReadStats), CsvError> {
@@ -536,6 +618,8 @@ pub fn read_drive(path: &Path) -> Result<(Drive, ReadStats), CsvError> {
 pub struct CornerDrives {
     /// The corners' drives.
     pub drives: Vec<(Option<Corner>, Drive)>,
+    /// Per drive (same order), its position fixes: (sample index, lat_deg, lon_deg).
+    pub fixes: Vec<Vec<(usize, f64, f64)>>,
     /// The reader's counters over all rows.
     pub stats: ReadStats,
 }
@@ -589,7 +673,10 @@ impl CornerDrives {
             Some(c) => self.drives.iter().position(|(k, _)| *k == Some(c)),
         };
         match index {
-            Some(i) => Ok(self.drives.swap_remove(i).1),
+            Some(i) => {
+                self.fixes.swap_remove(i);
+                Ok(self.drives.swap_remove(i).1)
+            }
             None => Err(CornerError::Absent {
                 path: path.to_path_buf(),
                 corner: corner.map_or("-", Corner::name),
@@ -620,28 +707,35 @@ pub fn count_corners(path: &Path) -> Result<Option<usize>, CsvError> {
 pub fn read_drive_corners(path: &Path) -> Result<CornerDrives, CsvError> {
     let mut reader = DriveReader::open(path)?;
     let mut per_corner: [Vec<DriveSample>; MAX_CORNERS] = Default::default();
+    let mut fixes: [Vec<(usize, f64, f64)>; MAX_CORNERS] = Default::default();
     let mut plain = Vec::new();
     while let Some((corner, s)) = reader.next_row()? {
-        match corner {
-            Some(c) => per_corner[c.index()].push(s),
-            None => plain.push(s),
+        let samples = match corner {
+            Some(c) => &mut per_corner[c.index()],
+            None => &mut plain,
+        };
+        if let Some((lat, lon)) = reader.position() {
+            fixes[corner.map_or(0, Corner::index)].push((samples.len(), lat, lon));
         }
+        samples.push(s);
     }
     let drive = |samples: Vec<DriveSample>| Drive {
         sample_rate_hz: Drive::rate_from_time(&samples).unwrap_or(200.0),
         samples,
     };
-    let drives: Vec<(Option<Corner>, Drive)> = if reader.has_corner_column() {
+    let (drives, fixes): (Vec<(Option<Corner>, Drive)>, Vec<_>) = if reader.has_corner_column() {
         Corner::ALL
             .into_iter()
             .zip(per_corner)
-            .filter(|(_, v)| !v.is_empty())
-            .map(|(c, v)| (Some(c), drive(v)))
-            .collect()
+            .zip(fixes)
+            .filter(|((_, v), _)| !v.is_empty())
+            .map(|((c, v), f)| ((Some(c), drive(v)), f))
+            .unzip()
     } else if plain.is_empty() {
-        Vec::new()
+        (Vec::new(), Vec::new())
     } else {
-        vec![(None, drive(plain))]
+        let [first, ..] = fixes;
+        (vec![(None, drive(plain))], vec![first])
     };
     if drives.is_empty() {
         return Err(CsvError::NoRows {
@@ -650,6 +744,7 @@ pub fn read_drive_corners(path: &Path) -> Result<CornerDrives, CsvError> {
     }
     Ok(CornerDrives {
         drives,
+        fixes,
         stats: reader.stats(),
     })
 }

@@ -95,6 +95,9 @@ fn calibrate(cal: &Drive, road_scale: f64, name: &str, with_truth: bool) -> Res<
         quarter_car: params,
         noise,
         arx: None,
+        // The sensors do not tell the geometry; the suite drives corners alone.
+        wheelbase_m: 2.7,
+        track_m: 1.55,
     };
     v.validate()
         .map_err(|e| format!("{name}: identified vehicle: {e}"))?;

@@ -125,10 +125,25 @@ pub struct VehicleConfig {
     /// ARX model of eqs. (1)–(2) for the paper's observer, when identified.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arx: Option<ArxModel>,
+    /// Distance from the front to the rear axle, m (the rear wheels meet the front's road this
+    /// far behind).
+    #[serde(default = "default_wheelbase")]
+    pub wheelbase_m: f64,
+    /// Distance between the left and right wheels of an axle, m.
+    #[serde(default = "default_track")]
+    pub track_m: f64,
 }
 
 fn default_rate() -> f64 {
     200.0
+}
+/// Wheelbase of a file without one: a mid-size car's, m.
+fn default_wheelbase() -> f64 {
+    2.7
+}
+/// Track of a file without one: a mid-size car's, m.
+fn default_track() -> f64 {
+    1.55
 }
 fn one() -> f64 {
     1.0
@@ -149,6 +164,13 @@ impl VehicleConfig {
     /// - `inove`: the paper's 1:5 rig car (m_s 2.27 kg, m_us 0.25 kg, k_s 1396 N/m,
     ///   k_t 12270 N/m, c ≈ 68.8 N·s/m; ER levels 40/68.8/100), roads scaled 1:5.
     pub fn preset(name: &str) -> Result<VehicleConfig> {
+        let (wheelbase_m, track_m) = match name {
+            "suv" => (2.9, 1.65),
+            "compact" => (2.5, 1.45),
+            // The 1:5 rig car.
+            "inove" => (0.54, 0.31),
+            _ => (default_wheelbase(), default_track()),
+        };
         let (m_s, m_us, k_s, k_t, levels, scale): (f64, f64, f64, f64, [f64; 3], f64) = match name {
             "sedan" => (
                 315.0,
@@ -197,6 +219,8 @@ impl VehicleConfig {
             },
             noise: SensorNoise::NONE,
             arx: None,
+            wheelbase_m,
+            track_m,
         })
     }
 
@@ -210,6 +234,8 @@ impl VehicleConfig {
             "10 .. 100000 Hz",
         )?;
         check_range("road_scale", self.road_scale, 1e-3, 1e3, "0.001 .. 1000")?;
+        check_range("wheelbase_m", self.wheelbase_m, 0.05, 20.0, "0.05 .. 20 m")?;
+        check_range("track_m", self.track_m, 0.05, 5.0, "0.05 .. 5 m")?;
         self.quarter_car.validate()?;
         self.noise.validate()?;
         if let Some(arx) = &self.arx {

@@ -7,8 +7,11 @@
 //!   variant.
 //! - [`PaperClassifier`]: the paper's roughness estimation and classification, eqs. (18)–(24)
 //!   and Table II.
+//! - [`Segmenter`]: a corner's estimates summarised per stretch of road (class, Gd(n0),
+//!   waviness, IRI, events per 100 m).
 
 pub(crate) mod paper_classifier;
+pub(crate) mod segments;
 pub(crate) mod spatial_classifier;
 
 pub use paper_classifier::{
@@ -16,6 +19,7 @@ pub use paper_classifier::{
     classify_literal, consistent_band_m2_per_hz, eq24_threshold_m2_per_hz, gd_n0_from_psd,
     literal_band_m2_per_hz,
 };
+pub use segments::{IRI_GRID_M, MAX_INVALID_FRACTION, Odometer, RoadSegment, Segmenter, Track};
 pub use spatial_classifier::{
     SpatialClassifier, SpatialClassifierSettings, SpatialDesign, SpatialMode,
 };

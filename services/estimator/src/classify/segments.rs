@@ -1,0 +1,537 @@
+//! Road segments: the per-sample estimates of one corner summarised per stretch of road of a
+//! fixed length (100 m by default) on the distance axis — what a map or a road agency uses.
+//!
+//! Distance is the corner's odometer (trapezoidal integral of its speed over its time), so it
+//! is correct at any speed and stands still at a stop. Per segment:
+//! - the class: the most frequent per-sample class (ties go to the rougher class), i.e. what
+//!   the car reported over most of the stretch;
+//! - Gd(n0) and waviness: medians of the samples that have them (histograms in class
+//!   coordinate and in w, so the per-sample path never allocates);
+//! - the IRI of the estimated road: the road resampled on a 0.1 m grid along the odometer and
+//!   run through the Golden Car ([`crate::iri::IriMeter`], 11 m lead-in at the start of the
+//!   drive; its state runs on across segments). Invalid road samples hold the last valid
+//!   height; a segment with more than [`MAX_INVALID_FRACTION`] of them gets no IRI;
+//! - the short events (potholes, bumps, joints) reported in it.
+//!
+//! A segment is complete when the odometer passes its end and the IRI meter has closed it
+//! (0.15 m later, the centre of its slope base); the last, partial segment comes out at
+//! [`Segmenter::finish`] when it covers at least half a segment (the IRI's own rule), so a
+//! drive of 250 m gives segments 0–100, 100–200 and 200–250.
+
+use crate::iri::{IriMeter, IriSegment};
+use crate::iso8608::{IsoClass, class_coordinate};
+use crate::pipeline::Estimate;
+use crate::{EstimatorError, Result};
+
+/// Grid step of the road resampled for the IRI, m.
+pub const IRI_GRID_M: f64 = 0.1;
+/// A segment whose road estimate is invalid on more than this fraction of its samples gets no
+/// IRI.
+pub const MAX_INVALID_FRACTION: f64 = 0.1;
+
+/// Bins of the Gd histogram: class coordinate −1.5 … 8.5 in steps of 1/50 class.
+const GD_BINS: usize = 500;
+const GD_LO: f64 = -1.5;
+const GD_STEP: f64 = 0.02;
+/// Bins of the waviness histogram: 0.5 … 4.5 in steps of 0.01.
+const W_BINS: usize = 400;
+const W_LO: f64 = 0.5;
+const W_STEP: f64 = 0.01;
+
+/// One road segment of one corner.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoadSegment {
+    /// Index of the segment along the drive (0 = the first `length_m`).
+    pub index: u64,
+    /// Start along the corner's odometer, m.
+    pub start_m: f64,
+    /// End, m (the last distance driven for a partial last segment).
+    pub end_m: f64,
+    /// Time the corner entered the segment, s.
+    pub t_start_s: f64,
+    /// Time of its last sample in the segment, s.
+    pub t_end_s: f64,
+    /// Most frequent class over the segment's samples; `None` when no sample had one.
+    pub class: Option<IsoClass>,
+    /// Median Gd(n0) of the samples that have one, m³; NaN when none did.
+    pub gd_n0_m3: f64,
+    /// Median waviness of the samples that have one; NaN when none did.
+    pub waviness: f64,
+    /// IRI of the estimated road over the segment, m/km; NaN when it cannot be given (the
+    /// 11 m lead-in, or too many invalid road samples).
+    pub iri_m_per_km: f64,
+    /// Short events reported in the segment.
+    pub events: u32,
+    /// Samples in the segment.
+    pub samples: u64,
+}
+
+/// The odometer of one corner: distance as the trapezoidal integral of speed over time.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Odometer {
+    last: Option<(f64, f64)>,
+    distance_m: f64,
+}
+
+impl Odometer {
+    /// Distance after the sample at `t_s` with speed `v_mps` (the first sample is at 0 m). A
+    /// non-finite or negative speed, or time that does not advance, adds nothing.
+    pub fn advance(&mut self, t_s: f64, v_mps: f64) -> f64 {
+        let v = if v_mps.is_finite() {
+            v_mps.max(0.0)
+        } else {
+            0.0
+        };
+        if let Some((t0, v0)) = self.last {
+            let dt = t_s - t0;
+            if dt.is_finite() && dt > 0.0 {
+                self.distance_m += 0.5 * (v0 + v) * dt;
+            }
+        }
+        if t_s.is_finite() {
+            self.last = Some((t_s, v));
+        }
+        self.distance_m
+    }
+
+    /// Distance so far, m.
+    pub fn distance_m(&self) -> f64 {
+        self.distance_m
+    }
+}
+
+/// Position fixes along the odometer (GNSS at its own rate), for the position of any
+/// distance: linear between the two fixes around it, the nearest fix beyond the first or the
+/// last (a car does not leave its road between two fixes; it is not extrapolated off it).
+#[derive(Debug, Clone, Default)]
+pub struct Track {
+    /// (distance, lat_deg, lon_deg), distance non-decreasing.
+    fixes: Vec<(f64, f64, f64)>,
+}
+
+impl Track {
+    /// A track from fixes at odometer distances (in drive order).
+    pub fn new(fixes: Vec<(f64, f64, f64)>) -> Track {
+        Track { fixes }
+    }
+
+    /// True without any fix.
+    pub fn is_empty(&self) -> bool {
+        self.fixes.is_empty()
+    }
+
+    /// (lat_deg, lon_deg) at `distance_m`; `None` without fixes.
+    pub fn at(&self, distance_m: f64) -> Option<(f64, f64)> {
+        let first = self.fixes.first()?;
+        let last = self.fixes.last()?;
+        if distance_m <= first.0 {
+            return Some((first.1, first.2));
+        }
+        if distance_m >= last.0 {
+            return Some((last.1, last.2));
+        }
+        let i = self.fixes.partition_point(|f| f.0 <= distance_m);
+        let (a, b) = (self.fixes[i - 1], self.fixes[i]);
+        let f = if b.0 > a.0 {
+            (distance_m - a.0) / (b.0 - a.0)
+        } else {
+            0.0
+        };
+        Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
+    }
+}
+
+/// A histogram on a fixed grid, for medians without storing the values.
+#[derive(Debug, Clone)]
+struct Histogram {
+    counts: Vec<u32>,
+    lo: f64,
+    step: f64,
+    total: u64,
+}
+
+impl Histogram {
+    fn new(bins: usize, lo: f64, step: f64) -> Histogram {
+        Histogram {
+            counts: vec![0; bins],
+            lo,
+            step,
+            total: 0,
+        }
+    }
+
+    fn add(&mut self, x: f64) {
+        if !x.is_finite() {
+            return;
+        }
+        let last = self.counts.len() - 1;
+        let i = ((x - self.lo) / self.step).floor().clamp(0.0, last as f64) as usize;
+        self.counts[i] = self.counts[i].saturating_add(1);
+        self.total += 1;
+    }
+
+    /// Median (centre of the bin holding it); NaN when empty.
+    fn median(&self) -> f64 {
+        if self.total == 0 {
+            return f64::NAN;
+        }
+        let half = self.total.div_ceil(2);
+        let mut seen = 0u64;
+        for (i, c) in self.counts.iter().enumerate() {
+            seen += u64::from(*c);
+            if seen >= half {
+                return self.lo + (i as f64 + 0.5) * self.step;
+            }
+        }
+        f64::NAN
+    }
+
+    fn clear(&mut self) {
+        self.counts.fill(0);
+        self.total = 0;
+    }
+}
+
+/// What is gathered over one segment.
+#[derive(Debug, Clone)]
+struct Tally {
+    index: u64,
+    t_start_s: f64,
+    t_end_s: f64,
+    end_m: f64,
+    classes: [u64; 8],
+    gd: Histogram,
+    waviness: Histogram,
+    events: u32,
+    samples: u64,
+    invalid: u64,
+}
+
+impl Tally {
+    fn new() -> Tally {
+        Tally {
+            index: 0,
+            t_start_s: f64::NAN,
+            t_end_s: f64::NAN,
+            end_m: 0.0,
+            classes: [0; 8],
+            gd: Histogram::new(GD_BINS, GD_LO, GD_STEP),
+            waviness: Histogram::new(W_BINS, W_LO, W_STEP),
+            events: 0,
+            samples: 0,
+            invalid: 0,
+        }
+    }
+
+    fn restart(&mut self, index: u64) {
+        self.index = index;
+        self.t_start_s = f64::NAN;
+        self.t_end_s = f64::NAN;
+        self.classes = [0; 8];
+        self.gd.clear();
+        self.waviness.clear();
+        self.events = 0;
+        self.samples = 0;
+        self.invalid = 0;
+    }
+
+    fn add(&mut self, e: &Estimate, distance_m: f64) {
+        if self.samples == 0 {
+            self.t_start_s = e.t_s;
+        }
+        self.t_end_s = e.t_s;
+        self.end_m = distance_m;
+        self.samples += 1;
+        let r = &e.roughness;
+        if let Some(c) = r.class {
+            self.classes[c.index()] += 1;
+        }
+        if r.gd_n0_m3.is_finite() && r.gd_n0_m3 > 0.0 {
+            self.gd.add(class_coordinate(r.gd_n0_m3));
+        }
+        if r.waviness.is_finite() && r.waviness > 0.0 {
+            self.waviness.add(r.waviness);
+        }
+        if r.event.is_some() {
+            self.events += 1;
+        }
+        if !(e.road.valid && e.road.z_r_hat_m.is_finite()) {
+            self.invalid += 1;
+        }
+    }
+
+    fn summary(&self, length_m: f64, end_m: f64, iri: Option<&IriSegment>) -> RoadSegment {
+        // Most frequent class; the rougher one on a tie.
+        let class = (0..8)
+            .rev()
+            .max_by_key(|&i| self.classes[i])
+            .filter(|&i| self.classes[i] > 0)
+            .and_then(IsoClass::from_index);
+        let gd_coordinate = self.gd.median();
+        let trusted = (self.invalid as f64) <= MAX_INVALID_FRACTION * self.samples as f64;
+        RoadSegment {
+            index: self.index,
+            start_m: self.index as f64 * length_m,
+            end_m,
+            t_start_s: self.t_start_s,
+            t_end_s: self.t_end_s,
+            class,
+            gd_n0_m3: 16e-6 * 4f64.powf(gd_coordinate),
+            waviness: self.waviness.median(),
+            iri_m_per_km: match iri {
+                Some(s) if trusted => s.iri_m_per_km,
+                _ => f64::NAN,
+            },
+            events: self.events,
+            samples: self.samples,
+        }
+    }
+}
+
+/// Streaming segment summaries of one corner's estimates.
+#[derive(Debug, Clone)]
+pub struct Segmenter {
+    length_m: f64,
+    odometer: Odometer,
+    current: Tally,
+    /// The segment the odometer has left, waiting for its IRI.
+    closed: Option<Tally>,
+    meter: IriMeter,
+    /// Last grid point fed to the IRI meter (index), and the last (distance, valid height).
+    grid_next: u64,
+    last_road: Option<(f64, f64)>,
+}
+
+impl Segmenter {
+    /// A segmenter of `length_m` segments (≥ 10 m).
+    pub fn new(length_m: f64) -> Result<Segmenter> {
+        if !(length_m.is_finite() && (10.0..=1e6).contains(&length_m)) {
+            return Err(EstimatorError::OutOfRange {
+                name: "segment length_m",
+                value: length_m,
+                expected: "10 m to 1000 km",
+            });
+        }
+        Ok(Segmenter {
+            length_m,
+            odometer: Odometer::default(),
+            current: Tally::new(),
+            closed: None,
+            meter: IriMeter::new(IRI_GRID_M, 0.0, length_m)?,
+            grid_next: 0,
+            last_road: None,
+        })
+    }
+
+    /// Segment length, m.
+    pub fn length_m(&self) -> f64 {
+        self.length_m
+    }
+
+    /// Distance driven so far, m.
+    pub fn distance_m(&self) -> f64 {
+        self.odometer.distance_m()
+    }
+
+    /// Adds the next estimate of the corner (in time order); calls `out` for each segment it
+    /// completes. Allocation-free.
+    pub fn push(&mut self, e: &Estimate, out: &mut impl FnMut(RoadSegment)) {
+        let x = self.odometer.advance(e.t_s, e.v_mps);
+        let index = (x / self.length_m).floor() as u64;
+        if index != self.current.index && self.current.samples > 0 {
+            // The odometer has left the segment: it waits for the IRI meter to close it too.
+            if let Some(prev) = self.closed.take() {
+                let end = (prev.index + 1) as f64 * self.length_m;
+                out(prev.summary(self.length_m, end, None));
+            }
+            let mut next = Tally::new();
+            std::mem::swap(&mut next, &mut self.current);
+            self.closed = Some(next);
+            self.current.restart(index);
+        } else if self.current.samples == 0 {
+            self.current.restart(index);
+        }
+        self.current.add(e, x);
+        self.feed_iri(x, e, out);
+    }
+
+    /// The road height at this sample onto the IRI grid, up to distance `x`.
+    fn feed_iri(&mut self, x: f64, e: &Estimate, out: &mut impl FnMut(RoadSegment)) {
+        let valid = e.road.valid && e.road.z_r_hat_m.is_finite();
+        let z = if valid {
+            e.road.z_r_hat_m
+        } else {
+            match self.last_road {
+                Some((_, z)) => z,
+                None => return,
+            }
+        };
+        let (x0, z0) = self.last_road.unwrap_or((x, z));
+        self.last_road = Some((x, z));
+        let closed = &mut self.closed;
+        let length_m = self.length_m;
+        while (self.grid_next as f64) * IRI_GRID_M <= x {
+            let xi = self.grid_next as f64 * IRI_GRID_M;
+            let f = if x > x0 {
+                ((xi - x0) / (x - x0)).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            self.grid_next += 1;
+            let zi = z0 + f * (z - z0);
+            // A finite height is never refused; the meter's segments close ours.
+            let _ = self.meter.push(zi, &mut |seg: IriSegment| {
+                if let Some(t) = closed.take() {
+                    let end = (t.index + 1) as f64 * length_m;
+                    out(t.summary(length_m, end, Some(&seg)));
+                }
+            });
+        }
+    }
+
+    /// Ends the drive: the segment still waiting for its IRI, then the partial last one when it
+    /// covers at least half a segment.
+    pub fn finish(&mut self, out: &mut impl FnMut(RoadSegment)) {
+        let summary = self.meter.finish().ok();
+        let last_iri = summary.as_ref().and_then(|s| s.last_segment);
+        if let Some(t) = self.closed.take() {
+            let end = (t.index + 1) as f64 * self.length_m;
+            // Its IRI segment is the meter's last one when the drive ended just past it.
+            let iri =
+                last_iri.filter(|s| (s.start_m - t.index as f64 * self.length_m).abs() < 1e-6);
+            out(t.summary(self.length_m, end, iri.as_ref()));
+        }
+        let t = &self.current;
+        let covered = t.end_m - t.index as f64 * self.length_m;
+        if t.samples > 0 && covered >= 0.5 * self.length_m * (1.0 - 1e-9) {
+            let iri =
+                last_iri.filter(|s| (s.start_m - t.index as f64 * self.length_m).abs() < 1e-6);
+            out(t.summary(self.length_m, t.end_m, iri.as_ref()));
+        }
+        self.current.samples = 0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::{FeatureKind, RoadEvent, RoadOutput, Roughness};
+
+    fn estimate(t: f64, v: f64, z: f64, class: IsoClass, gd: f64, event: bool) -> Estimate {
+        Estimate {
+            t_s: t,
+            v_mps: v,
+            road: RoadOutput {
+                z_r_hat_m: z,
+                valid: true,
+            },
+            roughness: Roughness {
+                gd_n0_m3: gd,
+                class: Some(class),
+                waviness: 2.0,
+                event: event.then_some(RoadEvent {
+                    kind: FeatureKind::Pothole,
+                    height_m: -0.03,
+                    length_m: 0.5,
+                    distance_m: 0.0,
+                }),
+                ..Roughness::default()
+            },
+            ..Estimate::default()
+        }
+    }
+
+    fn run(n: usize, dt: f64, f: impl Fn(usize, f64) -> Estimate) -> Vec<RoadSegment> {
+        let mut s = Segmenter::new(100.0).unwrap();
+        let mut out = Vec::new();
+        for k in 0..n {
+            s.push(&f(k, k as f64 * dt), &mut |seg| out.push(seg));
+        }
+        s.finish(&mut |seg| out.push(seg));
+        out
+    }
+
+    #[test]
+    fn segments_follow_the_odometer_with_class_gd_and_events() {
+        // 10 m/s for 25.1 s at 200 Hz: 251 m -> 0-100, 100-200, 200-251.
+        let c = IsoClass::C;
+        let segs = run(5021, 0.005, |k, t| {
+            let class = if t < 10.0 { c } else { IsoClass::D };
+            estimate(t, 10.0, 0.0, class, class.gd_geometric_mean_m3(), k == 3000)
+        });
+        assert_eq!(segs.len(), 3, "{segs:?}");
+        assert_eq!(segs[0].start_m, 0.0);
+        assert_eq!(segs[0].end_m, 100.0);
+        assert_eq!(segs[0].class, Some(c));
+        assert!((segs[0].gd_n0_m3 / c.gd_geometric_mean_m3() - 1.0).abs() < 0.03);
+        assert!((segs[0].t_end_s - 10.0).abs() < 0.01, "{:?}", segs[0]);
+        assert_eq!(segs[1].class, Some(IsoClass::D));
+        assert_eq!(segs[1].events, 1);
+        assert_eq!(segs[0].events + segs[2].events, 0);
+        assert!((segs[2].end_m - 251.0).abs() < 1e-9, "{:?}", segs[2]);
+        assert!((segs[1].waviness - 2.0).abs() < 0.01);
+        // A flat road: IRI 0 once the lead-in has passed, in every segment.
+        for s in &segs {
+            assert!(s.iri_m_per_km.abs() < 1e-9, "{s:?}");
+        }
+    }
+
+    #[test]
+    fn iri_of_a_sine_road_matches_the_profile_meter() {
+        // The same road given to the profile meter directly on its grid.
+        let v = 20.0;
+        let dt = 0.005;
+        let n = 12001; // 1200 m
+        let z = |x: f64| 0.004 * (2.0 * std::f64::consts::PI * x / 5.0).sin();
+        let segs = run(n, dt, |_, t| {
+            estimate(t, v, z(v * t), IsoClass::C, 2.5e-4, false)
+        });
+        let grid: Vec<f64> = (0..=12000).map(|i| z(i as f64 * IRI_GRID_M)).collect();
+        let reference = crate::iri::iri_profile(&grid, IRI_GRID_M, 0.0, 100.0).unwrap();
+        assert_eq!(segs.len(), 12);
+        for (s, r) in segs.iter().zip(&reference.segments) {
+            // Linear interpolation of 0.1 m road samples onto the 0.1 m grid: equal up to the
+            // interpolation of a 5 m sine.
+            assert!(
+                (s.iri_m_per_km / r.iri_m_per_km - 1.0).abs() < 0.01,
+                "{s:?} vs {r:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_stop_adds_no_distance_and_invalid_road_drops_the_iri() {
+        let segs = run(6001, 0.01, |k, t| {
+            // 10 m/s, a 10 s stop from 25 s (at 250 m), 10 m/s again.
+            let v = if (2500..3500).contains(&k) { 0.0 } else { 10.0 };
+            let mut e = estimate(t, v, 0.001, IsoClass::B, 6.4e-5, false);
+            // The second 100 m: road invalid on a third of its samples.
+            if (1000..1700).contains(&k) && k % 3 == 0 {
+                e.road.valid = false;
+            }
+            e
+        });
+        // 50 s of which 10 standing: 500 m -> 5 segments.
+        assert_eq!(segs.len(), 5, "{segs:?}");
+        assert!(segs[1].iri_m_per_km.is_nan(), "{:?}", segs[1]);
+        assert!(segs[0].iri_m_per_km.is_finite());
+        // The stop lies in segment 2 (200-300 m): it lasts 10 s longer than the others.
+        assert!(segs[2].t_end_s - segs[2].t_start_s > 19.0, "{:?}", segs[2]);
+    }
+
+    #[test]
+    fn positions_interpolate_along_the_odometer_and_hold_at_the_ends() {
+        let t = Track::new(vec![(10.0, 45.0, 5.0), (110.0, 45.001, 5.002)]);
+        assert_eq!(t.at(0.0), Some((45.0, 5.0)));
+        let (lat, lon) = t.at(60.0).unwrap();
+        assert!((lat - 45.0005).abs() < 1e-12 && (lon - 5.001).abs() < 1e-12);
+        assert_eq!(t.at(500.0), Some((45.001, 5.002)));
+        assert_eq!(Track::default().at(1.0), None);
+    }
+
+    #[test]
+    fn bad_lengths_are_refused() {
+        assert!(Segmenter::new(5.0).is_err());
+        assert!(Segmenter::new(f64::NAN).is_err());
+    }
+}
