@@ -72,19 +72,7 @@ pub fn run(
     pipeline.finish(&mut |e| estimates.push(e));
     let secs = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let scored: Vec<ScoredSample> = drive
-        .samples
-        .iter()
-        .zip(&estimates)
-        .map(|(s, e)| ScoredSample {
-            t_s: s.m.t_s,
-            v_mps: s.m.v_mps,
-            class_true: s.class_true,
-            class_hat: e.roughness.class,
-            z_r_true_m: s.z_r_true_m,
-            z_r_hat_m: e.road.z_r_hat_m,
-        })
-        .collect();
+    let scored = ScoredSample::pair(&drive.samples, &estimates);
     let theta = (!theta.times_s.is_empty()).then_some(theta);
     let evaluation = metrics::evaluate(&scored, theta.as_ref(), &EvaluationOptions::default());
     Ok(Run {

@@ -42,6 +42,20 @@ fn four_corner_drive(dir: &Path) -> (Vec<PathBuf>, PathBuf) {
     (parts, merged)
 }
 
+/// Each corner's rows of `file` (estimates with a corner column) are the replay of that corner's
+/// recording alone, byte for byte.
+fn each_corner_is_its_recording(dir: &Path, parts: &[PathBuf], file: &Path) {
+    for ((corner, _, _), part) in CORNERS.iter().zip(parts) {
+        let alone = dir.join(format!("{corner}-est.csv"));
+        replay(part, &alone);
+        assert!(
+            std::fs::read_to_string(&alone).unwrap() == rows_of_corner(file, corner),
+            "corner {corner} of {} differs from its recording replayed alone",
+            file.display()
+        );
+    }
+}
+
 fn run(args: &[&str]) -> std::process::Output {
     Command::new(roadprof()).args(args).output().unwrap()
 }
@@ -51,29 +65,14 @@ fn each_corner_of_a_drive_replays_as_its_own_recording() {
     let dir = scratch(&unique("corners-offline"));
     let (parts, merged) = four_corner_drive(&dir);
     let out = dir.join("four-est.csv");
-    let r = run(&[
-        "replay",
-        merged.to_str().unwrap(),
-        "--vehicle",
-        "sedan",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let stderr = String::from_utf8_lossy(&r.stderr);
-    assert!(r.status.success(), "{stderr}");
+    let (ok, stderr) = with_sedan("replay", &merged, &out);
+    assert!(ok, "{stderr}");
     assert!(
         stderr.contains("corner RR: 1500 rows; ends at t_s"),
         "{stderr}"
     );
     assert!(stderr.contains("corner FL: 2400 rows\n"), "{stderr}");
-    for ((corner, _, _), part) in CORNERS.iter().zip(&parts) {
-        let alone = dir.join(format!("{corner}-est.csv"));
-        replay(part, &alone);
-        assert!(
-            std::fs::read_to_string(&alone).unwrap() == rows_of_corner(&out, corner),
-            "corner {corner} of the merged drive differs from its recording replayed alone"
-        );
-    }
+    each_corner_is_its_recording(&dir, &parts, &out);
 
     // evaluate: one result per corner, in corner order; --corner picks one.
     let r = run(&[
@@ -226,14 +225,7 @@ fn the_pipeline_gives_each_corner_of_a_drive_its_own_channels() {
         "{log}"
     );
     assert!(log.contains("corner RR ends at t_s"), "{log}");
-    for ((corner, _, _), part) in CORNERS.iter().zip(&parts) {
-        let alone = dir.join(format!("{corner}-est.csv"));
-        replay(part, &alone);
-        assert!(
-            std::fs::read_to_string(&alone).unwrap() == rows_of_corner(&states, corner),
-            "corner {corner} through the services differs from its recording replayed alone"
-        );
-    }
+    each_corner_is_its_recording(&dir, &parts, &states);
     let left = leftovers(&prefix(&id));
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }

@@ -100,16 +100,8 @@ fn segments_carry_class_iri_events_and_position() {
     let drive = dir.join("drive.csv");
     with_positions(&full, &drive, 200);
     let out = dir.join("segments.csv");
-    let r = run(&[
-        "segments",
-        drive.to_str().unwrap(),
-        "--vehicle",
-        "sedan",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let stderr = String::from_utf8_lossy(&r.stderr);
-    assert!(r.status.success(), "{stderr}");
+    let (ok, stderr) = with_sedan("segments", &drive, &out);
+    assert!(ok, "{stderr}");
     let header = std::fs::read_to_string(&out).unwrap();
     assert!(header.starts_with(
         "corner,start_m,end_m,t_start_s,t_end_s,class,gd_n0_m3,waviness,iri_m_per_km,events,lat_deg,lon_deg\n"
@@ -188,31 +180,15 @@ fn bad_positions_are_named_with_file_line_and_column() {
         let name = expected.split(':').next().unwrap();
         let path = dir.join(name);
         std::fs::write(&path, edited.join("\n") + "\n").unwrap();
-        let r = run(&[
-            "segments",
-            path.to_str().unwrap(),
-            "--vehicle",
-            "sedan",
-            "--out",
-            "-",
-        ]);
-        let stderr = String::from_utf8_lossy(&r.stderr);
-        assert!(!r.status.success());
+        let (ok, stderr) = with_sedan("segments", &path, Path::new("-"));
+        assert!(!ok);
         assert!(stderr.contains(expected), "{stderr}");
     }
     lines[0] = lines[0].replace(",lon_deg", ",lon");
     let path = dir.join("half.csv");
     std::fs::write(&path, lines.join("\n") + "\n").unwrap();
-    let r = run(&[
-        "replay",
-        path.to_str().unwrap(),
-        "--vehicle",
-        "sedan",
-        "--out",
-        "-",
-    ]);
-    let stderr = String::from_utf8_lossy(&r.stderr);
-    assert!(!r.status.success());
+    let (ok, stderr) = with_sedan("replay", &path, Path::new("-"));
+    assert!(!ok);
     assert!(
         stderr.contains("half.csv:1: missing column 'lon_deg'"),
         "{stderr}"

@@ -550,19 +550,7 @@ fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Est
 }
 
 fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
-    let scored: Vec<ScoredSample> = drive
-        .samples
-        .iter()
-        .zip(est)
-        .map(|(s, e)| ScoredSample {
-            t_s: s.m.t_s,
-            v_mps: s.m.v_mps,
-            class_true: s.class_true,
-            class_hat: e.roughness.class,
-            z_r_true_m: s.z_r_true_m,
-            z_r_hat_m: e.road.z_r_hat_m,
-        })
-        .collect();
+    let scored = ScoredSample::pair(&drive.samples, est);
     let ev = evaluate(&scored, None, &EvaluationOptions::default());
     let count = |f: Option<f64>| (f.unwrap_or(0.0) * ev.scored_samples as f64).round() as u64;
     let mut t = Tally {

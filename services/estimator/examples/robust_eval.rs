@@ -150,18 +150,7 @@ fn run(
     }
     pipe.finish(&mut |e| est.push(e));
     let secs = t0.elapsed().as_secs_f64();
-    let scored: Vec<ScoredSample> = samples
-        .iter()
-        .zip(&est)
-        .map(|(s, e)| ScoredSample {
-            t_s: s.m.t_s,
-            v_mps: s.m.v_mps,
-            class_true: s.class_true,
-            class_hat: e.roughness.class,
-            z_r_true_m: s.z_r_true_m,
-            z_r_hat_m: e.road.z_r_hat_m,
-        })
-        .collect();
+    let scored = ScoredSample::pair(samples, &est);
     if std::env::var("RUNS").is_ok() {
         print_wrong_runs(&scored);
     }

@@ -89,18 +89,7 @@ fn accuracy(vehicle: &VehicleConfig, samples: &[DriveSample]) -> f64 {
         }
     }
     pipe.finish(&mut |e| est.push(e));
-    let scored: Vec<ScoredSample> = samples
-        .iter()
-        .zip(&est)
-        .map(|(s, e)| ScoredSample {
-            t_s: s.m.t_s,
-            v_mps: s.m.v_mps,
-            class_true: s.class_true,
-            class_hat: e.roughness.class,
-            z_r_true_m: s.z_r_true_m,
-            z_r_hat_m: e.road.z_r_hat_m,
-        })
-        .collect();
+    let scored = ScoredSample::pair(samples, &est);
     100.0
         * evaluate(&scored, None, &EvaluationOptions::default())
             .overall_accuracy

@@ -206,18 +206,7 @@ fn main() {
 }
 
 fn score(acc: &mut Acc, road: &RoadSpec, samples: &[DriveSample], est: &[Estimate], fs: f64) {
-    let scored: Vec<ScoredSample> = samples
-        .iter()
-        .zip(est)
-        .map(|(s, e)| ScoredSample {
-            t_s: s.m.t_s,
-            v_mps: s.m.v_mps,
-            class_true: s.class_true,
-            class_hat: e.roughness.class,
-            z_r_true_m: s.z_r_true_m,
-            z_r_hat_m: e.road.z_r_hat_m,
-        })
-        .collect();
+    let scored = ScoredSample::pair(samples, est);
     let ev = evaluate(&scored, None, &EvaluationOptions::default());
     let n = ev.scored_samples;
     acc.scored += n;

@@ -48,6 +48,32 @@ pub struct ScoredSample {
     pub z_r_hat_m: f64,
 }
 
+impl ScoredSample {
+    /// A drive's sample paired with the estimate of that sample.
+    pub fn of(sample: &crate::drive::DriveSample, estimate: &crate::pipeline::Estimate) -> Self {
+        ScoredSample {
+            t_s: sample.m.t_s,
+            v_mps: sample.m.v_mps,
+            class_true: sample.class_true,
+            class_hat: estimate.roughness.class,
+            z_r_true_m: sample.z_r_true_m,
+            z_r_hat_m: estimate.road.z_r_hat_m,
+        }
+    }
+
+    /// Every sample of a drive paired with its estimate (one estimate per sample, in order).
+    pub fn pair(
+        samples: &[crate::drive::DriveSample],
+        estimates: &[crate::pipeline::Estimate],
+    ) -> Vec<Self> {
+        samples
+            .iter()
+            .zip(estimates)
+            .map(|(s, e)| ScoredSample::of(s, e))
+            .collect()
+    }
+}
+
 /// The observer's adaptive parameters over time: `values[i]` is θ at `times_s[i]` (one row per
 /// time, all rows the same length). Rows beyond the shorter of the two vectors are ignored.
 #[derive(Debug, Clone, PartialEq, Default)]

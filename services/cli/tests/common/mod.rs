@@ -337,3 +337,19 @@ pub fn rows_of_corner(file: &Path, corner: &str) -> String {
     }
     out
 }
+
+/// Runs `roadprof COMMAND DRIVE --vehicle sedan --out OUT` (`-` = standard output); returns
+/// whether it succeeded and its standard error.
+pub fn with_sedan(command: &str, drive: &Path, out: &Path) -> (bool, String) {
+    let r = Command::new(roadprof())
+        .arg(command)
+        .arg(drive)
+        .args(["--vehicle", "sedan", "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    (
+        r.status.success(),
+        String::from_utf8_lossy(&r.stderr).into_owned(),
+    )
+}
