@@ -4,7 +4,9 @@
 //! ```text
 //! cargo run --release -p roadprof-estimator --example realworld_suite -- \
 //!     [--quick] [--seeds N] [--cars sedan,suv,compact,inove] [--conditions urban,highway,...]
-//!     [--duration S] [--jobs N] [--out DIR]
+//!     [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--first-seed N]
+//!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
+//!     [--by-distance]
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
@@ -502,6 +504,8 @@ struct Tally {
     w_err: Vec<f32>,
     event_samples: u64,
     event_right: u64,
+    /// (scored samples, misclassified) by distance into the stretch: < 2, 5, 10, 25, 50 m, rest.
+    diag: [[u64; 2]; 6],
 }
 
 impl Tally {
@@ -514,6 +518,10 @@ impl Tally {
         self.w_err.extend_from_slice(&o.w_err);
         self.event_samples += o.event_samples;
         self.event_right += o.event_right;
+        for i in 0..6 {
+            self.diag[i][0] += o.diag[i][0];
+            self.diag[i][1] += o.diag[i][1];
+        }
     }
 }
 
@@ -569,9 +577,25 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
         within_one: count(ev.within_one_class),
         ..Tally::default()
     };
+    let mut prev_st: Option<*const roadprof_estimator::sim::road_ifft::Stretch> = None;
+    let mut x_change = 0.0;
     for (s, e) in drive.samples.iter().zip(est) {
         let Some(truth) = s.class_true else { continue };
         let x = plan.drive.distance_at(s.m.t_s);
+        if let Some(st) = plan.drive.road.stretch_at(x) {
+            let p = st as *const _;
+            if prev_st != Some(p) {
+                prev_st = Some(p);
+                x_change = x;
+            }
+            let d = x - x_change;
+            let bin = [2.0, 5.0, 10.0, 25.0, 50.0, f64::INFINITY]
+                .iter()
+                .position(|&b| d < b)
+                .unwrap();
+            t.diag[bin][0] += 1;
+            t.diag[bin][1] += u64::from(e.roughness.class != Some(truth));
+        }
         if plan.drive.road.event_at(x).is_some() {
             t.event_samples += 1;
             t.event_right += u64::from(e.roughness.class == Some(truth));
@@ -749,6 +773,11 @@ fn utc_now() -> String {
 struct Args {
     quick: bool,
     seeds: u64,
+    /// First seed (`--first-seed`; seeds are first..first + seeds).
+    first_seed: u64,
+    /// `--by-distance`: print the misclassified share by distance into the stretch (how much
+    /// of the error is detection delay after a change and how much is the stable stretch).
+    by_distance: bool,
     cars: Vec<String>,
     conditions: Option<Vec<String>>,
     duration_s: Option<f64>,
@@ -764,6 +793,8 @@ fn parse_args() -> Res<Args> {
     let mut a = Args {
         quick: false,
         seeds: 5,
+        first_seed: 1,
+        by_distance: false,
         cars: PRESET_NAMES.iter().map(|s| s.to_string()).collect(),
         conditions: None,
         duration_s: None,
@@ -789,6 +820,23 @@ fn parse_args() -> Res<Args> {
                 a.seeds = num(val()?, "--seeds")? as u64;
                 seeds_given = true;
             }
+            "--by-distance" => a.by_distance = true,
+            "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
+            "--spatial" => {
+                // KEY=VALUE on the spatial classifier's settings (a JSON value), e.g.
+                // --spatial max_average_m=100
+                let kv = val()?;
+                let (k, v) = kv.split_once('=').ok_or("--spatial: expected KEY=VALUE")?;
+                let mut j = serde_json::to_value(&a.settings.classifier.spatial)
+                    .map_err(|e| e.to_string())?;
+                let v: serde_json::Value =
+                    serde_json::from_str(v).map_err(|e| format!("--spatial {kv}: {e}"))?;
+                j[k] = v;
+                let mode = a.settings.classifier.spatial.mode;
+                a.settings.classifier.spatial =
+                    serde_json::from_value(j).map_err(|e| format!("--spatial {kv}: {e}"))?;
+                a.settings.classifier.spatial.mode = mode;
+            }
             "--cars" => a.cars = list(val()?),
             "--conditions" => a.conditions = Some(list(val()?)),
             "--duration" => a.duration_s = Some(num(val()?, "--duration")?),
@@ -812,7 +860,8 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M]"
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--first-seed N] [--spatial KEY=VALUE] [--by-distance]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
@@ -857,7 +906,7 @@ fn real_main() -> Res<()> {
         .iter()
         .map(|n| VehicleConfig::preset(n).map_err(|e| e.to_string()))
         .collect::<Res<_>>()?;
-    let seeds: Vec<u64> = (1..=args.seeds).collect();
+    let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
     let classes = [
         IsoClass::A,
         IsoClass::B,
@@ -987,6 +1036,23 @@ fn real_main() -> Res<()> {
             }
             per_car.push((car.name.clone(), pct(c.right, c.scored)));
             all.add(&c);
+        }
+        if args.by_distance {
+            let tot: u64 = all.diag.iter().map(|d| d[1]).sum();
+            eprintln!(
+                "{:15} misclassified % at < 2, 5, 10, 25, 50, > 50 m into the stretch: {} | share of the errors, %: {}",
+                cond.name,
+                all.diag
+                    .iter()
+                    .map(|d| format!("{:5.1}", 100.0 * d[1] as f64 / d[0].max(1) as f64))
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                all.diag
+                    .iter()
+                    .map(|d| format!("{:4.0}", 100.0 * d[1] as f64 / tot.max(1) as f64))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            );
         }
         rows.push(ConditionRow {
             name: cond.name.into(),
