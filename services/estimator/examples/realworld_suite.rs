@@ -583,7 +583,7 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
             let bin = [2.0, 5.0, 10.0, 25.0, 50.0, f64::INFINITY]
                 .iter()
                 .position(|&b| d < b)
-                .unwrap();
+                .unwrap_or(5);
             t.diag[bin][0] += 1;
             t.diag[bin][1] += u64::from(e.roughness.class != Some(truth));
         }
