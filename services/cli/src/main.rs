@@ -28,6 +28,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use roadprof_estimator::classify::Odometer;
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{
     ArxSettings, Prefilter, SelfCalibSettings, identify_arx, identify_quarter_car, kalman_road,
@@ -36,6 +37,8 @@ use roadprof_estimator::identify::{
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::observe::KalmanSettings;
+use roadprof_estimator::pipeline::Estimate;
+use roadprof_estimator::preview::RoadBehind;
 use roadprof_estimator::sim::{SCENARIO_NAMES, SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
@@ -656,10 +659,14 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     // A drive of several corners keeps its corner column; each corner has its own estimators
     // and its rows come out in the order its estimates are due.
     let mut writer = if reader.has_corner_column() {
-        EstimateWriter::with_corner_column(sink)?
+        EstimateWriter::with_corner_and_preview_columns(sink)?
     } else {
         EstimateWriter::new(sink)?
     };
+    // Rear-axle preview: each front corner's road on its odometer, read by the rear corner of
+    // its side a wheelbase behind.
+    let behind_span_m = vehicle.wheelbase_m + 20.0;
+    let mut fronts: [Option<RoadBehind>; 2] = [None, None];
     let mut corners: [Option<CornerReplay>; MAX_CORNERS] = Default::default();
     let size = std::fs::metadata(&a.drive).map(|m| m.len()).unwrap_or(0);
     let bar = progress(size / 110 + 1, "replay");
@@ -676,13 +683,16 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
                 pipeline: build()?,
                 rows: 0,
                 last_t_s: f64::NAN,
+                odometer: Odometer::default(),
             });
         }
         let Some(c) = slot else { continue };
         c.rows += 1;
         c.last_t_s = sample.m.t_s;
         if let Some(e) = c.pipeline.push(&sample.m) {
-            writer.write_corner(corner.unwrap_or(Corner::FL), &e)?;
+            let corner = corner.unwrap_or(Corner::FL);
+            let preview = c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
+            writer.write_corner_preview(corner, &e, preview)?;
         }
         rows += 1;
         if rows.is_multiple_of(8192) {
@@ -692,11 +702,15 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let mut io_err = None;
     for (corner, c) in Corner::ALL.into_iter().zip(&mut corners) {
         if let Some(c) = c {
-            c.pipeline.finish(&mut |e| {
-                if let Err(err) = writer.write_corner(corner, &e) {
+            let mut rest = Vec::new();
+            c.pipeline.finish(&mut |e| rest.push(e));
+            for e in rest {
+                let preview =
+                    c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
+                if let Err(err) = writer.write_corner_preview(corner, &e, preview) {
                     io_err.get_or_insert(err);
                 }
-            });
+            }
         }
     }
     if let Some(err) = io_err {
@@ -733,6 +747,36 @@ struct CornerReplay {
     pipeline: roadprof_estimator::pipeline::Pipeline,
     rows: u64,
     last_t_s: f64,
+    odometer: Odometer,
+}
+
+impl CornerReplay {
+    /// Advances this corner's odometer to estimate `e`; a front corner stores its road for the
+    /// rear of its side, a rear corner reads the road under it (`None` for front corners and
+    /// where the front has not been there yet, or no longer holds it).
+    fn preview(
+        &mut self,
+        corner: Corner,
+        e: &Estimate,
+        fronts: &mut [Option<RoadBehind>; 2],
+        wheelbase_m: f64,
+        span_m: f64,
+    ) -> Option<f64> {
+        let x = self.odometer.advance(e.t_s, e.v_mps);
+        let side = corner.index() % 2;
+        if corner.index() < 2 {
+            let behind = match &mut fronts[side] {
+                Some(b) => b,
+                empty => empty.insert(RoadBehind::new(0.05, span_m).ok()?),
+            };
+            if e.road.valid {
+                behind.push(x, e.road.z_r_hat_m);
+            }
+            None
+        } else {
+            fronts[side].as_ref()?.at(x - wheelbase_m)
+        }
+    }
 }
 
 /// Prints the rows of each corner of a multi-corner replay, and which corners end early.

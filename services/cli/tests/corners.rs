@@ -229,3 +229,115 @@ fn the_pipeline_gives_each_corner_of_a_drive_its_own_channels() {
     let left = leftovers(&prefix(&id));
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }
+
+/// Two cascaded first-order high-passes at `fc_hz` (what "above 1 Hz" means here).
+fn high_pass(x: &[f64], fs_hz: f64, fc_hz: f64) -> Vec<f64> {
+    let rc = 1.0 / (2.0 * std::f64::consts::PI * fc_hz);
+    let a = rc / (rc + 1.0 / fs_hz);
+    let mut x = x.to_vec();
+    for _ in 0..2 {
+        let mut y = vec![0.0; x.len()];
+        for n in 1..x.len() {
+            y[n] = a * (y[n - 1] + x[n] - x[n - 1]);
+        }
+        x = y;
+    }
+    x
+}
+
+#[test]
+fn rear_rows_preview_the_road_their_front_wheel_estimated() {
+    // A four-corner drive from the simulator through the services (the rear wheels drive the
+    // front's road a wheelbase later), recorded by `tap samples`, then replayed.
+    let id = unique("preview");
+    let dir = scratch(&id);
+    let samples = dir.join("samples.csv");
+    let mut a: Vec<String> = ["tap", "samples", "--out", samples.to_str().unwrap()]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(whole_drive_args("4"))
+        .collect();
+    a.extend(ipc_args(&id));
+    let mut tapper = Proc::start(roadprof(), &a);
+    tapper.wait_line("tap: subscribed", SHORT);
+    let mut a: Vec<String> = [
+        "up",
+        "--duration",
+        "30",
+        "--rate",
+        "max",
+        "--quiet",
+        "--no-gateway",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    a.extend(ipc_args(&id));
+    let mut up = Proc::start(roadprof(), &a);
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    let est = dir.join("estimates.csv");
+    let (ok, stderr) = with_sedan("replay", &samples, &est);
+    assert!(ok, "{stderr}");
+
+    let truth: std::collections::HashMap<(String, String), f64> = {
+        let text = std::fs::read_to_string(&samples).unwrap();
+        let mut lines = text.lines();
+        let names: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = |n: &str| names.iter().position(|c| *c == n).unwrap();
+        let (t, z, c) = (col("t_s"), col("z_r_true"), col("corner"));
+        lines
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                ((f[c].to_string(), f[t].to_string()), f[z].parse().unwrap())
+            })
+            .collect()
+    };
+    let text = std::fs::read_to_string(&est).unwrap();
+    let mut lines = text.lines();
+    let names: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(names.last(), Some(&"preview_z_r_m"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let last = names.len() - 1;
+    for rear in ["RL", "RR"] {
+        let mine: Vec<&Vec<&str>> = rows.iter().filter(|r| r[0] == rear).collect();
+        let (mut preview, mut tru) = (Vec::new(), Vec::new());
+        for r in &mine {
+            if !r[last].is_empty() {
+                preview.push(r[last].parse::<f64>().unwrap());
+                tru.push(truth[&(rear.to_string(), r[1].to_string())]);
+            }
+        }
+        // Only the first wheelbase of the drive has no preview.
+        assert!(
+            preview.len() as f64 > 0.98 * mine.len() as f64,
+            "{rear}: {} of {}",
+            preview.len(),
+            mine.len()
+        );
+        let (p, t) = (high_pass(&preview, 200.0, 1.0), high_pass(&tru, 200.0, 1.0));
+        let skip = 400;
+        let rms = |v: &mut dyn Iterator<Item = f64>| {
+            let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+            (s / n as f64).sqrt()
+        };
+        let err = rms(&mut p[skip..].iter().zip(&t[skip..]).map(|(a, b)| a - b));
+        let nrmse = err / rms(&mut t[skip..].iter().copied());
+        assert!(nrmse <= 0.10, "{rear}: preview NRMSE above 1 Hz {nrmse:.3}");
+        // Front rows have no preview.
+        assert!(
+            rows.iter()
+                .filter(|r| r[0] == "FL")
+                .all(|r| r[last].is_empty())
+        );
+    }
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
+
+fn whole_drive_args(corners: &str) -> Vec<String> {
+    ["--until-end", "--timeout", "120", "--corners", corners]
+        .into_iter()
+        .map(String::from)
+        .collect()
+}

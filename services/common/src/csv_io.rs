@@ -824,6 +824,7 @@ pub struct EstimateWriter<W: Write> {
     buf: ryu::Buffer,
     line: String,
     with_corner: bool,
+    with_preview: bool,
 }
 
 impl<W: Write> EstimateWriter<W> {
@@ -838,14 +839,29 @@ impl<W: Write> EstimateWriter<W> {
         Self::with_header(out, true)
     }
 
-    fn with_header(mut out: W, with_corner: bool) -> std::io::Result<Self> {
+    /// The multi-corner header with a last column `preview_z_r_m`: on a rear corner's rows the
+    /// road under that wheel as its front wheel estimated it (empty where not known, and on
+    /// front rows); rows through [`EstimateWriter::write_corner_preview`].
+    pub fn with_corner_and_preview_columns(out: W) -> std::io::Result<Self> {
+        let mut w = Self::with_header_of(out, true, true)?;
+        w.with_preview = true;
+        Ok(w)
+    }
+
+    fn with_header(out: W, with_corner: bool) -> std::io::Result<Self> {
+        Self::with_header_of(out, with_corner, false)
+    }
+
+    fn with_header_of(mut out: W, with_corner: bool, with_preview: bool) -> std::io::Result<Self> {
         let corner = if with_corner { "corner," } else { "" };
-        writeln!(out, "{corner}{ESTIMATE_HEADER}")?;
+        let preview = if with_preview { ",preview_z_r_m" } else { "" };
+        writeln!(out, "{corner}{ESTIMATE_HEADER}{preview}")?;
         Ok(EstimateWriter {
             out,
             buf: ryu::Buffer::new(),
             line: String::with_capacity(256),
             with_corner,
+            with_preview,
         })
     }
 
@@ -858,12 +874,30 @@ impl<W: Write> EstimateWriter<W> {
 
     /// Writes one row of `corner` (with its corner column when the writer has one).
     pub fn write_corner(&mut self, corner: Corner, e: &Estimate) -> std::io::Result<()> {
+        self.write_corner_preview(corner, e, None)
+    }
+
+    /// Writes one row of `corner` with its preview column (`None` = empty).
+    pub fn write_corner_preview(
+        &mut self,
+        corner: Corner,
+        e: &Estimate,
+        preview_m: Option<f64>,
+    ) -> std::io::Result<()> {
         self.line.clear();
         if self.with_corner {
             self.line.push_str(corner.name());
             self.line.push(',');
         }
         self.push_row(e);
+        if self.with_preview {
+            self.line.pop();
+            self.line.push(',');
+            if let Some(p) = preview_m.filter(|p| p.is_finite()) {
+                push_number(&mut self.line, &mut self.buf, p);
+            }
+            self.line.push('\n');
+        }
         self.out.write_all(self.line.as_bytes())
     }
 

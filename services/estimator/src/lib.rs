@@ -26,7 +26,8 @@
 //!   look-ahead alignment; [`methods`]: the methods by name, their settings, and their designs
 //!   (built once per vehicle and shared by the corners of a car).
 //! - [`metrics`]: the paper's classification metrics and road NRMSE; [`iri`]: the
-//!   International Roughness Index of a profile (Golden Car, TP 46).
+//!   International Roughness Index of a profile (Golden Car, TP 46); [`preview`]: the front
+//!   wheels' road on the distance axis, for the rear axle.
 //!
 //! Dependencies run downwards: `dsp` and the vocabulary are the ground (with `pipeline`'s
 //! traits and output types); `sim`, `observe` and `classify` stand on them and not on each
@@ -46,6 +47,7 @@ pub mod metrics;
 pub mod model;
 pub mod observe;
 pub mod pipeline;
+pub mod preview;
 pub mod sim;
 pub mod vehicle;
 

@@ -320,18 +320,26 @@ pub fn merge_corners(parts: &[(&str, &Path, usize)], dst: &Path) {
     std::fs::write(dst, out).unwrap();
 }
 
-/// The rows of `corner` in a CSV whose first column is `corner`, without that column, after
-/// the header (also without it).
+/// The rows of `corner` in a CSV whose first column is `corner`, without that column (and
+/// without a last `preview_z_r_m` column), after the header (also without them).
 pub fn rows_of_corner(file: &Path, corner: &str) -> String {
     let text = std::fs::read_to_string(file).unwrap();
     let mut lines = text.lines();
     let (first, header) = lines.next().unwrap().split_once(',').unwrap();
     assert_eq!(first, "corner");
-    let mut out = format!("{header}\n");
+    let preview = header.ends_with(",preview_z_r_m");
+    let cut = |s: &str| -> String {
+        if preview {
+            s.rsplit_once(',').unwrap().0.to_string()
+        } else {
+            s.to_string()
+        }
+    };
+    let mut out = format!("{}\n", cut(header));
     for line in lines {
         let (c, rest) = line.split_once(',').unwrap();
         if c == corner {
-            out.push_str(rest);
+            out.push_str(&cut(rest));
             out.push('\n');
         }
     }

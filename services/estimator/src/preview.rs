@@ -1,0 +1,145 @@
+//! Rear-axle preview: the road a front wheel has estimated, kept on the distance axis, so the
+//! rear wheel of the same side can be told the road under it (and ahead of it) before it gets
+//! there.
+//!
+//! Both wheels of a side drive the same road, the rear one a wheelbase `L` behind: when the
+//! car's odometer reads `x`, the front wheel is at `x` and the rear one at `x − L`. The front
+//! estimates are stored at their odometer distance on a fixed grid (so the lookup is correct at
+//! any speed and at a stop); the rear wheel's road at time `t` is the stored road at
+//! `x(t) − L`, and its preview `δ` metres ahead is the road at `x(t) − L + δ`, known while
+//! `δ < L` minus what the front's estimator still holds back.
+
+use crate::{EstimatorError, Result};
+
+/// The front wheel's estimated road on an equally spaced distance grid, the last
+/// `span_m` metres of it.
+#[derive(Debug, Clone)]
+pub struct RoadBehind {
+    dx_m: f64,
+    /// Heights by grid index modulo the capacity.
+    ring: Vec<f64>,
+    /// Grid index of the next point to write (one past the newest).
+    next: u64,
+    /// The newest estimate (distance, height), for interpolating onto the grid.
+    last: Option<(f64, f64)>,
+}
+
+impl RoadBehind {
+    /// Keeps `span_m` metres at a `dx_m` grid (e.g. 20 m at 0.05 m).
+    pub fn new(dx_m: f64, span_m: f64) -> Result<RoadBehind> {
+        if !(dx_m.is_finite() && dx_m > 0.0 && span_m.is_finite() && span_m >= 2.0 * dx_m) {
+            return Err(EstimatorError::OutOfRange {
+                name: "preview grid",
+                value: dx_m,
+                expected: "a grid step > 0 and a span of at least two steps",
+            });
+        }
+        let n = (span_m / dx_m).ceil() as usize + 1;
+        if n > 10_000_000 {
+            return Err(EstimatorError::OutOfRange {
+                name: "preview span_m",
+                value: span_m,
+                expected: "at most 1e7 grid points",
+            });
+        }
+        Ok(RoadBehind {
+            dx_m,
+            ring: vec![0.0; n],
+            next: 0,
+            last: None,
+        })
+    }
+
+    /// Adds the front wheel's road height `z_m` at odometer distance `x_m` (non-decreasing).
+    /// A non-finite height or distance is skipped (the grid is bridged by interpolation from
+    /// the next valid one). Allocation-free.
+    pub fn push(&mut self, x_m: f64, z_m: f64) {
+        if !(x_m.is_finite() && z_m.is_finite()) {
+            return;
+        }
+        let (x0, z0) = self.last.unwrap_or((x_m, z_m));
+        if x_m < x0 {
+            return;
+        }
+        while (self.next as f64) * self.dx_m <= x_m {
+            let xi = self.next as f64 * self.dx_m;
+            let f = if x_m > x0 {
+                ((xi - x0) / (x_m - x0)).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let slot = (self.next % self.ring.len() as u64) as usize;
+            self.ring[slot] = z0 + f * (z_m - z0);
+            self.next += 1;
+        }
+        self.last = Some((x_m, z_m));
+    }
+
+    /// The road height at odometer distance `x_m`, when it lies in the stored span.
+    pub fn at(&self, x_m: f64) -> Option<f64> {
+        if !x_m.is_finite() || x_m < 0.0 || self.next == 0 {
+            return None;
+        }
+        let pos = x_m / self.dx_m;
+        let i = pos.floor() as u64;
+        let newest = self.next - 1;
+        let oldest = self.next.saturating_sub(self.ring.len() as u64);
+        if i < oldest || i > newest {
+            return None;
+        }
+        let z = |k: u64| self.ring[(k % self.ring.len() as u64) as usize];
+        if i == newest {
+            return (pos - i as f64 <= 1e-9).then(|| z(i));
+        }
+        let f = pos - i as f64;
+        Some(z(i) + f * (z(i + 1) - z(i)))
+    }
+
+    /// The farthest distance stored, m (`None` before the first estimate).
+    pub fn reach_m(&self) -> Option<f64> {
+        (self.next > 0).then(|| (self.next - 1) as f64 * self.dx_m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_road_comes_back_at_its_distance_at_any_speed() {
+        let road = |x: f64| 0.01 * (x / 3.0).sin() + 0.002 * (x * 1.7).cos();
+        let mut behind = RoadBehind::new(0.05, 30.0).unwrap();
+        // Speed from 2 to 30 m/s and a stop, 200 Hz.
+        let (mut x, mut t) = (0.0, 0.0);
+        while t < 20.0 {
+            let v = if (8.0..10.0).contains(&t) {
+                0.0
+            } else {
+                2.0 + 1.4 * t
+            };
+            behind.push(x, road(x));
+            x += v * 0.005;
+            t += 0.005;
+        }
+        let reach = behind.reach_m().unwrap();
+        for back in [0.5, 2.7, 10.0, 29.0] {
+            let xq = reach - back;
+            let z = behind.at(xq).unwrap();
+            // Linear interpolation of a smooth road sampled every ≤ 15 cm then gridded at 5 cm.
+            assert!((z - road(xq)).abs() < 2e-4, "{back}: {z} vs {}", road(xq));
+        }
+        assert!(behind.at(reach - 31.0).is_none(), "older than the span");
+        assert!(behind.at(reach + 0.2).is_none(), "not driven yet");
+    }
+
+    #[test]
+    fn bad_values_are_skipped_and_bad_grids_refused() {
+        let mut b = RoadBehind::new(0.1, 5.0).unwrap();
+        b.push(0.0, 0.0);
+        b.push(0.5, f64::NAN);
+        b.push(1.0, 1.0);
+        assert!((b.at(0.5).unwrap() - 0.5).abs() < 1e-12);
+        assert!(RoadBehind::new(0.0, 5.0).is_err());
+        assert!(RoadBehind::new(0.1, 0.1).is_err());
+    }
+}
