@@ -38,7 +38,7 @@ use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::observe::KalmanSettings;
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::preview::RoadBehind;
+use roadprof_estimator::preview::{CornerEvidence, RoadBehind, fused_class};
 use roadprof_estimator::sim::{SCENARIO_NAMES, SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
@@ -667,6 +667,11 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     // its side a wheelbase behind.
     let behind_span_m = vehicle.wheelbase_m + 20.0;
     let mut fronts: [Option<RoadBehind>; 2] = [None, None];
+    // The fused vehicle class needs the rear wheels' later pass over each position: the rows of
+    // a drive of several corners are held and written at the end.
+    let multi = reader.has_corner_column();
+    let mut held: Vec<(Corner, Estimate, Option<f64>, f64)> = Vec::new();
+    let mut evidence: [CornerEvidence; MAX_CORNERS] = Default::default();
     let mut corners: [Option<CornerReplay>; MAX_CORNERS] = Default::default();
     let size = std::fs::metadata(&a.drive).map(|m| m.len()).unwrap_or(0);
     let bar = progress(size / 110 + 1, "replay");
@@ -692,7 +697,18 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         if let Some(e) = c.pipeline.push(&sample.m) {
             let corner = corner.unwrap_or(Corner::FL);
             let preview = c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
-            writer.write_corner_preview(corner, &e, preview)?;
+            if multi {
+                let x = c.odometer.distance_m();
+                let road_x = if corner.index() < 2 {
+                    x
+                } else {
+                    x - vehicle.wheelbase_m
+                };
+                evidence[corner.index()].push(road_x, e.roughness.gd_n0_m3);
+                held.push((corner, e, preview, x));
+            } else {
+                writer.write(&e)?;
+            }
         }
         rows += 1;
         if rows.is_multiple_of(8192) {
@@ -707,7 +723,16 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             for e in rest {
                 let preview =
                     c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
-                if let Err(err) = writer.write_corner_preview(corner, &e, preview) {
+                if multi {
+                    let x = c.odometer.distance_m();
+                    let road_x = if corner.index() < 2 {
+                        x
+                    } else {
+                        x - vehicle.wheelbase_m
+                    };
+                    evidence[corner.index()].push(road_x, e.roughness.gd_n0_m3);
+                    held.push((corner, e, preview, x));
+                } else if let Err(err) = writer.write(&e) {
                     io_err.get_or_insert(err);
                 }
             }
@@ -715,6 +740,12 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     }
     if let Some(err) = io_err {
         return Err(err).context("cannot write estimates");
+    }
+    // Every row of a drive of several corners gets the class fused at the front axle's
+    // position (the row's odometer): both tracks, and the rear wheels a wheelbase later.
+    for (corner, e, preview, x) in &held {
+        let vehicle_class = fused_class(&evidence, *x, 0.5);
+        writer.write_corner_preview(*corner, e, *preview, vehicle_class)?;
     }
     writer.finish()?;
     bar.finish_and_clear();

@@ -296,9 +296,9 @@ fn rear_rows_preview_the_road_their_front_wheel_estimated() {
     let text = std::fs::read_to_string(&est).unwrap();
     let mut lines = text.lines();
     let names: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(names.last(), Some(&"preview_z_r_m"));
+    assert_eq!(names[names.len() - 2..], ["preview_z_r_m", "vehicle_class"]);
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    let last = names.len() - 1;
+    let last = names.len() - 2;
     for rear in ["RL", "RR"] {
         let mine: Vec<&Vec<&str>> = rows.iter().filter(|r| r[0] == rear).collect();
         let (mut preview, mut tru) = (Vec::new(), Vec::new());

@@ -839,9 +839,10 @@ impl<W: Write> EstimateWriter<W> {
         Self::with_header(out, true)
     }
 
-    /// The multi-corner header with a last column `preview_z_r_m`: on a rear corner's rows the
-    /// road under that wheel as its front wheel estimated it (empty where not known, and on
-    /// front rows); rows through [`EstimateWriter::write_corner_preview`].
+    /// The multi-corner header with two last columns: `preview_z_r_m`, on a rear corner's rows
+    /// the road under that wheel as its front wheel estimated it (empty where not known, and on
+    /// front rows), and `vehicle_class`, the class fused from the corners at the front axle's
+    /// position; rows through [`EstimateWriter::write_corner_preview`].
     pub fn with_corner_and_preview_columns(out: W) -> std::io::Result<Self> {
         let mut w = Self::with_header_of(out, true, true)?;
         w.with_preview = true;
@@ -854,7 +855,11 @@ impl<W: Write> EstimateWriter<W> {
 
     fn with_header_of(mut out: W, with_corner: bool, with_preview: bool) -> std::io::Result<Self> {
         let corner = if with_corner { "corner," } else { "" };
-        let preview = if with_preview { ",preview_z_r_m" } else { "" };
+        let preview = if with_preview {
+            ",preview_z_r_m,vehicle_class"
+        } else {
+            ""
+        };
         writeln!(out, "{corner}{ESTIMATE_HEADER}{preview}")?;
         Ok(EstimateWriter {
             out,
@@ -874,15 +879,17 @@ impl<W: Write> EstimateWriter<W> {
 
     /// Writes one row of `corner` (with its corner column when the writer has one).
     pub fn write_corner(&mut self, corner: Corner, e: &Estimate) -> std::io::Result<()> {
-        self.write_corner_preview(corner, e, None)
+        self.write_corner_preview(corner, e, None, None)
     }
 
-    /// Writes one row of `corner` with its preview column (`None` = empty).
+    /// Writes one row of `corner` with its preview (`None` = empty) and vehicle class columns
+    /// (when the writer has them).
     pub fn write_corner_preview(
         &mut self,
         corner: Corner,
         e: &Estimate,
         preview_m: Option<f64>,
+        vehicle_class: Option<IsoClass>,
     ) -> std::io::Result<()> {
         self.line.clear();
         if self.with_corner {
@@ -896,6 +903,8 @@ impl<W: Write> EstimateWriter<W> {
             if let Some(p) = preview_m.filter(|p| p.is_finite()) {
                 push_number(&mut self.line, &mut self.buf, p);
             }
+            self.line.push(',');
+            self.line.push(class_letter(vehicle_class));
             self.line.push('\n');
         }
         self.out.write_all(self.line.as_bytes())

@@ -101,6 +101,53 @@ impl RoadBehind {
     }
 }
 
+/// The class evidence of one corner on the road-position axis (front-axle odometer): for a
+/// front wheel its odometer, for a rear wheel its odometer minus the wheelbase. Kept whole, for
+/// fusing a recorded drive after the fact (offline: a rear wheel confirms a position a
+/// wheelbase after the front, so a position's fused class is complete only then).
+#[derive(Debug, Clone, Default)]
+pub struct CornerEvidence {
+    /// (road position m, class coordinate), positions non-decreasing.
+    points: Vec<(f64, f64)>,
+}
+
+impl CornerEvidence {
+    /// Adds the corner's Gd(n0) estimate at road position `x_m` (skipped when unknown).
+    pub fn push(&mut self, x_m: f64, gd_n0_m3: f64) {
+        if x_m.is_finite() && gd_n0_m3.is_finite() && gd_n0_m3 > 0.0 {
+            self.points
+                .push((x_m, crate::iso8608::class_coordinate(gd_n0_m3)));
+        }
+    }
+
+    /// The class coordinate nearest road position `x_m`, within `tol_m`.
+    fn at(&self, x_m: f64, tol_m: f64) -> Option<f64> {
+        let i = self.points.partition_point(|p| p.0 < x_m);
+        [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter_map(|k| self.points.get(k))
+            .filter(|p| (p.0 - x_m).abs() <= tol_m)
+            .min_by(|a, b| (a.0 - x_m).abs().total_cmp(&(b.0 - x_m).abs()))
+            .map(|p| p.1)
+    }
+}
+
+/// The vehicle's class at road position `x_m`: the mean class coordinate (log Gd(n0)) of the
+/// corners that have an estimate within `tol_m` of it, i.e. both tracks and both axles; `None`
+/// when none has.
+pub fn fused_class(corners: &[CornerEvidence], x_m: f64, tol_m: f64) -> Option<crate::IsoClass> {
+    let (sum, n) = corners
+        .iter()
+        .filter_map(|c| c.at(x_m, tol_m))
+        .fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 {
+        return None;
+    }
+    let k = (sum / n as f64).round().clamp(0.0, 7.0) as usize;
+    crate::IsoClass::from_index(k)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -130,6 +177,21 @@ mod tests {
         }
         assert!(behind.at(reach - 31.0).is_none(), "older than the span");
         assert!(behind.at(reach + 0.2).is_none(), "not driven yet");
+    }
+
+    #[test]
+    fn the_vehicle_class_is_the_mean_of_the_corners_at_a_position() {
+        use crate::IsoClass;
+        let mut c = [CornerEvidence::default(), CornerEvidence::default()];
+        for k in 0..100 {
+            let x = k as f64 * 0.1;
+            // One corner reads C, the other a little above D's lower half: mean C/D -> D.
+            c[0].push(x, IsoClass::C.gd_geometric_mean_m3());
+            c[1].push(x, IsoClass::D.gd_geometric_mean_m3() * 1.5);
+        }
+        assert_eq!(fused_class(&c, 5.0, 0.5), Some(IsoClass::D));
+        assert_eq!(fused_class(&c[..1], 5.0, 0.5), Some(IsoClass::C));
+        assert_eq!(fused_class(&c, 50.0, 0.5), None);
     }
 
     #[test]

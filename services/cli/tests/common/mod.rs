@@ -321,16 +321,17 @@ pub fn merge_corners(parts: &[(&str, &Path, usize)], dst: &Path) {
 }
 
 /// The rows of `corner` in a CSV whose first column is `corner`, without that column (and
-/// without a last `preview_z_r_m` column), after the header (also without them).
+/// without the last `preview_z_r_m,vehicle_class` columns), after the header (also without them).
 pub fn rows_of_corner(file: &Path, corner: &str) -> String {
     let text = std::fs::read_to_string(file).unwrap();
     let mut lines = text.lines();
     let (first, header) = lines.next().unwrap().split_once(',').unwrap();
     assert_eq!(first, "corner");
-    let preview = header.ends_with(",preview_z_r_m");
+    let extra = header.ends_with(",preview_z_r_m,vehicle_class");
     let cut = |s: &str| -> String {
-        if preview {
-            s.rsplit_once(',').unwrap().0.to_string()
+        if extra {
+            let (head, _) = s.rsplit_once(',').unwrap();
+            head.rsplit_once(',').unwrap().0.to_string()
         } else {
             s.to_string()
         }
