@@ -672,6 +672,23 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let multi = reader.has_corner_column();
     let mut held: Vec<(Corner, Estimate, Option<f64>, f64)> = Vec::new();
     let mut evidence: [CornerEvidence; MAX_CORNERS] = Default::default();
+    let wheelbase_m = vehicle.wheelbase_m;
+    // A row of a corner at odometer `x`: held for the end, its class evidence at its road
+    // position (a rear wheel is a wheelbase behind the front axle).
+    let hold = |held: &mut Vec<(Corner, Estimate, Option<f64>, f64)>,
+                evidence: &mut [CornerEvidence; MAX_CORNERS],
+                corner: Corner,
+                e: Estimate,
+                preview: Option<f64>,
+                x: f64| {
+        let road_x = if corner.index() < 2 {
+            x
+        } else {
+            x - wheelbase_m
+        };
+        evidence[corner.index()].push(road_x, e.roughness.gd_n0_m3);
+        held.push((corner, e, preview, x));
+    };
     let mut corners: [Option<CornerReplay>; MAX_CORNERS] = Default::default();
     let size = std::fs::metadata(&a.drive).map(|m| m.len()).unwrap_or(0);
     let bar = progress(size / 110 + 1, "replay");
@@ -698,14 +715,14 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             let corner = corner.unwrap_or(Corner::FL);
             let preview = c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
             if multi {
-                let x = c.odometer.distance_m();
-                let road_x = if corner.index() < 2 {
-                    x
-                } else {
-                    x - vehicle.wheelbase_m
-                };
-                evidence[corner.index()].push(road_x, e.roughness.gd_n0_m3);
-                held.push((corner, e, preview, x));
+                hold(
+                    &mut held,
+                    &mut evidence,
+                    corner,
+                    e,
+                    preview,
+                    c.odometer.distance_m(),
+                );
             } else {
                 writer.write(&e)?;
             }
@@ -724,14 +741,14 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
                 let preview =
                     c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
                 if multi {
-                    let x = c.odometer.distance_m();
-                    let road_x = if corner.index() < 2 {
-                        x
-                    } else {
-                        x - vehicle.wheelbase_m
-                    };
-                    evidence[corner.index()].push(road_x, e.roughness.gd_n0_m3);
-                    held.push((corner, e, preview, x));
+                    hold(
+                        &mut held,
+                        &mut evidence,
+                        corner,
+                        e,
+                        preview,
+                        c.odometer.distance_m(),
+                    );
                 } else if let Err(err) = writer.write(&e) {
                     io_err.get_or_insert(err);
                 }

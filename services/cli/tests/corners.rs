@@ -56,6 +56,21 @@ fn each_corner_is_its_recording(dir: &Path, parts: &[PathBuf], file: &Path) {
     }
 }
 
+/// Runs `roadprof up --rate max --quiet --no-gateway` with `extra` until it exits, then waits
+/// for `tapper` to finish; returns `up`'s log.
+fn run_up_max(extra: &[&str], id: &str, tapper: &mut Proc) -> String {
+    let mut a: Vec<String> = ["up", "--rate", "max", "--quiet", "--no-gateway"]
+        .iter()
+        .chain(extra)
+        .map(|s| s.to_string())
+        .collect();
+    a.extend(ipc_args(id));
+    let mut up = Proc::start(roadprof(), &a);
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    up.text()
+}
+
 fn run(args: &[&str]) -> std::process::Output {
     Command::new(roadprof()).args(args).output().unwrap()
 }
@@ -202,23 +217,8 @@ fn the_pipeline_gives_each_corner_of_a_drive_its_own_channels() {
         p
     };
     // No --corners: a drive of four corners runs on four.
-    let mut a: Vec<String> = [
-        "up",
-        "--source",
-        &format!("csv:{}", merged.display()),
-        "--rate",
-        "max",
-        "--quiet",
-        "--no-gateway",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    a.extend(ipc_args(&id));
-    let mut up = Proc::start(roadprof(), &a);
-    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
-    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
-    let log = up.text();
+    let source = format!("csv:{}", merged.display());
+    let log = run_up_max(&["--source", &source], &id, &mut tapper);
     assert!(log.contains("(4 corners"), "{log}");
     assert!(
         log.contains("published samples FL 2400, FR 2400, RL 2400, RR 1500"),
@@ -260,22 +260,7 @@ fn rear_rows_preview_the_road_their_front_wheel_estimated() {
     a.extend(ipc_args(&id));
     let mut tapper = Proc::start(roadprof(), &a);
     tapper.wait_line("tap: subscribed", SHORT);
-    let mut a: Vec<String> = [
-        "up",
-        "--duration",
-        "30",
-        "--rate",
-        "max",
-        "--quiet",
-        "--no-gateway",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    a.extend(ipc_args(&id));
-    let mut up = Proc::start(roadprof(), &a);
-    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
-    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    run_up_max(&["--duration", "30"], &id, &mut tapper);
     let est = dir.join("estimates.csv");
     let (ok, stderr) = with_sedan("replay", &samples, &est);
     assert!(ok, "{stderr}");
