@@ -5,6 +5,7 @@
 //! |---|---|
 //! | `roadprof/<vehicle>/<corner>/state` | [`StateMessage`], on every class change and at the gateway's `state_hz` |
 //! | `roadprof/<vehicle>/<corner>/road` | [`RoadMessage`], decimated road estimate (off by default) |
+//! | `roadprof/<vehicle>/<corner>/segment` | [`SegmentMessage`], one per segment of road (100 m by default) the corner has driven |
 //! | `roadprof/<vehicle>/gateway` | liveliness token: present while the gateway runs |
 //! | `roadprof/<vehicle>/**` | queryable: each corner's latest [`StateMessage`] |
 //!
@@ -28,6 +29,11 @@ pub fn state_key(vehicle: &str, corner: Corner) -> String {
 /// Key of a corner's road-estimate publications.
 pub fn road_key(vehicle: &str, corner: Corner) -> String {
     format!("roadprof/{vehicle}/{}/road", corner.name())
+}
+
+/// Key of a corner's road-segment publications.
+pub fn segment_key(vehicle: &str, corner: Corner) -> String {
+    format!("roadprof/{vehicle}/{}/segment", corner.name())
 }
 
 /// Key of the gateway's liveliness token.
@@ -132,6 +138,54 @@ pub struct RoadMessage {
     pub z_r_m: Option<f64>,
 }
 
+/// `roadprof/<vehicle>/<corner>/segment`, version 1: one stretch of road a corner drove, for
+/// maps (its class, Gd(n0), waviness, IRI, events and position).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SegmentMessage {
+    /// Wire version, [`WIRE_VERSION`].
+    pub v: u32,
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Corner.
+    pub corner: Corner,
+    /// Start along the corner's odometer, m.
+    pub start_m: f64,
+    /// End, m.
+    pub end_m: f64,
+    /// Drive time at the start, s.
+    pub t_start_s: f64,
+    /// Drive time at the end, s.
+    pub t_end_s: f64,
+    /// Most frequent class over the segment (`null`: none decided).
+    pub class: Option<WireClass>,
+    /// Median Gd(n0), m³ (`null` when unknown).
+    pub gd_n0_m3: Option<f64>,
+    /// Median waviness (`null` when unknown).
+    pub waviness: Option<f64>,
+    /// IRI of the estimated road, m/km (`null` when unknown).
+    pub iri_m_per_km: Option<f64>,
+    /// Short events (potholes, bumps, joints) in the segment.
+    pub events: u32,
+    /// Latitude of the segment's midpoint, degrees (`null` without position).
+    pub lat_deg: Option<f64>,
+    /// Longitude of the segment's midpoint, degrees (`null` without position).
+    pub lon_deg: Option<f64>,
+}
+
+/// Encodes a segment message.
+pub fn encode_segment(m: &SegmentMessage) -> String {
+    serde_json::to_string(m).unwrap_or_else(|_| String::from("{}"))
+}
+
+/// Decodes a segment message, checking its version.
+pub fn decode_segment(bytes: &[u8]) -> Result<SegmentMessage, DecodeError> {
+    let m: SegmentMessage = serde_json::from_slice(bytes)?;
+    if m.v != WIRE_VERSION {
+        return Err(DecodeError::Version { found: m.v });
+    }
+    Ok(m)
+}
+
 /// Why a message could not be decoded.
 #[derive(Debug, thiserror::Error)]
 pub enum DecodeError {
@@ -180,6 +234,38 @@ pub fn decode_road(bytes: &[u8]) -> Result<RoadMessage, DecodeError> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn segment_json_is_pinned() {
+        let m = SegmentMessage {
+            v: WIRE_VERSION,
+            vehicle: "car-1".into(),
+            corner: Corner::FR,
+            start_m: 300.0,
+            end_m: 400.0,
+            t_start_s: 36.63,
+            t_end_s: 46.31,
+            class: Some(WireClass::E),
+            gd_n0_m3: Some(3.6e-3),
+            waviness: Some(1.995),
+            iri_m_per_km: Some(26.8),
+            events: 2,
+            lat_deg: None,
+            lon_deg: None,
+        };
+        let json = encode_segment(&m);
+        assert_eq!(
+            json,
+            r#"{"v":1,"vehicle":"car-1","corner":"FR","start_m":300.0,"end_m":400.0,"t_start_s":36.63,"t_end_s":46.31,"class":"E","gd_n0_m3":0.0036,"waviness":1.995,"iri_m_per_km":26.8,"events":2,"lat_deg":null,"lon_deg":null}"#
+        );
+        assert_eq!(decode_segment(json.as_bytes()).unwrap(), m);
+        let other = json.replace(r#""v":1"#, r#""v":2"#);
+        assert!(matches!(
+            decode_segment(other.as_bytes()),
+            Err(DecodeError::Version { found: 2 })
+        ));
+        assert!(decode_segment(b"{").is_err());
+    }
 
     fn message() -> StateMessage {
         StateMessage {

@@ -83,6 +83,8 @@ pub struct ZenohConfig {
     pub state_hz: f64,
     /// Rate of the decimated road-estimate publication per corner, Hz of drive time; 0 = off.
     pub road_hz: f64,
+    /// Length of the road segments published per corner, m; 0 = off.
+    pub segment_m: f64,
 }
 
 impl Default for ZenohConfig {
@@ -95,6 +97,7 @@ impl Default for ZenohConfig {
             gossip_scouting: false,
             state_hz: 10.0,
             road_hz: 0.0,
+            segment_m: 100.0,
         }
     }
 }
@@ -175,6 +178,10 @@ impl GatewayConfig {
             if !(hz.is_finite() && (0.0..=1000.0).contains(&hz)) {
                 bail!("gateway.zenoh.{key} = {hz}: expected 0 ..= 1000 Hz");
             }
+        }
+        let seg = self.zenoh.segment_m;
+        if !(seg == 0.0 || (seg.is_finite() && (10.0..=1e6).contains(&seg))) {
+            bail!("gateway.zenoh.segment_m = {seg}: expected 0 (off) or 10 ..= 1e6 m");
         }
         if !(self.health.stale_after_s.is_finite() && self.health.stale_after_s > 0.0) {
             bail!(

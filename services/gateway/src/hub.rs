@@ -227,6 +227,8 @@ pub enum Outgoing {
     State(CornerState),
     /// A decimated road estimate.
     Road(RoadPoint),
+    /// A segment of road a corner drove.
+    Segment(Corner, roadprof_estimator::classify::RoadSegment),
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -363,6 +365,9 @@ pub async fn run_hub(
                 Some(Input::ObserverReset { corner }) => {
                     lock(&shared.metrics).on_observer_reset(corner);
                 }
+                Some(Input::Segment { corner, segment }) => {
+                    send(Outgoing::Segment(corner, segment));
+                }
             },
             _ = tick.tick() => {
                 for s in scheduler.on_tick() {
@@ -374,11 +379,15 @@ pub async fn run_hub(
     // Whatever arrived but was not yet published goes out before the gateway stops, so a
     // subscriber sees the last state of a drive.
     while let Ok(input) = inputs.try_recv() {
-        if let Input::State(s) = input {
-            shared.record_state(&s);
-            if let Some(s) = scheduler.on_state(s) {
-                send(Outgoing::State(s));
+        match input {
+            Input::State(s) => {
+                shared.record_state(&s);
+                if let Some(s) = scheduler.on_state(s) {
+                    send(Outgoing::State(s));
+                }
             }
+            Input::Segment { corner, segment } => send(Outgoing::Segment(corner, segment)),
+            _ => {}
         }
     }
     for s in scheduler.on_tick() {

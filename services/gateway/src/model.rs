@@ -116,6 +116,13 @@ pub enum Input {
         /// Which corner.
         corner: Corner,
     },
+    /// A corner has driven a segment of road.
+    Segment {
+        /// Which corner.
+        corner: Corner,
+        /// Its summary.
+        segment: roadprof_estimator::classify::RoadSegment,
+    },
 }
 
 /// The methods a pipeline runs and their effective settings, as the services report them.

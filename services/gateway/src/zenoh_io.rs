@@ -20,7 +20,8 @@ use zenoh::qos::CongestionControl;
 use crate::hub::{Outgoing, Shared};
 use crate::model::Corner;
 use roadprof_proto::zenoh::{
-    RoadMessage, WIRE_VERSION, encode_road, liveliness_key, query_key, road_key, state_key,
+    RoadMessage, SegmentMessage, WIRE_VERSION, encode_road, encode_segment, liveliness_key,
+    query_key, road_key, segment_key, state_key,
 };
 
 fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error + '_ {
@@ -120,6 +121,8 @@ async fn publish(
 ) {
     let mut states: BTreeMap<Corner, Publisher<'static>> = BTreeMap::new();
     let mut roads: BTreeMap<Corner, Publisher<'static>> = BTreeMap::new();
+    let mut segments: BTreeMap<Corner, Publisher<'static>> = BTreeMap::new();
+    let known = |v: f64| v.is_finite().then_some(v);
     while let Some(o) = out.recv().await {
         let (corner, kind, payload) = match o {
             Outgoing::State(s) => (s.corner, "state", shared.state_json(&s)),
@@ -135,17 +138,39 @@ async fn publish(
                     z_r_m: (p.valid && p.z_r_m.is_finite()).then_some(p.z_r_m),
                 }),
             ),
+            Outgoing::Segment(corner, seg) => (
+                corner,
+                "segment",
+                encode_segment(&SegmentMessage {
+                    v: WIRE_VERSION,
+                    vehicle: vehicle.clone(),
+                    corner,
+                    start_m: seg.start_m,
+                    end_m: seg.end_m,
+                    t_start_s: seg.t_start_s,
+                    t_end_s: seg.t_end_s,
+                    class: seg.class.map(roadprof_service::wire::wire_class),
+                    gd_n0_m3: known(seg.gd_n0_m3),
+                    waviness: known(seg.waviness),
+                    iri_m_per_km: known(seg.iri_m_per_km),
+                    events: seg.events,
+                    // The pipeline carries no position yet.
+                    lat_deg: None,
+                    lon_deg: None,
+                }),
+            ),
         };
-        let map = if kind == "state" {
-            &mut states
-        } else {
-            &mut roads
+        let map = match kind {
+            "state" => &mut states,
+            "road" => &mut roads,
+            _ => &mut segments,
         };
         if let std::collections::btree_map::Entry::Vacant(slot) = map.entry(corner) {
-            let (key, cc) = if kind == "state" {
-                (state_key(&vehicle, corner), CongestionControl::Block)
-            } else {
-                (road_key(&vehicle, corner), CongestionControl::Drop)
+            let (key, cc) = match kind {
+                "state" => (state_key(&vehicle, corner), CongestionControl::Block),
+                "road" => (road_key(&vehicle, corner), CongestionControl::Drop),
+                // A segment is rare and meant for a map: never dropped for a slow link.
+                _ => (segment_key(&vehicle, corner), CongestionControl::Block),
             };
             match declare(&session, key, cc).await {
                 Some(p) => {

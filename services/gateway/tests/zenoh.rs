@@ -240,3 +240,62 @@ async fn liveliness_token_follows_the_gateway() {
     within("close", session.close()).await.unwrap();
     within("stop", gateway.stop()).await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn segments_are_published_as_versioned_json() {
+    use roadprof_estimator::classify::RoadSegment;
+    use roadprof_proto::zenoh::decode_segment;
+    let port = free_port();
+    let (gateway, inputs) = start("zt-seg", config(port)).await;
+    let session = client(port).await;
+    let sub = within(
+        "subscriber",
+        session.declare_subscriber("roadprof/zt-seg/*/segment"),
+    )
+    .await
+    .unwrap();
+    let segment = |index: u64| RoadSegment {
+        index,
+        start_m: 100.0 * index as f64,
+        end_m: 100.0 * (index + 1) as f64,
+        t_start_s: 10.0 * index as f64,
+        t_end_s: 10.0 * (index + 1) as f64,
+        class: Some(IsoClass::C),
+        gd_n0_m3: 2.6e-4,
+        waviness: 2.0,
+        iri_m_per_km: f64::NAN,
+        events: 1,
+        samples: 2000,
+    };
+    // Segments are published once each, so keep sending until the subscription has reached
+    // the gateway, then check one.
+    let got = within("a segment", async {
+        let mut index = 0;
+        loop {
+            inputs
+                .send(Input::Segment {
+                    corner: Corner::RL,
+                    segment: segment(index),
+                })
+                .await
+                .unwrap();
+            index += 1;
+            if let Ok(Ok(s)) =
+                tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await
+            {
+                break s;
+            }
+        }
+    })
+    .await;
+    assert_eq!(got.key_expr().as_str(), "roadprof/zt-seg/RL/segment");
+    let m = decode_segment(&got.payload().to_bytes()).unwrap();
+    assert_eq!(m.vehicle, "zt-seg");
+    assert_eq!(m.corner, Corner::RL);
+    assert_eq!(m.end_m - m.start_m, 100.0);
+    assert_eq!(m.class, Some(WireClass::C));
+    assert_eq!(m.iri_m_per_km, None, "an unknown IRI goes out as null");
+    assert_eq!(m.events, 1);
+    drop(inputs);
+    within("gateway stop", gateway.stop()).await.unwrap();
+}
