@@ -654,6 +654,42 @@ fn steady_state(model: &DiscreteModel) -> Result<(Mat5, Mat53, Mat3)> {
     Ok((p, k, s_inv))
 }
 
+/// `f(0) .. f(n − 1)` in index order, computed on up to the machine's available cores (each
+/// thread takes the next index not yet taken, so uneven costs spread out).
+fn solve_grid<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .min(n);
+    if threads <= 1 {
+        return (0..n).map(f).collect();
+    }
+    let next = AtomicUsize::new(0);
+    let work = || {
+        let mut done = Vec::new();
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= n {
+                return done;
+            }
+            done.push((i, f(i)));
+        }
+    };
+    let mut all: Vec<(usize, T)> = std::thread::scope(|scope| {
+        let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
+        let mut all = work();
+        for h in helpers {
+            match h.join() {
+                Ok(done) => all.extend(done),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        all
+    });
+    all.sort_unstable_by_key(|(i, _)| *i);
+    all.into_iter().map(|(_, t)| t).collect()
+}
+
 /// The Kalman road observer of one corner (implements [`RoadObserver`]): a shared
 /// [`KalmanDesign`] and this corner's state.
 pub struct KalmanObserver {
@@ -731,10 +767,16 @@ impl KalmanDesign {
         let mut points = Vec::with_capacity(n_grid);
         let mut smoother = Vec::with_capacity(n_grid * (lag + 1));
         let mut first: Option<DiscreteModel> = None;
-        for i in 0..n_grid {
+        // The Riccati solutions are independent per speed and the costly part (≈ 10 ms each at
+        // 1 kHz): solved on the machine's cores, each result kept at its speed's index, so the
+        // design is the same whatever the number of threads.
+        let solved = solve_grid(n_grid, |i| {
             let v = (log_v0 + dlog_v * i as f64).exp();
             let model = DiscreteModel::new(&vehicle.quarter_car, &noise, &road, v, dt);
-            let (p, k, s_inv) = steady_state(&model)?;
+            steady_state(&model).map(|pks| (model, pks))
+        });
+        for solution in solved {
+            let (model, (p, k, s_inv)) = solution?;
             // Σ⁽⁰⁾ = P, Σ⁽ⁱ⁺¹⁾ = Σ⁽ⁱ⁾ [Φ (I − K H)]ᵀ; only the road row matters.
             let closed_t = (model.phi * (Mat5::identity() - k * model.h)).transpose();
             let ht_sinv = model.h.transpose() * s_inv;
@@ -1147,6 +1189,13 @@ mod tests {
         }
         let xd = m.phi * x0 + m.gamma0 * f0 + m.gamma1 * f1;
         assert!((xd - x).norm() < 1e-9 * x.norm(), "{xd} vs {x}");
+    }
+
+    #[test]
+    fn grid_solved_on_threads_comes_back_in_index_order() {
+        let squares = solve_grid(101, |i| i * i);
+        assert_eq!(squares, (0..101).map(|i| i * i).collect::<Vec<_>>());
+        assert!(solve_grid(0, |i| i).is_empty());
     }
 
     #[test]
