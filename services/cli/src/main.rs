@@ -44,7 +44,7 @@ use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
 
 use crate::csv_io::{
-    DriveReader, EstimateWriter, ReadStats, read_drive, read_drive_corners, write_drive,
+    DriveReader, EstimateWriter, ReadStats, ends_early, read_drive, read_drive_corners, write_drive,
 };
 
 #[derive(Parser)]
@@ -836,7 +836,7 @@ fn report_corners(corners: &[Option<CornerReplay>; MAX_CORNERS], rate_hz: f64) {
         .fold(f64::NEG_INFINITY, f64::max);
     for (corner, c) in Corner::ALL.into_iter().zip(corners) {
         let Some(c) = c else { continue };
-        let early = if c.last_t_s < last - 1.5 / rate_hz {
+        let early = if ends_early(c.last_t_s, last, rate_hz) {
             format!(
                 "; ends at t_s = {} s, {:.3} s before the last corner",
                 c.last_t_s,
@@ -855,9 +855,7 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     let mut drives = read_drive_corners(&a.drive)?;
     if let Some(name) = &a.corner {
         let corner = parse_corner(name)?;
-        let drive = drives.take(&a.drive, Some(corner))?;
-        drives.drives = vec![(Some(corner), drive)];
-        drives.fixes = vec![Vec::new()];
+        drives.keep(&a.drive, corner)?;
     }
     let stats = drives.stats;
     for line in drives.early_ends() {

@@ -196,26 +196,7 @@ fn the_pipeline_gives_each_corner_of_a_drive_its_own_channels() {
     let dir = scratch(&id);
     let (parts, merged) = four_corner_drive(&dir);
     let states = dir.join("states.csv");
-    let mut tapper = {
-        let mut a: Vec<String> = [
-            "tap",
-            "states",
-            "--out",
-            states.to_str().unwrap(),
-            "--until-end",
-            "--timeout",
-            "120",
-            "--corners",
-            "4",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        a.extend(ipc_args(&id));
-        let mut p = Proc::start(roadprof(), &a);
-        p.wait_line("tap: subscribed", SHORT);
-        p
-    };
+    let mut tapper = tap("states", &states, &whole_drive("4"), &id);
     // No --corners: a drive of four corners runs on four.
     let source = format!("csv:{}", merged.display());
     let log = run_up_max(&["--source", &source], &id, &mut tapper);
@@ -252,14 +233,7 @@ fn rear_rows_preview_the_road_their_front_wheel_estimated() {
     let id = unique("preview");
     let dir = scratch(&id);
     let samples = dir.join("samples.csv");
-    let mut a: Vec<String> = ["tap", "samples", "--out", samples.to_str().unwrap()]
-        .iter()
-        .map(|s| s.to_string())
-        .chain(whole_drive_args("4"))
-        .collect();
-    a.extend(ipc_args(&id));
-    let mut tapper = Proc::start(roadprof(), &a);
-    tapper.wait_line("tap: subscribed", SHORT);
+    let mut tapper = tap("samples", &samples, &whole_drive("4"), &id);
     run_up_max(&["--duration", "30"], &id, &mut tapper);
     let est = dir.join("estimates.csv");
     let (ok, stderr) = with_sedan("replay", &samples, &est);
@@ -318,11 +292,4 @@ fn rear_rows_preview_the_road_their_front_wheel_estimated() {
     }
     let left = leftovers(&prefix(&id));
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
-}
-
-fn whole_drive_args(corners: &str) -> Vec<String> {
-    ["--until-end", "--timeout", "120", "--corners", corners]
-        .into_iter()
-        .map(String::from)
-        .collect()
 }

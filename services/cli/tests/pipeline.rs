@@ -27,11 +27,6 @@ fn csv_arg(p: &Path) -> String {
     format!("csv:{}", p.display())
 }
 
-/// `tap` options for a whole drive on `corners` corners.
-fn whole_drive(corners: &str) -> [&str; 5] {
-    ["--until-end", "--timeout", "120", "--corners", corners]
-}
-
 /// Starts `roadprof up` replaying `drive` lossless (`--rate max`) on `corners` corners, quiet,
 /// with `extra` options and the iceoryx2 options `ipc`.
 fn up_csv(drive: &Path, corners: &str, extra: &[&str], ipc: &[String]) -> Proc {
@@ -52,21 +47,6 @@ fn up_csv(drive: &Path, corners: &str, extra: &[&str], ipc: &[String]) -> Proc {
     .collect();
     a.extend_from_slice(ipc);
     Proc::start(roadprof(), &a)
-}
-
-/// Starts `roadprof tap STREAM --out FILE ...` and waits until it is subscribed.
-fn tap(stream: &str, out: &Path, extra: &[&str], id: &str) -> Proc {
-    let mut a = vec![
-        "tap".to_string(),
-        stream.into(),
-        "--out".into(),
-        out.display().to_string(),
-    ];
-    a.extend(extra.iter().map(|s| s.to_string()));
-    a.extend(ipc_args(id));
-    let mut p = Proc::start(roadprof(), &a);
-    p.wait_line("tap: subscribed", SHORT);
-    p
 }
 
 fn assert_clean(id: &str) {

@@ -646,7 +646,7 @@ impl CornerDrives {
             .fold(f64::NEG_INFINITY, f64::max);
         self.drives
             .iter()
-            .filter(|(_, d)| end(d) < last - 1.5 / d.sample_rate_hz)
+            .filter(|(_, d)| ends_early(end(d), last, d.sample_rate_hz))
             .map(|(c, d)| {
                 format!(
                     "corner {} ends at t_s = {} s after {} rows, {:.3} s before the last corner",
@@ -661,29 +661,45 @@ impl CornerDrives {
 
     /// Removes and returns the drive of `corner`, or of the only corner when `corner` is `None`.
     pub fn take(&mut self, path: &Path, corner: Option<Corner>) -> Result<Drive, CornerError> {
-        let names = self.names();
+        let i = self.index_of(path, corner)?;
+        self.fixes.swap_remove(i);
+        Ok(self.drives.swap_remove(i).1)
+    }
+
+    /// Keeps only the drive (and fixes) of `corner`.
+    pub fn keep(&mut self, path: &Path, corner: Corner) -> Result<(), CornerError> {
+        let i = self.index_of(path, Some(corner))?;
+        self.drives.swap(0, i);
+        self.fixes.swap(0, i);
+        self.drives.truncate(1);
+        self.fixes.truncate(1);
+        Ok(())
+    }
+
+    /// Index of the drive of `corner`, or of the only corner when `corner` is `None`.
+    fn index_of(&self, path: &Path, corner: Option<Corner>) -> Result<usize, CornerError> {
         let index = match corner {
             None if self.drives.len() == 1 => Some(0),
             None => {
                 return Err(CornerError::SeveralCorners {
                     path: path.to_path_buf(),
-                    corners: names,
+                    corners: self.names(),
                 });
             }
             Some(c) => self.drives.iter().position(|(k, _)| *k == Some(c)),
         };
-        match index {
-            Some(i) => {
-                self.fixes.swap_remove(i);
-                Ok(self.drives.swap_remove(i).1)
-            }
-            None => Err(CornerError::Absent {
-                path: path.to_path_buf(),
-                corner: corner.map_or("-", Corner::name),
-                corners: names,
-            }),
-        }
+        index.ok_or_else(|| CornerError::Absent {
+            path: path.to_path_buf(),
+            corner: corner.map_or("-", Corner::name),
+            corners: self.names(),
+        })
     }
+}
+
+/// True when a corner whose rows end at `end_t_s` ends early against the last corner's end
+/// `last_t_s`: more than 1.5 sample periods before it.
+pub fn ends_early(end_t_s: f64, last_t_s: f64, rate_hz: f64) -> bool {
+    end_t_s < last_t_s - 1.5 / rate_hz
 }
 
 /// How many corners a drive CSV holds: `None` for a file without a `corner` column (one

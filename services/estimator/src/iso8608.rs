@@ -111,6 +111,11 @@ pub fn class_coordinate(gd_n0_m3: f64) -> f64 {
     (gd_n0_m3 / 16e-6).ln() / 4f64.ln()
 }
 
+/// The Gd(n0) at class coordinate `k`, m³: the inverse of [`class_coordinate`].
+pub fn gd_at_class_coordinate(k: f64) -> f64 {
+    16e-6 * 4f64.powf(k)
+}
+
 impl std::fmt::Display for IsoClass {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{}", self.letter())

@@ -9,19 +9,16 @@
 //! `x(t) − L`, and its preview `δ` metres ahead is the road at `x(t) − L + δ`, known while
 //! `δ < L` minus what the front's estimator still holds back.
 
+use crate::dsp::DistanceGrid;
 use crate::{EstimatorError, Result};
 
 /// The front wheel's estimated road on an equally spaced distance grid, the last
 /// `span_m` metres of it.
 #[derive(Debug, Clone)]
 pub struct RoadBehind {
-    dx_m: f64,
+    grid: DistanceGrid,
     /// Heights by grid index modulo the capacity.
     ring: Vec<f64>,
-    /// Grid index of the next point to write (one past the newest).
-    next: u64,
-    /// The newest estimate (distance, height), for interpolating onto the grid.
-    last: Option<(f64, f64)>,
 }
 
 impl RoadBehind {
@@ -43,10 +40,8 @@ impl RoadBehind {
             });
         }
         Ok(RoadBehind {
-            dx_m,
+            grid: DistanceGrid::new(dx_m),
             ring: vec![0.0; n],
-            next: 0,
-            last: None,
         })
     }
 
@@ -57,33 +52,22 @@ impl RoadBehind {
         if !(x_m.is_finite() && z_m.is_finite()) {
             return;
         }
-        let (x0, z0) = self.last.unwrap_or((x_m, z_m));
-        if x_m < x0 {
-            return;
-        }
-        while (self.next as f64) * self.dx_m <= x_m {
-            let xi = self.next as f64 * self.dx_m;
-            let f = if x_m > x0 {
-                ((xi - x0) / (x_m - x0)).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            let slot = (self.next % self.ring.len() as u64) as usize;
-            self.ring[slot] = z0 + f * (z_m - z0);
-            self.next += 1;
-        }
-        self.last = Some((x_m, z_m));
+        let ring = &mut self.ring;
+        let len = ring.len() as u64;
+        self.grid
+            .push(x_m, z_m, |i, z| ring[(i % len) as usize] = z);
     }
 
     /// The road height at odometer distance `x_m`, when it lies in the stored span.
     pub fn at(&self, x_m: f64) -> Option<f64> {
-        if !x_m.is_finite() || x_m < 0.0 || self.next == 0 {
+        let next = self.grid.points();
+        if !x_m.is_finite() || x_m < 0.0 || next == 0 {
             return None;
         }
-        let pos = x_m / self.dx_m;
+        let pos = x_m / self.grid.dx_m();
         let i = pos.floor() as u64;
-        let newest = self.next - 1;
-        let oldest = self.next.saturating_sub(self.ring.len() as u64);
+        let newest = next - 1;
+        let oldest = next.saturating_sub(self.ring.len() as u64);
         if i < oldest || i > newest {
             return None;
         }
@@ -97,7 +81,8 @@ impl RoadBehind {
 
     /// The farthest distance stored, m (`None` before the first estimate).
     pub fn reach_m(&self) -> Option<f64> {
-        (self.next > 0).then(|| (self.next - 1) as f64 * self.dx_m)
+        let next = self.grid.points();
+        (next > 0).then(|| (next - 1) as f64 * self.grid.dx_m())
     }
 }
 

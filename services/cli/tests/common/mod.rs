@@ -362,3 +362,24 @@ pub fn with_sedan(command: &str, drive: &Path, out: &Path) -> (bool, String) {
         String::from_utf8_lossy(&r.stderr).into_owned(),
     )
 }
+
+/// `tap` options for a whole drive on `corners` corners.
+pub fn whole_drive(corners: &str) -> [&str; 5] {
+    ["--until-end", "--timeout", "120", "--corners", corners]
+}
+
+/// Starts `roadprof tap STREAM --out FILE EXTRA...` on the pipeline of test `id` and waits
+/// until it is subscribed.
+pub fn tap(stream: &str, out: &Path, extra: &[&str], id: &str) -> Proc {
+    let mut a = vec![
+        "tap".to_string(),
+        stream.into(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a.extend(ipc_args(id));
+    let mut p = Proc::start(roadprof(), &a);
+    p.wait_line("tap: subscribed", Duration::from_secs(60));
+    p
+}

@@ -18,8 +18,9 @@
 //! [`Segmenter::finish`] when it covers at least half a segment (the IRI's own rule), so a
 //! drive of 250 m gives segments 0–100, 100–200 and 200–250.
 
+use crate::dsp::DistanceGrid;
 use crate::iri::{IriMeter, IriSegment};
-use crate::iso8608::{IsoClass, class_coordinate};
+use crate::iso8608::{IsoClass, class_coordinate, gd_at_class_coordinate};
 use crate::pipeline::Estimate;
 use crate::{EstimatorError, Result};
 
@@ -260,7 +261,13 @@ impl Tally {
         }
     }
 
-    fn summary(&self, length_m: f64, end_m: f64, iri: Option<&IriSegment>) -> RoadSegment {
+    /// The summary of a segment the odometer has left (it ends at its boundary).
+    fn summary(&self, length_m: f64, iri: Option<&IriSegment>) -> RoadSegment {
+        self.summary_to(length_m, (self.index + 1) as f64 * length_m, iri)
+    }
+
+    /// The summary of a segment ending at `end_m`.
+    fn summary_to(&self, length_m: f64, end_m: f64, iri: Option<&IriSegment>) -> RoadSegment {
         // Most frequent class; the rougher one on a tie.
         let class = (0..8)
             .rev()
@@ -276,7 +283,7 @@ impl Tally {
             t_start_s: self.t_start_s,
             t_end_s: self.t_end_s,
             class,
-            gd_n0_m3: 16e-6 * 4f64.powf(gd_coordinate),
+            gd_n0_m3: gd_at_class_coordinate(gd_coordinate),
             waviness: self.waviness.median(),
             iri_m_per_km: match iri {
                 Some(s) if trusted => s.iri_m_per_km,
@@ -294,12 +301,13 @@ pub struct Segmenter {
     length_m: f64,
     odometer: Odometer,
     current: Tally,
-    /// The segment the odometer has left, waiting for its IRI.
-    closed: Option<Tally>,
+    /// The segment the odometer has left, waiting for its IRI when `closed_open` (the two
+    /// tallies swap at a boundary, so no segment allocates).
+    closed: Tally,
+    closed_open: bool,
     meter: IriMeter,
-    /// Last grid point fed to the IRI meter (index), and the last (distance, valid height).
-    grid_next: u64,
-    last_road: Option<(f64, f64)>,
+    /// The road on the IRI grid; its last sample is the height an invalid estimate holds.
+    grid: DistanceGrid,
 }
 
 impl Segmenter {
@@ -316,10 +324,10 @@ impl Segmenter {
             length_m,
             odometer: Odometer::default(),
             current: Tally::new(),
-            closed: None,
+            closed: Tally::new(),
+            closed_open: false,
             meter: IriMeter::new(IRI_GRID_M, 0.0, length_m)?,
-            grid_next: 0,
-            last_road: None,
+            grid: DistanceGrid::new(IRI_GRID_M),
         })
     }
 
@@ -340,13 +348,11 @@ impl Segmenter {
         let index = (x / self.length_m).floor() as u64;
         if index != self.current.index && self.current.samples > 0 {
             // The odometer has left the segment: it waits for the IRI meter to close it too.
-            if let Some(prev) = self.closed.take() {
-                let end = (prev.index + 1) as f64 * self.length_m;
-                out(prev.summary(self.length_m, end, None));
+            if self.closed_open {
+                out(self.closed.summary(self.length_m, None));
             }
-            let mut next = Tally::new();
-            std::mem::swap(&mut next, &mut self.current);
-            self.closed = Some(next);
+            std::mem::swap(&mut self.closed, &mut self.current);
+            self.closed_open = true;
             self.current.restart(index);
         } else if self.current.samples == 0 {
             self.current.restart(index);
@@ -358,55 +364,44 @@ impl Segmenter {
     /// The road height at this sample onto the IRI grid, up to distance `x`.
     fn feed_iri(&mut self, x: f64, e: &Estimate, out: &mut impl FnMut(RoadSegment)) {
         let valid = e.road.valid && e.road.z_r_hat_m.is_finite();
-        let z = if valid {
-            e.road.z_r_hat_m
-        } else {
-            match self.last_road {
-                Some((_, z)) => z,
-                None => return,
-            }
+        let z = match (valid, self.grid.last()) {
+            (true, _) => e.road.z_r_hat_m,
+            (false, Some((_, held))) => held,
+            (false, None) => return,
         };
-        let (x0, z0) = self.last_road.unwrap_or((x, z));
-        self.last_road = Some((x, z));
-        let closed = &mut self.closed;
+        let (meter, closed, open) = (&mut self.meter, &self.closed, &mut self.closed_open);
         let length_m = self.length_m;
-        while (self.grid_next as f64) * IRI_GRID_M <= x {
-            let xi = self.grid_next as f64 * IRI_GRID_M;
-            let f = if x > x0 {
-                ((xi - x0) / (x - x0)).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            self.grid_next += 1;
-            let zi = z0 + f * (z - z0);
+        self.grid.push(x, z, |_, zi| {
             // A finite height is never refused; the meter's segments close ours.
-            let _ = self.meter.push(zi, &mut |seg: IriSegment| {
-                if let Some(t) = closed.take() {
-                    let end = (t.index + 1) as f64 * length_m;
-                    out(t.summary(length_m, end, Some(&seg)));
+            let _ = meter.push(zi, &mut |seg: IriSegment| {
+                if std::mem::take(open) {
+                    out(closed.summary(length_m, Some(&seg)));
                 }
             });
-        }
+        });
     }
 
     /// Ends the drive: the segment still waiting for its IRI, then the partial last one when it
     /// covers at least half a segment.
     pub fn finish(&mut self, out: &mut impl FnMut(RoadSegment)) {
         let summary = self.meter.finish().ok();
-        let last_iri = summary.as_ref().and_then(|s| s.last_segment);
-        if let Some(t) = self.closed.take() {
-            let end = (t.index + 1) as f64 * self.length_m;
-            // Its IRI segment is the meter's last one when the drive ended just past it.
-            let iri =
-                last_iri.filter(|s| (s.start_m - t.index as f64 * self.length_m).abs() < 1e-6);
-            out(t.summary(self.length_m, end, iri.as_ref()));
+        // A tally's IRI segment is the meter's last one when the drive ended just past it.
+        let iri_of = |t: &Tally| {
+            summary
+                .as_ref()
+                .and_then(|s| s.last_segment)
+                .filter(|s| (s.start_m - t.index as f64 * self.length_m).abs() < 1e-6)
+        };
+        if std::mem::take(&mut self.closed_open) {
+            out(self
+                .closed
+                .summary(self.length_m, iri_of(&self.closed).as_ref()));
         }
         let t = &self.current;
         let covered = t.end_m - t.index as f64 * self.length_m;
         if t.samples > 0 && covered >= 0.5 * self.length_m * (1.0 - 1e-9) {
-            let iri =
-                last_iri.filter(|s| (s.start_m - t.index as f64 * self.length_m).abs() < 1e-6);
-            out(t.summary(self.length_m, t.end_m, iri.as_ref()));
+            let end = t.end_m;
+            out(t.summary_to(self.length_m, end, iri_of(t).as_ref()));
         }
         self.current.samples = 0;
     }
