@@ -731,10 +731,7 @@ fn markdown(r: &Report) -> String {
             c.car, c.seed, c.m_s_err_pct, c.m_us_err_pct, c.k_s_err_pct, c.k_t_err_pct
         );
     }
-    s += &format!(
-        "\nw err: the estimate has no waviness field yet (n/a). Wall time {:.0} s.\n",
-        r.wall_time_s
-    );
+    s += &format!("\nWall time {:.0} s.\n", r.wall_time_s);
     s
 }
 

@@ -285,6 +285,7 @@ impl ClassifierDesign {
             ClassifierMethod::Spatial | ClassifierMethod::Welch => {
                 let mut s = settings.classifier.spatial.clone();
                 s.road_scale = vehicle.road_scale;
+                s.body_mode_hz = vehicle.quarter_car.natural_frequencies_hz().0;
                 s.mode = if method == ClassifierMethod::Welch {
                     SpatialMode::Welch
                 } else {

@@ -39,9 +39,13 @@
 //! The distance grid (spacing `grid_spacing_m`, Catmull–Rom interpolation of the samples) is
 //! speed-independent, so are the filters. What depends on speed is which octaves the samples
 //! support: an octave's top must stay below `max_cycles_per_sample` × (samples per metre)
-//! (= fs/v), its bottom's temporal frequency n_lo·v above `min_temporal_hz` (where the road
-//! estimate from double-integrated accelerations is trustworthy). All octaves run all the time;
-//! each block records which were supported.
+//! (= fs/v), its bottom's temporal frequency n_lo·v above `min_temporal_hz` and above
+//! `min_temporal_body_ratio` × the car's body-mode frequency (where the road estimate is
+//! trustworthy: far below the body mode it loses power). All octaves run all the time; each
+//! block records which were supported. The interpolation onto the grid passes less of an
+//! octave's power the nearer its top is to the samples' Nyquist frequency; that share is
+//! computed once per octave from the Catmull–Rom kernel's Fourier transform and divided out of
+//! each block's energy at the block's speed.
 //!
 //! # Change detection
 //! Among the blocks since the current segment's start (at most `history_m` of them), a
@@ -119,11 +123,25 @@ pub struct SpatialClassifierSettings {
     /// its top). Each block uses the octaves its speed supports. The realworld_suite example
     /// (docs/results.md) measured 1/32 and 1/8 worse on urban and mixed drives.
     pub band_cycles_per_m: (f64, f64),
-    /// Highest band edge per sample, cycles/sample (n_hi · v / fs ≤ this; default 0.25 where the
-    /// Catmull–Rom interpolation still passes ≈ 97 % of the power).
+    /// Highest band edge per sample, cycles/sample (n_hi · v / fs ≤ this; default 0.375, where
+    /// the Catmull–Rom interpolation onto the grid still passes 60 % of a sinusoid's power; what
+    /// it loses is divided out per octave at the block's speed). With 0.25 a car sampled at
+    /// 200 Hz lost the top octave above 90 km/h; the realworld_suite example measured +1.4
+    /// points on highway drives and +1.7 at highway class centres with 0.375.
     pub max_cycles_per_sample: f64,
-    /// Lowest temporal frequency of an octave's lower edge n_lo · v, Hz (default 0.5).
+    /// Lowest temporal frequency of an octave's lower edge n_lo · v, Hz (default 0.5). The
+    /// bound in use is the larger of this and `min_temporal_body_ratio` × the car's body mode.
     pub min_temporal_hz: f64,
+    /// Lowest temporal frequency of an octave's lower edge as a fraction of the car's body-mode
+    /// frequency (default 0.35; 0.48 Hz for the full-size presets, 1.3 Hz for the 1:5 rig car). Far below the body mode the road estimate loses power (the
+    /// body follows the road and the observer has little to go on), which reads as a flatter
+    /// spectrum: on the 1:5 rig car (body mode 3.6 Hz) a fixed 0.5 Hz gave w 0.2–0.4 too low on
+    /// w = 2 roads. Dynamic similarity says the bound scales with the car, not in hertz.
+    pub min_temporal_body_ratio: f64,
+    /// Body-mode frequency of the car, Hz (0 = unknown: only `min_temporal_hz` applies). Taken
+    /// from the vehicle file, so not read from settings files.
+    #[serde(skip)]
+    pub body_mode_hz: f64,
     /// Block length of the slope-energy statistic, m (default 1).
     pub block_m: f64,
     /// Longest average of the level on a stable stretch, m (default 50). The change detector,
@@ -175,14 +193,25 @@ pub struct SpatialClassifierSettings {
     pub welch_window_m: f64,
 }
 
+impl SpatialClassifierSettings {
+    /// The lowest temporal frequency an octave's lower edge may have, Hz: `min_temporal_hz`,
+    /// raised to `min_temporal_body_ratio` × `body_mode_hz` when the body mode is known.
+    pub fn min_temporal(&self) -> f64 {
+        self.min_temporal_hz
+            .max(self.min_temporal_body_ratio * self.body_mode_hz)
+    }
+}
+
 impl Default for SpatialClassifierSettings {
     fn default() -> Self {
         SpatialClassifierSettings {
             mode: SpatialMode::SlopeEnergy,
             grid_spacing_m: 0.05,
             band_cycles_per_m: (1.0 / 16.0, 2.0),
-            max_cycles_per_sample: 0.25,
+            max_cycles_per_sample: 0.375,
             min_temporal_hz: 0.5,
+            min_temporal_body_ratio: 0.35,
+            body_mode_hz: 0.0,
             block_m: 1.0,
             max_average_m: 50.0,
             waviness_window_m: 200.0,
@@ -242,6 +271,14 @@ impl SpatialClassifierSettings {
             100.0,
             "0 .. 100 Hz",
         )?;
+        check_range(
+            "min_temporal_body_ratio",
+            self.min_temporal_body_ratio,
+            0.0,
+            10.0,
+            "0 .. 10 (fraction of the body-mode frequency)",
+        )?;
+        check_range("body_mode_hz", self.body_mode_hz, 0.0, 1e3, "0 .. 1000 Hz")?;
         check_range(
             "block_m",
             self.block_m,
@@ -354,6 +391,63 @@ const EVENT_MIN_BLOCKS: usize = 5;
 const SETTLE_WAVELENGTHS: f64 = 2.0;
 const Q_BUTTER4: [f64; 2] = [0.541_196_100_146_197, 1.306_562_964_876_376_7];
 
+/// Points of an octave's interpolation-loss table (octave top 0 ..= 0.5 cycles/sample).
+const N_U: usize = 33;
+/// Points of the Catmull–Rom power response table (0 ..= 1 cycle/sample).
+const N_F: usize = 257;
+/// Floor of the interpolation correction: where less passes, the octave is not supported anyway.
+const MIN_INTERP_PASS: f64 = 0.3;
+
+fn u_of(i: usize) -> f64 {
+    0.5 * i as f64 / (N_U - 1) as f64
+}
+
+/// |K(f)|² of the Catmull–Rom (Keys, a = −½) kernel on f = i/(N_F − 1) cycles/sample: the power
+/// a sinusoid keeps when samples are interpolated onto the distance grid (the rest goes to
+/// images above the sample rate's Nyquist, which the octave low-passes remove).
+fn catmull_rom_power_table() -> [f64; N_F] {
+    // K(f) = 2 ∫₀² k(t) cos(2π f t) dt, Simpson on each polynomial piece.
+    let kernel = |t: f64| {
+        if t < 1.0 {
+            1.5 * t * t * t - 2.5 * t * t + 1.0
+        } else {
+            -0.5 * t * t * t + 2.5 * t * t - 4.0 * t + 2.0
+        }
+    };
+    const STEPS: usize = 100;
+    let h = 1.0 / STEPS as f64;
+    std::array::from_fn(|i| {
+        let f = i as f64 / (N_F - 1) as f64;
+        let mut k = 0.0;
+        for piece in 0..2 {
+            for j in 0..=STEPS {
+                let t = piece as f64 + j as f64 * h;
+                let wgt = if j == 0 || j == STEPS {
+                    1.0
+                } else if j % 2 == 1 {
+                    4.0
+                } else {
+                    2.0
+                };
+                k += wgt * kernel(t) * (std::f64::consts::TAU * f * t).cos();
+            }
+        }
+        let k = 2.0 * k * h / 3.0;
+        k * k
+    })
+}
+
+/// |K(f)|² from the table, linear in f; 0 beyond one cycle per sample.
+fn interpolated_power(table: &[f64; N_F], f: f64) -> f64 {
+    let pos = f * (N_F - 1) as f64;
+    if pos >= (N_F - 1) as f64 {
+        return 0.0;
+    }
+    let i = pos.floor() as usize;
+    let r = pos - i as f64;
+    table[i] * (1.0 - r) + table[i + 1] * r
+}
+
 fn w_of(i: usize) -> f64 {
     W_MIN + W_STEP * i as f64
 }
@@ -385,10 +479,13 @@ struct Octave {
     kappa_per_m: f64,
     /// Settling length of the filter, m.
     settle_m: f64,
+    /// Share of the octave's slope power (w = 2) the Catmull–Rom interpolation passes, on the
+    /// grid u = i/(N_U − 1) · 0.5 of the octave top's cycles per sample (u = hi · v / fs).
+    interp_pass: [f64; N_U],
 }
 
 impl Octave {
-    fn new(lo: f64, hi: f64, dx: f64) -> Octave {
+    fn new(lo: f64, hi: f64, dx: f64, interp_power: &[f64; N_F]) -> Octave {
         let sections = [
             Biquad::highpass(lo * dx, std::f64::consts::FRAC_1_SQRT_2),
             Biquad::lowpass(hi * dx, Q_BUTTER4[0]),
@@ -402,6 +499,7 @@ impl Octave {
         let hstep = (lb - la) / steps as f64;
         let mut s1 = [0.0; N_W];
         let mut s2 = 0.0;
+        let mut passed = [0.0; N_U];
         let i2 = w2_index();
         for i in 0..=steps {
             let ln_n = la + hstep * i as f64;
@@ -424,6 +522,9 @@ impl Octave {
                 *s += base * g;
                 if wi == i2 {
                     s2 += base * g * g * d2 * h2;
+                    for (ui, p) in passed.iter_mut().enumerate() {
+                        *p += base * g * interpolated_power(interp_power, n / hi * u_of(ui));
+                    }
                 }
             }
         }
@@ -436,6 +537,7 @@ impl Octave {
         }
         let gain2 = s1[i2] * hstep / 3.0;
         let g2 = s2 * hstep / 3.0;
+        let interp_pass = passed.map(|p| (p / s1[i2]).clamp(MIN_INTERP_PASS, 1.0));
         Octave {
             lo,
             hi,
@@ -444,11 +546,21 @@ impl Octave {
             inv_gain,
             kappa_per_m: gain2 * gain2 / g2,
             settle_m: SETTLE_WAVELENGTHS / lo,
+            interp_pass,
         }
     }
 
+    /// Share of the octave's power that survives the interpolation onto the grid at speed `v`
+    /// (samples at `fs`), linear in the table.
+    fn interp_pass_at(&self, v: f64, fs: f64) -> f64 {
+        let pos = (self.hi * v / fs / 0.5 * (N_U - 1) as f64).clamp(0.0, (N_U - 1) as f64);
+        let i = (pos.floor() as usize).min(N_U - 2);
+        let f = pos - i as f64;
+        self.interp_pass[i] * (1.0 - f) + self.interp_pass[i + 1] * f
+    }
+
     fn supported(&self, v_min: f64, v_max: f64, fs: f64, s: &SpatialClassifierSettings) -> bool {
-        self.hi * v_max <= s.max_cycles_per_sample * fs && self.lo * v_min >= s.min_temporal_hz
+        self.hi * v_max <= s.max_cycles_per_sample * fs && self.lo * v_min >= s.min_temporal()
     }
 }
 /// κ_eff / Σκ_b of the combined level Y = Σ_b κ_b E_b/C_b / Σκ_b at w = 2, where
@@ -704,10 +816,11 @@ impl SpatialDesign {
         let (lo, hi) = s.band_cycles_per_m;
         // Contiguous octaves from the top down; the last one may be narrower to end at lo.
         let n_oct = ((hi / lo).log2() - 1e-9).ceil().clamp(1.0, MAX_OCT as f64) as usize;
+        let interp_power = catmull_rom_power_table();
         let mut octaves: [Octave; MAX_OCT] = std::array::from_fn(|i| {
             let k = i.min(n_oct - 1);
             let top = hi / 2f64.powi(k as i32);
-            Octave::new((top / 2.0).max(lo), top, dx)
+            Octave::new((top / 2.0).max(lo), top, dx, &interp_power)
         });
         // Neighbouring octaves' skirts overlap, so their energies are correlated and Σκ_b
         // overstates the information; scale every κ so the combined level has its true shape.
@@ -1160,9 +1273,13 @@ impl SpatialClassifier {
             x_start,
             ..Block::default()
         };
+        // The interpolation onto the grid passes less of the top octaves the faster the car
+        // goes (0.88 of a sinusoid's power at 0.25 cycles/sample, 0.63 at 0.36): divided out,
+        // so the fitted slope does not depend on speed.
+        let v_mid = 0.5 * (v_min + v_max);
         for o in 0..self.design.n_oct {
             let oct = &self.design.octaves[o];
-            let e = sums[o] / count.max(1) as f64;
+            let e = sums[o] / count.max(1) as f64 / oct.interp_pass_at(v_mid, self.design.fs);
             if bad
                 || !oct.supported(v_min, v_max, self.design.fs, &self.design.settings)
                 || !e.is_finite()
@@ -1767,6 +1884,73 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn interpolation_loss_table_matches_the_catmull_rom_response() {
+        let table = catmull_rom_power_table();
+        // |K(f)|² of the Keys a = −½ kernel, integrated independently (fine rectangle rule).
+        let reference = |f: f64| {
+            let k = |t: f64| {
+                let t = t.abs();
+                if t < 1.0 {
+                    1.5 * t.powi(3) - 2.5 * t * t + 1.0
+                } else if t < 2.0 {
+                    -0.5 * t.powi(3) + 2.5 * t * t - 4.0 * t + 2.0
+                } else {
+                    0.0
+                }
+            };
+            let n = 40_000;
+            let dt = 4.0 / n as f64;
+            let s: f64 = (0..n)
+                .map(|i| {
+                    let t = -2.0 + (i as f64 + 0.5) * dt;
+                    k(t) * (std::f64::consts::TAU * f * t).cos()
+                })
+                .sum();
+            (s * dt).powi(2)
+        };
+        for f in [0.0, 0.1, 0.25, 0.36, 0.5] {
+            let got = interpolated_power(&table, f);
+            assert!(
+                (got - reference(f)).abs() < 2e-3,
+                "f {f}: {got} vs {}",
+                reference(f)
+            );
+        }
+        assert!((interpolated_power(&table, 0.25) - 0.882).abs() < 0.01);
+    }
+
+    #[test]
+    fn the_same_road_gives_the_same_level_in_town_and_on_the_highway() {
+        // The top octave's band edge is 0.1 cycles/sample at 10 m/s and 0.36 at 36 m/s, where
+        // the interpolation onto the grid keeps only ~70 % of its power; divided out, both
+        // speeds see one level (without the correction the highway fit reads w too high and the
+        // level off by ~20 %).
+        let gd = IsoClass::C.gd_geometric_mean_m3();
+        let road = Harmonics::new(gd, 2000.0, 7);
+        let settings = SpatialClassifierSettings {
+            max_cycles_per_sample: 0.375,
+            max_average_m: 300.0,
+            history_m: 400.0,
+            waviness_window_m: 400.0,
+            ..SpatialClassifierSettings::default()
+        };
+        let mut levels = Vec::new();
+        for v in [10.0, 36.0] {
+            let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+            run(&mut cls, &|x| road.at(x), &|_| v, 1200.0 / v, 200.0);
+            let (est, w) = (cls.current_gd_n0_m3(), cls.current_waviness());
+            eprintln!("{v} m/s: ratio {:.3}, w {w:.2}", est / gd);
+            assert!(
+                (est / gd - 1.0).abs() < 0.15,
+                "{v} m/s: estimate {est} vs {gd}"
+            );
+            assert!((w - 2.0).abs() < 0.1, "{v} m/s: w {w}");
+            levels.push(est);
+        }
+        assert!((levels[1] / levels[0] - 1.0).abs() < 0.1, "{levels:?}");
     }
 
     #[test]
