@@ -383,8 +383,12 @@ const MAX_OCT: usize = 8;
 const W_MIN: f64 = 1.0;
 const W_STEP: f64 = 0.01;
 const N_W: usize = 201;
+/// Stride of the coarse waviness search (N_W − 1 must be a multiple of it).
+const W_COARSE: usize = 5;
 /// Most blocks held back as a possible short event.
 const MAX_HELD: usize = 16;
+/// Blocks that may wait for the event test before the queued work catches up within one step.
+const WORK_SLACK: usize = 2;
 /// Blocks of the current segment before the event test starts.
 const EVENT_MIN_BLOCKS: usize = 5;
 /// Settling length of an octave's filter, in its longest wavelengths.
@@ -676,6 +680,119 @@ struct Block {
     /// Welch mode: lowest and highest octave of the band used.
     oct_lo: u8,
     oct_hi: u8,
+    /// The block's (level, Gamma shape) over all its octaves at a waviness index, once the
+    /// change test has asked for it: the test revisits each block at every block after it.
+    level_at: Option<(usize, f64, f64)>,
+}
+
+/// Blocks queued between `finish_block` and the fits (see [`SpatialClassifier::work`]).
+#[derive(Debug, Clone)]
+struct BlockWork {
+    /// Output of `finish_block`, waiting for the event test.
+    incoming: [Screen; MAX_HELD + 2],
+    incoming_head: usize,
+    incoming_len: usize,
+    /// Screened blocks waiting to enter the ring (a released run of held blocks comes as
+    /// several).
+    to_push: [Block; MAX_HELD + 2],
+    to_push_head: usize,
+    to_push_len: usize,
+    /// Where the newest stored block is in its change test and fit.
+    phase: Phase,
+    /// The change test found a change (the old segment's fit is due).
+    changed: bool,
+    /// The old segment's blocks [start, end) and start distance, after a change.
+    old: (usize, usize, f64),
+    /// The change test in progress.
+    scan: ChangeScan,
+    /// The statistics pooled, and the waviness index fitted, in the previous unit.
+    pooled: Pooled,
+    wi: usize,
+}
+
+impl Default for BlockWork {
+    fn default() -> Self {
+        BlockWork {
+            incoming: [Screen::Gap; MAX_HELD + 2],
+            incoming_head: 0,
+            incoming_len: 0,
+            to_push: [Block::default(); MAX_HELD + 2],
+            to_push_head: 0,
+            to_push_len: 0,
+            phase: Phase::Idle,
+            changed: false,
+            old: (0, 0, 0.0),
+            scan: ChangeScan::default(),
+            pooled: Pooled::default(),
+            wi: w2_index(),
+        }
+    }
+}
+
+/// A change test spread over two work units: totals, the splits scanned so far and the best.
+#[derive(Debug, Clone, Copy, Default)]
+struct ChangeScan {
+    /// First block searched (absolute index) and how many.
+    start: usize,
+    n: usize,
+    /// Waviness index the block levels are taken at.
+    wi: usize,
+    k_all: f64,
+    ky_all: f64,
+    /// K ln Ḡ over all blocks searched.
+    full: f64,
+    /// Prefix sums up to the next split.
+    k1: f64,
+    ky1: f64,
+    next_j: usize,
+    best: f64,
+    best_j: usize,
+}
+
+/// K ln G of the change test's likelihood (0 for an empty side).
+fn k_ln_g(k: f64, g: f64) -> f64 {
+    if k > 0.0 && g > 0.0 { k * g.ln() } else { 0.0 }
+}
+
+/// What `finish_block` hands to the event test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Screen {
+    Block(Block),
+    /// A block of invalid samples: a held run ends without being an event.
+    Gap,
+}
+
+/// The newest stored block's progress: each step below is one unit of work.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Idle,
+    /// Stored; the change test is next (its first half of the splits).
+    Detect,
+    /// The change test's other half and its decision.
+    DetectRest,
+    /// A change was found: the old segment's final statistics, waviness, then level.
+    OldPool,
+    OldWaviness,
+    OldLevel,
+    /// The current segment's statistics, waviness, then level.
+    Pool,
+    Waviness,
+    Level,
+}
+
+/// The part of a decision that depends on the segment only, not on the sample's speed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SegmentDecision {
+    /// Gd(n0) at full road scale, m³.
+    gd: f64,
+    class: Option<IsoClass>,
+    w: f64,
+    /// RMS road height over the band, m (at the rig's scale).
+    amplitude_m: f64,
+    /// Band centre, cycles/m.
+    n_c: f64,
+    /// (n_c/n0)^-w.
+    shape: f64,
 }
 
 /// A decided stretch: from `x_start` on, level `gd` (0 = not decidable yet) and waviness `w`.
@@ -700,6 +817,7 @@ struct WelchDesign {
 }
 
 /// Welch mode's buffers, one corner's (allocated with the classifier).
+#[derive(Clone)]
 struct WelchState {
     /// Ring of the latest grid slopes, one segment long.
     ring: Vec<f64>,
@@ -763,9 +881,16 @@ pub struct SpatialDesign {
 
 /// The spatial roughness classifier of one corner (implements [`RoughnessClassifier`]): a
 /// shared [`SpatialDesign`] and this corner's state.
+#[derive(Clone)]
 pub struct SpatialClassifier {
     design: Arc<SpatialDesign>,
     // --- this corner's state ---
+    /// The last decision's segment-dependent part, keyed by the segment's (level bits,
+    /// waviness index, lowest and highest octave): it changes once per block at most, and
+    /// costs a logarithm and three powers per sample otherwise.
+    decision_cache: Option<((u64, usize, usize, usize), SegmentDecision)>,
+    /// Block work spread over the samples after the block.
+    block_work: BlockWork,
     x_m: f64,
     /// Last four (distance, height) samples for the interpolation, oldest first.
     hist: [(f64, f64); 4],
@@ -963,6 +1088,8 @@ impl SpatialClassifier {
             pending_head: 0,
             pending_len: 0,
             t_prev: None,
+            decision_cache: None,
+            block_work: BlockWork::default(),
             design,
         }
     }
@@ -1006,7 +1133,140 @@ impl SpatialClassifier {
         self.n_blocks - self.blocks_len
     }
 
+    /// Queues a finished block for the fits (see [`SpatialClassifier::work`]).
     fn push_block(&mut self, b: Block) {
+        if self.block_work.to_push_len == self.block_work.to_push.len() {
+            self.work_all();
+        }
+        let cap = self.block_work.to_push.len();
+        self.block_work.to_push
+            [(self.block_work.to_push_head + self.block_work.to_push_len) % cap] = b;
+        self.block_work.to_push_len += 1;
+    }
+
+    /// Queues what `finish_block` produced for the event test (see [`SpatialClassifier::work`]).
+    fn queue_screen(&mut self, item: Screen) {
+        if self.block_work.incoming_len == self.block_work.incoming.len() {
+            self.work_all();
+        }
+        let cap = self.block_work.incoming.len();
+        self.block_work.incoming
+            [(self.block_work.incoming_head + self.block_work.incoming_len) % cap] = item;
+        self.block_work.incoming_len += 1;
+    }
+
+    /// Does the queued block work, one heavy unit (a change test or a fit) per call unless
+    /// blocks queue up faster than that: the work of a block is spread over the samples after
+    /// it, so that no step costs a whole block's (issue 11's bound on the worst step). Order is
+    /// kept: every block is screened, stored, tested for a change and fitted before the next.
+    fn work(&mut self) {
+        let mut heavy = 0;
+        loop {
+            match self.block_work.phase {
+                Phase::Detect => {
+                    self.block_work.changed = false;
+                    self.block_work.phase = Phase::Pool;
+                    if self.design.settings.mode == SpatialMode::SlopeEnergy
+                        && self.change_test_begin()
+                    {
+                        // Half of the splits now, the rest in the next unit.
+                        let half = 1 + self.block_work.scan.n / 2;
+                        self.change_test_scan(half);
+                        self.block_work.phase = Phase::DetectRest;
+                    }
+                    heavy += 1;
+                }
+                Phase::DetectRest => {
+                    let n = self.block_work.scan.n;
+                    self.change_test_scan(n);
+                    self.change_test_decide();
+                    self.block_work.phase = if self.block_work.changed {
+                        Phase::OldPool
+                    } else {
+                        Phase::Pool
+                    };
+                    heavy += 1;
+                }
+                Phase::OldPool => {
+                    let (start, end, x0) = self.block_work.old;
+                    self.block_work.pooled = self.pool_for_waviness(start, end, x0);
+                    self.block_work.phase = Phase::OldWaviness;
+                    heavy += 1;
+                }
+                Phase::OldWaviness => {
+                    self.block_work.wi = self.waviness_of(&self.block_work.pooled);
+                    self.block_work.phase = Phase::OldLevel;
+                    heavy += 1;
+                }
+                Phase::OldLevel => {
+                    let (start, end, x0) = self.block_work.old;
+                    let old = self.fit_level(start, end, x0, self.block_work.wi);
+                    self.segments[1] = Segment {
+                        x_start: self.segments[1].x_start,
+                        ..old
+                    };
+                    self.block_work.phase = Phase::Pool;
+                    heavy += 1;
+                }
+                Phase::Pool => {
+                    let x0 = self.segments[0].x_start;
+                    self.block_work.pooled =
+                        self.pool_for_waviness(self.seg_start, self.n_blocks, x0);
+                    self.block_work.phase = Phase::Waviness;
+                    heavy += 1;
+                }
+                Phase::Waviness => {
+                    self.block_work.wi = self.waviness_of(&self.block_work.pooled);
+                    self.block_work.phase = Phase::Level;
+                    heavy += 1;
+                }
+                Phase::Level => {
+                    self.update_current(self.block_work.wi);
+                    self.block_work.phase = Phase::Idle;
+                    heavy += 1;
+                }
+                Phase::Idle => {
+                    if self.block_work.to_push_len > 0 {
+                        let cap = self.block_work.to_push.len();
+                        let b = self.block_work.to_push[self.block_work.to_push_head];
+                        self.block_work.to_push_head = (self.block_work.to_push_head + 1) % cap;
+                        self.block_work.to_push_len -= 1;
+                        self.store_block(b);
+                        self.block_work.phase = Phase::Detect;
+                        continue;
+                    }
+                    if self.block_work.incoming_len > 0 {
+                        let cap = self.block_work.incoming.len();
+                        let item = self.block_work.incoming[self.block_work.incoming_head];
+                        self.block_work.incoming_head = (self.block_work.incoming_head + 1) % cap;
+                        self.block_work.incoming_len -= 1;
+                        match item {
+                            Screen::Block(b) => self.screen_block(b),
+                            Screen::Gap => self.held_len = 0,
+                        }
+                        continue;
+                    }
+                    return;
+                }
+            }
+            if heavy >= 1 && self.block_work.incoming_len <= WORK_SLACK {
+                return;
+            }
+        }
+    }
+
+    /// All queued block work, now (the end of the drive, or a full queue).
+    fn work_all(&mut self) {
+        while self.block_work.phase != Phase::Idle
+            || self.block_work.to_push_len > 0
+            || self.block_work.incoming_len > 0
+        {
+            self.work();
+        }
+    }
+
+    /// Stores a block in the ring (the segment start moves with the ring's oldest block).
+    fn store_block(&mut self, b: Block) {
         let cap = self.blocks.len();
         self.blocks[self.blocks_head] = b;
         self.blocks_head = (self.blocks_head + 1) % cap;
@@ -1018,10 +1278,6 @@ impl SpatialClassifier {
         if self.seg_start < oldest_abs {
             self.seg_start = oldest_abs;
         }
-        if self.design.settings.mode == SpatialMode::SlopeEnergy {
-            self.detect_change();
-        }
-        self.update_current();
     }
 
     /// Level and Gamma shape of one block at waviness index `wi`, from the octaves in `mask`
@@ -1108,8 +1364,7 @@ impl SpatialClassifier {
             return i2;
         }
         let inv_var = 1.0 / (sd * sd);
-        let (mut best, mut best_i) = (f64::NEG_INFINITY, i2);
-        for wi in 0..N_W {
+        let log_posterior = |wi: usize| {
             let (mut t, mut kl) = (0.0, 0.0);
             for o in 0..self.design.n_oct {
                 if p.k[o] > 0.0 {
@@ -1118,21 +1373,56 @@ impl SpatialClassifier {
                 }
             }
             if !(t > 0.0 && t.is_finite()) {
-                continue;
+                return f64::NEG_INFINITY;
             }
             let dw = w_of(wi) - WAVINESS;
-            let ll = -k * t.ln() - kl - 0.5 * dw * dw * inv_var;
-            if ll > best {
-                best = ll;
-                best_i = wi;
+            -k * t.ln() - kl - 0.5 * dw * dw * inv_var
+        };
+        // Coarse to fine: every W_COARSE-th grid value, then the neighbours of the best. The
+        // posterior is close to concave in w (each octave's ln C_b is nearly linear in w), so
+        // this finds the grid maximum with 49 evaluations instead of 201 (a logarithm each).
+        let (mut best, mut best_i) = (f64::NEG_INFINITY, i2);
+        let consider = |wi: usize, best: &mut f64, best_i: &mut usize| {
+            let ll = log_posterior(wi);
+            if ll > *best || (ll == *best && wi < *best_i) {
+                *best = ll;
+                *best_i = wi;
+            }
+        };
+        for wi in (0..N_W).step_by(W_COARSE) {
+            consider(wi, &mut best, &mut best_i);
+        }
+        if best == f64::NEG_INFINITY {
+            return i2;
+        }
+        let centre = best_i;
+        for wi in centre.saturating_sub(W_COARSE - 1)..(centre + W_COARSE).min(N_W) {
+            if wi != centre {
+                consider(wi, &mut best, &mut best_i);
             }
         }
         best_i
     }
 
+    /// The statistics the waviness of the segment whose blocks are [start, end), starting at
+    /// distance `x0`, is fitted on (the last `waviness_window_m` of it); the first part of a
+    /// segment's fit.
+    fn pool_for_waviness(&self, start: usize, end: usize, x0: f64) -> Pooled {
+        let w_from = end.saturating_sub(self.design.w_blocks).max(start);
+        self.pool(w_from, end, x0)
+    }
+
+    /// The waviness index fitted on `pooled` (w = 2 in Welch mode); the second part.
+    fn waviness_of(&self, pooled: &Pooled) -> usize {
+        if self.design.settings.mode == SpatialMode::Welch {
+            return w2_index();
+        }
+        self.fit_waviness(pooled)
+    }
+
     /// The (level, waviness, octaves) fit of the segment whose blocks are [start, end), starting
-    /// at distance `x0`.
-    fn fit_segment(&self, start: usize, end: usize, x0: f64) -> Segment {
+    /// at distance `x0`, given its waviness index `wi`; the last part of a segment's fit.
+    fn fit_level(&self, start: usize, end: usize, x0: f64, wi: usize) -> Segment {
         if self.design.settings.mode == SpatialMode::Welch {
             let from = end.saturating_sub(self.design.max_avg_blocks).max(start);
             let oldest_abs = self.oldest_abs();
@@ -1156,8 +1446,6 @@ impl SpatialClassifier {
                 oct_hi,
             };
         }
-        let w_from = end.saturating_sub(self.design.w_blocks).max(start);
-        let wi = self.fit_waviness(&self.pool(w_from, end, x0));
         let g_from = end.saturating_sub(self.design.max_avg_blocks).max(start);
         let (gd, oct_lo, oct_hi) = self.level(&self.pool(g_from, end, x0), wi);
         Segment {
@@ -1169,7 +1457,25 @@ impl SpatialClassifier {
         }
     }
 
-    fn detect_change(&mut self) {
+    /// Level and Gamma shape of ring block `i` over all its octaves at waviness index `wi`,
+    /// remembered in the block.
+    fn change_test_level(&mut self, i: usize, wi: usize) -> (f64, f64) {
+        let b = self.block(i);
+        if let Some((at, g, k)) = b.level_at
+            && at == wi
+        {
+            return (g, k);
+        }
+        let (g, k) = self.block_level(b, wi, u8::MAX);
+        let cap = self.blocks.len();
+        let slot = (self.blocks_head + cap - self.blocks_len + i) % cap;
+        self.blocks[slot].level_at = Some((wi, g, k));
+        (g, k)
+    }
+
+    /// Starts the change test of the newest block: the totals over the blocks searched. Returns
+    /// false when there is nothing to test.
+    fn change_test_begin(&mut self) -> bool {
         let oldest_abs = self.oldest_abs();
         let start = self
             .seg_start
@@ -1177,58 +1483,79 @@ impl SpatialClassifier {
             .max(self.n_blocks.saturating_sub(self.design.hist_blocks));
         let n = self.n_blocks - start;
         if n < 2 {
-            return;
+            return false;
         }
         let wi = self.segments[0].wi;
         let (mut k_all, mut ky_all) = (0.0, 0.0);
         for abs in start..self.n_blocks {
-            let (g, k) = self.block_level(self.block(abs - oldest_abs), wi, u8::MAX);
+            let (g, k) = self.change_test_level(abs - oldest_abs, wi);
             k_all += k;
             ky_all += k * g;
         }
         if k_all <= 0.0 {
-            return;
+            return false;
         }
         let g_all = ky_all / k_all;
         if g_all.is_nan() || g_all <= 0.0 {
-            return;
+            return false;
         }
-        let ll = |k: f64, g: f64| if k > 0.0 && g > 0.0 { k * g.ln() } else { 0.0 };
-        let full = ll(k_all, g_all);
-        // Prefix sums over the segment's blocks, split j = first block of the new level.
-        let (mut k1, mut ky1) = (0.0, 0.0);
-        let (mut best, mut best_j) = (0.0, 0);
-        for j in 1..n {
-            let (g, k) = self.block_level(self.block(start + j - 1 - oldest_abs), wi, u8::MAX);
-            k1 += k;
-            ky1 += k * g;
-            let k2 = k_all - k1;
-            if k2 <= 1e-12 || k1 <= 1e-12 {
+        self.block_work.scan = ChangeScan {
+            start,
+            n,
+            wi,
+            k_all,
+            ky_all,
+            full: k_ln_g(k_all, g_all),
+            next_j: 1,
+            ..ChangeScan::default()
+        };
+        true
+    }
+
+    /// Scans the splits j of the change test up to (not including) `j_end`: the generalised
+    /// likelihood ratio of one level shift with j = the first block of the new level.
+    fn change_test_scan(&mut self, j_end: usize) {
+        let oldest_abs = self.oldest_abs();
+        let mut sc = self.block_work.scan;
+        for j in sc.next_j..j_end.min(sc.n) {
+            let (g, k) = self.change_test_level(sc.start + j - 1 - oldest_abs, sc.wi);
+            sc.k1 += k;
+            sc.ky1 += k * g;
+            let k2 = sc.k_all - sc.k1;
+            if k2 <= 1e-12 || sc.k1 <= 1e-12 {
                 continue;
             }
-            let g1 = ky1 / k1;
-            let g2 = (ky_all - ky1) / k2;
-            let lr = 2.0 * (full - ll(k1, g1) - ll(k2, g2));
-            if lr > best {
-                best = lr;
-                best_j = j;
+            let g1 = sc.ky1 / sc.k1;
+            let g2 = (sc.ky_all - sc.ky1) / k2;
+            let lr = 2.0 * (sc.full - k_ln_g(sc.k1, g1) - k_ln_g(k2, g2));
+            if lr > sc.best {
+                sc.best = lr;
+                sc.best_j = j;
             }
         }
-        let h = self.design.thresholds[(n - 1).min(self.design.thresholds.len() - 1)];
-        if best > h && best_j > 0 {
-            let split = start + best_j;
+        sc.next_j = j_end.min(sc.n).max(sc.next_j);
+        self.block_work.scan = sc;
+    }
+
+    /// Ends the change test: restarts the segment at the best split if its ratio exceeds the
+    /// threshold (the old segment's final fit is then due).
+    fn change_test_decide(&mut self) {
+        let sc = self.block_work.scan;
+        let h = self.design.thresholds[(sc.n - 1).min(self.design.thresholds.len() - 1)];
+        if sc.best > h && sc.best_j > 0 {
+            let oldest_abs = self.oldest_abs();
+            let split = sc.start + sc.best_j;
             let x_split = self.block(split - oldest_abs).x_start;
-            // The old segment, from its start up to the split, keeps its final estimate.
-            let old = self.fit_segment(self.seg_start, split, self.segments[0].x_start);
+            // The old segment, from its start up to the split, keeps its final estimate: fitted
+            // in the next work units; until then it keeps its latest one.
+            self.block_work.old = (self.seg_start, split, self.segments[0].x_start);
+            self.block_work.changed = true;
+            let wi = self.segments[0].wi;
             self.segments.copy_within(0..3, 1);
-            self.segments[1] = Segment {
-                x_start: self.segments[1].x_start,
-                ..old
-            };
             self.segments[0] = Segment {
                 x_start: x_split,
                 gd: 0.0,
-                wi: old.wi,
+                wi,
                 oct_lo: 0,
                 oct_hi: 0,
             };
@@ -1236,10 +1563,11 @@ impl SpatialClassifier {
         }
     }
 
-    fn update_current(&mut self) {
+    /// The current segment's fit given its waviness index `wi` (from `fit_segment_waviness`).
+    fn update_current(&mut self, wi: usize) {
         let start = self.seg_start;
         let n = self.n_blocks - start;
-        let fit = self.fit_segment(start, self.n_blocks, self.segments[0].x_start);
+        let fit = self.fit_level(start, self.n_blocks, self.segments[0].x_start, wi);
         // Only the drive's first segment waits for `min_average_m`; a detected change already
         // carries the evidence of its blocks.
         let first_segment = self.segments[1].gd <= 0.0;
@@ -1294,13 +1622,13 @@ impl SpatialClassifier {
             }
         }
         if bad {
-            self.held_len = 0;
+            self.queue_screen(Screen::Gap);
             return;
         }
         if b.mask == 0 {
             return;
         }
-        self.screen_block(b);
+        self.queue_screen(Screen::Block(b));
     }
 
     /// The short-event test: a block far above the segment's level in the event octaves is held
@@ -1652,34 +1980,54 @@ impl SpatialClassifier {
         let Some(seg) = self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start) else {
             return unknown;
         };
-        let gd = self.full_scale_gd(seg);
-        if !(gd > 0.0 && gd.is_finite()) {
+        let key = (seg.gd.to_bits(), seg.wi, seg.oct_lo, seg.oct_hi);
+        let d = match self.decision_cache {
+            Some((k, d)) if k == key => d,
+            _ => {
+                let d = self.segment_decision(seg);
+                self.decision_cache = Some((key, d));
+                d
+            }
+        };
+        if !(d.gd > 0.0 && d.gd.is_finite()) {
             return unknown;
         }
-        let w = w_of(seg.wi);
+        Roughness {
+            freq_hz: d.n_c * v.abs(),
+            amplitude_m: d.amplitude_m,
+            // Temporal displacement PSD at freq_hz: Gd(n_c)/v.
+            psd_m2_per_hz: d.gd * d.shape / v.abs(),
+            gd_n0_m3: d.gd,
+            class: d.class,
+            waviness: d.w,
+            event,
+        }
+    }
+
+    /// What a decision on `seg` says at any speed (see [`SegmentDecision`]).
+    fn segment_decision(&self, seg: &Segment) -> SegmentDecision {
+        let gd = self.full_scale_gd(seg);
         let scale = self.design.settings.road_scale;
+        let w = w_of(seg.wi);
         let (lo, hi) = (
             self.design.octaves[seg.oct_lo.min(MAX_OCT - 1)].lo * scale,
             self.design.octaves[seg.oct_hi.min(MAX_OCT - 1)].hi * scale,
         );
         let n_c = (lo * hi).sqrt();
         let n0 = N0_CYCLES_PER_M;
-        let freq_hz = n_c * v.abs();
         // RMS road height over the band: ∫ Gd(n0) (n/n0)^-w dn.
         let band_int = if (w - 1.0).abs() < 1e-9 {
             n0 * (hi / lo).ln()
         } else {
             n0.powf(w) * (lo.powf(1.0 - w) - hi.powf(1.0 - w)) / (w - 1.0)
         };
-        Roughness {
-            freq_hz,
-            amplitude_m: (gd * band_int).max(0.0).sqrt() * scale,
-            // Temporal displacement PSD at freq_hz: Gd(n_c)/v.
-            psd_m2_per_hz: gd * (n_c / n0).powf(-w) / v.abs(),
-            gd_n0_m3: gd,
+        SegmentDecision {
+            gd,
             class: IsoClass::classify_gd(gd),
-            waviness: w,
-            event,
+            w,
+            amplitude_m: (gd * band_int).max(0.0).sqrt() * scale,
+            n_c,
+            shape: (n_c / n0).powf(-w),
         }
     }
 
@@ -1728,6 +2076,7 @@ impl RoughnessClassifier for SpatialClassifier {
         if v >= self.design.settings.min_speed_mps || self.n_hist == 0 {
             self.feed(self.x_m, if z.is_finite() { z } else { 0.0 }, v, tainted);
         }
+        self.work();
         let x = self.x_m;
         let out = self.pending_push(x, v)?;
         Some(self.decide(out.0, out.1))
@@ -1738,6 +2087,7 @@ impl RoughnessClassifier for SpatialClassifier {
     }
 
     fn finish(&mut self, out: &mut dyn FnMut(Roughness)) {
+        self.work_all();
         let cap = self.pending.len();
         for i in 0..self.pending_len {
             let (x, v) = self.pending[(self.pending_head + i) % cap];
@@ -1823,6 +2173,41 @@ mod tests {
         }
         cls.finish(&mut |r| out.push(r));
         xs.into_iter().zip(out).collect()
+    }
+
+    #[test]
+    fn block_work_keeps_up_when_blocks_come_faster_than_samples() {
+        // 50 m/s at 50 Hz: a metre block every 0.02 s is one per sample — more units of work
+        // arrive than one per step; the queue must catch up, not grow or drop blocks.
+        let gd = IsoClass::C.gd_geometric_mean_m3();
+        let road = Harmonics::new(gd, 4000.0, 9);
+        let settings = SpatialClassifierSettings {
+            max_cycles_per_sample: 0.5,
+            min_temporal_body_ratio: 0.0,
+            ..SpatialClassifierSettings::default()
+        };
+        let mut cls = SpatialClassifier::new(&settings, 50.0).unwrap();
+        let mut x = 0.0;
+        let mut worst_queue = 0;
+        for k in 0..3000 {
+            let t = k as f64 / 50.0;
+            x += 50.0 / 50.0;
+            let input = ClassifierInput {
+                t_s: t,
+                v_mps: 50.0,
+                road: RoadOutput {
+                    z_r_hat_m: road.at(x),
+                    valid: true,
+                },
+            };
+            let _ = cls.step(&input);
+            worst_queue = worst_queue.max(cls.block_work.incoming_len + cls.block_work.to_push_len);
+        }
+        assert!(worst_queue <= WORK_SLACK + 1, "queue grew to {worst_queue}");
+        assert_eq!(
+            IsoClass::classify_gd(cls.current_gd_n0_m3()),
+            Some(IsoClass::C)
+        );
     }
 
     #[test]

@@ -692,6 +692,7 @@ fn solve_grid<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
 
 /// The Kalman road observer of one corner (implements [`RoadObserver`]): a shared
 /// [`KalmanDesign`] and this corner's state.
+#[derive(Clone)]
 pub struct KalmanObserver {
     design: Arc<KalmanDesign>,
     // --- this corner's state ---
