@@ -673,14 +673,17 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let mut held: Vec<(Corner, Estimate, Option<f64>, f64)> = Vec::new();
     let mut evidence: [CornerEvidence; MAX_CORNERS] = Default::default();
     let wheelbase_m = vehicle.wheelbase_m;
-    // A row of a corner at odometer `x`: held for the end, its class evidence at its road
-    // position (a rear wheel is a wheelbase behind the front axle).
-    let hold = |held: &mut Vec<(Corner, Estimate, Option<f64>, f64)>,
+    // An estimate of a corner at odometer `x`: written at once for a single corner; for several,
+    // held for the end with its class evidence at its road position (a rear wheel is a
+    // wheelbase behind the front axle).
+    let emit = |held: &mut Vec<(Corner, Estimate, Option<f64>, f64)>,
                 evidence: &mut [CornerEvidence; MAX_CORNERS],
-                corner: Corner,
-                e: Estimate,
-                preview: Option<f64>,
-                x: f64| {
+                writer: &mut EstimateWriter<_>,
+                (corner, e, preview, x): (Corner, Estimate, Option<f64>, f64)|
+     -> std::io::Result<()> {
+        if !multi {
+            return writer.write(&e);
+        }
         let road_x = if corner.index() < 2 {
             x
         } else {
@@ -688,6 +691,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         };
         evidence[corner.index()].push(road_x, e.roughness.gd_n0_m3);
         held.push((corner, e, preview, x));
+        Ok(())
     };
     let mut corners: [Option<CornerReplay>; MAX_CORNERS] = Default::default();
     let size = std::fs::metadata(&a.drive).map(|m| m.len()).unwrap_or(0);
@@ -714,18 +718,12 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         if let Some(e) = c.pipeline.push(&sample.m) {
             let corner = corner.unwrap_or(Corner::FL);
             let preview = c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
-            if multi {
-                hold(
-                    &mut held,
-                    &mut evidence,
-                    corner,
-                    e,
-                    preview,
-                    c.odometer.distance_m(),
-                );
-            } else {
-                writer.write(&e)?;
-            }
+            emit(
+                &mut held,
+                &mut evidence,
+                &mut writer,
+                (corner, e, preview, c.odometer.distance_m()),
+            )?;
         }
         rows += 1;
         if rows.is_multiple_of(8192) {
@@ -740,16 +738,8 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             for e in rest {
                 let preview =
                     c.preview(corner, &e, &mut fronts, vehicle.wheelbase_m, behind_span_m);
-                if multi {
-                    hold(
-                        &mut held,
-                        &mut evidence,
-                        corner,
-                        e,
-                        preview,
-                        c.odometer.distance_m(),
-                    );
-                } else if let Err(err) = writer.write(&e) {
+                let row = (corner, e, preview, c.odometer.distance_m());
+                if let Err(err) = emit(&mut held, &mut evidence, &mut writer, row) {
                     io_err.get_or_insert(err);
                 }
             }

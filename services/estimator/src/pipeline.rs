@@ -183,6 +183,20 @@ pub struct AlignedRoad {
     pub adaptation_resets: u32,
 }
 
+impl AlignedRoad {
+    /// The estimate of this sample with the classifier's `roughness` for it.
+    pub fn with(self, roughness: Roughness) -> Estimate {
+        Estimate {
+            t_s: self.t_s,
+            v_mps: self.v_mps,
+            road: self.road,
+            roughness,
+            m_s_kg: self.m_s_kg,
+            adaptation_resets: self.adaptation_resets,
+        }
+    }
+}
+
 fn saturated(n: u64) -> u32 {
     u32::try_from(n).unwrap_or(u32::MAX)
 }
@@ -280,14 +294,7 @@ impl ClassifierStage {
             road: input.road,
         })?;
         let a = self.pending.pop_front()?;
-        Some(Estimate {
-            t_s: a.t_s,
-            v_mps: a.v_mps,
-            road: a.road,
-            roughness,
-            m_s_kg: a.m_s_kg,
-            adaptation_resets: a.adaptation_resets,
-        })
+        Some(a.with(roughness))
     }
 
     /// Flushes the estimates held back by the look-ahead (end of drive), in order.
@@ -295,14 +302,7 @@ impl ClassifierStage {
         let pending = &mut self.pending;
         self.classifier.finish(&mut |roughness| {
             if let Some(a) = pending.pop_front() {
-                out(Estimate {
-                    t_s: a.t_s,
-                    v_mps: a.v_mps,
-                    road: a.road,
-                    roughness,
-                    m_s_kg: a.m_s_kg,
-                    adaptation_resets: a.adaptation_resets,
-                });
+                out(a.with(roughness));
             }
         });
         self.pending.clear();

@@ -770,14 +770,20 @@ enum Phase {
     Detect,
     /// The change test's other half and its decision.
     DetectRest,
-    /// A change was found: the old segment's final statistics, waviness, then level.
-    OldPool,
-    OldWaviness,
-    OldLevel,
-    /// The current segment's statistics, waviness, then level.
-    Pool,
-    Waviness,
-    Level,
+    /// A segment's fit: the statistics its waviness is fitted on, the waviness, the level.
+    /// After a change the old segment's final fit comes first, then the current one's.
+    Pool(Fit),
+    Waviness(Fit),
+    Level(Fit),
+}
+
+/// Which segment a fit unit is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fit {
+    /// The segment a detected change has just ended (its blocks up to the split).
+    Old,
+    /// The current segment.
+    Current,
 }
 
 /// The part of a decision that depends on the segment only, not on the sample's speed.
@@ -1165,7 +1171,7 @@ impl SpatialClassifier {
             match self.block_work.phase {
                 Phase::Detect => {
                     self.block_work.changed = false;
-                    self.block_work.phase = Phase::Pool;
+                    self.block_work.phase = Phase::Pool(Fit::Current);
                     if self.design.settings.mode == SpatialMode::SlopeEnergy
                         && self.change_test_begin()
                     {
@@ -1174,56 +1180,38 @@ impl SpatialClassifier {
                         self.change_test_scan(half);
                         self.block_work.phase = Phase::DetectRest;
                     }
-                    heavy += 1;
                 }
                 Phase::DetectRest => {
                     let n = self.block_work.scan.n;
                     self.change_test_scan(n);
                     self.change_test_decide();
-                    self.block_work.phase = if self.block_work.changed {
-                        Phase::OldPool
+                    self.block_work.phase = Phase::Pool(if self.block_work.changed {
+                        Fit::Old
                     } else {
-                        Phase::Pool
-                    };
-                    heavy += 1;
+                        Fit::Current
+                    });
                 }
-                Phase::OldPool => {
-                    let (start, end, x0) = self.block_work.old;
+                Phase::Pool(fit) => {
+                    let (start, end, x0) = self.fit_range(fit);
                     self.block_work.pooled = self.pool_for_waviness(start, end, x0);
-                    self.block_work.phase = Phase::OldWaviness;
-                    heavy += 1;
+                    self.block_work.phase = Phase::Waviness(fit);
                 }
-                Phase::OldWaviness => {
+                Phase::Waviness(fit) => {
                     self.block_work.wi = self.waviness_of(&self.block_work.pooled);
-                    self.block_work.phase = Phase::OldLevel;
-                    heavy += 1;
+                    self.block_work.phase = Phase::Level(fit);
                 }
-                Phase::OldLevel => {
+                Phase::Level(Fit::Old) => {
                     let (start, end, x0) = self.block_work.old;
                     let old = self.fit_level(start, end, x0, self.block_work.wi);
                     self.segments[1] = Segment {
                         x_start: self.segments[1].x_start,
                         ..old
                     };
-                    self.block_work.phase = Phase::Pool;
-                    heavy += 1;
+                    self.block_work.phase = Phase::Pool(Fit::Current);
                 }
-                Phase::Pool => {
-                    let x0 = self.segments[0].x_start;
-                    self.block_work.pooled =
-                        self.pool_for_waviness(self.seg_start, self.n_blocks, x0);
-                    self.block_work.phase = Phase::Waviness;
-                    heavy += 1;
-                }
-                Phase::Waviness => {
-                    self.block_work.wi = self.waviness_of(&self.block_work.pooled);
-                    self.block_work.phase = Phase::Level;
-                    heavy += 1;
-                }
-                Phase::Level => {
+                Phase::Level(Fit::Current) => {
                     self.update_current(self.block_work.wi);
                     self.block_work.phase = Phase::Idle;
-                    heavy += 1;
                 }
                 Phase::Idle => {
                     if self.block_work.to_push_len > 0 {
@@ -1249,9 +1237,18 @@ impl SpatialClassifier {
                     return;
                 }
             }
+            heavy += 1;
             if heavy >= 1 && self.block_work.incoming_len <= WORK_SLACK {
                 return;
             }
+        }
+    }
+
+    /// The blocks [start, end) and start distance of the segment `fit` is about.
+    fn fit_range(&self, fit: Fit) -> (usize, usize, f64) {
+        match fit {
+            Fit::Old => self.block_work.old,
+            Fit::Current => (self.seg_start, self.n_blocks, self.segments[0].x_start),
         }
     }
 
