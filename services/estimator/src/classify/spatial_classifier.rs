@@ -2308,8 +2308,8 @@ mod tests {
     fn the_same_road_gives_the_same_level_in_town_and_on_the_highway() {
         // The top octave's band edge is 0.1 cycles/sample at 10 m/s and 0.36 at 36 m/s, where
         // the interpolation onto the grid keeps only ~70 % of its power; divided out, both
-        // speeds see one level (without the correction the highway fit reads w too high and the
-        // level off by ~20 %).
+        // speeds see one level (without the correction the highway fit read w = 2.11 and the
+        // level 13 % high).
         let gd = IsoClass::C.gd_geometric_mean_m3();
         let road = Harmonics::new(gd, 2000.0, 7);
         let settings = SpatialClassifierSettings {
