@@ -7,6 +7,9 @@
 //! | `roadprof/V/samples` | [`CornerSample`] (96 B) | acquisition → observer, `tap`, gateway |
 //! | `roadprof/V/estimates` | [`RoadEstimate`] (64 B) | observer → classifier, `tap`, gateway |
 //! | `roadprof/V/states` | [`RoadState`] (136 B) | classifier → `up`, `tap`, gateway, damper controller |
+//! | `roadprof/V/preview` | [`RearPreview`] (800 B) | vehicle → damper controller, `tap` |
+//! | `roadprof/V/segments` | [`SegmentRecord`] (104 B) | vehicle → gateway, `tap` |
+//! | `roadprof/V/vehicle` | [`VehicleState`] (64 B) | vehicle → gateway, `tap` |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
 //! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: gateway, tools → service; one JSON change per request |
 //!
@@ -609,6 +612,269 @@ impl RoadState {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Whole-car messages (the vehicle service)
+// ---------------------------------------------------------------------------------------------
+
+/// Points of a [`RearPreview`]: the next 3 m ahead of the rear wheel at [`PREVIEW_DX_M`].
+pub const PREVIEW_POINTS: usize = 60;
+/// Grid step of a [`RearPreview`], m.
+pub const PREVIEW_DX_M: f64 = 0.05;
+
+/// Bits of [`RearPreview::flags`].
+pub mod preview_flags {
+    /// The car stands (speed below the classifier's standing speed): `eta_s` is 0 and means
+    /// "not while standing".
+    pub const STANDING: u8 = 1 << 0;
+    /// The sample's speed was missing: `v_mps` is 0, `eta_s` is 0.
+    pub const V_MISSING: u8 = 1 << 1;
+}
+
+/// The road ahead of one rear wheel, from its side's front-wheel estimate on the distance axis
+/// (the front wheel drove it a wheelbase earlier): for a damper controller.
+///
+/// One per estimate of the rear corner. Point `k` lies at the rear wheel's odometer distance
+/// `start_m + k · dx_m` (the grid point at or after the wheel, then every 5 cm for 3 m);
+/// `z_r_m[k]` is the road height there when bit `k` of `valid` is set (else 0), and `eta_s[k]`
+/// when the wheel gets there at the sample's speed, seconds after the sample's time `t_s`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.RearPreview.v1")]
+#[repr(C)]
+pub struct RearPreview {
+    /// `seq` of the rear corner's sample this preview was computed at.
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Acquisition publish time of the sample whose arrival produced the rear estimate (its
+    /// `source_t_ns`): `t_ns − source_t_ns` is the latency acquisition → preview.
+    pub source_t_ns: u64,
+    /// Time of that sample, s.
+    pub t_s: f64,
+    /// Speed at that sample, m/s (0 with `V_MISSING`).
+    pub v_mps: f64,
+    /// The rear wheel's odometer at that sample, m.
+    pub distance_m: f64,
+    /// Odometer distance of point 0, m (≥ `distance_m`, less than one step ahead of it).
+    pub start_m: f64,
+    /// Grid step, m ([`PREVIEW_DX_M`]).
+    pub dx_m: f64,
+    /// Road height at each point, m (0 where `valid` has no bit).
+    pub z_r_m: [f64; PREVIEW_POINTS],
+    /// When the wheel reaches each point at the current speed, s after `t_s` (0 while
+    /// standing, see [`preview_flags::STANDING`]).
+    pub eta_s: [f32; PREVIEW_POINTS],
+    /// Bit `k`: point `k` is known (the front wheel has been there and its estimate is still
+    /// held).
+    pub valid: u64,
+    /// [`Corner`] wire index (RL or RR).
+    pub corner: u8,
+    /// [`preview_flags`] bits.
+    pub flags: u8,
+    /// Points used ([`PREVIEW_POINTS`]).
+    pub points: u8,
+    /// Zero.
+    pub reserved: [u8; 5],
+}
+
+impl Default for RearPreview {
+    fn default() -> Self {
+        RearPreview {
+            seq: 0,
+            t_ns: 0,
+            source_t_ns: 0,
+            t_s: 0.0,
+            v_mps: 0.0,
+            distance_m: 0.0,
+            start_m: 0.0,
+            dx_m: PREVIEW_DX_M,
+            z_r_m: [0.0; PREVIEW_POINTS],
+            eta_s: [0.0; PREVIEW_POINTS],
+            valid: 0,
+            corner: Corner::RL as u8,
+            flags: 0,
+            points: PREVIEW_POINTS as u8,
+            reserved: [0; 5],
+        }
+    }
+}
+
+impl RearPreview {
+    /// The height at point `k`, when known.
+    pub fn at(&self, k: usize) -> Option<f64> {
+        (k < PREVIEW_POINTS && self.valid & (1 << k) != 0).then(|| self.z_r_m[k])
+    }
+}
+
+/// Bits of [`SegmentRecord::flags`]: which optional fields carry a value (a field without its
+/// bit is 0 and unknown).
+pub mod segment_flags {
+    /// `class` is decided.
+    pub const CLASS: u8 = 1 << 0;
+    /// `gd_n0_m3` is known.
+    pub const GD: u8 = 1 << 1;
+    /// `waviness` is known.
+    pub const WAVINESS: u8 = 1 << 2;
+    /// `iri_m_per_km` is known (not in the IRI's lead-in, not too much invalid road).
+    pub const IRI: u8 = 1 << 3;
+    /// `lat_deg`, `lon_deg` are the segment's midpoint.
+    pub const POSITION: u8 = 1 << 4;
+}
+
+/// One road segment of one corner (the estimator's `classify::RoadSegment` on the wire): the
+/// summary of `length_m` of road the corner drove.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.SegmentRecord.v1")]
+#[repr(C)]
+pub struct SegmentRecord {
+    /// Index of the segment along the corner's drive (0 = the first length): consecutive per
+    /// corner, so a lost segment is a `seq` gap.
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Samples in the segment.
+    pub samples: u64,
+    /// Start along the corner's odometer, m.
+    pub start_m: f64,
+    /// End, m.
+    pub end_m: f64,
+    /// Time the corner entered the segment, s.
+    pub t_start_s: f64,
+    /// Time of its last sample in the segment, s.
+    pub t_end_s: f64,
+    /// Median Gd(n0), m³ (with `GD`).
+    pub gd_n0_m3: f64,
+    /// Median waviness (with `WAVINESS`).
+    pub waviness: f64,
+    /// IRI of the estimated road, m/km (with `IRI`).
+    pub iri_m_per_km: f64,
+    /// Midpoint latitude, degrees (with `POSITION`).
+    pub lat_deg: f64,
+    /// Midpoint longitude, degrees (with `POSITION`).
+    pub lon_deg: f64,
+    /// Short events reported in the segment.
+    pub events: u32,
+    /// [`Corner`] wire index.
+    pub corner: u8,
+    /// Most frequent class index (with `CLASS`), else [`CLASS_NONE`].
+    pub class: u8,
+    /// [`segment_flags`] bits.
+    pub flags: u8,
+    /// Zero.
+    pub reserved: u8,
+}
+
+impl Default for SegmentRecord {
+    fn default() -> Self {
+        SegmentRecord {
+            seq: 0,
+            t_ns: 0,
+            samples: 0,
+            start_m: 0.0,
+            end_m: 0.0,
+            t_start_s: 0.0,
+            t_end_s: 0.0,
+            gd_n0_m3: 0.0,
+            waviness: 0.0,
+            iri_m_per_km: 0.0,
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            events: 0,
+            corner: 0,
+            class: CLASS_NONE,
+            flags: 0,
+            reserved: 0,
+        }
+    }
+}
+
+impl SegmentRecord {
+    /// The value of an optional field: `Some(x)` when `flag` is set.
+    pub fn field(&self, flag: u8, x: f64) -> Option<f64> {
+        (self.flags & flag != 0).then_some(x)
+    }
+
+    /// The decided class.
+    pub fn class(&self) -> Option<WireClass> {
+        class_from_wire(self.class).ok().flatten()
+    }
+}
+
+/// Bits of [`VehicleState::flags`].
+pub mod vehicle_flags {
+    /// `class` and `gd_n0_m3` are decided.
+    pub const CLASS: u8 = 1 << 0;
+    /// Both rear wheels have passed the position and are counted; without it the state was
+    /// sent before they got there (a long stop filled the waiting queue, or the drive ended).
+    pub const REAR_CONFIRMED: u8 = 1 << 1;
+    /// Not a state: the front axle's drive is over.
+    pub const END_OF_DRIVE: u8 = 1 << 2;
+}
+
+/// The car's road at the front axle's position: the class fused from the four corners (both
+/// tracks; the rear wheels counted when they pass the same position a wheelbase later).
+///
+/// One per front-left sample, sent once the rear wheels have confirmed its position.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.VehicleState.v1")]
+#[repr(C)]
+pub struct VehicleState {
+    /// `seq` of the front-left sample this state describes.
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Acquisition publish time of the sample whose arrival produced the front-left state.
+    pub source_t_ns: u64,
+    /// Time of the front-left sample, s.
+    pub t_s: f64,
+    /// Speed there, m/s.
+    pub v_mps: f64,
+    /// The front axle's odometer (front-left), m.
+    pub distance_m: f64,
+    /// Fused Gd(n0), m³: the Gd(n0) at the mean class coordinate (with `CLASS`, else 0).
+    pub gd_n0_m3: f64,
+    /// Fused class index, or [`CLASS_NONE`].
+    pub class: u8,
+    /// Corners counted, bit [`Corner::index`] each.
+    pub corners: u8,
+    /// [`vehicle_flags`] bits.
+    pub flags: u8,
+    /// Front-left's wire index (the state's corner is the front axle's).
+    pub corner: u8,
+    /// Zero.
+    pub reserved: [u8; 4],
+}
+
+impl Default for VehicleState {
+    fn default() -> Self {
+        VehicleState {
+            seq: 0,
+            t_ns: 0,
+            source_t_ns: 0,
+            t_s: 0.0,
+            v_mps: 0.0,
+            distance_m: 0.0,
+            gd_n0_m3: 0.0,
+            class: CLASS_NONE,
+            corners: 0,
+            flags: 0,
+            corner: Corner::FL as u8,
+            reserved: [0; 4],
+        }
+    }
+}
+
+impl VehicleState {
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & vehicle_flags::END_OF_DRIVE != 0
+    }
+
+    /// The fused class.
+    pub fn class(&self) -> Option<WireClass> {
+        class_from_wire(self.class).ok().flatten()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // Heartbeat
 // ---------------------------------------------------------------------------------------------
 
@@ -624,15 +890,18 @@ pub enum ServiceKind {
     Classifier = 2,
     /// `roadprof-gateway`.
     Gateway = 3,
+    /// `roadprof-vehicle`.
+    Vehicle = 4,
 }
 
 impl ServiceKind {
     /// Every kind, in wire order.
-    pub const ALL: [ServiceKind; 4] = [
+    pub const ALL: [ServiceKind; 5] = [
         ServiceKind::Acquisition,
         ServiceKind::Observer,
         ServiceKind::Classifier,
         ServiceKind::Gateway,
+        ServiceKind::Vehicle,
     ];
 
     /// The name (also the binary's suffix: `roadprof-<name>`).
@@ -642,6 +911,7 @@ impl ServiceKind {
             ServiceKind::Observer => "observer",
             ServiceKind::Classifier => "classifier",
             ServiceKind::Gateway => "gateway",
+            ServiceKind::Vehicle => "vehicle",
         }
     }
 
@@ -939,6 +1209,18 @@ pub mod names {
     pub fn heartbeat(vehicle: &str) -> String {
         format!("roadprof/{vehicle}/heartbeat")
     }
+    /// `roadprof/<vehicle>/preview` ([`super::RearPreview`]).
+    pub fn preview(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/preview")
+    }
+    /// `roadprof/<vehicle>/segments` ([`super::SegmentRecord`]).
+    pub fn segments(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/segments")
+    }
+    /// `roadprof/<vehicle>/vehicle` ([`super::VehicleState`]).
+    pub fn vehicle(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/vehicle")
+    }
     /// `roadprof/<vehicle>/settings/<service>` (request-response).
     pub fn settings(vehicle: &str, service: &str) -> String {
         format!("roadprof/{vehicle}/settings/{service}")
@@ -1015,6 +1297,17 @@ mod tests {
         assert_eq!(offset_of!(RoadState, event_kind), 131);
         assert_eq!(offset_of!(RoadState, adaptation_resets), 132);
 
+        assert_eq!(size_of::<RearPreview>(), 800);
+        assert_eq!(align_of::<RearPreview>(), 8);
+        assert_eq!(offset_of!(RearPreview, z_r_m), 64);
+        assert_eq!(offset_of!(RearPreview, valid), 784);
+        assert_eq!(offset_of!(RearPreview, corner), 792);
+        assert_eq!(size_of::<SegmentRecord>(), 104);
+        assert_eq!(offset_of!(SegmentRecord, events), 96);
+        assert_eq!(offset_of!(SegmentRecord, flags), 102);
+        assert_eq!(size_of::<VehicleState>(), 64);
+        assert_eq!(offset_of!(VehicleState, class), 56);
+
         assert_eq!(size_of::<Heartbeat>(), 176);
         assert_eq!(align_of::<Heartbeat>(), 8);
         assert_eq!(offset_of!(Heartbeat, pid), 168);
@@ -1036,6 +1329,9 @@ mod tests {
             type_name_of::<Heartbeat>(),
             type_name_of::<SettingsRequest>(),
             type_name_of::<SettingsResponse>(),
+            type_name_of::<RearPreview>(),
+            type_name_of::<SegmentRecord>(),
+            type_name_of::<VehicleState>(),
         ];
         assert_eq!(
             names,
@@ -1045,7 +1341,10 @@ mod tests {
                 "roadprof.RoadState.v2",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v2",
-                "roadprof.SettingsResponse.v2"
+                "roadprof.SettingsResponse.v2",
+                "roadprof.RearPreview.v1",
+                "roadprof.SegmentRecord.v1",
+                "roadprof.VehicleState.v1"
             ]
         );
         fn type_name_of<T: ZeroCopySend>() -> &'static str {

@@ -158,6 +158,7 @@ fn kind_of(name: &str) -> ServiceKind {
         "acquisition" => ServiceKind::Acquisition,
         "observer" => ServiceKind::Observer,
         "classifier" => ServiceKind::Classifier,
+        "vehicle" => ServiceKind::Vehicle,
         _ => ServiceKind::Gateway,
     }
 }
@@ -308,6 +309,10 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     let mut services = Vec::new();
     for name in &sup.services {
         if a.no_gateway && name == "gateway" {
+            continue;
+        }
+        // The whole car needs two corners at least.
+        if name == "vehicle" && ncorners < 2 {
             continue;
         }
         let (program, mut args) = match program_for(name, &sup.bin_dir) {
@@ -662,7 +667,7 @@ fn stop_all(services: &mut [Supervised], timeout_ms: u64, ipc: &Ipc) {
 /// `roadprof service <name> [ARGS]` (hidden).
 #[derive(Debug, Args)]
 pub struct ServiceArgs {
-    /// acquisition, observer, classifier or gateway.
+    /// acquisition, observer, classifier, gateway or vehicle.
     name: String,
     /// The service's own arguments.
     #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -677,8 +682,12 @@ pub fn run_service(a: ServiceArgs) -> Result<()> {
         "observer" => roadprof_observer::cli_main(argv),
         "classifier" => roadprof_classifier::cli_main(argv),
         "gateway" => roadprof_gateway::cli::cli_main(argv),
+        "vehicle" => roadprof_vehicle::cli_main(argv),
         other => {
-            bail!("unknown service '{other}'; valid: acquisition, observer, classifier, gateway")
+            bail!(
+                "unknown service '{other}'; valid: {}",
+                roadprof_service::config::SERVICES.join(", ")
+            )
         }
     };
     std::process::exit(code);

@@ -59,6 +59,22 @@ pub struct BootConfig {
     /// `[gateway]`: kept as a table here and parsed strictly by `roadprof-gateway` itself
     /// (`roadprof_gateway::GatewayConfig`), so the other services need not know its keys.
     pub gateway: toml::Table,
+    /// The vehicle service (whole-car preview, segments, fused state).
+    pub vehicle: VehicleServiceConfig,
+}
+
+/// `[vehicle]`: the vehicle service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VehicleServiceConfig {
+    /// Length of the road segments summarised per corner, m; 0 = off.
+    pub segment_m: f64,
+}
+
+impl Default for VehicleServiceConfig {
+    fn default() -> Self {
+        VehicleServiceConfig { segment_m: 100.0 }
+    }
 }
 
 /// `[pipeline]`.
@@ -179,6 +195,15 @@ impl Default for AcquisitionConfig {
     }
 }
 
+/// The services `[supervisor] services` may name.
+pub const SERVICES: [&str; 5] = [
+    "acquisition",
+    "observer",
+    "classifier",
+    "gateway",
+    "vehicle",
+];
+
 /// `[supervisor]` (`roadprof up`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -206,6 +231,7 @@ impl Default for SupervisorConfig {
         SupervisorConfig {
             services: vec![
                 "gateway".into(),
+                "vehicle".into(),
                 "classifier".into(),
                 "observer".into(),
                 "acquisition".into(),
@@ -425,14 +451,19 @@ impl BootConfig {
         if !(a.drain_timeout_s.is_finite() && (0.0..=3600.0).contains(&a.drain_timeout_s)) {
             return bad("acquisition.drain_timeout_s", "expected 0 .. 3600 s".into());
         }
+        let seg = self.vehicle.segment_m;
+        if !(seg == 0.0 || (seg.is_finite() && (10.0..=1e6).contains(&seg))) {
+            return bad(
+                "vehicle.segment_m",
+                format!("{seg}: expected 0 (off) or 10 ..= 1e6 m"),
+            );
+        }
         let s = &self.supervisor;
         for name in &s.services {
-            if !["acquisition", "observer", "classifier", "gateway"].contains(&name.as_str()) {
+            if !SERVICES.contains(&name.as_str()) {
                 return bad(
                     "supervisor.services",
-                    format!(
-                        "unknown service '{name}'; valid: acquisition, observer, classifier, gateway"
-                    ),
+                    format!("unknown service '{name}'; valid: {}", SERVICES.join(", ")),
                 );
             }
         }

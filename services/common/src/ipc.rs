@@ -19,8 +19,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use roadprof_proto::{
-    CornerSample, EVENT_ID_MAX, EVENT_NEW_DATA, Heartbeat, RoadEstimate, RoadState, ServiceKind,
-    SettingsRequest, SettingsResponse, names, qos,
+    CornerSample, EVENT_ID_MAX, EVENT_NEW_DATA, Heartbeat, RearPreview, RoadEstimate, RoadState,
+    SegmentRecord, ServiceKind, SettingsRequest, SettingsResponse, VehicleState, names, qos,
 };
 use thiserror::Error;
 
@@ -134,6 +134,23 @@ impl_message!(
     source
 );
 impl_message!(Heartbeat, |_m: &Heartbeat| 0, |_m: &Heartbeat| false);
+impl_message!(
+    RearPreview,
+    |m: &RearPreview| m.corner,
+    |_m: &RearPreview| false,
+    source
+);
+impl_message!(
+    SegmentRecord,
+    |m: &SegmentRecord| m.corner,
+    |_m: &SegmentRecord| false
+);
+impl_message!(
+    VehicleState,
+    |m: &VehicleState| m.corner,
+    VehicleState::is_end_of_drive,
+    source
+);
 
 /// Quality of service of one publish-subscribe service.
 #[derive(Debug, Clone, Copy)]

@@ -7,13 +7,15 @@
 //! value bit for bit, so a service rebuilds exactly what the offline pipeline would have passed.
 
 use roadprof_estimator::IsoClass;
+use roadprof_estimator::classify::RoadSegment;
 use roadprof_estimator::drive::{DriveSample, Measurement};
 use roadprof_estimator::pipeline::{
     AlignedRoad, Estimate, FeatureKind, RoadEvent, RoadOutput, Roughness,
 };
 use roadprof_proto::{
-    ChannelLimits, Corner, CornerSample, EventKind, RoadEstimate, RoadState, WireClass, channel,
-    class_from_wire, class_to_wire, estimate_flags, event_kind, sample_flags,
+    ChannelLimits, Corner, CornerSample, EventKind, RoadEstimate, RoadState, SegmentRecord,
+    WireClass, channel, class_from_wire, class_to_wire, estimate_flags, event_kind, sample_flags,
+    segment_flags,
 };
 
 /// The wire form of a class.
@@ -288,6 +290,56 @@ pub fn estimate(s: &RoadState) -> Estimate {
         },
         m_s_kg: s.m_s_kg,
         adaptation_resets: s.adaptation_resets,
+    }
+}
+
+/// The wire form of a corner's road segment; `position` is its midpoint (lat, lon) when known.
+/// Unknown or non-finite numbers travel as 0 without their [`segment_flags`] bit.
+pub fn segment_record(
+    corner: Corner,
+    s: &RoadSegment,
+    position: Option<(f64, f64)>,
+) -> SegmentRecord {
+    let mut flags = 0u8;
+    let mut known = |flag: u8, x: f64| {
+        if x.is_finite() {
+            flags |= flag;
+            x
+        } else {
+            0.0
+        }
+    };
+    let gd_n0_m3 = known(segment_flags::GD, s.gd_n0_m3);
+    let waviness = known(segment_flags::WAVINESS, s.waviness);
+    let iri_m_per_km = known(segment_flags::IRI, s.iri_m_per_km);
+    let (lat_deg, lon_deg) = match position {
+        Some((lat, lon)) if lat.is_finite() && lon.is_finite() => {
+            flags |= segment_flags::POSITION;
+            (lat, lon)
+        }
+        _ => (0.0, 0.0),
+    };
+    if s.class.is_some() {
+        flags |= segment_flags::CLASS;
+    }
+    let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+    SegmentRecord {
+        seq: s.index,
+        samples: s.samples,
+        start_m: finite(s.start_m),
+        end_m: finite(s.end_m),
+        t_start_s: finite(s.t_start_s),
+        t_end_s: finite(s.t_end_s),
+        gd_n0_m3,
+        waviness,
+        iri_m_per_km,
+        lat_deg,
+        lon_deg,
+        events: s.events,
+        corner: corner as u8,
+        class: class_to_wire(s.class.map(wire_class)),
+        flags,
+        ..SegmentRecord::default()
     }
 }
 

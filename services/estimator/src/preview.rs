@@ -9,6 +9,8 @@
 //! `x(t) − L`, and its preview `δ` metres ahead is the road at `x(t) − L + δ`, known while
 //! `δ < L` minus what the front's estimator still holds back.
 
+use std::collections::VecDeque;
+
 use crate::dsp::DistanceGrid;
 use crate::{EstimatorError, Result};
 
@@ -87,22 +89,65 @@ impl RoadBehind {
 }
 
 /// The class evidence of one corner on the road-position axis (front-axle odometer): for a
-/// front wheel its odometer, for a rear wheel its odometer minus the wheelbase. Kept whole, for
-/// fusing a recorded drive after the fact (offline: a rear wheel confirms a position a
-/// wheelbase after the front, so a position's fused class is complete only then).
-#[derive(Debug, Clone, Default)]
+/// front wheel its odometer, for a rear wheel its odometer minus the wheelbase. Kept whole by
+/// default, for fusing a recorded drive after the fact (offline: a rear wheel confirms a
+/// position a wheelbase after the front, so a position's fused class is complete only then);
+/// [`CornerEvidence::bounded`] keeps only the last metres, for a live service.
+#[derive(Debug, Clone)]
 pub struct CornerEvidence {
     /// (road position m, class coordinate), positions non-decreasing.
-    points: Vec<(f64, f64)>,
+    points: VecDeque<(f64, f64)>,
+    /// Points further than this behind the newest are dropped, m.
+    span_m: f64,
+    /// At most this many points are kept (the oldest go first).
+    capacity: usize,
+}
+
+impl Default for CornerEvidence {
+    fn default() -> Self {
+        CornerEvidence {
+            points: VecDeque::new(),
+            span_m: f64::INFINITY,
+            capacity: usize::MAX,
+        }
+    }
 }
 
 impl CornerEvidence {
+    /// Evidence of the last `span_m` metres, at most `capacity` points, allocated once: pushing
+    /// never allocates.
+    pub fn bounded(span_m: f64, capacity: usize) -> CornerEvidence {
+        let capacity = capacity.max(1);
+        CornerEvidence {
+            points: VecDeque::with_capacity(capacity),
+            span_m,
+            capacity,
+        }
+    }
+
     /// Adds the corner's Gd(n0) estimate at road position `x_m` (skipped when unknown).
     pub fn push(&mut self, x_m: f64, gd_n0_m3: f64) {
         if x_m.is_finite() && gd_n0_m3.is_finite() && gd_n0_m3 > 0.0 {
+            while let Some(front) = self.points.front() {
+                if self.points.len() >= self.capacity || front.0 < x_m - self.span_m {
+                    self.points.pop_front();
+                } else {
+                    break;
+                }
+            }
             self.points
-                .push((x_m, crate::iso8608::class_coordinate(gd_n0_m3)));
+                .push_back((x_m, crate::iso8608::class_coordinate(gd_n0_m3)));
         }
+    }
+
+    /// Forgets everything (a new drive).
+    pub fn clear(&mut self) {
+        self.points.clear();
+    }
+
+    /// The farthest road position with evidence.
+    pub fn reach_m(&self) -> Option<f64> {
+        self.points.back().map(|p| p.0)
     }
 
     /// The class coordinate nearest road position `x_m`, within `tol_m`.
@@ -118,19 +163,30 @@ impl CornerEvidence {
     }
 }
 
+/// The mean class coordinate (log Gd(n0), see `iso8608::class_coordinate`) at road position
+/// `x_m` of the corners that have an estimate within `tol_m` of it, and which of them did (bit
+/// `i` for `corners[i]`); `None` when none has.
+pub fn fused_coordinate(corners: &[CornerEvidence], x_m: f64, tol_m: f64) -> Option<(f64, u32)> {
+    let (sum, n, mask) = corners
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| c.at(x_m, tol_m).map(|v| (i, v)))
+        .fold((0.0, 0usize, 0u32), |(s, n, m), (i, v)| {
+            (s + v, n + 1, m | (1u32 << i.min(31)))
+        });
+    (n > 0).then(|| (sum / n as f64, mask))
+}
+
+/// The class of a (fused) class coordinate: the nearest class, A…H.
+pub fn class_of_coordinate(k: f64) -> Option<crate::IsoClass> {
+    crate::IsoClass::from_index(k.round().clamp(0.0, 7.0) as usize)
+}
+
 /// The vehicle's class at road position `x_m`: the mean class coordinate (log Gd(n0)) of the
 /// corners that have an estimate within `tol_m` of it, i.e. both tracks and both axles; `None`
 /// when none has.
 pub fn fused_class(corners: &[CornerEvidence], x_m: f64, tol_m: f64) -> Option<crate::IsoClass> {
-    let (sum, n) = corners
-        .iter()
-        .filter_map(|c| c.at(x_m, tol_m))
-        .fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    if n == 0 {
-        return None;
-    }
-    let k = (sum / n as f64).round().clamp(0.0, 7.0) as usize;
-    crate::IsoClass::from_index(k)
+    fused_coordinate(corners, x_m, tol_m).and_then(|(k, _)| class_of_coordinate(k))
 }
 
 #[cfg(test)]
@@ -177,6 +233,25 @@ mod tests {
         assert_eq!(fused_class(&c, 5.0, 0.5), Some(IsoClass::D));
         assert_eq!(fused_class(&c[..1], 5.0, 0.5), Some(IsoClass::C));
         assert_eq!(fused_class(&c, 50.0, 0.5), None);
+        let (k, mask) = fused_coordinate(&c, 5.0, 0.5).unwrap();
+        assert_eq!(mask, 0b11);
+        assert!((k - (2.0 + 3.0 + 1.5f64.ln() / 4f64.ln()) / 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bounded_evidence_keeps_the_last_metres_only() {
+        let mut e = CornerEvidence::bounded(5.0, 1000);
+        for k in 0..200 {
+            e.push(k as f64 * 0.1, 2.56e-4);
+        }
+        assert!((e.reach_m().unwrap() - 19.9).abs() < 1e-9);
+        assert!(e.at(10.0, 0.2).is_none(), "older than the span");
+        assert!(e.at(19.0, 0.2).is_some());
+        let mut small = CornerEvidence::bounded(100.0, 3);
+        for k in 0..10 {
+            small.push(k as f64, 2.56e-4);
+        }
+        assert!(small.at(6.0, 0.1).is_none() && small.at(7.0, 0.1).is_some());
     }
 
     #[test]

@@ -1,0 +1,592 @@
+//! `roadprof-vehicle`: the whole car from its corners. Subscribes to
+//! `roadprof/<vehicle>/estimates` and `roadprof/<vehicle>/states` and publishes:
+//!
+//! - `roadprof/<vehicle>/preview` ([`RearPreview`]): per rear corner and estimate, the road
+//!   ahead of the rear wheel (the next 3 m at 5 cm) from its side's front-wheel estimate on the
+//!   distance axis (RL from FL, RR from FR; the vehicle's `wheelbase_m`), with when the wheel
+//!   reaches each point at the current speed;
+//! - `roadprof/<vehicle>/segments` ([`SegmentRecord`]): each corner's road segments
+//!   (`[vehicle] segment_m`, 100 m), made once here (the gateway republishes them on Zenoh);
+//! - `roadprof/<vehicle>/vehicle` ([`VehicleState`]): per front-left state, the class fused
+//!   from the four corners at the front axle's position (`preview::fused_coordinate`), sent
+//!   once the rear wheels have passed that position too.
+//!
+//! ```text
+//! roadprof-vehicle [--config roadprof.toml] [--vehicle-id ID] [--vehicle V] [--corners N]
+//! ```
+//!
+//! The per-sample work ([`WholeCar`]) is the estimator's `preview::RoadBehind`,
+//! `classify::{Odometer, Segmenter}` and `preview::CornerEvidence`, all allocated when a drive
+//! starts, none per sample. Losses are `seq` gaps of both inputs, counted in the heartbeat.
+//!
+//! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter};
+use roadprof_estimator::iso8608::gd_at_class_coordinate;
+use roadprof_estimator::preview::{
+    CornerEvidence, RoadBehind, class_of_coordinate, fused_coordinate,
+};
+use roadprof_estimator::{EstimatorError, Result as CoreResult};
+use roadprof_proto::{
+    CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, RearPreview, RoadEstimate,
+    RoadState, SegmentRecord, ServiceKind, VehicleState, class_to_wire, estimate_flags,
+    heartbeat_state, names, preview_flags, vehicle_flags,
+};
+use roadprof_service::ipc::{Ipc, IpcError};
+use roadprof_service::seq::SeqTracker;
+use roadprof_service::{BootConfig, CommonArgs, Ended, ServiceError, flow_of, log, wire};
+
+/// Below this speed the car stands: a preview point has no arrival time, m/s.
+pub const STANDING_MPS: f64 = 0.1;
+/// The road behind a front wheel is kept this much longer than the wheelbase, m.
+pub const BEHIND_MARGIN_M: f64 = 20.0;
+/// A corner's class evidence counts for a position within this distance of it, m (as offline).
+pub const FUSE_TOLERANCE_M: f64 = 0.5;
+/// Front-axle samples waiting for the rear wheels: beyond this many (a long stop) the oldest is
+/// sent without them.
+pub const PENDING_MAX: usize = 8192;
+/// Class evidence kept per corner, points (the evidence spans the wheelbase plus the margin).
+const EVIDENCE_MAX: usize = 16384;
+
+/// One front-axle sample waiting for the rear wheels to reach its position.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    seq: u64,
+    source_t_ns: u64,
+    t_s: f64,
+    v_mps: f64,
+    distance_m: f64,
+}
+
+/// The whole car's per-sample work, without IPC: previews from estimates, segments and the
+/// fused vehicle state from states.
+pub struct WholeCar {
+    wheelbase_m: f64,
+    corners: usize,
+    segment_m: f64,
+    /// Each corner's odometer over its estimates.
+    odometers: [Odometer; MAX_CORNERS],
+    /// The road each front wheel estimated, on its odometer (FL, FR).
+    behind: [RoadBehind; 2],
+    /// Each corner's segmenter (`None` with segments off).
+    segmenters: [Option<Segmenter>; MAX_CORNERS],
+    /// Each corner's class evidence on the road-position (front-axle) axis.
+    evidence: [CornerEvidence; MAX_CORNERS],
+    /// How far each corner has driven on the road-position axis (rears: odometer − wheelbase).
+    reach_m: [f64; MAX_CORNERS],
+    pending: VecDeque<Pending>,
+}
+
+fn behind_for(wheelbase_m: f64) -> CoreResult<RoadBehind> {
+    RoadBehind::new(PREVIEW_DX_M, wheelbase_m + BEHIND_MARGIN_M)
+}
+
+fn segmenter_for(segment_m: f64) -> CoreResult<Option<Segmenter>> {
+    if segment_m > 0.0 {
+        Segmenter::new(segment_m).map(Some)
+    } else {
+        Ok(None)
+    }
+}
+
+impl WholeCar {
+    /// A car of `corners` corners (2–4) with `wheelbase_m`; segments of `segment_m` (0 = off).
+    pub fn new(wheelbase_m: f64, corners: usize, segment_m: f64) -> CoreResult<WholeCar> {
+        if !(wheelbase_m.is_finite() && wheelbase_m > 0.0) {
+            return Err(EstimatorError::OutOfRange {
+                name: "wheelbase_m",
+                value: wheelbase_m,
+                expected: "> 0 m",
+            });
+        }
+        let seg = segmenter_for(segment_m)?;
+        let span = wheelbase_m + BEHIND_MARGIN_M;
+        Ok(WholeCar {
+            wheelbase_m,
+            corners: corners.clamp(1, MAX_CORNERS),
+            segment_m,
+            odometers: [Odometer::default(); MAX_CORNERS],
+            behind: [behind_for(wheelbase_m)?, behind_for(wheelbase_m)?],
+            segmenters: [seg.clone(), seg.clone(), seg.clone(), seg],
+            evidence: std::array::from_fn(|_| CornerEvidence::bounded(span, EVIDENCE_MAX)),
+            reach_m: [f64::NEG_INFINITY; MAX_CORNERS],
+            pending: VecDeque::with_capacity(PENDING_MAX),
+        })
+    }
+
+    /// An estimate of `corner`: a front corner stores its road, a rear corner gets its preview
+    /// (`out`). An end-of-drive marker starts the corner's odometer (and road) afresh.
+    pub fn on_estimate(
+        &mut self,
+        corner: Corner,
+        e: &RoadEstimate,
+        out: &mut impl FnMut(RearPreview),
+    ) {
+        let c = corner.index();
+        let side = c % 2;
+        if e.is_end_of_drive() {
+            self.odometers[c] = Odometer::default();
+            if !corner.is_rear()
+                && let Ok(b) = behind_for(self.wheelbase_m)
+            {
+                self.behind[side] = b;
+            }
+            return;
+        }
+        let v_missing = e.flags & estimate_flags::V_MISSING != 0;
+        let v = if v_missing { f64::NAN } else { e.v_mps };
+        let x = self.odometers[c].advance(e.t_s, v);
+        if !corner.is_rear() {
+            if e.flags & estimate_flags::VALID != 0 {
+                self.behind[side].push(x, e.z_r_hat_m);
+            }
+            return;
+        }
+        let mut p = RearPreview {
+            seq: e.seq,
+            source_t_ns: e.source_t_ns,
+            t_s: e.t_s,
+            v_mps: if v_missing { 0.0 } else { e.v_mps },
+            distance_m: x,
+            start_m: (x / PREVIEW_DX_M).ceil() * PREVIEW_DX_M,
+            corner: corner as u8,
+            ..RearPreview::default()
+        };
+        let standing = v_missing || !(e.v_mps >= STANDING_MPS);
+        if v_missing {
+            p.flags |= preview_flags::V_MISSING;
+        }
+        if standing {
+            p.flags |= preview_flags::STANDING;
+        }
+        let behind = &self.behind[side];
+        for k in 0..PREVIEW_POINTS {
+            let xk = p.start_m + k as f64 * PREVIEW_DX_M;
+            if let Some(z) = behind.at(xk - self.wheelbase_m).filter(|z| z.is_finite()) {
+                p.z_r_m[k] = z;
+                p.valid |= 1 << k;
+            }
+            if !standing {
+                p.eta_s[k] = ((xk - x) / e.v_mps) as f32;
+            }
+        }
+        out(p);
+    }
+
+    /// A state of `corner`: its segments (`segment`) and, for the front-axle samples whose
+    /// position every corner has now passed, the fused vehicle state (`vehicle`).
+    pub fn on_state(
+        &mut self,
+        corner: Corner,
+        rs: &RoadState,
+        segment: &mut impl FnMut(SegmentRecord),
+        vehicle: &mut impl FnMut(VehicleState),
+    ) {
+        let c = corner.index();
+        if rs.is_end_of_drive() {
+            if let Some(s) = &mut self.segmenters[c] {
+                s.finish(&mut |seg: RoadSegment| segment(wire::segment_record(corner, &seg, None)));
+            }
+            if let Ok(s) = segmenter_for(self.segment_m) {
+                self.segmenters[c] = s;
+            }
+            if corner == Corner::FL {
+                // The last wheelbase is never confirmed: sent with what there is.
+                while let Some(p) = self.pending.pop_front() {
+                    vehicle(self.fused(&p, false));
+                }
+                vehicle(VehicleState {
+                    seq: rs.seq,
+                    source_t_ns: rs.source_t_ns,
+                    t_s: rs.t_s,
+                    distance_m: rs.distance_m,
+                    flags: vehicle_flags::END_OF_DRIVE,
+                    ..VehicleState::default()
+                });
+            }
+            self.evidence[c].clear();
+            self.reach_m[c] = f64::NEG_INFINITY;
+            return;
+        }
+        if let Some(s) = &mut self.segmenters[c] {
+            s.push(&wire::estimate(rs), &mut |seg: RoadSegment| {
+                segment(wire::segment_record(corner, &seg, None))
+            });
+        }
+        let road_x = if corner.is_rear() {
+            rs.distance_m - self.wheelbase_m
+        } else {
+            rs.distance_m
+        };
+        self.evidence[c].push(road_x, rs.gd_n0_m3);
+        self.reach_m[c] = road_x;
+        if corner == Corner::FL {
+            if self.pending.len() >= PENDING_MAX
+                && let Some(p) = self.pending.pop_front()
+            {
+                vehicle(self.fused(&p, false));
+            }
+            self.pending.push_back(Pending {
+                seq: rs.seq,
+                source_t_ns: rs.source_t_ns,
+                t_s: rs.t_s,
+                v_mps: rs.v_mps,
+                distance_m: rs.distance_m,
+            });
+        }
+        // Every front-axle position the other corners have passed is complete.
+        let passed = self.reach_m[1..self.corners]
+            .iter()
+            .fold(f64::INFINITY, |m, r| m.min(*r));
+        while let Some(p) = self.pending.front().copied() {
+            if p.distance_m > passed {
+                break;
+            }
+            self.pending.pop_front();
+            vehicle(self.fused(&p, true));
+        }
+    }
+
+    /// The vehicle state of front-axle sample `p` from the evidence there.
+    fn fused(&self, p: &Pending, confirmed: bool) -> VehicleState {
+        let mut s = VehicleState {
+            seq: p.seq,
+            source_t_ns: p.source_t_ns,
+            t_s: p.t_s,
+            v_mps: p.v_mps,
+            distance_m: p.distance_m,
+            ..VehicleState::default()
+        };
+        if confirmed && self.corners == MAX_CORNERS {
+            s.flags |= vehicle_flags::REAR_CONFIRMED;
+        }
+        if let Some((k, mask)) = fused_coordinate(
+            &self.evidence[..self.corners],
+            p.distance_m,
+            FUSE_TOLERANCE_M,
+        ) && let Some(class) = class_of_coordinate(k)
+        {
+            s.class = class_to_wire(Some(wire::wire_class(class)));
+            s.gd_n0_m3 = gd_at_class_coordinate(k);
+            s.corners = mask as u8;
+            s.flags |= vehicle_flags::CLASS;
+        } else {
+            s.class = CLASS_NONE;
+        }
+        s
+    }
+}
+
+/// Runs the vehicle service on the pipeline of `config` until SIGINT/SIGTERM or `stop`.
+pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, ServiceError> {
+    let vehicle = config.vehicle()?;
+    let corners = config.pipeline.corners;
+    let mut car = WholeCar::new(vehicle.wheelbase_m, corners, config.vehicle.segment_m).map_err(
+        |source| ServiceError::Method {
+            stage: ServiceKind::Vehicle.name(),
+            source,
+        },
+    )?;
+    let vid = &config.pipeline.vehicle_id;
+    let ipc = Ipc::new(&config.iceoryx2, vid, ServiceKind::Vehicle.name())?;
+    let flow = flow_of(config);
+    // Outputs and heartbeat first: downstream may already be waiting.
+    let mut previews = ipc.publisher::<RearPreview>(&names::preview(vid), flow)?;
+    let mut segments = ipc.publisher::<SegmentRecord>(&names::segments(vid), flow)?;
+    let mut states_out = ipc.publisher::<VehicleState>(&names::vehicle(vid), flow)?;
+    let mut heartbeat = ipc.heartbeat_publisher(ServiceKind::Vehicle, corners)?;
+    let estimates = ipc.subscriber::<RoadEstimate>(&names::estimates(vid))?;
+    let states = ipc.subscriber::<RoadState>(&names::states(vid))?;
+    let waitset = ipc.waitset()?;
+    let g_estimates = waitset
+        .attach_notification(estimates.listener())
+        .map_err(|e| IpcError::new("attach estimates", e))?;
+    let g_states = waitset
+        .attach_notification(states.listener())
+        .map_err(|e| IpcError::new("attach states", e))?;
+    let tick = waitset
+        .attach_interval(Duration::from_millis(
+            roadprof_proto::qos::HEARTBEAT_PERIOD_MS,
+        ))
+        .map_err(|e| IpcError::new("attach heartbeat interval", e))?;
+    heartbeat.publish()?;
+    log::info(&format!(
+        "ready: {} + {} -> {}, {}, {} ({corners} corners, wheelbase {} m, segments {} m)",
+        names::estimates(vid),
+        names::states(vid),
+        names::preview(vid),
+        names::segments(vid),
+        names::vehicle(vid),
+        vehicle.wheelbase_m,
+        config.vehicle.segment_m
+    ));
+
+    let mut seen_estimates = SeqTracker::default();
+    let mut seen_states = SeqTracker::default();
+    let mut failure: Option<IpcError> = None;
+    let mut requested = false;
+    let result = loop {
+        let r = waitset.wait_and_process(|id| {
+            let ticked = id.has_event_from(&tick);
+            let beat = &mut heartbeat.beat;
+            if id.has_event_from(&g_estimates) || ticked {
+                let drained = estimates.drain(|e| {
+                    let Ok(corner) = Corner::try_from(e.corner) else {
+                        return;
+                    };
+                    let c = corner.index();
+                    seen_estimates.observe(c, e.seq);
+                    beat.received[c] += 1;
+                    if e.flags & estimate_flags::VALID == 0 && !e.is_end_of_drive() {
+                        beat.invalid[c] += 1;
+                    }
+                    car.on_estimate(corner, e, &mut |p| {
+                        if previews.send(p).is_ok() {
+                            beat.published[c] += 1;
+                        }
+                    });
+                });
+                if let Err(e) = drained {
+                    log::warn(&format!("estimates: {e}"));
+                }
+                if let Err(e) = previews.flush() {
+                    log::warn(&format!("preview: {e}"));
+                }
+            }
+            if id.has_event_from(&g_states) || ticked {
+                let drained = states.drain(|rs| {
+                    let Ok(corner) = Corner::try_from(rs.corner) else {
+                        return;
+                    };
+                    let c = corner.index();
+                    seen_states.observe(c, rs.seq);
+                    beat.received[c] += 1;
+                    let (mut sent_segments, mut sent_states) = (0, 0);
+                    car.on_state(
+                        corner,
+                        rs,
+                        &mut |s| {
+                            if segments.send(s).is_ok() {
+                                sent_segments += 1;
+                            }
+                        },
+                        &mut |v| {
+                            if states_out.send(v).is_ok() {
+                                sent_states += 1;
+                            }
+                        },
+                    );
+                    beat.published[c] += sent_segments;
+                    beat.published[Corner::FL.index()] += sent_states;
+                });
+                if let Err(e) = drained {
+                    log::warn(&format!("states: {e}"));
+                }
+                for p in [segments.flush(), states_out.flush()] {
+                    if let Err(e) = p {
+                        log::warn(&format!("output: {e}"));
+                    }
+                }
+            }
+            for (lost, (a, b)) in beat
+                .lost
+                .iter_mut()
+                .zip(seen_estimates.lost.iter().zip(&seen_states.lost))
+            {
+                *lost = a + b;
+            }
+            if ticked {
+                beat.publish_errors = previews.errors() + segments.errors() + states_out.errors();
+                if let Err(e) = heartbeat.publish() {
+                    failure.get_or_insert(e);
+                    return CallbackProgression::Stop;
+                }
+                if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                    requested = true;
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        match r {
+            // A wait interrupted by a signal that is not a termination request is no reason
+            // to stop.
+            Err(_) if !ipc.stop_requested() => continue,
+            other => break other,
+        }
+    };
+    heartbeat.beat.state = heartbeat_state::STOPPING;
+    let _ = heartbeat.publish();
+    if let Some(e) = failure {
+        return Err(e.into());
+    }
+    match result {
+        Ok(_) if requested => Ok(Ended::Stopped),
+        Ok(_) => Ok(Ended::Stopped),
+        Err(e) => Err(IpcError::new("wait", e).into()),
+    }
+}
+
+/// Options of the vehicle service.
+#[derive(clap::Parser, Debug)]
+#[command(version)]
+pub struct VehicleArgs {
+    /// Options every service accepts.
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+/// Entry point of the `roadprof-vehicle` binary (and of `roadprof service vehicle`): parses
+/// `argv` (program name first) and runs; returns the exit status.
+pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
+    roadprof_service::service_main::<VehicleArgs, _>(
+        "roadprof-vehicle",
+        Some("roadprof vehicle service: rear-axle preview, road segments, fused vehicle state"),
+        argv,
+        |a: &VehicleArgs| Ok(a.common.load()?),
+        |config| run(&config, None),
+    )
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    const L: f64 = 2.7;
+    const DT: f64 = 0.005;
+
+    fn road(x: f64) -> f64 {
+        0.01 * (x / 2.0).sin() + 0.003 * (x * 3.1).cos()
+    }
+
+    fn estimate(corner: Corner, k: u64, v: f64) -> RoadEstimate {
+        let x = v * k as f64 * DT;
+        let z = if corner.is_rear() {
+            road(x - L)
+        } else {
+            road(x)
+        };
+        RoadEstimate {
+            seq: k,
+            t_s: k as f64 * DT,
+            v_mps: v,
+            z_r_hat_m: z,
+            corner: corner as u8,
+            flags: estimate_flags::VALID,
+            ..RoadEstimate::default()
+        }
+    }
+
+    #[test]
+    fn the_rear_preview_is_the_front_road_a_wheelbase_later_with_arrival_times() {
+        let mut car = WholeCar::new(L, 4, 0.0).unwrap();
+        let v = 14.0;
+        let mut last = None;
+        for k in 0..2000 {
+            for corner in Corner::ALL {
+                car.on_estimate(corner, &estimate(corner, k, v), &mut |p| {
+                    if corner == Corner::RL {
+                        last = Some(p);
+                    }
+                });
+            }
+        }
+        let p = last.unwrap();
+        assert_eq!(p.seq, 1999);
+        assert!(p.start_m >= p.distance_m && p.start_m - p.distance_m < PREVIEW_DX_M);
+        // The front wheel is a wheelbase ahead: the whole 3 m are known up to its reach.
+        let known = (0..PREVIEW_POINTS).filter(|k| p.at(*k).is_some()).count();
+        assert!(known >= 53, "{known} of {PREVIEW_POINTS}: {:x}", p.valid);
+        for k in 0..known {
+            let x = p.start_m + k as f64 * PREVIEW_DX_M;
+            // Rear odometer x is the road the front drove at x - L.
+            let truth = road(x - L);
+            assert!((p.at(k).unwrap() - truth).abs() < 2e-4, "{k}");
+            let eta = (x - p.distance_m) / v;
+            assert!((f64::from(p.eta_s[k]) - eta).abs() < 1e-5);
+        }
+        assert_eq!(p.flags & preview_flags::STANDING, 0);
+        // Standing: no arrival times, flagged.
+        let mut standing = None;
+        let mut e = estimate(Corner::RL, 2000, v);
+        e.v_mps = 0.0;
+        car.on_estimate(Corner::RL, &e, &mut |p| standing = Some(p));
+        let s = standing.unwrap();
+        assert_ne!(s.flags & preview_flags::STANDING, 0);
+        assert!(s.eta_s.iter().all(|t| *t == 0.0));
+        // Nothing non-finite ever goes out.
+        assert!(s.z_r_m.iter().chain(&p.z_r_m).all(|z| z.is_finite()));
+    }
+
+    #[test]
+    fn the_vehicle_state_waits_for_the_rear_wheels_and_fuses_all_four() {
+        let mut car = WholeCar::new(L, 4, 100.0).unwrap();
+        let v = 10.0;
+        let mut out = Vec::new();
+        let mut segs = Vec::new();
+        let n = 4000u64; // 200 m
+        let gd = [2.56e-4, 2.56e-4, 1.024e-3, 1.024e-3]; // C, C, D, D: mean C/D
+        for k in 0..n {
+            for corner in Corner::ALL {
+                let rs = RoadState {
+                    seq: k,
+                    t_s: k as f64 * DT,
+                    v_mps: v,
+                    distance_m: v * k as f64 * DT,
+                    gd_n0_m3: gd[corner.index()] * 1.1,
+                    class: 2,
+                    corner: corner as u8,
+                    flags: estimate_flags::VALID,
+                    ..RoadState::default()
+                };
+                car.on_state(corner, &rs, &mut |s| segs.push(s), &mut |s| out.push(s));
+            }
+        }
+        // Released once the rears have passed: all but the last wheelbase (54 samples).
+        let behind = (L / (v * DT)).ceil() as usize;
+        assert!(
+            out.len() + behind + 1 >= n as usize && out.len() < n as usize,
+            "{}",
+            out.len()
+        );
+        assert!(out.iter().enumerate().all(|(i, s)| s.seq == i as u64));
+        let s = out[2000];
+        assert_eq!(s.corners, 0b1111);
+        assert_ne!(s.flags & vehicle_flags::REAR_CONFIRMED, 0);
+        assert_eq!(s.class, 3, "{s:?}");
+        assert!(s.gd_n0_m3 > 2.56e-4 && s.gd_n0_m3 < 1.024e-3);
+        // The front axle's end sends the rest unconfirmed, then the marker.
+        let end = RoadState {
+            seq: n,
+            corner: 0,
+            flags: estimate_flags::END_OF_DRIVE,
+            ..RoadState::default()
+        };
+        car.on_state(Corner::FL, &end, &mut |s| segs.push(s), &mut |s| {
+            out.push(s)
+        });
+        assert_eq!(out.len(), n as usize + 1);
+        assert!(out[n as usize].is_end_of_drive());
+        assert_eq!(out[n as usize - 1].flags & vehicle_flags::REAR_CONFIRMED, 0);
+        // 100 m segments: 0-100 per corner so far (the second waits for its IRI), the end of
+        // FL's drive gives its last.
+        assert_eq!(segs.iter().filter(|s| s.corner == 0).count(), 2, "{segs:?}");
+        assert!(
+            segs.iter()
+                .all(|s| s.gd_n0_m3.is_finite() && s.iri_m_per_km.is_finite())
+        );
+    }
+
+    #[test]
+    fn bad_wheelbases_are_refused() {
+        assert!(WholeCar::new(0.0, 4, 0.0).is_err());
+        assert!(WholeCar::new(f64::NAN, 4, 0.0).is_err());
+        assert!(WholeCar::new(2.7, 4, 5.0).is_err());
+    }
+}
