@@ -627,6 +627,8 @@ pub mod preview_flags {
     pub const STANDING: u8 = 1 << 0;
     /// The sample's speed was missing: `v_mps` is 0, `eta_s` is 0.
     pub const V_MISSING: u8 = 1 << 1;
+    /// Not a preview: the rear corner's drive is over.
+    pub const END_OF_DRIVE: u8 = 1 << 2;
 }
 
 /// The road ahead of one rear wheel, from its side's front-wheel estimate on the distance axis
@@ -698,6 +700,11 @@ impl Default for RearPreview {
 }
 
 impl RearPreview {
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & preview_flags::END_OF_DRIVE != 0
+    }
+
     /// The height at point `k`, when known.
     pub fn at(&self, k: usize) -> Option<f64> {
         (k < PREVIEW_POINTS && self.valid & (1 << k) != 0).then(|| self.z_r_m[k])
@@ -717,6 +724,9 @@ pub mod segment_flags {
     pub const IRI: u8 = 1 << 3;
     /// `lat_deg`, `lon_deg` are the segment's midpoint.
     pub const POSITION: u8 = 1 << 4;
+    /// Not a segment: the corner's drive is over and its last segment was sent (`seq` is the
+    /// next index).
+    pub const END_OF_DRIVE: u8 = 1 << 5;
 }
 
 /// One road segment of one corner (the estimator's `classify::RoadSegment` on the wire): the
@@ -787,6 +797,11 @@ impl Default for SegmentRecord {
 }
 
 impl SegmentRecord {
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & segment_flags::END_OF_DRIVE != 0
+    }
+
     /// The value of an optional field: `Some(x)` when `flag` is set.
     pub fn field(&self, flag: u8, x: f64) -> Option<f64> {
         (self.flags & flag != 0).then_some(x)

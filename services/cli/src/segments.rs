@@ -61,7 +61,8 @@ pub fn write_segments(
         let name = corner.map_or("-", Corner::name);
         for seg in &segments {
             line.clear();
-            push_segment(&mut line, &mut buf, name, seg, &track);
+            let midpoint = track.at(0.5 * (seg.start_m + seg.end_m));
+            push_segment(&mut line, &mut buf, name, seg, midpoint);
             out.write_all(line.as_bytes())?;
             rows += 1;
         }
@@ -84,13 +85,13 @@ fn track_of(drive: &Drive, fixes: &[(usize, f64, f64)]) -> Track {
     Track::new(placed)
 }
 
-/// One CSV row (with its newline).
-fn push_segment(
+/// One CSV row (with its newline); `midpoint` is the segment's position when known.
+pub fn push_segment(
     line: &mut String,
     buf: &mut ryu::Buffer,
     corner: &str,
     s: &RoadSegment,
-    track: &Track,
+    midpoint: Option<(f64, f64)>,
 ) {
     let mut num = |line: &mut String, v: f64| {
         line.push(',');
@@ -110,9 +111,7 @@ fn push_segment(
         num(line, v);
     }
     line.push_str(&format!(",{}", s.events));
-    let (lat, lon) = track
-        .at(0.5 * (s.start_m + s.end_m))
-        .unwrap_or((f64::NAN, f64::NAN));
+    let (lat, lon) = midpoint.unwrap_or((f64::NAN, f64::NAN));
     num(line, lat);
     num(line, lon);
     line.push('\n');

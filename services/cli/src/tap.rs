@@ -7,6 +7,14 @@
 //! - `samples` are written in the drive-CSV columns (a flagged channel as `nan`), plus
 //!   `corner,seq,invalid`: a tapped corner can be replayed offline.
 //! - `estimates`: `corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us`.
+//! - `preview` (the vehicle service's rear-axle preview): one row per known point,
+//!   `corner,seq,t_s,t_ns,v_mps,distance_m,x_m,z_r_m,eta_s,standing` (`x_m` on the rear wheel's
+//!   odometer, `eta_s` after `t_s`, empty while standing; `t_ns` is the publish time).
+//! - `vehicle`: `corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed`
+//!   (`corners` the bit mask of the corners fused).
+//! - `segments`: the segments CSV of `roadprof segments`.
+//!
+//! `samples` rows end with the publish time `t_ns` (CLOCK_MONOTONIC, ns) besides.
 //!
 //! Waits on the subscriber's wake-up event (no polling); exits after `--count` messages, at
 //! the end of the drive (`--until-end`), after `--timeout` seconds without a message, or on
@@ -20,11 +28,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, ValueEnum};
-use roadprof_proto::{Corner, CornerSample, RoadEstimate, RoadState, names};
+use roadprof_proto::{
+    Corner, CornerSample, PREVIEW_POINTS, RearPreview, RoadEstimate, RoadState, SegmentRecord,
+    VehicleState, names, preview_flags, vehicle_flags,
+};
 use roadprof_service::csv_io::{EstimateWriter, push_drive_row, push_number};
 use roadprof_service::ipc::{DataSubscriber, Message};
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{CommonArgs, Ipc, wire};
+
+use crate::segments::{SEGMENT_HEADER, push_segment};
 
 /// Which stream to tap.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -35,6 +48,12 @@ pub enum Stream {
     Estimates,
     /// `roadprof/<vehicle>/states`.
     States,
+    /// `roadprof/<vehicle>/preview`.
+    Preview,
+    /// `roadprof/<vehicle>/vehicle`.
+    Vehicle,
+    /// `roadprof/<vehicle>/segments`.
+    Segments,
 }
 
 /// `roadprof tap` arguments.
@@ -79,7 +98,13 @@ impl Sink {
         };
         line.clear();
         push_drive_row(line, buf, &wire::drive_sample(s));
-        line.push_str(&format!(",{},{},{}\n", corner.name(), s.seq, s.invalid));
+        line.push_str(&format!(
+            ",{},{},{},{}\n",
+            corner.name(),
+            s.seq,
+            s.invalid,
+            s.t_ns
+        ));
         out.write_all(line.as_bytes())
     }
 
@@ -100,6 +125,68 @@ impl Sink {
         out.write_all(line.as_bytes())
     }
 
+    fn row_preview(&mut self, corner: Corner, p: &RearPreview) -> std::io::Result<()> {
+        let Sink::Plain(out, buf, line) = self else {
+            return Ok(());
+        };
+        let standing = p.flags & preview_flags::STANDING != 0;
+        for k in 0..PREVIEW_POINTS {
+            let Some(z) = p.at(k) else { continue };
+            line.clear();
+            line.push_str(&format!("{},{},", corner.name(), p.seq));
+            push_number(line, buf, p.t_s);
+            line.push_str(&format!(",{},", p.t_ns));
+            push_number(line, buf, p.v_mps);
+            line.push(',');
+            push_number(line, buf, p.distance_m);
+            line.push(',');
+            push_number(line, buf, p.start_m + k as f64 * p.dx_m);
+            line.push(',');
+            push_number(line, buf, z);
+            line.push(',');
+            if !standing {
+                push_number(line, buf, f64::from(p.eta_s[k]));
+            }
+            line.push_str(&format!(",{}\n", u8::from(standing)));
+            out.write_all(line.as_bytes())?;
+        }
+        Ok(())
+    }
+
+    fn row_vehicle(&mut self, corner: Corner, v: &VehicleState) -> std::io::Result<()> {
+        let Sink::Plain(out, buf, line) = self else {
+            return Ok(());
+        };
+        line.clear();
+        line.push_str(&format!("{},{},", corner.name(), v.seq));
+        push_number(line, buf, v.t_s);
+        line.push_str(&format!(",{},", v.t_ns));
+        push_number(line, buf, v.v_mps);
+        line.push(',');
+        push_number(line, buf, v.distance_m);
+        line.push(',');
+        if let Some(c) = v.class() {
+            line.push(c.letter());
+        }
+        line.push(',');
+        if v.flags & vehicle_flags::CLASS != 0 {
+            push_number(line, buf, v.gd_n0_m3);
+        }
+        let confirmed = v.flags & vehicle_flags::REAR_CONFIRMED != 0;
+        line.push_str(&format!(",{},{}\n", v.corners, u8::from(confirmed)));
+        out.write_all(line.as_bytes())
+    }
+
+    fn row_segment(&mut self, corner: Corner, r: &SegmentRecord) -> std::io::Result<()> {
+        let Sink::Plain(out, buf, line) = self else {
+            return Ok(());
+        };
+        line.clear();
+        let (segment, midpoint) = wire::road_segment(r);
+        push_segment(line, buf, corner.name(), &segment, midpoint);
+        out.write_all(line.as_bytes())
+    }
+
     fn row_state(&mut self, corner: Corner, s: &RoadState) -> std::io::Result<()> {
         match self {
             Sink::States(w) => w.write_corner(corner, &wire::estimate(s)),
@@ -112,6 +199,9 @@ struct Tap<'a> {
     args: &'a TapArgs,
     corner: Option<Corner>,
     corners: usize,
+    /// The first corner whose end of drive `--until-end` waits for (the preview has rear
+    /// corners only).
+    corners_from: usize,
     rows: u64,
     ended: [bool; roadprof_proto::MAX_CORNERS],
     tracker: SeqTracker,
@@ -148,7 +238,9 @@ impl Tap<'_> {
         }
         let all_ended = match self.corner {
             Some(c) => self.ended[c.index()],
-            None => self.ended[..self.corners].iter().all(|e| *e),
+            None => self.ended[self.corners_from.min(self.corners)..self.corners]
+                .iter()
+                .all(|e| *e),
         };
         Ok(self.args.count.is_some_and(|n| self.rows >= n) || (self.args.until_end && all_ended))
     }
@@ -225,6 +317,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         args,
         corner,
         corners: config.pipeline.corners,
+        corners_from: 0,
         rows: 0,
         ended: [false; roadprof_proto::MAX_CORNERS],
         tracker: SeqTracker::default(),
@@ -238,7 +331,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
             let mut w = out;
             writeln!(
                 w,
-                "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,corner,seq,invalid"
+                "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,corner,seq,invalid,t_ns"
             )?;
             let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(256));
             let r = pump(
@@ -265,6 +358,67 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
                 &mut sink,
                 RoadEstimate::is_end_of_drive,
                 Sink::row_estimate,
+            );
+            (name, sink, r)
+        }
+        Stream::Preview => {
+            let name = names::preview(vid);
+            let sub = ipc.subscriber::<RearPreview>(&name)?;
+            eprintln!("tap: subscribed to {name}");
+            let mut w = out;
+            writeln!(
+                w,
+                "corner,seq,t_s,t_ns,v_mps,distance_m,x_m,z_r_m,eta_s,standing"
+            )?;
+            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(160));
+            // The rear corners only.
+            tap.corners_from = 2;
+            let r = pump(
+                &ipc,
+                &sub,
+                &mut tap,
+                &mut sink,
+                RearPreview::is_end_of_drive,
+                Sink::row_preview,
+            );
+            (name, sink, r)
+        }
+        Stream::Vehicle => {
+            let name = names::vehicle(vid);
+            let sub = ipc.subscriber::<VehicleState>(&name)?;
+            eprintln!("tap: subscribed to {name}");
+            let mut w = out;
+            writeln!(
+                w,
+                "corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed"
+            )?;
+            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(160));
+            // One stream, on the front axle.
+            tap.corners = 1;
+            let r = pump(
+                &ipc,
+                &sub,
+                &mut tap,
+                &mut sink,
+                VehicleState::is_end_of_drive,
+                Sink::row_vehicle,
+            );
+            (name, sink, r)
+        }
+        Stream::Segments => {
+            let name = names::segments(vid);
+            let sub = ipc.subscriber::<SegmentRecord>(&name)?;
+            eprintln!("tap: subscribed to {name}");
+            let mut w = out;
+            writeln!(w, "{SEGMENT_HEADER}")?;
+            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(160));
+            let r = pump(
+                &ipc,
+                &sub,
+                &mut tap,
+                &mut sink,
+                SegmentRecord::is_end_of_drive,
+                Sink::row_segment,
             );
             (name, sink, r)
         }

@@ -137,13 +137,13 @@ impl_message!(Heartbeat, |_m: &Heartbeat| 0, |_m: &Heartbeat| false);
 impl_message!(
     RearPreview,
     |m: &RearPreview| m.corner,
-    |_m: &RearPreview| false,
+    RearPreview::is_end_of_drive,
     source
 );
 impl_message!(
     SegmentRecord,
     |m: &SegmentRecord| m.corner,
-    |_m: &SegmentRecord| false
+    SegmentRecord::is_end_of_drive
 );
 impl_message!(
     VehicleState,

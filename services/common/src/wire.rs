@@ -343,6 +343,26 @@ pub fn segment_record(
     }
 }
 
+/// The core's road segment of a wire segment (unknown fields NaN) and its midpoint position.
+pub fn road_segment(r: &SegmentRecord) -> (RoadSegment, Option<(f64, f64)>) {
+    let nan = |flag: u8, x: f64| r.field(flag, x).unwrap_or(f64::NAN);
+    let segment = RoadSegment {
+        index: r.seq,
+        start_m: r.start_m,
+        end_m: r.end_m,
+        t_start_s: r.t_start_s,
+        t_end_s: r.t_end_s,
+        class: r.class().map(iso_class),
+        gd_n0_m3: nan(segment_flags::GD, r.gd_n0_m3),
+        waviness: nan(segment_flags::WAVINESS, r.waviness),
+        iri_m_per_km: nan(segment_flags::IRI, r.iri_m_per_km),
+        events: r.events,
+        samples: r.samples,
+    };
+    let position = (r.flags & segment_flags::POSITION != 0).then_some((r.lat_deg, r.lon_deg));
+    (segment, position)
+}
+
 /// The short event reported on this sample, if any.
 pub fn road_event(s: &RoadState) -> Option<RoadEvent> {
     let kind = feature_kind(s.event_kind()?);

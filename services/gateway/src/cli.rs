@@ -153,7 +153,6 @@ async fn run(boot: BootConfig, config: GatewayConfig) -> Result<(), Failure> {
     let (exited_tx, exited_rx) = oneshot::channel::<()>();
     let vehicle = boot.pipeline.vehicle_id.clone();
     let road = config.zenoh.road_hz > 0.0;
-    let segment_m = config.zenoh.segment_m;
     // Network first: a taken port is a configuration problem, reported before `up` hears a
     // heartbeat.
     let gateway = Gateway::start(&vehicle, config, input_rx, settings_tx)
@@ -163,7 +162,7 @@ async fn run(boot: BootConfig, config: GatewayConfig) -> Result<(), Failure> {
         "live page http://{}/ (vehicle {vehicle})",
         gateway.http_addr()
     );
-    let input = match ipc_input::spawn(boot, road, segment_m, input_tx, settings_rx, move || {
+    let input = match ipc_input::spawn(boot, road, input_tx, settings_rx, move || {
         let _ = exited_tx.send(());
     }) {
         Ok(i) => i,

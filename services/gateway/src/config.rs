@@ -83,8 +83,10 @@ pub struct ZenohConfig {
     pub state_hz: f64,
     /// Rate of the decimated road-estimate publication per corner, Hz of drive time; 0 = off.
     pub road_hz: f64,
-    /// Length of the road segments published per corner, m; 0 = off.
-    pub segment_m: f64,
+    /// No longer a gateway key: the vehicle service makes the segments (`[vehicle]
+    /// segment_m`); given here, it is refused with that advice.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub segment_m: Option<f64>,
 }
 
 impl Default for ZenohConfig {
@@ -97,7 +99,7 @@ impl Default for ZenohConfig {
             gossip_scouting: false,
             state_hz: 10.0,
             road_hz: 0.0,
-            segment_m: 100.0,
+            segment_m: None,
         }
     }
 }
@@ -179,9 +181,11 @@ impl GatewayConfig {
                 bail!("gateway.zenoh.{key} = {hz}: expected 0 ..= 1000 Hz");
             }
         }
-        let seg = self.zenoh.segment_m;
-        if !(seg == 0.0 || (seg.is_finite() && (10.0..=1e6).contains(&seg))) {
-            bail!("gateway.zenoh.segment_m = {seg}: expected 0 (off) or 10 ..= 1e6 m");
+        if let Some(seg) = self.zenoh.segment_m {
+            bail!(
+                "gateway.zenoh.segment_m = {seg}: the road segments are made by the vehicle service now; \
+                 set `segment_m = {seg}` in the [vehicle] section instead"
+            );
         }
         if !(self.health.stale_after_s.is_finite() && self.health.stale_after_s > 0.0) {
             bail!(

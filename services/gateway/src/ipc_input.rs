@@ -22,12 +22,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
-use roadprof_estimator::classify::{RoadSegment, Segmenter};
 use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, ObserverMethod};
 use roadprof_proto::{
-    Corner, Heartbeat, MAX_CORNERS, RoadEstimate, RoadState, ServiceKind, SettingsRequest,
-    estimate_flags, heartbeat_state, names, settings_op, settings_status,
+    Corner, Heartbeat, MAX_CORNERS, RoadEstimate, RoadState, SegmentRecord, ServiceKind,
+    SettingsRequest, estimate_flags, heartbeat_state, names, settings_op, settings_status,
 };
 use roadprof_service::BootConfig;
 use roadprof_service::ipc::{DataSubscriber, Ipc, SettingsClient};
@@ -307,13 +306,12 @@ impl InputThread {
 }
 
 /// Starts the input thread for the pipeline of `boot`. `road` subscribes to road estimates
-/// for publication; `segment_m` > 0 summarises each corner's states into road segments of
-/// that length; `on_exit` runs when the thread ends by itself (a termination signal that
-/// iceoryx2 caught, or an error), so the caller can stop the rest.
+/// for publication; the road segments and the vehicle state come from the vehicle service;
+/// `on_exit` runs when the thread ends by itself (a termination signal that iceoryx2 caught,
+/// or an error), so the caller can stop the rest.
 pub fn spawn(
     boot: BootConfig,
     road: bool,
-    segment_m: f64,
     inputs: mpsc::Sender<Input>,
     settings: mpsc::Receiver<SettingsCommand>,
     on_exit: impl FnOnce() + Send + 'static,
@@ -324,7 +322,7 @@ pub fn spawn(
     let join = std::thread::Builder::new()
         .name("roadprof-iox".into())
         .spawn(move || {
-            let result = run(&boot, road, segment_m, &inputs, settings, &flag, &ready_tx);
+            let result = run(&boot, road, &inputs, settings, &flag, &ready_tx);
             if let Err(e) = &result {
                 let _ = ready_tx.send(Err(anyhow!("{e:#}")));
             }
@@ -340,59 +338,33 @@ pub fn spawn(
     }
 }
 
-/// Each corner's states summarised into road segments (see `classify::Segmenter`).
-pub struct Segments {
-    corners: [Option<Segmenter>; MAX_CORNERS],
-    length_m: f64,
-}
-
-impl Segments {
-    /// Segments of `length_m` (0 = off).
-    pub fn new(length_m: f64) -> Segments {
-        Segments {
-            corners: Default::default(),
-            length_m,
-        }
-    }
-
-    /// A state of `corner`: calls `out` with every segment it completes. An end-of-drive state
-    /// ends the corner's drive (its last segment comes out) and the next drive starts at 0 m.
-    pub fn on_state(&mut self, corner: Corner, rs: &RoadState, out: &mut impl FnMut(RoadSegment)) {
-        if self.length_m <= 0.0 {
+/// The vehicle service's road segments, for Zenoh (end-of-drive markers are not segments).
+fn drain_segments(
+    segments: &DataSubscriber<SegmentRecord>,
+    deliver: &impl Fn(Input, &mut bool),
+    closed: &mut bool,
+) {
+    let _ = segments.drain(|r| {
+        if r.is_end_of_drive() {
             return;
         }
-        let slot = &mut self.corners[corner.index()];
-        if rs.is_end_of_drive() {
-            if let Some(mut s) = slot.take() {
-                s.finish(out);
-            }
-            return;
+        if let Ok(corner) = Corner::try_from(r.corner) {
+            let (segment, _) = wire::road_segment(r);
+            deliver(Input::Segment { corner, segment }, closed);
         }
-        if slot.is_none() {
-            *slot = Segmenter::new(self.length_m).ok();
-        }
-        if let Some(s) = slot {
-            s.push(&wire::estimate(rs), out);
-        }
-    }
+    });
 }
 
 fn drain_states(
     states: &DataSubscriber<RoadState>,
     standing_mps: f64,
     beat: &mut Heartbeat,
-    segments: &mut Segments,
     deliver: &impl Fn(Input, &mut bool),
     closed: &mut bool,
 ) {
     let _ = states.drain(|rs| {
         let c = usize::from(rs.corner).min(MAX_CORNERS - 1);
         beat.received[c] += 1;
-        if let Ok(corner) = Corner::try_from(rs.corner) {
-            segments.on_state(corner, rs, &mut |segment| {
-                deliver(Input::Segment { corner, segment }, closed);
-            });
-        }
         if rs.is_end_of_drive() {
             if let Ok(corner) = Corner::try_from(rs.corner) {
                 deliver(Input::EndOfDrive { corner }, closed);
@@ -406,7 +378,6 @@ fn drain_states(
 fn run(
     boot: &BootConfig,
     road: bool,
-    segment_m: f64,
     inputs: &mpsc::Sender<Input>,
     mut settings_rx: mpsc::Receiver<SettingsCommand>,
     stop: &AtomicBool,
@@ -417,6 +388,7 @@ fn run(
     let mut heartbeat = ipc.heartbeat_publisher(ServiceKind::Gateway, boot.pipeline.corners)?;
     let states = ipc.subscriber::<RoadState>(&names::states(vehicle))?;
     let estimates = ipc.subscriber::<RoadEstimate>(&names::estimates(vehicle))?;
+    let segments = ipc.subscriber::<SegmentRecord>(&names::segments(vehicle))?;
     let beats = ipc.heartbeat_subscriber()?;
     let mut link = SettingsLink {
         observer: ipc.settings_client(ServiceKind::Observer)?,
@@ -434,6 +406,9 @@ fn run(
     let g_estimates = waitset
         .attach_notification(estimates.listener())
         .map_err(|e| anyhow!("attach estimates: {e:?}"))?;
+    let g_segments = waitset
+        .attach_notification(segments.listener())
+        .map_err(|e| anyhow!("attach segments: {e:?}"))?;
     let g_beats = waitset
         .attach_notification(beats.listener())
         .map_err(|e| anyhow!("attach heartbeats: {e:?}"))?;
@@ -446,7 +421,6 @@ fn run(
 
     let mut valid = [false; MAX_CORNERS];
     let mut closed = false;
-    let mut segments = Segments::new(segment_m);
     let deliver = |input: Input, closed: &mut bool| {
         // Wait when the hub lags (the iceoryx2 buffer behind holds a second); stop feeding
         // once the async side is gone.
@@ -462,10 +436,12 @@ fn run(
                 &states,
                 standing,
                 &mut heartbeat.beat,
-                &mut segments,
                 &deliver,
                 &mut closed,
             );
+        }
+        if id.has_event_from(&g_segments) || ticked {
+            drain_segments(&segments, &deliver, &mut closed);
         }
         if id.has_event_from(&g_estimates) || ticked {
             let _ = estimates.drain(|e| {
@@ -538,10 +514,10 @@ fn run(
         &states,
         link.standing_mps(),
         &mut heartbeat.beat,
-        &mut segments,
         &deliver,
         &mut closed,
     );
+    drain_segments(&segments, &deliver, &mut closed);
     heartbeat.beat.state = heartbeat_state::STOPPING;
     let _ = heartbeat.publish();
     result.map_err(|e| anyhow!("iceoryx2 wait: {e:?}"))?;
@@ -563,41 +539,6 @@ mod tests {
         assert_eq!(band_confidence(Some(c), 1.0), 0.0);
         assert_eq!(band_confidence(None, 1e-4), 0.0);
         assert_eq!(band_confidence(Some(c), 0.0), 0.0);
-    }
-
-    #[test]
-    fn a_corners_states_become_segments_and_the_drive_end_flushes_the_last() {
-        let mut segments = Segments::new(100.0);
-        let mut out = Vec::new();
-        // 10 m/s for 25.1 s at 200 Hz on a class C road: 251 m.
-        for k in 0..5021u64 {
-            let rs = RoadState {
-                seq: k,
-                corner: 0,
-                t_s: k as f64 * 0.005,
-                v_mps: 10.0,
-                class: 2,
-                gd_n0_m3: 2.56e-4,
-                waviness: 2.0,
-                flags: estimate_flags::VALID,
-                ..RoadState::default()
-            };
-            segments.on_state(Corner::FL, &rs, &mut |s| out.push(s));
-        }
-        assert_eq!(out.len(), 2, "{out:?}");
-        let end = RoadState {
-            corner: 0,
-            flags: estimate_flags::END_OF_DRIVE,
-            ..RoadState::default()
-        };
-        segments.on_state(Corner::FL, &end, &mut |s| out.push(s));
-        assert_eq!(out.len(), 3);
-        assert!((out[2].end_m - 251.0).abs() < 1e-6, "{:?}", out[2]);
-        assert!(out.iter().all(|s| s.class == Some(IsoClass::C)));
-        // Off: nothing.
-        let mut off = Segments::new(0.0);
-        let rs = RoadState::default();
-        off.on_state(Corner::FL, &rs, &mut |_| panic!("segments are off"));
     }
 
     #[test]

@@ -35,7 +35,7 @@ use roadprof_estimator::{EstimatorError, Result as CoreResult};
 use roadprof_proto::{
     CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, RearPreview, RoadEstimate,
     RoadState, SegmentRecord, ServiceKind, VehicleState, class_to_wire, estimate_flags,
-    heartbeat_state, names, preview_flags, vehicle_flags,
+    heartbeat_state, names, preview_flags, segment_flags, vehicle_flags,
 };
 use roadprof_service::ipc::{Ipc, IpcError};
 use roadprof_service::seq::SeqTracker;
@@ -79,6 +79,8 @@ pub struct WholeCar {
     evidence: [CornerEvidence; MAX_CORNERS],
     /// How far each corner has driven on the road-position axis (rears: odometer − wheelbase).
     reach_m: [f64; MAX_CORNERS],
+    /// Index after each corner's last segment sent (the `seq` of its end-of-drive marker).
+    next_segment: [u64; MAX_CORNERS],
     pending: VecDeque<Pending>,
 }
 
@@ -115,6 +117,7 @@ impl WholeCar {
             segmenters: [seg.clone(), seg.clone(), seg.clone(), seg],
             evidence: std::array::from_fn(|_| CornerEvidence::bounded(span, EVIDENCE_MAX)),
             reach_m: [f64::NEG_INFINITY; MAX_CORNERS],
+            next_segment: [0; MAX_CORNERS],
             pending: VecDeque::with_capacity(PENDING_MAX),
         })
     }
@@ -131,6 +134,16 @@ impl WholeCar {
         let side = c % 2;
         if e.is_end_of_drive() {
             self.odometers[c] = Odometer::default();
+            if corner.is_rear() {
+                out(RearPreview {
+                    seq: e.seq,
+                    source_t_ns: e.source_t_ns,
+                    t_s: e.t_s,
+                    corner: corner as u8,
+                    flags: preview_flags::END_OF_DRIVE,
+                    ..RearPreview::default()
+                });
+            }
             if !corner.is_rear()
                 && let Ok(b) = behind_for(self.wheelbase_m)
             {
@@ -190,8 +203,19 @@ impl WholeCar {
         let c = corner.index();
         if rs.is_end_of_drive() {
             if let Some(s) = &mut self.segmenters[c] {
-                s.finish(&mut |seg: RoadSegment| segment(wire::segment_record(corner, &seg, None)));
+                let mut next = 0;
+                s.finish(&mut |seg: RoadSegment| {
+                    next = seg.index + 1;
+                    segment(wire::segment_record(corner, &seg, None))
+                });
+                segment(SegmentRecord {
+                    seq: next.max(self.next_segment[c]),
+                    corner: corner as u8,
+                    flags: segment_flags::END_OF_DRIVE,
+                    ..SegmentRecord::default()
+                });
             }
+            self.next_segment[c] = 0;
             if let Ok(s) = segmenter_for(self.segment_m) {
                 self.segmenters[c] = s;
             }
@@ -214,7 +238,9 @@ impl WholeCar {
             return;
         }
         if let Some(s) = &mut self.segmenters[c] {
+            let next = &mut self.next_segment[c];
             s.push(&wire::estimate(rs), &mut |seg: RoadSegment| {
+                *next = seg.index + 1;
                 segment(wire::segment_record(corner, &seg, None))
             });
         }
@@ -575,8 +601,11 @@ mod tests {
         assert!(out[n as usize].is_end_of_drive());
         assert_eq!(out[n as usize - 1].flags & vehicle_flags::REAR_CONFIRMED, 0);
         // 100 m segments: 0-100 per corner so far (the second waits for its IRI), the end of
-        // FL's drive gives its last.
-        assert_eq!(segs.iter().filter(|s| s.corner == 0).count(), 2, "{segs:?}");
+        // FL's drive gives its last, then its end-of-drive marker.
+        let fl: Vec<&SegmentRecord> = segs.iter().filter(|s| s.corner == 0).collect();
+        assert_eq!(fl.len(), 3, "{segs:?}");
+        assert_eq!((fl[0].seq, fl[1].seq, fl[2].seq), (0, 1, 2));
+        assert!(fl[2].is_end_of_drive() && !fl[1].is_end_of_drive());
         assert!(
             segs.iter()
                 .all(|s| s.gd_n0_m3.is_finite() && s.iri_m_per_km.is_finite())
