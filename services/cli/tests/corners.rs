@@ -211,21 +211,6 @@ fn the_pipeline_gives_each_corner_of_a_drive_its_own_channels() {
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }
 
-/// Two cascaded first-order high-passes at `fc_hz` (what "above 1 Hz" means here).
-fn high_pass(x: &[f64], fs_hz: f64, fc_hz: f64) -> Vec<f64> {
-    let rc = 1.0 / (2.0 * std::f64::consts::PI * fc_hz);
-    let a = rc / (rc + 1.0 / fs_hz);
-    let mut x = x.to_vec();
-    for _ in 0..2 {
-        let mut y = vec![0.0; x.len()];
-        for n in 1..x.len() {
-            y[n] = a * (y[n - 1] + x[n] - x[n - 1]);
-        }
-        x = y;
-    }
-    x
-}
-
 #[test]
 fn rear_rows_preview_the_road_their_front_wheel_estimated() {
     // A four-corner drive from the simulator through the services (the rear wheels drive the
@@ -274,14 +259,7 @@ fn rear_rows_preview_the_road_their_front_wheel_estimated() {
             preview.len(),
             mine.len()
         );
-        let (p, t) = (high_pass(&preview, 200.0, 1.0), high_pass(&tru, 200.0, 1.0));
-        let skip = 400;
-        let rms = |v: &mut dyn Iterator<Item = f64>| {
-            let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
-            (s / n as f64).sqrt()
-        };
-        let err = rms(&mut p[skip..].iter().zip(&t[skip..]).map(|(a, b)| a - b));
-        let nrmse = err / rms(&mut t[skip..].iter().copied());
+        let nrmse = nrmse_above_1hz(&preview, &tru);
         assert!(nrmse <= 0.10, "{rear}: preview NRMSE above 1 Hz {nrmse:.3}");
         // Front rows have no preview.
         assert!(

@@ -21,6 +21,8 @@ pub struct RoadBehind {
     grid: DistanceGrid,
     /// Heights by grid index modulo the capacity.
     ring: Vec<f64>,
+    /// Distance of the first height pushed: nothing before it was estimated.
+    first_m: f64,
 }
 
 impl RoadBehind {
@@ -44,6 +46,7 @@ impl RoadBehind {
         Ok(RoadBehind {
             grid: DistanceGrid::new(dx_m),
             ring: vec![0.0; n],
+            first_m: f64::INFINITY,
         })
     }
 
@@ -54,16 +57,20 @@ impl RoadBehind {
         if !(x_m.is_finite() && z_m.is_finite()) {
             return;
         }
+        if self.grid.last().is_none() {
+            self.first_m = x_m;
+        }
         let ring = &mut self.ring;
         let len = ring.len() as u64;
         self.grid
             .push(x_m, z_m, |i, z| ring[(i % len) as usize] = z);
     }
 
-    /// The road height at odometer distance `x_m`, when it lies in the stored span.
+    /// The road height at odometer distance `x_m`, when it lies in the stored span (and not
+    /// before the first height pushed).
     pub fn at(&self, x_m: f64) -> Option<f64> {
         let next = self.grid.points();
-        if !x_m.is_finite() || x_m < 0.0 || next == 0 {
+        if !x_m.is_finite() || x_m < self.first_m || next == 0 {
             return None;
         }
         let pos = x_m / self.grid.dx_m();
@@ -218,6 +225,12 @@ mod tests {
         }
         assert!(behind.at(reach - 31.0).is_none(), "older than the span");
         assert!(behind.at(reach + 0.2).is_none(), "not driven yet");
+        // Nothing before the first estimate.
+        let mut late = RoadBehind::new(0.05, 30.0).unwrap();
+        late.push(3.0, 0.01);
+        late.push(3.2, 0.02);
+        assert!(late.at(2.9).is_none());
+        assert!((late.at(3.1).unwrap() - 0.015).abs() < 1e-12);
     }
 
     #[test]

@@ -383,3 +383,45 @@ pub fn tap(stream: &str, out: &Path, extra: &[&str], id: &str) -> Proc {
     p.wait_line("tap: subscribed", Duration::from_secs(60));
     p
 }
+
+/// Two first-order high-passes at `fc_hz` of a signal sampled at `fs_hz`.
+pub fn high_pass(x: &[f64], fs_hz: f64, fc_hz: f64) -> Vec<f64> {
+    let rc = 1.0 / (2.0 * std::f64::consts::PI * fc_hz);
+    let a = rc / (rc + 1.0 / fs_hz);
+    let mut x = x.to_vec();
+    for _ in 0..2 {
+        let mut y = vec![0.0; x.len()];
+        for n in 1..x.len() {
+            y[n] = a * (y[n - 1] + x[n] - x[n - 1]);
+        }
+        x = y;
+    }
+    x
+}
+
+/// NRMSE of `estimate` against `truth` above 1 Hz (200 Hz samples, both high-passed at 1 Hz,
+/// the first 2 s left out).
+pub fn nrmse_above_1hz(estimate: &[f64], truth: &[f64]) -> f64 {
+    let (p, t) = (
+        high_pass(estimate, 200.0, 1.0),
+        high_pass(truth, 200.0, 1.0),
+    );
+    let skip = 400.min(t.len());
+    let rms = |v: &mut dyn Iterator<Item = f64>| {
+        let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+        (s / n.max(1) as f64).sqrt()
+    };
+    let err = rms(&mut p[skip..].iter().zip(&t[skip..]).map(|(a, b)| a - b));
+    err / rms(&mut t[skip..].iter().copied())
+}
+
+/// A CSV file as its header's column names and its rows of fields.
+pub fn read_table(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let names = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    (names, rows)
+}

@@ -1,0 +1,324 @@
+//! The vehicle service live, with real processes and real iceoryx2 (and Zenoh): `roadprof up
+//! --corners 4` on the simulator with taps on `roadprof/<v>/preview`, `/segments` and
+//! `/vehicle`.
+//!
+//! - the rear-axle preview is the rear wheel's true road (≤ 10 % NRMSE above 1 Hz) and, at
+//!   50 km/h in real time, every point is published ≥ 100 ms before the rear wheel gets there;
+//! - the road segments arrive over iceoryx2 and over Zenoh (the gateway's republication)
+//!   identically;
+//! - the vehicle topic carries a class on every front-axle sample after warm-up.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use zenoh::Wait;
+
+mod common;
+use common::*;
+
+const LONG: Duration = Duration::from_secs(300);
+const SHORT: Duration = Duration::from_secs(60);
+/// Preview grid step, m.
+const DX: f64 = 0.05;
+
+fn write_config(dir: &Path, id: &str, extra: &str) -> PathBuf {
+    let path = dir.join("roadprof.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[pipeline]\nvehicle_id = \"{id}\"\ncorners = 4\n[iceoryx2]\nprefix = \"{}\"\n{extra}",
+            prefix(id)
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn tap_with(stream: &str, out: &Path, config: &Path, extra: &[&str]) -> Proc {
+    let mut a = vec![
+        "tap".to_string(),
+        stream.into(),
+        "--out".into(),
+        out.display().to_string(),
+        "--config".into(),
+        config.display().to_string(),
+        "--until-end".into(),
+        "--timeout".into(),
+        "120".into(),
+    ];
+    a.extend(extra.iter().map(|s| s.to_string()));
+    let mut p = Proc::start(roadprof(), &a);
+    p.wait_line("tap: subscribed", SHORT);
+    p
+}
+
+fn run_up(config: &Path, extra: &[&str]) -> Proc {
+    let mut a = vec![
+        "up".to_string(),
+        "--config".into(),
+        config.display().to_string(),
+        "--quiet".into(),
+    ];
+    a.extend(extra.iter().map(|s| s.to_string()));
+    Proc::start(roadprof(), &a)
+}
+
+/// One rear corner's samples: (t_s, odometer m, true road m, publish t_ns).
+fn rear_samples(samples: &Path, corner: &str) -> Vec<(f64, f64, f64, u64)> {
+    let (names, rows) = read_table(samples);
+    let col = |n: &str| names.iter().position(|c| c == n).unwrap();
+    let (t, v, z, c, ns) = (
+        col("t_s"),
+        col("v_mps"),
+        col("z_r_true"),
+        col("corner"),
+        col("t_ns"),
+    );
+    let mut x = 0.0;
+    let mut last: Option<(f64, f64)> = None;
+    let mut out = Vec::new();
+    for r in rows.iter().filter(|r| r[c] == corner) {
+        let (ti, vi): (f64, f64) = (r[t].parse().unwrap(), r[v].parse().unwrap());
+        if let Some((t0, v0)) = last {
+            x += 0.5 * (v0 + vi) * (ti - t0);
+        }
+        last = Some((ti, vi));
+        out.push((ti, x, r[z].parse().unwrap(), r[ns].parse().unwrap()));
+    }
+    out
+}
+
+/// One rear corner's preview: grid index → (height, first publish t_ns).
+fn preview_points(preview: &Path, corner: &str) -> BTreeMap<i64, (f64, u64)> {
+    let (names, rows) = read_table(preview);
+    let col = |n: &str| names.iter().position(|c| c == n).unwrap();
+    let (c, x, z, ns) = (col("corner"), col("x_m"), col("z_r_m"), col("t_ns"));
+    let mut points: BTreeMap<i64, (f64, u64)> = BTreeMap::new();
+    for r in rows.iter().filter(|r| r[c] == corner) {
+        let g = (r[x].parse::<f64>().unwrap() / DX).round() as i64;
+        let (zi, ti): (f64, u64) = (r[z].parse().unwrap(), r[ns].parse().unwrap());
+        let e = points.entry(g).or_insert((zi, ti));
+        // A stored point never changes; the first publication is the earliest.
+        assert!((e.0 - zi).abs() < 1e-12, "{corner}: point {g} changed");
+        e.1 = e.1.min(ti);
+    }
+    points
+}
+
+#[test]
+fn rear_preview_matches_the_true_road_and_leads_the_wheel_at_50_kmh() {
+    let id = unique("vpreview");
+    let dir = scratch(&id);
+    let config = write_config(
+        &dir,
+        &id,
+        "[acquisition]\nspeed_kmh = [50.0, 50.0]\nduration_s = 25.0\n",
+    );
+    let samples = dir.join("samples.csv");
+    let preview = dir.join("preview.csv");
+    let mut tap_s = tap_with("samples", &samples, &config, &[]);
+    let mut tap_p = tap_with("preview", &preview, &config, &[]);
+    let mut up = run_up(&config, &["--no-gateway"]);
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tap_s.wait_exit(SHORT), Some(0), "{}", tap_s.text());
+    assert_eq!(tap_p.wait_exit(SHORT), Some(0), "{}", tap_p.text());
+    assert!(tap_p.text().contains(" 0 lost"), "{}", tap_p.text());
+
+    for rear in ["RL", "RR"] {
+        let wheel = rear_samples(&samples, rear);
+        let points = preview_points(&preview, rear);
+        // (i) The preview under the wheel at each of its samples against its true road.
+        let (mut est, mut tru) = (Vec::new(), Vec::new());
+        let mut leads_ms = Vec::new();
+        let mut worst = (f64::INFINITY, 0.0);
+        for &(t_s, x, z, t_ns) in &wheel {
+            let g = (x / DX).floor() as i64;
+            let (Some(a), Some(b)) = (points.get(&g), points.get(&(g + 1))) else {
+                continue;
+            };
+            let f = x / DX - g as f64;
+            est.push(a.0 + f * (b.0 - a.0));
+            tru.push(z);
+            // (ii) Both grid points around the wheel were published before it got there.
+            let published = a.1.max(b.1);
+            let lead = (t_ns as f64 - published as f64) / 1e6;
+            if lead < worst.0 {
+                worst = (lead, t_s);
+            }
+            leads_ms.push(lead);
+        }
+        assert!(
+            est.len() as f64 > 0.95 * wheel.len() as f64,
+            "{rear}: {} of {} samples have a preview",
+            est.len(),
+            wheel.len()
+        );
+        let nrmse = nrmse_above_1hz(&est, &tru);
+        let mut sorted = leads_ms.clone();
+        sorted.sort_by(f64::total_cmp);
+        eprintln!(
+            "{rear}: preview NRMSE above 1 Hz {:.2} %; lead at 50 km/h: min {:.1} ms, median {:.1} ms over {} samples",
+            100.0 * nrmse,
+            sorted[0],
+            sorted[sorted.len() / 2],
+            sorted.len()
+        );
+        assert!(nrmse <= 0.10, "{rear}: preview NRMSE above 1 Hz {nrmse:.3}");
+        assert!(
+            sorted[0] >= 100.0,
+            "{rear}: a point was published only {:.1} ms before the wheel got there (at {} s)",
+            worst.0,
+            worst.1
+        );
+    }
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
+
+/// A Zenoh peer listening on `port` (the gateway connects to it), scouting off.
+fn zenoh_listener(port: u16) -> zenoh::Session {
+    let json = serde_json::json!({
+        "mode": "peer",
+        "listen": { "endpoints": [format!("tcp/127.0.0.1:{port}")] },
+        "connect": { "endpoints": [] },
+        "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
+    });
+    let c = zenoh::Config::from_json5(&json.to_string()).unwrap();
+    zenoh::open(c).wait().unwrap()
+}
+
+/// The comparable fields of a segment, as text of the exact numbers.
+fn segment_key(fields: [Option<f64>; 7], class: Option<char>, events: u32) -> String {
+    let f: Vec<String> = fields
+        .iter()
+        .map(|v| v.map_or(String::new(), |x| format!("{:?}", x)))
+        .collect();
+    format!("{},{},{events}", f.join(","), class.unwrap_or('-'))
+}
+
+#[test]
+fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
+    let id = unique("vsegments");
+    let dir = scratch(&id);
+    let (http, listen, peer) = (free_port(), free_port(), free_port());
+    let config = write_config(
+        &dir,
+        &id,
+        &format!(
+            "[acquisition]\nduration_s = 40.0\nrate = \"max\"\n[gateway.http]\nlisten = \"127.0.0.1:{http}\"\n[gateway.zenoh]\nlisten = [\"tcp/127.0.0.1:{listen}\"]\nconnect = [\"tcp/127.0.0.1:{peer}\"]\n"
+        ),
+    );
+    let session = zenoh_listener(peer);
+    let sub = session
+        .declare_subscriber(format!("roadprof/{id}/*/segment"))
+        .wait()
+        .unwrap();
+    let segments = dir.join("segments.csv");
+    let vehicle = dir.join("vehicle.csv");
+    let mut tap_seg = tap_with("segments", &segments, &config, &[]);
+    let mut tap_veh = tap_with("vehicle", &vehicle, &config, &[]);
+    let mut up = run_up(&config, &[]);
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tap_seg.wait_exit(SHORT), Some(0), "{}", tap_seg.text());
+    assert_eq!(tap_veh.wait_exit(SHORT), Some(0), "{}", tap_veh.text());
+
+    // iceoryx2: the segments CSV.
+    let (names, rows) = read_table(&segments);
+    let col = |n: &str| names.iter().position(|c| c == n).unwrap();
+    let num = |r: &Vec<String>, n: &str| -> Option<f64> {
+        let v = &r[col(n)];
+        (!v.is_empty()).then(|| v.parse().unwrap())
+    };
+    let mut over_iox: Vec<String> = rows
+        .iter()
+        .map(|r| {
+            let key = segment_key(
+                [
+                    num(r, "start_m"),
+                    num(r, "end_m"),
+                    num(r, "t_start_s"),
+                    num(r, "t_end_s"),
+                    num(r, "gd_n0_m3"),
+                    num(r, "waviness"),
+                    num(r, "iri_m_per_km"),
+                ],
+                r[col("class")].chars().next(),
+                r[col("events")].parse().unwrap(),
+            );
+            format!("{},{key}", r[col("corner")])
+        })
+        .collect();
+    // Zenoh: what the gateway republished.
+    let mut over_zenoh = Vec::new();
+    while let Ok(Some(s)) = sub.recv_timeout(Duration::from_secs(5)) {
+        let m = roadprof_proto::zenoh::decode_segment(&s.payload().to_bytes()).unwrap();
+        assert_eq!(
+            s.key_expr().as_str(),
+            format!("roadprof/{id}/{}/segment", m.corner.name())
+        );
+        let key = segment_key(
+            [
+                Some(m.start_m),
+                Some(m.end_m),
+                Some(m.t_start_s),
+                Some(m.t_end_s),
+                m.gd_n0_m3,
+                m.waviness,
+                m.iri_m_per_km,
+            ],
+            m.class.map(|c| c.letter()),
+            m.events,
+        );
+        over_zenoh.push(format!("{},{key}", m.corner.name()));
+        if over_zenoh.len() == over_iox.len() {
+            break;
+        }
+    }
+    over_iox.sort();
+    over_zenoh.sort();
+    assert!(over_iox.len() >= 4 * 4, "{over_iox:?}");
+    assert_eq!(over_iox, over_zenoh);
+    eprintln!(
+        "{} segments, the same over iceoryx2 and Zenoh",
+        over_iox.len()
+    );
+
+    // The vehicle state: one per front-left sample, a class on every one after warm-up.
+    let published = number_before(
+        &up.wait_line("samples per corner", SHORT),
+        "samples per corner",
+    );
+    let (names, rows) = read_table(&vehicle);
+    let col = |n: &str| names.iter().position(|c| c == n).unwrap();
+    assert_eq!(rows.len() as u64, published, "one per front-left sample");
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r[col("seq")], i.to_string());
+    }
+    let first = rows
+        .iter()
+        .position(|r| !r[col("class")].is_empty())
+        .expect("a vehicle class");
+    let t0: f64 = rows[first][col("t_s")].parse().unwrap();
+    let unclassed = rows[first..]
+        .iter()
+        .filter(|r| r[col("class")].is_empty())
+        .count();
+    let four = rows[first..]
+        .iter()
+        .filter(|r| r[col("corners")] == "15")
+        .count();
+    eprintln!(
+        "vehicle: first class at {t0} s; {unclassed} of {} rows after it without; {four} fused from all four corners",
+        rows.len() - first
+    );
+    assert!(t0 < 10.0, "first vehicle class only at {t0} s");
+    assert_eq!(unclassed, 0, "rows after warm-up without a class");
+    assert!(four as f64 > 0.9 * (rows.len() - first) as f64);
+    drop(sub);
+    session.close().wait().unwrap();
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
