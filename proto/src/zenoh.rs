@@ -6,6 +6,7 @@
 //! | `roadprof/<vehicle>/<corner>/state` | [`StateMessage`], on every class change and at the gateway's `state_hz` |
 //! | `roadprof/<vehicle>/<corner>/road` | [`RoadMessage`], decimated road estimate (off by default) |
 //! | `roadprof/<vehicle>/<corner>/segment` | [`SegmentMessage`], one per segment of road (100 m by default) the corner has driven |
+//! | `roadprof/<vehicle>/vehicle` | [`VehicleMessage`], the class fused from the four corners at the front axle, on every class change and at the gateway's `state_hz` |
 //! | `roadprof/<vehicle>/gateway` | liveliness token: present while the gateway runs |
 //! | `roadprof/<vehicle>/**` | queryable: each corner's latest [`StateMessage`] |
 //!
@@ -34,6 +35,11 @@ pub fn road_key(vehicle: &str, corner: Corner) -> String {
 /// Key of a corner's road-segment publications.
 pub fn segment_key(vehicle: &str, corner: Corner) -> String {
     format!("roadprof/{vehicle}/{}/segment", corner.name())
+}
+
+/// Key of the fused vehicle-state publications.
+pub fn vehicle_key(vehicle: &str) -> String {
+    format!("roadprof/{vehicle}/vehicle")
 }
 
 /// Key of the gateway's liveliness token.
@@ -186,6 +192,72 @@ pub fn decode_segment(bytes: &[u8]) -> Result<SegmentMessage, DecodeError> {
     Ok(m)
 }
 
+/// `roadprof/<vehicle>/vehicle`, version 1: the car's road at its front axle, the class fused
+/// from its corners (both tracks; the rear wheels when they pass the same position).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VehicleMessage {
+    /// Wire version, [`WIRE_VERSION`].
+    pub v: u32,
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Sequence number of the front-left sample described.
+    pub seq: u64,
+    /// Drive time of that sample, s.
+    pub t_s: f64,
+    /// The front axle's odometer, m.
+    pub distance_m: f64,
+    /// Speed, m/s.
+    pub speed_mps: f64,
+    /// Fused ISO 8608 class `A`–`H`, or `null` while none is decided.
+    pub class: Option<WireClass>,
+    /// Fused Gd(n0) (at the mean class coordinate), m³ (`null` when unknown).
+    pub gd_n0_m3: Option<f64>,
+    /// The corners counted, in corner order.
+    pub corners: Vec<Corner>,
+    /// True when both rear wheels had passed the position and are counted.
+    pub rear_confirmed: bool,
+    /// When the vehicle service published the state, ns since the Unix epoch (0 = unknown).
+    pub stamp_ns: u64,
+}
+
+impl VehicleMessage {
+    /// The message of the vehicle service's `state`, published at `stamp_ns` (Unix ns).
+    pub fn of_state(vehicle: &str, state: &crate::VehicleState, stamp_ns: u64) -> VehicleMessage {
+        use crate::vehicle_flags;
+        let decided = state.flags & vehicle_flags::CLASS != 0;
+        VehicleMessage {
+            v: WIRE_VERSION,
+            vehicle: vehicle.to_string(),
+            seq: state.seq,
+            t_s: state.t_s,
+            distance_m: state.distance_m,
+            speed_mps: state.v_mps,
+            class: state.class().filter(|_| decided),
+            gd_n0_m3: (decided && state.gd_n0_m3.is_finite()).then_some(state.gd_n0_m3),
+            corners: Corner::ALL
+                .into_iter()
+                .filter(|c| state.corners & (1 << c.index()) != 0)
+                .collect(),
+            rear_confirmed: state.flags & vehicle_flags::REAR_CONFIRMED != 0,
+            stamp_ns,
+        }
+    }
+}
+
+/// Encodes a vehicle message.
+pub fn encode_vehicle(m: &VehicleMessage) -> String {
+    serde_json::to_string(m).unwrap_or_else(|_| String::from("{}"))
+}
+
+/// Decodes a vehicle message, checking its version.
+pub fn decode_vehicle(bytes: &[u8]) -> Result<VehicleMessage, DecodeError> {
+    let m: VehicleMessage = serde_json::from_slice(bytes)?;
+    if m.v != WIRE_VERSION {
+        return Err(DecodeError::Version { found: m.v });
+    }
+    Ok(m)
+}
+
 /// Why a message could not be decoded.
 #[derive(Debug, thiserror::Error)]
 pub enum DecodeError {
@@ -265,6 +337,37 @@ mod tests {
             Err(DecodeError::Version { found: 2 })
         ));
         assert!(decode_segment(b"{").is_err());
+    }
+
+    /// The bytes remote subscribers of the vehicle state parse.
+    #[test]
+    fn vehicle_json_golden() {
+        let state = crate::VehicleState {
+            seq: 8000,
+            t_s: 40.0,
+            v_mps: 13.875,
+            distance_m: 555.5,
+            gd_n0_m3: 2.56e-4,
+            class: 2,
+            corners: 0b1111,
+            flags: crate::vehicle_flags::CLASS | crate::vehicle_flags::REAR_CONFIRMED,
+            ..crate::VehicleState::default()
+        };
+        let m = VehicleMessage::of_state("car-1", &state, 1_767_225_600_123_456_789);
+        let json = encode_vehicle(&m);
+        assert_eq!(
+            json,
+            r#"{"v":1,"vehicle":"car-1","seq":8000,"t_s":40.0,"distance_m":555.5,"speed_mps":13.875,"class":"C","gd_n0_m3":0.000256,"corners":["FL","FR","RL","RR"],"rear_confirmed":true,"stamp_ns":1767225600123456789}"#
+        );
+        assert_eq!(decode_vehicle(json.as_bytes()).unwrap(), m);
+        assert!(matches!(
+            decode_vehicle(json.replace(r#""v":1"#, r#""v":3"#).as_bytes()),
+            Err(DecodeError::Version { found: 3 })
+        ));
+        // Undecided: class and Gd(n0) are null, whatever the bytes hold.
+        let none = crate::VehicleState { flags: 0, ..state };
+        let m = VehicleMessage::of_state("car-1", &none, 0);
+        assert_eq!((m.class, m.gd_n0_m3, m.rear_confirmed), (None, None, false));
     }
 
     fn message() -> StateMessage {

@@ -216,6 +216,12 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
         .declare_subscriber(format!("roadprof/{id}/*/segment"))
         .wait()
         .unwrap();
+    let car = session
+        .declare_subscriber(format!("roadprof/{id}/vehicle"))
+        // Hundreds of states: keep the newest, never hold the gateway back.
+        .with(zenoh::handlers::RingChannel::new(64))
+        .wait()
+        .unwrap();
     let segments = dir.join("segments.csv");
     let vehicle = dir.join("vehicle.csv");
     let mut tap_seg = tap_with("segments", &segments, &config, &[]);
@@ -317,7 +323,17 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
     assert!(t0 < 10.0, "first vehicle class only at {t0} s");
     assert_eq!(unclassed, 0, "rows after warm-up without a class");
     assert!(four as f64 > 0.9 * (rows.len() - first) as f64);
+    // The gateway republished the vehicle state on Zenoh, with its class.
+    let mut classes = 0;
+    while let Ok(Some(s)) = car.try_recv() {
+        let m = roadprof_proto::zenoh::decode_vehicle(&s.payload().to_bytes()).unwrap();
+        assert_eq!(m.vehicle, id);
+        classes += usize::from(m.class.is_some());
+    }
+    eprintln!("vehicle over Zenoh: {classes} states with a class");
+    assert!(classes > 0, "no vehicle state over Zenoh");
     drop(sub);
+    drop(car);
     session.close().wait().unwrap();
     let left = leftovers(&prefix(&id));
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");

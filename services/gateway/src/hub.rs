@@ -18,7 +18,8 @@ use tokio::time::{Instant, MissedTickBehavior};
 use crate::config::GatewayConfig;
 use crate::metrics::Metrics;
 use crate::model::{Corner, CornerState, Counters, Input, RoadPoint, ServiceKind, SettingsCommand};
-use roadprof_proto::zenoh::{StateMessage, WIRE_VERSION, encode_state};
+use roadprof_proto::VehicleState;
+use roadprof_proto::zenoh::{StateMessage, VehicleMessage, WIRE_VERSION, encode_state};
 use roadprof_service::clock::monotonic_ns;
 use roadprof_service::wire;
 
@@ -90,6 +91,8 @@ pub struct Latest {
     pub states: [Option<CornerState>; 4],
     /// Latest heartbeat per service, indexed by its wire value.
     pub services: [Option<ServiceSeen>; ServiceKind::ALL.len()],
+    /// The vehicle service's latest fused state.
+    pub vehicle: Option<VehicleState>,
 }
 
 /// State shared by the hub, the HTTP handlers and the Zenoh queryable.
@@ -205,6 +208,23 @@ impl Shared {
         lock(&self.metrics).on_state(s, latency);
     }
 
+    /// The vehicle service's latest fused state.
+    pub fn vehicle_state(&self) -> Option<VehicleState> {
+        lock(&self.latest).vehicle
+    }
+
+    /// The latest fused state as the Zenoh JSON (`None` before the first).
+    pub fn vehicle_message(&self) -> Option<VehicleMessage> {
+        self.vehicle_state()
+            .map(|v| VehicleMessage::of_state(self.vehicle(), &v, monotonic_to_unix_ns(v.t_ns)))
+    }
+
+    /// Records the vehicle service's fused state (latest value and metrics).
+    pub fn record_vehicle(&self, v: &VehicleState) {
+        lock(&self.latest).vehicle = Some(*v);
+        lock(&self.metrics).on_vehicle(v);
+    }
+
     /// Records a service's heartbeat.
     pub fn record_heartbeat(&self, service: ServiceKind, counters: Counters) {
         lock(&self.latest).services[service as usize] = Some(ServiceSeen {
@@ -229,6 +249,42 @@ pub enum Outgoing {
     Road(RoadPoint),
     /// A segment of road a corner drove.
     Segment(Corner, roadprof_estimator::classify::RoadSegment),
+    /// The fused vehicle state.
+    Vehicle(VehicleState),
+}
+
+/// Which fused vehicle states to publish: every class change at once, else one per state
+/// period of drive time.
+#[derive(Debug, Clone, Copy)]
+pub struct VehicleSchedule {
+    period_s: f64,
+    last: Option<(u8, f64)>,
+}
+
+impl VehicleSchedule {
+    /// One state per `1 / state_hz` s of drive time besides class changes (0 = changes only).
+    pub fn new(state_hz: f64) -> VehicleSchedule {
+        VehicleSchedule {
+            period_s: if state_hz > 0.0 {
+                1.0 / state_hz
+            } else {
+                f64::INFINITY
+            },
+            last: None,
+        }
+    }
+
+    /// True when `v` is to be published.
+    pub fn on_state(&mut self, v: &VehicleState) -> bool {
+        let due = match self.last {
+            None => true,
+            Some((class, t)) => class != v.class || v.t_s - t >= self.period_s || v.t_s < t,
+        };
+        if due {
+            self.last = Some((v.class, v.t_s));
+        }
+        due
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -314,6 +370,7 @@ pub async fn run_hub(
 ) {
     let cfg = &shared.config.zenoh;
     let mut scheduler = Scheduler::new(cfg.road_hz);
+    let mut car = VehicleSchedule::new(cfg.state_hz);
     // state_hz = 0: only class changes (and the flush) are published.
     let period = if cfg.state_hz > 0.0 {
         Duration::from_secs_f64(1.0 / cfg.state_hz)
@@ -368,6 +425,12 @@ pub async fn run_hub(
                 Some(Input::Segment { corner, segment }) => {
                     send(Outgoing::Segment(corner, segment));
                 }
+                Some(Input::Vehicle(v)) => {
+                    shared.record_vehicle(&v);
+                    if car.on_state(&v) {
+                        send(Outgoing::Vehicle(v));
+                    }
+                }
             },
             _ = tick.tick() => {
                 for s in scheduler.on_tick() {
@@ -387,6 +450,12 @@ pub async fn run_hub(
                 }
             }
             Input::Segment { corner, segment } => send(Outgoing::Segment(corner, segment)),
+            Input::Vehicle(v) => {
+                shared.record_vehicle(&v);
+                if car.on_state(&v) {
+                    send(Outgoing::Vehicle(v));
+                }
+            }
             _ => {}
         }
     }

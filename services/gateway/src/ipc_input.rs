@@ -26,7 +26,8 @@ use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{ClassifierMethod, MethodSettings, ObserverMethod};
 use roadprof_proto::{
     Corner, Heartbeat, MAX_CORNERS, RoadEstimate, RoadState, SegmentRecord, ServiceKind,
-    SettingsRequest, estimate_flags, heartbeat_state, names, settings_op, settings_status,
+    SettingsRequest, VehicleState, estimate_flags, heartbeat_state, names, settings_op,
+    settings_status,
 };
 use roadprof_service::BootConfig;
 use roadprof_service::ipc::{DataSubscriber, Ipc, SettingsClient};
@@ -355,6 +356,19 @@ fn drain_segments(
     });
 }
 
+/// The vehicle service's fused states (end-of-drive markers are not states).
+fn drain_vehicle(
+    vehicle: &DataSubscriber<VehicleState>,
+    deliver: &impl Fn(Input, &mut bool),
+    closed: &mut bool,
+) {
+    let _ = vehicle.drain(|v| {
+        if !v.is_end_of_drive() {
+            deliver(Input::Vehicle(*v), closed);
+        }
+    });
+}
+
 fn drain_states(
     states: &DataSubscriber<RoadState>,
     standing_mps: f64,
@@ -389,6 +403,7 @@ fn run(
     let states = ipc.subscriber::<RoadState>(&names::states(vehicle))?;
     let estimates = ipc.subscriber::<RoadEstimate>(&names::estimates(vehicle))?;
     let segments = ipc.subscriber::<SegmentRecord>(&names::segments(vehicle))?;
+    let car = ipc.subscriber::<VehicleState>(&names::vehicle(vehicle))?;
     let beats = ipc.heartbeat_subscriber()?;
     let mut link = SettingsLink {
         observer: ipc.settings_client(ServiceKind::Observer)?,
@@ -409,6 +424,9 @@ fn run(
     let g_segments = waitset
         .attach_notification(segments.listener())
         .map_err(|e| anyhow!("attach segments: {e:?}"))?;
+    let g_car = waitset
+        .attach_notification(car.listener())
+        .map_err(|e| anyhow!("attach vehicle: {e:?}"))?;
     let g_beats = waitset
         .attach_notification(beats.listener())
         .map_err(|e| anyhow!("attach heartbeats: {e:?}"))?;
@@ -442,6 +460,9 @@ fn run(
         }
         if id.has_event_from(&g_segments) || ticked {
             drain_segments(&segments, &deliver, &mut closed);
+        }
+        if id.has_event_from(&g_car) || ticked {
+            drain_vehicle(&car, &deliver, &mut closed);
         }
         if id.has_event_from(&g_estimates) || ticked {
             let _ = estimates.drain(|e| {
@@ -518,6 +539,7 @@ fn run(
         &mut closed,
     );
     drain_segments(&segments, &deliver, &mut closed);
+    drain_vehicle(&car, &deliver, &mut closed);
     heartbeat.beat.state = heartbeat_state::STOPPING;
     let _ = heartbeat.publish();
     result.map_err(|e| anyhow!("iceoryx2 wait: {e:?}"))?;

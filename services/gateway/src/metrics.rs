@@ -58,6 +58,8 @@ pub struct Metrics {
     /// Last cumulative adaptation-reset count seen per corner ([`Corner::index`]).
     last_adaptation_resets: [AtomicU64; 4],
     latency: Histogram,
+    vehicle_class: Gauge,
+    vehicle_gd: FGauge,
     publications: Family<KindLabel, Counter>,
     publish_drops: Counter,
     last_counters: [Counters; ServiceKind::ALL.len()],
@@ -93,6 +95,8 @@ impl Metrics {
             adaptation_resets: Family::default(),
             last_adaptation_resets: Default::default(),
             latency: Histogram::new(latency_buckets()),
+            vehicle_class: Gauge::default(),
+            vehicle_gd: FGauge::default(),
             publications: Family::default(),
             publish_drops: Counter::default(),
             last_counters: Default::default(),
@@ -165,6 +169,17 @@ impl Metrics {
             Unit::Seconds,
             m.latency.clone(),
         );
+        m.vehicle_gd.set(f64::NAN);
+        registry.register(
+            "vehicle_class",
+            "ISO 8608 class fused from the corners at the front axle: 1 = A ... 8 = H, 0 = no decision",
+            m.vehicle_class.clone(),
+        );
+        registry.register(
+            "vehicle_gd_n0_cubic_meters",
+            "Fused Gd(n0) at the front axle, m^3 (NaN when unknown)",
+            m.vehicle_gd.clone(),
+        );
         registry.register(
             "gateway_publications",
             "Zenoh publications of the gateway, per kind",
@@ -176,6 +191,19 @@ impl Metrics {
             m.publish_drops.clone(),
         );
         Metrics { registry, ..m }
+    }
+
+    /// Records the vehicle service's fused state.
+    pub fn on_vehicle(&self, v: &roadprof_proto::VehicleState) {
+        let decided = v.flags & roadprof_proto::vehicle_flags::CLASS != 0;
+        let class = v.class().filter(|_| decided);
+        self.vehicle_class
+            .set(class.map_or(0, |c| c.index() as i64 + 1));
+        self.vehicle_gd.set(if decided && v.gd_n0_m3.is_finite() {
+            v.gd_n0_m3
+        } else {
+            f64::NAN
+        });
     }
 
     /// Records a road state from the classifier; `latency_s` when its origin time is known.
@@ -351,6 +379,23 @@ mod tests {
             value(&t, r#"roadprof_observer_resets_total{corner="RL"}"#),
             1.0
         );
+    }
+
+    #[test]
+    fn the_vehicle_class_is_exported() {
+        let m = Metrics::new();
+        assert_eq!(value(&m.render(), "roadprof_vehicle_class"), 0.0);
+        assert!(value(&m.render(), "roadprof_vehicle_gd_n0_cubic_meters").is_nan());
+        let v = roadprof_proto::VehicleState {
+            class: 3,
+            gd_n0_m3: 1e-3,
+            flags: roadprof_proto::vehicle_flags::CLASS,
+            ..roadprof_proto::VehicleState::default()
+        };
+        m.on_vehicle(&v);
+        let t = m.render();
+        assert_eq!(value(&t, "roadprof_vehicle_class"), 4.0);
+        assert_eq!(value(&t, "roadprof_vehicle_gd_n0_cubic_meters"), 1e-3);
     }
 
     #[test]

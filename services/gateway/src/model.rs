@@ -116,6 +116,8 @@ pub enum Input {
         /// Which corner.
         corner: Corner,
     },
+    /// The vehicle service's fused state at the front axle.
+    Vehicle(roadprof_proto::VehicleState),
     /// A corner has driven a segment of road.
     Segment {
         /// Which corner.

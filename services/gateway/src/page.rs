@@ -1,5 +1,6 @@
-//! The live page at `GET /`: class per corner, the Gd(n0) track over the ISO 8608 class bands,
-//! updated by server-sent events (`/api/v1/events`).
+//! The live page at `GET /`: class per corner and the car's fused class (as of the page's
+//! load), the Gd(n0) track over the ISO 8608 class bands, updated by server-sent events
+//! (`/api/v1/events`).
 //!
 //! One self-contained HTML file (inline CSS and JS, an SVG drawn by the script; no external
 //! assets, so it works on a vehicle without internet). The gateway renders each corner's
@@ -37,6 +38,26 @@ pub fn render(shared: &Shared) -> String {
             if s.is_some() { "" } else { "no data yet" }
         ));
     }
+    // The car: the class fused from the corners at the front axle (the vehicle service).
+    let car = shared.vehicle_message();
+    let class = car
+        .as_ref()
+        .and_then(|m| m.class)
+        .map_or('-', |c| c.letter());
+    let detail = car.as_ref().map_or("no data yet".to_string(), |m| {
+        format!(
+            "{} corners{}",
+            m.corners.len(),
+            if m.rear_confirmed {
+                ", rear confirmed"
+            } else {
+                ""
+            }
+        )
+    });
+    cards.push_str(&format!(
+        r#"<div class="corner" id="corner-vehicle"><h2>car</h2><div class="class" id="class-vehicle">{class}</div><div class="detail" id="detail-vehicle">{detail}</div></div>"#
+    ));
     // The JSON holds only numbers, fixed words and the validated vehicle id, but a `</` inside a
     // script element would end it: escape it anyway.
     let json = body.to_string().replace("</", "<\\/");

@@ -17,11 +17,11 @@ use zenoh::key_expr::KeyExpr;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 
-use crate::hub::{Outgoing, Shared};
+use crate::hub::{Outgoing, Shared, monotonic_to_unix_ns};
 use crate::model::Corner;
 use roadprof_proto::zenoh::{
-    RoadMessage, SegmentMessage, WIRE_VERSION, encode_road, encode_segment, liveliness_key,
-    query_key, road_key, segment_key, state_key,
+    RoadMessage, SegmentMessage, VehicleMessage, WIRE_VERSION, encode_road, encode_segment,
+    encode_vehicle, liveliness_key, query_key, road_key, segment_key, state_key, vehicle_key,
 };
 
 fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error + '_ {
@@ -122,9 +122,31 @@ async fn publish(
     let mut states: BTreeMap<Corner, Publisher<'static>> = BTreeMap::new();
     let mut roads: BTreeMap<Corner, Publisher<'static>> = BTreeMap::new();
     let mut segments: BTreeMap<Corner, Publisher<'static>> = BTreeMap::new();
+    let mut car: Option<Publisher<'static>> = None;
     let known = |v: f64| v.is_finite().then_some(v);
     while let Some(o) = out.recv().await {
         let (corner, kind, payload) = match o {
+            Outgoing::Vehicle(v) => {
+                let payload = encode_vehicle(&VehicleMessage::of_state(
+                    &vehicle,
+                    &v,
+                    monotonic_to_unix_ns(v.t_ns),
+                ));
+                if car.is_none() {
+                    car = declare(&session, vehicle_key(&vehicle), CongestionControl::Block).await;
+                }
+                if let Some(p) = &car {
+                    match p.put(payload).await {
+                        Ok(()) => {
+                            if let Ok(m) = shared.metrics.lock() {
+                                m.on_publication("vehicle");
+                            }
+                        }
+                        Err(e) => tracing::warn!("zenoh: publishing the vehicle state: {e}"),
+                    }
+                }
+                continue;
+            }
             Outgoing::State(s) => (s.corner, "state", shared.state_json(&s)),
             Outgoing::Road(p) => (
                 p.corner,
