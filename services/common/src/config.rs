@@ -624,6 +624,18 @@ mod tests {
         let mut c = BootConfig::default();
         c.pipeline.vehicle_id = "a/b".into();
         assert!(c.validate().unwrap_err().to_string().contains("vehicle_id"));
+        let mut c = BootConfig::default();
+        c.vehicle.segment_m = 5.0;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("vehicle.segment_m")
+        );
+        let mut c = BootConfig::default();
+        c.supervisor.services.push("radar".into());
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("radar") && e.contains("vehicle"), "{e}");
     }
 
     #[test]

@@ -305,6 +305,8 @@ mod tests {
             ("[gateway.health]\nservices = [\"gps\"]", "gps"),
             ("[gateway.health]\nstale_after_s = 0", "stale_after_s"),
             ("[gateway.http]\nbody_limit_bytes = 1", "body_limit_bytes"),
+            // Moved: the advice names the new place.
+            ("[gateway.zenoh]\nsegment_m = 50.0", "[vehicle] section"),
             ("[gateway", "TOML"),
         ] {
             let e = format!("{:#}", GatewayConfig::from_toml_str(text).unwrap_err());

@@ -141,7 +141,13 @@ fn every_service_has_a_sandboxed_unit_in_the_target() {
         .flat_map(|v| v.split_whitespace())
         .collect();
     let reference = unit_lines(&deploy("systemd/roadprof-observer.service"));
-    for service in ["acquisition", "observer", "classifier", "vehicle", "gateway"] {
+    for service in [
+        "acquisition",
+        "observer",
+        "classifier",
+        "vehicle",
+        "gateway",
+    ] {
         let name = format!("roadprof-{service}.service");
         assert!(
             wants.contains(&name.as_str()),

@@ -170,7 +170,7 @@ impl WholeCar {
             corner: corner as u8,
             ..RearPreview::default()
         };
-        let standing = v_missing || !(e.v_mps >= STANDING_MPS);
+        let standing = v_missing || !e.v_mps.is_finite() || e.v_mps < STANDING_MPS;
         if v_missing {
             p.flags |= preview_flags::V_MISSING;
         }
