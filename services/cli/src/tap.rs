@@ -293,6 +293,25 @@ fn pump<T: Message>(
     }
 }
 
+/// Taps `name` into a plain CSV with `header`: subscribes, writes the header, pumps; returns the
+/// name, the sink (to flush) and how the pumping ended.
+fn plain<T: Message>(
+    ipc: &Ipc,
+    name: String,
+    header: &str,
+    mut out: BufWriter<Box<dyn Write>>,
+    tap: &mut Tap,
+    is_end: fn(&T) -> bool,
+    write: fn(&mut Sink, Corner, &T) -> std::io::Result<()>,
+) -> Result<(String, Sink, Result<()>)> {
+    let sub = ipc.subscriber::<T>(&name)?;
+    eprintln!("tap: subscribed to {name}");
+    writeln!(out, "{header}")?;
+    let mut sink = Sink::Plain(out, ryu::Buffer::new(), String::with_capacity(256));
+    let r = pump(ipc, &sub, tap, &mut sink, is_end, write);
+    Ok((name, sink, r))
+}
+
 /// Runs `roadprof tap`.
 pub fn cmd_tap(args: &TapArgs) -> Result<()> {
     let config = args.common.load()?;
@@ -324,104 +343,59 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         latencies: Vec::new(),
     };
     let (name, mut sink, result) = match args.stream {
-        Stream::Samples => {
-            let name = names::samples(vid);
-            let sub = ipc.subscriber::<CornerSample>(&name)?;
-            eprintln!("tap: subscribed to {name}");
-            let mut w = out;
-            writeln!(
-                w,
-                "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,corner,seq,invalid,t_ns"
-            )?;
-            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(256));
-            let r = pump(
-                &ipc,
-                &sub,
-                &mut tap,
-                &mut sink,
-                CornerSample::is_end_of_drive,
-                Sink::row_sample,
-            );
-            (name, sink, r)
-        }
-        Stream::Estimates => {
-            let name = names::estimates(vid);
-            let sub = ipc.subscriber::<RoadEstimate>(&name)?;
-            eprintln!("tap: subscribed to {name}");
-            let mut w = out;
-            writeln!(w, "corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us")?;
-            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(128));
-            let r = pump(
-                &ipc,
-                &sub,
-                &mut tap,
-                &mut sink,
-                RoadEstimate::is_end_of_drive,
-                Sink::row_estimate,
-            );
-            (name, sink, r)
-        }
+        Stream::Samples => plain(
+            &ipc,
+            names::samples(vid),
+            "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,corner,seq,invalid,t_ns",
+            out,
+            &mut tap,
+            CornerSample::is_end_of_drive,
+            Sink::row_sample,
+        )?,
+        Stream::Estimates => plain(
+            &ipc,
+            names::estimates(vid),
+            "corner,seq,t_s,v_mps,z_r_hat_m,valid,latency_us",
+            out,
+            &mut tap,
+            RoadEstimate::is_end_of_drive,
+            Sink::row_estimate,
+        )?,
         Stream::Preview => {
-            let name = names::preview(vid);
-            let sub = ipc.subscriber::<RearPreview>(&name)?;
-            eprintln!("tap: subscribed to {name}");
-            let mut w = out;
-            writeln!(
-                w,
-                "corner,seq,t_s,t_ns,v_mps,distance_m,x_m,z_r_m,eta_s,standing"
-            )?;
-            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(160));
             // The rear corners only.
             tap.corners_from = 2;
-            let r = pump(
+            plain(
                 &ipc,
-                &sub,
+                names::preview(vid),
+                "corner,seq,t_s,t_ns,v_mps,distance_m,x_m,z_r_m,eta_s,standing",
+                out,
                 &mut tap,
-                &mut sink,
                 RearPreview::is_end_of_drive,
                 Sink::row_preview,
-            );
-            (name, sink, r)
+            )?
         }
         Stream::Vehicle => {
-            let name = names::vehicle(vid);
-            let sub = ipc.subscriber::<VehicleState>(&name)?;
-            eprintln!("tap: subscribed to {name}");
-            let mut w = out;
-            writeln!(
-                w,
-                "corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed"
-            )?;
-            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(160));
             // One stream, on the front axle.
             tap.corners = 1;
-            let r = pump(
+            plain(
                 &ipc,
-                &sub,
+                names::vehicle(vid),
+                "corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed",
+                out,
                 &mut tap,
-                &mut sink,
                 VehicleState::is_end_of_drive,
                 Sink::row_vehicle,
-            );
-            (name, sink, r)
+            )?
         }
-        Stream::Segments => {
-            let name = names::segments(vid);
-            let sub = ipc.subscriber::<SegmentRecord>(&name)?;
-            eprintln!("tap: subscribed to {name}");
-            let mut w = out;
-            writeln!(w, "{SEGMENT_HEADER}")?;
-            let mut sink = Sink::Plain(w, ryu::Buffer::new(), String::with_capacity(160));
-            let r = pump(
-                &ipc,
-                &sub,
-                &mut tap,
-                &mut sink,
-                SegmentRecord::is_end_of_drive,
-                Sink::row_segment,
-            );
-            (name, sink, r)
-        }
+        Stream::Segments => plain(
+            &ipc,
+            names::segments(vid),
+            SEGMENT_HEADER,
+            out,
+            &mut tap,
+            SegmentRecord::is_end_of_drive,
+            Sink::row_segment,
+        )?,
         Stream::States => {
             let name = names::states(vid);
             let sub = ipc.subscriber::<RoadState>(&name)?;

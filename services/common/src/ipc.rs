@@ -580,6 +580,17 @@ impl<T: Message> DataSubscriber<T> {
         }
     }
 
+    /// Attaches this subscriber's wake-up event to `waitset` (`what` names it in an error).
+    pub fn attach<'w>(
+        &'w self,
+        waitset: &'w WaitSet<Svc>,
+        what: &str,
+    ) -> Result<WaitSetGuard<'w, 'w, Svc>, IpcError> {
+        waitset
+            .attach_notification(&self.listener)
+            .map_err(|e| IpcError::new(format!("attach {what}"), e))
+    }
+
     /// Waits up to `timeout` for a wake-up (for simple clients without a WaitSet).
     pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
         self.listener
@@ -587,6 +598,15 @@ impl<T: Message> DataSubscriber<T> {
             .map(|_| ())
             .map_err(|e| IpcError::new("wait", e))
     }
+}
+
+/// Attaches the heartbeat period ([`qos::HEARTBEAT_PERIOD_MS`]) to `waitset`.
+pub fn attach_heartbeat_tick(
+    waitset: &WaitSet<Svc>,
+) -> Result<WaitSetGuard<'_, 'static, Svc>, IpcError> {
+    waitset
+        .attach_interval(Duration::from_millis(qos::HEARTBEAT_PERIOD_MS))
+        .map_err(|e| IpcError::new("attach heartbeat interval", e))
 }
 
 /// Heartbeat publisher: the counters live in `beat`; [`HeartbeatPublisher::publish`] stamps and sends.

@@ -9,7 +9,6 @@
 //! the wait; the ports and the node are dropped on return, which removes their shared memory.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 use iceoryx2::prelude::*;
 use roadprof_proto::{
@@ -76,17 +75,11 @@ pub fn run_stage<S: Stage>(
     let settings = ipc.settings_server(ports.kind)?;
     let subscriber = ipc.subscriber::<S::In>(ports.input)?;
     let waitset = ipc.waitset()?;
-    let data_guard = waitset
-        .attach_notification(subscriber.listener())
-        .map_err(|e| IpcError::new("attach input", e))?;
+    let data_guard = subscriber.attach(&waitset, "input")?;
     let settings_guard = waitset
         .attach_notification(settings.listener())
         .map_err(|e| IpcError::new("attach settings", e))?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(
-            roadprof_proto::qos::HEARTBEAT_PERIOD_MS,
-        ))
-        .map_err(|e| IpcError::new("attach heartbeat interval", e))?;
+    let tick = crate::ipc::attach_heartbeat_tick(&waitset)?;
     heartbeat.publish()?;
     log::info(&format!(
         "ready: {} -> {} ({} corners)",

@@ -23,7 +23,6 @@
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 use iceoryx2::prelude::*;
 use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter};
@@ -37,7 +36,7 @@ use roadprof_proto::{
     RoadState, SegmentRecord, ServiceKind, VehicleState, class_to_wire, estimate_flags,
     heartbeat_state, names, preview_flags, segment_flags, vehicle_flags,
 };
-use roadprof_service::ipc::{Ipc, IpcError};
+use roadprof_service::ipc::{Ipc, IpcError, attach_heartbeat_tick};
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{BootConfig, CommonArgs, Ended, ServiceError, flow_of, log, wire};
 
@@ -329,17 +328,9 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
     let estimates = ipc.subscriber::<RoadEstimate>(&names::estimates(vid))?;
     let states = ipc.subscriber::<RoadState>(&names::states(vid))?;
     let waitset = ipc.waitset()?;
-    let g_estimates = waitset
-        .attach_notification(estimates.listener())
-        .map_err(|e| IpcError::new("attach estimates", e))?;
-    let g_states = waitset
-        .attach_notification(states.listener())
-        .map_err(|e| IpcError::new("attach states", e))?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(
-            roadprof_proto::qos::HEARTBEAT_PERIOD_MS,
-        ))
-        .map_err(|e| IpcError::new("attach heartbeat interval", e))?;
+    let g_estimates = estimates.attach(&waitset, "estimates")?;
+    let g_states = states.attach(&waitset, "states")?;
+    let tick = attach_heartbeat_tick(&waitset)?;
     heartbeat.publish()?;
     log::info(&format!(
         "ready: {} + {} -> {}, {}, {} ({corners} corners, wheelbase {} m, segments {} m)",
