@@ -255,12 +255,9 @@ fn bad_channels_are_flagged_counted_and_never_propagated() {
         up.text()
     );
     // On the wire: flagged, in the right channel.
-    let text = std::fs::read_to_string(&samples).unwrap();
-    let invalid: Vec<u32> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
-        .collect();
+    let (names, rows) = read_table(&samples);
+    let col = names.iter().position(|c| c == "invalid").unwrap();
+    let invalid: Vec<u32> = rows.iter().map(|r| r[col].parse().unwrap()).collect();
     assert_eq!(invalid.len(), 3000);
     let flagged: Vec<(usize, u32)> = invalid
         .iter()
