@@ -19,8 +19,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use roadprof_proto::{
-    CornerSample, EVENT_ID_MAX, EVENT_NEW_DATA, Heartbeat, RoadEstimate, RoadState, ServiceKind,
-    SettingsRequest, SettingsResponse, names, qos,
+    CornerSample, EVENT_ID_MAX, EVENT_NEW_DATA, Heartbeat, RearPreview, RoadEstimate, RoadState,
+    SegmentRecord, ServiceKind, SettingsRequest, SettingsResponse, VehicleState, names, qos,
 };
 use thiserror::Error;
 
@@ -134,6 +134,23 @@ impl_message!(
     source
 );
 impl_message!(Heartbeat, |_m: &Heartbeat| 0, |_m: &Heartbeat| false);
+impl_message!(
+    RearPreview,
+    |m: &RearPreview| m.corner,
+    RearPreview::is_end_of_drive,
+    source
+);
+impl_message!(
+    SegmentRecord,
+    |m: &SegmentRecord| m.corner,
+    SegmentRecord::is_end_of_drive
+);
+impl_message!(
+    VehicleState,
+    |m: &VehicleState| m.corner,
+    VehicleState::is_end_of_drive,
+    source
+);
 
 /// Quality of service of one publish-subscribe service.
 #[derive(Debug, Clone, Copy)]
@@ -563,6 +580,17 @@ impl<T: Message> DataSubscriber<T> {
         }
     }
 
+    /// Attaches this subscriber's wake-up event to `waitset` (`what` names it in an error).
+    pub fn attach<'w>(
+        &'w self,
+        waitset: &'w WaitSet<Svc>,
+        what: &str,
+    ) -> Result<WaitSetGuard<'w, 'w, Svc>, IpcError> {
+        waitset
+            .attach_notification(&self.listener)
+            .map_err(|e| IpcError::new(format!("attach {what}"), e))
+    }
+
     /// Waits up to `timeout` for a wake-up (for simple clients without a WaitSet).
     pub fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
         self.listener
@@ -570,6 +598,15 @@ impl<T: Message> DataSubscriber<T> {
             .map(|_| ())
             .map_err(|e| IpcError::new("wait", e))
     }
+}
+
+/// Attaches the heartbeat period ([`qos::HEARTBEAT_PERIOD_MS`]) to `waitset`.
+pub fn attach_heartbeat_tick(
+    waitset: &WaitSet<Svc>,
+) -> Result<WaitSetGuard<'_, 'static, Svc>, IpcError> {
+    waitset
+        .attach_interval(Duration::from_millis(qos::HEARTBEAT_PERIOD_MS))
+        .map_err(|e| IpcError::new("attach heartbeat interval", e))
 }
 
 /// Heartbeat publisher: the counters live in `beat`; [`HeartbeatPublisher::publish`] stamps and sends.
