@@ -6,7 +6,7 @@
 //! | `GET /metrics` | Prometheus/OpenMetrics text |
 //! | `GET /health` | each expected service's heartbeat age; 503 when one is stale or missing |
 //! | `GET /api/v1/state` | every corner's latest state (the Zenoh JSON) |
-//! | `GET /api/v1/events` | server-sent events: each published state |
+//! | `GET /api/v1/events` | server-sent events: each published state (`state`) and fused vehicle state (`vehicle`) |
 //! | `GET /api/v1/settings` | the effective settings, asked of observer and classifier |
 //! | `PUT /api/v1/settings` | a partial change (bearer token); 200 with the effective settings once both acknowledged |
 //!
@@ -30,10 +30,10 @@ use tokio::sync::{oneshot, watch};
 use tokio_stream::wrappers::BroadcastStream;
 use tower_http::timeout::TimeoutLayer;
 
-use crate::hub::{Shared, state_message};
+use crate::hub::{PageEvent, Shared, state_message};
 use crate::model::{EffectiveSettings, ForwardError, SettingsCommand};
 use crate::settings::{FieldError, apply_patch, settings_json};
-use roadprof_proto::zenoh::{StateMessage, WIRE_VERSION};
+use roadprof_proto::zenoh::{StateMessage, WIRE_VERSION, encode_vehicle};
 
 /// The one error type of the HTTP edge.
 #[derive(Debug, thiserror::Error)]
@@ -213,12 +213,21 @@ async fn state(State(app): State<AppState>) -> axum::Json<Value> {
 async fn events(State(app): State<AppState>) -> impl IntoResponse {
     // Subscribe before reading the current states so nothing published in between is missed.
     let live = BroadcastStream::new(app.shared.events.subscribe());
-    let current: Vec<Arc<str>> = app
+    let mut current: Vec<PageEvent> = app
         .shared
         .states()
         .iter()
-        .map(|s| Arc::from(app.shared.state_json(s)))
+        .map(|s| PageEvent {
+            kind: "state",
+            json: Arc::from(app.shared.state_json(s)),
+        })
         .collect();
+    if let Some(m) = app.shared.vehicle_message() {
+        current.push(PageEvent {
+            kind: "vehicle",
+            json: Arc::from(encode_vehicle(&m)),
+        });
+    }
     let mut shutdown = app.shutdown.clone();
     // The stream ends when the gateway stops, so graceful shutdown does not wait for browsers.
     let stop = async move {
@@ -227,7 +236,9 @@ async fn events(State(app): State<AppState>) -> impl IntoResponse {
     let stream = futures_util::stream::iter(current.into_iter().map(Ok))
         // A slow page that fell behind skips what it missed rather than stalling the hub.
         .chain(live.filter_map(|m| async move { m.ok().map(Ok::<_, Infallible>) }))
-        .map(|m: Result<Arc<str>, Infallible>| m.map(|s| Event::default().event("state").data(&*s)))
+        .map(|m: Result<PageEvent, Infallible>| {
+            m.map(|e| Event::default().event(e.kind).data(&*e.json))
+        })
         .take_until(stop);
     Sse::new(stream).keep_alive(KeepAlive::default())
 }
@@ -654,6 +665,13 @@ mod tests {
     async fn events_stream_current_then_live_and_end_on_shutdown() {
         let s = shared();
         feed_state(&s, Corner::FR, Some(IsoClass::C));
+        s.record_vehicle(&roadprof_proto::VehicleState {
+            class: roadprof_proto::class_to_wire(Some(roadprof_proto::WireClass::D)),
+            gd_n0_m3: 1e-3,
+            corners: 0b1111,
+            flags: roadprof_proto::vehicle_flags::CLASS,
+            ..Default::default()
+        });
         let (stop, stop_rx) = watch::channel(false);
         let response = app(s.clone(), stop_rx)
             .oneshot(Request::get("/api/v1/events").body(Body::empty()).unwrap())
@@ -678,9 +696,27 @@ mod tests {
         let first = String::from_utf8(first.to_vec()).unwrap();
         assert!(first.starts_with("event: state\ndata: {"), "{first}");
         assert!(first.contains(r#""corner":"FR""#));
-        s.events.send(Arc::from("{\"x\":1}")).unwrap();
+        // The car's latest fused state follows the corners' current states.
+        let car = next(&mut body).await.unwrap().unwrap();
+        let car = String::from_utf8(car.to_vec()).unwrap();
+        assert!(car.starts_with("event: vehicle\ndata: {"), "{car}");
+        assert!(car.contains(r#""class":"D""#), "{car}");
+        s.events
+            .send(PageEvent {
+                kind: "state",
+                json: Arc::from("{\"x\":1}"),
+            })
+            .unwrap();
         let live = next(&mut body).await.unwrap().unwrap();
         assert_eq!(&live[..], b"event: state\ndata: {\"x\":1}\n\n");
+        s.events
+            .send(PageEvent {
+                kind: "vehicle",
+                json: Arc::from("{\"y\":2}"),
+            })
+            .unwrap();
+        let live = next(&mut body).await.unwrap().unwrap();
+        assert_eq!(&live[..], b"event: vehicle\ndata: {\"y\":2}\n\n");
         stop.send(true).unwrap();
         assert!(next(&mut body).await.is_none());
     }

@@ -19,7 +19,9 @@ use crate::config::GatewayConfig;
 use crate::metrics::Metrics;
 use crate::model::{Corner, CornerState, Counters, Input, RoadPoint, ServiceKind, SettingsCommand};
 use roadprof_proto::VehicleState;
-use roadprof_proto::zenoh::{StateMessage, VehicleMessage, WIRE_VERSION, encode_state};
+use roadprof_proto::zenoh::{
+    StateMessage, VehicleMessage, WIRE_VERSION, encode_state, encode_vehicle,
+};
 use roadprof_service::clock::monotonic_ns;
 use roadprof_service::wire;
 
@@ -106,8 +108,8 @@ pub struct Shared {
     /// Metrics (the hub updates counters; rendering takes the lock briefly).
     pub metrics: Mutex<Metrics>,
     latest: Mutex<Latest>,
-    /// Published states as JSON, for the live page's event stream.
-    pub events: broadcast::Sender<Arc<str>>,
+    /// Published states and fused vehicle states as JSON, for the live page's event stream.
+    pub events: broadcast::Sender<PageEvent>,
     /// Requests to the settings side.
     pub settings: mpsc::Sender<SettingsCommand>,
     /// Serialises settings changes (read-modify-write of the effective settings).
@@ -238,6 +240,15 @@ impl Shared {
     pub fn state_json(&self, s: &CornerState) -> String {
         encode_state(&state_message(self.vehicle(), s))
     }
+}
+
+/// One server-sent event of the live page: its event name and JSON data.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PageEvent {
+    /// `state` (a corner's [`StateMessage`]) or `vehicle` (the car's [`VehicleMessage`]).
+    pub kind: &'static str,
+    /// The message as published over Zenoh.
+    pub json: Arc<str>,
 }
 
 /// A publication for the Zenoh side.
@@ -381,10 +392,23 @@ pub async fn run_hub(
     tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut inputs_open = true;
     let send = |o: Outgoing| {
-        if let Outgoing::State(s) = &o {
-            shared.record_published(s);
-            // No live page listening is the normal case: ignore "no receivers".
-            let _ = shared.events.send(Arc::from(shared.state_json(s)));
+        // No live page listening is the normal case: ignore "no receivers".
+        match &o {
+            Outgoing::State(s) => {
+                shared.record_published(s);
+                let _ = shared.events.send(PageEvent {
+                    kind: "state",
+                    json: Arc::from(shared.state_json(s)),
+                });
+            }
+            Outgoing::Vehicle(v) => {
+                let m = VehicleMessage::of_state(shared.vehicle(), v, monotonic_to_unix_ns(v.t_ns));
+                let _ = shared.events.send(PageEvent {
+                    kind: "vehicle",
+                    json: Arc::from(encode_vehicle(&m)),
+                });
+            }
+            _ => {}
         }
         if out.try_send(o).is_err() {
             lock(&shared.metrics).on_publish_drop();
