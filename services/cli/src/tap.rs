@@ -133,13 +133,16 @@ impl Sink {
         for k in 0..PREVIEW_POINTS {
             let Some(z) = p.at(k) else { continue };
             line.clear();
-            line.push_str(&format!("{},{},", corner.name(), p.seq));
-            push_number(line, buf, p.t_s);
-            line.push_str(&format!(",{},", p.t_ns));
-            push_number(line, buf, p.v_mps);
-            line.push(',');
-            push_number(line, buf, p.distance_m);
-            line.push(',');
+            push_motion(
+                line,
+                buf,
+                corner,
+                p.seq,
+                p.t_s,
+                p.t_ns,
+                p.v_mps,
+                p.distance_m,
+            );
             push_number(line, buf, p.start_m + k as f64 * p.dx_m);
             line.push(',');
             push_number(line, buf, z);
@@ -158,13 +161,16 @@ impl Sink {
             return Ok(());
         };
         line.clear();
-        line.push_str(&format!("{},{},", corner.name(), v.seq));
-        push_number(line, buf, v.t_s);
-        line.push_str(&format!(",{},", v.t_ns));
-        push_number(line, buf, v.v_mps);
-        line.push(',');
-        push_number(line, buf, v.distance_m);
-        line.push(',');
+        push_motion(
+            line,
+            buf,
+            corner,
+            v.seq,
+            v.t_s,
+            v.t_ns,
+            v.v_mps,
+            v.distance_m,
+        );
         if let Some(c) = v.class() {
             line.push(c.letter());
         }
@@ -193,6 +199,28 @@ impl Sink {
             Sink::Plain(..) => Ok(()),
         }
     }
+}
+
+/// The leading columns of a preview or vehicle row, each followed by a comma:
+/// `corner,seq,t_s,t_ns,v_mps,distance_m,`.
+#[allow(clippy::too_many_arguments)]
+fn push_motion(
+    line: &mut String,
+    buf: &mut ryu::Buffer,
+    corner: Corner,
+    seq: u64,
+    t_s: f64,
+    t_ns: u64,
+    v_mps: f64,
+    distance_m: f64,
+) {
+    line.push_str(&format!("{},{},", corner.name(), seq));
+    push_number(line, buf, t_s);
+    line.push_str(&format!(",{t_ns},"));
+    push_number(line, buf, v_mps);
+    line.push(',');
+    push_number(line, buf, distance_m);
+    line.push(',');
 }
 
 struct Tap<'a> {

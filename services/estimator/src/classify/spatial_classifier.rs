@@ -699,8 +699,6 @@ struct BlockWork {
     to_push_len: usize,
     /// Where the newest stored block is in its change test and fit.
     phase: Phase,
-    /// The change test found a change (the old segment's fit is due).
-    changed: bool,
     /// The old segment's blocks [start, end) and start distance, after a change.
     old: (usize, usize, f64),
     /// The change test in progress.
@@ -720,7 +718,6 @@ impl Default for BlockWork {
             to_push_head: 0,
             to_push_len: 0,
             phase: Phase::Idle,
-            changed: false,
             old: (0, 0, 0.0),
             scan: ChangeScan::default(),
             pooled: Pooled::default(),
@@ -1170,7 +1167,6 @@ impl SpatialClassifier {
         loop {
             match self.block_work.phase {
                 Phase::Detect => {
-                    self.block_work.changed = false;
                     self.block_work.phase = Phase::Pool(Fit::Current);
                     if self.design.settings.mode == SpatialMode::SlopeEnergy
                         && self.change_test_begin()
@@ -1184,12 +1180,9 @@ impl SpatialClassifier {
                 Phase::DetectRest => {
                     let n = self.block_work.scan.n;
                     self.change_test_scan(n);
-                    self.change_test_decide();
-                    self.block_work.phase = Phase::Pool(if self.block_work.changed {
-                        Fit::Old
-                    } else {
-                        Fit::Current
-                    });
+                    let changed = self.change_test_decide();
+                    self.block_work.phase =
+                        Phase::Pool(if changed { Fit::Old } else { Fit::Current });
                 }
                 Phase::Pool(fit) => {
                     let (start, end, x0) = self.fit_range(fit);
@@ -1535,29 +1528,30 @@ impl SpatialClassifier {
     }
 
     /// Ends the change test: restarts the segment at the best split if its ratio exceeds the
-    /// threshold (the old segment's final fit is then due).
-    fn change_test_decide(&mut self) {
+    /// threshold; true when it did (the old segment's final fit is then due).
+    fn change_test_decide(&mut self) -> bool {
         let sc = self.block_work.scan;
         let h = self.design.thresholds[(sc.n - 1).min(self.design.thresholds.len() - 1)];
-        if sc.best > h && sc.best_j > 0 {
-            let oldest_abs = self.oldest_abs();
-            let split = sc.start + sc.best_j;
-            let x_split = self.block(split - oldest_abs).x_start;
-            // The old segment, from its start up to the split, keeps its final estimate: fitted
-            // in the next work units; until then it keeps its latest one.
-            self.block_work.old = (self.seg_start, split, self.segments[0].x_start);
-            self.block_work.changed = true;
-            let wi = self.segments[0].wi;
-            self.segments.copy_within(0..3, 1);
-            self.segments[0] = Segment {
-                x_start: x_split,
-                gd: 0.0,
-                wi,
-                oct_lo: 0,
-                oct_hi: 0,
-            };
-            self.seg_start = split;
+        if !(sc.best > h && sc.best_j > 0) {
+            return false;
         }
+        let oldest_abs = self.oldest_abs();
+        let split = sc.start + sc.best_j;
+        let x_split = self.block(split - oldest_abs).x_start;
+        // The old segment, from its start up to the split, keeps its final estimate: fitted
+        // in the next work units; until then it keeps its latest one.
+        self.block_work.old = (self.seg_start, split, self.segments[0].x_start);
+        let wi = self.segments[0].wi;
+        self.segments.copy_within(0..3, 1);
+        self.segments[0] = Segment {
+            x_start: x_split,
+            gd: 0.0,
+            wi,
+            oct_lo: 0,
+            oct_hi: 0,
+        };
+        self.seg_start = split;
+        true
     }
 
     /// The current segment's fit given its waviness index `wi` (from `fit_segment_waviness`).
