@@ -9,7 +9,8 @@
 //! | `roadprof/V/states` | [`RoadState`] (136 B) | classifier → `up`, `tap`, gateway, damper controller |
 //! | `roadprof/V/preview` | [`RearPreview`] (800 B) | vehicle → damper controller, `tap` |
 //! | `roadprof/V/segments` | [`SegmentRecord`] (104 B) | vehicle → gateway, `tap` |
-//! | `roadprof/V/vehicle` | [`VehicleState`] (64 B) | vehicle → gateway, `tap` |
+//! | `roadprof/V/vehicle` | [`VehicleState`] (80 B) | vehicle → gateway, `up`, `tap` |
+//! | `roadprof/V/positions` | [`PositionFix`] (48 B) | acquisition → vehicle, `tap` |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
 //! | `roadprof/V/settings/observer`, `…/classifier` | [`SettingsRequest`] → [`SettingsResponse`] | request-response: gateway, tools → service; one JSON change per request |
 //!
@@ -822,6 +823,8 @@ pub mod vehicle_flags {
     pub const REAR_CONFIRMED: u8 = 1 << 1;
     /// Not a state: the front axle's drive is over.
     pub const END_OF_DRIVE: u8 = 1 << 2;
+    /// `lat_deg` and `lon_deg` hold the front axle's position (the drive has position fixes).
+    pub const POSITION: u8 = 1 << 3;
 }
 
 /// The car's road at the front axle's position: the class fused from the four corners (both
@@ -829,7 +832,7 @@ pub mod vehicle_flags {
 ///
 /// One per front-left sample, sent once the rear wheels have confirmed its position.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.VehicleState.v1")]
+#[type_name("roadprof.VehicleState.v2")]
 #[repr(C)]
 pub struct VehicleState {
     /// `seq` of the front-left sample this state describes.
@@ -846,6 +849,11 @@ pub struct VehicleState {
     pub distance_m: f64,
     /// Fused Gd(n0), m³: the Gd(n0) at the mean class coordinate (with `CLASS`, else 0).
     pub gd_n0_m3: f64,
+    /// Latitude of the front axle, degrees (with `POSITION`, else 0): the position fixes
+    /// interpolated along the odometer.
+    pub lat_deg: f64,
+    /// Longitude of the front axle, degrees (with `POSITION`, else 0).
+    pub lon_deg: f64,
     /// Fused class index, or [`CLASS_NONE`].
     pub class: u8,
     /// Corners counted, bit [`Corner::index`] each.
@@ -868,6 +876,8 @@ impl Default for VehicleState {
             v_mps: 0.0,
             distance_m: 0.0,
             gd_n0_m3: 0.0,
+            lat_deg: 0.0,
+            lon_deg: 0.0,
             class: CLASS_NONE,
             corners: 0,
             flags: 0,
@@ -886,6 +896,60 @@ impl VehicleState {
     /// The fused class.
     pub fn class(&self) -> Option<WireClass> {
         class_from_wire(self.class).ok().flatten()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// PositionFix
+// ---------------------------------------------------------------------------------------------
+
+/// Bits of [`PositionFix::flags`].
+pub mod position_flags {
+    /// Not a fix: the drive is over (the fixes after it belong to the next drive).
+    pub const END_OF_DRIVE: u8 = 1 << 0;
+}
+
+/// One position fix of the car (GNSS at its own rate, taken as the front axle's position),
+/// stamped with the drive time of the sample it came with: the vehicle service places it on
+/// the odometer and interpolates between fixes.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("roadprof.PositionFix.v1")]
+#[repr(C)]
+pub struct PositionFix {
+    /// Fix counter (+1 per message, end-of-drive markers included; from 0 at each drive).
+    pub seq: u64,
+    /// Publish time, `CLOCK_MONOTONIC` ns.
+    pub t_ns: u64,
+    /// Drive time of the fix, s (the time of the samples published with it).
+    pub t_s: f64,
+    /// Latitude, degrees (−90…90).
+    pub lat_deg: f64,
+    /// Longitude, degrees (−180…180).
+    pub lon_deg: f64,
+    /// [`position_flags`] bits.
+    pub flags: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
+impl Default for PositionFix {
+    fn default() -> Self {
+        PositionFix {
+            seq: 0,
+            t_ns: 0,
+            t_s: 0.0,
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            flags: 0,
+            reserved: [0; 7],
+        }
+    }
+}
+
+impl PositionFix {
+    /// True for an end-of-drive marker.
+    pub fn is_end_of_drive(&self) -> bool {
+        self.flags & position_flags::END_OF_DRIVE != 0
     }
 }
 
@@ -1236,6 +1300,10 @@ pub mod names {
     pub fn vehicle(vehicle: &str) -> String {
         format!("roadprof/{vehicle}/vehicle")
     }
+    /// `roadprof/<vehicle>/positions` ([`super::PositionFix`]).
+    pub fn positions(vehicle: &str) -> String {
+        format!("roadprof/{vehicle}/positions")
+    }
     /// `roadprof/<vehicle>/settings/<service>` (request-response).
     pub fn settings(vehicle: &str, service: &str) -> String {
         format!("roadprof/{vehicle}/settings/{service}")
@@ -1320,8 +1388,11 @@ mod tests {
         assert_eq!(size_of::<SegmentRecord>(), 104);
         assert_eq!(offset_of!(SegmentRecord, events), 96);
         assert_eq!(offset_of!(SegmentRecord, flags), 102);
-        assert_eq!(size_of::<VehicleState>(), 64);
-        assert_eq!(offset_of!(VehicleState, class), 56);
+        assert_eq!(size_of::<VehicleState>(), 80);
+        assert_eq!(offset_of!(VehicleState, lat_deg), 56);
+        assert_eq!(offset_of!(VehicleState, class), 72);
+        assert_eq!(size_of::<PositionFix>(), 48);
+        assert_eq!(offset_of!(PositionFix, flags), 40);
 
         assert_eq!(size_of::<Heartbeat>(), 176);
         assert_eq!(align_of::<Heartbeat>(), 8);
@@ -1347,6 +1418,7 @@ mod tests {
             type_name_of::<RearPreview>(),
             type_name_of::<SegmentRecord>(),
             type_name_of::<VehicleState>(),
+            type_name_of::<PositionFix>(),
         ];
         assert_eq!(
             names,
@@ -1359,7 +1431,8 @@ mod tests {
                 "roadprof.SettingsResponse.v2",
                 "roadprof.RearPreview.v1",
                 "roadprof.SegmentRecord.v1",
-                "roadprof.VehicleState.v1"
+                "roadprof.VehicleState.v2",
+                "roadprof.PositionFix.v1"
             ]
         );
         fn type_name_of<T: ZeroCopySend>() -> &'static str {

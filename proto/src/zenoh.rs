@@ -218,6 +218,13 @@ pub struct VehicleMessage {
     pub rear_confirmed: bool,
     /// When the vehicle service published the state, ns since the Unix epoch (0 = unknown).
     pub stamp_ns: u64,
+    /// Latitude of the front axle, degrees (`null` when the drive has no position fixes).
+    /// Added after `stamp_ns` within version 1: older messages decode with `null`.
+    #[serde(default)]
+    pub lat_deg: Option<f64>,
+    /// Longitude of the front axle, degrees (`null` without position fixes).
+    #[serde(default)]
+    pub lon_deg: Option<f64>,
 }
 
 impl VehicleMessage {
@@ -225,6 +232,7 @@ impl VehicleMessage {
     pub fn of_state(vehicle: &str, state: &crate::VehicleState, stamp_ns: u64) -> VehicleMessage {
         use crate::vehicle_flags;
         let decided = state.flags & vehicle_flags::CLASS != 0;
+        let placed = state.flags & vehicle_flags::POSITION != 0;
         VehicleMessage {
             v: WIRE_VERSION,
             vehicle: vehicle.to_string(),
@@ -240,6 +248,8 @@ impl VehicleMessage {
                 .collect(),
             rear_confirmed: state.flags & vehicle_flags::REAR_CONFIRMED != 0,
             stamp_ns,
+            lat_deg: placed.then_some(state.lat_deg),
+            lon_deg: placed.then_some(state.lon_deg),
         }
     }
 }
@@ -350,16 +360,24 @@ mod tests {
             gd_n0_m3: 2.56e-4,
             class: 2,
             corners: 0b1111,
-            flags: crate::vehicle_flags::CLASS | crate::vehicle_flags::REAR_CONFIRMED,
+            flags: crate::vehicle_flags::CLASS
+                | crate::vehicle_flags::REAR_CONFIRMED
+                | crate::vehicle_flags::POSITION,
+            lat_deg: 45.1875,
+            lon_deg: 5.71875,
             ..crate::VehicleState::default()
         };
         let m = VehicleMessage::of_state("car-1", &state, 1_767_225_600_123_456_789);
         let json = encode_vehicle(&m);
         assert_eq!(
             json,
-            r#"{"v":1,"vehicle":"car-1","seq":8000,"t_s":40.0,"distance_m":555.5,"speed_mps":13.875,"class":"C","gd_n0_m3":0.000256,"corners":["FL","FR","RL","RR"],"rear_confirmed":true,"stamp_ns":1767225600123456789}"#
+            r#"{"v":1,"vehicle":"car-1","seq":8000,"t_s":40.0,"distance_m":555.5,"speed_mps":13.875,"class":"C","gd_n0_m3":0.000256,"corners":["FL","FR","RL","RR"],"rear_confirmed":true,"stamp_ns":1767225600123456789,"lat_deg":45.1875,"lon_deg":5.71875}"#
         );
         assert_eq!(decode_vehicle(json.as_bytes()).unwrap(), m);
+        // A message from before the position fields decodes without a position.
+        let old = r#"{"v":1,"vehicle":"car-1","seq":1,"t_s":0.0,"distance_m":0.0,"speed_mps":0.0,"class":null,"gd_n0_m3":null,"corners":[],"rear_confirmed":false,"stamp_ns":0}"#;
+        let m_old = decode_vehicle(old.as_bytes()).unwrap();
+        assert_eq!((m_old.lat_deg, m_old.lon_deg), (None, None));
         assert!(matches!(
             decode_vehicle(json.replace(r#""v":1"#, r#""v":3"#).as_bytes()),
             Err(DecodeError::Version { found: 3 })

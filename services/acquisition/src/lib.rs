@@ -1,5 +1,7 @@
 //! `roadprof-acquisition`: publishes `CornerSample`s of 1–4 corners on
-//! `roadprof/<vehicle>/samples`, from the built-in simulator or a drive CSV.
+//! `roadprof/<vehicle>/samples`, from the built-in simulator or a drive CSV, and the car's
+//! position fixes on `roadprof/<vehicle>/positions` (a CSV's `lat_deg,lon_deg` fixes; the
+//! simulator's route at `[acquisition] gnss_hz`).
 //!
 //! ```text
 //! roadprof-acquisition [--config roadprof.toml] [--source sim|csv:FILE] [--rate realtime|max|N]
@@ -24,8 +26,10 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::drive::DriveSample;
+use roadprof_estimator::sim::RouteDriver;
 use roadprof_proto::{
-    ChannelLimits, Corner, CornerSample, RoadEstimate, ServiceKind, heartbeat_state, names,
+    ChannelLimits, Corner, CornerSample, PositionFix, RoadEstimate, ServiceKind, heartbeat_state,
+    names, position_flags,
 };
 use roadprof_service::config::{Rate, Source};
 use roadprof_service::csv_io::{CsvError, DriveReader, read_drive_corners};
@@ -101,13 +105,16 @@ fn load(args: &Args) -> Result<BootConfig, ServiceError> {
 
 /// Where the samples come from.
 enum Samples {
-    Sim(Box<sim::SimSource>),
+    /// The simulator, and its route when it has position fixes (along the first corner).
+    Sim(Box<sim::SimSource>, Option<RouteDriver>),
     /// One corner's recording, streamed; every configured corner gets its channels.
     Csv(Box<DriveReader<std::io::BufReader<std::fs::File>>>),
     /// A drive of several corners (a `corner` column), read whole: each configured corner gets
     /// its own rows, step by step.
     CsvCorners {
         drives: Vec<Vec<DriveSample>>,
+        /// The first configured corner's fixes: (row index in its drive, lat, lon).
+        fixes: std::collections::VecDeque<(usize, f64, f64)>,
         step: usize,
         path: std::path::PathBuf,
     },
@@ -116,23 +123,45 @@ enum Samples {
 impl Samples {
     /// Fills one sample per corner and marks the corners that still have one in `live`;
     /// `Ok(false)` once no corner has.
-    fn next(&mut self, out: &mut [DriveSample], live: &mut [bool]) -> Result<bool, ServiceError> {
+    ///
+    /// `fix` is set to the car's position fix that comes with this step, if any.
+    fn next(
+        &mut self,
+        out: &mut [DriveSample],
+        live: &mut [bool],
+        fix: &mut Option<(f64, f64)>,
+    ) -> Result<bool, ServiceError> {
+        *fix = None;
         match self {
-            Samples::Sim(s) => {
+            Samples::Sim(s, positions) => {
                 live.fill(true);
-                s.next(out).map_err(ServiceError::Source)
+                let more = s.next(out).map_err(ServiceError::Source)?;
+                if more && let (Some(first), Some(route)) = (out.first(), positions.as_mut()) {
+                    *fix = route.fix(first.m.t_s, first.m.v_mps);
+                }
+                Ok(more)
             }
             Samples::Csv(r) => match r.next_sample()? {
                 Some(s) => {
                     out.fill(s);
                     live.fill(true);
+                    *fix = r.position();
                     Ok(true)
                 }
                 None => Ok(false),
             },
-            Samples::CsvCorners { drives, step, path } => {
+            Samples::CsvCorners {
+                drives,
+                fixes,
+                step,
+                path,
+            } => {
                 let k = *step;
                 *step += 1;
+                while let Some((_, lat, lon)) = fixes.front().copied().filter(|f| f.0 <= k) {
+                    fixes.pop_front();
+                    *fix = Some((lat, lon));
+                }
                 let mut t_first: Option<(usize, f64)> = None;
                 for (i, d) in drives.iter().enumerate() {
                     live[i] = k < d.len();
@@ -187,6 +216,19 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceErr
             };
             let s = sim::SimSource::new(vehicle, tour, corners.to_vec())
                 .map_err(ServiceError::Source)?;
+            let invalid = |key: &str, e: roadprof_estimator::EstimatorError| ConfigError::Invalid {
+                key: key.into(),
+                message: e.to_string(),
+            };
+            let route = c.route().map_err(|e| invalid("acquisition.route", e))?;
+            let positions = if a.gnss_hz > 0.0 {
+                Some(
+                    RouteDriver::new(route, a.gnss_hz)
+                        .map_err(|e| invalid("acquisition.gnss_hz", e))?,
+                )
+            } else {
+                None
+            };
             log::info(&format!(
                 "simulator: {} Hz, {} corners, {}",
                 s.sample_rate_hz(),
@@ -197,7 +239,7 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceErr
                     "endless".to_string()
                 }
             ));
-            Ok(Samples::Sim(Box::new(s)))
+            Ok(Samples::Sim(Box::new(s), positions))
         }
         Source::Csv(path) => {
             let r = DriveReader::open(&path)?;
@@ -225,12 +267,22 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceErr
                 .into());
             }
             let mut drives = Vec::with_capacity(corners.len());
-            for c in corners {
+            let mut fixes = std::collections::VecDeque::new();
+            for (i, c) in corners.iter().enumerate() {
+                if i == 0 {
+                    let at = found
+                        .drives
+                        .iter()
+                        .position(|(k, _)| *k == Some(*c))
+                        .unwrap_or(0);
+                    fixes = found.fixes.get(at).cloned().unwrap_or_default().into();
+                }
                 let drive = found.take(&path, Some(*c)).map_err(CsvError::from)?;
                 drives.push(drive.samples);
             }
             Ok(Samples::CsvCorners {
                 drives,
+                fixes,
                 step: 0,
                 path,
             })
@@ -277,6 +329,9 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
         log::info(&line);
     }
     let mut publisher = ipc.publisher::<CornerSample>(&names::samples(vid), flow_of(c))?;
+    let mut positions = ipc.publisher::<PositionFix>(&names::positions(vid), flow_of(c))?;
+    let mut fix_seq = 0u64;
+    let mut fix = None;
     let mut hb = ipc.heartbeat_publisher(ServiceKind::Acquisition, corners.len())?;
     // The observer's output, watched only to know when the end-of-drive has passed through it.
     let downstream = ipc.subscriber::<RoadEstimate>(&names::estimates(vid))?;
@@ -319,7 +374,7 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
     let mut ticks = 0u64;
     let mut source_error = None;
     loop {
-        match source.next(&mut buf, &mut live) {
+        match source.next(&mut buf, &mut live, &mut fix) {
             Ok(true) => {}
             Ok(false) => break,
             Err(e) => {
@@ -370,6 +425,17 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
             }
         }
         let _ = publisher.flush();
+        if let Some((lat_deg, lon_deg)) = fix {
+            let _ = positions.send(PositionFix {
+                seq: fix_seq,
+                t_s,
+                lat_deg,
+                lon_deg,
+                ..PositionFix::default()
+            });
+            fix_seq += 1;
+            let _ = positions.flush();
+        }
         hb.beat.publish_errors = publisher.errors();
         let _ = hb.maybe_publish();
         watch(&mut flushed);
@@ -385,6 +451,13 @@ fn run(c: &BootConfig) -> Result<Ended, ServiceError> {
         }
     }
     let _ = publisher.flush();
+    let _ = positions.send(PositionFix {
+        seq: fix_seq,
+        t_s: last_t_s,
+        flags: position_flags::END_OF_DRIVE,
+        ..PositionFix::default()
+    });
+    let _ = positions.flush();
     // Stay until the observer has passed the marker on: it has then consumed every sample.
     flushed = [false; roadprof_proto::MAX_CORNERS];
     let drain_until = Instant::now() + Duration::from_secs_f64(c.acquisition.drain_timeout_s);

@@ -39,12 +39,15 @@ use roadprof_estimator::model::OutputSignal;
 use roadprof_estimator::observe::KalmanSettings;
 use roadprof_estimator::pipeline::Estimate;
 use roadprof_estimator::preview::{CornerEvidence, RoadBehind, fused_class};
-use roadprof_estimator::sim::{SCENARIO_NAMES, SimulationOptions, build_scenario, simulate};
+use roadprof_estimator::sim::{
+    DEFAULT_ROUTE, Route, RouteDriver, SCENARIO_NAMES, SimulationOptions, build_scenario, simulate,
+};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
 
 use crate::csv_io::{
-    DriveReader, EstimateWriter, ReadStats, ends_early, read_drive, read_drive_corners, write_drive,
+    DriveReader, EstimateWriter, ReadStats, ends_early, read_drive, read_drive_corners,
+    write_drive_on,
 };
 
 #[derive(Parser)]
@@ -141,6 +144,42 @@ struct SimulateArgs {
     /// Internal RK4 rate, Hz (an integer multiple of --rate, ≥ 1000).
     #[arg(long, default_value_t = 1000.0)]
     internal_rate: f64,
+    /// Position fixes per second: the car drives `--route` and the CSV gets `lat_deg,lon_deg`
+    /// columns (a fix on every 1/HZ s, empty between). 0 = no position columns.
+    #[arg(long, default_value_t = 0.0)]
+    gnss_hz: f64,
+    /// The route with `--gnss-hz`: `LAT,LON;LAT,LON;...` in degrees (at least two points; past
+    /// the last it is driven again from the first). Default: the built-in 5.5 km loop.
+    #[arg(long)]
+    route: Option<String>,
+}
+
+/// The route of `--route` (the built-in loop without it).
+fn parse_route(text: Option<&str>) -> Result<Route> {
+    let points = match text {
+        None => DEFAULT_ROUTE.to_vec(),
+        Some(t) => t
+            .split(';')
+            .filter(|p| !p.trim().is_empty())
+            .enumerate()
+            .map(|(i, p)| {
+                let (lat, lon) = p
+                    .split_once(',')
+                    .ok_or_else(|| anyhow!("--route point {}: '{p}': expected LAT,LON", i + 1))?;
+                let num = |v: &str, what: &str| {
+                    v.trim().parse::<f64>().map_err(|_| {
+                        anyhow!(
+                            "--route point {}: {what} '{}' is not a number",
+                            i + 1,
+                            v.trim()
+                        )
+                    })
+                };
+                Ok((num(lat, "latitude")?, num(lon, "longitude")?))
+            })
+            .collect::<Result<Vec<_>>>()?,
+    };
+    Route::new(&points).map_err(|e| anyhow!("--route: {e}"))
 }
 
 #[derive(Args)]
@@ -319,16 +358,31 @@ fn parse_noise(text: &str, scale: f64) -> Result<SensorNoise> {
     Ok(noise)
 }
 
-/// Simulates one scenario and writes CSV + sidecar. Returns the drive path.
+/// The quick start's drives: 200 Hz out of a 1 kHz RK4.
+fn quick_start_options(seed: u64, noise: SensorNoise) -> SimulationOptions {
+    SimulationOptions {
+        sample_rate_hz: 200.0,
+        internal_rate_hz: 1000.0,
+        noise,
+        noise_seed: seed,
+    }
+}
+
+/// Simulates one scenario (seed `options.noise_seed`, for the road and scenario choices too)
+/// and writes CSV + sidecar.
 fn simulate_to(
     scenario: &str,
     vehicle: &VehicleConfig,
-    seed: u64,
-    noise: SensorNoise,
-    rate: f64,
-    internal_rate: f64,
+    options: SimulationOptions,
     out: &Path,
+    route: Option<&mut RouteDriver>,
 ) -> Result<()> {
+    let seed = options.noise_seed;
+    let (noise, rate, internal_rate) = (
+        options.noise,
+        options.sample_rate_hz,
+        options.internal_rate_hz,
+    );
     if !SCENARIO_NAMES.contains(&scenario) {
         bail!(
             "unknown scenario '{scenario}'; valid: {}",
@@ -336,12 +390,6 @@ fn simulate_to(
         );
     }
     let spec = build_scenario(scenario, vehicle, seed).map_err(|e| anyhow!("{e}"))?;
-    let options = SimulationOptions {
-        sample_rate_hz: rate,
-        internal_rate_hz: internal_rate,
-        noise,
-        noise_seed: seed,
-    };
     let bar = progress(1000, scenario);
     let mut on_progress = |f: f64| bar.set_position((f * 1000.0) as u64);
     let drive = simulate(
@@ -357,7 +405,9 @@ fn simulate_to(
     }
     let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut w = BufWriter::with_capacity(1 << 16, file);
-    write_drive(&mut w, &drive).with_context(|| format!("cannot write {}", out.display()))?;
+    let positions = route.is_some();
+    write_drive_on(&mut w, &drive, route)
+        .with_context(|| format!("cannot write {}", out.display()))?;
     w.flush()?;
     let sidecar = serde_json::json!({
         "generator": concat!("roadprof ", env!("CARGO_PKG_VERSION")),
@@ -367,7 +417,11 @@ fn simulate_to(
             "sample_rate_hz": rate,
             "internal_rate_hz": internal_rate,
             "integrator": "RK4",
-            "columns": "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper (measured) | z_r_true,class_true (truth)",
+            "columns": if positions {
+                "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,lat_deg,lon_deg (measured) | z_r_true,class_true (truth)"
+            } else {
+                "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper (measured) | z_r_true,class_true (truth)"
+            },
         },
         "truth": { "scenario": spec, "seed": seed },
         "n_rows": drive.samples.len(),
@@ -381,14 +435,27 @@ fn simulate_to(
 fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let noise = parse_noise(&a.noise, a.noise_scale)?;
+    let mut route = if a.gnss_hz != 0.0 {
+        Some(
+            RouteDriver::new(parse_route(a.route.as_deref())?, a.gnss_hz)
+                .map_err(|e| anyhow!("--gnss-hz: {e}"))?,
+        )
+    } else if a.route.is_some() {
+        bail!("--route needs --gnss-hz (how often the car's position is fixed)");
+    } else {
+        None
+    };
     simulate_to(
         &a.scenario,
         &vehicle,
-        a.seed,
-        noise,
-        a.rate,
-        a.internal_rate,
+        SimulationOptions {
+            sample_rate_hz: a.rate,
+            internal_rate_hz: a.internal_rate,
+            noise,
+            noise_seed: a.seed,
+        },
         &a.out,
+        route.as_mut(),
     )?;
     eprintln!("wrote {} (+ .json sidecar)", a.out.display());
     Ok(())
@@ -955,11 +1022,9 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
     simulate_to(
         "calibration",
         &preset,
-        a.seed.wrapping_add(1),
-        noise,
-        200.0,
-        1000.0,
+        quick_start_options(a.seed.wrapping_add(1), noise),
         &calib,
+        None,
     )?;
     println!("2/4 identifying the car from it (nothing taken from the simulator's parameters)");
     let (vehicle, text) = identify(&IdentifyArgs {
@@ -990,11 +1055,9 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
     simulate_to(
         "random-iso",
         &preset,
-        a.seed,
-        noise,
-        200.0,
-        1000.0,
+        quick_start_options(a.seed, noise),
         &drive_path,
+        None,
     )?;
     let (drive, stats) = read_drive(&drive_path)?;
     println!("4/4 evaluating every method on it\n");

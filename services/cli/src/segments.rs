@@ -4,7 +4,9 @@
 //!
 //! Output columns: [`SEGMENT_HEADER`]. `corner` is `-` for a one-corner recording without a
 //! `corner` column; empty fields are unknown values (no class decided, no IRI in the 11 m
-//! lead-in or over too much invalid road, no position fix in the drive).
+//! lead-in or over too much invalid road, no position fix in the drive). The position fixes
+//! are the front axle's: a rear corner's segment midpoint is looked up a wheelbase behind it
+//! (as the live vehicle service does).
 
 use std::io::Write;
 
@@ -59,9 +61,14 @@ pub fn write_segments(
         pipeline.finish(&mut |e| segmenter.push(&e, &mut |seg| segments.push(seg)));
         segmenter.finish(&mut |seg| segments.push(seg));
         let name = corner.map_or("-", Corner::name);
+        let behind = if corner.is_some_and(Corner::is_rear) {
+            vehicle.wheelbase_m
+        } else {
+            0.0
+        };
         for seg in &segments {
             line.clear();
-            let midpoint = track.at(0.5 * (seg.start_m + seg.end_m));
+            let midpoint = track.at(0.5 * (seg.start_m + seg.end_m) - behind);
             push_segment(&mut line, &mut buf, name, seg, midpoint);
             out.write_all(line.as_bytes())?;
             rows += 1;

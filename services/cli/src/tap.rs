@@ -10,7 +10,7 @@
 //! - `preview` (the vehicle service's rear-axle preview): one row per known point,
 //!   `corner,seq,t_s,t_ns,v_mps,distance_m,x_m,z_r_m,eta_s,standing` (`x_m` on the rear wheel's
 //!   odometer, `eta_s` after `t_s`, empty while standing; `t_ns` is the publish time).
-//! - `vehicle`: `corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed`
+//! - `vehicle`: `corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed,lat_deg,lon_deg` (the front axle's position, empty without fixes)
 //!   (`corners` the bit mask of the corners fused).
 //! - `segments`: the segments CSV of `roadprof segments`.
 //!
@@ -179,7 +179,15 @@ impl Sink {
             push_number(line, buf, v.gd_n0_m3);
         }
         let confirmed = v.flags & vehicle_flags::REAR_CONFIRMED != 0;
-        line.push_str(&format!(",{},{}\n", v.corners, u8::from(confirmed)));
+        line.push_str(&format!(",{},{},", v.corners, u8::from(confirmed)));
+        if v.flags & vehicle_flags::POSITION != 0 {
+            push_number(line, buf, v.lat_deg);
+            line.push(',');
+            push_number(line, buf, v.lon_deg);
+        } else {
+            line.push(',');
+        }
+        line.push('\n');
         out.write_all(line.as_bytes())
     }
 
@@ -408,7 +416,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
             plain(
                 &ipc,
                 names::vehicle(vid),
-                "corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed",
+                "corner,seq,t_s,t_ns,v_mps,distance_m,class,gd_n0_m3,corners,rear_confirmed,lat_deg,lon_deg",
                 out,
                 &mut tap,
                 VehicleState::is_end_of_drive,

@@ -12,7 +12,8 @@
 //!   CSV): not restarted. A clean exit (0) is not a crash.
 //! - On a terminal, a live status block: one line per corner (speed, class, Gd(n0), m_s, states,
 //!   drops = `seq` gaps seen anywhere downstream of acquisition, invalid samples) under one line
-//!   of service health. Children's log lines are printed above it.
+//!   of service health, and with the vehicle service a line for the whole car (the fused class
+//!   at the front axle, its distance and position). Children's log lines are printed above it.
 //! - Ctrl-C / SIGTERM: SIGTERM to every child (acquisition first), SIGKILL after
 //!   `stop_timeout_ms`, dead-node clean-up, then this process's node is dropped: nothing of
 //!   the pipeline is left in shared memory.
@@ -34,7 +35,8 @@ use iceoryx2_bb_posix::process::{Process, ProcessId};
 use iceoryx2_bb_posix::signal::Signal;
 use roadprof_acquisition::SourceArgs;
 use roadprof_proto::{
-    Corner, Heartbeat, MAX_CORNERS, RoadState, ServiceKind, heartbeat_state, names,
+    Corner, Heartbeat, MAX_CORNERS, RoadState, ServiceKind, VehicleState, heartbeat_state, names,
+    vehicle_flags,
 };
 use roadprof_service::config::Rate;
 use roadprof_service::csv_io::count_corners;
@@ -218,6 +220,7 @@ struct CornerView {
 
 fn status_lines(
     corners: &[CornerView],
+    car: Option<&VehicleState>,
     tracker: &SeqTracker,
     services: &[Supervised],
     vehicle: &str,
@@ -280,7 +283,43 @@ fn status_lines(
         };
         lines.push(line);
     }
+    if let Some(v) = car {
+        lines.push(car_line(v));
+    }
     lines
+}
+
+/// The whole car's line: the fused class at the front axle and where the car is.
+fn car_line(v: &VehicleState) -> String {
+    let decided = v.flags & vehicle_flags::CLASS != 0;
+    let class = v.class().filter(|_| decided).map_or('-', |c| c.letter());
+    let gd = if decided {
+        format!("{:9.3e} m³", v.gd_n0_m3)
+    } else {
+        format!("{:>12}", "-")
+    };
+    let place = if v.flags & vehicle_flags::POSITION != 0 {
+        format!(
+            "{:.5}°{} {:.5}°{}",
+            v.lat_deg.abs(),
+            if v.lat_deg < 0.0 { 'S' } else { 'N' },
+            v.lon_deg.abs(),
+            if v.lon_deg < 0.0 { 'W' } else { 'E' }
+        )
+    } else {
+        "no position".to_string()
+    };
+    format!(
+        "  car v {:6.1} km/h  class {class}  Gd {gd}  {:8.0} m  {place}  ({} corners{})",
+        v.v_mps * 3.6,
+        v.distance_m,
+        v.corners.count_ones(),
+        if v.flags & vehicle_flags::REAR_CONFIRMED != 0 {
+            ", rear confirmed"
+        } else {
+            ""
+        }
+    )
 }
 
 /// The gateway's page address from `[gateway.http] listen` (the gateway's default otherwise;
@@ -304,6 +343,7 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     let ncorners = c.pipeline.corners;
     let ipc = Ipc::new(&c.iceoryx2, vid, &format!("up-{}", std::process::id()))?;
     let states = ipc.subscriber::<RoadState>(&names::states(vid))?;
+    let car_states = ipc.subscriber::<VehicleState>(&names::vehicle(vid))?;
     let beats = ipc.heartbeat_subscriber()?;
 
     let mut services = Vec::new();
@@ -345,6 +385,7 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     let terminal = std::io::stderr().is_terminal() && !a.quiet;
 
     let mut corners = [CornerView::default(); MAX_CORNERS];
+    let mut car: Option<VehicleState> = None;
     let mut tracker = SeqTracker::default();
     let record_beat = |services: &mut [Supervised], b: &Heartbeat| {
         if let Some(s) = services
@@ -427,12 +468,15 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     // Live, the states are read on the status tick (the 1 s buffers hold far more than a
     // tick's worth), so `up` does not wake with every sample; lossless, a full buffer would
     // hold the classifier back, so `up` reads them as they come.
-    let _states_guard = if c.pipeline.lossless {
-        Some(
+    let _states_guards = if c.pipeline.lossless {
+        Some((
             waitset
                 .attach_notification(states.listener())
                 .map_err(|e| anyhow!("attach states: {e:?}"))?,
-        )
+            waitset
+                .attach_notification(car_states.listener())
+                .map_err(|e| anyhow!("attach vehicle: {e:?}"))?,
+        ))
     } else {
         None
     };
@@ -470,6 +514,11 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
             } else {
                 v.states += 1;
                 v.last = Some(*s);
+            }
+        });
+        let _ = car_states.drain(|s| {
+            if !s.is_end_of_drive() {
+                car = Some(*s);
             }
         });
         let signalled = matches!(
@@ -554,7 +603,7 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
             eprintln!("{e}");
         }
         if redraw && !a.quiet {
-            let lines = status_lines(&corners[..ncorners], &tracker, &services, vid);
+            let lines = status_lines(&corners[..ncorners], car.as_ref(), &tracker, &services, vid);
             if terminal {
                 let mut err = std::io::stderr().lock();
                 for l in &lines {
@@ -593,7 +642,7 @@ pub fn cmd_up(a: &UpArgs) -> Result<()> {
     stop_all(&mut services, sup.stop_timeout_ms, &ipc);
     print_logs(&log_rx, true, 200);
     let _ = beats.drain(|b| record_beat(&mut services, b));
-    for l in status_lines(&corners[..ncorners], &tracker, &services, vid) {
+    for l in status_lines(&corners[..ncorners], car.as_ref(), &tracker, &services, vid) {
         eprintln!("{l}");
     }
     let total_drops: u64 = (0..ncorners).map(|i| tracker.lost[i]).sum();

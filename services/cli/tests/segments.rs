@@ -194,3 +194,76 @@ fn bad_positions_are_named_with_file_line_and_column() {
         "{stderr}"
     );
 }
+
+#[test]
+fn a_simulated_drive_on_a_route_has_positions_and_its_segments_lie_along_it() {
+    let dir = scratch(&unique("route"));
+    let drive = dir.join("drive.csv");
+    let r = run(&[
+        "simulate",
+        "--scenario",
+        "random-iso",
+        "--seed",
+        "3",
+        "--gnss-hz",
+        "5",
+        "--out",
+        drive.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let rows = table(&drive);
+    assert!(std::fs::read_to_string(&drive).unwrap().starts_with(
+        "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true,lat_deg,lon_deg\n"
+    ));
+    // 5 Hz fixes on a 200 Hz drive: every 40th row, empty between.
+    let fixes: Vec<usize> = (0..rows.len())
+        .filter(|i| !rows[*i]["lat_deg"].is_empty())
+        .collect();
+    assert!(fixes.len() > 100);
+    assert!(
+        fixes.windows(2).all(|w| w[1] - w[0] == 40),
+        "{:?}",
+        &fixes[..5]
+    );
+    let out = dir.join("segments.csv");
+    let (ok, stderr) = with_sedan("segments", &drive, &out);
+    assert!(ok, "{stderr}");
+    let segs = table(&out);
+    assert!(segs.len() >= 5);
+    // Consecutive segments: their midpoints as far apart on the ground as along the odometer
+    // (a route corner between them cuts a little).
+    let mid =
+        |s: &std::collections::HashMap<String, String>| 0.5 * (num(s, "start_m") + num(s, "end_m"));
+    for w in segs.windows(2) {
+        let at =
+            |s: &std::collections::HashMap<String, String>| (num(s, "lat_deg"), num(s, "lon_deg"));
+        let ground = roadprof_estimator::sim::great_circle_m(at(&w[0]), at(&w[1]));
+        let along = mid(&w[1]) - mid(&w[0]);
+        assert!(
+            ground <= along + 0.5 && ground > 0.85 * along,
+            "{ground} m on the ground for {along} m along, between {:?} and {:?}",
+            w[0],
+            w[1]
+        );
+    }
+    // A bad route is named.
+    for (route, says) in [
+        ("45.0,5.0", "at least 2"),
+        ("45.0,5.0;95.0,5.0", "lat_deg"),
+        ("45.0,5.0;north,5.0", "latitude 'north' is not a number"),
+    ] {
+        let r = run(&[
+            "simulate",
+            "--scenario",
+            "sine",
+            "--gnss-hz",
+            "1",
+            "--route",
+            route,
+            "--out",
+            dir.join("bad.csv").to_str().unwrap(),
+        ]);
+        let e = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && e.contains(says), "{route}: {e}");
+    }
+}

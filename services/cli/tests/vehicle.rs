@@ -6,7 +6,9 @@
 //!   50 km/h in real time, every point is published ≥ 100 ms before the rear wheel gets there;
 //! - the road segments arrive over iceoryx2 and over Zenoh (the gateway's republication)
 //!   identically;
-//! - the vehicle topic carries a class on every front-axle sample after warm-up.
+//! - the vehicle topic carries a class on every front-axle sample after warm-up;
+//! - the simulator drives its route: the segments (both ways) and the vehicle states carry
+//!   positions that follow the odometer, and `up` shows the car's class and position.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -14,6 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use roadprof_estimator::sim::great_circle_m;
 use zenoh::Wait;
 
 mod common;
@@ -191,7 +194,7 @@ fn zenoh_listener(port: u16) -> zenoh::Session {
 }
 
 /// The comparable fields of a segment, as text of the exact numbers.
-fn segment_key(fields: [Option<f64>; 7], class: Option<char>, events: u32) -> String {
+fn segment_key(fields: [Option<f64>; 9], class: Option<char>, events: u32) -> String {
     let f: Vec<String> = fields
         .iter()
         .map(|v| v.map_or(String::new(), |x| format!("{:?}", x)))
@@ -250,6 +253,8 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
                     num(r, "gd_n0_m3"),
                     num(r, "waviness"),
                     num(r, "iri_m_per_km"),
+                    num(r, "lat_deg"),
+                    num(r, "lon_deg"),
                 ],
                 r[col("class")].chars().next(),
                 r[col("events")].parse().unwrap(),
@@ -274,6 +279,8 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
                 m.gd_n0_m3,
                 m.waviness,
                 m.iri_m_per_km,
+                m.lat_deg,
+                m.lon_deg,
             ],
             m.class.map(|c| c.letter()),
             m.events,
@@ -291,6 +298,24 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
         "{} segments, the same over iceoryx2 and Zenoh",
         over_iox.len()
     );
+    // The simulator drives its route: every segment has its midpoint's position, and a rear
+    // wheel's segment lies a wheelbase behind its front wheel's.
+    let place = |corner: &str, seq: usize| {
+        let r = rows
+            .iter()
+            .filter(|r| r[col("corner")] == corner)
+            .nth(seq)
+            .unwrap();
+        (num(r, "lat_deg").unwrap(), num(r, "lon_deg").unwrap())
+    };
+    assert!(
+        rows.iter()
+            .all(|r| num(r, "lat_deg").is_some() && num(r, "lon_deg").is_some())
+    );
+    let (front, rear) = (place("FL", 1), place("RL", 1));
+    let gap_m = great_circle_m(front, rear);
+    eprintln!("segment 1: FL midpoint {front:?}, RL {rear:?}: {gap_m:.2} m apart");
+    assert!((gap_m - 2.7).abs() < 0.3, "{gap_m} m");
 
     // The vehicle state: one per front-left sample, a class on every one after warm-up.
     let published = number_before(
@@ -321,6 +346,37 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
         rows.len() - first
     );
     assert!(t0 < 10.0, "first vehicle class only at {t0} s");
+    // Every state has the front axle's position, and it moves along the route as the odometer:
+    // over each 50 m the ground distance between the positions is the distance driven (the
+    // route's corners cut a little).
+    let at = |r: &Vec<String>| -> (f64, (f64, f64)) {
+        let n = |c: &str| r[col(c)].parse::<f64>().unwrap();
+        (n("distance_m"), (n("lat_deg"), n("lon_deg")))
+    };
+    let mut checked = 0;
+    let mut last = at(&rows[0]);
+    for r in &rows {
+        let (x, p) = at(r);
+        if x - last.0 >= 50.0 {
+            let ground = great_circle_m(last.1, p);
+            assert!(
+                ground <= x - last.0 + 0.01 && ground > 0.9 * (x - last.0),
+                "{ground} m on the ground over {} m driven, at {x} m",
+                x - last.0
+            );
+            checked += 1;
+            last = (x, p);
+        }
+    }
+    eprintln!("vehicle: positions follow the odometer over {checked} stretches of 50 m");
+    assert!(checked >= 5);
+    // `up` shows the whole car: its class and where it is.
+    let text = up.text();
+    assert!(
+        text.lines()
+            .any(|l| l.trim_start().starts_with("car ") && l.contains("°N")),
+        "{text}"
+    );
     assert_eq!(unclassed, 0, "rows after warm-up without a class");
     assert!(four as f64 > 0.9 * (rows.len() - first) as f64);
     // The gateway republished the vehicle state on Zenoh, with its class.
@@ -328,6 +384,7 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
     while let Ok(Some(s)) = car.try_recv() {
         let m = roadprof_proto::zenoh::decode_vehicle(&s.payload().to_bytes()).unwrap();
         assert_eq!(m.vehicle, id);
+        assert!(m.lat_deg.is_some() && m.lon_deg.is_some(), "{m:?}");
         classes += usize::from(m.class.is_some());
     }
     eprintln!("vehicle over Zenoh: {classes} states with a class");

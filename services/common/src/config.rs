@@ -170,6 +170,12 @@ pub struct AcquisitionConfig {
     pub noise: String,
     /// Wheelbase, m: the rear corners see the front road this far behind.
     pub wheelbase_m: f64,
+    /// Simulated position fixes per second (0 = no positions): the simulated car drives
+    /// `route` along its odometer and publishes a fix this often on `roadprof/<v>/positions`.
+    pub gnss_hz: f64,
+    /// The simulated car's route, `[lat_deg, lon_deg]` points (at least two; past the last the
+    /// route is driven again from the first). Empty = the built-in 5.5 km loop.
+    pub route: Vec<[f64; 2]>,
     /// Before the first sample, wait this long for the observer to subscribe, s.
     pub wait_for_subscriber_s: f64,
     /// After the end of a finite drive, wait this long for the observer to pass the
@@ -189,6 +195,8 @@ impl Default for AcquisitionConfig {
             seed: 1,
             noise: "realistic".into(),
             wheelbase_m: 2.7,
+            gnss_hz: 10.0,
+            route: Vec::new(),
             wait_for_subscriber_s: 10.0,
             drain_timeout_s: 30.0,
         }
@@ -440,6 +448,15 @@ impl BootConfig {
         if !(a.wheelbase_m.is_finite() && (0.1..=20.0).contains(&a.wheelbase_m)) {
             return bad("acquisition.wheelbase_m", "expected 0.1 .. 20 m".into());
         }
+        if !(a.gnss_hz.is_finite() && (0.0..=1000.0).contains(&a.gnss_hz)) {
+            return bad(
+                "acquisition.gnss_hz",
+                "expected 0 .. 1000 fixes per second".into(),
+            );
+        }
+        if let Err(e) = self.route() {
+            return bad("acquisition.route", e.to_string());
+        }
         if !(a.wait_for_subscriber_s.is_finite()
             && (0.0..=3600.0).contains(&a.wait_for_subscriber_s))
         {
@@ -525,6 +542,22 @@ impl BootConfig {
                 message: e.to_string(),
             },
         )
+    }
+
+    /// The simulated car's route (`[acquisition] route`, or the built-in loop when empty).
+    pub fn route(
+        &self,
+    ) -> Result<roadprof_estimator::sim::Route, roadprof_estimator::EstimatorError> {
+        let points: Vec<(f64, f64)> = if self.acquisition.route.is_empty() {
+            roadprof_estimator::sim::DEFAULT_ROUTE.to_vec()
+        } else {
+            self.acquisition
+                .route
+                .iter()
+                .map(|p| (p[0], p[1]))
+                .collect()
+        };
+        roadprof_estimator::sim::Route::new(&points)
     }
 
     /// The parsed source.

@@ -768,15 +768,40 @@ pub fn read_drive_corners(path: &Path) -> Result<CornerDrives, CsvError> {
 /// Writes a drive (with truth columns) as a drive CSV. Numbers use the shortest representation
 /// that reads back to the same bits, so same input ⇒ same bytes.
 pub fn write_drive<W: Write>(out: &mut W, drive: &Drive) -> std::io::Result<()> {
+    write_drive_on(out, drive, None)
+}
+
+/// [`write_drive`], with `lat_deg,lon_deg` columns when `route` is given: the fixes of a car
+/// driving it (filled on the rows with a fix, empty between them, as a GNSS receiver gives).
+pub fn write_drive_on<W: Write>(
+    out: &mut W,
+    drive: &Drive,
+    mut route: Option<&mut roadprof_estimator::sim::RouteDriver>,
+) -> std::io::Result<()> {
+    let positions = if route.is_some() {
+        ",lat_deg,lon_deg"
+    } else {
+        ""
+    };
     writeln!(
         out,
-        "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true"
+        "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true{positions}"
     )?;
     let mut buf = ryu::Buffer::new();
     let mut line = String::with_capacity(256);
     for s in &drive.samples {
         line.clear();
         push_drive_row(&mut line, &mut buf, s);
+        if let Some(r) = route.as_deref_mut() {
+            line.push(',');
+            if let Some((lat, lon)) = r.fix(s.m.t_s, s.m.v_mps) {
+                push_number(&mut line, &mut buf, lat);
+                line.push(',');
+                push_number(&mut line, &mut buf, lon);
+            } else {
+                line.push(',');
+            }
+        }
         line.push('\n');
         out.write_all(line.as_bytes())?;
     }

@@ -19,8 +19,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use roadprof_proto::{
-    CornerSample, EVENT_ID_MAX, EVENT_NEW_DATA, Heartbeat, RearPreview, RoadEstimate, RoadState,
-    SegmentRecord, ServiceKind, SettingsRequest, SettingsResponse, VehicleState, names, qos,
+    CornerSample, EVENT_ID_MAX, EVENT_NEW_DATA, Heartbeat, PositionFix, RearPreview, RoadEstimate,
+    RoadState, SegmentRecord, ServiceKind, SettingsRequest, SettingsResponse, VehicleState, names,
+    qos,
 };
 use thiserror::Error;
 
@@ -144,6 +145,11 @@ impl_message!(
     SegmentRecord,
     |m: &SegmentRecord| m.corner,
     SegmentRecord::is_end_of_drive
+);
+impl_message!(
+    PositionFix,
+    |_m: &PositionFix| 0,
+    PositionFix::is_end_of_drive
 );
 impl_message!(
     VehicleState,

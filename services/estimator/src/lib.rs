@@ -35,6 +35,7 @@
 //! Kalman observer); `methods` builds the observers and classifiers, with the ARX model the
 //! paper's observer needs. The simulator is used by the other parts' tests only.
 
+pub mod alloc_count;
 pub mod classify;
 pub mod drive;
 pub mod dsp;

@@ -1,33 +1,13 @@
 //! The per-sample path allocates nothing: every method's `Pipeline::push` is run under a
 //! counting global allocator after warm-up.
-#![allow(unsafe_code)] // a GlobalAlloc wrapper is unsafe by signature; it only forwards to System.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
-
+use roadprof_estimator::alloc_count::{CountingAllocator, thread_allocations};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 
-struct Counting;
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn pipeline_push_never_allocates() {
@@ -49,14 +29,14 @@ fn pipeline_push_never_allocates() {
             for s in warm {
                 pipeline.push(&s.m);
             }
-            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            let before = thread_allocations();
             let mut decided = 0usize;
             for s in rest {
                 if let Some(e) = pipeline.push(&s.m) {
                     decided += usize::from(e.roughness.class.is_some());
                 }
             }
-            let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+            let allocations = thread_allocations() - before;
             assert_eq!(
                 allocations, 0,
                 "{observer}/{classifier} allocated per sample"

@@ -258,8 +258,12 @@ pub enum Outgoing {
     State(CornerState),
     /// A decimated road estimate.
     Road(RoadPoint),
-    /// A segment of road a corner drove.
-    Segment(Corner, roadprof_estimator::classify::RoadSegment),
+    /// A segment of road a corner drove, and its midpoint's position when known.
+    Segment(
+        Corner,
+        roadprof_estimator::classify::RoadSegment,
+        Option<(f64, f64)>,
+    ),
     /// The fused vehicle state.
     Vehicle(VehicleState),
 }
@@ -446,8 +450,8 @@ pub async fn run_hub(
                 Some(Input::ObserverReset { corner }) => {
                     lock(&shared.metrics).on_observer_reset(corner);
                 }
-                Some(Input::Segment { corner, segment }) => {
-                    send(Outgoing::Segment(corner, segment));
+                Some(Input::Segment { corner, segment, position }) => {
+                    send(Outgoing::Segment(corner, segment, position));
                 }
                 Some(Input::Vehicle(v)) => {
                     shared.record_vehicle(&v);
@@ -473,7 +477,11 @@ pub async fn run_hub(
                     send(Outgoing::State(s));
                 }
             }
-            Input::Segment { corner, segment } => send(Outgoing::Segment(corner, segment)),
+            Input::Segment {
+                corner,
+                segment,
+                position,
+            } => send(Outgoing::Segment(corner, segment, position)),
             Input::Vehicle(v) => {
                 shared.record_vehicle(&v);
                 if car.on_state(&v) {

@@ -350,8 +350,15 @@ fn drain_segments(
             return;
         }
         if let Ok(corner) = Corner::try_from(r.corner) {
-            let (segment, _) = wire::road_segment(r);
-            deliver(Input::Segment { corner, segment }, closed);
+            let (segment, position) = wire::road_segment(r);
+            deliver(
+                Input::Segment {
+                    corner,
+                    segment,
+                    position,
+                },
+                closed,
+            );
         }
     });
 }

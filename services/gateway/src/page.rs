@@ -45,8 +45,12 @@ pub fn render(shared: &Shared) -> String {
         .and_then(|m| m.class)
         .map_or('-', |c| c.letter());
     let detail = car.as_ref().map_or("no data yet".to_string(), |m| {
+        let place = match (m.lat_deg, m.lon_deg) {
+            (Some(lat), Some(lon)) => format!(", at {lat:.5}, {lon:.5}"),
+            _ => String::new(),
+        };
         format!(
-            "{} corners{}",
+            "{} corners{}{place}",
             m.corners.len(),
             if m.rear_confirmed {
                 ", rear confirmed"

@@ -160,7 +160,7 @@ async fn publish(
                     z_r_m: (p.valid && p.z_r_m.is_finite()).then_some(p.z_r_m),
                 }),
             ),
-            Outgoing::Segment(corner, seg) => (
+            Outgoing::Segment(corner, seg, position) => (
                 corner,
                 "segment",
                 encode_segment(&SegmentMessage {
@@ -176,9 +176,8 @@ async fn publish(
                     waviness: known(seg.waviness),
                     iri_m_per_km: known(seg.iri_m_per_km),
                     events: seg.events,
-                    // The pipeline carries no position yet.
-                    lat_deg: None,
-                    lon_deg: None,
+                    lat_deg: position.map(|p| p.0),
+                    lon_deg: position.map(|p| p.1),
                 }),
             ),
         };

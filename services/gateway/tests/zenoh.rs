@@ -276,6 +276,7 @@ async fn segments_are_published_as_versioned_json() {
                 .send(Input::Segment {
                     corner: Corner::RL,
                     segment: segment(index),
+                    position: Some((45.1875, 5.71875)),
                 })
                 .await
                 .unwrap();
@@ -296,6 +297,7 @@ async fn segments_are_published_as_versioned_json() {
     assert_eq!(m.class, Some(WireClass::C));
     assert_eq!(m.iri_m_per_km, None, "an unknown IRI goes out as null");
     assert_eq!(m.events, 1);
+    assert_eq!((m.lat_deg, m.lon_deg), (Some(45.1875), Some(5.71875)));
     drop(inputs);
     within("gateway stop", gateway.stop()).await.unwrap();
 }

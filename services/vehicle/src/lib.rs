@@ -11,6 +11,12 @@
 //!   from the four corners at the front axle's position (`preview::fused_coordinate`), sent
 //!   once the rear wheels have passed that position too.
 //!
+//! It also subscribes to `roadprof/<vehicle>/positions` ([`PositionFix`], the acquisition's GNSS
+//! fixes at their own rate, taken as the front axle's position): each fix is placed on the
+//! front-left odometer at its drive time, and the positions between fixes are interpolated
+//! along it (`classify::Track`). Segments carry their midpoint's position (a rear corner's a
+//! wheelbase behind the front axle's), vehicle states the front axle's.
+//!
 //! ```text
 //! roadprof-vehicle [--config roadprof.toml] [--vehicle-id ID] [--vehicle V] [--corners N]
 //! ```
@@ -25,16 +31,16 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::prelude::*;
-use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter};
+use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter, Track};
 use roadprof_estimator::iso8608::gd_at_class_coordinate;
 use roadprof_estimator::preview::{
     CornerEvidence, RoadBehind, class_of_coordinate, fused_coordinate,
 };
 use roadprof_estimator::{EstimatorError, Result as CoreResult};
 use roadprof_proto::{
-    CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, RearPreview, RoadEstimate,
-    RoadState, SegmentRecord, ServiceKind, VehicleState, class_to_wire, estimate_flags,
-    heartbeat_state, names, preview_flags, segment_flags, vehicle_flags,
+    CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, PositionFix, RearPreview,
+    RoadEstimate, RoadState, SegmentRecord, ServiceKind, VehicleState, class_to_wire,
+    estimate_flags, heartbeat_state, names, preview_flags, segment_flags, vehicle_flags,
 };
 use roadprof_service::ipc::{Ipc, IpcError, attach_heartbeat_tick};
 use roadprof_service::seq::SeqTracker;
@@ -51,6 +57,25 @@ pub const FUSE_TOLERANCE_M: f64 = 0.5;
 pub const PENDING_MAX: usize = 8192;
 /// Class evidence kept per corner, points (the evidence spans the wheelbase plus the margin).
 const EVIDENCE_MAX: usize = 16384;
+/// Position fixes kept on the odometer: at 10 Hz over six minutes, far more than a segment
+/// (its midpoint is looked up once the segment has ended).
+pub const TRACK_MAX: usize = 4096;
+/// Front-left (t_s, odometer) pairs kept to place a fix: 0.5 s at 1 kHz.
+const FRONT_HISTORY: usize = 512;
+/// Position fixes waiting for the front-left odometer to reach their time; beyond this many
+/// (no estimates coming) the oldest is dropped and counted.
+pub const FIXES_WAITING_MAX: usize = 1024;
+
+/// A position fix not yet placed on the odometer, or the end of its drive.
+#[derive(Debug, Clone, Copy)]
+enum Waiting {
+    Fix {
+        t_s: f64,
+        lat_deg: f64,
+        lon_deg: f64,
+    },
+    EndOfDrive,
+}
 
 /// One front-axle sample waiting for the rear wheels to reach its position.
 #[derive(Debug, Clone, Copy)]
@@ -81,6 +106,20 @@ pub struct WholeCar {
     /// Index after each corner's last segment sent (the `seq` of its end-of-drive marker).
     next_segment: [u64; MAX_CORNERS],
     pending: VecDeque<Pending>,
+    /// The car's position fixes on the front-left odometer.
+    track: Track,
+    /// Fixes newer than the front-left estimates so far.
+    fixes_waiting: VecDeque<Waiting>,
+    /// (t_s, odometer) of the latest front-left estimates, to place a fix between the two
+    /// around its time (also one that comes a little late).
+    front_history: VecDeque<(f64, f64)>,
+    /// The front-left drive ended: the next fix starts a new track.
+    track_stale: bool,
+    /// The front-left drive ended before the fixes' own end-of-drive came: that marker, when
+    /// it comes, has nothing left to close.
+    fixes_closed_early: bool,
+    /// Fixes dropped (too many waiting, or not finite).
+    pub fixes_dropped: u64,
 }
 
 fn behind_for(wheelbase_m: f64) -> CoreResult<RoadBehind> {
@@ -118,7 +157,109 @@ impl WholeCar {
             reach_m: [f64::NEG_INFINITY; MAX_CORNERS],
             next_segment: [0; MAX_CORNERS],
             pending: VecDeque::with_capacity(PENDING_MAX),
+            track: Track::bounded(TRACK_MAX),
+            fixes_waiting: VecDeque::with_capacity(FIXES_WAITING_MAX),
+            front_history: VecDeque::with_capacity(FRONT_HISTORY),
+            track_stale: false,
+            fixes_closed_early: false,
+            fixes_dropped: 0,
         })
+    }
+
+    /// A position fix from the acquisition (or the end of its drive): placed on the front-left
+    /// odometer once the estimates have reached its time.
+    pub fn on_fix(&mut self, f: &PositionFix) {
+        let w = if f.is_end_of_drive() {
+            if std::mem::take(&mut self.fixes_closed_early) {
+                return;
+            }
+            Waiting::EndOfDrive
+        } else if f.t_s.is_finite()
+            && (-90.0..=90.0).contains(&f.lat_deg)
+            && (-180.0..=180.0).contains(&f.lon_deg)
+        {
+            Waiting::Fix {
+                t_s: f.t_s,
+                lat_deg: f.lat_deg,
+                lon_deg: f.lon_deg,
+            }
+        } else {
+            self.fixes_dropped += 1;
+            return;
+        };
+        if self.fixes_waiting.len() >= FIXES_WAITING_MAX {
+            self.fixes_waiting.pop_front();
+            self.fixes_dropped += 1;
+        }
+        self.fixes_waiting.push_back(w);
+        self.place_fixes();
+    }
+
+    /// Places the waiting fixes up to the front-left estimates' time, each at the odometer
+    /// interpolated between the two estimates around it (a fix older than the history kept
+    /// goes to its oldest distance).
+    fn place_fixes(&mut self) {
+        let Some(&(t1, _)) = self.front_history.back() else {
+            return;
+        };
+        while let Some(Waiting::Fix {
+            t_s,
+            lat_deg,
+            lon_deg,
+        }) = self.fixes_waiting.front().copied()
+        {
+            if t_s > t1 {
+                break;
+            }
+            self.fixes_waiting.pop_front();
+            let h = &self.front_history;
+            let i = h.partition_point(|p| p.0 < t_s);
+            let x = match (i.checked_sub(1).map(|j| h[j]), h.get(i)) {
+                (Some((t0, x0)), Some(&(t, x))) if t > t0 => x0 + (x - x0) * (t_s - t0) / (t - t0),
+                (_, Some(&(_, x))) => x,
+                (Some((_, x0)), None) => x0,
+                (None, None) => continue,
+            };
+            if self.track_stale {
+                self.track.clear();
+                self.track_stale = false;
+            }
+            self.track.push(x, lat_deg, lon_deg);
+        }
+    }
+
+    /// The front-left drive ended: its remaining fixes are placed at its last distance (up to
+    /// the position fixes' own end-of-drive), and the next fix starts a new track. (The fixes'
+    /// marker is sent after the samples' and normally waits in the queue; when it has not come
+    /// yet, every waiting fix is this drive's.)
+    fn end_fixes(&mut self) {
+        let x = self.front_history.back().map(|(_, x)| *x);
+        self.fixes_closed_early = true;
+        while let Some(w) = self.fixes_waiting.front().copied() {
+            match w {
+                Waiting::Fix {
+                    lat_deg, lon_deg, ..
+                } => {
+                    self.fixes_waiting.pop_front();
+                    if let Some(x) = x {
+                        self.track.push(x, lat_deg, lon_deg);
+                    }
+                }
+                Waiting::EndOfDrive => {
+                    self.fixes_waiting.pop_front();
+                    self.fixes_closed_early = false;
+                    break;
+                }
+            }
+        }
+        self.front_history.clear();
+        self.track_stale = true;
+    }
+
+    /// The car's position (lat, lon) when its front axle was at `distance_m` of the front-left
+    /// odometer; `None` without fixes.
+    pub fn position_at(&self, distance_m: f64) -> Option<(f64, f64)> {
+        self.track.at(distance_m)
     }
 
     /// An estimate of `corner`: a front corner stores its road, a rear corner gets its preview
@@ -133,6 +274,9 @@ impl WholeCar {
         let side = c % 2;
         if e.is_end_of_drive() {
             self.odometers[c] = Odometer::default();
+            if corner == Corner::FL {
+                self.end_fixes();
+            }
             if corner.is_rear() {
                 out(RearPreview {
                     seq: e.seq,
@@ -153,6 +297,13 @@ impl WholeCar {
         let v_missing = e.flags & estimate_flags::V_MISSING != 0;
         let v = if v_missing { f64::NAN } else { e.v_mps };
         let x = self.odometers[c].advance(e.t_s, v);
+        if corner == Corner::FL && e.t_s.is_finite() {
+            if self.front_history.len() >= FRONT_HISTORY {
+                self.front_history.pop_front();
+            }
+            self.front_history.push_back((e.t_s, x));
+            self.place_fixes();
+        }
         if !corner.is_rear() {
             if e.flags & estimate_flags::VALID != 0 {
                 self.behind[side].push(x, e.z_r_hat_m);
@@ -200,12 +351,19 @@ impl WholeCar {
         vehicle: &mut impl FnMut(VehicleState),
     ) {
         let c = corner.index();
+        let behind = if corner.is_rear() {
+            self.wheelbase_m
+        } else {
+            0.0
+        };
+        let track = &self.track;
+        let place = |seg: &RoadSegment| track.at(0.5 * (seg.start_m + seg.end_m) - behind);
         if rs.is_end_of_drive() {
             if let Some(s) = &mut self.segmenters[c] {
                 let mut next = 0;
                 s.finish(&mut |seg: RoadSegment| {
                     next = seg.index + 1;
-                    segment(wire::segment_record(corner, &seg, None))
+                    segment(wire::segment_record(corner, &seg, place(&seg)))
                 });
                 segment(SegmentRecord {
                     seq: next.max(self.next_segment[c]),
@@ -240,7 +398,7 @@ impl WholeCar {
             let next = &mut self.next_segment[c];
             s.push(&wire::estimate(rs), &mut |seg: RoadSegment| {
                 *next = seg.index + 1;
-                segment(wire::segment_record(corner, &seg, None))
+                segment(wire::segment_record(corner, &seg, place(&seg)))
             });
         }
         let road_x = if corner.is_rear() {
@@ -290,6 +448,10 @@ impl WholeCar {
         if confirmed && self.corners == MAX_CORNERS {
             s.flags |= vehicle_flags::REAR_CONFIRMED;
         }
+        if let Some((lat, lon)) = self.track.at(p.distance_m) {
+            (s.lat_deg, s.lon_deg) = (lat, lon);
+            s.flags |= vehicle_flags::POSITION;
+        }
         if let Some((k, mask)) = fused_coordinate(
             &self.evidence[..self.corners],
             p.distance_m,
@@ -327,15 +489,18 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
     let mut heartbeat = ipc.heartbeat_publisher(ServiceKind::Vehicle, corners)?;
     let estimates = ipc.subscriber::<RoadEstimate>(&names::estimates(vid))?;
     let states = ipc.subscriber::<RoadState>(&names::states(vid))?;
+    let fixes = ipc.subscriber::<PositionFix>(&names::positions(vid))?;
     let waitset = ipc.waitset()?;
     let g_estimates = estimates.attach(&waitset, "estimates")?;
     let g_states = states.attach(&waitset, "states")?;
+    let g_fixes = fixes.attach(&waitset, "positions")?;
     let tick = attach_heartbeat_tick(&waitset)?;
     heartbeat.publish()?;
     log::info(&format!(
-        "ready: {} + {} -> {}, {}, {} ({corners} corners, wheelbase {} m, segments {} m)",
+        "ready: {} + {} + {} -> {}, {}, {} ({corners} corners, wheelbase {} m, segments {} m)",
         names::estimates(vid),
         names::states(vid),
+        names::positions(vid),
         names::preview(vid),
         names::segments(vid),
         names::vehicle(vid),
@@ -343,6 +508,7 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
         config.vehicle.segment_m
     ));
 
+    let mut fixes_reported = 0u64;
     let mut seen_estimates = SeqTracker::default();
     let mut seen_states = SeqTracker::default();
     let mut failure: Option<IpcError> = None;
@@ -351,6 +517,14 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
         let r = waitset.wait_and_process(|id| {
             let ticked = id.has_event_from(&tick);
             let beat = &mut heartbeat.beat;
+            // Fixes first, whichever input woke us: the estimates that follow can place them
+            // at once (the acquisition sends a fix before the samples after it).
+            if id.has_event_from(&g_fixes) || id.has_event_from(&g_estimates) || ticked {
+                let drained = fixes.drain(|f| car.on_fix(f));
+                if let Err(e) = drained {
+                    log::warn(&format!("positions: {e}"));
+                }
+            }
             if id.has_event_from(&g_estimates) || ticked {
                 let drained = estimates.drain(|e| {
                     let Ok(corner) = Corner::try_from(e.corner) else {
@@ -418,6 +592,13 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
                 *lost = a + b;
             }
             if ticked {
+                if car.fixes_dropped > fixes_reported {
+                    log::warn(&format!(
+                        "positions: {} fixes dropped (out of range, or none of the front-left estimates came to place them)",
+                        car.fixes_dropped - fixes_reported
+                    ));
+                    fixes_reported = car.fixes_dropped;
+                }
                 beat.publish_errors = previews.errors() + segments.errors() + states_out.errors();
                 if let Err(e) = heartbeat.publish() {
                     failure.get_or_insert(e);
@@ -601,6 +782,116 @@ mod tests {
             segs.iter()
                 .all(|s| s.gd_n0_m3.is_finite() && s.iri_m_per_km.is_finite())
         );
+    }
+
+    /// Straight north at `v`: the latitude of odometer `x`.
+    fn lat_of(x: f64) -> f64 {
+        45.0 + x / 111_195.0
+    }
+
+    #[test]
+    fn fixes_are_placed_on_the_odometer_and_give_segments_and_states_their_position() {
+        let mut car = WholeCar::new(L, 4, 100.0).unwrap();
+        let v = 12.5;
+        let (mut segs, mut out) = (Vec::new(), Vec::new());
+        let n = 2000u64; // 250 m
+        for k in 0..n {
+            let t = k as f64 * DT;
+            // 10 Hz fixes, sent (as live) before the samples' estimates reach the service.
+            if k.is_multiple_of(20) {
+                car.on_fix(&PositionFix {
+                    seq: k / 20,
+                    t_s: t,
+                    lat_deg: lat_of(v * t),
+                    lon_deg: 5.0,
+                    ..PositionFix::default()
+                });
+            }
+            for corner in Corner::ALL {
+                car.on_estimate(corner, &estimate(corner, k, v), &mut |_| {});
+            }
+            for corner in Corner::ALL {
+                let rs = RoadState {
+                    seq: k,
+                    t_s: t,
+                    v_mps: v,
+                    distance_m: v * t,
+                    gd_n0_m3: 2.56e-4,
+                    class: 2,
+                    corner: corner as u8,
+                    flags: estimate_flags::VALID,
+                    ..RoadState::default()
+                };
+                car.on_state(corner, &rs, &mut |s| segs.push(s), &mut |s| out.push(s));
+            }
+        }
+        // The front axle's position at every state, to a millimetre of latitude.
+        assert!(out.len() > 1900);
+        for s in &out {
+            assert_ne!(s.flags & vehicle_flags::POSITION, 0);
+            let err_m = (s.lat_deg - lat_of(s.distance_m)).abs() * 111_195.0;
+            assert!(err_m < 1e-3, "{err_m} m at {}", s.distance_m);
+        }
+        // Segment midpoints: the front's at 50 m, the rear's a wheelbase behind.
+        let first = |c: Corner| *segs.iter().find(|s| s.corner == c as u8).unwrap();
+        for (c, behind) in [(Corner::FL, 0.0), (Corner::RR, L)] {
+            let s = first(c);
+            assert_ne!(s.flags & segment_flags::POSITION, 0);
+            let mid = 0.5 * (s.start_m + s.end_m);
+            let err_m = (s.lat_deg - lat_of(mid - behind)).abs() * 111_195.0;
+            assert!(err_m < 1e-3, "{c:?}: {err_m} m");
+        }
+        // Out-of-range fixes are dropped and counted, never placed.
+        car.on_fix(&PositionFix {
+            t_s: 1.0,
+            lat_deg: 95.0,
+            ..PositionFix::default()
+        });
+        assert_eq!(car.fixes_dropped, 1);
+        // The end of the drive, then a new drive: its fixes start a new track.
+        let end = |c: Corner| RoadEstimate {
+            seq: n,
+            corner: c as u8,
+            flags: estimate_flags::END_OF_DRIVE,
+            ..RoadEstimate::default()
+        };
+        car.on_fix(&PositionFix {
+            flags: roadprof_proto::position_flags::END_OF_DRIVE,
+            ..PositionFix::default()
+        });
+        car.on_fix(&PositionFix {
+            t_s: 0.0,
+            lat_deg: 10.0,
+            lon_deg: 20.0,
+            ..PositionFix::default()
+        });
+        car.on_estimate(Corner::FL, &end(Corner::FL), &mut |_| {});
+        assert!((car.position_at(0.0).unwrap().0 - 45.0).abs() < 1e-9);
+        car.on_estimate(Corner::FL, &estimate(Corner::FL, 0, v), &mut |_| {});
+        assert_eq!(car.position_at(0.0), Some((10.0, 20.0)));
+        assert_eq!(car.position_at(1e6), Some((10.0, 20.0)));
+    }
+
+    #[test]
+    fn a_late_fix_is_placed_where_the_car_was_at_its_time() {
+        let mut car = WholeCar::new(L, 4, 0.0).unwrap();
+        let v = 20.0;
+        for k in 0..200 {
+            car.on_estimate(Corner::FL, &estimate(Corner::FL, k, v), &mut |_| {});
+        }
+        // Fixes of 0.2025 s and 0.5 s come after the estimates have passed them.
+        for t in [0.2025, 0.5] {
+            car.on_fix(&PositionFix {
+                t_s: t,
+                lat_deg: lat_of(v * t),
+                lon_deg: 5.0,
+                ..PositionFix::default()
+            });
+        }
+        for x in [v * 0.2025, v * 0.3, v * 0.5] {
+            let err_m = (car.position_at(x).unwrap().0 - lat_of(x)).abs() * 111_195.0;
+            assert!(err_m < 1e-3, "{err_m} m at {x} m");
+        }
     }
 
     #[test]

@@ -18,6 +18,8 @@
 //! [`Segmenter::finish`] when it covers at least half a segment (the IRI's own rule), so a
 //! drive of 250 m gives segments 0–100, 100–200 and 200–250.
 
+use std::collections::VecDeque;
+
 use crate::dsp::DistanceGrid;
 use crate::iri::{IriMeter, IriSegment};
 use crate::iso8608::{IsoClass, class_coordinate, gd_at_class_coordinate};
@@ -104,16 +106,54 @@ impl Odometer {
 /// Position fixes along the odometer (GNSS at its own rate), for the position of any
 /// distance: linear between the two fixes around it, the nearest fix beyond the first or the
 /// last (a car does not leave its road between two fixes; it is not extrapolated off it).
+///
+/// Offline a track holds a whole drive ([`Track::new`]); live it is a window of the latest
+/// fixes ([`Track::bounded`], [`Track::push`]) that never allocates once made.
 #[derive(Debug, Clone, Default)]
 pub struct Track {
     /// (distance, lat_deg, lon_deg), distance non-decreasing.
-    fixes: Vec<(f64, f64, f64)>,
+    fixes: VecDeque<(f64, f64, f64)>,
+    /// Most fixes kept (`push` drops the oldest beyond it); `None` = unbounded.
+    capacity: Option<usize>,
 }
 
 impl Track {
     /// A track from fixes at odometer distances (in drive order).
     pub fn new(fixes: Vec<(f64, f64, f64)>) -> Track {
-        Track { fixes }
+        Track {
+            fixes: fixes.into(),
+            capacity: None,
+        }
+    }
+
+    /// An empty track that keeps the latest `capacity` fixes (at least one).
+    pub fn bounded(capacity: usize) -> Track {
+        let capacity = capacity.max(1);
+        Track {
+            fixes: VecDeque::with_capacity(capacity),
+            capacity: Some(capacity),
+        }
+    }
+
+    /// Appends the fix at `distance_m`. A fix behind the last one (the odometer never goes
+    /// back) is placed at the last one's distance, so the track stays ordered.
+    pub fn push(&mut self, distance_m: f64, lat_deg: f64, lon_deg: f64) {
+        if !(distance_m.is_finite() && lat_deg.is_finite() && lon_deg.is_finite()) {
+            return;
+        }
+        let x = self
+            .fixes
+            .back()
+            .map_or(distance_m, |b| distance_m.max(b.0));
+        if self.capacity.is_some_and(|c| self.fixes.len() >= c) {
+            self.fixes.pop_front();
+        }
+        self.fixes.push_back((x, lat_deg, lon_deg));
+    }
+
+    /// Forgets every fix (a new drive).
+    pub fn clear(&mut self) {
+        self.fixes.clear();
     }
 
     /// True without any fix.
@@ -123,8 +163,8 @@ impl Track {
 
     /// (lat_deg, lon_deg) at `distance_m`; `None` without fixes.
     pub fn at(&self, distance_m: f64) -> Option<(f64, f64)> {
-        let first = self.fixes.first()?;
-        let last = self.fixes.last()?;
+        let first = self.fixes.front()?;
+        let last = self.fixes.back()?;
         if distance_m <= first.0 {
             return Some((first.1, first.2));
         }
@@ -522,6 +562,25 @@ mod tests {
         assert!((lat - 45.0005).abs() < 1e-12 && (lon - 5.001).abs() < 1e-12);
         assert_eq!(t.at(500.0), Some((45.001, 5.002)));
         assert_eq!(Track::default().at(1.0), None);
+    }
+
+    #[test]
+    fn a_bounded_track_keeps_the_latest_fixes_in_order() {
+        let mut t = Track::bounded(3);
+        for (x, lat) in [(0.0, 45.0), (10.0, 45.001), (20.0, 45.002), (30.0, 45.003)] {
+            t.push(x, lat, 5.0);
+        }
+        // The first fix is gone: below the window the oldest kept one holds.
+        assert_eq!(t.at(0.0), Some((45.001, 5.0)));
+        assert!((t.at(25.0).unwrap().0 - 45.0025).abs() < 1e-12);
+        // A fix behind the last is placed at the last distance, not before it.
+        t.push(5.0, 45.004, 5.0);
+        assert_eq!(t.at(1e9), Some((45.004, 5.0)));
+        assert!((t.at(25.0).unwrap().0 - 45.0025).abs() < 1e-12);
+        t.push(f64::NAN, 45.0, 5.0);
+        assert_eq!(t.at(1e9), Some((45.004, 5.0)));
+        t.clear();
+        assert!(t.is_empty());
     }
 
     #[test]

@@ -7,6 +7,8 @@
 //! ([`build_scenario`]). [`Rng`] is the deterministic generator all of them draw from, so a seed
 //! gives the same drive on every machine.
 //!
+//! [`Route`] gives the simulated car a position: a lat/lon polyline driven along the odometer.
+//!
 //! [`road_ifft`] is an independent road generator (any waviness, Gd(n0) anywhere in a class,
 //! potholes, bumps and joints) kept as its own module on purpose: the real-world robustness
 //! suite judges the estimator on roads it was not developed against, in a vocabulary of its own.
@@ -15,6 +17,7 @@ pub(crate) mod quarter_car;
 pub(crate) mod rng;
 pub(crate) mod road;
 pub mod road_ifft;
+pub(crate) mod route;
 pub(crate) mod scenario;
 pub(crate) mod speed;
 
@@ -26,6 +29,7 @@ pub use rng::Rng;
 pub use road::{
     DEFAULT_DX_M, DEFAULT_TRANSITION_M, GdChoice, Road, RoadFeature, RoadPiece, RoadSpec,
 };
+pub use route::{DEFAULT_ROUTE, EARTH_RADIUS_M, Route, RouteDriver, great_circle_m};
 pub use scenario::{
     SCENARIO_NAMES, ScenarioOptions, ScenarioSpec, build_scenario, build_scenario_with,
 };
