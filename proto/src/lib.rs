@@ -844,7 +844,8 @@ pub struct VehicleState {
     pub v_mps: f64,
     /// The front axle's odometer (front-left), m.
     pub distance_m: f64,
-    /// Fused Gd(n0), m³: the Gd(n0) at the mean class coordinate (with `CLASS`, else 0).
+    /// Fused Gd(n0), m³: the Gd(n0) at the mean class coordinate of the corners that voted for
+    /// the fused class (with `CLASS`, else 0).
     pub gd_n0_m3: f64,
     /// Fused class index, or [`CLASS_NONE`].
     pub class: u8,

@@ -210,7 +210,8 @@ pub struct VehicleMessage {
     pub speed_mps: f64,
     /// Fused ISO 8608 class `A`–`H`, or `null` while none is decided.
     pub class: Option<WireClass>,
-    /// Fused Gd(n0) (at the mean class coordinate), m³ (`null` when unknown).
+    /// Fused Gd(n0) (at the mean class coordinate of the corners that voted for `class`), m³
+    /// (`null` when unknown).
     pub gd_n0_m3: Option<f64>,
     /// The corners counted, in corner order.
     pub corners: Vec<Corner>,

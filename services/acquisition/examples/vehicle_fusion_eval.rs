@@ -27,7 +27,7 @@ use roadprof_estimator::methods::{
     ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline,
 };
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::preview::{CornerEvidence, fused_class};
+use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, fuse, fused_class};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::Corner;
 
@@ -53,11 +53,16 @@ impl Score {
     }
 }
 
-/// One drive's scores: the four corners, the vehicle.
+/// Other read-ahead distances of the fusion scored beside the default, m (0 = the lower median
+/// of the corners' classes where they are).
+const LEADS_M: [f64; 5] = [0.0, 2.0, 4.0, 8.0, 12.0];
+
+/// One drive's scores: the four corners, the vehicle, the vehicle at each of [`LEADS_M`].
 struct DriveScore {
     seed: u64,
     corners: [Score; 4],
     vehicle: Score,
+    leads: [Score; LEADS_M.len()],
 }
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
@@ -178,13 +183,18 @@ fn run_drive(
         std::fs::write(format!("{dir}/drive_{seed}.csv"), text).map_err(|e| e.to_string())?;
     }
     let mut vehicle_score = Score::default();
+    let mut leads = [Score::default(); LEADS_M.len()];
     for (x, t) in fl_x.iter().zip(&truth[0]) {
         vehicle_score.add(fused_class(&evidence, *x, TOLERANCE_M), *t);
+        for (s, lead) in leads.iter_mut().zip(LEADS_M) {
+            s.add(fuse(&evidence, *x, TOLERANCE_M, lead).map(|f| f.class), *t);
+        }
     }
     Ok(DriveScore {
         seed,
         corners,
         vehicle: vehicle_score,
+        leads,
     })
 }
 
@@ -286,6 +296,15 @@ fn main() {
         sum_vehicle / n,
         (sum_vehicle - sum_best) / n
     );
+    let mut lead_line = format!(
+        "vehicle (mean over drives) by read-ahead: {FUSE_LEAD_M} m (default) {:.2}",
+        sum_vehicle / n
+    );
+    for (j, lead) in LEADS_M.iter().enumerate() {
+        let m = results.iter().map(|r| r.leads[j].pct()).sum::<f64>() / n;
+        lead_line.push_str(&format!(", {lead} m {m:.2}"));
+    }
+    println!("{lead_line}");
     println!(
         "(corner columns of `mean`: pooled over all drives; best: mean over drives of the best corner of each drive; vehicle above its drive's best corner in {wins} of {} drives; {:.1} s)",
         results.len(),

@@ -157,43 +157,148 @@ impl CornerEvidence {
         self.points.back().map(|p| p.0)
     }
 
-    /// The class coordinate nearest road position `x_m`, within `tol_m`.
-    fn at(&self, x_m: f64, tol_m: f64) -> Option<f64> {
+    /// The index of the point nearest road position `x_m`, within `tol_m`.
+    fn nearest(&self, x_m: f64, tol_m: f64) -> Option<usize> {
         let i = self.points.partition_point(|p| p.0 < x_m);
         [i.checked_sub(1), Some(i)]
             .into_iter()
             .flatten()
-            .filter_map(|k| self.points.get(k))
-            .filter(|p| (p.0 - x_m).abs() <= tol_m)
-            .min_by(|a, b| (a.0 - x_m).abs().total_cmp(&(b.0 - x_m).abs()))
+            .filter_map(|k| self.points.get(k).map(|p| (k, p)))
+            .filter(|(_, p)| (p.0 - x_m).abs() <= tol_m)
+            .min_by(|a, b| (a.1.0 - x_m).abs().total_cmp(&(b.1.0 - x_m).abs()))
+            .map(|(k, _)| k)
+    }
+
+    /// The class coordinate nearest road position `x_m`, within `tol_m`.
+    #[cfg(test)]
+    fn at(&self, x_m: f64, tol_m: f64) -> Option<f64> {
+        self.nearest(x_m, tol_m)
+            .and_then(|k| self.points.get(k))
             .map(|p| p.1)
+    }
+
+    /// What this corner says at `x_m`: its class coordinate there (within `tol_m`) and, when
+    /// its class changes within the next `lead_m` metres, the first coordinate of the new class.
+    fn reading(&self, x_m: f64, tol_m: f64, lead_m: f64) -> Option<Reading> {
+        let i = self.nearest(x_m, tol_m)?;
+        let now = self.points.get(i)?.1;
+        let class = class_index(now);
+        let next = self
+            .points
+            .range(i + 1..)
+            .take_while(|p| p.0 <= x_m + lead_m)
+            .find(|p| class_index(p.1) != class)
+            .map(|p| p.1);
+        Some(Reading { now, next })
     }
 }
 
-/// The mean class coordinate (log Gd(n0), see `iso8608::class_coordinate`) at road position
-/// `x_m` of the corners that have an estimate within `tol_m` of it, and which of them did (bit
-/// `i` for `corners[i]`); `None` when none has.
+/// One corner's evidence at a position (see [`CornerEvidence::reading`]).
+#[derive(Debug, Clone, Copy)]
+struct Reading {
+    /// Class coordinate at the position.
+    now: f64,
+    /// First coordinate of the next class, when the corner changes class shortly after.
+    next: Option<f64>,
+}
+
+/// The class index 0 (A) … 7 (H) a class coordinate rounds to.
+fn class_index(k: f64) -> usize {
+    k.round().clamp(0.0, 7.0) as usize
+}
+
+/// How far beyond a position the corners' evidence is read for a class change there, m
+/// (see [`fuse`]). The measured detection delay of one corner at a class change is 1.5–3 m on
+/// average and up to ~15 m (`vehicle_fusion_eval`); a corner that changes within this distance
+/// to a class another corner already reports is taken to be late. The vehicle's class at a
+/// position is final once every corner's evidence reaches this far beyond it.
+pub const FUSE_LEAD_M: f64 = 6.0;
+
+/// The vehicle's class at a road position, fused from its corners.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fused {
+    /// The fused class.
+    pub class: crate::IsoClass,
+    /// The mean class coordinate (log4 Gd(n0) scale, see `iso8608::class_coordinate`) of the
+    /// corners that voted for `class`; it rounds to `class`.
+    pub coordinate: f64,
+    /// Which corners had evidence at the position (bit `i` for `corners[i]`).
+    pub corners: u32,
+}
+
+/// The vehicle's class at road position `x_m` from the corners' evidence within `tol_m` of it,
+/// reading `lead_m` beyond it for late corners (use [`FUSE_LEAD_M`]; 0 = each corner's class
+/// where it is); `None` when no corner has evidence there.
+///
+/// Why not the mean of the corners' coordinates: a corner's errors are not noise around the
+/// truth but a delay at a class change (its change detector needs a few metres of the new road)
+/// and the odd corner far off; a mean spreads every corner's delay over the fused value and
+/// follows an outlier. So:
+///
+/// 1. Each corner votes for its class at `x_m`, except a late one: a corner whose class changes
+///    within `lead_m` after `x_m` to a class that another corner already reports at `x_m` votes
+///    for that new class (the other corner has seen the change; this one will).
+/// 2. The vehicle's class is the lower median of the votes: one corner wrong while three agree
+///    is outvoted, and a tie goes to the smoother class, since a corner's block that straddles a
+///    change carries the rougher road's energy (the rough class spreads into the smooth one, the
+///    longer delay measured on the way down).
+///
+/// Deterministic and allocation-free (two passes over the corners, at most 8 classes).
+pub fn fuse(corners: &[CornerEvidence], x_m: f64, tol_m: f64, lead_m: f64) -> Option<Fused> {
+    // What the corners report at the position, by class.
+    let mut now = [0u32; 8];
+    for c in corners {
+        if let Some(r) = c.nearest(x_m, tol_m).and_then(|i| c.points.get(i)) {
+            now[class_index(r.1)] += 1;
+        }
+    }
+    let mut votes = [0u32; 8];
+    let mut sums = [0.0f64; 8];
+    let mut mask = 0u32;
+    for (i, c) in corners.iter().enumerate() {
+        let Some(r) = c.reading(x_m, tol_m, lead_m) else {
+            continue;
+        };
+        let k = match r.next {
+            Some(next) if now[class_index(next)] > 0 => next,
+            _ => r.now,
+        };
+        votes[class_index(k)] += 1;
+        sums[class_index(k)] += k;
+        mask |= 1u32 << i.min(31);
+    }
+    let n: u32 = votes.iter().sum();
+    if n == 0 {
+        return None;
+    }
+    // Lower median: the class holding vote number ⌈n/2⌉ in class order.
+    let mut seen = 0;
+    let class = votes.iter().position(|v| {
+        seen += v;
+        2 * seen >= n
+    })?;
+    Some(Fused {
+        class: crate::IsoClass::from_index(class)?,
+        coordinate: sums[class] / f64::from(votes[class]),
+        corners: mask,
+    })
+}
+
+/// The fused class coordinate at road position `x_m` ([`fuse`] with [`FUSE_LEAD_M`]) and which
+/// corners had evidence there (bit `i` for `corners[i]`); `None` when none has.
 pub fn fused_coordinate(corners: &[CornerEvidence], x_m: f64, tol_m: f64) -> Option<(f64, u32)> {
-    let (sum, n, mask) = corners
-        .iter()
-        .enumerate()
-        .filter_map(|(i, c)| c.at(x_m, tol_m).map(|v| (i, v)))
-        .fold((0.0, 0usize, 0u32), |(s, n, m), (i, v)| {
-            (s + v, n + 1, m | (1u32 << i.min(31)))
-        });
-    (n > 0).then(|| (sum / n as f64, mask))
+    fuse(corners, x_m, tol_m, FUSE_LEAD_M).map(|f| (f.coordinate, f.corners))
 }
 
 /// The class of a (fused) class coordinate: the nearest class, A…H.
 pub fn class_of_coordinate(k: f64) -> Option<crate::IsoClass> {
-    crate::IsoClass::from_index(k.round().clamp(0.0, 7.0) as usize)
+    crate::IsoClass::from_index(class_index(k))
 }
 
-/// The vehicle's class at road position `x_m`: the mean class coordinate (log Gd(n0)) of the
-/// corners that have an estimate within `tol_m` of it, i.e. both tracks and both axles; `None`
-/// when none has.
+/// The vehicle's class at road position `x_m` ([`fuse`] with [`FUSE_LEAD_M`]): both tracks
+/// and both axles; `None` when no corner has an estimate within `tol_m` of it.
 pub fn fused_class(corners: &[CornerEvidence], x_m: f64, tol_m: f64) -> Option<crate::IsoClass> {
-    fused_coordinate(corners, x_m, tol_m).and_then(|(k, _)| class_of_coordinate(k))
+    fuse(corners, x_m, tol_m, FUSE_LEAD_M).map(|f| f.class)
 }
 
 #[cfg(test)]
@@ -233,22 +338,119 @@ mod tests {
         assert!((late.at(3.1).unwrap() - 0.015).abs() < 1e-12);
     }
 
-    #[test]
-    fn the_vehicle_class_is_the_mean_of_the_corners_at_a_position() {
-        use crate::IsoClass;
-        let mut c = [CornerEvidence::default(), CornerEvidence::default()];
-        for k in 0..100 {
+    /// Four corners on 0..100 m at 0.1 m, corner `i` reporting `gd(i, x)`.
+    fn corners(gd: impl Fn(usize, f64) -> f64) -> [CornerEvidence; 4] {
+        let mut c: [CornerEvidence; 4] = Default::default();
+        for k in 0..1000 {
             let x = k as f64 * 0.1;
-            // One corner reads C, the other a little above D's lower half: mean C/D -> D.
-            c[0].push(x, IsoClass::C.gd_geometric_mean_m3());
-            c[1].push(x, IsoClass::D.gd_geometric_mean_m3() * 1.5);
+            for (i, e) in c.iter_mut().enumerate() {
+                e.push(x, gd(i, x));
+            }
         }
-        assert_eq!(fused_class(&c, 5.0, 0.5), Some(IsoClass::D));
-        assert_eq!(fused_class(&c[..1], 5.0, 0.5), Some(IsoClass::C));
-        assert_eq!(fused_class(&c, 50.0, 0.5), None);
+        c
+    }
+
+    #[test]
+    fn one_corner_wrong_while_three_agree_is_outvoted() {
+        use crate::IsoClass;
+        // Three read C, one E: the mean coordinate (2 + 2 + 2 + 4) / 4 = 2.5 would say D.
+        let c = corners(|i, _| {
+            if i == 2 {
+                IsoClass::E.gd_geometric_mean_m3()
+            } else {
+                IsoClass::C.gd_geometric_mean_m3()
+            }
+        });
+        assert_eq!(fused_class(&c, 50.0, 0.5), Some(IsoClass::C));
+        let f = fuse(&c, 50.0, 0.5, FUSE_LEAD_M).unwrap();
+        assert_eq!(f.corners, 0b1111);
+        assert!((f.coordinate - 2.0).abs() < 1e-9, "{f:?}");
+        assert_eq!(class_of_coordinate(f.coordinate), Some(f.class));
+        assert_eq!(fused_class(&c, 150.0, 0.5), None);
+        assert_eq!(fused_class(&c[..1], 50.0, 0.5), Some(IsoClass::C));
+    }
+
+    #[test]
+    fn a_tie_goes_to_the_smoother_class_and_the_coordinate_is_its_voters_mean() {
+        use crate::IsoClass;
+        // Two read C, two a little above D's lower half: the mean would round to D.
+        let c = corners(|i, _| {
+            if i < 2 {
+                IsoClass::C.gd_geometric_mean_m3()
+            } else {
+                IsoClass::D.gd_geometric_mean_m3() * 1.5
+            }
+        });
         let (k, mask) = fused_coordinate(&c, 5.0, 0.5).unwrap();
-        assert_eq!(mask, 0b11);
-        assert!((k - (2.0 + 3.0 + 1.5f64.ln() / 4f64.ln()) / 2.0).abs() < 1e-9);
+        assert_eq!(mask, 0b1111);
+        assert!((k - 2.0).abs() < 1e-9, "{k}");
+        assert_eq!(fused_class(&c, 5.0, 0.5), Some(IsoClass::C));
+        // Three of D: D, its coordinate theirs.
+        let d = corners(|i, _| {
+            if i == 0 {
+                IsoClass::C.gd_geometric_mean_m3()
+            } else {
+                IsoClass::D.gd_geometric_mean_m3() * 1.5
+            }
+        });
+        let f = fuse(&d, 5.0, 0.5, FUSE_LEAD_M).unwrap();
+        assert_eq!(f.class, IsoClass::D);
+        assert!((f.coordinate - (3.0 + 1.5f64.ln() / 4f64.ln())).abs() < 1e-9);
+    }
+
+    #[test]
+    fn at_a_class_change_the_vehicle_switches_with_the_first_corner_not_before() {
+        use crate::IsoClass;
+        // B up to 50 m, then D; corner 0 sees it at once, the others 3, 4 and 5 m late.
+        let late = [0.0, 3.0, 4.0, 5.0];
+        let c = corners(|i, x| {
+            if x >= 50.0 + late[i] {
+                IsoClass::D.gd_geometric_mean_m3()
+            } else {
+                IsoClass::B.gd_geometric_mean_m3()
+            }
+        });
+        for k in 0..200 {
+            let x = 30.0 + k as f64 * 0.1;
+            let want = if x >= 50.0 { IsoClass::D } else { IsoClass::B };
+            assert_eq!(fused_class(&c, x, 0.05), Some(want), "x {x}");
+        }
+        // Without reading ahead the three late corners hold the vehicle back.
+        assert_eq!(
+            fuse(&c, 51.0, 0.05, 0.0).map(|f| f.class),
+            Some(IsoClass::B)
+        );
+        // The same on the way down (D to B), where the late corners are rough for longer.
+        let down = corners(|i, x| {
+            if x >= 50.0 + late[i] {
+                IsoClass::B.gd_geometric_mean_m3()
+            } else {
+                IsoClass::D.gd_geometric_mean_m3()
+            }
+        });
+        for k in 0..200 {
+            let x = 30.0 + k as f64 * 0.1;
+            let want = if x >= 50.0 { IsoClass::B } else { IsoClass::D };
+            assert_eq!(fused_class(&down, x, 0.05), Some(want), "x {x}");
+        }
+    }
+
+    #[test]
+    fn a_short_excursion_of_one_corner_is_not_followed() {
+        use crate::IsoClass;
+        // Corner 1 reads E for 2 m in a stretch of C: the others do not change, so nothing
+        // makes them late, and the excursion is outvoted all along.
+        let c = corners(|i, x| {
+            if i == 1 && (40.0..42.0).contains(&x) {
+                IsoClass::E.gd_geometric_mean_m3()
+            } else {
+                IsoClass::C.gd_geometric_mean_m3()
+            }
+        });
+        for k in 0..200 {
+            let x = 30.0 + k as f64 * 0.1;
+            assert_eq!(fused_class(&c, x, 0.05), Some(IsoClass::C), "x {x}");
+        }
     }
 
     #[test]

@@ -8,8 +8,9 @@
 //! - `roadprof/<vehicle>/segments` ([`SegmentRecord`]): each corner's road segments
 //!   (`[vehicle] segment_m`, 100 m), made once here (the gateway republishes them on Zenoh);
 //! - `roadprof/<vehicle>/vehicle` ([`VehicleState`]): per front-left state, the class fused
-//!   from the four corners at the front axle's position (`preview::fused_coordinate`), sent
-//!   once the rear wheels have passed that position too.
+//!   from the four corners at the front axle's position (`preview::fuse`, as `roadprof replay`
+//!   does), sent once every corner has passed that position by `preview::FUSE_LEAD_M` (the
+//!   fusion reads that far ahead for corners late at a class change).
 //!
 //! ```text
 //! roadprof-vehicle [--config roadprof.toml] [--vehicle-id ID] [--vehicle V] [--corners N]
@@ -27,9 +28,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::prelude::*;
 use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter};
 use roadprof_estimator::iso8608::gd_at_class_coordinate;
-use roadprof_estimator::preview::{
-    CornerEvidence, RoadBehind, class_of_coordinate, fused_coordinate,
-};
+use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, RoadBehind, fuse};
 use roadprof_estimator::{EstimatorError, Result as CoreResult};
 use roadprof_proto::{
     CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, RearPreview, RoadEstimate,
@@ -49,7 +48,8 @@ pub const FUSE_TOLERANCE_M: f64 = 0.5;
 /// Front-axle samples waiting for the rear wheels: beyond this many (a long stop) the oldest is
 /// sent without them.
 pub const PENDING_MAX: usize = 8192;
-/// Class evidence kept per corner, points (the evidence spans the wheelbase plus the margin).
+/// Class evidence kept per corner, points (the evidence spans the wheelbase, the fusion's
+/// read-ahead and the margin).
 const EVIDENCE_MAX: usize = 16384;
 
 /// One front-axle sample waiting for the rear wheels to reach its position.
@@ -106,7 +106,7 @@ impl WholeCar {
             });
         }
         let seg = segmenter_for(segment_m)?;
-        let span = wheelbase_m + BEHIND_MARGIN_M;
+        let span = wheelbase_m + FUSE_LEAD_M + BEHIND_MARGIN_M;
         Ok(WholeCar {
             wheelbase_m,
             corners: corners.clamp(1, MAX_CORNERS),
@@ -264,12 +264,13 @@ impl WholeCar {
                 distance_m: rs.distance_m,
             });
         }
-        // Every front-axle position the other corners have passed is complete.
-        let passed = self.reach_m[1..self.corners]
+        // A front-axle position is complete once every corner is `FUSE_LEAD_M` past it: the
+        // fusion reads that far ahead (the same answer as offline, where all is known).
+        let passed = self.reach_m[..self.corners]
             .iter()
             .fold(f64::INFINITY, |m, r| m.min(*r));
         while let Some(p) = self.pending.front().copied() {
-            if p.distance_m > passed {
+            if p.distance_m + FUSE_LEAD_M > passed {
                 break;
             }
             self.pending.pop_front();
@@ -290,15 +291,15 @@ impl WholeCar {
         if confirmed && self.corners == MAX_CORNERS {
             s.flags |= vehicle_flags::REAR_CONFIRMED;
         }
-        if let Some((k, mask)) = fused_coordinate(
+        if let Some(f) = fuse(
             &self.evidence[..self.corners],
             p.distance_m,
             FUSE_TOLERANCE_M,
-        ) && let Some(class) = class_of_coordinate(k)
-        {
-            s.class = class_to_wire(Some(wire::wire_class(class)));
-            s.gd_n0_m3 = gd_at_class_coordinate(k);
-            s.corners = mask as u8;
+            FUSE_LEAD_M,
+        ) {
+            s.class = class_to_wire(Some(wire::wire_class(f.class)));
+            s.gd_n0_m3 = gd_at_class_coordinate(f.coordinate);
+            s.corners = f.corners as u8;
             s.flags |= vehicle_flags::CLASS;
         } else {
             s.class = CLASS_NONE;
@@ -548,7 +549,7 @@ mod tests {
         let mut out = Vec::new();
         let mut segs = Vec::new();
         let n = 4000u64; // 200 m
-        let gd = [2.56e-4, 2.56e-4, 1.024e-3, 1.024e-3]; // C, C, D, D: mean C/D
+        let gd = [2.56e-4, 1.024e-3, 1.024e-3, 1.024e-3]; // C, D, D, D: D
         for k in 0..n {
             for corner in Corner::ALL {
                 let rs = RoadState {
@@ -565,8 +566,9 @@ mod tests {
                 car.on_state(corner, &rs, &mut |s| segs.push(s), &mut |s| out.push(s));
             }
         }
-        // Released once the rears have passed: all but the last wheelbase (54 samples).
-        let behind = (L / (v * DT)).ceil() as usize;
+        // Released once every corner is the fusion's read-ahead past: all but the last
+        // wheelbase and read-ahead (174 samples).
+        let behind = ((L + FUSE_LEAD_M) / (v * DT)).ceil() as usize;
         assert!(
             out.len() + behind + 1 >= n as usize && out.len() < n as usize,
             "{}",
@@ -577,7 +579,8 @@ mod tests {
         assert_eq!(s.corners, 0b1111);
         assert_ne!(s.flags & vehicle_flags::REAR_CONFIRMED, 0);
         assert_eq!(s.class, 3, "{s:?}");
-        assert!(s.gd_n0_m3 > 2.56e-4 && s.gd_n0_m3 < 1.024e-3);
+        // The coordinate of the three that voted D (the fourth, C, is outvoted).
+        assert!((s.gd_n0_m3 / (1.024e-3 * 1.1) - 1.0).abs() < 1e-9, "{s:?}");
         // The front axle's end sends the rest unconfirmed, then the marker.
         let end = RoadState {
             seq: n,
