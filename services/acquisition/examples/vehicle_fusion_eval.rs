@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release -p roadprof-acquisition --example vehicle_fusion_eval -- \
-//!     [--drives 12] [--seed 1] [--duration 120] [--vehicle sedan]
+//!     [--drives 12] [--seed 1] [--duration 120] [--vehicle sedan] [--dump DIR]
 //! ```
 //!
 //! Each drive `i` is the tour of seed `seed + i` (classes A–E, 20–100 km/h, realistic noise,
@@ -14,7 +14,13 @@
 //! sample is `preview::fused_class` at the front-left odometer, as in replay's `vehicle_class`
 //! column. Scores: exact % of each corner against its own true class, of the vehicle against
 //! the true class under the front-left wheel (samples without a true class are not scored; a
-//! sample without a decision counts as wrong).
+//! sample without a decision counts as wrong). Also scored: the previous rule (`mean`: the
+//! mean of the corners' coordinates within the tolerance, rounded) and the fusion at other
+//! read-ahead distances. `--dump DIR` writes per drive the corners' coordinates at each
+//! front-left sample (`DIR/drive_SEED.csv`), for looking at the errors.
+//!
+//! The drive runs in process: no IPC and no CSV round trip, so the corners' figures differ a
+//! little from a drive recorded with `tap samples` and replayed.
 
 use std::time::Instant;
 
@@ -23,11 +29,14 @@ use roadprof_acquisition::sim::{SimSource, TourSettings, kmh};
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::classify::Odometer;
 use roadprof_estimator::drive::DriveSample;
+use roadprof_estimator::iso8608::class_coordinate;
 use roadprof_estimator::methods::{
     ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline,
 };
 use roadprof_estimator::pipeline::Estimate;
-use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, fuse, fused_class};
+use roadprof_estimator::preview::{
+    CornerEvidence, FUSE_LEAD_M, class_of_coordinate, fuse, fused_class,
+};
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::Corner;
 
@@ -57,11 +66,13 @@ impl Score {
 /// of the corners' classes where they are).
 const LEADS_M: [f64; 5] = [0.0, 2.0, 4.0, 8.0, 12.0];
 
-/// One drive's scores: the four corners, the vehicle, the vehicle at each of [`LEADS_M`].
+/// One drive's scores: the four corners, the vehicle, the vehicle by the previous rule (the
+/// mean coordinate), the vehicle at each of [`LEADS_M`].
 struct DriveScore {
     seed: u64,
     corners: [Score; 4],
     vehicle: Score,
+    mean: Score,
     leads: [Score; LEADS_M.len()],
 }
 
@@ -143,39 +154,39 @@ fn run_drive(
             corners[c].add(e.roughness.class, *t);
         }
     }
+    // Each corner's (road position, class coordinate), for the reference fusion and the dump.
+    let raw: Vec<Vec<(f64, f64)>> = (0..4)
+        .map(|c| {
+            let mut odo = Odometer::default();
+            let back = if c < 2 { 0.0 } else { wheelbase_m };
+            estimates[c]
+                .iter()
+                .map(|e| {
+                    let x = odo.advance(e.t_s, e.v_mps) - back;
+                    let g = e.roughness.gd_n0_m3;
+                    let k = if g > 0.0 {
+                        class_coordinate(g)
+                    } else {
+                        f64::NAN
+                    };
+                    (x, k)
+                })
+                // As `CornerEvidence::push`: a sample without a Gd(n0) is no evidence.
+                .filter(|p| p.1.is_finite())
+                .collect()
+        })
+        .collect();
+    let nearest: Vec<Vec<f64>> = fl_x
+        .iter()
+        .map(|x| raw.iter().map(|r| nearest_coordinate(r, *x)).collect())
+        .collect();
     if let Some(dir) = dump {
         // Per front-left sample: road position, true class, each corner's class coordinate
         // nearest that position (NaN without one within the tolerance).
-        let raw: Vec<Vec<(f64, f64)>> = (0..4)
-            .map(|c| {
-                let mut odo = Odometer::default();
-                estimates[c]
-                    .iter()
-                    .map(|e| {
-                        let x = odo.advance(e.t_s, e.v_mps) - if c < 2 { 0.0 } else { wheelbase_m };
-                        let g = e.roughness.gd_n0_m3;
-                        let k = if g > 0.0 {
-                            roadprof_estimator::iso8608::class_coordinate(g)
-                        } else {
-                            f64::NAN
-                        };
-                        (x, k)
-                    })
-                    .collect()
-            })
-            .collect();
         let mut text = String::from("x,truth,k_fl,k_fr,k_rl,k_rr\n");
-        for (x, t) in fl_x.iter().zip(&truth[0]) {
+        for ((x, t), ks) in fl_x.iter().zip(&truth[0]).zip(&nearest) {
             text.push_str(&format!("{x:.4},{}", t.map_or(-1, |c| c.index() as i64)));
-            for r in &raw {
-                let i = r.partition_point(|p| p.0 < *x);
-                let k = [i.checked_sub(1), Some(i)]
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|j| r.get(j))
-                    .filter(|p| (p.0 - x).abs() <= TOLERANCE_M)
-                    .min_by(|a, b| (a.0 - x).abs().total_cmp(&(b.0 - x).abs()))
-                    .map_or(f64::NAN, |p| p.1);
+            for k in ks {
                 text.push_str(&format!(",{k:.5}"));
             }
             text.push('\n');
@@ -183,19 +194,45 @@ fn run_drive(
         std::fs::write(format!("{dir}/drive_{seed}.csv"), text).map_err(|e| e.to_string())?;
     }
     let mut vehicle_score = Score::default();
+    let mut mean_score = Score::default();
     let mut leads = [Score::default(); LEADS_M.len()];
-    for (x, t) in fl_x.iter().zip(&truth[0]) {
+    for ((x, t), ks) in fl_x.iter().zip(&truth[0]).zip(&nearest) {
         vehicle_score.add(fused_class(&evidence, *x, TOLERANCE_M), *t);
         for (s, lead) in leads.iter_mut().zip(LEADS_M) {
             s.add(fuse(&evidence, *x, TOLERANCE_M, lead).map(|f| f.class), *t);
         }
+        // The fusion before issue 9 item 3: the mean of the corners' coordinates.
+        let (sum, n) = ks
+            .iter()
+            .filter(|k| k.is_finite())
+            .fold((0.0, 0), |(s, n), k| (s + k, n + 1));
+        mean_score.add(
+            (n > 0)
+                .then(|| class_of_coordinate(sum / f64::from(n)))
+                .flatten(),
+            *t,
+        );
     }
     Ok(DriveScore {
         seed,
         corners,
         vehicle: vehicle_score,
+        mean: mean_score,
         leads,
     })
+}
+
+/// The class coordinate of corner evidence `r` nearest road position `x`, within the
+/// tolerance; NaN without one.
+fn nearest_coordinate(r: &[(f64, f64)], x: f64) -> f64 {
+    let i = r.partition_point(|p| p.0 < x);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|j| r.get(j))
+        .filter(|p| (p.0 - x).abs() <= TOLERANCE_M)
+        .min_by(|a, b| (a.0 - x).abs().total_cmp(&(b.0 - x).abs()))
+        .map_or(f64::NAN, |p| p.1)
 }
 
 fn main() {
@@ -256,10 +293,10 @@ fn main() {
         "{drives} four-corner tour drives of {duration_s} s ({name}, classes A-E, 20-100 km/h, realistic noise), exact % against the true class:"
     );
     println!(
-        "{:>6} {:>7} {:>7} {:>7} {:>7} {:>7} {:>8} {:>7}",
-        "seed", "FL", "FR", "RL", "RR", "best", "vehicle", "margin"
+        "{:>6} {:>7} {:>7} {:>7} {:>7} {:>7} {:>8} {:>7} {:>7}",
+        "seed", "FL", "FR", "RL", "RR", "best", "vehicle", "margin", "mean"
     );
-    let (mut sum_best, mut sum_vehicle, mut wins) = (0.0, 0.0, 0);
+    let (mut sum_best, mut sum_vehicle, mut sum_mean, mut wins) = (0.0, 0.0, 0.0, 0);
     let mut total = [Score::default(); 5];
     for r in &results {
         let p = r.corners.map(Score::pct);
@@ -267,13 +304,14 @@ fn main() {
         let v = r.vehicle.pct();
         sum_best += best;
         sum_vehicle += v;
+        sum_mean += r.mean.pct();
         wins += u32::from(v > best);
         for (t, s) in total.iter_mut().zip(r.corners.iter().chain([&r.vehicle])) {
             t.ok += s.ok;
             t.n += s.n;
         }
         println!(
-            "{:>6} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>+7.2}",
+            "{:>6} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>+7.2} {:>7.2}",
             r.seed,
             p[0],
             p[1],
@@ -281,20 +319,22 @@ fn main() {
             p[3],
             best,
             v,
-            v - best
+            v - best,
+            r.mean.pct()
         );
     }
     let n = results.len().max(1) as f64;
     println!(
-        "{:>6} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>+7.2}",
-        "mean",
+        "{:>6} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2} {:>+7.2} {:>7.2}",
+        "all",
         total[0].pct(),
         total[1].pct(),
         total[2].pct(),
         total[3].pct(),
         sum_best / n,
         sum_vehicle / n,
-        (sum_vehicle - sum_best) / n
+        (sum_vehicle - sum_best) / n,
+        sum_mean / n
     );
     let mut lead_line = format!(
         "vehicle (mean over drives) by read-ahead: {FUSE_LEAD_M} m (default) {:.2}",
@@ -306,7 +346,7 @@ fn main() {
     }
     println!("{lead_line}");
     println!(
-        "(corner columns of `mean`: pooled over all drives; best: mean over drives of the best corner of each drive; vehicle above its drive's best corner in {wins} of {} drives; {:.1} s)",
+        "(`all`: corner columns pooled over all drives, the others the mean over drives; best: each drive's best corner; mean: the vehicle by the previous rule, the mean of the corners' coordinates; vehicle above its drive's best corner in {wins} of {} drives; {:.1} s)",
         results.len(),
         started.elapsed().as_secs_f64()
     );

@@ -177,9 +177,10 @@ impl CornerEvidence {
             .map(|p| p.1)
     }
 
-    /// What this corner says at `x_m`: its class coordinate there (within `tol_m`) and, when
-    /// its class changes within the next `lead_m` metres, the first coordinate of the new class.
-    fn reading(&self, x_m: f64, tol_m: f64, lead_m: f64) -> Option<Reading> {
+    /// What this corner says at `x_m`: its class coordinate there (within `tol_m`), where that
+    /// class began (within `lookback_m` behind), and, when its class changes within the next
+    /// `lead_m` metres, where and with which coordinate the new class begins.
+    fn reading(&self, x_m: f64, tol_m: f64, lead_m: f64, lookback_m: f64) -> Option<Reading> {
         let i = self.nearest(x_m, tol_m)?;
         let now = self.points.get(i)?.1;
         let class = class_index(now);
@@ -188,8 +189,20 @@ impl CornerEvidence {
             .range(i + 1..)
             .take_while(|p| p.0 <= x_m + lead_m)
             .find(|p| class_index(p.1) != class)
-            .map(|p| p.1);
-        Some(Reading { now, next })
+            .copied();
+        // Back over the points of the same class, as far as the look-back reaches.
+        let mut since = f64::NEG_INFINITY;
+        for p in self.points.range(..=i).rev() {
+            if p.0 < x_m - lookback_m {
+                since = f64::NEG_INFINITY;
+                break;
+            }
+            if class_index(p.1) != class {
+                break;
+            }
+            since = p.0;
+        }
+        Some(Reading { now, since, next })
     }
 }
 
@@ -198,8 +211,12 @@ impl CornerEvidence {
 struct Reading {
     /// Class coordinate at the position.
     now: f64,
-    /// First coordinate of the next class, when the corner changes class shortly after.
-    next: Option<f64>,
+    /// Where the corner's class at the position began, m; −∞ when further back than the
+    /// look-back.
+    since: f64,
+    /// (position, coordinate) where the next class begins, when the corner changes class
+    /// shortly after.
+    next: Option<(f64, f64)>,
 }
 
 /// The class index 0 (A) … 7 (H) a class coordinate rounds to.
@@ -208,11 +225,16 @@ fn class_index(k: f64) -> usize {
 }
 
 /// How far beyond a position the corners' evidence is read for a class change there, m
-/// (see [`fuse`]). The measured detection delay of one corner at a class change is 1.5–3 m on
-/// average and up to ~15 m (`vehicle_fusion_eval`); a corner that changes within this distance
-/// to a class another corner already reports is taken to be late. The vehicle's class at a
-/// position is final once every corner's evidence reaches this far beyond it.
+/// (see [`fuse`]). A corner's detection delay at a class change is 1.5–3 m on average and up to
+/// ~15 m (`vehicle_fusion_eval`); a corner that changes within this distance to a class another
+/// corner already reports is taken to be late. The vehicle's class at a position is final once
+/// every corner's evidence reaches this far beyond it.
 pub const FUSE_LEAD_M: f64 = 6.0;
+
+/// How far behind a position a corner's change of class still counts as recent, m (the tie
+/// rule of [`fuse`]). Evidence this far behind must still be held (a bounded
+/// [`CornerEvidence`] keeps at least this much behind the position it is asked about).
+pub const FUSE_LOOKBACK_M: f64 = 15.0;
 
 /// The vehicle's class at a road position, fused from its corners.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -238,10 +260,14 @@ pub struct Fused {
 /// 1. Each corner votes for its class at `x_m`, except a late one: a corner whose class changes
 ///    within `lead_m` after `x_m` to a class that another corner already reports at `x_m` votes
 ///    for that new class (the other corner has seen the change; this one will).
-/// 2. The vehicle's class is the lower median of the votes: one corner wrong while three agree
-///    is outvoted, and a tie goes to the smoother class, since a corner's block that straddles a
-///    change carries the rougher road's energy (the rough class spreads into the smooth one, the
-///    longer delay measured on the way down).
+/// 2. The vehicle's class is the median of the votes: one corner wrong while three agree is
+///    outvoted.
+/// 3. A tie (two against two) goes to the class a corner changed to most recently (within
+///    [`FUSE_LOOKBACK_M`]): corners are late at a change far more often than early (on the
+///    simulated tours 1.5–3 m late against 0.0–0.5 m early on average), so the pair that has
+///    changed has seen something the other pair has not yet. Without a recent change it goes to
+///    the smoother class, since a corner's block that straddles a change carries the rougher
+///    road's energy (the rough class spreads into the smooth one).
 ///
 /// Deterministic and allocation-free (two passes over the corners, at most 8 classes).
 pub fn fuse(corners: &[CornerEvidence], x_m: f64, tol_m: f64, lead_m: f64) -> Option<Fused> {
@@ -254,17 +280,21 @@ pub fn fuse(corners: &[CornerEvidence], x_m: f64, tol_m: f64, lead_m: f64) -> Op
     }
     let mut votes = [0u32; 8];
     let mut sums = [0.0f64; 8];
+    // Per class, the latest position where one of its voters changed to it.
+    let mut newest = [f64::NEG_INFINITY; 8];
     let mut mask = 0u32;
     for (i, c) in corners.iter().enumerate() {
-        let Some(r) = c.reading(x_m, tol_m, lead_m) else {
+        let Some(r) = c.reading(x_m, tol_m, lead_m, FUSE_LOOKBACK_M) else {
             continue;
         };
-        let k = match r.next {
-            Some(next) if now[class_index(next)] > 0 => next,
-            _ => r.now,
+        let (k, since) = match r.next {
+            Some((at, next)) if now[class_index(next)] > 0 => (next, at),
+            _ => (r.now, r.since),
         };
-        votes[class_index(k)] += 1;
-        sums[class_index(k)] += k;
+        let class = class_index(k);
+        votes[class] += 1;
+        sums[class] += k;
+        newest[class] = newest[class].max(since);
         mask |= 1u32 << i.min(31);
     }
     let n: u32 = votes.iter().sum();
@@ -273,10 +303,16 @@ pub fn fuse(corners: &[CornerEvidence], x_m: f64, tol_m: f64, lead_m: f64) -> Op
     }
     // Lower median: the class holding vote number ⌈n/2⌉ in class order.
     let mut seen = 0;
-    let class = votes.iter().position(|v| {
+    let lower = votes.iter().position(|v| {
         seen += v;
         2 * seen >= n
     })?;
+    // A tie: exactly half the votes at or below `lower`, the rest from `upper` up.
+    let upper = (lower + 1..8).find(|k| votes[*k] > 0);
+    let class = match upper {
+        Some(upper) if 2 * seen == n && newest[upper] > newest[lower] => upper,
+        _ => lower,
+    };
     Some(Fused {
         class: crate::IsoClass::from_index(class)?,
         coordinate: sums[class] / f64::from(votes[class]),
@@ -433,6 +469,39 @@ mod tests {
             let want = if x >= 50.0 { IsoClass::B } else { IsoClass::D };
             assert_eq!(fused_class(&down, x, 0.05), Some(want), "x {x}");
         }
+    }
+
+    #[test]
+    fn a_tie_goes_to_the_pair_that_changed() {
+        use crate::IsoClass;
+        // B up to 50 m, then D; two corners see it at once, two 10 m late (beyond the lead):
+        // from 50 to 54 m it is two against two, and the pair that changed is right.
+        let late = [0.0, 10.0, 0.0, 10.0];
+        let c = corners(|i, x| {
+            if x >= 50.0 + late[i] {
+                IsoClass::D.gd_geometric_mean_m3()
+            } else {
+                IsoClass::B.gd_geometric_mean_m3()
+            }
+        });
+        for k in 0..300 {
+            let x = 30.0 + k as f64 * 0.1;
+            let want = if x >= 50.0 { IsoClass::D } else { IsoClass::B };
+            assert_eq!(fused_class(&c, x, 0.05), Some(want), "x {x}");
+        }
+        // A change longer ago than the look-back is no longer news: the smoother class.
+        let old = corners(|i, x| {
+            if i < 2 && x >= 20.0 {
+                IsoClass::D.gd_geometric_mean_m3()
+            } else {
+                IsoClass::B.gd_geometric_mean_m3()
+            }
+        });
+        assert_eq!(fused_class(&old, 30.0, 0.05), Some(IsoClass::D));
+        assert_eq!(
+            fused_class(&old, 20.0 + FUSE_LOOKBACK_M + 1.0, 0.05),
+            Some(IsoClass::B)
+        );
     }
 
     #[test]

@@ -28,7 +28,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::prelude::*;
 use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter};
 use roadprof_estimator::iso8608::gd_at_class_coordinate;
-use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, RoadBehind, fuse};
+use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, FUSE_LOOKBACK_M, RoadBehind, fuse};
 use roadprof_estimator::{EstimatorError, Result as CoreResult};
 use roadprof_proto::{
     CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, RearPreview, RoadEstimate,
@@ -49,7 +49,7 @@ pub const FUSE_TOLERANCE_M: f64 = 0.5;
 /// sent without them.
 pub const PENDING_MAX: usize = 8192;
 /// Class evidence kept per corner, points (the evidence spans the wheelbase, the fusion's
-/// read-ahead and the margin).
+/// read-ahead and look-back, and the margin).
 const EVIDENCE_MAX: usize = 16384;
 
 /// One front-axle sample waiting for the rear wheels to reach its position.
@@ -106,7 +106,9 @@ impl WholeCar {
             });
         }
         let seg = segmenter_for(segment_m)?;
-        let span = wheelbase_m + FUSE_LEAD_M + BEHIND_MARGIN_M;
+        // A front wheel's newest evidence is a wheelbase and the read-ahead beyond the position
+        // fused; the fusion looks back from there.
+        let span = wheelbase_m + FUSE_LEAD_M + FUSE_LOOKBACK_M + BEHIND_MARGIN_M;
         Ok(WholeCar {
             wheelbase_m,
             corners: corners.clamp(1, MAX_CORNERS),
