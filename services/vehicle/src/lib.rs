@@ -609,6 +609,59 @@ mod tests {
     }
 
     #[test]
+    fn the_live_vehicle_class_is_the_offline_one() {
+        use roadprof_estimator::preview::fused_class;
+        // B up to 100 m of road, then D; the corners see the change 0, 3, 8 and 12 m late.
+        let late = [0.0, 3.0, 8.0, 12.0];
+        let gd = |c: usize, road_x: f64| {
+            if road_x >= 100.0 + late[c] {
+                1.024e-3
+            } else {
+                6.4e-5
+            }
+        };
+        let mut car = WholeCar::new(L, 4, 0.0).unwrap();
+        let mut offline: [CornerEvidence; 4] = Default::default();
+        let v = 12.0;
+        let mut out = Vec::new();
+        for k in 0..4000u64 {
+            for corner in Corner::ALL {
+                let distance_m = v * k as f64 * DT;
+                let road_x = distance_m - if corner.is_rear() { L } else { 0.0 };
+                let rs = RoadState {
+                    seq: k,
+                    t_s: k as f64 * DT,
+                    v_mps: v,
+                    distance_m,
+                    gd_n0_m3: gd(corner.index(), road_x),
+                    corner: corner as u8,
+                    flags: estimate_flags::VALID,
+                    ..RoadState::default()
+                };
+                offline[corner.index()].push(road_x, rs.gd_n0_m3);
+                car.on_state(corner, &rs, &mut |_| {}, &mut |s| out.push(s));
+            }
+        }
+        let confirmed: Vec<&VehicleState> = out
+            .iter()
+            .filter(|s| s.flags & vehicle_flags::REAR_CONFIRMED != 0)
+            .collect();
+        assert!(confirmed.len() > 3000, "{}", confirmed.len());
+        let mut switched = None;
+        for s in confirmed {
+            let want = fused_class(&offline, s.distance_m, FUSE_TOLERANCE_M)
+                .map(|c| class_to_wire(Some(wire::wire_class(c))));
+            assert_eq!(Some(s.class), want, "at {} m", s.distance_m);
+            if s.class == 3 && switched.is_none() {
+                switched = Some(s.distance_m);
+            }
+        }
+        // The vehicle changes with the first corner, not the latest.
+        let at = switched.unwrap();
+        assert!((100.0..100.1).contains(&at), "{at}");
+    }
+
+    #[test]
     fn bad_wheelbases_are_refused() {
         assert!(WholeCar::new(0.0, 4, 0.0).is_err());
         assert!(WholeCar::new(f64::NAN, 4, 0.0).is_err());
