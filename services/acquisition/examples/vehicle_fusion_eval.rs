@@ -7,7 +7,7 @@
 //! ```
 //!
 //! Each drive `i` is the tour of seed `seed + i` (classes A–E, 20–100 km/h, realistic noise,
-//! 60 s segments, wheelbase 2.7 m: the acquisition defaults), every corner through its own
+//! 60 s segments: the acquisition defaults; the car's wheelbase), every corner through its own
 //! default pipeline (the estimator `replay` builds). Each corner's estimates go into its
 //! `preview::CornerEvidence` at its road position (odometer over its estimates; a rear wheel's
 //! minus the wheelbase), as `roadprof replay` does, and the vehicle class at every front-left
@@ -102,7 +102,8 @@ fn run_drive(
         speed_mps: kmh([20.0, 100.0]),
         seed,
         noise: SensorNoise::REALISTIC,
-        wheelbase_m: 2.7,
+        // The car's own (2.7 m for the sedan, the acquisition default), as replay uses it.
+        wheelbase_m: vehicle.wheelbase_m,
         duration_s,
     };
     let wheelbase_m = tour.wheelbase_m;
