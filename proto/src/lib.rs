@@ -847,7 +847,8 @@ pub struct VehicleState {
     pub v_mps: f64,
     /// The front axle's odometer (front-left), m.
     pub distance_m: f64,
-    /// Fused Gd(n0), m³: the Gd(n0) at the mean class coordinate (with `CLASS`, else 0).
+    /// Fused Gd(n0), m³: the Gd(n0) at the mean class coordinate of the corners that voted for
+    /// the fused class (with `CLASS`, else 0).
     pub gd_n0_m3: f64,
     /// Latitude of the front axle, degrees (with `POSITION`, else 0): the position fixes
     /// interpolated along the odometer.

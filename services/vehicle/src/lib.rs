@@ -8,8 +8,9 @@
 //! - `roadprof/<vehicle>/segments` ([`SegmentRecord`]): each corner's road segments
 //!   (`[vehicle] segment_m`, 100 m), made once here (the gateway republishes them on Zenoh);
 //! - `roadprof/<vehicle>/vehicle` ([`VehicleState`]): per front-left state, the class fused
-//!   from the four corners at the front axle's position (`preview::fused_coordinate`), sent
-//!   once the rear wheels have passed that position too.
+//!   from the four corners at the front axle's position (`preview::fuse`, as `roadprof replay`
+//!   does), sent once every corner has passed that position by `preview::FUSE_LEAD_M` (the
+//!   fusion reads that far ahead for corners late at a class change).
 //!
 //! It also subscribes to `roadprof/<vehicle>/positions` ([`PositionFix`], the acquisition's GNSS
 //! fixes at their own rate, taken as the front axle's position): each fix is placed on the
@@ -33,9 +34,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::prelude::*;
 use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter, Track};
 use roadprof_estimator::iso8608::gd_at_class_coordinate;
-use roadprof_estimator::preview::{
-    CornerEvidence, RoadBehind, class_of_coordinate, fused_coordinate,
-};
+use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, FUSE_LOOKBACK_M, RoadBehind, fuse};
 use roadprof_estimator::{EstimatorError, Result as CoreResult};
 use roadprof_proto::{
     CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, PositionFix, RearPreview,
@@ -55,7 +54,8 @@ pub const FUSE_TOLERANCE_M: f64 = 0.5;
 /// Front-axle samples waiting for the rear wheels: beyond this many (a long stop) the oldest is
 /// sent without them.
 pub const PENDING_MAX: usize = 8192;
-/// Class evidence kept per corner, points (the evidence spans the wheelbase plus the margin).
+/// Class evidence kept per corner, points (the evidence spans the wheelbase, the fusion's
+/// read-ahead and look-back, and the margin).
 const EVIDENCE_MAX: usize = 16384;
 /// Position fixes kept on the odometer: at 10 Hz over six minutes, far more than a segment
 /// (its midpoint is looked up once the segment has ended).
@@ -145,7 +145,9 @@ impl WholeCar {
             });
         }
         let seg = segmenter_for(segment_m)?;
-        let span = wheelbase_m + BEHIND_MARGIN_M;
+        // A front wheel's newest evidence is a wheelbase and the read-ahead beyond the position
+        // fused; the fusion looks back from there.
+        let span = wheelbase_m + FUSE_LEAD_M + FUSE_LOOKBACK_M + BEHIND_MARGIN_M;
         Ok(WholeCar {
             wheelbase_m,
             corners: corners.clamp(1, MAX_CORNERS),
@@ -422,12 +424,13 @@ impl WholeCar {
                 distance_m: rs.distance_m,
             });
         }
-        // Every front-axle position the other corners have passed is complete.
-        let passed = self.reach_m[1..self.corners]
+        // A front-axle position is complete once every corner is `FUSE_LEAD_M` past it: the
+        // fusion reads that far ahead (the same answer as offline, where all is known).
+        let passed = self.reach_m[..self.corners]
             .iter()
             .fold(f64::INFINITY, |m, r| m.min(*r));
         while let Some(p) = self.pending.front().copied() {
-            if p.distance_m > passed {
+            if p.distance_m + FUSE_LEAD_M > passed {
                 break;
             }
             self.pending.pop_front();
@@ -452,15 +455,15 @@ impl WholeCar {
             (s.lat_deg, s.lon_deg) = (lat, lon);
             s.flags |= vehicle_flags::POSITION;
         }
-        if let Some((k, mask)) = fused_coordinate(
+        if let Some(f) = fuse(
             &self.evidence[..self.corners],
             p.distance_m,
             FUSE_TOLERANCE_M,
-        ) && let Some(class) = class_of_coordinate(k)
-        {
-            s.class = class_to_wire(Some(wire::wire_class(class)));
-            s.gd_n0_m3 = gd_at_class_coordinate(k);
-            s.corners = mask as u8;
+            FUSE_LEAD_M,
+        ) {
+            s.class = class_to_wire(Some(wire::wire_class(f.class)));
+            s.gd_n0_m3 = gd_at_class_coordinate(f.coordinate);
+            s.corners = f.corners as u8;
             s.flags |= vehicle_flags::CLASS;
         } else {
             s.class = CLASS_NONE;
@@ -729,7 +732,7 @@ mod tests {
         let mut out = Vec::new();
         let mut segs = Vec::new();
         let n = 4000u64; // 200 m
-        let gd = [2.56e-4, 2.56e-4, 1.024e-3, 1.024e-3]; // C, C, D, D: mean C/D
+        let gd = [2.56e-4, 1.024e-3, 1.024e-3, 1.024e-3]; // C, D, D, D: D
         for k in 0..n {
             for corner in Corner::ALL {
                 let rs = RoadState {
@@ -746,8 +749,9 @@ mod tests {
                 car.on_state(corner, &rs, &mut |s| segs.push(s), &mut |s| out.push(s));
             }
         }
-        // Released once the rears have passed: all but the last wheelbase (54 samples).
-        let behind = (L / (v * DT)).ceil() as usize;
+        // Released once every corner is the fusion's read-ahead past: all but the last
+        // wheelbase and read-ahead (174 samples).
+        let behind = ((L + FUSE_LEAD_M) / (v * DT)).ceil() as usize;
         assert!(
             out.len() + behind + 1 >= n as usize && out.len() < n as usize,
             "{}",
@@ -758,7 +762,8 @@ mod tests {
         assert_eq!(s.corners, 0b1111);
         assert_ne!(s.flags & vehicle_flags::REAR_CONFIRMED, 0);
         assert_eq!(s.class, 3, "{s:?}");
-        assert!(s.gd_n0_m3 > 2.56e-4 && s.gd_n0_m3 < 1.024e-3);
+        // The coordinate of the three that voted D (the fourth, C, is outvoted).
+        assert!((s.gd_n0_m3 / (1.024e-3 * 1.1) - 1.0).abs() < 1e-9, "{s:?}");
         // The front axle's end sends the rest unconfirmed, then the marker.
         let end = RoadState {
             seq: n,
@@ -826,7 +831,7 @@ mod tests {
             }
         }
         // The front axle's position at every state, to a millimetre of latitude.
-        assert!(out.len() > 1900);
+        assert!(out.len() > 1800, "{}", out.len());
         for s in &out {
             assert_ne!(s.flags & vehicle_flags::POSITION, 0);
             let err_m = (s.lat_deg - lat_of(s.distance_m)).abs() * 111_195.0;
@@ -892,6 +897,59 @@ mod tests {
             let err_m = (car.position_at(x).unwrap().0 - lat_of(x)).abs() * 111_195.0;
             assert!(err_m < 1e-3, "{err_m} m at {x} m");
         }
+    }
+
+    #[test]
+    fn the_live_vehicle_class_is_the_offline_one() {
+        use roadprof_estimator::preview::fused_class;
+        // B up to 100 m of road, then D; the corners see the change 0, 3, 8 and 12 m late.
+        let late = [0.0, 3.0, 8.0, 12.0];
+        let gd = |c: usize, road_x: f64| {
+            if road_x >= 100.0 + late[c] {
+                1.024e-3
+            } else {
+                6.4e-5
+            }
+        };
+        let mut car = WholeCar::new(L, 4, 0.0).unwrap();
+        let mut offline: [CornerEvidence; 4] = Default::default();
+        let v = 12.0;
+        let mut out = Vec::new();
+        for k in 0..4000u64 {
+            for corner in Corner::ALL {
+                let distance_m = v * k as f64 * DT;
+                let road_x = distance_m - if corner.is_rear() { L } else { 0.0 };
+                let rs = RoadState {
+                    seq: k,
+                    t_s: k as f64 * DT,
+                    v_mps: v,
+                    distance_m,
+                    gd_n0_m3: gd(corner.index(), road_x),
+                    corner: corner as u8,
+                    flags: estimate_flags::VALID,
+                    ..RoadState::default()
+                };
+                offline[corner.index()].push(road_x, rs.gd_n0_m3);
+                car.on_state(corner, &rs, &mut |_| {}, &mut |s| out.push(s));
+            }
+        }
+        let confirmed: Vec<&VehicleState> = out
+            .iter()
+            .filter(|s| s.flags & vehicle_flags::REAR_CONFIRMED != 0)
+            .collect();
+        assert!(confirmed.len() > 3000, "{}", confirmed.len());
+        let mut switched = None;
+        for s in confirmed {
+            let want = fused_class(&offline, s.distance_m, FUSE_TOLERANCE_M)
+                .map(|c| class_to_wire(Some(wire::wire_class(c))));
+            assert_eq!(Some(s.class), want, "at {} m", s.distance_m);
+            if s.class == 3 && switched.is_none() {
+                switched = Some(s.distance_m);
+            }
+        }
+        // The vehicle changes with the first corner, not the latest.
+        let at = switched.unwrap();
+        assert!((100.0..100.1).contains(&at), "{at}");
     }
 
     #[test]
