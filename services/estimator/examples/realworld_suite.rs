@@ -6,7 +6,7 @@
 //!     [--quick] [--seeds N] [--cars sedan,suv,compact,inove] [--conditions urban,highway,...]
 //!     [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--first-seed N]
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
-//!     [--by-distance]
+//!     [--by-distance] [--by-change]
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
@@ -509,7 +509,32 @@ struct Tally {
     event_right: u64,
     /// (scored samples, misclassified) by distance into the stretch: < 2, 5, 10, 25, 50 m, rest.
     diag: [[u64; 2]; 6],
+    /// `--by-change`: per step direction of the nearest class change (0 up = rougher after it,
+    /// 1 down) and signed distance bin to it ([`CHANGE_BINS`]): (scored, misclassified,
+    /// misclassified as the class on the other side of the change).
+    by_change: [[[u64; 3]; CHANGE_BINS.len()]; 2],
+    /// `--by-change`: (scored, misclassified, estimate below the truth) by speed bin
+    /// ([`SPEED_BINS`]), far (> 25 m) from any change.
+    by_speed: [[u64; 3]; SPEED_BINS.len()],
 }
+
+/// Upper edges of the signed distance bins to the nearest class change, m (negative = before).
+const CHANGE_BINS: [f64; 12] = [
+    -25.0,
+    -10.0,
+    -5.0,
+    -2.0,
+    0.0,
+    2.0,
+    5.0,
+    10.0,
+    25.0,
+    50.0,
+    100.0,
+    f64::INFINITY,
+];
+/// Upper edges of the speed bins, m/s.
+const SPEED_BINS: [f64; 4] = [3.0, 8.0, 14.0, f64::INFINITY];
 
 impl Tally {
     fn add(&mut self, o: &Tally) {
@@ -524,6 +549,18 @@ impl Tally {
         for i in 0..6 {
             self.diag[i][0] += o.diag[i][0];
             self.diag[i][1] += o.diag[i][1];
+        }
+        for (a, b) in self.by_change.iter_mut().zip(&o.by_change) {
+            for (a, b) in a.iter_mut().zip(b) {
+                for (a, b) in a.iter_mut().zip(b) {
+                    *a += b;
+                }
+            }
+        }
+        for (a, b) in self.by_speed.iter_mut().zip(&o.by_speed) {
+            for (a, b) in a.iter_mut().zip(b) {
+                *a += b;
+            }
         }
     }
 }
@@ -568,11 +605,55 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
         within_one: count(ev.within_one_class),
         ..Tally::default()
     };
+    // Class changes along the drive: (distance, class before, class after).
+    let mut changes: Vec<(f64, IsoClass, IsoClass)> = Vec::new();
+    let mut last: Option<IsoClass> = None;
+    for s in &drive.samples {
+        let Some(c) = s.class_true else { continue };
+        if let Some(p) = last
+            && p != c
+        {
+            changes.push((plan.drive.distance_at(s.m.t_s), p, c));
+        }
+        last = Some(c);
+    }
     let mut prev_st: Option<*const roadprof_estimator::sim::road_ifft::Stretch> = None;
     let mut x_change = 0.0;
     for (s, e) in drive.samples.iter().zip(est) {
         let Some(truth) = s.class_true else { continue };
         let x = plan.drive.distance_at(s.m.t_s);
+        if !changes.is_empty() && (s.m.v_mps.abs() >= 1.0) {
+            let i = changes.partition_point(|c| c.0 <= x);
+            let near = [i.checked_sub(1), (i < changes.len()).then_some(i)]
+                .into_iter()
+                .flatten()
+                .min_by(|&a, &b| {
+                    (changes[a].0 - x)
+                        .abs()
+                        .total_cmp(&(changes[b].0 - x).abs())
+                });
+            if let Some(k) = near {
+                let (xc, before, after) = changes[k];
+                let d = x - xc;
+                let dir = usize::from(after < before);
+                let bin = CHANGE_BINS.iter().position(|&b| d < b).unwrap_or(0);
+                let other = if d < 0.0 { after } else { before };
+                let cell = &mut t.by_change[dir][bin];
+                cell[0] += 1;
+                cell[1] += u64::from(e.roughness.class != Some(truth));
+                cell[2] += u64::from(e.roughness.class == Some(other));
+                if d.abs() > 25.0 {
+                    let sb = SPEED_BINS
+                        .iter()
+                        .position(|&b| s.m.v_mps.abs() < b)
+                        .unwrap_or(0);
+                    let c = &mut t.by_speed[sb];
+                    c[0] += 1;
+                    c[1] += u64::from(e.roughness.class != Some(truth));
+                    c[2] += u64::from(e.roughness.class.is_some_and(|c| c < truth));
+                }
+            }
+        }
         if let Some(st) = plan.drive.road.stretch_at(x) {
             let p = st as *const _;
             if prev_st != Some(p) {
@@ -766,6 +847,9 @@ struct Args {
     /// `--by-distance`: print the misclassified share by distance into the stretch (how much
     /// of the error is detection delay after a change and how much is the stable stretch).
     by_distance: bool,
+    /// `--by-change`: print the misclassified share by signed distance to the nearest class
+    /// change, up and down steps apart, and far from changes by speed.
+    by_change: bool,
     cars: Vec<String>,
     conditions: Option<Vec<String>>,
     duration_s: Option<f64>,
@@ -783,6 +867,7 @@ fn parse_args() -> Res<Args> {
         seeds: 5,
         first_seed: 1,
         by_distance: false,
+        by_change: false,
         cars: PRESET_NAMES.iter().map(|s| s.to_string()).collect(),
         conditions: None,
         duration_s: None,
@@ -809,6 +894,7 @@ fn parse_args() -> Res<Args> {
                 seeds_given = true;
             }
             "--by-distance" => a.by_distance = true,
+            "--by-change" => a.by_change = true,
             "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
             "--spatial" => {
                 // KEY=VALUE on the spatial classifier's settings (a JSON value), e.g.
@@ -849,7 +935,7 @@ fn parse_args() -> Res<Args> {
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
                      [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M] \
-                     [--first-seed N] [--spatial KEY=VALUE] [--by-distance]"
+                     [--first-seed N] [--spatial KEY=VALUE] [--by-distance] [--by-change]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
@@ -1038,6 +1124,77 @@ fn real_main() -> Res<()> {
                 all.diag
                     .iter()
                     .map(|d| format!("{:4.0}", 100.0 * d[1] as f64 / tot.max(1) as f64))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            );
+        }
+        if args.by_change {
+            let tot: u64 = all.by_change.iter().flatten().map(|c| c[1]).sum();
+            eprintln!(
+                "{:15} by signed distance to the nearest class change, bins < {:?} m; all scored {} errors {} ({:.2} %)",
+                cond.name,
+                CHANGE_BINS,
+                all.by_change.iter().flatten().map(|c| c[0]).sum::<u64>(),
+                tot,
+                100.0 * tot as f64
+                    / all
+                        .by_change
+                        .iter()
+                        .flatten()
+                        .map(|c| c[0])
+                        .sum::<u64>()
+                        .max(1) as f64
+            );
+            for (dir, name) in [(0, "up  "), (1, "down")] {
+                let row = &all.by_change[dir];
+                eprintln!(
+                    "  {name} err %   {}",
+                    row.iter()
+                        .map(|c| format!("{:6.1}", 100.0 * c[1] as f64 / c[0].max(1) as f64))
+                        .collect::<Vec<_>>()
+                        .join("")
+                );
+                eprintln!(
+                    "  {name} share % {}",
+                    row.iter()
+                        .map(|c| format!("{:6.1}", 100.0 * c[1] as f64 / tot.max(1) as f64))
+                        .collect::<Vec<_>>()
+                        .join("")
+                );
+                eprintln!(
+                    "  {name} other%  {}",
+                    row.iter()
+                        .map(|c| format!("{:6.1}", 100.0 * c[2] as f64 / c[1].max(1) as f64))
+                        .collect::<Vec<_>>()
+                        .join("")
+                );
+            }
+            eprintln!(
+                "  far from changes (> 25 m) by speed < {:?} m/s: err % {} | share of scored % {} | errors below truth % {}",
+                SPEED_BINS,
+                all.by_speed
+                    .iter()
+                    .map(|c| format!("{:5.1}", 100.0 * c[1] as f64 / c[0].max(1) as f64))
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                all.by_speed
+                    .iter()
+                    .map(|c| format!(
+                        "{:5.1}",
+                        100.0 * c[0] as f64
+                            / all
+                                .by_change
+                                .iter()
+                                .flatten()
+                                .map(|c| c[0])
+                                .sum::<u64>()
+                                .max(1) as f64
+                    ))
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                all.by_speed
+                    .iter()
+                    .map(|c| format!("{:5.1}", 100.0 * c[2] as f64 / c[1].max(1) as f64))
                     .collect::<Vec<_>>()
                     .join(" ")
             );

@@ -63,8 +63,10 @@
 //!
 //! # Short events
 //! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
-//! segment's level by more than the Gamma quantile at `event_false_per_km` is held back. If the
-//! run of such blocks ends within `event_max_m` it was a short event: its blocks never enter the
+//! segment's level by more than the Gamma quantile at `event_false_per_km` is held back; the run
+//! goes on while the next blocks stay above the square root of that factor (hysteresis, so that
+//! the first metres of a much rougher road are not cut into false events). If the run of such
+//! blocks ends within `event_max_m` it was a short event: its blocks never enter the
 //! fit or the change detector, every octave skips its settling length after it, and the event is
 //! reported on the first decided sample at or after its start: kind, height (from the road
 //! estimate: the extreme deviation from the straight line through the heights just before and
@@ -875,6 +877,8 @@ pub struct SpatialDesign {
     thresholds: Vec<f64>,
     /// Factor over the segment's level that makes a block an outlier.
     event_factor: f64,
+    /// Factor over the segment's level below which a block ends a held run (√event_factor).
+    event_end_factor: f64,
     /// Blocks kept in the ring.
     ring_blocks: usize,
     /// Grid heights kept for an event's size.
@@ -1019,6 +1023,13 @@ impl SpatialDesign {
             // exponential, P(E > q·mean) = e^-q): a Gamma tail at the blocks' mean shape κ
             // would flag the band-pass road's own peaks several times per km.
             event_factor: -alpha_event.ln(),
+            // Hysteresis: a held run goes on while its blocks are nearer (in log) to the outlier
+            // level than to the segment's. Ending it at the first block under the outlier level
+            // cut the first metres of a rougher road into false events (one-block energies
+            // are about exponential, so a road 16 times rougher has a block under 7.6 times
+            // the old level every few metres): each false event threw its blocks away and
+            // restarted every octave's settling, delaying the change by up to 30 m.
+            event_end_factor: (-alpha_event.ln()).sqrt(),
             settings: s,
             ring_blocks,
             zring_len,
@@ -1635,7 +1646,13 @@ impl SpatialClassifier {
         let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
         let outlier = seg.gd > 0.0 && evidence && {
             let (g, k) = self.block_level(&b, seg.wi, event_mask);
-            k > 0.0 && g > self.design.event_factor * seg.gd
+            // A run, once started, needs less to go on (see `event_end_factor`).
+            let f = if self.held_len > 0 {
+                self.design.event_end_factor
+            } else {
+                self.design.event_factor
+            };
+            k > 0.0 && g > f * seg.gd
         };
         if outlier && self.design.held_max > 0 {
             if self.held_len < self.design.held_max {
