@@ -59,7 +59,10 @@
 //! on the current segment's blocks, so it re-converges within a few metres after a change and
 //! averages `max_average_m` on a stable stretch. Samples behind the detected change point (inside
 //! the look-ahead) are decided with the previous segment's estimate, so the look-ahead moves the
-//! decision boundary back onto the change.
+//! decision boundary back onto the change. A shift whose ratio passes only a lower, provisional
+//! threshold (`provisional_false_alarms_per_km`) decides the look-ahead's samples after its split
+//! with the level fitted there, without restarting the segment: a real change is switched to a
+//! few metres earlier, and a false one costs a few metres of decisions, not the segment's fit.
 //!
 //! # Short events
 //! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
@@ -165,6 +168,15 @@ pub struct SpatialClassifierSettings {
     pub history_m: f64,
     /// Tolerated false change detections per km of road without changes (default 1).
     pub false_alarms_per_km: f64,
+    /// Tolerated false provisional changes per km (default 30; 0 = none). A level shift whose
+    /// ratio passes this lower threshold but not the change threshold decides the samples
+    /// after its split that are still in the look-ahead, without restarting the segment (so a
+    /// false one costs a few metres of decisions, not the segment's waviness fit); it is dropped
+    /// at the next block unless seen again, and a confirmed change replaces it. The
+    /// realworld_suite example (docs/results.md) measured +0.2 to +0.4 points at urban speeds;
+    /// lowering `false_alarms_per_km` itself to 30 gained less on centre (+0.3) and loses at
+    /// higher rates (200: −0.4 centre, −0.8 waviness).
+    pub provisional_false_alarms_per_km: f64,
     /// Distance that must be covered after the start of a segment before it is decided, m
     /// (default 2: at least two blocks).
     pub min_average_m: f64,
@@ -220,6 +232,7 @@ impl Default for SpatialClassifierSettings {
             waviness_prior_sd: 0.15,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
+            provisional_false_alarms_per_km: 30.0,
             min_average_m: 2.0,
             lookahead_s: 0.45,
             min_speed_mps: 1.0,
@@ -323,6 +336,15 @@ impl SpatialClassifierSettings {
             1e3,
             "1e-9 .. 1000 per km",
         )?;
+        if self.provisional_false_alarms_per_km != 0.0 {
+            check_range(
+                "provisional_false_alarms_per_km",
+                self.provisional_false_alarms_per_km,
+                self.false_alarms_per_km,
+                1e3,
+                "0 (none) or false_alarms_per_km .. 1000 per km",
+            )?;
+        }
         check_range(
             "min_average_m",
             self.min_average_m,
@@ -875,6 +897,8 @@ pub struct SpatialDesign {
     held_max: usize,
     /// χ² threshold by number of candidate splits (index = count).
     thresholds: Vec<f64>,
+    /// The provisional changes' χ² threshold by number of candidate splits (empty = none).
+    provisional_thresholds: Vec<f64>,
     /// Factor over the segment's level that makes a block an outlier.
     event_factor: f64,
     /// Factor over the segment's level below which a block ends a held run (√event_factor).
@@ -921,6 +945,10 @@ pub struct SpatialClassifier {
     /// Absolute index of the next block.
     n_blocks: usize,
     segments: [Segment; 4],
+    /// A level shift the change test sees above the provisional threshold but not above the
+    /// change threshold: decides the samples from its split on while it lasts (see
+    /// `provisional_false_alarms_per_km`).
+    provisional: Option<Segment>,
     /// Blocks held back as a possible short event.
     held: [Block; MAX_HELD],
     held_len: usize,
@@ -967,13 +995,21 @@ impl SpatialDesign {
         }
         .max(2);
         let w_blocks = ((s.waviness_window_m / s.block_m).round() as usize).max(1);
-        let alpha_block = (s.false_alarms_per_km * s.block_m / 1000.0).min(0.5);
-        let thresholds = (0..=hist_blocks)
-            .map(|n| {
-                let a = alpha_block / n.max(1) as f64;
-                normal_quantile(a / 2.0).powi(2)
-            })
-            .collect();
+        let chi2_table = |per_km: f64| -> Vec<f64> {
+            let alpha_block = (per_km * s.block_m / 1000.0).min(0.5);
+            (0..=hist_blocks)
+                .map(|n| {
+                    let a = alpha_block / n.max(1) as f64;
+                    normal_quantile(a / 2.0).powi(2)
+                })
+                .collect()
+        };
+        let thresholds = chi2_table(s.false_alarms_per_km);
+        let provisional_thresholds = if s.provisional_false_alarms_per_km > 0.0 {
+            chi2_table(s.provisional_false_alarms_per_km)
+        } else {
+            Vec::new()
+        };
         let alpha_event = (s.event_false_per_km * s.block_m / 1000.0).min(0.5);
         let welch = match s.mode {
             SpatialMode::SlopeEnergy => None,
@@ -1019,6 +1055,7 @@ impl SpatialDesign {
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
             held_max,
             thresholds,
+            provisional_thresholds,
             // The heaviest tail a block's energy can have is one complex degree of freedom (an
             // exponential, P(E > q·mean) = e^-q): a Gamma tail at the blocks' mean shape κ
             // would flag the band-pass road's own peaks several times per km.
@@ -1091,6 +1128,7 @@ impl SpatialClassifier {
             seg_start: 0,
             n_blocks: 0,
             segments: [Segment::default(); 4],
+            provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
             zring: vec![(f64::NAN, 0.0); d.zring_len],
@@ -1539,11 +1577,34 @@ impl SpatialClassifier {
     }
 
     /// Ends the change test: restarts the segment at the best split if its ratio exceeds the
-    /// threshold; true when it did (the old segment's final fit is then due).
+    /// threshold; true when it did (the old segment's final fit is then due). Under it but
+    /// above the provisional threshold, the split's level becomes the provisional decision.
     fn change_test_decide(&mut self) -> bool {
         let sc = self.block_work.scan;
         let h = self.design.thresholds[(sc.n - 1).min(self.design.thresholds.len() - 1)];
+        self.provisional = None;
         if !(sc.best > h && sc.best_j > 0) {
+            let hp = self.design.provisional_thresholds.get(sc.n - 1).copied();
+            if let Some(hp) = hp
+                && sc.best > hp
+                && sc.best_j > 0
+            {
+                // The level after the split, each octave once its filter has settled there
+                // (none in its first metres: then no provisional decision).
+                let split = sc.start + sc.best_j;
+                let x_split = self.block(split - self.oldest_abs()).x_start;
+                let (gd, oct_lo, oct_hi) =
+                    self.level(&self.pool(split, self.n_blocks, x_split), sc.wi);
+                if gd > 0.0 {
+                    self.provisional = Some(Segment {
+                        x_start: x_split,
+                        gd,
+                        wi: sc.wi,
+                        oct_lo,
+                        oct_hi,
+                    });
+                }
+            }
             return false;
         }
         let oldest_abs = self.oldest_abs();
@@ -1985,7 +2046,12 @@ impl SpatialClassifier {
             return unknown;
         }
         // The newest decided segment that starts at or before x: segments are newest first.
-        let Some(seg) = self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start) else {
+        // A provisional change, if any, is newer than every segment.
+        let provisional = self.provisional.filter(|p| p.gd > 0.0 && x >= p.x_start);
+        let Some(seg) = provisional
+            .as_ref()
+            .or_else(|| self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start))
+        else {
             return unknown;
         };
         let key = (seg.gd.to_bits(), seg.wi, seg.oct_lo, seg.oct_hi);
