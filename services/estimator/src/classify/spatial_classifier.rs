@@ -138,10 +138,16 @@ pub struct SpatialClassifierSettings {
     /// bound in use is the larger of this and `min_temporal_body_ratio` × the car's body mode.
     pub min_temporal_hz: f64,
     /// Lowest temporal frequency of an octave's lower edge as a fraction of the car's body-mode
-    /// frequency (default 0.35; 0.48 Hz for the full-size presets, 1.3 Hz for the 1:5 rig car). Far below the body mode the road estimate loses power (the
-    /// body follows the road and the observer has little to go on), which reads as a flatter
-    /// spectrum: on the 1:5 rig car (body mode 3.6 Hz) a fixed 0.5 Hz gave w 0.2–0.4 too low on
-    /// w = 2 roads. Dynamic similarity says the bound scales with the car, not in hertz.
+    /// frequency (default 0.8; 1.1 Hz for the full-size presets, 2.9 Hz for the 1:5 rig car).
+    /// Below the body mode the road estimate loses power (the body follows the road and the
+    /// observer has little to go on), which reads as a flatter spectrum and, extrapolated to
+    /// n0, a level too low: on the 1:5 rig car (body mode 3.6 Hz) a fixed 0.5 Hz gave w 0.2–0.4
+    /// too low on w = 2 roads. Dynamic similarity says the bound scales with the car, not in
+    /// hertz. The realworld_suite example (self-calibrated cars, docs/results.md) measured the
+    /// rig car's exact % on in-class roads 79 / 82 / 86 / 87 / 89 at 0.35 / 0.45 / 0.6 / 0.8 /
+    /// 1.0 (urban 78 → 86 at 0.8); the full-size cars move within −0.8 … +0.7 points over that
+    /// range (at 0.8 their lowest octave, 1/16–1/8 cycles/m, is used above 65 km/h, the next
+    /// above 32 km/h).
     pub min_temporal_body_ratio: f64,
     /// Body-mode frequency of the car, Hz (0 = unknown: only `min_temporal_hz` applies). Taken
     /// from the vehicle file, so not read from settings files.
@@ -224,7 +230,7 @@ impl Default for SpatialClassifierSettings {
             band_cycles_per_m: (1.0 / 16.0, 2.0),
             max_cycles_per_sample: 0.375,
             min_temporal_hz: 0.5,
-            min_temporal_body_ratio: 0.35,
+            min_temporal_body_ratio: 0.8,
             body_mode_hz: 0.0,
             block_m: 1.0,
             max_average_m: 50.0,
