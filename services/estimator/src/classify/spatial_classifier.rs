@@ -155,11 +155,14 @@ pub struct SpatialClassifierSettings {
     pub body_mode_hz: f64,
     /// Block length of the slope-energy statistic, m (default 1).
     pub block_m: f64,
-    /// Longest average of the level on a stable stretch, m (default 50). The change detector,
+    /// Longest average of the level on a stable stretch, m (default 75). The change detector,
     /// not this cap, is what follows class changes; the cap only bounds how long a gradual drift
     /// of roughness is smoothed. Longer averages pay on roads whose Gd(n0) lies near a class
     /// limit: on simulated roads with Gd(n0) log-uniform inside each class, 15 m gave 84–92 %,
-    /// 50–60 m 90–97 % (at the geometric means both give 98–99.5 %).
+    /// 50–60 m 90–97 % (at the geometric means both give 98–99.5 %). With the provisional
+    /// changes and the low edge at 0.8 × the body mode, the realworld_suite example measured
+    /// 75 m against 50 m: in-class +0.6, urban +0.3, highway +0.3, anything +0.3 points, the
+    /// rest within ±0.05; 100 m: the same within 0.15, anything +0.05 more.
     pub max_average_m: f64,
     /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
     pub waviness_window_m: f64,
@@ -233,7 +236,7 @@ impl Default for SpatialClassifierSettings {
             min_temporal_body_ratio: 0.8,
             body_mode_hz: 0.0,
             block_m: 1.0,
-            max_average_m: 50.0,
+            max_average_m: 75.0,
             waviness_window_m: 200.0,
             waviness_prior_sd: 0.15,
             history_m: 60.0,
