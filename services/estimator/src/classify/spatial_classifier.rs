@@ -59,12 +59,17 @@
 //! on the current segment's blocks, so it re-converges within a few metres after a change and
 //! averages `max_average_m` on a stable stretch. Samples behind the detected change point (inside
 //! the look-ahead) are decided with the previous segment's estimate, so the look-ahead moves the
-//! decision boundary back onto the change.
+//! decision boundary back onto the change. A shift whose ratio passes only a lower, provisional
+//! threshold (`provisional_false_alarms_per_km`) decides the look-ahead's samples after its split
+//! with the level fitted there, without restarting the segment: a real change is switched to a
+//! few metres earlier, and a false one costs a few metres of decisions, not the segment's fit.
 //!
 //! # Short events
 //! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
-//! segment's level by more than the Gamma quantile at `event_false_per_km` is held back. If the
-//! run of such blocks ends within `event_max_m` it was a short event: its blocks never enter the
+//! segment's level by more than the Gamma quantile at `event_false_per_km` is held back; the run
+//! goes on while the next blocks stay above the square root of that factor (hysteresis, so that
+//! the first metres of a much rougher road are not cut into false events). If the run of such
+//! blocks ends within `event_max_m` it was a short event: its blocks never enter the
 //! fit or the change detector, every octave skips its settling length after it, and the event is
 //! reported on the first decided sample at or after its start: kind, height (from the road
 //! estimate: the extreme deviation from the straight line through the heights just before and
@@ -133,10 +138,16 @@ pub struct SpatialClassifierSettings {
     /// bound in use is the larger of this and `min_temporal_body_ratio` × the car's body mode.
     pub min_temporal_hz: f64,
     /// Lowest temporal frequency of an octave's lower edge as a fraction of the car's body-mode
-    /// frequency (default 0.35; 0.48 Hz for the full-size presets, 1.3 Hz for the 1:5 rig car). Far below the body mode the road estimate loses power (the
-    /// body follows the road and the observer has little to go on), which reads as a flatter
-    /// spectrum: on the 1:5 rig car (body mode 3.6 Hz) a fixed 0.5 Hz gave w 0.2–0.4 too low on
-    /// w = 2 roads. Dynamic similarity says the bound scales with the car, not in hertz.
+    /// frequency (default 0.8; 1.1 Hz for the full-size presets, 2.9 Hz for the 1:5 rig car).
+    /// Below the body mode the road estimate loses power (the body follows the road and the
+    /// observer has little to go on), which reads as a flatter spectrum and, extrapolated to
+    /// n0, a level too low: on the 1:5 rig car (body mode 3.6 Hz) a fixed 0.5 Hz gave w 0.2–0.4
+    /// too low on w = 2 roads. Dynamic similarity says the bound scales with the car, not in
+    /// hertz. The realworld_suite example (self-calibrated cars, docs/results.md) measured the
+    /// rig car's exact % on in-class roads 79 / 82 / 86 / 87 / 89 at 0.35 / 0.45 / 0.6 / 0.8 /
+    /// 1.0 (urban 78 → 86 at 0.8); the full-size cars move within −0.8 … +0.7 points over that
+    /// range (at 0.8 their lowest octave, 1/16–1/8 cycles/m, is used above 65 km/h, the next
+    /// above 32 km/h).
     pub min_temporal_body_ratio: f64,
     /// Body-mode frequency of the car, Hz (0 = unknown: only `min_temporal_hz` applies). Taken
     /// from the vehicle file, so not read from settings files.
@@ -144,11 +155,14 @@ pub struct SpatialClassifierSettings {
     pub body_mode_hz: f64,
     /// Block length of the slope-energy statistic, m (default 1).
     pub block_m: f64,
-    /// Longest average of the level on a stable stretch, m (default 50). The change detector,
+    /// Longest average of the level on a stable stretch, m (default 75). The change detector,
     /// not this cap, is what follows class changes; the cap only bounds how long a gradual drift
     /// of roughness is smoothed. Longer averages pay on roads whose Gd(n0) lies near a class
     /// limit: on simulated roads with Gd(n0) log-uniform inside each class, 15 m gave 84–92 %,
-    /// 50–60 m 90–97 % (at the geometric means both give 98–99.5 %).
+    /// 50–60 m 90–97 % (at the geometric means both give 98–99.5 %). With the provisional
+    /// changes and the low edge at 0.8 × the body mode, the realworld_suite example measured
+    /// 75 m against 50 m: in-class +0.6, urban +0.3, highway +0.3, anything +0.3 points, the
+    /// rest within ±0.05; 100 m: the same within 0.15, anything +0.05 more.
     pub max_average_m: f64,
     /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
     pub waviness_window_m: f64,
@@ -163,6 +177,15 @@ pub struct SpatialClassifierSettings {
     pub history_m: f64,
     /// Tolerated false change detections per km of road without changes (default 1).
     pub false_alarms_per_km: f64,
+    /// Tolerated false provisional changes per km (default 30; 0 = none). A level shift whose
+    /// ratio passes this lower threshold but not the change threshold decides the samples
+    /// after its split that are still in the look-ahead, without restarting the segment (so a
+    /// false one costs a few metres of decisions, not the segment's waviness fit); it is dropped
+    /// at the next block unless seen again, and a confirmed change replaces it. The
+    /// realworld_suite example (docs/results.md) measured +0.2 to +0.4 points at urban speeds;
+    /// lowering `false_alarms_per_km` itself to 30 gained less on centre (+0.3) and loses at
+    /// higher rates (200: −0.4 centre, −0.8 waviness).
+    pub provisional_false_alarms_per_km: f64,
     /// Distance that must be covered after the start of a segment before it is decided, m
     /// (default 2: at least two blocks).
     pub min_average_m: f64,
@@ -210,14 +233,15 @@ impl Default for SpatialClassifierSettings {
             band_cycles_per_m: (1.0 / 16.0, 2.0),
             max_cycles_per_sample: 0.375,
             min_temporal_hz: 0.5,
-            min_temporal_body_ratio: 0.35,
+            min_temporal_body_ratio: 0.8,
             body_mode_hz: 0.0,
             block_m: 1.0,
-            max_average_m: 50.0,
+            max_average_m: 75.0,
             waviness_window_m: 200.0,
             waviness_prior_sd: 0.15,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
+            provisional_false_alarms_per_km: 30.0,
             min_average_m: 2.0,
             lookahead_s: 0.45,
             min_speed_mps: 1.0,
@@ -321,6 +345,15 @@ impl SpatialClassifierSettings {
             1e3,
             "1e-9 .. 1000 per km",
         )?;
+        if self.provisional_false_alarms_per_km != 0.0 {
+            check_range(
+                "provisional_false_alarms_per_km",
+                self.provisional_false_alarms_per_km,
+                self.false_alarms_per_km,
+                1e3,
+                "0 (none) or false_alarms_per_km .. 1000 per km",
+            )?;
+        }
         check_range(
             "min_average_m",
             self.min_average_m,
@@ -873,8 +906,12 @@ pub struct SpatialDesign {
     held_max: usize,
     /// χ² threshold by number of candidate splits (index = count).
     thresholds: Vec<f64>,
+    /// The provisional changes' χ² threshold by number of candidate splits (empty = none).
+    provisional_thresholds: Vec<f64>,
     /// Factor over the segment's level that makes a block an outlier.
     event_factor: f64,
+    /// Factor over the segment's level below which a block ends a held run (√event_factor).
+    event_end_factor: f64,
     /// Blocks kept in the ring.
     ring_blocks: usize,
     /// Grid heights kept for an event's size.
@@ -917,6 +954,10 @@ pub struct SpatialClassifier {
     /// Absolute index of the next block.
     n_blocks: usize,
     segments: [Segment; 4],
+    /// A level shift the change test sees above the provisional threshold but not above the
+    /// change threshold: decides the samples from its split on while it lasts (see
+    /// `provisional_false_alarms_per_km`).
+    provisional: Option<Segment>,
     /// Blocks held back as a possible short event.
     held: [Block; MAX_HELD],
     held_len: usize,
@@ -963,13 +1004,21 @@ impl SpatialDesign {
         }
         .max(2);
         let w_blocks = ((s.waviness_window_m / s.block_m).round() as usize).max(1);
-        let alpha_block = (s.false_alarms_per_km * s.block_m / 1000.0).min(0.5);
-        let thresholds = (0..=hist_blocks)
-            .map(|n| {
-                let a = alpha_block / n.max(1) as f64;
-                normal_quantile(a / 2.0).powi(2)
-            })
-            .collect();
+        let chi2_table = |per_km: f64| -> Vec<f64> {
+            let alpha_block = (per_km * s.block_m / 1000.0).min(0.5);
+            (0..=hist_blocks)
+                .map(|n| {
+                    let a = alpha_block / n.max(1) as f64;
+                    normal_quantile(a / 2.0).powi(2)
+                })
+                .collect()
+        };
+        let thresholds = chi2_table(s.false_alarms_per_km);
+        let provisional_thresholds = if s.provisional_false_alarms_per_km > 0.0 {
+            chi2_table(s.provisional_false_alarms_per_km)
+        } else {
+            Vec::new()
+        };
         let alpha_event = (s.event_false_per_km * s.block_m / 1000.0).min(0.5);
         let welch = match s.mode {
             SpatialMode::SlopeEnergy => None,
@@ -1015,10 +1064,18 @@ impl SpatialDesign {
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
             held_max,
             thresholds,
+            provisional_thresholds,
             // The heaviest tail a block's energy can have is one complex degree of freedom (an
             // exponential, P(E > q·mean) = e^-q): a Gamma tail at the blocks' mean shape κ
             // would flag the band-pass road's own peaks several times per km.
             event_factor: -alpha_event.ln(),
+            // Hysteresis: a held run goes on while its blocks are nearer (in log) to the outlier
+            // level than to the segment's. Ending it at the first block under the outlier level
+            // cut the first metres of a rougher road into false events (one-block energies
+            // are about exponential, so a road 16 times rougher has a block under 7.6 times
+            // the old level every few metres): each false event threw its blocks away and
+            // restarted every octave's settling, delaying the change by up to 30 m.
+            event_end_factor: (-alpha_event.ln()).sqrt(),
             settings: s,
             ring_blocks,
             zring_len,
@@ -1080,6 +1137,7 @@ impl SpatialClassifier {
             seg_start: 0,
             n_blocks: 0,
             segments: [Segment::default(); 4],
+            provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
             zring: vec![(f64::NAN, 0.0); d.zring_len],
@@ -1528,11 +1586,34 @@ impl SpatialClassifier {
     }
 
     /// Ends the change test: restarts the segment at the best split if its ratio exceeds the
-    /// threshold; true when it did (the old segment's final fit is then due).
+    /// threshold; true when it did (the old segment's final fit is then due). Under it but
+    /// above the provisional threshold, the split's level becomes the provisional decision.
     fn change_test_decide(&mut self) -> bool {
         let sc = self.block_work.scan;
         let h = self.design.thresholds[(sc.n - 1).min(self.design.thresholds.len() - 1)];
+        self.provisional = None;
         if !(sc.best > h && sc.best_j > 0) {
+            let hp = self.design.provisional_thresholds.get(sc.n - 1).copied();
+            if let Some(hp) = hp
+                && sc.best > hp
+                && sc.best_j > 0
+            {
+                // The level after the split, each octave once its filter has settled there
+                // (none in its first metres: then no provisional decision).
+                let split = sc.start + sc.best_j;
+                let x_split = self.block(split - self.oldest_abs()).x_start;
+                let (gd, oct_lo, oct_hi) =
+                    self.level(&self.pool(split, self.n_blocks, x_split), sc.wi);
+                if gd > 0.0 {
+                    self.provisional = Some(Segment {
+                        x_start: x_split,
+                        gd,
+                        wi: sc.wi,
+                        oct_lo,
+                        oct_hi,
+                    });
+                }
+            }
             return false;
         }
         let oldest_abs = self.oldest_abs();
@@ -1635,7 +1716,13 @@ impl SpatialClassifier {
         let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
         let outlier = seg.gd > 0.0 && evidence && {
             let (g, k) = self.block_level(&b, seg.wi, event_mask);
-            k > 0.0 && g > self.design.event_factor * seg.gd
+            // A run, once started, needs less to go on (see `event_end_factor`).
+            let f = if self.held_len > 0 {
+                self.design.event_end_factor
+            } else {
+                self.design.event_factor
+            };
+            k > 0.0 && g > f * seg.gd
         };
         if outlier && self.design.held_max > 0 {
             if self.held_len < self.design.held_max {
@@ -1968,7 +2055,12 @@ impl SpatialClassifier {
             return unknown;
         }
         // The newest decided segment that starts at or before x: segments are newest first.
-        let Some(seg) = self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start) else {
+        // A provisional change, if any, is newer than every segment.
+        let provisional = self.provisional.filter(|p| p.gd > 0.0 && x >= p.x_start);
+        let Some(seg) = provisional
+            .as_ref()
+            .or_else(|| self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start))
+        else {
             return unknown;
         };
         let key = (seg.gd.to_bits(), seg.wi, seg.oct_lo, seg.oct_hi);
