@@ -569,10 +569,17 @@ impl<T: Message> DataSubscriber<T> {
 
     /// Consumes the pending wake-ups, then hands every buffered message to `f`, in order.
     /// Wake-ups are consumed first: a message that arrives meanwhile brings its own.
-    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, IpcError> {
+    pub fn drain(&self, f: impl FnMut(&T)) -> Result<usize, IpcError> {
         self.listener
             .try_wait(|_| {})
             .map_err(|e| IpcError::new("consume wake-ups", e))?;
+        self.receive_each(f)
+    }
+
+    /// Hands every buffered message to `f`, in order, leaving the wake-ups for the next
+    /// [`DataSubscriber::drain`]: cheap enough to call per message of another stream, to
+    /// catch up with this one in the middle of a long drain of that one.
+    pub fn receive_each(&self, mut f: impl FnMut(&T)) -> Result<usize, IpcError> {
         let mut n = 0;
         loop {
             match self.subscriber.receive() {

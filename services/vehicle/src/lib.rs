@@ -108,9 +108,9 @@ pub struct WholeCar {
     pending: VecDeque<Pending>,
     /// The car's position fixes on the front-left odometer.
     track: Track,
-    /// Fixes newer than the front-left estimates so far.
+    /// Fixes newer than the front-left states so far.
     fixes_waiting: VecDeque<Waiting>,
-    /// (t_s, odometer) of the latest front-left estimates, to place a fix between the two
+    /// (t_s, distance_m) of the latest front-left states, to place a fix between the two
     /// around its time (also one that comes a little late).
     front_history: VecDeque<(f64, f64)>,
     /// The front-left drive ended: the next fix starts a new track.
@@ -169,7 +169,7 @@ impl WholeCar {
     }
 
     /// A position fix from the acquisition (or the end of its drive): placed on the front-left
-    /// odometer once the estimates have reached its time.
+    /// odometer once the front-left states have reached its time.
     pub fn on_fix(&mut self, f: &PositionFix) {
         let w = if f.is_end_of_drive() {
             if std::mem::take(&mut self.fixes_closed_early) {
@@ -197,8 +197,8 @@ impl WholeCar {
         self.place_fixes();
     }
 
-    /// Places the waiting fixes up to the front-left estimates' time, each at the odometer
-    /// interpolated between the two estimates around it (a fix older than the history kept
+    /// Places the waiting fixes up to the front-left states' time, each at the odometer
+    /// interpolated between the two states around it (a fix older than the history kept
     /// goes to its oldest distance).
     fn place_fixes(&mut self) {
         let Some(&(t1, _)) = self.front_history.back() else {
@@ -276,9 +276,6 @@ impl WholeCar {
         let side = c % 2;
         if e.is_end_of_drive() {
             self.odometers[c] = Odometer::default();
-            if corner == Corner::FL {
-                self.end_fixes();
-            }
             if corner.is_rear() {
                 out(RearPreview {
                     seq: e.seq,
@@ -299,13 +296,6 @@ impl WholeCar {
         let v_missing = e.flags & estimate_flags::V_MISSING != 0;
         let v = if v_missing { f64::NAN } else { e.v_mps };
         let x = self.odometers[c].advance(e.t_s, v);
-        if corner == Corner::FL && e.t_s.is_finite() {
-            if self.front_history.len() >= FRONT_HISTORY {
-                self.front_history.pop_front();
-            }
-            self.front_history.push_back((e.t_s, x));
-            self.place_fixes();
-        }
         if !corner.is_rear() {
             if e.flags & estimate_flags::VALID != 0 {
                 self.behind[side].push(x, e.z_r_hat_m);
@@ -353,6 +343,20 @@ impl WholeCar {
         vehicle: &mut impl FnMut(VehicleState),
     ) {
         let c = corner.index();
+        // The fixes go on the front-left states' odometer: the one segments and vehicle states
+        // are looked up on. (A fix comes before the samples after it, so when a state is here,
+        // every fix up to its time has been published.)
+        if corner == Corner::FL {
+            if rs.is_end_of_drive() {
+                self.end_fixes();
+            } else if rs.t_s.is_finite() {
+                if self.front_history.len() >= FRONT_HISTORY {
+                    self.front_history.pop_front();
+                }
+                self.front_history.push_back((rs.t_s, rs.distance_m));
+                self.place_fixes();
+            }
+        }
         let behind = if corner.is_rear() {
             self.wheelbase_m
         } else {
@@ -520,9 +524,7 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
         let r = waitset.wait_and_process(|id| {
             let ticked = id.has_event_from(&tick);
             let beat = &mut heartbeat.beat;
-            // Fixes first, whichever input woke us: the estimates that follow can place them
-            // at once (the acquisition sends a fix before the samples after it).
-            if id.has_event_from(&g_fixes) || id.has_event_from(&g_estimates) || ticked {
+            if id.has_event_from(&g_fixes) || ticked {
                 let drained = fixes.drain(|f| car.on_fix(f));
                 if let Err(e) = drained {
                     log::warn(&format!("positions: {e}"));
@@ -558,6 +560,11 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
                         return;
                     };
                     let c = corner.index();
+                    if corner == Corner::FL {
+                        // The fixes up to this state's time were published before it was made:
+                        // take them now, even in the middle of a long drain of the states.
+                        let _ = fixes.receive_each(|f| car.on_fix(f));
+                    }
                     seen_states.observe(c, rs.seq);
                     beat.received[c] += 1;
                     let (mut sent_segments, mut sent_states) = (0, 0);
@@ -597,7 +604,7 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
             if ticked {
                 if car.fixes_dropped > fixes_reported {
                     log::warn(&format!(
-                        "positions: {} fixes dropped (out of range, or none of the front-left estimates came to place them)",
+                        "positions: {} fixes dropped (out of range, or no front-left states came to place them)",
                         car.fixes_dropped - fixes_reported
                     ));
                     fixes_reported = car.fixes_dropped;
@@ -854,11 +861,12 @@ mod tests {
         });
         assert_eq!(car.fixes_dropped, 1);
         // The end of the drive, then a new drive: its fixes start a new track.
-        let end = |c: Corner| RoadEstimate {
+        let state = |flags: u8, t_s: f64| RoadState {
             seq: n,
-            corner: c as u8,
-            flags: estimate_flags::END_OF_DRIVE,
-            ..RoadEstimate::default()
+            t_s,
+            corner: Corner::FL as u8,
+            flags,
+            ..RoadState::default()
         };
         car.on_fix(&PositionFix {
             flags: roadprof_proto::position_flags::END_OF_DRIVE,
@@ -870,9 +878,20 @@ mod tests {
             lon_deg: 20.0,
             ..PositionFix::default()
         });
-        car.on_estimate(Corner::FL, &end(Corner::FL), &mut |_| {});
+        let (mut segs, mut out) = (Vec::new(), Vec::new());
+        car.on_state(
+            Corner::FL,
+            &state(estimate_flags::END_OF_DRIVE, 0.0),
+            &mut |s| segs.push(s),
+            &mut |s| out.push(s),
+        );
         assert!((car.position_at(0.0).unwrap().0 - 45.0).abs() < 1e-9);
-        car.on_estimate(Corner::FL, &estimate(Corner::FL, 0, v), &mut |_| {});
+        car.on_state(
+            Corner::FL,
+            &state(estimate_flags::VALID, 0.0),
+            &mut |s| segs.push(s),
+            &mut |s| out.push(s),
+        );
         assert_eq!(car.position_at(0.0), Some((10.0, 20.0)));
         assert_eq!(car.position_at(1e6), Some((10.0, 20.0)));
     }
@@ -881,10 +900,20 @@ mod tests {
     fn a_late_fix_is_placed_where_the_car_was_at_its_time() {
         let mut car = WholeCar::new(L, 4, 0.0).unwrap();
         let v = 20.0;
-        for k in 0..200 {
-            car.on_estimate(Corner::FL, &estimate(Corner::FL, k, v), &mut |_| {});
+        for k in 0..200u64 {
+            let t = k as f64 * DT;
+            let rs = RoadState {
+                seq: k,
+                t_s: t,
+                v_mps: v,
+                distance_m: v * t,
+                corner: Corner::FL as u8,
+                flags: estimate_flags::VALID,
+                ..RoadState::default()
+            };
+            car.on_state(Corner::FL, &rs, &mut |_| {}, &mut |_| {});
         }
-        // Fixes of 0.2025 s and 0.5 s come after the estimates have passed them.
+        // Fixes of 0.2025 s and 0.5 s come after the states have passed them.
         for t in [0.2025, 0.5] {
             car.on_fix(&PositionFix {
                 t_s: t,
