@@ -269,15 +269,13 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceErr
             let mut drives = Vec::with_capacity(corners.len());
             let mut fixes = std::collections::VecDeque::new();
             for (i, c) in corners.iter().enumerate() {
+                let (drive, drive_fixes) = found
+                    .take_with_fixes(&path, Some(*c))
+                    .map_err(CsvError::from)?;
+                // The car's position comes with the first configured corner's rows.
                 if i == 0 {
-                    let at = found
-                        .drives
-                        .iter()
-                        .position(|(k, _)| *k == Some(*c))
-                        .unwrap_or(0);
-                    fixes = found.fixes.get(at).cloned().unwrap_or_default().into();
+                    fixes = drive_fixes.into();
                 }
-                let drive = found.take(&path, Some(*c)).map_err(CsvError::from)?;
                 drives.push(drive.samples);
             }
             Ok(Samples::CsvCorners {

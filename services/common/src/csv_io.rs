@@ -612,14 +612,17 @@ pub fn read_drive(path: &Path) -> Result<(Drive, ReadStats), CsvError> {
     Ok((drives.take(path, None)?, stats))
 }
 
+/// One position fix of a drive: (index of its sample in the drive, lat_deg, lon_deg).
+pub type PositionRow = (usize, f64, f64);
+
 /// A drive of one or several corners: each corner's rows as its own [`Drive`], in corner order
 /// (FL, FR, RL, RR). A file without a `corner` column gives one entry with corner `None`.
 #[derive(Debug, Clone)]
 pub struct CornerDrives {
     /// The corners' drives.
     pub drives: Vec<(Option<Corner>, Drive)>,
-    /// Per drive (same order), its position fixes: (sample index, lat_deg, lon_deg).
-    pub fixes: Vec<Vec<(usize, f64, f64)>>,
+    /// Per drive (same order), its position fixes.
+    pub fixes: Vec<Vec<PositionRow>>,
     /// The reader's counters over all rows.
     pub stats: ReadStats,
 }
@@ -661,9 +664,18 @@ impl CornerDrives {
 
     /// Removes and returns the drive of `corner`, or of the only corner when `corner` is `None`.
     pub fn take(&mut self, path: &Path, corner: Option<Corner>) -> Result<Drive, CornerError> {
+        self.take_with_fixes(path, corner).map(|(drive, _)| drive)
+    }
+
+    /// [`CornerDrives::take`], with the drive's position fixes (sample index, lat, lon).
+    pub fn take_with_fixes(
+        &mut self,
+        path: &Path,
+        corner: Option<Corner>,
+    ) -> Result<(Drive, Vec<PositionRow>), CornerError> {
         let i = self.index_of(path, corner)?;
-        self.fixes.swap_remove(i);
-        Ok(self.drives.swap_remove(i).1)
+        let fixes = self.fixes.swap_remove(i);
+        Ok((self.drives.swap_remove(i).1, fixes))
     }
 
     /// Keeps only the drive (and fixes) of `corner`.

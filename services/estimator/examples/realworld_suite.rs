@@ -746,6 +746,16 @@ fn pct(num: u64, den: u64) -> Option<f64> {
     (den > 0).then(|| 100.0 * num as f64 / den as f64)
 }
 
+/// `100 · num / den` of each cell (0 for an empty denominator), `width` wide with one decimal
+/// (none at width 4), joined by `sep`: one row of the diagnostics tables.
+fn percent_row(cells: impl Iterator<Item = (u64, u64)>, width: usize, sep: &str) -> String {
+    let digits = usize::from(width > 4);
+    cells
+        .map(|(num, den)| format!("{:width$.digits$}", 100.0 * num as f64 / den.max(1) as f64))
+        .collect::<Vec<_>>()
+        .join(sep)
+}
+
 fn fmt(x: Option<f64>, digits: usize) -> String {
     x.map_or("n/a".to_string(), |v| format!("{v:.digits$}"))
 }
@@ -1116,87 +1126,42 @@ fn real_main() -> Res<()> {
             eprintln!(
                 "{:15} misclassified % at < 2, 5, 10, 25, 50, > 50 m into the stretch: {} | share of the errors, %: {}",
                 cond.name,
-                all.diag
-                    .iter()
-                    .map(|d| format!("{:5.1}", 100.0 * d[1] as f64 / d[0].max(1) as f64))
-                    .collect::<Vec<_>>()
-                    .join(" "),
-                all.diag
-                    .iter()
-                    .map(|d| format!("{:4.0}", 100.0 * d[1] as f64 / tot.max(1) as f64))
-                    .collect::<Vec<_>>()
-                    .join(" ")
+                percent_row(all.diag.iter().map(|d| (d[1], d[0])), 5, " "),
+                percent_row(all.diag.iter().map(|d| (d[1], tot)), 4, " ")
             );
         }
         if args.by_change {
             let tot: u64 = all.by_change.iter().flatten().map(|c| c[1]).sum();
+            let scored: u64 = all.by_change.iter().flatten().map(|c| c[0]).sum();
             eprintln!(
                 "{:15} by signed distance to the nearest class change, bins < {:?} m; all scored {} errors {} ({:.2} %)",
                 cond.name,
                 CHANGE_BINS,
-                all.by_change.iter().flatten().map(|c| c[0]).sum::<u64>(),
+                scored,
                 tot,
-                100.0 * tot as f64
-                    / all
-                        .by_change
-                        .iter()
-                        .flatten()
-                        .map(|c| c[0])
-                        .sum::<u64>()
-                        .max(1) as f64
+                100.0 * tot as f64 / scored.max(1) as f64
             );
             for (dir, name) in [(0, "up  "), (1, "down")] {
                 let row = &all.by_change[dir];
                 eprintln!(
                     "  {name} err %   {}",
-                    row.iter()
-                        .map(|c| format!("{:6.1}", 100.0 * c[1] as f64 / c[0].max(1) as f64))
-                        .collect::<Vec<_>>()
-                        .join("")
+                    percent_row(row.iter().map(|c| (c[1], c[0])), 6, "")
                 );
                 eprintln!(
                     "  {name} share % {}",
-                    row.iter()
-                        .map(|c| format!("{:6.1}", 100.0 * c[1] as f64 / tot.max(1) as f64))
-                        .collect::<Vec<_>>()
-                        .join("")
+                    percent_row(row.iter().map(|c| (c[1], tot)), 6, "")
                 );
                 eprintln!(
                     "  {name} other%  {}",
-                    row.iter()
-                        .map(|c| format!("{:6.1}", 100.0 * c[2] as f64 / c[1].max(1) as f64))
-                        .collect::<Vec<_>>()
-                        .join("")
+                    percent_row(row.iter().map(|c| (c[2], c[1])), 6, "")
                 );
             }
             eprintln!(
                 "  far from changes (> 25 m) by speed < {:?} m/s: err % {} | share of scored % {} | errors below truth % {}",
                 SPEED_BINS,
-                all.by_speed
-                    .iter()
-                    .map(|c| format!("{:5.1}", 100.0 * c[1] as f64 / c[0].max(1) as f64))
-                    .collect::<Vec<_>>()
-                    .join(" "),
-                all.by_speed
-                    .iter()
-                    .map(|c| format!(
-                        "{:5.1}",
-                        100.0 * c[0] as f64
-                            / all
-                                .by_change
-                                .iter()
-                                .flatten()
-                                .map(|c| c[0])
-                                .sum::<u64>()
-                                .max(1) as f64
-                    ))
-                    .collect::<Vec<_>>()
-                    .join(" "),
-                all.by_speed
-                    .iter()
-                    .map(|c| format!("{:5.1}", 100.0 * c[2] as f64 / c[1].max(1) as f64))
-                    .collect::<Vec<_>>()
-                    .join(" ")
+                percent_row(all.by_speed.iter().map(|c| (c[1], c[0])), 5, " "),
+                percent_row(all.by_speed.iter().map(|c| (c[0], scored)), 5, " "),
+                percent_row(all.by_speed.iter().map(|c| (c[2], c[1])), 5, " ")
             );
         }
         rows.push(ConditionRow {

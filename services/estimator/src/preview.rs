@@ -102,8 +102,10 @@ impl RoadBehind {
 /// [`CornerEvidence::bounded`] keeps only the last metres, for a live service.
 #[derive(Debug, Clone)]
 pub struct CornerEvidence {
-    /// (road position m, class coordinate), positions non-decreasing.
-    points: VecDeque<(f64, f64)>,
+    /// (road position m, class coordinate, where the run of points of that class it ends
+    /// began m), positions non-decreasing. The run's start is kept so that the fusion's
+    /// "since when" is a lookup, not a walk back over the points.
+    points: VecDeque<(f64, f64, f64)>,
     /// Points further than this behind the newest are dropped, m.
     span_m: f64,
     /// At most this many points are kept (the oldest go first).
@@ -142,8 +144,12 @@ impl CornerEvidence {
                     break;
                 }
             }
-            self.points
-                .push_back((x_m, crate::iso8608::class_coordinate(gd_n0_m3)));
+            let k = crate::iso8608::class_coordinate(gd_n0_m3);
+            let run_start = match self.points.back() {
+                Some(&(_, last, start)) if class_index(last) == class_index(k) => start,
+                _ => x_m,
+            };
+            self.points.push_back((x_m, k, run_start));
         }
     }
 
@@ -182,26 +188,22 @@ impl CornerEvidence {
     /// `lead_m` metres, where and with which coordinate the new class begins.
     fn reading(&self, x_m: f64, tol_m: f64, lead_m: f64, lookback_m: f64) -> Option<Reading> {
         let i = self.nearest(x_m, tol_m)?;
-        let now = self.points.get(i)?.1;
+        let &(_, now, run_start) = self.points.get(i)?;
         let class = class_index(now);
         let next = self
             .points
             .range(i + 1..)
             .take_while(|p| p.0 <= x_m + lead_m)
             .find(|p| class_index(p.1) != class)
-            .copied();
-        // Back over the points of the same class, as far as the look-back reaches.
-        let mut since = f64::NEG_INFINITY;
-        for p in self.points.range(..=i).rev() {
-            if p.0 < x_m - lookback_m {
-                since = f64::NEG_INFINITY;
-                break;
-            }
-            if class_index(p.1) != class {
-                break;
-            }
-            since = p.0;
-        }
+            .map(|p| (p.0, p.1));
+        // The run's start, or the oldest point kept when the run began before it.
+        let oldest = self.points.front().map_or(run_start, |p| p.0);
+        let start = run_start.max(oldest);
+        let since = if start >= x_m - lookback_m {
+            start
+        } else {
+            f64::NEG_INFINITY
+        };
         Some(Reading { now, since, next })
     }
 }
