@@ -176,6 +176,79 @@ pub struct SegmentMessage {
     pub lat_deg: Option<f64>,
     /// Longitude of the segment's midpoint, degrees (`null` without position).
     pub lon_deg: Option<f64>,
+    /// When the sender published the segment, ns since the Unix epoch (0 = unknown), so a map
+    /// with a synchronised clock can measure delivery delay. Added at the end within version 1:
+    /// older messages decode with 0.
+    #[serde(default)]
+    pub stamp_ns: u64,
+    /// Latitude at the segment's start, degrees (`null` when unknown; a map then places the
+    /// segment at its midpoint only). Added at the end within version 1.
+    #[serde(default)]
+    pub start_lat_deg: Option<f64>,
+    /// Longitude at the segment's start, degrees (`null` when unknown).
+    #[serde(default)]
+    pub start_lon_deg: Option<f64>,
+    /// Latitude at the segment's end, degrees (`null` when unknown).
+    #[serde(default)]
+    pub end_lat_deg: Option<f64>,
+    /// Longitude at the segment's end, degrees (`null` when unknown).
+    #[serde(default)]
+    pub end_lon_deg: Option<f64>,
+}
+
+/// Key expression of every vehicle's segments (what a map subscribes to).
+pub const ALL_SEGMENTS_KEY: &str = "roadprof/*/*/segment";
+
+/// Prefix of the map's tile keys: `roadprof/map/<region>/<tile>`, where `<tile>` is the tile's
+/// H3 cell (hexadecimal) and `<region>` its coarse parent cell, so map instances can split the
+/// tile space by region with a key expression such as `roadprof/map/851f9a23fffffff/**`.
+pub const MAP_PREFIX: &str = "roadprof/map";
+
+/// Key of one map tile.
+pub fn tile_key(region: &str, tile: &str) -> String {
+    format!("{MAP_PREFIX}/{region}/{tile}")
+}
+
+/// `roadprof/map/<region>/<tile>`, version 1: what a map's queryable answers for one tile of
+/// road, aggregated from every vehicle's segments that crossed it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TileMessage {
+    /// Wire version, [`WIRE_VERSION`].
+    pub v: u32,
+    /// The tile's H3 cell, hexadecimal.
+    pub tile: String,
+    /// Latitude of the tile's centre, degrees.
+    pub lat_deg: f64,
+    /// Longitude of the tile's centre, degrees.
+    pub lon_deg: f64,
+    /// Class by weighted vote of the reports (`null`: no report had a class).
+    pub class: Option<WireClass>,
+    /// Median Gd(n0) of the reports, m³ (`null` when none had one).
+    pub gd_n0_m3: Option<f64>,
+    /// Median IRI of the reports, m/km (`null` when none had one).
+    pub iri_m_per_km: Option<f64>,
+    /// Reports (segments crossing the tile) counted.
+    pub reports: u64,
+    /// Distinct vehicles among them.
+    pub vehicles: u64,
+    /// First report's arrival, ms since the Unix epoch.
+    pub first_seen_ms: u64,
+    /// Last report's arrival, ms since the Unix epoch.
+    pub last_seen_ms: u64,
+}
+
+/// Encodes a tile message.
+pub fn encode_tile(m: &TileMessage) -> String {
+    serde_json::to_string(m).unwrap_or_else(|_| String::from("{}"))
+}
+
+/// Decodes a tile message, checking its version.
+pub fn decode_tile(bytes: &[u8]) -> Result<TileMessage, DecodeError> {
+    let m: TileMessage = serde_json::from_slice(bytes)?;
+    if m.v != WIRE_VERSION {
+        return Err(DecodeError::Version { found: m.v });
+    }
+    Ok(m)
 }
 
 /// Encodes a segment message.
@@ -335,13 +408,22 @@ mod tests {
             events: 2,
             lat_deg: None,
             lon_deg: None,
+            stamp_ns: 1_767_225_600_123_456_789,
+            start_lat_deg: Some(45.1875),
+            start_lon_deg: Some(5.71875),
+            end_lat_deg: None,
+            end_lon_deg: None,
         };
         let json = encode_segment(&m);
         assert_eq!(
             json,
-            r#"{"v":1,"vehicle":"car-1","corner":"FR","start_m":300.0,"end_m":400.0,"t_start_s":36.63,"t_end_s":46.31,"class":"E","gd_n0_m3":0.0036,"waviness":1.995,"iri_m_per_km":26.8,"events":2,"lat_deg":null,"lon_deg":null}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"FR","start_m":300.0,"end_m":400.0,"t_start_s":36.63,"t_end_s":46.31,"class":"E","gd_n0_m3":0.0036,"waviness":1.995,"iri_m_per_km":26.8,"events":2,"lat_deg":null,"lon_deg":null,"stamp_ns":1767225600123456789,"start_lat_deg":45.1875,"start_lon_deg":5.71875,"end_lat_deg":null,"end_lon_deg":null}"#
         );
         assert_eq!(decode_segment(json.as_bytes()).unwrap(), m);
+        // A sender from before the stamp and the end positions still decodes.
+        let old = r#"{"v":1,"vehicle":"car-1","corner":"FR","start_m":300.0,"end_m":400.0,"t_start_s":36.63,"t_end_s":46.31,"class":"E","gd_n0_m3":0.0036,"waviness":1.995,"iri_m_per_km":26.8,"events":2,"lat_deg":null,"lon_deg":null}"#;
+        let m_old = decode_segment(old.as_bytes()).unwrap();
+        assert_eq!((m_old.stamp_ns, m_old.start_lat_deg), (0, None));
         let other = json.replace(r#""v":1"#, r#""v":2"#);
         assert!(matches!(
             decode_segment(other.as_bytes()),
@@ -490,7 +572,38 @@ mod tests {
     }
 
     #[test]
+    fn tile_json_golden() {
+        let m = TileMessage {
+            v: WIRE_VERSION,
+            tile: "8b1f9a2b1a2cfff".into(),
+            lat_deg: 45.1875,
+            lon_deg: 5.71875,
+            class: Some(WireClass::C),
+            gd_n0_m3: Some(2.56e-4),
+            iri_m_per_km: None,
+            reports: 12,
+            vehicles: 5,
+            first_seen_ms: 1_767_225_600_000,
+            last_seen_ms: 1_767_225_660_500,
+        };
+        let json = encode_tile(&m);
+        assert_eq!(
+            json,
+            r#"{"v":1,"tile":"8b1f9a2b1a2cfff","lat_deg":45.1875,"lon_deg":5.71875,"class":"C","gd_n0_m3":0.000256,"iri_m_per_km":null,"reports":12,"vehicles":5,"first_seen_ms":1767225600000,"last_seen_ms":1767225660500}"#
+        );
+        assert_eq!(decode_tile(json.as_bytes()).unwrap(), m);
+        assert!(matches!(
+            decode_tile(json.replace(r#""v":1"#, r#""v":2"#).as_bytes()),
+            Err(DecodeError::Version { found: 2 })
+        ));
+    }
+
+    #[test]
     fn keys() {
+        assert_eq!(
+            tile_key("851f9a23fffffff", "8b1f9a2b1a2cfff"),
+            "roadprof/map/851f9a23fffffff/8b1f9a2b1a2cfff"
+        );
         assert_eq!(state_key("car-1", Corner::FR), "roadprof/car-1/FR/state");
         assert_eq!(road_key("car-1", Corner::RR), "roadprof/car-1/RR/road");
         assert_eq!(liveliness_key("v"), "roadprof/v/gateway");

@@ -17,7 +17,7 @@ use zenoh::key_expr::KeyExpr;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
 
-use crate::hub::{Outgoing, Shared, monotonic_to_unix_ns};
+use crate::hub::{Outgoing, Shared, monotonic_to_unix_ns, unix_now_ns};
 use crate::model::Corner;
 use roadprof_proto::zenoh::{
     RoadMessage, SegmentMessage, VehicleMessage, WIRE_VERSION, encode_road, encode_segment,
@@ -178,6 +178,12 @@ async fn publish(
                     events: seg.events,
                     lat_deg: position.map(|p| p.0),
                     lon_deg: position.map(|p| p.1),
+                    stamp_ns: unix_now_ns(),
+                    // The segment record carries its midpoint only.
+                    start_lat_deg: None,
+                    start_lon_deg: None,
+                    end_lat_deg: None,
+                    end_lon_deg: None,
                 }),
             ),
         };
