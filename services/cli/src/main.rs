@@ -13,6 +13,7 @@
 mod config;
 mod csv_io;
 mod evaluate;
+mod fleet_map;
 mod iri;
 mod report;
 mod segments;
@@ -86,6 +87,9 @@ enum Command {
     Up(up::UpArgs),
     /// Subscribe to a running pipeline's samples, estimates or states and write them as CSV.
     Tap(tap::TapArgs),
+    /// Run a Zenoh router (the Zenoh library in router mode) until SIGINT/SIGTERM: the hop
+    /// between vehicles and the fleet map.
+    Router(fleet_map::RouterArgs),
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
@@ -327,6 +331,7 @@ fn main() {
         Command::Segments(a) => cmd_segments(&a),
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
+        Command::Router(a) => fleet_map::cmd_router(&a),
         Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {

@@ -191,7 +191,8 @@ async fn run(boot: BootConfig, config: GatewayConfig) -> Result<(), Failure> {
     })
 }
 
-async fn shutdown_signal() {
+/// Resolves on SIGINT or SIGTERM (the way every network-side process here is stopped).
+pub async fn shutdown_signal() {
     use tokio::signal::unix::{SignalKind, signal};
     match signal(SignalKind::terminate()) {
         Ok(mut term) => {
