@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the workspace: `cargo test --workspace`, then the gateway's system tests
-# that talk to real external programs (Debian's prometheus and chromium, Python eclipse-zenoh).
+# and the map's page test, that talk to real external programs (Debian's prometheus and
+# chromium, Python eclipse-zenoh).
 # Those are `#[ignore]`d in a plain `cargo test`; here they are installed first when missing
 # (needs root for apt-get, as on CI and the team's machines) and run with `--ignored`, in the
 # same build. ROADPROF_SKIP_EXTERNAL=1 skips the install and those tests (and says so).
@@ -14,4 +15,4 @@ if [ "${ROADPROF_SKIP_EXTERNAL:-0}" = 1 ]; then
 fi
 bash .ci/install-test-deps.sh
 # `--workspace` keeps the feature set of the first run: nothing is rebuilt.
-cargo test --workspace --test gateway "$@" -- --ignored
+cargo test --workspace --test gateway --test map "$@" -- --ignored

@@ -90,6 +90,9 @@ enum Command {
     /// Run a Zenoh router (the Zenoh library in router mode) until SIGINT/SIGTERM: the hop
     /// between vehicles and the fleet map.
     Router(fleet_map::RouterArgs),
+    /// Run the fleet roughness map: vehicles' segments in over Zenoh, aggregated per road tile
+    /// into a crash-safe store, served as GeoJSON, a page, metrics and a Zenoh queryable.
+    Map(fleet_map::MapArgs),
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
@@ -332,6 +335,7 @@ fn main() {
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Router(a) => fleet_map::cmd_router(&a),
+        Command::Map(a) => fleet_map::cmd_map(&a),
         Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {

@@ -105,7 +105,7 @@ pub async fn run_router(config: zenoh::Config) -> anyhow::Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("zenoh router: {e}"))?;
     // The line tests and scripts wait for.
-    println!("router {} listening on {listen}", session.zid());
+    eprintln!("router {} listening on {listen}", session.zid());
     roadprof_gateway::cli::shutdown_signal().await;
     session
         .close()
