@@ -725,6 +725,8 @@ pub mod segment_flags {
     pub const IRI: u8 = 1 << 3;
     /// `lat_deg`, `lon_deg` are the segment's midpoint.
     pub const POSITION: u8 = 1 << 4;
+    /// `start_lat_deg` … `end_lon_deg` are the segment's ends.
+    pub const ENDS: u8 = 1 << 6;
     /// Not a segment: the corner's drive is over and its last segment was sent (`seq` is the
     /// next index).
     pub const END_OF_DRIVE: u8 = 1 << 5;
@@ -733,7 +735,7 @@ pub mod segment_flags {
 /// One road segment of one corner (the estimator's `classify::RoadSegment` on the wire): the
 /// summary of `length_m` of road the corner drove.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.SegmentRecord.v1")]
+#[type_name("roadprof.SegmentRecord.v2")]
 #[repr(C)]
 pub struct SegmentRecord {
     /// Index of the segment along the corner's drive (0 = the first length): consecutive per
@@ -761,6 +763,14 @@ pub struct SegmentRecord {
     pub lat_deg: f64,
     /// Midpoint longitude, degrees (with `POSITION`).
     pub lon_deg: f64,
+    /// Latitude at the start, degrees (with `ENDS`).
+    pub start_lat_deg: f64,
+    /// Longitude at the start, degrees (with `ENDS`).
+    pub start_lon_deg: f64,
+    /// Latitude at the end, degrees (with `ENDS`).
+    pub end_lat_deg: f64,
+    /// Longitude at the end, degrees (with `ENDS`).
+    pub end_lon_deg: f64,
     /// Short events reported in the segment.
     pub events: u32,
     /// [`Corner`] wire index.
@@ -788,6 +798,10 @@ impl Default for SegmentRecord {
             iri_m_per_km: 0.0,
             lat_deg: 0.0,
             lon_deg: 0.0,
+            start_lat_deg: 0.0,
+            start_lon_deg: 0.0,
+            end_lat_deg: 0.0,
+            end_lon_deg: 0.0,
             events: 0,
             corner: 0,
             class: CLASS_NONE,
@@ -1386,9 +1400,10 @@ mod tests {
         assert_eq!(offset_of!(RearPreview, z_r_m), 64);
         assert_eq!(offset_of!(RearPreview, valid), 784);
         assert_eq!(offset_of!(RearPreview, corner), 792);
-        assert_eq!(size_of::<SegmentRecord>(), 104);
-        assert_eq!(offset_of!(SegmentRecord, events), 96);
-        assert_eq!(offset_of!(SegmentRecord, flags), 102);
+        assert_eq!(size_of::<SegmentRecord>(), 136);
+        assert_eq!(offset_of!(SegmentRecord, start_lat_deg), 96);
+        assert_eq!(offset_of!(SegmentRecord, events), 128);
+        assert_eq!(offset_of!(SegmentRecord, flags), 134);
         assert_eq!(size_of::<VehicleState>(), 80);
         assert_eq!(offset_of!(VehicleState, lat_deg), 56);
         assert_eq!(offset_of!(VehicleState, class), 72);
@@ -1431,7 +1446,7 @@ mod tests {
                 "roadprof.SettingsRequest.v2",
                 "roadprof.SettingsResponse.v2",
                 "roadprof.RearPreview.v1",
-                "roadprof.SegmentRecord.v1",
+                "roadprof.SegmentRecord.v2",
                 "roadprof.VehicleState.v2",
                 "roadprof.PositionFix.v1"
             ]

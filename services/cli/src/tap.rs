@@ -196,8 +196,8 @@ impl Sink {
             return Ok(());
         };
         line.clear();
-        let (segment, midpoint) = wire::road_segment(r);
-        push_segment(line, buf, corner.name(), &segment, midpoint);
+        let (segment, place) = wire::road_segment(r);
+        push_segment(line, buf, corner.name(), &segment, place.mid);
         out.write_all(line.as_bytes())
     }
 

@@ -377,3 +377,74 @@ fn the_page_draws_every_tile_in_headless_chromium() {
     drop(session);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The whole path with the real estimator: `roadprof up` (four corners on the simulator, its
+/// gateway a Zenoh client of the router) → router → map.
+#[test]
+fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
+    let id = unique("mapcar");
+    let dir = scratch(&id);
+    let rport = free_port();
+    let _router = router(rport);
+    let hport = free_port();
+    let _m = map(
+        rport,
+        hport,
+        &dir.join("store"),
+        &["--region", "5.6,45.1,5.9,45.3"],
+    );
+    let (gw_http, gw_listen) = (free_port(), free_port());
+    let config = dir.join("roadprof.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[pipeline]\nvehicle_id = \"{id}\"\ncorners = 4\n[iceoryx2]\nprefix = \"{}\"\n\
+             [acquisition]\nduration_s = 60.0\nrate = \"max\"\n\
+             [gateway.http]\nlisten = \"127.0.0.1:{gw_http}\"\n\
+             [gateway.zenoh]\nmode = \"client\"\nlisten = [\"tcp/127.0.0.1:{gw_listen}\"]\nconnect = [\"tcp/127.0.0.1:{rport}\"]\n",
+            prefix(&id)
+        ),
+    )
+    .unwrap();
+    let mut up = Proc::start(
+        roadprof(),
+        &[
+            "up".into(),
+            "--config".into(),
+            config.display().to_string(),
+            "--quiet".into(),
+        ],
+    );
+    assert_eq!(
+        up.wait_exit(Duration::from_secs(300)),
+        Some(0),
+        "{}",
+        up.text()
+    );
+    // Every corner's segments of the drive (at least ~7 × 4 of 100 m), committed.
+    let s = eventually("the car's segments on the map", SHORT, || {
+        let s = stats(hport);
+        (s["segments"].as_u64()? >= 20).then_some(s)
+    });
+    let dropped: u64 = s["dropped"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(dropped, 0, "{s}");
+    let tiles = features(hport, "");
+    assert!(tiles.len() >= 10, "{} tiles", tiles.len());
+    for f in &tiles {
+        let p = &f["properties"];
+        assert_eq!(p["vehicles"].as_u64(), Some(1), "{p}");
+        let class = p["class"].as_str().unwrap_or("-");
+        assert!("ABCDEFGH".contains(class), "{p}");
+    }
+    assert!(
+        tiles
+            .iter()
+            .any(|f| f["properties"]["iri_m_per_km"].as_f64().is_some())
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

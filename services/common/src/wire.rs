@@ -293,13 +293,26 @@ pub fn estimate(s: &RoadState) -> Estimate {
     }
 }
 
-/// The wire form of a corner's road segment; `position` is its midpoint (lat, lon) when known.
-/// Unknown or non-finite numbers travel as 0 without their [`segment_flags`] bit.
-pub fn segment_record(
-    corner: Corner,
-    s: &RoadSegment,
-    position: Option<(f64, f64)>,
-) -> SegmentRecord {
+/// Where a segment of road lies: its midpoint and its two ends, (lat, lon) in degrees, each
+/// when the drive has position fixes there.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SegmentPlace {
+    /// The midpoint.
+    pub mid: Option<(f64, f64)>,
+    /// The start.
+    pub start: Option<(f64, f64)>,
+    /// The end.
+    pub end: Option<(f64, f64)>,
+}
+
+/// The position when both coordinates are finite.
+fn finite_position(p: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    p.filter(|(lat, lon)| lat.is_finite() && lon.is_finite())
+}
+
+/// The wire form of a corner's road segment at `place`. Unknown or non-finite numbers travel
+/// as 0 without their [`segment_flags`] bit (the ends only as a pair).
+pub fn segment_record(corner: Corner, s: &RoadSegment, place: SegmentPlace) -> SegmentRecord {
     let mut flags = 0u8;
     let mut known = |flag: u8, x: f64| {
         if x.is_finite() {
@@ -312,13 +325,21 @@ pub fn segment_record(
     let gd_n0_m3 = known(segment_flags::GD, s.gd_n0_m3);
     let waviness = known(segment_flags::WAVINESS, s.waviness);
     let iri_m_per_km = known(segment_flags::IRI, s.iri_m_per_km);
-    let (lat_deg, lon_deg) = match position {
-        Some((lat, lon)) if lat.is_finite() && lon.is_finite() => {
+    let (lat_deg, lon_deg) = match finite_position(place.mid) {
+        Some(p) => {
             flags |= segment_flags::POSITION;
-            (lat, lon)
+            p
         }
-        _ => (0.0, 0.0),
+        None => (0.0, 0.0),
     };
+    let ((start_lat_deg, start_lon_deg), (end_lat_deg, end_lon_deg)) =
+        match finite_position(place.start).zip(finite_position(place.end)) {
+            Some(ends) => {
+                flags |= segment_flags::ENDS;
+                ends
+            }
+            None => ((0.0, 0.0), (0.0, 0.0)),
+        };
     if s.class.is_some() {
         flags |= segment_flags::CLASS;
     }
@@ -335,6 +356,10 @@ pub fn segment_record(
         iri_m_per_km,
         lat_deg,
         lon_deg,
+        start_lat_deg,
+        start_lon_deg,
+        end_lat_deg,
+        end_lon_deg,
         events: s.events,
         corner: corner as u8,
         class: class_to_wire(s.class.map(wire_class)),
@@ -343,8 +368,8 @@ pub fn segment_record(
     }
 }
 
-/// The core's road segment of a wire segment (unknown fields NaN) and its midpoint position.
-pub fn road_segment(r: &SegmentRecord) -> (RoadSegment, Option<(f64, f64)>) {
+/// The core's road segment of a wire segment (unknown fields NaN) and where it lies.
+pub fn road_segment(r: &SegmentRecord) -> (RoadSegment, SegmentPlace) {
     let nan = |flag: u8, x: f64| r.field(flag, x).unwrap_or(f64::NAN);
     let segment = RoadSegment {
         index: r.seq,
@@ -359,8 +384,13 @@ pub fn road_segment(r: &SegmentRecord) -> (RoadSegment, Option<(f64, f64)>) {
         events: r.events,
         samples: r.samples,
     };
-    let position = (r.flags & segment_flags::POSITION != 0).then_some((r.lat_deg, r.lon_deg));
-    (segment, position)
+    let ends = r.flags & segment_flags::ENDS != 0;
+    let place = SegmentPlace {
+        mid: (r.flags & segment_flags::POSITION != 0).then_some((r.lat_deg, r.lon_deg)),
+        start: ends.then_some((r.start_lat_deg, r.start_lon_deg)),
+        end: ends.then_some((r.end_lat_deg, r.end_lon_deg)),
+    };
+    (segment, place)
 }
 
 /// The short event reported on this sample, if any.

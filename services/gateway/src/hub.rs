@@ -258,11 +258,11 @@ pub enum Outgoing {
     State(CornerState),
     /// A decimated road estimate.
     Road(RoadPoint),
-    /// A segment of road a corner drove, and its midpoint's position when known.
+    /// A segment of road a corner drove, and where it lies.
     Segment(
         Corner,
         roadprof_estimator::classify::RoadSegment,
-        Option<(f64, f64)>,
+        roadprof_service::wire::SegmentPlace,
     ),
     /// The fused vehicle state.
     Vehicle(VehicleState),
@@ -450,8 +450,8 @@ pub async fn run_hub(
                 Some(Input::ObserverReset { corner }) => {
                     lock(&shared.metrics).on_observer_reset(corner);
                 }
-                Some(Input::Segment { corner, segment, position }) => {
-                    send(Outgoing::Segment(corner, segment, position));
+                Some(Input::Segment { corner, segment, place }) => {
+                    send(Outgoing::Segment(corner, segment, place));
                 }
                 Some(Input::Vehicle(v)) => {
                     shared.record_vehicle(&v);
@@ -480,8 +480,8 @@ pub async fn run_hub(
             Input::Segment {
                 corner,
                 segment,
-                position,
-            } => send(Outgoing::Segment(corner, segment, position)),
+                place,
+            } => send(Outgoing::Segment(corner, segment, place)),
             Input::Vehicle(v) => {
                 shared.record_vehicle(&v);
                 if car.on_state(&v) {

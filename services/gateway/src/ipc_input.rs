@@ -350,12 +350,12 @@ fn drain_segments(
             return;
         }
         if let Ok(corner) = Corner::try_from(r.corner) {
-            let (segment, position) = wire::road_segment(r);
+            let (segment, place) = wire::road_segment(r);
             deliver(
                 Input::Segment {
                     corner,
                     segment,
-                    position,
+                    place,
                 },
                 closed,
             );

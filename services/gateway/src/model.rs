@@ -124,8 +124,8 @@ pub enum Input {
         corner: Corner,
         /// Its summary.
         segment: roadprof_estimator::classify::RoadSegment,
-        /// Its midpoint's (lat_deg, lon_deg), when the drive has position fixes.
-        position: Option<(f64, f64)>,
+        /// Where it lies, as far as the drive has position fixes.
+        place: roadprof_service::wire::SegmentPlace,
     },
 }
 

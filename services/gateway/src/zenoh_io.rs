@@ -160,7 +160,7 @@ async fn publish(
                     z_r_m: (p.valid && p.z_r_m.is_finite()).then_some(p.z_r_m),
                 }),
             ),
-            Outgoing::Segment(corner, seg, position) => (
+            Outgoing::Segment(corner, seg, place) => (
                 corner,
                 "segment",
                 encode_segment(&SegmentMessage {
@@ -176,14 +176,13 @@ async fn publish(
                     waviness: known(seg.waviness),
                     iri_m_per_km: known(seg.iri_m_per_km),
                     events: seg.events,
-                    lat_deg: position.map(|p| p.0),
-                    lon_deg: position.map(|p| p.1),
+                    lat_deg: place.mid.map(|p| p.0),
+                    lon_deg: place.mid.map(|p| p.1),
                     stamp_ns: unix_now_ns(),
-                    // The segment record carries its midpoint only.
-                    start_lat_deg: None,
-                    start_lon_deg: None,
-                    end_lat_deg: None,
-                    end_lon_deg: None,
+                    start_lat_deg: place.start.map(|p| p.0),
+                    start_lon_deg: place.start.map(|p| p.1),
+                    end_lat_deg: place.end.map(|p| p.0),
+                    end_lon_deg: place.end.map(|p| p.1),
                 }),
             ),
         };

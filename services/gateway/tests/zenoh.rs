@@ -276,7 +276,11 @@ async fn segments_are_published_as_versioned_json() {
                 .send(Input::Segment {
                     corner: Corner::RL,
                     segment: segment(index),
-                    position: Some((45.1875, 5.71875)),
+                    place: roadprof_service::wire::SegmentPlace {
+                        mid: Some((45.1875, 5.71875)),
+                        start: Some((45.1871, 5.71875)),
+                        end: Some((45.1879, 5.71875)),
+                    },
                 })
                 .await
                 .unwrap();

@@ -171,6 +171,12 @@ mod tests {
             let e = MapConfig::from_toml_str(text).unwrap_err();
             assert_eq!(e.field, field, "{text}: {e}");
         }
+        // The shipped file documents exactly the defaults.
+        let shipped = include_str!("../../../deploy/map.toml");
+        assert_eq!(
+            MapConfig::from_toml_str(shipped).unwrap(),
+            MapConfig::default()
+        );
         let e = MapConfig::from_toml_str("[map]\nwindoww = 3").unwrap_err();
         assert!(e.to_string().contains("windoww"), "{e}");
     }

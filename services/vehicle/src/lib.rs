@@ -363,7 +363,11 @@ impl WholeCar {
             0.0
         };
         let track = &self.track;
-        let place = |seg: &RoadSegment| track.at(0.5 * (seg.start_m + seg.end_m) - behind);
+        let place = |seg: &RoadSegment| wire::SegmentPlace {
+            mid: track.at(0.5 * (seg.start_m + seg.end_m) - behind),
+            start: track.at(seg.start_m - behind),
+            end: track.at(seg.end_m - behind),
+        };
         if rs.is_end_of_drive() {
             if let Some(s) = &mut self.segmenters[c] {
                 let mut next = 0;
@@ -852,6 +856,12 @@ mod tests {
             let mid = 0.5 * (s.start_m + s.end_m);
             let err_m = (s.lat_deg - lat_of(mid - behind)).abs() * 111_195.0;
             assert!(err_m < 1e-3, "{c:?}: {err_m} m");
+            // And its ends (what a map spreads the segment over).
+            assert_ne!(s.flags & segment_flags::ENDS, 0);
+            for (lat, at) in [(s.start_lat_deg, s.start_m), (s.end_lat_deg, s.end_m)] {
+                let err_m = (lat - lat_of(at - behind)).abs() * 111_195.0;
+                assert!(err_m < 1e-3, "{c:?} end: {err_m} m");
+            }
         }
         // Out-of-range fixes are dropped and counted, never placed.
         car.on_fix(&PositionFix {
