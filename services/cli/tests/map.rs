@@ -231,6 +231,16 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
             .iter()
             .any(|t| t.vehicles == 3 && t.class == Some(WireClass::C))
     );
+    let elsewhere = session.get("roadprof/map/**?bbox=0,0,1,1").wait().unwrap();
+    assert_eq!(elsewhere.iter().filter(|r| r.result().is_ok()).count(), 0);
+    let here = session
+        .get("roadprof/map/**?bbox=5.7,45.18,5.75,45.2")
+        .wait()
+        .unwrap();
+    assert_eq!(
+        here.iter().filter(|r| r.result().is_ok()).count(),
+        tiles.len()
+    );
     let (status, metrics) = http(hport, "GET", "/metrics", &[], "");
     assert_eq!(status, 200);
     assert!(

@@ -400,10 +400,7 @@ pub fn start(shared: Arc<Shared>, store: Store, zenoh_config: zenoh::Config) -> 
 /// (and inside its `bbox=lon1,lat1,lon2,lat2` parameter when given).
 fn answer(shared: &Shared, query: &zenoh::query::Query) {
     shared.count_query();
-    let bbox = query
-        .parameters()
-        .get("bbox")
-        .map(|b| Region::parse(&b.replace(';', ",")));
+    let bbox = query.parameters().get("bbox").map(Region::parse);
     let bbox = match bbox {
         Some(Err(e)) => {
             let _ = query.reply_err(format!("bbox: {e}")).wait();
