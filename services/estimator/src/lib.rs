@@ -36,6 +36,7 @@
 //! paper's observer needs. The simulator is used by the other parts' tests only.
 
 pub mod alloc_count;
+pub mod civil;
 pub mod classify;
 pub mod drive;
 pub mod dsp;
