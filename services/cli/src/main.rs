@@ -20,6 +20,7 @@ mod segments;
 mod svg;
 mod tap;
 mod up;
+mod zenoh_config;
 
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
@@ -90,6 +91,9 @@ enum Command {
     /// Run a Zenoh router (the Zenoh library in router mode) until SIGINT/SIGTERM: the hop
     /// between vehicles and the fleet map.
     Router(fleet_map::RouterArgs),
+    /// Write the Zenoh configurations of a deployment: a router's (TLS, client certificates,
+    /// per-vehicle access control) or a vehicle's, map's or dashboard's.
+    ZenohConfig(zenoh_config::ZenohConfigArgs),
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
@@ -332,6 +336,7 @@ fn main() {
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Router(a) => fleet_map::cmd_router(&a),
+        Command::ZenohConfig(a) => zenoh_config::cmd_zenoh_config(&a),
         Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {

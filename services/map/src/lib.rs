@@ -2,5 +2,6 @@
 //! road tiles of about 50 m, aggregated robustly per tile and kept in a store that survives a
 //! crash.
 
+pub mod deploy;
 pub mod link;
 pub mod tiles;
