@@ -91,6 +91,9 @@ enum Command {
     /// Run a Zenoh router (the Zenoh library in router mode) until SIGINT/SIGTERM: the hop
     /// between vehicles and the fleet map.
     Router(fleet_map::RouterArgs),
+    /// Run the fleet roughness map: vehicles' segments in over Zenoh, aggregated per road tile
+    /// into a crash-safe store, served as GeoJSON, a page, metrics and a Zenoh queryable.
+    Map(fleet_map::MapArgs),
     /// Write the Zenoh configurations of a deployment: a router's (TLS, client certificates,
     /// per-vehicle access control) or a vehicle's, map's or dashboard's.
     ZenohConfig(zenoh_config::ZenohConfigArgs),
@@ -336,6 +339,7 @@ fn main() {
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Router(a) => fleet_map::cmd_router(&a),
+        Command::Map(a) => fleet_map::cmd_map(&a),
         Command::ZenohConfig(a) => zenoh_config::cmd_zenoh_config(&a),
         Command::Service(a) => up::run_service(a),
     };

@@ -7,16 +7,16 @@
 //! control denies (a vehicle putting under another vehicle's id, a dashboard putting, a
 //! vehicle subscribing to another vehicle or posing as the map) is not delivered, while an
 //! allowed message sent after it is (so no test passes by a dead link); a client without a
-//! certificate, or with one from another CA, gets no session at all.
+//! certificate, or with one from another CA, gets no session at all; and a `roadprof map`
+//! process behind the same router counts a vehicle's segments (not the forged ones) and answers
+//! a dashboard's tile query.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{Receiver, channel};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use rcgen::{
@@ -28,7 +28,9 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
-use common::{roadprof, unique};
+use common::{Proc, eventually, http, json, roadprof, unique};
+use roadprof_proto::zenoh::{SegmentMessage, WIRE_VERSION, decode_tile, encode_segment};
+use roadprof_proto::{Corner, WireClass};
 
 /// How long a denied message is given to arrive anyway before its absence counts.
 const GRACE: Duration = Duration::from_millis(600);
@@ -116,25 +118,12 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// A running `roadprof router`; killed when dropped.
-struct Router {
-    child: Child,
-    _stdout: Receiver<String>,
-}
-
-impl Drop for Router {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// A test deployment: the fleet CA, a router listening on TLS, and client configurations.
 struct Deployment {
     ca: Ca,
     dir: PathBuf,
     endpoint: String,
-    _router: Router,
+    _router: Proc,
 }
 
 impl Deployment {
@@ -168,28 +157,11 @@ impl Deployment {
             "--out",
             s(&config),
         ]);
-        let mut child = Command::new(roadprof())
-            .args(["router", "--zenoh-config", s(&config)])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        let router = Router { child, _stdout: rx };
-        let line = router
-            ._stdout
-            .recv_timeout(DELIVERY)
-            .expect("roadprof router did not say it listens");
-        assert!(line.contains("listening on"), "{line}");
+        let mut router = Proc::start(
+            roadprof(),
+            &["router".into(), "--zenoh-config".into(), s(&config).into()],
+        );
+        let line = router.wait_line("listening on", DELIVERY);
         assert!(line.contains(&endpoint), "{line}");
         Deployment {
             ca,
@@ -199,9 +171,17 @@ impl Deployment {
         }
     }
 
-    /// A client session of `role` whose certificate has common name `cn`, its configuration
-    /// written by `roadprof zenoh-config client`.
+    /// A client session of `role` whose certificate has common name `cn`.
     fn client(&self, role: &str, cn: &str) -> zenoh::Session {
+        let c = zenoh::Config::from_file(self.client_config(role, cn)).unwrap();
+        zenoh::open(c)
+            .wait()
+            .unwrap_or_else(|e| panic!("{cn} could not open a session: {e}"))
+    }
+
+    /// The configuration of a client of `role` with a new certificate of common name `cn`,
+    /// written by `roadprof zenoh-config client`.
+    fn client_config(&self, role: &str, cn: &str) -> PathBuf {
         let (cert, key) = self.ca.issue(cn, &format!("client-{cn}"));
         let config = self.dir.join(format!("client-{cn}.json5"));
         run(&[
@@ -220,10 +200,7 @@ impl Deployment {
             "--out",
             s(&config),
         ]);
-        let c = zenoh::Config::from_file(&config).unwrap();
-        zenoh::open(c)
-            .wait()
-            .unwrap_or_else(|e| panic!("{cn} could not open a session: {e}"))
+        config
     }
 }
 
@@ -454,4 +431,107 @@ fn strangers_get_no_session() {
 
     // The fleet CA's dashboard certificate does get one (the router was up all along).
     d.client("dashboard", "dashboard").close().wait().unwrap();
+}
+
+/// A 100 m segment of vehicle `vehicle` heading north from a point in Grenoble.
+fn segment(vehicle: &str, k: usize) -> String {
+    let (lat, lon, dlat) = (45.1885 + k as f64 * 0.0009, 5.7245, 100.0 / 111_195.0);
+    encode_segment(&SegmentMessage {
+        v: WIRE_VERSION,
+        vehicle: vehicle.into(),
+        corner: Corner::FL,
+        start_m: 100.0 * k as f64,
+        end_m: 100.0 * (k + 1) as f64,
+        t_start_s: 7.2 * k as f64,
+        t_end_s: 7.2 * (k + 1) as f64,
+        class: Some(WireClass::C),
+        gd_n0_m3: Some(2.56e-4),
+        waviness: Some(2.0),
+        iri_m_per_km: Some(4.0),
+        events: 0,
+        lat_deg: Some(lat + dlat / 2.0),
+        lon_deg: Some(lon),
+        stamp_ns: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64,
+        start_lat_deg: Some(lat),
+        start_lon_deg: Some(lon),
+        end_lat_deg: Some(lat + dlat),
+        end_lon_deg: Some(lon),
+    })
+}
+
+/// The map's `segments` count.
+fn map_segments(port: u16) -> u64 {
+    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
+    assert_eq!(status, 200, "{body}");
+    json(&body)["segments"].as_u64().unwrap()
+}
+
+#[test]
+fn vehicles_reach_the_map_over_mutual_tls() {
+    let d = Deployment::start("tlsmap");
+    let config = d.client_config("map", "map");
+    let hport = free_port();
+    let store = d.dir.join("store");
+    let mut map = Proc::start(
+        roadprof(),
+        &[
+            "map".into(),
+            "--zenoh-config".into(),
+            s(&config).into(),
+            "--mode".into(),
+            "client".into(),
+            "--http".into(),
+            format!("127.0.0.1:{hport}"),
+            "--store".into(),
+            s(&store).into(),
+            "--batch-ms".into(),
+            "5".into(),
+        ],
+    );
+    map.wait_line("map listening on", DELIVERY);
+    let v1 = d.client("vehicle", "v0001");
+    let dashboard = d.client("dashboard", "dashboard");
+    // The map's subscription reaches the router: v0001's segments are counted.
+    let key1 = "roadprof/v0001/FL/segment";
+    let mut k = 0;
+    eventually("v0001's first segment on the map", DELIVERY, || {
+        v1.put(key1, segment("v0001", k)).wait().unwrap();
+        k += 1;
+        std::thread::sleep(Duration::from_millis(200));
+        (map_segments(hport) > 0).then_some(())
+    });
+    let before = map_segments(hport);
+    // v0001 forging v0002's segment is denied; its own next one is counted.
+    v1.put("roadprof/v0002/FL/segment", segment("v0002", 0))
+        .wait()
+        .unwrap();
+    v1.put(key1, segment("v0001", k)).wait().unwrap();
+    eventually("v0001's next segment on the map", DELIVERY, || {
+        (map_segments(hport) > before).then_some(())
+    });
+    std::thread::sleep(GRACE);
+    assert_eq!(
+        map_segments(hport),
+        before + 1,
+        "the forged segment counted"
+    );
+    // A dashboard reads the map's tiles over Zenoh.
+    let tiles = dashboard
+        .get("roadprof/map/**")
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let mut n = 0;
+    while let Ok(reply) = tiles.recv() {
+        let sample = reply.result().expect("a tile");
+        decode_tile(&sample.payload().to_bytes()).unwrap();
+        n += 1;
+    }
+    assert!(n > 0, "no tile answered");
+    for session in [v1, dashboard] {
+        session.close().wait().unwrap();
+    }
 }
