@@ -20,6 +20,7 @@ mod segments;
 mod svg;
 mod tap;
 mod up;
+mod zenoh_config;
 
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Write};
@@ -93,6 +94,9 @@ enum Command {
     /// Run the fleet roughness map: vehicles' segments in over Zenoh, aggregated per road tile
     /// into a crash-safe store, served as GeoJSON, a page, metrics and a Zenoh queryable.
     Map(fleet_map::MapArgs),
+    /// Write the Zenoh configurations of a deployment: a router's (TLS, client certificates,
+    /// per-vehicle access control) or a vehicle's, map's or dashboard's.
+    ZenohConfig(zenoh_config::ZenohConfigArgs),
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
@@ -336,6 +340,7 @@ fn main() {
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Router(a) => fleet_map::cmd_router(&a),
         Command::Map(a) => fleet_map::cmd_map(&a),
+        Command::ZenohConfig(a) => zenoh_config::cmd_zenoh_config(&a),
         Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {

@@ -9,6 +9,7 @@
 
 pub mod aggregate;
 pub mod config;
+pub mod deploy;
 pub mod http;
 pub mod link;
 pub mod service;

@@ -1,0 +1,537 @@
+//! The deployment path over real processes: a `roadprof router` (the Zenoh library in router
+//! mode, its own process) with the configuration `roadprof zenoh-config router` writes (TLS
+//! only, client certificates required, access control), and Zenoh client sessions in this
+//! process, each with its own certificate made here (rcgen) by a CA made here.
+//!
+//! What must hold: a vehicle's segments reach the map and the dashboards; what the access
+//! control denies (a vehicle putting under another vehicle's id, a dashboard putting, a
+//! vehicle subscribing to another vehicle or posing as the map) is not delivered, while an
+//! allowed message sent after it is (so no test passes by a dead link); a client without a
+//! certificate, or with one from another CA, gets no session at all; and a `roadprof map`
+//! process behind the same router counts a vehicle's segments (not the forged ones) and answers
+//! a dashboard's tile query.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use rcgen::{
+    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
+    KeyUsagePurpose,
+};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+
+use common::{Proc, eventually, http, json, roadprof, unique};
+use roadprof_proto::zenoh::{SegmentMessage, WIRE_VERSION, decode_tile, encode_segment};
+use roadprof_proto::{Corner, WireClass};
+
+/// How long a denied message is given to arrive anyway before its absence counts.
+const GRACE: Duration = Duration::from_millis(600);
+/// How long an allowed message may take.
+const DELIVERY: Duration = Duration::from_secs(10);
+
+/// A scratch directory under Cargo's per-test temporary directory (inside the target dir).
+fn scratch(tag: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(unique(tag));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A certificate authority made for one test.
+struct Ca {
+    issuer: Issuer<'static, KeyPair>,
+    pem: PathBuf,
+    dir: PathBuf,
+}
+
+impl Ca {
+    fn new(dir: &Path, name: &str) -> Ca {
+        let mut p = CertificateParams::new(Vec::<String>::new()).unwrap();
+        p.distinguished_name.push(DnType::CommonName, name);
+        p.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+        p.key_usages = vec![
+            KeyUsagePurpose::KeyCertSign,
+            KeyUsagePurpose::CrlSign,
+            KeyUsagePurpose::DigitalSignature,
+        ];
+        let key = KeyPair::generate().unwrap();
+        let cert = p.self_signed(&key).unwrap();
+        let pem = dir.join(format!("{name}.pem"));
+        std::fs::write(&pem, cert.pem()).unwrap();
+        Ca {
+            issuer: Issuer::new(p, key),
+            pem,
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    /// A certificate with common name `cn` (valid for localhost and 127.0.0.1, server and
+    /// client use), written as `<stem>.pem` and `<stem>.key`.
+    fn issue(&self, cn: &str, stem: &str) -> (PathBuf, PathBuf) {
+        let mut p = CertificateParams::new(vec!["localhost".into(), "127.0.0.1".into()]).unwrap();
+        p.distinguished_name.push(DnType::CommonName, cn);
+        p.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+        p.extended_key_usages = vec![
+            ExtendedKeyUsagePurpose::ServerAuth,
+            ExtendedKeyUsagePurpose::ClientAuth,
+        ];
+        let key = KeyPair::generate().unwrap();
+        let cert = p.signed_by(&key, &self.issuer).unwrap();
+        let (c, k) = (
+            self.dir.join(format!("{stem}.pem")),
+            self.dir.join(format!("{stem}.key")),
+        );
+        std::fs::write(&c, cert.pem()).unwrap();
+        std::fs::write(&k, key.serialize_pem()).unwrap();
+        (c, k)
+    }
+}
+
+/// A port free right now on 127.0.0.1.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Runs `roadprof args` to completion and asserts success.
+fn run(args: &[&str]) {
+    let out = Command::new(roadprof()).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "roadprof {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A test deployment: the fleet CA, a router listening on TLS, and client configurations.
+struct Deployment {
+    ca: Ca,
+    dir: PathBuf,
+    endpoint: String,
+    _router: Proc,
+}
+
+impl Deployment {
+    /// Makes the CA and the router's certificate, writes the router's configuration with
+    /// `roadprof zenoh-config router` and starts `roadprof router` on it.
+    fn start(tag: &str) -> Deployment {
+        let dir = scratch(tag);
+        let ca = Ca::new(&dir, "fleet-ca");
+        let (cert, key) = ca.issue("router-1", "router");
+        let endpoint = format!("tls/127.0.0.1:{}", free_port());
+        let vehicles = dir.join("vehicles.txt");
+        std::fs::write(&vehicles, "# the fleet\nv0001\nv0002\n").unwrap();
+        let config = dir.join("router.json5");
+        run(&[
+            "zenoh-config",
+            "router",
+            "--listen",
+            &endpoint,
+            "--ca",
+            s(&ca.pem),
+            "--cert",
+            s(&cert),
+            "--key",
+            s(&key),
+            "--vehicles",
+            s(&vehicles),
+            "--map-cn",
+            "map",
+            "--dashboard-cn",
+            "dashboard",
+            "--out",
+            s(&config),
+        ]);
+        let mut router = Proc::start(
+            roadprof(),
+            &["router".into(), "--zenoh-config".into(), s(&config).into()],
+        );
+        let line = router.wait_line("listening on", DELIVERY);
+        assert!(line.contains(&endpoint), "{line}");
+        Deployment {
+            ca,
+            dir,
+            endpoint,
+            _router: router,
+        }
+    }
+
+    /// A client session of `role` whose certificate has common name `cn`.
+    fn client(&self, role: &str, cn: &str) -> zenoh::Session {
+        let c = zenoh::Config::from_file(self.client_config(role, cn)).unwrap();
+        zenoh::open(c)
+            .wait()
+            .unwrap_or_else(|e| panic!("{cn} could not open a session: {e}"))
+    }
+
+    /// The configuration of a client of `role` with a new certificate of common name `cn`,
+    /// written by `roadprof zenoh-config client`.
+    fn client_config(&self, role: &str, cn: &str) -> PathBuf {
+        let (cert, key) = self.ca.issue(cn, &format!("client-{cn}"));
+        let config = self.dir.join(format!("client-{cn}.json5"));
+        run(&[
+            "zenoh-config",
+            "client",
+            "--role",
+            role,
+            "--connect",
+            &self.endpoint,
+            "--ca",
+            s(&self.ca.pem),
+            "--cert",
+            s(&cert),
+            "--key",
+            s(&key),
+            "--out",
+            s(&config),
+        ]);
+        config
+    }
+}
+
+type Sub = Subscriber<FifoChannelHandler<Sample>>;
+
+/// `key=payload` of a sample.
+fn text(sample: &Sample) -> String {
+    format!(
+        "{}={}",
+        sample.key_expr(),
+        sample.payload().try_to_string().unwrap()
+    )
+}
+
+/// Receives on `sub` until `want` (`key=payload`) arrives; returns everything received up to
+/// it, and then for [`GRACE`] longer (so a message sent before `want` on another session,
+/// possibly routed later, would be seen too).
+fn receive_until(sub: &Sub, want: &str) -> Vec<String> {
+    let deadline = Instant::now() + DELIVERY;
+    let mut got = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match sub.recv_timeout(left) {
+            Ok(Some(sample)) => {
+                let t = text(&sample);
+                let hit = t == want;
+                got.push(t);
+                if hit {
+                    break;
+                }
+            }
+            _ => panic!("{want} did not arrive within {DELIVERY:?}; got {got:?}"),
+        }
+    }
+    let grace_end = Instant::now() + GRACE;
+    while let Ok(Some(sample)) =
+        sub.recv_timeout(grace_end.saturating_duration_since(Instant::now()))
+    {
+        got.push(text(&sample));
+    }
+    got
+}
+
+/// Puts `payload` on `key` from `session` every 100 ms until `sub` receives it (declarations
+/// take a moment to reach the router).
+fn put_until_received(session: &zenoh::Session, key: &str, payload: &str, sub: &Sub) {
+    let want = format!("{key}={payload}");
+    let deadline = Instant::now() + DELIVERY;
+    while Instant::now() < deadline {
+        session.put(key, payload).wait().unwrap();
+        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(100))
+            && text(&sample) == want
+        {
+            while sub.try_recv().ok().flatten().is_some() {}
+            return;
+        }
+    }
+    panic!("{want} never arrived");
+}
+
+/// Payloads of the replies to `get key` from `session`.
+fn replies(session: &zenoh::Session, key: &str) -> Vec<String> {
+    let replies = session
+        .get(key)
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .unwrap();
+    let mut got = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            got.push(text(sample));
+        }
+    }
+    got.sort();
+    got
+}
+
+#[test]
+fn vehicles_put_only_under_their_own_id_and_dashboards_only_read() {
+    let d = Deployment::start("acl");
+    let dashboard = d.client("dashboard", "dashboard");
+    let map = d.client("map", "map");
+    let v1 = d.client("vehicle", "v0001");
+    let v2 = d.client("vehicle", "v0002");
+
+    let watch = dashboard.declare_subscriber("roadprof/**").wait().unwrap();
+    let segments = map
+        .declare_subscriber("roadprof/*/*/segment")
+        .wait()
+        .unwrap();
+    let _tiles = map
+        .declare_queryable("roadprof/map/**")
+        .callback(|q| {
+            q.reply("roadprof/map/r1/t1", "tile").wait().unwrap();
+        })
+        .wait()
+        .unwrap();
+
+    // Allowed: v0001 under its own id, through a declared publisher as the gateway does (it
+    // sends only where the router told it a subscriber is: the interest rule).
+    let key1 = "roadprof/v0001/FL/segment";
+    put_until_received(&v1, key1, "warm-up", &segments);
+    let publisher = v1.declare_publisher(key1).wait().unwrap();
+    publisher.put("s1").wait().unwrap();
+    assert!(receive_until(&segments, &format!("{key1}=s1")).contains(&format!("{key1}=s1")));
+    let seen = receive_until(&watch, &format!("{key1}=s1"));
+    assert!(seen.contains(&format!("{key1}=s1")), "{seen:?}");
+
+    // Denied: v0001 putting under v0002's id; the allowed put after it arrives.
+    let key2 = "roadprof/v0002/FL/segment";
+    v1.put(key2, "forged").wait().unwrap();
+    publisher.put("s2").wait().unwrap();
+    for got in [
+        receive_until(&segments, &format!("{key1}=s2")),
+        receive_until(&watch, &format!("{key1}=s2")),
+    ] {
+        assert!(
+            !got.iter().any(|m| m.contains("forged")),
+            "a vehicle put under another id: {got:?}"
+        );
+    }
+
+    // Denied: a dashboard putting (a plain put always goes to the router); v0001's after it
+    // arrives at the map.
+    dashboard.put(key1, "from-dashboard").wait().unwrap();
+    publisher.put("s3").wait().unwrap();
+    let got = receive_until(&segments, &format!("{key1}=s3"));
+    assert!(
+        !got.iter().any(|m| m.contains("from-dashboard")),
+        "a dashboard put: {got:?}"
+    );
+
+    // Denied: v0001 subscribing to v0002, and declaring a queryable in the map's space; then
+    // v0001's own queryable (allowed, declared after both) shows the declarations got through.
+    let eavesdrop = v1.declare_subscriber("roadprof/v0002/**").wait().unwrap();
+    let _fake_map = v1
+        .declare_queryable("roadprof/map/**")
+        .callback(|q| {
+            q.reply("roadprof/map/r1/t1", "fake").wait().unwrap();
+        })
+        .wait()
+        .unwrap();
+    let _own = v1
+        .declare_queryable("roadprof/v0001/**")
+        .callback(|q| {
+            q.reply("roadprof/v0001/FL/state", "own").wait().unwrap();
+        })
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + DELIVERY;
+    while replies(&dashboard, "roadprof/v0001/**").is_empty() {
+        assert!(
+            Instant::now() < deadline,
+            "v0001's own queryable never answered"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(
+        replies(&dashboard, "roadprof/v0001/**"),
+        ["roadprof/v0001/FL/state=own"]
+    );
+    assert_eq!(
+        replies(&dashboard, "roadprof/map/**"),
+        ["roadprof/map/r1/t1=tile"],
+        "only the map answers in the map's space"
+    );
+    // v0002's segment reaches the map and the dashboard, not v0001.
+    v2.put(key2, "v2-own").wait().unwrap();
+    receive_until(&segments, &format!("{key2}=v2-own"));
+    receive_until(&watch, &format!("{key2}=v2-own"));
+    assert!(
+        eavesdrop.try_recv().ok().flatten().is_none(),
+        "a vehicle heard another vehicle"
+    );
+
+    for session in [dashboard, map, v1, v2] {
+        session.close().wait().unwrap();
+    }
+}
+
+#[test]
+fn strangers_get_no_session() {
+    let d = Deployment::start("mtls");
+    // A client without a certificate: the router (mTLS) refuses the link.
+    let bare = d.dir.join("bare.json5");
+    std::fs::write(
+        &bare,
+        serde_json::json!({
+            "mode": "client",
+            "connect": { "endpoints": [d.endpoint] },
+            "scouting": { "multicast": { "enabled": false } },
+            "transport": { "link": { "tls": { "root_ca_certificate": s(&d.ca.pem) } } },
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let c = zenoh::Config::from_file(&bare).unwrap();
+    assert!(
+        zenoh::open(c).wait().is_err(),
+        "a client without a certificate got a session"
+    );
+
+    // A certificate from another CA with a known common name: refused too.
+    let other = Ca::new(&d.dir, "other-ca");
+    let (cert, key) = other.issue("dashboard", "impostor");
+    let impostor = d.dir.join("impostor.json5");
+    run(&[
+        "zenoh-config",
+        "client",
+        "--role",
+        "dashboard",
+        "--connect",
+        &d.endpoint,
+        "--ca",
+        s(&d.ca.pem),
+        "--cert",
+        s(&cert),
+        "--key",
+        s(&key),
+        "--out",
+        s(&impostor),
+    ]);
+    let c = zenoh::Config::from_file(&impostor).unwrap();
+    assert!(
+        zenoh::open(c).wait().is_err(),
+        "a certificate from another CA got a session"
+    );
+
+    // The fleet CA's dashboard certificate does get one (the router was up all along).
+    d.client("dashboard", "dashboard").close().wait().unwrap();
+}
+
+/// A 100 m segment of vehicle `vehicle` heading north from a point in Grenoble.
+fn segment(vehicle: &str, k: usize) -> String {
+    let (lat, lon, dlat) = (45.1885 + k as f64 * 0.0009, 5.7245, 100.0 / 111_195.0);
+    encode_segment(&SegmentMessage {
+        v: WIRE_VERSION,
+        vehicle: vehicle.into(),
+        corner: Corner::FL,
+        start_m: 100.0 * k as f64,
+        end_m: 100.0 * (k + 1) as f64,
+        t_start_s: 7.2 * k as f64,
+        t_end_s: 7.2 * (k + 1) as f64,
+        class: Some(WireClass::C),
+        gd_n0_m3: Some(2.56e-4),
+        waviness: Some(2.0),
+        iri_m_per_km: Some(4.0),
+        events: 0,
+        lat_deg: Some(lat + dlat / 2.0),
+        lon_deg: Some(lon),
+        stamp_ns: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64,
+        start_lat_deg: Some(lat),
+        start_lon_deg: Some(lon),
+        end_lat_deg: Some(lat + dlat),
+        end_lon_deg: Some(lon),
+    })
+}
+
+/// The map's `segments` count.
+fn map_segments(port: u16) -> u64 {
+    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
+    assert_eq!(status, 200, "{body}");
+    json(&body)["segments"].as_u64().unwrap()
+}
+
+#[test]
+fn vehicles_reach_the_map_over_mutual_tls() {
+    let d = Deployment::start("tlsmap");
+    let config = d.client_config("map", "map");
+    let hport = free_port();
+    let store = d.dir.join("store");
+    let mut map = Proc::start(
+        roadprof(),
+        &[
+            "map".into(),
+            "--zenoh-config".into(),
+            s(&config).into(),
+            "--mode".into(),
+            "client".into(),
+            "--http".into(),
+            format!("127.0.0.1:{hport}"),
+            "--store".into(),
+            s(&store).into(),
+            "--batch-ms".into(),
+            "5".into(),
+        ],
+    );
+    map.wait_line("map listening on", DELIVERY);
+    let v1 = d.client("vehicle", "v0001");
+    let dashboard = d.client("dashboard", "dashboard");
+    // The map's subscription reaches the router: v0001's segments are counted.
+    let key1 = "roadprof/v0001/FL/segment";
+    let mut k = 0;
+    eventually("v0001's first segment on the map", DELIVERY, || {
+        v1.put(key1, segment("v0001", k)).wait().unwrap();
+        k += 1;
+        std::thread::sleep(Duration::from_millis(200));
+        (map_segments(hport) > 0).then_some(())
+    });
+    let before = map_segments(hport);
+    // v0001 forging v0002's segment is denied; its own next one is counted.
+    v1.put("roadprof/v0002/FL/segment", segment("v0002", 0))
+        .wait()
+        .unwrap();
+    v1.put(key1, segment("v0001", k)).wait().unwrap();
+    eventually("v0001's next segment on the map", DELIVERY, || {
+        (map_segments(hport) > before).then_some(())
+    });
+    std::thread::sleep(GRACE);
+    assert_eq!(
+        map_segments(hport),
+        before + 1,
+        "the forged segment counted"
+    );
+    // A dashboard reads the map's tiles over Zenoh.
+    let tiles = dashboard
+        .get("roadprof/map/**")
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let mut n = 0;
+    while let Ok(reply) = tiles.recv() {
+        let sample = reply.result().expect("a tile");
+        decode_tile(&sample.payload().to_bytes()).unwrap();
+        n += 1;
+    }
+    assert!(n > 0, "no tile answered");
+    for session in [v1, dashboard] {
+        session.close().wait().unwrap();
+    }
+}
