@@ -53,3 +53,191 @@ pub fn cmd_router(args: &RouterArgs) -> Result<()> {
     let config = args.link.config("router")?;
     runtime()?.block_on(roadprof_map::link::run_router(config))
 }
+
+/// `roadprof fleet`: what fleet to run and where to publish.
+#[derive(Args)]
+#[command(
+    long_about = "Run a synthetic fleet in real time for DURATION seconds: VEHICLES cars drive \
+random walks (a random turn at every junction, 40-60 km/h) over a synthetic road network made \
+from SEED (a jittered grid of about 30 bent roads around 45.19 N, 5.72 E, each with a true ISO \
+8608 class, Gd(n0) and an IRI computed on its generated profile). Every 100 m each vehicle \
+publishes one segment message per corner on roadprof/<id>/<corner>/segment, over its own Zenoh \
+client session, as its gateway would.\n\nThe segment values are the simulator's segment \
+summaries (the length-weighted truth of the road driven, with an estimator-like error: class \
+off by one in 2.5 % of segments, Gd(n0) log-normal noise of 0.1 class, IRI noise of 5 %, GNSS \
+noise of 2 m), not the output of the estimator. --truth writes the roads and the truth per map \
+tile as GeoJSON for scoring a map."
+)]
+pub struct FleetArgs {
+    /// Number of vehicles (ids `<prefix>0001`, `<prefix>0002`, …).
+    #[arg(long, default_value_t = 10)]
+    pub vehicles: usize,
+    /// How long the vehicles drive, s of wall clock (after every session is open).
+    #[arg(long, default_value_t = 60.0)]
+    pub duration: f64,
+    /// Seed of the road network and of the vehicles (starts, speeds, turns, errors).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Prefix of the vehicle ids.
+    #[arg(long = "id-prefix", default_value = "v", value_name = "P")]
+    pub id_prefix: String,
+    /// Write the network and its truth per tile here (GeoJSON FeatureCollection).
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
+    /// Per-vehicle TLS client certificates: vehicle `<id>` uses `DIR/<id>/cert.pem` and
+    /// `DIR/<id>/key.pem` (set as `transport/link/tls/connect_certificate` and
+    /// `connect_private_key` on top of --zenoh-config, which holds the root CA).
+    #[arg(long = "vehicle-certs", value_name = "DIR")]
+    pub vehicle_certs: Option<PathBuf>,
+    /// Zenoh sessions to share among the vehicles (default: one per vehicle, as real cars).
+    /// Fewer only to load a map beyond what one process can open; not with --vehicle-certs.
+    #[arg(long, value_name = "K")]
+    pub sessions: Option<usize>,
+    /// Seconds between progress lines (0 = none).
+    #[arg(long, default_value_t = 10.0)]
+    pub progress: f64,
+    #[command(flatten)]
+    pub link: LinkArgs,
+}
+
+/// A vehicle's configuration: `base` with its own TLS client certificate from `certs`.
+fn vehicle_config(
+    base: &zenoh::Config,
+    certs: Option<&std::path::Path>,
+    id: &str,
+) -> Result<zenoh::Config> {
+    let mut config = base.clone();
+    if let Some(dir) = certs {
+        for (field, file) in [
+            ("transport/link/tls/connect_certificate", "cert.pem"),
+            ("transport/link/tls/connect_private_key", "key.pem"),
+        ] {
+            let path = dir.join(id).join(file);
+            if !path.is_file() {
+                anyhow::bail!("vehicle {id}: no {} (from --vehicle-certs)", path.display());
+            }
+            let value = serde_json::to_string(&path.display().to_string())?;
+            config
+                .insert_json5(field, &value)
+                .map_err(|e| anyhow::anyhow!("vehicle {id}: zenoh {field} = {value}: {e}"))?;
+        }
+    }
+    Ok(config)
+}
+
+/// `roadprof fleet`.
+pub fn cmd_fleet(args: &FleetArgs) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::Ordering;
+
+    if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 7.0 * 86_400.0) {
+        anyhow::bail!("--duration {}: need 0 < s ≤ one week", args.duration);
+    }
+    if args.vehicles == 0 || args.vehicles > 100_000 {
+        anyhow::bail!("--vehicles {}: need 1..=100000", args.vehicles);
+    }
+    if args.sessions.is_some_and(|k| k != args.vehicles) && args.vehicle_certs.is_some() {
+        anyhow::bail!("--sessions with --vehicle-certs: a shared session has one certificate");
+    }
+    if args.link.connect.is_empty() && args.link.zenoh_config.is_none() {
+        anyhow::bail!("give --connect ENDPOINT (a router's) or --zenoh-config FILE");
+    }
+    let spec = roadprof_fleet::NetworkSpec {
+        seed: args.seed,
+        ..roadprof_fleet::NetworkSpec::default()
+    };
+    let network = Arc::new(roadprof_fleet::Network::generate(&spec)?);
+    let tiles = roadprof_fleet::tile_truth(&network)?;
+    println!(
+        "network seed {}: {} roads, {} junctions, {:.1} km, {} tiles",
+        args.seed,
+        network.roads.len(),
+        network.junctions.len(),
+        network.length_m() / 1000.0,
+        tiles.len()
+    );
+    if let Some(path) = &args.truth {
+        roadprof_fleet::write_truth(&network, path)?;
+        println!("truth written to {}", path.display());
+    }
+    let options = roadprof_fleet::FleetOptions {
+        vehicles: args.vehicles,
+        duration: std::time::Duration::from_secs_f64(args.duration),
+        seed: args.seed,
+        id_prefix: args.id_prefix.clone(),
+        sessions: args.sessions,
+        ..roadprof_fleet::FleetOptions::default()
+    };
+    let base = args.link.config("client")?;
+    let certs = args.vehicle_certs.clone();
+    // Check every vehicle's certificate before opening anything.
+    let configs: Vec<zenoh::Config> = options
+        .vehicle_ids()
+        .iter()
+        .take(
+            args.sessions
+                .unwrap_or(args.vehicles)
+                .clamp(1, args.vehicles),
+        )
+        .map(|id| vehicle_config(&base, certs.as_deref(), id))
+        .collect::<Result<_>>()?;
+    let progress = Arc::new(roadprof_fleet::Progress::default());
+    let rt = runtime()?;
+    let report = rt.block_on(async {
+        let ticker = {
+            let progress = progress.clone();
+            let every = args.progress;
+            tokio::spawn(async move {
+                if !(every.is_finite() && every > 0.0) {
+                    return;
+                }
+                let t0 = std::time::Instant::now();
+                let mut last = 0u64;
+                let mut interval = tokio::time::interval(std::time::Duration::from_secs_f64(every));
+                interval.tick().await;
+                loop {
+                    interval.tick().await;
+                    let n = progress.published.load(Ordering::Relaxed);
+                    println!(
+                        "fleet: {:.0} s, {n} messages published ({:.1}/s), {} failed",
+                        t0.elapsed().as_secs_f64(),
+                        (n - last) as f64 / every,
+                        progress.failed.load(Ordering::Relaxed)
+                    );
+                    last = n;
+                }
+            })
+        };
+        let r = roadprof_fleet::run_fleet(
+            network.clone(),
+            &options,
+            |k, _| Ok(configs[k].clone()),
+            progress.clone(),
+        )
+        .await;
+        ticker.abort();
+        r
+    })?;
+    for v in &report.vehicles {
+        println!(
+            "vehicle {}: {} segments, {} messages published, {} failed, {:.2} km",
+            v.id,
+            v.segments,
+            v.published,
+            v.failed,
+            v.odometer_m / 1000.0
+        );
+    }
+    println!(
+        "fleet: {} vehicles on {} sessions (opened in {:.1} s), {} segments, {} messages \
+         published, {} failed, over {:.1} s",
+        report.vehicles.len(),
+        report.sessions,
+        report.open_s,
+        report.segments(),
+        report.published(),
+        report.failed(),
+        report.drive_s
+    );
+    Ok(())
+}

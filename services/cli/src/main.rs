@@ -90,6 +90,10 @@ enum Command {
     /// Run a Zenoh router (the Zenoh library in router mode) until SIGINT/SIGTERM: the hop
     /// between vehicles and the fleet map.
     Router(fleet_map::RouterArgs),
+    /// Run a synthetic fleet in real time: N vehicles driving a shared synthetic road network,
+    /// each publishing its road segments over its own Zenoh client session as a gateway would
+    /// (simulated segment summaries, not the estimator).
+    Fleet(fleet_map::FleetArgs),
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
@@ -332,6 +336,7 @@ fn main() {
         Command::Up(a) => up::cmd_up(&a),
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Router(a) => fleet_map::cmd_router(&a),
+        Command::Fleet(a) => fleet_map::cmd_fleet(&a),
         Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {
