@@ -214,10 +214,7 @@ fn get_json(port: u16, path: &str) -> Res<Value> {
     if head.contains("transfer-encoding: chunked") {
         let mut out = Vec::new();
         let mut rest = &body[..];
-        loop {
-            let Some(eol) = rest.windows(2).position(|w| w == b"\r\n") else {
-                break;
-            };
+        while let Some(eol) = rest.windows(2).position(|w| w == b"\r\n") {
             let size = usize::from_str_radix(String::from_utf8_lossy(&rest[..eol]).trim(), 16)
                 .map_err(|e| format!("GET {path}: chunk size: {e}"))?;
             if size == 0 || rest.len() < eol + 2 + size {

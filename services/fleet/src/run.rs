@@ -147,8 +147,8 @@ where
     let opened = Instant::now();
     let limit = Arc::new(Semaphore::new(OPEN_CONCURRENCY));
     let mut opening = JoinSet::new();
-    for k in 0..n_sessions {
-        let id = ids[k].clone();
+    for (k, id) in ids.iter().take(n_sessions).enumerate() {
+        let id = id.clone();
         let cfg = config(k, &id)?;
         let limit = limit.clone();
         opening.spawn(async move {
