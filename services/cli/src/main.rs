@@ -94,6 +94,9 @@ enum Command {
     /// each publishing its road segments over its own Zenoh client session as a gateway would
     /// (simulated segment summaries, not the estimator).
     Fleet(fleet_map::FleetArgs),
+    /// Run the fleet roughness map: vehicles' segments in over Zenoh, aggregated per road tile
+    /// into a crash-safe store, served as GeoJSON, a page, metrics and a Zenoh queryable.
+    Map(fleet_map::MapArgs),
     /// Run one service in this process (used by `up` when the service binaries are not installed).
     #[command(hide = true)]
     Service(up::ServiceArgs),
@@ -337,6 +340,7 @@ fn main() {
         Command::Tap(a) => tap::cmd_tap(&a),
         Command::Router(a) => fleet_map::cmd_router(&a),
         Command::Fleet(a) => fleet_map::cmd_fleet(&a),
+        Command::Map(a) => fleet_map::cmd_map(&a),
         Command::Service(a) => up::run_service(a),
     };
     if let Err(e) = result {
