@@ -326,10 +326,26 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
         std::env::temp_dir().join(format!("roadprof-fleet-bench-{}-{n}", std::process::id()));
     let _ = std::fs::remove_dir_all(&store);
     std::fs::create_dir_all(&store).map_err(|e| format!("{}: {e}", store.display()))?;
+    // Zenoh's default `transport/unicast/max_sessions` is 1000: a router for 1000 vehicles and
+    // a map needs more. A file replaces Link's defaults, so it says everything (no scouting).
+    let router_config = store.with_extension("router.json5");
+    std::fs::write(
+        &router_config,
+        "{ mode: \"router\", scouting: { multicast: { enabled: false }, gossip: { enabled: false } },\n  \
+         listen: { endpoints: [] }, connect: { endpoints: [] },\n  \
+         transport: { unicast: { max_sessions: 10000 } } }\n",
+    )
+    .map_err(|e| format!("{}: {e}", router_config.display()))?;
     let mut router = Proc::start(
         "router",
         &o.bin,
-        &["router".into(), "--listen".into(), ep.clone()],
+        &[
+            "router".into(),
+            "--zenoh-config".into(),
+            router_config.display().to_string(),
+            "--listen".into(),
+            ep.clone(),
+        ],
     )?;
     router.wait_line("listening on", Duration::from_secs(30))?;
     let mut map = Proc::start(
@@ -401,6 +417,7 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
     map.stop();
     router.stop();
     let _ = std::fs::remove_dir_all(&store);
+    let _ = std::fs::remove_file(&router_config);
 
     let mut row = Row {
         vehicles: n,
@@ -537,17 +554,31 @@ fn main() {
             r.vehicles, r.tiles, r.tiles3, r.off_network, r.class_agree, r.iri_within, r.dropped
         );
     }
-    // Linear growth: map and router CPU per received segment should stay about constant.
+    // Linear growth: CPU per received segment about constant; memory per added vehicle.
     println!();
+    let first = rows.first().cloned();
     for r in &rows {
-        let per = |cpu: f64| cpu / (r.segments_rx.max(1) as f64) * 1e6;
+        let per = |cpu: f64, n: u64| cpu / (n.max(1) as f64) * 1e6;
+        let growth = |now: f64, then: f64, f: &Row| {
+            if r.vehicles > f.vehicles {
+                format!(
+                    "{:.0} KiB",
+                    (now - then) * 1024.0 / (r.vehicles - f.vehicles) as f64
+                )
+            } else {
+                String::from("-")
+            }
+        };
+        let f = first.clone().unwrap_or_default();
         println!(
-            "{} vehicles: map {:.0} µs CPU per segment, router {:.0} µs per message, map RSS {:.2} MiB per vehicle, router RSS {:.2} MiB per vehicle",
+            "{} vehicles: map {:.0} µs CPU per segment, router {:.0} µs CPU per message; RSS per vehicle added since {}: map {}, router {}, fleet {}",
             r.vehicles,
-            per(r.map.0),
-            r.router.0 / (r.published.max(1) as f64) * 1e6,
-            r.map.1 / r.vehicles as f64,
-            r.router.1 / r.vehicles as f64,
+            per(r.map.0, r.segments_rx),
+            per(r.router.0, r.published),
+            f.vehicles,
+            growth(r.map.1, f.map.1, &f),
+            growth(r.router.1, f.router.1, &f),
+            growth(r.fleet.2, f.fleet.2, &f),
         );
     }
 }
