@@ -250,6 +250,9 @@ struct Row {
     off_network: usize,
     class_agree: f64,
     iri_within: f64,
+    /// Class misses in tiles holding more than one road (junctions) / in tiles of one road.
+    miss_junction: usize,
+    miss_single: usize,
 }
 
 struct Opts {
@@ -455,6 +458,10 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
         row.tiles3 += 1;
         if p["class"].as_str() == Some(t.class.letter().to_string().as_str()) {
             agree += 1;
+        } else if t.roads.len() > 1 {
+            row.miss_junction += 1;
+        } else {
+            row.miss_single += 1;
         }
         if let Some(iri) = p["iri_m_per_km"].as_f64()
             && (iri / t.iri_m_per_km - 1.0).abs() <= 0.10
@@ -545,13 +552,21 @@ fn main() {
     }
     println!();
     println!(
-        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | IRI within 10 % | dropped |"
+        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere | IRI within 10 % | dropped |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---|");
     for r in &rows {
         println!(
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {} |",
-            r.vehicles, r.tiles, r.tiles3, r.off_network, r.class_agree, r.iri_within, r.dropped
+            "| {} | {} | {} | {} | {:.1} | {} / {} | {:.1} | {} |",
+            r.vehicles,
+            r.tiles,
+            r.tiles3,
+            r.off_network,
+            r.class_agree,
+            r.miss_junction,
+            r.miss_single,
+            r.iri_within,
+            r.dropped
         );
     }
     // Linear growth: CPU per received segment about constant; memory per added vehicle.
