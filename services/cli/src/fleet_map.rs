@@ -343,3 +343,39 @@ fn init_logging() {
         .with_writer(std::io::stderr)
         .try_init();
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vehicle_certificates_go_into_the_tls_connect_fields() {
+        let dir = std::env::temp_dir().join(format!("roadprof-fleet-certs-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("v0001")).unwrap();
+        std::fs::write(dir.join("v0001/cert.pem"), "x").unwrap();
+        std::fs::write(dir.join("v0001/key.pem"), "x").unwrap();
+        let base = Link {
+            mode: "client".into(),
+            listen: vec![],
+            connect: vec!["tls/127.0.0.1:7447".into()],
+        }
+        .config(None)
+        .unwrap();
+        let c = vehicle_config(&base, Some(&dir), "v0001").unwrap();
+        let cert = c
+            .get_json("transport/link/tls/connect_certificate")
+            .unwrap();
+        let key = c
+            .get_json("transport/link/tls/connect_private_key")
+            .unwrap();
+        assert!(cert.contains("v0001/cert.pem"), "{cert}");
+        assert!(key.contains("v0001/key.pem"), "{key}");
+        let missing = vehicle_config(&base, Some(&dir), "v0002").unwrap_err();
+        assert!(missing.to_string().contains("v0002/cert.pem"), "{missing}");
+        // Without --vehicle-certs the base is used as it is.
+        let plain = vehicle_config(&base, None, "v0002").unwrap();
+        assert_eq!(format!("{plain}"), format!("{base}"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
