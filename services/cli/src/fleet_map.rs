@@ -56,18 +56,6 @@ pub fn cmd_router(args: &RouterArgs) -> Result<()> {
 
 /// `roadprof fleet`: what fleet to run and where to publish.
 #[derive(Args)]
-#[command(
-    long_about = "Run a synthetic fleet in real time for DURATION seconds: VEHICLES cars drive \
-random walks (a random turn at every junction, 40-60 km/h) over a synthetic road network made \
-from SEED (a jittered grid of about 30 bent roads around 45.19 N, 5.72 E, each with a true ISO \
-8608 class, Gd(n0) and an IRI computed on its generated profile). Every 100 m each vehicle \
-publishes one segment message per corner on roadprof/<id>/<corner>/segment, over its own Zenoh \
-client session, as its gateway would.\n\nThe segment values are the simulator's segment \
-summaries (the length-weighted truth of the road driven, with an estimator-like error: class \
-off by one in 2.5 % of segments, Gd(n0) log-normal noise of 0.1 class, IRI noise of 5 %, GNSS \
-noise of 2 m), not the output of the estimator. --truth writes the roads and the truth per map \
-tile as GeoJSON for scoring a map."
-)]
 pub struct FleetArgs {
     /// Number of vehicles (ids `<prefix>0001`, `<prefix>0002`, …).
     #[arg(long, default_value_t = 10)]

@@ -93,6 +93,18 @@ enum Command {
     /// Run a synthetic fleet in real time: N vehicles driving a shared synthetic road network,
     /// each publishing its road segments over its own Zenoh client session as a gateway would
     /// (simulated segment summaries, not the estimator).
+    ///
+    /// The vehicles drive random walks (a random turn at every junction, 40-60 km/h) over a
+    /// road network made from --seed (a jittered grid of 31 bent roads around 45.19 N, 5.72 E,
+    /// each with a true ISO 8608 class, Gd(n0) and an IRI computed on its generated profile).
+    /// Every 100 m each vehicle publishes one segment message per corner on
+    /// roadprof/<id>/<corner>/segment, over its own Zenoh client session.
+    ///
+    /// The segment values are the simulator's segment summaries: the length-weighted truth of
+    /// the road driven with an estimator-like error (class off by one in 2.5 % of segments,
+    /// Gd(n0) log-normal noise of 0.1 class, IRI noise of 5 %, GNSS noise of 2 m), not the
+    /// output of the estimator. --truth writes the roads and the truth per map tile as GeoJSON
+    /// for scoring a map.
     Fleet(fleet_map::FleetArgs),
     /// Run the fleet roughness map: vehicles' segments in over Zenoh, aggregated per road tile
     /// into a crash-safe store, served as GeoJSON, a page, metrics and a Zenoh queryable.

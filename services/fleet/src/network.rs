@@ -6,7 +6,7 @@
 //!   in 450–1000 m, each junction moved by up to ±60 m east and north; the grid is centred on
 //!   [`NetworkSpec::centre`] (default 45.19 N, 5.72 E).
 //! - **Roads**: one between every pair of grid neighbours (default 16 east–west + 15 north–south
-//!   = 31 roads of about 400–1100 m), a polyline with 0–2 bends whose vertices sit up to ±50 m
+//!   = 31 roads of about 450–1100 m), a polyline with 0–2 bends whose vertices sit up to ±50 m
 //!   off the straight line. Parallel roads are then more than 200 m apart; roads only come
 //!   close at the junction they share.
 //! - **Truth**: each road draws a class (A 14 %, B 24 %, C 24 %, D 18 %, E 13 %, F 7 %), a
