@@ -28,7 +28,7 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
-use common::{Proc, eventually, http, json, roadprof, unique};
+use common::{Proc, eventually, free_port, http, json, roadprof, unique};
 use roadprof_proto::zenoh::{SegmentMessage, WIRE_VERSION, decode_tile, encode_segment};
 use roadprof_proto::{Corner, WireClass};
 
@@ -95,15 +95,6 @@ impl Ca {
     }
 }
 
-/// A port free right now on 127.0.0.1.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Runs `roadprof args` to completion and asserts success.
 fn run(args: &[&str]) {
     let out = Command::new(roadprof()).args(args).output().unwrap();
@@ -130,12 +121,17 @@ impl Deployment {
     /// Makes the CA and the router's certificate, writes the router's configuration with
     /// `roadprof zenoh-config router` and starts `roadprof router` on it.
     fn start(tag: &str) -> Deployment {
+        Deployment::start_with(tag, &["v0001", "v0002"])
+    }
+
+    /// The same for the fleet `vehicles`.
+    fn start_with(tag: &str, vehicles: &[&str]) -> Deployment {
         let dir = scratch(tag);
         let ca = Ca::new(&dir, "fleet-ca");
         let (cert, key) = ca.issue("router-1", "router");
         let endpoint = format!("tls/127.0.0.1:{}", free_port());
-        let vehicles = dir.join("vehicles.txt");
-        std::fs::write(&vehicles, "# the fleet\nv0001\nv0002\n").unwrap();
+        let list = dir.join("vehicles.txt");
+        std::fs::write(&list, format!("# the fleet\n{}\n", vehicles.join("\n"))).unwrap();
         let config = dir.join("router.json5");
         run(&[
             "zenoh-config",
@@ -149,7 +145,7 @@ impl Deployment {
             "--key",
             s(&key),
             "--vehicles",
-            s(&vehicles),
+            s(&list),
             "--map-cn",
             "map",
             "--dashboard-cn",
@@ -463,18 +459,16 @@ fn segment(vehicle: &str, k: usize) -> String {
 }
 
 /// The map's `segments` count.
-fn map_segments(port: u16) -> u64 {
+fn map_stats(port: u16) -> serde_json::Value {
     let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
     assert_eq!(status, 200, "{body}");
-    json(&body)["segments"].as_u64().unwrap()
+    json(&body)
 }
 
-#[test]
-fn vehicles_reach_the_map_over_mutual_tls() {
-    let d = Deployment::start("tlsmap");
+/// A `roadprof map` behind the deployment's router, with the map's certificate.
+fn start_map(d: &Deployment) -> (Proc, u16) {
     let config = d.client_config("map", "map");
     let hport = free_port();
-    let store = d.dir.join("store");
     let mut map = Proc::start(
         roadprof(),
         &[
@@ -486,12 +480,25 @@ fn vehicles_reach_the_map_over_mutual_tls() {
             "--http".into(),
             format!("127.0.0.1:{hport}"),
             "--store".into(),
-            s(&store).into(),
+            s(&d.dir.join("store")).into(),
             "--batch-ms".into(),
             "5".into(),
         ],
     );
     map.wait_line("map listening on", DELIVERY);
+    (map, hport)
+}
+
+fn map_segments(port: u16) -> u64 {
+    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
+    assert_eq!(status, 200, "{body}");
+    json(&body)["segments"].as_u64().unwrap()
+}
+
+#[test]
+fn vehicles_reach_the_map_over_mutual_tls() {
+    let d = Deployment::start("tlsmap");
+    let (_map, hport) = start_map(&d);
     let v1 = d.client("vehicle", "v0001");
     let dashboard = d.client("dashboard", "dashboard");
     // The map's subscription reaches the router: v0001's segments are counted.
@@ -534,4 +541,74 @@ fn vehicles_reach_the_map_over_mutual_tls() {
     for session in [v1, dashboard] {
         session.close().wait().unwrap();
     }
+}
+
+/// The whole deployment path with real processes only: `roadprof fleet` (each vehicle its own
+/// session with its own certificate) → `roadprof router` (mutual TLS, access control) →
+/// `roadprof map`; every published segment counted, none dropped.
+#[test]
+fn the_fleet_reaches_the_map_over_mutual_tls() {
+    let ids = ["v0001", "v0002", "v0003"];
+    let d = Deployment::start_with("tlsfleet", &ids);
+    let (_map, hport) = start_map(&d);
+    // `--vehicle-certs DIR`: DIR/<id>/cert.pem and key.pem, one per vehicle.
+    let certs = d.dir.join("vehicle-certs");
+    for id in ids {
+        std::fs::create_dir_all(certs.join(id)).unwrap();
+        let (cert, key) = d.ca.issue(id, &format!("vehicle-certs/{id}/cert"));
+        std::fs::rename(key, certs.join(id).join("key.pem")).unwrap();
+        assert!(cert.ends_with("cert.pem"));
+    }
+    // The vehicles' shared configuration (CA, TLS endpoint); each gets its own certificate.
+    let base = d.client_config("vehicle", "v0001");
+    // A fixed-length run (16 s of driving): its summary goes to standard output.
+    let out = Command::new(roadprof())
+        .args([
+            "fleet",
+            "--vehicles",
+            "3",
+            "--duration",
+            "16",
+            "--seed",
+            "5",
+            "--zenoh-config",
+            s(&base),
+            "--vehicle-certs",
+            s(&certs),
+            "--connect",
+            &d.endpoint,
+            "--progress",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let total = stdout
+        .lines()
+        .find(|l| l.starts_with("fleet: 3 vehicles"))
+        .unwrap_or_else(|| panic!("no fleet summary in {stdout}"));
+    let published: u64 = total
+        .split(", ")
+        .find(|p| p.ends_with("messages published"))
+        .and_then(|p| p.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no message count in {total:?}"));
+    assert!(total.contains(", 0 failed"), "{total}");
+    assert!(published >= 12, "{total}");
+    let s = eventually("every published segment counted", DELIVERY, || {
+        let s = map_stats(hport);
+        (s["segments"].as_u64() == Some(published)).then_some(s)
+    });
+    let dropped: u64 = s["dropped"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(dropped, 0, "{s}");
 }

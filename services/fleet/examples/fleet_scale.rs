@@ -329,26 +329,10 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
         std::env::temp_dir().join(format!("roadprof-fleet-bench-{}-{n}", std::process::id()));
     let _ = std::fs::remove_dir_all(&store);
     std::fs::create_dir_all(&store).map_err(|e| format!("{}: {e}", store.display()))?;
-    // Zenoh's default `transport/unicast/max_sessions` is 1000: a router for 1000 vehicles and
-    // a map needs more. A file replaces Link's defaults, so it says everything (no scouting).
-    let router_config = store.with_extension("router.json5");
-    std::fs::write(
-        &router_config,
-        "{ mode: \"router\", scouting: { multicast: { enabled: false }, gossip: { enabled: false } },\n  \
-         listen: { endpoints: [] }, connect: { endpoints: [] },\n  \
-         transport: { unicast: { max_sessions: 10000 } } }\n",
-    )
-    .map_err(|e| format!("{}: {e}", router_config.display()))?;
     let mut router = Proc::start(
         "router",
         &o.bin,
-        &[
-            "router".into(),
-            "--zenoh-config".into(),
-            router_config.display().to_string(),
-            "--listen".into(),
-            ep.clone(),
-        ],
+        &["router".into(), "--listen".into(), ep.clone()],
     )?;
     router.wait_line("listening on", Duration::from_secs(30))?;
     let mut map = Proc::start(
@@ -420,7 +404,6 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
     map.stop();
     router.stop();
     let _ = std::fs::remove_dir_all(&store);
-    let _ = std::fs::remove_file(&router_config);
 
     let mut row = Row {
         vehicles: n,

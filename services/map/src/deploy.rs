@@ -337,7 +337,10 @@ pub fn router_config(plan: &RouterPlan) -> Result<String, DeployError> {
         "connect": { "endpoints": plan.connect },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
         "plugins_loading": { "enabled": false },
-        "transport": { "link": tls_link(&plan.tls, true) },
+        "transport": {
+            "unicast": { "max_sessions": crate::link::ROUTER_MAX_SESSIONS },
+            "link": tls_link(&plan.tls, true),
+        },
         "access_control": access_control(plan)?,
     });
     Ok(format!(

@@ -26,6 +26,10 @@ pub enum LinkError {
     },
 }
 
+/// Sessions a fleet router accepts (Zenoh's own default, 1000, would turn away the
+/// thousandth vehicle once a map holds a session).
+pub const ROUTER_MAX_SESSIONS: usize = 10_000;
+
 /// How a process joins Zenoh.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Link {
@@ -55,6 +59,10 @@ impl Link {
                     ("scouting/gossip/enabled", "false"),
                     ("listen/endpoints", "[]"),
                     ("connect/endpoints", "[]"),
+                    (
+                        "transport/unicast/max_sessions",
+                        &ROUTER_MAX_SESSIONS.to_string(),
+                    ),
                 ] {
                     c.insert_json5(key, value).map_err(|e| LinkError::Value {
                         field: "scouting",
@@ -130,6 +138,10 @@ mod tests {
         let json = format!("{c}");
         assert!(json.contains("\"client\""), "{json}");
         assert!(json.contains("tcp/127.0.0.1:7999"), "{json}");
+        assert_eq!(
+            c.get_json("transport/unicast/max_sessions").unwrap(),
+            ROUTER_MAX_SESSIONS.to_string()
+        );
         let bad = Link {
             mode: "boss".into(),
             ..Link::default()

@@ -859,7 +859,8 @@ mod tests {
             // And its ends (what a map spreads the segment over).
             assert_ne!(s.flags & segment_flags::ENDS, 0);
             for (lat, at) in [(s.start_lat_deg, s.start_m), (s.end_lat_deg, s.end_m)] {
-                let err_m = (lat - lat_of(at - behind)).abs() * 111_195.0;
+                // Before the first fix (a rear wheel's first metres) the track holds its start.
+                let err_m = (lat - lat_of((at - behind).max(0.0))).abs() * 111_195.0;
                 assert!(err_m < 1e-3, "{c:?} end: {err_m} m");
             }
         }
