@@ -99,7 +99,7 @@ enum Command {
     /// road network made from --seed (a jittered grid of 31 bent roads around 45.19 N, 5.72 E,
     /// each with a true ISO 8608 class, Gd(n0) and an IRI computed on its generated profile).
     /// Every 100 m each vehicle publishes one segment message per corner on
-    /// roadprof/<id>/<corner>/segment, over its own Zenoh client session.
+    /// `roadprof/<id>/<corner>/segment`, over its own Zenoh client session.
     ///
     /// The segment values are the simulator's segment summaries: the length-weighted truth of
     /// the road driven with an estimator-like error (class off by one in 2.5 % of segments,
