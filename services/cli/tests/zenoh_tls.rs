@@ -474,9 +474,8 @@ fn start_map(d: &Deployment) -> (Proc, u16) {
         &[
             "map".into(),
             "--zenoh-config".into(),
+            // No --mode: the map takes the file's (client).
             s(&config).into(),
-            "--mode".into(),
-            "client".into(),
             "--http".into(),
             format!("127.0.0.1:{hport}"),
             "--store".into(),

@@ -250,6 +250,10 @@ struct Row {
     off_network: usize,
     class_agree: f64,
     iri_within: f64,
+    /// IRI within 10 % on the tiles of one road only, %.
+    iri_within_single: f64,
+    /// Median relative IRI error over the scored tiles, %.
+    iri_median_err: f64,
     /// Class misses in tiles holding more than one road (junctions) / in tiles of one road.
     miss_junction: usize,
     miss_single: usize,
@@ -424,6 +428,8 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
     let empty = Vec::new();
     let features = geo["features"].as_array().unwrap_or(&empty);
     let (mut agree, mut within) = (0usize, 0usize);
+    let (mut single, mut within_single) = (0usize, 0usize);
+    let mut iri_errors: Vec<f64> = Vec::new();
     for f in features {
         let p = &f["properties"];
         row.tiles += 1;
@@ -446,15 +452,25 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
         } else {
             row.miss_single += 1;
         }
-        if let Some(iri) = p["iri_m_per_km"].as_f64()
-            && (iri / t.iri_m_per_km - 1.0).abs() <= 0.10
-        {
-            within += 1;
+        let one_road = t.roads.len() == 1;
+        single += usize::from(one_road);
+        if let Some(iri) = p["iri_m_per_km"].as_f64() {
+            let err = (iri / t.iri_m_per_km - 1.0).abs();
+            iri_errors.push(err);
+            if err <= 0.10 {
+                within += 1;
+                within_single += usize::from(one_road);
+            }
         }
     }
     let share = |k: usize| k as f64 / row.tiles3.max(1) as f64 * 100.0;
     row.class_agree = share(agree);
     row.iri_within = share(within);
+    row.iri_within_single = within_single as f64 / single.max(1) as f64 * 100.0;
+    iri_errors.sort_by(f64::total_cmp);
+    row.iri_median_err = iri_errors
+        .get(iri_errors.len() / 2)
+        .map_or(f64::NAN, |e| e * 100.0);
     Ok(row)
 }
 
@@ -535,12 +551,12 @@ fn main() {
     }
     println!();
     println!(
-        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere | IRI within 10 % | dropped |"
+        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere | IRI within 10 % (all / one-road tiles) | IRI median error % | dropped |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     for r in &rows {
         println!(
-            "| {} | {} | {} | {} | {:.1} | {} / {} | {:.1} | {} |",
+            "| {} | {} | {} | {} | {:.1} | {} / {} | {:.1} / {:.1} | {:.1} | {} |",
             r.vehicles,
             r.tiles,
             r.tiles3,
@@ -549,6 +565,8 @@ fn main() {
             r.miss_junction,
             r.miss_single,
             r.iri_within,
+            r.iri_within_single,
+            r.iri_median_err,
             r.dropped
         );
     }

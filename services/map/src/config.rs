@@ -39,7 +39,8 @@ pub struct MapConfig {
     pub max_message_bytes: usize,
     /// Longest a received segment waits to be committed with others, ms (20).
     pub batch_ms: u64,
-    /// Zenoh mode: `peer` (default) or `client` (through a router).
+    /// Zenoh mode: `peer` or `client` (through a router); empty (the default) = the
+    /// `zenoh_config` file's mode, and `peer` without a file.
     pub mode: String,
     /// Zenoh endpoints to listen on (none by default).
     pub listen: Vec<String>,
@@ -59,7 +60,7 @@ impl Default for MapConfig {
             window: DEFAULT_WINDOW,
             max_message_bytes: 4096,
             batch_ms: 20,
-            mode: "peer".into(),
+            mode: String::new(),
             listen: Vec::new(),
             connect: Vec::new(),
             zenoh_config: None,
@@ -140,8 +141,12 @@ impl MapConfig {
                 "must be 1..=1000",
             ));
         }
-        if !["peer", "client"].contains(&self.mode.as_str()) {
-            return Err(bad("mode", self.mode.clone(), "must be peer or client"));
+        if !["", "peer", "client"].contains(&self.mode.as_str()) {
+            return Err(bad(
+                "mode",
+                self.mode.clone(),
+                "must be peer, client or empty (the file's)",
+            ));
         }
         Ok(())
     }

@@ -33,7 +33,8 @@ pub const ROUTER_MAX_SESSIONS: usize = 10_000;
 /// How a process joins Zenoh.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Link {
-    /// `peer`, `client` or `router`.
+    /// `peer`, `client` or `router`; empty = the file's mode (Zenoh's default, `peer`,
+    /// without a file).
     pub mode: String,
     /// Endpoints to listen on; empty = none (with a file: the file's).
     pub listen: Vec<String>,
