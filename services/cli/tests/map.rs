@@ -10,8 +10,8 @@ use std::time::Duration;
 
 mod common;
 use common::*;
-use roadprof_proto::zenoh::{SegmentMessage, WIRE_VERSION, decode_tile, encode_segment};
-use roadprof_proto::{Corner, WireClass};
+use roadprof_proto::WireClass;
+use roadprof_proto::zenoh::{decode_tile, encode_segment};
 use zenoh::Wait;
 
 const SHORT: Duration = Duration::from_secs(60);
@@ -60,50 +60,8 @@ fn client(router_port: u16) -> zenoh::Session {
     zenoh::open(config).wait().unwrap()
 }
 
-/// A 100 m segment heading north from `lat` at longitude `lon`.
-fn segment(
-    vehicle: &str,
-    k: usize,
-    lat: f64,
-    lon: f64,
-    class: WireClass,
-    iri: f64,
-) -> SegmentMessage {
-    let dlat = 100.0 / 111_195.0;
-    SegmentMessage {
-        v: WIRE_VERSION,
-        vehicle: vehicle.into(),
-        corner: Corner::FL,
-        start_m: 100.0 * k as f64,
-        end_m: 100.0 * (k + 1) as f64,
-        t_start_s: 7.2 * k as f64,
-        t_end_s: 7.2 * (k + 1) as f64,
-        class: Some(class),
-        gd_n0_m3: Some(2.56e-4),
-        waviness: Some(2.0),
-        iri_m_per_km: Some(iri),
-        events: 0,
-        lat_deg: Some(lat + dlat / 2.0),
-        lon_deg: Some(lon),
-        stamp_ns: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_nanos() as u64,
-        start_lat_deg: Some(lat),
-        start_lon_deg: Some(lon),
-        end_lat_deg: Some(lat + dlat),
-        end_lon_deg: Some(lon),
-    }
-}
-
 fn put(session: &zenoh::Session, key: &str, payload: &[u8]) {
     session.put(key, payload.to_vec()).wait().unwrap();
-}
-
-fn stats(port: u16) -> serde_json::Value {
-    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
-    assert_eq!(status, 200, "{body}");
-    json(&body)
 }
 
 fn features(port: u16, query: &str) -> Vec<serde_json::Value> {
@@ -140,7 +98,7 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
             };
             let iri = if v == "veh-c" && k == 1 { 40.0 } else { 4.0 };
             let lat = LAT + k as f64 * 100.0 / 111_195.0;
-            let seg = segment(v, k, lat, LON, class, iri);
+            let seg = northbound_segment(v, k, lat, LON, class, iri);
             put(
                 &session,
                 &format!("roadprof/{v}/FL/segment"),
@@ -150,7 +108,7 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
         }
     }
     // Bad input: each dropped under its reason, the map goes on.
-    let good = encode_segment(&segment("veh-a", 9, LAT, LON, WireClass::C, 4.0));
+    let good = encode_segment(&northbound_segment("veh-a", 9, LAT, LON, WireClass::C, 4.0));
     let key = "roadprof/veh-a/FL/segment";
     put(&session, key, b"{\"v\":1,");
     put(&session, key, good.replace("\"v\":1", "\"v\":7").as_bytes());
@@ -162,10 +120,17 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
         good.replace("\"iri_m_per_km\":4.0", "\"iri_m_per_km\":NaN")
             .as_bytes(),
     );
-    let paris = encode_segment(&segment("veh-a", 10, 48.85, 2.35, WireClass::C, 4.0));
+    let paris = encode_segment(&northbound_segment(
+        "veh-a",
+        10,
+        48.85,
+        2.35,
+        WireClass::C,
+        4.0,
+    ));
     put(&session, key, paris.as_bytes());
     let s = eventually("every segment counted", SHORT, || {
-        let s = stats(hport);
+        let s = map_stats(hport);
         let dropped: u64 = s["dropped"]
             .as_object()
             .unwrap()
@@ -257,7 +222,7 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
     m.wait_exit(SHORT);
     let hport2 = free_port();
     let _m2 = map(rport, hport2, &store, &["--region", "5.6,45.1,5.9,45.3"]);
-    assert_eq!(stats(hport2)["segments"].as_u64(), Some(sent));
+    assert_eq!(map_stats(hport2)["segments"].as_u64(), Some(sent));
     let after = features(hport2, "");
     let props = |v: &[serde_json::Value]| -> Vec<String> {
         v.iter().map(|f| f["properties"].to_string()).collect()
@@ -284,7 +249,7 @@ fn instances_split_the_tiles_by_region() {
     let session = client(rport);
     std::thread::sleep(Duration::from_millis(500));
     for (k, (lat, lon)) in [(LAT, LON), (48.85, 2.35)].into_iter().enumerate() {
-        let seg = segment("veh-s", k, lat, lon, WireClass::B, 2.0);
+        let seg = northbound_segment("veh-s", k, lat, lon, WireClass::B, 2.0);
         put(
             &session,
             "roadprof/veh-s/FL/segment",
@@ -293,7 +258,7 @@ fn instances_split_the_tiles_by_region() {
     }
     for (port, tile) in [(ha, grenoble), (hb, paris)] {
         eventually("each instance has its region's segment", SHORT, || {
-            let s = stats(port);
+            let s = map_stats(port);
             (s["segments"].as_u64() == Some(1) && s["not_mine"].as_u64() == Some(1)).then_some(())
         });
         let f = features(port, "");
@@ -363,7 +328,7 @@ fn the_page_draws_every_tile_in_headless_chromium() {
     for k in 0..5 {
         let lat = LAT + k as f64 * 100.0 / 111_195.0;
         let class = if k < 3 { WireClass::B } else { WireClass::E };
-        let seg = segment("veh-p", k, lat, LON, class, 2.0 + k as f64 * 5.0);
+        let seg = northbound_segment("veh-p", k, lat, LON, class, 2.0 + k as f64 * 5.0);
         put(
             &session,
             "roadprof/veh-p/FL/segment",
@@ -371,7 +336,7 @@ fn the_page_draws_every_tile_in_headless_chromium() {
         );
     }
     eventually("the segments", SHORT, || {
-        (stats(hport)["segments"].as_u64() == Some(5)).then_some(())
+        (map_stats(hport)["segments"].as_u64() == Some(5)).then_some(())
     });
     let tiles = features(hport, "").len();
     let dom = chromium_dom(&dir, hport, SHORT, &["--virtual-time-budget=5000"]);
@@ -433,7 +398,7 @@ fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
     );
     // Every corner's segments of the drive (at least ~7 × 4 of 100 m), committed.
     let s = eventually("the car's segments on the map", SHORT, || {
-        let s = stats(hport);
+        let s = map_stats(hport);
         (s["segments"].as_u64()? >= 20).then_some(s)
     });
     let dropped: u64 = s["dropped"]

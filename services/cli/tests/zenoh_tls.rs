@@ -28,9 +28,9 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
-use common::{Proc, eventually, free_port, http, json, roadprof, unique};
-use roadprof_proto::zenoh::{SegmentMessage, WIRE_VERSION, decode_tile, encode_segment};
-use roadprof_proto::{Corner, WireClass};
+use common::{Proc, eventually, free_port, map_stats, northbound_segment, roadprof, unique};
+use roadprof_proto::WireClass;
+use roadprof_proto::zenoh::{decode_tile, encode_segment};
 
 /// How long a denied message is given to arrive anyway before its absence counts.
 const GRACE: Duration = Duration::from_millis(600);
@@ -431,38 +431,15 @@ fn strangers_get_no_session() {
 
 /// A 100 m segment of vehicle `vehicle` heading north from a point in Grenoble.
 fn segment(vehicle: &str, k: usize) -> String {
-    let (lat, lon, dlat) = (45.1885 + k as f64 * 0.0009, 5.7245, 100.0 / 111_195.0);
-    encode_segment(&SegmentMessage {
-        v: WIRE_VERSION,
-        vehicle: vehicle.into(),
-        corner: Corner::FL,
-        start_m: 100.0 * k as f64,
-        end_m: 100.0 * (k + 1) as f64,
-        t_start_s: 7.2 * k as f64,
-        t_end_s: 7.2 * (k + 1) as f64,
-        class: Some(WireClass::C),
-        gd_n0_m3: Some(2.56e-4),
-        waviness: Some(2.0),
-        iri_m_per_km: Some(4.0),
-        events: 0,
-        lat_deg: Some(lat + dlat / 2.0),
-        lon_deg: Some(lon),
-        stamp_ns: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_nanos() as u64,
-        start_lat_deg: Some(lat),
-        start_lon_deg: Some(lon),
-        end_lat_deg: Some(lat + dlat),
-        end_lon_deg: Some(lon),
-    })
-}
-
-/// The map's `segments` count.
-fn map_stats(port: u16) -> serde_json::Value {
-    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
-    assert_eq!(status, 200, "{body}");
-    json(&body)
+    let lat = 45.1885 + k as f64 * 0.0009;
+    encode_segment(&northbound_segment(
+        vehicle,
+        k,
+        lat,
+        5.7245,
+        WireClass::C,
+        4.0,
+    ))
 }
 
 /// A `roadprof map` behind the deployment's router, with the map's certificate.
@@ -488,10 +465,9 @@ fn start_map(d: &Deployment) -> (Proc, u16) {
     (map, hport)
 }
 
+/// The map's `segments` count.
 fn map_segments(port: u16) -> u64 {
-    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
-    assert_eq!(status, 200, "{body}");
-    json(&body)["segments"].as_u64().unwrap()
+    map_stats(port)["segments"].as_u64().unwrap()
 }
 
 #[test]

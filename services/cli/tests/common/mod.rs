@@ -536,3 +536,46 @@ pub fn require(program: &str, args: &[&str]) {
         args.join(" ")
     );
 }
+
+/// A 100 m segment heading north from `lat` at longitude `lon`.
+pub fn northbound_segment(
+    vehicle: &str,
+    k: usize,
+    lat: f64,
+    lon: f64,
+    class: roadprof_proto::WireClass,
+    iri: f64,
+) -> roadprof_proto::zenoh::SegmentMessage {
+    let dlat = 100.0 / 111_195.0;
+    roadprof_proto::zenoh::SegmentMessage {
+        v: roadprof_proto::zenoh::WIRE_VERSION,
+        vehicle: vehicle.into(),
+        corner: roadprof_proto::Corner::FL,
+        start_m: 100.0 * k as f64,
+        end_m: 100.0 * (k + 1) as f64,
+        t_start_s: 7.2 * k as f64,
+        t_end_s: 7.2 * (k + 1) as f64,
+        class: Some(class),
+        gd_n0_m3: Some(2.56e-4),
+        waviness: Some(2.0),
+        iri_m_per_km: Some(iri),
+        events: 0,
+        lat_deg: Some(lat + dlat / 2.0),
+        lon_deg: Some(lon),
+        stamp_ns: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64,
+        start_lat_deg: Some(lat),
+        start_lon_deg: Some(lon),
+        end_lat_deg: Some(lat + dlat),
+        end_lon_deg: Some(lon),
+    }
+}
+
+/// A map's `GET /api/v1/stats`.
+pub fn map_stats(port: u16) -> serde_json::Value {
+    let (status, body) = http(port, "GET", "/api/v1/stats", &[], "");
+    assert_eq!(status, 200, "{body}");
+    json(&body)
+}
