@@ -12,7 +12,7 @@ use roadprof_proto::zenoh::{SegmentMessage, TileMessage, WIRE_VERSION};
 use roadprof_proto::{Corner, WireClass};
 use serde::{Deserialize, Serialize};
 
-use crate::tiles::{Tile, TileError, cover};
+use crate::tiles::{Tile, TileError, cover_path};
 
 /// Recent reports a tile keeps by default.
 pub const DEFAULT_WINDOW: usize = 64;
@@ -425,7 +425,17 @@ pub fn reports_of(
                     expected: "at most the segment's length + 50 m",
                 });
             }
-            cover(start, end)
+            // Through the midpoint when there is one: two legs follow a road round a corner
+            // (a junction) far closer than one chord.
+            let mid = m.lat_deg.zip(m.lon_deg);
+            if let Some((lat, lon)) = mid {
+                inside(lat, lon)?;
+            }
+            let path: Vec<(f64, f64)> = [Some(start), mid, Some(end)]
+                .into_iter()
+                .flatten()
+                .collect();
+            cover_path(&path)
                 .map_err(tile_error)?
                 .into_iter()
                 .map(|(t, w)| (t, report(w)))

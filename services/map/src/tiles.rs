@@ -130,6 +130,26 @@ pub fn cover(start: (f64, f64), end: (f64, f64)) -> Result<Vec<(Tile, f64)>, Til
     Ok(out)
 }
 
+/// The tiles a path of straight legs through `points` crosses, each with the path's length
+/// inside it, m, in the order first reached (a tile met by two legs sums both).
+pub fn cover_path(points: &[(f64, f64)]) -> Result<Vec<(Tile, f64)>, TileError> {
+    let mut out: Vec<(Tile, f64)> = Vec::new();
+    for leg in points.windows(2) {
+        for (tile, len) in cover(leg[0], leg[1])? {
+            match out.iter_mut().find(|(t, _)| *t == tile) {
+                Some((_, total)) => *total += len,
+                None => out.push((tile, len)),
+            }
+        }
+    }
+    if out.is_empty()
+        && let Some(&(lat, lon)) = points.first()
+    {
+        out.push((Tile::at(lat, lon)?, 0.0));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -173,6 +193,12 @@ mod tests {
         assert!((total - great_circle_m(a, b)).abs() < 1e-6);
         assert!((2..=5).contains(&tiles.len()), "{} tiles", tiles.len());
         assert_eq!(tiles[0].0, Tile::at(a.0, a.1).unwrap());
+        // Round a corner: two legs through the midpoint, length of both.
+        let c = (45.1894, 5.7258); // ≈ 100 m east of b
+        let path = cover_path(&[a, b, c]).unwrap();
+        let total: f64 = path.iter().map(|(_, l)| l).sum();
+        assert!((total - great_circle_m(a, b) - great_circle_m(b, c)).abs() < 1e-6);
+        assert!(path.iter().any(|(t, _)| *t == Tile::at(b.0, b.1).unwrap()));
         let zero = cover(a, a).unwrap();
         assert_eq!(zero.len(), 1);
         assert!(cover(a, (f64::NAN, 0.0)).is_err());
