@@ -182,19 +182,25 @@ pub fn road_estimate(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> RoadE
     }
 }
 
+/// The speed (NaN where the flags say it was missing) and the road output of an estimate or a
+/// state on the wire.
+fn speed_and_road(flags: u8, v_mps: f64, z_r_hat_m: f64) -> (f64, RoadOutput) {
+    let v_mps = if flags & estimate_flags::V_MISSING != 0 {
+        f64::NAN
+    } else {
+        v_mps
+    };
+    let valid = flags & estimate_flags::VALID != 0;
+    (v_mps, RoadOutput { z_r_hat_m, valid })
+}
+
 /// The [`AlignedRoad`] the offline pipeline would pass to its classifier stage.
 pub fn aligned_road(e: &RoadEstimate) -> AlignedRoad {
+    let (v_mps, road) = speed_and_road(e.flags, e.v_mps, e.z_r_hat_m);
     AlignedRoad {
         t_s: e.t_s,
-        v_mps: if e.flags & estimate_flags::V_MISSING != 0 {
-            f64::NAN
-        } else {
-            e.v_mps
-        },
-        road: RoadOutput {
-            z_r_hat_m: e.z_r_hat_m,
-            valid: e.flags & estimate_flags::VALID != 0,
-        },
+        v_mps,
+        road,
         m_s_kg: e.m_s_kg,
         adaptation_resets: e.adaptation_resets,
     }
@@ -268,17 +274,11 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
 
 /// The core's [`Estimate`] this state carries (the estimate-CSV row of `roadprof replay`).
 pub fn estimate(s: &RoadState) -> Estimate {
+    let (v_mps, road) = speed_and_road(s.flags, s.v_mps, s.z_r_hat_m);
     Estimate {
         t_s: s.t_s,
-        v_mps: if s.flags & estimate_flags::V_MISSING != 0 {
-            f64::NAN
-        } else {
-            s.v_mps
-        },
-        road: RoadOutput {
-            z_r_hat_m: s.z_r_hat_m,
-            valid: s.flags & estimate_flags::VALID != 0,
-        },
+        v_mps,
+        road,
         roughness: Roughness {
             freq_hz: s.freq_hz,
             amplitude_m: s.amplitude_m,

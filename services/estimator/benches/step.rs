@@ -77,11 +77,7 @@ fn bench_pipeline(c: &mut Criterion) {
         Ok(s) => s,
         Err(e) => panic!("scenario: {e}"),
     };
-    let options = SimulationOptions {
-        noise: SensorNoise::REALISTIC,
-        noise_seed: 9,
-        ..SimulationOptions::default()
-    };
+    let options = SimulationOptions::noisy(SensorNoise::REALISTIC, 9);
     let drive = match simulate(&spec, &vehicle.quarter_car, &options, None) {
         Ok(d) => d,
         Err(e) => panic!("simulate: {e}"),

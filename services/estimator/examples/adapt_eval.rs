@@ -156,11 +156,7 @@ fn main() {
                         },
                     )
                     .unwrap_or_else(|e| panic!("{e}"));
-                    let opts = SimulationOptions {
-                        noise: SensorNoise::REALISTIC,
-                        noise_seed: seed + 1000,
-                        ..SimulationOptions::default()
-                    };
+                    let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 1000);
                     let drive = simulate(&spec, &truth.quarter_car, &opts, None)
                         .unwrap_or_else(|e| panic!("{e}"));
                     let runs = [

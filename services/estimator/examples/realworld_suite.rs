@@ -979,13 +979,7 @@ fn real_main() -> Res<()> {
         .map(|n| VehicleConfig::preset(n).map_err(|e| e.to_string()))
         .collect::<Res<_>>()?;
     let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
-    let classes = [
-        IsoClass::A,
-        IsoClass::B,
-        IsoClass::C,
-        IsoClass::D,
-        IsoClass::E,
-    ];
+    let classes = &IsoClass::ALL[..5];
 
     let n_cal = cars.len() * seeds.len();
     let n_drives = n_cal * conds.len();
@@ -1078,7 +1072,7 @@ fn real_main() -> Res<()> {
         let Some((vehicle, _)) = &calibrated[rest] else {
             return Ok(());
         };
-        let p = plan(cond, car, seed, duration, &classes)?;
+        let p = plan(cond, car, seed, duration, classes)?;
         // The same sensor noise for every condition of a car and seed: only the condition moves.
         let drive = simulate(&p, seed.wrapping_mul(7919) ^ ((rest as u64) << 32))
             .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;

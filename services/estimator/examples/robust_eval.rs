@@ -256,11 +256,7 @@ fn suite(
             },
         )
         .unwrap_or_else(|e| panic!("{e}"));
-        let opts = SimulationOptions {
-            noise: SensorNoise::REALISTIC.scaled(noise_k),
-            noise_seed: seed + 1000,
-            ..SimulationOptions::default()
-        };
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC.scaled(noise_k), seed + 1000);
         simulate(&spec, &vehicle.quarter_car, &opts, None).unwrap_or_else(|e| panic!("{e}"))
     };
     let mut worst = (f64::INFINITY, String::new());

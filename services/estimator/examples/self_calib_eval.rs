@@ -66,11 +66,7 @@ fn sim(v: &VehicleConfig, scenario: &str, seed: u64) -> Drive {
         }
         Err(_) => SensorNoise::REALISTIC,
     };
-    let opts = SimulationOptions {
-        noise: noise.scaled(v.road_scale),
-        noise_seed: seed + 1000,
-        ..SimulationOptions::default()
-    };
+    let opts = SimulationOptions::noisy(noise.scaled(v.road_scale), seed + 1000);
     simulate(&spec, &v.quarter_car, &opts, None).unwrap_or_else(|e| panic!("{e}"))
 }
 

@@ -68,11 +68,7 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 fn identified(truth: &VehicleConfig, seed: u64) -> VehicleConfig {
     let spec = build_scenario_with("calibration", truth, seed, &ScenarioOptions::default())
         .unwrap_or_else(|e| panic!("{e}"));
-    let opts = SimulationOptions {
-        noise: SensorNoise::REALISTIC,
-        noise_seed: seed + 1000,
-        ..SimulationOptions::default()
-    };
+    let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 1000);
     let cal = simulate(&spec, &truth.quarter_car, &opts, None).unwrap_or_else(|e| panic!("{e}"));
     let id =
         identify_quarter_car(&cal.samples, cal.sample_rate_hz).unwrap_or_else(|e| panic!("{e}"));
@@ -155,11 +151,7 @@ fn main() {
                     };
                     let spec = build_scenario_with(scenario, truth, seed, &opts)
                         .unwrap_or_else(|e| panic!("{e}"));
-                    let sim = SimulationOptions {
-                        noise: SensorNoise::REALISTIC,
-                        noise_seed: seed + 1000,
-                        ..SimulationOptions::default()
-                    };
+                    let sim = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 1000);
                     let drive = simulate(&spec, &truth.quarter_car, &sim, None)
                         .unwrap_or_else(|e| panic!("{e}"));
                     let Some(road) = spec.road.spatial.as_ref() else {

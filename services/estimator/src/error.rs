@@ -55,6 +55,11 @@ pub enum EstimatorError {
 /// Result alias of the estimation core.
 pub type Result<T> = std::result::Result<T, EstimatorError>;
 
+/// Checks a speed setting: finite, 0 … 100 m/s (360 km/h), naming the parameter on failure.
+pub fn check_speed(name: &'static str, value: f64) -> Result<f64> {
+    check_range(name, value, 0.0, 100.0, "0 .. 100 m/s")
+}
+
 /// Checks `lo <= value <= hi` (and finiteness), naming the parameter on failure.
 pub fn check_range(
     name: &'static str,

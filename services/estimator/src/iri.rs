@@ -42,8 +42,9 @@
 //! lead-in and the base-length ring) are sized in [`IriMeter::new`]. [`iri_profile`] is the batch
 //! convenience over it.
 
-use nalgebra::{Matrix4, SMatrix, Vector4};
+use nalgebra::{DMatrix, Matrix4, Vector4};
 
+use crate::dsp::expm::expm;
 use crate::error::{EstimatorError, Result, check_range};
 
 /// Speed of the IRI's reference quarter car, m/s (80 km/h).
@@ -114,37 +115,15 @@ impl Discretisation {
         check_range("dx_m", dx_m, MIN_DX_M, MAX_DX_M, "1e-4 m <= dx <= 0.3 m")?;
         let (a, b) = golden_car();
         let dt = dx_m / IRI_SPEED_MPS;
-        let mut m = SMatrix::<f64, 5, 5>::zeros();
-        m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * dt));
-        m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * dt));
+        let mut m = DMatrix::<f64>::zeros(5, 5);
+        m.view_mut((0, 0), (4, 4)).copy_from(&(a * dt));
+        m.view_mut((0, 4), (4, 1)).copy_from(&(b * dt));
         let e = expm(&m);
         Ok(Discretisation {
             st: e.fixed_view::<4, 4>(0, 0).into_owned(),
             pr: e.fixed_view::<4, 1>(0, 4).into_owned(),
         })
     }
-}
-
-/// e^M by scaling and squaring a Taylor series: M/2^s has norm ≤ 1/2, 20 terms (truncation
-/// < 1e-25 relative), then s squarings.
-fn expm(m: &SMatrix<f64, 5, 5>) -> SMatrix<f64, 5, 5> {
-    let norm = m.abs().row_sum().max();
-    let squarings = if norm > 0.5 {
-        (norm / 0.5).log2().ceil() as i32
-    } else {
-        0
-    };
-    let scaled = m / 2f64.powi(squarings);
-    let mut sum = SMatrix::<f64, 5, 5>::identity();
-    let mut term = SMatrix::<f64, 5, 5>::identity();
-    for k in 1..=20 {
-        term = term * scaled / k as f64;
-        sum += term;
-    }
-    for _ in 0..squarings {
-        sum = sum * sum;
-    }
-    sum
 }
 
 /// The IRI of one reporting segment.

@@ -26,6 +26,19 @@ pub struct QuarterCarParams {
 }
 
 impl QuarterCarParams {
+    /// A quarter car with one damping coefficient and no semi-active levels (what an
+    /// identification finds: the levels come from the damper's data, not the drive).
+    pub fn fixed_damping(m_s_kg: f64, m_us_kg: f64, k_s: f64, k_t: f64, c: f64) -> Self {
+        QuarterCarParams {
+            m_s_kg,
+            m_us_kg,
+            k_s_n_per_m: k_s,
+            k_t_n_per_m: k_t,
+            c_nominal_ns_per_m: c,
+            damping_levels_ns_per_m: Vec::new(),
+        }
+    }
+
     /// Checks every parameter is physical; names the first that is not.
     pub fn validate(&self) -> Result<()> {
         check_range("m_s_kg", self.m_s_kg, 1e-3, 1e5, "0.001 kg .. 100 t")?;

@@ -13,11 +13,7 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 fn pipeline_push_never_allocates() {
     let vehicle = VehicleConfig::preset("sedan").unwrap();
     let spec = build_scenario("speed-step", &vehicle, 5).unwrap();
-    let options = SimulationOptions {
-        noise: SensorNoise::REALISTIC,
-        noise_seed: 5,
-        ..SimulationOptions::default()
-    };
+    let options = SimulationOptions::noisy(SensorNoise::REALISTIC, 5);
     let drive = simulate(&spec, &vehicle.quarter_car, &options, None).unwrap();
     let settings = MethodSettings::default();
     for observer in methods::ObserverMethod::ALL {

@@ -33,11 +33,7 @@ fn class_centre_stretches_with_a_real_damper_are_classified() {
         road: RoughRoad::build(&spec).unwrap(),
         speed: SpeedProfile::constant(12.5).unwrap(),
     };
-    let opts = SimulationOptions {
-        noise: SensorNoise::REALISTIC,
-        noise_seed: 4,
-        ..SimulationOptions::default()
-    };
+    let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, 4);
     let damper = DamperModel {
         friction_n: 40.0,
         friction_smoothing_mps: 0.01,

@@ -107,41 +107,41 @@ impl Shared {
             started: Instant::now(),
             last_commit_ms: AtomicU64::new(0),
         };
-        registry.register(
-            "segments",
-            "Segments committed to the store",
-            s.segments.clone(),
-        );
-        registry.register(
-            "reports",
-            "Tile reports committed (a segment reports on every tile it crossed)",
-            s.reports.clone(),
-        );
+        let counters = [
+            ("segments", "Segments committed to the store", &s.segments),
+            (
+                "reports",
+                "Tile reports committed (a segment reports on every tile it crossed)",
+                &s.reports,
+            ),
+            (
+                "not_mine",
+                "Segments whose tiles all lie outside this instance's --tiles",
+                &s.not_mine,
+            ),
+            ("queries", "Zenoh tile queries answered", &s.queries),
+            (
+                "store_errors",
+                "Batches the store failed to write",
+                &s.store_errors,
+            ),
+        ];
+        for (name, help, counter) in counters {
+            registry.register(name, help, counter.clone());
+        }
         registry.register("dropped", "Segments dropped, by reason", s.dropped.clone());
-        registry.register(
-            "not_mine",
-            "Segments whose tiles all lie outside this instance's --tiles",
-            s.not_mine.clone(),
-        );
         registry.register("tiles", "Tiles on the map", s.tiles_gauge.clone());
-        registry.register_with_unit(
-            "delay",
-            "Publish (sender's stamp) to arrival at the map",
-            Unit::Seconds,
-            s.delay.clone(),
-        );
-        registry.register_with_unit(
-            "commit",
-            "Time to commit one batch durably",
-            Unit::Seconds,
-            s.commit.clone(),
-        );
-        registry.register("queries", "Zenoh tile queries answered", s.queries.clone());
-        registry.register(
-            "store_errors",
-            "Batches the store failed to write",
-            s.store_errors.clone(),
-        );
+        let timings = [
+            (
+                "delay",
+                "Publish (sender's stamp) to arrival at the map",
+                &s.delay,
+            ),
+            ("commit", "Time to commit one batch durably", &s.commit),
+        ];
+        for (name, help, histogram) in timings {
+            registry.register_with_unit(name, help, Unit::Seconds, histogram.clone());
+        }
         for reason in DropReason::LABELS.into_iter().chain(["backlog"]) {
             let _ = s.dropped.get_or_create(&ReasonLabel { reason });
         }

@@ -67,7 +67,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{EstimatorError, Result, check_range};
+use crate::error::{EstimatorError, Result, check_range, check_speed};
 use crate::iso8608::{IsoClass, N0_CYCLES_PER_M};
 use crate::pipeline::{ClassifierInput, Roughness, RoughnessClassifier};
 
@@ -268,13 +268,7 @@ impl PaperClassifierSettings {
     pub fn validate(&self) -> Result<()> {
         check_range("t_f_s", self.t_f_s, 0.05, 60.0, "0.05 .. 60 s")?;
         check_range("rms_window_s", self.rms_window_s, 0.0, 60.0, "0 .. 60 s")?;
-        check_range(
-            "min_speed_mps",
-            self.min_speed_mps,
-            0.0,
-            100.0,
-            "0 .. 100 m/s",
-        )?;
+        check_speed("min_speed_mps", self.min_speed_mps)?;
         check_range("road_scale", self.road_scale, 1e-3, 1e3, "0.001 .. 1000")?;
         check_range("f_min_hz", self.f_min_hz, 1e-3, 1e5, "0.001 .. 1e5 Hz")?;
         check_range("f_max_hz", self.f_max_hz, 1e-3, 1e5, "0.001 .. 1e5 Hz")?;
@@ -314,7 +308,7 @@ struct Coefficients {
 }
 
 /// Signal state: histories and running sums (kept apart from the coefficients).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 struct State {
     /// Road history ring; `head` is the newest sample.
     z: Vec<f64>,
@@ -339,39 +333,25 @@ struct State {
 
 impl State {
     fn new(c: &Coefficients) -> State {
+        State::emptied(vec![0.0; c.cap], vec![0.0; c.n_rms])
+    }
+
+    /// A state with no history, on the rings `z` and `a2` (zeroed, their sizes kept).
+    fn emptied(mut z: Vec<f64>, mut a2: Vec<f64>) -> State {
+        z.fill(0.0);
+        a2.fill(0.0);
         State {
-            z: vec![0.0; c.cap],
-            head: c.cap - 1,
-            fed: 0,
-            sum_z: 0.0,
-            sum_z2: 0.0,
-            sum_d2: 0.0,
-            pushes_since_exact: 0,
-            a2: vec![0.0; c.n_rms],
-            a2_head: c.n_rms - 1,
-            a2_len: 0,
-            a2_sum: 0.0,
-            a2_since_exact: 0,
-            last_amplitude_m: 0.0,
-            last: Roughness::default(),
+            head: z.len() - 1,
+            a2_head: a2.len() - 1,
+            z,
+            a2,
+            ..State::default()
         }
     }
 
     fn clear(&mut self) {
-        self.z.iter_mut().for_each(|v| *v = 0.0);
-        self.a2.iter_mut().for_each(|v| *v = 0.0);
-        self.head = self.z.len() - 1;
-        self.fed = 0;
-        self.sum_z = 0.0;
-        self.sum_z2 = 0.0;
-        self.sum_d2 = 0.0;
-        self.pushes_since_exact = 0;
-        self.a2_head = self.a2.len() - 1;
-        self.a2_len = 0;
-        self.a2_sum = 0.0;
-        self.a2_since_exact = 0;
-        self.last_amplitude_m = 0.0;
-        self.last = Roughness::default();
+        // The rings are moved, not reallocated: a reset stays allocation-free.
+        *self = State::emptied(std::mem::take(&mut self.z), std::mem::take(&mut self.a2));
     }
 
     /// The sample `back` samples before the newest (0 = newest); `back < cap`.

@@ -93,7 +93,7 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
 use crate::dsp::filters::Biquad;
-use crate::error::{Result, check_range};
+use crate::error::{Result, check_range, check_speed};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M, WAVINESS};
 use crate::pipeline::FeatureKind;
 use crate::pipeline::{ClassifierInput, RoadEvent, Roughness, RoughnessClassifier};
@@ -362,13 +362,7 @@ impl SpatialClassifierSettings {
             "0 .. max_average_m",
         )?;
         check_range("lookahead_s", self.lookahead_s, 0.0, 2.0, "0 .. 2 s")?;
-        check_range(
-            "min_speed_mps",
-            self.min_speed_mps,
-            0.0,
-            100.0,
-            "0 .. 100 m/s",
-        )?;
+        check_speed("min_speed_mps", self.min_speed_mps)?;
         check_range("settle_m", self.settle_m, 0.0, 1e3, "0 .. 1000 m")?;
         check_range(
             "event_band_lo_cycles_per_m",

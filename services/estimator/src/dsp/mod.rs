@@ -5,6 +5,7 @@
 //! [`poly`] stays a namespace of its own (`poly::mul`, `poly::roots`, `poly::bezout`): its
 //! functions are named after the operation, not the object.
 
+pub(crate) mod expm;
 pub(crate) mod filters;
 pub(crate) mod grid;
 pub mod poly;

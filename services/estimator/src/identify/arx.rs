@@ -34,6 +34,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
+use crate::dsp::expm::expm;
 use crate::dsp::filters::ButterworthLowpass;
 use crate::dsp::poly::{self, C64};
 use crate::error::{EstimatorError, Result, check_range};
@@ -463,28 +464,6 @@ fn quarter_car_state_space(p: &QuarterCarParams, c: f64) -> (DMatrix<f64>, DVect
     (a, b)
 }
 
-/// Matrix exponential by scaling and squaring with a degree-20 Taylor series (the scaled
-/// matrix has norm ≤ 1/2, so the series is accurate to machine precision).
-fn expm(m: &DMatrix<f64>) -> DMatrix<f64> {
-    let n = m.nrows();
-    let norm = m.iter().map(|x| x.abs()).fold(0.0, f64::max) * n as f64;
-    let mut s = 0u32;
-    while norm / 2f64.powi(s as i32) > 0.5 && s < 60 {
-        s += 1;
-    }
-    let ms = m / 2f64.powi(s as i32);
-    let mut term = DMatrix::<f64>::identity(n, n);
-    let mut sum = term.clone();
-    for k in 1..=20 {
-        term = &term * &ms / k as f64;
-        sum += &term;
-    }
-    for _ in 0..s {
-        sum = &sum * &sum;
-    }
-    sum
-}
-
 /// Exact zero-order-hold discretisation of the quarter car's z_s/z_r at damping
 /// `c_ns_per_m`, as a 4th-order ARX model (b0 = 0, d = 0).
 ///
@@ -828,11 +807,7 @@ pub(crate) mod simulated_drive_tests {
     pub(crate) fn drive(name: &str, seed: u64, noise: SensorNoise) -> (Vec<f64>, Vec<f64>) {
         let car = VehicleConfig::preset("sedan").unwrap();
         let spec = build_scenario(name, &car, seed).unwrap();
-        let opts = SimulationOptions {
-            noise,
-            noise_seed: seed + 1,
-            ..SimulationOptions::default()
-        };
+        let opts = SimulationOptions::noisy(noise, seed + 1);
         let d = simulate(&spec, &car.quarter_car, &opts, None).unwrap();
         d.samples
             .iter()

@@ -124,16 +124,35 @@ pub(crate) fn rms(x: &[f64]) -> f64 {
     (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
 }
 
-/// The sensor channels the noise estimate reads (rows already filtered, same length).
-pub(crate) struct NoiseInputs<'a> {
-    pub z_s: &'a [f64],
-    pub z_us: &'a [f64],
-    pub z_def: &'a [f64],
-    pub zdd_s: &'a [f64],
-    pub zdd_us: &'a [f64],
-    pub force: &'a [f64],
+/// The sensor channels of the kept rows of a drive, one column each: what the fits and the
+/// noise estimate read.
+pub(crate) struct SensorColumns {
+    pub z_s: Vec<f64>,
+    pub z_us: Vec<f64>,
+    pub z_def: Vec<f64>,
+    pub zdd_s: Vec<f64>,
+    pub zdd_us: Vec<f64>,
+    pub force: Vec<f64>,
     /// True when z_s and z_us are measured on every row (else z_us = z_s − z_def was filled in).
     pub have_abs: bool,
+}
+
+impl SensorColumns {
+    /// The columns of `rows`, in their order.
+    pub fn of(rows: &[&DriveSample]) -> SensorColumns {
+        let col = |f: fn(&DriveSample) -> f64| -> Vec<f64> { rows.iter().map(|s| f(s)).collect() };
+        SensorColumns {
+            z_s: col(|s| s.m.z_s_m),
+            z_us: col(|s| s.m.unsprung_position_m()),
+            z_def: col(|s| s.m.z_def_m),
+            zdd_s: col(|s| s.m.zdd_s_mps2),
+            zdd_us: col(|s| s.m.zdd_us_mps2),
+            force: col(|s| s.m.f_damper_n),
+            have_abs: rows
+                .iter()
+                .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite()),
+        }
+    }
 }
 
 /// Sensor noise levels and the two checks they come with.
@@ -145,7 +164,7 @@ pub(crate) struct NoiseLevels {
 
 /// Sensor noise levels from the road-free relations of the module docs (no road needed).
 pub(crate) fn noise_levels(
-    x: &NoiseInputs<'_>,
+    x: &SensorColumns,
     m_s: f64,
     k_s: f64,
     fs: f64,
@@ -153,7 +172,7 @@ pub(crate) fn noise_levels(
 ) -> NoiseLevels {
     let n = x.z_def.len();
     let dt = 1.0 / fs;
-    let (zdef, azs, azus, force) = (x.z_def, x.zdd_s, x.zdd_us, x.force);
+    let (zdef, azs, azus, force) = (&x.z_def, &x.zdd_s, &x.zdd_us, &x.force);
     let pos = if x.have_abs {
         let r: Vec<f64> = (0..n).map(|i| x.z_s[i] - x.z_us[i] - zdef[i]).collect();
         let mean = r.iter().sum::<f64>() / n as f64;
@@ -228,15 +247,14 @@ pub fn identify_quarter_car(
             "{n} usable rows with z_r_true; identification needs ≥ 2000 (10 s at 200 Hz)"
         )));
     }
-    let col = |f: &dyn Fn(&DriveSample) -> f64| -> Vec<f64> { rows.iter().map(|s| f(s)).collect() };
-    let zdef = col(&|s| s.m.z_def_m);
-    let azs = col(&|s| s.m.zdd_s_mps2);
-    let azus = col(&|s| s.m.zdd_us_mps2);
-    let force = col(&|s| s.m.f_damper_n);
-    let have_abs = rows
-        .iter()
-        .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
-    let zus = col(&|s| s.m.unsprung_position_m());
+    let cols = SensorColumns::of(&rows);
+    let (zus, zdef, azs, azus, force) = (
+        &cols.z_us,
+        &cols.z_def,
+        &cols.zdd_s,
+        &cols.zdd_us,
+        &cols.force,
+    );
     let tyre: Vec<f64> = zus
         .iter()
         .zip(rows.iter())
@@ -250,10 +268,10 @@ pub fn identify_quarter_car(
         Biquad::lowpass(f_hi / fs, std::f64::consts::FRAC_1_SQRT_2),
     ];
     let skip = (5.0 * fs) as usize; // filter transients
-    let f_zdef = cascade(&bp, &zdef);
-    let f_azs = cascade(&bp, &azs);
-    let f_azus = cascade(&bp, &azus);
-    let f_force = cascade(&bp, &force);
+    let f_zdef = cascade(&bp, zdef);
+    let f_azs = cascade(&bp, azs);
+    let f_azus = cascade(&bp, azus);
+    let f_force = cascade(&bp, force);
     let f_tyre = cascade(&bp, &tyre);
 
     let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
@@ -271,30 +289,9 @@ pub fn identify_quarter_car(
     let (cd, damper_fit) = regress(&[&f_force], &rate, skip)?;
     let c = 1.0 / cd[0];
 
-    let levels = noise_levels(
-        &NoiseInputs {
-            z_s: &col(&|s| s.m.z_s_m),
-            z_us: &zus,
-            z_def: &zdef,
-            zdd_s: &azs,
-            zdd_us: &azus,
-            force: &force,
-            have_abs,
-        },
-        m_s,
-        k_s,
-        fs,
-        skip,
-    );
+    let levels = noise_levels(&cols, m_s, k_s, fs, skip);
     let (noise, raw_rms, acc_floor) = (levels.noise, levels.sprung_raw_rms, levels.acc_floor);
-    let params = QuarterCarParams {
-        m_s_kg: m_s,
-        m_us_kg: m_us,
-        k_s_n_per_m: k_s,
-        k_t_n_per_m: k_t,
-        c_nominal_ns_per_m: c,
-        damping_levels_ns_per_m: Vec::new(),
-    };
+    let params = QuarterCarParams::fixed_damping(m_s, m_us, k_s, k_t, c);
     params.validate().map_err(|e| {
         EstimatorError::Numerical(format!("identified parameters are not physical: {e}"))
     })?;
@@ -437,11 +434,7 @@ mod tests {
         // The crate's own RK4 simulator (independent of the synthetic drive above), suv preset.
         let v = crate::vehicle::VehicleConfig::preset("suv").unwrap();
         let spec = crate::sim::scenario::build_scenario("calibration", &v, 21).unwrap();
-        let opts = crate::sim::quarter_car::SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: 22,
-            ..Default::default()
-        };
+        let opts = crate::sim::quarter_car::SimulationOptions::noisy(SensorNoise::REALISTIC, 22);
         let drive = crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None).unwrap();
         let id = identify_quarter_car(&drive.samples, drive.sample_rate_hz).unwrap();
         let (p, q) = (&id.params, &v.quarter_car);

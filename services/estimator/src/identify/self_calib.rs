@@ -58,7 +58,9 @@ use nalgebra::{DMatrix, DVector};
 use crate::drive::DriveSample;
 use crate::dsp::filters::Biquad;
 use crate::error::{EstimatorError, check_range};
-use crate::identify::qc_identify::{EquationFit, NoiseInputs, cascade, noise_levels, regress, rms};
+use crate::identify::qc_identify::{
+    EquationFit, SensorColumns, cascade, noise_levels, regress, rms,
+};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of [`self_calibrate`], physical units.
@@ -122,6 +124,11 @@ pub struct ParamEstimate {
 }
 
 impl ParamEstimate {
+    /// An estimate and its standard error.
+    pub fn new(value: f64, std_err: f64) -> ParamEstimate {
+        ParamEstimate { value, std_err }
+    }
+
     /// Standard error relative to the value.
     pub fn rel_std_err(&self) -> f64 {
         if self.value != 0.0 {
@@ -406,43 +413,21 @@ pub fn self_calibrate(
     // Road-free part on the complete rows (the sprung equation holds at any speed).
     let rows: Vec<&DriveSample> = samples.iter().filter(|s| complete(s)).collect();
     let n = rows.len();
-    let col = |f: &dyn Fn(&DriveSample) -> f64| -> Vec<f64> { rows.iter().map(|s| f(s)).collect() };
-    let zdef = col(&|s| s.m.z_def_m);
-    let azs = col(&|s| s.m.zdd_s_mps2);
-    let azus = col(&|s| s.m.zdd_us_mps2);
-    let force = col(&|s| s.m.f_damper_n);
-    let have_abs = rows
-        .iter()
-        .all(|s| s.m.z_us_m.is_finite() && s.m.z_s_m.is_finite());
-    let zs = col(&|s| s.m.z_s_m);
-    let zus = col(&|s| s.m.unsprung_position_m());
+    let cols = SensorColumns::of(&rows);
+    let (zdef, azs, azus, force) = (&cols.z_def, &cols.zdd_s, &cols.zdd_us, &cols.force);
     let f_hi = 30.0_f64.min(0.4 * fs);
     let bp = [
         Biquad::highpass(0.2 / fs, std::f64::consts::FRAC_1_SQRT_2),
         Biquad::lowpass(f_hi / fs, std::f64::consts::FRAC_1_SQRT_2),
     ];
     let skip = (5.0 * fs) as usize;
-    let f_zdef = cascade(&bp, &zdef);
-    let f_azs = cascade(&bp, &azs);
-    let f_azus = cascade(&bp, &azus);
-    let f_force = cascade(&bp, &force);
+    let f_zdef = cascade(&bp, zdef);
+    let f_azs = cascade(&bp, azs);
+    let f_azus = cascade(&bp, azus);
+    let f_force = cascade(&bp, force);
 
     // Noise first: the force and excitation checks compare against it.
-    let provisional = noise_levels(
-        &NoiseInputs {
-            z_s: &zs,
-            z_us: &zus,
-            z_def: &zdef,
-            zdd_s: &azs,
-            zdd_us: &azus,
-            force: &force,
-            have_abs,
-        },
-        1.0,
-        0.0,
-        fs,
-        skip,
-    );
+    let provisional = noise_levels(&cols, 1.0, 0.0, fs, skip);
     // A flat road moves nothing: refuse that first (the force would look constant too).
     let wheel_band = rms(&f_azus[skip.min(n)..]);
     let acc_floor = provisional.acc_floor.max(settings.acc_noise_floor_mps2);
@@ -476,9 +461,9 @@ pub fn self_calibrate(
     let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
     let m_s = -1.0 / th[1];
     let k_s = th[0] / th[1];
-    let cols: [&[f64]; 2] = [&f_zdef, &f_force];
-    let m_s_se = block_std_err(&cols, &f_azs, skip, blocks, &|t| -1.0 / t[1]);
-    let k_s_se = block_std_err(&cols, &f_azs, skip, blocks, &|t| t[0] / t[1]);
+    let sprung: [&[f64]; 2] = [&f_zdef, &f_force];
+    let m_s_se = block_std_err(&sprung, &f_azs, skip, blocks, &|t| -1.0 / t[1]);
+    let k_s_se = block_std_err(&sprung, &f_azs, skip, blocks, &|t| t[0] / t[1]);
     let mut rate = vec![0.0; n];
     for i in 1..n.saturating_sub(1) {
         rate[i] = (f_zdef[i + 1] - f_zdef[i - 1]) / (2.0 * dt);
@@ -493,21 +478,7 @@ pub fn self_calibrate(
             "check the sign conventions: z_def = z_s − z_us, F = c·(ż_s − ż_us) opposes the body's motion",
         );
     }
-    let levels = noise_levels(
-        &NoiseInputs {
-            z_s: &zs,
-            z_us: &zus,
-            z_def: &zdef,
-            zdd_s: &azs,
-            zdd_us: &azus,
-            force: &force,
-            have_abs,
-        },
-        m_s,
-        k_s,
-        fs,
-        skip,
-    );
+    let levels = noise_levels(&cols, m_s, k_s, fs, skip);
     let noise = levels.noise;
     noise.validate()?;
     // Wheel part: instrumental variables on the differenced wheel equation.
@@ -639,34 +610,12 @@ pub fn self_calibrate(
         let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
         (var / v.len() as f64).sqrt()
     };
-    let k_t_e = ParamEstimate {
-        value: k_t,
-        std_err: batch_se(&kt_b),
-    };
-    let m_us_e = ParamEstimate {
-        value: m_us,
-        std_err: batch_se(&mus_b),
-    };
-    let m_s_e = ParamEstimate {
-        value: m_s,
-        std_err: m_s_se,
-    };
-    let k_s_e = ParamEstimate {
-        value: k_s,
-        std_err: k_s_se,
-    };
-    let c_e = ParamEstimate {
-        value: c,
-        std_err: c_se,
-    };
-    let params = QuarterCarParams {
-        m_s_kg: m_s,
-        m_us_kg: m_us,
-        k_s_n_per_m: k_s,
-        k_t_n_per_m: k_t,
-        c_nominal_ns_per_m: c,
-        damping_levels_ns_per_m: Vec::new(),
-    };
+    let k_t_e = ParamEstimate::new(k_t, batch_se(&kt_b));
+    let m_us_e = ParamEstimate::new(m_us, batch_se(&mus_b));
+    let m_s_e = ParamEstimate::new(m_s, m_s_se);
+    let k_s_e = ParamEstimate::new(k_s, k_s_se);
+    let c_e = ParamEstimate::new(c, c_se);
+    let params = QuarterCarParams::fixed_damping(m_s, m_us, k_s, k_t, c);
     check_physical(&params)?;
     for (name, e) in [
         ("m_s", &m_s_e),
@@ -768,11 +717,7 @@ mod tests {
     /// A noisy simulated drive of `car` with the truth columns removed.
     fn blind_drive(car: &VehicleConfig, scenario: &str, seed: u64) -> Vec<DriveSample> {
         let spec = build_scenario(scenario, car, seed).unwrap();
-        let opts = SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: seed + 1000,
-            ..Default::default()
-        };
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 1000);
         let mut drive = simulate(&spec, &car.quarter_car, &opts, None).unwrap();
         for s in &mut drive.samples {
             s.z_r_true_m = None;
@@ -842,51 +787,41 @@ mod tests {
             reason(self_calibrate(&data[..6000], 200.0, &st)),
             Refusal::TooShort
         );
-        // Damper force missing.
-        let mut no_force = data.clone();
-        for s in &mut no_force {
-            s.m.f_damper_n = f64::NAN;
+        // Every row spoilt the same way: the reason the drive is refused for.
+        let refusal_when = |spoil: fn(&mut DriveSample)| {
+            let mut spoilt = data.clone();
+            spoilt.iter_mut().for_each(spoil);
+            reason(self_calibrate(&spoilt, 200.0, &st))
+        };
+        type Spoil = fn(&mut DriveSample);
+        let cases: [(&str, Spoil, Refusal); 4] = [
+            (
+                "damper force missing",
+                |s| s.m.f_damper_n = f64::NAN,
+                Refusal::DamperForceMissing,
+            ),
+            // The sensor reads nothing.
+            (
+                "damper force stuck",
+                |s| s.m.f_damper_n = 12.0,
+                Refusal::DamperForceConstant,
+            ),
+            (
+                "a channel missing",
+                |s| s.m.zdd_us_mps2 = f64::NAN,
+                Refusal::MissingChannel,
+            ),
+            // The same drive at walking pace or below.
+            ("creeping", |s| s.m.v_mps = 1.0, Refusal::SpeedTooLow),
+        ];
+        for (what, spoil, want) in cases {
+            assert_eq!(refusal_when(spoil), want, "{what}");
         }
-        assert_eq!(
-            reason(self_calibrate(&no_force, 200.0, &st)),
-            Refusal::DamperForceMissing
-        );
-        // Damper force stuck at a constant (the sensor reads nothing).
-        let mut stuck = data.clone();
-        for s in &mut stuck {
-            s.m.f_damper_n = 12.0;
-        }
-        assert_eq!(
-            reason(self_calibrate(&stuck, 200.0, &st)),
-            Refusal::DamperForceConstant
-        );
-        // A channel missing.
-        let mut no_acc = data.clone();
-        for s in &mut no_acc {
-            s.m.zdd_us_mps2 = f64::NAN;
-        }
-        assert_eq!(
-            reason(self_calibrate(&no_acc, 200.0, &st)),
-            Refusal::MissingChannel
-        );
-        // Creeping: the same drive at walking pace or below.
-        let mut slow = data.clone();
-        for s in &mut slow {
-            s.m.v_mps = 1.0;
-        }
-        assert_eq!(
-            reason(self_calibrate(&slow, 200.0, &st)),
-            Refusal::SpeedTooLow
-        );
         // A flat road: the car stands still on its springs; only sensor noise.
         let mut spec = build_scenario("calibration", &car, 7).unwrap();
         spec.road.spatial = None;
         spec.road.temporal = None;
-        let opts = SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: 8,
-            ..Default::default()
-        };
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, 8);
         let flat = simulate(&spec, &car.quarter_car, &opts, None).unwrap();
         let err = self_calibrate(&flat.samples, 200.0, &st).unwrap_err();
         assert!(

@@ -65,6 +65,7 @@ use std::sync::Arc;
 use nalgebra::{DMatrix, SMatrix, SVector};
 
 use crate::drive::Measurement;
+use crate::dsp::expm::expm;
 use crate::error::{EstimatorError, Result, check_range};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
@@ -333,30 +334,6 @@ fn continuous(p: &QuarterCarParams, alpha: f64, beta: f64) -> (Mat5, Vec5, Mat35
     h[(2, 2)] = -1.0;
     let d = Vec3::new(-1.0 / ms, 1.0 / mus, 0.0);
     (a, b, h, d)
-}
-
-/// Matrix exponential by scaling and squaring with a Taylor series (construction time only;
-/// our own so no decomposition inside can fail).
-fn expm(m: &DMatrix<f64>) -> DMatrix<f64> {
-    let n = m.nrows();
-    let norm = m.iter().map(|x| x.abs()).fold(0.0, f64::max) * n as f64;
-    let mut s = 0u32;
-    let mut scale = 1.0;
-    while norm * scale > 0.25 && s < 60 {
-        scale *= 0.5;
-        s += 1;
-    }
-    let a = m * scale;
-    let mut result = DMatrix::<f64>::identity(n, n);
-    let mut term = DMatrix::<f64>::identity(n, n);
-    for k in 1..=24 {
-        term = &term * &a / k as f64;
-        result += &term;
-    }
-    for _ in 0..s {
-        result = &result * &result;
-    }
-    result
 }
 
 /// First-order-hold discretisation of ẋ = A x + B F over `dt_s`: (Φ, Γ0, Γ1) with
@@ -1274,11 +1251,8 @@ mod tests {
     fn simulated(scenario: &str, seed: u64) -> Vec<crate::drive::DriveSample> {
         let v = VehicleConfig::preset("sedan").unwrap();
         let spec = crate::sim::scenario::build_scenario(scenario, &v, seed).unwrap();
-        let opts = crate::sim::quarter_car::SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: seed + 100,
-            ..Default::default()
-        };
+        let opts =
+            crate::sim::quarter_car::SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 100);
         crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None)
             .unwrap()
             .samples
@@ -1421,11 +1395,8 @@ mod tests {
         let spec = crate::sim::scenario::build_scenario(scenario, &v, seed).unwrap();
         let mut truth = v.quarter_car.clone();
         truth.m_s_kg *= factor;
-        let opts = crate::sim::quarter_car::SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: seed + 100,
-            ..Default::default()
-        };
+        let opts =
+            crate::sim::quarter_car::SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 100);
         crate::sim::quarter_car::simulate(&spec, &truth, &opts, None)
             .unwrap()
             .samples

@@ -42,7 +42,7 @@
 
 use crate::drive::Measurement;
 use crate::dsp::filters::Biquad;
-use crate::error::{Result, check_range};
+use crate::error::{Result, check_range, check_speed};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of the online sprung-mass adaptation, physical units.
@@ -100,13 +100,7 @@ impl MassAdaptSettings {
             3600.0,
             "0.1 .. 3600 s",
         )?;
-        check_range(
-            "mass_adaptation.min_speed_mps",
-            self.min_speed_mps,
-            0.0,
-            100.0,
-            "0 .. 100 m/s",
-        )?;
+        check_speed("mass_adaptation.min_speed_mps", self.min_speed_mps)?;
         check_range(
             "mass_adaptation.min_ratio",
             self.min_ratio,
@@ -403,11 +397,7 @@ mod tests {
     fn drive(truth: &QuarterCarParams, scenario: &str, seed: u64) -> Vec<Measurement> {
         let v = VehicleConfig::preset("sedan").unwrap();
         let spec = build_scenario(scenario, &v, seed).unwrap();
-        let opts = SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: seed + 50,
-            ..Default::default()
-        };
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 50);
         simulate(&spec, truth, &opts, None)
             .unwrap()
             .samples

@@ -256,6 +256,15 @@ impl Default for SimulationOptions {
 }
 
 impl SimulationOptions {
+    /// The default rates with `noise` on the sensors, its streams seeded by `noise_seed`.
+    pub fn noisy(noise: SensorNoise, noise_seed: u64) -> Self {
+        SimulationOptions {
+            noise,
+            noise_seed,
+            ..SimulationOptions::default()
+        }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
         check_range(
@@ -816,11 +825,7 @@ mod tests {
     fn noise_has_the_configured_std_per_channel_and_is_independent() {
         let noise = SensorNoise::REALISTIC;
         let clean = sine_sim(2.0, 0.01, 1500.0, 100.0, &SimulationOptions::default());
-        let opts = SimulationOptions {
-            noise,
-            noise_seed: 42,
-            ..SimulationOptions::default()
-        };
+        let opts = SimulationOptions::noisy(noise, 42);
         let noisy = sine_sim(2.0, 0.01, 1500.0, 100.0, &opts);
         let diffs = |f: fn(&Measurement) -> f64| -> Vec<f64> {
             clean
@@ -1000,11 +1005,7 @@ mod tests {
 
     #[test]
     fn any_road_and_a_linear_damper_model_give_the_same_drive() {
-        let opts = SimulationOptions {
-            noise: SensorNoise::REALISTIC,
-            noise_seed: 3,
-            ..SimulationOptions::default()
-        };
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, 3);
         let damping = DampingSchedule::new(vec![(0.0, 800.0), (5.0, 3000.0)]).unwrap();
         let run = |sim: DriveSimulator| collect(sim, None).unwrap().samples;
         let built_in =

@@ -29,7 +29,7 @@ use rustfft::FftPlanner;
 use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{EstimatorError, Result, check_range};
+use crate::error::{EstimatorError, Result, check_range, check_speed};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M};
 use crate::sim::quarter_car::RoadInput;
 use crate::sim::rng::Rng;
@@ -450,7 +450,7 @@ pub fn random_speed_profile(
     stops: usize,
 ) -> Result<SpeedProfile> {
     check_range("duration_s", duration_s, 1.0, 1e6, "1 s .. 1e6 s")?;
-    check_range("v_min", v_min, 0.0, 100.0, "0 .. 100 m/s")?;
+    check_speed("v_min", v_min)?;
     check_range("v_max", v_max, v_min, 100.0, "v_min .. 100 m/s")?;
     check_range(
         "accel_max_mps2",

@@ -229,15 +229,7 @@ pub fn build_scenario_with(
         }
         "random-iso" => {
             let d = 260.0;
-            let classes = [
-                IsoClass::A,
-                IsoClass::B,
-                IsoClass::C,
-                IsoClass::D,
-                IsoClass::E,
-                IsoClass::F,
-            ];
-            let segs = b.random_segments(&classes, v30 * d, (100.0, 250.0), true);
+            let segs = b.random_segments(&IsoClass::ALL[..6], v30 * d, (100.0, 250.0), true);
             (
                 d,
                 "Paper Sec. IV-B test 1: random sequence of ISO classes A-F (each at least \
@@ -291,14 +283,12 @@ pub fn build_scenario_with(
         "urban" => {
             let d = 300.0;
             let speed = b.urban_speed(d)?;
-            let classes = [
-                IsoClass::A,
-                IsoClass::B,
-                IsoClass::C,
-                IsoClass::D,
-                IsoClass::E,
-            ];
-            let segs = b.random_segments(&classes, speed.distance_at(d), (100.0, 250.0), false);
+            let segs = b.random_segments(
+                &IsoClass::ALL[..5],
+                speed.distance_at(d),
+                (100.0, 250.0),
+                false,
+            );
             let road = b.iso_road(segs);
             let damping = b.random_damping(d, (10.0, 30.0))?;
             (
@@ -317,8 +307,12 @@ pub fn build_scenario_with(
         "highway" => {
             let d = 300.0;
             let speed = b.highway_speed(d)?;
-            let classes = [IsoClass::A, IsoClass::B, IsoClass::C, IsoClass::D];
-            let segs = b.random_segments(&classes, speed.distance_at(d), (300.0, 800.0), false);
+            let segs = b.random_segments(
+                &IsoClass::ALL[..4],
+                speed.distance_at(d),
+                (300.0, 800.0),
+                false,
+            );
             (
                 d,
                 "Highway drive: 90-120 km/h with gentle speed changes; random ISO A-D segments \
@@ -684,11 +678,7 @@ mod tests {
     #[test]
     fn same_seed_same_drive_different_seed_different_drive() {
         let veh = sedan();
-        let opts = SimulationOptions {
-            noise: crate::vehicle::SensorNoise::REALISTIC,
-            noise_seed: 5,
-            ..SimulationOptions::default()
-        };
+        let opts = SimulationOptions::noisy(crate::vehicle::SensorNoise::REALISTIC, 5);
         for name in ["random-iso", "urban"] {
             let a = build_scenario(name, &veh, 11).unwrap();
             let b = build_scenario(name, &veh, 11).unwrap();
@@ -724,14 +714,7 @@ mod tests {
         let spec = build_scenario("random-iso", &sedan(), 44).unwrap();
         let road = spec.road.spatial.as_ref().unwrap();
         let classes: Vec<IsoClass> = road.pieces.iter().filter_map(RoadPiece::class).collect();
-        for c in [
-            IsoClass::A,
-            IsoClass::B,
-            IsoClass::C,
-            IsoClass::D,
-            IsoClass::E,
-            IsoClass::F,
-        ] {
+        for &c in &IsoClass::ALL[..6] {
             assert!(classes.contains(&c), "{c} missing in {classes:?}");
         }
         assert!(classes.windows(2).all(|w| w[0] != w[1]));
