@@ -2,7 +2,7 @@
 # Installs the external programs the gateway's system tests use: Debian's prometheus and
 # chromium, and the eclipse-zenoh Python package. Non-interactive and idempotent: what is
 # already installed is left as it is. Called by scripts/test.sh before it runs those tests
-# (`cargo test --workspace --test gateway -- --ignored`).
+# (`cargo test --workspace --test system -- --ignored`).
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
 

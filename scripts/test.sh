@@ -6,13 +6,16 @@
 # (needs root for apt-get, as on CI and the team's machines) and run with `--ignored`, in the
 # same build. ROADPROF_SKIP_EXTERNAL=1 skips the install and those tests (and says so).
 # Extra arguments go to both `cargo test` runs (e.g. `--release`).
+# The examples (evaluation suites and benchmarks run by hand) are not built here: linking each
+# of them costs a cold build about a minute on 2 cores and they hold no test. `.ci/run`'s
+# `cargo clippy --all-targets` compiles them, so they cannot rot.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo test --workspace "$@"
+cargo test --workspace --lib --bins --tests "$@"
 if [ "${ROADPROF_SKIP_EXTERNAL:-0}" = 1 ]; then
     echo "scripts/test.sh: ROADPROF_SKIP_EXTERNAL=1: the gateway's external-program tests were NOT run" >&2
     exit 0
 fi
 bash .ci/install-test-deps.sh
 # `--workspace` keeps the feature set of the first run: nothing is rebuilt.
-cargo test --workspace --test gateway --test map "$@" -- --ignored
+cargo test --workspace --test system "$@" -- --ignored

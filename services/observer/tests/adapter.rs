@@ -72,11 +72,7 @@ fn recorded_samples_through_the_adapter_equal_the_offline_stage() {
     // The recording: 20 s of a noisy speed step on FL and FR (FR shifted by a few metres of
     // road), FR missing samples 700..720 (a gap the estimates must keep).
     let spec = build_scenario("speed-step", &vehicle, 3).unwrap();
-    let options = SimulationOptions {
-        noise: SensorNoise::REALISTIC,
-        noise_seed: 3,
-        ..SimulationOptions::default()
-    };
+    let options = SimulationOptions::noisy(SensorNoise::REALISTIC, 3);
     let drive = simulate(&spec, &vehicle.quarter_car, &options, None).unwrap();
     let n = drive.samples.len().min(4000);
     let limits = ChannelLimits::DEFAULT;

@@ -407,17 +407,7 @@ fn every_scenario_simulates_identifies_replays_and_evaluates() {
     ]);
     // The paper observer in this loop needs the ARX model fitted against the true road.
     ok(&["identify", s(&cal), "--out", s(&vehicle), "--with-truth"]);
-    for scenario in [
-        "sine",
-        "bumps",
-        "damping-steps",
-        "random-iso",
-        "speed-step",
-        "chirp",
-        "urban",
-        "highway",
-        "calibration",
-    ] {
+    for &scenario in roadprof_estimator::sim::SCENARIO_NAMES {
         let drive = work.join(format!("{scenario}.csv"));
         ok(&[
             "simulate",

@@ -1,4 +1,4 @@
-//! Helpers of the multi-process tests (`pipeline.rs`, `gateway.rs`): the real binary, unique
+//! Helpers of the system tests (every module of `main.rs`): the real binary, unique
 //! ids, processes with timeouts, and the shared-memory check.
 //!
 //! These tests live in the package of the `roadprof` binary so that Cargo builds it for them
@@ -7,7 +7,7 @@
 //! anything. Every test uses its own vehicle id and iceoryx2 prefix, so tests run in parallel
 //! and can check that they left nothing behind.
 
-#![allow(clippy::unwrap_used, clippy::expect_used, dead_code)] // each test file uses a part
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -571,6 +571,12 @@ pub fn northbound_segment(
         end_lat_deg: Some(lat + dlat),
         end_lon_deg: Some(lon),
     }
+}
+
+/// The sum of a map's `dropped` counters over every reason, from its `/api/v1/stats`.
+pub fn dropped_total(stats: &serde_json::Value) -> u64 {
+    let reasons = stats["dropped"].as_object().expect("stats have `dropped`");
+    reasons.values().map(|v| v.as_u64().unwrap_or(0)).sum()
 }
 
 /// A map's `GET /api/v1/stats`.

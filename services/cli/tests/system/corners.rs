@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 
 const LONG: Duration = Duration::from_secs(300);
@@ -90,37 +90,26 @@ fn each_corner_of_a_drive_replays_as_its_own_recording() {
     each_corner_is_its_recording(&dir, &parts, &out);
 
     // evaluate: one result per corner, in corner order; --corner picks one.
-    let r = run(&[
-        "evaluate",
-        merged.to_str().unwrap(),
-        "--vehicle",
-        "sedan",
-        "--json",
-    ]);
-    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    let json: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    let evaluate = |drive: &Path, extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "evaluate",
+            drive.to_str().unwrap(),
+            "--vehicle",
+            "sedan",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let r = run(&args);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        serde_json::from_slice(&r.stdout).unwrap()
+    };
+    let json = evaluate(&merged, &[]);
     let corners = json["corners"].as_object().unwrap();
     let names: Vec<&String> = corners.keys().collect();
     assert_eq!(names, ["FL", "FR", "RL", "RR"]);
     assert_eq!(corners["RR"]["rows"], 1500);
-    let r = run(&[
-        "evaluate",
-        merged.to_str().unwrap(),
-        "--vehicle",
-        "sedan",
-        "--json",
-        "--corner",
-        "FR",
-    ]);
-    let one: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
-    let alone = run(&[
-        "evaluate",
-        parts[1].to_str().unwrap(),
-        "--vehicle",
-        "sedan",
-        "--json",
-    ]);
-    let alone: serde_json::Value = serde_json::from_slice(&alone.stdout).unwrap();
+    let one = evaluate(&merged, &["--corner", "FR"]);
+    let alone = evaluate(&parts[1], &[]);
     assert_eq!(one["metrics"], alone["metrics"]);
     assert_eq!(one["metrics"], corners["FR"]["metrics"]);
 

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use roadprof_proto::zenoh::decode_segment;
 use zenoh::Wait;
 
-mod common;
+use crate::common;
 use common::{free_port, roadprof, scratch, unique};
 
 /// A child whose stdout lines (and stderr, merged in order of arrival) are collected.

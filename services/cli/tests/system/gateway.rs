@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-mod common;
+use crate::common;
 use common::*;
 
 const LONG: Duration = Duration::from_secs(300);
@@ -287,6 +287,15 @@ fn live_pipeline_prometheus_chromium_and_settings() {
     // Settings: the token, validation that changes nothing, a change the classifier shows.
     let auth = format!("Bearer {TOKEN}");
     let json_type = ("content-type", "application/json");
+    let put_settings = |body: &str| {
+        http(
+            port,
+            "PUT",
+            "/api/v1/settings",
+            &[json_type, ("authorization", &auth)],
+            body,
+        )
+    };
     let before = http(port, "GET", "/api/v1/settings", &[], "");
     assert_eq!(before.0, 200, "{}", before.1);
     let body = r#"{"classifier":{"min_speed_mps":90}}"#;
@@ -294,13 +303,7 @@ fn live_pipeline_prometheus_chromium_and_settings() {
         http(port, "PUT", "/api/v1/settings", &[json_type], body).0,
         401
     );
-    let (s, b) = http(
-        port,
-        "PUT",
-        "/api/v1/settings",
-        &[json_type, ("authorization", &auth)],
-        r#"{"observer":{"lambda":-3}}"#,
-    );
+    let (s, b) = put_settings(r#"{"observer":{"lambda":-3}}"#);
     assert_eq!(s, 400, "{b}");
     assert!(
         json(&b)["fields"][0]["field"]
@@ -315,13 +318,7 @@ fn live_pipeline_prometheus_chromium_and_settings() {
         "a rejected change changed something"
     );
     // Standing-still threshold above the simulator's speeds: the classifier stops classifying.
-    let (s, b) = http(
-        port,
-        "PUT",
-        "/api/v1/settings",
-        &[json_type, ("authorization", &auth)],
-        body,
-    );
+    let (s, b) = put_settings(body);
     assert_eq!(s, 200, "{b}");
     assert_eq!(json(&b)["classifier"]["spatial"]["min_speed_mps"], 90.0);
     eventually("every corner standing after the change", SHORT, || {
@@ -333,13 +330,9 @@ fn live_pipeline_prometheus_chromium_and_settings() {
         all.then_some(())
     });
     let previous = json(&before.1)["classifier"]["spatial"]["min_speed_mps"].clone();
-    let (s, b) = http(
-        port,
-        "PUT",
-        "/api/v1/settings",
-        &[json_type, ("authorization", &auth)],
-        &format!(r#"{{"classifier":{{"spatial":{{"min_speed_mps":{previous}}}}}}}"#),
-    );
+    let (s, b) = put_settings(&format!(
+        r#"{{"classifier":{{"spatial":{{"min_speed_mps":{previous}}}}}}}"#
+    ));
     assert_eq!(s, 200, "{b}");
 
     // Bad input: 4xx with a message, and the gateway keeps serving.
@@ -356,13 +349,7 @@ fn live_pipeline_prometheus_chromium_and_settings() {
             400,
         ),
     ] {
-        let (s, b) = http(
-            port,
-            "PUT",
-            "/api/v1/settings",
-            &[json_type, ("authorization", &auth)],
-            body,
-        );
+        let (s, b) = put_settings(body);
         assert_eq!(s, want, "{what}: {b}");
         assert!(!json(&b)["error"].as_str().unwrap().is_empty(), "{what}");
     }

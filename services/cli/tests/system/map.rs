@@ -5,10 +5,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-mod common;
+use crate::common;
 use common::*;
 use roadprof_proto::WireClass;
 use roadprof_proto::zenoh::{decode_tile, encode_segment};
@@ -49,6 +49,36 @@ fn map(router_port: u16, http: u16, store: &Path, extra: &[&str]) -> Proc {
     p
 }
 
+/// A router and a scratch folder for one test, the folder removed when the test is done (the
+/// processes declared after it are stopped first).
+struct Site {
+    id: String,
+    dir: PathBuf,
+    rport: u16,
+    _router: Proc,
+}
+
+impl Site {
+    fn new(tag: &str) -> Site {
+        let id = unique(tag);
+        let dir = scratch(&id);
+        let rport = free_port();
+        let _router = router(rport);
+        Site {
+            id,
+            dir,
+            rport,
+            _router,
+        }
+    }
+}
+
+impl Drop for Site {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 fn client(router_port: u16) -> zenoh::Session {
     let config = roadprof_map::link::Link {
         mode: "client".into(),
@@ -77,10 +107,8 @@ const LON: f64 = 5.7245;
 
 #[test]
 fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
-    let id = unique("map");
-    let dir = scratch(&id);
-    let rport = free_port();
-    let _router = router(rport);
+    let site = Site::new("map");
+    let (dir, rport) = (&site.dir, site.rport);
     let hport = free_port();
     let store = dir.join("store");
     let mut m = map(rport, hport, &store, &["--region", "5.6,45.1,5.9,45.3"]);
@@ -131,12 +159,7 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
     put(&session, key, paris.as_bytes());
     let s = eventually("every segment counted", SHORT, || {
         let s = map_stats(hport);
-        let dropped: u64 = s["dropped"]
-            .as_object()
-            .unwrap()
-            .values()
-            .map(|v| v.as_u64().unwrap())
-            .sum();
+        let dropped = dropped_total(&s);
         (s["segments"].as_u64() == Some(sent) && dropped >= 6).then_some(s)
     });
     for reason in [
@@ -228,16 +251,12 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
         v.iter().map(|f| f["properties"].to_string()).collect()
     };
     assert_eq!(props(&after), props(&tiles));
-    drop(session);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn instances_split_the_tiles_by_region() {
-    let id = unique("mapsplit");
-    let dir = scratch(&id);
-    let rport = free_port();
-    let _router = router(rport);
+    let site = Site::new("mapsplit");
+    let (dir, rport) = (&site.dir, site.rport);
     let grenoble = roadprof_map::tiles::Tile::at(LAT, LON).unwrap();
     let paris = roadprof_map::tiles::Tile::at(48.85, 2.35).unwrap();
     assert_ne!(grenoble.region(), paris.region());
@@ -282,8 +301,6 @@ fn instances_split_the_tiles_by_region() {
         .count();
     let total = features(ha, "").len() + features(hb, "").len();
     assert_eq!(replies, total);
-    drop(session);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -317,10 +334,8 @@ fn a_damaged_store_is_refused_at_start() {
 #[ignore = "needs chromium (.ci/install-test-deps.sh); scripts/test.sh runs it"]
 fn the_page_draws_every_tile_in_headless_chromium() {
     require("chromium", &["--version"]);
-    let id = unique("mappage");
-    let dir = scratch(&id);
-    let rport = free_port();
-    let _router = router(rport);
+    let site = Site::new("mappage");
+    let (dir, rport) = (&site.dir, site.rport);
     let hport = free_port();
     let _m = map(rport, hport, &dir.join("store"), &[]);
     let session = client(rport);
@@ -339,7 +354,7 @@ fn the_page_draws_every_tile_in_headless_chromium() {
         (map_stats(hport)["segments"].as_u64() == Some(5)).then_some(())
     });
     let tiles = features(hport, "").len();
-    let dom = chromium_dom(&dir, hport, SHORT, &["--virtual-time-budget=5000"]);
+    let dom = chromium_dom(dir, hport, SHORT, &["--virtual-time-budget=5000"]);
     // Drawn polygons carry their tile id (the script's own text has a quote there instead).
     let drawn = dom.matches("<polygon data-tile=\"8").count();
     assert_eq!(drawn, tiles, "polygons drawn vs tiles served");
@@ -349,18 +364,14 @@ fn the_page_draws_every_tile_in_headless_chromium() {
         !dom.contains("src=\"http"),
         "the page loads nothing from outside"
     );
-    drop(session);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The whole path with the real estimator: `roadprof up` (four corners on the simulator, its
 /// gateway a Zenoh client of the router) → router → map.
 #[test]
 fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
-    let id = unique("mapcar");
-    let dir = scratch(&id);
-    let rport = free_port();
-    let _router = router(rport);
+    let site = Site::new("mapcar");
+    let (id, dir, rport) = (&site.id, &site.dir, site.rport);
     let hport = free_port();
     let _m = map(
         rport,
@@ -377,7 +388,7 @@ fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
              [acquisition]\nduration_s = 60.0\nrate = \"max\"\n\
              [gateway.http]\nlisten = \"127.0.0.1:{gw_http}\"\n\
              [gateway.zenoh]\nmode = \"client\"\nlisten = [\"tcp/127.0.0.1:{gw_listen}\"]\nconnect = [\"tcp/127.0.0.1:{rport}\"]\n",
-            prefix(&id)
+            prefix(id)
         ),
     )
     .unwrap();
@@ -401,12 +412,7 @@ fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
         let s = map_stats(hport);
         (s["segments"].as_u64()? >= 20).then_some(s)
     });
-    let dropped: u64 = s["dropped"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let dropped = dropped_total(&s);
     assert_eq!(dropped, 0, "{s}");
     let tiles = features(hport, "");
     assert!(tiles.len() >= 10, "{} tiles", tiles.len());
@@ -421,5 +427,4 @@ fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
             .iter()
             .any(|f| f["properties"]["iri_m_per_km"].as_f64().is_some())
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

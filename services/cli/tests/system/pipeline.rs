@@ -8,11 +8,11 @@
 use std::path::Path;
 use std::time::Duration;
 
+use crate::common;
+use common::*;
 use roadprof_proto::{ServiceKind, SettingsRequest, settings_op, settings_status};
 use roadprof_service::Ipc;
 use roadprof_service::config::IpcConfig;
-mod common;
-use common::*;
 
 const LONG: Duration = Duration::from_secs(300);
 const SHORT: Duration = Duration::from_secs(60);

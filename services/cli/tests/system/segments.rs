@@ -7,7 +7,7 @@
 use std::path::Path;
 use std::process::Command;
 
-mod common;
+use crate::common;
 use common::*;
 
 fn run(args: &[&str]) -> std::process::Output {

@@ -19,7 +19,7 @@ use std::time::Duration;
 use roadprof_estimator::sim::great_circle_m;
 use zenoh::Wait;
 
-mod common;
+use crate::common;
 use common::*;
 
 const LONG: Duration = Duration::from_secs(300);

@@ -13,7 +13,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -579,11 +579,6 @@ fn the_fleet_reaches_the_map_over_mutual_tls() {
         let s = map_stats(hport);
         (s["segments"].as_u64() == Some(published)).then_some(s)
     });
-    let dropped: u64 = s["dropped"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let dropped = common::dropped_total(&s);
     assert_eq!(dropped, 0, "{s}");
 }
