@@ -6,9 +6,9 @@
 # (needs root for apt-get, as on CI and the team's machines) and run with `--ignored`, in the
 # same build. ROADPROF_SKIP_EXTERNAL=1 skips the install and those tests (and says so).
 # Extra arguments go to both `cargo test` runs (e.g. `--release`).
-# The examples (evaluation suites and benchmarks run by hand) are not built here: linking each
-# of them costs a cold build about a minute on 2 cores and they hold no test. `.ci/run`'s
-# `cargo clippy --all-targets` compiles them, so they cannot rot.
+# The examples (evaluation suites and benchmarks run by hand) are not built here: they hold no
+# test, and code-generating and linking eight of them lengthens a cold build on 2 cores.
+# `.ci/run`'s `cargo clippy --all-targets` type-checks them, so they cannot rot.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace --lib --bins --tests "$@"

@@ -826,7 +826,7 @@ mod tests {
 
     /// Release-mode timing of the paper's longest drive (run with `--ignored --nocapture`).
     #[test]
-    #[ignore]
+    #[ignore = "a timing printout, not a check: cargo test --release -p roadprof-estimator timing_random_iso -- --ignored --nocapture"]
     fn timing_random_iso() {
         let veh = sedan();
         let spec = build_scenario("random-iso", &veh, 44).unwrap();
