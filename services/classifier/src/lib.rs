@@ -17,6 +17,7 @@
 
 use roadprof_estimator::EstimatorError;
 use roadprof_estimator::methods::{ClassifierDesign, ClassifierMethod, MethodSettings};
+use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, RoadEstimate, RoadState, ServiceKind, estimate_flags, names};
@@ -78,7 +79,9 @@ impl CornerStage for ClassifierCorner {
         method: ClassifierMethod,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
+        _store: Option<&dyn SolutionStore>,
     ) -> Result<ClassifierDesign, EstimatorError> {
+        // Its design takes about 10 ms at any rate: nothing worth keeping.
         ClassifierDesign::new(method, vehicle, settings)
     }
 

@@ -29,10 +29,12 @@ use std::sync::atomic::AtomicBool;
 
 use roadprof_estimator::EstimatorError;
 use roadprof_estimator::methods::MethodSettings;
+use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, MAX_CORNERS, ServiceKind, SettingsRequest, SettingsResponse};
 
 use crate::config::{BootConfig, ConfigError};
+use crate::design_cache::FileSolutionStore;
 use crate::error::ServiceError;
 use crate::ipc::{Ipc, Message};
 use crate::live::LiveSettings;
@@ -62,11 +64,13 @@ pub trait CornerStage: Sized {
     fn topics(vehicle: &str) -> (String, String);
     /// The method the boot configuration selects.
     fn method(config: &BootConfig) -> Result<Self::Method, ConfigError>;
-    /// Designs the stage for every corner (validating what the settings leave to it).
+    /// Designs the stage for every corner (validating what the settings leave to it), keeping
+    /// what is costly to solve in `store` when there is one.
     fn design(
         method: Self::Method,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
+        store: Option<&dyn SolutionStore>,
     ) -> Result<Self::Design, EstimatorError>;
     /// Starts one corner's stage on `design` (state fresh).
     fn build(design: &Self::Design) -> Self;
@@ -124,6 +128,12 @@ pub struct CornerAdapter<S: CornerStage> {
     design: S::Design,
     corners: Vec<Slot<S>>,
     rebuilds: u64,
+    /// Where designs are kept between starts (the observer's Riccati solutions).
+    store: Option<FileSolutionStore>,
+}
+
+fn as_store(store: &Option<FileSolutionStore>) -> Option<&dyn SolutionStore> {
+    store.as_ref().map(|s| s as &dyn SolutionStore)
 }
 
 impl<S: CornerStage> CornerAdapter<S> {
@@ -133,11 +143,21 @@ impl<S: CornerStage> CornerAdapter<S> {
         vehicle: VehicleConfig,
         settings: MethodSettings,
     ) -> Result<Self, ServiceError> {
+        CornerAdapter::with_design_cache(method, vehicle, settings, None)
+    }
+
+    /// [`CornerAdapter::new`], with the designs (the first and every rebuild) kept in `store`.
+    pub fn with_design_cache(
+        method: S::Method,
+        vehicle: VehicleConfig,
+        settings: MethodSettings,
+        store: Option<FileSolutionStore>,
+    ) -> Result<Self, ServiceError> {
         let stage = S::KIND.name();
         settings
             .validate()
             .map_err(|source| ServiceError::Method { stage, source })?;
-        let design = S::design(method, &vehicle, &settings)
+        let design = S::design(method, &vehicle, &settings, as_store(&store))
             .map_err(|source| ServiceError::Method { stage, source })?;
         let corners = (0..MAX_CORNERS)
             .map(|_| Slot::new(S::build(&design)))
@@ -149,6 +169,7 @@ impl<S: CornerStage> CornerAdapter<S> {
             design,
             corners,
             rebuilds: 0,
+            store,
         })
     }
 
@@ -208,9 +229,9 @@ impl<S: CornerStage> Stage for CornerAdapter<S> {
     }
 
     fn settings(&mut self, req: &SettingsRequest, out: &mut dyn FnMut(S::Out)) -> SettingsResponse {
-        let (method, vehicle) = (self.method, &self.vehicle);
+        let (method, vehicle, store) = (self.method, &self.vehicle, as_store(&self.store));
         let outcome = self.live.handle(req, |candidate| {
-            S::design(method, vehicle, candidate).map_err(|e| e.to_string())
+            S::design(method, vehicle, candidate, store).map_err(|e| e.to_string())
         });
         let Some(design) = outcome.built else {
             return outcome.response;
@@ -248,7 +269,8 @@ pub fn setup<S: CornerStage>(
     let vehicle = config.vehicle()?;
     let settings = config.method_settings()?;
     let method = S::method(&config)?;
-    let adapter = CornerAdapter::new(method, vehicle, settings)?;
+    let adapter =
+        CornerAdapter::with_design_cache(method, vehicle, settings, config.design_store())?;
     Ok((config, adapter))
 }
 

@@ -102,6 +102,11 @@ pub struct PipelineConfig {
     pub lossless: bool,
     /// How long a lossless publisher waits for one subscriber before dropping for it, ms.
     pub lossless_timeout_ms: u64,
+    /// Folder where the observer keeps its designs (the Kalman observer's Riccati solutions,
+    /// keyed by a hash of everything they depend on) between starts: "" = the user's cache
+    /// (`$XDG_CACHE_HOME/roadprof/designs`, else `~/.cache/roadprof/designs`), "off" = none,
+    /// else a folder (relative to this file).
+    pub design_cache: String,
 }
 
 impl Default for PipelineConfig {
@@ -116,6 +121,7 @@ impl Default for PipelineConfig {
             methods: String::new(),
             lossless: false,
             lossless_timeout_ms: 2000,
+            design_cache: String::new(),
         }
     }
 }
@@ -351,6 +357,9 @@ impl BootConfig {
             self.pipeline.vehicle = resolve(v);
         }
         self.pipeline.methods = resolve(&self.pipeline.methods);
+        if self.pipeline.design_cache != "off" {
+            self.pipeline.design_cache = resolve(&self.pipeline.design_cache);
+        }
         self.iceoryx2.config_file = resolve(&self.iceoryx2.config_file);
         if let Some(p) = self.acquisition.source.strip_prefix("csv:") {
             self.acquisition.source = format!("csv:{}", resolve(p));
@@ -570,6 +579,18 @@ impl BootConfig {
         self.acquisition.rate.parse()
     }
 
+    /// The observer's design cache `[pipeline] design_cache` names (None when "off", or when
+    /// the default is asked for and there is no home folder).
+    pub fn design_store(&self) -> Option<crate::design_cache::FileSolutionStore> {
+        match self.pipeline.design_cache.as_str() {
+            "off" => None,
+            "" => {
+                crate::design_cache::default_dir().map(crate::design_cache::FileSolutionStore::new)
+            }
+            dir => Some(crate::design_cache::FileSolutionStore::new(dir)),
+        }
+    }
+
     /// The vehicle, with `sample_rate_hz` applied.
     pub fn vehicle(&self) -> Result<VehicleConfig, ConfigError> {
         let mut v = load_vehicle(&self.pipeline.vehicle)?;
@@ -720,16 +741,20 @@ mod tests {
         let file = dir.join("c.toml");
         std::fs::write(
             &file,
-            "[acquisition]\nsource = \"csv:drive.csv\"\n[pipeline]\nvehicle = \"sedan\"\n",
+            "[acquisition]\nsource = \"csv:drive.csv\"\n[pipeline]\nvehicle = \"sedan\"\n\
+             design_cache = \"designs\"\n",
         )
         .unwrap();
-        let c = BootConfig::load(Some(&file)).unwrap();
+        let mut c = BootConfig::load(Some(&file)).unwrap();
         assert_eq!(
             c.source().unwrap(),
             Source::Csv(dir.join("drive.csv")),
             "{c:?}"
         );
         assert_eq!(c.pipeline.vehicle, "sedan");
+        assert_eq!(c.design_store().unwrap().dir(), dir.join("designs"));
+        c.pipeline.design_cache = "off".into();
+        assert_eq!(c.design_store(), None);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -22,6 +22,7 @@ pub mod adapter;
 pub mod clock;
 pub mod config;
 pub mod csv_io;
+pub mod design_cache;
 pub mod error;
 pub mod ipc;
 pub mod live;
@@ -77,6 +78,9 @@ pub struct CommonArgs {
     /// Lock the sample-path services' memory against paging.
     #[arg(long)]
     pub lock_memory: bool,
+    /// Folder of the observer's design cache ("off" = none; default: the user's cache folder).
+    #[arg(long)]
+    pub design_cache: Option<String>,
 }
 
 impl CommonArgs {
@@ -119,6 +123,9 @@ impl CommonArgs {
         }
         if self.lock_memory {
             c.realtime.lock_memory = true;
+        }
+        if let Some(v) = &self.design_cache {
+            c.pipeline.design_cache = v.clone();
         }
     }
 
@@ -164,6 +171,10 @@ impl CommonArgs {
         }
         if self.lock_memory {
             a.push("--lock-memory".into());
+        }
+        if let Some(v) = &self.design_cache {
+            a.push("--design-cache".into());
+            a.push(v.clone());
         }
         a
     }

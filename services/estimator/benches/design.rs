@@ -10,7 +10,27 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use roadprof_estimator::methods::{
     ClassifierDesign, ClassifierMethod, MethodSettings, ObserverDesign, ObserverMethod,
 };
+use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::vehicle::VehicleConfig;
+
+/// The solutions of one design, kept in memory: what a service's file cache gives back, less
+/// the file read (about 10 KiB).
+#[derive(Default)]
+struct Kept(std::sync::Mutex<Option<(u64, Vec<f64>)>>);
+
+impl SolutionStore for Kept {
+    fn load(&self, key: u64, len: usize) -> Option<Vec<f64>> {
+        let kept = self.0.lock().ok()?;
+        kept.as_ref()
+            .filter(|(k, v)| *k == key && v.len() == len)
+            .map(|(_, v)| v.clone())
+    }
+    fn save(&self, key: u64, values: &[f64]) {
+        if let Ok(mut kept) = self.0.lock() {
+            *kept = Some((key, values.to_vec()));
+        }
+    }
+}
 
 fn bench_design(c: &mut Criterion) {
     let settings = MethodSettings::default();
@@ -25,6 +45,27 @@ fn bench_design(c: &mut Criterion) {
         group.bench_function(format!("kalman_{rate}hz"), |b| {
             b.iter(|| {
                 match ObserverDesign::new(ObserverMethod::Kalman, black_box(&vehicle), &settings) {
+                    Ok(d) => d,
+                    Err(e) => panic!("design: {e}"),
+                }
+            })
+        });
+        // A restart with the Riccati solutions kept from an earlier start (the design cache).
+        let kept = Kept::default();
+        let store: Option<&dyn SolutionStore> = Some(&kept);
+        if let Err(e) =
+            ObserverDesign::with_store(ObserverMethod::Kalman, &vehicle, &settings, store)
+        {
+            panic!("design: {e}");
+        }
+        group.bench_function(format!("kalman_{rate}hz_kept"), |b| {
+            b.iter(|| {
+                match ObserverDesign::with_store(
+                    ObserverMethod::Kalman,
+                    black_box(&vehicle),
+                    &settings,
+                    store,
+                ) {
                     Ok(d) => d,
                     Err(e) => panic!("design: {e}"),
                 }

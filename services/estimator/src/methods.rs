@@ -20,7 +20,7 @@ use crate::classify::{
 use crate::error::{EstimatorError, Result};
 use crate::identify::arx_from_quarter_car;
 use crate::observe::{
-    KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings, YkObserver,
+    KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings, SolutionStore, YkObserver,
 };
 use crate::pipeline::{Pipeline, RoadObserver, RoughnessClassifier};
 use crate::vehicle::VehicleConfig;
@@ -206,6 +206,17 @@ impl ObserverDesign {
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
     ) -> Result<ObserverDesign> {
+        ObserverDesign::with_store(method, vehicle, settings, None)
+    }
+
+    /// [`ObserverDesign::new`], the Kalman observer's Riccati solutions kept in `store`
+    /// ([`KalmanDesign::with_store`]; the paper's observer has nothing to keep).
+    pub fn with_store(
+        method: ObserverMethod,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+        store: Option<&dyn SolutionStore>,
+    ) -> Result<ObserverDesign> {
         match method {
             ObserverMethod::Paper => {
                 let model = match &vehicle.arx {
@@ -230,10 +241,9 @@ impl ObserverDesign {
                 let observer = YkObserver::new(&model, &settings.observer.paper)?;
                 Ok(ObserverDesign::Paper(Box::new(observer)))
             }
-            ObserverMethod::Kalman => Ok(ObserverDesign::Kalman(Arc::new(KalmanDesign::new(
-                vehicle,
-                &settings.observer.kalman,
-            )?))),
+            ObserverMethod::Kalman => Ok(ObserverDesign::Kalman(Arc::new(
+                KalmanDesign::with_store(vehicle, &settings.observer.kalman, store)?,
+            ))),
         }
     }
 

@@ -16,6 +16,7 @@
 
 use roadprof_estimator::EstimatorError;
 use roadprof_estimator::methods::{MethodSettings, ObserverDesign, ObserverMethod};
+use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::pipeline::ObserverStage;
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, CornerSample, RoadEstimate, ServiceKind, names};
@@ -50,8 +51,9 @@ impl CornerStage for ObserverCorner {
         method: ObserverMethod,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
+        store: Option<&dyn SolutionStore>,
     ) -> Result<ObserverDesign, EstimatorError> {
-        ObserverDesign::new(method, vehicle, settings)
+        ObserverDesign::with_store(method, vehicle, settings, store)
     }
 
     fn build(design: &ObserverDesign) -> Self {

@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::common;
@@ -614,4 +614,55 @@ fn real_time_options_are_applied_where_permitted_and_reported_either_way() {
     }
     assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
     assert_clean(&id);
+}
+
+/// The observer keeps its design in the cache folder and the next start reads it back; a
+/// damaged file is reported, solved again and rewritten.
+#[test]
+fn the_observer_keeps_its_design_and_reads_it_at_the_next_start() {
+    let id = unique("designcache");
+    let dir = scratch(&id);
+    let cache = dir.join("designs");
+    let run = |expect: &str| {
+        let mut up = Proc::start(
+            roadprof(),
+            &args(
+                &[
+                    "up",
+                    "--duration",
+                    "2",
+                    "--corners",
+                    "1",
+                    "--sample-rate",
+                    "1000",
+                    "--quiet",
+                    "--no-gateway",
+                    "--design-cache",
+                    cache.to_str().unwrap(),
+                ],
+                &id,
+            ),
+        );
+        up.wait_line(expect, LONG);
+        assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+        up.text()
+    };
+    let first = run("design kept in the cache");
+    assert!(!first.contains("design read from the cache"), "{first}");
+    let files: Vec<PathBuf> = std::fs::read_dir(&cache)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "one design, no temporary left: {files:?}");
+    let second = run("design read from the cache");
+    assert!(!second.contains("design kept in the cache"), "{second}");
+    // A damaged file: said, solved again, rewritten.
+    let mut bytes = std::fs::read(&files[0]).unwrap();
+    bytes[100] ^= 0x10;
+    std::fs::write(&files[0], &bytes).unwrap();
+    let third = run("design kept in the cache");
+    assert!(third.contains("checksum mismatch"), "{third}");
+    run("design read from the cache");
+    assert_clean(&id);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -623,12 +623,93 @@ impl KalmanDesign {
 fn steady_state(model: &DiscreteModel) -> Result<(Mat5, Mat53, Mat3)> {
     let p = solve_filter_dare(&model.phi, &model.h, &model.q, &model.r)
         .ok_or_else(|| EstimatorError::Numerical("Kalman DARE did not converge".into()))?;
+    gains(model, p)
+}
+
+/// The gain and innovation covariance that follow from the prior covariance `p` (the Riccati
+/// solution) of `model`.
+fn gains(model: &DiscreteModel, p: Mat5) -> Result<(Mat5, Mat53, Mat3)> {
     let s = model.h * p * model.h.transpose() + model.r;
     let s_inv = s
         .try_inverse()
         .ok_or_else(|| EstimatorError::Numerical("singular innovation covariance".into()))?;
     let k = p * model.h.transpose() * s_inv;
     Ok((p, k, s_inv))
+}
+
+/// Riccati solutions kept from one design to the next, outside the estimator (which does no
+/// I/O): a service hands [`KalmanDesign::with_store`] one that keeps them in files, so that a
+/// restart at 1 kHz reads in a millisecond what took half a second to solve.
+///
+/// The key is a hash of everything the solutions depend on (every grid model's Φ, H, Q and R to
+/// the bit, and the solver's version), so a changed vehicle, rate, noise or setting misses.
+pub trait SolutionStore {
+    /// The values kept under `key`, when there are exactly `len` of them.
+    fn load(&self, key: u64, len: usize) -> Option<Vec<f64>>;
+    /// Keeps `values` under `key` (best effort: a store that cannot write reports it itself).
+    fn save(&self, key: u64, values: &[f64]);
+}
+
+/// Bumped whenever [`solve_filter_dare`] changes what it returns, so stored solutions of an
+/// older solver are not used.
+const SOLVER_VERSION: &[u8] = b"roadprof kalman riccati v1";
+
+/// FNV-1a over the solver version and the grid models' Φ, H, Q, R bits.
+fn solutions_key(models: &[DiscreteModel]) -> u64 {
+    let mut hash = 0xcbf2_9ce4_8422_2325_u64;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            hash = (hash ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    eat(SOLVER_VERSION);
+    eat(&(models.len() as u64).to_le_bytes());
+    for m in models {
+        let parts = [
+            m.phi.as_slice(),
+            m.h.as_slice(),
+            m.q.as_slice(),
+            m.r.as_slice(),
+        ];
+        for v in parts.into_iter().flatten() {
+            eat(&v.to_bits().to_le_bytes());
+        }
+    }
+    hash
+}
+
+/// Prior covariance, gain and innovation covariance at every grid model: read from `store`
+/// when it holds them (finite, the right count), else solved on the machine's cores and saved.
+fn grid_solutions(
+    models: &[DiscreteModel],
+    store: Option<&dyn SolutionStore>,
+) -> Result<Vec<(Mat5, Mat53, Mat3)>> {
+    const PER_MODEL: usize = N_STATES * N_STATES;
+    let key = solutions_key(models);
+    let stored = store
+        .and_then(|s| s.load(key, models.len() * PER_MODEL))
+        .filter(|v| v.len() == models.len() * PER_MODEL && v.iter().all(|x| x.is_finite()));
+    if let Some(values) = stored {
+        return models
+            .iter()
+            .zip(values.chunks_exact(PER_MODEL))
+            .map(|(m, p)| gains(m, Mat5::from_column_slice(p)))
+            .collect();
+    }
+    // The Riccati solutions are independent per speed and the costly part (≈ 10 ms each at
+    // 1 kHz): solved on the machine's cores, each result kept at its speed's index, so the
+    // design is the same whatever the number of threads.
+    let solved: Vec<(Mat5, Mat53, Mat3)> = solve_grid(models.len(), |i| steady_state(&models[i]))
+        .into_iter()
+        .collect::<Result<_>>()?;
+    if let Some(store) = store {
+        let values: Vec<f64> = solved
+            .iter()
+            .flat_map(|(p, _, _)| p.iter().copied())
+            .collect();
+        store.save(key, &values);
+    }
+    Ok(solved)
 }
 
 /// `f(0) .. f(n − 1)` in index order, computed on up to the machine's available cores (each
@@ -727,6 +808,17 @@ impl KalmanDesign {
     /// Designs the observer for `vehicle` (its quarter-car parameters, sensor noise, sample rate
     /// and road scale): solves the Riccati equation on the speed grid.
     pub fn new(vehicle: &VehicleConfig, settings: &KalmanSettings) -> Result<Self> {
+        KalmanDesign::with_store(vehicle, settings, None)
+    }
+
+    /// [`KalmanDesign::new`], with the Riccati solutions read from `store` when it holds them
+    /// for exactly these models and saved to it when solved: the design is the same to the bit
+    /// either way.
+    pub fn with_store(
+        vehicle: &VehicleConfig,
+        settings: &KalmanSettings,
+        store: Option<&dyn SolutionStore>,
+    ) -> Result<Self> {
         vehicle.validate()?;
         settings.validate()?;
         let dt = 1.0 / vehicle.sample_rate_hz;
@@ -744,17 +836,15 @@ impl KalmanDesign {
         let dlog_v = (settings.max_speed_mps.ln() - log_v0) / (n_grid - 1) as f64;
         let mut points = Vec::with_capacity(n_grid);
         let mut smoother = Vec::with_capacity(n_grid * (lag + 1));
+        let models: Vec<DiscreteModel> = (0..n_grid)
+            .map(|i| {
+                let v = (log_v0 + dlog_v * i as f64).exp();
+                DiscreteModel::new(&vehicle.quarter_car, &noise, &road, v, dt)
+            })
+            .collect();
+        let solved = grid_solutions(&models, store)?;
         let mut first: Option<DiscreteModel> = None;
-        // The Riccati solutions are independent per speed and the costly part (≈ 10 ms each at
-        // 1 kHz): solved on the machine's cores, each result kept at its speed's index, so the
-        // design is the same whatever the number of threads.
-        let solved = solve_grid(n_grid, |i| {
-            let v = (log_v0 + dlog_v * i as f64).exp();
-            let model = DiscreteModel::new(&vehicle.quarter_car, &noise, &road, v, dt);
-            steady_state(&model).map(|pks| (model, pks))
-        });
-        for solution in solved {
-            let (model, (p, k, s_inv)) = solution?;
+        for (model, (p, k, s_inv)) in models.into_iter().zip(solved) {
             // Σ⁽⁰⁾ = P, Σ⁽ⁱ⁺¹⁾ = Σ⁽ⁱ⁾ [Φ (I − K H)]ᵀ; only the road row matters.
             let closed_t = (model.phi * (Mat5::identity() - k * model.h)).transpose();
             let ht_sinv = model.h.transpose() * s_inv;
@@ -1508,6 +1598,68 @@ mod tests {
         v.sample_rate_hz = 1000.0;
         if let Err(e) = KalmanObserver::new(&v, &KalmanSettings::default()) {
             panic!("1 kHz: {e}");
+        }
+    }
+
+    /// A store in memory that counts what it was asked.
+    #[derive(Default)]
+    struct MemoryStore {
+        kept: std::sync::Mutex<std::collections::HashMap<u64, Vec<f64>>>,
+        loads: std::sync::atomic::AtomicUsize,
+        saves: std::sync::atomic::AtomicUsize,
+    }
+
+    impl SolutionStore for MemoryStore {
+        fn load(&self, key: u64, len: usize) -> Option<Vec<f64>> {
+            self.loads
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let kept = self.kept.lock().unwrap();
+            kept.get(&key).filter(|v| v.len() == len).cloned()
+        }
+        fn save(&self, key: u64, values: &[f64]) {
+            self.saves
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.kept.lock().unwrap().insert(key, values.to_vec());
+        }
+    }
+
+    #[test]
+    fn a_stored_design_is_the_solved_one_to_the_bit_and_a_changed_input_misses() {
+        use std::sync::atomic::Ordering::Relaxed;
+        let v = sedan();
+        let st = KalmanSettings::default();
+        let store = MemoryStore::default();
+        let solved = KalmanDesign::new(&v, &st).unwrap();
+        let first = KalmanDesign::with_store(&v, &st, Some(&store)).unwrap();
+        assert_eq!(
+            (store.loads.load(Relaxed), store.saves.load(Relaxed)),
+            (1, 1)
+        );
+        let read = KalmanDesign::with_store(&v, &st, Some(&store)).unwrap();
+        assert_eq!(
+            (store.loads.load(Relaxed), store.saves.load(Relaxed)),
+            (2, 1)
+        );
+        for d in [&first, &read] {
+            for speed in [0.5, 3.0, 13.9, 33.3, 60.0] {
+                assert_eq!(d.gain_at(speed), solved.gain_at(speed), "{speed} m/s");
+            }
+            assert_eq!(d.smoother, solved.smoother);
+        }
+        // Another noise level is another model: solved and kept beside the first.
+        let mut noisier = v.clone();
+        noisier.noise.acc_mps2 *= 2.0;
+        KalmanDesign::with_store(&noisier, &st, Some(&store)).unwrap();
+        assert_eq!(store.saves.load(Relaxed), 2);
+        assert_eq!(store.kept.lock().unwrap().len(), 2);
+        // Values that are not a solution's (wrong count, not finite) are not used.
+        for bad in [vec![1.0; 3], vec![f64::NAN; 25 * st.speed_grid_points]] {
+            let keys: Vec<u64> = store.kept.lock().unwrap().keys().copied().collect();
+            for k in keys {
+                store.kept.lock().unwrap().insert(k, bad.clone());
+            }
+            let again = KalmanDesign::with_store(&v, &st, Some(&store)).unwrap();
+            assert_eq!(again.gain_at(13.9), solved.gain_at(13.9));
         }
     }
 }

@@ -12,7 +12,8 @@ pub(crate) mod mass_adapt;
 pub(crate) mod yk_observer;
 
 pub use kalman::{
-    DiscreteModel, KalmanDesign, KalmanObserver, KalmanSettings, RoadPrior, solve_filter_dare,
+    DiscreteModel, KalmanDesign, KalmanObserver, KalmanSettings, RoadPrior, SolutionStore,
+    solve_filter_dare,
 };
 pub use mass_adapt::{MassAdaptSettings, MassAdapter};
 pub use yk_observer::{GainLaw, PaperObserverSettings, YkObserver};
