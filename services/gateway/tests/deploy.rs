@@ -180,6 +180,15 @@ fn every_service_has_a_sandboxed_unit_in_the_target() {
             assert_eq!(want.len(), 1, "observer unit: {key}");
             assert_eq!(unit_value(&unit, key), want, "{name}: {key}");
         }
+        if service == "observer" {
+            // Its design cache lives in the directory systemd makes for it.
+            assert_eq!(unit_value(&unit, "CacheDirectory"), ["roadprof"], "{name}");
+            assert!(
+                exec[0].contains("--design-cache /var/cache/roadprof/"),
+                "{name}: {}",
+                exec[0]
+            );
+        }
         let families = unit_value(&unit, "RestrictAddressFamilies");
         let allow = unit_value(&unit, "IPAddressAllow");
         if service == "gateway" {
