@@ -48,8 +48,8 @@ use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
 
 use crate::csv_io::{
-    DriveReader, EstimateWriter, ReadStats, ends_early, read_drive, read_drive_corners,
-    write_drive_on,
+    DriveReader, EstimateWriter, ReadAhead, ReadStats, WriteBehind, ends_early, read_drive,
+    read_drive_corners, write_drive_on,
 };
 
 #[derive(Parser)]
@@ -746,28 +746,30 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         methods::build_pipeline(observer, classifier, &vehicle, &settings)
             .map_err(|e| anyhow!("{e}"))
     };
-    let sink: Box<dyn Write> = if a.out.as_os_str() == "-" {
-        Box::new(std::io::stdout().lock())
+    let sink: Box<dyn Write + Send> = if a.out.as_os_str() == "-" {
+        Box::new(std::io::stdout())
     } else {
         let f =
             File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
         Box::new(f)
     };
     let sink = BufWriter::with_capacity(1 << 16, sink);
+    let multi = reader.has_corner_column();
     // A drive of several corners keeps its corner column; each corner has its own estimators
     // and its rows come out in the order its estimates are due.
-    let mut writer = if reader.has_corner_column() {
+    let writer = if multi {
         EstimateWriter::with_corner_and_preview_columns(sink)?
     } else {
         EstimateWriter::new(sink)?
     };
+    // The numbers are formatted on another core, beside the estimators.
+    let mut writer = WriteBehind::spawn(writer);
     // Rear-axle preview: each front corner's road on its odometer, read by the rear corner of
     // its side a wheelbase behind.
     let behind_span_m = vehicle.wheelbase_m + 20.0;
     let mut fronts: [Option<RoadBehind>; 2] = [None, None];
     // The fused vehicle class needs the rear wheels' later pass over each position: the rows of
     // a drive of several corners are held and written at the end.
-    let multi = reader.has_corner_column();
     let mut held: Vec<(Corner, Estimate, Option<f64>, f64)> = Vec::new();
     let mut evidence: [CornerEvidence; MAX_CORNERS] = Default::default();
     let wheelbase_m = vehicle.wheelbase_m;
@@ -776,7 +778,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     // wheelbase behind the front axle).
     let emit = |held: &mut Vec<(Corner, Estimate, Option<f64>, f64)>,
                 evidence: &mut [CornerEvidence; MAX_CORNERS],
-                writer: &mut EstimateWriter<_>,
+                writer: &mut WriteBehind<_>,
                 (corner, e, preview, x): (Corner, Estimate, Option<f64>, f64)|
      -> std::io::Result<()> {
         if !multi {
@@ -797,9 +799,11 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let started = Instant::now();
     let mut rows = 0u64;
     let mut head = head.into_iter();
+    // The CSV is parsed on a second core, beside the estimators.
+    let mut feed = ReadAhead::spawn(reader);
     while let Some((corner, sample)) = match head.next() {
         Some(row) => Some(row),
-        None => reader.next_row()?,
+        None => feed.next_row()?,
     } {
         let slot = &mut corners[corner.map_or(0, Corner::index)];
         if slot.is_none() {
@@ -821,7 +825,8 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
                 &mut evidence,
                 &mut writer,
                 (corner, e, preview, c.odometer.distance_m()),
-            )?;
+            )
+            .with_context(|| format!("cannot write {}", a.out.display()))?;
         }
         rows += 1;
         if rows.is_multiple_of(8192) {
@@ -844,20 +849,28 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         }
     }
     if let Some(err) = io_err {
-        return Err(err).context("cannot write estimates");
+        return Err(err).with_context(|| format!("cannot write {}", a.out.display()));
     }
     // Every row of a drive of several corners gets the class fused at the front axle's
     // position (the row's odometer): both tracks, and the rear wheels a wheelbase later.
     for (corner, e, preview, x) in &held {
         let vehicle_class = fused_class(&evidence, *x, 0.5);
-        writer.write_corner_preview(*corner, e, *preview, vehicle_class)?;
+        writer
+            .write_corner_preview(*corner, e, *preview, vehicle_class)
+            .with_context(|| format!("cannot write {}", a.out.display()))?;
     }
-    writer.finish()?;
+    writer
+        .finish()
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
     bar.finish_and_clear();
     if rows == 0 {
         bail!("{}: no data rows after the header", a.drive.display());
     }
     let secs = started.elapsed().as_secs_f64();
+    let read = feed
+        .finish()
+        .map(|r| r.stats())
+        .ok_or_else(|| anyhow!("{}: the reading thread failed", a.drive.display()))?;
     let (mut missing, mut resets, mut lag) = (0, 0, 0);
     for c in corners.iter().flatten() {
         let health = c.pipeline.observer().health();
@@ -869,10 +882,10 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         "replayed {rows} samples ({observer}/{classifier}, look-ahead {:.3} s) in {secs:.3} s = {:.0} samples/s; missing observations: {}, observer resets: {}",
         lag as f64 / vehicle.sample_rate_hz,
         rows as f64 / secs.max(1e-9),
-        reader.stats().missing_rows.max(missing),
+        read.missing_rows.max(missing),
         resets
     );
-    if reader.has_corner_column() {
+    if multi {
         report_corners(&corners, vehicle.sample_rate_hz);
     }
     Ok(())

@@ -551,6 +551,105 @@ impl<R: BufRead> DriveReader<R> {
     }
 }
 
+/// One row of a drive: its corner (`None` without a `corner` column) and sample.
+pub type DriveRow = (Option<Corner>, DriveSample);
+
+/// Rows a [`ReadAhead`] hands over at once.
+const READ_AHEAD_BATCH: usize = 4096;
+
+/// A [`DriveReader`] on a thread of its own, reading ahead in batches of rows: parsing the CSV
+/// (about a third of a replay's time) runs beside the estimators on a second core. Rows and the
+/// first error come in file order, exactly as [`DriveReader::next_row`] gives them.
+///
+/// Position fixes are not carried over: for readers of the samples only.
+pub struct ReadAhead<R: BufRead + Send + 'static> {
+    rx: Option<std::sync::mpsc::Receiver<Result<Vec<DriveRow>, CsvError>>>,
+    batch: std::vec::IntoIter<DriveRow>,
+    thread: Option<std::thread::JoinHandle<DriveReader<R>>>,
+}
+
+impl<R: BufRead + Send + 'static> ReadAhead<R> {
+    /// Starts reading the rest of `reader` on a new thread.
+    pub fn spawn(mut reader: DriveReader<R>) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel(4);
+        let thread = std::thread::spawn(move || {
+            loop {
+                let mut batch = Vec::with_capacity(READ_AHEAD_BATCH);
+                let mut failed = None;
+                while batch.len() < READ_AHEAD_BATCH {
+                    match reader.next_row() {
+                        Ok(Some(row)) => batch.push(row),
+                        Ok(None) => break,
+                        Err(e) => {
+                            failed = Some(e);
+                            break;
+                        }
+                    }
+                }
+                let more = batch.len() == READ_AHEAD_BATCH;
+                // A send fails only when the consumer has gone: nothing left to do.
+                if !batch.is_empty() && tx.send(Ok(batch)).is_err() {
+                    return reader;
+                }
+                if let Some(e) = failed {
+                    let _ = tx.send(Err(e));
+                    return reader;
+                }
+                if !more {
+                    return reader;
+                }
+            }
+        });
+        ReadAhead {
+            rx: Some(rx),
+            batch: Vec::new().into_iter(),
+            thread: Some(thread),
+        }
+    }
+
+    /// The next row; `Ok(None)` at the end of the file.
+    pub fn next_row(&mut self) -> Result<Option<DriveRow>, CsvError> {
+        loop {
+            if let Some(row) = self.batch.next() {
+                return Ok(Some(row));
+            }
+            let Some(rx) = &self.rx else {
+                return Ok(None);
+            };
+            match rx.recv() {
+                Ok(Ok(batch)) => self.batch = batch.into_iter(),
+                Ok(Err(e)) => {
+                    self.rx = None;
+                    return Err(e);
+                }
+                // The reader has finished and every batch was taken.
+                Err(_) => {
+                    self.rx = None;
+                    return Ok(None);
+                }
+            }
+        }
+    }
+
+    /// Stops reading (if it has not finished) and gives the reader back, for its counters.
+    /// `None` if the reading thread panicked.
+    pub fn finish(mut self) -> Option<DriveReader<R>> {
+        self.stop()
+    }
+
+    fn stop(&mut self) -> Option<DriveReader<R>> {
+        // Dropping the receiver makes a blocked send fail, so the thread ends.
+        self.rx = None;
+        self.thread.take()?.join().ok()
+    }
+}
+
+impl<R: BufRead + Send + 'static> Drop for ReadAhead<R> {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
+
 /// The `lat_deg`/`lon_deg` fields of the current row: both empty = no fix; both in range = a
 /// fix; anything else names file:line:column.
 fn position_fix<R: BufRead>(
@@ -1012,6 +1111,117 @@ impl<W: Write> EstimateWriter<W> {
     }
 }
 
+/// A row waiting for a [`WriteBehind`]'s thread.
+enum PendingRow {
+    Plain(Estimate),
+    Corner(Corner, Estimate, Option<f64>, Option<IsoClass>),
+}
+
+/// Rows a [`WriteBehind`] hands over at once.
+const WRITE_BEHIND_BATCH: usize = 2048;
+
+/// An [`EstimateWriter`] on a thread of its own: formatting the numbers (about a fifth of a
+/// replay's time) runs beside the estimators. Rows are written in the order they are given;
+/// the first write error comes back from the next call (or from [`WriteBehind::finish`]).
+pub struct WriteBehind<W: Write + Send + 'static> {
+    tx: Option<std::sync::mpsc::SyncSender<Vec<PendingRow>>>,
+    batch: Vec<PendingRow>,
+    thread: Option<std::thread::JoinHandle<std::io::Result<W>>>,
+}
+
+impl<W: Write + Send + 'static> WriteBehind<W> {
+    /// Starts `writer` on a new thread.
+    pub fn spawn(mut writer: EstimateWriter<W>) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<PendingRow>>(4);
+        let thread = std::thread::spawn(move || {
+            for batch in rx {
+                for row in batch {
+                    match row {
+                        PendingRow::Plain(e) => writer.write(&e)?,
+                        PendingRow::Corner(c, e, p, class) => {
+                            writer.write_corner_preview(c, &e, p, class)?;
+                        }
+                    }
+                }
+            }
+            writer.finish()
+        });
+        WriteBehind {
+            tx: Some(tx),
+            batch: Vec::with_capacity(WRITE_BEHIND_BATCH),
+            thread: Some(thread),
+        }
+    }
+
+    /// [`EstimateWriter::write`].
+    pub fn write(&mut self, e: &Estimate) -> std::io::Result<()> {
+        self.push(PendingRow::Plain(*e))
+    }
+
+    /// [`EstimateWriter::write_corner_preview`].
+    pub fn write_corner_preview(
+        &mut self,
+        corner: Corner,
+        e: &Estimate,
+        preview_m: Option<f64>,
+        vehicle_class: Option<IsoClass>,
+    ) -> std::io::Result<()> {
+        self.push(PendingRow::Corner(corner, *e, preview_m, vehicle_class))
+    }
+
+    fn push(&mut self, row: PendingRow) -> std::io::Result<()> {
+        self.batch.push(row);
+        if self.batch.len() >= WRITE_BEHIND_BATCH {
+            self.send()?;
+        }
+        Ok(())
+    }
+
+    fn send(&mut self) -> std::io::Result<()> {
+        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(WRITE_BEHIND_BATCH));
+        let sent = self.tx.as_ref().is_some_and(|tx| tx.send(batch).is_ok());
+        if sent {
+            Ok(())
+        } else {
+            // The thread stopped at a write error: that error.
+            Err(self
+                .join()
+                .err()
+                .unwrap_or_else(|| std::io::Error::other("the estimate writer stopped")))
+        }
+    }
+
+    fn join(&mut self) -> std::io::Result<W> {
+        self.tx = None;
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) => Err(std::io::Error::other("the estimate writer panicked")),
+            None => Err(std::io::Error::other("the estimate writer has finished")),
+        }
+    }
+
+    /// Writes what is left, flushes and gives the output back.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        if !self.batch.is_empty() {
+            self.send()?;
+        }
+        self.join()
+    }
+}
+
+impl<W: Write + Send + 'static> Drop for WriteBehind<W> {
+    /// Writes what was given before it is dropped (e.g. the estimates before a bad input row),
+    /// as a plain writer's buffer would on drop.
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            if !self.batch.is_empty() {
+                let _ = self.send();
+            }
+            let _ = self.join();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1348,5 +1558,108 @@ mod tests {
             .map(|(l, c)| format!("{c},{l}\n"))
             .collect();
         assert_eq!(four, prefixed);
+    }
+
+    /// A drive text of `n` rows (more than a read-ahead batch when `n` is large).
+    fn long_drive(n: usize) -> String {
+        let mut text = String::from("t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper\n");
+        for i in 0..n {
+            let t = i as f64 * 0.005;
+            text.push_str(&format!("{t},10,{},0,0,0.1,-0.2,{}\n", t.sin(), i % 7));
+        }
+        text
+    }
+
+    #[test]
+    fn reading_ahead_gives_the_rows_and_the_first_error_in_file_order() {
+        let n = 2 * READ_AHEAD_BATCH + 17;
+        let mut text = long_drive(n);
+        let direct = parse(&text).unwrap();
+        let ahead = |text: String| {
+            let reader = DriveReader::new(Path::new("drive.csv"), std::io::Cursor::new(text));
+            let mut feed = ReadAhead::spawn(reader.unwrap());
+            let mut rows = Vec::new();
+            let end = loop {
+                match feed.next_row() {
+                    Ok(Some((_, s))) => rows.push(s),
+                    Ok(None) => break None,
+                    Err(e) => break Some(e.to_string()),
+                }
+            };
+            let stats = feed.finish().unwrap().stats();
+            (rows, end, stats)
+        };
+        let (rows, end, stats) = ahead(text.clone());
+        assert_eq!(rows, direct);
+        assert_eq!((end, stats.rows), (None, n as u64));
+        // A bad row after more than a batch: every row before it, then its error, line named.
+        text.push_str("99,10,x,0,0,0,0,0\n");
+        let (rows, end, _) = ahead(text);
+        assert_eq!(rows, direct);
+        let e = end.unwrap();
+        assert!(
+            e.contains(&format!("drive.csv:{}", n + 2)) && e.contains("'x'"),
+            "{e}"
+        );
+        // Dropped half-way: the reading thread stops, nothing hangs.
+        let reader = DriveReader::new(Path::new("d.csv"), std::io::Cursor::new(long_drive(n)));
+        let mut feed = ReadAhead::spawn(reader.unwrap());
+        assert!(feed.next_row().unwrap().is_some());
+        drop(feed);
+    }
+
+    /// A writer whose output fails after `budget` bytes.
+    struct Failing {
+        budget: usize,
+    }
+
+    impl Write for Failing {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if buf.len() > self.budget {
+                return Err(std::io::Error::other("disk full"));
+            }
+            self.budget -= buf.len();
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn writing_behind_gives_the_same_bytes_and_the_write_error() {
+        let estimates: Vec<Estimate> = parse(&long_drive(5000))
+            .unwrap()
+            .iter()
+            .map(|s| Estimate {
+                t_s: s.m.t_s,
+                v_mps: s.m.v_mps,
+                road: RoadOutput {
+                    z_r_hat_m: s.m.z_s_m,
+                    valid: true,
+                },
+                ..Estimate::default()
+            })
+            .collect();
+        let mut direct = EstimateWriter::with_corner_and_preview_columns(Vec::new()).unwrap();
+        let mut behind = WriteBehind::spawn(
+            EstimateWriter::with_corner_and_preview_columns(Vec::new()).unwrap(),
+        );
+        for (i, e) in estimates.iter().enumerate() {
+            let (corner, preview) = (Corner::ALL[i % 4], (i % 3 == 0).then_some(0.01));
+            direct
+                .write_corner_preview(corner, e, preview, Some(IsoClass::C))
+                .unwrap();
+            behind
+                .write_corner_preview(corner, e, preview, Some(IsoClass::C))
+                .unwrap();
+        }
+        assert_eq!(behind.finish().unwrap(), direct.finish().unwrap());
+        // An output that fails: the error comes back, from a later write or from finish.
+        let mut failing =
+            WriteBehind::spawn(EstimateWriter::new(Failing { budget: 4000 }).unwrap());
+        let mut failed = estimates.iter().any(|e| failing.write(e).is_err());
+        failed |= failing.finish().is_err();
+        assert!(failed, "the write error was lost");
     }
 }
