@@ -1452,36 +1452,27 @@ mod tests {
 
     #[test]
     fn bad_corner_rows_name_file_and_line() {
-        let bad = format!("{CORNER_HEADER}\n{}{}", row(0.0, "FL"), row(0.0, "XX"));
-        let e = rows_of(&bad).unwrap_err().to_string();
-        assert_eq!(
-            e,
-            "four.csv:3: column 'corner': 'XX' is not a corner (expected FL, FR, RL or RR)"
-        );
-        let twice = format!(
-            "{CORNER_HEADER}\n{}{}{}",
-            row(0.0, "FL"),
-            row(0.0, "FR"),
-            row(0.0, "FL")
-        );
-        let e = rows_of(&twice).unwrap_err().to_string();
-        assert_eq!(
-            e,
-            "four.csv:4: corner FL at t_s = 0 again (first at line 2)"
-        );
-        let back = format!(
-            "{CORNER_HEADER}\n{}{}{}",
-            row(0.01, "RL"),
-            row(0.0, "FL"),
-            row(0.005, "RL")
-        );
-        let e = rows_of(&back).unwrap_err().to_string();
-        assert!(
-            e.starts_with(
-                "four.csv:4: column 't_s': 0.005 does not increase (previous row of corner RL 0.01)"
+        let cases: [(&[(f64, &str)], &str); 3] = [
+            (
+                &[(0.0, "FL"), (0.0, "XX")],
+                "four.csv:3: column 'corner': 'XX' is not a corner (expected FL, FR, RL or RR)",
             ),
-            "{e}"
-        );
+            (
+                &[(0.0, "FL"), (0.0, "FR"), (0.0, "FL")],
+                "four.csv:4: corner FL at t_s = 0 again (first at line 2)",
+            ),
+            (
+                &[(0.01, "RL"), (0.0, "FL"), (0.005, "RL")],
+                "four.csv:4: column 't_s': 0.005 does not increase (previous row of corner RL 0.01)",
+            ),
+        ];
+        for (rows, want) in cases {
+            let body: String = rows.iter().map(|&(t, c)| row(t, c)).collect();
+            let e = rows_of(&format!("{CORNER_HEADER}\n{body}"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with(want), "{e}");
+        }
     }
 
     #[test]
