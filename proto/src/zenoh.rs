@@ -22,6 +22,14 @@ use crate::{Corner, EventKind, WireClass};
 /// Version of the JSON below.
 pub const WIRE_VERSION: u32 = 1;
 
+/// Nanoseconds since the Unix epoch now (0 if the clock is before 1970): the clock of every
+/// message's `stamp_ns`, so hosts with synchronised clocks can compare them.
+pub fn unix_now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 /// Key of a corner's state publications.
 pub fn state_key(vehicle: &str, corner: Corner) -> String {
     format!("roadprof/{vehicle}/{}/state", corner.name())

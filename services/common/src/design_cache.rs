@@ -11,6 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
+use roadprof_estimator::fnv::Fnv1a;
 use roadprof_estimator::observe::SolutionStore;
 
 use crate::log;
@@ -40,12 +41,6 @@ impl FileSolutionStore {
     }
 }
 
-fn checksum(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325_u64, |h, &b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
-
 /// The values of a cache file's bytes, or why they cannot be used.
 fn decode(bytes: &[u8], len: usize) -> Result<Vec<f64>, String> {
     let body_len = MAGIC.len() + 8 + 8 * len;
@@ -61,7 +56,7 @@ fn decode(bytes: &[u8], len: usize) -> Result<Vec<f64>, String> {
         return Err("not a roadprof Riccati file".into());
     }
     let word = |b: &[u8]| u64::from_le_bytes(b.try_into().unwrap_or([0; 8]));
-    if word(sum) != checksum(body) {
+    if word(sum) != Fnv1a::of(body) {
         return Err("checksum mismatch (damaged)".into());
     }
     let count = word(&body[MAGIC.len()..MAGIC.len() + 8]);
@@ -81,7 +76,7 @@ fn encode(values: &[f64]) -> Vec<u8> {
     for v in values {
         bytes.extend_from_slice(&v.to_bits().to_le_bytes());
     }
-    let sum = checksum(&bytes);
+    let sum = Fnv1a::of(&bytes);
     bytes.extend_from_slice(&sum.to_le_bytes());
     bytes
 }

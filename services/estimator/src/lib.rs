@@ -41,6 +41,7 @@ pub mod classify;
 pub mod drive;
 pub mod dsp;
 pub mod error;
+pub mod fnv;
 pub mod identify;
 pub mod iri;
 pub mod iso8608;

@@ -5,10 +5,10 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use roadprof_proto::Corner;
-use roadprof_proto::zenoh::{encode_segment, liveliness_key, segment_key};
+use roadprof_proto::zenoh::{encode_segment, liveliness_key, segment_key, unix_now_ns};
 use tokio::sync::Semaphore;
 use tokio::task::JoinSet;
 use zenoh::Session;
@@ -117,13 +117,6 @@ pub struct Progress {
     pub failed: AtomicU64,
 }
 
-/// Nanoseconds since the Unix epoch now (0 if the clock is before it).
-pub fn unix_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
-
 /// Runs the fleet: opens the sessions (`config(k, id)` gives the configuration of session `k`,
 /// the id being its first vehicle's), then drives every vehicle for `options.duration` in real
 /// time, publishing its segments as they complete.
@@ -219,7 +212,7 @@ where
                 let dt = now.duration_since(last).as_secs_f64();
                 last = now;
                 for mut m in v.advance(&network, dt) {
-                    m.stamp_ns = unix_ns();
+                    m.stamp_ns = unix_now_ns();
                     let p = &pubs[m.corner.index()];
                     match p.put(encode_segment(&m)).await {
                         Ok(()) => {

@@ -9,7 +9,7 @@
 //! decision logic ([`Scheduler`]) is plain data, tested without tasks or clocks.
 
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use roadprof_estimator::iso8608::IsoClass;
 use tokio::sync::{broadcast, mpsc, watch};
@@ -25,12 +25,7 @@ use roadprof_proto::zenoh::{
 use roadprof_service::clock::monotonic_ns;
 use roadprof_service::wire;
 
-/// Nanoseconds since the Unix epoch now (0 if the clock is before 1970).
-pub fn unix_now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
+pub use roadprof_proto::zenoh::unix_now_ns;
 
 /// A host-monotonic stamp as Unix-epoch ns (0 stays 0): what remote hosts can compare.
 pub fn monotonic_to_unix_ns(t_ns: u64) -> u64 {

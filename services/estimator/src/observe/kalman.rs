@@ -67,6 +67,7 @@ use nalgebra::{DMatrix, SMatrix, SVector};
 use crate::drive::Measurement;
 use crate::dsp::expm::expm;
 use crate::error::{EstimatorError, Result, check_range};
+use crate::fnv::Fnv1a;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
@@ -656,14 +657,9 @@ const SOLVER_VERSION: &[u8] = b"roadprof kalman riccati v1";
 
 /// FNV-1a over the solver version and the grid models' Φ, H, Q, R bits.
 fn solutions_key(models: &[DiscreteModel]) -> u64 {
-    let mut hash = 0xcbf2_9ce4_8422_2325_u64;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            hash = (hash ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    };
-    eat(SOLVER_VERSION);
-    eat(&(models.len() as u64).to_le_bytes());
+    let mut hash = Fnv1a::default();
+    hash.eat(SOLVER_VERSION);
+    hash.eat(&(models.len() as u64).to_le_bytes());
     for m in models {
         let parts = [
             m.phi.as_slice(),
@@ -672,10 +668,10 @@ fn solutions_key(models: &[DiscreteModel]) -> u64 {
             m.r.as_slice(),
         ];
         for v in parts.into_iter().flatten() {
-            eat(&v.to_bits().to_le_bytes());
+            hash.eat(&v.to_bits().to_le_bytes());
         }
     }
-    hash
+    hash.finish()
 }
 
 /// Prior covariance, gain and innovation covariance at every grid model: read from `store`
