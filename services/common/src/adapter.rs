@@ -25,7 +25,10 @@
 
 use std::collections::VecDeque;
 use std::fmt::Display;
+use std::ops::Not;
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
+use std::thread::JoinHandle;
 
 use roadprof_estimator::EstimatorError;
 use roadprof_estimator::methods::MethodSettings;
@@ -37,8 +40,8 @@ use crate::config::{BootConfig, ConfigError};
 use crate::design_cache::FileSolutionStore;
 use crate::error::ServiceError;
 use crate::ipc::{Ipc, Message};
-use crate::live::LiveSettings;
-use crate::stage::{Stage, StagePorts, Stopped, run_stage};
+use crate::live::{Begun, LiveSettings, Outcome, PendingChange};
+use crate::stage::{SettingsAnswer, Stage, StagePorts, Stopped, run_stage};
 use crate::{CommonArgs, Ended, flow_of, log};
 
 /// What one per-corner service does with one corner's messages; the rest is [`CornerAdapter`].
@@ -48,10 +51,10 @@ pub trait CornerStage: Sized {
     /// Output message.
     type Out: Message;
     /// The method kind the service runs (e.g. `ObserverMethod`).
-    type Method: Copy + Display;
+    type Method: Copy + Display + Send + 'static;
     /// What the corners share: the stage designed for the method, vehicle and settings (e.g.
-    /// `ObserverDesign`).
-    type Design;
+    /// `ObserverDesign`). A settings change designs it on a thread of its own.
+    type Design: Send + 'static;
 
     /// The service (heartbeats, settings service name, node name).
     const KIND: ServiceKind;
@@ -129,11 +132,19 @@ pub struct CornerAdapter<S: CornerStage> {
     corners: Vec<Slot<S>>,
     rebuilds: u64,
     /// Where designs are kept between starts (the observer's Riccati solutions).
-    store: Option<FileSolutionStore>,
+    store: Option<Arc<FileSolutionStore>>,
+    /// A settings change being designed off the sample path.
+    rebuild: Option<Rebuild<S::Design>>,
 }
 
-fn as_store(store: &Option<FileSolutionStore>) -> Option<&dyn SolutionStore> {
-    store.as_ref().map(|s| s as &dyn SolutionStore)
+/// A validated settings change and the thread designing it.
+struct Rebuild<D> {
+    change: PendingChange,
+    worker: JoinHandle<Result<D, String>>,
+}
+
+fn as_store(store: &Option<Arc<FileSolutionStore>>) -> Option<&dyn SolutionStore> {
+    store.as_deref().map(|s| s as &dyn SolutionStore)
 }
 
 impl<S: CornerStage> CornerAdapter<S> {
@@ -157,6 +168,7 @@ impl<S: CornerStage> CornerAdapter<S> {
         settings
             .validate()
             .map_err(|source| ServiceError::Method { stage, source })?;
+        let store = store.map(Arc::new);
         let design = S::design(method, &vehicle, &settings, as_store(&store))
             .map_err(|source| ServiceError::Method { stage, source })?;
         let corners = (0..MAX_CORNERS)
@@ -170,6 +182,7 @@ impl<S: CornerStage> CornerAdapter<S> {
             corners,
             rebuilds: 0,
             store,
+            rebuild: None,
         })
     }
 
@@ -228,17 +241,58 @@ impl<S: CornerStage> Stage for CornerAdapter<S> {
         S::is_invalid(input)
     }
 
-    fn settings(&mut self, req: &SettingsRequest, out: &mut dyn FnMut(S::Out)) -> SettingsResponse {
-        let (method, vehicle, store) = (self.method, &self.vehicle, as_store(&self.store));
-        let outcome = self.live.handle(req, |candidate| {
-            S::design(method, vehicle, candidate, store).map_err(|e| e.to_string())
-        });
+    fn settings(&mut self, req: &SettingsRequest, out: &mut dyn FnMut(S::Out)) -> SettingsAnswer {
+        let change = match self.live.begin(req) {
+            Begun::Answered(outcome) => return SettingsAnswer::Now(self.apply(outcome, out)),
+            Begun::Build(change) => change,
+        };
+        // Designing can take long (the Kalman observer's Riccati solutions at 1 kHz): it runs
+        // on a thread of its own while the corners go on with the design they have.
+        let (method, vehicle) = (self.method, self.vehicle.clone());
+        let (settings, store) = (change.settings().clone(), self.store.clone());
+        let worker = std::thread::Builder::new()
+            .name(format!("{}-design", S::KIND.name()))
+            .spawn(move || {
+                S::design(method, &vehicle, &settings, as_store(&store)).map_err(|e| e.to_string())
+            });
+        match worker {
+            Ok(worker) => {
+                self.rebuild = Some(Rebuild { change, worker });
+                SettingsAnswer::Later
+            }
+            Err(e) => {
+                let outcome = self
+                    .live
+                    .complete(change, Err(format!("cannot start the design thread: {e}")));
+                SettingsAnswer::Now(outcome.response)
+            }
+        }
+    }
+
+    fn poll_settings(&mut self, out: &mut dyn FnMut(S::Out)) -> Option<SettingsResponse> {
+        if !self.rebuild.as_ref()?.worker.is_finished() {
+            return None;
+        }
+        let Rebuild { change, worker } = self.rebuild.take()?;
+        let built = worker
+            .join()
+            .unwrap_or_else(|_| Err("the design thread panicked".into()));
+        let outcome = self.live.complete(change, built);
+        Some(self.apply(outcome, out))
+    }
+}
+
+impl<S: CornerStage> CornerAdapter<S> {
+    /// Applies what a settings request came to: with a new design, every corner's held-back
+    /// outputs are flushed and every corner started on it, all between the same two samples.
+    fn apply(
+        &mut self,
+        outcome: Outcome<S::Design>,
+        out: &mut dyn FnMut(S::Out),
+    ) -> SettingsResponse {
         let Some(design) = outcome.built else {
             return outcome.response;
         };
-        // The request was validated completely and designed once: flush every corner's
-        // held-back outputs and start every corner on the new design, all between the same two
-        // samples.
         let now = crate::clock::monotonic_ns();
         for (slot, corner) in self.corners.iter_mut().zip(Corner::ALL) {
             slot.flush(corner, now, out);
@@ -249,6 +303,15 @@ impl<S: CornerStage> Stage for CornerAdapter<S> {
         self.design = design;
         self.rebuilds += 1;
         outcome.response
+    }
+
+    /// Waits for a settings change being designed and applies it (for a caller that drives the
+    /// adapter itself, e.g. a test); `None` when none is.
+    pub fn finish_settings(&mut self, out: &mut dyn FnMut(S::Out)) -> Option<SettingsResponse> {
+        while self.rebuild.as_ref()?.worker.is_finished().not() {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        self.poll_settings(out)
     }
 }
 
@@ -316,4 +379,135 @@ pub fn corner_service_main<S: CornerStage>(argv: impl IntoIterator<Item = String
         setup::<S>,
         |(config, mut adapter)| run(&config, &mut adapter, None).map(|_| Ended::Stopped),
     )
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use std::sync::{Condvar, Mutex};
+
+    use roadprof_estimator::methods::ObserverMethod;
+    use roadprof_proto::{CornerSample, RoadEstimate, settings_op, settings_status};
+
+    use super::*;
+
+    /// Closed while the test holds a design back.
+    static GATE: (Mutex<bool>, Condvar) = (Mutex::new(true), Condvar::new());
+
+    fn set_gate(open: bool) {
+        *GATE.0.lock().unwrap() = open;
+        GATE.1.notify_all();
+    }
+
+    /// A stage whose design is a gain (the observer's `settle_s`, any number will do) and whose
+    /// output is the input's `z_s` times it: which design made an output is in the output.
+    struct Gain(f64);
+
+    impl CornerStage for Gain {
+        type In = CornerSample;
+        type Out = RoadEstimate;
+        type Method = ObserverMethod;
+        type Design = f64;
+        const KIND: ServiceKind = ServiceKind::Observer;
+        const PROGRAM: &'static str = "gain";
+        const ABOUT: &'static str = "gain";
+
+        fn topics(vehicle: &str) -> (String, String) {
+            (vehicle.into(), vehicle.into())
+        }
+        fn method(_: &BootConfig) -> Result<ObserverMethod, ConfigError> {
+            Ok(ObserverMethod::Kalman)
+        }
+        fn design(
+            _: ObserverMethod,
+            _: &VehicleConfig,
+            settings: &MethodSettings,
+            _: Option<&dyn SolutionStore>,
+        ) -> Result<f64, EstimatorError> {
+            let mut open = GATE.0.lock().unwrap();
+            while !*open {
+                open = GATE.1.wait(open).unwrap();
+            }
+            Ok(settings.observer.kalman.settle_s)
+        }
+        fn build(design: &f64) -> Self {
+            Gain(*design)
+        }
+        fn lag_samples(&self) -> usize {
+            0
+        }
+        fn is_invalid(_: &CornerSample) -> bool {
+            false
+        }
+        fn push(&mut self, corner: Corner, input: &CornerSample) -> Option<RoadEstimate> {
+            let mut e = RoadEstimate::end_of_drive(corner, input.t_s, input.t_ns);
+            e.flags = 0;
+            e.z_r_hat_m = input.z_s_m * self.0;
+            Some(e)
+        }
+        fn finish(&mut self, _: Corner, _: u64, _: &mut dyn FnMut(RoadEstimate)) {}
+        fn source_t_ns(input: &CornerSample) -> u64 {
+            input.t_ns
+        }
+        fn end_of_drive(&self, corner: Corner, input: &CornerSample) -> RoadEstimate {
+            RoadEstimate::end_of_drive(corner, input.t_s, input.t_ns)
+        }
+    }
+
+    fn sample(seq: u64) -> CornerSample {
+        let mut s = CornerSample {
+            seq,
+            z_s_m: 1.0,
+            ..CornerSample::default()
+        };
+        s.corner = Corner::FL as u8;
+        s
+    }
+
+    fn outputs(adapter: &mut CornerAdapter<Gain>, seqs: std::ops::Range<u64>) -> Vec<(u64, f64)> {
+        let mut got = Vec::new();
+        for seq in seqs {
+            adapter.push(Corner::FL, &sample(seq), &mut |o| {
+                got.push((o.seq, o.z_r_hat_m))
+            });
+        }
+        got
+    }
+
+    #[test]
+    fn a_settings_change_is_designed_off_the_sample_path_and_swapped_in_between_two_samples() {
+        let settings = MethodSettings::default();
+        let old = settings.observer.kalman.settle_s;
+        let new = old + 1.0;
+        let vehicle = VehicleConfig::preset("sedan").unwrap();
+        let mut adapter =
+            CornerAdapter::<Gain>::new(ObserverMethod::Kalman, vehicle, settings).unwrap();
+        assert_eq!(outputs(&mut adapter, 0..3), [(0, old), (1, old), (2, old)]);
+
+        // The design is held back: the request is taken, not answered, and the samples go on
+        // with the design they have.
+        set_gate(false);
+        let doc = format!(r#"{{"observer":{{"kalman":{{"settle_s":{new}}}}}}}"#);
+        let req = SettingsRequest::with_doc(settings_op::APPLY, &doc).unwrap();
+        let answer = Stage::settings(&mut adapter, &req, &mut |_| panic!("nothing to flush yet"));
+        assert!(matches!(answer, SettingsAnswer::Later), "{answer:?}");
+        assert_eq!(adapter.poll_settings(&mut |_| {}), None);
+        assert_eq!(outputs(&mut adapter, 3..6), [(3, old), (4, old), (5, old)]);
+        assert_eq!(adapter.settings().observer.kalman.settle_s, old);
+        assert_eq!(adapter.rebuilds(), 0);
+
+        // Once designed, the change is answered and every sample after it runs the new design.
+        set_gate(true);
+        let resp = adapter.finish_settings(&mut |_| {}).unwrap();
+        assert_eq!(resp.status, settings_status::OK, "{}", resp.message());
+        assert_eq!(resp.changes, 1);
+        assert_eq!(adapter.rebuilds(), 1);
+        assert_eq!(adapter.settings().observer.kalman.settle_s, new);
+        assert_eq!(outputs(&mut adapter, 6..8), [(6, new), (7, new)]);
+        assert_eq!(adapter.poll_settings(&mut |_| {}), None);
+
+        // A request that needs no design is answered at once.
+        let get = Stage::settings(&mut adapter, &SettingsRequest::get(), &mut |_| {});
+        assert!(matches!(get, SettingsAnswer::Now(r) if r.changes == 1));
+    }
 }

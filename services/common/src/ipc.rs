@@ -9,6 +9,7 @@
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
 
+use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::listener::Listener;
@@ -661,30 +662,48 @@ impl SettingsServer {
         &self.listener
     }
 
-    /// Answers every pending request with `handle`.
-    pub fn serve(
-        &self,
-        mut handle: impl FnMut(&SettingsRequest) -> SettingsResponse,
-    ) -> Result<usize, IpcError> {
+    /// Consumes the clients' wake-ups (the requests themselves stay queued until taken).
+    pub fn consume_wakeups(&self) -> Result<(), IpcError> {
         self.listener
             .try_wait(|_| {})
             .map_err(|e| IpcError::new("consume wake-ups", e))?;
-        let mut n = 0;
-        while let Some(active) = self
+        Ok(())
+    }
+
+    /// The next request waiting, if any; it is answered through [`SettingsCall::answer`], now
+    /// or later (a request held unanswered keeps the ones behind it queued).
+    pub fn next_call(&self) -> Result<Option<SettingsCall>, IpcError> {
+        let active = self
             .server
             .receive()
-            .map_err(|e| IpcError::new("receive request", e))?
-        {
-            let req = *active.payload();
-            let mut resp = handle(&req);
-            resp.seq = req.seq;
-            resp.t_ns = monotonic_ns();
-            active
-                .send_copy(resp)
-                .map_err(|e| IpcError::new("send response", e))?;
-            n += 1;
-        }
-        Ok(n)
+            .map_err(|e| IpcError::new("receive request", e))?;
+        Ok(active.map(|active| SettingsCall {
+            request: *active.payload(),
+            active,
+        }))
+    }
+}
+
+/// One live-settings request received by a [`SettingsServer`], to be answered once.
+pub struct SettingsCall {
+    request: SettingsRequest,
+    active: ActiveRequest<Svc, SettingsRequest, (), SettingsResponse, ()>,
+}
+
+impl SettingsCall {
+    /// The request.
+    pub fn request(&self) -> &SettingsRequest {
+        &self.request
+    }
+
+    /// Sends `resp` to the client (stamped with the request's `seq` and the time now).
+    pub fn answer(self, mut resp: SettingsResponse) -> Result<(), IpcError> {
+        resp.seq = self.request.seq;
+        resp.t_ns = monotonic_ns();
+        self.active
+            .send_copy(resp)
+            .map_err(|e| IpcError::new("send response", e))?;
+        Ok(())
     }
 }
 

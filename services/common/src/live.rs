@@ -79,38 +79,55 @@ impl<B> LiveSettings<B> {
         }
     }
 
-    /// Handles `req`; `try_build` builds the service's stage from the candidate settings (so
-    /// that an accepted change is one the service can run) and says why not otherwise. After
-    /// an applied change, `Outcome::built` holds that build, and [`LiveSettings::settings`] the
-    /// new settings.
+    /// Handles `req` at once; `try_build` builds the service's stage from the candidate
+    /// settings (so that an accepted change is one the service can run) and says why not
+    /// otherwise. After an applied change, `Outcome::built` holds that build, and
+    /// [`LiveSettings::settings`] the new settings. ([`LiveSettings::begin`] and
+    /// [`LiveSettings::complete`] are the same in two halves, for a build done elsewhere.)
     pub fn handle(
         &mut self,
         req: &SettingsRequest,
         try_build: impl FnOnce(&MethodSettings) -> Result<B, String>,
     ) -> Outcome<B> {
+        match self.begin(req) {
+            Begun::Answered(outcome) => outcome,
+            Begun::Build(change) => {
+                let built = try_build(change.settings());
+                self.complete(change, built)
+            }
+        }
+    }
+
+    /// The first half of [`LiveSettings::handle`]: validates `req` and answers it when nothing
+    /// needs building (a `GET`, a refusal, no change, or the `APPLY` of a change a `CHECK`
+    /// already built); otherwise returns the validated change, whose build the caller does (off
+    /// the sample path) and hands to [`LiveSettings::complete`]. Nothing changes until then.
+    pub fn begin(&mut self, req: &SettingsRequest) -> Begun<B> {
         let staged = self.staged.take();
         let apply = match req.op {
-            settings_op::GET => return self.reply(req, settings_status::OK, "", ""),
+            settings_op::GET => {
+                return Begun::Answered(self.reply(req, settings_status::OK, "", ""));
+            }
             settings_op::CHECK => false,
             settings_op::APPLY => true,
             op => {
-                return self.reply(
+                return Begun::Answered(self.reply(
                     req,
                     settings_status::REJECTED,
                     "",
                     &format!("unknown op {op}"),
-                );
+                ));
             }
         };
         let patch: Value = match serde_json::from_str(req.doc()) {
             Ok(p) => p,
             Err(e) => {
-                return self.reply(
+                return Begun::Answered(self.reply(
                     req,
                     settings_status::REJECTED,
                     "",
                     &format!("the change is not JSON: {e}"),
-                );
+                ));
             }
         };
         if let Some(other) = settings_tree::services_of(&patch)
@@ -121,7 +138,7 @@ impl<B> LiveSettings<B> {
                 "this is the {0} service: a change is {{\"{0}\": {{...}}}}",
                 self.group
             );
-            return self.reply(req, settings_status::REJECTED, other, &msg);
+            return Begun::Answered(self.reply(req, settings_status::REJECTED, other, &msg));
         }
         let candidate = match settings_tree::apply_patch(&self.settings, &patch, None, Scope::Live)
         {
@@ -133,37 +150,75 @@ impl<B> LiveSettings<B> {
                     settings_status::REJECTED
                 };
                 let field = errors.first().map_or("", |e| e.field.as_str());
-                return self.reply(req, status, field, &describe(&errors));
+                return Begun::Answered(self.reply(req, status, field, &describe(&errors)));
             }
         };
         if candidate == self.settings {
             // Nothing changes: no rebuild, the state carries on.
-            return self.reply(req, settings_status::OK, "", "unchanged");
+            return Begun::Answered(self.reply(req, settings_status::OK, "", "unchanged"));
         }
-        let built = match staged {
-            Some((s, b)) if s == candidate => b,
-            _ => match try_build(&candidate) {
-                Ok(b) => b,
-                Err(e) => {
-                    return self.reply(
-                        req,
-                        settings_status::REJECTED,
-                        "",
-                        &format!("does not build: {e}"),
-                    );
-                }
-            },
+        let change = PendingChange {
+            request: *req,
+            candidate,
+            apply,
         };
-        if !apply {
+        match staged {
+            Some((s, built)) if s == change.candidate => {
+                Begun::Answered(self.complete(change, Ok(built)))
+            }
+            _ => Begun::Build(change),
+        }
+    }
+
+    /// The second half of [`LiveSettings::handle`]: answers `change` with what its build gave;
+    /// an `APPLY` whose build succeeded becomes the settings in effect (and `Outcome::built`
+    /// holds the build), a `CHECK`'s build is kept for the `APPLY` that follows.
+    pub fn complete(&mut self, change: PendingChange, built: Result<B, String>) -> Outcome<B> {
+        let req = &change.request;
+        let built = match built {
+            Ok(b) => b,
+            Err(e) => {
+                return self.reply(
+                    req,
+                    settings_status::REJECTED,
+                    "",
+                    &format!("does not build: {e}"),
+                );
+            }
+        };
+        if !change.apply {
             let out = self.reply(req, settings_status::OK, "", "checked, not applied");
-            self.staged = Some((candidate, built));
+            self.staged = Some((change.candidate, built));
             return out;
         }
-        self.settings = candidate;
+        self.settings = change.candidate;
         self.changes += 1;
         let mut out = self.reply(req, settings_status::OK, "", "");
         out.built = Some(built);
         out
+    }
+}
+
+/// What [`LiveSettings::begin`] made of a request.
+pub enum Begun<B> {
+    /// Answered: nothing to build.
+    Answered(Outcome<B>),
+    /// Validated; its build is to be done and handed to [`LiveSettings::complete`].
+    Build(PendingChange),
+}
+
+/// A change validated by [`LiveSettings::begin`], waiting for its build.
+#[derive(Debug, Clone)]
+pub struct PendingChange {
+    request: SettingsRequest,
+    candidate: MethodSettings,
+    apply: bool,
+}
+
+impl PendingChange {
+    /// The settings to build: the service's settings with the change merged in, validated.
+    pub fn settings(&self) -> &MethodSettings {
+        &self.candidate
     }
 }
 
@@ -330,6 +385,35 @@ mod tests {
         let get = live.handle(&SettingsRequest::get(), |_| Err("not called".into()));
         assert_eq!(effective(&get.response), live.settings);
         assert_eq!(get.response.changes, 1);
+    }
+
+    #[test]
+    fn a_change_waiting_for_its_build_alters_nothing_and_a_failed_build_refuses_it() {
+        let mut live: LiveSettings<&str> =
+            LiveSettings::new(ServiceKind::Observer, MethodSettings::default());
+        let before = live.settings.clone();
+        let change = json!({"observer": {"kalman": {"settle_s": 7.0}}});
+        let Begun::Build(pending) = live.begin(&req(settings_op::APPLY, change.clone())) else {
+            panic!("a change needs a build");
+        };
+        assert_eq!(pending.settings().observer.kalman.settle_s, 7.0);
+        assert_eq!(live.settings, before);
+        let refused = live.complete(pending, Err("no gain".into()));
+        assert_eq!(refused.response.status, settings_status::REJECTED);
+        assert!(
+            refused
+                .response
+                .message()
+                .contains("does not build: no gain")
+        );
+        assert_eq!(live.settings, before);
+        let Begun::Build(pending) = live.begin(&req(settings_op::APPLY, change)) else {
+            panic!("a change needs a build");
+        };
+        let applied = live.complete(pending, Ok("built"));
+        assert_eq!(applied.built, Some("built"));
+        assert_eq!(applied.response.changes, 1);
+        assert_eq!(live.settings.observer.kalman.settle_s, 7.0);
     }
 
     #[test]

@@ -9,13 +9,15 @@
 //! the wait; the ports and the node are dropped on return, which removes their shared memory.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
 use roadprof_proto::{
     Corner, MAX_CORNERS, ServiceKind, SettingsRequest, SettingsResponse, heartbeat_state,
 };
 
-use crate::ipc::{Flow, Ipc, IpcError, Message};
+use crate::ipc::{Flow, Ipc, IpcError, Message, SettingsCall, SettingsServer};
 use crate::log;
 use crate::seq::SeqTracker;
 
@@ -29,13 +31,34 @@ pub trait Stage {
     fn push(&mut self, corner: Corner, input: &Self::In, out: &mut dyn FnMut(Self::Out));
     /// True when the input carries a missing/invalid observation (counted).
     fn is_invalid(&self, input: &Self::In) -> bool;
-    /// Handles a live-settings request between samples; outputs flushed by a rebuild go to `out`.
-    fn settings(
-        &mut self,
-        req: &SettingsRequest,
-        out: &mut dyn FnMut(Self::Out),
-    ) -> SettingsResponse;
+    /// Handles a live-settings request between samples: answers it at once (outputs flushed by
+    /// a rebuild go to `out`), or starts the work it needs off the sample path and answers it
+    /// later through [`Stage::poll_settings`].
+    fn settings(&mut self, req: &SettingsRequest, out: &mut dyn FnMut(Self::Out))
+    -> SettingsAnswer;
+    /// The answer to the request [`Stage::settings`] deferred, once its work is done (a change
+    /// is applied here, between two samples; flushed outputs go to `out`); `None` while it is
+    /// still being worked on. Called after every wake-up while a request is deferred.
+    fn poll_settings(&mut self, _out: &mut dyn FnMut(Self::Out)) -> Option<SettingsResponse> {
+        None
+    }
 }
+
+/// How a [`Stage`] answers a live-settings request.
+#[derive(Debug)]
+// Returned once per request and never stored: boxing the answer would only add an allocation.
+#[allow(clippy::large_enum_variant)]
+pub enum SettingsAnswer {
+    /// Answered at once.
+    Now(SettingsResponse),
+    /// Being worked on off the sample path; [`Stage::poll_settings`] answers it. Later requests
+    /// wait in the queue until then.
+    Later,
+}
+
+/// While a deferred settings request is being worked on, the loop looks for its answer at
+/// least this often (besides after every wake-up by data).
+const DEFERRED_POLL: Duration = Duration::from_millis(5);
 
 /// Where a stage reads and writes.
 pub struct StagePorts<'a> {
@@ -63,6 +86,98 @@ pub enum Stopped {
     Requested,
 }
 
+/// The loop's own state between wake-ups.
+struct LoopState<'p, O: Message> {
+    publisher: crate::ipc::DataPublisher<O>,
+    heartbeat: crate::ipc::HeartbeatPublisher,
+    settings: &'p SettingsServer,
+    tracker: SeqTracker,
+    failure: Option<IpcError>,
+    bad_corner: u64,
+    last_send_error: u64,
+    requested: bool,
+    /// A settings request the stage is working on, to answer once it is done.
+    deferred: Option<SettingsCall>,
+}
+
+impl<O: Message> LoopState<'_, O> {
+    /// Publishes `o`, counted as published on its corner.
+    fn send(publisher: &mut crate::ipc::DataPublisher<O>, published: &mut [u64], o: O) {
+        let c = usize::from(o.corner_byte()).min(MAX_CORNERS - 1);
+        if publisher.send(o).is_ok() {
+            published[c] += 1;
+        }
+    }
+
+    /// Sends `resp` to `call`, logs what it says, and records the change count.
+    fn answer(&mut self, call: SettingsCall, resp: SettingsResponse) {
+        let before = self.heartbeat.beat.settings_changes;
+        self.heartbeat.beat.settings_changes = resp.changes;
+        let req = call.request();
+        if resp.status != roadprof_proto::settings_status::OK {
+            log::info(&format!(
+                "settings refused: {} (change {})",
+                resp.message(),
+                req.doc()
+            ));
+        } else if resp.changes > before {
+            log::info(&format!(
+                "settings applied (change {}): {}",
+                resp.changes,
+                req.doc()
+            ));
+        }
+        if let Err(e) = call.answer(resp) {
+            log::warn(&format!("settings: {e}"));
+        }
+    }
+
+    /// Takes the waiting settings requests in order, while the stage answers them at once.
+    fn serve_settings<S: Stage<Out = O>>(&mut self, stage: &mut S) {
+        if let Err(e) = self.settings.consume_wakeups() {
+            log::warn(&format!("settings: {e}"));
+        }
+        while self.deferred.is_none() {
+            let call = match self.settings.next_call() {
+                Ok(Some(call)) => call,
+                Ok(None) => break,
+                Err(e) => {
+                    log::warn(&format!("settings: {e}"));
+                    break;
+                }
+            };
+            let (publisher, published) = (&mut self.publisher, &mut self.heartbeat.beat.published);
+            match stage.settings(call.request(), &mut |o| Self::send(publisher, published, o)) {
+                SettingsAnswer::Now(resp) => self.answer(call, resp),
+                SettingsAnswer::Later => self.deferred = Some(call),
+            }
+        }
+        self.flush();
+    }
+
+    /// Answers the deferred request once the stage has done its work, then serves the requests
+    /// that waited behind it.
+    fn poll_deferred<S: Stage<Out = O>>(&mut self, stage: &mut S) {
+        if self.deferred.is_none() {
+            return;
+        }
+        let (publisher, published) = (&mut self.publisher, &mut self.heartbeat.beat.published);
+        let Some(resp) = stage.poll_settings(&mut |o| Self::send(publisher, published, o)) else {
+            return;
+        };
+        if let Some(call) = self.deferred.take() {
+            self.answer(call, resp);
+        }
+        self.serve_settings(stage);
+    }
+
+    fn flush(&mut self) {
+        if let Err(e) = self.publisher.flush() {
+            log::warn(&format!("output: {e}"));
+        }
+    }
+}
+
 /// Runs `stage` until a termination signal.
 pub fn run_stage<S: Stage>(
     ipc: &Ipc,
@@ -70,7 +185,7 @@ pub fn run_stage<S: Stage>(
     stage: &mut S,
 ) -> Result<Stopped, IpcError> {
     // Output and heartbeat first: downstream may already be waiting.
-    let mut publisher = ipc.publisher::<S::Out>(ports.output, ports.flow)?;
+    let publisher = ipc.publisher::<S::Out>(ports.output, ports.flow)?;
     let mut heartbeat = ipc.heartbeat_publisher(ports.kind, ports.corners)?;
     let settings = ipc.settings_server(ports.kind)?;
     let subscriber = ipc.subscriber::<S::In>(ports.input)?;
@@ -86,104 +201,92 @@ pub fn run_stage<S: Stage>(
         ports.input, ports.output, ports.corners
     ));
 
-    let mut tracker = SeqTracker::default();
-    let mut failure: Option<IpcError> = None;
-    let mut bad_corner = 0u64;
-    let mut last_send_error: u64 = 0;
-    let mut requested = false;
-
-    let mut on_event = |id: WaitSetAttachmentId<crate::ipc::Svc>| {
-        let data = id.has_event_from(&data_guard);
-        let ticked = id.has_event_from(&tick);
-        if data || ticked {
-            let beat = &mut heartbeat.beat;
-            let drained = subscriber.drain(|msg| {
-                let Ok(corner) = Corner::try_from(msg.corner_byte()) else {
-                    bad_corner += 1;
-                    return;
-                };
-                let c = corner.index();
-                tracker.observe(c, msg.seq());
-                beat.received[c] += 1;
-                if stage.is_invalid(msg) {
-                    beat.invalid[c] += 1;
-                }
-                stage.push(corner, msg, &mut |o| {
-                    if publisher.send(o).is_ok() {
-                        beat.published[c] += 1;
-                    }
-                });
-            });
-            beat.lost = tracker.lost;
-            if let Err(e) = drained {
-                log::warn(&format!("input: {e}"));
-            }
-            if let Err(e) = publisher.flush() {
-                log::warn(&format!("output: {e}"));
-            }
-        }
-        if id.has_event_from(&settings_guard) || ticked {
-            let beat = &mut heartbeat.beat;
-            let served = settings.serve(|req| {
-                let mut flushed = [0u64; MAX_CORNERS];
-                let resp = stage.settings(req, &mut |o| {
-                    let c = usize::from(o.corner_byte()).min(MAX_CORNERS - 1);
-                    if publisher.send(o).is_ok() {
-                        flushed[c] += 1;
-                    }
-                });
-                for (p, f) in beat.published.iter_mut().zip(flushed) {
-                    *p += f;
-                }
-                let before = beat.settings_changes;
-                beat.settings_changes = resp.changes;
-                if resp.status != roadprof_proto::settings_status::OK {
-                    log::info(&format!(
-                        "settings refused: {} (change {})",
-                        resp.message(),
-                        req.doc()
-                    ));
-                } else if resp.changes > before {
-                    log::info(&format!(
-                        "settings applied (change {}): {}",
-                        resp.changes,
-                        req.doc()
-                    ));
-                }
-                resp
-            });
-            if let Err(e) = served {
-                log::warn(&format!("settings: {e}"));
-            }
-            if let Err(e) = publisher.flush() {
-                log::warn(&format!("output: {e}"));
-            }
-        }
-        if ticked {
-            heartbeat.beat.publish_errors = publisher.errors();
-            if publisher.errors() > last_send_error {
-                log::warn(&format!("{} failed sends so far", publisher.errors()));
-                last_send_error = publisher.errors();
-            }
-            if let Err(e) = heartbeat.publish() {
-                failure.get_or_insert(e);
-                return CallbackProgression::Stop;
-            }
-            if ports.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
-                requested = true;
-                return CallbackProgression::Stop;
-            }
-        }
-        CallbackProgression::Continue
+    let mut st = LoopState {
+        publisher,
+        heartbeat,
+        settings: &settings,
+        tracker: SeqTracker::default(),
+        failure: None,
+        bad_corner: 0,
+        last_send_error: 0,
+        requested: false,
+        deferred: None,
     };
+
+    let on_event =
+        |st: &mut LoopState<S::Out>, stage: &mut S, id: WaitSetAttachmentId<crate::ipc::Svc>| {
+            let data = id.has_event_from(&data_guard);
+            let ticked = id.has_event_from(&tick);
+            if data || ticked {
+                let beat = &mut st.heartbeat.beat;
+                let (tracker, bad_corner, publisher) =
+                    (&mut st.tracker, &mut st.bad_corner, &mut st.publisher);
+                let drained = subscriber.drain(|msg| {
+                    let Ok(corner) = Corner::try_from(msg.corner_byte()) else {
+                        *bad_corner += 1;
+                        return;
+                    };
+                    let c = corner.index();
+                    tracker.observe(c, msg.seq());
+                    beat.received[c] += 1;
+                    if stage.is_invalid(msg) {
+                        beat.invalid[c] += 1;
+                    }
+                    stage.push(corner, msg, &mut |o| {
+                        if publisher.send(o).is_ok() {
+                            beat.published[c] += 1;
+                        }
+                    });
+                });
+                beat.lost = st.tracker.lost;
+                if let Err(e) = drained {
+                    log::warn(&format!("input: {e}"));
+                }
+                st.flush();
+            }
+            if id.has_event_from(&settings_guard) || ticked {
+                st.serve_settings(stage);
+            }
+            if ticked {
+                st.heartbeat.beat.publish_errors = st.publisher.errors();
+                if st.publisher.errors() > st.last_send_error {
+                    log::warn(&format!("{} failed sends so far", st.publisher.errors()));
+                    st.last_send_error = st.publisher.errors();
+                }
+                if let Err(e) = st.heartbeat.publish() {
+                    st.failure.get_or_insert(e);
+                    return CallbackProgression::Stop;
+                }
+                if ports.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                    st.requested = true;
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        };
     let result = loop {
-        match waitset.wait_and_process(&mut on_event) {
+        let timeout = if st.deferred.is_some() {
+            DEFERRED_POLL
+        } else {
+            Duration::MAX
+        };
+        let once =
+            waitset.wait_and_process_once_with_timeout(|id| on_event(&mut st, stage, id), timeout);
+        match once {
+            Ok(WaitSetRunResult::AllEventsHandled) => st.poll_deferred(stage),
             // A wait interrupted by a signal that is not a termination request (SIGCONT,
             // SIGWINCH, ...) is not a reason to stop.
-            Err(_) if !ipc.stop_requested() => continue,
+            Ok(WaitSetRunResult::Interrupt) | Err(_) if !ipc.stop_requested() => continue,
             other => break other,
         }
     };
+    let LoopState {
+        mut heartbeat,
+        failure,
+        bad_corner,
+        requested,
+        ..
+    } = st;
     heartbeat.beat.state = heartbeat_state::STOPPING;
     let _ = heartbeat.publish();
     if bad_corner > 0 {

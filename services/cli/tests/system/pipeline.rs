@@ -666,3 +666,108 @@ fn the_observer_keeps_its_design_and_reads_it_at_the_next_start() {
     assert_clean(&id);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A live change that needs a new Kalman design at 1 kHz (a new road prior: new Riccati
+/// solutions, not in the design cache) is designed on a thread of its own: estimates keep
+/// coming while the request waits for its answer, none is lost, and the change is applied.
+#[test]
+fn a_settings_change_is_designed_while_the_samples_flow() {
+    use roadprof_proto::RoadEstimate;
+    let id = unique("livedesign");
+    let dir = scratch(&id);
+    let mut up = Proc::start(
+        roadprof(),
+        &args(
+            &[
+                "up",
+                "--duration",
+                "60",
+                "--corners",
+                "1",
+                "--sample-rate",
+                "1000",
+                "--quiet",
+                "--no-gateway",
+                "--design-cache",
+                dir.join("designs").to_str().unwrap(),
+            ],
+            &id,
+        ),
+    );
+    let cfg = IpcConfig {
+        prefix: prefix(&id),
+        ..IpcConfig::default()
+    };
+    let ipc = Ipc::new(&cfg, &id, "livedesign-test").unwrap();
+    let estimates = ipc
+        .subscriber::<RoadEstimate>(&roadprof_proto::names::estimates(&id))
+        .unwrap();
+    let mut seqs: Vec<u64> = Vec::new();
+    let drain = |seqs: &mut Vec<u64>| {
+        estimates
+            .drain(|e| {
+                if !e.is_end_of_drive() {
+                    seqs.push(e.seq);
+                }
+            })
+            .unwrap();
+    };
+    eventually("the first estimates", LONG, || {
+        let _ = estimates.wait(Duration::from_millis(20));
+        drain(&mut seqs);
+        (seqs.len() > 100).then_some(())
+    });
+
+    let caller = {
+        let (cfg, id) = (cfg.clone(), id.clone());
+        std::thread::spawn(move || {
+            let ipc = Ipc::new(&cfg, &id, "livedesign-client").unwrap();
+            let mut client = ipc.settings_client(ServiceKind::Observer).unwrap();
+            let doc = serde_json::json!({"observer": {"kalman": {"prior_gd_n0_m3": 2048e-6}}});
+            let req = SettingsRequest::with_doc(settings_op::APPLY, &doc.to_string()).unwrap();
+            client.call(req, LONG).unwrap()
+        })
+    };
+    // Estimates received while the request is out: a design on the sample path would stop
+    // them all until the answer (a 1 kHz design takes hundreds of samples' time).
+    let before = seqs.len();
+    while !caller.is_finished() {
+        let _ = estimates.wait(Duration::from_millis(5));
+        drain(&mut seqs);
+    }
+    let during = seqs.len() - before;
+    let resp = caller.join().unwrap();
+    assert_eq!(resp.status, settings_status::OK, "{}", resp.message());
+    assert_eq!(resp.changes, 1);
+    let v: serde_json::Value = serde_json::from_str(resp.doc()).unwrap();
+    assert_eq!(
+        v["observer"]["kalman"]["prior_gd_n0_m3"].as_f64(),
+        Some(2048e-6)
+    );
+    assert!(
+        during >= 20,
+        "only {during} estimates while the change was designed"
+    );
+    // And after it, estimates from the new design, with no gap in the sequence.
+    let after = seqs.len();
+    eventually("estimates after the change", LONG, || {
+        let _ = estimates.wait(Duration::from_millis(20));
+        drain(&mut seqs);
+        (seqs.len() > after + 100).then_some(())
+    });
+    let gaps: Vec<(u64, u64)> = seqs
+        .windows(2)
+        .filter(|w| w[1] != w[0] + 1)
+        .map(|w| (w[0], w[1]))
+        .collect();
+    assert!(gaps.is_empty(), "gaps in the estimates: {gaps:?}");
+    eprintln!("{during} estimates while the change was designed");
+    drop(estimates);
+    drop(ipc);
+    signal(up.child.id(), "INT");
+    assert!(up.wait_exit(LONG).is_some(), "{}", up.text());
+    let log = up.text();
+    assert!(log.contains("settings applied (change 1)"), "{log}");
+    assert_clean(&id);
+    let _ = std::fs::remove_dir_all(&dir);
+}
