@@ -1184,6 +1184,24 @@ impl SpatialClassifier {
         &self.blocks[(self.blocks_head + cap - self.blocks_len + i) % cap]
     }
 
+    /// The blocks with absolute indices [from, to) still in the ring, oldest first (the ring
+    /// as its two contiguous runs: no index arithmetic per block).
+    fn blocks_between(&self, from: usize, to: usize) -> impl Iterator<Item = &Block> {
+        let oldest_abs = self.oldest_abs();
+        let from = from.max(oldest_abs);
+        let n = to.max(from) - from;
+        let cap = self.blocks.len();
+        let start = if cap == 0 {
+            0
+        } else {
+            (self.blocks_head + cap - self.blocks_len + (from - oldest_abs)) % cap
+        };
+        let first = (cap - start).min(n);
+        self.blocks[start..start + first]
+            .iter()
+            .chain(&self.blocks[..n - first])
+    }
+
     fn oldest_abs(&self) -> usize {
         self.n_blocks - self.blocks_len
     }
@@ -1348,10 +1366,8 @@ impl SpatialClassifier {
     /// Sufficient statistics of blocks with absolute indices [from, to); octave b only from
     /// `x0 + settle_b` on (its filter's memory of the road before `x0`).
     fn pool(&self, from: usize, to: usize, x0: f64) -> Pooled {
-        let oldest_abs = self.oldest_abs();
         let mut p = Pooled::default();
-        for abs in from.max(oldest_abs)..to {
-            let b = self.block(abs - oldest_abs);
+        for b in self.blocks_between(from, to) {
             for (o, oct) in self
                 .design
                 .octaves
@@ -1469,8 +1485,7 @@ impl SpatialClassifier {
             let from = end.saturating_sub(self.design.max_avg_blocks).max(start);
             let oldest_abs = self.oldest_abs();
             let (mut k, mut ky) = (0.0, 0.0);
-            for abs in from.max(oldest_abs)..end {
-                let b = self.block(abs - oldest_abs);
+            for b in self.blocks_between(from, end) {
                 k += b.kappa;
                 ky += b.kappa * b.gd;
             }
@@ -1502,15 +1517,15 @@ impl SpatialClassifier {
     /// Level and Gamma shape of ring block `i` over all its octaves at waviness index `wi`,
     /// remembered in the block.
     fn change_test_level(&mut self, i: usize, wi: usize) -> (f64, f64) {
-        let b = self.block(i);
+        let cap = self.blocks.len();
+        let slot = (self.blocks_head + cap - self.blocks_len + i) % cap;
+        let b = &self.blocks[slot];
         if let Some((at, g, k)) = b.level_at
             && at == wi
         {
             return (g, k);
         }
         let (g, k) = self.block_level(b, wi, u8::MAX);
-        let cap = self.blocks.len();
-        let slot = (self.blocks_head + cap - self.blocks_len + i) % cap;
         self.blocks[slot].level_at = Some((wi, g, k));
         (g, k)
     }

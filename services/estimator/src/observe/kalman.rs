@@ -588,10 +588,10 @@ struct MassTable {
 }
 
 impl MassTable {
-    /// μ point index and weight of the upper neighbour for the sprung mass `m_s_kg`.
-    fn locate(&self, m_s_kg: f64) -> (usize, f64) {
+    /// μ point index and weight of the upper neighbour for μ = 1/m_s.
+    fn locate_mu(&self, mu: f64) -> (usize, f64) {
         let last = self.n - 1;
-        let u = ((1.0 / m_s_kg - self.mu0) / self.dmu).clamp(0.0, last as f64);
+        let u = ((mu - self.mu0) / self.dmu).clamp(0.0, last as f64);
         let j = (u.floor() as usize).min(last.saturating_sub(1));
         (j, (u - j as f64).clamp(0.0, 1.0))
     }
@@ -764,8 +764,12 @@ pub struct KalmanObserver {
     // Smoother ring buffers, length lag + 1, indexed by sample number modulo lag + 1.
     ring_prior_road: Vec<f64>,
     ring_nu: Vec<[f64; N_MEAS]>,
-    ring_speed: Vec<f64>,
+    /// Speed-grid index and weight of each sample's speed (located once, by its step).
+    ring_loc: Vec<(usize, f64)>,
     ring_valid: Vec<bool>,
+    /// The last speed located and where: speeds often repeat (a CAN speed updates more slowly
+    /// than the suspension is sampled), and locating one takes a logarithm.
+    last_loc: (f64, usize, f64),
     /// Online sprung-mass estimator (None when adaptation is off).
     adapter: Option<MassAdapter>,
     /// The model at the current sprung mass.
@@ -775,28 +779,38 @@ pub struct KalmanObserver {
 /// The model's mass-dependent parts at `m_s_kg`: Γ interpolated in the table (exact without
 /// one), H and D exactly (rows of the body acceleration, linear in 1/m_s).
 fn mass_cell(design: &KalmanDesign, m_s_kg: f64) -> MassCell {
-    let (j, u, gamma0, gamma1) = match &design.mass {
-        Some(t) => {
-            let (j, u) = t.locate(m_s_kg);
-            let (a, b) = (&t.gamma[j], &t.gamma[j + 1]);
-            (j, u, a.0 * (1.0 - u) + b.0 * u, a.1 * (1.0 - u) + b.1 * u)
-        }
-        None => (0, 0.0, design.gamma0, design.gamma1),
+    let mut cell = MassCell {
+        h: design.h,
+        d: design.d,
+        ..MassCell::default()
     };
-    let mut h = design.h;
-    let mut d = design.d;
-    let ks = design.quarter_car.k_s_n_per_m;
-    h[(0, 0)] = -ks / m_s_kg;
-    h[(0, 2)] = ks / m_s_kg;
-    d[0] = -1.0 / m_s_kg;
-    MassCell {
-        m_s_kg,
-        j,
-        u,
-        gamma0,
-        gamma1,
-        h,
-        d,
+    cell.set_mass(design, m_s_kg);
+    cell
+}
+
+impl MassCell {
+    /// Moves the cell to `m_s_kg` in place (every sample while the mass adapts): only the parts
+    /// that follow the mass are written, the rest of H and D stays the design's.
+    fn set_mass(&mut self, design: &KalmanDesign, m_s_kg: f64) {
+        let mu = 1.0 / m_s_kg;
+        match &design.mass {
+            Some(t) => {
+                let (j, u) = t.locate_mu(mu);
+                let (a, b) = (&t.gamma[j], &t.gamma[j + 1]);
+                (self.j, self.u) = (j, u);
+                self.gamma0 = a.0 * (1.0 - u) + b.0 * u;
+                self.gamma1 = a.1 * (1.0 - u) + b.1 * u;
+            }
+            None => {
+                (self.j, self.u) = (0, 0.0);
+                (self.gamma0, self.gamma1) = (design.gamma0, design.gamma1);
+            }
+        }
+        let ks_per_m = design.quarter_car.k_s_n_per_m / m_s_kg;
+        self.m_s_kg = m_s_kg;
+        self.h[(0, 0)] = -ks_per_m;
+        self.h[(0, 2)] = ks_per_m;
+        self.d[0] = -mu;
     }
 }
 
@@ -941,6 +955,7 @@ impl KalmanObserver {
     /// One corner on `design`, its state fresh; allocates the smoother's buffers here only.
     pub fn from_design(design: Arc<KalmanDesign>) -> Self {
         let lag = design.lag;
+        let at_rest = design.locate(0.0);
         KalmanObserver {
             adapter: design.adapter.clone(),
             cell: design.calibrated,
@@ -955,8 +970,9 @@ impl KalmanObserver {
             health: ObserverHealth::default(),
             ring_prior_road: vec![0.0; lag + 1],
             ring_nu: vec![[0.0; N_MEAS]; lag + 1],
-            ring_speed: vec![0.0; lag + 1],
+            ring_loc: vec![at_rest; lag + 1],
             ring_valid: vec![false; lag + 1],
+            last_loc: (0.0, at_rest.0, at_rest.1),
             design,
         }
     }
@@ -1004,31 +1020,45 @@ impl KalmanObserver {
     }
 
     /// Smoothed road for sample `j` given innovations up to sample `last` (j ≤ last ≤ j + lag).
-    fn smoothed(&self, j: u64, last: u64) -> f64 {
+    fn smoothed(&self, sj: usize, n: usize) -> f64 {
         let len = self.design.lag + 1;
-        let slot = |s: u64| (s % len as u64) as usize;
-        let sj = slot(j);
-        let (gi, w) = self.design.locate(self.ring_speed[sj]);
+        let (gi, w) = self.ring_loc[sj];
         let ga = &self.design.smoother[gi * len..(gi + 1) * len];
         let gb = &self.design.smoother[(gi + 1) * len..(gi + 2) * len];
         let (mut sa, mut sb) = (0.0, 0.0);
-        let n = (last - j) as usize;
-        for i in 0..=n {
-            let nu = &self.ring_nu[slot(j + i as u64)];
-            let (a, b) = (&ga[i], &gb[i]);
+        let mut slot = sj;
+        for (a, b) in ga.iter().zip(gb).take(n + 1) {
+            let nu = &self.ring_nu[slot];
             sa += a[0] * nu[0] + a[1] * nu[1] + a[2] * nu[2];
             sb += b[0] * nu[0] + b[1] * nu[1] + b[2] * nu[2];
+            slot += 1;
+            if slot == len {
+                slot = 0;
+            }
         }
         let z = self.ring_prior_road[sj] + (1.0 - w) * sa + w * sb;
         if z.is_finite() { z } else { 0.0 }
     }
 
+    /// The smoothed output for sample `j` given innovations up to sample `last`
+    /// (j ≤ last ≤ j + lag).
     fn output_for(&self, j: u64, last: u64) -> RoadOutput {
         let sj = (j % (self.design.lag as u64 + 1)) as usize;
         RoadOutput {
-            z_r_hat_m: self.smoothed(j, last),
+            z_r_hat_m: self.smoothed(sj, (last - j) as usize),
             valid: self.ring_valid[sj],
         }
+    }
+
+    /// Grid index and weight of speed `v` (the last one kept).
+    fn locate(&mut self, v: f64) -> (usize, f64) {
+        let (v_last, i, w) = self.last_loc;
+        if v.to_bits() == v_last.to_bits() {
+            return (i, w);
+        }
+        let (i, w) = self.design.locate(v);
+        self.last_loc = (v, i, w);
+        (i, w)
     }
 }
 
@@ -1054,9 +1084,9 @@ impl RoadObserver for KalmanObserver {
             self.f_prev = f;
             self.reset(m);
         }
-        let (gi, w) = self.design.locate(v);
+        let (gi, w) = self.locate(v);
         let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
-        let cell = self.cell;
+        let cell = &self.cell;
         // Prediction into this sample (first-order hold on the force).
         let phi_x = match &self.design.mass {
             None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
@@ -1108,12 +1138,12 @@ impl RoadObserver for KalmanObserver {
             self.ring_prior_road[slot] = x_prior[ROAD_LO] + x_prior[ROAD_HI];
             self.ring_nu[slot] = [nu[0], nu[1], nu[2]];
         }
-        self.ring_speed[slot] = v;
+        self.ring_loc[slot] = (gi, w);
         self.ring_valid[slot] = ok && self.since_reset >= self.design.settle_samples;
         if let Some(a) = self.adapter.as_mut() {
             // The new mass applies from the next prediction on.
             if a.update(m) {
-                self.cell = mass_cell(&self.design, a.m_s_kg());
+                self.cell.set_mass(&self.design, a.m_s_kg());
             }
             self.health.adaptation_resets = a.resets();
         }
