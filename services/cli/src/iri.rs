@@ -18,7 +18,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use roadprof_estimator::iri::{IriMeter, IriSegment, LEAD_IN_M, MAX_DX_M, MIN_DX_M};
 
-use crate::csv_io::{CsvError, CsvRows};
+use crate::csv_io::{CsvError, CsvRows, Numbers, push_number};
 
 /// Largest departure of a row's x from the equally spaced grid, in sample intervals.
 pub const SPACING_TOLERANCE: f64 = 0.01;
@@ -127,9 +127,15 @@ fn read_profile(path: &Path) -> Result<(Vec<Row>, f64)> {
 }
 
 /// Writes one `start_m,end_m,iri_m_per_km` row.
-fn write_segment(out: &mut impl Write, buf: &mut ryu::Buffer, s: &IriSegment) -> Result<()> {
-    let [a, b, c] = [s.start_m, s.end_m, s.iri_m_per_km].map(|v| buf.format(v).to_string());
-    writeln!(out, "{a},{b},{c}")?;
+fn write_segment(out: &mut impl Write, buf: &mut Numbers, s: &IriSegment) -> Result<()> {
+    let mut line = String::with_capacity(64);
+    for (i, v) in [s.start_m, s.end_m, s.iri_m_per_km].into_iter().enumerate() {
+        if i > 0 {
+            line.push(',');
+        }
+        push_number(&mut line, buf, v);
+    }
+    writeln!(out, "{line}")?;
     Ok(())
 }
 
@@ -158,7 +164,7 @@ pub fn cmd_iri(a: &IriArgs) -> Result<()> {
     };
     let mut out = BufWriter::new(sink);
     writeln!(out, "start_m,end_m,iri_m_per_km")?;
-    let mut buf = ryu::Buffer::new();
+    let mut buf = Numbers::new();
     let mut written = 0usize;
     let mut io: Result<()> = Ok(());
     for r in &profile {

@@ -18,7 +18,7 @@ use roadprof_estimator::methods::{self, ClassifierMethod, MethodSettings, Observ
 use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::Corner;
 
-use crate::csv_io::{CornerDrives, push_number};
+use crate::csv_io::{CornerDrives, Numbers, push_number};
 
 /// Header of the segments CSV.
 pub const SEGMENT_HEADER: &str = "corner,start_m,end_m,t_start_s,t_end_s,class,gd_n0_m3,waviness,iri_m_per_km,events,lat_deg,lon_deg";
@@ -43,7 +43,7 @@ pub fn write_segments(
     out: &mut dyn Write,
 ) -> Result<usize> {
     writeln!(out, "{SEGMENT_HEADER}")?;
-    let mut buf = ryu::Buffer::new();
+    let mut buf = Numbers::new();
     let mut line = String::with_capacity(160);
     let mut rows = 0;
     for ((corner, drive), fixes) in drives.drives.iter().zip(&drives.fixes) {
@@ -95,7 +95,7 @@ fn track_of(drive: &Drive, fixes: &[(usize, f64, f64)]) -> Track {
 /// One CSV row (with its newline); `midpoint` is the segment's position when known.
 pub fn push_segment(
     line: &mut String,
-    buf: &mut ryu::Buffer,
+    buf: &mut Numbers,
     corner: &str,
     s: &RoadSegment,
     midpoint: Option<(f64, f64)>,

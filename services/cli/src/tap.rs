@@ -32,7 +32,7 @@ use roadprof_proto::{
     Corner, CornerSample, PREVIEW_POINTS, RearPreview, RoadEstimate, RoadState, SegmentRecord,
     VehicleState, names, preview_flags, vehicle_flags,
 };
-use roadprof_service::csv_io::{EstimateWriter, push_drive_row, push_number};
+use roadprof_service::csv_io::{EstimateWriter, Numbers, push_drive_row, push_number};
 use roadprof_service::ipc::{DataSubscriber, Message};
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{CommonArgs, Ipc, wire};
@@ -88,7 +88,7 @@ pub struct TapArgs {
 /// Rows out.
 enum Sink {
     States(EstimateWriter<BufWriter<Box<dyn Write>>>),
-    Plain(BufWriter<Box<dyn Write>>, ryu::Buffer, String),
+    Plain(BufWriter<Box<dyn Write>>, Numbers, String),
 }
 
 impl Sink {
@@ -214,7 +214,7 @@ impl Sink {
 #[allow(clippy::too_many_arguments)]
 fn push_motion(
     line: &mut String,
-    buf: &mut ryu::Buffer,
+    buf: &mut Numbers,
     corner: Corner,
     seq: u64,
     t_s: f64,
@@ -343,7 +343,7 @@ fn plain<T: Message>(
     let sub = ipc.subscriber::<T>(&name)?;
     eprintln!("tap: subscribed to {name}");
     writeln!(out, "{header}")?;
-    let mut sink = Sink::Plain(out, ryu::Buffer::new(), String::with_capacity(256));
+    let mut sink = Sink::Plain(out, Numbers::new(), String::with_capacity(256));
     let r = pump(ipc, &sub, tap, &mut sink, is_end, write);
     Ok((name, sink, r))
 }

@@ -314,15 +314,7 @@ impl<R: BufRead> CsvRows<R> {
             }
         }
         let line = self.line.trim_end_matches(['\n', '\r']);
-        self.spans.clear();
-        let mut start = 0;
-        for (i, b) in line.bytes().enumerate() {
-            if b == b',' {
-                self.spans.push((start, i));
-                start = i + 1;
-            }
-        }
-        self.spans.push((start, line.len()));
+        split_fields(line.as_bytes(), &mut self.spans);
         if self.spans.len() != self.names.len() {
             return Err(CsvError::FieldCount {
                 path: self.path.clone(),
@@ -343,6 +335,11 @@ impl<R: BufRead> CsvRows<R> {
     /// Field `i` of the current row as a number: empty → missing (NaN); `nan`/`inf` accepted
     /// (as missing values for the caller to judge); anything else names file:line:column.
     pub fn number(&self, i: usize, column: &'static str) -> Result<f64, CsvError> {
+        let (a, b) = self.spans[i];
+        // Nearly every field is a bare number: parsed as it stands, trimmed only if that fails.
+        if let Ok(v) = self.line[a..b].parse::<f64>() {
+            return Ok(v);
+        }
         let text = self.field(i);
         if text.is_empty() {
             return Ok(f64::NAN);
@@ -354,6 +351,41 @@ impl<R: BufRead> CsvRows<R> {
             value: text.chars().take(40).collect(),
         })
     }
+}
+
+/// The (start, end) byte spans of the comma-separated fields of `line` into `spans`.
+///
+/// Eight bytes at a time: XOR with `,,,,,,,,` zeroes the commas, and an exact zero-byte test
+/// (no carries between bytes) marks them; a word holds one or two commas at most, so the loop
+/// over its marks is short. About twice as fast as a byte loop (whose branch on every byte is
+/// mispredicted at each comma), and the replay reads every row through it.
+fn split_fields(line: &[u8], spans: &mut Vec<(usize, usize)>) {
+    const COMMAS: u64 = u64::from_le_bytes([b','; 8]);
+    const LOW7: u64 = 0x7f7f_7f7f_7f7f_7f7f;
+    spans.clear();
+    let mut start = 0;
+    let mut chunks = line.chunks_exact(8);
+    let mut base = 0;
+    for chunk in &mut chunks {
+        let mut word = [0u8; 8];
+        word.copy_from_slice(chunk);
+        let w = u64::from_le_bytes(word) ^ COMMAS;
+        let mut marks = !(((w & LOW7).wrapping_add(LOW7)) | w | LOW7);
+        while marks != 0 {
+            let i = base + (marks.trailing_zeros() / 8) as usize;
+            spans.push((start, i));
+            start = i + 1;
+            marks &= marks - 1;
+        }
+        base += 8;
+    }
+    for (k, &b) in chunks.remainder().iter().enumerate() {
+        if b == b',' {
+            spans.push((start, base + k));
+            start = base + k + 1;
+        }
+    }
+    spans.push((start, line.len()));
 }
 
 /// Streams [`DriveSample`]s out of a drive CSV.
@@ -898,7 +930,7 @@ pub fn write_drive_on<W: Write>(
         out,
         "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true{positions}"
     )?;
-    let mut buf = ryu::Buffer::new();
+    let mut buf = Numbers::new();
     let mut line = String::with_capacity(256);
     for s in &drive.samples {
         line.clear();
@@ -920,7 +952,7 @@ pub fn write_drive_on<W: Write>(
 }
 
 /// Appends the ten drive-CSV columns of `s` (no newline), in [`write_drive`]'s number format.
-pub fn push_drive_row(line: &mut String, buf: &mut ryu::Buffer, s: &DriveSample) {
+pub fn push_drive_row(line: &mut String, buf: &mut Numbers, s: &DriveSample) {
     let m = &s.m;
     for (i, v) in [
         m.t_s,
@@ -945,8 +977,43 @@ pub fn push_drive_row(line: &mut String, buf: &mut ryu::Buffer, s: &DriveSample)
     line.push(class_letter(s.class_true));
 }
 
+/// Shortest round-trip text of finite numbers, with its buffer: the digits and layout of
+/// `ryu` (`0.001`, `1e-7`, `1.5e22`; pinned by a test) from `zmij`, which writes them about a
+/// third faster (formatting was the estimate writer's largest cost).
+#[derive(Default)]
+pub struct Numbers {
+    digits: zmij::Buffer,
+    /// Where a number with a positive exponent is rewritten without the exponent's `+`.
+    unsigned: [u8; 32],
+}
+
+impl Numbers {
+    /// A formatter.
+    pub fn new() -> Self {
+        Numbers::default()
+    }
+
+    /// `v` (finite) in shortest round-trip form.
+    pub fn format_finite(&mut self, v: f64) -> &str {
+        let Numbers { digits, unsigned } = self;
+        let text = digits.format_finite(v);
+        let bytes = text.as_bytes();
+        // A `+` can only be the exponent's sign, within the last five bytes (`e+308`).
+        let tail = bytes.len().saturating_sub(5);
+        let Some(plus) = bytes[tail..].iter().position(|&b| b == b'+') else {
+            return text;
+        };
+        // `1.5e+22` → `1.5e22`: everything after the `+` moves one place left.
+        let plus = tail + plus;
+        let n = bytes.len() - 1;
+        unsigned[..plus].copy_from_slice(&bytes[..plus]);
+        unsigned[plus..n].copy_from_slice(&bytes[plus + 1..]);
+        std::str::from_utf8(&unsigned[..n]).unwrap_or("nan")
+    }
+}
+
 /// Appends `v` in shortest round-trip form (`nan`/`inf` spelled out).
-pub fn push_number(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
+pub fn push_number(line: &mut String, buf: &mut Numbers, v: f64) {
     if v.is_finite() {
         line.push_str(buf.format_finite(v));
     } else if v.is_nan() {
@@ -962,7 +1029,7 @@ pub fn push_number(line: &mut String, buf: &mut ryu::Buffer, v: f64) {
 /// `pothole:-0.034:0.55:176.3` (kind `pothole`, `bump` or `joint`; height relative to the road
 /// around it, negative for a hole; length along the road; distance travelled at its start, all
 /// in m). Empty on rows without an event.
-fn push_event(line: &mut String, buf: &mut ryu::Buffer, ev: &RoadEvent) {
+fn push_event(line: &mut String, buf: &mut Numbers, ev: &RoadEvent) {
     line.push_str(ev.kind.name());
     for v in [ev.height_m, ev.length_m, ev.distance_m] {
         line.push(':');
@@ -973,7 +1040,7 @@ fn push_event(line: &mut String, buf: &mut ryu::Buffer, ev: &RoadEvent) {
 /// Writes estimate-CSV rows; holds its buffers so rows cost no allocation.
 pub struct EstimateWriter<W: Write> {
     out: W,
-    buf: ryu::Buffer,
+    buf: Numbers,
     line: String,
     with_corner: bool,
     with_preview: bool,
@@ -1015,7 +1082,7 @@ impl<W: Write> EstimateWriter<W> {
         writeln!(out, "{corner}{ESTIMATE_HEADER}{preview}")?;
         Ok(EstimateWriter {
             out,
-            buf: ryu::Buffer::new(),
+            buf: Numbers::new(),
             line: String::with_capacity(256),
             with_corner,
             with_preview,
@@ -1227,6 +1294,79 @@ mod tests {
     use super::*;
     use roadprof_estimator::pipeline::FeatureKind;
     use roadprof_estimator::pipeline::{RoadOutput, Roughness};
+
+    #[test]
+    fn fields_are_split_at_every_comma_wherever_it_falls_in_a_word() {
+        let simple = |line: &str| -> Vec<(usize, usize)> {
+            let mut spans = Vec::new();
+            let mut start = 0;
+            for (i, b) in line.bytes().enumerate() {
+                if b == b',' {
+                    spans.push((start, i));
+                    start = i + 1;
+                }
+            }
+            spans.push((start, line.len()));
+            spans
+        };
+        let mut spans = Vec::new();
+        let mut lines: Vec<String> = [
+            "",
+            ",",
+            "a,b,,c",
+            "abcdefgh,",
+            "abcdefghijklmnop",
+            ",,,,,,,,,,,,,,,,,",
+            "0.0,14.726946171623243,-0.0009224535509592832,C",
+            "ü,€,😀,,x",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        // Every position of a comma in and around a word, and bytes next to ',' in value.
+        for len in 0..20 {
+            for at in 0..len {
+                let mut l: Vec<u8> = (0..len).map(|i| [b'+', b'-', b'.', b'l'][i % 4]).collect();
+                l[at] = b',';
+                lines.push(String::from_utf8(l).unwrap());
+            }
+        }
+        for line in &lines {
+            split_fields(line.as_bytes(), &mut spans);
+            assert_eq!(spans, simple(line), "{line:?}");
+        }
+    }
+
+    #[test]
+    fn numbers_are_written_as_they_always_were() {
+        // The layout of every CSV this project has written (ryu's), positive exponents
+        // included, and the exact value back from the text.
+        let mut n = Numbers::new();
+        for (v, text) in [
+            (0.001, "0.001"),
+            (1e-7, "1e-7"),
+            (1.5e22, "1.5e22"),
+            (-0.0, "-0.0"),
+            (0.0, "0.0"),
+            (123456.0, "123456.0"),
+            (5e-324, "5e-324"),
+            (f64::MAX, "1.7976931348623157e308"),
+            (-f64::MAX, "-1.7976931348623157e308"),
+            (1e16, "1e16"),
+            (1e15, "1000000000000000.0"),
+            (-2.5e-5, "-0.000025"),
+            (1.0 / 3.0, "0.3333333333333333"),
+        ] {
+            assert_eq!(n.format_finite(v), text);
+            assert_eq!(text.parse::<f64>().unwrap().to_bits(), v.to_bits());
+        }
+        let mut line = String::new();
+        for v in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 2.0] {
+            push_number(&mut line, &mut n, v);
+            line.push(',');
+        }
+        assert_eq!(line, "nan,inf,-inf,2.0,");
+    }
 
     #[test]
     fn estimate_rows_end_with_waviness_event_and_mass() {
