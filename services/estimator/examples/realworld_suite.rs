@@ -516,7 +516,14 @@ struct Tally {
     /// `--by-change`: (scored, misclassified, estimate below the truth) by speed bin
     /// ([`SPEED_BINS`]), far (> 25 m) from any change.
     by_speed: [[u64; 3]; SPEED_BINS.len()],
+    /// `--by-change`: (sum of the signed Gd(n0) error in classes, samples) on decided samples,
+    /// by speed bin ([`SPEED_BINS`]) and by the stretch's true waviness ([`W_BINS`]).
+    bias_by_speed: [(f64, u64); SPEED_BINS.len()],
+    bias_by_w: [(f64, u64); W_BINS.len()],
 }
+
+/// Upper edges of the true-waviness bins of the signed Gd(n0) error.
+const W_BINS: [f64; 5] = [1.85, 1.95, 2.05, 2.15, f64::INFINITY];
 
 /// Upper edges of the signed distance bins to the nearest class change, m (negative = before).
 const CHANGE_BINS: [f64; 12] = [
@@ -561,6 +568,15 @@ impl Tally {
             for (a, b) in a.iter_mut().zip(b) {
                 *a += b;
             }
+        }
+        for (a, b) in self
+            .bias_by_speed
+            .iter_mut()
+            .chain(self.bias_by_w.iter_mut())
+            .zip(o.bias_by_speed.iter().chain(&o.bias_by_w))
+        {
+            a.0 += b.0;
+            a.1 += b.1;
         }
     }
 }
@@ -677,8 +693,17 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
             && g_hat > 0.0
             && g_hat.is_finite()
         {
-            t.gd_err
-                .push((class_coordinate(g_hat) - class_coordinate(st.gd_n0_m3)).abs() as f32);
+            let signed = class_coordinate(g_hat) - class_coordinate(st.gd_n0_m3);
+            t.gd_err.push(signed.abs() as f32);
+            let sb = SPEED_BINS
+                .iter()
+                .position(|&b| s.m.v_mps.abs() < b)
+                .unwrap_or(0);
+            let wb = W_BINS.iter().position(|&b| st.waviness < b).unwrap_or(0);
+            for cell in [&mut t.bias_by_speed[sb], &mut t.bias_by_w[wb]] {
+                cell.0 += signed;
+                cell.1 += 1;
+            }
             let w_hat = e.roughness.waviness;
             if w_hat > 0.0 && w_hat.is_finite() {
                 t.w_err.push((w_hat - st.waviness).abs() as f32);
@@ -1144,6 +1169,23 @@ fn real_main() -> Res<()> {
                 percent_row(all.by_speed.iter().map(|c| (c[1], c[0])), 5, " "),
                 percent_row(all.by_speed.iter().map(|c| (c[0], scored)), 5, " "),
                 percent_row(all.by_speed.iter().map(|c| (c[2], c[1])), 5, " ")
+            );
+            let mean = |cells: &[(f64, u64)]| -> String {
+                cells
+                    .iter()
+                    .map(|(sum, n)| match n {
+                        0 => "    —".to_string(),
+                        n => format!("{:+6.3}", sum / *n as f64),
+                    })
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
+            eprintln!(
+                "  mean signed Gd(n0) error, classes, by speed < {:?} m/s: {} | by true w < {:?}: {}",
+                SPEED_BINS,
+                mean(&all.bias_by_speed),
+                W_BINS,
+                mean(&all.bias_by_w)
             );
         }
         rows.push(ConditionRow {
