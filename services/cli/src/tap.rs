@@ -241,8 +241,11 @@ struct Tap<'a> {
     rows: u64,
     ended: [bool; roadprof_proto::MAX_CORNERS],
     tracker: SeqTracker,
-    /// Latencies, ns (with `--latency`).
-    latencies: Vec<u64>,
+    /// (corner, source publish time, latency), ns (with `--latency`).
+    latencies: Vec<(usize, u64, u64)>,
+    /// Per corner, the source publish time of its end-of-drive marker: the outputs stamped
+    /// with it were held back by the look-ahead and released all at once by the marker.
+    end_sources: [Option<u64>; roadprof_proto::MAX_CORNERS],
 }
 
 impl Tap<'_> {
@@ -263,13 +266,15 @@ impl Tap<'_> {
         self.tracker.observe(corner.index(), m.seq());
         if end {
             self.ended[corner.index()] = true;
+            self.end_sources[corner.index()] = m.source_t_ns();
         } else {
             write(sink, corner, m)?;
             self.rows += 1;
             if self.args.latency
                 && let Some(source) = m.source_t_ns()
             {
-                self.latencies.push(m.t_ns().saturating_sub(source));
+                self.latencies
+                    .push((corner.index(), source, m.t_ns().saturating_sub(source)));
             }
         }
         let all_ended = match self.corner {
@@ -377,6 +382,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
         ended: [false; roadprof_proto::MAX_CORNERS],
         tracker: SeqTracker::default(),
         latencies: Vec::new(),
+        end_sources: [None; roadprof_proto::MAX_CORNERS],
     };
     let (name, mut sink, result) = match args.stream {
         Stream::Samples => plain(
@@ -455,17 +461,37 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
     let lost: u64 = tap.tracker.lost.iter().sum();
     eprintln!("tap: {} rows from {name}; {lost} lost (seq gaps)", tap.rows);
     if args.latency && !tap.latencies.is_empty() {
-        let l = &mut tap.latencies;
-        l.sort_unstable();
-        let q = |p: f64| l[((l.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
+        let summary = |mut l: Vec<u64>| -> String {
+            l.sort_unstable();
+            let q = |p: f64| l[((l.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
+            format!(
+                "p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us over {} messages",
+                q(0.5),
+                q(0.99),
+                q(0.999),
+                q(1.0),
+                l.len()
+            )
+        };
+        let all: Vec<u64> = tap.latencies.iter().map(|l| l.2).collect();
         eprintln!(
-            "tap: latency from the acquisition's publish: p50 {:.1} us, p99 {:.1} us, p99.9 {:.1} us, max {:.1} us over {} messages",
-            q(0.5),
-            q(0.99),
-            q(0.999),
-            q(1.0),
-            l.len()
+            "tap: latency from the acquisition's publish: {}",
+            summary(all)
         );
+        // A finite drive ends with a burst: the look-ahead's worth of outputs of every corner,
+        // released by the end marker and stamped with its publish time. A drive that goes on
+        // has no such burst, so the live figures leave it out.
+        let (flushed, live): (Vec<&(usize, u64, u64)>, Vec<_>) = tap
+            .latencies
+            .iter()
+            .partition(|(c, source, _)| tap.end_sources[*c] == Some(*source));
+        if !flushed.is_empty() && !live.is_empty() {
+            eprintln!(
+                "tap: latency without the end-of-drive flush ({} messages released by the end markers): {}",
+                flushed.len(),
+                summary(live.iter().map(|l| l.2).collect())
+            );
+        }
     }
     result
 }

@@ -102,6 +102,7 @@ fn plan(a: &UpArgs) -> Result<Plan> {
         rt_priority: Some(config.realtime.priority).filter(|p| *p > 0),
         cpus: Some(config.realtime.cpus.clone()).filter(|c| !c.is_empty()),
         lock_memory: config.realtime.lock_memory,
+        busy_poll: config.realtime.busy_poll,
         design_cache: Some(p.design_cache.clone()).filter(|d| !d.is_empty()),
     };
     let acq = &config.acquisition;

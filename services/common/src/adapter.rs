@@ -365,6 +365,7 @@ pub fn run<S: CornerStage>(
         corners: config.pipeline.corners,
         flow: flow_of(config),
         stop,
+        busy_poll: config.realtime.busy_poll,
     };
     Ok(run_stage(&ipc, &ports, adapter)?)
 }

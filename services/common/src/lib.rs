@@ -78,6 +78,9 @@ pub struct CommonArgs {
     /// Lock the sample-path services' memory against paging.
     #[arg(long)]
     pub lock_memory: bool,
+    /// The observer and classifier spin on their input instead of sleeping (a core each).
+    #[arg(long)]
+    pub busy_poll: bool,
     /// Folder of the observer's design cache ("off" = none; default: the user's cache folder).
     #[arg(long)]
     pub design_cache: Option<String>,
@@ -123,6 +126,9 @@ impl CommonArgs {
         }
         if self.lock_memory {
             c.realtime.lock_memory = true;
+        }
+        if self.busy_poll {
+            c.realtime.busy_poll = true;
         }
         if let Some(v) = &self.design_cache {
             c.pipeline.design_cache = v.clone();
@@ -171,6 +177,9 @@ impl CommonArgs {
         }
         if self.lock_memory {
             a.push("--lock-memory".into());
+        }
+        if self.busy_poll {
+            a.push("--busy-poll".into());
         }
         if let Some(v) = &self.design_cache {
             a.push("--design-cache".into());

@@ -29,6 +29,10 @@ pub struct RealtimeConfig {
     pub cpus: Vec<usize>,
     /// Lock the process's memory (current and future pages) against paging.
     pub lock_memory: bool,
+    /// The observer and classifier poll their input in a spin loop instead of sleeping until
+    /// a sample wakes them: no wake-up latency, but each keeps a core busy all the time (for a
+    /// vehicle computer with a core to spare per service, with `cpus`). Default off.
+    pub busy_poll: bool,
 }
 
 impl RealtimeConfig {
@@ -55,7 +59,7 @@ impl RealtimeConfig {
 
     /// True when any option is set.
     pub fn is_set(&self) -> bool {
-        self.priority > 0 || !self.cpus.is_empty() || self.lock_memory
+        self.priority > 0 || !self.cpus.is_empty() || self.lock_memory || self.busy_poll
     }
 
     /// Applies the options to the calling process (scheduler, memory) and thread (affinity);
@@ -122,6 +126,7 @@ mod tests {
             priority: 50,
             cpus: vec![0],
             lock_memory: true,
+            busy_poll: true,
         };
         assert!(ok.validate().is_ok());
         assert!(ok.is_set());

@@ -9,7 +9,7 @@
 //! the wait; the ports and the node are dropped on return, which removes their shared memory.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -17,7 +17,7 @@ use roadprof_proto::{
     Corner, MAX_CORNERS, ServiceKind, SettingsRequest, SettingsResponse, heartbeat_state,
 };
 
-use crate::ipc::{Flow, Ipc, IpcError, Message, SettingsCall, SettingsServer};
+use crate::ipc::{DataSubscriber, Flow, Ipc, IpcError, Message, SettingsCall, SettingsServer};
 use crate::log;
 use crate::seq::SeqTracker;
 
@@ -75,6 +75,9 @@ pub struct StagePorts<'a> {
     /// Stop when this is set (checked on every heartbeat tick), besides SIGINT/SIGTERM: for a
     /// stage run inside another process.
     pub stop: Option<&'a AtomicBool>,
+    /// Poll the input in a spin loop instead of sleeping until it wakes the service
+    /// (`[realtime] busy_poll`): no wake-up latency, one core kept busy.
+    pub busy_poll: bool,
 }
 
 /// Why the loop ended.
@@ -176,6 +179,70 @@ impl<O: Message> LoopState<'_, O> {
             log::warn(&format!("output: {e}"));
         }
     }
+
+    /// Hands every buffered input to the stage and publishes its outputs; `wakeups` also
+    /// consumes the input's wake-up events (the event loop's way; a spinning loop never waits
+    /// on them, so it leaves them). Returns the number of inputs.
+    fn process_input<S: Stage<Out = O>>(
+        &mut self,
+        subscriber: &DataSubscriber<S::In>,
+        stage: &mut S,
+        wakeups: bool,
+    ) -> usize {
+        let beat = &mut self.heartbeat.beat;
+        let (tracker, bad_corner, publisher) =
+            (&mut self.tracker, &mut self.bad_corner, &mut self.publisher);
+        let each = |msg: &S::In| {
+            let Ok(corner) = Corner::try_from(msg.corner_byte()) else {
+                *bad_corner += 1;
+                return;
+            };
+            let c = corner.index();
+            tracker.observe(c, msg.seq());
+            beat.received[c] += 1;
+            if stage.is_invalid(msg) {
+                beat.invalid[c] += 1;
+            }
+            stage.push(corner, msg, &mut |o| {
+                if publisher.send(o).is_ok() {
+                    beat.published[c] += 1;
+                }
+            });
+        };
+        let drained = if wakeups {
+            subscriber.drain(each)
+        } else {
+            subscriber.receive_each(each)
+        };
+        beat.lost = self.tracker.lost;
+        let n = drained.unwrap_or_else(|e| {
+            log::warn(&format!("input: {e}"));
+            0
+        });
+        if wakeups || n > 0 {
+            self.flush();
+        }
+        n
+    }
+
+    /// The heartbeat tick: the counters out; true when the loop is to stop (a heartbeat that
+    /// cannot be sent, or `stop` set).
+    fn tick(&mut self, stop: Option<&AtomicBool>) -> bool {
+        self.heartbeat.beat.publish_errors = self.publisher.errors();
+        if self.publisher.errors() > self.last_send_error {
+            log::warn(&format!("{} failed sends so far", self.publisher.errors()));
+            self.last_send_error = self.publisher.errors();
+        }
+        if let Err(e) = self.heartbeat.publish() {
+            self.failure.get_or_insert(e);
+            return true;
+        }
+        if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+            self.requested = true;
+            return true;
+        }
+        false
+    }
 }
 
 /// Runs `stage` until a termination signal.
@@ -213,71 +280,41 @@ pub fn run_stage<S: Stage>(
         deferred: None,
     };
 
-    let on_event =
-        |st: &mut LoopState<S::Out>, stage: &mut S, id: WaitSetAttachmentId<crate::ipc::Svc>| {
-            let data = id.has_event_from(&data_guard);
+    let result = if ports.busy_poll {
+        log::info("real time: busy polling the input (a core kept busy)");
+        busy_loop(ipc, ports, &subscriber, stage, &mut st);
+        Ok(WaitSetRunResult::StopRequest)
+    } else {
+        let on_event = |st: &mut LoopState<S::Out>,
+                        stage: &mut S,
+                        id: WaitSetAttachmentId<crate::ipc::Svc>| {
             let ticked = id.has_event_from(&tick);
-            if data || ticked {
-                let beat = &mut st.heartbeat.beat;
-                let (tracker, bad_corner, publisher) =
-                    (&mut st.tracker, &mut st.bad_corner, &mut st.publisher);
-                let drained = subscriber.drain(|msg| {
-                    let Ok(corner) = Corner::try_from(msg.corner_byte()) else {
-                        *bad_corner += 1;
-                        return;
-                    };
-                    let c = corner.index();
-                    tracker.observe(c, msg.seq());
-                    beat.received[c] += 1;
-                    if stage.is_invalid(msg) {
-                        beat.invalid[c] += 1;
-                    }
-                    stage.push(corner, msg, &mut |o| {
-                        if publisher.send(o).is_ok() {
-                            beat.published[c] += 1;
-                        }
-                    });
-                });
-                beat.lost = st.tracker.lost;
-                if let Err(e) = drained {
-                    log::warn(&format!("input: {e}"));
-                }
-                st.flush();
+            if id.has_event_from(&data_guard) || ticked {
+                st.process_input(&subscriber, stage, true);
             }
             if id.has_event_from(&settings_guard) || ticked {
                 st.serve_settings(stage);
             }
-            if ticked {
-                st.heartbeat.beat.publish_errors = st.publisher.errors();
-                if st.publisher.errors() > st.last_send_error {
-                    log::warn(&format!("{} failed sends so far", st.publisher.errors()));
-                    st.last_send_error = st.publisher.errors();
-                }
-                if let Err(e) = st.heartbeat.publish() {
-                    st.failure.get_or_insert(e);
-                    return CallbackProgression::Stop;
-                }
-                if ports.stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
-                    st.requested = true;
-                    return CallbackProgression::Stop;
-                }
+            if ticked && st.tick(ports.stop) {
+                return CallbackProgression::Stop;
             }
             CallbackProgression::Continue
         };
-    let result = loop {
-        let timeout = if st.deferred.is_some() {
-            DEFERRED_POLL
-        } else {
-            Duration::MAX
-        };
-        let once =
-            waitset.wait_and_process_once_with_timeout(|id| on_event(&mut st, stage, id), timeout);
-        match once {
-            Ok(WaitSetRunResult::AllEventsHandled) => st.poll_deferred(stage),
-            // A wait interrupted by a signal that is not a termination request (SIGCONT,
-            // SIGWINCH, ...) is not a reason to stop.
-            Ok(WaitSetRunResult::Interrupt) | Err(_) if !ipc.stop_requested() => continue,
-            other => break other,
+        loop {
+            let timeout = if st.deferred.is_some() {
+                DEFERRED_POLL
+            } else {
+                Duration::MAX
+            };
+            let once = waitset
+                .wait_and_process_once_with_timeout(|id| on_event(&mut st, stage, id), timeout);
+            match once {
+                Ok(WaitSetRunResult::AllEventsHandled) => st.poll_deferred(stage),
+                // A wait interrupted by a signal that is not a termination request (SIGCONT,
+                // SIGWINCH, ...) is not a reason to stop.
+                Ok(WaitSetRunResult::Interrupt) | Err(_) if !ipc.stop_requested() => continue,
+                other => break other,
+            }
         }
     };
     let LoopState {
@@ -301,5 +338,45 @@ pub fn run_stage<S: Stage>(
         Ok(_) if requested => Ok(Stopped::Requested),
         Ok(_) => Ok(Stopped::Signal),
         Err(e) => Err(IpcError::new("wait", e)),
+    }
+}
+
+/// How often a spinning loop looks at settings requests and termination signals (each look is
+/// a system call, too costly for every turn).
+const BUSY_CHECKS: Duration = Duration::from_millis(1);
+
+/// The loop of [`StagePorts::busy_poll`]: the input is read from shared memory on every turn,
+/// never sleeping; settings, signals and a deferred settings answer are looked at every
+/// [`BUSY_CHECKS`], heartbeats sent every heartbeat period.
+fn busy_loop<S: Stage>(
+    ipc: &Ipc,
+    ports: &StagePorts,
+    subscriber: &DataSubscriber<S::In>,
+    stage: &mut S,
+    st: &mut LoopState<S::Out>,
+) {
+    let beat_period = Duration::from_millis(roadprof_proto::qos::HEARTBEAT_PERIOD_MS);
+    let start = Instant::now();
+    let (mut next_check, mut next_beat) = (start + BUSY_CHECKS, start + beat_period);
+    loop {
+        if st.process_input(subscriber, stage, false) == 0 {
+            std::hint::spin_loop();
+        }
+        let now = Instant::now();
+        if now < next_check {
+            continue;
+        }
+        next_check = now + BUSY_CHECKS;
+        st.serve_settings(stage);
+        st.poll_deferred(stage);
+        if ipc.stop_requested() {
+            return;
+        }
+        if now >= next_beat {
+            next_beat = now + beat_period;
+            if st.tick(ports.stop) {
+                return;
+            }
+        }
     }
 }

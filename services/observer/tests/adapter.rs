@@ -61,12 +61,25 @@ fn offline(
 
 #[test]
 fn recorded_samples_through_the_adapter_equal_the_offline_stage() {
-    let id = format!("adapter-{}", std::process::id());
+    through_the_adapter(false);
+}
+
+/// The same with the input polled in a spin loop (`[realtime] busy_poll`): the same estimates,
+/// the settings change answered, the stop flag seen.
+#[test]
+fn a_busy_polling_adapter_gives_the_same_estimates() {
+    through_the_adapter(true);
+}
+
+fn through_the_adapter(busy_poll: bool) {
+    let mode = if busy_poll { "busy" } else { "event" };
+    let id = format!("adapter-{mode}-{}", std::process::id());
     let mut config = BootConfig::default();
     config.pipeline.vehicle_id = id.clone();
     config.pipeline.corners = 2;
     config.pipeline.lossless = true;
-    config.iceoryx2.prefix = format!("rpt{}obs", std::process::id());
+    config.realtime.busy_poll = busy_poll;
+    config.iceoryx2.prefix = format!("rpt{}obs{mode}", std::process::id());
     let vehicle = config.vehicle().unwrap();
 
     // The recording: 20 s of a noisy speed step on FL and FR (FR shifted by a few metres of

@@ -488,7 +488,9 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     )
     .unwrap();
     let states = dir.join("states.csv");
-    let mut tapper = tap("states", &states, &whole_drive("4"), &id);
+    let mut extra = whole_drive("4").to_vec();
+    extra.push("--latency");
+    let mut tapper = tap("states", &states, &extra, &id);
     let mut up = up_csv(
         &drive,
         "4",
@@ -518,6 +520,12 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
         "{summary}"
     );
     assert_eq!(number_before(&summary, "lost"), 0, "{summary}");
+    // The latency without the burst each corner's end marker releases (its look-ahead): the
+    // two parts make up every state.
+    let live = tapper.wait_line("without the end-of-drive flush", SHORT);
+    let flushed = number_after(&live, "flush (");
+    assert!(flushed > 0 && flushed < 4 * rows as u64, "{live}");
+    assert_eq!(flushed + number_after(&live, "over"), 4 * rows as u64, "{live}");
     let text = std::fs::read_to_string(&states).unwrap();
     for corner in ["FL", "FR", "RL", "RR"] {
         let n = text
