@@ -16,7 +16,9 @@
 //! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
 
 use roadprof_estimator::EstimatorError;
-use roadprof_estimator::methods::{ClassifierDesign, ClassifierMethod, MethodSettings};
+use roadprof_estimator::methods::{
+    ClassifierDesign, ClassifierMethod, MethodSettings, ObserverDesign, ObserverMethod,
+};
 use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
 use roadprof_estimator::vehicle::VehicleConfig;
@@ -46,6 +48,27 @@ impl Odometer {
     }
 }
 
+/// What the classifier service runs: its method, and the method of the observer that feeds it
+/// (the spatial classifier divides out the share of the road's power that observer passes, as
+/// the offline pipeline does).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClassifierSetup {
+    /// The classifier.
+    pub classifier: ClassifierMethod,
+    /// The observer upstream.
+    pub observer: ObserverMethod,
+}
+
+impl std::fmt::Display for ClassifierSetup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} (after the {} observer)",
+            self.classifier, self.observer
+        )
+    }
+}
+
 /// One corner of the classifier service: the core's classifier stage and the distance driven.
 pub struct ClassifierCorner {
     stage: ClassifierStage,
@@ -60,7 +83,7 @@ fn state_of(corner: Corner, e: &Estimate, odometer: &mut Odometer, source_t_ns: 
 impl CornerStage for ClassifierCorner {
     type In = RoadEstimate;
     type Out = RoadState;
-    type Method = ClassifierMethod;
+    type Method = ClassifierSetup;
     type Design = ClassifierDesign;
 
     const KIND: ServiceKind = ServiceKind::Classifier;
@@ -71,18 +94,28 @@ impl CornerStage for ClassifierCorner {
         (names::estimates(vehicle), names::states(vehicle))
     }
 
-    fn method(config: &BootConfig) -> Result<ClassifierMethod, ConfigError> {
-        config.classifier_method()
+    fn method(config: &BootConfig) -> Result<ClassifierSetup, ConfigError> {
+        Ok(ClassifierSetup {
+            classifier: config.classifier_method()?,
+            observer: config.observer_method()?,
+        })
     }
 
     fn design(
-        method: ClassifierMethod,
+        setup: ClassifierSetup,
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
-        _store: Option<&dyn SolutionStore>,
+        store: Option<&dyn SolutionStore>,
     ) -> Result<ClassifierDesign, EstimatorError> {
-        // Its design takes about 10 ms at any rate: nothing worth keeping.
-        ClassifierDesign::new(method, vehicle, settings)
+        // The observer's design is only read here (its transfer, for the spatial classifier),
+        // through the same store as the observer service's, so one of them solves it.
+        let observer = match setup.classifier {
+            ClassifierMethod::Paper => None,
+            ClassifierMethod::Spatial | ClassifierMethod::Welch => Some(
+                ObserverDesign::with_store(setup.observer, vehicle, settings, store)?,
+            ),
+        };
+        ClassifierDesign::for_observer(setup.classifier, vehicle, settings, observer.as_ref())
     }
 
     fn build(design: &ClassifierDesign) -> Self {

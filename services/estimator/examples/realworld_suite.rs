@@ -520,6 +520,8 @@ struct Tally {
     /// by speed bin ([`SPEED_BINS`]) and by the stretch's true waviness ([`W_BINS`]).
     bias_by_speed: [(f64, u64); SPEED_BINS.len()],
     bias_by_w: [(f64, u64); W_BINS.len()],
+    /// The same by the stretch's true class (A first).
+    bias_by_class: [(f64, u64); 8],
 }
 
 /// Upper edges of the true-waviness bins of the signed Gd(n0) error.
@@ -573,7 +575,13 @@ impl Tally {
             .bias_by_speed
             .iter_mut()
             .chain(self.bias_by_w.iter_mut())
-            .zip(o.bias_by_speed.iter().chain(&o.bias_by_w))
+            .chain(self.bias_by_class.iter_mut())
+            .zip(
+                o.bias_by_speed
+                    .iter()
+                    .chain(&o.bias_by_w)
+                    .chain(&o.bias_by_class),
+            )
         {
             a.0 += b.0;
             a.1 += b.1;
@@ -700,7 +708,16 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
                 .position(|&b| s.m.v_mps.abs() < b)
                 .unwrap_or(0);
             let wb = W_BINS.iter().position(|&b| st.waviness < b).unwrap_or(0);
-            for cell in [&mut t.bias_by_speed[sb], &mut t.bias_by_w[wb]] {
+            let cb = (IsoClass::ALL
+                .iter()
+                .position(|c| *c == st.class)
+                .unwrap_or(0))
+            .min(7);
+            for cell in [
+                &mut t.bias_by_speed[sb],
+                &mut t.bias_by_w[wb],
+                &mut t.bias_by_class[cb],
+            ] {
                 cell.0 += signed;
                 cell.1 += 1;
             }
@@ -1181,11 +1198,12 @@ fn real_main() -> Res<()> {
                     .join(" ")
             };
             eprintln!(
-                "  mean signed Gd(n0) error, classes, by speed < {:?} m/s: {} | by true w < {:?}: {}",
+                "  mean signed Gd(n0) error, classes, by speed < {:?} m/s: {} | by true w < {:?}: {} | by true class A..H: {}",
                 SPEED_BINS,
                 mean(&all.bias_by_speed),
                 W_BINS,
-                mean(&all.bias_by_w)
+                mean(&all.bias_by_w),
+                mean(&all.bias_by_class)
             );
         }
         rows.push(ConditionRow {

@@ -283,6 +283,19 @@ impl ClassifierDesign {
         vehicle: &VehicleConfig,
         settings: &MethodSettings,
     ) -> Result<ClassifierDesign> {
+        ClassifierDesign::for_observer(method, vehicle, settings, None)
+    }
+
+    /// [`ClassifierDesign::new`] for the road estimate of `observer`: with the Kalman
+    /// observer, the spatial classifier divides out the share of each octave's road power the
+    /// filter and smoother pass at each speed ([`KalmanDesign::road_power_share`]), so the
+    /// fitted spectrum is the road's, not the estimate's.
+    pub fn for_observer(
+        method: ClassifierMethod,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+        observer: Option<&ObserverDesign>,
+    ) -> Result<ClassifierDesign> {
         let fs = vehicle.sample_rate_hz;
         match method {
             ClassifierMethod::Paper => {
@@ -301,9 +314,15 @@ impl ClassifierDesign {
                 } else {
                     SpatialMode::SlopeEnergy
                 };
-                Ok(ClassifierDesign::Spatial(Arc::new(SpatialDesign::new(
-                    &s, fs,
-                )?)))
+                let design = match observer {
+                    Some(ObserverDesign::Kalman(k)) => {
+                        SpatialDesign::with_observer_pass(&s, fs, &|lo, hi, v| {
+                            k.road_power_share(lo, hi, v)
+                        })?
+                    }
+                    _ => SpatialDesign::new(&s, fs)?,
+                };
+                Ok(ClassifierDesign::Spatial(Arc::new(design)))
             }
         }
     }
@@ -342,10 +361,10 @@ pub fn build_pipeline(
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Pipeline> {
-    Ok(Pipeline::new(
-        build_observer(observer, vehicle, settings)?,
-        build_classifier(classifier, vehicle, settings)?,
-    ))
+    let observer = ObserverDesign::new(observer, vehicle, settings)?;
+    let classifier =
+        ClassifierDesign::for_observer(classifier, vehicle, settings, Some(&observer))?;
+    Ok(Pipeline::new(observer.observer(), classifier.classifier()))
 }
 
 #[cfg(test)]

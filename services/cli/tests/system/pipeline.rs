@@ -525,7 +525,11 @@ fn a_csv_pushed_on_four_corners_at_max_rate_loses_no_state() {
     let live = tapper.wait_line("without the end-of-drive flush", SHORT);
     let flushed = number_after(&live, "flush (");
     assert!(flushed > 0 && flushed < 4 * rows as u64, "{live}");
-    assert_eq!(flushed + number_after(&live, "over"), 4 * rows as u64, "{live}");
+    assert_eq!(
+        flushed + number_after(&live, "over"),
+        4 * rows as u64,
+        "{live}"
+    );
     let text = std::fs::read_to_string(&states).unwrap();
     for corner in ["FL", "FR", "RL", "RR"] {
         let n = text
@@ -655,8 +659,14 @@ fn the_observer_keeps_its_design_and_reads_it_at_the_next_start() {
         assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
         up.text()
     };
+    // The classifier needs the observer's design too (its transfer): whichever of the two
+    // starts first solves and keeps it, the other reads it.
     let first = run("design kept in the cache");
-    assert!(!first.contains("design read from the cache"), "{first}");
+    assert_eq!(
+        first.matches("design kept in the cache").count(),
+        1,
+        "{first}"
+    );
     let files: Vec<PathBuf> = std::fs::read_dir(&cache)
         .unwrap()
         .map(|e| e.unwrap().path())

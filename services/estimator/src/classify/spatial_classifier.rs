@@ -911,6 +911,35 @@ pub struct SpatialDesign {
     /// Grid heights kept for an event's size.
     zring_len: usize,
     welch: Option<WelchDesign>,
+    /// The road observer's power share per octave over speed, divided out of the block
+    /// energies (None: taken as 1, e.g. for an observer that does not say).
+    observer_pass: Option<ObserverPass>,
+}
+
+/// Speeds of the [`ObserverPass`] table: log-spaced over [`OBSERVER_PASS_V`], m/s.
+const OBSERVER_PASS_POINTS: usize = 32;
+const OBSERVER_PASS_V: (f64, f64) = (0.5, 80.0);
+
+/// The share of each octave's road power the road observer passes into its estimate, over
+/// speed (from [`SpatialDesign::with_observer_pass`]).
+#[derive(Debug, Clone, PartialEq)]
+struct ObserverPass {
+    log_v0: f64,
+    dlog_v: f64,
+    /// Per speed point, per octave.
+    share: Vec<[f64; MAX_OCT]>,
+}
+
+impl ObserverPass {
+    /// Octave `o`'s share at speed `v` (linear in log speed between the table's points, the
+    /// end points beyond them).
+    fn at(&self, o: usize, v: f64) -> f64 {
+        let last = self.share.len() - 1;
+        let u = ((v.abs().max(1e-9).ln() - self.log_v0) / self.dlog_v).clamp(0.0, last as f64);
+        let i = (u.floor() as usize).min(last.saturating_sub(1));
+        let f = (u - i as f64).clamp(0.0, 1.0);
+        self.share[i][o] * (1.0 - f) + self.share[(i + 1).min(last)][o] * f
+    }
 }
 
 /// The spatial roughness classifier of one corner (implements [`RoughnessClassifier`]): a
@@ -970,6 +999,53 @@ pub struct SpatialClassifier {
 }
 
 impl SpatialDesign {
+    /// [`SpatialDesign::new`] for a road estimate that passes `share(lo, hi, v)` of a w = 2
+    /// road's power between `lo` and `hi` cycles/m at speed `v` (e.g.
+    /// `KalmanDesign::road_power_share`): tabulated once per octave over speed and divided out
+    /// of each block's energies at its speed, as the interpolation's loss is. Shares outside
+    /// [0.3, 1.5] are taken as the bound (an octave the observer loses that badly is not one to
+    /// read anyway).
+    pub fn with_observer_pass(
+        settings: &SpatialClassifierSettings,
+        sample_rate_hz: f64,
+        share: &dyn Fn(f64, f64, f64) -> f64,
+    ) -> Result<Self> {
+        let mut design = SpatialDesign::new(settings, sample_rate_hz)?;
+        let (v0, v1) = OBSERVER_PASS_V;
+        let (log_v0, log_v1) = (v0.ln(), v1.ln());
+        let dlog_v = (log_v1 - log_v0) / (OBSERVER_PASS_POINTS - 1) as f64;
+        let octaves = &design.octaves;
+        let n_oct = design.n_oct;
+        let table = (0..OBSERVER_PASS_POINTS)
+            .map(|i| {
+                let v = (log_v0 + dlog_v * i as f64).exp();
+                std::array::from_fn(|o| {
+                    if o >= n_oct {
+                        return 1.0;
+                    }
+                    let r = share(octaves[o].lo, octaves[o].hi, v);
+                    if r.is_finite() {
+                        r.clamp(0.3, 1.5)
+                    } else {
+                        1.0
+                    }
+                })
+            })
+            .collect();
+        design.observer_pass = Some(ObserverPass {
+            log_v0,
+            dlog_v,
+            share: table,
+        });
+        Ok(design)
+    }
+
+    /// Octave `o`'s share of the road power the observer passes at speed `v` (1 without a
+    /// table).
+    fn observer_pass_at(&self, o: usize, v: f64) -> f64 {
+        self.observer_pass.as_ref().map_or(1.0, |p| p.at(o, v))
+    }
+
     /// Designs the classifier for samples at `sample_rate_hz`.
     pub fn new(settings: &SpatialClassifierSettings, sample_rate_hz: f64) -> Result<Self> {
         settings.validate()?;
@@ -1074,6 +1150,7 @@ impl SpatialDesign {
             ring_blocks,
             zring_len,
             welch,
+            observer_pass: None,
         })
     }
 
@@ -1688,7 +1765,10 @@ impl SpatialClassifier {
         let v_mid = 0.5 * (v_min + v_max);
         for o in 0..self.design.n_oct {
             let oct = &self.design.octaves[o];
-            let e = sums[o] / count.max(1) as f64 / oct.interp_pass_at(v_mid, self.design.fs);
+            let e = sums[o]
+                / count.max(1) as f64
+                / oct.interp_pass_at(v_mid, self.design.fs)
+                / self.design.observer_pass_at(o, v_mid);
             if bad
                 || !oct.supported(v_min, v_max, self.design.fs, &self.design.settings)
                 || !e.is_finite()

@@ -565,6 +565,8 @@ pub struct KalmanDesign {
     divergence_samples: usize,
     /// The calibrated car (k_s for the mass-dependent rows).
     quarter_car: QuarterCarParams,
+    /// Sample rate, Hz.
+    sample_rate_hz: f64,
     /// The model at the calibrated sprung mass, where every corner starts.
     calibrated: MassCell,
     /// The sprung-mass adaptation at its start (None when adaptation is off); every corner
@@ -923,6 +925,7 @@ impl KalmanDesign {
             divergence_nis: settings.divergence_nis,
             divergence_samples: settings.divergence_samples,
             quarter_car: vehicle.quarter_car.clone(),
+            sample_rate_hz: vehicle.sample_rate_hz,
             calibrated: MassCell::default(),
             adapter,
         };
@@ -933,6 +936,90 @@ impl KalmanDesign {
     /// Look-ahead of the fixed-lag smoother, samples.
     pub fn lag_samples(&self) -> usize {
         self.lag
+    }
+
+    /// The share of a w = 2 road's power between `lo` and `hi` cycles/m that reaches the road
+    /// estimate at speed `v_mps` (1 = all of it).
+    ///
+    /// The filter and the smoother are linear and fixed by the design, so their transfer from
+    /// the road to the estimate is exact for the model: the quarter car from the road height to
+    /// the three sensors, G(jω) (the measured force drops out: the filter subtracts its effect
+    /// as the car feels it), then the steady-state filter's prediction and innovations and the
+    /// smoother's gains, E(e^{jωT}). The share is |E G|² averaged over the band with the road's
+    /// n⁻² weight (16 points in log n), at the two grid speeds around `v_mps` and interpolated
+    /// as the gains are; frequencies at or above the Nyquist frequency do not count.
+    pub fn road_power_share(&self, lo: f64, hi: f64, v_mps: f64) -> f64 {
+        const POINTS: usize = 16;
+        let (i, w) = self.locate(v_mps);
+        let fs = self.sample_rate_hz;
+        let share_at = |gi: usize| -> f64 {
+            let (mut num, mut den) = (0.0, 0.0);
+            for j in 0..POINTS {
+                let n = lo * (hi / lo).powf((j as f64 + 0.5) / POINTS as f64);
+                let f = n * v_mps.abs();
+                if !(f > 0.0 && f < 0.5 * fs) {
+                    continue;
+                }
+                // Log-spaced points: n⁻² dn = n⁻¹ d(ln n).
+                num += self.road_transfer_power(gi, f) / n;
+                den += 1.0 / n;
+            }
+            if den > 0.0 { num / den } else { 1.0 }
+        };
+        let share = share_at(i) * (1.0 - w) + share_at(i + 1) * w;
+        if share.is_finite() && share > 0.0 {
+            share
+        } else {
+            1.0
+        }
+    }
+
+    /// |T(f)|² of [`KalmanDesign::road_power_share`] at grid speed `gi`, frequency `f_hz`.
+    fn road_transfer_power(&self, gi: usize, f_hz: f64) -> f64 {
+        type Cx = nalgebra::Complex<f64>;
+        let real = |x: f64| Cx::new(x, 0.0);
+        let omega = std::f64::consts::TAU * f_hz;
+        // The car's response to the road height: the first four states of the model, driven by
+        // the road through the tyre (the road states' column of A), seen through H.
+        let (a, _, h, _) = continuous(&self.quarter_car, 0.0, 0.0);
+        let a_car = SMatrix::<Cx, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
+        let b_road = SVector::<Cx, 4>::from_fn(|r, _| real(a[(r, ROAD_LO)]));
+        let Some(inv_car) =
+            (SMatrix::<Cx, 4, 4>::identity() * Cx::new(0.0, omega) - a_car).try_inverse()
+        else {
+            return 1.0;
+        };
+        let car = inv_car * b_road;
+        let y = SVector::<Cx, N_MEAS>::from_fn(|r, _| {
+            (0..4).fold(real(h[(r, ROAD_LO)]), |acc, c| {
+                acc + real(h[(r, c)]) * car[c]
+            })
+        });
+        // The filter: x⁻ₖ₊₁ = Φ(I − K H) x⁻ₖ + Φ K yₖ, νₖ = yₖ − H x⁻ₖ; the estimate of sample
+        // k is its predicted road plus Σᵢ gᵢ νₖ₊ᵢ.
+        let point = &self.points[gi];
+        let phi = point.phi.map(real);
+        let k = point.k.map(real);
+        let hc = self.h.map(real);
+        let z = Cx::new(0.0, omega / self.sample_rate_hz).exp();
+        let closed = phi * (SMatrix::<Cx, N_STATES, N_STATES>::identity() - k * hc);
+        let Some(inv) = (SMatrix::<Cx, N_STATES, N_STATES>::identity() * z - closed).try_inverse()
+        else {
+            return 1.0;
+        };
+        let predicted = inv * phi * k * y;
+        let innovation = y - hc * predicted;
+        let len = self.lag + 1;
+        let mut estimate = predicted[ROAD_LO] + predicted[ROAD_HI];
+        let mut advance = real(1.0);
+        for g in &self.smoother[gi * len..(gi + 1) * len] {
+            estimate += (real(g[0]) * innovation[0]
+                + real(g[1]) * innovation[1]
+                + real(g[2]) * innovation[2])
+                * advance;
+            advance *= z;
+        }
+        estimate.norm_sqr()
     }
 
     /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in the
