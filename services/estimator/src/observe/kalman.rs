@@ -1373,6 +1373,68 @@ mod tests {
     }
 
     #[test]
+    fn the_road_power_share_is_what_the_observer_passes_of_a_sine_road() {
+        // Sine roads, noise-free: the estimate's power at the sine's frequency over the road's
+        // (a lock-in on both, after the start) is |T(f)|², which a band a thousandth of an
+        // octave wide around it gives — also far below the body mode, where it is well under 1.
+        let v = sedan();
+        let settings = KalmanSettings {
+            mass_adaptation: MassAdaptSettings {
+                enabled: false,
+                ..MassAdaptSettings::default()
+            },
+            ..KalmanSettings::default()
+        };
+        let design = Arc::new(KalmanDesign::new(&v, &settings).unwrap());
+        let opts = crate::sim::quarter_car::SimulationOptions::default();
+        let mut shares = Vec::new();
+        for f in [0.3, 0.7, 7.0, 20.0] {
+            let mut spec = crate::sim::scenario::build_scenario("sine", &v, 1).unwrap();
+            spec.road.temporal = Some(crate::sim::TemporalRoadSpec::Sine {
+                freq_hz: f,
+                amp_m: 0.01,
+            });
+            let drive =
+                crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None).unwrap();
+            let mut obs = KalmanObserver::from_design(Arc::clone(&design));
+            let mut est = Vec::new();
+            for s in &drive.samples {
+                if let Some(o) = obs.step(&s.m) {
+                    est.push(o.z_r_hat_m);
+                }
+            }
+            obs.finish(&mut |o| est.push(o.z_r_hat_m));
+            let lock_in = |x: &dyn Fn(usize) -> f64| -> f64 {
+                let (mut c, mut q) = (0.0, 0.0);
+                for (k, s) in drive.samples.iter().enumerate().skip(2000) {
+                    let ph = std::f64::consts::TAU * f * s.m.t_s;
+                    c += x(k) * ph.cos();
+                    q += x(k) * ph.sin();
+                }
+                c * c + q * q
+            };
+            let truth = |k: usize| drive.samples[k].z_r_true_m.unwrap_or(f64::NAN);
+            let measured = lock_in(&|k| est[k]) / lock_in(&truth);
+            let speed = drive.samples[3000].m.v_mps;
+            let n = f / speed;
+            let predicted = design.road_power_share(n * 0.9995, n * 1.0005, speed);
+            assert!(
+                (measured / predicted - 1.0).abs() < 0.02,
+                "{f} Hz: measured {measured:.4}, predicted {predicted:.4}"
+            );
+            shares.push(predicted);
+        }
+        assert!(shares[0] < 0.95, "far below the body mode: {shares:?}");
+        // Over the band a block reads, the observer passes most of the road at every speed.
+        for speed in [2.0, 8.0, 20.0, 40.0] {
+            for (lo, hi) in [(0.0625, 0.125), (0.25, 0.5), (1.0, 2.0)] {
+                let share = design.road_power_share(lo, hi, speed);
+                assert!((0.8..1.1).contains(&share), "{lo}-{hi} at {speed}: {share}");
+            }
+        }
+    }
+
+    #[test]
     fn grid_solved_on_threads_comes_back_in_index_order() {
         let squares = solve_grid(101, |i| i * i);
         assert_eq!(squares, (0..101).map(|i| i * i).collect::<Vec<_>>());
