@@ -25,7 +25,6 @@
 
 use std::collections::VecDeque;
 use std::fmt::Display;
-use std::ops::Not;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::thread::JoinHandle;
@@ -304,15 +303,6 @@ impl<S: CornerStage> CornerAdapter<S> {
         self.rebuilds += 1;
         outcome.response
     }
-
-    /// Waits for a settings change being designed and applies it (for a caller that drives the
-    /// adapter itself, e.g. a test); `None` when none is.
-    pub fn finish_settings(&mut self, out: &mut dyn FnMut(S::Out)) -> Option<SettingsResponse> {
-        while self.rebuild.as_ref()?.worker.is_finished().not() {
-            std::thread::sleep(std::time::Duration::from_millis(1));
-        }
-        self.poll_settings(out)
-    }
 }
 
 /// Options of a per-corner service binary.
@@ -455,6 +445,18 @@ mod tests {
         }
     }
 
+    /// Polls `adapter` until the settings change it is designing is answered.
+    fn finish_settings(adapter: &mut CornerAdapter<Gain>) -> SettingsResponse {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+        loop {
+            if let Some(resp) = adapter.poll_settings(&mut |_| {}) {
+                return resp;
+            }
+            assert!(std::time::Instant::now() < deadline, "never answered");
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+    }
+
     fn sample(seq: u64) -> CornerSample {
         let mut s = CornerSample {
             seq,
@@ -499,7 +501,7 @@ mod tests {
 
         // Once designed, the change is answered and every sample after it runs the new design.
         set_gate(true);
-        let resp = adapter.finish_settings(&mut |_| {}).unwrap();
+        let resp = finish_settings(&mut adapter);
         assert_eq!(resp.status, settings_status::OK, "{}", resp.message());
         assert_eq!(resp.changes, 1);
         assert_eq!(adapter.rebuilds(), 1);

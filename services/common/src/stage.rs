@@ -181,8 +181,9 @@ impl<O: Message> LoopState<'_, O> {
     }
 
     /// Hands every buffered input to the stage and publishes its outputs; `wakeups` also
-    /// consumes the input's wake-up events (the event loop's way; a spinning loop never waits
-    /// on them, so it leaves them). Returns the number of inputs.
+    /// consumes the input's wake-up events (a system call: every time in the event loop, once
+    /// per [`BUSY_CHECKS`] in a spinning one, which never waits on them). Returns the number of
+    /// inputs.
     fn process_input<S: Stage<Out = O>>(
         &mut self,
         subscriber: &DataSubscriber<S::In>,
@@ -204,9 +205,7 @@ impl<O: Message> LoopState<'_, O> {
                 beat.invalid[c] += 1;
             }
             stage.push(corner, msg, &mut |o| {
-                if publisher.send(o).is_ok() {
-                    beat.published[c] += 1;
-                }
+                Self::send(publisher, &mut beat.published, o)
             });
         };
         let drained = if wakeups {
@@ -359,11 +358,14 @@ fn busy_loop<S: Stage>(
     let start = Instant::now();
     let (mut next_check, mut next_beat) = (start + BUSY_CHECKS, start + beat_period);
     loop {
-        if st.process_input(subscriber, stage, false) == 0 {
+        let now = Instant::now();
+        let check = now >= next_check;
+        // The wake-ups the upstream publisher sends are consumed at each check, so they do not
+        // pile up in the event's queue.
+        if st.process_input(subscriber, stage, check) == 0 {
             std::hint::spin_loop();
         }
-        let now = Instant::now();
-        if now < next_check {
+        if !check {
             continue;
         }
         next_check = now + BUSY_CHECKS;

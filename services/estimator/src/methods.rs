@@ -345,16 +345,8 @@ pub fn build_observer(
     Ok(ObserverDesign::new(method, vehicle, settings)?.observer())
 }
 
-/// Builds `method` for `vehicle`: one corner on a design of its own (see [`ClassifierDesign`]).
-pub fn build_classifier(
-    method: ClassifierMethod,
-    vehicle: &VehicleConfig,
-    settings: &MethodSettings,
-) -> Result<Box<dyn RoughnessClassifier>> {
-    Ok(ClassifierDesign::new(method, vehicle, settings)?.classifier())
-}
-
-/// Observer and classifier, chained.
+/// Observer and classifier, chained (the classifier designed for that observer's estimate, see
+/// [`ClassifierDesign::for_observer`]).
 pub fn build_pipeline(
     observer: ObserverMethod,
     classifier: ClassifierMethod,

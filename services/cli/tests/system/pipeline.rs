@@ -630,31 +630,33 @@ fn real_time_options_are_applied_where_permitted_and_reported_either_way() {
 
 /// The observer keeps its design in the cache folder and the next start reads it back; a
 /// damaged file is reported, solved again and rewritten.
+/// `roadprof up` on one corner at 1 kHz for `duration_s` s of the simulated drive, quiet,
+/// without the gateway, the observer's designs kept in `cache`.
+fn up_at_1khz(id: &str, cache: &Path, duration_s: u32) -> Proc {
+    let duration = duration_s.to_string();
+    let list = [
+        "up",
+        "--duration",
+        &duration,
+        "--corners",
+        "1",
+        "--sample-rate",
+        "1000",
+        "--quiet",
+        "--no-gateway",
+        "--design-cache",
+        cache.to_str().unwrap(),
+    ];
+    Proc::start(roadprof(), &args(&list, id))
+}
+
 #[test]
 fn the_observer_keeps_its_design_and_reads_it_at_the_next_start() {
     let id = unique("designcache");
     let dir = scratch(&id);
     let cache = dir.join("designs");
     let run = |expect: &str| {
-        let mut up = Proc::start(
-            roadprof(),
-            &args(
-                &[
-                    "up",
-                    "--duration",
-                    "2",
-                    "--corners",
-                    "1",
-                    "--sample-rate",
-                    "1000",
-                    "--quiet",
-                    "--no-gateway",
-                    "--design-cache",
-                    cache.to_str().unwrap(),
-                ],
-                &id,
-            ),
-        );
+        let mut up = up_at_1khz(&id, &cache, 2);
         up.wait_line(expect, LONG);
         assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
         up.text()
@@ -693,25 +695,7 @@ fn a_settings_change_is_designed_while_the_samples_flow() {
     use roadprof_proto::RoadEstimate;
     let id = unique("livedesign");
     let dir = scratch(&id);
-    let mut up = Proc::start(
-        roadprof(),
-        &args(
-            &[
-                "up",
-                "--duration",
-                "60",
-                "--corners",
-                "1",
-                "--sample-rate",
-                "1000",
-                "--quiet",
-                "--no-gateway",
-                "--design-cache",
-                dir.join("designs").to_str().unwrap(),
-            ],
-            &id,
-        ),
-    );
+    let mut up = up_at_1khz(&id, &dir.join("designs"), 60);
     let cfg = IpcConfig {
         prefix: prefix(&id),
         ..IpcConfig::default()

@@ -92,6 +92,7 @@ use std::sync::Arc;
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
+use crate::dsp::LogGrid;
 use crate::dsp::filters::Biquad;
 use crate::error::{Result, check_range, check_speed};
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, N0_CYCLES_PER_M, WAVINESS};
@@ -924,8 +925,7 @@ const OBSERVER_PASS_V: (f64, f64) = (0.5, 80.0);
 /// speed (from [`SpatialDesign::with_observer_pass`]).
 #[derive(Debug, Clone, PartialEq)]
 struct ObserverPass {
-    log_v0: f64,
-    dlog_v: f64,
+    speeds: LogGrid,
     /// Per speed point, per octave.
     share: Vec<[f64; MAX_OCT]>,
 }
@@ -934,11 +934,8 @@ impl ObserverPass {
     /// Octave `o`'s share at speed `v` (linear in log speed between the table's points, the
     /// end points beyond them).
     fn at(&self, o: usize, v: f64) -> f64 {
-        let last = self.share.len() - 1;
-        let u = ((v.abs().max(1e-9).ln() - self.log_v0) / self.dlog_v).clamp(0.0, last as f64);
-        let i = (u.floor() as usize).min(last.saturating_sub(1));
-        let f = (u - i as f64).clamp(0.0, 1.0);
-        self.share[i][o] * (1.0 - f) + self.share[(i + 1).min(last)][o] * f
+        let (i, f) = self.speeds.locate(v);
+        self.share[i][o] * (1.0 - f) + self.share[i + 1][o] * f
     }
 }
 
@@ -1012,13 +1009,12 @@ impl SpatialDesign {
     ) -> Result<Self> {
         let mut design = SpatialDesign::new(settings, sample_rate_hz)?;
         let (v0, v1) = OBSERVER_PASS_V;
-        let (log_v0, log_v1) = (v0.ln(), v1.ln());
-        let dlog_v = (log_v1 - log_v0) / (OBSERVER_PASS_POINTS - 1) as f64;
+        let speeds = LogGrid::new(v0, v1, OBSERVER_PASS_POINTS);
         let octaves = &design.octaves;
         let n_oct = design.n_oct;
-        let table = (0..OBSERVER_PASS_POINTS)
+        let table = (0..speeds.len())
             .map(|i| {
-                let v = (log_v0 + dlog_v * i as f64).exp();
+                let v = speeds.point(i);
                 std::array::from_fn(|o| {
                     if o >= n_oct {
                         return 1.0;
@@ -1033,8 +1029,7 @@ impl SpatialDesign {
             })
             .collect();
         design.observer_pass = Some(ObserverPass {
-            log_v0,
-            dlog_v,
+            speeds,
             share: table,
         });
         Ok(design)

@@ -77,3 +77,61 @@ mod tests {
         assert_eq!(g.last(), Some((1.2, 3.0)));
     }
 }
+
+/// `n` ≥ 2 points log-spaced from `lo` to `hi` (> 0), and where a value falls between them:
+/// the speed tables of the Kalman design and of the observer's pass in the spatial classifier.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LogGrid {
+    log_lo: f64,
+    dlog: f64,
+    n: usize,
+}
+
+impl LogGrid {
+    /// The grid from `lo` to `hi` with `n` points (checked by the caller).
+    pub(crate) fn new(lo: f64, hi: f64, n: usize) -> LogGrid {
+        let log_lo = lo.ln();
+        LogGrid {
+            log_lo,
+            dlog: (hi.ln() - log_lo) / (n - 1) as f64,
+            n,
+        }
+    }
+
+    /// Number of points.
+    pub(crate) fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Point `i`.
+    pub(crate) fn point(&self, i: usize) -> f64 {
+        (self.log_lo + self.dlog * i as f64).exp()
+    }
+
+    /// Index of the point at or below |x| and the weight of the one above it, linear in
+    /// log x; clamped to the end points beyond them.
+    pub(crate) fn locate(&self, x: f64) -> (usize, f64) {
+        let last = self.n - 1;
+        let u = ((x.abs().max(1e-9).ln() - self.log_lo) / self.dlog).clamp(0.0, last as f64);
+        let i = (u.floor() as usize).min(last.saturating_sub(1));
+        (i, (u - i as f64).clamp(0.0, 1.0))
+    }
+}
+
+#[cfg(test)]
+mod log_grid_tests {
+    use super::LogGrid;
+
+    #[test]
+    fn a_value_is_located_between_its_two_points_in_log() {
+        let g = LogGrid::new(0.5, 80.0, 48);
+        assert_eq!(g.len(), 48);
+        assert!((g.point(0) - 0.5).abs() < 1e-12 && (g.point(47) - 80.0).abs() < 1e-9);
+        let (i, w) = g.locate((g.point(10) * g.point(11)).sqrt());
+        assert_eq!(i, 10);
+        assert!((w - 0.5).abs() < 1e-9, "{w}");
+        assert_eq!(g.locate(0.01), (0, 0.0));
+        assert_eq!(g.locate(1e6), (46, 1.0));
+        assert_eq!(g.locate(-g.point(3)).0, 3);
+    }
+}

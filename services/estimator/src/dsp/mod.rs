@@ -13,6 +13,7 @@ pub(crate) mod psd;
 
 pub use filters::{Biquad, ButterworthLowpass, CascadeState, DcBlocker, LowpassFilter};
 pub use grid::DistanceGrid;
+pub(crate) use grid::LogGrid;
 pub use psd::{
     Detrend, FitWeighting, Spectrum, WelchSettings, Window, fit_gd_n0, fit_gd_n0_weighted,
     periodogram, welch,

@@ -65,6 +65,7 @@ use std::sync::Arc;
 use nalgebra::{DMatrix, SMatrix, SVector};
 
 use crate::drive::Measurement;
+use crate::dsp::LogGrid;
 use crate::dsp::expm::expm;
 use crate::error::{EstimatorError, Result, check_range};
 use crate::fnv::Fnv1a;
@@ -72,6 +73,9 @@ use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
+
+/// Complex numbers of the observer's frequency response.
+type Complex = nalgebra::Complex<f64>;
 
 /// Number of states: z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi (road = z_lo + z_hi).
 pub const N_STATES: usize = 7;
@@ -547,8 +551,8 @@ struct GridPoint {
 /// ([`KalmanObserver::from_design`]), each with its own state.
 #[derive(Debug, Clone)]
 pub struct KalmanDesign {
-    log_v0: f64,
-    dlog_v: f64,
+    /// The speeds of `points`.
+    speeds: LogGrid,
     points: Vec<GridPoint>,
     /// Road rows of the smoother gains, `points.len() × (lag + 1)`: g_i = e_rᵀ Σ⁽ⁱ⁾ Hᵀ S⁻¹.
     smoother: Vec<[f64; N_MEAS]>,
@@ -615,10 +619,7 @@ struct MassCell {
 impl KalmanDesign {
     /// Grid index and weight of the upper neighbour for speed `v`.
     fn locate(&self, v: f64) -> (usize, f64) {
-        let last = self.points.len() - 1;
-        let u = ((v.abs().max(1e-9).ln() - self.log_v0) / self.dlog_v).clamp(0.0, last as f64);
-        let i = (u.floor() as usize).min(last.saturating_sub(1));
-        (i, (u - i as f64).clamp(0.0, 1.0))
+        self.speeds.locate(v)
     }
 }
 
@@ -844,13 +845,12 @@ impl KalmanDesign {
         let road = RoadPrior::from_settings(settings, vehicle.road_scale);
         let lag = (settings.smoother_lag_s * vehicle.sample_rate_hz).round() as usize;
         let n_grid = settings.speed_grid_points;
-        let log_v0 = settings.min_speed_mps.ln();
-        let dlog_v = (settings.max_speed_mps.ln() - log_v0) / (n_grid - 1) as f64;
+        let speeds = LogGrid::new(settings.min_speed_mps, settings.max_speed_mps, n_grid);
         let mut points = Vec::with_capacity(n_grid);
         let mut smoother = Vec::with_capacity(n_grid * (lag + 1));
         let models: Vec<DiscreteModel> = (0..n_grid)
             .map(|i| {
-                let v = (log_v0 + dlog_v * i as f64).exp();
+                let v = speeds.point(i);
                 DiscreteModel::new(&vehicle.quarter_car, &noise, &road, v, dt)
             })
             .collect();
@@ -885,7 +885,7 @@ impl KalmanDesign {
             let dmu = (mu1 - mu0) / (n - 1) as f64;
             let mut phi = Vec::with_capacity(n_grid * n);
             for i in 0..n_grid {
-                let v = (log_v0 + dlog_v * i as f64).exp();
+                let v = speeds.point(i);
                 for j in 0..n {
                     let m = 1.0 / (mu0 + dmu * j as f64);
                     phi.push(transition_at_mass(p, &road, m, v, dt).0);
@@ -911,8 +911,7 @@ impl KalmanDesign {
             (None, None)
         };
         let mut design = KalmanDesign {
-            log_v0,
-            dlog_v,
+            speeds,
             points,
             smoother,
             lag,
@@ -952,21 +951,27 @@ impl KalmanDesign {
         const POINTS: usize = 16;
         let (i, w) = self.locate(v_mps);
         let fs = self.sample_rate_hz;
-        let share_at = |gi: usize| -> f64 {
-            let (mut num, mut den) = (0.0, 0.0);
-            for j in 0..POINTS {
-                let n = lo * (hi / lo).powf((j as f64 + 0.5) / POINTS as f64);
-                let f = n * v_mps.abs();
-                if !(f > 0.0 && f < 0.5 * fs) {
-                    continue;
-                }
-                // Log-spaced points: n⁻² dn = n⁻¹ d(ln n).
-                num += self.road_transfer_power(gi, f) / n;
-                den += 1.0 / n;
+        // Per grid speed around v: Σ |T|²/n and Σ 1/n (log-spaced points: n⁻² dn = n⁻¹ d ln n).
+        let (mut num, mut den) = ([0.0; 2], 0.0);
+        for j in 0..POINTS {
+            let n = lo * (hi / lo).powf((j as f64 + 0.5) / POINTS as f64);
+            let f = n * v_mps.abs();
+            if !(f > 0.0 && f < 0.5 * fs) {
+                continue;
             }
-            if den > 0.0 { num / den } else { 1.0 }
-        };
-        let share = share_at(i) * (1.0 - w) + share_at(i + 1) * w;
+            // The car's response is the same for both grid speeds: solved once.
+            let sensors = self.road_to_sensors(f);
+            for (side, gi) in [i, i + 1].into_iter().enumerate() {
+                let power = sensors
+                    .as_ref()
+                    .and_then(|y| self.estimate_power(gi, f, y))
+                    .unwrap_or(1.0);
+                num[side] += power / n;
+            }
+            den += 1.0 / n;
+        }
+        let share_at = |side: usize| if den > 0.0 { num[side] / den } else { 1.0 };
+        let share = share_at(0) * (1.0 - w) + share_at(1) * w;
         if share.is_finite() && share > 0.0 {
             share
         } else {
@@ -974,39 +979,40 @@ impl KalmanDesign {
         }
     }
 
-    /// |T(f)|² of [`KalmanDesign::road_power_share`] at grid speed `gi`, frequency `f_hz`.
-    fn road_transfer_power(&self, gi: usize, f_hz: f64) -> f64 {
-        type Cx = nalgebra::Complex<f64>;
-        let real = |x: f64| Cx::new(x, 0.0);
+    /// The three sensors' response to a unit road height at `f_hz`: the first four states of
+    /// the model driven by the road through the tyre (the road states' column of A), seen
+    /// through H. `None` where the car's matrix is singular.
+    fn road_to_sensors(&self, f_hz: f64) -> Option<SVector<Complex, N_MEAS>> {
+        let real = |x: f64| Complex::new(x, 0.0);
         let omega = std::f64::consts::TAU * f_hz;
-        // The car's response to the road height: the first four states of the model, driven by
-        // the road through the tyre (the road states' column of A), seen through H.
         let (a, _, h, _) = continuous(&self.quarter_car, 0.0, 0.0);
-        let a_car = SMatrix::<Cx, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
-        let b_road = SVector::<Cx, 4>::from_fn(|r, _| real(a[(r, ROAD_LO)]));
-        let Some(inv_car) =
-            (SMatrix::<Cx, 4, 4>::identity() * Cx::new(0.0, omega) - a_car).try_inverse()
-        else {
-            return 1.0;
-        };
+        let a_car = SMatrix::<Complex, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
+        let b_road = SVector::<Complex, 4>::from_fn(|r, _| real(a[(r, ROAD_LO)]));
+        let inv_car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
+            .try_inverse()?;
         let car = inv_car * b_road;
-        let y = SVector::<Cx, N_MEAS>::from_fn(|r, _| {
+        Some(SVector::<Complex, N_MEAS>::from_fn(|r, _| {
             (0..4).fold(real(h[(r, ROAD_LO)]), |acc, c| {
                 acc + real(h[(r, c)]) * car[c]
             })
-        });
+        }))
+    }
+
+    /// |E(e^{jωT}) y|² of [`KalmanDesign::road_power_share`]: the road estimate's power for the
+    /// sensor signals `y` at `f_hz`, through the filter and smoother of grid speed `gi`.
+    fn estimate_power(&self, gi: usize, f_hz: f64, y: &SVector<Complex, N_MEAS>) -> Option<f64> {
+        let real = |x: f64| Complex::new(x, 0.0);
+        let omega = std::f64::consts::TAU * f_hz;
         // The filter: x⁻ₖ₊₁ = Φ(I − K H) x⁻ₖ + Φ K yₖ, νₖ = yₖ − H x⁻ₖ; the estimate of sample
         // k is its predicted road plus Σᵢ gᵢ νₖ₊ᵢ.
         let point = &self.points[gi];
         let phi = point.phi.map(real);
         let k = point.k.map(real);
         let hc = self.h.map(real);
-        let z = Cx::new(0.0, omega / self.sample_rate_hz).exp();
-        let closed = phi * (SMatrix::<Cx, N_STATES, N_STATES>::identity() - k * hc);
-        let Some(inv) = (SMatrix::<Cx, N_STATES, N_STATES>::identity() * z - closed).try_inverse()
-        else {
-            return 1.0;
-        };
+        let z = Complex::new(0.0, omega / self.sample_rate_hz).exp();
+        let closed = phi * (SMatrix::<Complex, N_STATES, N_STATES>::identity() - k * hc);
+        let inv =
+            (SMatrix::<Complex, N_STATES, N_STATES>::identity() * z - closed).try_inverse()?;
         let predicted = inv * phi * k * y;
         let innovation = y - hc * predicted;
         let len = self.lag + 1;
@@ -1019,7 +1025,7 @@ impl KalmanDesign {
                 * advance;
             advance *= z;
         }
-        estimate.norm_sqr()
+        Some(estimate.norm_sqr())
     }
 
     /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in the
@@ -1712,7 +1718,7 @@ mod tests {
                 let phi = at(gi) * (1.0 - w) + at(gi + 1) * w;
                 // Reference at the grid speed's exact value (speed interpolation is the
                 // design's own, unchanged approximation).
-                let vg = (obs.design.log_v0 + obs.design.dlog_v * gi as f64).exp();
+                let vg = obs.design.speeds.point(gi);
                 let (phi_ref, g0, g1) = transition_at_mass(&v.quarter_car, &road, m, vg, 0.005);
                 let phi_g = at(gi);
                 let rel = (phi_g - phi_ref).norm() / (phi_ref - Mat5::identity()).norm();
