@@ -6,7 +6,7 @@
 //!     [--quick] [--seeds N] [--cars sedan,suv,compact,inove] [--conditions urban,highway,...]
 //!     [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--first-seed N]
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
-//!     [--by-distance] [--by-change]
+//!     [--by-distance] [--by-change] [--true-road]
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
@@ -48,7 +48,7 @@ use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self
 use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
-use roadprof_estimator::pipeline::Estimate;
+use roadprof_estimator::pipeline::{ClassifierInput, Estimate, RoadOutput, Roughness};
 use roadprof_estimator::sim::road_ifft::{
     EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
     random_speed_profile,
@@ -618,6 +618,58 @@ fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Est
     Ok(est)
 }
 
+/// The default classifier on the drive's true road (`--true-road`), without the observer and
+/// its correction: one estimate per sample, as [`run_pipeline`] gives.
+fn classify_true_road(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Estimate>> {
+    let defaults = MethodSettings::default();
+    let design = methods::ClassifierDesign::for_observer(
+        methods::ClassifierMethod::default(),
+        vehicle,
+        METHOD_SETTINGS.get().unwrap_or(&defaults),
+        None,
+    )
+    .map_err(|e| e.to_string())?;
+    let mut cls = design.classifier();
+    let mut est = Vec::with_capacity(samples.len());
+    let mut next = 0;
+    let mut emit = |r: Roughness, next: &mut usize| {
+        let s = &samples[*next];
+        est.push(Estimate {
+            t_s: s.m.t_s,
+            v_mps: s.m.v_mps,
+            road: RoadOutput::default(),
+            roughness: r,
+            m_s_kg: 0.0,
+            adaptation_resets: 0,
+        });
+        *next += 1;
+    };
+    for s in samples {
+        let z = s
+            .z_r_true_m
+            .ok_or("--true-road: a sample without the true road")?;
+        let input = ClassifierInput {
+            t_s: s.m.t_s,
+            v_mps: s.m.v_mps,
+            road: RoadOutput {
+                z_r_hat_m: z,
+                valid: true,
+            },
+        };
+        if let Some(r) = cls.step(&input) {
+            emit(r, &mut next);
+        }
+    }
+    cls.finish(&mut |r| emit(r, &mut next));
+    if next != samples.len() {
+        return Err(format!(
+            "classifier gave {next} estimates for {} samples",
+            samples.len()
+        ));
+    }
+    Ok(est)
+}
+
 fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
     let scored = ScoredSample::pair(&drive.samples, est);
     let ev = evaluate(&scored, None, &EvaluationOptions::default());
@@ -890,6 +942,9 @@ struct Args {
     /// `--by-change`: print the misclassified share by signed distance to the nearest class
     /// change, up and down steps apart, and far from changes by speed.
     by_change: bool,
+    /// `--true-road`: the classifier reads the true road instead of the observer's estimate
+    /// (what the classifier alone can do; the difference is the observer's cost).
+    true_road: bool,
     cars: Vec<String>,
     conditions: Option<Vec<String>>,
     duration_s: Option<f64>,
@@ -908,6 +963,7 @@ fn parse_args() -> Res<Args> {
         first_seed: 1,
         by_distance: false,
         by_change: false,
+        true_road: false,
         cars: PRESET_NAMES.iter().map(|s| s.to_string()).collect(),
         conditions: None,
         duration_s: None,
@@ -935,6 +991,7 @@ fn parse_args() -> Res<Args> {
             }
             "--by-distance" => a.by_distance = true,
             "--by-change" => a.by_change = true,
+            "--true-road" => a.true_road = true,
             "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
             "--spatial" => {
                 // KEY=VALUE on the spatial classifier's settings (a JSON value), e.g.
@@ -975,7 +1032,7 @@ fn parse_args() -> Res<Args> {
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
                      [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M] \
-                     [--first-seed N] [--spatial KEY=VALUE] [--by-distance] [--by-change]"
+                     [--first-seed N] [--spatial KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
@@ -1120,7 +1177,11 @@ fn real_main() -> Res<()> {
             .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;
         let mut v = vehicle.clone();
         v.sample_rate_hz = drive.sample_rate_hz;
-        let est = run_pipeline(&v, &drive.samples)?;
+        let est = if args.true_road {
+            classify_true_road(&v, &drive.samples)?
+        } else {
+            run_pipeline(&v, &drive.samples)?
+        };
         let t = score(&p, &drive, &est);
         if let Ok(mut g) = tallies[i].lock() {
             *g = t;
