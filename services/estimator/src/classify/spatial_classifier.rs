@@ -762,6 +762,8 @@ struct ChangeScan {
     n: usize,
     /// Waviness index the block levels are taken at.
     wi: usize,
+    /// K ln Ḡ over every block searched.
+    full: f64,
     next_j: usize,
     best: f64,
     best_j: usize,
@@ -1352,7 +1354,12 @@ impl SpatialClassifier {
                     self.block_work.phase = Phase::Waviness(fit);
                 }
                 Phase::Waviness(fit) => {
-                    self.block_work.wi = self.waviness_of(&self.block_work.pooled);
+                    // The segment's index at the previous block (the old one is segments[1]).
+                    let near = match fit {
+                        Fit::Current => self.segments[0].wi,
+                        Fit::Old => self.segments[1].wi,
+                    };
+                    self.block_work.wi = self.waviness_of(&self.block_work.pooled, near);
                     self.block_work.phase = Phase::Level(fit);
                 }
                 Phase::Level(Fit::Old) => {
@@ -1503,8 +1510,9 @@ impl SpatialClassifier {
     }
 
     /// Maximum a-posteriori waviness index of pooled statistics: the profile Gamma
-    /// log-likelihood ℓ(w) = −K ln Ĝ(w) − Σ K_b ln C_b(w) plus the prior around w = 2.
-    fn fit_waviness(&self, p: &Pooled) -> usize {
+    /// log-likelihood ℓ(w) = −K ln Ĝ(w) − Σ K_b ln C_b(w) plus the prior around w = 2. The
+    /// search starts from `near`, the index the same segment had at the previous block.
+    fn fit_waviness(&self, p: &Pooled, near: usize) -> usize {
         let sd = self.design.settings.waviness_prior_sd;
         let i2 = w2_index();
         let k: f64 = p.k.iter().take(self.design.n_oct).sum();
@@ -1531,9 +1539,33 @@ impl SpatialClassifier {
             let dw = w_of(wi) - WAVINESS;
             -k * t.ln() - kl - 0.5 * dw * dw * inv_var
         };
-        // Coarse to fine: every W_COARSE-th grid value, then the neighbours of the best. The
-        // posterior is close to concave in w (each octave's ln C_b is nearly linear in w), so
-        // this finds the grid maximum with 49 evaluations instead of 201 (a logarithm each).
+        // The posterior is close to concave in w (each octave's ln C_b is nearly linear in w):
+        // uphill from the previous block's index, which one block moves by a step or two, finds
+        // the grid maximum in a few evaluations (a logarithm each). Where the start is not
+        // finite, coarse to fine: every W_COARSE-th grid value, then the best's neighbours.
+        let near = near.min(N_W - 1);
+        let mut at = log_posterior(near);
+        if at > f64::NEG_INFINITY {
+            let mut i = near;
+            let up = |i: usize| (i + 1 < N_W).then(|| log_posterior(i + 1));
+            let down = |i: usize| (i > 0).then(|| log_posterior(i - 1));
+            match (up(i), down(i)) {
+                (Some(u), _) if u > at => {
+                    (i, at) = (i + 1, u);
+                    while let Some(u) = up(i).filter(|&u| u > at) {
+                        (i, at) = (i + 1, u);
+                    }
+                }
+                (_, Some(d)) if d >= at => {
+                    (i, at) = (i - 1, d);
+                    while let Some(d) = down(i).filter(|&d| d >= at) {
+                        (i, at) = (i - 1, d);
+                    }
+                }
+                _ => {}
+            }
+            return i;
+        }
         let (mut best, mut best_i) = (f64::NEG_INFINITY, i2);
         let consider = |wi: usize, best: &mut f64, best_i: &mut usize| {
             let ll = log_posterior(wi);
@@ -1565,12 +1597,13 @@ impl SpatialClassifier {
         self.pool(w_from, end, x0)
     }
 
-    /// The waviness index fitted on `pooled` (w = 2 in Welch mode); the second part.
-    fn waviness_of(&self, pooled: &Pooled) -> usize {
+    /// The waviness index fitted on `pooled` (w = 2 in Welch mode), searched from `near`; the
+    /// second part.
+    fn waviness_of(&self, pooled: &Pooled, near: usize) -> usize {
         if self.design.settings.mode == SpatialMode::Welch {
             return w2_index();
         }
-        self.fit_waviness(pooled)
+        self.fit_waviness(pooled, near)
     }
 
     /// The (level, waviness, octaves) fit of the segment whose blocks are [start, end), starting
@@ -1648,6 +1681,7 @@ impl SpatialClassifier {
             start,
             n,
             wi,
+            full: k_ln_g(k_all, y_all / k_all),
             next_j: 1,
             ..ChangeScan::default()
         };
@@ -1687,16 +1721,18 @@ impl SpatialClassifier {
             }
             // The direction from every block: choosing the lower of the two levels after the
             // split would test the more extreme of two statistics (more false changes).
+            let mut full = sc.full;
             if k2 > 1e-12 && k2_settled > 1e-12 && y2 / k2 < y1 / k1 {
                 k2 = k2_settled;
                 y2 = y2_settled;
+                let k = k1 + k2;
+                full = k_ln_g(k, (y1 + y2) / k);
             }
             if k2 <= 1e-12 {
                 continue;
             }
             let (g1, g2) = (y1 / k1, y2 / k2);
-            let k = k1 + k2;
-            let lr = 2.0 * (k_ln_g(k, (y1 + y2) / k) - k_ln_g(k1, g1) - k_ln_g(k2, g2));
+            let lr = 2.0 * (full - k_ln_g(k1, g1) - k_ln_g(k2, g2));
             if lr > sc.best {
                 sc.best = lr;
                 sc.best_j = j;
