@@ -204,8 +204,10 @@ pub struct SpatialClassifierSettings {
     pub event_band_lo_cycles_per_m: f64,
     /// Tolerated false event reports per km of road without events (default 0.5).
     pub event_false_per_km: f64,
-    /// Longest run of outlying blocks that is still a short event, m (default 2; a longer run is
-    /// a change of road). Also the delay a detected change to a much rougher road can take.
+    /// Longest run of outlying blocks that is still a short event, m (default 3; a longer run is
+    /// a change of road). Also the delay a detected change to a much rougher road can take. The
+    /// realworld_suite example measured 2 and 1 against 3: +0.03 / +0.1 points at class
+    /// centres, but the samples over potholes fell from 94.7 % to 90.6 / 73.9 %.
     pub event_max_m: f64,
     /// Geometric scale of the roads relative to full size (0.2 for a 1:5 rig; default 1). Taken
     /// from the vehicle file, so not read from settings files.
