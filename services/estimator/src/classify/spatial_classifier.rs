@@ -423,6 +423,8 @@ const WORK_SLACK: usize = 2;
 const EVENT_MIN_BLOCKS: usize = 5;
 /// Settling length of an octave's filter, in its longest wavelengths.
 const SETTLE_WAVELENGTHS: f64 = 2.0;
+/// Splits of the change test scanned per unit of block work (see `work`).
+const SCAN_CHUNK: usize = 20;
 /// Wavelengths of an octave's lower edge after a step down over which the change test leaves
 /// the octave out (see `change_test_scan`).
 const CHANGE_RING_WAVELENGTHS: f64 = 1.0;
@@ -774,11 +776,13 @@ struct ChangeScan {
 }
 
 /// Running totals of the change test over the blocks before a split: per octave, Σ κ and
-/// Σ κ·E/C(w).
+/// Σ κ·E/C(w), and both over every octave.
 #[derive(Debug, Clone, Copy, Default)]
 struct ChangePrefix {
     k: [f64; MAX_OCT],
     y: [f64; MAX_OCT],
+    k_all: f64,
+    y_all: f64,
 }
 
 /// K ln G of the change test's likelihood (0 for an empty side).
@@ -1337,18 +1341,21 @@ impl SpatialClassifier {
                     if self.design.settings.mode == SpatialMode::SlopeEnergy
                         && self.change_test_begin()
                     {
-                        // Half of the splits now, the rest in the next unit.
-                        let half = 1 + self.block_work.scan.n / 2;
-                        self.change_test_scan(half);
+                        // The first splits now, the rest a chunk per unit.
+                        self.change_test_scan(1 + SCAN_CHUNK);
                         self.block_work.phase = Phase::DetectRest;
                     }
                 }
                 Phase::DetectRest => {
-                    let n = self.block_work.scan.n;
-                    self.change_test_scan(n);
-                    let changed = self.change_test_decide();
-                    self.block_work.phase =
-                        Phase::Pool(if changed { Fit::Old } else { Fit::Current });
+                    let sc = &self.block_work.scan;
+                    if sc.next_j < sc.n {
+                        self.change_test_scan(sc.next_j + SCAN_CHUNK);
+                    }
+                    if self.block_work.scan.next_j >= self.block_work.scan.n {
+                        let changed = self.change_test_decide();
+                        self.block_work.phase =
+                            Phase::Pool(if changed { Fit::Old } else { Fit::Current });
+                    }
                 }
                 Phase::Pool(fit) => {
                     let (start, end, x0) = self.fit_range(fit);
@@ -1668,14 +1675,16 @@ impl SpatialClassifier {
             for (o, oct) in self.design.octaves.iter().enumerate().take(n_oct) {
                 if b.mask & (1 << o) != 0 {
                     let kb = oct.kappa_per_m * b.len_m;
+                    let yb = kb * b.e[o] * oct.inv_gain[wi];
                     acc.k[o] += kb;
-                    acc.y[o] += kb * b.e[o] * oct.inv_gain[wi];
+                    acc.y[o] += yb;
+                    acc.k_all += kb;
+                    acc.y_all += yb;
                 }
             }
             self.change_prefix[i + 1] = acc;
         }
-        let k_all: f64 = acc.k.iter().take(n_oct).sum();
-        let y_all: f64 = acc.y.iter().take(n_oct).sum();
+        let (k_all, y_all) = (acc.k_all, acc.y_all);
         if !(k_all > 0.0 && y_all > 0.0 && y_all.is_finite()) {
             return false;
         }
@@ -1706,29 +1715,29 @@ impl SpatialClassifier {
         let last = self.change_prefix[n];
         for j in sc.next_j..j_end.min(n) {
             let before = &self.change_prefix[j];
-            let (mut k1, mut y1) = (0.0, 0.0);
-            // After the split: every block, and without the ringing ones.
-            let (mut k2, mut y2, mut k2_settled, mut y2_settled) = (0.0, 0.0, 0.0, 0.0);
-            for o in 0..n_oct {
-                let settled = &self.change_prefix[(j + self.design.change_skip[o]).min(n)];
-                k1 += before.k[o];
-                y1 += before.y[o];
-                k2 += last.k[o] - before.k[o];
-                y2 += last.y[o] - before.y[o];
-                k2_settled += last.k[o] - settled.k[o];
-                y2_settled += last.y[o] - settled.y[o];
-            }
+            let (k1, y1) = (before.k_all, before.y_all);
+            // After the split: every block.
+            let (mut k2, mut y2) = (last.k_all - k1, last.y_all - y1);
             if k1 <= 1e-12 {
                 continue;
             }
             // The direction from every block: choosing the lower of the two levels after the
-            // split would test the more extreme of two statistics (more false changes).
+            // split would test the more extreme of two statistics (more false changes). A step
+            // down then leaves the ringing blocks out.
             let mut full = sc.full;
-            if k2 > 1e-12 && k2_settled > 1e-12 && y2 / k2 < y1 / k1 {
-                k2 = k2_settled;
-                y2 = y2_settled;
-                let k = k1 + k2;
-                full = k_ln_g(k, (y1 + y2) / k);
+            if k2 > 1e-12 && y2 / k2 < y1 / k1 {
+                let (mut k2_settled, mut y2_settled) = (0.0, 0.0);
+                for o in 0..n_oct {
+                    let settled = &self.change_prefix[(j + self.design.change_skip[o]).min(n)];
+                    k2_settled += last.k[o] - settled.k[o];
+                    y2_settled += last.y[o] - settled.y[o];
+                }
+                if k2_settled > 1e-12 {
+                    k2 = k2_settled;
+                    y2 = y2_settled;
+                    let k = k1 + k2;
+                    full = k_ln_g(k, (y1 + y2) / k);
+                }
             }
             if k2 <= 1e-12 {
                 continue;
