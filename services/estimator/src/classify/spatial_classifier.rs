@@ -738,6 +738,8 @@ struct BlockWork {
     /// The statistics pooled, and the waviness index fitted, in the previous unit.
     pooled: Pooled,
     wi: usize,
+    /// The blocks [from, to) and start distance the second half of the pooling covers.
+    pool_rest: (usize, usize, f64),
 }
 
 impl Default for BlockWork {
@@ -753,6 +755,7 @@ impl Default for BlockWork {
             old: (0, 0, 0.0),
             scan: ChangeScan::default(),
             pooled: Pooled::default(),
+            pool_rest: (0, 0, 0.0),
             wi: w2_index(),
         }
     }
@@ -802,13 +805,15 @@ enum Screen {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
     Idle,
-    /// Stored; the change test is next (its first half of the splits).
+    /// Stored; the change test is next (its sums over the blocks searched).
     Detect,
-    /// The change test's other half and its decision.
+    /// The change test's splits, a chunk per unit, then its decision.
     DetectRest,
     /// A segment's fit: the statistics its waviness is fitted on, the waviness, the level.
     /// After a change the old segment's final fit comes first, then the current one's.
     Pool(Fit),
+    /// The second half of the blocks the waviness is fitted on.
+    PoolRest(Fit),
     Waviness(Fit),
     Level(Fit),
 }
@@ -1341,8 +1346,8 @@ impl SpatialClassifier {
                     if self.design.settings.mode == SpatialMode::SlopeEnergy
                         && self.change_test_begin()
                     {
-                        // The first splits now, the rest a chunk per unit.
-                        self.change_test_scan(1 + SCAN_CHUNK);
+                        // The splits a chunk per unit from the next one on: this unit comes
+                        // in the step that closed the block.
                         self.block_work.phase = Phase::DetectRest;
                     }
                 }
@@ -1359,7 +1364,21 @@ impl SpatialClassifier {
                 }
                 Phase::Pool(fit) => {
                     let (start, end, x0) = self.fit_range(fit);
-                    self.block_work.pooled = self.pool_for_waviness(start, end, x0);
+                    // The waviness window (up to 200 blocks) in two units: the worst one.
+                    let from = self.waviness_window_start(start, end);
+                    let mid = from + (end - from) / 2;
+                    self.block_work.pooled = self.pool(from, mid, x0);
+                    self.block_work.pool_rest = (mid, end, x0);
+                    self.block_work.phase = Phase::PoolRest(fit);
+                }
+                Phase::PoolRest(fit) => {
+                    let (from, to, x0) = self.block_work.pool_rest;
+                    let rest = self.pool(from, to, x0);
+                    let p = &mut self.block_work.pooled;
+                    for o in 0..MAX_OCT {
+                        p.k[o] += rest.k[o];
+                        p.t[o] += rest.t[o];
+                    }
                     self.block_work.phase = Phase::Waviness(fit);
                 }
                 Phase::Waviness(fit) => {
@@ -1370,6 +1389,8 @@ impl SpatialClassifier {
                     };
                     self.block_work.wi = self.waviness_of(&self.block_work.pooled, near);
                     self.block_work.phase = Phase::Level(fit);
+                    // The climb takes a few evaluations (≈ 130 ns): the level shares its unit.
+                    continue;
                 }
                 Phase::Level(Fit::Old) => {
                     let (start, end, x0) = self.block_work.old;
@@ -1598,12 +1619,11 @@ impl SpatialClassifier {
         best_i
     }
 
-    /// The statistics the waviness of the segment whose blocks are [start, end), starting at
-    /// distance `x0`, is fitted on (the last `waviness_window_m` of it); the first part of a
+    /// The first block the waviness of the segment whose blocks are [start, end) is fitted on
+    /// (the last `waviness_window_m` of it); pooling from there is the first part of a
     /// segment's fit.
-    fn pool_for_waviness(&self, start: usize, end: usize, x0: f64) -> Pooled {
-        let w_from = end.saturating_sub(self.design.w_blocks).max(start);
-        self.pool(w_from, end, x0)
+    fn waviness_window_start(&self, start: usize, end: usize) -> usize {
+        end.saturating_sub(self.design.w_blocks).max(start)
     }
 
     /// The waviness index fitted on `pooled` (w = 2 in Welch mode), searched from `near`; the
