@@ -1044,6 +1044,45 @@ pub struct EstimateWriter<W: Write> {
     line: String,
     with_corner: bool,
     with_preview: bool,
+    /// The last text of the columns that often repeat their value from row to row (the
+    /// segment's amplitude, level and waviness, the speed, the observer's mass).
+    repeats: [LastNumber; REPEATING_COLUMNS],
+}
+
+/// Columns of an estimate row kept in [`EstimateWriter`]'s repeat cache.
+const REPEATING_COLUMNS: usize = 5;
+
+/// The last finite number a column wrote and its text: a repeated value is copied, not
+/// formatted again (formatting was 14 % of a replay's CPU, and on a stable stretch the level,
+/// amplitude and waviness repeat on every row).
+#[derive(Debug, Clone)]
+struct LastNumber {
+    bits: u64,
+    text: String,
+}
+
+impl LastNumber {
+    fn new() -> Self {
+        LastNumber {
+            // A NaN's bits: no finite value matches before the first one is written.
+            bits: f64::NAN.to_bits(),
+            text: String::with_capacity(32),
+        }
+    }
+
+    /// Appends `v` to `line` as [`push_number`] does.
+    fn push(&mut self, line: &mut String, buf: &mut Numbers, v: f64) {
+        if !v.is_finite() {
+            push_number(line, buf, v);
+            return;
+        }
+        if v.to_bits() != self.bits {
+            self.bits = v.to_bits();
+            self.text.clear();
+            self.text.push_str(buf.format_finite(v));
+        }
+        line.push_str(&self.text);
+    }
 }
 
 impl<W: Write> EstimateWriter<W> {
@@ -1086,6 +1125,7 @@ impl<W: Write> EstimateWriter<W> {
             line: String::with_capacity(256),
             with_corner,
             with_preview,
+            repeats: std::array::from_fn(|_| LastNumber::new()),
         })
     }
 
@@ -1131,39 +1171,33 @@ impl<W: Write> EstimateWriter<W> {
 
     fn push_row(&mut self, e: &Estimate) {
         let r = &e.roughness;
-        for (i, v) in [
-            e.t_s,
-            e.road.z_r_hat_m,
-            r.freq_hz,
-            r.amplitude_m,
-            r.gd_n0_m3,
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            if i > 0 {
-                self.line.push(',');
-            }
-            push_number(&mut self.line, &mut self.buf, v);
+        let [amplitude, level, speed, waviness, mass] = &mut self.repeats;
+        let (line, buf) = (&mut self.line, &mut self.buf);
+        for v in [e.t_s, e.road.z_r_hat_m, r.freq_hz] {
+            push_number(line, buf, v);
+            line.push(',');
         }
-        self.line.push(',');
-        self.line.push(class_letter(r.class));
-        self.line.push(',');
-        push_number(&mut self.line, &mut self.buf, e.v_mps);
-        self.line.push(',');
-        push_number(&mut self.line, &mut self.buf, r.psd_m2_per_hz);
-        self.line.push(',');
-        self.line.push(if e.road.valid { '1' } else { '0' });
-        self.line.push(',');
-        push_number(&mut self.line, &mut self.buf, r.waviness);
-        self.line.push(',');
+        amplitude.push(line, buf, r.amplitude_m);
+        line.push(',');
+        level.push(line, buf, r.gd_n0_m3);
+        line.push(',');
+        line.push(class_letter(r.class));
+        line.push(',');
+        speed.push(line, buf, e.v_mps);
+        line.push(',');
+        push_number(line, buf, r.psd_m2_per_hz);
+        line.push(',');
+        line.push(if e.road.valid { '1' } else { '0' });
+        line.push(',');
+        waviness.push(line, buf, r.waviness);
+        line.push(',');
         if let Some(ev) = &r.event {
-            push_event(&mut self.line, &mut self.buf, ev);
+            push_event(line, buf, ev);
         }
         // The observer model's sprung mass (0 = the observer has none), kept last.
-        self.line.push(',');
-        push_number(&mut self.line, &mut self.buf, e.m_s_kg);
-        self.line.push('\n');
+        line.push(',');
+        mass.push(line, buf, e.m_s_kg);
+        line.push('\n');
     }
 
     /// Flushes the inner writer.
@@ -1334,6 +1368,39 @@ mod tests {
         for line in &lines {
             split_fields(line.as_bytes(), &mut spans);
             assert_eq!(spans, simple(line), "{line:?}");
+        }
+    }
+
+    #[test]
+    fn repeated_values_are_written_as_fresh_ones() {
+        // The repeat cache copies a column's last text: every row must read as if each number
+        // had been formatted on its own, whether the value repeats, changes or is not finite.
+        let mut w = EstimateWriter::new(Vec::new()).unwrap();
+        let values = [1.5e-5, 1.5e-5, 2.25e-4, f64::NAN, 2.25e-4, 0.0, -0.0, 1e22];
+        for (k, &v) in values.iter().enumerate() {
+            let e = Estimate {
+                t_s: k as f64,
+                v_mps: v,
+                m_s_kg: v,
+                roughness: Roughness {
+                    amplitude_m: v,
+                    gd_n0_m3: v,
+                    waviness: v,
+                    ..Roughness::default()
+                },
+                ..Estimate::default()
+            };
+            w.write(&e).unwrap();
+        }
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let mut n = Numbers::new();
+        for (line, &v) in text.lines().skip(1).zip(&values) {
+            let mut expected = String::new();
+            push_number(&mut expected, &mut n, v);
+            let f: Vec<&str> = line.split(',').collect();
+            for col in [3, 4, 6, 9, 11] {
+                assert_eq!(f[col], expected, "column {col} of {line}");
+            }
         }
     }
 
