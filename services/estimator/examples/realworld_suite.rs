@@ -48,7 +48,7 @@ use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self
 use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
-use roadprof_estimator::pipeline::{ClassifierInput, Estimate, RoadOutput, Roughness};
+use roadprof_estimator::pipeline::{AlignedRoad, ClassifierStage, Estimate, RoadOutput};
 use roadprof_estimator::sim::road_ifft::{
     EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
     random_speed_profile,
@@ -622,48 +622,34 @@ fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Est
 /// its correction: one estimate per sample, as [`run_pipeline`] gives.
 fn classify_true_road(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Estimate>> {
     let defaults = MethodSettings::default();
-    let design = methods::ClassifierDesign::for_observer(
+    let design = methods::ClassifierDesign::new(
         methods::ClassifierMethod::default(),
         vehicle,
         METHOD_SETTINGS.get().unwrap_or(&defaults),
-        None,
     )
     .map_err(|e| e.to_string())?;
-    let mut cls = design.classifier();
+    let mut stage = ClassifierStage::new(design.classifier());
     let mut est = Vec::with_capacity(samples.len());
-    let mut next = 0;
-    let mut emit = |r: Roughness, next: &mut usize| {
-        let s = &samples[*next];
-        est.push(Estimate {
-            t_s: s.m.t_s,
-            v_mps: s.m.v_mps,
-            road: RoadOutput::default(),
-            roughness: r,
-            m_s_kg: 0.0,
-            adaptation_resets: 0,
-        });
-        *next += 1;
-    };
     for s in samples {
         let z = s
             .z_r_true_m
             .ok_or("--true-road: a sample without the true road")?;
-        let input = ClassifierInput {
+        let input = AlignedRoad {
             t_s: s.m.t_s,
             v_mps: s.m.v_mps,
             road: RoadOutput {
                 z_r_hat_m: z,
                 valid: true,
             },
+            ..AlignedRoad::default()
         };
-        if let Some(r) = cls.step(&input) {
-            emit(r, &mut next);
-        }
+        est.extend(stage.push(&input));
     }
-    cls.finish(&mut |r| emit(r, &mut next));
-    if next != samples.len() {
+    stage.finish(&mut |e| est.push(e));
+    if est.len() != samples.len() {
         return Err(format!(
-            "classifier gave {next} estimates for {} samples",
+            "classifier gave {} estimates for {} samples",
+            est.len(),
             samples.len()
         ));
     }
