@@ -42,7 +42,8 @@
 //! # Gains
 //! Steady-state gains are computed at construction on a log-spaced speed grid by solving the
 //! discrete algebraic Riccati equation with the structure-preserving doubling algorithm
-//! ([`solve_filter_dare`]); per sample the gains of the two neighbouring grid speeds are
+//! ([`solve_filter_dare`]), in coordinates where the suspension and tyre deflections are states
+//! of their own (the absolute heights share a large, poorly known common part); per sample the gains of the two neighbouring grid speeds are
 //! interpolated linearly (in log speed), so the per-sample path is a few small fixed-size
 //! matrix-vector products and never allocates.
 //!
@@ -623,11 +624,46 @@ impl KalmanDesign {
     }
 }
 
-/// Steady-state gain, prior covariance and innovation covariance of one discrete model.
+/// The state coordinates the Riccati equation is solved in, x' = T x, and T⁻¹: the suspension
+/// deflection z_s − z_us and the tyre deflection z_us − (z_lo + z_hi) in place of the body and
+/// wheel heights (the velocities and road states stay).
+///
+/// Why: the car's absolute height is pinned only by the long-wavelength road prior, so P holds
+/// it as a common part of about 1e-3 m² in z_s, z_us and z_lo alike, while the sensors know the
+/// deflections to 1e-10 m² or better. In absolute heights the deflections' covariance is the
+/// difference of nearly equal large entries, and at high sample rates the doubling's rounding
+/// (relative 1e-16 of the large part) swamps it: the doubling stalled, and the Riccati iteration
+/// it fell back on took ≈ 0.5 s at 1 kHz and could still end indefinite, with a closed loop
+/// growing at some speeds. In deflections every entry has its own scale and the doubling
+/// settles in about 20 steps at every rate. T is made of ±1 and 0, so the change is exact.
+fn relative_coordinates() -> (Mat5, Mat5) {
+    let mut t = Mat5::identity();
+    t[(0, 2)] = -1.0;
+    t[(2, ROAD_LO)] = -1.0;
+    t[(2, ROAD_HI)] = -1.0;
+    // z_us = x'2 + z_lo + z_hi, z_s = x'0 + z_us.
+    let mut t_inv = Mat5::identity();
+    t_inv[(2, ROAD_LO)] = 1.0;
+    t_inv[(2, ROAD_HI)] = 1.0;
+    t_inv[(0, 2)] = 1.0;
+    t_inv[(0, ROAD_LO)] = 1.0;
+    t_inv[(0, ROAD_HI)] = 1.0;
+    (t, t_inv)
+}
+
+/// Steady-state gain, prior covariance and innovation covariance of one discrete model (the
+/// Riccati equation solved in [`relative_coordinates`]).
 fn steady_state(model: &DiscreteModel) -> Result<(Mat5, Mat53, Mat3)> {
-    let p = solve_filter_dare(&model.phi, &model.h, &model.q, &model.r)
-        .ok_or_else(|| EstimatorError::Numerical("Kalman DARE did not converge".into()))?;
-    gains(model, p)
+    let (t, t_inv) = relative_coordinates();
+    let p_relative = solve_filter_dare(
+        &(t * model.phi * t_inv),
+        &(model.h * t_inv),
+        &(t * model.q * t.transpose()),
+        &model.r,
+    )
+    .ok_or_else(|| EstimatorError::Numerical("Kalman DARE did not converge".into()))?;
+    let p = t_inv * p_relative * t_inv.transpose();
+    gains(model, (p + p.transpose()) * 0.5)
 }
 
 /// The gain and innovation covariance that follow from the prior covariance `p` (the Riccati
@@ -643,7 +679,9 @@ fn gains(model: &DiscreteModel, p: Mat5) -> Result<(Mat5, Mat53, Mat3)> {
 
 /// Riccati solutions kept from one design to the next, outside the estimator (which does no
 /// I/O): a service hands [`KalmanDesign::with_store`] one that keeps them in files, so that a
-/// restart at 1 kHz reads in a millisecond what took half a second to solve.
+/// restart reads what it would otherwise solve again (since the solve moved to
+/// [`relative_coordinates`], a few milliseconds at 1 kHz either way; the store stays for
+/// designs whose solve is slow, and it costs one small file).
 ///
 /// The key is a hash of everything the solutions depend on (every grid model's Φ, H, Q and R to
 /// the bit, and the solver's version), so a changed vehicle, rate, noise or setting misses.
@@ -656,7 +694,7 @@ pub trait SolutionStore {
 
 /// Bumped whenever [`solve_filter_dare`] changes what it returns, so stored solutions of an
 /// older solver are not used.
-const SOLVER_VERSION: &[u8] = b"roadprof kalman riccati v1";
+const SOLVER_VERSION: &[u8] = b"roadprof kalman riccati v2 relative coordinates";
 
 /// FNV-1a over the solver version and the grid models' Φ, H, Q, R bits.
 fn solutions_key(models: &[DiscreteModel]) -> u64 {
@@ -695,9 +733,9 @@ fn grid_solutions(
             .map(|(m, p)| gains(m, Mat5::from_column_slice(p)))
             .collect();
     }
-    // The Riccati solutions are independent per speed and the costly part (≈ 10 ms each at
-    // 1 kHz): solved on the machine's cores, each result kept at its speed's index, so the
-    // design is the same whatever the number of threads.
+    // The Riccati solutions are independent per speed (≈ 30 µs each at 1 kHz, more where the
+    // doubling falls back on the iteration): solved on the machine's cores, each result kept at
+    // its speed's index, so the design is the same whatever the number of threads.
     let solved: Vec<(Mat5, Mat53, Mat3)> = solve_grid(models.len(), |i| steady_state(&models[i]))
         .into_iter()
         .collect::<Result<_>>()?;
@@ -1773,12 +1811,45 @@ mod tests {
 
     #[test]
     fn builds_at_the_top_sample_rate_without_sensor_noise() {
-        // 1 kHz with only the noise floors is the stiffest case (the doubling stalls on
-        // rounding; the refined solution must still be accepted).
+        // 1 kHz with only the noise floors is the stiffest case (in absolute heights the
+        // doubling stalled on rounding there).
         let mut v = VehicleConfig::preset("sedan").unwrap();
         v.sample_rate_hz = 1000.0;
         if let Err(e) = KalmanObserver::new(&v, &KalmanSettings::default()) {
             panic!("1 kHz: {e}");
+        }
+    }
+
+    #[test]
+    fn the_1khz_solutions_are_stabilising_at_every_grid_speed() {
+        // Quiet sensors at 1 kHz: in absolute heights the solutions came out with residuals of
+        // 1e-6, indefinite P and closed loops growing at some speeds.
+        let v = sedan();
+        let s = KalmanSettings::default();
+        let road = RoadPrior::from_settings(&s, v.road_scale);
+        let speeds = LogGrid::new(s.min_speed_mps, s.max_speed_mps, s.speed_grid_points);
+        for i in 0..s.speed_grid_points {
+            let speed = speeds.point(i);
+            let m = DiscreteModel::new(&v.quarter_car, &s.noise_floor, &road, speed, 1e-3);
+            let (p, k, _) = steady_state(&m).unwrap();
+            let residual = dare_residual(&m.phi, &m.h, &m.q, &m.r, &p).unwrap();
+            assert!(residual < 1e-9, "{speed} m/s: residual {residual:e}");
+            let eig = p.symmetric_eigenvalues();
+            assert!(
+                eig.min() > -1e-12 * eig.max(),
+                "{speed} m/s: P eigenvalues {eig:?}"
+            );
+            let closed = m.phi * (Mat5::identity() - k * m.h);
+            let radius = closed
+                .complex_eigenvalues()
+                .iter()
+                .map(|c| c.norm())
+                .fold(0.0, f64::max);
+            assert!(
+                radius < 1.0,
+                "{speed} m/s: closed-loop radius 1 + {:e}",
+                radius - 1.0
+            );
         }
     }
 
