@@ -2097,7 +2097,11 @@ impl SpatialClassifier {
     fn grid_point(&mut self, z: f64, v: f64, tainted: bool) {
         let n = self.zring.len();
         self.zring[self.zring_pos] = (self.next_grid_x, z);
-        self.zring_pos = (self.zring_pos + 1) % n;
+        self.zring_pos = if self.zring_pos + 1 == n {
+            0
+        } else {
+            self.zring_pos + 1
+        };
         let Some(zp) = self.prev_grid_z.replace(z) else {
             return;
         };
@@ -2329,14 +2333,16 @@ impl SpatialClassifier {
     /// queue holds that many (immediately with no look-ahead).
     fn pending_push(&mut self, x: f64, v: f64) -> Option<(f64, f64)> {
         let cap = self.pending.len();
-        let tail = (self.pending_head + self.pending_len) % cap;
+        // Wrapped by a compare, not a division: this runs every sample.
+        let wrap = |i: usize| if i >= cap { i - cap } else { i };
+        let tail = wrap(self.pending_head + self.pending_len);
         self.pending[tail] = (x, v);
         self.pending_len += 1;
         if self.pending_len < cap {
             return None;
         }
         let out = self.pending[self.pending_head];
-        self.pending_head = (self.pending_head + 1) % cap;
+        self.pending_head = wrap(self.pending_head + 1);
         self.pending_len -= 1;
         Some(out)
     }

@@ -801,6 +801,8 @@ pub struct KalmanObserver {
     last_nis: f64,
     /// Samples processed.
     k: u64,
+    /// `k` modulo lag + 1: this sample's slot in the rings (kept, not divided out per sample).
+    slot: usize,
     health: ObserverHealth,
     // Smoother ring buffers, length lag + 1, indexed by sample number modulo lag + 1.
     ring_prior_road: Vec<f64>,
@@ -815,7 +817,16 @@ pub struct KalmanObserver {
     adapter: Option<MassAdapter>,
     /// The model at the current sprung mass.
     cell: MassCell,
+    /// Φ at the cell's sprung mass for grid speeds `i` and `i + 1`, keyed by (i, the cell's μ
+    /// point and weight): the prediction then blends two matrices by speed, not four.
+    phi_pair: Option<((usize, usize, u64), [Mat5; 2])>,
 }
+
+/// The sprung mass reaches the model only when the adapter's estimate has moved this far
+/// (relative) from the one in use: it moves a little every sample, and each move means new Φ
+/// blends. A tenth of a percent is a tenth of what the adaptation resolves (its unbiasedness is
+/// tested to 2 %).
+const MASS_APPLY_TOLERANCE: f64 = 1e-3;
 
 /// The model's mass-dependent parts at `m_s_kg`: Γ interpolated in the table (exact without
 /// one), H and D exactly (rows of the body acceleration, linear in 1/m_s).
@@ -1090,6 +1101,7 @@ impl KalmanObserver {
         KalmanObserver {
             adapter: design.adapter.clone(),
             cell: design.calibrated,
+            phi_pair: None,
             x_post: Vec5::zeros(),
             f_prev: 0.0,
             v_prev: 0.0,
@@ -1098,6 +1110,7 @@ impl KalmanObserver {
             over_nis: 0,
             last_nis: 0.0,
             k: 0,
+            slot: 0,
             health: ObserverHealth::default(),
             ring_prior_road: vec![0.0; lag + 1],
             ring_nu: vec![[0.0; N_MEAS]; lag + 1],
@@ -1175,8 +1188,13 @@ impl KalmanObserver {
     /// (j ≤ last ≤ j + lag).
     fn output_for(&self, j: u64, last: u64) -> RoadOutput {
         let sj = (j % (self.design.lag as u64 + 1)) as usize;
+        self.output_at(sj, (last - j) as usize)
+    }
+
+    /// The smoothed output of the sample in ring slot `sj`, given the `n` innovations after it.
+    fn output_at(&self, sj: usize, n: usize) -> RoadOutput {
         RoadOutput {
-            z_r_hat_m: self.smoothed(sj, (last - j) as usize),
+            z_r_hat_m: self.smoothed(sj, n),
             valid: self.ring_valid[sj],
         }
     }
@@ -1222,13 +1240,18 @@ impl RoadObserver for KalmanObserver {
         let phi_x = match &self.design.mass {
             None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
             Some(t) => {
-                // Bilinear in (log speed, 1/m_s).
+                // Bilinear in (log speed, 1/m_s): the mass blend is kept while the speed stays
+                // between the same grid points and the mass in use does not change.
                 let (j, u, n) = (cell.j, cell.u, t.n);
-                let at = |i: usize| {
-                    (t.phi[i * n + j] * self.x_post) * (1.0 - u)
-                        + (t.phi[i * n + j + 1] * self.x_post) * u
+                let key = (gi, j, u.to_bits());
+                let pair = match &self.phi_pair {
+                    Some((k, pair)) if *k == key => pair,
+                    _ => {
+                        let at = |i: usize| t.phi[i * n + j] * (1.0 - u) + t.phi[i * n + j + 1] * u;
+                        &self.phi_pair.insert((key, [at(gi), at(gi + 1)])).1
+                    }
                 };
-                at(gi) * (1.0 - w) + at(gi + 1) * w
+                (pair[0] * self.x_post) * (1.0 - w) + (pair[1] * self.x_post) * w
             }
         };
         let x_prior = phi_x + cell.gamma0 * self.f_prev + cell.gamma1 * f;
@@ -1256,8 +1279,7 @@ impl RoadObserver for KalmanObserver {
         let x_post = x_prior + k_gain * nu;
         let diverged = !x_post.iter().all(|x| x.is_finite() && x.abs() < 1e3)
             || self.over_nis >= self.design.divergence_samples;
-        let len = self.design.lag as u64 + 1;
-        let slot = (self.k % len) as usize;
+        let slot = self.slot;
         if diverged {
             self.health.resets += 1;
             self.reset(m);
@@ -1273,7 +1295,8 @@ impl RoadObserver for KalmanObserver {
         self.ring_valid[slot] = ok && self.since_reset >= self.design.settle_samples;
         if let Some(a) = self.adapter.as_mut() {
             // The new mass applies from the next prediction on.
-            if a.update(m) {
+            let in_use = self.cell.m_s_kg;
+            if a.update(m) && (a.m_s_kg() - in_use).abs() > MASS_APPLY_TOLERANCE * in_use {
                 self.cell.set_mass(&self.design, a.m_s_kg());
             }
             self.health.adaptation_resets = a.resets();
@@ -1283,11 +1306,12 @@ impl RoadObserver for KalmanObserver {
         self.v_prev = v;
         let k = self.k;
         self.k += 1;
-        let lag = self.design.lag as u64;
-        if k < lag {
+        // The next slot is also that of sample k − lag, the one whose look-ahead is now full.
+        self.slot = if slot == self.design.lag { 0 } else { slot + 1 };
+        if k < self.design.lag as u64 {
             return None;
         }
-        Some(self.output_for(k - lag, k))
+        Some(self.output_at(self.slot, self.design.lag))
     }
 
     fn lag_samples(&self) -> usize {
@@ -1306,6 +1330,7 @@ impl RoadObserver for KalmanObserver {
         }
         // Everything is flushed; a further step starts a new lag window.
         self.k = 0;
+        self.slot = 0;
         self.started = false;
     }
 
