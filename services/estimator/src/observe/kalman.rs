@@ -794,6 +794,8 @@ pub struct KalmanObserver {
     x_post: Vec5,
     f_prev: f64,
     v_prev: f64,
+    /// Time of the previous sample, s (NaN before the first and where it had none).
+    t_prev: f64,
     started: bool,
     /// Samples since the start or last reset.
     since_reset: usize,
@@ -827,6 +829,19 @@ pub struct KalmanObserver {
 /// blends. A tenth of a percent is a tenth of what the adaptation resolves (its unbiasedness is
 /// tested to 2 %).
 const MASS_APPLY_TOLERANCE: f64 = 1e-3;
+
+/// A step in time longer than this many sample periods means samples are missing.
+const GAP_PERIODS: f64 = 1.5;
+
+/// Up to this many missing samples in a row are predicted through; after a longer gap the
+/// state starts afresh (outputs invalid while it settles, counted as a reset). Measured on a
+/// simulated urban drive (sedan, realistic noise) with rows cut out at 100 s, the largest road
+/// error in the next 60 s against 2.7 cm without a gap: one missing sample 8.1 cm stepped over,
+/// 2.6 cm predicted through; 3 to 190 missing, 12 cm to 1.7 m predicted through, 3 cm to 0.9 m
+/// restarted, 13 cm to 1.1 m stepped over. Those errors are in the absolute height and decay
+/// with the slow common mode (tens of seconds), below the classifier's band; the restart at
+/// least keeps the jump out of the class.
+const MAX_PREDICTED_GAP: u64 = 2;
 
 /// The model's mass-dependent parts at `m_s_kg`: Γ interpolated in the table (exact without
 /// one), H and D exactly (rows of the body acceleration, linear in 1/m_s).
@@ -1105,6 +1120,7 @@ impl KalmanObserver {
             x_post: Vec5::zeros(),
             f_prev: 0.0,
             v_prev: 0.0,
+            t_prev: f64::NAN,
             started: false,
             since_reset: 0,
             over_nis: 0,
@@ -1199,6 +1215,39 @@ impl KalmanObserver {
         }
     }
 
+    /// Advances the state over `n` samples that did not arrive (prediction only, the force
+    /// held), at speed `v`.
+    fn predict_through(&mut self, n: usize, v: f64) {
+        let (gi, w) = self.locate(v);
+        let cell = self.cell;
+        for _ in 0..n {
+            let phi_x = self.predicted(gi, w, &cell);
+            self.x_post = phi_x + (cell.gamma0 + cell.gamma1) * self.f_prev;
+        }
+    }
+
+    /// Φ x_post at speed cell (gi, w) and the model's sprung mass.
+    fn predicted(&mut self, gi: usize, w: f64, cell: &MassCell) -> Vec5 {
+        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
+        match &self.design.mass {
+            None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
+            Some(t) => {
+                // Bilinear in (log speed, 1/m_s): the mass blend is kept while the speed stays
+                // between the same grid points and the mass in use does not change.
+                let (j, u, n) = (cell.j, cell.u, t.n);
+                let key = (gi, j, u.to_bits());
+                let pair = match &self.phi_pair {
+                    Some((k, pair)) if *k == key => pair,
+                    _ => {
+                        let at = |i: usize| t.phi[i * n + j] * (1.0 - u) + t.phi[i * n + j + 1] * u;
+                        &self.phi_pair.insert((key, [at(gi), at(gi + 1)])).1
+                    }
+                };
+                (pair[0] * self.x_post) * (1.0 - w) + (pair[1] * self.x_post) * w
+            }
+        }
+    }
+
     /// Grid index and weight of speed `v` (the last one kept).
     fn locate(&mut self, v: f64) -> (usize, f64) {
         let (v_last, i, w) = self.last_loc;
@@ -1232,28 +1281,28 @@ impl RoadObserver for KalmanObserver {
             self.started = true;
             self.f_prev = f;
             self.reset(m);
+        } else if m.t_s - self.t_prev > GAP_PERIODS / self.design.sample_rate_hz {
+            // Samples are missing (a dropped row, a logger pause): stepping over them as if
+            // they had not been would leave a state inconsistent with the next sample.
+            let periods = (m.t_s - self.t_prev) * self.design.sample_rate_hz;
+            let missing = (periods.round() as u64).saturating_sub(1);
+            self.health.missing_samples += missing;
+            if missing <= MAX_PREDICTED_GAP {
+                self.predict_through(missing as usize, self.v_prev);
+            } else {
+                self.health.resets += 1;
+                self.f_prev = f;
+                self.reset(m);
+            }
+        }
+        if m.t_s.is_finite() {
+            self.t_prev = m.t_s;
         }
         let (gi, w) = self.locate(v);
-        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
-        let cell = &self.cell;
+        let cell = self.cell;
         // Prediction into this sample (first-order hold on the force).
-        let phi_x = match &self.design.mass {
-            None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
-            Some(t) => {
-                // Bilinear in (log speed, 1/m_s): the mass blend is kept while the speed stays
-                // between the same grid points and the mass in use does not change.
-                let (j, u, n) = (cell.j, cell.u, t.n);
-                let key = (gi, j, u.to_bits());
-                let pair = match &self.phi_pair {
-                    Some((k, pair)) if *k == key => pair,
-                    _ => {
-                        let at = |i: usize| t.phi[i * n + j] * (1.0 - u) + t.phi[i * n + j + 1] * u;
-                        &self.phi_pair.insert((key, [at(gi), at(gi + 1)])).1
-                    }
-                };
-                (pair[0] * self.x_post) * (1.0 - w) + (pair[1] * self.x_post) * w
-            }
-        };
+        let phi_x = self.predicted(gi, w, &cell);
+        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
         let x_prior = phi_x + cell.gamma0 * self.f_prev + cell.gamma1 * f;
         let mut nu = Vec3::zeros();
         let mut ok = complete;
@@ -1579,6 +1628,56 @@ mod tests {
         let h = obs.health();
         assert!(h.missing_samples > 500, "{h:?}");
         assert!(h.resets >= 1, "{h:?}");
+    }
+
+    #[test]
+    fn missing_rows_are_counted_predicted_through_when_few_and_restart_the_state_when_many() {
+        let drive = simulated("urban", 4);
+        let road_errors = |skip: &dyn Fn(usize) -> bool| {
+            let samples: Vec<_> = (0..drive.len())
+                .filter(|k| !skip(*k))
+                .map(|k| &drive[k])
+                .collect();
+            let mut obs = KalmanObserver::new(&sedan(), &KalmanSettings::default()).unwrap();
+            let mut outs = Vec::new();
+            for s in &samples {
+                if let Some(o) = obs.step(&s.m) {
+                    outs.push(o);
+                }
+            }
+            obs.finish(&mut |o| outs.push(o));
+            assert_eq!(outs.len(), samples.len(), "one output per sample in");
+            assert!(outs.iter().all(|o| o.z_r_hat_m.is_finite()));
+            let errors: Vec<f64> = outs
+                .iter()
+                .zip(&samples)
+                .map(|(o, s)| (o.z_r_hat_m - s.z_r_true_m.unwrap()).abs())
+                .collect();
+            (errors, obs.health())
+        };
+        let (base, h) = road_errors(&|_| false);
+        assert_eq!((h.missing_samples, h.resets), (0, 0), "{h:?}");
+        // One row missing at 20 s, three at 40 s, two seconds at 60 s.
+        let (_, h) = road_errors(&|k| {
+            [4000, 8000, 8001, 8002].contains(&k) || (12_000..12_400).contains(&k)
+        });
+        assert_eq!(h.missing_samples, 404, "{h:?}");
+        assert_eq!(h.resets, 2, "the two longer gaps restart the state: {h:?}");
+        // A single missing row, predicted through, leaves the road as good as without it
+        // (stepped over as if it had not been missing: 1.8 × the error summed over these).
+        let worst =
+            |e: &[f64], from: usize| e[from..from + 4000].iter().copied().fold(0.0, f64::max);
+        let (mut with_gap, mut without) = (0.0, 0.0);
+        for at in (5000..55_000).step_by(5000) {
+            let (errors, h) = road_errors(&|k| k == at);
+            assert_eq!((h.missing_samples, h.resets), (1, 0), "{h:?}");
+            with_gap += worst(&errors, at);
+            without += worst(&base, at + 1);
+        }
+        assert!(
+            with_gap <= 1.15 * without,
+            "worst road errors after the gaps sum to {with_gap} m, {without} m without them"
+        );
     }
 
     /// A noisy simulated drive from the crate's own simulator (independent of this module).
