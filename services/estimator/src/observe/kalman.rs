@@ -1219,22 +1219,22 @@ impl KalmanObserver {
     /// held), at speed `v`.
     fn predict_through(&mut self, n: usize, v: f64) {
         let (gi, w) = self.locate(v);
-        let cell = self.cell;
         for _ in 0..n {
-            let phi_x = self.predicted(gi, w, &cell);
-            self.x_post = phi_x + (cell.gamma0 + cell.gamma1) * self.f_prev;
+            let phi_x = self.predicted(gi, w);
+            self.x_post = phi_x + (self.cell.gamma0 + self.cell.gamma1) * self.f_prev;
         }
     }
 
     /// Φ x_post at speed cell (gi, w) and the model's sprung mass.
-    fn predicted(&mut self, gi: usize, w: f64, cell: &MassCell) -> Vec5 {
+    #[inline]
+    fn predicted(&mut self, gi: usize, w: f64) -> Vec5 {
         let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
         match &self.design.mass {
             None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
             Some(t) => {
                 // Bilinear in (log speed, 1/m_s): the mass blend is kept while the speed stays
                 // between the same grid points and the mass in use does not change.
-                let (j, u, n) = (cell.j, cell.u, t.n);
+                let (j, u, n) = (self.cell.j, self.cell.u, t.n);
                 let key = (gi, j, u.to_bits());
                 let pair = match &self.phi_pair {
                     Some((k, pair)) if *k == key => pair,
@@ -1299,10 +1299,10 @@ impl RoadObserver for KalmanObserver {
             self.t_prev = m.t_s;
         }
         let (gi, w) = self.locate(v);
-        let cell = self.cell;
         // Prediction into this sample (first-order hold on the force).
-        let phi_x = self.predicted(gi, w, &cell);
+        let phi_x = self.predicted(gi, w);
         let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
+        let cell = &self.cell;
         let x_prior = phi_x + cell.gamma0 * self.f_prev + cell.gamma1 * f;
         let mut nu = Vec3::zeros();
         let mut ok = complete;
