@@ -245,8 +245,9 @@ impl<S: CornerStage> Stage for CornerAdapter<S> {
             Begun::Answered(outcome) => return SettingsAnswer::Now(self.apply(outcome, out)),
             Begun::Build(change) => change,
         };
-        // Designing can take long (the Kalman observer's Riccati solutions at 1 kHz): it runs
-        // on a thread of its own while the corners go on with the design they have.
+        // Designing takes milliseconds (longer for the paper's methods), far more than a
+        // sample: it runs on a thread of its own while the corners go on with the design they
+        // have.
         let (method, vehicle) = (self.method, self.vehicle.clone());
         let (settings, store) = (change.settings().clone(), self.store.clone());
         let worker = std::thread::Builder::new()

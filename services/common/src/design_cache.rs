@@ -1,7 +1,8 @@
 //! The observer's design cache: the Kalman observer's Riccati solutions kept in files between
-//! starts ([`SolutionStore`]), so a service at 1 kHz is ready in milliseconds instead of the
-//! half second the solutions take, whenever the vehicle, rate and settings are ones it has
-//! designed for before.
+//! starts ([`SolutionStore`]), read instead of solved whenever the vehicle, rate and settings
+//! are ones it has designed for before. Since the estimator solves them in deflection
+//! coordinates (about 1 ms at 1 kHz, half a second before) this saves little; it stays for
+//! designs whose solve is slow.
 //!
 //! One file per design, `kalman-<key>.riccati` (the key is the estimator's hash of every input
 //! the solutions depend on): a magic line, the count, the values as little-endian `f64`, and an
