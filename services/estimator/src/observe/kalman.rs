@@ -679,9 +679,9 @@ fn gains(model: &DiscreteModel, p: Mat5) -> Result<(Mat5, Mat53, Mat3)> {
 
 /// Riccati solutions kept from one design to the next, outside the estimator (which does no
 /// I/O): a service hands [`KalmanDesign::with_store`] one that keeps them in files, so that a
-/// restart reads what it would otherwise solve again (since the solve moved to
-/// [`relative_coordinates`], a few milliseconds at 1 kHz either way; the store stays for
-/// designs whose solve is slow, and it costs one small file).
+/// restart reads what it would otherwise solve again (since the Riccati equation is solved in
+/// deflection coordinates, about a millisecond at 1 kHz either way; the store stays for designs
+/// whose solve is slow, and it costs one small file).
 ///
 /// The key is a hash of everything the solutions depend on (every grid model's Φ, H, Q and R to
 /// the bit, and the solver's version), so a changed vehicle, rate, noise or setting misses.
