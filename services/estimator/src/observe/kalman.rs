@@ -43,9 +43,11 @@
 //! Steady-state gains are computed at construction on a log-spaced speed grid by solving the
 //! discrete algebraic Riccati equation with the structure-preserving doubling algorithm
 //! ([`solve_filter_dare`]), in coordinates where the suspension and tyre deflections are states
-//! of their own (the absolute heights share a large, poorly known common part); per sample the gains of the two neighbouring grid speeds are
-//! interpolated linearly (in log speed), so the per-sample path is a few small fixed-size
-//! matrix-vector products and never allocates.
+//! of their own (the absolute heights share a large, poorly known common part); per sample the
+//! gains of the two neighbouring grid speeds are interpolated linearly (in log speed), so the
+//! per-sample path is a few small fixed-size matrix-vector products and never allocates. A step
+//! in `t_s` of more than 1.5 sample periods counts as missing samples: up to two are predicted
+//! through, a longer gap restarts the state.
 //!
 //! # Fixed-lag smoother
 //! For a stationary filter the fixed-lag smoother is an FIR on the innovations (Anderson &
@@ -794,7 +796,7 @@ pub struct KalmanObserver {
     x_post: Vec5,
     f_prev: f64,
     v_prev: f64,
-    /// Time of the previous sample, s (NaN before the first and where it had none).
+    /// Time of the previous sample, s (NaN before the first and when it had none).
     t_prev: f64,
     started: bool,
     /// Samples since the start or last reset.
@@ -1295,9 +1297,8 @@ impl RoadObserver for KalmanObserver {
                 self.reset(m);
             }
         }
-        if m.t_s.is_finite() {
-            self.t_prev = m.t_s;
-        }
+        // A sample without a time breaks the chain: no gap is judged across it.
+        self.t_prev = m.t_s;
         let (gi, w) = self.locate(v);
         // Prediction into this sample (first-order hold on the force).
         let phi_x = self.predicted(gi, w);
