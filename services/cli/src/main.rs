@@ -722,12 +722,8 @@ fn drive_rate(samples: &[DriveSample], vehicle: &VehicleConfig) -> f64 {
         .unwrap_or(vehicle.sample_rate_hz)
 }
 
-fn cmd_replay(a: &ReplayArgs) -> Result<()> {
-    let vehicle = config::load_vehicle(&a.vehicle)?;
-    let (observer, classifier, settings) = a.methods.resolve()?;
-    let mut reader = DriveReader::open(&a.drive)?;
-    // The first rows fix the sample rate the estimators are designed for (from the first
-    // corner's rows in them, for a drive of several corners).
+/// The first `RATE_PROBE_ROWS` rows of a drive CSV (every corner's).
+fn head_rows<R: std::io::BufRead>(reader: &mut DriveReader<R>) -> Result<HeadRows> {
     let mut head = Vec::with_capacity(RATE_PROBE_ROWS);
     while head.len() < RATE_PROBE_ROWS {
         match reader.next_row()? {
@@ -735,12 +731,36 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             None => break,
         }
     }
+    Ok(head)
+}
+
+/// Rows of a drive CSV with their corner (`None` without a `corner` column).
+type HeadRows = Vec<(Option<Corner>, DriveSample)>;
+
+/// The samples of the first corner among `head` (a drive of several corners interleaves them).
+fn first_corner_samples(head: &HeadRows) -> Vec<DriveSample> {
     let first_corner = head.first().and_then(|(c, _)| *c);
-    let probe: Vec<DriveSample> = head
-        .iter()
+    head.iter()
         .filter(|(c, _)| *c == first_corner)
         .map(|(_, s)| *s)
-        .collect();
+        .collect()
+}
+
+/// The sample rate of the drive CSV at `path` from its first rows (`None` when too few).
+fn csv_sample_rate(path: &Path) -> Result<Option<f64>> {
+    let mut reader = DriveReader::open(path)?;
+    let head = head_rows(&mut reader)?;
+    Ok(Drive::rate_from_time(&first_corner_samples(&head)))
+}
+
+fn cmd_replay(a: &ReplayArgs) -> Result<()> {
+    let vehicle = config::load_vehicle(&a.vehicle)?;
+    let (observer, classifier, settings) = a.methods.resolve()?;
+    let mut reader = DriveReader::open(&a.drive)?;
+    // The first rows fix the sample rate the estimators are designed for (from the first
+    // corner's rows in them, for a drive of several corners).
+    let head = head_rows(&mut reader)?;
+    let probe = first_corner_samples(&head);
     let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&probe, &vehicle));
     let build = || {
         methods::build_pipeline(observer, classifier, &vehicle, &settings)

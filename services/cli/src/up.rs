@@ -69,6 +69,22 @@ struct Plan {
     finite: bool,
 }
 
+/// The pipeline's sample rate for a drive sampled at `file_hz`: the drive's when none is set
+/// (`configured` 0), else `configured` if it is the drive's to 1 %.
+fn rate_for_drive(configured: f64, file_hz: f64) -> Result<f64, String> {
+    if configured == 0.0 {
+        return Ok(file_hz);
+    }
+    if (configured - file_hz).abs() <= 0.01 * file_hz {
+        return Ok(configured);
+    }
+    Err(format!(
+        "the drive is sampled at {file_hz:.1} Hz but the pipeline is set to {configured} Hz \
+         (pipeline.sample_rate_hz / --sample-rate): leave the rate unset to follow the drive, or \
+         resample the drive"
+    ))
+}
+
 fn plan(a: &UpArgs) -> Result<Plan> {
     let mut config = BootConfig::load(a.common.config.as_deref())?;
     a.common.apply(&mut config);
@@ -84,6 +100,19 @@ fn plan(a: &UpArgs) -> Result<Plan> {
         && a.common.corners.is_none()
     {
         config.pipeline.corners = count_corners(Path::new(path))?.unwrap_or(1);
+    }
+    // The estimators are designed for the rate the samples come at: a drive's own, unless one
+    // was set, which must then be the drive's (a filter designed for another rate would read
+    // every sample as late or early).
+    if let Some(path) = a
+        .source
+        .source
+        .as_deref()
+        .and_then(|s| s.strip_prefix("csv:"))
+        && let Some(file_hz) = crate::csv_sample_rate(Path::new(path))?
+    {
+        config.pipeline.sample_rate_hz = rate_for_drive(config.pipeline.sample_rate_hz, file_hz)
+            .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
     }
     if config.rate()? == Rate::Max {
         config.pipeline.lossless = true;
@@ -742,4 +771,20 @@ pub fn run_service(a: ServiceArgs) -> Result<()> {
         }
     };
     std::process::exit(code);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rate_for_drive;
+
+    #[test]
+    fn a_drive_sets_the_rate_unless_one_was_set_and_a_different_one_is_refused() {
+        assert_eq!(rate_for_drive(0.0, 100.0), Ok(100.0));
+        assert_eq!(rate_for_drive(200.0, 200.5), Ok(200.0));
+        let refused = rate_for_drive(1000.0, 200.0).unwrap_err();
+        assert!(
+            refused.contains("200.0 Hz") && refused.contains("1000 Hz"),
+            "{refused}"
+        );
+    }
 }
