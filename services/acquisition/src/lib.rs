@@ -32,7 +32,9 @@ use roadprof_proto::{
     names, position_flags,
 };
 use roadprof_service::config::{Rate, Source};
-use roadprof_service::csv_io::{CsvError, DriveReader, read_drive_corners};
+use roadprof_service::csv_io::{
+    CsvError, DriveReader, csv_sample_rate, rate_for_drive, read_drive_corners,
+};
 use roadprof_service::wire;
 use roadprof_service::{
     BootConfig, CommonArgs, ConfigError, Ended, Ipc, ServiceError, flow_of, log,
@@ -243,6 +245,12 @@ fn open_source(c: &BootConfig, corners: &[Corner]) -> Result<Samples, ServiceErr
         }
         Source::Csv(path) => {
             let r = DriveReader::open(&path)?;
+            // The observer and classifier are built for the configured rate (they read it from
+            // the same configuration): a drive at another rate is refused here, by name.
+            if let Some(file_hz) = csv_sample_rate(&path)? {
+                rate_for_drive(vehicle.sample_rate_hz, file_hz)
+                    .map_err(|e| ServiceError::Source(format!("{}: {e}", path.display())))?;
+            }
             log::info(&format!("csv source: {}", path.display()));
             if !r.has_corner_column() {
                 return Ok(Samples::Csv(Box::new(r)));

@@ -48,8 +48,8 @@ use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
 
 use crate::csv_io::{
-    DriveReader, EstimateWriter, ReadAhead, ReadStats, WriteBehind, ends_early, read_drive,
-    read_drive_corners, write_drive_on,
+    DriveReader, EstimateWriter, RATE_PROBE_ROWS, ReadAhead, ReadStats, WriteBehind, ends_early,
+    first_corner_samples, head_rows, read_drive, read_drive_corners, write_drive_on,
 };
 
 #[derive(Parser)]
@@ -713,44 +713,10 @@ fn cmd_identify(a: &IdentifyArgs) -> Result<()> {
     Ok(())
 }
 
-/// Rows read to find a drive's sample rate (median time step), in replay and evaluate alike.
-const RATE_PROBE_ROWS: usize = 64;
-
 /// The sample rate of a drive from its first rows; the vehicle's when there are too few.
 fn drive_rate(samples: &[DriveSample], vehicle: &VehicleConfig) -> f64 {
     Drive::rate_from_time(&samples[..samples.len().min(RATE_PROBE_ROWS)])
         .unwrap_or(vehicle.sample_rate_hz)
-}
-
-/// The first `RATE_PROBE_ROWS` rows of a drive CSV (every corner's).
-fn head_rows<R: std::io::BufRead>(reader: &mut DriveReader<R>) -> Result<HeadRows> {
-    let mut head = Vec::with_capacity(RATE_PROBE_ROWS);
-    while head.len() < RATE_PROBE_ROWS {
-        match reader.next_row()? {
-            Some(row) => head.push(row),
-            None => break,
-        }
-    }
-    Ok(head)
-}
-
-/// Rows of a drive CSV with their corner (`None` without a `corner` column).
-type HeadRows = Vec<(Option<Corner>, DriveSample)>;
-
-/// The samples of the first corner among `head` (a drive of several corners interleaves them).
-fn first_corner_samples(head: &HeadRows) -> Vec<DriveSample> {
-    let first_corner = head.first().and_then(|(c, _)| *c);
-    head.iter()
-        .filter(|(c, _)| *c == first_corner)
-        .map(|(_, s)| *s)
-        .collect()
-}
-
-/// The sample rate of the drive CSV at `path` from its first rows (`None` when too few).
-fn csv_sample_rate(path: &Path) -> Result<Option<f64>> {
-    let mut reader = DriveReader::open(path)?;
-    let head = head_rows(&mut reader)?;
-    Ok(Drive::rate_from_time(&first_corner_samples(&head)))
 }
 
 fn cmd_replay(a: &ReplayArgs) -> Result<()> {

@@ -39,7 +39,7 @@ use roadprof_proto::{
     vehicle_flags,
 };
 use roadprof_service::config::Rate;
-use roadprof_service::csv_io::count_corners;
+use roadprof_service::csv_io::{count_corners, csv_sample_rate, rate_for_drive};
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{BootConfig, CommonArgs, Ipc};
 
@@ -69,22 +69,6 @@ struct Plan {
     finite: bool,
 }
 
-/// The pipeline's sample rate for a drive sampled at `file_hz`: the drive's when none is set
-/// (`configured` 0), else `configured` if it is the drive's to 1 %.
-fn rate_for_drive(configured: f64, file_hz: f64) -> Result<f64, String> {
-    if configured == 0.0 {
-        return Ok(file_hz);
-    }
-    if (configured - file_hz).abs() <= 0.01 * file_hz {
-        return Ok(configured);
-    }
-    Err(format!(
-        "the drive is sampled at {file_hz:.1} Hz but the pipeline is set to {configured} Hz \
-         (pipeline.sample_rate_hz / --sample-rate): leave the rate unset to follow the drive, or \
-         resample the drive"
-    ))
-}
-
 fn plan(a: &UpArgs) -> Result<Plan> {
     let mut config = BootConfig::load(a.common.config.as_deref())?;
     a.common.apply(&mut config);
@@ -109,7 +93,7 @@ fn plan(a: &UpArgs) -> Result<Plan> {
         .source
         .as_deref()
         .and_then(|s| s.strip_prefix("csv:"))
-        && let Some(file_hz) = crate::csv_sample_rate(Path::new(path))?
+        && let Some(file_hz) = csv_sample_rate(Path::new(path))?
     {
         config.pipeline.sample_rate_hz = rate_for_drive(config.pipeline.sample_rate_hz, file_hz)
             .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
@@ -771,20 +755,4 @@ pub fn run_service(a: ServiceArgs) -> Result<()> {
         }
     };
     std::process::exit(code);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::rate_for_drive;
-
-    #[test]
-    fn a_drive_sets_the_rate_unless_one_was_set_and_a_different_one_is_refused() {
-        assert_eq!(rate_for_drive(0.0, 100.0), Ok(100.0));
-        assert_eq!(rate_for_drive(200.0, 200.5), Ok(200.0));
-        let refused = rate_for_drive(1000.0, 200.0).unwrap_err();
-        assert!(
-            refused.contains("200.0 Hz") && refused.contains("1000 Hz"),
-            "{refused}"
-        );
-    }
 }

@@ -845,6 +845,58 @@ pub fn ends_early(end_t_s: f64, last_t_s: f64, rate_hz: f64) -> bool {
     end_t_s < last_t_s - 1.5 / rate_hz
 }
 
+/// Rows read to find a drive's sample rate (median time step): in replay, evaluate and the
+/// services alike.
+pub const RATE_PROBE_ROWS: usize = 64;
+
+/// Rows of a drive CSV with their corner (`None` without a `corner` column).
+pub type HeadRows = Vec<(Option<Corner>, DriveSample)>;
+
+/// The next `RATE_PROBE_ROWS` rows of `reader` (every corner's), for the rate probe.
+pub fn head_rows<R: BufRead>(reader: &mut DriveReader<R>) -> Result<HeadRows, CsvError> {
+    let mut head = Vec::with_capacity(RATE_PROBE_ROWS);
+    while head.len() < RATE_PROBE_ROWS {
+        match reader.next_row()? {
+            Some(row) => head.push(row),
+            None => break,
+        }
+    }
+    Ok(head)
+}
+
+/// The samples of the first corner among `head` (a drive of several corners interleaves them).
+pub fn first_corner_samples(head: &HeadRows) -> Vec<DriveSample> {
+    let first_corner = head.first().and_then(|(c, _)| *c);
+    head.iter()
+        .filter(|(c, _)| *c == first_corner)
+        .map(|(_, s)| *s)
+        .collect()
+}
+
+/// The sample rate of the drive CSV at `path` from its first rows (`None` when too few).
+pub fn csv_sample_rate(path: &Path) -> Result<Option<f64>, CsvError> {
+    let mut reader = DriveReader::open(path)?;
+    let head = head_rows(&mut reader)?;
+    Ok(Drive::rate_from_time(&first_corner_samples(&head)))
+}
+
+/// The pipeline's sample rate for a drive sampled at `file_hz`: the drive's when none is set
+/// (`configured` 0), else `configured` if it is the drive's to 1 %; else why not.
+pub fn rate_for_drive(configured: f64, file_hz: f64) -> Result<f64, String> {
+    if configured == 0.0 {
+        return Ok(file_hz);
+    }
+    if (configured - file_hz).abs() <= 0.01 * file_hz {
+        return Ok(configured);
+    }
+    Err(format!(
+        "the drive is sampled at {file_hz:.1} Hz but the pipeline is set to {configured} Hz \
+         (pipeline.sample_rate_hz / --sample-rate, the vehicle's rate when 0): leave it unset \
+         with `roadprof up` to follow the drive, set it to the drive's rate for every service, \
+         or resample the drive"
+    ))
+}
+
 /// How many corners a drive CSV holds: `None` for a file without a `corner` column (one
 /// corner's recording), else the number of distinct corners in its rows (the whole file is
 /// checked on the way, so a bad row is reported here).
@@ -1695,6 +1747,29 @@ mod tests {
         assert!(r.next_sample().unwrap().is_some());
         assert!(r.next_sample().unwrap().is_some());
         assert!(r.next_sample().unwrap().is_none());
+    }
+
+    #[test]
+    fn the_rate_probe_reads_the_first_corner_and_a_different_set_rate_is_refused() {
+        let dir = std::env::temp_dir().join(format!("roadprof-csv-rate-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("corners100.csv");
+        let mut text = format!("{CORNER_HEADER}\n");
+        for k in 0..100 {
+            for c in ["FL", "RL"] {
+                text.push_str(&row(k as f64 * 0.01, c));
+            }
+        }
+        std::fs::write(&path, text).unwrap();
+        assert_eq!(csv_sample_rate(&path).unwrap(), Some(100.0));
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(rate_for_drive(0.0, 100.0), Ok(100.0));
+        assert_eq!(rate_for_drive(200.0, 200.5), Ok(200.0));
+        let refused = rate_for_drive(1000.0, 200.0).unwrap_err();
+        assert!(
+            refused.contains("200.0 Hz") && refused.contains("1000 Hz"),
+            "{refused}"
+        );
     }
 
     #[test]
