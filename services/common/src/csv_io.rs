@@ -1749,20 +1749,35 @@ mod tests {
         assert!(r.next_sample().unwrap().is_none());
     }
 
-    #[test]
-    fn the_rate_probe_reads_the_first_corner_and_a_different_set_rate_is_refused() {
-        let dir = std::env::temp_dir().join(format!("roadprof-csv-rate-{}", std::process::id()));
+    /// A drive file of `rows` steps `dt` apart in a folder of its own, with the rows of the
+    /// `corners` that `keep` (step, corner) lets through.
+    fn corner_drive_file(
+        name: &str,
+        rows: usize,
+        dt: f64,
+        corners: &[&str],
+        keep: impl Fn(usize, &str) -> bool,
+    ) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("roadprof-csv-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("corners100.csv");
+        let path = dir.join(format!("{name}.csv"));
         let mut text = format!("{CORNER_HEADER}\n");
-        for k in 0..100 {
-            for c in ["FL", "RL"] {
-                text.push_str(&row(k as f64 * 0.01, c));
+        for k in 0..rows {
+            for c in corners {
+                if keep(k, c) {
+                    text.push_str(&row(k as f64 * dt, c));
+                }
             }
         }
         std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn the_rate_probe_reads_the_first_corner_and_a_different_set_rate_is_refused() {
+        let path = corner_drive_file("rate", 100, 0.01, &["FL", "RL"], |_, _| true);
         assert_eq!(csv_sample_rate(&path).unwrap(), Some(100.0));
-        std::fs::remove_dir_all(&dir).unwrap();
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
         assert_eq!(rate_for_drive(0.0, 100.0), Ok(100.0));
         assert_eq!(rate_for_drive(200.0, 200.5), Ok(200.0));
         let refused = rate_for_drive(1000.0, 200.0).unwrap_err();
@@ -1774,19 +1789,10 @@ mod tests {
 
     #[test]
     fn a_drive_of_corners_splits_and_reports_a_corner_that_ends_early() {
-        let dir = std::env::temp_dir().join(format!("roadprof-csv-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("four.csv");
-        let mut text = format!("{CORNER_HEADER}\n");
-        for k in 0..400 {
-            let t = k as f64 * 0.005;
-            for c in ["FL", "FR", "RL", "RR"] {
-                if c != "RR" || k < 200 {
-                    text.push_str(&row(t, c));
-                }
-            }
-        }
-        std::fs::write(&path, text).unwrap();
+        let path = corner_drive_file("four", 400, 0.005, &["FL", "FR", "RL", "RR"], |k, c| {
+            c != "RR" || k < 200
+        });
+        let dir = path.parent().unwrap().to_path_buf();
         assert_eq!(count_corners(&path).unwrap(), Some(4));
         let mut drives = read_drive_corners(&path).unwrap();
         assert_eq!(drives.names(), "FL, FR, RL, RR");
