@@ -608,11 +608,15 @@ fn run_pipeline(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<Vec<Est
         }
     }
     pipe.finish(&mut |e| est.push(e));
-    if est.len() != samples.len() {
+    one_per_sample("pipeline", est, samples.len())
+}
+
+/// `est` when it holds one estimate per sample of a drive of `n`, else why not (`what` gave it).
+fn one_per_sample(what: &str, est: Vec<Estimate>, n: usize) -> Res<Vec<Estimate>> {
+    if est.len() != n {
         return Err(format!(
-            "pipeline gave {} estimates for {} samples",
-            est.len(),
-            samples.len()
+            "{what} gave {} estimates for {n} samples",
+            est.len()
         ));
     }
     Ok(est)
@@ -646,14 +650,7 @@ fn classify_true_road(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<V
         est.extend(stage.push(&input));
     }
     stage.finish(&mut |e| est.push(e));
-    if est.len() != samples.len() {
-        return Err(format!(
-            "classifier gave {} estimates for {} samples",
-            est.len(),
-            samples.len()
-        ));
-    }
-    Ok(est)
+    one_per_sample("classifier", est, samples.len())
 }
 
 fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {

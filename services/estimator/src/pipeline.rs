@@ -22,9 +22,10 @@ pub struct RoadOutput {
 /// Counters an observer keeps about its own health.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ObserverHealth {
-    /// Samples with a missing/non-finite channel the observer needed.
+    /// Samples with a missing/non-finite channel the observer needed, and samples missing
+    /// altogether (a gap in the time column), where the observer sees gaps.
     pub missing_samples: u64,
-    /// Times divergence was detected and the state reset.
+    /// Times the state was reset: divergence detected, or a gap too long to predict through.
     pub resets: u64,
     /// Times the online parameter adaptation (sprung mass) diverged and was reset to the
     /// calibrated value.

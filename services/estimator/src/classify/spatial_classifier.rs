@@ -2959,7 +2959,6 @@ mod tests {
         };
         let down = change_lags(IsoClass::C, IsoClass::B, 10.0, 2.0, 16);
         let up = change_lags(IsoClass::B, IsoClass::C, 10.0, 2.0, 16);
-        eprintln!("step-down lags {down:?}\nstep-up lags {up:?}");
         assert!(
             median_abs(&down) <= 1.5,
             "step down: median |lag| {} m",
