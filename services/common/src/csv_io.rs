@@ -337,7 +337,7 @@ impl<R: BufRead> CsvRows<R> {
     pub fn number(&self, i: usize, column: &'static str) -> Result<f64, CsvError> {
         let (a, b) = self.spans[i];
         // Nearly every field is a bare number: parsed as it stands, trimmed only if that fails.
-        if let Ok(v) = self.line[a..b].parse::<f64>() {
+        if let Some(v) = crate::decimal::parse_f64(&self.line.as_bytes()[a..b]) {
             return Ok(v);
         }
         let text = self.field(i);

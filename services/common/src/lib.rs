@@ -14,6 +14,7 @@
 //! - [`seq`]: lost-message counting from `seq` gaps.
 //! - [`csv_io`]: the drive-CSV reader and the estimate-CSV writer (also used by the `roadprof`
 //!   command, so `tap states` writes the bytes `roadprof replay` writes).
+//! - [`decimal`]: the drive reader's number parser (the standard parser's values, faster).
 //! - [`wire`]: conversions between the wire messages of `roadprof-proto` and the estimator
 //!   core's types.
 //! - [`clock`]: the host-wide monotonic clock of `t_ns`.
@@ -22,6 +23,7 @@ pub mod adapter;
 pub mod clock;
 pub mod config;
 pub mod csv_io;
+pub mod decimal;
 pub mod design_cache;
 pub mod error;
 pub mod ipc;
