@@ -728,10 +728,6 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let head = head_rows(&mut reader)?;
     let probe = first_corner_samples(&head);
     let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&probe, &vehicle));
-    let build = || {
-        methods::build_pipeline(observer, classifier, &vehicle, &settings)
-            .map_err(|e| anyhow!("{e}"))
-    };
     let sink: Box<dyn Write + Send> = if a.out.as_os_str() == "-" {
         Box::new(std::io::stdout())
     } else {
@@ -787,6 +783,9 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let mut head = head.into_iter();
     // The CSV is parsed on a second core, beside the estimators.
     let mut feed = ReadAhead::spawn(reader);
+    // Designed once, while the rows are read ahead; every corner starts from these designs.
+    let design = methods::PipelineDesign::new(observer, classifier, &vehicle, &settings)
+        .map_err(|e| anyhow!("{e}"))?;
     while let Some((corner, sample)) = match head.next() {
         Some(row) => Some(row),
         None => feed.next_row()?,
@@ -794,7 +793,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         let slot = &mut corners[corner.map_or(0, Corner::index)];
         if slot.is_none() {
             *slot = Some(CornerReplay {
-                pipeline: build()?,
+                pipeline: design.pipeline(),
                 rows: 0,
                 last_t_s: f64::NAN,
                 odometer: Odometer::default(),

@@ -589,6 +589,11 @@ pub type DriveRow = (Option<Corner>, DriveSample);
 /// Rows a [`ReadAhead`] hands over at once.
 const READ_AHEAD_BATCH: usize = 4096;
 
+/// Batches a [`ReadAhead`] may hold before its consumer takes them: about 100 k rows (≈ 10 MB),
+/// what the reader parses while a replay designs its estimators (≈ 50 ms), so that the reading
+/// does not stall then.
+const READ_AHEAD_BATCHES: usize = 24;
+
 /// A [`DriveReader`] on a thread of its own, reading ahead in batches of rows: parsing the CSV
 /// (about a third of a replay's time) runs beside the estimators on a second core. Rows and the
 /// first error come in file order, exactly as [`DriveReader::next_row`] gives them.
@@ -603,7 +608,7 @@ pub struct ReadAhead<R: BufRead + Send + 'static> {
 impl<R: BufRead + Send + 'static> ReadAhead<R> {
     /// Starts reading the rest of `reader` on a new thread.
     pub fn spawn(mut reader: DriveReader<R>) -> Self {
-        let (tx, rx) = std::sync::mpsc::sync_channel(4);
+        let (tx, rx) = std::sync::mpsc::sync_channel(READ_AHEAD_BATCHES);
         let thread = std::thread::spawn(move || {
             loop {
                 let mut batch = Vec::with_capacity(READ_AHEAD_BATCH);

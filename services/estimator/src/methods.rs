@@ -345,18 +345,45 @@ pub fn build_observer(
     Ok(ObserverDesign::new(method, vehicle, settings)?.observer())
 }
 
-/// Observer and classifier, chained (the classifier designed for that observer's estimate, see
-/// [`ClassifierDesign::for_observer`]).
+/// Observer and classifier designs, chained (the classifier designed for that observer's
+/// estimate, see [`ClassifierDesign::for_observer`]): what the corners of a car share.
+pub struct PipelineDesign {
+    observer: ObserverDesign,
+    classifier: ClassifierDesign,
+}
+
+impl PipelineDesign {
+    /// Designs `observer` and `classifier` for `vehicle`.
+    pub fn new(
+        observer: ObserverMethod,
+        classifier: ClassifierMethod,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+    ) -> Result<PipelineDesign> {
+        let observer = ObserverDesign::new(observer, vehicle, settings)?;
+        let classifier =
+            ClassifierDesign::for_observer(classifier, vehicle, settings, Some(&observer))?;
+        Ok(PipelineDesign {
+            observer,
+            classifier,
+        })
+    }
+
+    /// One corner's pipeline on these designs, its state fresh.
+    pub fn pipeline(&self) -> Pipeline {
+        Pipeline::new(self.observer.observer(), self.classifier.classifier())
+    }
+}
+
+/// One pipeline on designs of its own ([`PipelineDesign::new`], then
+/// [`PipelineDesign::pipeline`]).
 pub fn build_pipeline(
     observer: ObserverMethod,
     classifier: ClassifierMethod,
     vehicle: &VehicleConfig,
     settings: &MethodSettings,
 ) -> Result<Pipeline> {
-    let observer = ObserverDesign::new(observer, vehicle, settings)?;
-    let classifier =
-        ClassifierDesign::for_observer(classifier, vehicle, settings, Some(&observer))?;
-    Ok(Pipeline::new(observer.observer(), classifier.classifier()))
+    Ok(PipelineDesign::new(observer, classifier, vehicle, settings)?.pipeline())
 }
 
 #[cfg(test)]
