@@ -709,6 +709,12 @@ struct Block {
     len_m: f64,
     /// Distance at the block's start, m.
     x_start: f64,
+    /// Gamma shape of each octave's value, κ_b = κ per metre · length (0 outside `mask`): set
+    /// as the block enters the ring, so that the pools, read over hundreds of blocks at every
+    /// block, only add.
+    k: [f64; MAX_OCT],
+    /// κ_b · e_b per octave (0 outside `mask`).
+    ke: [f64; MAX_OCT],
     /// Welch mode: the segment's Gd(n0) estimate and its Gamma shape.
     gd: f64,
     kappa: f64,
@@ -794,6 +800,8 @@ fn k_ln_g(k: f64, g: f64) -> f64 {
 }
 
 /// What `finish_block` hands to the event test.
+// The queue is a fixed array on the per-sample path: boxing the block would allocate.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Screen {
     Block(Block),
@@ -911,6 +919,8 @@ pub struct SpatialDesign {
     dx: f64,
     octaves: [Octave; MAX_OCT],
     n_oct: usize,
+    /// The largest octave settling distance (`Octave::settle_m`), m.
+    max_settle_m: f64,
     grid_per_block: usize,
     lookahead: usize,
     max_avg_blocks: usize,
@@ -1082,6 +1092,10 @@ impl SpatialDesign {
         // Neighbouring octaves' skirts overlap, so their energies are correlated and Σκ_b
         // overstates the information; scale every κ so the combined level has its true shape.
         let rho = overlap_factor(&octaves[..n_oct], dx);
+        let max_settle_m = octaves[..n_oct]
+            .iter()
+            .map(|o| o.settle_m)
+            .fold(0.0, f64::max);
         for o in &mut octaves {
             o.kappa_per_m *= rho;
         }
@@ -1152,6 +1166,7 @@ impl SpatialDesign {
             dx,
             octaves,
             n_oct,
+            max_settle_m,
             grid_per_block,
             lookahead,
             max_avg_blocks,
@@ -1458,7 +1473,19 @@ impl SpatialClassifier {
     }
 
     /// Stores a block in the ring (the segment start moves with the ring's oldest block).
-    fn store_block(&mut self, b: Block) {
+    fn store_block(&mut self, mut b: Block) {
+        for (o, oct) in self
+            .design
+            .octaves
+            .iter()
+            .enumerate()
+            .take(self.design.n_oct)
+        {
+            if b.mask & (1 << o) != 0 {
+                b.k[o] = oct.kappa_per_m * b.len_m;
+                b.ke[o] = b.k[o] * b.e[o];
+            }
+        }
         let cap = self.blocks.len();
         self.blocks[self.blocks_head] = b;
         self.blocks_head = (self.blocks_head + 1) % cap;
@@ -1499,18 +1526,22 @@ impl SpatialClassifier {
     /// `x0 + settle_b` on (its filter's memory of the road before `x0`).
     fn pool(&self, from: usize, to: usize, x0: f64) -> Pooled {
         let mut p = Pooled::default();
+        let octaves = &self.design.octaves[..self.design.n_oct];
+        let all_settled = x0 + self.design.max_settle_m;
         for b in self.blocks_between(from, to) {
-            for (o, oct) in self
-                .design
-                .octaves
-                .iter()
-                .enumerate()
-                .take(self.design.n_oct)
-            {
-                if b.mask & (1 << o) != 0 && b.x_start >= x0 + oct.settle_m {
-                    let kb = oct.kappa_per_m * b.len_m;
-                    p.k[o] += kb;
-                    p.t[o] += kb * b.e[o];
+            // An octave outside the block's mask adds shape 0: the sums (from +0, of terms ≥ 0)
+            // are those of skipping it, bit for bit.
+            if b.x_start >= all_settled {
+                for o in 0..MAX_OCT {
+                    p.k[o] += b.k[o];
+                    p.t[o] += b.ke[o];
+                }
+            } else {
+                for (o, oct) in octaves.iter().enumerate() {
+                    if b.x_start >= x0 + oct.settle_m {
+                        p.k[o] += b.k[o];
+                        p.t[o] += b.ke[o];
+                    }
                 }
             }
         }
@@ -1694,8 +1725,8 @@ impl SpatialClassifier {
             let b = self.block(start + i - oldest_abs);
             for (o, oct) in self.design.octaves.iter().enumerate().take(n_oct) {
                 if b.mask & (1 << o) != 0 {
-                    let kb = oct.kappa_per_m * b.len_m;
-                    let yb = kb * b.e[o] * oct.inv_gain[wi];
+                    let kb = b.k[o];
+                    let yb = b.ke[o] * oct.inv_gain[wi];
                     acc.k[o] += kb;
                     acc.y[o] += yb;
                     acc.k_all += kb;
