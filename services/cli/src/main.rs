@@ -722,7 +722,8 @@ fn drive_rate(samples: &[DriveSample], vehicle: &VehicleConfig) -> f64 {
 fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let (observer, classifier, settings) = a.methods.resolve()?;
-    let mut reader = DriveReader::open(&a.drive)?;
+    // The estimates are written without the truth: it is not parsed.
+    let mut reader = DriveReader::open(&a.drive)?.without_truth();
     // The first rows fix the sample rate the estimators are designed for (from the first
     // corner's rows in them, for a drive of several corners).
     let head = head_rows(&mut reader)?;

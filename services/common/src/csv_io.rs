@@ -464,6 +464,14 @@ impl<R: BufRead> DriveReader<R> {
         self.corner.is_some()
     }
 
+    /// Leaves the truth columns (`z_r_true`, `class_true`) unread, for a reader of the sensor
+    /// columns only (a replay): its rows carry no truth, and the truth's text is not checked.
+    pub fn without_truth(mut self) -> Self {
+        self.z_r_true = None;
+        self.class_true = None;
+        self
+    }
+
     /// The next sample of a one-corner recording, `Ok(None)` at the end of the file. A file
     /// with a `corner` column is read with [`DriveReader::next_row`] instead; here it is an
     /// error once a second corner appears.
@@ -1585,6 +1593,28 @@ mod tests {
         assert_eq!(rows[0].class_true, Some(IsoClass::B));
         assert_eq!(rows[1].class_true, None);
         assert_eq!(rows[0].z_r_true_m, None);
+    }
+
+    #[test]
+    fn a_reader_without_truth_leaves_the_truth_columns_unread() {
+        let text = format!("{HEADER}0.0,2,3,4,5,6,7,8,0.01,B\n0.005,2,3,4,5,6,7,8,oops,Q\n");
+        let path = Path::new("drive.csv");
+        // Read with the truth, the second row's truth is refused.
+        let mut with = DriveReader::new(path, text.as_bytes()).unwrap();
+        assert_eq!(
+            with.next_row().unwrap().unwrap().1.class_true,
+            Some(IsoClass::B)
+        );
+        assert!(with.next_row().is_err());
+        let mut without = DriveReader::new(path, text.as_bytes())
+            .unwrap()
+            .without_truth();
+        for t in [0.0, 0.005] {
+            let (_, s) = without.next_row().unwrap().unwrap();
+            assert_eq!((s.m.t_s, s.m.f_damper_n), (t, 8.0));
+            assert_eq!((s.z_r_true_m, s.class_true), (None, None));
+        }
+        assert!(without.next_row().unwrap().is_none());
     }
 
     #[test]
