@@ -1084,11 +1084,15 @@ impl SpatialDesign {
         // Contiguous octaves from the top down; the last one may be narrower to end at lo.
         let n_oct = ((hi / lo).log2() - 1e-9).ceil().clamp(1.0, MAX_OCT as f64) as usize;
         let interp_power = catmull_rom_power_table();
-        let mut octaves: [Octave; MAX_OCT] = std::array::from_fn(|i| {
-            let k = i.min(n_oct - 1);
-            let top = hi / 2f64.powi(k as i32);
-            Octave::new((top / 2.0).max(lo), top, dx, &interp_power)
-        });
+        let distinct: Vec<Octave> = (0..n_oct)
+            .map(|k| {
+                let top = hi / 2f64.powi(k as i32);
+                Octave::new((top / 2.0).max(lo), top, dx, &interp_power)
+            })
+            .collect();
+        // The slots past the bank hold copies of its last octave (never read as octaves).
+        let mut octaves: [Octave; MAX_OCT] =
+            std::array::from_fn(|i| distinct[i.min(n_oct - 1)].clone());
         // Neighbouring octaves' skirts overlap, so their energies are correlated and Σκ_b
         // overstates the information; scale every κ so the combined level has its true shape.
         let rho = overlap_factor(&octaves[..n_oct], dx);
