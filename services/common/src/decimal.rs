@@ -48,28 +48,11 @@ fn fast_path(text: &[u8]) -> Option<f64> {
         _ => false,
     };
     let mut mantissa = 0u64;
-    let mut digits = 0usize;
-    while let Some(&b) = text.get(i) {
-        let d = b.wrapping_sub(b'0');
-        if d > 9 {
-            break;
-        }
-        mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(d));
-        digits += 1;
-        i += 1;
-    }
+    let digits = gather_digits(text, &mut i, &mut mantissa);
     let mut fraction_digits = 0usize;
     if text.get(i) == Some(&b'.') {
         i += 1;
-        while let Some(&b) = text.get(i) {
-            let d = b.wrapping_sub(b'0');
-            if d > 9 {
-                break;
-            }
-            mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(d));
-            fraction_digits += 1;
-            i += 1;
-        }
+        fraction_digits = gather_digits(text, &mut i, &mut mantissa);
     }
     let total = digits + fraction_digits;
     if total == 0 || total > MAX_DIGITS {
@@ -115,6 +98,21 @@ fn fast_path(text: &[u8]) -> Option<f64> {
         _ => return None,
     };
     Some(if negative { -value } else { value })
+}
+
+/// Appends the decimal digits of `text` from `*i` on to `mantissa` (wrapping: the caller
+/// refuses more than [`MAX_DIGITS`]), moves `*i` past them and returns how many there were.
+fn gather_digits(text: &[u8], i: &mut usize, mantissa: &mut u64) -> usize {
+    let start = *i;
+    while let Some(&b) = text.get(*i) {
+        let d = b.wrapping_sub(b'0');
+        if d > 9 {
+            break;
+        }
+        *mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(d));
+        *i += 1;
+    }
+    *i - start
 }
 
 #[cfg(test)]

@@ -589,6 +589,11 @@ impl Octave {
         }
     }
 
+    /// Gamma shape κ_b of a block of `len_m` metres (κ per metre · length).
+    fn shape(&self, len_m: f64) -> f64 {
+        self.kappa_per_m * len_m
+    }
+
     /// Share of the octave's power that survives the interpolation onto the grid at speed `v`
     /// (samples at `fs`), linear in the table.
     fn interp_pass_at(&self, v: f64, fs: f64) -> f64 {
@@ -1478,15 +1483,9 @@ impl SpatialClassifier {
 
     /// Stores a block in the ring (the segment start moves with the ring's oldest block).
     fn store_block(&mut self, mut b: Block) {
-        for (o, oct) in self
-            .design
-            .octaves
-            .iter()
-            .enumerate()
-            .take(self.design.n_oct)
-        {
+        for (o, oct) in self.design.octaves[..self.design.n_oct].iter().enumerate() {
             if b.mask & (1 << o) != 0 {
-                b.k[o] = oct.kappa_per_m * b.len_m;
+                b.k[o] = oct.shape(b.len_m);
                 b.ke[o] = b.k[o] * b.e[o];
             }
         }
@@ -1510,15 +1509,9 @@ impl SpatialClassifier {
             return (b.gd, b.kappa);
         }
         let (mut k, mut ky) = (0.0, 0.0);
-        for (o, oct) in self
-            .design
-            .octaves
-            .iter()
-            .enumerate()
-            .take(self.design.n_oct)
-        {
+        for (o, oct) in self.design.octaves[..self.design.n_oct].iter().enumerate() {
             if b.mask & mask & (1 << o) != 0 {
-                let kb = oct.kappa_per_m * b.len_m;
+                let kb = oct.shape(b.len_m);
                 k += kb;
                 ky += kb * b.e[o] * oct.inv_gain[wi];
             }
