@@ -906,10 +906,50 @@ impl WelchState {
 }
 
 /// Pooled sufficient statistics of a run of blocks: per octave K_b = Σκ and T_b = Σκ E.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 struct Pooled {
     k: [f64; MAX_OCT],
     t: [f64; MAX_OCT],
+}
+
+impl Pooled {
+    /// `self` − `before`, octave by octave (the pool of the blocks between two running sums).
+    fn minus(&self, before: &Pooled) -> Pooled {
+        Pooled {
+            k: std::array::from_fn(|o| self.k[o] - before.k[o]),
+            t: std::array::from_fn(|o| self.t[o] - before.t[o]),
+        }
+    }
+}
+
+/// A segment's running pool along the block ring: the running sum at block i is the pool
+/// ([`SpatialClassifier::pool`]) of the chain's blocks `start ..= i` with the segment's start
+/// `x0`, so that any pool inside it is the difference of two running sums instead of a sum over
+/// up to 200 blocks at every block. A rounding of ≈ 1e-16 of the running sum against the exact
+/// sum; the running sums restart with every segment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Chain {
+    /// Absolute index of its first block.
+    start: usize,
+    /// One past its last block.
+    end: usize,
+    /// The segment's start, m.
+    x0: f64,
+    /// False until its running sums are built (a new segment's are built in the first unit
+    /// after its change is confirmed).
+    ready: bool,
+}
+
+impl Chain {
+    /// A chain of no blocks yet, from block `start` of a segment starting at `x0`.
+    fn empty(start: usize, x0: f64, ready: bool) -> Chain {
+        Chain {
+            start,
+            end: start,
+            x0,
+            ready,
+        }
+    }
 }
 
 /// The spatial classifier's design for its settings and sample rate: the octave filter bank
@@ -1006,6 +1046,13 @@ pub struct SpatialClassifier {
     /// Per octave: blocks starting before this distance are not used (filter settling).
     valid_from_x: [f64; MAX_OCT],
     blocks: Vec<Block>,
+    /// Running pool sums, one per slot of `blocks` (see [`Chain`]).
+    running: Vec<Pooled>,
+    /// The current segment's chain and the one before it (the old segment of a change).
+    chains: [Chain; 2],
+    /// Absolute index and running sum of the block that last left the ring (`usize::MAX`
+    /// before any did): the sum before the ring's oldest block.
+    dropped: (usize, Pooled),
     blocks_head: usize,
     blocks_len: usize,
     seg_start: usize,
@@ -1254,6 +1301,9 @@ impl SpatialClassifier {
             block_tainted: false,
             valid_from_x: [0.0; MAX_OCT],
             blocks: vec![Block::default(); d.ring_blocks],
+            running: vec![Pooled::default(); d.ring_blocks],
+            chains: [Chain::empty(0, 0.0, true), Chain::empty(0, 0.0, false)],
+            dropped: (usize::MAX, Pooled::default()),
             blocks_head: 0,
             blocks_len: 0,
             seg_start: 0,
@@ -1387,6 +1437,9 @@ impl SpatialClassifier {
                     }
                 }
                 Phase::Pool(fit) => {
+                    if fit == Fit::Old {
+                        self.build_chain();
+                    }
                     let (start, end, x0) = self.fit_range(fit);
                     // The waviness window (up to 200 blocks) in two units: the worst one.
                     let from = self.waviness_window_start(start, end);
@@ -1490,12 +1543,36 @@ impl SpatialClassifier {
             }
         }
         let cap = self.blocks.len();
-        self.blocks[self.blocks_head] = b;
+        let slot = self.blocks_head;
+        if self.blocks_len == cap {
+            self.dropped = (self.oldest_abs(), self.running[slot]);
+        }
+        let abs = self.n_blocks;
+        let chain = self.chains[0];
+        // Extends the current chain (a chain not yet built is built whole, later).
+        let running = if chain.ready && chain.end == abs {
+            let before = if abs == chain.start {
+                Some(Pooled::default())
+            } else {
+                self.running_at(abs - 1)
+            };
+            before.map(|before| self.add_block(before, &b, chain.x0))
+        } else {
+            None
+        };
+        self.blocks[slot] = b;
         self.blocks_head = (self.blocks_head + 1) % cap;
         if self.blocks_len < cap {
             self.blocks_len += 1;
         }
         self.n_blocks += 1;
+        match running {
+            Some(r) => {
+                self.running[slot] = r;
+                self.chains[0].end = abs + 1;
+            }
+            None => self.chains[0].ready = false,
+        }
         let oldest_abs = self.oldest_abs();
         if self.seg_start < oldest_abs {
             self.seg_start = oldest_abs;
@@ -1522,6 +1599,80 @@ impl SpatialClassifier {
     /// Sufficient statistics of blocks with absolute indices [from, to); octave b only from
     /// `x0 + settle_b` on (its filter's memory of the road before `x0`).
     fn pool(&self, from: usize, to: usize, x0: f64) -> Pooled {
+        if let Some(p) = self.chain_pool(from, to, x0) {
+            return p;
+        }
+        self.pool_summed(from, to, x0)
+    }
+
+    /// [`SpatialClassifier::pool`] from the running sums of a chain that holds every block of
+    /// it with the same `x0`; `None` where no chain does.
+    fn chain_pool(&self, from: usize, to: usize, x0: f64) -> Option<Pooled> {
+        let from = from.max(self.oldest_abs());
+        if to <= from {
+            return Some(Pooled::default());
+        }
+        let c = self.chains.iter().find(|c| {
+            c.ready && c.x0.to_bits() == x0.to_bits() && from >= c.start && to <= c.end
+        })?;
+        let last = self.running_at(to - 1)?;
+        if from == c.start {
+            return Some(last);
+        }
+        Some(last.minus(&self.running_at(from - 1)?))
+    }
+
+    /// The running sum of block `abs` (in the ring, or the one that left it last).
+    fn running_at(&self, abs: usize) -> Option<Pooled> {
+        let oldest = self.oldest_abs();
+        if abs >= oldest && abs < self.n_blocks {
+            let cap = self.blocks.len();
+            Some(self.running[(self.blocks_head + cap - self.blocks_len + (abs - oldest)) % cap])
+        } else if abs == self.dropped.0 {
+            Some(self.dropped.1)
+        } else {
+            None
+        }
+    }
+
+    /// `before` with block `b` of a segment starting at `x0` added (the terms of
+    /// [`SpatialClassifier::pool_summed`]).
+    fn add_block(&self, mut before: Pooled, b: &Block, x0: f64) -> Pooled {
+        for (o, oct) in self.design.octaves[..self.design.n_oct].iter().enumerate() {
+            if b.x_start >= x0 + oct.settle_m {
+                before.k[o] += b.k[o];
+                before.t[o] += b.ke[o];
+            }
+        }
+        before
+    }
+
+    /// Builds the current chain's running sums over its blocks so far (after a change: the
+    /// blocks from the split on, at most the change test's history).
+    fn build_chain(&mut self) {
+        let mut chain = self.chains[0];
+        if chain.ready {
+            return;
+        }
+        let start = chain.start.max(self.oldest_abs());
+        if start != chain.start {
+            // Its first blocks have left the ring: no sums for it (pools are summed).
+            return;
+        }
+        let cap = self.blocks.len();
+        let mut acc = Pooled::default();
+        for abs in start..self.n_blocks {
+            let slot = (self.blocks_head + cap - self.blocks_len + (abs - self.oldest_abs())) % cap;
+            acc = self.add_block(acc, &self.blocks[slot], chain.x0);
+            self.running[slot] = acc;
+        }
+        chain.end = self.n_blocks;
+        chain.ready = true;
+        self.chains[0] = chain;
+    }
+
+    /// [`SpatialClassifier::pool`] summed block by block.
+    fn pool_summed(&self, from: usize, to: usize, x0: f64) -> Pooled {
         let mut p = Pooled::default();
         let octaves = &self.design.octaves[..self.design.n_oct];
         let all_settled = x0 + self.design.max_settle_m;
@@ -1842,6 +1993,13 @@ impl SpatialClassifier {
         // The old segment, from its start up to the split, keeps its final estimate: fitted
         // in the next work units; until then it keeps its latest one.
         self.block_work.old = (self.seg_start, split, self.segments[0].x_start);
+        // The old segment's running sums stay (up to the split); the new one's are built in
+        // the next unit.
+        self.chains[1] = Chain {
+            end: split.min(self.chains[0].end),
+            ..self.chains[0]
+        };
+        self.chains[0] = Chain::empty(split, x_split, false);
         let wi = self.segments[0].wi;
         self.segments.copy_within(0..3, 1);
         // Until the new segment's own octaves have settled, the change test's level after the
@@ -2934,6 +3092,78 @@ mod tests {
             cls.finish(&mut |_| n_out += 1);
             assert_eq!(n_out, 500);
         }
+    }
+
+    #[test]
+    fn pools_from_the_running_sums_are_the_summed_pools_through_changes_and_a_full_ring() {
+        // Class changes every 120 m over 1.2 km (the ring holds 200 blocks), at changing
+        // speed: every pool the fits ask for, read from the running sums where a chain holds
+        // it, against the same pool summed block by block.
+        let classes = [
+            IsoClass::B,
+            IsoClass::D,
+            IsoClass::C,
+            IsoClass::E,
+            IsoClass::A,
+        ];
+        let roads: Vec<Harmonics> = classes
+            .iter()
+            .enumerate()
+            .map(|(i, c)| Harmonics::new(c.gd_geometric_mean_m3(), 1500.0, 40 + i as u64))
+            .collect();
+        let road = |x: f64| roads[((x / 120.0) as usize) % roads.len()].at(x);
+        let mut cls = SpatialClassifier::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
+        let (mut x, mut fast, mut checked, mut worst) = (0.0, 0, 0, 0.0f64);
+        let mut changes = 0;
+        let mut last_seg = 0;
+        for k in 0..(1200.0 / 10.0 * 200.0) as usize {
+            let t = k as f64 / 200.0;
+            let v = 10.0 + 4.0 * (0.3 * t).sin();
+            x += v / 200.0;
+            let input = ClassifierInput {
+                t_s: t,
+                v_mps: v,
+                road: RoadOutput {
+                    z_r_hat_m: road(x),
+                    valid: true,
+                },
+            };
+            let _ = cls.step(&input);
+            if cls.seg_start != last_seg && cls.seg_start > cls.oldest_abs() {
+                changes += 1;
+            }
+            last_seg = cls.seg_start;
+            let mut ranges = vec![(cls.seg_start, cls.n_blocks, cls.segments[0].x_start)];
+            let (os, oe, ox) = cls.block_work.old;
+            if oe > os {
+                ranges.push((os, oe, ox));
+            }
+            for (start, end, x0) in ranges {
+                let back = |n: usize| end.saturating_sub(n).max(start);
+                for from in [start, back(75), back(200)] {
+                    let summed = cls.pool_summed(from, end, x0);
+                    checked += 1;
+                    let Some(chained) = cls.chain_pool(from, end, x0) else {
+                        continue;
+                    };
+                    fast += 1;
+                    for o in 0..MAX_OCT {
+                        for (a, b) in [(chained.k[o], summed.k[o]), (chained.t[o], summed.t[o])] {
+                            assert!(a >= 0.0 && (a == 0.0) == (b == 0.0), "{a} against {b}");
+                            if b > 0.0 {
+                                worst = worst.max((a - b).abs() / b);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(changes >= 5, "{changes} changes detected");
+        assert!(worst < 1e-12, "running sums off by {worst:e} (relative)");
+        assert!(
+            fast as f64 > 0.99 * checked as f64,
+            "{fast} of {checked} pools from the sums"
+        );
     }
 
     /// Distance from a class change at `xc` to the start of the run of `after` decisions that
