@@ -800,6 +800,10 @@ struct ChangePrefix {
 }
 
 /// K ln G of the change test's likelihood (0 for an empty side).
+/// How far under the best ratio so far a split's bound must lie for the split to be skipped:
+/// far above the rounding of the ratio (≈ 1e-11 for shapes of hundreds and levels of e^±30).
+const LR_BOUND_MARGIN: f64 = 1e-6;
+
 fn k_ln_g(k: f64, g: f64) -> f64 {
     if k > 0.0 && g > 0.0 { k * g.ln() } else { 0.0 }
 }
@@ -1923,7 +1927,7 @@ impl SpatialClassifier {
             // The direction from every block: choosing the lower of the two levels after the
             // split would test the more extreme of two statistics (more false changes). A step
             // down then leaves the ringing blocks out.
-            let mut full = sc.full;
+            let mut step_down = false;
             if k2 > 1e-12 && y2 / k2 < y1 / k1 {
                 let (mut k2_settled, mut y2_settled) = (0.0, 0.0);
                 for o in 0..n_oct {
@@ -1934,14 +1938,29 @@ impl SpatialClassifier {
                 if k2_settled > 1e-12 {
                     k2 = k2_settled;
                     y2 = y2_settled;
-                    let k = k1 + k2;
-                    full = k_ln_g(k, (y1 + y2) / k);
+                    step_down = true;
                 }
             }
             if k2 <= 1e-12 {
                 continue;
             }
             let (g1, g2) = (y1 / k1, y2 / k2);
+            // With g the pooled level, the ratio is −2 Σ k_i ln(g_i/g), and −ln r ≤ 1/r − 1:
+            // a split whose bound cannot beat the best so far needs none of its logarithms
+            // (the best split and its ratio are those of the full scan, bit for bit).
+            let g = (y1 + y2) / (k1 + k2);
+            if g1 > 0.0 && g2 > 0.0 && g > 0.0 && g.is_finite() {
+                let bound = 2.0 * (k1 * (g / g1 - 1.0) + k2 * (g / g2 - 1.0));
+                if bound < sc.best - LR_BOUND_MARGIN {
+                    continue;
+                }
+            }
+            let full = if step_down {
+                let k = k1 + k2;
+                k_ln_g(k, (y1 + y2) / k)
+            } else {
+                sc.full
+            };
             let lr = 2.0 * (full - k_ln_g(k1, g1) - k_ln_g(k2, g2));
             if lr > sc.best {
                 sc.best = lr;
