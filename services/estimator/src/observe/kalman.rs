@@ -810,6 +810,8 @@ pub struct KalmanObserver {
     health: ObserverHealth,
     // Smoother ring buffers, length lag + 1, indexed by sample number modulo lag + 1.
     ring_prior_road: Vec<f64>,
+    /// Innovations, twice over (slot i and i + lag + 1 hold the same one), so that a
+    /// sample's look-ahead is one contiguous run whatever its slot.
     ring_nu: Vec<[f64; N_MEAS]>,
     /// Speed-grid index and weight of each sample's speed (located once, by its step).
     ring_loc: Vec<(usize, f64)>,
@@ -1131,7 +1133,7 @@ impl KalmanObserver {
             slot: 0,
             health: ObserverHealth::default(),
             ring_prior_road: vec![0.0; lag + 1],
-            ring_nu: vec![[0.0; N_MEAS]; lag + 1],
+            ring_nu: vec![[0.0; N_MEAS]; 2 * (lag + 1)],
             ring_loc: vec![at_rest; lag + 1],
             ring_valid: vec![false; lag + 1],
             last_loc: (0.0, at_rest.0, at_rest.1),
@@ -1174,11 +1176,16 @@ impl KalmanObserver {
         }
         self.since_reset = 0;
         self.over_nis = 0;
-        for i in 0..self.ring_nu.len() {
-            self.ring_nu[i] = [0.0; N_MEAS];
-            self.ring_valid[i] = false;
-            self.ring_prior_road[i] = 0.0;
-        }
+        self.ring_nu.fill([0.0; N_MEAS]);
+        self.ring_valid.fill(false);
+        self.ring_prior_road.fill(0.0);
+    }
+
+    /// Stores the innovation of ring slot `slot` (in both of its places).
+    fn store_innovation(&mut self, slot: usize, nu: [f64; N_MEAS]) {
+        let len = self.design.lag + 1;
+        self.ring_nu[slot] = nu;
+        self.ring_nu[slot + len] = nu;
     }
 
     /// Smoothed road for sample `j` given innovations up to sample `last` (j ≤ last ≤ j + lag).
@@ -1188,15 +1195,14 @@ impl KalmanObserver {
         let ga = &self.design.smoother[gi * len..(gi + 1) * len];
         let gb = &self.design.smoother[(gi + 1) * len..(gi + 2) * len];
         let (mut sa, mut sb) = (0.0, 0.0);
-        let mut slot = sj;
-        for (a, b) in ga.iter().zip(gb).take(n + 1) {
-            let nu = &self.ring_nu[slot];
+        let taps = (n + 1).min(len);
+        for ((a, b), nu) in ga[..taps]
+            .iter()
+            .zip(&gb[..taps])
+            .zip(&self.ring_nu[sj..sj + taps])
+        {
             sa += a[0] * nu[0] + a[1] * nu[1] + a[2] * nu[2];
             sb += b[0] * nu[0] + b[1] * nu[1] + b[2] * nu[2];
-            slot += 1;
-            if slot == len {
-                slot = 0;
-            }
         }
         let z = self.ring_prior_road[sj] + (1.0 - w) * sa + w * sb;
         if z.is_finite() { z } else { 0.0 }
@@ -1335,11 +1341,11 @@ impl RoadObserver for KalmanObserver {
             self.reset(m);
             ok = false;
             self.ring_prior_road[slot] = self.x_post[ROAD_LO] + self.x_post[ROAD_HI];
-            self.ring_nu[slot] = [0.0; N_MEAS];
+            self.store_innovation(slot, [0.0; N_MEAS]);
         } else {
             self.x_post = x_post;
             self.ring_prior_road[slot] = x_prior[ROAD_LO] + x_prior[ROAD_HI];
-            self.ring_nu[slot] = [nu[0], nu[1], nu[2]];
+            self.store_innovation(slot, [nu[0], nu[1], nu[2]]);
         }
         self.ring_loc[slot] = (gi, w);
         self.ring_valid[slot] = ok && self.since_reset >= self.design.settle_samples;
