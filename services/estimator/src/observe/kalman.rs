@@ -1333,7 +1333,9 @@ impl RoadObserver for KalmanObserver {
         }
         let k_gain = pa.k * (1.0 - w) + pb.k * w;
         let x_post = x_prior + k_gain * nu;
-        let diverged = !x_post.iter().all(|x| x.is_finite() && x.abs() < 1e3)
+        // |x| < 1e3 is false for NaN and ±∞ too; on the slice, not nalgebra's iterator (a
+        // hundred instructions for five numbers).
+        let diverged = !x_post.as_slice().iter().all(|x| x.abs() < 1e3)
             || self.over_nis >= self.design.divergence_samples;
         let slot = self.slot;
         if diverged {
