@@ -715,8 +715,8 @@ struct Block {
     /// Distance at the block's start, m.
     x_start: f64,
     /// Gamma shape of each octave's value, κ_b = κ per metre · length (0 outside `mask`): set
-    /// as the block enters the ring, so that the pools, read over hundreds of blocks at every
-    /// block, only add.
+    /// as the block enters the ring, so that the running sums, the summed pools and the change
+    /// test only add.
     k: [f64; MAX_OCT],
     /// κ_b · e_b per octave (0 outside `mask`).
     ke: [f64; MAX_OCT],
@@ -1445,7 +1445,9 @@ impl SpatialClassifier {
                         self.build_chain();
                     }
                     let (start, end, x0) = self.fit_range(fit);
-                    // The waviness window (up to 200 blocks) in two units: the worst one.
+                    // The waviness window (up to 200 blocks) in two units: two differences of
+                    // running sums, or, where no chain holds it, sums over its blocks (the
+                    // worst unit).
                     let from = self.waviness_window_start(start, end);
                     let mid = from + (end - from) / 2;
                     self.block_work.pooled = self.pool(from, mid, x0);
