@@ -2648,6 +2648,18 @@ mod tests {
         }
     }
 
+    /// A valid road height `z` at time `t` and speed `v`.
+    fn road_input(t: f64, v: f64, z: f64) -> ClassifierInput {
+        ClassifierInput {
+            t_s: t,
+            v_mps: v,
+            road: RoadOutput {
+                z_r_hat_m: z,
+                valid: true,
+            },
+        }
+    }
+
     fn run(
         cls: &mut SpatialClassifier,
         road: &dyn Fn(f64) -> f64,
@@ -2666,14 +2678,7 @@ mod tests {
                 x += v / fs;
             }
             xs.push(x);
-            let input = ClassifierInput {
-                t_s: t,
-                v_mps: v,
-                road: RoadOutput {
-                    z_r_hat_m: road(x),
-                    valid: true,
-                },
-            };
+            let input = road_input(t, v, road(x));
             if let Some(r) = cls.step(&input) {
                 out.push(r);
             }
@@ -3141,15 +3146,7 @@ mod tests {
             let t = k as f64 / 200.0;
             let v = 10.0 + 4.0 * (0.3 * t).sin();
             x += v / 200.0;
-            let input = ClassifierInput {
-                t_s: t,
-                v_mps: v,
-                road: RoadOutput {
-                    z_r_hat_m: road(x),
-                    valid: true,
-                },
-            };
-            let _ = cls.step(&input);
+            let _ = cls.step(&road_input(t, v, road(x)));
             if cls.seg_start != last_seg && cls.seg_start > cls.oldest_abs() {
                 changes += 1;
             }
