@@ -1056,9 +1056,9 @@ impl KalmanDesign {
         let (a, _, h, _) = continuous(&self.quarter_car, 0.0, 0.0);
         let a_car = SMatrix::<Complex, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
         let b_road = SVector::<Complex, 4>::from_fn(|r, _| real(a[(r, ROAD_LO)]));
-        let inv_car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
-            .try_inverse()?;
-        let car = inv_car * b_road;
+        let car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
+            .lu()
+            .solve(&b_road)?;
         Some(SVector::<Complex, N_MEAS>::from_fn(|r, _| {
             (0..4).fold(real(h[(r, ROAD_LO)]), |acc, c| {
                 acc + real(h[(r, c)]) * car[c]
@@ -1074,14 +1074,20 @@ impl KalmanDesign {
         // The filter: x⁻ₖ₊₁ = Φ(I − K H) x⁻ₖ + Φ K yₖ, νₖ = yₖ − H x⁻ₖ; the estimate of sample
         // k is its predicted road plus Σᵢ gᵢ νₖ₊ᵢ.
         let point = &self.points[gi];
-        let phi = point.phi.map(real);
-        let k = point.k.map(real);
-        let hc = self.h.map(real);
         let z = Complex::new(0.0, omega / self.sample_rate_hz).exp();
-        let closed = phi * (SMatrix::<Complex, N_STATES, N_STATES>::identity() - k * hc);
-        let inv =
-            (SMatrix::<Complex, N_STATES, N_STATES>::identity() * z - closed).try_inverse()?;
-        let predicted = inv * phi * k * y;
+        // The real parts in real arithmetic, and one solve instead of an inverse and products:
+        // the table of shares is a few thousand of these at every design.
+        let closed = point.phi * (Mat5::identity() - point.k * self.h);
+        let phi_k = point.phi * point.k;
+        let drive = SVector::<Complex, N_STATES>::from_fn(|r, _| {
+            (0..N_MEAS).fold(real(0.0), |acc, c| acc + y[c] * phi_k[(r, c)])
+        });
+        let system = SMatrix::<Complex, N_STATES, N_STATES>::from_fn(|r, c| {
+            let diagonal = if r == c { z } else { real(0.0) };
+            diagonal - real(closed[(r, c)])
+        });
+        let predicted = system.lu().solve(&drive)?;
+        let hc = self.h.map(real);
         let innovation = y - hc * predicted;
         let len = self.lag + 1;
         let mut estimate = predicted[ROAD_LO] + predicted[ROAD_HI];
