@@ -413,6 +413,8 @@ const MAX_OCT: usize = 8;
 const W_MIN: f64 = 1.0;
 const W_STEP: f64 = 0.01;
 const N_W: usize = 201;
+/// Steps of the waviness grid between exact powers in `Octave::new`.
+const EXP_ANCHOR: usize = 50;
 /// Stride of the coarse waviness search (N_W − 1 must be a multiple of it).
 const W_COARSE: usize = 5;
 /// Most blocks held back as a possible short event.
@@ -556,8 +558,17 @@ impl Octave {
             let ln_ratio = ln_n - N0_CYCLES_PER_M.ln();
             // dn = n d(ln n)
             let base = simpson * d2 * h2 * n;
+            // (n/n0)^-w over the waviness grid by a product per step, anchored by an exact
+            // power every EXP_ANCHOR steps (the rounding stays within ≈ 1e-14): 201 powers
+            // per point and octave were half of the design's time.
+            let step = (-W_STEP * ln_ratio).exp();
+            let mut g = 1.0;
             for (wi, s) in s1.iter_mut().enumerate() {
-                let g = (-w_of(wi) * ln_ratio).exp();
+                g = if wi % EXP_ANCHOR == 0 {
+                    (-w_of(wi) * ln_ratio).exp()
+                } else {
+                    g * step
+                };
                 *s += base * g;
                 if wi == i2 {
                     s2 += base * g * g * d2 * h2;
