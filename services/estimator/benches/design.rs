@@ -1,6 +1,7 @@
 //! Time to design the default observer (Kalman: Riccati solutions and smoother gains over the
 //! speed grid, the sprung-mass tables) and classifier (spatial) for one vehicle, at 200 Hz and
-//! 1 kHz: what a service does once before it says it is ready.
+//! 1 kHz: what a service does once before it says it is ready; `pipeline_*` is both, the
+//! classifier's with the observer's pass table (what `replay` does before its first row).
 //!
 //! Run: `cargo bench -p roadprof-estimator --bench design`. Target (issue 11): ≤ 50 ms at 1 kHz.
 
@@ -9,6 +10,7 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use roadprof_estimator::methods::{
     ClassifierDesign, ClassifierMethod, MethodSettings, ObserverDesign, ObserverMethod,
+    PipelineDesign,
 };
 use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::vehicle::VehicleConfig;
@@ -74,6 +76,21 @@ fn bench_design(c: &mut Criterion) {
         group.bench_function(format!("spatial_{rate}hz"), |b| {
             b.iter(|| {
                 match ClassifierDesign::new(
+                    ClassifierMethod::Spatial,
+                    black_box(&vehicle),
+                    &settings,
+                ) {
+                    Ok(d) => d,
+                    Err(e) => panic!("design: {e}"),
+                }
+            })
+        });
+        // What a corner needs before its first sample: both designs, the classifier's with the
+        // observer's pass table.
+        group.bench_function(format!("pipeline_{rate}hz"), |b| {
+            b.iter(|| {
+                match PipelineDesign::new(
+                    ObserverMethod::Kalman,
                     ClassifierMethod::Spatial,
                     black_box(&vehicle),
                     &settings,
