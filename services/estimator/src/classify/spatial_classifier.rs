@@ -810,11 +810,11 @@ struct ChangePrefix {
     y_all: f64,
 }
 
-/// K ln G of the change test's likelihood (0 for an empty side).
 /// How far under the best ratio so far a split's bound must lie for the split to be skipped:
 /// far above the rounding of the ratio (≈ 1e-11 for shapes of hundreds and levels of e^±30).
 const LR_BOUND_MARGIN: f64 = 1e-6;
 
+/// K ln G of the change test's likelihood (0 for an empty side).
 fn k_ln_g(k: f64, g: f64) -> f64 {
     if k > 0.0 && g > 0.0 { k * g.ln() } else { 0.0 }
 }
@@ -3129,6 +3129,79 @@ mod tests {
             cls.finish(&mut |_| n_out += 1);
             assert_eq!(n_out, 500);
         }
+    }
+
+    #[test]
+    fn the_change_scan_skipping_bounded_splits_finds_every_splits_best() {
+        // Random block levels with a step up or down somewhere (or none): the scan, which skips
+        // the logarithms of splits whose bound cannot win, against every split's ratio.
+        let mut cls = SpatialClassifier::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
+        let n_oct = cls.design.n_oct;
+        let mut rng = Rng::new(7);
+        let mut found_any = false;
+        for trial in 0..300 {
+            let n = 2 + (trial % (cls.design.hist_blocks - 1));
+            let split = 1 + (rng.uniform() * (n - 1) as f64) as usize;
+            let step = [1.0, 4.0, 0.25][trial % 3];
+            let mut acc = ChangePrefix::default();
+            cls.change_prefix[0] = acc;
+            for i in 0..n {
+                let level = if i >= split { step } else { 1.0 };
+                for o in 0..n_oct {
+                    let kb = 0.5 + rng.uniform();
+                    let yb = kb * level * (0.5 + rng.uniform());
+                    acc.k[o] += kb;
+                    acc.y[o] += yb;
+                    acc.k_all += kb;
+                    acc.y_all += yb;
+                }
+                cls.change_prefix[i + 1] = acc;
+            }
+            cls.block_work.scan = ChangeScan {
+                n,
+                full: k_ln_g(acc.k_all, acc.y_all / acc.k_all),
+                next_j: 1,
+                ..ChangeScan::default()
+            };
+            cls.change_test_scan(n);
+            let got = cls.block_work.scan;
+            // Every split's ratio, as the scan computed it before it skipped any.
+            let last = cls.change_prefix[n];
+            let (mut best, mut best_j, mut evaluated) = (0.0, 0, 0);
+            for j in 1..n {
+                let p = &cls.change_prefix[j];
+                let (k1, y1) = (p.k_all, p.y_all);
+                let (mut k2, mut y2) = (last.k_all - k1, last.y_all - y1);
+                let mut full = k_ln_g(last.k_all, last.y_all / last.k_all);
+                if y2 / k2 < y1 / k1 {
+                    let (mut ks, mut ys) = (0.0, 0.0);
+                    for o in 0..n_oct {
+                        let settled = &cls.change_prefix[(j + cls.design.change_skip[o]).min(n)];
+                        ks += last.k[o] - settled.k[o];
+                        ys += last.y[o] - settled.y[o];
+                    }
+                    if ks > 1e-12 {
+                        (k2, y2) = (ks, ys);
+                        full = k_ln_g(k1 + k2, (y1 + y2) / (k1 + k2));
+                    }
+                }
+                if k2 <= 1e-12 {
+                    continue;
+                }
+                evaluated += 1;
+                let lr = 2.0 * (full - k_ln_g(k1, y1 / k1) - k_ln_g(k2, y2 / k2));
+                if lr > best {
+                    (best, best_j) = (lr, j);
+                }
+            }
+            assert_eq!(
+                (got.best.to_bits(), got.best_j),
+                (best.to_bits(), best_j),
+                "trial {trial}"
+            );
+            found_any |= evaluated > 0 && got.best > 0.0;
+        }
+        assert!(found_any);
     }
 
     #[test]
