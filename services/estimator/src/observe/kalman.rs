@@ -73,6 +73,7 @@ use crate::dsp::expm::expm;
 use crate::error::{EstimatorError, Result, check_range};
 use crate::fnv::Fnv1a;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
+use crate::observe::gap::{GapWatch, MAX_PREDICTED_GAP};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
@@ -796,8 +797,8 @@ pub struct KalmanObserver {
     x_post: Vec5,
     f_prev: f64,
     v_prev: f64,
-    /// Time of the previous sample, s (NaN before the first and when it had none).
-    t_prev: f64,
+    /// The time stamps' gaps (samples missing before each sample).
+    gaps: GapWatch,
     started: bool,
     /// Samples since the start or last reset.
     since_reset: usize,
@@ -833,19 +834,6 @@ pub struct KalmanObserver {
 /// blends. A tenth of a percent is a tenth of what the adaptation resolves (its unbiasedness is
 /// tested to 2 %).
 const MASS_APPLY_TOLERANCE: f64 = 1e-3;
-
-/// A step in time longer than this many sample periods means samples are missing.
-const GAP_PERIODS: f64 = 1.5;
-
-/// Up to this many missing samples in a row are predicted through; after a longer gap the
-/// state starts afresh (outputs invalid while it settles, counted as a reset). Measured on a
-/// simulated urban drive (sedan, realistic noise) with rows cut out at 100 s, the largest road
-/// error in the next 60 s against 2.7 cm without a gap: one missing sample 8.1 cm stepped over,
-/// 2.6 cm predicted through; 3 to 190 missing, 12 cm to 1.7 m predicted through, 3 cm to 0.9 m
-/// restarted, 13 cm to 1.1 m stepped over. Those errors are in the absolute height and decay
-/// with the slow common mode (tens of seconds), below the classifier's band; the restart at
-/// least keeps the jump out of the class.
-const MAX_PREDICTED_GAP: u64 = 2;
 
 /// The model's mass-dependent parts at `m_s_kg`: Γ interpolated in the table (exact without
 /// one), H and D exactly (rows of the body acceleration, linear in 1/m_s).
@@ -1130,7 +1118,7 @@ impl KalmanObserver {
             x_post: Vec5::zeros(),
             f_prev: 0.0,
             v_prev: 0.0,
-            t_prev: f64::NAN,
+            gaps: GapWatch::new(design.sample_rate_hz),
             started: false,
             since_reset: 0,
             over_nis: 0,
@@ -1291,15 +1279,14 @@ impl RoadObserver for KalmanObserver {
         } else {
             self.f_prev
         };
+        let missing = self.gaps.missing_before(m.t_s);
         if !self.started {
             self.started = true;
             self.f_prev = f;
             self.reset(m);
-        } else if m.t_s - self.t_prev > GAP_PERIODS / self.design.sample_rate_hz {
+        } else if missing > 0 {
             // Samples are missing (a dropped row, a logger pause): stepping over them as if
             // they had not been would leave a state inconsistent with the next sample.
-            let periods = (m.t_s - self.t_prev) * self.design.sample_rate_hz;
-            let missing = (periods.round() as u64).saturating_sub(1);
             self.health.missing_samples += missing;
             if missing <= MAX_PREDICTED_GAP {
                 self.predict_through(missing as usize, self.v_prev);
@@ -1309,8 +1296,6 @@ impl RoadObserver for KalmanObserver {
                 self.reset(m);
             }
         }
-        // A sample without a time breaks the chain: no gap is judged across it.
-        self.t_prev = m.t_s;
         let (gi, w) = self.locate(v);
         // Prediction into this sample (first-order hold on the force).
         let phi_x = self.predicted(gi, w);

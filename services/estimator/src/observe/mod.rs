@@ -7,6 +7,7 @@
 //!   of [`MassAdapter`].
 //! - [`YkObserver`]: the paper's Youla–Kučera adaptive observer, eqs. (3)–(17).
 
+pub(crate) mod gap;
 pub(crate) mod kalman;
 pub(crate) mod mass_adapt;
 pub(crate) mod yk_observer;

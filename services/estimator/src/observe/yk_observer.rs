@@ -66,6 +66,9 @@
 //! - Divergence (a non-finite value anywhere, |û| or |ε| beyond `divergence_limit_m`) resets
 //!   θ, F and every delay line, is counted in [`ObserverHealth::resets`], and the next sample
 //!   restarts from the steady state of its own measurement. The output is never NaN.
+//! - Rows that did not arrive (a step in `t_s` of more than 1.5 sample periods): up to two are
+//!   missing values as above; after a longer gap the delay lines restart from the next
+//!   measurement, θ kept, counted as a reset. Both count the missing samples.
 //! - Start (and restart) assume the car was at rest at the first measured position: the delay
 //!   lines are filled with that steady state, so a non-zero offset does not kick the
 //!   adaptation. Outputs are flagged invalid for the first nP + nQ samples while the
@@ -80,6 +83,7 @@ use crate::drive::Measurement;
 use crate::dsp::poly::{self, C64};
 use crate::error::{EstimatorError, Result, check_range};
 use crate::model::{ArxModel, OutputSignal};
+use crate::observe::gap::{GapWatch, MAX_PREDICTED_GAP};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 
 /// Highest polynomial degree of A, z^-d B, S0, R0 and P.
@@ -233,6 +237,8 @@ struct State {
     initialised: bool,
     since_start: usize,
     health: ObserverHealth,
+    /// The time stamps' gaps (samples missing before each sample).
+    gaps: GapWatch,
 }
 
 /// The paper's adaptive road observer (see the module docs).
@@ -394,6 +400,7 @@ impl YkObserver {
             initialised: false,
             since_start: 0,
             health: ObserverHealth::default(),
+            gaps: GapWatch::new(model.sample_rate_hz),
         };
         let mut obs = YkObserver { c, s };
         obs.reset_adaptation();
@@ -667,6 +674,22 @@ fn adapt(c: &Coefficients, s: &mut State, eps: f64) {
 
 impl RoadObserver for YkObserver {
     fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
+        let missing = self.s.gaps.missing_before(m.t_s);
+        if missing > 0 && self.s.initialised {
+            if missing <= MAX_PREDICTED_GAP {
+                // Rows that did not arrive are missing values: each predicted one step ahead by
+                // the ARX equation, as a missing value is (and counted there); their outputs
+                // belong to no input.
+                for _ in 0..missing {
+                    let _ = self.step_output(f64::NAN);
+                }
+            } else {
+                // The delay lines start afresh at the next output; θ, the road's model, stays.
+                self.s.health.missing_samples += missing;
+                self.s.health.resets += 1;
+                self.s.initialised = false;
+            }
+        }
         Some(self.step_output(self.c.output.of(m)))
     }
 
@@ -833,6 +856,61 @@ mod tests {
                 assert!(trace <= obs.c.f0 * n as f64 * (1.0 + 1e-12));
             }
         }
+    }
+
+    #[test]
+    fn missing_rows_are_predicted_through_when_few_and_restart_the_delay_lines_when_many() {
+        let m = car_model("sedan");
+        let settings = PaperObserverSettings {
+            n_q: 2,
+            ..PaperObserverSettings::default()
+        };
+        let u = sine(7.0, 0.1, 4000);
+        let y = simulate_arx(&m, &u);
+        // Rows cut out: one at 1000, two at 2000, twelve from 3000 on.
+        let cut = |k: usize| k == 1000 || (2000..2002).contains(&k) || (3000..3012).contains(&k);
+        let run = |cut: &dyn Fn(usize) -> bool| {
+            let mut obs = YkObserver::new(&m, &settings).unwrap();
+            let mut out = Vec::new();
+            for (k, &v) in y.iter().enumerate().filter(|(k, _)| !cut(*k)) {
+                let meas = Measurement {
+                    t_s: k as f64 / FS,
+                    z_def_m: v,
+                    ..Measurement::default()
+                };
+                out.push((k, obs.step(&meas).unwrap()));
+            }
+            (obs, out)
+        };
+        let (obs, out) = run(&cut);
+        let h = obs.health();
+        assert_eq!(h.missing_samples, 1 + 2 + 12);
+        assert_eq!(h.resets, 1, "{h:?}");
+        assert_eq!(out.len(), y.len() - 15);
+        assert!(out.iter().all(|(_, o)| o.z_r_hat_m.is_finite()));
+        // The restart after the long gap is flagged while its filters fill, and θ was kept:
+        // the estimate is back on the road within a few periods of the sine.
+        let after: Vec<_> = out.iter().filter(|(k, _)| *k >= 3012).collect();
+        assert!(!after[0].1.valid);
+        let (est, road): (Vec<f64>, Vec<f64>) = after[60..]
+            .iter()
+            .map(|(k, o)| (o.z_r_hat_m, u[*k]))
+            .unzip();
+        let e = nrmse(&est, &road);
+        assert!(e < 0.05, "NRMSE after the restart {e}");
+        // Predicted through, a short gap leaves the estimate as close to the road as none.
+        let (_, whole) = run(&|_| false);
+        let err = |out: &[(usize, RoadOutput)], from: usize, to: usize| {
+            out.iter()
+                .filter(|(k, _)| (from..to).contains(k))
+                .map(|(k, o)| (o.z_r_hat_m - u[*k]).abs())
+                .fold(0.0, f64::max)
+        };
+        let (gap, none) = (err(&out, 2002, 2200), err(&whole, 2002, 2200));
+        assert!(
+            gap <= 1.5 * none + 1e-3,
+            "after two missing rows {gap} against {none}"
+        );
     }
 
     #[test]
