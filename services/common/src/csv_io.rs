@@ -598,8 +598,8 @@ pub type DriveRow = (Option<Corner>, DriveSample);
 const READ_AHEAD_BATCH: usize = 4096;
 
 /// Batches a [`ReadAhead`] may hold before its consumer takes them: about 100 k rows (≈ 10 MB),
-/// what the reader parses while a replay designs its estimators (≈ 50 ms), so that the reading
-/// does not stall then.
+/// more than the reader parses while a replay designs its estimators (≈ 45 ms when this was
+/// chosen, 10–20 ms since), so that the reading does not stall then.
 const READ_AHEAD_BATCHES: usize = 24;
 
 /// A [`DriveReader`] on a thread of its own, reading ahead in batches of rows: parsing the CSV

@@ -25,10 +25,7 @@ const MAX_DIGITS: usize = 19;
 
 /// `text` as a double, with the result and the errors of `str::parse::<f64>` (bit for bit).
 pub fn parse_f64(text: &[u8]) -> Option<f64> {
-    match fast_path(text) {
-        Some(v) => Some(v),
-        None => std::str::from_utf8(text).ok()?.parse::<f64>().ok(),
-    }
+    fast_path(text).or_else(|| std::str::from_utf8(text).ok()?.parse::<f64>().ok())
 }
 
 /// The fast path: `[+-]digits[.digits][(e|E)[+-]digits]` with at least one mantissa digit,
@@ -36,17 +33,7 @@ pub fn parse_f64(text: &[u8]) -> Option<f64> {
 /// `None` for anything else, which the caller hands to the standard parser.
 fn fast_path(text: &[u8]) -> Option<f64> {
     let mut i = 0;
-    let negative = match text.first() {
-        Some(b'-') => {
-            i = 1;
-            true
-        }
-        Some(b'+') => {
-            i = 1;
-            false
-        }
-        _ => false,
-    };
+    let negative = minus_sign(text, &mut i);
     let mut mantissa = 0u64;
     let digits = gather_digits(text, &mut i, &mut mantissa);
     let mut fraction_digits = 0usize;
@@ -61,30 +48,15 @@ fn fast_path(text: &[u8]) -> Option<f64> {
     let mut exponent = -(fraction_digits as i64);
     if let Some(b'e' | b'E') = text.get(i) {
         i += 1;
-        let exp_negative = match text.get(i) {
-            Some(b'-') => {
-                i += 1;
-                true
-            }
-            Some(b'+') => {
-                i += 1;
-                false
-            }
-            _ => false,
-        };
-        let (mut e, mut exp_digits) = (0i64, 0usize);
-        while let Some(&b) = text.get(i) {
-            let d = b.wrapping_sub(b'0');
-            if d > 9 || exp_digits >= 4 {
-                break;
-            }
-            e = e * 10 + i64::from(d);
-            exp_digits += 1;
-            i += 1;
-        }
-        if exp_digits == 0 {
+        let exp_negative = minus_sign(text, &mut i);
+        let mut e = 0u64;
+        // More than 4 exponent digits is far outside the fast path's ±22 (and the digits
+        // gathered could have wrapped): the standard parser takes it.
+        let exp_digits = gather_digits(text, &mut i, &mut e);
+        if exp_digits == 0 || exp_digits > 4 {
             return None;
         }
+        let e = e as i64;
         exponent += if exp_negative { -e } else { e };
     }
     if i != text.len() || mantissa > MAX_EXACT_MANTISSA {
@@ -98,6 +70,21 @@ fn fast_path(text: &[u8]) -> Option<f64> {
         _ => return None,
     };
     Some(if negative { -value } else { value })
+}
+
+/// Whether `text` has a sign at `*i` that is `-` (a `+` or `-` is stepped over).
+fn minus_sign(text: &[u8], i: &mut usize) -> bool {
+    match text.get(*i) {
+        Some(b'-') => {
+            *i += 1;
+            true
+        }
+        Some(b'+') => {
+            *i += 1;
+            false
+        }
+        _ => false,
+    }
 }
 
 /// Appends the decimal digits of `text` from `*i` on to `mantissa` (wrapping: the caller

@@ -979,8 +979,6 @@ pub struct SpatialDesign {
     dx: f64,
     octaves: [Octave; MAX_OCT],
     n_oct: usize,
-    /// The largest octave settling distance (`Octave::settle_m`), m.
-    max_settle_m: f64,
     grid_per_block: usize,
     lookahead: usize,
     max_avg_blocks: usize,
@@ -1163,10 +1161,6 @@ impl SpatialDesign {
         // Neighbouring octaves' skirts overlap, so their energies are correlated and Σκ_b
         // overstates the information; scale every κ so the combined level has its true shape.
         let rho = overlap_factor(&octaves[..n_oct], dx);
-        let max_settle_m = octaves[..n_oct]
-            .iter()
-            .map(|o| o.settle_m)
-            .fold(0.0, f64::max);
         for o in &mut octaves {
             o.kappa_per_m *= rho;
         }
@@ -1237,7 +1231,6 @@ impl SpatialDesign {
             dx,
             octaves,
             n_oct,
-            max_settle_m,
             grid_per_block,
             lookahead,
             max_avg_blocks,
@@ -1374,8 +1367,13 @@ impl SpatialClassifier {
 
     /// Block `i` of the ring, 0 = oldest kept.
     fn block(&self, i: usize) -> &Block {
+        &self.blocks[self.slot(i)]
+    }
+
+    /// Ring slot of the `i`-th oldest block (of `blocks` and `running`).
+    fn slot(&self, i: usize) -> usize {
         let cap = self.blocks.len();
-        &self.blocks[(self.blocks_head + cap - self.blocks_len + i) % cap]
+        (self.blocks_head + cap - self.blocks_len + i) % cap
     }
 
     /// The blocks with absolute indices [from, to) still in the ring, oldest first (the ring
@@ -1643,8 +1641,7 @@ impl SpatialClassifier {
     fn running_at(&self, abs: usize) -> Option<Pooled> {
         let oldest = self.oldest_abs();
         if abs >= oldest && abs < self.n_blocks {
-            let cap = self.blocks.len();
-            Some(self.running[(self.blocks_head + cap - self.blocks_len + (abs - oldest)) % cap])
+            Some(self.running[self.slot(abs - oldest)])
         } else if abs == self.dropped.0 {
             Some(self.dropped.1)
         } else {
@@ -1652,8 +1649,9 @@ impl SpatialClassifier {
         }
     }
 
-    /// `before` with block `b` of a segment starting at `x0` added (the terms of
-    /// [`SpatialClassifier::pool_summed`]).
+    /// `before` with block `b` of a segment starting at `x0` added: each octave once its filter
+    /// has settled after `x0`. An octave outside the block's mask adds shape 0, so the sums (from
+    /// +0, of terms ≥ 0) are those of skipping it, bit for bit.
     fn add_block(&self, mut before: Pooled, b: &Block, x0: f64) -> Pooled {
         for (o, oct) in self.design.octaves[..self.design.n_oct].iter().enumerate() {
             if b.x_start >= x0 + oct.settle_m {
@@ -1676,10 +1674,9 @@ impl SpatialClassifier {
             // Its first blocks have left the ring: no sums for it (pools are summed).
             return;
         }
-        let cap = self.blocks.len();
         let mut acc = Pooled::default();
         for abs in start..self.n_blocks {
-            let slot = (self.blocks_head + cap - self.blocks_len + (abs - self.oldest_abs())) % cap;
+            let slot = self.slot(abs - self.oldest_abs());
             acc = self.add_block(acc, &self.blocks[slot], chain.x0);
             self.running[slot] = acc;
         }
@@ -1690,27 +1687,8 @@ impl SpatialClassifier {
 
     /// [`SpatialClassifier::pool`] summed block by block.
     fn pool_summed(&self, from: usize, to: usize, x0: f64) -> Pooled {
-        let mut p = Pooled::default();
-        let octaves = &self.design.octaves[..self.design.n_oct];
-        let all_settled = x0 + self.design.max_settle_m;
-        for b in self.blocks_between(from, to) {
-            // An octave outside the block's mask adds shape 0: the sums (from +0, of terms ≥ 0)
-            // are those of skipping it, bit for bit.
-            if b.x_start >= all_settled {
-                for o in 0..MAX_OCT {
-                    p.k[o] += b.k[o];
-                    p.t[o] += b.ke[o];
-                }
-            } else {
-                for (o, oct) in octaves.iter().enumerate() {
-                    if b.x_start >= x0 + oct.settle_m {
-                        p.k[o] += b.k[o];
-                        p.t[o] += b.ke[o];
-                    }
-                }
-            }
-        }
-        p
+        self.blocks_between(from, to)
+            .fold(Pooled::default(), |p, b| self.add_block(p, b, x0))
     }
 
     /// Level Ĝ(w) = Σ T_b/C_b(w) / Σ K_b given the waviness index (0 when nothing pooled), with
@@ -1969,8 +1947,7 @@ impl SpatialClassifier {
                 }
             }
             let full = if step_down {
-                let k = k1 + k2;
-                k_ln_g(k, (y1 + y2) / k)
+                k_ln_g(k1 + k2, g)
             } else {
                 sc.full
             };

@@ -675,17 +675,17 @@ fn adapt(c: &Coefficients, s: &mut State, eps: f64) {
 impl RoadObserver for YkObserver {
     fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
         let missing = self.s.gaps.missing_before(m.t_s);
-        if missing > 0 && self.s.initialised {
-            if missing <= MAX_PREDICTED_GAP {
-                // Rows that did not arrive are missing values: each predicted one step ahead by
-                // the ARX equation, as a missing value is (and counted there); their outputs
-                // belong to no input.
-                for _ in 0..missing {
-                    let _ = self.step_output(f64::NAN);
-                }
-            } else {
+        if missing > 0 && missing <= MAX_PREDICTED_GAP && self.s.initialised {
+            // Rows that did not arrive are missing values: each predicted one step ahead by the
+            // ARX equation, as a missing value is (and counted there); their outputs belong to
+            // no input.
+            for _ in 0..missing {
+                let _ = self.step_output(f64::NAN);
+            }
+        } else if missing > 0 {
+            self.s.health.missing_samples += missing;
+            if self.s.initialised {
                 // The delay lines start afresh at the next output; θ, the road's model, stays.
-                self.s.health.missing_samples += missing;
                 self.s.health.resets += 1;
                 self.s.initialised = false;
             }
