@@ -200,6 +200,9 @@ impl<B> LiveSettings<B> {
 }
 
 /// What [`LiveSettings::begin`] made of a request.
+// Both variants are kilobytes (a fixed-size reply, the settings); the value lives briefly on a
+// rare path, so neither is boxed.
+#[allow(clippy::large_enum_variant)]
 pub enum Begun<B> {
     /// Answered: nothing to build.
     Answered(Outcome<B>),

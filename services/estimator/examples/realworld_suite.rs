@@ -200,6 +200,18 @@ fn conditions() -> Vec<Condition> {
             ..BASE
         },
         Condition {
+            name: "waviness-1.6",
+            what: "centre + w = 1.6 on every stretch (a road network built one way)",
+            waviness: (1.6, 1.6),
+            ..BASE
+        },
+        Condition {
+            name: "waviness-2.4",
+            what: "centre + w = 2.4 on every stretch",
+            waviness: (2.4, 2.4),
+            ..BASE
+        },
+        Condition {
             name: "payload",
             what: "centre + sprung mass +20 %",
             payload: (0.2, 0.2),

@@ -26,14 +26,25 @@
 //! On the current segment's pooled sums K_b = Σκ_b, T_b = Σκ_b E_b the Gamma log-likelihood is
 //! ℓ(G, w) = −Σ_b [K_b ln(G C_b(w)) + T_b/(G C_b(w))]. The level profiles out in closed form,
 //! Ĝ(w) = Σ_b T_b/C_b(w) / Σ_b K_b, leaving a 1-D search over the w grid of
-//! ℓ(w) = −K ln Ĝ(w) − Σ_b K_b ln C_b(w) − (w − 2)²/(2 σ_w²), the last term a weak prior around
-//! ISO's w = 2 (`waviness_prior_sd`; 0 fixes w = 2). The waviness needs much more road than the
-//! level (a w error δw moves ln Gd(n0) by δw·ln(n_c/n0), n_c ≈ 1 cycle/m the centre of the
+//! ℓ(w) = −K ln Ĝ(w) − Σ_b K_b ln C_b(w) − (w − w̄)²/(2 σ_w²), the last term a weak prior around
+//! the drive's waviness w̄, ISO's 2 until the drive teaches another (see below;
+//! `waviness_prior_sd`, 0 fixes w = 2). The waviness needs much more road than the level (a w error δw moves ln Gd(n0) by δw·ln(n_c/n0), n_c ≈ 1 cycle/m the centre of the
 //! information), so w is fitted on up to `waviness_window_m` of the segment and the level, given
 //! ŵ, on up to `max_average_m`. Low octaves carry the lever arm: each octave reaches as low as the
 //! speed allows (see below), and an octave's blocks are only used one settling length (two of its
 //! longest wavelengths) after a segment start, an event or a gap in its support, so its filter's
 //! memory of another road does not leak into the fit.
+//!
+//! # The drive's waviness
+//! The prior's centre is learnt: a town's streets or a motorway are built one way, and w = 1.6
+//! on every stretch read with a prior at 2 loses a fifth of the samples. Each closed segment
+//! adds its data's own w (the vertex and curvature of its likelihood at three grid points)
+//! to a hierarchical model: a stretch's w is the drive's plus a spread (`waviness_prior_sd` to
+//! start with, then learnt from the segments' residuals against the prior that predicted
+//! them); the drive's is 2 within `waviness_iso_sd` for most drives and within
+//! `waviness_other_sd` for a share `waviness_other_share` of them. The mixture is what keeps a
+//! small tilt common to all fits (a calibration error) from being learnt as the road's, while
+//! another waviness is learnt within a few segments. Evidence fades over `waviness_memory_m`.
 //!
 //! # Which octaves
 //! The distance grid (spacing `grid_spacing_m`, Catmull–Rom interpolation of the samples) is
@@ -167,13 +178,29 @@ pub struct SpatialClassifierSettings {
     pub max_average_m: f64,
     /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
     pub waviness_window_m: f64,
-    /// Standard deviation of the prior on w around 2 (default 0.15; 0 = w fixed at 2). Shrinks
-    /// the fit towards ISO's simplified spectrum on short segments; on long ones the data rule.
-    /// Measured with the realworld_suite example (independent IFFT roads, docs/results.md):
-    /// 0 (fixed w) is best at class centres with w = 2 but loses 20 points on mixed drives with
-    /// w = 1.5–2.5; 0.5 loses 7–9 points at class centres and in-class roads; 0.15 is within
-    /// 2 points of the best on every condition but one.
+    /// Standard deviation of the prior on a segment's w around the drive's waviness: the spread
+    /// of w from one stretch of road to the next (default 0.15; 0 = w fixed at 2). It is the
+    /// starting value; the closed segments' fits teach the drive's own (from how far each falls
+    /// from the prior it was predicted by). Shrinks the fit towards the drive's waviness on
+    /// short segments; on long ones the data rule. Measured with the realworld_suite example
+    /// (independent IFFT roads, docs/results.md): 0 (fixed w) is best at class centres with
+    /// w = 2 but loses 20 points on mixed drives with w = 1.5–2.5; 0.5 loses 7–9 points at
+    /// class centres and in-class roads.
     pub waviness_prior_sd: f64,
+    /// How far the waviness of a drive whose roads follow ISO's w = 2 lies from 2, standard
+    /// deviation (default 0.03): the narrow part of the prior on the drive's waviness, which
+    /// the closed segments' fits update. It also absorbs the small tilt a car's calibration
+    /// error gives every fit of a drive.
+    pub waviness_iso_sd: f64,
+    /// Prior share of drives whose roads do not follow ISO's w = 2 (default 0.1): the wide
+    /// part of the prior on the drive's waviness. A drive on roads of one other waviness (a
+    /// network built one way) is learnt within a few segments.
+    pub waviness_other_share: f64,
+    /// How far from 2 the waviness of such a drive may lie, standard deviation (default 0.3).
+    pub waviness_other_sd: f64,
+    /// Distance over which a closed segment's waviness evidence fades from the drive's learnt
+    /// waviness, m (default 1000).
+    pub waviness_memory_m: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
     /// Tolerated false change detections per km of road without changes (default 1).
@@ -242,6 +269,10 @@ impl Default for SpatialClassifierSettings {
             max_average_m: 75.0,
             waviness_window_m: 200.0,
             waviness_prior_sd: 0.15,
+            waviness_iso_sd: 0.03,
+            waviness_other_share: 0.1,
+            waviness_other_sd: 0.3,
+            waviness_memory_m: 1000.0,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             provisional_false_alarms_per_km: 30.0,
@@ -333,6 +364,34 @@ impl SpatialClassifierSettings {
             0.0,
             10.0,
             "0 (w fixed at 2) .. 10",
+        )?;
+        check_range(
+            "waviness_iso_sd",
+            self.waviness_iso_sd,
+            1e-3,
+            1.0,
+            "0.001 .. 1",
+        )?;
+        check_range(
+            "waviness_other_share",
+            self.waviness_other_share,
+            0.0,
+            1.0,
+            "0 .. 1",
+        )?;
+        check_range(
+            "waviness_other_sd",
+            self.waviness_other_sd,
+            1e-3,
+            1.0,
+            "0.001 .. 1",
+        )?;
+        check_range(
+            "waviness_memory_m",
+            self.waviness_memory_m,
+            1.0,
+            1e6,
+            "1 m .. 1000 km",
         )?;
         check_range(
             "history_m",
@@ -844,6 +903,8 @@ enum Phase {
     PoolRest(Fit),
     Waviness(Fit),
     Level(Fit),
+    /// The old segment's waviness evidence added to the drive's (after its final fit).
+    Learn,
 }
 
 /// Which segment a fit unit is about.
@@ -917,6 +978,129 @@ impl WelchState {
             buf: vec![Complex::new(0.0, 0.0); n],
             scratch: vec![Complex::new(0.0, 0.0); d.fft.get_inplace_scratch_len()],
         }
+    }
+}
+
+/// Half-width of the three-point quadratic through a closed segment's waviness likelihood,
+/// grid steps (0.05 in w).
+const W_LEARN_STEPS: usize = 5;
+
+/// The waviness the roads of this drive share, learnt from the closed segments: a
+/// hierarchical prior. Each stretch's w is the drive's plus a spread; the drive's is ISO's 2
+/// up to a small scatter for most drives and anywhere near it for a share of them (a mixture
+/// prior, so that the fits' small common tilt from a calibration error is not learnt as the
+/// road's while a road network of another waviness is); the spread is learnt from how far the
+/// segments fall from the prior they were predicted by.
+#[derive(Debug, Clone, Copy)]
+struct LearntWaviness {
+    /// Σ of the closed segments' precisions as measurements of the drive's waviness, faded.
+    weight: f64,
+    /// Σ of those precisions × the segments' own (data-only) waviness.
+    weighted_w: f64,
+    /// Σ of the segments' weights as measurements of the spread, faded.
+    spread_weight: f64,
+    /// Σ of those weights × the segments' excess squared residual (over what their own and the
+    /// drive's uncertainty explain): an estimate of spread² each.
+    spread_excess: f64,
+    /// Where the last segment ended, m (the fading runs from there).
+    x_m: f64,
+    /// The spread of w from stretch to stretch, squared (learnt).
+    spread2: f64,
+    /// The drive's waviness: mean and variance.
+    drive_mean: f64,
+    drive_var: f64,
+}
+
+/// Pseudo-segments the initial spread (`waviness_prior_sd`) counts as.
+const W_SPREAD_PRIOR_SEGMENTS: f64 = 4.0;
+/// Bounds of the learnt spread of w from stretch to stretch.
+const W_SPREAD_MIN: f64 = 0.02;
+const W_SPREAD_MAX: f64 = 0.5;
+
+impl LearntWaviness {
+    /// Nothing learnt yet.
+    fn new(s: &SpatialClassifierSettings) -> LearntWaviness {
+        let mut l = LearntWaviness {
+            weight: 0.0,
+            weighted_w: 0.0,
+            spread_weight: 0.0,
+            spread_excess: 0.0,
+            x_m: 0.0,
+            spread2: s.waviness_prior_sd * s.waviness_prior_sd,
+            drive_mean: WAVINESS,
+            drive_var: 0.0,
+        };
+        l.update_drive(s);
+        l
+    }
+
+    /// Mean and 1/variance of the prior a segment's fit starts from.
+    fn prior(&self) -> (f64, f64) {
+        (self.drive_mean, 1.0 / (self.spread2 + self.drive_var))
+    }
+
+    /// The drive's waviness from the mixture prior and the segments' weighted mean: each
+    /// component's posterior, weighted by how well it predicts that mean.
+    fn update_drive(&mut self, s: &SpatialClassifierSettings) {
+        let share = s.waviness_other_share;
+        let parts = [
+            (1.0 - share, s.waviness_iso_sd),
+            (share, s.waviness_other_sd),
+        ];
+        let mut post = [(0.0, 0.0, 0.0); 2];
+        for (j, (share, sd)) in parts.into_iter().enumerate() {
+            let v0 = sd * sd;
+            let log_evidence = if self.weight > 0.0 {
+                let d = self.weighted_w / self.weight - WAVINESS;
+                let marginal = v0 + 1.0 / self.weight;
+                -0.5 * (d * d / marginal + marginal.ln())
+            } else {
+                0.0
+            };
+            let precision = 1.0 / v0 + self.weight;
+            post[j] = (
+                if share > 0.0 {
+                    share.ln() + log_evidence
+                } else {
+                    f64::NEG_INFINITY
+                },
+                (WAVINESS / v0 + self.weighted_w) / precision,
+                1.0 / precision,
+            );
+        }
+        let top = post[0].0.max(post[1].0);
+        let total: f64 = post.iter().map(|p| (p.0 - top).exp()).sum();
+        let (mut mean, mut second) = (0.0, 0.0);
+        for (log_p, mu, var) in post {
+            let p = (log_p - top).exp() / total;
+            mean += p * mu;
+            second += p * (var + mu * mu);
+        }
+        self.drive_mean = mean;
+        self.drive_var = (second - mean * mean).max(0.0);
+    }
+
+    /// Adds a closed segment whose data alone put w at `w` with variance `var`, ending at
+    /// `x_m`.
+    fn learn(&mut self, s: &SpatialClassifierSettings, w: f64, var: f64, x_m: f64) {
+        let fade = (-(x_m - self.x_m).max(0.0) / s.waviness_memory_m).exp();
+        self.x_m = self.x_m.max(x_m);
+        // The spread, from the segment's residual against the prior it was predicted by:
+        // E r² = var + spread² + drive_var. A segment far less certain than the spread says
+        // little about it (its weight is its reliability squared).
+        let r = w - self.drive_mean;
+        let reliability = self.spread2 / (var + self.spread2 + self.drive_var);
+        let u = reliability * reliability;
+        self.spread_weight = self.spread_weight * fade + u;
+        self.spread_excess = self.spread_excess * fade + u * (r * r - var - self.drive_var);
+        let spread0 = s.waviness_prior_sd * s.waviness_prior_sd;
+        self.spread2 = ((W_SPREAD_PRIOR_SEGMENTS * spread0 + self.spread_excess)
+            / (W_SPREAD_PRIOR_SEGMENTS + self.spread_weight))
+            .clamp(W_SPREAD_MIN * W_SPREAD_MIN, W_SPREAD_MAX * W_SPREAD_MAX);
+        let precision = 1.0 / (var + self.spread2);
+        self.weight = self.weight * fade + precision;
+        self.weighted_w = self.weighted_w * fade + precision * w;
+        self.update_drive(s);
     }
 }
 
@@ -1042,6 +1226,8 @@ pub struct SpatialClassifier {
     block_work: BlockWork,
     /// Prefix sums of the change test (see [`ChangePrefix`]), one more than `hist_blocks`.
     change_prefix: Vec<ChangePrefix>,
+    /// The waviness prior learnt from the closed segments.
+    learnt_w: LearntWaviness,
     x_m: f64,
     /// Last four (distance, height) samples for the interpolation, oldest first.
     hist: [(f64, f64); 4],
@@ -1332,6 +1518,7 @@ impl SpatialClassifier {
             decision_cache: None,
             block_work: BlockWork::default(),
             change_prefix: vec![ChangePrefix::default(); d.hist_blocks + 1],
+            learnt_w: LearntWaviness::new(&d.settings),
             design,
         }
     }
@@ -1494,6 +1681,12 @@ impl SpatialClassifier {
                             ..old
                         };
                     }
+                    self.block_work.phase = Phase::Learn;
+                }
+                Phase::Learn => {
+                    // Still the old segment's statistics: the current fit pools next.
+                    let pooled = self.block_work.pooled;
+                    self.learn_waviness(&pooled, self.block_work.wi, self.segments[0].x_start);
                     self.block_work.phase = Phase::Pool(Fit::Current);
                 }
                 Phase::Level(Fit::Current) => {
@@ -1719,29 +1912,16 @@ impl SpatialClassifier {
     fn fit_waviness(&self, p: &Pooled, near: usize) -> usize {
         let sd = self.design.settings.waviness_prior_sd;
         let i2 = w2_index();
-        let k: f64 = p.k.iter().take(self.design.n_oct).sum();
-        let used =
-            p.k.iter()
-                .take(self.design.n_oct)
-                .filter(|&&k| k > 0.0)
-                .count();
-        if sd <= 0.0 || used < 2 || k <= 0.0 {
+        let Some(k) = self.waviness_evidence(p) else {
+            return i2;
+        };
+        if sd <= 0.0 {
             return i2;
         }
-        let inv_var = 1.0 / (sd * sd);
+        let (mean, inv_var) = self.learnt_w.prior();
         let log_posterior = |wi: usize| {
-            let (mut t, mut kl) = (0.0, 0.0);
-            for o in 0..self.design.n_oct {
-                if p.k[o] > 0.0 {
-                    t += p.t[o] * self.design.octaves[o].inv_gain[wi];
-                    kl += p.k[o] * self.design.octaves[o].ln_gain[wi];
-                }
-            }
-            if !(t > 0.0 && t.is_finite()) {
-                return f64::NEG_INFINITY;
-            }
-            let dw = w_of(wi) - WAVINESS;
-            -k * t.ln() - kl - 0.5 * dw * dw * inv_var
+            let dw = w_of(wi) - mean;
+            self.waviness_log_likelihood(p, k, wi) - 0.5 * dw * dw * inv_var
         };
         // The posterior is close to concave in w (each octave's ln C_b is nearly linear in w):
         // uphill from the previous block's index, which one block moves by a step or two, finds
@@ -1791,6 +1971,61 @@ impl SpatialClassifier {
             }
         }
         best_i
+    }
+
+    /// Σ K_b of `p` when it says anything about w (two octaves or more), else None.
+    fn waviness_evidence(&self, p: &Pooled) -> Option<f64> {
+        let n_oct = self.design.n_oct;
+        let k: f64 = p.k.iter().take(n_oct).sum();
+        let used = p.k.iter().take(n_oct).filter(|&&k| k > 0.0).count();
+        (used >= 2 && k > 0.0).then_some(k)
+    }
+
+    /// The profile Gamma log-likelihood of pooled statistics with Σ K_b = `k` at the waviness
+    /// index `wi`, without the prior (−∞ where the level is not a positive number).
+    fn waviness_log_likelihood(&self, p: &Pooled, k: f64, wi: usize) -> f64 {
+        let (mut t, mut kl) = (0.0, 0.0);
+        for o in 0..self.design.n_oct {
+            if p.k[o] > 0.0 {
+                t += p.t[o] * self.design.octaves[o].inv_gain[wi];
+                kl += p.k[o] * self.design.octaves[o].ln_gain[wi];
+            }
+        }
+        if !(t > 0.0 && t.is_finite()) {
+            return f64::NEG_INFINITY;
+        }
+        -k * t.ln() - kl
+    }
+
+    /// Teaches the drive's waviness a closed segment: its data's own waviness and variance, from
+    /// the quadratic through its likelihood at three grid points around the index it was
+    /// fitted with (the likelihood is close to quadratic in w: each ln C_b is nearly linear).
+    /// A segment too short or too smooth to curve its likelihood teaches nothing.
+    fn learn_waviness(&mut self, p: &Pooled, wi: usize, x_end: f64) {
+        let s = &self.design.settings;
+        if s.waviness_prior_sd <= 0.0 {
+            return;
+        }
+        let Some(k) = self.waviness_evidence(p) else {
+            return;
+        };
+        let h = W_LEARN_STEPS;
+        let c = wi.clamp(h, N_W - 1 - h);
+        let lm = self.waviness_log_likelihood(p, k, c - h);
+        let l0 = self.waviness_log_likelihood(p, k, c);
+        let lp = self.waviness_log_likelihood(p, k, c + h);
+        let hw = h as f64 * W_STEP;
+        let curvature = -(lp - 2.0 * l0 + lm) / (hw * hw);
+        if !(curvature > 0.0 && curvature.is_finite()) {
+            return;
+        }
+        let w = w_of(c) + (lp - lm) / (2.0 * hw) / curvature;
+        if !(w_of(0)..=w_of(N_W - 1)).contains(&w) {
+            return;
+        }
+        let design = Arc::clone(&self.design);
+        self.learnt_w
+            .learn(&design.settings, w, 1.0 / curvature, x_end);
     }
 
     /// The first block the waviness of the segment whose blocks are [start, end) is fitted on
@@ -2902,6 +3137,125 @@ mod tests {
                 "fixed-w error {err2} vs {err}"
             );
         }
+    }
+
+    /// A drive on roads that all have one waviness other than 2 (stretches of 80 m, classes
+    /// B–D, the true road at 12 m/s): a class per sample and the drive's last fitted w, with
+    /// `settings`: the share of samples classified right, the mean |ŵ − w| and the mean
+    /// |log4(Ĝd/Gd)|, from the second kilometre on.
+    fn one_waviness_drive(settings: &SpatialClassifierSettings, w: f64) -> (f64, f64, f64) {
+        let classes = [
+            IsoClass::C,
+            IsoClass::B,
+            IsoClass::D,
+            IsoClass::B,
+            IsoClass::D,
+        ];
+        let stretch_m = 80.0;
+        let n_stretches = 30;
+        let roads: Vec<(IsoClass, Harmonics)> = (0..n_stretches)
+            .map(|i| {
+                let class = classes[i % classes.len()];
+                let road =
+                    Harmonics::with_w(class.gd_geometric_mean_m3(), w, 100.0, 700 + i as u64);
+                (class, road)
+            })
+            .collect();
+        let at = |x: f64| ((x / stretch_m) as usize).min(n_stretches - 1);
+        let mut cls = SpatialClassifier::new(settings, 200.0).unwrap();
+        let seconds = n_stretches as f64 * stretch_m / 12.0;
+        let out = run(
+            &mut cls,
+            &|x| roads[at(x)].1.at(x),
+            &|_| 12.0,
+            seconds,
+            200.0,
+        );
+        // Scored from the second kilometre on, away from the changes' first 10 m.
+        let scored: Vec<(IsoClass, &Roughness)> = out
+            .iter()
+            .filter(|(x, _)| *x > 1000.0 && x % stretch_m > 10.0)
+            .map(|(x, r)| (roads[at(*x)].0, r))
+            .collect();
+        let right = scored.iter().filter(|(c, r)| r.class == Some(*c)).count();
+        let n = scored.len() as f64;
+        let w_err = scored
+            .iter()
+            .map(|(_, r)| (r.waviness - w).abs())
+            .sum::<f64>()
+            / n;
+        let gd_err = scored
+            .iter()
+            .map(|(c, r)| (r.gd_n0_m3 / c.gd_geometric_mean_m3()).log(4.0).abs())
+            .sum::<f64>()
+            / n;
+        (right as f64 / n, w_err, gd_err)
+    }
+
+    #[test]
+    fn a_road_network_of_one_waviness_is_learnt_from_its_segments() {
+        let learnt = SpatialClassifierSettings::default();
+        // The drive's waviness held at 2: only the narrow part of its prior, scarcely moved.
+        let held = SpatialClassifierSettings {
+            waviness_other_share: 0.0,
+            waviness_iso_sd: 0.001,
+            ..learnt.clone()
+        };
+        for w in [1.6, 2.4] {
+            let (acc, w_err, gd_err) = one_waviness_drive(&learnt, w);
+            let (acc_held, w_err_held, gd_err_held) = one_waviness_drive(&held, w);
+            eprintln!(
+                "w {w}: learnt: accuracy {acc:.3}, w error {w_err:.3}, Gd error {gd_err:.3}; \
+                 held at 2: {acc_held:.3}, {w_err_held:.3}, {gd_err_held:.3}"
+            );
+            assert!(acc > 0.97, "w {w}: accuracy {acc}");
+            assert!(acc >= acc_held, "w {w}: {acc} vs {acc_held}");
+            assert!(w_err < 0.6 * w_err_held, "w {w}: {w_err} vs {w_err_held}");
+            assert!(
+                gd_err < 0.7 * gd_err_held,
+                "w {w}: {gd_err} vs {gd_err_held}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_drive_waviness_keeps_iso_two_under_a_small_tilt_and_learns_another_road() {
+        let s = SpatialClassifierSettings::default();
+        let mut rng = Rng::new(9);
+        let mut drive = |centre: f64, spread: f64| {
+            let mut l = LearntWaviness::new(&s);
+            for i in 0..40 {
+                let w = centre + spread * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+                let noise = 0.1 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+                l.learn(&s, w + noise, 0.01, 100.0 * (i + 1) as f64);
+            }
+            l
+        };
+        // 40 segments of 100 m, each fit off by ±0.1 (uniform, its stated variance 0.01).
+        // ISO roads: 2, and a spread learnt below the starting 0.15.
+        let iso = drive(2.0, 0.0);
+        let tilted = drive(1.95, 0.0);
+        let other = drive(1.6, 0.15);
+        for (name, l) in [("iso", &iso), ("tilted", &tilted), ("other", &other)] {
+            eprintln!(
+                "{name}: mean {:.3}, spread {:.3}",
+                l.drive_mean,
+                l.spread2.sqrt()
+            );
+        }
+        assert!((iso.drive_mean - 2.0).abs() < 0.03, "{}", iso.drive_mean);
+        assert!(iso.spread2.sqrt() < 0.13, "{}", iso.spread2.sqrt());
+        // A small common tilt (a calibration error's) is mostly not taken as the road's.
+        assert!(tilted.drive_mean > 1.965, "{}", tilted.drive_mean);
+        // Another road network is learnt, its stretch-to-stretch spread too.
+        assert!((other.drive_mean - 1.6).abs() < 0.1, "{}", other.drive_mean);
+        assert!(
+            (other.spread2.sqrt() - 0.15).abs() < 0.06,
+            "{}",
+            other.spread2.sqrt()
+        );
+        let (mean, inv_var) = other.prior();
+        assert!(mean.is_finite() && inv_var.is_finite() && inv_var > 0.0);
     }
 
     #[test]
