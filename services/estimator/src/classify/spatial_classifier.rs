@@ -31,7 +31,7 @@
 //! `waviness_prior_sd`, 0 fixes w = 2). The waviness needs much more road than the level (a w error δw moves ln Gd(n0) by δw·ln(n_c/n0), n_c ≈ 1 cycle/m the centre of the
 //! information), so w is fitted on up to `waviness_window_m` of the segment and the level, given
 //! ŵ, on up to `max_average_m`. Low octaves carry the lever arm: each octave reaches as low as the
-//! speed allows (see below), and an octave's blocks are only used one settling length (two of its
+//! speed allows (see below), and an octave's blocks are only used one settling length (one of its
 //! longest wavelengths) after a segment start, an event or a gap in its support, so its filter's
 //! memory of another road does not leak into the fit.
 //!
@@ -482,8 +482,11 @@ const MAX_HELD: usize = 16;
 const WORK_SLACK: usize = 2;
 /// Blocks of the current segment before the event test starts.
 const EVENT_MIN_BLOCKS: usize = 5;
-/// Settling length of an octave's filter, in its longest wavelengths.
-const SETTLE_WAVELENGTHS: f64 = 2.0;
+/// Settling length of an octave's filter, in its longest wavelengths. One is what the block
+/// energies around steps down measured (every octave at the new level within one wavelength of
+/// its lower edge, the lowest within 0.6); the realworld_suite example against two: urban
+/// +0.7, highway +0.3, anything +0.6, tyre stiffness ±15 % +0.2, class centres −0.04.
+const SETTLE_WAVELENGTHS: f64 = 1.0;
 /// Splits of the change test scanned per unit of block work (see `work`).
 const SCAN_CHUNK: usize = 20;
 /// Wavelengths of an octave's lower edge after a step down over which the change test leaves
