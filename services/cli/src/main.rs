@@ -42,7 +42,8 @@ use roadprof_estimator::observe::KalmanSettings;
 use roadprof_estimator::pipeline::Estimate;
 use roadprof_estimator::preview::{CornerEvidence, RoadBehind, fused_class};
 use roadprof_estimator::sim::{
-    DEFAULT_ROUTE, Route, RouteDriver, SCENARIO_NAMES, SimulationOptions, build_scenario, simulate,
+    DEFAULT_ROUTE, GdChoice, Route, RouteDriver, SCENARIO_NAMES, ScenarioOptions,
+    SimulationOptions, build_scenario_with, simulate,
 };
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
@@ -179,6 +180,57 @@ struct SimulateArgs {
     /// the last it is driven again from the first). Default: the built-in 5.5 km loop.
     #[arg(long)]
     route: Option<String>,
+    /// Waviness w of the ISO pieces: `W` for every piece, or `LO,HI` to draw each piece's
+    /// uniformly (ISO's simplified spectrum is 2).
+    #[arg(long, default_value = "2")]
+    waviness: String,
+    /// Gd(n0) of the ISO pieces inside their class: `centre` (the class's geometric mean) or
+    /// `in-class` (log-uniform inside the class).
+    #[arg(long, default_value = "centre")]
+    gd: String,
+    /// Short events (potholes, speed bumps, expansion joints) per km of road, laid at random.
+    #[arg(long, default_value_t = 0.0)]
+    events_per_km: f64,
+}
+
+/// The road options of `simulate` (`--waviness`, `--gd`, `--events-per-km`), checked.
+fn parse_road_options(a: &SimulateArgs) -> Result<ScenarioOptions> {
+    let number = |t: &str| -> Result<f64> {
+        t.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|w| (1.0..=3.5).contains(w))
+            .ok_or_else(|| anyhow!("--waviness: '{t}' is not a waviness in 1 .. 3.5"))
+    };
+    let waviness_range = match a.waviness.split_once(',') {
+        None => {
+            let w = number(&a.waviness)?;
+            (w, w)
+        }
+        Some((lo, hi)) => {
+            let (lo, hi) = (number(lo)?, number(hi)?);
+            if lo > hi {
+                bail!("--waviness: the range {lo},{hi} runs backwards (LO,HI)");
+            }
+            (lo, hi)
+        }
+    };
+    let gd_choice = match a.gd.as_str() {
+        "centre" => GdChoice::GeometricMean,
+        "in-class" => GdChoice::LogUniform,
+        other => bail!("--gd: '{other}' is not one of centre, in-class"),
+    };
+    if !(a.events_per_km.is_finite() && (0.0..=1000.0).contains(&a.events_per_km)) {
+        bail!(
+            "--events-per-km: {} is not a rate in 0 .. 1000 per km",
+            a.events_per_km
+        );
+    }
+    Ok(ScenarioOptions {
+        gd_choice,
+        waviness_range,
+        events_per_km: a.events_per_km,
+    })
 }
 
 /// The route of `--route` (the built-in loop without it).
@@ -405,6 +457,7 @@ fn simulate_to(
     scenario: &str,
     vehicle: &VehicleConfig,
     options: SimulationOptions,
+    road: &ScenarioOptions,
     out: &Path,
     route: Option<&mut RouteDriver>,
 ) -> Result<()> {
@@ -420,7 +473,7 @@ fn simulate_to(
             SCENARIO_NAMES.join(", ")
         );
     }
-    let spec = build_scenario(scenario, vehicle, seed).map_err(|e| anyhow!("{e}"))?;
+    let spec = build_scenario_with(scenario, vehicle, seed, road).map_err(|e| anyhow!("{e}"))?;
     let bar = progress(1000, scenario);
     let mut on_progress = |f: f64| bar.set_position((f * 1000.0) as u64);
     let drive = simulate(
@@ -466,6 +519,7 @@ fn simulate_to(
 fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
     let vehicle = config::load_vehicle(&a.vehicle)?;
     let noise = parse_noise(&a.noise, a.noise_scale)?;
+    let road = parse_road_options(a)?;
     let mut route = if a.gnss_hz != 0.0 {
         Some(
             RouteDriver::new(parse_route(a.route.as_deref())?, a.gnss_hz)
@@ -485,6 +539,7 @@ fn cmd_simulate(a: &SimulateArgs) -> Result<()> {
             noise,
             noise_seed: a.seed,
         },
+        &road,
         &a.out,
         route.as_mut(),
     )?;
@@ -1053,6 +1108,7 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         "calibration",
         &preset,
         quick_start_options(a.seed.wrapping_add(1), noise),
+        &ScenarioOptions::default(),
         &calib,
         None,
     )?;
@@ -1086,6 +1142,7 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         "random-iso",
         &preset,
         quick_start_options(a.seed, noise),
+        &ScenarioOptions::default(),
         &drive_path,
         None,
     )?;

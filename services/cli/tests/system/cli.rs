@@ -161,6 +161,38 @@ fn bad_input_is_reported_with_file_line_and_column() {
         ],
         "sine, bumps, damping-steps, random-iso, speed-step, chirp, urban, highway",
     );
+    for (flag, value, expected) in [
+        (
+            "--waviness",
+            "0.5",
+            "--waviness: '0.5' is not a waviness in 1 .. 3.5",
+        ),
+        ("--waviness", "2.4,1.6", "runs backwards"),
+        ("--waviness", "two", "'two' is not a waviness"),
+        (
+            "--gd",
+            "middle",
+            "--gd: 'middle' is not one of centre, in-class",
+        ),
+        (
+            "--events-per-km",
+            "2000",
+            "--events-per-km: 2000 is not a rate",
+        ),
+    ] {
+        fails_with(
+            &[
+                "simulate",
+                "--scenario",
+                "urban",
+                flag,
+                value,
+                "--out",
+                s(&dir.join("x.csv")),
+            ],
+            expected,
+        );
+    }
     fails_with(
         &[
             "replay",

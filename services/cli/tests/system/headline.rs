@@ -36,9 +36,10 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// `roadprof simulate` of `scenario` for the sedan with realistic sensor noise.
-fn simulate(dir: &Path, scenario: &str, seed: u64) -> PathBuf {
-    let out = dir.join(format!("{scenario}-{seed}.csv"));
+/// `roadprof simulate` of `scenario` for the sedan with realistic sensor noise, every ISO piece
+/// at waviness `waviness`.
+fn simulate(dir: &Path, scenario: &str, seed: u64, waviness: &str) -> PathBuf {
+    let out = dir.join(format!("{scenario}-{seed}-w{waviness}.csv"));
     roadprof(&[
         "simulate",
         "--scenario",
@@ -49,6 +50,8 @@ fn simulate(dir: &Path, scenario: &str, seed: u64) -> PathBuf {
         "realistic",
         "--seed",
         &seed.to_string(),
+        "--waviness",
+        waviness,
         "--out",
         s(&out),
     ]);
@@ -66,21 +69,24 @@ fn metrics(drive: &Path, vehicle: &Path) -> Value {
 fn default_method_on_noisy_simulated_drives_meets_the_documented_accuracy() {
     let dir = tmp("default");
     let vehicle = dir.join("sedan.toml");
-    let cal = simulate(&dir, "calibration", 1);
+    let cal = simulate(&dir, "calibration", 1, "2");
     roadprof(&["identify", s(&cal), "--out", s(&vehicle)]);
-    // (scenario, seed, lower bounds of the overall accuracy and of ±1 class). Measured when set:
-    // random-iso 98.9 / 99.6 %, speed-step 99.5 / 99.5 %, urban 98.4 / 99.4 %
-    // (docs/results.md, "Pinned by a test").
-    for (scenario, seed, overall, within_one) in [
-        ("random-iso", 2, 0.96, 0.98),
-        ("speed-step", 3, 0.96, 0.98),
-        ("urban", 4, 0.96, 0.98),
+    // (scenario, seed, waviness of every ISO piece, lower bounds of the overall accuracy and of
+    // ±1 class). Measured when set: random-iso 98.9 / 99.6 %, speed-step 99.5 / 99.5 %, urban
+    // 98.4 / 99.4 %; urban on roads all at w = 1.6 / 2.4 97.8 / 98.6 % overall (83.4 / 87.4 %
+    // before the drive's waviness was learnt) (docs/results.md, "Pinned by a test").
+    for (scenario, seed, waviness, overall, within_one) in [
+        ("random-iso", 2, "2", 0.96, 0.98),
+        ("speed-step", 3, "2", 0.96, 0.98),
+        ("urban", 4, "2", 0.96, 0.98),
+        ("urban", 4, "1.6", 0.94, 0.98),
+        ("urban", 4, "2.4", 0.94, 0.98),
     ] {
-        let drive = simulate(&dir, scenario, seed);
+        let drive = simulate(&dir, scenario, seed, waviness);
         let m = metrics(&drive, &vehicle);
         let got = m["overall_accuracy"].as_f64().unwrap();
         let one = m["within_one_class"].as_f64().unwrap();
-        eprintln!("{scenario} seed {seed}: overall {got:.4}, ±1 class {one:.4}");
+        eprintln!("{scenario} seed {seed} w {waviness}: overall {got:.4}, ±1 class {one:.4}");
         assert!(
             got >= overall,
             "{scenario}: overall accuracy {got} < {overall}: {m}"
