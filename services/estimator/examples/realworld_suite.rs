@@ -10,8 +10,9 @@
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
-//! (default `out/realworld-suite`). The full run is 12 conditions × 4 cars × 5 seeds of 300 s
-//! (240 drives + 20 calibration drives, a few minutes on 2 cores); `--quick` is 2 seeds of 150 s.
+//! (default `out/realworld-suite`). The full run is 14 conditions × 4 cars × 5 seeds of 300 s
+//! (280 drives + 20 calibration drives, under a minute on 2 cores); `--quick` is 2 seeds of
+//! 150 s.
 //!
 //! # What is simulated
 //! - Roads: stretches of ISO classes A–E, Gd(n0) at the class's geometric mean or log-uniform

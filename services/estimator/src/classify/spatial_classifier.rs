@@ -996,10 +996,14 @@ const W_LEARN_STEPS: usize = 5;
 /// segments fall from the prior they were predicted by.
 #[derive(Debug, Clone, Copy)]
 struct LearntWaviness {
-    /// Σ of the closed segments' precisions as measurements of the drive's waviness, faded.
+    /// Σ of the closed segments' weights 1/(var + spread₀²) in the drive's waviness, faded
+    /// (the starting spread: a spread widened by a move to other roads must not weigh the new
+    /// segments less than the old ones).
     weight: f64,
-    /// Σ of those precisions × the segments' own (data-only) waviness.
+    /// Σ of those weights × the segments' own (data-only) waviness.
     weighted_w: f64,
+    /// Σ of the segments, faded (with `weight`, their mean variance).
+    count: f64,
     /// Σ of the segments' weights as measurements of the spread, faded.
     spread_weight: f64,
     /// Σ of those weights × the segments' excess squared residual (over what their own and the
@@ -1026,6 +1030,7 @@ impl LearntWaviness {
         let mut l = LearntWaviness {
             weight: 0.0,
             weighted_w: 0.0,
+            count: 0.0,
             spread_weight: 0.0,
             spread_excess: 0.0,
             x_m: 0.0,
@@ -1043,8 +1048,20 @@ impl LearntWaviness {
     }
 
     /// The drive's waviness from the mixture prior and the segments' weighted mean: each
-    /// component's posterior, weighted by how well it predicts that mean.
+    /// component's posterior, weighted by how well it predicts that mean. The mean's variance
+    /// is that of its segments with the learnt spread.
     fn update_drive(&mut self, s: &SpatialClassifierSettings) {
+        let spread0 = s.waviness_prior_sd * s.waviness_prior_sd;
+        // The segments' mean variance, from Σ 1/(var + spread₀²) and their number.
+        let var_mean = (self.count / self.weight.max(f64::MIN_POSITIVE) - spread0).max(0.0);
+        let (data_precision, data_mean) = if self.weight > 0.0 {
+            (
+                self.weight * (var_mean + spread0) / (var_mean + self.spread2),
+                self.weighted_w / self.weight,
+            )
+        } else {
+            (0.0, WAVINESS)
+        };
         let share = s.waviness_other_share;
         let parts = [
             (1.0 - share, s.waviness_iso_sd),
@@ -1053,21 +1070,21 @@ impl LearntWaviness {
         let mut post = [(0.0, 0.0, 0.0); 2];
         for (j, (share, sd)) in parts.into_iter().enumerate() {
             let v0 = sd * sd;
-            let log_evidence = if self.weight > 0.0 {
-                let d = self.weighted_w / self.weight - WAVINESS;
-                let marginal = v0 + 1.0 / self.weight;
+            let log_evidence = if data_precision > 0.0 {
+                let d = data_mean - WAVINESS;
+                let marginal = v0 + 1.0 / data_precision;
                 -0.5 * (d * d / marginal + marginal.ln())
             } else {
                 0.0
             };
-            let precision = 1.0 / v0 + self.weight;
+            let precision = 1.0 / v0 + data_precision;
             post[j] = (
                 if share > 0.0 {
                     share.ln() + log_evidence
                 } else {
                     f64::NEG_INFINITY
                 },
-                (WAVINESS / v0 + self.weighted_w) / precision,
+                (WAVINESS / v0 + data_precision * data_mean) / precision,
                 1.0 / precision,
             );
         }
@@ -1100,9 +1117,10 @@ impl LearntWaviness {
         self.spread2 = ((W_SPREAD_PRIOR_SEGMENTS * spread0 + self.spread_excess)
             / (W_SPREAD_PRIOR_SEGMENTS + self.spread_weight))
             .clamp(W_SPREAD_MIN * W_SPREAD_MIN, W_SPREAD_MAX * W_SPREAD_MAX);
-        let precision = 1.0 / (var + self.spread2);
+        let precision = 1.0 / (var + spread0);
         self.weight = self.weight * fade + precision;
         self.weighted_w = self.weighted_w * fade + precision * w;
+        self.count = self.count * fade + 1.0;
         self.update_drive(s);
     }
 }
@@ -3259,6 +3277,24 @@ mod tests {
         );
         let (mean, inv_var) = other.prior();
         assert!(mean.is_finite() && inv_var.is_finite() && inv_var > 0.0);
+        // Onto roads of another waviness: the residuals widen the spread within a few
+        // segments, so the new roads' w stays within 1.6 prior standard deviations, and as the
+        // old evidence fades the drive's waviness moves to theirs (2 km: most of the way).
+        let mut moved = other;
+        for i in 0..20 {
+            let noise = 0.1 * (rng.uniform() * 2.0 - 1.0) * 3f64.sqrt();
+            moved.learn(&s, 2.4 + noise, 0.01, 4000.0 + 100.0 * (i + 1) as f64);
+            let (mean, inv_var) = moved.prior();
+            let z = (2.4 - mean) * inv_var.sqrt();
+            if i >= 3 {
+                assert!(
+                    z.abs() < 1.6,
+                    "segment {i}: prior {mean} ± {}",
+                    inv_var.sqrt().recip()
+                );
+            }
+        }
+        assert!(moved.drive_mean > 2.15, "{}", moved.drive_mean);
     }
 
     #[test]
