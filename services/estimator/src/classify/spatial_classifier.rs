@@ -28,7 +28,8 @@
 //! Ĝ(w) = Σ_b T_b/C_b(w) / Σ_b K_b, leaving a 1-D search over the w grid of
 //! ℓ(w) = −K ln Ĝ(w) − Σ_b K_b ln C_b(w) − (w − w̄)²/(2 σ_w²), the last term a weak prior around
 //! the drive's waviness w̄, ISO's 2 until the drive teaches another (see below;
-//! `waviness_prior_sd`, 0 fixes w = 2). The waviness needs much more road than the level (a w error δw moves ln Gd(n0) by δw·ln(n_c/n0), n_c ≈ 1 cycle/m the centre of the
+//! `waviness_prior_sd`, 0 fixes w = 2). The waviness needs much more road than the level (a w
+//! error δw moves ln Gd(n0) by δw·ln(n_c/n0), n_c ≈ 1 cycle/m the centre of the
 //! information), so w is fitted on up to `waviness_window_m` of the segment and the level, given
 //! ŵ, on up to `max_average_m`. Low octaves carry the lever arm: each octave reaches as low as the
 //! speed allows (see below), and an octave's blocks are only used one settling length (one of its
