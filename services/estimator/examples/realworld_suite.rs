@@ -10,8 +10,8 @@
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
-//! (default `out/realworld-suite`). The full run is 14 conditions × 4 cars × 5 seeds of 300 s
-//! (280 drives + 20 calibration drives, under a minute on 2 cores); `--quick` is 2 seeds of
+//! (default `out/realworld-suite`). The full run is 16 conditions × 4 cars × 5 seeds of 300 s
+//! (320 drives + 20 calibration drives, under a minute on 2 cores); `--quick` is 2 seeds of
 //! 150 s.
 //!
 //! # What is simulated
@@ -209,6 +209,20 @@ fn conditions() -> Vec<Condition> {
         Condition {
             name: "waviness-2.4",
             what: "centre + w = 2.4 on every stretch",
+            waviness: (2.4, 2.4),
+            ..BASE
+        },
+        Condition {
+            name: "hw-waviness-1.6",
+            what: "centre-highway + w = 1.6 on every stretch (a motorway built one way)",
+            geometry: Geometry::Highway,
+            waviness: (1.6, 1.6),
+            ..BASE
+        },
+        Condition {
+            name: "hw-waviness-2.4",
+            what: "centre-highway + w = 2.4 on every stretch",
+            geometry: Geometry::Highway,
             waviness: (2.4, 2.4),
             ..BASE
         },
