@@ -42,8 +42,8 @@ use roadprof_estimator::observe::KalmanSettings;
 use roadprof_estimator::pipeline::Estimate;
 use roadprof_estimator::preview::{CornerEvidence, RoadBehind, fused_class};
 use roadprof_estimator::sim::{
-    DEFAULT_ROUTE, GdChoice, Route, RouteDriver, SCENARIO_NAMES, ScenarioOptions,
-    SimulationOptions, build_scenario_with, simulate,
+    DEFAULT_ROUTE, GdChoice, MAX_EVENTS_PER_KM, Route, RouteDriver, SCENARIO_NAMES,
+    ScenarioOptions, SimulationOptions, WAVINESS_RANGE, build_scenario_with, simulate,
 };
 use roadprof_estimator::vehicle::{SensorNoise, VehicleConfig};
 use roadprof_proto::{Corner, MAX_CORNERS};
@@ -193,14 +193,16 @@ struct SimulateArgs {
     events_per_km: f64,
 }
 
-/// The road options of `simulate` (`--waviness`, `--gd`, `--events-per-km`), checked.
+/// The road options of `simulate` (`--waviness`, `--gd`, `--events-per-km`), checked against
+/// the scenario builder's bounds and named by flag.
 fn parse_road_options(a: &SimulateArgs) -> Result<ScenarioOptions> {
+    let (w_min, w_max) = WAVINESS_RANGE;
     let number = |t: &str| -> Result<f64> {
         t.trim()
             .parse::<f64>()
             .ok()
-            .filter(|w| (1.0..=3.5).contains(w))
-            .ok_or_else(|| anyhow!("--waviness: '{t}' is not a waviness in 1 .. 3.5"))
+            .filter(|w| (w_min..=w_max).contains(w))
+            .ok_or_else(|| anyhow!("--waviness: '{t}' is not a waviness in {w_min} .. {w_max}"))
     };
     let waviness_range = match a.waviness.split_once(',') {
         None => {
@@ -220,17 +222,20 @@ fn parse_road_options(a: &SimulateArgs) -> Result<ScenarioOptions> {
         "in-class" => GdChoice::LogUniform,
         other => bail!("--gd: '{other}' is not one of centre, in-class"),
     };
-    if !(a.events_per_km.is_finite() && (0.0..=1000.0).contains(&a.events_per_km)) {
+    if !(0.0..=MAX_EVENTS_PER_KM).contains(&a.events_per_km) {
         bail!(
-            "--events-per-km: {} is not a rate in 0 .. 1000 per km",
+            "--events-per-km: {} is not a rate in 0 .. {MAX_EVENTS_PER_KM} per km",
             a.events_per_km
         );
     }
-    Ok(ScenarioOptions {
+    let options = ScenarioOptions {
         gd_choice,
         waviness_range,
         events_per_km: a.events_per_km,
-    })
+    };
+    // The builder's own check, so the two cannot drift apart.
+    options.validate().map_err(|e| anyhow!("simulate: {e}"))?;
+    Ok(options)
 }
 
 /// The route of `--route` (the built-in loop without it).

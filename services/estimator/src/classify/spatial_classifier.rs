@@ -2049,9 +2049,8 @@ impl SpatialClassifier {
         if !(w_of(0)..=w_of(N_W - 1)).contains(&w) {
             return;
         }
-        let design = Arc::clone(&self.design);
         self.learnt_w
-            .learn(&design.settings, w, 1.0 / curvature, x_end);
+            .learn(&self.design.settings, w, 1.0 / curvature, x_end);
     }
 
     /// The first block the waviness of the segment whose blocks are [start, end) is fitted on

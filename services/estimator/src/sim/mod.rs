@@ -28,10 +28,12 @@ pub use quarter_car::{
 pub use rng::Rng;
 pub use road::{
     DEFAULT_DX_M, DEFAULT_TRANSITION_M, GdChoice, Road, RoadFeature, RoadPiece, RoadSpec,
+    WAVINESS_RANGE,
 };
 pub use route::{DEFAULT_ROUTE, EARTH_RADIUS_M, Route, RouteDriver, great_circle_m};
 pub use scenario::{
-    SCENARIO_NAMES, ScenarioOptions, ScenarioSpec, build_scenario, build_scenario_with,
+    MAX_EVENTS_PER_KM, SCENARIO_NAMES, ScenarioOptions, ScenarioSpec, build_scenario,
+    build_scenario_with,
 };
 pub use speed::{
     DriveRoad, DriveRoadSpec, KMH_TO_MPS, SpeedProfile, TemporalRoad, TemporalRoadSpec,

@@ -56,6 +56,9 @@ pub enum GdChoice {
     LogUniform,
 }
 
+/// The waviness an ISO piece may have (ISO 8608's simplified spectrum is 2).
+pub const WAVINESS_RANGE: (f64, f64) = (1.0, 3.5);
+
 fn default_waviness() -> f64 {
     WAVINESS
 }
@@ -169,7 +172,8 @@ impl RoadPiece {
                 waviness,
                 ..
             } => {
-                check_range("waviness", waviness, 1.0, 3.5, "1 .. 3.5")?;
+                let (w_lo, w_hi) = WAVINESS_RANGE;
+                check_range("waviness", waviness, w_lo, w_hi, "1 .. 3.5")?;
                 let (lo, hi) = class_gd_range_m3(class);
                 check_range(
                     "gd_n0_m3",

@@ -37,7 +37,7 @@ use crate::iso8608::IsoClass;
 use crate::pipeline::FeatureKind;
 use crate::sim::quarter_car::DampingSchedule;
 use crate::sim::rng::Rng;
-use crate::sim::road::{GdChoice, RoadFeature, RoadPiece, RoadSpec};
+use crate::sim::road::{GdChoice, RoadFeature, RoadPiece, RoadSpec, WAVINESS_RANGE};
 use crate::sim::speed::{DriveRoadSpec, KMH_TO_MPS, SpeedProfile, TemporalRoadSpec};
 use crate::vehicle::VehicleConfig;
 
@@ -116,6 +116,28 @@ pub struct ScenarioOptions {
     pub events_per_km: f64,
 }
 
+/// Most short events per km of road a scenario lays.
+pub const MAX_EVENTS_PER_KM: f64 = 1000.0;
+
+impl ScenarioOptions {
+    /// Checks the waviness range (inside [`WAVINESS_RANGE`], low end first) and the event rate
+    /// (0 ..= [`MAX_EVENTS_PER_KM`]).
+    pub fn validate(&self) -> Result<()> {
+        let (lo, hi) = self.waviness_range;
+        let (w_min, w_max) = WAVINESS_RANGE;
+        check_range("waviness_range.0", lo, w_min, w_max, "1 .. 3.5")?;
+        check_range("waviness_range.1", hi, lo, w_max, "waviness_range.0 .. 3.5")?;
+        check_range(
+            "events_per_km",
+            self.events_per_km,
+            0.0,
+            MAX_EVENTS_PER_KM,
+            "0 .. 1000 per km",
+        )?;
+        Ok(())
+    }
+}
+
 impl Default for ScenarioOptions {
     fn default() -> Self {
         ScenarioOptions {
@@ -171,6 +193,7 @@ pub fn build_scenario_with(
     opts: &ScenarioOptions,
 ) -> Result<ScenarioSpec> {
     vehicle.validate()?;
+    opts.validate()?;
     let mut b = Builder::new(vehicle, seed, *opts);
     let v30 = 30.0 * KMH_TO_MPS;
     let nominal = b.levels.nominal;
@@ -707,6 +730,32 @@ mod tests {
             assert_eq!(da.samples, db.samples);
             assert_ne!(bits(&da), bits(&dc), "{name}");
         }
+    }
+
+    #[test]
+    fn bad_road_options_are_refused_naming_the_field() {
+        let bad = [
+            ("waviness_range.0", (0.5, 2.0), 0.0),
+            ("waviness_range.1", (2.4, 1.6), 0.0),
+            ("waviness_range.1", (2.0, 4.0), 0.0),
+            ("events_per_km", (2.0, 2.0), f64::NAN),
+            ("events_per_km", (2.0, 2.0), 5000.0),
+        ];
+        for (field, waviness_range, events_per_km) in bad {
+            let opts = ScenarioOptions {
+                waviness_range,
+                events_per_km,
+                ..ScenarioOptions::default()
+            };
+            let err = build_scenario_with("urban", &sedan(), 1, &opts).unwrap_err();
+            assert!(err.to_string().contains(field), "{field}: {err}");
+        }
+        let fine = ScenarioOptions {
+            waviness_range: (1.6, 2.4),
+            events_per_km: 10.0,
+            ..ScenarioOptions::default()
+        };
+        assert!(build_scenario_with("urban", &sedan(), 1, &fine).is_ok());
     }
 
     #[test]
