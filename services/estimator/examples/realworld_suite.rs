@@ -46,7 +46,7 @@ use serde::Serialize;
 
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self_calibrate};
-use roadprof_estimator::iso8608::{IsoClass, class_coordinate};
+use roadprof_estimator::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::{AlignedRoad, ClassifierStage, Estimate, RoadOutput};
@@ -161,6 +161,9 @@ struct Condition {
     potholes_per_km: f64,
     /// Speed bumps and expansion joints.
     bumps_joints: bool,
+    /// Top of the random road's band, cycles/m (ISO 8608's 2.83, or above it: a measured
+    /// profile holds shorter waves too).
+    road_top_cycles_per_m: f64,
     /// The target for exact accuracy, %.
     target_exact_pct: Option<f64>,
 }
@@ -176,6 +179,7 @@ const BASE: Condition = Condition {
     friction: false,
     potholes_per_km: 0.0,
     bumps_joints: false,
+    road_top_cycles_per_m: DEFAULT_BAND_CYCLES_PER_M.1,
     target_exact_pct: None,
 };
 
@@ -236,6 +240,13 @@ fn conditions() -> Vec<Condition> {
             name: "in-class-gd",
             what: "centre + Gd(n0) log-uniform in class",
             in_class_gd: true,
+            ..BASE
+        },
+        Condition {
+            name: "short-waves",
+            what: "in-class-gd on roads whose spectrum goes on to 5 cycles/m (ISO's band ends at 2.83)",
+            in_class_gd: true,
+            road_top_cycles_per_m: 5.0,
             ..BASE
         },
         Condition {
@@ -439,6 +450,7 @@ fn plan(
     let mut spec = RoughRoadSpec::new(stream(seed, g, 5).next_u64(), stretches);
     spec.height_scale = scale;
     spec.length_scale = scale;
+    spec.band_cycles_per_m.1 = cond.road_top_cycles_per_m;
     spec.events = place_events(
         &mut stream(seed, g, 6),
         spec.full_length_m(),

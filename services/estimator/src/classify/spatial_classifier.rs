@@ -137,9 +137,15 @@ pub struct SpatialClassifierSettings {
     /// Distance-grid spacing, m (default 0.05: grid Nyquist 10 cycles/m, far above the band).
     pub grid_spacing_m: f64,
     /// Analysis band (lo, hi), cycles/m, split into contiguous octaves from hi down (at most 8;
-    /// default 1/16–2, inside the ISO band 0.011–2.83 with the low-pass's roll-off kept below
-    /// its top). Each block uses the octaves its speed supports. The realworld_suite example
-    /// (docs/results.md) measured 1/32 and 1/8 worse on urban and mixed drives.
+    /// default 1/16–2.5). Each block uses the octaves its speed supports. The realworld_suite
+    /// example (docs/results.md) measured 1/32 and 1/8 worse on urban and mixed drives. The top
+    /// octave carries half the band's information (a Gamma shape per metre equal to its width),
+    /// so the top sets how fast a change is seen: 2.5 against 2 measured +0.3 to +0.7 points on
+    /// most conditions and on the team's recorded drives. The gains C_b(w) integrate the ISO
+    /// band, which ends at 2.83: simulated roads hold nothing above it, a measured profile does.
+    /// At 2.5 the top octave's skirt above 2.83 holds a tenth of its power, so both kinds read
+    /// alike; at 2.83 (a fifth) the in-class drives read 91.0 % band-limited but 90.1 % with
+    /// waves to 5 cycles/m, where 2.5 reads 90.7 / 90.9 % (the suite's `short-waves`).
     pub band_cycles_per_m: (f64, f64),
     /// Highest band edge per sample, cycles/sample (n_hi · v / fs ≤ this; default 0.375, where
     /// the Catmull–Rom interpolation onto the grid still passes 60 % of a sinusoid's power; what
@@ -261,7 +267,7 @@ impl Default for SpatialClassifierSettings {
         SpatialClassifierSettings {
             mode: SpatialMode::SlopeEnergy,
             grid_spacing_m: 0.05,
-            band_cycles_per_m: (1.0 / 16.0, 2.0),
+            band_cycles_per_m: (1.0 / 16.0, 2.5),
             max_cycles_per_sample: 0.375,
             min_temporal_hz: 0.5,
             min_temporal_body_ratio: 0.8,
@@ -3009,7 +3015,7 @@ mod tests {
         }
         let (blo, bhi) = SpatialClassifierSettings::default().band_cycles_per_m;
         eprintln!("octaves {i}, total kappa {total}, band width {}", bhi - blo);
-        assert_eq!(i, ((bhi / blo).log2().round() as usize).min(8));
+        assert_eq!(i, ((bhi / blo).log2().ceil() as usize).min(8));
         assert!(
             total > 0.7 * (bhi - blo) && total < 1.5 * (bhi - blo),
             "total kappa {total}"
