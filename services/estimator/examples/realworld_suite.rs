@@ -6,6 +6,7 @@
 //!     [--quick] [--seeds N] [--cars sedan,suv,compact,inove] [--conditions urban,highway,...]
 //!     [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--first-seed N]
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
+//!     [--kalman KEY=VALUE (a Kalman observer setting)]
 //!     [--by-distance] [--by-change] [--true-road]
 //! ```
 //!
@@ -628,6 +629,23 @@ impl Tally {
     }
 }
 
+/// `settings` with one field replaced: `kv` is `KEY=VALUE`, the value as JSON.
+fn with_setting<T: Serialize + serde::de::DeserializeOwned>(
+    settings: &T,
+    kv: &str,
+    flag: &str,
+) -> Res<T> {
+    let (k, v) = kv
+        .split_once('=')
+        .ok_or(format!("{flag}: expected KEY=VALUE"))?;
+    let mut j = serde_json::to_value(settings).map_err(|e| e.to_string())?;
+    if j.get(k).is_none() {
+        return Err(format!("{flag} {kv}: no setting {k}"));
+    }
+    j[k] = serde_json::from_str(v).map_err(|e| format!("{flag} {kv}: {e}"))?;
+    serde_json::from_value(j).map_err(|e| format!("{flag} {kv}: {e}"))
+}
+
 /// Method settings of the run: the defaults unless `--prior-sd`/`--band-lo` change them.
 static METHOD_SETTINGS: std::sync::OnceLock<MethodSettings> = std::sync::OnceLock::new();
 
@@ -1018,17 +1036,15 @@ fn parse_args() -> Res<Args> {
             "--spatial" => {
                 // KEY=VALUE on the spatial classifier's settings (a JSON value), e.g.
                 // --spatial max_average_m=100
-                let kv = val()?;
-                let (k, v) = kv.split_once('=').ok_or("--spatial: expected KEY=VALUE")?;
-                let mut j = serde_json::to_value(&a.settings.classifier.spatial)
-                    .map_err(|e| e.to_string())?;
-                let v: serde_json::Value =
-                    serde_json::from_str(v).map_err(|e| format!("--spatial {kv}: {e}"))?;
-                j[k] = v;
                 let mode = a.settings.classifier.spatial.mode;
                 a.settings.classifier.spatial =
-                    serde_json::from_value(j).map_err(|e| format!("--spatial {kv}: {e}"))?;
+                    with_setting(&a.settings.classifier.spatial, &val()?, "--spatial")?;
                 a.settings.classifier.spatial.mode = mode;
+            }
+            "--kalman" => {
+                // KEY=VALUE on the Kalman observer's settings, e.g. --kalman smoother_lag_s=0.1
+                a.settings.observer.kalman =
+                    with_setting(&a.settings.observer.kalman, &val()?, "--kalman")?;
             }
             "--cars" => a.cars = list(val()?),
             "--conditions" => a.conditions = Some(list(val()?)),
@@ -1054,7 +1070,7 @@ fn parse_args() -> Res<Args> {
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
                      [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M] \
-                     [--first-seed N] [--spatial KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
+                     [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
