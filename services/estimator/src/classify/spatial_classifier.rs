@@ -165,8 +165,9 @@ pub struct SpatialClassifierSettings {
     /// hertz. The realworld_suite example (self-calibrated cars, docs/results.md) measured the
     /// rig car's exact % on in-class roads 79 / 82 / 86 / 87 / 89 at 0.35 / 0.45 / 0.6 / 0.8 /
     /// 1.0 (urban 78 → 86 at 0.8); the full-size cars move within −0.8 … +0.7 points over that
-    /// range (at 0.8 their lowest octave, 1/16–1/8 cycles/m, is used above 65 km/h, the next
-    /// above 32 km/h).
+    /// range (measured with the band's top at 2; at 0.8 their lowest octave, 1/16–1/8 cycles/m,
+    /// was used above 65 km/h, the next above 32 km/h; with the top at 2.5 the octaves' lower
+    /// edges are 1/16, 0.078, 0.156, …, used above about 65, 50 and 25 km/h).
     pub min_temporal_body_ratio: f64,
     /// Body-mode frequency of the car, Hz (0 = unknown: only `min_temporal_hz` applies). Taken
     /// from the vehicle file, so not read from settings files.
