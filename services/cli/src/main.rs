@@ -346,6 +346,66 @@ struct IdentifyArgs {
     /// ARX output: `def-plus-us` (z_def + z_us, as on the paper's rig) or `z-s`.
     #[arg(long, default_value = "def-plus-us")]
     output: String,
+    #[command(flatten)]
+    self_calib: SelfCalibArgs,
+}
+
+/// The self-calibration's knobs (defaults: `SelfCalibSettings::default()`, documented there).
+#[derive(Args)]
+struct SelfCalibArgs {
+    /// Least driving time above walking pace the identification needs, s.
+    #[arg(long, default_value_t = SelfCalibSettings::default().min_moving_s)]
+    min_moving_s: f64,
+    /// Walking pace, m/s: slower samples are not used for the wheel.
+    #[arg(long, default_value_t = SelfCalibSettings::default().min_speed_mps)]
+    min_speed: f64,
+    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t.
+    #[arg(long, default_value_t = SelfCalibSettings::default().max_rel_std_err)]
+    max_rel_std_err: f64,
+    /// Block length of the batch-means standard errors, s of driving.
+    #[arg(long, default_value_t = SelfCalibSettings::default().block_s)]
+    block_s: f64,
+    /// Smallest lag of the wheel equation's instruments, grid steps.
+    #[arg(long, default_value_t = SelfCalibSettings::default().iv_first_lag)]
+    iv_first_lag: usize,
+    /// Number of instrument lags.
+    #[arg(long, default_value_t = SelfCalibSettings::default().iv_lags)]
+    iv_lags: usize,
+    /// Spacing of the distance grid of the wheel equation, m of full-size road.
+    #[arg(long, default_value_t = SelfCalibSettings::default().iv_grid_m)]
+    iv_grid_m: f64,
+}
+
+impl Default for SelfCalibArgs {
+    fn default() -> Self {
+        let d = SelfCalibSettings::default();
+        SelfCalibArgs {
+            min_moving_s: d.min_moving_s,
+            min_speed: d.min_speed_mps,
+            max_rel_std_err: d.max_rel_std_err,
+            block_s: d.block_s,
+            iv_first_lag: d.iv_first_lag,
+            iv_lags: d.iv_lags,
+            iv_grid_m: d.iv_grid_m,
+        }
+    }
+}
+
+impl SelfCalibArgs {
+    /// The library's settings from the flags, for roads of geometric scale `road_scale`.
+    fn settings(&self, road_scale: f64) -> SelfCalibSettings {
+        SelfCalibSettings {
+            road_scale,
+            min_moving_s: self.min_moving_s,
+            min_speed_mps: self.min_speed,
+            max_rel_std_err: self.max_rel_std_err,
+            block_s: self.block_s,
+            iv_first_lag: self.iv_first_lag,
+            iv_lags: self.iv_lags,
+            iv_grid_m: self.iv_grid_m,
+            ..SelfCalibSettings::default()
+        }
+    }
 }
 
 #[derive(Args)]
@@ -635,10 +695,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         );
         (qc.params, qc.noise)
     } else {
-        let settings = SelfCalibSettings {
-            road_scale: a.road_scale,
-            ..SelfCalibSettings::default()
-        };
+        let settings = a.self_calib.settings(a.road_scale);
         let sc = self_calibrate(&drive.samples, fs, &settings)
             .map_err(|e| anyhow!("{}: {e}", a.calib.display()))?;
         let t = match &truth_fit {
@@ -1133,6 +1190,7 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
         prefilter_hz: 10.0,
         holdout: 0.3,
         output: "def-plus-us".into(),
+        self_calib: SelfCalibArgs::default(),
     })?;
     for line in text.lines() {
         println!("    {line}");

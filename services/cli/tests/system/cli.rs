@@ -563,4 +563,21 @@ fn identify_refuses_a_drive_that_cannot_identify_the_car() {
         &["identify", s(&short), "--out", s(&vehicle), "--with-truth"],
         "--with-truth needs the true road",
     );
+    // The self-calibration's knobs reach it: a bad one is named, a strict one refuses the car.
+    fails_with(
+        &["identify", s(&cal), "--out", s(&vehicle), "--iv-lags", "0"],
+        "iv_lags",
+    );
+    fails_with(
+        &[
+            "identify",
+            s(&cal),
+            "--out",
+            s(&vehicle),
+            "--max-rel-std-err",
+            "0.0001",
+        ],
+        "not enough excitation",
+    );
+    assert!(!vehicle.exists(), "nothing written on refusal");
 }

@@ -193,6 +193,16 @@ pub enum SelfCalibError {
     Estimator(#[from] EstimatorError),
 }
 
+/// A share as a percentage with enough digits to tell small ones apart (35.0, 0.011).
+fn percent(share: f64) -> String {
+    let p = 100.0 * share;
+    if p >= 1.0 {
+        format!("{p:.1}")
+    } else {
+        format!("{p:.3}")
+    }
+}
+
 fn refuse<T>(reason: Refusal, detail: String, help: &'static str) -> Result<T, SelfCalibError> {
     Err(SelfCalibError::Refused {
         reason,
@@ -628,11 +638,11 @@ pub fn self_calibrate(
             return refuse(
                 Refusal::NotDetermined,
                 format!(
-                    "{name} = {:.4e} ± {:.2e} ({:.1} % standard error, at most {:.1} % accepted)",
+                    "{name} = {:.4e} ± {:.2e} ({} % standard error, at most {} % accepted)",
                     e.value,
                     e.std_err,
-                    100.0 * e.rel_std_err(),
-                    100.0 * settings.max_rel_std_err
+                    percent(e.rel_std_err()),
+                    percent(settings.max_rel_std_err)
                 ),
                 "drive longer, on a rougher road or faster (the wheel-hop mode must be excited well above the sensor noise)",
             );
