@@ -165,6 +165,8 @@ struct Condition {
     /// Top of the random road's band, cycles/m (ISO 8608's 2.83, or above it: a measured
     /// profile holds shorter waves too).
     road_top_cycles_per_m: f64,
+    /// Waviness below n0 when the spectrum has two slopes (the per-stretch w holds above n0).
+    waviness_below_n0: Option<f64>,
     /// The target for exact accuracy, %.
     target_exact_pct: Option<f64>,
 }
@@ -181,6 +183,7 @@ const BASE: Condition = Condition {
     potholes_per_km: 0.0,
     bumps_joints: false,
     road_top_cycles_per_m: DEFAULT_BAND_CYCLES_PER_M.1,
+    waviness_below_n0: None,
     target_exact_pct: None,
 };
 
@@ -248,6 +251,21 @@ fn conditions() -> Vec<Condition> {
             what: "in-class-gd on roads whose spectrum goes on to 5 cycles/m (ISO's band ends at 2.83)",
             in_class_gd: true,
             road_top_cycles_per_m: 5.0,
+            ..BASE
+        },
+        Condition {
+            name: "two-slope",
+            what: "centre with a measured road's shape: w = 2.5 below n0, 1.7 above (Gd(n0) at the break)",
+            waviness: (1.7, 1.7),
+            waviness_below_n0: Some(2.5),
+            ..BASE
+        },
+        Condition {
+            name: "hw-two-slope",
+            what: "centre-highway with w = 2.5 below n0, 1.7 above",
+            geometry: Geometry::Highway,
+            waviness: (1.7, 1.7),
+            waviness_below_n0: Some(2.5),
             ..BASE
         },
         Condition {
@@ -452,6 +470,7 @@ fn plan(
     spec.height_scale = scale;
     spec.length_scale = scale;
     spec.band_cycles_per_m.1 = cond.road_top_cycles_per_m;
+    spec.waviness_below_n0 = cond.waviness_below_n0;
     spec.events = place_events(
         &mut stream(seed, g, 6),
         spec.full_length_m(),

@@ -132,6 +132,12 @@ pub struct RoughRoadSpec {
     pub height_scale: f64,
     /// Factor on lengths (1 = full size).
     pub length_scale: f64,
+    /// Waviness below n0 on every stretch, when the spectrum has two slopes (measured roads
+    /// often fall more steeply at long wavelengths, and ISO 8608's older form had w1 below and
+    /// w2 above n0); `None` = each stretch's one `waviness` throughout. Gd(n0) stays at the
+    /// break, so the class is unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waviness_below_n0: Option<f64>,
 }
 
 impl RoughRoadSpec {
@@ -146,6 +152,7 @@ impl RoughRoadSpec {
             join_m: DEFAULT_JOIN_M,
             height_scale: 1.0,
             length_scale: 1.0,
+            waviness_below_n0: None,
         }
     }
 
@@ -173,6 +180,9 @@ impl RoughRoadSpec {
                 "1e-12 .. 10 m³",
             )?;
             check_range("stretch.waviness", s.waviness, 0.5, 4.0, "0.5 .. 4")?;
+        }
+        if let Some(w) = self.waviness_below_n0 {
+            check_range("waviness_below_n0", w, 0.5, 4.0, "0.5 .. 4")?;
         }
         let (lo, hi) = self.band_cycles_per_m;
         check_range("band.lo", lo, 1e-4, 100.0, "1e-4 .. 100 cycles/m")?;
@@ -235,6 +245,7 @@ pub struct RoughRoad {
 fn realisation(
     planner: &mut FftPlanner<f64>,
     stretch: &Stretch,
+    waviness_below_n0: Option<f64>,
     (lo, hi): (f64, f64),
     dx: f64,
     len: usize,
@@ -248,7 +259,11 @@ fn realisation(
     let k_hi = ((hi / dn).floor() as usize).min(n / 2 - 1);
     for (k, bin) in buf.iter_mut().enumerate().take(k_hi + 1).skip(k_lo) {
         let nk = k as f64 * dn;
-        let gd = stretch.gd_n0_m3 * (nk / N0_CYCLES_PER_M).powf(-stretch.waviness);
+        let w = match waviness_below_n0 {
+            Some(w_low) if nk < N0_CYCLES_PER_M => w_low,
+            _ => stretch.waviness,
+        };
+        let gd = stretch.gd_n0_m3 * (nk / N0_CYCLES_PER_M).powf(-w);
         // E|X|² = 2·Gd·Δn: the one-sided PSD's power in the bin, as a cosine's mean square ×2.
         let sigma = (gd * dn).sqrt();
         *bin = Complex64::new(sigma * rng.gaussian(), sigma * rng.gaussian());
@@ -291,6 +306,7 @@ impl RoughRoad {
             let r = realisation(
                 &mut planner,
                 stretch,
+                spec.waviness_below_n0,
                 spec.band_cycles_per_m,
                 dx,
                 j1 - j0 + 1,
@@ -578,6 +594,43 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_two_slope_road_has_each_slope_on_its_side_of_n0_and_its_level_at_the_break() {
+        let mut spec = RoughRoadSpec::new(
+            4,
+            vec![Stretch {
+                class: IsoClass::C,
+                length_m: 6000.0,
+                gd_n0_m3: 256e-6,
+                waviness: 1.7,
+            }],
+        );
+        spec.waviness_below_n0 = Some(2.6);
+        let road = RoughRoad::build(&spec).unwrap();
+        let per = periodogram(&road.grid()[..1 << 20], road.grid_dx_m());
+        let (g_hi, w_hi) = fit(&per, 0.15, 2.0);
+        let (g_lo, w_lo) = fit(&per, 0.015, 0.08);
+        eprintln!("above n0: gd {g_hi:e} w {w_hi:.3}; below: gd {g_lo:e} w {w_lo:.3}");
+        assert!((w_hi - 1.7).abs() < 0.05, "w above n0 {w_hi}");
+        assert!((w_lo - 2.6).abs() < 0.25, "w below n0 {w_lo}");
+        assert!(
+            (g_hi / 256e-6 - 1.0).abs() < 0.15,
+            "Gd(n0) from above {g_hi}"
+        );
+        assert!(
+            (g_lo / 256e-6 - 1.0).abs() < 0.5,
+            "Gd(n0) from below {g_lo}"
+        );
+        spec.waviness_below_n0 = Some(9.0);
+        assert!(matches!(
+            RoughRoad::build(&spec),
+            Err(EstimatorError::OutOfRange {
+                name: "waviness_below_n0",
+                ..
+            })
+        ));
     }
 
     #[test]
