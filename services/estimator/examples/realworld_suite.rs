@@ -11,14 +11,16 @@
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
-//! (default `out/realworld-suite`). The full run is 16 conditions × 4 cars × 5 seeds of 300 s
-//! (320 drives + 20 calibration drives, under a minute on 2 cores); `--quick` is 2 seeds of
+//! (default `out/realworld-suite`). The full run is 19 conditions × 4 cars × 5 seeds of 300 s
+//! (380 drives + 20 calibration drives, under a minute on 2 cores); `--quick` is 2 seeds of
 //! 150 s.
 //!
 //! # What is simulated
 //! - Roads: stretches of ISO classes A–E, Gd(n0) at the class's geometric mean or log-uniform
-//!   inside it, waviness w per stretch, smooth joins; potholes (2–6 cm deep, 0.3–1 m long), speed
-//!   bumps, expansion joints at known places (the class truth around them is the stretch's).
+//!   inside it, waviness w per stretch (or two slopes, one below and one above n0), the
+//!   spectrum ending at ISO's 2.83 cycles/m or going on to shorter waves, smooth joins; potholes
+//!   (2–6 cm deep, 0.3–1 m long), speed bumps, expansion joints at known places (the class truth
+//!   around them is the stretch's).
 //! - Cars: the truth car differs from the car that was calibrated: payload (sprung mass),
 //!   tyre stiffness, damper friction (Coulomb, smoothed) and rebound/compression asymmetry. The
 //!   damper-force channel is the actual force (friction included): it stays the input.
