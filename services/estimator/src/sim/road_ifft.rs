@@ -37,6 +37,9 @@ use crate::sim::speed::SpeedProfile;
 
 /// Default grid step, m (full-size): ≥ 70 points per shortest ISO wavelength, 60 per 0.3 m pothole.
 pub const DEFAULT_DX_M: f64 = 0.005;
+/// Accepted waviness exponents, above and below n0 alike (wider than ISO roads' 1.5–2.5, so a
+/// suite can go past them).
+const WAVINESS_LIMITS: (f64, f64) = (0.5, 4.0);
 /// Default cross-fade length between stretches, m (full-size).
 pub const DEFAULT_JOIN_M: f64 = 3.0;
 /// Largest grid accepted, points (≈ 320 MB of heights).
@@ -179,10 +182,12 @@ impl RoughRoadSpec {
                 10.0,
                 "1e-12 .. 10 m³",
             )?;
-            check_range("stretch.waviness", s.waviness, 0.5, 4.0, "0.5 .. 4")?;
+            let (lo, hi) = WAVINESS_LIMITS;
+            check_range("stretch.waviness", s.waviness, lo, hi, "0.5 .. 4")?;
         }
         if let Some(w) = self.waviness_below_n0 {
-            check_range("waviness_below_n0", w, 0.5, 4.0, "0.5 .. 4")?;
+            let (lo, hi) = WAVINESS_LIMITS;
+            check_range("waviness_below_n0", w, lo, hi, "0.5 .. 4")?;
         }
         let (lo, hi) = self.band_cycles_per_m;
         check_range("band.lo", lo, 1e-4, 100.0, "1e-4 .. 100 cycles/m")?;
