@@ -80,11 +80,19 @@ type Res<T> = std::result::Result<T, String>;
 /// `self_calib::self_calibrate`, as `roadprof identify` does: the sensor columns only, never the
 /// drive's `z_r_true`. `road_scale` is the rig's geometry (1:5 for inove), a given of the test
 /// set-up, not something identified.
-fn calibrate(cal: &Drive, road_scale: f64, name: &str, with_truth: bool) -> Res<VehicleConfig> {
-    let (params, noise) = if with_truth {
+///
+/// Also returns the self-calibration's stated relative standard errors of m_us and k_t, %
+/// (`None` for the truth-based fit).
+fn calibrate(
+    cal: &Drive,
+    road_scale: f64,
+    name: &str,
+    with_truth: bool,
+) -> Res<(VehicleConfig, Option<(f64, f64)>)> {
+    let (params, noise, stated) = if with_truth {
         let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
             .map_err(|e| format!("{name}: identification with truth: {e}"))?;
-        (id.params, id.noise)
+        (id.params, id.noise, None)
     } else {
         let settings = SelfCalibSettings {
             road_scale,
@@ -92,7 +100,8 @@ fn calibrate(cal: &Drive, road_scale: f64, name: &str, with_truth: bool) -> Res<
         };
         let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
             .map_err(|e| format!("{name}: self-calibration: {e}"))?;
-        (id.params, id.noise)
+        let stated = (100.0 * id.m_us.rel_std_err(), 100.0 * id.k_t.rel_std_err());
+        (id.params, id.noise, Some(stated))
     };
     let v = VehicleConfig {
         name: format!("{name} (self-calibrated)"),
@@ -107,7 +116,7 @@ fn calibrate(cal: &Drive, road_scale: f64, name: &str, with_truth: bool) -> Res<
     };
     v.validate()
         .map_err(|e| format!("{name}: identified vehicle: {e}"))?;
-    Ok(v)
+    Ok((v, stated))
 }
 
 /// Drive geometry: speeds, stretch lengths, damping.
@@ -862,6 +871,8 @@ struct CalibrationRow {
     m_us_err_pct: f64,
     k_s_err_pct: f64,
     k_t_err_pct: f64,
+    /// The self-calibration's stated relative standard errors of m_us and k_t, %.
+    stated_se_pct: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -970,10 +981,13 @@ fn markdown(r: &Report) -> String {
     for c in &r.conditions {
         s += &format!("- `{}`: {}\n", c.name, c.what);
     }
-    s += "\nIdentification errors (calibration drive → identified, vs the preset it was simulated from), %:\n\n| car | seed | m_s | m_us | k_s | k_t |\n|---|---|---|---|---|---|\n";
+    s += "\nIdentification errors (calibration drive → identified, vs the preset it was simulated from), %, with the self-calibration's stated standard errors:\n\n| car | seed | m_s | m_us | k_s | k_t | stated SE m_us / k_t |\n|---|---|---|---|---|---|---|\n";
     for c in &r.calibrations {
+        let stated = c
+            .stated_se_pct
+            .map_or("—".to_string(), |(m, k)| format!("{m:.1} / {k:.1}"));
         s += &format!(
-            "| {} | {} | {:+.2} | {:+.2} | {:+.2} | {:+.2} |\n",
+            "| {} | {} | {:+.2} | {:+.2} | {:+.2} | {:+.2} | {stated} |\n",
             c.car, c.seed, c.m_s_err_pct, c.m_us_err_pct, c.k_s_err_pct, c.k_t_err_pct
         );
     }
@@ -1183,7 +1197,7 @@ fn real_main() -> Res<()> {
     run_jobs(n_cal, &|i| {
         let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
         let cal = calibration_drive(car, seed)?;
-        let v = match calibrate(&cal, car.road_scale, &car.name, args.with_truth) {
+        let (v, stated_se_pct) = match calibrate(&cal, car.road_scale, &car.name, args.with_truth) {
             Ok(v) => v,
             Err(e) => {
                 // A refused calibration is a result: reported, its car's drives left unscored.
@@ -1202,6 +1216,7 @@ fn real_main() -> Res<()> {
             m_us_err_pct: rel(p.m_us_kg, q.m_us_kg),
             k_s_err_pct: rel(p.k_s_n_per_m, q.k_s_n_per_m),
             k_t_err_pct: rel(p.k_t_n_per_m, q.k_t_n_per_m),
+            stated_se_pct,
         };
         if let Ok(mut g) = calibrated[i].lock() {
             *g = Some((v, row));

@@ -14,8 +14,7 @@
 //!    0.2–30 Hz band-pass of [`crate::identify::qc_identify`]; ż_def = F/c gives the drive's mean
 //!    damping c. The sensor noise levels come from the road-free relations of that module (the
 //!    position identity z_s − z_us − z_def, the force channel's white floor, the sprung
-//!    residual). Standard errors: batch means over contiguous blocks (each block fitted on its
-//!    own; SE = SD/√B), which holds for the coloured residuals a plain regression SE ignores.
+//!    residual).
 //! 2. **Wheel part: instrumental variables on a distance grid.** Any (k_t, m_us) explains the
 //!    data with *some* road (the road is an arbitrary input), so the wheel is identifiable only
 //!    through what a road looks like: an ISO 8608 road (w = 2) has a white slope in distance,
@@ -37,9 +36,14 @@
 //!    m), so a road without shorter waves still has uncorrelated increments, and white road
 //!    heights (MA(1) increments) are also covered from lag 2 on. Every sample gives a row
 //!    (interleaved grids).
-//! 3. **Uncertainty.** Every standard error is a batch-means one: the drive is cut into
-//!    contiguous blocks of about `block_s` of driving, each fitted on its own, SE = SD/√B. It
-//!    holds for the coloured residuals a regression formula would ignore.
+//! 3. **Uncertainty.** Every standard error is a delete-one-block jackknife one: the drive is
+//!    cut into B contiguous blocks of about `block_s` of driving, the fit is repeated B times
+//!    without one block (from the blocks' summed cross-products, so nothing is refitted from
+//!    the data), and SE = √((B − 1)/B · Σ (θ₋ᵦ − θ̄)²). The blocks carry the residuals' colour,
+//!    which a regression formula would ignore. An earlier version fitted each block on its own
+//!    (batch means): a single 10 s block on which the wheel's instruments were weak gave a wild
+//!    1/β and standard errors of 40–950 %, refusing calibration drives whose pooled fit was
+//!    within 15 % of the car.
 //!
 //! Measured on the project's simulator (`examples/self_calib_eval.rs`, `docs/results.md`):
 //! k_t and m_us within a few % on calibration, random-ISO and highway drives. Known limits:
@@ -72,12 +76,13 @@ pub struct SelfCalibSettings {
     /// Walking pace, m/s: slower samples are not used for the wheel (default 2.0; the road's
     /// temporal spectrum vanishes with the speed and the wheel sees no road).
     pub min_speed_mps: f64,
-    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.35: the
+    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.15: the
     /// default observer loses < 0.3 points of accuracy for ±10 % parameter errors and stays
-    /// within 0.1 point of the truth-calibrated car for m_us/k_t errors up to 17 %; 0.2 refused
-    /// 2.5-minute urban calibration drives on B–D roads whose cars then classified well).
+    /// within 0.1 point of the truth-calibrated car for m_us/k_t errors up to 17 %, but a k_t
+    /// 31 % low (stated error 19–24 %, stop-and-go calibration drives) cost 4–20 points; with
+    /// 0.15 a twice-the-error miss stays near 30 %).
     pub max_rel_std_err: f64,
-    /// Block length for the batch-means standard errors, s of driving (default 10; at least 4
+    /// Block length for the jackknife standard errors, s of driving (default 10; at least 4
     /// and at most 64 blocks).
     pub block_s: f64,
     /// Smallest lag of the instruments, in grid steps Δx (default 2: the increment one step
@@ -103,7 +108,7 @@ impl Default for SelfCalibSettings {
         SelfCalibSettings {
             min_moving_s: 60.0,
             min_speed_mps: 2.0,
-            max_rel_std_err: 0.35,
+            max_rel_std_err: 0.15,
             block_s: 10.0,
             iv_first_lag: 2,
             iv_lags: 5,
@@ -240,30 +245,152 @@ pub struct SelfCalibration {
     pub samples_used: usize,
 }
 
-/// Two-stage least squares y ≈ X β with instruments Z on the rows `rows`; `None` when a
-/// normal matrix is singular.
-fn iv_fit(x: &[Vec<f64>], z: &[Vec<f64>], y: &[f64], rows: &[usize]) -> Option<Vec<f64>> {
-    let (p, q) = (x.len(), z.len());
-    let n = rows.len();
-    if n < 10 * q {
-        return None;
-    }
-    let xm = DMatrix::from_fn(n, p, |i, j| x[j][rows[i]]);
-    let zm = DMatrix::from_fn(n, q, |i, j| z[j][rows[i]]);
-    let yv = DVector::from_fn(n, |i, _| y[rows[i]]);
-    let ztz = zm.transpose() * &zm;
-    let ztz_inv = ztz.try_inverse()?;
-    let zx = zm.transpose() * &xm;
-    let zy = zm.transpose() * &yv;
-    let a = zx.transpose() * &ztz_inv * &zx;
-    let b = zx.transpose() * &ztz_inv * zy;
-    let beta = a.lu().solve(&b)?;
-    beta.iter()
-        .all(|v| v.is_finite())
-        .then(|| beta.iter().copied().collect())
+/// The cross-products two-stage least squares needs (Z'Z, Z'X, Z'y) over a set of rows; they
+/// add over disjoint row sets, which is what lets the block jackknife refit without a block
+/// from sums instead of from the data.
+#[derive(Debug, Clone)]
+struct IvMoments {
+    zz: DMatrix<f64>,
+    zx: DMatrix<f64>,
+    zy: DVector<f64>,
+    rows: usize,
 }
 
-/// Batch-means standard error of `param(θ)` over `blocks` contiguous blocks of the regression.
+impl IvMoments {
+    /// The cross-products of the rows `rows` of X (`x`, by column), Z (`z`) and y.
+    fn of(x: &[&[f64]], z: &[&[f64]], y: &[f64], rows: &[usize]) -> IvMoments {
+        let (p, q) = (x.len(), z.len());
+        let mut m = IvMoments {
+            zz: DMatrix::zeros(q, q),
+            zx: DMatrix::zeros(q, p),
+            zy: DVector::zeros(q),
+            rows: rows.len(),
+        };
+        let mut zr = vec![0.0; q];
+        for &r in rows {
+            for (j, zj) in z.iter().enumerate() {
+                zr[j] = zj[r];
+            }
+            for a in 0..q {
+                for b in a..q {
+                    m.zz[(a, b)] += zr[a] * zr[b];
+                }
+                for (c, xc) in x.iter().enumerate() {
+                    m.zx[(a, c)] += zr[a] * xc[r];
+                }
+                m.zy[a] += zr[a] * y[r];
+            }
+        }
+        for a in 0..q {
+            for b in 0..a {
+                m.zz[(a, b)] = m.zz[(b, a)];
+            }
+        }
+        m
+    }
+
+    /// `self` without the rows of `part` (a subset of them).
+    fn without(&self, part: &IvMoments) -> IvMoments {
+        IvMoments {
+            zz: &self.zz - &part.zz,
+            zx: &self.zx - &part.zx,
+            zy: &self.zy - &part.zy,
+            rows: self.rows - part.rows,
+        }
+    }
+
+    /// The moments of all `parts` together.
+    fn sum(parts: &[IvMoments]) -> Option<IvMoments> {
+        let mut total = parts.first()?.clone();
+        for p in &parts[1..] {
+            total.zz += &p.zz;
+            total.zx += &p.zx;
+            total.zy += &p.zy;
+            total.rows += p.rows;
+        }
+        Some(total)
+    }
+
+    /// Two-stage least squares β of y ≈ X β; `None` when too few rows or a normal matrix is
+    /// singular.
+    fn solve(&self) -> Option<Vec<f64>> {
+        if self.rows < 10 * self.zz.nrows() {
+            return None;
+        }
+        let ztz_inv = self.zz.clone().try_inverse()?;
+        let a = self.zx.transpose() * &ztz_inv * &self.zx;
+        let b = self.zx.transpose() * &ztz_inv * &self.zy;
+        let beta = a.lu().solve(&b)?;
+        beta.iter()
+            .all(|v| v.is_finite())
+            .then(|| beta.iter().copied().collect())
+    }
+}
+
+/// A fit on all blocks and its delete-one-block refits (the block jackknife).
+struct Jackknife {
+    /// β on every row.
+    full: Vec<f64>,
+    /// β without block b, for every block whose refit is determined.
+    leave_one_out: Vec<Vec<f64>>,
+    /// Number of blocks.
+    blocks: usize,
+}
+
+impl Jackknife {
+    /// Fits y ≈ X β with instruments Z (Z = X: ordinary least squares) on `rows`, cut into
+    /// `blocks` contiguous blocks; `None` when the full fit is not determined.
+    fn fit(
+        x: &[&[f64]],
+        z: &[&[f64]],
+        y: &[f64],
+        rows: &[usize],
+        blocks: usize,
+    ) -> Option<Jackknife> {
+        let blocks = blocks.max(1);
+        let chunk = rows.len() / blocks;
+        let parts: Vec<IvMoments> = (0..blocks)
+            .map(|b| {
+                let hi = if b + 1 == blocks {
+                    rows.len()
+                } else {
+                    (b + 1) * chunk
+                };
+                IvMoments::of(x, z, y, &rows[b * chunk..hi])
+            })
+            .collect();
+        let total = IvMoments::sum(&parts)?;
+        let full = total.solve()?;
+        let leave_one_out = parts
+            .iter()
+            .filter_map(|p| total.without(p).solve())
+            .collect();
+        Some(Jackknife {
+            full,
+            leave_one_out,
+            blocks,
+        })
+    }
+
+    /// Delete-one-block jackknife standard error of `param(β)`: √((B − 1)/B · Σ (θ₋ᵦ − θ̄)²).
+    /// Each refit keeps (B − 1)/B of the data, so a block on which the instruments happen to be
+    /// weak cannot blow the error up as a fit of that block alone does; the blocks (of about
+    /// `block_s` of driving) carry the residuals' colour. Infinite when a refit is missing or
+    /// not finite.
+    fn std_err(&self, param: &dyn Fn(&[f64]) -> f64) -> f64 {
+        let vals: Vec<f64> = self.leave_one_out.iter().map(|b| param(b)).collect();
+        let b = vals.len();
+        if b < 2 || b < self.blocks || vals.iter().any(|v| !v.is_finite()) {
+            return f64::INFINITY;
+        }
+        let m = vals.iter().sum::<f64>() / b as f64;
+        let ss = vals.iter().map(|v| (v - m).powi(2)).sum::<f64>();
+        ((b - 1) as f64 / b as f64 * ss).sqrt()
+    }
+}
+
+/// Jackknife standard error of `param(θ)` of the least-squares fit y ≈ X θ on the samples from
+/// `skip` on, in `blocks` contiguous blocks.
 fn block_std_err(
     cols: &[&[f64]],
     y: &[f64],
@@ -271,25 +398,8 @@ fn block_std_err(
     blocks: usize,
     param: &dyn Fn(&[f64]) -> f64,
 ) -> f64 {
-    let n = y.len().saturating_sub(skip);
-    let len = n / blocks.max(1);
-    let mut vals = Vec::with_capacity(blocks);
-    for b in 0..blocks {
-        let (lo, hi) = (skip + b * len, skip + (b + 1) * len);
-        let sub: Vec<&[f64]> = cols.iter().map(|c| &c[lo..hi]).collect();
-        if let Ok((th, _)) = regress(&sub, &y[lo..hi], 0) {
-            let v = param(&th);
-            if v.is_finite() {
-                vals.push(v);
-            }
-        }
-    }
-    if vals.len() < 2 {
-        return f64::INFINITY;
-    }
-    let m = vals.iter().sum::<f64>() / vals.len() as f64;
-    let var = vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (vals.len() - 1) as f64;
-    (var / vals.len() as f64).sqrt()
+    let rows: Vec<usize> = (skip.min(y.len())..y.len()).collect();
+    Jackknife::fit(cols, cols, y, &rows, blocks).map_or(f64::INFINITY, |j| j.std_err(param))
 }
 
 /// Identifies the quarter car and the sensor noise from the sensor columns of one drive
@@ -588,40 +698,22 @@ pub fn self_calibrate(
         inst.push(incr(&u_raw, l));
         inst.push(incr(&a_raw, l));
     }
-    let regs = vec![dp.clone(), du.clone()];
+    let regs: [&[f64]; 2] = [&dp, &du];
     let wheel = |beta: &[f64]| -> (f64, f64) {
         let m_us = 1.0 / beta[0];
         (m_us, -beta[1] * m_us)
     };
-    let Some(beta) = iv_fit(&regs, &inst, &da, &usable) else {
+    let inst: Vec<&[f64]> = inst.iter().map(Vec::as_slice).collect();
+    let Some(jack) = Jackknife::fit(&regs, &inst, &da, &usable, blocks) else {
         return refuse(
             Refusal::NotDetermined,
             "the wheel equation's instruments are singular (the wheel does not move)".into(),
             "drive a rougher road or faster",
         );
     };
-    let (m_us, k_t) = wheel(&beta);
-    let chunk = usable.len() / blocks;
-    let (mut mus_b, mut kt_b) = (Vec::new(), Vec::new());
-    for b in 0..blocks {
-        if let Some(bb) = iv_fit(&regs, &inst, &da, &usable[b * chunk..(b + 1) * chunk]) {
-            let (mu, kt) = wheel(&bb);
-            if mu.is_finite() && kt.is_finite() {
-                mus_b.push(mu);
-                kt_b.push(kt);
-            }
-        }
-    }
-    let batch_se = |v: &[f64]| -> f64 {
-        if v.len() < 2 {
-            return f64::INFINITY;
-        }
-        let m = v.iter().sum::<f64>() / v.len() as f64;
-        let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
-        (var / v.len() as f64).sqrt()
-    };
-    let k_t_e = ParamEstimate::new(k_t, batch_se(&kt_b));
-    let m_us_e = ParamEstimate::new(m_us, batch_se(&mus_b));
+    let (m_us, k_t) = wheel(&jack.full);
+    let k_t_e = ParamEstimate::new(k_t, jack.std_err(&|b| wheel(b).1));
+    let m_us_e = ParamEstimate::new(m_us, jack.std_err(&|b| wheel(b).0));
     let m_s_e = ParamEstimate::new(m_s, m_s_se);
     let k_s_e = ParamEstimate::new(k_s, k_s_se);
     let c_e = ParamEstimate::new(c, c_se);
@@ -734,6 +826,45 @@ mod tests {
             s.class_true = None;
         }
         drive.samples
+    }
+
+    /// y = 2 x + e with unit Gaussian e on 20 blocks of 500 rows; in `dead_block` x is nearly
+    /// zero (no excitation there).
+    fn regression_rows(dead_block: Option<usize>) -> (Vec<f64>, Vec<f64>) {
+        let mut rng = crate::sim::rng::Rng::new(11);
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for i in 0..10_000 {
+            let gain = if dead_block == Some(i / 500) {
+                1e-4
+            } else {
+                1.0
+            };
+            let xi = gain * rng.gaussian();
+            x.push(xi);
+            y.push(2.0 * xi + rng.gaussian());
+        }
+        (x, y)
+    }
+
+    #[test]
+    fn jackknife_standard_error_matches_least_squares_theory_and_survives_a_dead_block() {
+        for dead in [None, Some(7)] {
+            let (x, y) = regression_rows(dead);
+            let rows: Vec<usize> = (0..x.len()).collect();
+            let jack = Jackknife::fit(&[&x], &[&x], &y, &rows, 20).unwrap();
+            let sxx: f64 = x.iter().map(|v| v * v).sum();
+            // White unit noise: SE(slope) = 1/√Σx².
+            let theory = 1.0 / sxx.sqrt();
+            let se = jack.std_err(&|b| b[0]);
+            assert!((jack.full[0] - 2.0).abs() < 4.0 * theory, "{:?}", jack.full);
+            assert!(
+                (se / theory - 1.0).abs() < 0.4,
+                "dead block {dead:?}: jackknife {se:.5} against theory {theory:.5}"
+            );
+            // A 1/β parameter (as m_us = 1/β₀) stays bounded too.
+            let inv = jack.std_err(&|b| 1.0 / b[0]);
+            assert!(inv.is_finite() && inv < 0.01, "{inv}");
+        }
     }
 
     fn reason(r: Result<SelfCalibration, SelfCalibError>) -> Refusal {
