@@ -5,6 +5,7 @@
 //! cargo run --release -p roadprof-estimator --example realworld_suite -- \
 //!     [--quick] [--seeds N] [--cars sedan,suv,compact,inove] [--conditions urban,highway,...]
 //!     [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--first-seed N]
+//!     [--calibration-s S (length of each calibration drive, default 150)]
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
 //!     [--kalman KEY=VALUE (a Kalman observer setting)]
 //!     [--by-distance] [--by-change] [--true-road]
@@ -545,9 +546,10 @@ fn simulate(p: &DrivePlan, noise_seed: u64) -> Res<Drive> {
     collect(sim, None).map_err(|e| e.to_string())
 }
 
-/// The calibration drive of `car`: an ordinary 150 s drive at 25–90 km/h with one stop on an
-/// unknown B–D road (in-class Gd, w 1.8–2.3), damping switched, calibration load, linear damper.
-fn calibration_drive(car: &VehicleConfig, seed: u64) -> Res<Drive> {
+/// The calibration drive of `car`: an ordinary drive of `duration_s` (default 150 s) at
+/// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3), damping switched,
+/// calibration load, linear damper.
+fn calibration_drive(car: &VehicleConfig, seed: u64, duration_s: f64) -> Res<Drive> {
     let cond = Condition {
         geometry: Geometry::Calibration,
         in_class_gd: true,
@@ -558,7 +560,7 @@ fn calibration_drive(car: &VehicleConfig, seed: u64) -> Res<Drive> {
         &cond,
         car,
         seed,
-        150.0,
+        duration_s,
         &[IsoClass::B, IsoClass::C, IsoClass::D],
     )?;
     simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1)
@@ -1027,6 +1029,8 @@ struct Args {
     out: std::path::PathBuf,
     /// `--calibration truth`: the truth-based fit instead of the self-calibration.
     with_truth: bool,
+    /// `--calibration-s`: length of each calibration drive, s.
+    calibration_s: f64,
     /// Method settings (defaults; `--prior-sd`, `--band-lo`).
     settings: MethodSettings,
 }
@@ -1045,6 +1049,7 @@ fn parse_args() -> Res<Args> {
         jobs: std::thread::available_parallelism().map_or(2, |n| n.get().min(2)),
         out: "out/realworld-suite".into(),
         with_truth: false,
+        calibration_s: 150.0,
         settings: MethodSettings::default(),
     };
     let list = |s: String| s.split(',').map(str::to_string).collect::<Vec<_>>();
@@ -1084,6 +1089,15 @@ fn parse_args() -> Res<Args> {
             "--cars" => a.cars = list(val()?),
             "--conditions" => a.conditions = Some(list(val()?)),
             "--duration" => a.duration_s = Some(num(val()?, "--duration")?),
+            "--calibration-s" => {
+                a.calibration_s = num(val()?, "--calibration-s")?;
+                if !(30.0..=3600.0).contains(&a.calibration_s) {
+                    return Err(format!(
+                        "--calibration-s {}: expected 30 .. 3600 s",
+                        a.calibration_s
+                    ));
+                }
+            }
             "--jobs" => a.jobs = num(val()?, "--jobs")? as usize,
             "--out" => a.out = val()?.into(),
             "--prior-sd" => {
@@ -1104,7 +1118,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1196,7 +1210,7 @@ fn real_main() -> Res<()> {
     bar.set_message("calibrating");
     run_jobs(n_cal, &|i| {
         let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
-        let cal = calibration_drive(car, seed)?;
+        let cal = calibration_drive(car, seed, args.calibration_s)?;
         let (v, stated_se_pct) = match calibrate(&cal, car.road_scale, &car.name, args.with_truth) {
             Ok(v) => v,
             Err(e) => {

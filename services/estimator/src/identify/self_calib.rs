@@ -622,17 +622,21 @@ pub fn self_calibrate(
     // coarse enough that a road without waves shorter than 2 Δx still has uncorrelated
     // increments. Every sample gives a row (interleaved grids), so nothing is thrown away.
     let dx = settings.iv_grid_m * settings.road_scale;
+    let n_back = last_lag + 2;
+    // Where the speed is missing the distance travelled is unknown: a jump longer than every
+    // lag keeps the rows after it from reaching back across (the lagged points land inside the
+    // jump, on a sample that is not valid).
+    let unknown_distance = 10.0 * n_back as f64 * dx;
     let mut dist = vec![0.0; n_all];
     for k in 1..n_all {
         let (v0, v1) = (samples[k - 1].m.v_mps.abs(), samples[k].m.v_mps.abs());
         let step = if v0.is_finite() && v1.is_finite() {
             0.5 * (v0 + v1) * dt
         } else {
-            0.0
+            unknown_distance
         };
         dist[k] = dist[k - 1] + step;
     }
-    let n_back = last_lag + 2;
     // back[j][k]: (index, weight) of the point j·Δx behind sample k, if its samples are valid.
     let mut ptr = vec![0usize; n_back];
     let mut rows_ok = vec![false; n_all];
@@ -916,6 +920,35 @@ mod tests {
             assert!((id.noise.pos_m / 1e-4 - 1.0).abs() < 0.1, "{:?}", id.noise);
             check_physical(p).unwrap();
         }
+    }
+
+    #[test]
+    fn a_speed_dropout_cuts_the_wheel_rows_that_would_reach_across_it() {
+        // The calibration scenario drives 30 km/h: the 2.1 m the rows reach back (7 grid steps
+        // of 0.3 m: the instruments' last lag, 6, and its increment) are 0.25 s, 50 rows at
+        // 200 Hz.
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let data = blind_drive(&car, "calibration", 5);
+        let st = SelfCalibSettings::default();
+        let whole = self_calibrate(&data, 200.0, &st).unwrap();
+        let mut gapped = data.clone();
+        let gap = 12_000..12_200;
+        for s in &mut gapped[gap.clone()] {
+            s.m.v_mps = f64::NAN;
+        }
+        let cut = self_calibrate(&gapped, 200.0, &st).unwrap();
+        let lost = whole.wheel_rows - cut.wheel_rows;
+        // Rows whose reach ends inside the gap go anyway; what tells the fix is the rows after
+        // it: without the distance break they reached back over the lost 6.7 m as if the car
+        // had stood still.
+        assert!(
+            lost >= gap.len() + 45,
+            "{lost} rows lost for a {}-row dropout",
+            gap.len()
+        );
+        assert!(lost <= gap.len() + 2 * 60, "{lost}");
+        let rel = cut.k_t.value / whole.k_t.value - 1.0;
+        assert!(rel.abs() < 0.05, "k_t moved {rel:+.3}");
     }
 
     #[test]
