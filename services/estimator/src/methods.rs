@@ -20,7 +20,8 @@ use crate::classify::{
 use crate::error::{EstimatorError, Result};
 use crate::identify::arx_from_quarter_car;
 use crate::observe::{
-    KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings, SolutionStore, YkObserver,
+    KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings, SolutionStore,
+    WheelRefitObserver, YkObserver,
 };
 use crate::pipeline::{Pipeline, RoadObserver, RoughnessClassifier};
 use crate::vehicle::VehicleConfig;
@@ -258,7 +259,19 @@ impl ObserverDesign {
     /// One corner on this design, its state fresh.
     pub fn observer(&self) -> Box<dyn RoadObserver> {
         match self {
-            ObserverDesign::Kalman(d) => Box::new(KalmanObserver::from_design(Arc::clone(d))),
+            ObserverDesign::Kalman(d) => {
+                let corner = KalmanObserver::from_design(Arc::clone(d));
+                if d.settings().wheel_refit.enabled {
+                    // A worker thread that cannot start leaves the corner on its calibrated
+                    // wheel, which is what the observer was before refits existed.
+                    match WheelRefitObserver::new(corner.clone()) {
+                        Ok(refit) => Box::new(refit),
+                        Err(_) => Box::new(corner),
+                    }
+                } else {
+                    Box::new(corner)
+                }
+            }
             ObserverDesign::Paper(at_rest) => at_rest.clone(),
         }
     }

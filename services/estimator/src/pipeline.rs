@@ -30,6 +30,14 @@ pub struct ObserverHealth {
     /// Times the online parameter adaptation (sprung mass) diverged and was reset to the
     /// calibrated value.
     pub adaptation_resets: u64,
+    /// Online wheel refits that moved m_us or k_t and took over (see
+    /// [`WheelRefitObserver`](crate::observe::WheelRefitObserver)).
+    pub wheel_refits: u64,
+    /// Online wheel refits whose window did not identify the wheel (refused by the
+    /// self-calibration's checks).
+    pub wheel_refits_refused: u64,
+    /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
+    pub wheel_refit_resets: u64,
 }
 
 /// A road observer: sensors in, road height out.
@@ -52,6 +60,12 @@ pub trait RoadObserver: Send {
     /// Sprung mass the observer's model uses now, kg (the online estimate when it adapts, else
     /// the calibrated value); `None` for an observer without a physical model (the paper's).
     fn sprung_mass_kg(&self) -> Option<f64> {
+        None
+    }
+    /// Unsprung mass (kg) and tyre stiffness (N/m) the observer's model uses now (the online
+    /// refit when it re-identifies the wheel, else the calibrated values); `None` for an
+    /// observer without a physical model.
+    fn wheel(&self) -> Option<(f64, f64)> {
         None
     }
 }

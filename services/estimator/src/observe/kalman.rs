@@ -75,6 +75,7 @@ use crate::fnv::Fnv1a;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
 use crate::observe::gap::{GapWatch, MAX_PREDICTED_GAP};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
+use crate::observe::wheel_refit::WheelRefitSettings;
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
 
@@ -153,6 +154,10 @@ pub struct KalmanSettings {
     /// the model's Φ, Γ, H and D follow the estimate, the gains stay those of the calibrated
     /// mass.
     pub mass_adaptation: MassAdaptSettings,
+    /// Online re-identification of the wheel (m_us, k_t) from the drive itself (see
+    /// [`WheelRefitObserver`](crate::observe::WheelRefitObserver)); a refit that moved them
+    /// swaps in a design for the new wheel.
+    pub wheel_refit: WheelRefitSettings,
 }
 
 impl Default for KalmanSettings {
@@ -175,6 +180,7 @@ impl Default for KalmanSettings {
                 force_n: 0.1,
             },
             mass_adaptation: MassAdaptSettings::default(),
+            wheel_refit: WheelRefitSettings::default(),
         }
     }
 }
@@ -263,6 +269,7 @@ impl KalmanSettings {
             "1e-9 .. 1e5 N",
         )?;
         self.mass_adaptation.validate()?;
+        self.wheel_refit.validate()?;
         Ok(())
     }
 }
@@ -580,6 +587,9 @@ pub struct KalmanDesign {
     /// The sprung-mass adaptation at its start (None when adaptation is off); every corner
     /// runs a copy of it.
     adapter: Option<MassAdapter>,
+    /// The vehicle and settings designed for, so that a refit wheel can be designed alike.
+    vehicle: VehicleConfig,
+    settings: KalmanSettings,
 }
 
 /// Transition matrices tabulated over μ = 1/m_s between the adaptation's bounds. The model's A
@@ -983,9 +993,31 @@ impl KalmanDesign {
             sample_rate_hz: vehicle.sample_rate_hz,
             calibrated: MassCell::default(),
             adapter,
+            vehicle: vehicle.clone(),
+            settings: settings.clone(),
         };
         design.calibrated = mass_cell(&design, vehicle.quarter_car.m_s_kg);
         Ok(design)
+    }
+
+    /// The vehicle this design is for.
+    pub fn vehicle(&self) -> &VehicleConfig {
+        &self.vehicle
+    }
+
+    /// The settings this design was made with.
+    pub fn settings(&self) -> &KalmanSettings {
+        &self.settings
+    }
+
+    /// The same design for the same vehicle with another wheel: unsprung mass `m_us_kg` and
+    /// tyre stiffness `k_t_n_per_m` (what [`WheelRefitObserver`](crate::observe::WheelRefitObserver)
+    /// swaps in). Allocates and solves the Riccati equations again: not for the per-sample path.
+    pub fn with_wheel(&self, m_us_kg: f64, k_t_n_per_m: f64) -> Result<KalmanDesign> {
+        let mut vehicle = self.vehicle.clone();
+        vehicle.quarter_car.m_us_kg = m_us_kg;
+        vehicle.quarter_car.k_t_n_per_m = k_t_n_per_m;
+        KalmanDesign::new(&vehicle, &self.settings)
     }
 
     /// Look-ahead of the fixed-lag smoother, samples.
@@ -1138,6 +1170,21 @@ impl KalmanObserver {
     /// The design this corner runs on (shared with the other corners built from it).
     pub fn design(&self) -> &Arc<KalmanDesign> {
         &self.design
+    }
+
+    /// Runs this corner on `design` from the next sample on, keeping its state (the state
+    /// means the same in every design of the car), its sprung-mass estimate and its look-ahead
+    /// buffers; returns the design it replaces. Refused (returning `design` and changing
+    /// nothing) when the designs differ in sample rate or look-ahead. Allocates nothing.
+    pub fn replace_design(&mut self, design: Arc<KalmanDesign>) -> Arc<KalmanDesign> {
+        if design.lag != self.design.lag || design.sample_rate_hz != self.design.sample_rate_hz {
+            return design;
+        }
+        let m_s = self.cell.m_s_kg;
+        let old = std::mem::replace(&mut self.design, design);
+        self.cell = mass_cell(&self.design, m_s);
+        self.phi_pair = None;
+        old
     }
 
     /// The sprung mass the model uses now, kg (the online estimate when adapting).
@@ -1389,6 +1436,11 @@ impl RoadObserver for KalmanObserver {
 
     fn sprung_mass_kg(&self) -> Option<f64> {
         Some(self.cell.m_s_kg)
+    }
+
+    fn wheel(&self) -> Option<(f64, f64)> {
+        let q = &self.design.vehicle.quarter_car;
+        Some((q.m_us_kg, q.k_t_n_per_m))
     }
 }
 

@@ -4,12 +4,14 @@
 //! - [`KalmanObserver`]: the noise-robust default, a Kalman filter on the quarter-car state
 //!   augmented with the road under a speed-dependent ISO 8608 prior, steady-state gains
 //!   tabulated over speed, an optional fixed-lag smoother, and the online sprung-mass estimate
-//!   of [`MassAdapter`].
+//!   of [`MassAdapter`]; [`WheelRefitObserver`] wraps it to re-identify the wheel (m_us, k_t)
+//!   from the drive while it runs.
 //! - [`YkObserver`]: the paper's Youla–Kučera adaptive observer, eqs. (3)–(17).
 
 pub(crate) mod gap;
 pub(crate) mod kalman;
 pub(crate) mod mass_adapt;
+pub(crate) mod wheel_refit;
 pub(crate) mod yk_observer;
 
 pub use kalman::{
@@ -17,4 +19,5 @@ pub use kalman::{
     solve_filter_dare,
 };
 pub use mass_adapt::{MassAdaptSettings, MassAdapter};
+pub use wheel_refit::{WheelRefitObserver, WheelRefitSettings};
 pub use yk_observer::{GainLaw, PaperObserverSettings, YkObserver};
