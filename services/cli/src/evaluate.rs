@@ -34,6 +34,10 @@ pub struct Run {
     pub lag_s: f64,
     /// Observer health counters.
     pub health: ObserverHealth,
+    /// The wheel (m_us kg, k_t N/m) the observer used at the end of the drive (the online
+    /// refit's, see `observer.kalman.wheel_refit`), and the calibrated one; `None` for an
+    /// observer without a physical model.
+    pub wheel: Option<((f64, f64), (f64, f64))>,
 }
 
 /// Runs `observer`/`classifier` over `drive` and scores it against the drive's truth.
@@ -83,6 +87,10 @@ pub fn run(
         samples_per_s: n as f64 / secs.max(1e-9),
         lag_s: pipeline.lag_samples() as f64 / drive.sample_rate_hz,
         health: pipeline.observer().health(),
+        wheel: pipeline.observer().wheel().map(|w| {
+            let q = &vehicle.quarter_car;
+            (w, (q.m_us_kg, q.k_t_n_per_m))
+        }),
         estimates,
     })
 }
@@ -103,6 +111,17 @@ impl Run {
             self.samples_per_s,
             self.health.resets,
         );
+        if let Some(((m_us, k_t), (m_cal, k_cal))) = self.wheel {
+            let _ = writeln!(
+                s,
+                "wheel at the end: m_us {m_us:.3} kg ({:+.1} % of calibrated), k_t {k_t:.0} N/m ({:+.1} %); online refits {} taken over, {} blocks refused, {} restored after a reset",
+                100.0 * (m_us / m_cal - 1.0),
+                100.0 * (k_t / k_cal - 1.0),
+                self.health.wheel_refits,
+                self.health.wheel_refits_refused,
+                self.health.wheel_refit_resets,
+            );
+        }
         s.push_str(&metrics::format_table(&self.evaluation));
         s
     }
@@ -118,6 +137,15 @@ impl Run {
             "look_ahead_s": self.lag_s,
             "samples_per_s": self.samples_per_s,
             "observer_resets": self.health.resets,
+            "wheel": self.wheel.map(|((m_us, k_t), (m_cal, k_cal))| serde_json::json!({
+                "m_us_kg": m_us,
+                "k_t_n_per_m": k_t,
+                "calibrated_m_us_kg": m_cal,
+                "calibrated_k_t_n_per_m": k_cal,
+                "refits": self.health.wheel_refits,
+                "refused_blocks": self.health.wheel_refits_refused,
+                "restored": self.health.wheel_refit_resets,
+            })),
             "metrics": self.evaluation,
         })
     }

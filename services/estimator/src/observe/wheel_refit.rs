@@ -73,6 +73,9 @@ pub struct WheelRefitSettings {
     pub k_t_change: f64,
     /// Relative random walk of k_t while driving, per hour (default 0.1: tyres warm up).
     pub k_t_drift_per_hour: f64,
+    /// Relative error of a block's m_us and k_t beyond its stated standard error, from the
+    /// road's waviness (the self-calibration's known bias), added in quadrature (default 0.08).
+    pub block_bias: f64,
     /// Largest move of m_us and of k_t per refit, relative to the value in use (default 0.1).
     pub max_step: f64,
     /// Smallest move of m_us or k_t, relative, that designs the observer anew (default 0.03:
@@ -97,6 +100,7 @@ impl Default for WheelRefitSettings {
             calibration_rel_std_err: 0.08,
             k_t_change: 0.1,
             k_t_drift_per_hour: 0.1,
+            block_bias: 0.08,
             max_step: 0.1,
             min_change: 0.03,
             min_ratio: 0.7,
@@ -140,6 +144,13 @@ impl WheelRefitSettings {
         check_range(
             "wheel_refit.k_t_drift_per_hour",
             self.k_t_drift_per_hour,
+            0.0,
+            1.0,
+            "0 .. 1",
+        )?;
+        check_range(
+            "wheel_refit.block_bias",
+            self.block_bias,
             0.0,
             1.0,
             "0 .. 1",
@@ -196,10 +207,11 @@ impl Belief {
 }
 
 /// One scalar Kalman update of `(mean, variance)` by the measurement `e` (its relative
-/// standard error is the standard error of its logarithm).
-fn update(belief: (f64, f64), e: &ParamEstimate) -> (f64, f64) {
+/// standard error is the standard error of its logarithm), whose error also holds a bias of
+/// relative size `bias` that its standard error does not cover.
+fn update(belief: (f64, f64), e: &ParamEstimate, bias: f64) -> (f64, f64) {
     let (mean, var) = belief;
-    let r = e.rel_std_err().max(1e-3).powi(2);
+    let r = e.rel_std_err().max(1e-3).powi(2) + bias * bias;
     let gain = var / (var + r);
     (mean + gain * (e.value.ln() - mean), (1.0 - gain) * var)
 }
@@ -470,8 +482,12 @@ fn refit(
     let hours = samples.len() as f64 / fs / 3600.0;
     let drift = settings.k_t_drift_per_hour.powi(2) * hours;
     let belief = Belief {
-        log_m_us: update(belief.log_m_us, &id.m_us),
-        log_k_t: update((belief.log_k_t.0, belief.log_k_t.1 + drift), &id.k_t),
+        log_m_us: update(belief.log_m_us, &id.m_us, settings.block_bias),
+        log_k_t: update(
+            (belief.log_k_t.0, belief.log_k_t.1 + drift),
+            &id.k_t,
+            settings.block_bias,
+        ),
     };
     let step = |now: f64, want: f64, cal: f64| -> f64 {
         let r = settings.max_step;
