@@ -13,7 +13,7 @@
 //! For every car preset, scenario and seed the drive is simulated with the car changed after
 //! calibration (sprung mass −10, 0, +20, +35 %; tyre stiffness ±15 %), with realistic sensor
 //! noise, and replayed three ways with the calibrated car: `fixed` (no adaptation, the calibrated
-//! model), `adapt` (online m_s adaptation, the default) and `oracle` (no adaptation, the observer
+//! model), `adapt` (the defaults: online m_s adaptation and wheel refit) and `oracle` (no adaptation, the observer
 //! built with the true changed car: what a perfect adaptation could give). Per condition the
 //! seeds are pooled: exact accuracy, median signed Gd(n0) error in classes (log4(Ĝd/Gd), the
 //! road's true Gd(n0) at its class centre unless `--logu`, where segments lie anywhere in their
@@ -23,7 +23,7 @@
 
 use roadprof_estimator::classify::{SpatialClassifier, SpatialClassifierSettings};
 use roadprof_estimator::drive::DriveSample;
-use roadprof_estimator::observe::{KalmanObserver, KalmanSettings};
+use roadprof_estimator::observe::{KalmanObserver, KalmanSettings, WheelRefitObserver};
 use roadprof_estimator::pipeline::{Estimate, Pipeline};
 use roadprof_estimator::sim::{
     GdChoice, ScenarioOptions, SimulationOptions, build_scenario_with, simulate,
@@ -40,12 +40,18 @@ struct Outcome {
 
 fn replay(vehicle: &VehicleConfig, ks: &KalmanSettings, drive: &[DriveSample]) -> Outcome {
     let obs = KalmanObserver::new(vehicle, ks).unwrap_or_else(|e| panic!("observer: {e}"));
+    // As the methods build it: the online wheel refit around the observer when enabled.
+    let obs: Box<dyn roadprof_estimator::pipeline::RoadObserver> = if ks.wheel_refit.enabled {
+        Box::new(WheelRefitObserver::new(obs).unwrap_or_else(|e| panic!("refit worker: {e}")))
+    } else {
+        Box::new(obs)
+    };
     let cls = SpatialClassifier::new(
         &SpatialClassifierSettings::default(),
         vehicle.sample_rate_hz,
     )
     .unwrap_or_else(|e| panic!("classifier: {e}"));
-    let mut pipe = Pipeline::new(Box::new(obs), Box::new(cls));
+    let mut pipe = Pipeline::new(obs, Box::new(cls));
     let mut est: Vec<Estimate> = Vec::with_capacity(drive.len());
     for s in drive {
         if let Some(e) = pipe.push(&s.m) {
@@ -132,6 +138,7 @@ fn main() {
     adapt.mass_adaptation.grid_points = grid;
     let mut fixed = KalmanSettings::default();
     fixed.mass_adaptation.enabled = false;
+    fixed.wheel_refit.enabled = false;
     println!(
         "| car | drive | condition | acc fixed % | acc adapt % | acc oracle % | Gd bias fixed | Gd bias adapt | Gd bias oracle | m̂ within 5 % after s | m̂ err median % | m̂ |err| p90 % | resets |"
     );

@@ -156,7 +156,9 @@ pub struct KalmanSettings {
     pub mass_adaptation: MassAdaptSettings,
     /// Online re-identification of the wheel (m_us, k_t) from the drive itself (see
     /// [`WheelRefitObserver`](crate::observe::WheelRefitObserver)); a refit that moved them
-    /// swaps in a design for the new wheel.
+    /// swaps in a design for the new wheel. Honoured where the methods build the observer
+    /// ([`crate::methods::ObserverDesign::observer`], which the CLI and the services use); a
+    /// bare [`KalmanObserver`] keeps its design.
     pub wheel_refit: WheelRefitSettings,
 }
 

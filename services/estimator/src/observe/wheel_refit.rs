@@ -16,14 +16,15 @@
 //! chronological copy (into a second buffer allocated once) to a worker thread of its own,
 //! which runs the self-calibration ([`crate::identify::self_calibrate`], the whole of its checks
 //! and refusals) on it and folds the result into what is known of the wheel:
-//! - a refused block (too slow, too smooth, standard error above the limit, outside physical
-//!   ranges) changes nothing and is counted;
+//! - a refused block (too slow, too smooth, m_us or k_t not determined to
+//!   `max_block_rel_std_err`, outside physical ranges) changes nothing and is counted;
 //! - otherwise a scalar Kalman filter per parameter on its logarithm: the prior is the
 //!   calibrated value with `calibration_rel_std_err` (k_t widened by `k_t_change`, the tyre
 //!   pressure's possible change since), each block a measurement with the standard error the
-//!   self-calibration states, and k_t a random walk of `k_t_drift_per_hour`. Blocks do not
-//!   overlap, so each is new information: one block alone (with errors of the calibration's
-//!   size) moves the wheel only part of the way, a drive of many blocks pins it;
+//!   self-calibration states and `block_bias` for what that error does not cover (the road's
+//!   waviness), and k_t a random walk of `k_t_drift_per_hour`. Blocks do not overlap, so each
+//!   is new information: one block alone (with errors of the calibration's size) moves the
+//!   wheel only part of the way, a drive of many blocks pins it;
 //! - the wheel in use then moves towards the filter's value by at most `max_step` (relative)
 //!   per block, within [`min_ratio`, `max_ratio`] × the calibrated values;
 //! - when m_us or k_t moved by at least `min_change`, the worker designs the observer for the
@@ -35,6 +36,10 @@
 //! observer's state ([`KalmanObserver::replace_design`]). Between requests the per-sample work
 //! is one copy of the measurement into the ring; nothing on the per-sample path allocates (the
 //! design replaced is handed to the worker to free).
+//!
+//! Measured (`docs/results.md`, "Online wheel refit"): on 900 s drives with the tyre ±15 % off
+//! its calibration the median Gd(n0) error falls from 0.12–0.13 to 0.09 class; on 300 s drives,
+//! which hold one or two blocks, it changes the accuracy by ±0.2 points at most.
 //!
 //! # Safeguards
 //! A reset of the observer (divergence) within `divergence_window_s` after a refit took over
@@ -76,6 +81,10 @@ pub struct WheelRefitSettings {
     /// Relative error of a block's m_us and k_t beyond its stated standard error, from the
     /// road's waviness (the self-calibration's known bias), added in quadrature (default 0.08).
     pub block_bias: f64,
+    /// Largest relative standard error of a block's m_us and k_t for it to count (default
+    /// 0.08; the self-calibration's own limit, 0.15, is for whole calibration drives: blocks
+    /// of stop-and-go driving accepted at 12–15 % read k_t 20–34 % low where it was 15 % high).
+    pub max_block_rel_std_err: f64,
     /// Largest move of m_us and of k_t per refit, relative to the value in use (default 0.1).
     pub max_step: f64,
     /// Smallest move of m_us or k_t, relative, that designs the observer anew (default 0.03:
@@ -101,6 +110,7 @@ impl Default for WheelRefitSettings {
             k_t_change: 0.1,
             k_t_drift_per_hour: 0.1,
             block_bias: 0.08,
+            max_block_rel_std_err: 0.08,
             max_step: 0.1,
             min_change: 0.03,
             min_ratio: 0.7,
@@ -424,6 +434,7 @@ fn work(shared: &Shared, calibrated: &KalmanDesign, settings: &WheelRefitSetting
     let cal = (vehicle.quarter_car.m_us_kg, vehicle.quarter_car.k_t_n_per_m);
     let identify = SelfCalibSettings {
         road_scale: vehicle.road_scale,
+        max_rel_std_err: settings.max_block_rel_std_err,
         ..SelfCalibSettings::default()
     };
     loop {
