@@ -83,28 +83,57 @@ fn bench_pipeline(c: &mut Criterion) {
         Err(e) => panic!("simulate: {e}"),
     };
     let samples: Vec<Measurement> = drive.samples.iter().map(|s| s.m).collect();
-    let settings = MethodSettings::default();
-    for (observer, classifier) in [
-        (ObserverMethod::Paper, ClassifierMethod::Paper),
-        (ObserverMethod::Kalman, ClassifierMethod::Spatial),
-        (ObserverMethod::Kalman, ClassifierMethod::Welch),
+    let defaults = MethodSettings::default();
+    // Free-running, the default pipeline waits for its wheel-refit worker at the end of every
+    // 120 s block of samples (a few hundred microseconds of bench time later, where a live drive
+    // gives it 2 s): `_fixed_wheel` is the per-sample path alone.
+    let mut fixed_wheel = MethodSettings::default();
+    fixed_wheel.observer.kalman.wheel_refit.enabled = false;
+    for (observer, classifier, settings, suffix) in [
+        (
+            ObserverMethod::Paper,
+            ClassifierMethod::Paper,
+            &defaults,
+            "",
+        ),
+        (
+            ObserverMethod::Kalman,
+            ClassifierMethod::Spatial,
+            &defaults,
+            "",
+        ),
+        (
+            ObserverMethod::Kalman,
+            ClassifierMethod::Spatial,
+            &fixed_wheel,
+            "_fixed_wheel",
+        ),
+        (
+            ObserverMethod::Kalman,
+            ClassifierMethod::Welch,
+            &defaults,
+            "",
+        ),
     ] {
-        let mut pipeline = match build_pipeline(observer, classifier, &vehicle, &settings) {
+        let mut pipeline = match build_pipeline(observer, classifier, &vehicle, settings) {
             Ok(p) => p,
             Err(e) => panic!("pipeline: {e}"),
         };
         let mut k = 0usize;
-        c.bench_function(&format!("pipeline_push_{observer}_{classifier}"), |b| {
-            b.iter(|| {
-                // Time keeps increasing across laps of the drive so the classifier's distance
-                // grid never sees time run backwards.
-                let lap = (k / samples.len()) as f64 * spec.duration_s;
-                let mut m = samples[k % samples.len()];
-                m.t_s += lap + 1.0;
-                k = k.wrapping_add(1);
-                black_box(pipeline.push(black_box(&m)))
-            })
-        });
+        c.bench_function(
+            &format!("pipeline_push_{observer}_{classifier}{suffix}"),
+            |b| {
+                b.iter(|| {
+                    // Time keeps increasing across laps of the drive so the classifier's distance
+                    // grid never sees time run backwards.
+                    let lap = (k / samples.len()) as f64 * spec.duration_s;
+                    let mut m = samples[k % samples.len()];
+                    m.t_s += lap + 1.0;
+                    k = k.wrapping_add(1);
+                    black_box(pipeline.push(black_box(&m)))
+                })
+            },
+        );
     }
 }
 
