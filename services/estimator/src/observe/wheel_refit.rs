@@ -17,7 +17,8 @@
 //! which runs the self-calibration ([`crate::identify::self_calibrate`], the whole of its checks
 //! and refusals) on it and folds the result into what is known of the wheel:
 //! - a refused block (too slow, too smooth, m_us or k_t not determined to
-//!   `max_block_rel_std_err`, outside physical ranges) changes nothing and is counted;
+//!   `max_block_rel_std_err`, outside physical ranges) changes nothing and is counted, as is a
+//!   block with a hole in its time column (the self-calibration assumes evenly spaced samples);
 //! - otherwise a scalar Kalman filter per parameter on its logarithm: the prior is the
 //!   calibrated value with `calibration_rel_std_err` (k_t widened by `k_t_change`, the tyre
 //!   pressure's possible change since), each block a measurement with the standard error the
@@ -266,6 +267,11 @@ pub struct WheelRefitObserver {
     ring_filled: bool,
     /// The buffer handed to the worker (here between refits).
     spare: Vec<DriveSample>,
+    /// Time of the last sample, and whether the current block has a hole in its time column
+    /// (the self-calibration assumes evenly spaced samples: such a block is skipped).
+    last_t_s: f64,
+    block_has_gap: bool,
+    sample_period_s: f64,
     /// Samples seen.
     samples: u64,
     /// Block length, samples.
@@ -314,6 +320,9 @@ impl WheelRefitObserver {
             ring_next: 0,
             ring_filled: false,
             spare: Vec::with_capacity(window),
+            last_t_s: f64::NAN,
+            block_has_gap: false,
+            sample_period_s: 1.0 / fs,
             samples: 0,
             interval: window as u64,
             belief: Belief::prior(q.m_us_kg, q.k_t_n_per_m, &settings),
@@ -520,6 +529,13 @@ fn refit(
 impl RoadObserver for WheelRefitObserver {
     fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
         let out = self.inner.step(m);
+        let dt = m.t_s - self.last_t_s;
+        if !(dt > 0.5 * self.sample_period_s && dt < 1.5 * self.sample_period_s)
+            && self.last_t_s.is_finite()
+        {
+            self.block_has_gap = true;
+        }
+        self.last_t_s = m.t_s;
         self.ring[self.ring_next] = *m;
         self.ring_next += 1;
         if self.ring_next == self.ring.len() {
@@ -535,7 +551,12 @@ impl RoadObserver for WheelRefitObserver {
             && self.pending_until.is_none()
             && self.samples.is_multiple_of(self.interval)
         {
-            self.request();
+            if self.block_has_gap {
+                self.health.wheel_refits_refused += 1;
+            } else {
+                self.request();
+            }
+            self.block_has_gap = false;
         }
         out
     }
@@ -578,10 +599,15 @@ mod tests {
     /// The sedan's random-ISO drive (260 s at 30 km/h, classes A–F) with a tyre 15 % stiffer
     /// than the sedan's, and an observer for the sedan as calibrated, refitting every 60 s.
     fn stiffer_tyre_drive() -> (Drive, VehicleConfig, KalmanSettings) {
+        stiffer_tyre_on("random-iso")
+    }
+
+    /// [`stiffer_tyre_drive`] on another of the built-in scenarios.
+    fn stiffer_tyre_on(scenario: &str) -> (Drive, VehicleConfig, KalmanSettings) {
         let car = VehicleConfig::preset("sedan").unwrap();
         let mut truth = car.quarter_car.clone();
         truth.k_t_n_per_m *= 1.15;
-        let spec = build_scenario("random-iso", &car, 3).unwrap();
+        let spec = build_scenario(scenario, &car, 3).unwrap();
         let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, 1003);
         let drive = simulate(&spec, &truth, &opts, None).unwrap();
         let mut settings = KalmanSettings::default();
@@ -653,6 +679,29 @@ mod tests {
         assert_eq!(
             o.observer().design().vehicle().quarter_car.k_t_n_per_m,
             calibrated.1
+        );
+    }
+
+    #[test]
+    fn a_block_with_a_hole_in_its_time_column_is_skipped() {
+        // The highway drive's 60 s blocks identify the wheel well (standard errors of a few %).
+        let (drive, car, settings) = stiffer_tyre_on("highway");
+        // Through the end of the first 60 s block and its answer, with and without 0.5 s of
+        // samples dropped in its middle (the self-calibration assumes evenly spaced samples).
+        let first_block_done = (62.0 * drive.sample_rate_hz) as usize;
+        let refused_after_first_block = |hole: bool| {
+            let mut o = observer(&car, &settings);
+            for (k, s) in drive.samples[..first_block_done].iter().enumerate() {
+                if hole && (6000..6100).contains(&k) {
+                    continue;
+                }
+                o.step(&s.m);
+            }
+            o.health().wheel_refits_refused
+        };
+        assert_eq!(
+            refused_after_first_block(true),
+            refused_after_first_block(false) + 1
         );
     }
 
