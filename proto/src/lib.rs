@@ -426,7 +426,7 @@ pub mod event_kind {
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.RoadEstimate.v2")]
+#[type_name("roadprof.RoadEstimate.v3")]
 #[repr(C)]
 pub struct RoadEstimate {
     /// `seq` of the [`CornerSample`] this estimate describes.
@@ -453,6 +453,10 @@ pub struct RoadEstimate {
     pub reserved: [u8; 2],
     /// Times the observer's online adaptation reset to the calibrated car so far.
     pub adaptation_resets: u32,
+    /// Online wheel refits (m_us, k_t) that took over so far.
+    pub wheel_refits: u32,
+    /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
+    pub wheel_refit_resets: u32,
 }
 
 impl Default for RoadEstimate {
@@ -469,6 +473,8 @@ impl Default for RoadEstimate {
             flags: 0,
             reserved: [0; 2],
             adaptation_resets: 0,
+            wheel_refits: 0,
+            wheel_refit_resets: 0,
         }
     }
 }
@@ -500,7 +506,7 @@ impl RoadEstimate {
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("roadprof.RoadState.v2")]
+#[type_name("roadprof.RoadState.v3")]
 #[repr(C)]
 pub struct RoadState {
     /// `seq` of the [`CornerSample`] this state describes.
@@ -546,9 +552,12 @@ pub struct RoadState {
     pub flags: u8,
     /// [`event_kind`] code (`NONE` without `EVENT`).
     pub event_kind: u8,
-    /// Zero.
     /// Times the observer's online adaptation reset to the calibrated car so far.
     pub adaptation_resets: u32,
+    /// Online wheel refits (m_us, k_t) that took over so far.
+    pub wheel_refits: u32,
+    /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
+    pub wheel_refit_resets: u32,
 }
 
 impl Default for RoadState {
@@ -575,6 +584,8 @@ impl Default for RoadState {
             flags: 0,
             event_kind: event_kind::NONE,
             adaptation_resets: 0,
+            wheel_refits: 0,
+            wheel_refit_resets: 0,
         }
     }
 }
@@ -1376,14 +1387,16 @@ mod tests {
         assert_eq!(offset_of!(CornerSample, corner), 90);
         assert_eq!(offset_of!(CornerSample, flags), 92);
 
-        assert_eq!(size_of::<RoadEstimate>(), 64);
+        assert_eq!(size_of::<RoadEstimate>(), 72);
         assert_eq!(align_of::<RoadEstimate>(), 8);
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
         assert_eq!(offset_of!(RoadEstimate, m_s_kg), 48);
         assert_eq!(offset_of!(RoadEstimate, corner), 56);
         assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 60);
+        assert_eq!(offset_of!(RoadEstimate, wheel_refits), 64);
+        assert_eq!(offset_of!(RoadEstimate, wheel_refit_resets), 68);
 
-        assert_eq!(size_of::<RoadState>(), 136);
+        assert_eq!(size_of::<RoadState>(), 144);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
         assert_eq!(offset_of!(RoadState, waviness), 88);
@@ -1394,6 +1407,8 @@ mod tests {
         assert_eq!(offset_of!(RoadState, class), 129);
         assert_eq!(offset_of!(RoadState, event_kind), 131);
         assert_eq!(offset_of!(RoadState, adaptation_resets), 132);
+        assert_eq!(offset_of!(RoadState, wheel_refits), 136);
+        assert_eq!(offset_of!(RoadState, wheel_refit_resets), 140);
 
         assert_eq!(size_of::<RearPreview>(), 800);
         assert_eq!(align_of::<RearPreview>(), 8);
@@ -1440,8 +1455,8 @@ mod tests {
             names,
             [
                 "roadprof.CornerSample.v1",
-                "roadprof.RoadEstimate.v2",
-                "roadprof.RoadState.v2",
+                "roadprof.RoadEstimate.v3",
+                "roadprof.RoadState.v3",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v2",
                 "roadprof.SettingsResponse.v2",

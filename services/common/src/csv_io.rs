@@ -1519,7 +1519,7 @@ mod tests {
                     ..Roughness::default()
                 },
                 m_s_kg: 412.5,
-                adaptation_resets: 0,
+                ..Estimate::default()
             })
             .unwrap();
             String::from_utf8(w.finish().unwrap()).unwrap()

@@ -176,6 +176,8 @@ pub fn road_estimate(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> RoadE
         z_r_hat_m,
         m_s_kg,
         adaptation_resets: a.adaptation_resets,
+        wheel_refits: a.wheel_refits,
+        wheel_refit_resets: a.wheel_refit_resets,
         corner: corner as u8,
         flags,
         ..RoadEstimate::default()
@@ -203,6 +205,8 @@ pub fn aligned_road(e: &RoadEstimate) -> AlignedRoad {
         road,
         m_s_kg: e.m_s_kg,
         adaptation_resets: e.adaptation_resets,
+        wheel_refits: e.wheel_refits,
+        wheel_refit_resets: e.wheel_refit_resets,
     }
 }
 
@@ -264,6 +268,8 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
         event_distance_m: at,
         m_s_kg,
         adaptation_resets: e.adaptation_resets,
+        wheel_refits: e.wheel_refits,
+        wheel_refit_resets: e.wheel_refit_resets,
         corner: corner as u8,
         class: class_to_wire(r.class.map(wire_class)),
         flags,
@@ -290,6 +296,8 @@ pub fn estimate(s: &RoadState) -> Estimate {
         },
         m_s_kg: s.m_s_kg,
         adaptation_resets: s.adaptation_resets,
+        wheel_refits: s.wheel_refits,
+        wheel_refit_resets: s.wheel_refit_resets,
     }
 }
 
@@ -474,6 +482,8 @@ mod tests {
             },
             m_s_kg: 412.3456789,
             adaptation_resets: 3,
+            wheel_refits: 5,
+            wheel_refit_resets: 1,
         };
         let w = road_estimate(Corner::FR, &a, 42);
         assert_eq!(aligned_road(&w), a);
@@ -501,6 +511,8 @@ mod tests {
             },
             m_s_kg: a.m_s_kg,
             adaptation_resets: a.adaptation_resets,
+            wheel_refits: a.wheel_refits,
+            wheel_refit_resets: a.wheel_refit_resets,
         };
         let s = road_state(Corner::RR, &e, 12.5, 7);
         assert_eq!(estimate(&s), e);

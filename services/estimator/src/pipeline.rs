@@ -178,6 +178,10 @@ pub struct Estimate {
     pub m_s_kg: f64,
     /// The observer's adaptation resets so far, saturated (see [`AlignedRoad`]).
     pub adaptation_resets: u32,
+    /// The observer's online wheel refits that took over so far, saturated.
+    pub wheel_refits: u32,
+    /// The observer's restores of the calibrated wheel after a reset so far, saturated.
+    pub wheel_refit_resets: u32,
 }
 
 /// A road output paired with the time and speed of the sample it belongs to: what the observer
@@ -196,6 +200,12 @@ pub struct AlignedRoad {
     /// The observer's adaptation resets so far ([`ObserverHealth::adaptation_resets`],
     /// saturated), so that it reaches the services downstream.
     pub adaptation_resets: u32,
+    /// The observer's online wheel refits that took over so far
+    /// ([`ObserverHealth::wheel_refits`], saturated).
+    pub wheel_refits: u32,
+    /// The observer's restores of the calibrated wheel after a reset so far
+    /// ([`ObserverHealth::wheel_refit_resets`], saturated).
+    pub wheel_refit_resets: u32,
 }
 
 impl AlignedRoad {
@@ -208,6 +218,8 @@ impl AlignedRoad {
             roughness,
             m_s_kg: self.m_s_kg,
             adaptation_resets: self.adaptation_resets,
+            wheel_refits: self.wheel_refits,
+            wheel_refit_resets: self.wheel_refit_resets,
         }
     }
 }
@@ -248,13 +260,15 @@ impl ObserverStage {
         let road = self.observer.step(m)?;
         let (t_s, v_mps) = self.pending.pop_front()?;
         let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
-        let adaptation_resets = saturated(self.observer.health().adaptation_resets);
+        let health = self.observer.health();
         Some(AlignedRoad {
             t_s,
             v_mps,
             road,
             m_s_kg,
-            adaptation_resets,
+            adaptation_resets: saturated(health.adaptation_resets),
+            wheel_refits: saturated(health.wheel_refits),
+            wheel_refit_resets: saturated(health.wheel_refit_resets),
         })
     }
 
@@ -262,7 +276,7 @@ impl ObserverStage {
     pub fn finish(&mut self, out: &mut dyn FnMut(AlignedRoad)) {
         let pending = &mut self.pending;
         let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
-        let adaptation_resets = saturated(self.observer.health().adaptation_resets);
+        let health = self.observer.health();
         self.observer.finish(&mut |road| {
             if let Some((t_s, v_mps)) = pending.pop_front() {
                 out(AlignedRoad {
@@ -270,7 +284,9 @@ impl ObserverStage {
                     v_mps,
                     road,
                     m_s_kg,
-                    adaptation_resets,
+                    adaptation_resets: saturated(health.adaptation_resets),
+                    wheel_refits: saturated(health.wheel_refits),
+                    wheel_refit_resets: saturated(health.wheel_refit_resets),
                 });
             }
         });

@@ -515,6 +515,8 @@ mod tests {
             source_t_ns: 0,
             m_s_kg: 400.0,
             adaptation_resets: 0,
+            wheel_refits: 0,
+            wheel_refit_resets: 0,
         }
     }
 

@@ -107,6 +107,8 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         source_t_ns: rs.source_t_ns,
         m_s_kg: unknown(rs.m_s_kg),
         adaptation_resets: rs.adaptation_resets,
+        wheel_refits: rs.wheel_refits,
+        wheel_refit_resets: rs.wheel_refit_resets,
     })
 }
 

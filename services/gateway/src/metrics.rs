@@ -57,6 +57,10 @@ pub struct Metrics {
     adaptation_resets: Family<CornerLabel, Counter>,
     /// Last cumulative adaptation-reset count seen per corner ([`Corner::index`]).
     last_adaptation_resets: [AtomicU64; 4],
+    wheel_refits: Family<CornerLabel, Counter>,
+    last_wheel_refits: [AtomicU64; 4],
+    wheel_refit_resets: Family<CornerLabel, Counter>,
+    last_wheel_refit_resets: [AtomicU64; 4],
     latency: Histogram,
     vehicle_class: Gauge,
     vehicle_gd: FGauge,
@@ -94,6 +98,10 @@ impl Metrics {
             sprung_mass: Family::default(),
             adaptation_resets: Family::default(),
             last_adaptation_resets: Default::default(),
+            wheel_refits: Family::default(),
+            last_wheel_refits: Default::default(),
+            wheel_refit_resets: Family::default(),
+            last_wheel_refit_resets: Default::default(),
             latency: Histogram::new(latency_buckets()),
             vehicle_class: Gauge::default(),
             vehicle_gd: FGauge::default(),
@@ -163,6 +171,16 @@ impl Metrics {
             "Times the observer's sprung-mass adaptation diverged and was reset to the calibrated value, per corner",
             m.adaptation_resets.clone(),
         );
+        registry.register(
+            "wheel_refits",
+            "Online re-identifications of the wheel (unsprung mass, tyre stiffness) that took over in the observer, per corner",
+            m.wheel_refits.clone(),
+        );
+        registry.register(
+            "wheel_refit_resets",
+            "Times a refit wheel was followed by an observer reset and the calibrated wheel restored, per corner",
+            m.wheel_refit_resets.clone(),
+        );
         registry.register_with_unit(
             "end_to_end_latency",
             "Time from acquisition publishing a sample to the gateway receiving its road state",
@@ -231,11 +249,29 @@ impl Metrics {
                 f64::NAN
             });
         // Cumulative in the states: add the increase (the new value after an observer restart).
-        let now = u64::from(s.adaptation_resets);
-        let slot = &self.last_adaptation_resets[s.corner.index() % 4];
-        let last = slot.swap(now, Ordering::Relaxed);
-        let grow = if now >= last { now - last } else { now };
-        self.adaptation_resets.get_or_create(&label).inc_by(grow);
+        let corner = s.corner.index() % 4;
+        for (now, last, family) in [
+            (
+                s.adaptation_resets,
+                &self.last_adaptation_resets[corner],
+                &self.adaptation_resets,
+            ),
+            (
+                s.wheel_refits,
+                &self.last_wheel_refits[corner],
+                &self.wheel_refits,
+            ),
+            (
+                s.wheel_refit_resets,
+                &self.last_wheel_refit_resets[corner],
+                &self.wheel_refit_resets,
+            ),
+        ] {
+            let now = u64::from(now);
+            let before = last.swap(now, Ordering::Relaxed);
+            let grow = if now >= before { now - before } else { now };
+            family.get_or_create(&label).inc_by(grow);
+        }
         if let Some(l) = latency_s.filter(|l| l.is_finite() && *l >= 0.0) {
             self.latency.observe(l);
         }
@@ -298,6 +334,8 @@ impl Metrics {
             let _ = self.class.get_or_create(&label);
             let _ = self.observer_resets.get_or_create(&label);
             let _ = self.adaptation_resets.get_or_create(&label);
+            let _ = self.wheel_refits.get_or_create(&label);
+            let _ = self.wheel_refit_resets.get_or_create(&label);
         }
         for kind in ["state", "road"] {
             let _ = self.publications.get_or_create(&KindLabel { kind });
@@ -345,6 +383,8 @@ mod tests {
             source_t_ns: 0,
             m_s_kg: 400.0,
             adaptation_resets: 0,
+            wheel_refits: 0,
+            wheel_refit_resets: 0,
         }
     }
 
@@ -406,6 +446,8 @@ mod tests {
         m.on_state(&state(Corner::RR, None, f64::NAN), Some(f64::NAN));
         let reset = |n| CornerState {
             adaptation_resets: n,
+            wheel_refits: 2 * n,
+            wheel_refit_resets: n,
             m_s_kg: f64::NAN,
             ..state(Corner::FR, None, f64::NAN)
         };
@@ -433,6 +475,18 @@ mod tests {
         );
         assert_eq!(
             value(&t, r#"roadprof_mass_adaptation_resets_total{corner="RL"}"#),
+            0.0
+        );
+        assert_eq!(
+            value(&t, r#"roadprof_wheel_refits_total{corner="FR"}"#),
+            8.0
+        );
+        assert_eq!(
+            value(&t, r#"roadprof_wheel_refit_resets_total{corner="FR"}"#),
+            4.0
+        );
+        assert_eq!(
+            value(&t, r#"roadprof_wheel_refits_total{corner="RL"}"#),
             0.0
         );
         assert_eq!(

@@ -64,6 +64,12 @@ pub struct CornerState {
     /// Times the observer's online adaptation reset to the calibrated car so far (cumulative
     /// since the observer started).
     pub adaptation_resets: u32,
+    /// Online wheel refits (m_us, k_t) that took over so far (cumulative since the observer
+    /// started).
+    pub wheel_refits: u32,
+    /// Times a refit wheel was followed by an observer reset and the calibrated one restored
+    /// (cumulative since the observer started).
+    pub wheel_refit_resets: u32,
 }
 
 /// One road-height estimate of one corner (what the observer publishes per sample).

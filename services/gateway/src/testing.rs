@@ -72,6 +72,8 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         source_t_ns: 0,
         m_s_kg: 400.0,
         adaptation_resets: 0,
+        wheel_refits: 0,
+        wheel_refit_resets: 0,
     }
 }
 
