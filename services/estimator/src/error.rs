@@ -78,3 +78,15 @@ pub fn check_range(
         })
     }
 }
+
+/// Checks the bounds of an online estimate relative to its calibrated value: the lower one in
+/// 0.1 ..= 1, the upper one in 1 ..= 10 (the names are the settings', e.g.
+/// `mass_adaptation.min_ratio`).
+pub fn check_ratio_bounds(
+    (min_name, min_ratio): (&'static str, f64),
+    (max_name, max_ratio): (&'static str, f64),
+) -> Result<()> {
+    check_range(min_name, min_ratio, 0.1, 1.0, "0.1 .. 1")?;
+    check_range(max_name, max_ratio, 1.0, 10.0, "1 .. 10")?;
+    Ok(())
+}

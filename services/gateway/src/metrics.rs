@@ -469,26 +469,16 @@ mod tests {
         assert_eq!(value(&t, r#"roadprof_states_total{corner="FL"}"#), 1.0);
         assert_eq!(value(&t, r#"roadprof_sprung_mass_kg{corner="FL"}"#), 400.0);
         assert!(value(&t, r#"roadprof_sprung_mass_kg{corner="FR"}"#).is_nan());
-        assert_eq!(
-            value(&t, r#"roadprof_mass_adaptation_resets_total{corner="FR"}"#),
-            4.0
-        );
-        assert_eq!(
-            value(&t, r#"roadprof_mass_adaptation_resets_total{corner="RL"}"#),
-            0.0
-        );
-        assert_eq!(
-            value(&t, r#"roadprof_wheel_refits_total{corner="FR"}"#),
-            8.0
-        );
-        assert_eq!(
-            value(&t, r#"roadprof_wheel_refit_resets_total{corner="FR"}"#),
-            4.0
-        );
-        assert_eq!(
-            value(&t, r#"roadprof_wheel_refits_total{corner="RL"}"#),
-            0.0
-        );
+        // Cumulative counts 2, 3, then 1 after a restart: 2 + 1 + 1 (refits twice that).
+        for (series, want) in [
+            (r#"roadprof_mass_adaptation_resets_total{corner="FR"}"#, 4.0),
+            (r#"roadprof_mass_adaptation_resets_total{corner="RL"}"#, 0.0),
+            (r#"roadprof_wheel_refits_total{corner="FR"}"#, 8.0),
+            (r#"roadprof_wheel_refit_resets_total{corner="FR"}"#, 4.0),
+            (r#"roadprof_wheel_refits_total{corner="RL"}"#, 0.0),
+        ] {
+            assert_eq!(value(&t, series), want, "{series}");
+        }
         assert_eq!(
             value(&t, r#"roadprof_service_up{service="classifier"}"#),
             1.0

@@ -42,7 +42,7 @@
 
 use crate::drive::Measurement;
 use crate::dsp::filters::Biquad;
-use crate::error::{Result, check_range, check_speed};
+use crate::error::{Result, check_range, check_ratio_bounds, check_speed};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of the online sprung-mass adaptation, physical units.
@@ -101,19 +101,9 @@ impl MassAdaptSettings {
             "0.1 .. 3600 s",
         )?;
         check_speed("mass_adaptation.min_speed_mps", self.min_speed_mps)?;
-        check_range(
-            "mass_adaptation.min_ratio",
-            self.min_ratio,
-            0.1,
-            1.0,
-            "0.1 .. 1",
-        )?;
-        check_range(
-            "mass_adaptation.max_ratio",
-            self.max_ratio,
-            1.0,
-            10.0,
-            "1 .. 10",
+        check_ratio_bounds(
+            ("mass_adaptation.min_ratio", self.min_ratio),
+            ("mass_adaptation.max_ratio", self.max_ratio),
         )?;
         check_range(
             "mass_adaptation.max_rate_per_s",

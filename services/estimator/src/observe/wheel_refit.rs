@@ -53,7 +53,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 
 use crate::drive::{DriveSample, Measurement};
-use crate::error::{Result, check_range};
+use crate::error::{Result, check_range, check_ratio_bounds};
 use crate::identify::{ParamEstimate, SelfCalibSettings, self_calibrate};
 use crate::observe::kalman::{KalmanDesign, KalmanObserver};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
@@ -174,19 +174,9 @@ impl WheelRefitSettings {
             1.0,
             "0 .. 1",
         )?;
-        check_range(
-            "wheel_refit.min_ratio",
-            self.min_ratio,
-            0.1,
-            1.0,
-            "0.1 .. 1",
-        )?;
-        check_range(
-            "wheel_refit.max_ratio",
-            self.max_ratio,
-            1.0,
-            10.0,
-            "1 .. 10",
+        check_ratio_bounds(
+            ("wheel_refit.min_ratio", self.min_ratio),
+            ("wheel_refit.max_ratio", self.max_ratio),
         )?;
         check_range(
             "wheel_refit.divergence_window_s",
