@@ -696,6 +696,39 @@ mod tests {
     }
 
     #[test]
+    fn garbage_forces_never_move_the_wheel_out_of_its_bounds() {
+        let (drive, car, settings) = stiffer_tyre_on("highway");
+        let q = &car.quarter_car;
+        let mut rng = crate::sim::rng::Rng::new(5);
+        type Spoil = fn(&mut Measurement, f64);
+        let spoils: [(&str, Spoil); 3] = [
+            ("force ×10", |m, _| m.f_damper_n *= 10.0),
+            ("force noise", |m, r| m.f_damper_n = 500.0 * r),
+            ("wheel accelerometer ×3", |m, _| m.zdd_us_mps2 *= 3.0),
+        ];
+        for (what, spoil) in spoils {
+            let mut o = observer(&car, &settings);
+            for s in &drive.samples {
+                let mut m = s.m;
+                spoil(&mut m, rng.gaussian());
+                if let Some(out) = o.step(&m) {
+                    assert!(out.z_r_hat_m.is_finite(), "{what}");
+                }
+            }
+            let (m_us, k_t) = o.wheel();
+            let within = |v: f64, cal: f64| {
+                (settings.wheel_refit.min_ratio..=settings.wheel_refit.max_ratio)
+                    .contains(&(v / cal))
+            };
+            assert!(
+                within(m_us, q.m_us_kg) && within(k_t, q.k_t_n_per_m),
+                "{what}: wheel ({m_us}, {k_t}) out of bounds, {:?}",
+                o.health()
+            );
+        }
+    }
+
+    #[test]
     fn bad_settings_are_named() {
         let mut s = WheelRefitSettings {
             window_s: 10.0,
