@@ -240,13 +240,13 @@ fn receive_until(sub: &Sub, want: &str) -> Vec<String> {
     got
 }
 
-/// Puts `payload` on `key` from `session` every 100 ms until `sub` receives it (declarations
-/// take a moment to reach the router).
-fn put_until_received(session: &zenoh::Session, key: &str, payload: &str, sub: &Sub) {
+/// Puts `payload` on `key` with `put` every 100 ms until `sub` receives it (declarations, and
+/// the router's interest reaching a new publisher, take a moment).
+fn put_until_received(put: &dyn Fn(&str), key: &str, payload: &str, sub: &Sub) {
     let want = format!("{key}={payload}");
     let deadline = Instant::now() + DELIVERY;
     while Instant::now() < deadline {
-        session.put(key, payload).wait().unwrap();
+        put(payload);
         if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(100))
             && text(&sample) == want
         {
@@ -298,8 +298,21 @@ fn vehicles_put_only_under_their_own_id_and_dashboards_only_read() {
     // Allowed: v0001 under its own id, through a declared publisher as the gateway does (it
     // sends only where the router told it a subscriber is: the interest rule).
     let key1 = "roadprof/v0001/FL/segment";
-    put_until_received(&v1, key1, "warm-up", &segments);
+    put_until_received(
+        &|p| v1.put(key1, p).wait().unwrap(),
+        key1,
+        "warm-up",
+        &segments,
+    );
     let publisher = v1.declare_publisher(key1).wait().unwrap();
+    // A new publisher sends only once the router's interest has reached it: warm it up too
+    // (a single put right after the declaration was lost once on a loaded CI run).
+    put_until_received(
+        &|p| publisher.put(p).wait().unwrap(),
+        key1,
+        "warm-up publisher",
+        &segments,
+    );
     publisher.put("s1").wait().unwrap();
     assert!(receive_until(&segments, &format!("{key1}=s1")).contains(&format!("{key1}=s1")));
     let seen = receive_until(&watch, &format!("{key1}=s1"));
