@@ -34,7 +34,7 @@ use roadprof_estimator::classify::Odometer;
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{
     ArxSettings, Prefilter, SelfCalibSettings, identify_arx, identify_quarter_car, kalman_road,
-    self_calibrate,
+    self_calibrate_pooled,
 };
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
@@ -304,6 +304,11 @@ struct IdentifyArgs {
     /// Calibration drive CSV: about two minutes of ordinary driving. Only the sensor columns are
     /// used; `z_r_true`, when present, only reports the identification's error.
     calib: PathBuf,
+    /// Another drive of the same car at the same sample rate, pooled into the self-calibration
+    /// (repeatable): more driving, smaller standard errors. The ARX model and the truth-based
+    /// reference come from the first drive.
+    #[arg(long = "also", value_name = "CSV")]
+    also: Vec<PathBuf>,
     /// Fit against the true road (`z_r_true`, the old path, for comparison) instead of from the
     /// sensors alone.
     #[arg(long)]
@@ -632,6 +637,11 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
     let corner = a.corner.as_deref().map(parse_corner).transpose()?;
     let drive = drives.take(&a.calib, corner)?;
     let has_truth = drive.has_road_truth();
+    if a.with_truth && !a.also.is_empty() {
+        bail!(
+            "--also pools drives into the self-calibration; --with-truth fits one drive against its true road"
+        );
+    }
     if a.with_truth && !has_truth {
         bail!(
             "{}: --with-truth needs the true road: column 'z_r_true' is missing or has gaps",
@@ -696,8 +706,39 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         (qc.params, qc.noise)
     } else {
         let settings = a.self_calib.settings(a.road_scale);
-        let sc = self_calibrate(&drive.samples, fs, &settings)
-            .map_err(|e| anyhow!("{}: {e}", a.calib.display()))?;
+        let mut more = Vec::with_capacity(a.also.len());
+        for path in &a.also {
+            let mut d = read_drive_corners(path)?;
+            let d = d.take(path, corner)?;
+            if (d.sample_rate_hz - fs).abs() > 1e-6 * fs {
+                bail!(
+                    "{}: sample rate {} Hz, but {} has {fs} Hz: pooled drives must share it",
+                    path.display(),
+                    d.sample_rate_hz,
+                    a.calib.display()
+                );
+            }
+            more.push(d);
+        }
+        let mut pooled: Vec<&[DriveSample]> = vec![&drive.samples];
+        pooled.extend(more.iter().map(|d| d.samples.as_slice()));
+        let what = if a.also.is_empty() {
+            a.calib.display().to_string()
+        } else {
+            let _ = writeln!(
+                text,
+                "pooled with {} more drive(s): {}",
+                a.also.len(),
+                a.also
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            format!("{} (+ {} pooled)", a.calib.display(), a.also.len())
+        };
+        let sc =
+            self_calibrate_pooled(&pooled, fs, &settings).map_err(|e| anyhow!("{what}: {e}"))?;
         let t = match &truth_fit {
             Some(Ok(t)) => Some(&t.params),
             _ => None,
@@ -1177,6 +1218,7 @@ fn cmd_demo(a: &DemoArgs) -> Result<()> {
     println!("2/4 identifying the car from it (nothing taken from the simulator's parameters)");
     let (vehicle, text) = identify(&IdentifyArgs {
         calib: calib.clone(),
+        also: Vec::new(),
         out: vehicle_path.clone(),
         name: Some(format!("{} (identified)", a.vehicle)),
         with_truth: false,

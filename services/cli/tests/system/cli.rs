@@ -511,6 +511,39 @@ fn identify_without_truth_writes_a_car_that_evaluates_well() {
     );
     let toml = std::fs::read_to_string(&vehicle).unwrap();
     assert!(toml.contains("k_t_n_per_m"), "{toml}");
+    // `--also` pools more drives: the same drive twice halves the variance of every fit.
+    let k_t_std_err = |text: &str| -> f64 {
+        let line = text.lines().find(|l| l.starts_with("k_t")).unwrap();
+        let after = line.split(" ± ").nth(1).unwrap();
+        after.split_whitespace().next().unwrap().parse().unwrap()
+    };
+    let pooled = ok(&[
+        "identify",
+        s(&blind),
+        "--also",
+        s(&blind),
+        "--out",
+        s(&dir.join("pooled.toml")),
+    ]);
+    let pooled = String::from_utf8_lossy(&pooled.stdout);
+    assert!(pooled.contains("pooled with 1 more drive(s)"), "{pooled}");
+    let ratio = k_t_std_err(&pooled) / k_t_std_err(&text);
+    assert!(
+        (0.5..0.9).contains(&ratio),
+        "pooled/single k_t standard error {ratio}"
+    );
+    fails_with(
+        &[
+            "identify",
+            s(&cal),
+            "--also",
+            s(&cal),
+            "--out",
+            s(&dir.join("x.toml")),
+            "--with-truth",
+        ],
+        "--also pools drives into the self-calibration",
+    );
     // With truth columns present they only report the error.
     let out = ok(&["identify", s(&cal), "--out", s(&dir.join("car2.toml"))]);
     let text = String::from_utf8_lossy(&out.stdout);

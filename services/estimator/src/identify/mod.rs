@@ -19,5 +19,5 @@ pub use arx::{
 pub use qc_identify::{EquationFit, QuarterCarIdentification, identify_quarter_car};
 pub use self_calib::{
     ParamEstimate, Refusal, SelfCalibError, SelfCalibSettings, SelfCalibration, kalman_road,
-    self_calibrate,
+    self_calibrate, self_calibrate_pooled,
 };

@@ -402,6 +402,39 @@ fn block_std_err(
     Jackknife::fit(cols, cols, y, &rows, blocks).map_or(f64::INFINITY, |j| j.std_err(param))
 }
 
+/// [`self_calibrate`] on several drives of the same car at `sample_rate_hz`, pooled: every fit
+/// and check runs on all of them, and no wheel-equation row reaches from one drive into the
+/// next (a missing-speed row between them breaks the distance). More driving, smaller standard
+/// errors: two short drives can identify a car neither identifies alone.
+pub fn self_calibrate_pooled(
+    drives: &[&[DriveSample]],
+    sample_rate_hz: f64,
+    settings: &SelfCalibSettings,
+) -> Result<SelfCalibration, SelfCalibError> {
+    let gap = DriveSample {
+        m: crate::drive::Measurement {
+            t_s: f64::NAN,
+            v_mps: f64::NAN,
+            z_s_m: f64::NAN,
+            z_us_m: f64::NAN,
+            z_def_m: f64::NAN,
+            zdd_s_mps2: f64::NAN,
+            zdd_us_mps2: f64::NAN,
+            f_damper_n: f64::NAN,
+        },
+        z_r_true_m: None,
+        class_true: None,
+    };
+    let mut all = Vec::with_capacity(drives.iter().map(|d| d.len() + 1).sum());
+    for (i, d) in drives.iter().enumerate() {
+        if i > 0 {
+            all.push(gap);
+        }
+        all.extend_from_slice(d);
+    }
+    self_calibrate(&all, sample_rate_hz, settings)
+}
+
 /// Identifies the quarter car and the sensor noise from the sensor columns of one drive
 /// (no road truth is read). See the module docs for the method and the refusals.
 pub fn self_calibrate(
@@ -949,6 +982,32 @@ mod tests {
         assert!(lost <= gap.len() + 2 * 60, "{lost}");
         let rel = cut.k_t.value / whole.k_t.value - 1.0;
         assert!(rel.abs() < 0.05, "k_t moved {rel:+.3}");
+    }
+
+    #[test]
+    fn pooled_drives_add_their_rows_and_never_reach_across() {
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let data = blind_drive(&car, "calibration", 5);
+        // 90 s of driving asked for: each 60 s half is too short alone, the two are enough.
+        let st = SelfCalibSettings {
+            min_moving_s: 90.0,
+            ..SelfCalibSettings::default()
+        };
+        let (a, b) = data.split_at(data.len() / 2);
+        let whole = self_calibrate(&data, 200.0, &st).unwrap();
+        assert_eq!(reason(self_calibrate(a, 200.0, &st)), Refusal::TooShort);
+        let pooled = self_calibrate_pooled(&[a, b], 200.0, &st).unwrap();
+        // The halves' rows, less those that would reach back from b into a: the first 2.1 m of
+        // b (7 grid steps), as at the start of any drive.
+        let lost = whole.wheel_rows - pooled.wheel_rows;
+        assert!((45..=60).contains(&lost), "{lost} rows lost at the join");
+        for (name, p, w) in [
+            ("m_us", pooled.m_us, whole.m_us),
+            ("k_t", pooled.k_t, whole.k_t),
+        ] {
+            let rel = p.value / w.value - 1.0;
+            assert!(rel.abs() < 0.02, "{name}: pooled {p:?} against whole {w:?}");
+        }
     }
 
     #[test]
