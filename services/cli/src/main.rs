@@ -367,7 +367,7 @@ struct SelfCalibArgs {
     /// Largest relative standard error accepted for m_s, m_us, k_s, k_t.
     #[arg(long, default_value_t = SelfCalibSettings::default().max_rel_std_err)]
     max_rel_std_err: f64,
-    /// Block length of the batch-means standard errors, s of driving.
+    /// Block length of the jackknife standard errors, s of driving.
     #[arg(long, default_value_t = SelfCalibSettings::default().block_s)]
     block_s: f64,
     /// Smallest lag of the wheel equation's instruments, grid steps.

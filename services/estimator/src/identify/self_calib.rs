@@ -389,17 +389,21 @@ impl Jackknife {
     }
 }
 
-/// Jackknife standard error of `param(θ)` of the least-squares fit y ≈ X θ on the samples from
-/// `skip` on, in `blocks` contiguous blocks.
-fn block_std_err(
+/// The block jackknife of the least-squares fit y ≈ X θ on the samples from `skip` on, in
+/// `blocks` contiguous blocks (`None` when not determined: its standard errors are infinite).
+fn least_squares_jackknife(
     cols: &[&[f64]],
     y: &[f64],
     skip: usize,
     blocks: usize,
-    param: &dyn Fn(&[f64]) -> f64,
-) -> f64 {
+) -> Option<Jackknife> {
     let rows: Vec<usize> = (skip.min(y.len())..y.len()).collect();
-    Jackknife::fit(cols, cols, y, &rows, blocks).map_or(f64::INFINITY, |j| j.std_err(param))
+    Jackknife::fit(cols, cols, y, &rows, blocks)
+}
+
+/// [`Jackknife::std_err`], infinite when there is no jackknife.
+fn std_err_of(jack: &Option<Jackknife>, param: &dyn Fn(&[f64]) -> f64) -> f64 {
+    jack.as_ref().map_or(f64::INFINITY, |j| j.std_err(param))
 }
 
 /// [`self_calibrate`] on several drives of the same car at `sample_rate_hz`, pooled: every fit
@@ -425,6 +429,9 @@ pub fn self_calibrate_pooled(
         z_r_true_m: None,
         class_true: None,
     };
+    if let [one] = drives {
+        return self_calibrate(one, sample_rate_hz, settings);
+    }
     let mut all = Vec::with_capacity(drives.iter().map(|d| d.len() + 1).sum());
     for (i, d) in drives.iter().enumerate() {
         if i > 0 {
@@ -614,16 +621,19 @@ pub fn self_calibrate(
     let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
     let m_s = -1.0 / th[1];
     let k_s = th[0] / th[1];
-    let sprung: [&[f64]; 2] = [&f_zdef, &f_force];
-    let m_s_se = block_std_err(&sprung, &f_azs, skip, blocks, &|t| -1.0 / t[1]);
-    let k_s_se = block_std_err(&sprung, &f_azs, skip, blocks, &|t| t[0] / t[1]);
+    let sprung = least_squares_jackknife(&[&f_zdef, &f_force], &f_azs, skip, blocks);
+    let m_s_se = std_err_of(&sprung, &|t| -1.0 / t[1]);
+    let k_s_se = std_err_of(&sprung, &|t| t[0] / t[1]);
     let mut rate = vec![0.0; n];
     for i in 1..n.saturating_sub(1) {
         rate[i] = (f_zdef[i + 1] - f_zdef[i - 1]) / (2.0 * dt);
     }
     let (cd, damper_fit) = regress(&[&f_force], &rate, skip)?;
     let c = 1.0 / cd[0];
-    let c_se = block_std_err(&[&f_force], &rate, skip, blocks, &|t| 1.0 / t[0]);
+    let c_se = std_err_of(
+        &least_squares_jackknife(&[&f_force], &rate, skip, blocks),
+        &|t| 1.0 / t[0],
+    );
     if !(m_s.is_finite() && m_s > 0.0 && k_s.is_finite() && k_s > 0.0 && c.is_finite() && c > 0.0) {
         return refuse(
             Refusal::NotPhysical,

@@ -12,8 +12,8 @@
 //!
 //! # How
 //! [`WheelRefitObserver`] wraps a [`KalmanObserver`]. It cuts the drive into consecutive blocks of
-//! `window_s` of samples, kept in a ring (allocated once). At the end of each block it hands a
-//! chronological copy (into a second buffer allocated once) to a worker thread of its own,
+//! `window_s` of samples, each filled into one of two buffers allocated once. At the end of each
+//! block it hands that buffer to a worker thread of its own and fills the other,
 //! which runs the self-calibration ([`crate::identify::self_calibrate`], the whole of its checks
 //! and refusals) on it and folds the result into what is known of the wheel:
 //! - a refused block (too slow, too smooth, m_us or k_t not determined to
@@ -35,8 +35,8 @@
 //! it is not done: so the sample at which a new design takes over depends on the data only,
 //! never on the machine's timing, and replays stay bit for bit the same. The swap keeps the
 //! observer's state ([`KalmanObserver::replace_design`]). Between requests the per-sample work
-//! is one copy of the measurement into the ring; nothing on the per-sample path allocates (the
-//! design replaced is handed to the worker to free).
+//! is one copy of the measurement into the block's buffer; nothing on the per-sample path
+//! allocates (the design replaced is handed to the worker to free).
 //!
 //! Measured (`docs/results.md`, "Online wheel refit"): on 900 s drives with the tyre ±15 % off
 //! its calibration the median Gd(n0) error falls from 0.12–0.13 to 0.09 class; on 300 s drives,
@@ -219,8 +219,8 @@ fn update(belief: (f64, f64), e: &ParamEstimate, bias: f64) -> (f64, f64) {
 
 /// What a refit came to.
 enum Outcome {
-    /// A new design for the wheel (m_us, k_t).
-    Redesigned(Arc<KalmanDesign>, f64, f64),
+    /// A new design for the wheel (its vehicle holds the new m_us and k_t).
+    Redesigned(Arc<KalmanDesign>),
     /// The window identified the wheel within `min_change` of the one in use.
     Kept,
     /// The window did not identify the wheel (refused, or the design failed).
@@ -251,12 +251,12 @@ pub struct WheelRefitObserver {
     settings: WheelRefitSettings,
     /// The calibrated design (restored after a divergence).
     calibrated: Arc<KalmanDesign>,
-    /// The last `window_s` of measurements, `ring_next` the slot of the next one.
-    ring: Vec<Measurement>,
-    ring_next: usize,
-    ring_filled: bool,
-    /// The buffer handed to the worker (here between refits).
+    /// The block being filled (capacity: one block), and the other buffer, at the worker from a
+    /// block's end until its answer is taken and here until the next block's end.
+    block: Vec<DriveSample>,
     spare: Vec<DriveSample>,
+    /// Block length, samples.
+    window: usize,
     /// Time of the last sample, and whether the current block has a hole in its time column
     /// (the self-calibration assumes evenly spaced samples: such a block is skipped).
     last_t_s: f64,
@@ -264,8 +264,6 @@ pub struct WheelRefitObserver {
     sample_period_s: f64,
     /// Samples seen.
     samples: u64,
-    /// Block length, samples.
-    interval: u64,
     /// What is known of the wheel.
     belief: Belief,
     apply_after: u64,
@@ -274,8 +272,6 @@ pub struct WheelRefitObserver {
     pending_until: Option<u64>,
     /// The sample at which the latest refit took over, and the observer's resets then.
     applied_at: Option<(u64, u64)>,
-    /// The wheel in use (m_us, k_t).
-    wheel: (f64, f64),
     shared: Arc<Shared>,
     worker: Option<JoinHandle<()>>,
     health: ObserverHealth,
@@ -304,17 +300,14 @@ impl WheelRefitObserver {
         };
         let q = &vehicle.quarter_car;
         Ok(WheelRefitObserver {
-            wheel: (q.m_us_kg, q.k_t_n_per_m),
             inner,
-            ring: vec![Measurement::default(); window],
-            ring_next: 0,
-            ring_filled: false,
+            block: Vec::with_capacity(window),
             spare: Vec::with_capacity(window),
+            window,
             last_t_s: f64::NAN,
             block_has_gap: false,
             sample_period_s: 1.0 / fs,
             samples: 0,
-            interval: window as u64,
             belief: Belief::prior(q.m_us_kg, q.k_t_n_per_m, &settings),
             apply_after: samples_of(settings.apply_after_s),
             divergence_window: samples_of(settings.divergence_window_s),
@@ -328,9 +321,10 @@ impl WheelRefitObserver {
         })
     }
 
-    /// The wheel the observer uses now: (m_us kg, k_t N/m).
+    /// The wheel the observer uses now: (m_us kg, k_t N/m), its design's.
     pub fn wheel(&self) -> (f64, f64) {
-        self.wheel
+        let q = &self.inner.design().vehicle().quarter_car;
+        (q.m_us_kg, q.k_t_n_per_m)
     }
 
     /// The wrapped observer.
@@ -338,26 +332,13 @@ impl WheelRefitObserver {
         &self.inner
     }
 
-    /// Hands the ring, in time order, to the worker.
+    /// Hands the full block to the worker and starts the next one in the other buffer (back
+    /// from the worker by now: its answer is taken at most a block after the request).
     fn request(&mut self) {
-        let mut buf = std::mem::take(&mut self.spare);
-        buf.clear();
-        let (older, newer) = if self.ring_filled {
-            let (a, b) = self.ring.split_at(self.ring_next);
-            (b, a)
-        } else {
-            (&self.ring[..self.ring_next], &self.ring[..0])
-        };
-        for m in older.iter().chain(newer) {
-            // Within the capacity reserved at construction: no allocation.
-            buf.push(DriveSample {
-                m: *m,
-                z_r_true_m: None,
-                class_true: None,
-            });
-        }
+        let next = std::mem::take(&mut self.spare);
+        let full = std::mem::replace(&mut self.block, next);
         if let Ok(mut mb) = self.shared.mailbox.lock() {
-            mb.job = Some((buf, self.wheel, self.belief));
+            mb.job = Some((full, self.wheel(), self.belief));
             self.pending_until = Some(self.samples + self.apply_after);
             self.shared.wake.notify_one();
         }
@@ -380,12 +361,12 @@ impl WheelRefitObserver {
             return;
         };
         self.spare = buf;
+        self.spare.clear();
         self.belief = belief;
         match outcome {
-            Outcome::Redesigned(design, m_us, k_t) => {
+            Outcome::Redesigned(design) => {
                 let old = self.inner.replace_design(design);
                 mb.retired = Some(old);
-                self.wheel = (m_us, k_t);
                 self.health.wheel_refits += 1;
                 self.applied_at = Some((self.samples, self.inner.health().resets));
             }
@@ -407,7 +388,6 @@ impl WheelRefitObserver {
                 mb.retired = Some(old);
             }
             let q = &self.calibrated.vehicle().quarter_car;
-            self.wheel = (q.m_us_kg, q.k_t_n_per_m);
             self.belief = Belief::prior(q.m_us_kg, q.k_t_n_per_m, &self.settings);
             self.health.wheel_refit_resets += 1;
             self.applied_at = None;
@@ -511,7 +491,7 @@ fn refit(
         return (Outcome::Kept, belief);
     }
     match calibrated.with_wheel(m_us, k_t) {
-        Ok(d) => (Outcome::Redesigned(Arc::new(d), m_us, k_t), belief),
+        Ok(d) => (Outcome::Redesigned(Arc::new(d)), belief),
         Err(_) => (Outcome::Refused, belief),
     }
 }
@@ -526,25 +506,26 @@ impl RoadObserver for WheelRefitObserver {
             self.block_has_gap = true;
         }
         self.last_t_s = m.t_s;
-        self.ring[self.ring_next] = *m;
-        self.ring_next += 1;
-        if self.ring_next == self.ring.len() {
-            self.ring_next = 0;
-            self.ring_filled = true;
-        }
+        // Within the capacity reserved at construction: no allocation.
+        self.block.push(DriveSample {
+            m: *m,
+            z_r_true_m: None,
+            class_true: None,
+        });
         self.samples += 1;
         self.watch_divergence();
         if self.pending_until == Some(self.samples) {
             self.collect();
         }
-        if self.settings.enabled
-            && self.pending_until.is_none()
-            && self.samples.is_multiple_of(self.interval)
-        {
-            if self.block_has_gap {
-                self.health.wheel_refits_refused += 1;
-            } else {
+        if self.block.len() >= self.window {
+            // The previous answer is always taken by now (`apply_after_s` ≤ `window_s`).
+            if self.settings.enabled && !self.block_has_gap && self.pending_until.is_none() {
                 self.request();
+            } else {
+                if self.block_has_gap {
+                    self.health.wheel_refits_refused += 1;
+                }
+                self.block.clear();
             }
             self.block_has_gap = false;
         }
@@ -573,7 +554,7 @@ impl RoadObserver for WheelRefitObserver {
     }
 
     fn wheel(&self) -> Option<(f64, f64)> {
-        Some(self.wheel)
+        Some(WheelRefitObserver::wheel(self))
     }
 }
 
