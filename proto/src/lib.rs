@@ -426,7 +426,7 @@ pub mod event_kind {
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.RoadEstimate.v3")]
+#[type_name("roadprof.RoadEstimate.v4")]
 #[repr(C)]
 pub struct RoadEstimate {
     /// `seq` of the [`CornerSample`] this estimate describes.
@@ -445,6 +445,11 @@ pub struct RoadEstimate {
     /// Sprung mass of the observer's model, kg (the online estimate when it adapts); 0 for an
     /// observer without one (the paper's). Bit-exact.
     pub m_s_kg: f64,
+    /// Unsprung mass of the observer's model, kg (the online wheel refit when it has taken
+    /// over, else the calibrated value); 0 for an observer without one. Bit-exact.
+    pub m_us_kg: f64,
+    /// Tyre stiffness of the observer's model, N/m (as `m_us_kg`); 0 without one. Bit-exact.
+    pub k_t_n_per_m: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// [`estimate_flags`] bits.
@@ -469,6 +474,8 @@ impl Default for RoadEstimate {
             v_mps: 0.0,
             z_r_hat_m: 0.0,
             m_s_kg: 0.0,
+            m_us_kg: 0.0,
+            k_t_n_per_m: 0.0,
             corner: 0,
             flags: 0,
             reserved: [0; 2],
@@ -506,7 +513,7 @@ impl RoadEstimate {
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("roadprof.RoadState.v3")]
+#[type_name("roadprof.RoadState.v4")]
 #[repr(C)]
 pub struct RoadState {
     /// `seq` of the [`CornerSample`] this state describes.
@@ -544,6 +551,11 @@ pub struct RoadState {
     /// Sprung mass of the observer's model, kg (the online estimate when it adapts); 0 for an
     /// observer without one (the paper's).
     pub m_s_kg: f64,
+    /// Unsprung mass of the observer's model, kg (the online wheel refit when it has taken
+    /// over, else the calibrated value); 0 for an observer without one.
+    pub m_us_kg: f64,
+    /// Tyre stiffness of the observer's model, N/m (as `m_us_kg`); 0 without one.
+    pub k_t_n_per_m: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// ISO class index (0 = A … 7 = H) or [`CLASS_NONE`] while no decision is made.
@@ -579,6 +591,8 @@ impl Default for RoadState {
             event_length_m: 0.0,
             event_distance_m: 0.0,
             m_s_kg: 0.0,
+            m_us_kg: 0.0,
+            k_t_n_per_m: 0.0,
             corner: 0,
             class: CLASS_NONE,
             flags: 0,
@@ -1387,28 +1401,32 @@ mod tests {
         assert_eq!(offset_of!(CornerSample, corner), 90);
         assert_eq!(offset_of!(CornerSample, flags), 92);
 
-        assert_eq!(size_of::<RoadEstimate>(), 72);
+        assert_eq!(size_of::<RoadEstimate>(), 88);
         assert_eq!(align_of::<RoadEstimate>(), 8);
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
         assert_eq!(offset_of!(RoadEstimate, m_s_kg), 48);
-        assert_eq!(offset_of!(RoadEstimate, corner), 56);
-        assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 60);
-        assert_eq!(offset_of!(RoadEstimate, wheel_refits), 64);
-        assert_eq!(offset_of!(RoadEstimate, wheel_refit_resets), 68);
+        assert_eq!(offset_of!(RoadEstimate, m_us_kg), 56);
+        assert_eq!(offset_of!(RoadEstimate, k_t_n_per_m), 64);
+        assert_eq!(offset_of!(RoadEstimate, corner), 72);
+        assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 76);
+        assert_eq!(offset_of!(RoadEstimate, wheel_refits), 80);
+        assert_eq!(offset_of!(RoadEstimate, wheel_refit_resets), 84);
 
-        assert_eq!(size_of::<RoadState>(), 144);
+        assert_eq!(size_of::<RoadState>(), 160);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
         assert_eq!(offset_of!(RoadState, waviness), 88);
         assert_eq!(offset_of!(RoadState, event_depth_m), 96);
         assert_eq!(offset_of!(RoadState, event_distance_m), 112);
         assert_eq!(offset_of!(RoadState, m_s_kg), 120);
-        assert_eq!(offset_of!(RoadState, corner), 128);
-        assert_eq!(offset_of!(RoadState, class), 129);
-        assert_eq!(offset_of!(RoadState, event_kind), 131);
-        assert_eq!(offset_of!(RoadState, adaptation_resets), 132);
-        assert_eq!(offset_of!(RoadState, wheel_refits), 136);
-        assert_eq!(offset_of!(RoadState, wheel_refit_resets), 140);
+        assert_eq!(offset_of!(RoadState, m_us_kg), 128);
+        assert_eq!(offset_of!(RoadState, k_t_n_per_m), 136);
+        assert_eq!(offset_of!(RoadState, corner), 144);
+        assert_eq!(offset_of!(RoadState, class), 145);
+        assert_eq!(offset_of!(RoadState, event_kind), 147);
+        assert_eq!(offset_of!(RoadState, adaptation_resets), 148);
+        assert_eq!(offset_of!(RoadState, wheel_refits), 152);
+        assert_eq!(offset_of!(RoadState, wheel_refit_resets), 156);
 
         assert_eq!(size_of::<RearPreview>(), 800);
         assert_eq!(align_of::<RearPreview>(), 8);
@@ -1455,8 +1473,8 @@ mod tests {
             names,
             [
                 "roadprof.CornerSample.v1",
-                "roadprof.RoadEstimate.v3",
-                "roadprof.RoadState.v3",
+                "roadprof.RoadEstimate.v4",
+                "roadprof.RoadState.v4",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v2",
                 "roadprof.SettingsResponse.v2",

@@ -87,7 +87,7 @@ pub struct TapArgs {
 
 /// Rows out.
 enum Sink {
-    States(EstimateWriter<BufWriter<Box<dyn Write>>>),
+    States(Box<EstimateWriter<BufWriter<Box<dyn Write>>>>),
     Plain(BufWriter<Box<dyn Write>>, Numbers, String),
 }
 
@@ -442,7 +442,7 @@ pub fn cmd_tap(args: &TapArgs) -> Result<()> {
             let name = names::states(vid);
             let sub = ipc.subscriber::<RoadState>(&name)?;
             eprintln!("tap: subscribed to {name}");
-            let mut sink = Sink::States(EstimateWriter::with_corner_column(out)?);
+            let mut sink = Sink::States(Box::new(EstimateWriter::with_corner_column(out)?));
             let r = pump(
                 &ipc,
                 &sub,

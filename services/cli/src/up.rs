@@ -283,11 +283,12 @@ fn status_lines(
             Some(s) => {
                 let class = s.class().map_or('-', |c| c.letter());
                 format!(
-                    "  {}  v {:6.1} km/h  class {class}  Gd {:9.3e} m³  m_s {:5.0} kg  {:8.0} m  states {:9}  drops {:6}  invalid {:6}",
+                    "  {}  v {:6.1} km/h  class {class}  Gd {:9.3e} m³  m_s {:5.0} kg  k_t {:4.0} kN/m  {:8.0} m  states {:9}  drops {:6}  invalid {:6}",
                     corner.name(),
                     s.v_mps * 3.6,
                     s.gd_n0_m3,
                     s.m_s_kg,
+                    s.k_t_n_per_m / 1000.0,
                     s.distance_m,
                     view.states,
                     drops,

@@ -24,7 +24,7 @@ pub const REQUIRED_COLUMNS: [&str; 8] = [
     "t_s", "v_mps", "z_s", "z_us", "z_def", "zdd_s", "zdd_us", "f_damper",
 ];
 /// The header of the estimate CSV written by replay.
-pub const ESTIMATE_HEADER: &str = "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event,m_s_kg";
+pub const ESTIMATE_HEADER: &str = "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event,m_s_kg,m_us_kg,k_t_n_per_m";
 
 /// What can be wrong with a drive CSV. Every variant names the file and, where it applies, the
 /// line (1-based, header = line 1) and column.
@@ -1110,12 +1110,12 @@ pub struct EstimateWriter<W: Write> {
     with_corner: bool,
     with_preview: bool,
     /// The last text of the columns that often repeat their value from row to row (the
-    /// segment's amplitude, level and waviness, the speed, the observer's mass).
+    /// segment's amplitude, level and waviness, the speed, the observer's masses and tyre).
     repeats: [LastNumber; REPEATING_COLUMNS],
 }
 
 /// Columns of an estimate row kept in [`EstimateWriter`]'s repeat cache.
-const REPEATING_COLUMNS: usize = 5;
+const REPEATING_COLUMNS: usize = 7;
 
 /// The last finite number a column wrote and its text: a repeated value is copied, not
 /// formatted again (formatting was 14 % of a replay's CPU, and on a stable stretch the level,
@@ -1236,7 +1236,7 @@ impl<W: Write> EstimateWriter<W> {
 
     fn push_row(&mut self, e: &Estimate) {
         let r = &e.roughness;
-        let [amplitude, level, speed, waviness, mass] = &mut self.repeats;
+        let [amplitude, level, speed, waviness, mass, wheel_mass, tyre] = &mut self.repeats;
         let (line, buf) = (&mut self.line, &mut self.buf);
         for v in [e.t_s, e.road.z_r_hat_m, r.freq_hz] {
             push_number(line, buf, v);
@@ -1259,9 +1259,16 @@ impl<W: Write> EstimateWriter<W> {
         if let Some(ev) = &r.event {
             push_event(line, buf, ev);
         }
-        // The observer model's sprung mass (0 = the observer has none), kept last.
-        line.push(',');
-        mass.push(line, buf, e.m_s_kg);
+        // The observer model's sprung mass, unsprung mass and tyre stiffness (0 = the observer
+        // has none), kept last.
+        for (column, v) in [
+            (mass, e.m_s_kg),
+            (wheel_mass, e.m_us_kg),
+            (tyre, e.k_t_n_per_m),
+        ] {
+            line.push(',');
+            column.push(line, buf, v);
+        }
         line.push('\n');
     }
 
@@ -1447,6 +1454,8 @@ mod tests {
                 t_s: k as f64,
                 v_mps: v,
                 m_s_kg: v,
+                m_us_kg: v,
+                k_t_n_per_m: v,
                 roughness: Roughness {
                     amplitude_m: v,
                     gd_n0_m3: v,
@@ -1463,7 +1472,7 @@ mod tests {
             let mut expected = String::new();
             push_number(&mut expected, &mut n, v);
             let f: Vec<&str> = line.split(',').collect();
-            for col in [3, 4, 6, 9, 11] {
+            for col in [3, 4, 6, 9, 11, 12, 13] {
                 assert_eq!(f[col], expected, "column {col} of {line}");
             }
         }
@@ -1501,7 +1510,7 @@ mod tests {
     }
 
     #[test]
-    fn estimate_rows_end_with_waviness_event_and_mass() {
+    fn estimate_rows_end_with_waviness_event_and_model() {
         let row = |waviness: f64, event: Option<RoadEvent>| {
             let mut w = EstimateWriter::new(Vec::new()).unwrap();
             w.write(&Estimate {
@@ -1519,6 +1528,8 @@ mod tests {
                     ..Roughness::default()
                 },
                 m_s_kg: 412.5,
+                m_us_kg: 41.25,
+                k_t_n_per_m: 205000.0,
                 ..Estimate::default()
             })
             .unwrap();
@@ -1527,12 +1538,15 @@ mod tests {
         let plain = row(2.13, None);
         let mut lines = plain.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        assert_eq!(header[header.len() - 3..], ["waviness", "event", "m_s_kg"]);
+        assert_eq!(
+            header[header.len() - 5..],
+            ["waviness", "event", "m_s_kg", "m_us_kg", "k_t_n_per_m"]
+        );
         let fields: Vec<&str> = lines.next().unwrap().split(',').collect();
         assert_eq!(fields.len(), header.len());
-        assert_eq!(fields[header.len() - 3], "2.13");
-        assert_eq!(fields[header.len() - 2], "");
-        assert_eq!(fields[header.len() - 1], "412.5");
+        assert_eq!(fields[header.len() - 5], "2.13");
+        assert_eq!(fields[header.len() - 4], "");
+        assert_eq!(fields[header.len() - 3..], ["412.5", "41.25", "205000.0"]);
         let with = row(
             0.0,
             Some(RoadEvent {
@@ -1542,7 +1556,7 @@ mod tests {
                 distance_m: 176.25,
             }),
         );
-        let event = with.lines().nth(1).unwrap().rsplit(',').nth(1).unwrap();
+        let event = with.lines().nth(1).unwrap().rsplit(',').nth(3).unwrap();
         assert_eq!(event, "pothole:-0.034:0.55:176.25");
         assert!(with.lines().nth(1).unwrap().contains(",0.0,pothole"));
     }
@@ -1559,12 +1573,14 @@ mod tests {
     const HEADER: &str = "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true\n";
 
     #[test]
-    fn estimate_rows_end_with_the_sprung_mass() {
+    fn estimate_rows_end_with_the_masses_and_the_tyre() {
         let mut w = EstimateWriter::new(Vec::new()).unwrap();
         let e = Estimate {
             t_s: 1.5,
             v_mps: 10.0,
             m_s_kg: 412.5,
+            m_us_kg: 41.25,
+            k_t_n_per_m: 205000.0,
             ..Estimate::default()
         };
         w.write(&e).unwrap();
@@ -1574,11 +1590,11 @@ mod tests {
             lines
                 .next()
                 .unwrap()
-                .ends_with(",valid,waviness,event,m_s_kg")
+                .ends_with(",valid,waviness,event,m_s_kg,m_us_kg,k_t_n_per_m")
         );
         let row = lines.next().unwrap();
         assert_eq!(row.split(',').count(), ESTIMATE_HEADER.split(',').count());
-        assert!(row.ends_with(",0,0.0,,412.5"), "{row}");
+        assert!(row.ends_with(",0,0.0,,412.5,41.25,205000.0"), "{row}");
     }
 
     #[test]

@@ -167,14 +167,16 @@ pub fn road_estimate(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> RoadE
         flags = (flags | estimate_flags::SANITISED) & !estimate_flags::VALID;
         0.0
     };
-    // The core never gives a non-finite mass; a corrupt one is sent as "none" (0).
-    let m_s_kg = if a.m_s_kg.is_finite() { a.m_s_kg } else { 0.0 };
+    // The core never gives a non-finite mass or stiffness; a corrupt one is sent as "none" (0).
+    let none_unless_finite = |v: f64| if v.is_finite() { v } else { 0.0 };
     RoadEstimate {
         source_t_ns,
         t_s: a.t_s,
         v_mps,
         z_r_hat_m,
-        m_s_kg,
+        m_s_kg: none_unless_finite(a.m_s_kg),
+        m_us_kg: none_unless_finite(a.m_us_kg),
+        k_t_n_per_m: none_unless_finite(a.k_t_n_per_m),
         adaptation_resets: a.adaptation_resets,
         wheel_refits: a.wheel_refits,
         wheel_refit_resets: a.wheel_refit_resets,
@@ -204,6 +206,8 @@ pub fn aligned_road(e: &RoadEstimate) -> AlignedRoad {
         v_mps,
         road,
         m_s_kg: e.m_s_kg,
+        m_us_kg: e.m_us_kg,
+        k_t_n_per_m: e.k_t_n_per_m,
         adaptation_resets: e.adaptation_resets,
         wheel_refits: e.wheel_refits,
         wheel_refit_resets: e.wheel_refit_resets,
@@ -233,6 +237,8 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
     let waviness = fin(r.waviness);
     let distance_m = fin(distance_m);
     let m_s_kg = fin(e.m_s_kg);
+    let m_us_kg = fin(e.m_us_kg);
+    let k_t_n_per_m = fin(e.k_t_n_per_m);
     let (mut kind, mut depth, mut length, mut at) = (event_kind::NONE, 0.0, 0.0, 0.0);
     if let Some(ev) = &r.event {
         kind = event_kind_of(ev.kind).code();
@@ -267,6 +273,8 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
         event_length_m: length,
         event_distance_m: at,
         m_s_kg,
+        m_us_kg,
+        k_t_n_per_m,
         adaptation_resets: e.adaptation_resets,
         wheel_refits: e.wheel_refits,
         wheel_refit_resets: e.wheel_refit_resets,
@@ -295,6 +303,8 @@ pub fn estimate(s: &RoadState) -> Estimate {
             event: road_event(s),
         },
         m_s_kg: s.m_s_kg,
+        m_us_kg: s.m_us_kg,
+        k_t_n_per_m: s.k_t_n_per_m,
         adaptation_resets: s.adaptation_resets,
         wheel_refits: s.wheel_refits,
         wheel_refit_resets: s.wheel_refit_resets,
@@ -481,6 +491,8 @@ mod tests {
                 valid: true,
             },
             m_s_kg: 412.3456789,
+            m_us_kg: 41.23456789,
+            k_t_n_per_m: 203_456.789,
             adaptation_resets: 3,
             wheel_refits: 5,
             wheel_refit_resets: 1,
@@ -510,6 +522,8 @@ mod tests {
                 event: None,
             },
             m_s_kg: a.m_s_kg,
+            m_us_kg: a.m_us_kg,
+            k_t_n_per_m: a.k_t_n_per_m,
             adaptation_resets: a.adaptation_resets,
             wheel_refits: a.wheel_refits,
             wheel_refit_resets: a.wheel_refit_resets,
@@ -554,6 +568,24 @@ mod tests {
         assert_eq!(back, s);
         assert!(json.contains("\"gd_n0_m3\":"), "{json}");
         assert!(json.contains("\"m_s_kg\":412.3456789"), "{json}");
+        assert!(json.contains("\"k_t_n_per_m\":203456.789"), "{json}");
+        // A corrupt stiffness is "none" on the wire, never a NaN.
+        let corrupt = AlignedRoad {
+            k_t_n_per_m: f64::NAN,
+            ..a
+        };
+        assert_eq!(road_estimate(Corner::FR, &corrupt, 0).k_t_n_per_m, 0.0);
+        let corrupt = road_state(
+            Corner::RR,
+            &Estimate {
+                m_us_kg: f64::INFINITY,
+                ..e
+            },
+            0.0,
+            0,
+        );
+        assert_eq!(corrupt.m_us_kg, 0.0);
+        assert_ne!(corrupt.flags & estimate_flags::SANITISED, 0);
     }
 
     #[test]

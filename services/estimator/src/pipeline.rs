@@ -176,6 +176,11 @@ pub struct Estimate {
     /// Sprung mass of the observer's model when this row came out of the observer, kg; 0 when
     /// the observer has none (see [`RoadObserver::sprung_mass_kg`]).
     pub m_s_kg: f64,
+    /// Unsprung mass of the observer's model then, kg; 0 when the observer has none (see
+    /// [`RoadObserver::wheel`]).
+    pub m_us_kg: f64,
+    /// Tyre stiffness of the observer's model then, N/m; 0 when the observer has none.
+    pub k_t_n_per_m: f64,
     /// The observer's adaptation resets so far, saturated (see [`AlignedRoad`]).
     pub adaptation_resets: u32,
     /// The observer's online wheel refits that took over so far, saturated.
@@ -197,6 +202,12 @@ pub struct AlignedRoad {
     /// Sprung mass of the observer's model when the estimate came out, kg; 0 when the
     /// observer has none (see [`RoadObserver::sprung_mass_kg`]).
     pub m_s_kg: f64,
+    /// Unsprung mass of the observer's model when the estimate came out, kg; 0 when the
+    /// observer has none (see [`RoadObserver::wheel`]).
+    pub m_us_kg: f64,
+    /// Tyre stiffness of the observer's model when the estimate came out, N/m; 0 when the
+    /// observer has none.
+    pub k_t_n_per_m: f64,
     /// The observer's adaptation resets so far ([`ObserverHealth::adaptation_resets`],
     /// saturated), so that it reaches the services downstream.
     pub adaptation_resets: u32,
@@ -217,6 +228,8 @@ impl AlignedRoad {
             road: self.road,
             roughness,
             m_s_kg: self.m_s_kg,
+            m_us_kg: self.m_us_kg,
+            k_t_n_per_m: self.k_t_n_per_m,
             adaptation_resets: self.adaptation_resets,
             wheel_refits: self.wheel_refits,
             wheel_refit_resets: self.wheel_refit_resets,
@@ -226,6 +239,23 @@ impl AlignedRoad {
 
 fn saturated(n: u64) -> u32 {
     u32::try_from(n).unwrap_or(u32::MAX)
+}
+
+/// `road` of the sample at (`t_s`, `v_mps`) with the model and counters `observer` has now.
+fn aligned(observer: &dyn RoadObserver, t_s: f64, v_mps: f64, road: RoadOutput) -> AlignedRoad {
+    let (m_us_kg, k_t_n_per_m) = observer.wheel().unwrap_or((0.0, 0.0));
+    let health = observer.health();
+    AlignedRoad {
+        t_s,
+        v_mps,
+        road,
+        m_s_kg: observer.sprung_mass_kg().unwrap_or(0.0),
+        m_us_kg,
+        k_t_n_per_m,
+        adaptation_resets: saturated(health.adaptation_resets),
+        wheel_refits: saturated(health.wheel_refits),
+        wheel_refit_resets: saturated(health.wheel_refit_resets),
+    }
 }
 
 /// An observer with its look-ahead alignment: one [`AlignedRoad`] out per sample in, delayed by
@@ -259,34 +289,21 @@ impl ObserverStage {
         self.pending.push_back((m.t_s, m.v_mps));
         let road = self.observer.step(m)?;
         let (t_s, v_mps) = self.pending.pop_front()?;
-        let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
-        let health = self.observer.health();
-        Some(AlignedRoad {
-            t_s,
-            v_mps,
-            road,
-            m_s_kg,
-            adaptation_resets: saturated(health.adaptation_resets),
-            wheel_refits: saturated(health.wheel_refits),
-            wheel_refit_resets: saturated(health.wheel_refit_resets),
-        })
+        Some(aligned(self.observer.as_ref(), t_s, v_mps, road))
     }
 
     /// Flushes the outputs held back by the look-ahead (end of drive), in order.
     pub fn finish(&mut self, out: &mut dyn FnMut(AlignedRoad)) {
         let pending = &mut self.pending;
-        let m_s_kg = self.observer.sprung_mass_kg().unwrap_or(0.0);
-        let health = self.observer.health();
+        // The model as it is when the drive ends stamps every held-back output.
+        let stamp = aligned(self.observer.as_ref(), 0.0, 0.0, RoadOutput::default());
         self.observer.finish(&mut |road| {
             if let Some((t_s, v_mps)) = pending.pop_front() {
                 out(AlignedRoad {
                     t_s,
                     v_mps,
                     road,
-                    m_s_kg,
-                    adaptation_resets: saturated(health.adaptation_resets),
-                    wheel_refits: saturated(health.wheel_refits),
-                    wheel_refit_resets: saturated(health.wheel_refit_resets),
+                    ..stamp
                 });
             }
         });

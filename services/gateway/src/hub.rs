@@ -64,6 +64,8 @@ pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
         waviness: finite(s.waviness).filter(|w| *w > 0.0),
         event: s.event,
         m_s_kg: finite(s.m_s_kg),
+        m_us_kg: finite(s.m_us_kg),
+        k_t_n_per_m: finite(s.k_t_n_per_m),
     }
 }
 
@@ -514,6 +516,8 @@ mod tests {
             t_ns: 0,
             source_t_ns: 0,
             m_s_kg: 400.0,
+            m_us_kg: 40.0,
+            k_t_n_per_m: 200_000.0,
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,

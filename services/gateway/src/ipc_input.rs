@@ -106,6 +106,8 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         t_ns: rs.t_ns,
         source_t_ns: rs.source_t_ns,
         m_s_kg: unknown(rs.m_s_kg),
+        m_us_kg: unknown(rs.m_us_kg),
+        k_t_n_per_m: unknown(rs.k_t_n_per_m),
         adaptation_resets: rs.adaptation_resets,
         wheel_refits: rs.wheel_refits,
         wheel_refit_resets: rs.wheel_refit_resets,

@@ -54,6 +54,8 @@ pub struct Metrics {
     gd: Family<CornerLabel, FGauge>,
     speed: Family<CornerLabel, FGauge>,
     sprung_mass: Family<CornerLabel, FGauge>,
+    unsprung_mass: Family<CornerLabel, FGauge>,
+    tyre_stiffness: Family<CornerLabel, FGauge>,
     adaptation_resets: Family<CornerLabel, Counter>,
     /// Last cumulative adaptation-reset count seen per corner ([`Corner::index`]).
     last_adaptation_resets: [AtomicU64; 4],
@@ -96,6 +98,8 @@ impl Metrics {
             gd: Family::default(),
             speed: Family::default(),
             sprung_mass: Family::default(),
+            unsprung_mass: Family::default(),
+            tyre_stiffness: Family::default(),
             adaptation_resets: Family::default(),
             last_adaptation_resets: Default::default(),
             wheel_refits: Family::default(),
@@ -165,6 +169,16 @@ impl Metrics {
             "sprung_mass_kg",
             "Sprung mass the observer's model uses per corner (online-adapted), kg (NaN when the observer has none)",
             m.sprung_mass.clone(),
+        );
+        registry.register(
+            "unsprung_mass_kg",
+            "Unsprung mass the observer's model uses per corner (the online wheel refit once one took over), kg (NaN when the observer has none)",
+            m.unsprung_mass.clone(),
+        );
+        registry.register(
+            "tyre_stiffness_newtons_per_meter",
+            "Tyre stiffness the observer's model uses per corner (the online wheel refit once one took over), N/m (NaN when the observer has none)",
+            m.tyre_stiffness.clone(),
         );
         registry.register(
             "mass_adaptation_resets",
@@ -241,13 +255,15 @@ impl Metrics {
                 f64::NAN
             });
         self.speed.get_or_create(&label).set(s.speed_mps);
-        self.sprung_mass
-            .get_or_create(&label)
-            .set(if s.m_s_kg.is_finite() {
-                s.m_s_kg
-            } else {
-                f64::NAN
-            });
+        for (family, v) in [
+            (&self.sprung_mass, s.m_s_kg),
+            (&self.unsprung_mass, s.m_us_kg),
+            (&self.tyre_stiffness, s.k_t_n_per_m),
+        ] {
+            family
+                .get_or_create(&label)
+                .set(if v.is_finite() { v } else { f64::NAN });
+        }
         // Cumulative in the states: add the increase (the new value after an observer restart).
         let corner = s.corner.index() % 4;
         for (now, last, family) in [
@@ -382,6 +398,8 @@ mod tests {
             t_ns: 0,
             source_t_ns: 0,
             m_s_kg: 400.0,
+            m_us_kg: 40.0,
+            k_t_n_per_m: 200_000.0,
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,
@@ -449,6 +467,8 @@ mod tests {
             wheel_refits: 2 * n,
             wheel_refit_resets: n,
             m_s_kg: f64::NAN,
+            m_us_kg: f64::NAN,
+            k_t_n_per_m: f64::NAN,
             ..state(Corner::FR, None, f64::NAN)
         };
         m.on_state(&reset(2), None);
@@ -469,6 +489,22 @@ mod tests {
         assert_eq!(value(&t, r#"roadprof_states_total{corner="FL"}"#), 1.0);
         assert_eq!(value(&t, r#"roadprof_sprung_mass_kg{corner="FL"}"#), 400.0);
         assert!(value(&t, r#"roadprof_sprung_mass_kg{corner="FR"}"#).is_nan());
+        assert_eq!(value(&t, r#"roadprof_unsprung_mass_kg{corner="FL"}"#), 40.0);
+        assert_eq!(
+            value(
+                &t,
+                r#"roadprof_tyre_stiffness_newtons_per_meter{corner="FL"}"#
+            ),
+            200_000.0
+        );
+        assert!(value(&t, r#"roadprof_unsprung_mass_kg{corner="FR"}"#).is_nan());
+        assert!(
+            value(
+                &t,
+                r#"roadprof_tyre_stiffness_newtons_per_meter{corner="FR"}"#
+            )
+            .is_nan()
+        );
         // Cumulative counts 2, 3, then 1 after a restart: 2 + 1 + 1 (refits twice that).
         for (series, want) in [
             (r#"roadprof_mass_adaptation_resets_total{corner="FR"}"#, 4.0),

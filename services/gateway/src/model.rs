@@ -61,6 +61,12 @@ pub struct CornerState {
     /// Sprung mass the observer's model uses for this corner, kg (online-adapted); NaN when
     /// the observer has none.
     pub m_s_kg: f64,
+    /// Unsprung mass the observer's model uses for this corner, kg (the online wheel refit
+    /// once one took over); NaN when the observer has none.
+    pub m_us_kg: f64,
+    /// Tyre stiffness the observer's model uses for this corner, N/m (as `m_us_kg`); NaN when
+    /// the observer has none.
+    pub k_t_n_per_m: f64,
     /// Times the observer's online adaptation reset to the calibrated car so far (cumulative
     /// since the observer started).
     pub adaptation_resets: u32,

@@ -61,16 +61,23 @@ fn up(config: &Path, extra: &[&str]) -> Proc {
 
 /// Classes per drive time of an estimate CSV (`-` = none).
 fn reference_classes(csv: &Path) -> Vec<(f64, Option<String>)> {
+    reference_column(csv, "class")
+        .into_iter()
+        .map(|(t, c)| (t, (c != "-").then_some(c)))
+        .collect()
+}
+
+/// One column of an estimate CSV per drive time, as text.
+fn reference_column(csv: &Path, column: &str) -> Vec<(f64, String)> {
     let text = std::fs::read_to_string(csv).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let t = header.iter().position(|h| *h == "t_s").unwrap();
-    let c = header.iter().position(|h| *h == "class").unwrap();
+    let c = header.iter().position(|h| *h == column).unwrap();
     lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
-            let class = (f[c] != "-").then(|| f[c].to_string());
-            (f[t].parse().unwrap(), class)
+            (f[t].parse().unwrap(), f[c].to_string())
         })
         .collect()
 }
@@ -95,6 +102,11 @@ fn python_subscriber_receives_the_drive_with_the_classes_of_offline_replay() {
     let reference = dir.join("reference.csv");
     replay(&drive, &reference);
     let expected = reference_classes(&reference);
+    let wheels: BTreeMap<u64, (f64, f64)> = reference_column(&reference, "m_us_kg")
+        .into_iter()
+        .zip(reference_column(&reference, "k_t_n_per_m"))
+        .map(|((t, m_us), (_, k_t))| (t.to_bits(), (m_us.parse().unwrap(), k_t.parse().unwrap())))
+        .collect();
     // The subscriber listens, the gateway connects to it: it is there before the first state.
     let zport = free_port();
     let config = write_config(
@@ -156,6 +168,13 @@ fn python_subscriber_receives_the_drive_with_the_classes_of_offline_replay() {
             .get(&t.to_bits())
             .unwrap_or_else(|| panic!("a state at t = {t} s, which offline replay has not"));
         assert_eq!(&class, offline, "class at t = {t} s");
+        // The wheel the observer's model used, bit for bit as offline.
+        let wheel = (
+            m["m_us_kg"].as_f64().unwrap(),
+            m["k_t_n_per_m"].as_f64().unwrap(),
+        );
+        assert_eq!(wheel, wheels[&t.to_bits()], "wheel at t = {t} s");
+        assert!(wheel.0 > 0.0 && wheel.1 > 0.0, "{wheel:?}");
         got.push((t, class));
     }
     // Every class change is published at once, so the subscriber saw every one, in order,
@@ -281,6 +300,14 @@ fn live_pipeline_prometheus_chromium_and_settings() {
         prometheus_query(pport, "roadprof_states_total{corner=\"FL\"}").filter(|v| *v > 0.0)
     });
     assert!(states > 0.0);
+    let tyre = eventually("the tyre stiffness of FL", SHORT, || {
+        prometheus_query(
+            pport,
+            "roadprof_tyre_stiffness_newtons_per_meter{corner=\"FL\"}",
+        )
+        .filter(|v| v.is_finite())
+    });
+    assert!(tyre > 1e4, "k_t {tyre} N/m");
     signal(prometheus.child.id(), "TERM");
     prometheus.wait_exit(SHORT);
 

@@ -625,6 +625,44 @@ mod tests {
     }
 
     #[test]
+    fn every_estimate_carries_the_wheel_the_observer_uses_then() {
+        use crate::methods::{ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline};
+        let (drive, car, kalman) = stiffer_tyre_drive();
+        let mut settings = MethodSettings::default();
+        settings.observer.kalman = kalman;
+        let run = |method| {
+            let mut p = build_pipeline(method, ClassifierMethod::Spatial, &car, &settings).unwrap();
+            let mut out: Vec<_> = drive.samples.iter().filter_map(|s| p.push(&s.m)).collect();
+            p.finish(&mut |e| out.push(e));
+            out
+        };
+        let estimates = run(ObserverMethod::Kalman);
+        assert_eq!(estimates.len(), drive.samples.len());
+        let calibrated = (car.quarter_car.m_us_kg, car.quarter_car.k_t_n_per_m);
+        assert_eq!((estimates[0].m_us_kg, estimates[0].k_t_n_per_m), calibrated);
+        // The wheel changes only where a refit takes over: one value per refit, plus the
+        // calibrated one before the first.
+        let mut changes = 0;
+        for pair in estimates.windows(2) {
+            if (pair[0].m_us_kg, pair[0].k_t_n_per_m) != (pair[1].m_us_kg, pair[1].k_t_n_per_m) {
+                changes += 1;
+                assert_eq!(pair[1].wheel_refits, pair[0].wheel_refits + 1);
+            }
+        }
+        let last = estimates.last().unwrap();
+        assert!(changes >= 1, "the stiffer tyre was never taken over");
+        assert_eq!(changes, last.wheel_refits);
+        assert!(last.k_t_n_per_m > calibrated.1, "{}", last.k_t_n_per_m);
+        // An observer without a physical model has no wheel: 0, never NaN.
+        let paper = run(ObserverMethod::Paper);
+        assert!(
+            paper
+                .iter()
+                .all(|e| e.m_us_kg == 0.0 && e.k_t_n_per_m == 0.0)
+        );
+    }
+
+    #[test]
     fn a_reset_after_a_refit_restores_the_calibrated_wheel() {
         let (drive, car, settings) = stiffer_tyre_drive();
         let mut o = observer(&car, &settings);
