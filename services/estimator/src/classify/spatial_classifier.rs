@@ -184,6 +184,21 @@ pub struct SpatialClassifierSettings {
     /// 75 m against 50 m: in-class +0.6, urban +0.3, highway +0.3, anything +0.3 points, the
     /// rest within ±0.05; 100 m: the same within 0.15, anything +0.05 more.
     pub max_average_m: f64,
+    /// Longest average of the level when the older part of a stable stretch agrees with the
+    /// newer, m (default 150; at or below `max_average_m`, e.g. 0, the average never goes
+    /// beyond that). The average doubles from `max_average_m` up to this as long as every
+    /// longer window's level lies within `extension_sigmas` standard errors of each shorter
+    /// window's (Lepski's rule): a level shift too small for the change test stops the
+    /// extension, a stable stretch gets the precision of the longer average. A fixed 150 m
+    /// average lost on roads whose stretches differ by less than the test sees; the
+    /// realworld_suite example (docs/results.md) measured 150 m with 1.5 sigmas against none:
+    /// highway +0.4, in-class +0.2, urban −0.1 points over 60 drives each; 300 and 600 m the
+    /// same within 0.05.
+    pub extended_average_m: f64,
+    /// How far, in the shorter window's standard errors of ln Gd, a longer window's level may
+    /// lie and still extend the average (default 1.5; with 300 m and seeds 1–5 the suite read
+    /// highway / in-class 93.71 / 91.51 % at 1 and 93.71 / 91.23 % at 2, against 93.84 / 91.46).
+    pub extension_sigmas: f64,
     /// Longest stretch of the current segment the waviness is fitted on, m (default 200).
     pub waviness_window_m: f64,
     /// Standard deviation of the prior on a segment's w around the drive's waviness: the spread
@@ -275,6 +290,8 @@ impl Default for SpatialClassifierSettings {
             body_mode_hz: 0.0,
             block_m: 1.0,
             max_average_m: 75.0,
+            extended_average_m: 150.0,
+            extension_sigmas: 1.5,
             waviness_window_m: 200.0,
             waviness_prior_sd: 0.15,
             waviness_iso_sd: 0.03,
@@ -431,6 +448,20 @@ impl SpatialClassifierSettings {
             self.max_average_m,
             "0 .. max_average_m",
         )?;
+        check_range(
+            "extended_average_m",
+            self.extended_average_m,
+            0.0,
+            1e4,
+            "0 .. 10 km",
+        )?;
+        check_range(
+            "extension_sigmas",
+            self.extension_sigmas,
+            0.0,
+            100.0,
+            "0 .. 100",
+        )?;
         check_range("lookahead_s", self.lookahead_s, 0.0, 2.0, "0 .. 2 s")?;
         check_speed("min_speed_mps", self.min_speed_mps)?;
         check_range("settle_m", self.settle_m, 0.0, 1e3, "0 .. 1000 m")?;
@@ -486,6 +517,10 @@ const EXP_ANCHOR: usize = 50;
 const W_COARSE: usize = 5;
 /// Most blocks held back as a possible short event.
 const MAX_HELD: usize = 16;
+
+/// Most doublings of the level's average beyond `max_average_m` (see `extended_average_m`):
+/// a bound on the work per block (from the default 75 m, eight reach 19 km).
+const MAX_EXTENSIONS: usize = 8;
 /// Blocks that may wait for the event test before the queued work catches up within one step.
 const WORK_SLACK: usize = 2;
 /// Blocks of the current segment before the event test starts.
@@ -1199,6 +1234,8 @@ pub struct SpatialDesign {
     grid_per_block: usize,
     lookahead: usize,
     max_avg_blocks: usize,
+    /// Longest extended average, blocks (`max_avg_blocks` when the average is not extended).
+    ext_avg_blocks: usize,
     w_blocks: usize,
     hist_blocks: usize,
     /// Blocks after a split whose octave o the change test leaves out (its filter's ringing).
@@ -1440,7 +1477,15 @@ impl SpatialDesign {
             SpatialMode::Welch => s.welch_segment_m / 2.0,
         };
         let max_avg_blocks = ((avg_m / unit_m).round() as usize).max(1);
-        let ring_blocks = hist_blocks.max(w_blocks).max(max_avg_blocks);
+        let ext_avg_blocks = match s.mode {
+            SpatialMode::SlopeEnergy => (s.extended_average_m / unit_m).round() as usize,
+            SpatialMode::Welch => 0,
+        }
+        .max(max_avg_blocks);
+        let ring_blocks = hist_blocks
+            .max(w_blocks)
+            .max(max_avg_blocks)
+            .max(ext_avg_blocks);
         let held_max = ((s.event_max_m / s.block_m).floor() as usize).min(MAX_HELD);
         // Heights kept for an event's size: the held run plus a block and a metre each side.
         let zring_len = (((s.event_max_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
@@ -1453,6 +1498,7 @@ impl SpatialDesign {
             grid_per_block,
             lookahead,
             max_avg_blocks,
+            ext_avg_blocks,
             w_blocks,
             hist_blocks,
             change_skip,
@@ -2102,8 +2148,34 @@ impl SpatialClassifier {
                 interim: false,
             };
         }
-        let g_from = end.saturating_sub(self.design.max_avg_blocks).max(start);
-        let (gd, oct_lo, oct_hi) = self.level(&self.pool(g_from, end, x0), wi);
+        let mut from = end.saturating_sub(self.design.max_avg_blocks).max(start);
+        let mut pooled = self.pool(from, end, x0);
+        let (mut gd, mut oct_lo, mut oct_hi) = self.level(&pooled, wi);
+        // Lepski's rule: the window doubles while its level lies within every shorter window's
+        // interval, ln Ĝ ± extension_sigmas / √K (K the pooled Gamma shape).
+        let mut intervals = [(0.0, 0.0); MAX_EXTENSIONS];
+        let sigmas = self.design.settings.extension_sigmas;
+        let oldest = self.oldest_abs().max(start);
+        let mut len = self.design.max_avg_blocks;
+        for n in 0..MAX_EXTENSIONS {
+            if gd.is_nan() || gd <= 0.0 || len >= self.design.ext_avg_blocks || from <= oldest {
+                break;
+            }
+            let k: f64 = pooled.k.iter().sum();
+            intervals[n] = (gd.ln(), sigmas / k.sqrt());
+            len = (2 * len).min(self.design.ext_avg_blocks);
+            let longer_from = end.saturating_sub(len).max(oldest);
+            let longer = self.pool(longer_from, end, x0);
+            let (g, lo, hi) = self.level(&longer, wi);
+            let agrees = g > 0.0
+                && intervals[..=n]
+                    .iter()
+                    .all(|&(ln_g, half_width)| (g.ln() - ln_g).abs() <= half_width);
+            if !agrees {
+                break;
+            }
+            (gd, oct_lo, oct_hi, from, pooled) = (g, lo, hi, longer_from, longer);
+        }
         Segment {
             x_start: x0,
             gd,
@@ -3113,6 +3185,76 @@ mod tests {
             levels.push(est);
         }
         assert!((levels[1] / levels[0] - 1.0).abs() < 0.1, "{levels:?}");
+    }
+
+    /// Spread (standard deviation) of log4(Ĝd / Gd(x)) over the decided samples in `from_m ..
+    /// to_m` of `out`, and its mean.
+    fn log4_error_spread(
+        out: &[(f64, Roughness)],
+        truth: &dyn Fn(f64) -> f64,
+        from_m: f64,
+        to_m: f64,
+    ) -> (f64, f64) {
+        let e: Vec<f64> = out
+            .iter()
+            .filter(|(x, r)| *x >= from_m && *x < to_m && r.gd_n0_m3 > 0.0)
+            .map(|(x, r)| (r.gd_n0_m3 / truth(*x)).ln() / 4f64.ln())
+            .collect();
+        assert!(
+            e.len() > 100,
+            "{} decided samples in {from_m}..{to_m} m",
+            e.len()
+        );
+        let mean = e.iter().sum::<f64>() / e.len() as f64;
+        let var = e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / e.len() as f64;
+        (var.sqrt(), mean)
+    }
+
+    #[test]
+    fn a_stable_stretch_extends_the_average_and_a_small_shift_stops_it() {
+        let gd = IsoClass::C.gd_geometric_mean_m3();
+        // The waviness held at 2, so that what moves is the level's average alone.
+        let extended = SpatialClassifierSettings {
+            waviness_prior_sd: 0.0,
+            ..SpatialClassifierSettings::default()
+        };
+        assert!(extended.extended_average_m > extended.max_average_m);
+        let fixed = SpatialClassifierSettings {
+            extended_average_m: 0.0,
+            ..extended
+        };
+        let v = 25.0;
+        let drive = |settings: &SpatialClassifierSettings, road: &dyn Fn(f64) -> f64| {
+            let mut cls = SpatialClassifier::new(settings, 200.0).unwrap();
+            run(&mut cls, road, &|_| v, 1600.0 / v, 200.0)
+        };
+        // One road: the longer average cuts the level's scatter.
+        let road = Harmonics::new(gd, 4000.0, 21);
+        let truth = |_: f64| gd;
+        let (on, on_bias) =
+            log4_error_spread(&drive(&extended, &|x| road.at(x)), &truth, 300.0, 1600.0);
+        let (off, off_bias) =
+            log4_error_spread(&drive(&fixed, &|x| road.at(x)), &truth, 300.0, 1600.0);
+        eprintln!("spread {on:.4} (bias {on_bias:+.4}) against {off:.4} ({off_bias:+.4})");
+        assert!(on < 0.85 * off, "extended spread {on:.4} against {off:.4}");
+        // A shift of a third of a class at 800 m, too small for the change test to restart at
+        // once: the extension stops at it, so the level after it is no slower to follow.
+        let after = Harmonics::new(gd * 4f64.powf(1.0 / 3.0), 4000.0, 22);
+        let shifted = |x: f64| if x < 800.0 { road.at(x) } else { after.at(x) };
+        let truth = |x: f64| {
+            if x < 800.0 {
+                gd
+            } else {
+                gd * 4f64.powf(1.0 / 3.0)
+            }
+        };
+        let (_, on_bias) = log4_error_spread(&drive(&extended, &shifted), &truth, 820.0, 950.0);
+        let (_, off_bias) = log4_error_spread(&drive(&fixed, &shifted), &truth, 820.0, 950.0);
+        eprintln!("after the shift: bias {on_bias:+.4} against {off_bias:+.4}");
+        assert!(
+            on_bias.abs() <= off_bias.abs() + 0.03,
+            "{on_bias} against {off_bias}"
+        );
     }
 
     #[test]
