@@ -518,6 +518,12 @@ const W_COARSE: usize = 5;
 /// Most blocks held back as a possible short event.
 const MAX_HELD: usize = 16;
 
+/// Decided segments kept for the samples still in the look-ahead. A step down is often seen
+/// as a burst of changes one block apart while the octaves' ringing decays (five within 5 m
+/// on the suite's class-centre drives): with four kept, a burst left the samples before it
+/// without a class, for up to the whole look-ahead (1.8 s of every such burst at 2 s).
+const SEGMENT_HISTORY: usize = 16;
+
 /// Most doublings of the level's average beyond `max_average_m` (see `extended_average_m`):
 /// a bound on the work per block (from the default 75 m, eight reach 19 km).
 const MAX_EXTENSIONS: usize = 8;
@@ -1327,7 +1333,9 @@ pub struct SpatialClassifier {
     seg_start: usize,
     /// Absolute index of the next block.
     n_blocks: usize,
-    segments: [Segment; 4],
+    /// Decided stretches, newest first: every sample still in the look-ahead needs the one it
+    /// lies on.
+    segments: [Segment; SEGMENT_HISTORY],
     /// A level shift the change test sees above the provisional threshold but not above the
     /// change threshold: decides the samples from its split on while it lasts (see
     /// `provisional_false_alarms_per_km`).
@@ -1581,7 +1589,7 @@ impl SpatialClassifier {
             blocks_len: 0,
             seg_start: 0,
             n_blocks: 0,
-            segments: [Segment::default(); 4],
+            segments: [Segment::default(); SEGMENT_HISTORY],
             provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
@@ -2349,7 +2357,16 @@ impl SpatialClassifier {
         };
         self.chains[0] = Chain::empty(split, x_split, false);
         let wi = self.segments[0].wi;
-        self.segments.copy_within(0..3, 1);
+        let dropped = self.segments[SEGMENT_HISTORY - 1];
+        self.segments.copy_within(0..SEGMENT_HISTORY - 1, 1);
+        // The oldest kept segment also takes over what the dropped one decided, so that no
+        // sample still in the look-ahead is left without a segment.
+        let oldest = &mut self.segments[SEGMENT_HISTORY - 1];
+        let x_start = oldest.x_start.min(dropped.x_start);
+        if oldest.gd <= 0.0 {
+            *oldest = dropped;
+        }
+        oldest.x_start = x_start;
         // Until the new segment's own octaves have settled, the change test's level after the
         // split decides it: falling back on the old segment would keep a level the test has
         // just rejected (on a step down the top octave's settling alone cost ~2 m of wrong class).
@@ -3254,6 +3271,65 @@ mod tests {
         assert!(
             on_bias.abs() <= off_bias.abs() + 0.03,
             "{on_bias} against {off_bias}"
+        );
+    }
+
+    #[test]
+    fn bursts_of_changes_within_the_look_ahead_leave_no_sample_without_a_class() {
+        // Step downs from E to A, each seen as a burst of changes while the octaves' ringing
+        // decays, and a stretch alternating every 4 m: at 30 m/s the 2 s look-ahead holds 60 m,
+        // more changes than segments are kept. Every sample after the first decision must still
+        // get one.
+        let rough = Harmonics::new(IsoClass::E.gd_geometric_mean_m3(), 4000.0, 31);
+        let smooth = Harmonics::new(IsoClass::A.gd_geometric_mean_m3(), 4000.0, 32);
+        let road = |x: f64| {
+            let rough_here = if x < 600.0 {
+                (x / 100.0).floor() as i64 % 2 == 0
+            } else if x < 800.0 {
+                (x / 4.0).floor() as i64 % 2 == 0
+            } else {
+                false
+            };
+            if rough_here {
+                rough.at(x)
+            } else {
+                smooth.at(x)
+            }
+        };
+        let settings = SpatialClassifierSettings {
+            lookahead_s: 2.0,
+            ..SpatialClassifierSettings::default()
+        };
+        let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+        let out = run(&mut cls, &road, &|_| 30.0, 1000.0 / 30.0, 200.0);
+        let first = out
+            .iter()
+            .position(|(_, r)| r.class.is_some())
+            .expect("no decision at all");
+        let undecided: Vec<f64> = out[first..]
+            .iter()
+            .filter(|(_, r)| r.class.is_none())
+            .map(|(x, _)| *x)
+            .collect();
+        assert!(
+            undecided.is_empty(),
+            "{} samples without a class, first at {:?} m",
+            undecided.len(),
+            undecided.first()
+        );
+        // The smooth stretches read as smooth away from their edges.
+        let inside: Vec<_> = out
+            .iter()
+            .filter(|(x, _)| (120.0..190.0).contains(x) || (320.0..390.0).contains(x))
+            .collect();
+        let right = inside
+            .iter()
+            .filter(|(_, r)| r.class == Some(IsoClass::A))
+            .count();
+        assert!(
+            right as f64 > 0.95 * inside.len() as f64,
+            "{right} of {} samples of the smooth stretches read A",
+            inside.len()
         );
     }
 
