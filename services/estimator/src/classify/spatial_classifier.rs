@@ -242,7 +242,10 @@ pub struct SpatialClassifierSettings {
     pub min_average_m: f64,
     /// Look-ahead of the decision, s (default 0.45; with the Kalman smoother's 0.05 s the total
     /// is the 0.5 s budget; 0 = strictly causal). Lets the decision boundary sit on a detected
-    /// change instead of a detection delay after it.
+    /// change instead of a detection delay after it. A consumer that can wait (a map, a replay)
+    /// gains from more: the realworld_suite example (docs/results.md) read class centres /
+    /// in-class / urban / highway 98.35 / 91.48 / 86.68 / 93.87 % at 0.45 s, 98.68 / 92.28 /
+    /// 87.71 / 94.40 at 1 s and 98.77 / 92.98 / 88.86 / 94.70 at 2 s.
     pub lookahead_s: f64,
     /// Below this speed the car is standing still and no class is given, m/s (default 1).
     pub min_speed_mps: f64,
