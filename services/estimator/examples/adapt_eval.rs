@@ -23,7 +23,8 @@
 
 use roadprof_estimator::classify::{SpatialClassifier, SpatialClassifierSettings};
 use roadprof_estimator::drive::DriveSample;
-use roadprof_estimator::observe::{KalmanObserver, KalmanSettings, WheelRefitObserver};
+use roadprof_estimator::methods::{MethodSettings, ObserverDesign, ObserverMethod};
+use roadprof_estimator::observe::{KalmanObserver, KalmanSettings};
 use roadprof_estimator::pipeline::{Estimate, Pipeline};
 use roadprof_estimator::sim::{
     GdChoice, ScenarioOptions, SimulationOptions, build_scenario_with, simulate,
@@ -39,13 +40,12 @@ struct Outcome {
 }
 
 fn replay(vehicle: &VehicleConfig, ks: &KalmanSettings, drive: &[DriveSample]) -> Outcome {
-    let obs = KalmanObserver::new(vehicle, ks).unwrap_or_else(|e| panic!("observer: {e}"));
     // As the methods build it: the online wheel refit around the observer when enabled.
-    let obs: Box<dyn roadprof_estimator::pipeline::RoadObserver> = if ks.wheel_refit.enabled {
-        Box::new(WheelRefitObserver::new(obs).unwrap_or_else(|e| panic!("refit worker: {e}")))
-    } else {
-        Box::new(obs)
-    };
+    let mut settings = MethodSettings::default();
+    settings.observer.kalman = ks.clone();
+    let obs = ObserverDesign::new(ObserverMethod::Kalman, vehicle, &settings)
+        .unwrap_or_else(|e| panic!("observer: {e}"))
+        .observer();
     let cls = SpatialClassifier::new(
         &SpatialClassifierSettings::default(),
         vehicle.sample_rate_hz,

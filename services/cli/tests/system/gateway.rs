@@ -257,6 +257,17 @@ fn live_pipeline_prometheus_chromium_and_settings() {
             .unwrap_or_else(|| panic!("no class of {c} in the page:\n{dom}"));
         let letter = dom[at + needle.len()..].chars().next().unwrap();
         assert!(('A'..='H').contains(&letter), "{c}: {letter:?}");
+        // The corner's line shows the observer model's masses and tyre.
+        let needle = format!("id=\"detail-{c}\">");
+        let at = dom
+            .find(&needle)
+            .unwrap_or_else(|| panic!("no detail of {c}"));
+        let detail = &dom[at + needle.len()..];
+        let detail = &detail[..detail.find('<').unwrap_or(detail.len())];
+        assert!(
+            detail.contains(" · m_s ") && detail.contains(" · m_us ") && detail.contains(" kN/m"),
+            "{c}: {detail}"
+        );
     }
     assert!(dom.contains("id=\"gd\""), "no Gd track");
     // The class bands are drawn by the page's script: it ran.

@@ -1012,6 +1012,12 @@ impl KalmanDesign {
         &self.settings
     }
 
+    /// The wheel this design is for: (unsprung mass kg, tyre stiffness N/m).
+    pub fn wheel(&self) -> (f64, f64) {
+        let q = &self.vehicle.quarter_car;
+        (q.m_us_kg, q.k_t_n_per_m)
+    }
+
     /// The same design for the same vehicle with another wheel: unsprung mass `m_us_kg` and
     /// tyre stiffness `k_t_n_per_m` (what [`WheelRefitObserver`](crate::observe::WheelRefitObserver)
     /// swaps in). Allocates and solves the Riccati equations again: not for the per-sample path.
@@ -1441,8 +1447,7 @@ impl RoadObserver for KalmanObserver {
     }
 
     fn wheel(&self) -> Option<(f64, f64)> {
-        let q = &self.design.vehicle.quarter_car;
-        Some((q.m_us_kg, q.k_t_n_per_m))
+        Some(self.design.wheel())
     }
 }
 

@@ -55,6 +55,7 @@ use std::thread::JoinHandle;
 use crate::drive::{DriveSample, Measurement};
 use crate::error::{Result, check_range, check_ratio_bounds};
 use crate::identify::{ParamEstimate, SelfCalibSettings, self_calibrate};
+use crate::observe::gap::GAP_PERIODS;
 use crate::observe::kalman::{KalmanDesign, KalmanObserver};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 
@@ -198,7 +199,7 @@ struct Belief {
 
 impl Belief {
     /// The prior: the calibrated wheel.
-    fn prior(m_us: f64, k_t: f64, settings: &WheelRefitSettings) -> Belief {
+    fn prior((m_us, k_t): (f64, f64), settings: &WheelRefitSettings) -> Belief {
         let sd = settings.calibration_rel_std_err;
         Belief {
             log_m_us: (m_us.ln(), sd * sd),
@@ -298,7 +299,6 @@ impl WheelRefitObserver {
                 .name("wheel-refit".into())
                 .spawn(move || work(&shared, &calibrated, &settings))?
         };
-        let q = &vehicle.quarter_car;
         Ok(WheelRefitObserver {
             inner,
             block: Vec::with_capacity(window),
@@ -308,7 +308,7 @@ impl WheelRefitObserver {
             block_has_gap: false,
             sample_period_s: 1.0 / fs,
             samples: 0,
-            belief: Belief::prior(q.m_us_kg, q.k_t_n_per_m, &settings),
+            belief: Belief::prior(calibrated.wheel(), &settings),
             apply_after: samples_of(settings.apply_after_s),
             divergence_window: samples_of(settings.divergence_window_s),
             pending_until: None,
@@ -323,8 +323,7 @@ impl WheelRefitObserver {
 
     /// The wheel the observer uses now: (m_us kg, k_t N/m), its design's.
     pub fn wheel(&self) -> (f64, f64) {
-        let q = &self.inner.design().vehicle().quarter_car;
-        (q.m_us_kg, q.k_t_n_per_m)
+        self.inner.design().wheel()
     }
 
     /// The wrapped observer.
@@ -387,8 +386,7 @@ impl WheelRefitObserver {
             if let Ok(mut mb) = self.shared.mailbox.lock() {
                 mb.retired = Some(old);
             }
-            let q = &self.calibrated.vehicle().quarter_car;
-            self.belief = Belief::prior(q.m_us_kg, q.k_t_n_per_m, &self.settings);
+            self.belief = Belief::prior(self.calibrated.wheel(), &self.settings);
             self.health.wheel_refit_resets += 1;
             self.applied_at = None;
         }
@@ -410,7 +408,7 @@ impl Drop for WheelRefitObserver {
 /// The worker: answers each job until told to quit.
 fn work(shared: &Shared, calibrated: &KalmanDesign, settings: &WheelRefitSettings) {
     let vehicle = calibrated.vehicle();
-    let cal = (vehicle.quarter_car.m_us_kg, vehicle.quarter_car.k_t_n_per_m);
+    let cal = calibrated.wheel();
     let identify = SelfCalibSettings {
         road_scale: vehicle.road_scale,
         max_rel_std_err: settings.max_block_rel_std_err,
@@ -500,7 +498,7 @@ impl RoadObserver for WheelRefitObserver {
     fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
         let out = self.inner.step(m);
         let dt = m.t_s - self.last_t_s;
-        if !(dt > 0.5 * self.sample_period_s && dt < 1.5 * self.sample_period_s)
+        if !(dt > 0.5 * self.sample_period_s && dt < GAP_PERIODS * self.sample_period_s)
             && self.last_t_s.is_finite()
         {
             self.block_has_gap = true;
