@@ -24,9 +24,14 @@
 //!   positions the second difference of z_def against dt²(z̈_s − z̈_us) is used (variance 6σ_p²).
 //! - force: the white floor of the channel above 0.6 × Nyquist (a 4th-order
 //!   Butterworth high-pass whose white-noise gain is computed exactly) for the force, where the
-//!   damper's response to the road has died out. The accelerometers from the sprung equation's
-//!   raw residual, whose variance is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)² (the unsprung
-//!   accelerometer's floor is masked by the tyre's direct response to the road).
+//!   damper's response to the road has died out. The accelerometers from the same band of the
+//!   sprung equation's raw residual, whose variance there is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)²
+//!   (the unsprung accelerometer's floor is masked by the tyre's direct response to the road).
+//!   Both floors are taken robustly, from the median absolute value (1.4826 × median |x| for
+//!   a normal noise): a semi-active damper switching its level steps the force, and each step
+//!   puts a burst of real signal into the band that the root mean square read as noise (on
+//!   drives with switched damping it read the force's noise 5–10 × too high, and a small car's
+//!   accelerometers 100 × through the residual's misfit at the body and wheel modes).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -75,6 +80,22 @@ pub(crate) fn noise_gain(sections: &[Biquad]) -> f64 {
         x = s.filter_slice(&x);
     }
     x.iter().map(|v| v * v).sum()
+}
+
+/// Standard deviation of a zero-mean normal noise from the median of |x| (1.4826 × median):
+/// unmoved by sparse bursts of signal. 0 for no samples.
+fn robust_sd(x: &[f64]) -> f64 {
+    let mut a: Vec<f64> = x
+        .iter()
+        .map(|v| v.abs())
+        .filter(|v| v.is_finite())
+        .collect();
+    if a.is_empty() {
+        return 0.0;
+    }
+    let mid = a.len() / 2;
+    let (_, median, _) = a.select_nth_unstable_by(mid, f64::total_cmp);
+    1.482_602_218_505_602 * *median
 }
 
 pub(crate) fn cascade(sections: &[Biquad], x: &[f64]) -> Vec<f64> {
@@ -190,8 +211,8 @@ pub(crate) fn noise_levels(
         Biquad::highpass(f_floor / fs, 1.306_562_964_876_376_7),
     ];
     let gain = noise_gain(&hp);
-    let floor = |x: &[f64]| rms(&cascade(&hp, x)[skip.min(n / 2)..]) / gain.sqrt();
-    let force_noise = floor(force);
+    let floor = |x: &[f64]| robust_sd(&cascade(&hp, x)[skip.min(n / 2)..]) / gain.sqrt();
+    let force_floor = floor(force);
     let acc_floor = floor(azs);
     let raw: Vec<f64> = (0..n)
         .map(|i| azs[i] + (k_s * zdef[i] + force[i]) / m_s)
@@ -199,14 +220,14 @@ pub(crate) fn noise_levels(
     let raw_mean = raw.iter().sum::<f64>() / n as f64;
     let raw_c: Vec<f64> = raw.iter().map(|v| v - raw_mean).collect();
     let raw_rms = rms(&raw_c);
-    // The raw sprung residual is σ_a² + (k_s σ_p/m_s)² + (σ_F/m_s)²: what is left after the
-    // position and force parts is the accelerometer's.
-    let acc_var = raw_rms.powi(2) - (k_s * pos / m_s).powi(2) - (force_noise / m_s).powi(2);
-    let acc = if acc_var > 0.0 {
-        acc_var.sqrt()
-    } else {
-        acc_floor
-    };
+    // In the high band the raw sprung residual is white noise of σ_a² + (k_s σ_p/m_s)² +
+    // (σ_F/m_s)², whatever the road and the damper do. The force's own high band still holds
+    // some of the damper's real response (rough roads at speed reach it), so its floor is an
+    // upper bound, and the residual bounds it too: what the residual leaves after the position
+    // and force parts is the accelerometer's.
+    let room = (floor(&raw).powi(2) - (k_s * pos / m_s).powi(2)).max(0.0);
+    let force_noise = force_floor.min(m_s * room.sqrt());
+    let acc = (room - (force_noise / m_s).powi(2)).max(0.0).sqrt();
     NoiseLevels {
         noise: SensorNoise {
             pos_m: pos,
@@ -318,7 +339,17 @@ mod tests {
     /// A calibration drive integrated here (RK4 at 1 kHz, kept every 5th step): the two-mass
     /// model with a linear damper on a random multisine road, plus white sensor noise.
     fn synthetic_cal(seconds: f64, noise: SensorNoise, seed: u64) -> Vec<DriveSample> {
-        let (ms, mus, ks, kt, c) = (315.0, 37.5, 29_500.0, 210_000.0, 1500.0);
+        synthetic_cal_damping(seconds, noise, seed, &|_| 1500.0)
+    }
+
+    /// [`synthetic_cal`] with the damping `c(t)`, N·s/m.
+    fn synthetic_cal_damping(
+        seconds: f64,
+        noise: SensorNoise,
+        seed: u64,
+        damping: &dyn Fn(f64) -> f64,
+    ) -> Vec<DriveSample> {
+        let (ms, mus, ks, kt) = (315.0, 37.5, 29_500.0, 210_000.0);
         let mut rng = Rng::new(seed);
         let comps: Vec<(f64, f64, f64)> = (1..=600)
             .map(|i| {
@@ -337,7 +368,7 @@ mod tests {
         };
         let rhs = |x: [f64; 4], t: f64| {
             let (zr, _) = road(t);
-            let fd = c * (x[1] - x[3]);
+            let fd = damping(t) * (x[1] - x[3]);
             let def = x[0] - x[2];
             [
                 x[1],
@@ -356,7 +387,7 @@ mod tests {
             if k % 5 == 0 {
                 let (zr, _) = road(t);
                 let def = x[0] - x[2];
-                let fd = c * (x[1] - x[3]);
+                let fd = damping(t) * (x[1] - x[3]);
                 let mut g = || nrng.gaussian();
                 let m = Measurement {
                     t_s: t,
@@ -415,6 +446,28 @@ mod tests {
         within("force noise", id.noise.force_n, 2.0, 0.2);
         assert!(id.sprung_fit.r_squared > 0.99, "{:?}", id.sprung_fit);
         assert!(id.acc_noise_floor_mps2 >= 0.9 * id.noise.acc_mps2, "{id:?}");
+    }
+
+    #[test]
+    fn switched_damping_does_not_read_as_sensor_noise() {
+        // A semi-active damper switching 600 ↔ 3000 N·s/m every 0.25 s steps the force by up
+        // to a few hundred newtons: each step is a burst of real signal in the band the force's
+        // noise is read in. The root mean square there read the force's 2 N as 6.7 N (and left
+        // nothing of the residual to the accelerometers); the median reads 2.8 N. The bursts
+        // cover about a tenth of the samples here, enough to move a median a little.
+        let switched = |t: f64| {
+            if ((t / 0.25) as u64).is_multiple_of(2) {
+                600.0
+            } else {
+                3000.0
+            }
+        };
+        let data = synthetic_cal_damping(60.0, SensorNoise::REALISTIC, 5, &switched);
+        let id = identify_quarter_car(&data, 200.0).unwrap();
+        let n = &id.noise;
+        assert!(n.force_n > 1.8 && n.force_n < 3.0, "{n:?}");
+        assert!((n.acc_mps2 / 0.02 - 1.0).abs() < 0.3, "{n:?}");
+        assert!((n.pos_m / 1e-4 - 1.0).abs() < 0.1, "{n:?}");
     }
 
     #[test]
