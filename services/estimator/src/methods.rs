@@ -328,11 +328,12 @@ impl ClassifierDesign {
                     SpatialMode::SlopeEnergy
                 };
                 let design = match observer {
-                    Some(ObserverDesign::Kalman(k)) => {
-                        SpatialDesign::with_observer_pass(&s, fs, &|lo, hi, v| {
-                            k.road_power_share(lo, hi, v)
-                        })?
-                    }
+                    Some(ObserverDesign::Kalman(k)) => SpatialDesign::with_observer_pass(
+                        &s,
+                        fs,
+                        &|lo, hi, v| k.road_power_share(lo, hi, v),
+                        &|f, v| k.noise_psd(f, v),
+                    )?,
                     _ => SpatialDesign::new(&s, fs)?,
                 };
                 Ok(ClassifierDesign::Spatial(Arc::new(design)))

@@ -51,13 +51,22 @@
 //! The distance grid (spacing `grid_spacing_m`, Catmull–Rom interpolation of the samples) is
 //! speed-independent, so are the filters. What depends on speed is which octaves the samples
 //! support: an octave's top must stay below `max_cycles_per_sample` × (samples per metre)
-//! (= fs/v), its bottom's temporal frequency n_lo·v above `min_temporal_hz` and above
-//! `min_temporal_body_ratio` × the car's body-mode frequency (where the road estimate is
-//! trustworthy: far below the body mode it loses power). All octaves run all the time; each
-//! block records which were supported. The interpolation onto the grid passes less of an
-//! octave's power the nearer its top is to the samples' Nyquist frequency; that share is
-//! computed once per octave from the Catmull–Rom kernel's Fourier transform and divided out of
-//! each block's energy at the block's speed.
+//! (= fs/v), its bottom's temporal frequency n_lo·v above `min_temporal_hz` (and above
+//! `min_temporal_body_ratio` × the car's body-mode frequency, 0 by default). All octaves run
+//! all the time; each block records which were supported. The interpolation onto the grid
+//! passes less of an octave's power the nearer its top is to the samples' Nyquist frequency;
+//! that share is computed once per octave from the Catmull–Rom kernel's Fourier transform and
+//! divided out of each block's energy at the block's speed.
+//!
+//! With the road observer's design ([`SpatialDesign::with_observer_pass`]) two more things are
+//! known per octave and speed: the share of the road's power the observer passes, and the
+//! energy the sensors' noise puts into the octave. Both are divided out or taken off each
+//! block; an octave the observer passes less than `min_observer_share` of, or whose noise
+//! exceeds `max_noise_ratio` × the energy the current level gives it, does not count in that
+//! block. That is what decides how far below the body mode a car's octaves are read: for a
+//! full-size car with its accelerometers the noise stays two classes below a class-A road down
+//! to 0.2 Hz, for the 1:5 rig car (the same sensors on a fifth of the road) it swamps class A
+//! and B below the body mode.
 //!
 //! # Change detection
 //! Among the blocks since the current segment's start (at most `history_m` of them), a
@@ -153,22 +162,36 @@ pub struct SpatialClassifierSettings {
     /// 200 Hz lost the top octave above 90 km/h; the realworld_suite example measured +1.4
     /// points on highway drives and +1.7 at highway class centres with 0.375.
     pub max_cycles_per_sample: f64,
-    /// Lowest temporal frequency of an octave's lower edge n_lo · v, Hz (default 0.5). The
+    /// Lowest temporal frequency of an octave's lower edge n_lo · v, Hz (default 0.3). The
     /// bound in use is the larger of this and `min_temporal_body_ratio` × the car's body mode.
+    /// With the observer's pass and noise known per octave (`min_observer_share`,
+    /// `max_noise_ratio`) this is only a floor for what a quarter-car model of a moving car
+    /// does not hold far below its body mode (the body's pitch and the road's grade reach the
+    /// accelerometers there): 0.2 and 0.3 measured the same on the realworld_suite example
+    /// (docs/results.md), 0.5 about a point less on urban drives.
     pub min_temporal_hz: f64,
     /// Lowest temporal frequency of an octave's lower edge as a fraction of the car's body-mode
-    /// frequency (default 0.8; 1.1 Hz for the full-size presets, 2.9 Hz for the 1:5 rig car).
-    /// Below the body mode the road estimate loses power (the body follows the road and the
-    /// observer has little to go on), which reads as a flatter spectrum and, extrapolated to
-    /// n0, a level too low: on the 1:5 rig car (body mode 3.6 Hz) a fixed 0.5 Hz gave w 0.2–0.4
-    /// too low on w = 2 roads. Dynamic similarity says the bound scales with the car, not in
-    /// hertz. The realworld_suite example (self-calibrated cars, docs/results.md) measured the
-    /// rig car's exact % on in-class roads 79 / 82 / 86 / 87 / 89 at 0.35 / 0.45 / 0.6 / 0.8 /
-    /// 1.0 (urban 78 → 86 at 0.8); the full-size cars move within −0.8 … +0.7 points over that
-    /// range (measured with the band's top at 2; at 0.8 their lowest octave, 1/16–1/8 cycles/m,
-    /// was used above 65 km/h, the next above 32 km/h; with the top at 2.5 the octaves' lower
-    /// edges are 1/16, 0.078, 0.156, …, used above about 65, 50 and 25 km/h).
+    /// frequency (default 0: no such bound). Before the observer's pass and noise were known
+    /// per octave this was 0.8: below the body mode the estimate of a car with noisy sensors
+    /// loses power and carries the noise, which on the 1:5 rig car read w 0.2–0.4 too low. With
+    /// the pass divided out, the noise taken off and both tested per octave, the bound cost the
+    /// full-size cars 1–2 points on in-class and urban drives (they read 1.2–0.5 Hz octaves
+    /// cleanly) and the rig car nothing; docs/results.md has the figures.
     pub min_temporal_body_ratio: f64,
+    /// Largest ratio of the sensors' noise energy in an octave to the road's for the octave
+    /// still to count in a block (default 0.5; 0 = no such test). The noise's energy in each
+    /// octave over speed comes from the observer (`SpatialDesign::with_observer_pass`) and is
+    /// subtracted from every block; this compares it with the energy the current segment's
+    /// level and waviness give the octave (a class-A road's before the first segment). A block
+    /// whose octaves all fail keeps its cleanest one, so a road that gets rougher is still seen.
+    /// The realworld_suite example measured 0.25, 0.5 and 1 within 0.1 point of each other and
+    /// no test 0.8 points less on its `anything` drives.
+    pub max_noise_ratio: f64,
+    /// Smallest share of an octave's road power the observer must pass for the octave to count
+    /// (default 0.5; `SpatialDesign::with_observer_pass`). Below it the estimate in that
+    /// octave is mostly the observer's prior, and dividing the share out amplifies what is
+    /// left of the road and the noise alike.
+    pub min_observer_share: f64,
     /// Body-mode frequency of the car, Hz (0 = unknown: only `min_temporal_hz` applies). Taken
     /// from the vehicle file, so not read from settings files.
     #[serde(skip)]
@@ -288,8 +311,10 @@ impl Default for SpatialClassifierSettings {
             grid_spacing_m: 0.05,
             band_cycles_per_m: (1.0 / 16.0, 2.5),
             max_cycles_per_sample: 0.375,
-            min_temporal_hz: 0.5,
-            min_temporal_body_ratio: 0.8,
+            min_temporal_hz: 0.3,
+            min_temporal_body_ratio: 0.0,
+            max_noise_ratio: 0.5,
+            min_observer_share: 0.5,
             body_mode_hz: 0.0,
             block_m: 1.0,
             max_average_m: 75.0,
@@ -363,6 +388,20 @@ impl SpatialClassifierSettings {
             0.0,
             10.0,
             "0 .. 10 (fraction of the body-mode frequency)",
+        )?;
+        check_range(
+            "max_noise_ratio",
+            self.max_noise_ratio,
+            0.0,
+            100.0,
+            "0 .. 100 (noise over road energy; 0 = no test)",
+        )?;
+        check_range(
+            "min_observer_share",
+            self.min_observer_share,
+            0.0,
+            1.0,
+            "0 .. 1 (share of the road's power)",
         )?;
         check_range("body_mode_hz", self.body_mode_hz, 0.0, 1e3, "0 .. 1000 Hz")?;
         check_range(
@@ -620,6 +659,15 @@ fn w_index(w: f64) -> usize {
     (((w - W_MIN) / W_STEP).round().max(0.0) as usize).min(N_W - 1)
 }
 
+/// Power gains at `n` cycles/m of an octave's statistic on a grid of spacing `dx`: the slope
+/// (the grid's first difference, |D|²) and the octave's filter sections (|H|²).
+fn slope_filter_power(sections: &[Biquad; 3], n: f64, dx: f64) -> (f64, f64) {
+    let theta = std::f64::consts::TAU * n * dx;
+    let d2 = (2.0 * (std::f64::consts::PI * n * dx).sin() / dx).powi(2);
+    let h2: f64 = sections.iter().map(|s| s.power(theta)).product();
+    (d2, h2)
+}
+
 /// One octave of the bank: coefficients and what follows from them (config, not state).
 #[derive(Debug, Clone, PartialEq)]
 struct Octave {
@@ -659,9 +707,7 @@ impl Octave {
         for i in 0..=steps {
             let ln_n = la + hstep * i as f64;
             let n = ln_n.exp();
-            let theta = std::f64::consts::TAU * n * dx;
-            let d2 = (2.0 * (std::f64::consts::PI * n * dx).sin() / dx).powi(2);
-            let h2: f64 = sections.iter().map(|s| s.power(theta)).product();
+            let (d2, h2) = slope_filter_power(&sections, n, dx);
             let simpson = if i == 0 || i == steps {
                 1.0
             } else if i % 2 == 1 {
@@ -746,8 +792,6 @@ fn overlap_factor(octaves: &[Octave], dx: f64) -> f64 {
     let mut g = [0.0; MAX_OCT];
     for i in 0..=steps {
         let n = (la + hstep * i as f64).exp();
-        let theta = std::f64::consts::TAU * n * dx;
-        let d2 = (2.0 * (std::f64::consts::PI * n * dx).sin() / dx).powi(2);
         let simpson = if i == 0 || i == steps {
             1.0
         } else if i % 2 == 1 {
@@ -756,7 +800,7 @@ fn overlap_factor(octaves: &[Octave], dx: f64) -> f64 {
             2.0
         };
         for (gb, o) in g.iter_mut().zip(octaves) {
-            let h2: f64 = o.sections.iter().map(|s| s.power(theta)).product();
+            let (d2, h2) = slope_filter_power(&o.sections, n, dx);
             *gb = (N0_CYCLES_PER_M / n).powi(2) * d2 * h2;
         }
         for bi in 0..m {
@@ -1280,16 +1324,23 @@ struct ObserverPass {
     speeds: LogGrid,
     /// Per speed point, per octave.
     share: Vec<[f64; MAX_OCT]>,
+    /// Per speed point, per octave: the mean square the sensors' noise puts into the octave's
+    /// statistic, divided by the share as a block's energy is (block-energy units).
+    noise: Vec<[f64; MAX_OCT]>,
 }
 
 impl ObserverPass {
-    /// Octave `o`'s share at speed `v` (linear in log speed between the table's points, the
-    /// end points beyond them).
-    fn at(&self, o: usize, v: f64) -> f64 {
+    /// Every octave's (share, noise energy) at speed `v`: linear in log speed between the
+    /// table's points, the end points beyond them. One speed lookup (a logarithm) for all.
+    fn at(&self, v: f64) -> [(f64, f64); MAX_OCT] {
         let (i, f) = self.speeds.locate(v);
-        self.share[i][o] * (1.0 - f) + self.share[i + 1][o] * f
+        let blend = |t: &[[f64; MAX_OCT]], o: usize| t[i][o] * (1.0 - f) + t[i + 1][o] * f;
+        std::array::from_fn(|o| (blend(&self.share, o), blend(&self.noise, o)))
     }
 }
+
+/// Points in log n of the noise energy's integral over the band (shared by the octaves).
+const NOISE_POINTS: usize = 48;
 
 /// The spatial roughness classifier of one corner (implements [`RoughnessClassifier`]): a
 /// shared [`SpatialDesign`] and this corner's state.
@@ -1360,6 +1411,53 @@ pub struct SpatialClassifier {
     t_prev: Option<f64>,
 }
 
+/// Per speed of `speeds` and octave of `design`: the mean square the estimate's noise (one-sided
+/// temporal density `noise_psd(f, v)`) puts into the octave's statistic, ∫ v S(n v) |K|² |D H|² dn
+/// over the ISO band (K the interpolation onto the grid), divided by the octave's `share` and
+/// interpolation pass at that speed as a block's energy is. The noise is flatter than a road,
+/// so the interpolation takes more of it than of the road near an octave's top: dividing by
+/// the road's pass alone would over-state it at speed.
+fn noise_table(
+    design: &SpatialDesign,
+    speeds: &LogGrid,
+    share: &[[f64; MAX_OCT]],
+    noise_psd: &dyn Fn(f64, f64) -> f64,
+) -> Vec<[f64; MAX_OCT]> {
+    let (a, b) = DEFAULT_BAND_CYCLES_PER_M;
+    let step = (b / a).ln() / NOISE_POINTS as f64;
+    let interp_power = catmull_rom_power_table();
+    let fs = design.fs;
+    (0..speeds.len())
+        .map(|i| {
+            let v = speeds.point(i);
+            let mut energy = [0.0; MAX_OCT];
+            for j in 0..NOISE_POINTS {
+                let n = a * (step * (j as f64 + 0.5)).exp();
+                // Spatial density v·S(n v), times dn = n d(ln n).
+                let density = v
+                    * noise_psd(n * v, v)
+                    * interpolated_power(&interp_power, n * v / fs)
+                    * n
+                    * step;
+                if !(density.is_finite() && density > 0.0) {
+                    continue;
+                }
+                for (o, e) in energy.iter_mut().enumerate().take(design.n_oct) {
+                    let (d2, h2) = slope_filter_power(&design.octaves[o].sections, n, design.dx);
+                    *e += density * d2 * h2;
+                }
+            }
+            std::array::from_fn(|o| {
+                if o < design.n_oct {
+                    energy[o] / share[i][o] / design.octaves[o].interp_pass_at(v, fs)
+                } else {
+                    0.0
+                }
+            })
+        })
+        .collect()
+}
+
 impl SpatialDesign {
     /// [`SpatialDesign::new`] for a road estimate that passes `share(lo, hi, v)` of a w = 2
     /// road's power between `lo` and `hi` cycles/m at speed `v` (e.g.
@@ -1367,17 +1465,23 @@ impl SpatialDesign {
     /// of each block's energies at its speed, as the interpolation's loss is. Shares outside
     /// [0.3, 1.5] are taken as the bound (an octave the observer loses that badly is not one to
     /// read anyway).
+    ///
+    /// `noise_psd(f, v)` is the one-sided temporal density, m²/Hz, of the estimate's error
+    /// from the sensors' noise at `f` Hz and speed `v` (e.g. `KalmanDesign::noise_psd`): each
+    /// octave's noise energy over speed is tabulated from it, subtracted from the blocks'
+    /// energies and compared with the road's (`max_noise_ratio`).
     pub fn with_observer_pass(
         settings: &SpatialClassifierSettings,
         sample_rate_hz: f64,
         share: &dyn Fn(f64, f64, f64) -> f64,
+        noise_psd: &dyn Fn(f64, f64) -> f64,
     ) -> Result<Self> {
         let mut design = SpatialDesign::new(settings, sample_rate_hz)?;
         let (v0, v1) = OBSERVER_PASS_V;
         let speeds = LogGrid::new(v0, v1, OBSERVER_PASS_POINTS);
         let octaves = &design.octaves;
         let n_oct = design.n_oct;
-        let table = (0..speeds.len())
+        let table: Vec<[f64; MAX_OCT]> = (0..speeds.len())
             .map(|i| {
                 let v = speeds.point(i);
                 std::array::from_fn(|o| {
@@ -1393,17 +1497,21 @@ impl SpatialDesign {
                 })
             })
             .collect();
+        let noise = noise_table(&design, &speeds, &table, noise_psd);
         design.observer_pass = Some(ObserverPass {
             speeds,
             share: table,
+            noise,
         });
         Ok(design)
     }
 
-    /// Octave `o`'s share of the road power the observer passes at speed `v` (1 without a
-    /// table).
-    fn observer_pass_at(&self, o: usize, v: f64) -> f64 {
-        self.observer_pass.as_ref().map_or(1.0, |p| p.at(o, v))
+    /// Per octave at speed `v`: the share of the road power the observer passes (1 without a
+    /// table) and the noise energy in block-energy units (0 without one).
+    fn observer_at(&self, v: f64) -> [(f64, f64); MAX_OCT] {
+        self.observer_pass
+            .as_ref()
+            .map_or([(1.0, 0.0); MAX_OCT], |p| p.at(v))
     }
 
     /// Designs the classifier for samples at `sample_rate_hz`.
@@ -1629,6 +1737,21 @@ impl SpatialClassifier {
             w_of(self.segments[0].wi)
         } else {
             0.0
+        }
+    }
+
+    /// The level and waviness index an octave's noise is compared with: the current segment's,
+    /// or before there is one a class-A road's (the smoothest class's geometric mean at this
+    /// road scale, w = 2).
+    fn noise_reference(&self) -> (f64, usize) {
+        let seg = &self.segments[0];
+        if seg.gd > 0.0 {
+            (seg.gd, seg.wi)
+        } else {
+            (
+                IsoClass::A.gd_geometric_mean_m3() * self.design.settings.road_scale,
+                w2_index(),
+            )
         }
     }
 
@@ -2439,13 +2562,23 @@ impl SpatialClassifier {
         // goes (0.88 of a sinusoid's power at 0.25 cycles/sample, 0.63 at 0.36): divided out,
         // so the fitted slope does not depend on speed.
         let v_mid = 0.5 * (v_min + v_max);
+        let (road_gd, road_wi) = self.noise_reference();
+        let max_noise = self.design.settings.max_noise_ratio;
+        // (noise share, octave) of the cleanest octave the noise test left out.
+        let mut cleanest_left_out: Option<(f64, usize)> = None;
+        let observer = self.design.observer_at(v_mid);
         for o in 0..self.design.n_oct {
             let oct = &self.design.octaves[o];
-            let e = sums[o]
-                / count.max(1) as f64
-                / oct.interp_pass_at(v_mid, self.design.fs)
-                / self.design.observer_pass_at(o, v_mid);
+            let (share, noise) = observer[o];
+            let measured =
+                sums[o] / count.max(1) as f64 / oct.interp_pass_at(v_mid, self.design.fs) / share;
+            // The sensors' noise adds its own energy: taken off, never below a tenth of what
+            // was measured.
+            let e = (measured - noise).max(0.1 * measured);
+            // An octave the observer hardly passes is its prior's, not the road's.
+            let unobserved = share < self.design.settings.min_observer_share;
             if bad
+                || unobserved
                 || !oct.supported(v_min, v_max, self.design.fs, &self.design.settings)
                 || !e.is_finite()
             {
@@ -2454,9 +2587,24 @@ impl SpatialClassifier {
                 continue;
             }
             b.e[o] = e;
-            if x_start >= self.valid_from_x[o] {
-                b.mask |= 1 << o;
+            if x_start < self.valid_from_x[o] {
+                continue;
             }
+            // An octave the noise would swamp at the road's level is left out.
+            let noise_share = noise * oct.inv_gain[road_wi] / road_gd;
+            if max_noise > 0.0 && noise_share > max_noise {
+                if cleanest_left_out.is_none_or(|(share, _)| noise_share < share) {
+                    cleanest_left_out = Some((noise_share, o));
+                }
+                continue;
+            }
+            b.mask |= 1 << o;
+        }
+        // Never all of them: a block with no octave could not show the road getting rougher.
+        if b.mask == 0
+            && let Some((_, o)) = cleanest_left_out
+        {
+            b.mask |= 1 << o;
         }
         if bad {
             self.queue_screen(Screen::Gap);
@@ -3138,6 +3286,154 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The rig car (the team's sensors on a fifth of the road: noise-limited) with the
+    /// realistic noise, and its observer's design.
+    fn noisy_rig_car() -> (
+        crate::vehicle::VehicleConfig,
+        Arc<crate::observe::KalmanDesign>,
+    ) {
+        let mut car = crate::vehicle::VehicleConfig::preset("inove").unwrap();
+        car.noise = crate::vehicle::SensorNoise::REALISTIC;
+        let settings = crate::observe::KalmanSettings {
+            mass_adaptation: crate::observe::MassAdaptSettings {
+                enabled: false,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let design = crate::observe::KalmanDesign::new(&car, &settings).unwrap();
+        (car, Arc::new(design))
+    }
+
+    /// The observer's estimates of a drive of `car` over `spec`'s road with the realistic noise.
+    fn observed(
+        car: &crate::vehicle::VehicleConfig,
+        design: &Arc<crate::observe::KalmanDesign>,
+        spec: &crate::sim::ScenarioSpec,
+    ) -> Vec<ClassifierInput> {
+        use crate::pipeline::RoadObserver;
+        let opts = crate::sim::quarter_car::SimulationOptions {
+            noise: crate::vehicle::SensorNoise::REALISTIC,
+            noise_seed: 9,
+            ..Default::default()
+        };
+        let drive = crate::sim::quarter_car::simulate(spec, &car.quarter_car, &opts, None).unwrap();
+        let mut obs = crate::observe::KalmanObserver::from_design(Arc::clone(design));
+        let mut out = Vec::new();
+        let mut k = 0;
+        let mut push = |o: RoadOutput, out: &mut Vec<ClassifierInput>| {
+            let m = &drive.samples[k].m;
+            out.push(ClassifierInput {
+                t_s: m.t_s,
+                v_mps: m.v_mps,
+                road: o,
+            });
+            k += 1;
+        };
+        for s in &drive.samples {
+            if let Some(o) = obs.step(&s.m) {
+                push(o, &mut out);
+            }
+        }
+        obs.finish(&mut |o| push(o, &mut out));
+        out
+    }
+
+    #[test]
+    fn the_noise_table_is_what_the_sensors_noise_puts_into_each_octave() {
+        // A flat road driven by the noise-limited rig car: the block energies (nothing taken
+        // off) are the noise's alone, and per octave what the design's table says.
+        let (car, kalman) = noisy_rig_car();
+        let mut spec = crate::sim::scenario::build_scenario("sine", &car, 1).unwrap();
+        spec.duration_s = 300.0;
+        spec.road.temporal = Some(crate::sim::TemporalRoadSpec::Sine {
+            freq_hz: 1.0,
+            amp_m: 0.0,
+        });
+        let inputs = observed(&car, &kalman, &spec);
+        let settings = SpatialClassifierSettings {
+            min_observer_share: 0.0,
+            max_noise_ratio: 0.0,
+            ..SpatialClassifierSettings::default()
+        };
+        let share = |lo: f64, hi: f64, v: f64| kalman.road_power_share(lo, hi, v);
+        let bare = Arc::new(
+            SpatialDesign::with_observer_pass(&settings, 200.0, &share, &|_, _| 0.0).unwrap(),
+        );
+        let with_noise = SpatialDesign::with_observer_pass(&settings, 200.0, &share, &|f, v| {
+            kalman.noise_psd(f, v)
+        })
+        .unwrap();
+        let mut cls = SpatialClassifier::from_design(Arc::clone(&bare));
+        // Every block of the drive, as each enters the ring.
+        let mut blocks = Vec::new();
+        let mut seen = 0;
+        for input in &inputs {
+            cls.step(input);
+            let new = cls.n_blocks - seen;
+            blocks.extend((cls.blocks_len - new..cls.blocks_len).map(|i| *cls.block(i)));
+            seen = cls.n_blocks;
+        }
+        let v = inputs[inputs.len() / 2].v_mps;
+        let mut checked = 0;
+        for o in 0..bare.n_oct {
+            let (mut sum, mut count) = (0.0, 0);
+            for b in &blocks {
+                if b.mask & (1 << o) != 0 {
+                    sum += b.e[o];
+                    count += 1;
+                }
+            }
+            if count < 1000 {
+                continue;
+            }
+            let measured = sum / count as f64;
+            let table = with_noise.observer_at(v)[o].1;
+            assert!(
+                (measured / table - 1.0).abs() < 0.15,
+                "octave {o} at {v} m/s: blocks {measured:.3e}, table {table:.3e} ({count} blocks)"
+            );
+            checked += 1;
+        }
+        assert!(checked >= 3, "{checked} octaves checked");
+    }
+
+    #[test]
+    fn octaves_the_noise_swamps_or_the_observer_loses_are_left_out_but_never_all() {
+        // Class C at 10 m/s. A made-up observer: it loses the octaves below 0.2 cycles/m
+        // (share 0.2) and its noise is a flat density of `level` m²/Hz.
+        let road = Harmonics::new(IsoClass::C.gd_geometric_mean_m3(), 400.0, 21);
+        let share = |lo: f64, _hi: f64, _v: f64| if lo < 0.2 { 0.2 } else { 1.0 };
+        let masks = |level: f64| -> (Vec<u8>, usize) {
+            let settings = SpatialClassifierSettings::default();
+            let design =
+                SpatialDesign::with_observer_pass(&settings, 200.0, &share, &|_, _| level).unwrap();
+            let mut cls = SpatialClassifier::from_design(Arc::new(design));
+            let out = run(&mut cls, &|x| road.at(x), &|_| 10.0, 60.0, 200.0);
+            let decided = out.iter().filter(|(_, r)| r.class.is_some()).count();
+            (
+                (0..cls.blocks_len).map(|i| cls.block(i).mask).collect(),
+                decided,
+            )
+        };
+        let plain = SpatialDesign::new(&SpatialClassifierSettings::default(), 200.0).unwrap();
+        let lost: u8 = (0..plain.n_oct)
+            .filter(|&o| plain.octaves[o].lo < 0.2)
+            .map(|o| 1u8 << o)
+            .sum();
+        assert!(lost != 0);
+        // No noise: every octave the observer passes counts, none it loses.
+        let (clean, decided) = masks(0.0);
+        assert!(clean.iter().all(|m| m & lost == 0), "{clean:?}");
+        assert!(clean.iter().filter(|m| m.count_ones() >= 3).count() > clean.len() / 2);
+        assert!(decided > 10_000);
+        // Noise well above the road in every octave: each block keeps its cleanest octave, so
+        // the road is still classified.
+        let (swamped, decided) = masks(1.0);
+        assert!(swamped.iter().all(|m| m.count_ones() == 1), "{swamped:?}");
+        assert!(decided > 10_000, "{decided} samples decided");
     }
 
     #[test]

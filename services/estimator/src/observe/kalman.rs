@@ -885,6 +885,16 @@ impl MassCell {
     }
 }
 
+/// The sensor noise the filter is designed for: the vehicle's, raised to the settings' floor.
+fn assumed_noise(vehicle: &VehicleConfig, settings: &KalmanSettings) -> SensorNoise {
+    let floor = settings.noise_floor;
+    SensorNoise {
+        pos_m: vehicle.noise.pos_m.max(floor.pos_m),
+        acc_mps2: vehicle.noise.acc_mps2.max(floor.acc_mps2),
+        force_n: vehicle.noise.force_n.max(floor.force_n),
+    }
+}
+
 impl KalmanDesign {
     /// Designs the observer for `vehicle` (its quarter-car parameters, sensor noise, sample rate
     /// and road scale): solves the Riccati equation on the speed grid.
@@ -903,12 +913,7 @@ impl KalmanDesign {
         vehicle.validate()?;
         settings.validate()?;
         let dt = 1.0 / vehicle.sample_rate_hz;
-        let floor = settings.noise_floor;
-        let noise = SensorNoise {
-            pos_m: vehicle.noise.pos_m.max(floor.pos_m),
-            acc_mps2: vehicle.noise.acc_mps2.max(floor.acc_mps2),
-            force_n: vehicle.noise.force_n.max(floor.force_n),
-        };
+        let noise = assumed_noise(vehicle, settings);
         // A road scaled by s in height and length has Gd'(n0) = s·Gd(n0) at the same n0 (w = 2).
         let road = RoadPrior::from_settings(settings, vehicle.road_scale);
         let lag = (settings.smoother_lag_s * vehicle.sample_rate_hz).round() as usize;
@@ -1075,6 +1080,64 @@ impl KalmanDesign {
         }
     }
 
+    /// One-sided temporal power spectral density, m²/Hz, of the road estimate's error that the
+    /// sensors' noise causes at `f_hz` and speed `v_mps`: the noise the filter is designed for
+    /// (white, each channel's standard deviation per sample) through the same filter and
+    /// smoother transfer as [`KalmanDesign::road_power_share`]. The damper force's noise enters
+    /// as the car's response to it, which the filter takes for the car's own motion: the error
+    /// is −E G_F δF (G_F the car's force-to-sensor response). Interpolated between the grid
+    /// speeds around `v_mps` as the gains are; 0 at or above the Nyquist frequency or where the
+    /// transfer cannot be solved.
+    pub fn noise_psd(&self, f_hz: f64, v_mps: f64) -> f64 {
+        let fs = self.sample_rate_hz;
+        if !(f_hz > 0.0 && f_hz < 0.5 * fs) {
+            return 0.0;
+        }
+        let noise = assumed_noise(&self.vehicle, &self.settings);
+        // White noise of variance σ² per sample: one-sided density 2σ²/fs.
+        let density = |sd: f64| 2.0 * sd * sd / fs;
+        let unit = |c: usize| {
+            SVector::<Complex, N_MEAS>::from_fn(|r, _| {
+                Complex::new(f64::from(u8::from(r == c)), 0.0)
+            })
+        };
+        let sensors = [unit(0), unit(1), unit(2)];
+        // Without the car's force response (a singular car) the force's part is left out.
+        let force = self.force_to_sensors(f_hz);
+        let force_sd = if force.is_some() { noise.force_n } else { 0.0 };
+        let force = force.unwrap_or_default();
+        let sds = [noise.acc_mps2, noise.acc_mps2, noise.pos_m, force_sd];
+        let (i, w) = self.locate(v_mps);
+        let at = |gi: usize| -> f64 {
+            let powers =
+                self.estimate_powers(gi, f_hz, [&sensors[0], &sensors[1], &sensors[2], &force]);
+            powers
+                .iter()
+                .zip(sds)
+                .map(|(p, sd)| p.unwrap_or(0.0) * density(sd))
+                .sum()
+        };
+        let psd = at(i) * (1.0 - w) + at(i + 1) * w;
+        if psd.is_finite() { psd.max(0.0) } else { 0.0 }
+    }
+
+    /// The three sensors' response to a unit damper force at `f_hz`: the car's states driven
+    /// through the force's input column, seen through H, plus the direct part D. `None` where
+    /// the car's matrix is singular.
+    fn force_to_sensors(&self, f_hz: f64) -> Option<SVector<Complex, N_MEAS>> {
+        let real = |x: f64| Complex::new(x, 0.0);
+        let omega = std::f64::consts::TAU * f_hz;
+        let (a, b, h, d) = continuous(&self.quarter_car, 0.0, 0.0);
+        let a_car = SMatrix::<Complex, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
+        let b_car = SVector::<Complex, 4>::from_fn(|r, _| real(b[r]));
+        let car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
+            .lu()
+            .solve(&b_car)?;
+        Some(SVector::<Complex, N_MEAS>::from_fn(|r, _| {
+            (0..4).fold(real(d[r]), |acc, c| acc + real(h[(r, c)]) * car[c])
+        }))
+    }
+
     /// The three sensors' response to a unit road height at `f_hz`: the first four states of
     /// the model driven by the road through the tyre (the road states' column of A), seen
     /// through H. `None` where the car's matrix is singular.
@@ -1097,6 +1160,17 @@ impl KalmanDesign {
     /// |E(e^{jωT}) y|² of [`KalmanDesign::road_power_share`]: the road estimate's power for the
     /// sensor signals `y` at `f_hz`, through the filter and smoother of grid speed `gi`.
     fn estimate_power(&self, gi: usize, f_hz: f64, y: &SVector<Complex, N_MEAS>) -> Option<f64> {
+        self.estimate_powers(gi, f_hz, [y])[0]
+    }
+
+    /// [`KalmanDesign::estimate_power`] for several sensor signals at once: the filter's
+    /// system at `f_hz` is factored once for all of them.
+    fn estimate_powers<const N: usize>(
+        &self,
+        gi: usize,
+        f_hz: f64,
+        ys: [&SVector<Complex, N_MEAS>; N],
+    ) -> [Option<f64>; N] {
         let real = |x: f64| Complex::new(x, 0.0);
         let omega = std::f64::consts::TAU * f_hz;
         // The filter: x⁻ₖ₊₁ = Φ(I − K H) x⁻ₖ + Φ K yₖ, νₖ = yₖ − H x⁻ₖ; the estimate of sample
@@ -1107,27 +1181,31 @@ impl KalmanDesign {
         // the table of shares is a few thousand of these at every design.
         let closed = point.phi * (Mat5::identity() - point.k * self.h);
         let phi_k = point.phi * point.k;
-        let drive = SVector::<Complex, N_STATES>::from_fn(|r, _| {
-            (0..N_MEAS).fold(real(0.0), |acc, c| acc + y[c] * phi_k[(r, c)])
-        });
         let system = SMatrix::<Complex, N_STATES, N_STATES>::from_fn(|r, c| {
             let diagonal = if r == c { z } else { real(0.0) };
             diagonal - real(closed[(r, c)])
-        });
-        let predicted = system.lu().solve(&drive)?;
+        })
+        .lu();
         let hc = self.h.map(real);
-        let innovation = y - hc * predicted;
         let len = self.lag + 1;
-        let mut estimate = predicted[ROAD_LO] + predicted[ROAD_HI];
-        let mut advance = real(1.0);
-        for g in &self.smoother[gi * len..(gi + 1) * len] {
-            estimate += (real(g[0]) * innovation[0]
-                + real(g[1]) * innovation[1]
-                + real(g[2]) * innovation[2])
-                * advance;
-            advance *= z;
-        }
-        Some(estimate.norm_sqr())
+        let gains = &self.smoother[gi * len..(gi + 1) * len];
+        ys.map(|y| {
+            let drive = SVector::<Complex, N_STATES>::from_fn(|r, _| {
+                (0..N_MEAS).fold(real(0.0), |acc, c| acc + y[c] * phi_k[(r, c)])
+            });
+            let predicted = system.solve(&drive)?;
+            let innovation = y - hc * predicted;
+            let mut estimate = predicted[ROAD_LO] + predicted[ROAD_HI];
+            let mut advance = real(1.0);
+            for g in gains {
+                estimate += (real(g[0]) * innovation[0]
+                    + real(g[1]) * innovation[1]
+                    + real(g[2]) * innovation[2])
+                    * advance;
+                advance *= z;
+            }
+            Some(estimate.norm_sqr())
+        })
     }
 
     /// Steady-state measurement-update gain K at speed `v_mps` (interpolated as in the
@@ -1549,38 +1627,56 @@ mod tests {
         assert!((xd - x).norm() < 1e-9 * x.norm(), "{xd} vs {x}");
     }
 
+    /// The default settings with the sprung mass held at the calibrated one.
+    fn fixed_mass() -> KalmanSettings {
+        KalmanSettings {
+            mass_adaptation: MassAdaptSettings {
+                enabled: false,
+                ..MassAdaptSettings::default()
+            },
+            ..KalmanSettings::default()
+        }
+    }
+
+    /// The `sine` scenario of `design`'s car with a sine road of `freq_hz` and `amp_m` (0 = a
+    /// flat road), `duration_s` long if given, simulated with `opts`; and the observer's road
+    /// estimate of every sample.
+    fn sine_road_estimates(
+        design: &Arc<KalmanDesign>,
+        freq_hz: f64,
+        amp_m: f64,
+        duration_s: Option<f64>,
+        opts: &crate::sim::quarter_car::SimulationOptions,
+    ) -> (crate::drive::Drive, Vec<f64>) {
+        let car = design.vehicle();
+        let mut spec = crate::sim::scenario::build_scenario("sine", car, 1).unwrap();
+        if let Some(d) = duration_s {
+            spec.duration_s = d;
+        }
+        spec.road.temporal = Some(crate::sim::TemporalRoadSpec::Sine { freq_hz, amp_m });
+        let drive = crate::sim::quarter_car::simulate(&spec, &car.quarter_car, opts, None).unwrap();
+        let mut obs = KalmanObserver::from_design(Arc::clone(design));
+        let mut est = Vec::new();
+        for s in &drive.samples {
+            if let Some(o) = obs.step(&s.m) {
+                est.push(o.z_r_hat_m);
+            }
+        }
+        obs.finish(&mut |o| est.push(o.z_r_hat_m));
+        (drive, est)
+    }
+
     #[test]
     fn the_road_power_share_is_what_the_observer_passes_of_a_sine_road() {
         // Sine roads, noise-free: the estimate's power at the sine's frequency over the road's
         // (a lock-in on both, after the start) is |T(f)|², which a band a thousandth of an
         // octave wide around it gives — also far below the body mode, where it is well under 1.
         let v = sedan();
-        let settings = KalmanSettings {
-            mass_adaptation: MassAdaptSettings {
-                enabled: false,
-                ..MassAdaptSettings::default()
-            },
-            ..KalmanSettings::default()
-        };
-        let design = Arc::new(KalmanDesign::new(&v, &settings).unwrap());
+        let design = Arc::new(KalmanDesign::new(&v, &fixed_mass()).unwrap());
         let opts = crate::sim::quarter_car::SimulationOptions::default();
         let mut shares = Vec::new();
         for f in [0.3, 0.7, 7.0, 20.0] {
-            let mut spec = crate::sim::scenario::build_scenario("sine", &v, 1).unwrap();
-            spec.road.temporal = Some(crate::sim::TemporalRoadSpec::Sine {
-                freq_hz: f,
-                amp_m: 0.01,
-            });
-            let drive =
-                crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None).unwrap();
-            let mut obs = KalmanObserver::from_design(Arc::clone(&design));
-            let mut est = Vec::new();
-            for s in &drive.samples {
-                if let Some(o) = obs.step(&s.m) {
-                    est.push(o.z_r_hat_m);
-                }
-            }
-            obs.finish(&mut |o| est.push(o.z_r_hat_m));
+            let (drive, est) = sine_road_estimates(&design, f, 0.01, None, &opts);
             let lock_in = |x: &dyn Fn(usize) -> f64| -> f64 {
                 let (mut c, mut q) = (0.0, 0.0);
                 for (k, s) in drive.samples.iter().enumerate().skip(2000) {
@@ -1607,6 +1703,44 @@ mod tests {
             for (lo, hi) in [(0.0625, 0.125), (0.25, 0.5), (1.0, 2.0)] {
                 let share = design.road_power_share(lo, hi, speed);
                 assert!((0.8..1.1).contains(&share), "{lo}-{hi} at {speed}: {share}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_noise_density_is_what_the_sensors_noise_puts_into_the_estimate() {
+        // A flat road driven with noisy sensors: the estimate is the noise's alone, and its
+        // band powers (Welch) are what the design's density integrates to.
+        for car in ["sedan", "inove"] {
+            let mut v = VehicleConfig::preset(car).unwrap();
+            v.noise = SensorNoise::REALISTIC;
+            let design = Arc::new(KalmanDesign::new(&v, &fixed_mass()).unwrap());
+            let opts = crate::sim::quarter_car::SimulationOptions {
+                noise: SensorNoise::REALISTIC,
+                noise_seed: 7,
+                ..Default::default()
+            };
+            let (drive, est) = sine_road_estimates(&design, 1.0, 0.0, Some(400.0), &opts);
+            let speed = drive.samples[3000].m.v_mps;
+            let psd = crate::dsp::psd::welch(
+                &est[2000..],
+                v.sample_rate_hz,
+                &crate::dsp::psd::WelchSettings::new(8192),
+            )
+            .unwrap();
+            for (lo, hi) in [(0.3, 0.6), (1.0, 2.0), (4.0, 8.0), (15.0, 30.0)] {
+                let measured = psd.band_power(lo, hi);
+                let points = 64;
+                let predicted: f64 = (0..points)
+                    .map(|j| {
+                        let f = lo * (hi / lo).powf((j as f64 + 0.5) / points as f64);
+                        design.noise_psd(f, speed) * f * (hi / lo).ln() / points as f64
+                    })
+                    .sum();
+                assert!(
+                    (measured / predicted - 1.0).abs() < 0.15,
+                    "{car} {lo}-{hi} Hz: measured {measured:.3e}, predicted {predicted:.3e}"
+                );
             }
         }
     }
