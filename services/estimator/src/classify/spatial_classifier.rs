@@ -168,7 +168,8 @@ pub struct SpatialClassifierSettings {
     /// `max_noise_ratio`) this is only a floor for what a quarter-car model of a moving car
     /// does not hold far below its body mode (the body's pitch and the road's grade reach the
     /// accelerometers there): 0.2 and 0.3 measured the same on the realworld_suite example
-    /// (docs/results.md), 0.5 about a point less on urban drives.
+    /// (docs/results.md); the full-size cars' old bound, 0.8 × the body mode (1.16 Hz), 1.7
+    /// points less on its urban drives.
     pub min_temporal_hz: f64,
     /// Lowest temporal frequency of an octave's lower edge as a fraction of the car's body-mode
     /// frequency (default 0: no such bound). Before the observer's pass and noise were known
