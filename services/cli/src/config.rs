@@ -99,6 +99,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("no_such_knob"), "{err}");
+        for bad in [
+            "classifier.spatial.min_observer_share=2",
+            "classifier.spatial.max_noise_ratio=-1",
+        ] {
+            let err = load_settings(None, &[bad.into()]).unwrap_err().to_string();
+            let field = bad.split(['.', '=']).nth(2).unwrap_or_default();
+            assert!(err.contains(field), "{bad}: {err}");
+        }
         // Several overrides are one change: every bad one is named, cross-field rules hold.
         let err = load_settings(
             None,
