@@ -2594,7 +2594,7 @@ impl SpatialClassifier {
             // An octave the noise would swamp at the road's level is left out.
             let noise_share = noise * oct.inv_gain[road_wi] / road_gd;
             if max_noise > 0.0 && noise_share > max_noise {
-                if cleanest_left_out.is_none_or(|(share, _)| noise_share < share) {
+                if cleanest_left_out.is_none_or(|(cleanest, _)| noise_share < cleanest) {
                     cleanest_left_out = Some((noise_share, o));
                 }
                 continue;

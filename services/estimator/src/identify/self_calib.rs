@@ -415,6 +415,9 @@ pub fn self_calibrate_pooled(
     sample_rate_hz: f64,
     settings: &SelfCalibSettings,
 ) -> Result<SelfCalibration, SelfCalibError> {
+    if let [one] = drives {
+        return self_calibrate(one, sample_rate_hz, settings);
+    }
     let gap = DriveSample {
         m: crate::drive::Measurement {
             t_s: f64::NAN,
@@ -429,9 +432,6 @@ pub fn self_calibrate_pooled(
         z_r_true_m: None,
         class_true: None,
     };
-    if let [one] = drives {
-        return self_calibrate(one, sample_rate_hz, settings);
-    }
     let mut all = Vec::with_capacity(drives.iter().map(|d| d.len() + 1).sum());
     for (i, d) in drives.iter().enumerate() {
         if i > 0 {

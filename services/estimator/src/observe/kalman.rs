@@ -354,6 +354,29 @@ fn continuous(p: &QuarterCarParams, alpha: f64, beta: f64) -> (Mat5, Vec5, Mat35
     (a, b, h, d)
 }
 
+/// The three sensors' response at `f_hz` to a unit input that drives the car's four states
+/// through `column` (row r) and reaches sensor r directly through `direct`: the first four
+/// states' (jω − A)⁻¹ · column seen through H, plus the direct part (A, H of [`continuous`]).
+/// `None` where the car's matrix is singular.
+fn car_to_sensors(
+    f_hz: f64,
+    a: &Mat5,
+    h: &Mat35,
+    column: impl Fn(usize) -> f64,
+    direct: impl Fn(usize) -> f64,
+) -> Option<SVector<Complex, N_MEAS>> {
+    let real = |x: f64| Complex::new(x, 0.0);
+    let omega = std::f64::consts::TAU * f_hz;
+    let a_car = SMatrix::<Complex, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
+    let input = SVector::<Complex, 4>::from_fn(|r, _| real(column(r)));
+    let car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
+        .lu()
+        .solve(&input)?;
+    Some(SVector::<Complex, N_MEAS>::from_fn(|r, _| {
+        (0..4).fold(real(direct(r)), |acc, c| acc + real(h[(r, c)]) * car[c])
+    }))
+}
+
 /// First-order-hold discretisation of ẋ = A x + B F over `dt_s`: (Φ, Γ0, Γ1) with
 /// x_{k+1} = Φ x_k + Γ0 F_k + Γ1 F_{k+1}.
 fn hold_discretisation(a: &Mat5, b: &Vec5, dt_s: f64) -> (Mat5, Vec5, Vec5) {
@@ -1121,40 +1144,20 @@ impl KalmanDesign {
         if psd.is_finite() { psd.max(0.0) } else { 0.0 }
     }
 
-    /// The three sensors' response to a unit damper force at `f_hz`: the car's states driven
-    /// through the force's input column, seen through H, plus the direct part D. `None` where
-    /// the car's matrix is singular.
+    /// The three sensors' response to a unit damper force at `f_hz`: the car driven through
+    /// the force's input column, plus the direct part D. `None` where the car's matrix is
+    /// singular.
     fn force_to_sensors(&self, f_hz: f64) -> Option<SVector<Complex, N_MEAS>> {
-        let real = |x: f64| Complex::new(x, 0.0);
-        let omega = std::f64::consts::TAU * f_hz;
         let (a, b, h, d) = continuous(&self.quarter_car, 0.0, 0.0);
-        let a_car = SMatrix::<Complex, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
-        let b_car = SVector::<Complex, 4>::from_fn(|r, _| real(b[r]));
-        let car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
-            .lu()
-            .solve(&b_car)?;
-        Some(SVector::<Complex, N_MEAS>::from_fn(|r, _| {
-            (0..4).fold(real(d[r]), |acc, c| acc + real(h[(r, c)]) * car[c])
-        }))
+        car_to_sensors(f_hz, &a, &h, |r| b[r], |r| d[r])
     }
 
-    /// The three sensors' response to a unit road height at `f_hz`: the first four states of
-    /// the model driven by the road through the tyre (the road states' column of A), seen
-    /// through H. `None` where the car's matrix is singular.
+    /// The three sensors' response to a unit road height at `f_hz`: the car driven by the road
+    /// through the tyre (the road states' column of A), plus the road's own column of H.
+    /// `None` where the car's matrix is singular.
     fn road_to_sensors(&self, f_hz: f64) -> Option<SVector<Complex, N_MEAS>> {
-        let real = |x: f64| Complex::new(x, 0.0);
-        let omega = std::f64::consts::TAU * f_hz;
         let (a, _, h, _) = continuous(&self.quarter_car, 0.0, 0.0);
-        let a_car = SMatrix::<Complex, 4, 4>::from_fn(|r, c| real(a[(r, c)]));
-        let b_road = SVector::<Complex, 4>::from_fn(|r, _| real(a[(r, ROAD_LO)]));
-        let car = (SMatrix::<Complex, 4, 4>::identity() * Complex::new(0.0, omega) - a_car)
-            .lu()
-            .solve(&b_road)?;
-        Some(SVector::<Complex, N_MEAS>::from_fn(|r, _| {
-            (0..4).fold(real(h[(r, ROAD_LO)]), |acc, c| {
-                acc + real(h[(r, c)]) * car[c]
-            })
-        }))
+        car_to_sensors(f_hz, &a, &h, |r| a[(r, ROAD_LO)], |r| h[(r, ROAD_LO)])
     }
 
     /// |E(e^{jωT}) y|² of [`KalmanDesign::road_power_share`]: the road estimate's power for the
