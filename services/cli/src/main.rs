@@ -379,6 +379,11 @@ struct SelfCalibArgs {
     /// Spacing of the distance grid of the wheel equation, m of full-size road.
     #[arg(long, default_value_t = SelfCalibSettings::default().iv_grid_m)]
     iv_grid_m: f64,
+    /// Half-width, m of full-size road, of the window the wheel fit's error spread is read
+    /// over to weight its rows (0: unweighted; 10 halves the standard errors on stop-and-go
+    /// drives of varying roughness, at a few per cent of bias).
+    #[arg(long, default_value_t = SelfCalibSettings::default().iv_weight_window_m)]
+    iv_weight_window_m: f64,
 }
 
 impl Default for SelfCalibArgs {
@@ -392,6 +397,7 @@ impl Default for SelfCalibArgs {
             iv_first_lag: d.iv_first_lag,
             iv_lags: d.iv_lags,
             iv_grid_m: d.iv_grid_m,
+            iv_weight_window_m: d.iv_weight_window_m,
         }
     }
 }
@@ -408,6 +414,7 @@ impl SelfCalibArgs {
             iv_first_lag: self.iv_first_lag,
             iv_lags: self.iv_lags,
             iv_grid_m: self.iv_grid_m,
+            iv_weight_window_m: self.iv_weight_window_m,
             ..SelfCalibSettings::default()
         }
     }

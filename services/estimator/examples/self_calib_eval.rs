@@ -141,6 +141,9 @@ fn main() {
                     road_scale: truth.road_scale,
                     ..SelfCalibSettings::default()
                 };
+                if let Ok(w) = std::env::var("IVW") {
+                    settings.iv_weight_window_m = w.parse().unwrap_or(0.0);
+                }
                 if let Ok(g) = std::env::var("GRID") {
                     settings.iv_grid_m = g.parse().unwrap_or(0.2);
                 }

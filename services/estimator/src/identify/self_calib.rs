@@ -45,6 +45,14 @@
 //!    1/β and standard errors of 40–950 %, refusing calibration drives whose pooled fit was
 //!    within 15 % of the car.
 //!
+//! 4. **Weighted rows (optional, `iv_weight_window_m`).** The error's spread follows the road's
+//!    roughness, fourfold per ISO class. Weighted, the fit is repeated with each row weighed by
+//!    the inverse mean square of the first fit's residuals within the window around it (the
+//!    rows within 2 Δx left out), so every stretch counts by its information instead of its
+//!    roughness: feasible weighted two-stage least squares. Off by default: it halves the
+//!    standard errors on drives of varying roughness but leans on the smooth stretches, where
+//!    the instruments read m_us and k_t a few per cent low.
+//!
 //! Measured on the project's simulator (`examples/self_calib_eval.rs`, `docs/results.md`):
 //! k_t and m_us within a few % on calibration, random-ISO and highway drives. Known limits:
 //! waviness w ≠ 2 correlates the road increments (bias grows with |w − 2|); a road with no
@@ -101,6 +109,15 @@ pub struct SelfCalibSettings {
     /// Floor on the accelerometer noise the excitation check compares against, m/s²
     /// (default 1e-3, the Kalman observer's floor).
     pub acc_noise_floor_mps2: f64,
+    /// Half-width of the window, m of full-size road, over which the wheel fit's error is
+    /// taken as locally constant when its rows are weighted (default 0: unweighted). The error
+    /// is the road's height increment, whose spread grows fourfold per ISO class: unweighted,
+    /// the roughest stretch of a calibration drive outweighs the rest of it. Weighted (10 m),
+    /// the standard errors of m_us and k_t halve on stop-and-go drives and such drives the
+    /// unweighted fit refuses are identified; but the fit then leans on the smooth stretches,
+    /// where it reads m_us and k_t 3–6 % low on the project's roads, and the robustness
+    /// suite's highway drives lost 0.4 points with it, so it is not the default.
+    pub iv_weight_window_m: f64,
 }
 
 impl Default for SelfCalibSettings {
@@ -115,6 +132,7 @@ impl Default for SelfCalibSettings {
             iv_grid_m: 0.3,
             road_scale: 1.0,
             acc_noise_floor_mps2: 1e-3,
+            iv_weight_window_m: 0.0,
         }
     }
 }
@@ -257,8 +275,15 @@ struct IvMoments {
 }
 
 impl IvMoments {
-    /// The cross-products of the rows `rows` of X (`x`, by column), Z (`z`) and y.
-    fn of(x: &[&[f64]], z: &[&[f64]], y: &[f64], rows: &[usize]) -> IvMoments {
+    /// The cross-products of the rows `rows` of X (`x`, by column), Z (`z`) and y, each row
+    /// weighted by `weight[row]` when given.
+    fn of(
+        x: &[&[f64]],
+        z: &[&[f64]],
+        y: &[f64],
+        weight: Option<&[f64]>,
+        rows: &[usize],
+    ) -> IvMoments {
         let (p, q) = (x.len(), z.len());
         let mut m = IvMoments {
             zz: DMatrix::zeros(q, q),
@@ -268,17 +293,19 @@ impl IvMoments {
         };
         let mut zr = vec![0.0; q];
         for &r in rows {
+            let wr = weight.map_or(1.0, |w| w[r]);
             for (j, zj) in z.iter().enumerate() {
                 zr[j] = zj[r];
             }
             for a in 0..q {
-                for b in a..q {
-                    m.zz[(a, b)] += zr[a] * zr[b];
+                let wz = wr * zr[a];
+                for (b, zb) in zr.iter().enumerate().skip(a) {
+                    m.zz[(a, b)] += wz * zb;
                 }
                 for (c, xc) in x.iter().enumerate() {
-                    m.zx[(a, c)] += zr[a] * xc[r];
+                    m.zx[(a, c)] += wz * xc[r];
                 }
-                m.zy[a] += zr[a] * y[r];
+                m.zy[a] += wz * y[r];
             }
         }
         for a in 0..q {
@@ -338,12 +365,14 @@ struct Jackknife {
 }
 
 impl Jackknife {
-    /// Fits y ≈ X β with instruments Z (Z = X: ordinary least squares) on `rows`, cut into
-    /// `blocks` contiguous blocks; `None` when the full fit is not determined.
+    /// Fits y ≈ X β with instruments Z (Z = X: ordinary least squares) on `rows`, weighted by
+    /// `weight` when given, cut into `blocks` contiguous blocks; `None` when the full fit is
+    /// not determined.
     fn fit(
         x: &[&[f64]],
         z: &[&[f64]],
         y: &[f64],
+        weight: Option<&[f64]>,
         rows: &[usize],
         blocks: usize,
     ) -> Option<Jackknife> {
@@ -356,7 +385,7 @@ impl Jackknife {
                 } else {
                     (b + 1) * chunk
                 };
-                IvMoments::of(x, z, y, &rows[b * chunk..hi])
+                IvMoments::of(x, z, y, weight, &rows[b * chunk..hi])
             })
             .collect();
         let total = IvMoments::sum(&parts)?;
@@ -398,12 +427,50 @@ fn least_squares_jackknife(
     blocks: usize,
 ) -> Option<Jackknife> {
     let rows: Vec<usize> = (skip.min(y.len())..y.len()).collect();
-    Jackknife::fit(cols, cols, y, &rows, blocks)
+    Jackknife::fit(cols, cols, y, None, &rows, blocks)
 }
 
 /// [`Jackknife::std_err`], infinite when there is no jackknife.
 fn std_err_of(jack: &Option<Jackknife>, param: &dyn Fn(&[f64]) -> f64) -> f64 {
     jack.as_ref().map_or(f64::INFINITY, |j| j.std_err(param))
+}
+
+/// Per sample, the inverse of the mean square of `residual` over the rows `rows` within
+/// `half_m` of its distance, leaving out those within `gap_m` (the current row's own error
+/// overlaps theirs, so a weight read from them would lean on it). Rows whose window holds too
+/// few others get the drive's mean square; a window of exact zeros gets a thousandth of it.
+fn local_inverse_spread(
+    residual: &[f64],
+    dist: &[f64],
+    rows: &[usize],
+    half_m: f64,
+    gap_m: f64,
+) -> Vec<f64> {
+    let d: Vec<f64> = rows.iter().map(|&r| dist[r]).collect();
+    let mut prefix = Vec::with_capacity(rows.len() + 1);
+    prefix.push(0.0);
+    for &r in rows {
+        prefix.push(prefix.last().copied().unwrap_or(0.0) + residual[r] * residual[r]);
+    }
+    let total = prefix.last().copied().unwrap_or(0.0);
+    let overall = total / rows.len().max(1) as f64;
+    let floor = 1e-3 * overall;
+    let mut weight = vec![0.0; residual.len()];
+    let below = |x: f64| d.partition_point(|&v| v < x);
+    let at_most = |x: f64| d.partition_point(|&v| v <= x);
+    for (i, &r) in rows.iter().enumerate() {
+        let (lo, hi) = (below(d[i] - half_m), at_most(d[i] + half_m));
+        let (glo, ghi) = (below(d[i] - gap_m), at_most(d[i] + gap_m));
+        let count = (hi - lo) - (ghi - glo);
+        let sum = (prefix[hi] - prefix[lo]) - (prefix[ghi] - prefix[glo]);
+        let mean_square = if count >= 20 {
+            sum / count as f64
+        } else {
+            overall
+        };
+        weight[r] = 1.0 / mean_square.max(floor).max(f64::MIN_POSITIVE);
+    }
+    weight
 }
 
 /// [`self_calibrate`] on several drives of the same car at `sample_rate_hz`, pooled: every fit
@@ -481,6 +548,13 @@ pub fn self_calibrate(
     )?;
     check_range("iv_lags", settings.iv_lags as f64, 1.0, 50.0, "1 .. 50")?;
     check_range("iv_grid_m", settings.iv_grid_m, 0.01, 5.0, "0.01 .. 5 m")?;
+    check_range(
+        "iv_weight_window_m",
+        settings.iv_weight_window_m,
+        0.0,
+        1e3,
+        "0 (unweighted) .. 1000 m",
+    )?;
     check_range(
         "road_scale",
         settings.road_scale,
@@ -751,13 +825,30 @@ pub fn self_calibrate(
         (m_us, -beta[1] * m_us)
     };
     let inst: Vec<&[f64]> = inst.iter().map(Vec::as_slice).collect();
-    let Some(jack) = Jackknife::fit(&regs, &inst, &da, &usable, blocks) else {
-        return refuse(
+    let singular = || {
+        refuse(
             Refusal::NotDetermined,
             "the wheel equation's instruments are singular (the wheel does not move)".into(),
             "drive a rougher road or faster",
-        );
+        )
     };
+    let Some(mut jack) = Jackknife::fit(&regs, &inst, &da, None, &usable, blocks) else {
+        return singular();
+    };
+    if settings.iv_weight_window_m > 0.0 {
+        // Feasible weighted least squares: the first fit's residuals give the error's local
+        // spread, and the refit weighs each row by its inverse, so every stretch of the drive
+        // counts by its information and not by its roughness.
+        let residual: Vec<f64> = (0..n_all)
+            .map(|k| da[k] - jack.full[0] * dp[k] - jack.full[1] * du[k])
+            .collect();
+        let half = settings.iv_weight_window_m * settings.road_scale;
+        let weight = local_inverse_spread(&residual, &dist, &usable, half, 2.0 * dx);
+        match Jackknife::fit(&regs, &inst, &da, Some(&weight), &usable, blocks) {
+            Some(j) => jack = j,
+            None => return singular(),
+        }
+    }
     let (m_us, k_t) = wheel(&jack.full);
     let k_t_e = ParamEstimate::new(k_t, jack.std_err(&|b| wheel(b).1));
     let m_us_e = ParamEstimate::new(m_us, jack.std_err(&|b| wheel(b).0));
@@ -783,7 +874,11 @@ pub fn self_calibrate(
                     percent(e.rel_std_err()),
                     percent(settings.max_rel_std_err)
                 ),
-                "drive longer, on a rougher road or faster (the wheel-hop mode must be excited well above the sensor noise)",
+                if settings.iv_weight_window_m > 0.0 || name == "m_s" || name == "k_s" {
+                    "drive longer, on a rougher road or faster (the wheel-hop mode must be excited well above the sensor noise)"
+                } else {
+                    "drive longer, on a rougher road or faster (the wheel-hop mode must be excited well above the sensor noise); on a drive whose roughness varies, weighting the wheel's rows (iv_weight_window_m = 10) may identify it"
+                },
             );
         }
     }
@@ -898,7 +993,7 @@ mod tests {
         for dead in [None, Some(7)] {
             let (x, y) = regression_rows(dead);
             let rows: Vec<usize> = (0..x.len()).collect();
-            let jack = Jackknife::fit(&[&x], &[&x], &y, &rows, 20).unwrap();
+            let jack = Jackknife::fit(&[&x], &[&x], &y, None, &rows, 20).unwrap();
             let sxx: f64 = x.iter().map(|v| v * v).sum();
             // White unit noise: SE(slope) = 1/√Σx².
             let theory = 1.0 / sxx.sqrt();
@@ -963,6 +1058,83 @@ mod tests {
             assert!((id.noise.pos_m / 1e-4 - 1.0).abs() < 0.1, "{:?}", id.noise);
             check_physical(p).unwrap();
         }
+    }
+
+    #[test]
+    fn the_row_weights_follow_the_local_spread_and_skip_the_rows_nearest() {
+        // Residuals of spread 1 on the first 100 m and 4 on the next, one row every 0.1 m:
+        // away from the join each row's weight is 1/spread² within the scatter of a mean square
+        // of about 160 values (±11 %); a large residual next to a row does not lower its weight.
+        let mut rng = crate::sim::rng::Rng::new(3);
+        let n = 2000;
+        let dist: Vec<f64> = (0..n).map(|i| 0.1 * i as f64).collect();
+        let mut residual: Vec<f64> = (0..n)
+            .map(|i| if i < 1000 { 1.0 } else { 4.0 } * rng.gaussian())
+            .collect();
+        let rows: Vec<usize> = (0..n).collect();
+        let spike = 500;
+        residual[spike + 2] = 1e3;
+        let w = local_inverse_spread(&residual, &dist, &rows, 8.0, 0.6);
+        for (i, want) in [
+            (300, 1.0),
+            (700, 1.0),
+            (1300, 1.0 / 16.0),
+            (1700, 1.0 / 16.0),
+        ] {
+            assert!(
+                (w[i] / want - 1.0).abs() < 0.35,
+                "row {i}: {} vs {want}",
+                w[i]
+            );
+        }
+        assert!(
+            (w[spike] - 1.0).abs() < 0.35,
+            "beside the spike: {}",
+            w[spike]
+        );
+        assert!(
+            w[spike + 20] < 1e-3,
+            "the spike within the window: {}",
+            w[spike + 20]
+        );
+        let unused = local_inverse_spread(&residual, &dist, &rows[..10], 8.0, 0.6);
+        assert!(unused[..10].iter().all(|&x| x > 0.0 && x.is_finite()));
+        assert!(unused[10..].iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn weighted_wheel_rows_identify_a_stop_and_go_drive_the_unweighted_fit_refuses() {
+        // The urban scenario's seed 6: stops and classes A–E. Unweighted, its roughest stretch
+        // carries the fit and k_t's standard error exceeds the 15 % accepted; weighted by the
+        // local spread of the error, every stretch counts and both wheel parameters are
+        // determined to about 4 %, within 3 standard errors of the car.
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let data = blind_drive(&car, "urban", 6);
+        let plain = self_calibrate(&data, 200.0, &SelfCalibSettings::default());
+        assert!(
+            matches!(plain, Err(SelfCalibError::Refused { reason: Refusal::NotDetermined, help, .. }) if help.contains("iv_weight_window_m")),
+            "{plain:?}"
+        );
+        let settings = SelfCalibSettings {
+            iv_weight_window_m: 10.0,
+            ..SelfCalibSettings::default()
+        };
+        let id = self_calibrate(&data, 200.0, &settings).unwrap();
+        let q = &car.quarter_car;
+        for (param, e, want) in [("m_us", id.m_us, q.m_us_kg), ("k_t", id.k_t, q.k_t_n_per_m)] {
+            assert!(e.rel_std_err() < 0.08, "{param}: {e:?}");
+            assert!(
+                (e.value - want).abs() < 3.0 * e.std_err,
+                "{param}: {} vs {want}, {e:?}",
+                e.value
+            );
+        }
+        let bad = SelfCalibSettings {
+            iv_weight_window_m: -1.0,
+            ..SelfCalibSettings::default()
+        };
+        let err = self_calibrate(&data, 200.0, &bad).unwrap_err().to_string();
+        assert!(err.contains("iv_weight_window_m"), "{err}");
     }
 
     #[test]
