@@ -29,7 +29,9 @@ fn router(port: u16) -> Proc {
     p
 }
 
-fn map(router_port: u16, http: u16, store: &Path, extra: &[&str]) -> Proc {
+fn map(router_port: u16, store: &Path, extra: &[&str]) -> (Proc, u16) {
+    // Port 0, read back from the map's own line: a port picked free beforehand can be taken by
+    // another test's connection before the map binds it.
     let mut args: Vec<String> = vec![
         "map".into(),
         "--mode".into(),
@@ -37,7 +39,7 @@ fn map(router_port: u16, http: u16, store: &Path, extra: &[&str]) -> Proc {
         "--connect".into(),
         format!("tcp/127.0.0.1:{router_port}"),
         "--http".into(),
-        format!("127.0.0.1:{http}"),
+        "127.0.0.1:0".into(),
         "--store".into(),
         store.display().to_string(),
         "--batch-ms".into(),
@@ -45,8 +47,13 @@ fn map(router_port: u16, http: u16, store: &Path, extra: &[&str]) -> Proc {
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
     let mut p = Proc::start(roadprof(), &args);
-    p.wait_line("map listening on", SHORT);
-    p
+    let line = p.wait_line("map listening on", SHORT);
+    let port = line
+        .rsplit(':')
+        .next()
+        .and_then(|port| port.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no port in {line:?}"));
+    (p, port)
 }
 
 /// A router and a scratch folder for one test, the folder removed when the test is done (the
@@ -109,9 +116,8 @@ const LON: f64 = 5.7245;
 fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
     let site = Site::new("map");
     let (dir, rport) = (&site.dir, site.rport);
-    let hport = free_port();
     let store = dir.join("store");
-    let mut m = map(rport, hport, &store, &["--region", "5.6,45.1,5.9,45.3"]);
+    let (mut m, hport) = map(rport, &store, &["--region", "5.6,45.1,5.9,45.3"]);
     let session = client(rport);
     // The map's subscription reaches the router before the first put.
     std::thread::sleep(Duration::from_millis(500));
@@ -243,8 +249,7 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
     // SIGKILL: what was counted is there after a restart.
     signal(m.child.id(), "KILL");
     m.wait_exit(SHORT);
-    let hport2 = free_port();
-    let _m2 = map(rport, hport2, &store, &["--region", "5.6,45.1,5.9,45.3"]);
+    let (_m2, hport2) = map(rport, &store, &["--region", "5.6,45.1,5.9,45.3"]);
     assert_eq!(map_stats(hport2)["segments"].as_u64(), Some(sent));
     let after = features(hport2, "");
     let props = |v: &[serde_json::Value]| -> Vec<String> {
@@ -260,11 +265,10 @@ fn instances_split_the_tiles_by_region() {
     let grenoble = roadprof_map::tiles::Tile::at(LAT, LON).unwrap();
     let paris = roadprof_map::tiles::Tile::at(48.85, 2.35).unwrap();
     assert_ne!(grenoble.region(), paris.region());
-    let (ha, hb) = (free_port(), free_port());
     let tiles_a = format!("roadprof/map/{}/**", grenoble.region());
     let tiles_b = format!("roadprof/map/{}/**", paris.region());
-    let _a = map(rport, ha, &dir.join("a"), &["--tiles", &tiles_a]);
-    let _b = map(rport, hb, &dir.join("b"), &["--tiles", &tiles_b]);
+    let (_a, ha) = map(rport, &dir.join("a"), &["--tiles", &tiles_a]);
+    let (_b, hb) = map(rport, &dir.join("b"), &["--tiles", &tiles_b]);
     let session = client(rport);
     std::thread::sleep(Duration::from_millis(500));
     for (k, (lat, lon)) in [(LAT, LON), (48.85, 2.35)].into_iter().enumerate() {
@@ -336,8 +340,7 @@ fn the_page_draws_every_tile_in_headless_chromium() {
     require("chromium", &["--version"]);
     let site = Site::new("mappage");
     let (dir, rport) = (&site.dir, site.rport);
-    let hport = free_port();
-    let _m = map(rport, hport, &dir.join("store"), &[]);
+    let (_m, hport) = map(rport, &dir.join("store"), &[]);
     let session = client(rport);
     std::thread::sleep(Duration::from_millis(500));
     for k in 0..5 {
@@ -372,10 +375,8 @@ fn the_page_draws_every_tile_in_headless_chromium() {
 fn a_simulated_car_s_segments_reach_the_map_through_the_router() {
     let site = Site::new("mapcar");
     let (id, dir, rport) = (&site.id, &site.dir, site.rport);
-    let hport = free_port();
-    let _m = map(
+    let (_m, hport) = map(
         rport,
-        hport,
         &dir.join("store"),
         &["--region", "5.6,45.1,5.9,45.3"],
     );
