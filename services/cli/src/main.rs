@@ -384,6 +384,10 @@ struct SelfCalibArgs {
     /// drives of varying roughness, at a few per cent of bias).
     #[arg(long, default_value_t = SelfCalibSettings::default().iv_weight_window_m)]
     iv_weight_window_m: f64,
+    /// Length of the filter that whitens the road's increments for its waviness, grid steps
+    /// (0: the road taken as w = 2).
+    #[arg(long, default_value_t = SelfCalibSettings::default().whiten_taps)]
+    whiten_taps: usize,
 }
 
 impl Default for SelfCalibArgs {
@@ -398,6 +402,7 @@ impl Default for SelfCalibArgs {
             iv_lags: d.iv_lags,
             iv_grid_m: d.iv_grid_m,
             iv_weight_window_m: d.iv_weight_window_m,
+            whiten_taps: d.whiten_taps,
         }
     }
 }
@@ -415,6 +420,7 @@ impl SelfCalibArgs {
             iv_lags: self.iv_lags,
             iv_grid_m: self.iv_grid_m,
             iv_weight_window_m: self.iv_weight_window_m,
+            whiten_taps: self.whiten_taps,
             ..SelfCalibSettings::default()
         }
     }
@@ -773,8 +779,15 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         }
         let _ = writeln!(
             text,
-            "fit: sprung R² {:.4}, damper R² {:.4}; wheel: instrumental variables on {} rows ({:.1} s above walking pace)",
-            sc.sprung_fit.r_squared, sc.damper_fit.r_squared, sc.wheel_rows, sc.moving_s
+            "fit: sprung R² {:.4}, damper R² {:.4}; wheel: instrumental variables on {} rows ({:.1} s above walking pace), {}",
+            sc.sprung_fit.r_squared,
+            sc.damper_fit.r_squared,
+            sc.wheel_rows,
+            sc.moving_s,
+            match sc.road_waviness {
+                Some(w) => format!("the road's increments whitened for a waviness of {w:.2}"),
+                None => "the road's increments white (waviness 2)".into(),
+            }
         );
         if let Some(Err(e)) = &truth_fit {
             let _ = writeln!(text, "(truth-based reference fit failed: {e})");

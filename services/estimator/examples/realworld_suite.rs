@@ -89,6 +89,7 @@ fn calibrate(
     road_scale: f64,
     name: &str,
     with_truth: bool,
+    whiten_taps: usize,
 ) -> Res<(VehicleConfig, Option<(f64, f64)>)> {
     let (params, noise, stated) = if with_truth {
         let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
@@ -97,6 +98,7 @@ fn calibrate(
     } else {
         let settings = SelfCalibSettings {
             road_scale,
+            whiten_taps,
             ..SelfCalibSettings::default()
         };
         let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
@@ -547,13 +549,18 @@ fn simulate(p: &DrivePlan, noise_seed: u64) -> Res<Drive> {
 }
 
 /// The calibration drive of `car`: an ordinary drive of `duration_s` (default 150 s) at
-/// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3), damping switched,
-/// calibration load, linear damper.
-fn calibration_drive(car: &VehicleConfig, seed: u64, duration_s: f64) -> Res<Drive> {
+/// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3 per stretch, or
+/// `waviness` on every stretch), damping switched, calibration load, linear damper.
+fn calibration_drive(
+    car: &VehicleConfig,
+    seed: u64,
+    duration_s: f64,
+    waviness: Option<f64>,
+) -> Res<Drive> {
     let cond = Condition {
         geometry: Geometry::Calibration,
         in_class_gd: true,
-        waviness: (1.8, 2.3),
+        waviness: waviness.map_or((1.8, 2.3), |w| (w, w)),
         ..BASE
     };
     let p = plan(
@@ -1031,6 +1038,12 @@ struct Args {
     with_truth: bool,
     /// `--calibration-s`: length of each calibration drive, s.
     calibration_s: f64,
+    /// `--calibration-waviness W`: every stretch of the calibration drives at waviness W (a
+    /// road network built one way) instead of 1.8–2.3 per stretch.
+    calibration_waviness: Option<f64>,
+    /// `--whiten-taps N`: the self-calibration's whitening filter length (0: the calibration
+    /// road taken as w = 2).
+    whiten_taps: usize,
     /// Method settings (defaults; `--prior-sd`, `--band-lo`).
     settings: MethodSettings,
 }
@@ -1050,6 +1063,8 @@ fn parse_args() -> Res<Args> {
         out: "out/realworld-suite".into(),
         with_truth: false,
         calibration_s: 150.0,
+        calibration_waviness: None,
+        whiten_taps: SelfCalibSettings::default().whiten_taps,
         settings: MethodSettings::default(),
     };
     let list = |s: String| s.split(',').map(str::to_string).collect::<Vec<_>>();
@@ -1098,6 +1113,19 @@ fn parse_args() -> Res<Args> {
                     ));
                 }
             }
+            "--calibration-waviness" => {
+                let w = num(val()?, "--calibration-waviness")?;
+                if !(1.0..=3.0).contains(&w) {
+                    return Err(format!("--calibration-waviness {w}: expected 1 .. 3"));
+                }
+                a.calibration_waviness = Some(w);
+            }
+            "--whiten-taps" => {
+                let v = val()?;
+                a.whiten_taps = v
+                    .parse()
+                    .map_err(|_| format!("--whiten-taps {v}: expected a whole number"))?;
+            }
             "--jobs" => a.jobs = num(val()?, "--jobs")? as usize,
             "--out" => a.out = val()?.into(),
             "--prior-sd" => {
@@ -1118,7 +1146,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--whiten-taps N] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1210,8 +1238,15 @@ fn real_main() -> Res<()> {
     bar.set_message("calibrating");
     run_jobs(n_cal, &|i| {
         let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
-        let cal = calibration_drive(car, seed, args.calibration_s)?;
-        let (v, stated_se_pct) = match calibrate(&cal, car.road_scale, &car.name, args.with_truth) {
+        let cal = calibration_drive(car, seed, args.calibration_s, args.calibration_waviness)?;
+        let fit = calibrate(
+            &cal,
+            car.road_scale,
+            &car.name,
+            args.with_truth,
+            args.whiten_taps,
+        );
+        let (v, stated_se_pct) = match fit {
             Ok(v) => v,
             Err(e) => {
                 // A refused calibration is a result: reported, its car's drives left unscored.

@@ -36,7 +36,16 @@
 //!    m), so a road without shorter waves still has uncorrelated increments, and white road
 //!    heights (MA(1) increments) are also covered from lag 2 on. Every sample gives a row
 //!    (interleaved grids).
-//! 3. **Uncertainty.** Every standard error is a delete-one-block jackknife one: the drive is
+//! 3. **Roads of another waviness: the increments whitened.** A road of waviness w has
+//!    increments that are a fractional process of order d = (w − 2)/2, correlated at every lag,
+//!    and the instruments take that correlation for the wheel (k_t −40 % on a w = 2.4
+//!    calibration road). Every variable of the differenced equation, instruments included, is
+//!    passed through the same fractional difference (1 − B)^d along the grid (`whiten_taps`
+//!    of it), which leaves the equation intact and the road's increments white. d minimises
+//!    Sargan's overidentification statistic (how much of the residual the instruments
+//!    explain), and is used only when its drop from d = 0 passes an F test against the
+//!    minimum; otherwise the road is taken as w = 2. The road's waviness found is reported.
+//! 4. **Uncertainty.** Every standard error is a delete-one-block jackknife one: the drive is
 //!    cut into B contiguous blocks of about `block_s` of driving, the fit is repeated B times
 //!    without one block (from the blocks' summed cross-products, so nothing is refitted from
 //!    the data), and SE = √((B − 1)/B · Σ (θ₋ᵦ − θ̄)²). The blocks carry the residuals' colour,
@@ -45,7 +54,7 @@
 //!    1/β and standard errors of 40–950 %, refusing calibration drives whose pooled fit was
 //!    within 15 % of the car.
 //!
-//! 4. **Weighted rows (optional, `iv_weight_window_m`).** The error's spread follows the road's
+//! 5. **Weighted rows (optional, `iv_weight_window_m`).** The error's spread follows the road's
 //!    roughness, fourfold per ISO class. Weighted, the fit is repeated with each row weighed by
 //!    the inverse mean square of the first fit's residuals within the window around it (the
 //!    rows within 2 Δx left out), so every stretch counts by its information instead of its
@@ -54,9 +63,11 @@
 //!    the instruments read m_us and k_t a few per cent low.
 //!
 //! Measured on the project's simulator (`examples/self_calib_eval.rs`, `docs/results.md`):
-//! k_t and m_us within a few % on calibration, random-ISO and highway drives. Known limits:
-//! waviness w ≠ 2 correlates the road increments (bias grows with |w − 2|); a road with no
-//! waves shorter than 2 Δx biases k_t; stop-and-go drives give larger standard errors.
+//! k_t and m_us within a few % on calibration, random-ISO and highway drives, within about 8 %
+//! (rms) on calibration roads of w = 1.6 or 2.4. Known limits: a road whose waviness changes
+//! from stretch to stretch is whitened for one order only; where the road is white the test
+//! still passes on some drives and the whitening then adds a few per cent of error; a road with
+//! no waves shorter than 2 Δx biases k_t; stop-and-go drives give larger standard errors.
 //!
 //! # Refusals
 //! Before anything is written the drive must be long enough and fast enough, carry a damper
@@ -118,6 +129,13 @@ pub struct SelfCalibSettings {
     /// where it reads m_us and k_t 3–6 % low on the project's roads, and the robustness
     /// suite's highway drives lost 0.4 points with it, so it is not the default.
     pub iv_weight_window_m: f64,
+    /// Length of the fractional difference that whitens the road's increments, grid steps
+    /// (default 60, 18 m; 0: the road is taken as ISO's w = 2). A road of waviness w has
+    /// increments correlated as a fractional process of order d = (w − 2)/2, which the
+    /// instruments pick up: unwhitened, calibration roads of w = 1.6 / 2.4 read k_t +29 / −40 %
+    /// and half of them were refused. Longer filters whiten the longer waves too, but every
+    /// row needs that much road behind it since the last stop.
+    pub whiten_taps: usize,
 }
 
 impl Default for SelfCalibSettings {
@@ -133,6 +151,7 @@ impl Default for SelfCalibSettings {
             road_scale: 1.0,
             acc_noise_floor_mps2: 1e-3,
             iv_weight_window_m: 0.0,
+            whiten_taps: 60,
         }
     }
 }
@@ -257,6 +276,10 @@ pub struct SelfCalibration {
     pub damper_fit: EquationFit,
     /// Rows of the wheel equation's instrumental-variable fit.
     pub wheel_rows: usize,
+    /// The calibration road's waviness as the wheel fit found it, 2 + 2d of the whitening it
+    /// used; `None` where the road's increments were white enough to be taken as ISO's w = 2
+    /// (or the whitening is off).
+    pub road_waviness: Option<f64>,
     /// Driving time above walking pace, s.
     pub moving_s: f64,
     /// Rows used.
@@ -435,6 +458,66 @@ fn std_err_of(jack: &Option<Jackknife>, param: &dyn Fn(&[f64]) -> f64) -> f64 {
     jack.as_ref().map_or(f64::INFINITY, |j| j.std_err(param))
 }
 
+/// Rows the whitening order's search uses: every SEARCH_THIN-th.
+const SEARCH_THIN: usize = 3;
+/// The F statistic above which the whitening order found is used (≈ the 5 % point of F(1, 12)).
+const WHITEN_MIN_F: f64 = 4.7;
+/// Range of the whitening order d searched (waviness 2 + 2d: 1.2 .. 2.8).
+const WHITEN_D_RANGE: (f64, f64) = (-0.4, 0.4);
+
+/// The minimiser of `f` on [lo, hi]: a grid of step 0.1, then the best point's neighbours at
+/// 0.05, then the vertex of the parabola through the best three (f is smooth and unimodal in
+/// practice; the vertex is kept inside the last step).
+fn minimise_on_grid(f: &dyn Fn(f64) -> f64, (lo, hi): (f64, f64)) -> f64 {
+    let n = ((hi - lo) / 0.1).round() as usize;
+    let coarse: Vec<(f64, f64)> = (0..=n)
+        .map(|i| {
+            let d = lo + 0.1 * i as f64;
+            (d, f(d))
+        })
+        .collect();
+    let best = coarse
+        .iter()
+        .copied()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or((0.0, f64::INFINITY));
+    let h = 0.05;
+    let left = if best.0 - h >= lo {
+        f(best.0 - h)
+    } else {
+        f64::INFINITY
+    };
+    let right = if best.0 + h <= hi {
+        f(best.0 + h)
+    } else {
+        f64::INFINITY
+    };
+    let den = left - 2.0 * best.1 + right;
+    if !(left.is_finite() && right.is_finite() && den > 0.0) {
+        return if left < best.1 && left <= right {
+            best.0 - h
+        } else if right < best.1 {
+            best.0 + h
+        } else {
+            best.0
+        };
+    }
+    best.0 + (0.5 * h * (left - right) / den).clamp(-h, h)
+}
+
+/// Coefficients of the fractional difference (1 − B)^d, taps 0 ..= `taps`: π₀ = 1,
+/// π_j = π_{j−1} (j − 1 − d)/j. Applied to the increments of a road of waviness w = 2 + 2d it
+/// leaves them (nearly) white.
+fn fractional_difference(d: f64, taps: usize) -> Vec<f64> {
+    let mut pi = Vec::with_capacity(taps + 1);
+    pi.push(1.0);
+    for j in 1..=taps {
+        let prev = pi[j - 1];
+        pi.push(prev * (j as f64 - 1.0 - d) / j as f64);
+    }
+    pi
+}
+
 /// Per sample, the inverse of the mean square of `residual` over the rows `rows` within
 /// `half_m` of its distance, leaving out those within `gap_m` (the current row's own error
 /// overlaps theirs, so a weight read from them would lean on it). Rows whose window holds too
@@ -548,6 +631,13 @@ pub fn self_calibrate(
     )?;
     check_range("iv_lags", settings.iv_lags as f64, 1.0, 50.0, "1 .. 50")?;
     check_range("iv_grid_m", settings.iv_grid_m, 0.01, 5.0, "0.01 .. 5 m")?;
+    check_range(
+        "whiten_taps",
+        settings.whiten_taps as f64,
+        0.0,
+        400.0,
+        "0 (w = 2) .. 400 grid steps",
+    )?;
     check_range(
         "iv_weight_window_m",
         settings.iv_weight_window_m,
@@ -739,7 +829,8 @@ pub fn self_calibrate(
     // coarse enough that a road without waves shorter than 2 Δx still has uncorrelated
     // increments. Every sample gives a row (interleaved grids), so nothing is thrown away.
     let dx = settings.iv_grid_m * settings.road_scale;
-    let n_back = last_lag + 2;
+    let taps = settings.whiten_taps;
+    let n_back = last_lag + 2 + taps;
     // Where the speed is missing the distance travelled is unknown: a jump longer than every
     // lag keeps the rows after it from reaching back across (the lagged points land inside the
     // jump, on a sample that is not valid).
@@ -754,17 +845,23 @@ pub fn self_calibrate(
         };
         dist[k] = dist[k - 1] + step;
     }
-    // back[j][k]: (index, weight) of the point j·Δx behind sample k, if its samples are valid.
+    // Per usable sample (a row), each signal's increments over the Δx-steps j = 0 .. L back
+    // (the signals read at the instants the wheel passed those points, by linear interpolation
+    // in time), row-major: the whitening below reads one row's taps contiguously.
+    let l_incr = n_back - 1;
     let mut ptr = vec![0usize; n_back];
-    let mut rows_ok = vec![false; n_all];
-    let mut interp: Vec<Vec<(usize, f64)>> = vec![vec![(0, 0.0); n_all]; n_back];
+    let mut at = vec![(0usize, 0.0f64); n_back];
+    let mut row_sample = Vec::new();
+    let mut table: Vec<f64> = Vec::new();
+    let signals: [&[f64]; 3] = [&a_raw, &p_raw, &u_raw];
     for k in 0..n_all {
         let mut good = ok[k];
+        at[0] = (k, 0.0);
         for j in 1..n_back {
             let target = dist[k] - j as f64 * dx;
             if target < 0.0 {
                 good = false;
-                continue;
+                break;
             }
             let p = &mut ptr[j];
             while *p + 1 < k && dist[*p + 1] <= target {
@@ -774,51 +871,111 @@ pub fn self_calibrate(
             let span = dist[i1] - dist[i0];
             if !(span > 0.0 && ok[i0] && ok[i1] && dist[i0] <= target && target <= dist[i1]) {
                 good = false;
-                continue;
+                break;
             }
-            interp[j][k] = (i0, (target - dist[i0]) / span);
+            at[j] = (i0, (target - dist[i0]) / span);
         }
-        interp[0][k] = (k, 0.0);
-        rows_ok[k] = good;
-    }
-    let value = |x: &[f64], j: usize, k: usize| -> f64 {
-        let (i, w) = interp[j][k];
-        if w == 0.0 {
-            x[i]
-        } else {
-            x[i] + w * (x[i + 1] - x[i])
+        if !good {
+            continue;
         }
-    };
-    let incr = |x: &[f64], j: usize| -> Vec<f64> {
-        (0..n_all)
-            .map(|k| {
-                if rows_ok[k] {
-                    value(x, j, k) - value(x, j + 1, k)
+        row_sample.push(k);
+        for x in signals {
+            let value = |(i, w): (usize, f64)| {
+                if w == 0.0 {
+                    x[i]
                 } else {
-                    0.0
+                    x[i] + w * (x[i + 1] - x[i])
                 }
-            })
-            .collect()
-    };
-    let (da, dp, du) = (incr(&a_raw, 0), incr(&p_raw, 0), incr(&u_raw, 0));
-    let usable: Vec<usize> = (0..n_all).filter(|&k| rows_ok[k]).collect();
-    if (usable.len() as f64) < 0.5 * settings.min_moving_s * fs {
+            };
+            for j in 0..l_incr {
+                table.push(value(at[j]) - value(at[j + 1]));
+            }
+        }
+    }
+    let n_rows = row_sample.len();
+    if (n_rows as f64) < 0.5 * settings.min_moving_s * fs {
         return refuse(
             Refusal::TooShort,
             format!(
                 "{:.1} s of continuous driving above {:.1} m/s with every channel present",
-                usable.len() as f64 * dt,
+                n_rows as f64 * dt,
                 settings.min_speed_mps,
             ),
             "drive longer without stops or sensor gaps",
         );
     }
-    let mut inst = Vec::new();
-    for l in first_lag..=last_lag {
-        inst.push(incr(&p_raw, l));
-        inst.push(incr(&u_raw, l));
-        inst.push(incr(&a_raw, l));
-    }
+    let rows: Vec<usize> = (0..n_rows).collect();
+    // Signal `sig`'s increment l·Δx back on every row, whitened by the fractional difference
+    // `pi` (π₀ alone: the plain increment).
+    let whitened = |sig: usize, l: usize, pi: &[f64], every: usize| -> Vec<f64> {
+        (0..n_rows)
+            .step_by(every)
+            .map(|i| {
+                let base = (i * 3 + sig) * l_incr + l;
+                pi.iter()
+                    .zip(&table[base..base + pi.len()])
+                    .map(|(c, v)| c * v)
+                    .sum()
+            })
+            .collect()
+    };
+    // The differenced wheel equation on every `every`-th row: Δz̈_us, ΔP, Δz_us and the
+    // instruments (the three signals' increments at lags first_lag ..= last_lag).
+    let equation = |pi: &[f64], every: usize| {
+        let mut inst = Vec::with_capacity(3 * settings.iv_lags);
+        for l in first_lag..=last_lag {
+            inst.push(whitened(1, l, pi, every));
+            inst.push(whitened(2, l, pi, every));
+            inst.push(whitened(0, l, pi, every));
+        }
+        (
+            whitened(0, 0, pi, every),
+            whitened(1, 0, pi, every),
+            whitened(2, 0, pi, every),
+            inst,
+        )
+    };
+    // Sargan's overidentification statistic N R² of the fit with the road whitened to order d:
+    // the instruments explain the residual only as far as the road's increments are not white.
+    // Every SEARCH_THIN-th row: neighbouring rows share most of their increments.
+    let sargan = |d: f64| -> f64 {
+        let pi = fractional_difference(d, taps);
+        let (da, dp, du, inst) = equation(&pi, SEARCH_THIN);
+        let inst: Vec<&[f64]> = inst.iter().map(Vec::as_slice).collect();
+        let all: Vec<usize> = (0..da.len()).collect();
+        let m = IvMoments::of(&[&dp, &du], &inst, &da, None, &all);
+        let Some(beta) = m.solve() else {
+            return f64::INFINITY;
+        };
+        let u: Vec<f64> = (0..da.len())
+            .map(|i| da[i] - beta[0] * dp[i] - beta[1] * du[i])
+            .collect();
+        let mu = IvMoments::of(&[&u], &inst, &u, None, &all);
+        let Some(zz_inv) = mu.zz.clone().try_inverse() else {
+            return f64::INFINITY;
+        };
+        let explained = (mu.zy.transpose() * zz_inv * &mu.zy)[(0, 0)];
+        let total: f64 = u.iter().map(|v| v * v).sum();
+        if total > 0.0 {
+            all.len() as f64 * explained / total
+        } else {
+            f64::INFINITY
+        }
+    };
+    // The order is used only where it explains the instruments' excess significantly: an F
+    // test of Sargan's statistic at 0 against its minimum, per the minimum's degrees of freedom
+    // (the rows' overlap inflates both alike, and cancels).
+    let d_hat = if taps == 0 {
+        0.0
+    } else {
+        let d = minimise_on_grid(&sargan, WHITEN_D_RANGE);
+        let (j0, jd) = (sargan(0.0), sargan(d));
+        let dof = (3 * settings.iv_lags).saturating_sub(3).max(1) as f64;
+        let f = (j0 - jd) / (jd / dof);
+        if f > WHITEN_MIN_F { d } else { 0.0 }
+    };
+    let pi = fractional_difference(d_hat, taps);
+    let (da, dp, du, inst) = equation(&pi, 1);
     let regs: [&[f64]; 2] = [&dp, &du];
     let wheel = |beta: &[f64]| -> (f64, f64) {
         let m_us = 1.0 / beta[0];
@@ -832,19 +989,20 @@ pub fn self_calibrate(
             "drive a rougher road or faster",
         )
     };
-    let Some(mut jack) = Jackknife::fit(&regs, &inst, &da, None, &usable, blocks) else {
+    let Some(mut jack) = Jackknife::fit(&regs, &inst, &da, None, &rows, blocks) else {
         return singular();
     };
     if settings.iv_weight_window_m > 0.0 {
         // Feasible weighted least squares: the first fit's residuals give the error's local
         // spread, and the refit weighs each row by its inverse, so every stretch of the drive
         // counts by its information and not by its roughness.
-        let residual: Vec<f64> = (0..n_all)
-            .map(|k| da[k] - jack.full[0] * dp[k] - jack.full[1] * du[k])
+        let residual: Vec<f64> = (0..n_rows)
+            .map(|i| da[i] - jack.full[0] * dp[i] - jack.full[1] * du[i])
             .collect();
+        let row_dist: Vec<f64> = row_sample.iter().map(|&k| dist[k]).collect();
         let half = settings.iv_weight_window_m * settings.road_scale;
-        let weight = local_inverse_spread(&residual, &dist, &usable, half, 2.0 * dx);
-        match Jackknife::fit(&regs, &inst, &da, Some(&weight), &usable, blocks) {
+        let weight = local_inverse_spread(&residual, &row_dist, &rows, half, 2.0 * dx);
+        match Jackknife::fit(&regs, &inst, &da, Some(&weight), &rows, blocks) {
             Some(j) => jack = j,
             None => return singular(),
         }
@@ -892,7 +1050,8 @@ pub fn self_calibrate(
         c: c_e,
         sprung_fit,
         damper_fit,
-        wheel_rows: usable.len(),
+        wheel_rows: n_rows,
+        road_waviness: (d_hat != 0.0).then_some(2.0 + 2.0 * d_hat),
         moving_s,
         samples_used: n,
     })
@@ -968,6 +1127,13 @@ mod tests {
             s.class_true = None;
         }
         drive.samples
+    }
+
+    /// Rows at 200 Hz and the calibration scenario's 30 km/h that a wheel row reaches back:
+    /// the instruments' last lag, its increment and the whitening's taps, in grid steps.
+    fn reach_rows(st: &SelfCalibSettings) -> f64 {
+        let steps = (st.iv_first_lag + st.iv_lags + st.whiten_taps) as f64;
+        steps * st.iv_grid_m / (30.0 / 3.6) * 200.0
     }
 
     /// y = 2 x + e with unit Gaussian e on 20 blocks of 500 rows; in `dead_block` x is nearly
@@ -1061,6 +1227,110 @@ mod tests {
     }
 
     #[test]
+    fn the_fractional_difference_has_the_binomial_coefficients() {
+        assert_eq!(fractional_difference(0.0, 3), vec![1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(fractional_difference(1.0, 3), vec![1.0, -1.0, 0.0, 0.0]);
+        let pi = fractional_difference(0.3, 3);
+        for (got, want) in pi.iter().zip([1.0, -0.3, -0.105, -0.0595]) {
+            assert!((got - want).abs() < 1e-12, "{pi:?}");
+        }
+        // (1 − B)^d (1 − B)^−d = 1: the two filters convolved leave the identity.
+        let (a, b) = (
+            fractional_difference(0.2, 40),
+            fractional_difference(-0.2, 40),
+        );
+        for n in 0..=40 {
+            let c: f64 = (0..=n).map(|j| a[j] * b[n - j]).sum();
+            assert!(
+                (c - if n == 0 { 1.0 } else { 0.0 }).abs() < 1e-12,
+                "{n}: {c}"
+            );
+        }
+    }
+
+    /// A blind 150 s drive of `car` at 8–20 m/s over B–D stretches of 100 m, every one of
+    /// waviness `w`, from the IFFT road generator.
+    fn wavy_drive(car: &VehicleConfig, w: f64, seed: u64) -> Vec<DriveSample> {
+        use crate::iso8608::IsoClass;
+        use crate::sim::quarter_car::{DampingSchedule, DriveSimulator, collect};
+        use crate::sim::road_ifft::{RoughDrive, RoughRoad, RoughRoadSpec, Stretch};
+        use crate::sim::speed::SpeedProfile;
+        let classes = [IsoClass::C, IsoClass::B, IsoClass::D];
+        let stretches = (0..30)
+            .map(|i| {
+                let class = classes[i % classes.len()];
+                Stretch {
+                    class,
+                    length_m: 100.0,
+                    gd_n0_m3: class.gd_geometric_mean_m3(),
+                    waviness: w,
+                }
+            })
+            .collect();
+        let road = RoughRoad::build(&RoughRoadSpec::new(seed, stretches)).unwrap();
+        let speed = SpeedProfile::new(vec![(0.0, 8.0), (50.0, 20.0), (100.0, 12.0), (150.0, 16.0)])
+            .unwrap();
+        let damping = DampingSchedule::constant(car.quarter_car.c_nominal_ns_per_m).unwrap();
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 1000);
+        let sim = DriveSimulator::from_road(
+            RoughDrive { road, speed },
+            damping,
+            150.0,
+            &car.quarter_car,
+            &opts,
+        )
+        .unwrap();
+        let mut drive = collect(sim, None).unwrap();
+        for s in &mut drive.samples {
+            s.z_r_true_m = None;
+            s.class_true = None;
+        }
+        drive.samples
+    }
+
+    #[test]
+    fn a_calibration_road_of_another_waviness_is_whitened_for() {
+        // On roads of w = 2.4 the increments are correlated (a fractional process of order
+        // 0.2) and the unwhitened instruments read k_t 30–45 % low; whitened, the fit finds the
+        // road's waviness and the wheel within 12 % and 3 standard errors. On w = 2 nothing is
+        // whitened.
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let q = &car.quarter_car;
+        let plain = SelfCalibSettings {
+            whiten_taps: 0,
+            ..SelfCalibSettings::default()
+        };
+        let wavy = wavy_drive(&car, 2.4, 21);
+        match self_calibrate(&wavy, 200.0, &plain) {
+            Ok(id) => assert!(
+                id.k_t.value < 0.85 * q.k_t_n_per_m,
+                "unwhitened k_t {:?} against {}",
+                id.k_t,
+                q.k_t_n_per_m
+            ),
+            Err(e) => assert!(matches!(e, SelfCalibError::Refused { .. }), "{e}"),
+        }
+        let id = self_calibrate(&wavy, 200.0, &SelfCalibSettings::default()).unwrap();
+        let w = id.road_waviness.expect("a road of w = 2.4 read as white");
+        assert!((w - 2.4).abs() < 0.2, "road waviness {w}");
+        for (param, e, want) in [("m_us", id.m_us, q.m_us_kg), ("k_t", id.k_t, q.k_t_n_per_m)] {
+            let err = e.value - want;
+            assert!(
+                err.abs() < 0.12 * want && err.abs() < 3.0 * e.std_err,
+                "{param}: {} against {want} ({e:?})",
+                e.value
+            );
+        }
+        let iso = self_calibrate(
+            &wavy_drive(&car, 2.0, 22),
+            200.0,
+            &SelfCalibSettings::default(),
+        )
+        .unwrap();
+        assert_eq!(iso.road_waviness, None);
+    }
+
+    #[test]
     fn the_row_weights_follow_the_local_spread_and_skip_the_rows_nearest() {
         // Residuals of spread 1 on the first 100 m and 4 on the next, one row every 0.1 m:
         // away from the join each row's weight is 1/spread² within the scatter of a mean square
@@ -1139,12 +1409,13 @@ mod tests {
 
     #[test]
     fn a_speed_dropout_cuts_the_wheel_rows_that_would_reach_across_it() {
-        // The calibration scenario drives 30 km/h: the 2.1 m the rows reach back (7 grid steps
-        // of 0.3 m: the instruments' last lag, 6, and its increment) are 0.25 s, 50 rows at
-        // 200 Hz.
+        // The calibration scenario drives 30 km/h: the 20.1 m the rows reach back (67 grid
+        // steps of 0.3 m: the instruments' last lag, 6, its increment and the whitening's 60
+        // taps) are 2.4 s, 482 rows at 200 Hz.
         let car = VehicleConfig::preset("sedan").unwrap();
         let data = blind_drive(&car, "calibration", 5);
         let st = SelfCalibSettings::default();
+        let reach = reach_rows(&st);
         let whole = self_calibrate(&data, 200.0, &st).unwrap();
         let mut gapped = data.clone();
         let gap = 12_000..12_200;
@@ -1157,11 +1428,11 @@ mod tests {
         // it: without the distance break they reached back over the lost 6.7 m as if the car
         // had stood still.
         assert!(
-            lost >= gap.len() + 45,
+            lost as f64 >= gap.len() as f64 + 0.9 * reach,
             "{lost} rows lost for a {}-row dropout",
             gap.len()
         );
-        assert!(lost <= gap.len() + 2 * 60, "{lost}");
+        assert!(lost as f64 <= gap.len() as f64 + 2.4 * reach, "{lost}");
         let rel = cut.k_t.value / whole.k_t.value - 1.0;
         assert!(rel.abs() < 0.05, "k_t moved {rel:+.3}");
     }
@@ -1179,10 +1450,14 @@ mod tests {
         let whole = self_calibrate(&data, 200.0, &st).unwrap();
         assert_eq!(reason(self_calibrate(a, 200.0, &st)), Refusal::TooShort);
         let pooled = self_calibrate_pooled(&[a, b], 200.0, &st).unwrap();
-        // The halves' rows, less those that would reach back from b into a: the first 2.1 m of
-        // b (7 grid steps), as at the start of any drive.
-        let lost = whole.wheel_rows - pooled.wheel_rows;
-        assert!((45..=60).contains(&lost), "{lost} rows lost at the join");
+        // The halves' rows, less those that would reach back from b into a: the first 20.1 m
+        // of b (67 grid steps), as at the start of any drive.
+        let lost = (whole.wheel_rows - pooled.wheel_rows) as f64;
+        let reach = reach_rows(&st);
+        assert!(
+            (0.9 * reach..=1.2 * reach).contains(&lost),
+            "{lost} rows lost at the join, against a reach of {reach:.0}"
+        );
         for (name, p, w) in [
             ("m_us", pooled.m_us, whole.m_us),
             ("k_t", pooled.k_t, whole.k_t),

@@ -412,6 +412,10 @@ fn work(shared: &Shared, calibrated: &KalmanDesign, settings: &WheelRefitSetting
     let identify = SelfCalibSettings {
         road_scale: vehicle.road_scale,
         max_rel_std_err: settings.max_block_rel_std_err,
+        // A block of one or two minutes does not determine the road's waviness well enough to
+        // whiten for it: with the whitening every 60 s block of the tests' drives was refused,
+        // and it costs each block 18 m of rows after every stop.
+        whiten_taps: 0,
         ..SelfCalibSettings::default()
     };
     loop {
