@@ -786,6 +786,9 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
             sc.moving_s,
             match sc.road_waviness {
                 Some(w) => format!("the road's increments whitened for a waviness of {w:.2}"),
+                None if a.self_calib.whiten_taps == 0 => {
+                    "the road taken as waviness 2 (whitening off)".into()
+                }
                 None => "the road's increments white (waviness 2)".into(),
             }
         );
