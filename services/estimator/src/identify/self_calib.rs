@@ -460,8 +460,11 @@ fn std_err_of(jack: &Option<Jackknife>, param: &dyn Fn(&[f64]) -> f64) -> f64 {
 
 /// Rows the whitening order's search uses: every SEARCH_THIN-th.
 const SEARCH_THIN: usize = 3;
-/// The F statistic above which the whitening order found is used (≈ the 5 % point of F(1, 12)).
-const WHITEN_MIN_F: f64 = 4.7;
+/// The F statistic above which the whitening order found is used (≈ the 15 % point of
+/// F(1, 12)). On the w = 2 calibration roads measured the statistic stayed below 1.8 but on
+/// one realisation (10.8–11.7); the 5 % point, 4.7, left most w = 2.2 roads unwhitened
+/// (k_t −13 % rms 16 % instead of −5.5 / 8.7).
+const WHITEN_MIN_F: f64 = 2.5;
 /// Range of the whitening order d searched (waviness 2 + 2d: 1.2 .. 2.8).
 const WHITEN_D_RANGE: (f64, f64) = (-0.4, 0.4);
 
