@@ -950,15 +950,15 @@ pub fn self_calibrate(
         let Some(beta) = m.solve() else {
             return f64::INFINITY;
         };
-        let u: Vec<f64> = (0..da.len())
-            .map(|i| da[i] - beta[0] * dp[i] - beta[1] * du[i])
-            .collect();
-        let mu = IvMoments::of(&[&u], &inst, &u, None, &all);
-        let Some(zz_inv) = mu.zz.clone().try_inverse() else {
+        // Z'u = Z'y − Z'X β and Z'Z come from the fit's own moments: only u'u needs the rows.
+        let zu = &m.zy - &m.zx * DVector::from_column_slice(&beta);
+        let Some(zz_inv) = m.zz.clone().try_inverse() else {
             return f64::INFINITY;
         };
-        let explained = (mu.zy.transpose() * zz_inv * &mu.zy)[(0, 0)];
-        let total: f64 = u.iter().map(|v| v * v).sum();
+        let explained = (zu.transpose() * zz_inv * &zu)[(0, 0)];
+        let total: f64 = (0..da.len())
+            .map(|i| (da[i] - beta[0] * dp[i] - beta[1] * du[i]).powi(2))
+            .sum();
         if total > 0.0 {
             all.len() as f64 * explained / total
         } else {
