@@ -55,7 +55,7 @@ use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::pipeline::{AlignedRoad, ClassifierStage, Estimate, RoadOutput};
 use roadprof_estimator::sim::road_ifft::{
-    EventKind, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
+    EventKind, Patchiness, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
     random_speed_profile,
 };
 use roadprof_estimator::sim::{
@@ -181,6 +181,8 @@ struct Condition {
     road_top_cycles_per_m: f64,
     /// Waviness below n0 when the spectrum has two slopes (the per-stretch w holds above n0).
     waviness_below_n0: Option<f64>,
+    /// Local power wandering about each stretch's level (ln-power sd, correlation length m).
+    patchiness: Option<(f64, f64)>,
     /// The target for exact accuracy, %.
     target_exact_pct: Option<f64>,
 }
@@ -198,6 +200,7 @@ const BASE: Condition = Condition {
     bumps_joints: false,
     road_top_cycles_per_m: DEFAULT_BAND_CYCLES_PER_M.1,
     waviness_below_n0: None,
+    patchiness: None,
     target_exact_pct: None,
 };
 
@@ -280,6 +283,19 @@ fn conditions() -> Vec<Condition> {
             geometry: Geometry::Highway,
             waviness: (1.7, 1.7),
             waviness_below_n0: Some(2.5),
+            ..BASE
+        },
+        Condition {
+            name: "patchy",
+            what: "centre with a measured road's wandering roughness: local power log-normal about the stretch's level (sd 0.5 in ln power, correlated over 10 m)",
+            patchiness: Some((0.5, 10.0)),
+            ..BASE
+        },
+        Condition {
+            name: "hw-patchy",
+            what: "centre-highway with the same wandering roughness",
+            geometry: Geometry::Highway,
+            patchiness: Some((0.5, 10.0)),
             ..BASE
         },
         Condition {
@@ -485,6 +501,10 @@ fn plan(
     spec.length_scale = scale;
     spec.band_cycles_per_m.1 = cond.road_top_cycles_per_m;
     spec.waviness_below_n0 = cond.waviness_below_n0;
+    spec.patchiness = cond.patchiness.map(|(sd, len)| Patchiness {
+        sd_ln_power: sd,
+        length_m: len,
+    });
     spec.events = place_events(
         &mut stream(seed, g, 6),
         spec.full_length_m(),

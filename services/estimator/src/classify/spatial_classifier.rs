@@ -85,6 +85,17 @@
 //! with the level fitted there, without restarting the segment: a real change is switched to a
 //! few metres earlier, and a false one costs a few metres of decisions, not the segment's fit.
 //!
+//! # Dispersion: roads whose roughness wanders
+//! The test's χ²₁ holds for Gamma energies about one level. A measured road's local roughness
+//! wanders about its section's level (patches, repairs, wear): on the suite's `patchy` roads
+//! (local power log-normal, sd 0.5 in ln power, correlated over 10 m) the ratio found a change
+//! at every other patch and the level followed them, class centres fell from 98.4 to 88.2 %.
+//! The drive's dispersion φ, the faded mean of (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)) over pairs of
+//! 10 m chunk levels one chunk apart inside decided segments (pairs the test later split are
+//! dropped), divides the ratio (quasi-likelihood) and widens the average's extension test by
+//! √φ. On stationary roads φ stays at 1 (the statistic reads 0.75–1.07); on those patchy roads
+//! it reads 2–3.6. `dispersion_memory_m` = 0 turns it off.
+//!
 //! # Short events
 //! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
 //! segment's level by more than the Gamma quantile at `event_false_per_km` is held back; the run
@@ -248,6 +259,14 @@ pub struct SpatialClassifierSettings {
     /// Distance over which a closed segment's waviness evidence fades from the drive's learnt
     /// waviness, m (default 1000).
     pub waviness_memory_m: f64,
+    /// Distance over which the learnt dispersion of the road's level forgets, m (default 1000;
+    /// 0 = the block energies are taken as exactly Gamma, dispersion 1). A measured road's local
+    /// roughness wanders about its level (patches, repairs, wear) far more than a stationary
+    /// Gaussian road's block energies scatter; the change test's likelihood ratio and the
+    /// average's extension are then divided by the learnt dispersion φ (quasi-likelihood), so
+    /// that every patch is not taken for a change of road. φ comes from the scatter of
+    /// neighbouring 10 m levels inside decided segments, never across a detected change.
+    pub dispersion_memory_m: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
     /// Tolerated false change detections per km of road without changes (default 1).
@@ -327,6 +346,7 @@ impl Default for SpatialClassifierSettings {
             waviness_other_share: 0.1,
             waviness_other_sd: 0.3,
             waviness_memory_m: 1000.0,
+            dispersion_memory_m: 1000.0,
             history_m: 60.0,
             false_alarms_per_km: 1.0,
             provisional_false_alarms_per_km: 30.0,
@@ -454,6 +474,15 @@ impl SpatialClassifierSettings {
             1.0,
             "0.001 .. 1",
         )?;
+        if self.dispersion_memory_m != 0.0 {
+            check_range(
+                "dispersion_memory_m",
+                self.dispersion_memory_m,
+                DISPERSION_CHUNK_M,
+                1e6,
+                "0 (off) or 10 .. 1e6 m",
+            )?;
+        }
         check_range(
             "waviness_memory_m",
             self.waviness_memory_m,
@@ -1085,6 +1114,130 @@ impl WelchState {
 /// grid steps (0.05 in w).
 const W_LEARN_STEPS: usize = 5;
 
+/// Length of the neighbouring levels the dispersion compares, m.
+const DISPERSION_CHUNK_M: f64 = 10.0;
+/// Chunk pairs held until the change test can no longer split inside them.
+const DISPERSION_PENDING: usize = 16;
+/// Weight of the prior dispersion 1, in chunk pairs.
+const DISPERSION_PRIOR_PAIRS: f64 = 20.0;
+/// Cap on one pair's statistic: a change the test did not see must not dominate.
+const DISPERSION_PAIR_MAX: f64 = 50.0;
+/// φ is the pairs' mean this many of its standard errors down (at least 1). The mean itself
+/// read up to 1.1 on the suite's stationary in-class roads, where small changes go unseen, and
+/// cost them 0.1–0.16 points; one standard error down keeps them at 1 and two thirds of the
+/// gain on patchy roads.
+const DISPERSION_SIGMAS: f64 = 1.0;
+
+/// The learnt dispersion φ of the block energies about their segment's level: how much more
+/// the levels of 10 m chunks one chunk apart scatter than Gamma energies of their shapes would.
+/// Each pair of chunks gives t = (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)), E t ≈ 1 on a stationary
+/// Gaussian road (ḡ the pair's pooled level, k their Gamma shapes); φ is the faded mean of t
+/// with a prior of 1, taken one standard error down and never below 1. A pair is held until the change test can no longer split
+/// inside it, and dropped if it did: a detected change is not dispersion.
+#[derive(Debug, Clone, Copy)]
+struct Dispersion {
+    /// The chunk being filled: shape, shape × level, blocks with data.
+    chunk: (f64, f64, usize),
+    /// First block of the chunk being filled.
+    chunk_start: usize,
+    /// The last complete chunk of the same segment: shape, shape × level, first block.
+    last: Option<(f64, f64, usize)>,
+    /// The chunk before `last`, which a new chunk is compared with: neighbouring chunks share
+    /// the band-pass filters' memory, which read a stationary road's scatter as 0.7–0.9 of
+    /// Gamma's at 10 m; one chunk apart it reads 0.75–1.07.
+    before_last: Option<(f64, f64, usize)>,
+    /// Pairs not yet committed: statistic, first block, end block (exclusive).
+    pending: [(f64, usize, usize); DISPERSION_PENDING],
+    pending_len: usize,
+    /// Faded sums of the committed pairs' statistics and their number.
+    sum: f64,
+    count: f64,
+    phi: f64,
+}
+
+impl Dispersion {
+    fn new() -> Dispersion {
+        Dispersion {
+            chunk: (0.0, 0.0, 0),
+            chunk_start: 0,
+            last: None,
+            before_last: None,
+            pending: [(0.0, 0, 0); DISPERSION_PENDING],
+            pending_len: 0,
+            sum: 0.0,
+            count: 0.0,
+            phi: 1.0,
+        }
+    }
+
+    /// Adds block `abs` (shape `k`, shape × level `y` at the segment's waviness).
+    fn add_block(&mut self, abs: usize, k: f64, y: f64, chunk_blocks: usize) {
+        if !(k > 0.0 && y.is_finite() && y >= 0.0) {
+            return;
+        }
+        if self.chunk.2 == 0 {
+            self.chunk_start = abs;
+        }
+        self.chunk = (self.chunk.0 + k, self.chunk.1 + y, self.chunk.2 + 1);
+        if self.chunk.2 < chunk_blocks {
+            return;
+        }
+        let (k2, y2, _) = self.chunk;
+        if let Some((k1, y1, start)) = self.before_last {
+            let g = (y1 + y2) / (k1 + k2);
+            let t = (y2 / k2 - y1 / k1).powi(2) / (g * g * (1.0 / k1 + 1.0 / k2));
+            if t.is_finite() {
+                if self.pending_len == DISPERSION_PENDING {
+                    self.pending.copy_within(1.., 0);
+                    self.pending_len -= 1;
+                }
+                self.pending[self.pending_len] = (t.min(DISPERSION_PAIR_MAX), start, abs + 1);
+                self.pending_len += 1;
+            }
+        }
+        self.before_last = self.last;
+        self.last = Some((k2, y2, self.chunk_start));
+        self.chunk = (0.0, 0.0, 0);
+    }
+
+    /// Commits the pairs that ended at least `settled` blocks before `n_blocks`.
+    fn commit(&mut self, n_blocks: usize, settled: usize, fade: f64) {
+        let mut kept = 0;
+        for i in 0..self.pending_len {
+            let pair = self.pending[i];
+            if pair.2 + settled <= n_blocks {
+                self.sum = self.sum * fade + pair.0;
+                self.count = self.count * fade + 1.0;
+            } else {
+                self.pending[kept] = pair;
+                kept += 1;
+            }
+        }
+        self.pending_len = kept;
+        // The mean's lower bound one standard error down (a χ²₁ mean's is √(2/n) of it).
+        let n = self.count + DISPERSION_PRIOR_PAIRS;
+        let mean = (self.sum + DISPERSION_PRIOR_PAIRS) / n;
+        self.phi = (mean * (1.0 - DISPERSION_SIGMAS * (2.0 / n).sqrt())).max(1.0);
+    }
+
+    /// A change detected at block `split`: the pairs within `margin` blocks of it are dropped
+    /// and the chunks start again.
+    fn split(&mut self, split: usize, margin: usize) {
+        let mut kept = 0;
+        for i in 0..self.pending_len {
+            let pair = self.pending[i];
+            if !(pair.1 <= split + margin && split <= pair.2 + margin) {
+                self.pending[kept] = pair;
+                kept += 1;
+            }
+        }
+        self.pending_len = kept;
+        self.last = None;
+        self.before_last = None;
+        self.chunk = (0.0, 0.0, 0);
+    }
+}
+
 /// The waviness the roads of this drive share, learnt from the closed segments: a
 /// hierarchical prior. Each stretch's w is the drive's plus a spread; the drive's is ISO's 2
 /// up to a small scatter for most drives and anywhere near it for a share of them (a mixture
@@ -1292,6 +1445,8 @@ pub struct SpatialDesign {
     ext_avg_blocks: usize,
     w_blocks: usize,
     hist_blocks: usize,
+    /// Blocks of one chunk of the dispersion (0 = no dispersion learnt).
+    dispersion_chunk_blocks: usize,
     /// Blocks after a split whose octave o the change test leaves out (its filter's ringing).
     change_skip: [usize; MAX_OCT],
     min_avg_blocks: usize,
@@ -1359,6 +1514,8 @@ pub struct SpatialClassifier {
     change_prefix: Vec<ChangePrefix>,
     /// The waviness prior learnt from the closed segments.
     learnt_w: LearntWaviness,
+    /// The learnt dispersion of the level (see `dispersion_memory_m`).
+    dispersion: Dispersion,
     x_m: f64,
     /// Last four (distance, height) samples for the interpolation, oldest first.
     hist: [(f64, f64); 4],
@@ -1621,6 +1778,13 @@ impl SpatialDesign {
             ext_avg_blocks,
             w_blocks,
             hist_blocks,
+            dispersion_chunk_blocks: if s.mode == SpatialMode::SlopeEnergy
+                && s.dispersion_memory_m > 0.0
+            {
+                ((DISPERSION_CHUNK_M / s.block_m).round() as usize).max(2)
+            } else {
+                0
+            },
             change_skip,
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
             held_max,
@@ -1718,6 +1882,7 @@ impl SpatialClassifier {
             block_work: BlockWork::default(),
             change_prefix: vec![ChangePrefix::default(); d.hist_blocks + 1],
             learnt_w: LearntWaviness::new(&d.settings),
+            dispersion: Dispersion::new(),
             design,
         }
     }
@@ -1730,6 +1895,12 @@ impl SpatialClassifier {
     /// Latest Gd(n0) estimate of the current segment, m³ (0 if none yet), at full road scale.
     pub fn current_gd_n0_m3(&self) -> f64 {
         self.full_scale_gd(&self.segments[0])
+    }
+
+    /// The learnt dispersion of the road's level about its segments' (1 = Gamma energies of a
+    /// stationary road; see `dispersion_memory_m`).
+    pub fn current_dispersion(&self) -> f64 {
+        self.dispersion.phi
     }
 
     /// Latest waviness estimate of the current segment (0 if none yet).
@@ -1998,6 +2169,21 @@ impl SpatialClassifier {
         let oldest_abs = self.oldest_abs();
         if self.seg_start < oldest_abs {
             self.seg_start = oldest_abs;
+        }
+        let chunk = self.design.dispersion_chunk_blocks;
+        if chunk > 0 {
+            let wi = self.segments[0].wi;
+            let (mut k, mut y) = (0.0, 0.0);
+            for (o, oct) in self.design.octaves[..self.design.n_oct].iter().enumerate() {
+                if b.mask & (1 << o) != 0 {
+                    k += b.k[o];
+                    y += b.ke[o] * oct.inv_gain[wi];
+                }
+            }
+            let d = &mut self.dispersion;
+            d.add_block(abs, k, y, chunk);
+            let fade = (-DISPERSION_CHUNK_M / self.design.settings.dispersion_memory_m).exp();
+            d.commit(self.n_blocks, self.design.hist_blocks, fade);
         }
     }
 
@@ -2297,7 +2483,7 @@ impl SpatialClassifier {
                 break;
             }
             let k: f64 = pooled.k.iter().sum();
-            intervals[n] = (gd.ln(), sigmas / k.sqrt());
+            intervals[n] = (gd.ln(), sigmas * (self.dispersion.phi / k).sqrt());
             len = (2 * len).min(self.design.ext_avg_blocks);
             let longer_from = end.saturating_sub(len).max(oldest);
             let longer = self.pool(longer_from, end, x0);
@@ -2440,7 +2626,9 @@ impl SpatialClassifier {
     /// threshold; true when it did (the old segment's final fit is then due). Under it but
     /// above the provisional threshold, the split's level becomes the provisional decision.
     fn change_test_decide(&mut self) -> bool {
-        let sc = self.block_work.scan;
+        let mut sc = self.block_work.scan;
+        // Quasi-likelihood: the ratio of Gamma energies divided by their learnt dispersion.
+        sc.best /= self.dispersion.phi;
         let h = self.design.thresholds[(sc.n - 1).min(self.design.thresholds.len() - 1)];
         self.provisional = None;
         if !(sc.best > h && sc.best_j > 0) {
@@ -2505,6 +2693,8 @@ impl SpatialClassifier {
                 ..Segment::default()
             });
         self.seg_start = split;
+        self.dispersion
+            .split(split, self.design.dispersion_chunk_blocks);
         true
     }
 
@@ -3181,6 +3371,62 @@ mod tests {
         }
         cls.finish(&mut |r| out.push(r));
         xs.into_iter().zip(out).collect()
+    }
+
+    #[test]
+    fn a_road_whose_roughness_wanders_is_not_cut_at_every_patch() {
+        use crate::sim::road_ifft::{Patchiness, RoughRoad, RoughRoadSpec, Stretch};
+        // 3.6 km of one class-C section at 20 m/s: stationary, and with its local power
+        // log-normal (sd 0.5 in ln power, correlated over 10 m) about the same level.
+        let road = |patchy: bool| {
+            let c = IsoClass::C;
+            let stretch = Stretch {
+                class: c,
+                length_m: 3700.0,
+                gd_n0_m3: c.gd_geometric_mean_m3(),
+                waviness: 2.0,
+            };
+            let mut spec = RoughRoadSpec::new(11, vec![stretch]);
+            spec.patchiness = patchy.then_some(Patchiness {
+                sd_ln_power: 0.5,
+                length_m: 10.0,
+            });
+            RoughRoad::build(&spec).unwrap()
+        };
+        let classify = |road: &RoughRoad, memory_m: f64| -> (f64, f64) {
+            let settings = SpatialClassifierSettings {
+                dispersion_memory_m: memory_m,
+                ..SpatialClassifierSettings::default()
+            };
+            let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+            let out = run(&mut cls, &|x| road.height_at(x), &|_| 20.0, 180.0, 200.0);
+            let scored: Vec<_> = out.iter().filter(|(x, _)| *x > 200.0).collect();
+            let right = scored
+                .iter()
+                .filter(|(_, r)| r.class == Some(IsoClass::C))
+                .count();
+            (
+                100.0 * right as f64 / scored.len() as f64,
+                cls.current_dispersion(),
+            )
+        };
+        let stationary = road(false);
+        let (exact_on, phi) = classify(&stationary, 1000.0);
+        let (exact_off, _) = classify(&stationary, 0.0);
+        assert!(phi < 1.1, "stationary road: dispersion {phi:.3}");
+        assert!(
+            (exact_on - exact_off).abs() < 0.5,
+            "stationary road: {exact_on:.2} % learnt against {exact_off:.2} % off"
+        );
+        let patchy = road(true);
+        let (exact_on, phi) = classify(&patchy, 1000.0);
+        let (exact_off, phi_off) = classify(&patchy, 0.0);
+        assert_eq!(phi_off, 1.0);
+        assert!(phi > 1.5, "patchy road: dispersion {phi:.3}");
+        assert!(
+            exact_on > exact_off + 3.0,
+            "patchy road: {exact_on:.2} % learnt against {exact_off:.2} % off"
+        );
     }
 
     #[test]

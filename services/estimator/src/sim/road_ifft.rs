@@ -141,6 +141,24 @@ pub struct RoughRoadSpec {
     /// break, so the class is unchanged.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub waviness_below_n0: Option<f64>,
+    /// Local roughness that wanders about each stretch's level, as on a measured road (patches,
+    /// repairs, wear): `None` = stationary stretches.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patchiness: Option<Patchiness>,
+}
+
+/// A slowly wandering local power: the random road's heights are multiplied by
+/// a(x) = exp(σ g(x)/2 − σ²/4), g a unit Gaussian first-order (Ornstein–Uhlenbeck) process of
+/// correlation length L along the road, so the mean of a² is 1 and every stretch keeps its Gd(n0) on
+/// average while its local power is log-normal with sd σ (in ln power).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Patchiness {
+    /// σ, standard deviation of the local ln power (0.5: a factor e^±0.5, ±0.36 class, at one
+    /// sd).
+    pub sd_ln_power: f64,
+    /// L, correlation length of the local power, full-size m.
+    pub length_m: f64,
 }
 
 impl RoughRoadSpec {
@@ -156,6 +174,7 @@ impl RoughRoadSpec {
             height_scale: 1.0,
             length_scale: 1.0,
             waviness_below_n0: None,
+            patchiness: None,
         }
     }
 
@@ -188,6 +207,10 @@ impl RoughRoadSpec {
         if let Some(w) = self.waviness_below_n0 {
             let (lo, hi) = WAVINESS_LIMITS;
             check_range("waviness_below_n0", w, lo, hi, "0.5 .. 4")?;
+        }
+        if let Some(p) = self.patchiness {
+            check_range("patchiness.sd_ln_power", p.sd_ln_power, 0.0, 3.0, "0 .. 3")?;
+            check_range("patchiness.length_m", p.length_m, 0.1, 1e5, "0.1 .. 1e5 m")?;
         }
         let (lo, hi) = self.band_cycles_per_m;
         check_range("band.lo", lo, 1e-4, 100.0, "1e-4 .. 100 cycles/m")?;
@@ -327,6 +350,17 @@ impl RoughRoad {
                     w *= (1.0 - fade_in(x, b, spec.join_m).powi(2)).max(0.0).sqrt();
                 }
                 grid[j] += w * v;
+            }
+        }
+        if let Some(p) = spec.patchiness {
+            // Its own stream, past every stretch's: switching it on moves no other draw.
+            let mut rng = Rng::stream(spec.seed, u64::MAX);
+            let rho = (-dx / p.length_m).exp();
+            let innovation = (1.0 - rho * rho).sqrt();
+            let mut g = rng.gaussian();
+            for h in grid.iter_mut() {
+                *h *= (0.5 * p.sd_ln_power * g - 0.25 * p.sd_ln_power * p.sd_ln_power).exp();
+                g = rho * g + innovation * rng.gaussian();
             }
         }
         let mut events = spec.events.clone();
@@ -672,6 +706,65 @@ mod tests {
         }
         let ratio = (fade / (away / 2.0)).sqrt();
         assert!((ratio - 1.0).abs() < 0.15, "RMS ratio at the join {ratio}");
+    }
+
+    #[test]
+    fn a_patchy_road_keeps_its_level_on_average_and_wanders_locally() {
+        // Slope power (0.1 m increments) per 10 m window, with and without patchiness, on the
+        // same realisation: the mean stays, the windows' ln-power spread grows to about σ.
+        let build = |patchy: bool| {
+            let c = IsoClass::C;
+            let mut spec = RoughRoadSpec::new(
+                5,
+                vec![Stretch {
+                    class: c,
+                    length_m: 4000.0,
+                    gd_n0_m3: c.gd_geometric_mean_m3(),
+                    waviness: 2.0,
+                }],
+            );
+            spec.patchiness = patchy.then_some(Patchiness {
+                sd_ln_power: 0.5,
+                length_m: 10.0,
+            });
+            RoughRoad::build(&spec).unwrap()
+        };
+        let windows = |road: &RoughRoad| -> Vec<f64> {
+            (0..400)
+                .map(|w| {
+                    let x0 = 10.0 * w as f64;
+                    (0..100)
+                        .map(|i| {
+                            let x = x0 + 0.1 * i as f64;
+                            (road.height_at(x + 0.1) - road.height_at(x)).powi(2)
+                        })
+                        .sum::<f64>()
+                })
+                .collect()
+        };
+        let spread = |p: &[f64]| {
+            let l: Vec<f64> = p.iter().map(|x| x.ln()).collect();
+            let m = l.iter().sum::<f64>() / l.len() as f64;
+            (l.iter().map(|x| (x - m).powi(2)).sum::<f64>() / l.len() as f64).sqrt()
+        };
+        let (plain, patchy) = (windows(&build(false)), windows(&build(true)));
+        let ratio = patchy.iter().sum::<f64>() / plain.iter().sum::<f64>();
+        assert!(
+            (ratio - 1.0).abs() < 0.15,
+            "mean slope power ratio {ratio:.3}"
+        );
+        let (s0, s1) = (spread(&plain), spread(&patchy));
+        assert!(
+            s0 < 0.25 && s1 > 0.4,
+            "ln-power spread {s0:.3} plain, {s1:.3} patchy"
+        );
+        let mut bad = RoughRoadSpec::new(1, build(false).stretches().to_vec());
+        bad.patchiness = Some(Patchiness {
+            sd_ln_power: -1.0,
+            length_m: 10.0,
+        });
+        let err = RoughRoad::build(&bad).unwrap_err().to_string();
+        assert!(err.contains("patchiness.sd_ln_power"), "{err}");
     }
 
     #[test]
