@@ -570,17 +570,20 @@ fn simulate(p: &DrivePlan, noise_seed: u64) -> Res<Drive> {
 
 /// The calibration drive of `car`: an ordinary drive of `duration_s` (default 150 s) at
 /// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3 per stretch, or
-/// `waviness` on every stretch), damping switched, calibration load, linear damper.
+/// `waviness` on every stretch; stationary stretches unless `patchiness`), damping switched,
+/// calibration load, linear damper.
 fn calibration_drive(
     car: &VehicleConfig,
     seed: u64,
     duration_s: f64,
     waviness: Option<f64>,
+    patchiness: Option<(f64, f64)>,
 ) -> Res<Drive> {
     let cond = Condition {
         geometry: Geometry::Calibration,
         in_class_gd: true,
         waviness: waviness.map_or((1.8, 2.3), |w| (w, w)),
+        patchiness,
         ..BASE
     };
     let p = plan(
@@ -606,6 +609,13 @@ struct Tally {
     w_err: Vec<f32>,
     event_samples: u64,
     event_right: u64,
+    /// Events on the road driven, events of them reported, reports, reports on a true event.
+    events_true: u64,
+    events_found: u64,
+    events_reported: u64,
+    events_reported_true: u64,
+    /// Road driven, full-size km.
+    km: f64,
     /// (scored samples, misclassified) by distance into the stretch: < 2, 5, 10, 25, 50 m, rest.
     diag: [[u64; 2]; 6],
     /// `--by-change`: per step direction of the nearest class change (0 up = rougher after it,
@@ -654,6 +664,11 @@ impl Tally {
         self.w_err.extend_from_slice(&o.w_err);
         self.event_samples += o.event_samples;
         self.event_right += o.event_right;
+        self.events_true += o.events_true;
+        self.events_found += o.events_found;
+        self.events_reported += o.events_reported;
+        self.events_reported_true += o.events_reported_true;
+        self.km += o.km;
         for i in 0..6 {
             self.diag[i][0] += o.diag[i][0];
             self.diag[i][1] += o.diag[i][1];
@@ -780,6 +795,37 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
         within_one: count(ev.within_one_class),
         ..Tally::default()
     };
+    // Event reports against the events on the road driven (a report within 3 m of an event's
+    // extent, full-size, is on it).
+    let road = &plan.drive.road;
+    let scale = road.length_scale();
+    let driven = drive
+        .samples
+        .last()
+        .map_or(0.0, |s| plan.drive.distance_at(s.m.t_s));
+    t.km = driven / scale / 1000.0;
+    let on_road: Vec<(f64, f64)> = road
+        .events()
+        .iter()
+        .map(|e| (e.start_m * scale, (e.start_m + e.length_m) * scale))
+        .filter(|(a, _)| *a < driven)
+        .collect();
+    let mut found = vec![false; on_road.len()];
+    for ev in est.iter().filter_map(|e| e.roughness.event) {
+        let margin = 3.0 * scale;
+        let (a, b) = (ev.distance_m - margin, ev.distance_m + ev.length_m + margin);
+        let mut on_event = false;
+        for (hit, (s0, s1)) in found.iter_mut().zip(&on_road) {
+            if *s0 <= b && a <= *s1 {
+                *hit = true;
+                on_event = true;
+            }
+        }
+        t.events_reported += 1;
+        t.events_reported_true += u64::from(on_event);
+    }
+    t.events_true = on_road.len() as u64;
+    t.events_found = found.iter().filter(|f| **f).count() as u64;
     // Class changes along the drive: (distance, class before, class after).
     let mut changes: Vec<(f64, IsoClass, IsoClass)> = Vec::new();
     let mut last: Option<IsoClass> = None;
@@ -918,6 +964,12 @@ struct ConditionRow {
     w_err_p90: Option<f64>,
     event_samples: u64,
     event_exact_pct: Option<f64>,
+    /// Events on the roads driven, and the share of them reported, %.
+    events_true: u64,
+    events_found_pct: Option<f64>,
+    /// Event reports, and those not on any event per km of road driven.
+    events_reported: u64,
+    false_events_per_km: Option<f64>,
     target_exact_pct: Option<f64>,
     /// Exact accuracy per car, %.
     per_car_exact_pct: Vec<(String, Option<f64>)>,
@@ -955,6 +1007,11 @@ fn fmt(x: Option<f64>, digits: usize) -> String {
     x.map_or("n/a".to_string(), |v| format!("{v:.digits$}"))
 }
 
+/// One row of a markdown table.
+fn table_row(cells: &[String]) -> String {
+    format!("| {} |\n", cells.join(" | "))
+}
+
 fn markdown(r: &Report) -> String {
     let mut s = String::new();
     s += &format!(
@@ -970,10 +1027,9 @@ fn markdown(r: &Report) -> String {
     s += "| condition | drives | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | p90 | w err median | w err p90 | on events exact % | target exact % |\n";
     s += "|---|---|---|---|---|---|---|---|---|---|\n";
     for c in &r.conditions {
-        s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            c.name,
-            c.drives,
+        s += &table_row(&[
+            c.name.clone(),
+            c.drives.to_string(),
             fmt(c.exact_pct, 2),
             fmt(c.within_one_pct, 2),
             fmt(c.gd_err_median_class, 3),
@@ -989,8 +1045,8 @@ fn markdown(r: &Report) -> String {
             } else {
                 "—".into()
             },
-            c.target_exact_pct.map_or("—".into(), |t| format!("≥ {t}"))
-        );
+            c.target_exact_pct.map_or("—".into(), |t| format!("≥ {t}")),
+        ]);
     }
     s += "\nExact accuracy per car, %:\n\n| condition |";
     for car in &r.cars {
@@ -1005,6 +1061,16 @@ fn markdown(r: &Report) -> String {
             s += &format!(" {} |", fmt(*v, 2));
         }
         s += "\n";
+    }
+    s += "\nEvent reports (a report within 3 m of an event on the road is on it):\n\n| condition | events on the road | of them reported % | reports | reports on no event per km |\n|---|---|---|---|---|\n";
+    for c in &r.conditions {
+        s += &table_row(&[
+            c.name.clone(),
+            c.events_true.to_string(),
+            fmt(c.events_found_pct, 1),
+            c.events_reported.to_string(),
+            fmt(c.false_events_per_km, 2),
+        ]);
     }
     s += "\nConditions:\n\n";
     for c in &r.conditions {
@@ -1061,6 +1127,9 @@ struct Args {
     /// `--calibration-waviness W`: every stretch of the calibration drives at waviness W (a
     /// road network built one way) instead of 1.8–2.3 per stretch.
     calibration_waviness: Option<f64>,
+    /// `--calibration-patchiness SD,L`: the calibration drives' roughness wanders as the
+    /// `patchy` conditions' does (ln-power sd, correlation length m).
+    calibration_patchiness: Option<(f64, f64)>,
     /// `--whiten-taps N`: the self-calibration's whitening filter length (0: the calibration
     /// road taken as w = 2).
     whiten_taps: usize,
@@ -1084,6 +1153,7 @@ fn parse_args() -> Res<Args> {
         with_truth: false,
         calibration_s: 150.0,
         calibration_waviness: None,
+        calibration_patchiness: None,
         whiten_taps: SelfCalibSettings::default().whiten_taps,
         settings: MethodSettings::default(),
     };
@@ -1133,6 +1203,23 @@ fn parse_args() -> Res<Args> {
                     ));
                 }
             }
+            "--calibration-patchiness" => {
+                let v = val()?;
+                let parts: Vec<f64> = v
+                    .split(',')
+                    .map(|x| num(x.to_string(), "--calibration-patchiness"))
+                    .collect::<Res<_>>()?;
+                match parts[..] {
+                    [sd, len] if (0.0..=3.0).contains(&sd) && (0.1..=1e5).contains(&len) => {
+                        a.calibration_patchiness = Some((sd, len));
+                    }
+                    _ => {
+                        return Err(format!(
+                            "--calibration-patchiness {v}: expected SD,L with SD 0 .. 3 and L 0.1 .. 1e5 m"
+                        ));
+                    }
+                }
+            }
             "--calibration-waviness" => {
                 let w = num(val()?, "--calibration-waviness")?;
                 if !(1.0..=3.0).contains(&w) {
@@ -1166,7 +1253,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--whiten-taps N] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--whiten-taps N] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1258,7 +1345,13 @@ fn real_main() -> Res<()> {
     bar.set_message("calibrating");
     run_jobs(n_cal, &|i| {
         let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
-        let cal = calibration_drive(car, seed, args.calibration_s, args.calibration_waviness)?;
+        let cal = calibration_drive(
+            car,
+            seed,
+            args.calibration_s,
+            args.calibration_waviness,
+            args.calibration_patchiness,
+        )?;
         let fit = calibrate(
             &cal,
             car.road_scale,
@@ -1423,6 +1516,11 @@ fn real_main() -> Res<()> {
             w_err_p90: quantile(&mut all.w_err, 0.9),
             event_samples: all.event_samples,
             event_exact_pct: pct(all.event_right, all.event_samples),
+            events_true: all.events_true,
+            events_found_pct: pct(all.events_found, all.events_true),
+            events_reported: all.events_reported,
+            false_events_per_km: (all.km > 0.0)
+                .then(|| (all.events_reported - all.events_reported_true) as f64 / all.km),
             target_exact_pct: cond.target_exact_pct,
             per_car_exact_pct: per_car,
         });

@@ -88,13 +88,16 @@
 //! # Dispersion: roads whose roughness wanders
 //! The test's χ²₁ holds for Gamma energies about one level. A measured road's local roughness
 //! wanders about its section's level (patches, repairs, wear): on the suite's `patchy` roads
-//! (local power log-normal, sd 0.5 in ln power, correlated over 10 m) the ratio found a change
-//! at every other patch and the level followed them, class centres fell from 98.4 to 88.2 %.
-//! The drive's dispersion φ, the faded mean of (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)) over pairs of
+//! (local power log-normal, sd 0.5 in ln power, correlated over 10 m) the ratio took patches
+//! for changes and the level followed them: class centres read 87.9 % against 98.4 % on
+//! stationary roads, with 1.2 false event reports per km. The drive's dispersion φ (the faded mean of (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)) over pairs of
 //! 10 m chunk levels one chunk apart inside decided segments (pairs the test later split are
-//! dropped), divides the ratio (quasi-likelihood) and widens the average's extension test by
-//! √φ. On stationary roads φ stays at 1 (the statistic reads 0.75–1.07); on those patchy roads
-//! it reads 2–3.6. `dispersion_memory_m` = 0 turns it off.
+//! dropped; taken one standard error down, never below 1) divides the ratio (quasi-likelihood) and widens the average's extension test by
+//! √φ, and a held run of outlying blocks is reported as an event only if its peak is φ times
+//! the event factor over the segment's level (it is kept out of the level either way). On
+//! stationary roads φ stays at 1 (the statistic reads 0.75–1.07); on those patchy roads it
+//! reads 2–3.6, and they read 90.7 % with 0.3 false reports per km. `dispersion_memory_m` = 0
+//! turns it off.
 //!
 //! # Short events
 //! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
@@ -264,8 +267,9 @@ pub struct SpatialClassifierSettings {
     /// roughness wanders about its level (patches, repairs, wear) far more than a stationary
     /// Gaussian road's block energies scatter; the change test's likelihood ratio and the
     /// average's extension are then divided by the learnt dispersion φ (quasi-likelihood), so
-    /// that every patch is not taken for a change of road. φ comes from the scatter of
-    /// neighbouring 10 m levels inside decided segments, never across a detected change.
+    /// that every patch is not taken for a change of road, and an event is reported only if it
+    /// stands out φ times more than on a stationary road. φ comes from the scatter of 10 m
+    /// levels one chunk apart inside decided segments, never across a detected change.
     pub dispersion_memory_m: f64,
     /// Blocks searched for a level shift, m (default 60).
     pub history_m: f64,
@@ -1555,6 +1559,8 @@ pub struct SpatialClassifier {
     /// Blocks held back as a possible short event.
     held: [Block; MAX_HELD],
     held_len: usize,
+    /// Highest block level of the held run, over the segment's.
+    held_peak: f64,
     /// Recent grid heights (distance, height) for the event's size, a ring.
     zring: Vec<(f64, f64)>,
     zring_pos: usize,
@@ -1869,6 +1875,7 @@ impl SpatialClassifier {
             provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
+            held_peak: 0.0,
             zring: vec![(f64::NAN, 0.0); d.zring_len],
             zring_pos: 0,
             events: [RoadEvent::default(); 4],
@@ -2095,7 +2102,10 @@ impl SpatialClassifier {
                         self.block_work.incoming_len -= 1;
                         match item {
                             Screen::Block(b) => self.screen_block(b),
-                            Screen::Gap => self.held_len = 0,
+                            Screen::Gap => {
+                                self.held_len = 0;
+                                self.held_peak = 0.0;
+                            }
                         }
                         continue;
                     }
@@ -2818,20 +2828,23 @@ impl SpatialClassifier {
         }
         // Test only against a level with a few metres of evidence behind it.
         let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
+        let mut ratio = 0.0;
         let outlier = seg.gd > 0.0 && evidence && {
             let (g, k) = self.block_level(&b, seg.wi, event_mask);
+            ratio = g / seg.gd;
             // A run, once started, needs less to go on (see `event_end_factor`).
             let f = if self.held_len > 0 {
                 self.design.event_end_factor
             } else {
                 self.design.event_factor
             };
-            k > 0.0 && g > f * seg.gd
+            k > 0.0 && ratio > f
         };
         if outlier && self.design.held_max > 0 {
             if self.held_len < self.design.held_max {
                 self.held[self.held_len] = b;
                 self.held_len += 1;
+                self.held_peak = self.held_peak.max(ratio);
                 return;
             }
             // Too long for a short event: a change of road; release the run in order.
@@ -2840,6 +2853,7 @@ impl SpatialClassifier {
                 self.push_block(h);
             }
             self.held_len = 0;
+            self.held_peak = 0.0;
             self.push_block(b);
             return;
         }
@@ -2848,7 +2862,12 @@ impl SpatialClassifier {
             let last = self.held[self.held_len - 1];
             let x_end = last.x_start + last.len_m;
             self.held_len = 0;
-            self.report_event(first.x_start, x_end);
+            // Kept out of the level either way; reported only above the factor the road's own
+            // dispersion allows (a patch twice as rough as its stretch is no pothole).
+            if self.held_peak > self.design.event_factor * self.dispersion.phi {
+                self.report_event(first.x_start, x_end);
+            }
+            self.held_peak = 0.0;
             // Every octave's filter rings after the event; skip its settling length.
             for (o, oct) in self
                 .design
@@ -3393,7 +3412,7 @@ mod tests {
             });
             RoughRoad::build(&spec).unwrap()
         };
-        let classify = |road: &RoughRoad, memory_m: f64| -> (f64, f64) {
+        let classify = |road: &RoughRoad, memory_m: f64| -> (f64, f64, usize) {
             let settings = SpatialClassifierSettings {
                 dispersion_memory_m: memory_m,
                 ..SpatialClassifierSettings::default()
@@ -3408,24 +3427,32 @@ mod tests {
             (
                 100.0 * right as f64 / scored.len() as f64,
                 cls.current_dispersion(),
+                out.iter().filter(|(_, r)| r.event.is_some()).count(),
             )
         };
         let stationary = road(false);
-        let (exact_on, phi) = classify(&stationary, 1000.0);
-        let (exact_off, _) = classify(&stationary, 0.0);
+        let (exact_on, phi, _) = classify(&stationary, 1000.0);
+        let (exact_off, _, _) = classify(&stationary, 0.0);
         assert!(phi < 1.1, "stationary road: dispersion {phi:.3}");
         assert!(
             (exact_on - exact_off).abs() < 0.5,
             "stationary road: {exact_on:.2} % learnt against {exact_off:.2} % off"
         );
         let patchy = road(true);
-        let (exact_on, phi) = classify(&patchy, 1000.0);
-        let (exact_off, phi_off) = classify(&patchy, 0.0);
+        let (exact_on, phi, events_on) = classify(&patchy, 1000.0);
+        let (exact_off, phi_off, events_off) = classify(&patchy, 0.0);
+
         assert_eq!(phi_off, 1.0);
         assert!(phi > 1.5, "patchy road: dispersion {phi:.3}");
         assert!(
             exact_on > exact_off + 3.0,
             "patchy road: {exact_on:.2} % learnt against {exact_off:.2} % off"
+        );
+        // Its roughest patches are kept out of the level but are no potholes (3.6 km here:
+        // 9 reports without the dispersion, 2 with it).
+        assert!(
+            events_on * 2 < events_off,
+            "patchy road: {events_on} events reported with the dispersion, {events_off} without"
         );
     }
 

@@ -432,6 +432,11 @@ impl RoughRoad {
         &self.stretches
     }
 
+    /// Factor from full-size to driven lengths (the spec's `length_scale`).
+    pub fn length_scale(&self) -> f64 {
+        self.length_scale
+    }
+
     /// Length as driven, m.
     pub fn length_m(&self) -> f64 {
         self.full_length_m * self.length_scale
