@@ -334,6 +334,17 @@ fn conditions() -> Vec<Condition> {
             ..BASE
         },
         Condition {
+            name: "urban-patchy",
+            what: "urban with the wandering roughness of `patchy` on every stretch",
+            in_class_gd: true,
+            waviness: (1.8, 2.3),
+            payload: (0.2, 0.2),
+            friction: true,
+            potholes_per_km: 2.0,
+            patchiness: Some((0.5, 10.0)),
+            ..BASE
+        },
+        Condition {
             name: "highway",
             what: "highway 80–130 km/h: in-class Gd, w 1.8–2.3, potholes, joints; calibration load",
             geometry: Geometry::Highway,

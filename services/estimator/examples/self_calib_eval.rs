@@ -13,6 +13,10 @@
 //! A car `NAME:ms+20` is the preset with m_s × 1.2 (`mus`, `kt`, `ks` likewise, `±P` in %).
 //! Prints one line per identification (parameter errors of both fits, standard errors) and per
 //! (car, calibration) the mean exact accuracy of each identified car over the drives.
+//!
+//! Environment knobs for experiments: `FS` (output sample rate, Hz; default 200), `BAND_HI` (top
+//! of the simulated road's band, cycles/m), `NOISE` (pos,acc,force), `IVW`, `GRID`, `IV`
+//! (first lag, lags) for the self-calibration's settings.
 
 use std::time::Instant;
 
@@ -66,7 +70,15 @@ fn sim(v: &VehicleConfig, scenario: &str, seed: u64) -> Drive {
         }
         Err(_) => SensorNoise::REALISTIC,
     };
-    let opts = SimulationOptions::noisy(noise.scaled(v.road_scale), seed + 1000);
+    let mut opts = SimulationOptions::noisy(noise.scaled(v.road_scale), seed + 1000);
+    if let Ok(fs) = std::env::var("FS") {
+        let fs: f64 = fs
+            .parse()
+            .unwrap_or_else(|_| panic!("FS={fs}: expected Hz"));
+        opts.sample_rate_hz = fs;
+        // RK4 at 2 kHz or the output rate: an integer multiple of 100 / 200 / 1000 Hz.
+        opts.internal_rate_hz = 2000.0_f64.max(fs);
+    }
     simulate(&spec, &v.quarter_car, &opts, None).unwrap_or_else(|e| panic!("{e}"))
 }
 

@@ -90,14 +90,15 @@
 //! wanders about its section's level (patches, repairs, wear): on the suite's `patchy` roads
 //! (local power log-normal, sd 0.5 in ln power, correlated over 10 m) the ratio took patches
 //! for changes and the level followed them: class centres read 87.9 % against 98.4 % on
-//! stationary roads, with 1.2 false event reports per km. The drive's dispersion φ (the faded mean of (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)) over pairs of
-//! 10 m chunk levels one chunk apart inside decided segments (pairs the test later split are
-//! dropped; taken one standard error down, never below 1) divides the ratio (quasi-likelihood) and widens the average's extension test by
-//! √φ, and a held run of outlying blocks is reported as an event only if its peak is φ times
-//! the event factor over the segment's level (it is kept out of the level either way). On
-//! stationary roads φ stays at 1 (the statistic reads 0.75–1.07); on those patchy roads it
-//! reads 2–3.6, and they read 90.7 % with 0.3 false reports per km. `dispersion_memory_m` = 0
-//! turns it off.
+//! stationary roads, with 1.2 false event reports per km. The drive's dispersion φ is the faded
+//! mean of (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)) over pairs of 10 m chunk levels one chunk apart
+//! inside decided segments (pairs the test later split are dropped), taken one standard error
+//! down and never below 1. It divides the ratio (quasi-likelihood), widens the average's
+//! extension test by √φ, and a held run of outlying blocks is reported as an event only if its
+//! peak is φ times the event factor over the segment's level (it is kept out of the level
+//! either way). On stationary roads φ stays at 1 (the statistic reads 0.75–1.07); on those
+//! patchy roads it reads 2–3.6, and they read 90.7 % with 0.3 false reports per km.
+//! `dispersion_memory_m` = 0 turns it off.
 //!
 //! # Short events
 //! A block whose level in the octaves at and above `event_band_lo_cycles_per_m` is above the
@@ -1128,16 +1129,17 @@ const DISPERSION_PRIOR_PAIRS: f64 = 20.0;
 const DISPERSION_PAIR_MAX: f64 = 50.0;
 /// φ is the pairs' mean this many of its standard errors down (at least 1). The mean itself
 /// read up to 1.1 on the suite's stationary in-class roads, where small changes go unseen, and
-/// cost them 0.1–0.16 points; one standard error down keeps them at 1 and two thirds of the
-/// gain on patchy roads.
+/// cost them 0.1–0.16 points; one standard error down keeps them at 1 and about three quarters
+/// of the gain on patchy roads.
 const DISPERSION_SIGMAS: f64 = 1.0;
 
 /// The learnt dispersion φ of the block energies about their segment's level: how much more
 /// the levels of 10 m chunks one chunk apart scatter than Gamma energies of their shapes would.
 /// Each pair of chunks gives t = (g₂ − g₁)² / (ḡ² (1/k₁ + 1/k₂)), E t ≈ 1 on a stationary
 /// Gaussian road (ḡ the pair's pooled level, k their Gamma shapes); φ is the faded mean of t
-/// with a prior of 1, taken one standard error down and never below 1. A pair is held until the change test can no longer split
-/// inside it, and dropped if it did: a detected change is not dispersion.
+/// with a prior of 1, taken one standard error down and never below 1. A pair is held until
+/// the change test can no longer split inside it, and dropped if it did: a detected change is
+/// not dispersion.
 #[derive(Debug, Clone, Copy)]
 struct Dispersion {
     /// The chunk being filled: shape, shape × level, blocks with data.

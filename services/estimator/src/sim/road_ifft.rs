@@ -149,8 +149,8 @@ pub struct RoughRoadSpec {
 
 /// A slowly wandering local power: the random road's heights are multiplied by
 /// a(x) = exp(σ g(x)/2 − σ²/4), g a unit Gaussian first-order (Ornstein–Uhlenbeck) process of
-/// correlation length L along the road, so the mean of a² is 1 and every stretch keeps its Gd(n0) on
-/// average while its local power is log-normal with sd σ (in ln power).
+/// correlation length L along the road, so the mean of a² is 1 and every stretch keeps its
+/// Gd(n0) on average while its local power is log-normal with sd σ (in ln power).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Patchiness {
