@@ -204,6 +204,19 @@ const BASE: Condition = Condition {
     target_exact_pct: None,
 };
 
+/// The urban drives, which `urban-patchy` varies.
+const URBAN: Condition = Condition {
+    name: "urban",
+    what: "urban: in-class Gd, w 1.8–2.3, +20 % payload, friction, potholes",
+    in_class_gd: true,
+    waviness: (1.8, 2.3),
+    payload: (0.2, 0.2),
+    friction: true,
+    potholes_per_km: 2.0,
+    target_exact_pct: Some(90.0),
+    ..BASE
+};
+
 fn conditions() -> Vec<Condition> {
     vec![
         Condition {
@@ -322,27 +335,13 @@ fn conditions() -> Vec<Condition> {
             friction: true,
             ..BASE
         },
-        Condition {
-            name: "urban",
-            what: "urban: in-class Gd, w 1.8–2.3, +20 % payload, friction, potholes",
-            in_class_gd: true,
-            waviness: (1.8, 2.3),
-            payload: (0.2, 0.2),
-            friction: true,
-            potholes_per_km: 2.0,
-            target_exact_pct: Some(90.0),
-            ..BASE
-        },
+        URBAN,
         Condition {
             name: "urban-patchy",
             what: "urban with the wandering roughness of `patchy` on every stretch",
-            in_class_gd: true,
-            waviness: (1.8, 2.3),
-            payload: (0.2, 0.2),
-            friction: true,
-            potholes_per_km: 2.0,
             patchiness: Some((0.5, 10.0)),
-            ..BASE
+            target_exact_pct: None,
+            ..URBAN
         },
         Condition {
             name: "highway",
