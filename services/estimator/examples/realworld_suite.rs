@@ -89,7 +89,7 @@ fn calibrate(
     road_scale: f64,
     name: &str,
     with_truth: bool,
-    whiten_taps: usize,
+    self_calib: &SelfCalibSettings,
 ) -> Res<(VehicleConfig, Option<(f64, f64)>)> {
     let (params, noise, stated) = if with_truth {
         let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
@@ -98,8 +98,7 @@ fn calibrate(
     } else {
         let settings = SelfCalibSettings {
             road_scale,
-            whiten_taps,
-            ..SelfCalibSettings::default()
+            ..self_calib.clone()
         };
         let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
             .map_err(|e| format!("{name}: self-calibration: {e}"))?;
@@ -1140,9 +1139,9 @@ struct Args {
     /// `--calibration-patchiness SD,L`: the calibration drives' roughness wanders as the
     /// `patchy` conditions' does (ln-power sd, correlation length m).
     calibration_patchiness: Option<(f64, f64)>,
-    /// `--whiten-taps N`: the self-calibration's whitening filter length (0: the calibration
-    /// road taken as w = 2).
-    whiten_taps: usize,
+    /// The self-calibration's settings: `--whiten-taps N` (0: the calibration road taken as
+    /// w = 2), `--iv-weight-window-m M` (the wheel's rows weighted, 0 = not).
+    self_calib: SelfCalibSettings,
     /// Method settings (defaults; `--prior-sd`, `--band-lo`).
     settings: MethodSettings,
 }
@@ -1164,7 +1163,7 @@ fn parse_args() -> Res<Args> {
         calibration_s: 150.0,
         calibration_waviness: None,
         calibration_patchiness: None,
-        whiten_taps: SelfCalibSettings::default().whiten_taps,
+        self_calib: SelfCalibSettings::default(),
         settings: MethodSettings::default(),
     };
     let list = |s: String| s.split(',').map(str::to_string).collect::<Vec<_>>();
@@ -1239,9 +1238,16 @@ fn parse_args() -> Res<Args> {
             }
             "--whiten-taps" => {
                 let v = val()?;
-                a.whiten_taps = v
+                a.self_calib.whiten_taps = v
                     .parse()
                     .map_err(|_| format!("--whiten-taps {v}: expected a whole number"))?;
+            }
+            "--iv-weight-window-m" => {
+                let m = num(val()?, "--iv-weight-window-m")?;
+                if !(0.0..=1000.0).contains(&m) {
+                    return Err(format!("--iv-weight-window-m {m}: expected 0 .. 1000 m"));
+                }
+                a.self_calib.iv_weight_window_m = m;
             }
             "--jobs" => a.jobs = num(val()?, "--jobs")? as usize,
             "--out" => a.out = val()?.into(),
@@ -1263,7 +1269,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--whiten-taps N] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--whiten-taps N] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1367,7 +1373,7 @@ fn real_main() -> Res<()> {
             car.road_scale,
             &car.name,
             args.with_truth,
-            args.whiten_taps,
+            &args.self_calib,
         );
         let (v, stated_se_pct) = match fit {
             Ok(v) => v,
