@@ -820,8 +820,8 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
         .filter(|(a, _)| *a < driven)
         .collect();
     let mut found = vec![false; on_road.len()];
+    let margin = 3.0 * scale;
     for ev in est.iter().filter_map(|e| e.roughness.event) {
-        let margin = 3.0 * scale;
         let (a, b) = (ev.distance_m - margin, ev.distance_m + ev.length_m + margin);
         let mut on_event = false;
         for (hit, (s0, s1)) in found.iter_mut().zip(&on_road) {

@@ -1219,7 +1219,11 @@ impl Dispersion {
                 kept += 1;
             }
         }
+        let committed = kept < self.pending_len;
         self.pending_len = kept;
+        if !committed {
+            return;
+        }
         // The mean's lower bound one standard error down (a χ²₁ mean's is √(2/n) of it).
         let n = self.count + DISPERSION_PRIOR_PAIRS;
         let mean = (self.sum + DISPERSION_PRIOR_PAIRS) / n;
@@ -1453,6 +1457,8 @@ pub struct SpatialDesign {
     hist_blocks: usize,
     /// Blocks of one chunk of the dispersion (0 = no dispersion learnt).
     dispersion_chunk_blocks: usize,
+    /// Fading of the dispersion's sums per committed chunk pair.
+    dispersion_fade: f64,
     /// Blocks after a split whose octave o the change test leaves out (its filter's ringing).
     change_skip: [usize; MAX_OCT],
     min_avg_blocks: usize,
@@ -1561,8 +1567,6 @@ pub struct SpatialClassifier {
     /// Blocks held back as a possible short event.
     held: [Block; MAX_HELD],
     held_len: usize,
-    /// Highest block level of the held run, over the segment's.
-    held_peak: f64,
     /// Recent grid heights (distance, height) for the event's size, a ring.
     zring: Vec<(f64, f64)>,
     zring_pos: usize,
@@ -1793,6 +1797,7 @@ impl SpatialDesign {
             } else {
                 0
             },
+            dispersion_fade: (-DISPERSION_CHUNK_M / s.dispersion_memory_m).exp(),
             change_skip,
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
             held_max,
@@ -1877,7 +1882,6 @@ impl SpatialClassifier {
             provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
-            held_peak: 0.0,
             zring: vec![(f64::NAN, 0.0); d.zring_len],
             zring_pos: 0,
             events: [RoadEvent::default(); 4],
@@ -2104,10 +2108,7 @@ impl SpatialClassifier {
                         self.block_work.incoming_len -= 1;
                         match item {
                             Screen::Block(b) => self.screen_block(b),
-                            Screen::Gap => {
-                                self.held_len = 0;
-                                self.held_peak = 0.0;
-                            }
+                            Screen::Gap => self.held_len = 0,
                         }
                         continue;
                     }
@@ -2194,8 +2195,11 @@ impl SpatialClassifier {
             }
             let d = &mut self.dispersion;
             d.add_block(abs, k, y, chunk);
-            let fade = (-DISPERSION_CHUNK_M / self.design.settings.dispersion_memory_m).exp();
-            d.commit(self.n_blocks, self.design.hist_blocks, fade);
+            d.commit(
+                self.n_blocks,
+                self.design.hist_blocks,
+                self.design.dispersion_fade,
+            );
         }
     }
 
@@ -2819,21 +2823,25 @@ impl SpatialClassifier {
         self.queue_screen(Screen::Block(b));
     }
 
-    /// The short-event test: a block far above the segment's level in the event octaves is held
-    /// back; a short run of them is an event, a long one a change of road.
-    fn screen_block(&mut self, mut b: Block) {
-        let seg = self.segments[0];
+    /// A block's level in the event octaves over `seg`'s, and its Gamma shape there.
+    fn event_ratio(&self, b: &Block, seg: &Segment) -> (f64, f64) {
         let mut event_mask = self.event_mask() & b.mask;
         if event_mask == 0 {
             // At speeds where the event octaves are not supported: the highest one that is.
             event_mask = b.mask & b.mask.wrapping_neg();
         }
+        let (g, k) = self.block_level(b, seg.wi, event_mask);
+        (g / seg.gd, k)
+    }
+
+    /// The short-event test: a block far above the segment's level in the event octaves is held
+    /// back; a short run of them is an event, a long one a change of road.
+    fn screen_block(&mut self, mut b: Block) {
+        let seg = self.segments[0];
         // Test only against a level with a few metres of evidence behind it.
         let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
-        let mut ratio = 0.0;
         let outlier = seg.gd > 0.0 && evidence && {
-            let (g, k) = self.block_level(&b, seg.wi, event_mask);
-            ratio = g / seg.gd;
+            let (ratio, k) = self.event_ratio(&b, &seg);
             // A run, once started, needs less to go on (see `event_end_factor`).
             let f = if self.held_len > 0 {
                 self.design.event_end_factor
@@ -2846,7 +2854,6 @@ impl SpatialClassifier {
             if self.held_len < self.design.held_max {
                 self.held[self.held_len] = b;
                 self.held_len += 1;
-                self.held_peak = self.held_peak.max(ratio);
                 return;
             }
             // Too long for a short event: a change of road; release the run in order.
@@ -2855,7 +2862,6 @@ impl SpatialClassifier {
                 self.push_block(h);
             }
             self.held_len = 0;
-            self.held_peak = 0.0;
             self.push_block(b);
             return;
         }
@@ -2863,13 +2869,16 @@ impl SpatialClassifier {
             let first = self.held[0];
             let last = self.held[self.held_len - 1];
             let x_end = last.x_start + last.len_m;
-            self.held_len = 0;
             // Kept out of the level either way; reported only above the factor the road's own
             // dispersion allows (a patch twice as rough as its stretch is no pothole).
-            if self.held_peak > self.design.event_factor * self.dispersion.phi {
+            let peak = self.held[..self.held_len]
+                .iter()
+                .map(|h| self.event_ratio(h, &seg).0)
+                .fold(0.0, f64::max);
+            self.held_len = 0;
+            if peak > self.design.event_factor * self.dispersion.phi {
                 self.report_event(first.x_start, x_end);
             }
-            self.held_peak = 0.0;
             // Every octave's filter rings after the event; skip its settling length.
             for (o, oct) in self
                 .design
