@@ -26,6 +26,7 @@ use rcgen::{
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
+use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
 use common::{Proc, eventually, free_port, map_stats, northbound_segment, roadprof, unique};
@@ -211,50 +212,48 @@ fn text(sample: &Sample) -> String {
     )
 }
 
-/// Receives on `sub` until `want` (`key=payload`) arrives; returns everything received up to
-/// it, and then for [`GRACE`] longer (so a message sent before `want` on another session,
-/// possibly routed later, would be seen too).
-fn receive_until(sub: &Sub, want: &str) -> Vec<String> {
+/// How often an allowed message is sent again while it has not arrived: a put can be lost
+/// while a link of a loaded machine is re-established, and delivery, not a single put, is what
+/// the access control must not prevent.
+const RESEND: Duration = Duration::from_millis(500);
+
+/// Sends with `send` (again every [`RESEND`]) until every subscriber of `subs` has received
+/// `want` (`key=payload`); returns, per subscriber, everything it received up to it and then
+/// for [`GRACE`] longer (so a denied message sent before the first `send`, possibly routed
+/// later, would be seen too).
+fn deliver(send: &dyn Fn(), subs: &[&Sub], want: &str) -> Vec<Vec<String>> {
     let deadline = Instant::now() + DELIVERY;
-    let mut got = Vec::new();
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        match sub.recv_timeout(left) {
-            Ok(Some(sample)) => {
-                let t = text(&sample);
-                let hit = t == want;
-                got.push(t);
-                if hit {
-                    break;
+    let mut got = vec![Vec::new(); subs.len()];
+    let mut arrived = vec![false; subs.len()];
+    while !arrived.iter().all(|&a| a) {
+        assert!(
+            Instant::now() < deadline,
+            "{want} did not arrive within {DELIVERY:?}; got {got:?}"
+        );
+        send();
+        let resend_at = Instant::now() + RESEND;
+        for (i, sub) in subs.iter().enumerate() {
+            while !arrived[i] {
+                match sub.recv_timeout(resend_at.saturating_duration_since(Instant::now())) {
+                    Ok(Some(sample)) => {
+                        let t = text(&sample);
+                        arrived[i] = t == want;
+                        got[i].push(t);
+                    }
+                    _ => break,
                 }
             }
-            _ => panic!("{want} did not arrive within {DELIVERY:?}; got {got:?}"),
         }
     }
     let grace_end = Instant::now() + GRACE;
-    while let Ok(Some(sample)) =
-        sub.recv_timeout(grace_end.saturating_duration_since(Instant::now()))
-    {
-        got.push(text(&sample));
-    }
-    got
-}
-
-/// Puts `payload` on `key` with `put` every 100 ms until `sub` receives it (declarations, and
-/// the router's interest reaching a new publisher, take a moment).
-fn put_until_received(put: &dyn Fn(&str), key: &str, payload: &str, sub: &Sub) {
-    let want = format!("{key}={payload}");
-    let deadline = Instant::now() + DELIVERY;
-    while Instant::now() < deadline {
-        put(payload);
-        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(100))
-            && text(&sample) == want
+    for (i, sub) in subs.iter().enumerate() {
+        while let Ok(Some(sample)) =
+            sub.recv_timeout(grace_end.saturating_duration_since(Instant::now()))
         {
-            while sub.try_recv().ok().flatten().is_some() {}
-            return;
+            got[i].push(text(&sample));
         }
     }
-    panic!("{want} never arrived");
+    got
 }
 
 /// Payloads of the replies to `get key` from `session`.
@@ -298,34 +297,40 @@ fn vehicles_put_only_under_their_own_id_and_dashboards_only_read() {
     // Allowed: v0001 under its own id, through a declared publisher as the gateway does (it
     // sends only where the router told it a subscriber is: the interest rule).
     let key1 = "roadprof/v0001/FL/segment";
-    put_until_received(
-        &|p| v1.put(key1, p).wait().unwrap(),
-        key1,
-        "warm-up",
-        &segments,
+    deliver(
+        &|| v1.put(key1, "warm-up").wait().unwrap(),
+        &[&segments],
+        &format!("{key1}=warm-up"),
     );
-    let publisher = v1.declare_publisher(key1).wait().unwrap();
-    // A new publisher sends only once the router's interest has reached it: warm it up too
-    // (a single put right after the declaration was lost once on a loaded CI run).
-    put_until_received(
-        &|p| publisher.put(p).wait().unwrap(),
-        key1,
-        "warm-up publisher",
-        &segments,
+    // Blocking, not dropping, under congestion, as the gateway declares its segments'.
+    let publisher = v1
+        .declare_publisher(key1)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .unwrap();
+    // A new publisher sends only once the router's interest has reached it.
+    deliver(
+        &|| publisher.put("warm-up publisher").wait().unwrap(),
+        &[&segments],
+        &format!("{key1}=warm-up publisher"),
     );
-    publisher.put("s1").wait().unwrap();
-    assert!(receive_until(&segments, &format!("{key1}=s1")).contains(&format!("{key1}=s1")));
-    let seen = receive_until(&watch, &format!("{key1}=s1"));
-    assert!(seen.contains(&format!("{key1}=s1")), "{seen:?}");
+    let s1 = format!("{key1}=s1");
+    for seen in deliver(
+        &|| publisher.put("s1").wait().unwrap(),
+        &[&segments, &watch],
+        &s1,
+    ) {
+        assert!(seen.contains(&s1), "{seen:?}");
+    }
 
     // Denied: v0001 putting under v0002's id; the allowed put after it arrives.
     let key2 = "roadprof/v0002/FL/segment";
     v1.put(key2, "forged").wait().unwrap();
-    publisher.put("s2").wait().unwrap();
-    for got in [
-        receive_until(&segments, &format!("{key1}=s2")),
-        receive_until(&watch, &format!("{key1}=s2")),
-    ] {
+    for got in deliver(
+        &|| publisher.put("s2").wait().unwrap(),
+        &[&segments, &watch],
+        &format!("{key1}=s2"),
+    ) {
         assert!(
             !got.iter().any(|m| m.contains("forged")),
             "a vehicle put under another id: {got:?}"
@@ -335,8 +340,12 @@ fn vehicles_put_only_under_their_own_id_and_dashboards_only_read() {
     // Denied: a dashboard putting (a plain put always goes to the router); v0001's after it
     // arrives at the map.
     dashboard.put(key1, "from-dashboard").wait().unwrap();
-    publisher.put("s3").wait().unwrap();
-    let got = receive_until(&segments, &format!("{key1}=s3"));
+    let got = deliver(
+        &|| publisher.put("s3").wait().unwrap(),
+        &[&segments],
+        &format!("{key1}=s3"),
+    )
+    .concat();
     assert!(
         !got.iter().any(|m| m.contains("from-dashboard")),
         "a dashboard put: {got:?}"
@@ -377,9 +386,11 @@ fn vehicles_put_only_under_their_own_id_and_dashboards_only_read() {
         "only the map answers in the map's space"
     );
     // v0002's segment reaches the map and the dashboard, not v0001.
-    v2.put(key2, "v2-own").wait().unwrap();
-    receive_until(&segments, &format!("{key2}=v2-own"));
-    receive_until(&watch, &format!("{key2}=v2-own"));
+    deliver(
+        &|| v2.put(key2, "v2-own").wait().unwrap(),
+        &[&segments, &watch],
+        &format!("{key2}=v2-own"),
+    );
     assert!(
         eavesdrop.try_recv().ok().flatten().is_none(),
         "a vehicle heard another vehicle"
@@ -500,10 +511,15 @@ fn vehicles_reach_the_map_over_mutual_tls() {
     });
     let before = map_segments(hport);
     // v0001 forging v0002's segment is denied; its own next one is counted.
+    // Blocking puts, as the gateway's segments: this one is counted, so it must not be dropped.
     v1.put("roadprof/v0002/FL/segment", segment("v0002", 0))
+        .congestion_control(CongestionControl::Block)
         .wait()
         .unwrap();
-    v1.put(key1, segment("v0001", k)).wait().unwrap();
+    v1.put(key1, segment("v0001", k))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .unwrap();
     eventually("v0001's next segment on the map", DELIVERY, || {
         (map_segments(hport) > before).then_some(())
     });
