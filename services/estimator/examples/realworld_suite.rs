@@ -182,6 +182,9 @@ struct Condition {
     waviness_below_n0: Option<f64>,
     /// Local power wandering about each stretch's level (ln-power sd, correlation length m).
     patchiness: Option<(f64, f64)>,
+    /// The car's channels read with constant offsets ([`sensor_offsets`]) and the payload's
+    /// sag on the deflection, as a real corner's sensors do.
+    sensor_offsets: bool,
     /// The issue's target for exact accuracy, %.
     target_exact_pct: Option<f64>,
 }
@@ -200,6 +203,7 @@ const BASE: Condition = Condition {
     road_top_cycles_per_m: DEFAULT_BAND_CYCLES_PER_M.1,
     waviness_below_n0: None,
     patchiness: None,
+    sensor_offsets: false,
     target_exact_pct: None,
 };
 
@@ -309,6 +313,12 @@ fn conditions() -> Vec<Condition> {
             geometry: Geometry::Highway,
             patchiness: Some((0.5, 10.0)),
             ..BASE
+        },
+        Condition {
+            name: "offsets",
+            what: "urban read through offset sensors: ride-height zero ±2 cm and the payload's sag, accelerometer biases ±0.2 m/s², load-cell bias ±1 % of the body's weight",
+            sensor_offsets: true,
+            ..URBAN
         },
         Condition {
             name: "potholes",
@@ -448,6 +458,22 @@ struct DrivePlan {
     truth: QuarterCarParams,
     damper: Option<DamperModel>,
     duration_s: f64,
+    /// Constant offsets on z_def, z̈_s, z̈_us and F (m, m/s², m/s², N), if the sensors have any.
+    offsets: Option<[f64; 4]>,
+}
+
+/// The constant offsets of the sensors of `car` for `seed` (the same on its calibration drive
+/// and on every drive of the seed): the ride-height sensor's zero ±2 cm (rig-scaled), both
+/// accelerometers' biases ±0.2 m/s², the load cell's ±1 % of the body's weight.
+fn sensor_offsets(car: &VehicleConfig, seed: u64) -> [f64; 4] {
+    let mut r = Rng::stream(seed.wrapping_mul(0x100), 9);
+    let weight = car.quarter_car.m_s_kg * G_MPS2;
+    [
+        r.uniform_range(-0.02, 0.02) * car.road_scale,
+        r.uniform_range(-0.2, 0.2),
+        r.uniform_range(-0.2, 0.2),
+        r.uniform_range(-0.01, 0.01) * weight,
+    ]
 }
 
 /// Streams of one drive's random choices, so that conditions differ only where they should.
@@ -548,20 +574,30 @@ fn plan(
         rebound_factor: rebound,
         compression_factor: compression,
     });
+    // The payload sags the suspension by Δm g / k_s: the deflection reads that much less.
+    let offsets = cond.sensor_offsets.then(|| {
+        let mut o = sensor_offsets(car, seed);
+        o[0] -= (truth.m_s_kg - q.m_s_kg) * G_MPS2 / q.k_s_n_per_m;
+        o
+    });
     Ok(DrivePlan {
         drive: RoughDrive { road, speed },
         damping,
         truth,
         damper,
         duration_s,
+        offsets,
     })
 }
 
-fn simulate(p: &DrivePlan, noise_seed: u64) -> Res<Drive> {
+/// Simulates plan `p` sampled at `sample_rate_hz` (the RK4 at the smallest multiple of it of
+/// at least 1 kHz).
+fn simulate(p: &DrivePlan, noise_seed: u64, sample_rate_hz: f64) -> Res<Drive> {
     let opts = SimulationOptions {
+        sample_rate_hz,
+        internal_rate_hz: sample_rate_hz * (1000.0 / sample_rate_hz).ceil().max(1.0),
         noise: SensorNoise::REALISTIC,
         noise_seed,
-        ..SimulationOptions::default()
     };
     let mut sim = DriveSimulator::from_road(
         p.drive.clone(),
@@ -574,25 +610,37 @@ fn simulate(p: &DrivePlan, noise_seed: u64) -> Res<Drive> {
     if let Some(d) = p.damper {
         sim = sim.with_damper(d).map_err(|e| e.to_string())?;
     }
-    collect(sim, None).map_err(|e| e.to_string())
+    let mut drive = collect(sim, None).map_err(|e| e.to_string())?;
+    if let Some([z_def, zdd_s, zdd_us, force]) = p.offsets {
+        for s in &mut drive.samples {
+            s.m.z_def_m += z_def;
+            s.m.zdd_s_mps2 += zdd_s;
+            s.m.zdd_us_mps2 += zdd_us;
+            s.m.f_damper_n += force;
+        }
+    }
+    Ok(drive)
 }
 
 /// The calibration drive of `car`: an ordinary drive of `duration_s` (default 150 s) at
 /// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3 per stretch, or
 /// `waviness` on every stretch; stationary stretches unless `patchiness`), damping switched,
-/// calibration load, linear damper.
+/// calibration load, linear damper; read through the car's offset sensors if `sensor_offsets`.
 fn calibration_drive(
     car: &VehicleConfig,
     seed: u64,
     duration_s: f64,
     waviness: Option<f64>,
     patchiness: Option<(f64, f64)>,
+    sensor_offsets: bool,
+    sample_rate_hz: f64,
 ) -> Res<Drive> {
     let cond = Condition {
         geometry: Geometry::Calibration,
         in_class_gd: true,
         waviness: waviness.map_or((1.8, 2.3), |w| (w, w)),
         patchiness,
+        sensor_offsets,
         ..BASE
     };
     let p = plan(
@@ -602,7 +650,7 @@ fn calibration_drive(
         duration_s,
         &[IsoClass::B, IsoClass::C, IsoClass::D],
     )?;
-    simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1)
+    simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1, sample_rate_hz)
 }
 
 /// Per-drive scores, summed per condition later.
@@ -1139,6 +1187,11 @@ struct Args {
     /// `--calibration-patchiness SD,L`: the calibration drives' roughness wanders as the
     /// `patchy` conditions' does (ln-power sd, correlation length m).
     calibration_patchiness: Option<(f64, f64)>,
+    /// `--sample-rate HZ`: the sensors' output rate of every drive (default 200 Hz).
+    sample_rate_hz: f64,
+    /// `--calibration-offsets`: the calibration drives read through the car's offset sensors
+    /// (those of the `offsets` condition, without a payload).
+    calibration_offsets: bool,
     /// The self-calibration's settings: `--whiten-taps N` (0: the calibration road taken as
     /// w = 2), `--iv-weight-window-m M` (the wheel's rows weighted, 0 = not).
     self_calib: SelfCalibSettings,
@@ -1163,6 +1216,8 @@ fn parse_args() -> Res<Args> {
         calibration_s: 150.0,
         calibration_waviness: None,
         calibration_patchiness: None,
+        sample_rate_hz: 200.0,
+        calibration_offsets: false,
         self_calib: SelfCalibSettings::default(),
         settings: MethodSettings::default(),
     };
@@ -1177,6 +1232,15 @@ fn parse_args() -> Res<Args> {
                 .filter(|n| n.is_finite() && *n > 0.0)
                 .ok_or(format!("{what} {v}: expected a positive number"))
         };
+        // A positive number within [lo, hi] (`unit` names them in the error).
+        let within = |v: String, what: &str, (lo, hi): (f64, f64), unit: &str| -> Res<f64> {
+            let n = num(v, what)?;
+            if (lo..=hi).contains(&n) {
+                Ok(n)
+            } else {
+                Err(format!("{what} {n}: expected {lo} .. {hi}{unit}"))
+            }
+        };
         match x.as_str() {
             "--quick" => a.quick = true,
             "--seeds" => {
@@ -1185,6 +1249,7 @@ fn parse_args() -> Res<Args> {
             }
             "--by-distance" => a.by_distance = true,
             "--by-change" => a.by_change = true,
+            "--calibration-offsets" => a.calibration_offsets = true,
             "--true-road" => a.true_road = true,
             "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
             "--spatial" => {
@@ -1204,13 +1269,7 @@ fn parse_args() -> Res<Args> {
             "--conditions" => a.conditions = Some(list(val()?)),
             "--duration" => a.duration_s = Some(num(val()?, "--duration")?),
             "--calibration-s" => {
-                a.calibration_s = num(val()?, "--calibration-s")?;
-                if !(30.0..=3600.0).contains(&a.calibration_s) {
-                    return Err(format!(
-                        "--calibration-s {}: expected 30 .. 3600 s",
-                        a.calibration_s
-                    ));
-                }
+                a.calibration_s = within(val()?, "--calibration-s", (30.0, 3600.0), " s")?;
             }
             "--calibration-patchiness" => {
                 let v = val()?;
@@ -1229,12 +1288,12 @@ fn parse_args() -> Res<Args> {
                     }
                 }
             }
+            "--sample-rate" => {
+                a.sample_rate_hz = within(val()?, "--sample-rate", (50.0, 2000.0), " Hz")?;
+            }
             "--calibration-waviness" => {
-                let w = num(val()?, "--calibration-waviness")?;
-                if !(1.0..=3.0).contains(&w) {
-                    return Err(format!("--calibration-waviness {w}: expected 1 .. 3"));
-                }
-                a.calibration_waviness = Some(w);
+                a.calibration_waviness =
+                    Some(within(val()?, "--calibration-waviness", (1.0, 3.0), "")?);
             }
             "--whiten-taps" => {
                 let v = val()?;
@@ -1269,7 +1328,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--whiten-taps N] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--sample-rate HZ] [--whiten-taps N] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1367,6 +1426,8 @@ fn real_main() -> Res<()> {
             args.calibration_s,
             args.calibration_waviness,
             args.calibration_patchiness,
+            args.calibration_offsets,
+            args.sample_rate_hz,
         )?;
         let fit = calibrate(
             &cal,
@@ -1425,8 +1486,12 @@ fn real_main() -> Res<()> {
         };
         let p = plan(cond, car, seed, duration, classes)?;
         // The same sensor noise for every condition of a car and seed: only the condition moves.
-        let drive = simulate(&p, seed.wrapping_mul(7919) ^ ((rest as u64) << 32))
-            .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;
+        let drive = simulate(
+            &p,
+            seed.wrapping_mul(7919) ^ ((rest as u64) << 32),
+            args.sample_rate_hz,
+        )
+        .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;
         let mut v = vehicle.clone();
         v.sample_rate_hz = drive.sample_rate_hz;
         let est = if args.true_road {

@@ -1095,7 +1095,19 @@ pub fn kalman_road(
     settings: &crate::observe::kalman::KalmanSettings,
 ) -> Result<Vec<f64>, EstimatorError> {
     use crate::pipeline::RoadObserver;
-    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, settings)?;
+    // Read at once, the drive's offsets are its means, not running ones.
+    let offline = crate::observe::kalman::KalmanSettings {
+        offset_window_s: 0.0,
+        ..settings.clone()
+    };
+    let corrected;
+    let samples = if settings.offset_window_s > 0.0 {
+        corrected = crate::observe::offsets::SensorOffsets::removed_from_drive(samples);
+        &corrected
+    } else {
+        samples
+    };
+    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, &offline)?;
     let mut out = Vec::with_capacity(samples.len());
     for s in samples {
         if let Some(o) = obs.step(&s.m) {

@@ -75,6 +75,7 @@ use crate::fnv::Fnv1a;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
 use crate::observe::gap::{GapWatch, MAX_PREDICTED_GAP};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
+use crate::observe::offsets::SensorOffsets;
 use crate::observe::wheel_refit::WheelRefitSettings;
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
@@ -160,6 +161,11 @@ pub struct KalmanSettings {
     /// ([`crate::methods::ObserverDesign::observer`], which the CLI and the services use); a
     /// bare [`KalmanObserver`] keeps its design.
     pub wheel_refit: WheelRefitSettings,
+    /// Time constant of the running means that remove constant sensor offsets (a ride-height
+    /// sensor's zero, a payload's sag, accelerometer and load-cell biases) from the deflection,
+    /// accelerations and force before the filter, s (default 20; 0 = read the channels as
+    /// they are): the model is written about the static equilibrium, where both are zero.
+    pub offset_window_s: f64,
 }
 
 impl Default for KalmanSettings {
@@ -183,6 +189,7 @@ impl Default for KalmanSettings {
             },
             mass_adaptation: MassAdaptSettings::default(),
             wheel_refit: WheelRefitSettings::default(),
+            offset_window_s: 20.0,
         }
     }
 }
@@ -219,6 +226,15 @@ impl KalmanSettings {
             "2 × low_cut_cycles_per_m .. 100 cycles/m",
         )?;
         check_range("smoother_lag_s", self.smoother_lag_s, 0.0, 2.0, "0 .. 2 s")?;
+        if self.offset_window_s != 0.0 {
+            check_range(
+                "offset_window_s",
+                self.offset_window_s,
+                1.0,
+                3600.0,
+                "0 (off) or 1 .. 3600 s",
+            )?;
+        }
         check_range(
             "min_speed_mps",
             self.min_speed_mps,
@@ -834,6 +850,8 @@ pub struct KalmanObserver {
     v_prev: f64,
     /// The time stamps' gaps (samples missing before each sample).
     gaps: GapWatch,
+    /// Constant sensor offsets, removed before the filter.
+    offsets: SensorOffsets,
     started: bool,
     /// Samples since the start or last reset.
     since_reset: usize,
@@ -1240,6 +1258,7 @@ impl KalmanObserver {
             f_prev: 0.0,
             v_prev: 0.0,
             gaps: GapWatch::new(design.sample_rate_hz),
+            offsets: SensorOffsets::new(design.settings.offset_window_s, design.sample_rate_hz),
             started: false,
             since_reset: 0,
             over_nis: 0,
@@ -1400,6 +1419,7 @@ impl KalmanObserver {
 
 impl RoadObserver for KalmanObserver {
     fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
+        let m = &self.offsets.correct(m);
         let complete = m.v_mps.is_finite()
             && m.zdd_s_mps2.is_finite()
             && m.zdd_us_mps2.is_finite()
@@ -1630,13 +1650,16 @@ mod tests {
         assert!((xd - x).norm() < 1e-9 * x.norm(), "{xd} vs {x}");
     }
 
-    /// The default settings with the sprung mass held at the calibrated one.
+    /// The default settings with the sprung mass held at the calibrated one, and the channels
+    /// read as they are: the filter its theory describes (the offsets' running means take a
+    /// drive's first tens of seconds to settle, which these short noise-free drives are).
     fn fixed_mass() -> KalmanSettings {
         KalmanSettings {
             mass_adaptation: MassAdaptSettings {
                 enabled: false,
                 ..MassAdaptSettings::default()
             },
+            offset_window_s: 0.0,
             ..KalmanSettings::default()
         }
     }
@@ -1834,7 +1857,13 @@ mod tests {
                 .filter(|k| !skip(*k))
                 .map(|k| &drive[k])
                 .collect();
-            let mut obs = KalmanObserver::new(&sedan(), &KalmanSettings::default()).unwrap();
+            // The gaps' handling alone, as its figures were measured (the offsets' running
+            // means would also see the rows the gaps take out).
+            let settings = KalmanSettings {
+                offset_window_s: 0.0,
+                ..KalmanSettings::default()
+            };
+            let mut obs = KalmanObserver::new(&sedan(), &settings).unwrap();
             let mut outs = Vec::new();
             for s in &samples {
                 if let Some(o) = obs.step(&s.m) {
@@ -1901,6 +1930,8 @@ mod tests {
             min_speed_mps: speed / 1.01,
             max_speed_mps: speed * 1.01,
             speed_grid_points: 3,
+            // The batch smoother's model has no offsets: the channels as they are.
+            offset_window_s: 0.0,
             ..KalmanSettings::default()
         };
         let mut obs = KalmanObserver::new(&v, &settings).unwrap();
@@ -1983,20 +2014,25 @@ mod tests {
         out
     }
 
+    /// Share of the scored samples of `drive` whose class `out` has right.
+    fn accuracy(drive: &[crate::drive::DriveSample], out: &[Estimate]) -> f64 {
+        let (mut scored, mut right) = (0usize, 0usize);
+        for (s, e) in drive.iter().zip(out) {
+            if let Some(truth) = s.class_true {
+                scored += 1;
+                right += usize::from(e.roughness.class == Some(truth));
+            }
+        }
+        right as f64 / scored.max(1) as f64
+    }
+
     #[test]
     fn two_class_drive_at_changing_speed_is_classified_end_to_end() {
         // A for 15 s, then D, 30 → 80 km/h (the paper's speed-step test), with sensor noise.
         let drive = simulated("speed-step", 9);
         let out = replay(&drive, &KalmanSettings::default());
         assert_eq!(out.len(), drive.len());
-        let (mut scored, mut right) = (0usize, 0usize);
-        for (s, e) in drive.iter().zip(&out) {
-            if let Some(truth) = s.class_true {
-                scored += 1;
-                right += usize::from(e.roughness.class == Some(truth));
-            }
-        }
-        let acc = right as f64 / scored as f64;
+        let acc = accuracy(&drive, &out);
         assert!(acc >= 0.9, "accuracy {acc}");
     }
 
@@ -2054,6 +2090,40 @@ mod tests {
         fixed.mass_adaptation.enabled = false;
         let off = replay(&drive, &fixed);
         assert!(off.iter().all(|e| e.m_s_kg == sedan().quarter_car.m_s_kg));
+    }
+
+    #[test]
+    fn a_loaded_car_read_through_offset_sensors_is_classified_as_through_clean_ones() {
+        let clean = loaded("urban", 2, 1.3);
+        let v = sedan();
+        // A ride-height sensor zeroed 1.5 cm off, the payload's sag, biased accelerometers
+        // and load cell.
+        let sag = 0.3 * v.quarter_car.m_s_kg * 9.806_65 / v.quarter_car.k_s_n_per_m;
+        let mut offset = clean.clone();
+        for s in &mut offset {
+            s.m.z_def_m += 0.015 - sag;
+            s.m.zdd_s_mps2 += 0.2;
+            s.m.zdd_us_mps2 -= 0.15;
+            s.m.f_damper_n += 25.0;
+        }
+        let settings = KalmanSettings::default();
+        let reference = accuracy(&clean, &replay(&clean, &settings));
+        let through_offsets = accuracy(&offset, &replay(&offset, &settings));
+        assert!(reference > 0.9, "clean sensors: {reference}");
+        assert!(
+            (through_offsets - reference).abs() < 0.002,
+            "offset sensors {through_offsets} against clean {reference}"
+        );
+        // Read as they are, the same channels cost the class.
+        let as_read = KalmanSettings {
+            offset_window_s: 0.0,
+            ..settings
+        };
+        let raw = accuracy(&offset, &replay(&offset, &as_read));
+        assert!(
+            raw < reference - 0.05,
+            "offsets left in: {raw} against clean {reference}"
+        );
     }
 
     #[test]

@@ -11,6 +11,7 @@
 pub(crate) mod gap;
 pub(crate) mod kalman;
 pub(crate) mod mass_adapt;
+pub(crate) mod offsets;
 pub(crate) mod wheel_refit;
 pub(crate) mod yk_observer;
 
