@@ -73,8 +73,11 @@
 //! Before anything is written the drive must be long enough and fast enough, carry a damper
 //! force that moves, and excite the wheel above its sensor noise; after the fit every
 //! parameter must lie inside physical ranges (mass and stiffness ratios, natural frequencies,
-//! body damping ratio) and be determined to a stated relative standard error. Each refusal is
-//! a [`Refusal`] with what was measured and what would help.
+//! body damping ratio) and be determined to a stated relative standard error. The channels
+//! must agree with the corner's kinematics, d²z_def/dt² = z̈_s − z̈_us, and with the sprung
+//! equation in time: none late against the others (checked before the fit), and the
+//! deflection of the accelerations' scale (checked once the fit has a car). Each refusal is a
+//! [`Refusal`] with what was measured and what would help.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -200,6 +203,10 @@ pub enum Refusal {
     NotDetermined,
     /// The identification lands outside physical ranges.
     NotPhysical,
+    /// The channels disagree with the corner's kinematics: the deflection is not the
+    /// difference of the doubly integrated accelerations (its scale, a motion ratio), or a
+    /// channel is late against the others.
+    ChannelsDisagree,
 }
 
 impl std::fmt::Display for Refusal {
@@ -213,6 +220,7 @@ impl std::fmt::Display for Refusal {
             Refusal::TooSmooth => "road too smooth",
             Refusal::NotDetermined => "not enough excitation",
             Refusal::NotPhysical => "identification outside physical ranges",
+            Refusal::ChannelsDisagree => "channels disagree",
         })
     }
 }
@@ -784,6 +792,8 @@ pub fn self_calibrate(
             "check the force sensor: it must follow the damper (N, sign F = c·(ż_s − ż_us))",
         );
     }
+    let agreement = channel_agreement(&f_zdef, &f_azs, &f_azus, &f_force, fs, skip)?;
+    check_lags(&agreement, fs)?;
     let blocks = ((moving_s / settings.block_s).floor() as usize).clamp(4, 64);
     let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
     let m_s = -1.0 / th[1];
@@ -1017,7 +1027,11 @@ pub fn self_calibrate(
     let k_s_e = ParamEstimate::new(k_s, k_s_se);
     let c_e = ParamEstimate::new(c, c_se);
     let params = QuarterCarParams::fixed_damping(m_s, m_us, k_s, k_t, c);
-    check_physical(&params)?;
+    if let Err(e) = check_physical(&params) {
+        // A car out of range whose deflection is of another scale is first of all that.
+        check_scale(&agreement, Some(&e))?;
+        return Err(e);
+    }
     for (name, e) in [
         ("m_s", &m_s_e),
         ("k_s", &k_s_e),
@@ -1043,6 +1057,8 @@ pub fn self_calibrate(
             );
         }
     }
+    // Last: a car the fits accept can still be the wrong car.
+    check_scale(&agreement, None)?;
     Ok(SelfCalibration {
         params,
         noise,
@@ -1084,6 +1100,208 @@ pub fn check_physical(p: &QuarterCarParams) -> Result<(), SelfCalibError> {
         }
     }
     Ok(())
+}
+
+/// Largest lag, samples, the channels are searched over against each other.
+const MAX_CHANNEL_LAG: isize = 3;
+
+/// A channel counts as late when reading it `lag` samples later leaves at most this share of
+/// the residual variance it leaves in step. One sample of lag on a full-size car leaves 1 %
+/// (the wheel accelerometer) or 0.1 % (the force); on the rig car, whose forces are within a
+/// few times their noise, lagged regressors fit 20–50 % better with every channel in step.
+const LAG_RESIDUAL_SHARE: f64 = 0.1;
+
+/// Largest relative error accepted of the deflection's scale against the accelerometers'.
+const MAX_SCALE_ERROR: f64 = 0.1;
+
+/// How the channels agree with the corner's kinematics, d²z_def/dt² = z̈_s − z̈_us, and with
+/// the road-free sprung-mass equation; all on the band-passed columns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ChannelAgreement {
+    /// z_def's second difference over z̈_s − z̈_us below fs/20 (1 when they agree).
+    scale: f64,
+    /// Samples z̈_s, z̈_us and F are late against z_def: the lags that fit best.
+    lags: [isize; 3],
+    /// Residual variance at those lags over that in step, per channel (1 where all are in
+    /// step): the kinematics' for the accelerometers, the sprung equation's for the force and
+    /// for a body accelerometer that only it shows late.
+    residual_share: [f64; 3],
+}
+
+/// Refuses a drive with a channel late against the others (see [`ChannelAgreement`]), naming
+/// it and by how much: the model holds only for samples of one instant, and a late channel
+/// lands the fit on wrong parameters without saying so (the force one sample late on the
+/// team's calibration drive: m_s +5.8 %, k_s −17 %, every standard error small).
+fn check_lags(a: &ChannelAgreement, fs: f64) -> Result<(), SelfCalibError> {
+    let names = [
+        "z̈_s (body accelerometer)",
+        "z̈_us (wheel accelerometer)",
+        "f_damper",
+    ];
+    let shares = a.residual_share;
+    let late: Vec<String> = (0..3)
+        .filter(|&i| a.lags[i] != 0 && shares[i] <= LAG_RESIDUAL_SHARE)
+        .map(|i| {
+            format!(
+                "{} is {} sample(s) ({:.1} ms) {} against z_def (the fit's residual falls to {:.2} % of its in-step value)",
+                names[i],
+                a.lags[i].abs(),
+                1e3 * a.lags[i].abs() as f64 / fs,
+                if a.lags[i] > 0 { "late" } else { "early" },
+                100.0 * shares[i]
+            )
+        })
+        .collect();
+    if late.is_empty() {
+        return Ok(());
+    }
+    refuse(
+        Refusal::ChannelsDisagree,
+        late.join("; "),
+        "align the channels in time (a sensor read through a slower bus or filter); the model holds only for samples of one instant",
+    )
+}
+
+/// Refuses a drive whose deflection is not the difference of the doubly integrated
+/// accelerations (see [`ChannelAgreement`]): a sensor on a linkage reads the travel times its
+/// motion ratio, which the masses absorb but the kinematics do not (a ratio of 0.7 on the team's
+/// urban drive: 93.6 against 98.6 %). Checked once the fit has a car (or has failed: `also`,
+/// the failure mentioned beside it), since a car the fit cannot hold reads no sure scale.
+fn check_scale(a: &ChannelAgreement, also: Option<&SelfCalibError>) -> Result<(), SelfCalibError> {
+    if (a.scale - 1.0).abs() <= MAX_SCALE_ERROR {
+        return Ok(());
+    }
+    let also = also.map_or(String::new(), |e| format!(" (and the fit: {e})"));
+    refuse(
+        Refusal::ChannelsDisagree,
+        format!(
+            "z_def's second derivative is {:.3} × (z̈_s − z̈_us) (1 when z_def = z_s − z_us){also}",
+            a.scale
+        ),
+        "z_def must be the wheel's travel against the body in m: rescale the deflection (a sensor on a linkage reads it times the motion ratio) or check the accelerometers' scale",
+    )
+}
+
+/// Measures [`ChannelAgreement`] from the band-passed columns sampled at `fs`, from row
+/// `skip` on. The deflection's second difference is set against Numerov's weighting of the
+/// accelerations, (a[k−1] + 10 a[k] + a[k+1]) / 12, which reads a sine as the second
+/// difference does to sixth order (at the rig car's 37 Hz wheel hop at 200 Hz both read it
+/// 0.89–0.90 ×; against the plain acceleration the rig's fit took a lag for that gain).
+fn channel_agreement(
+    zdef: &[f64],
+    azs: &[f64],
+    azus: &[f64],
+    force: &[f64],
+    fs: f64,
+    skip: usize,
+) -> Result<ChannelAgreement, EstimatorError> {
+    let n = zdef.len();
+    let numerov = |a: &[f64]| -> Vec<f64> {
+        (0..n)
+            .map(|k| {
+                if k == 0 || k + 1 == n {
+                    a[k]
+                } else {
+                    (a[k - 1] + 10.0 * a[k] + a[k + 1]) / 12.0
+                }
+            })
+            .collect()
+    };
+    let (body_n, wheel_n) = (numerov(azs), numerov(azus));
+    let m = MAX_CHANNEL_LAG;
+    let (start, end) = (skip as isize + m + 1, n as isize - m - 1);
+    if end - start < 1000 {
+        return Err(EstimatorError::NotEnoughData(format!(
+            "{} rows to check the channels against each other",
+            (end - start).max(0)
+        )));
+    }
+    let rows = |x: &[f64], lag: isize| -> Vec<f64> {
+        ((start + lag) as usize..(end + lag) as usize)
+            .map(|k| x[k])
+            .collect()
+    };
+    let curvature: Vec<f64> = (start as usize..end as usize)
+        .map(|k| (zdef[k + 1] - 2.0 * zdef[k] + zdef[k - 1]) * fs * fs)
+        .collect();
+    let mut kin = Vec::new();
+    for ls in -m..=m {
+        let body = rows(&body_n, ls);
+        for lu in -m..=m {
+            let (theta, fit) = regress(&[&body, &rows(&wheel_n, lu)], &curvature, 0)?;
+            kin.push(((ls, lu), theta, 1.0 - fit.r_squared));
+        }
+    }
+    let in_step = kin
+        .iter()
+        .find(|k| k.0 == (0, 0))
+        .cloned()
+        .ok_or_else(|| EstimatorError::Numerical("no in-step fit".into()))?;
+    let best = kin
+        .iter()
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+        .cloned()
+        .unwrap_or_else(|| in_step.clone());
+    let share = |best: f64, step: f64| if step > 0.0 { best / step } else { 1.0 };
+    // The body's acceleration as the kinematics read it: late only if clearly so (on the rig
+    // car a lag that fits a little better took the force along with it).
+    let body_lag = if share(best.2, in_step.2) <= LAG_RESIDUAL_SHARE {
+        best.0.0
+    } else {
+        0
+    };
+    let body = rows(azs, body_lag);
+    let deflection = rows(zdef, 0);
+    // The sprung equation m_s z̈_s + k_s z_def + F = 0: the force shifted against the other
+    // two, or the body's acceleration against the other two (its lag can hide in the
+    // kinematics, where the wheel's acceleration dominates); whichever fits better is the one
+    // out of step.
+    let in_step_force = rows(force, 0);
+    let (mut force_fits, mut body_fits) = (Vec::new(), Vec::new());
+    for l in -m..=m {
+        let (_, fit) = regress(&[&deflection, &rows(force, l)], &body, 0)?;
+        force_fits.push((l, 1.0 - fit.r_squared));
+        let (_, fit) = regress(&[&deflection, &in_step_force], &rows(azs, body_lag + l), 0)?;
+        body_fits.push((l, 1.0 - fit.r_squared));
+    }
+    let best_of = |fits: &[(isize, f64)]| {
+        fits.iter()
+            .copied()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((0, fits[m as usize].1))
+    };
+    let force_in_step = force_fits[m as usize].1;
+    let (force_best, body_best) = (best_of(&force_fits), best_of(&body_fits));
+    let kinematic_share = share(best.2, in_step.2);
+    let sprung_share = share(body_best.1.min(force_best.1), force_in_step);
+    let (body_lag, body_share, force_lag) = if body_best.1 < force_best.1 && body_best.0 != 0 {
+        (body_lag + body_best.0, sprung_share, 0)
+    } else {
+        (body_lag, kinematic_share, force_best.0)
+    };
+    // The scale where the finite differences are exact enough: below fs/20 (a rig car's
+    // wheel hop and road reach towards the Nyquist frequency, where Numerov's weights and the
+    // second difference part: 0.70 against 0.57 at 0.4 fs, and its scale read 0.82–0.88).
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    let slow = [Biquad::lowpass(0.05, q), Biquad::lowpass(0.05, q)];
+    let slow_curvature = cascade(&slow, &curvature);
+    let relative: Vec<f64> = rows(&body_n, body_lag)
+        .iter()
+        .zip(rows(&wheel_n, 0))
+        .map(|(b, w)| b - w)
+        .collect();
+    // The accelerations on the curvature, not the other way: there the accelerometers' noise
+    // is the larger (on the rig car the other way round read 0.32–0.46 from their noise).
+    let (inverse, _) = regress(
+        &[&slow_curvature],
+        &cascade(&slow, &relative),
+        skip.min(1000),
+    )?;
+    Ok(ChannelAgreement {
+        scale: 1.0 / inverse[0],
+        lags: [body_lag, best.0.1, force_lag],
+        residual_share: [body_share, kinematic_share, sprung_share],
+    })
 }
 
 /// The Kalman observer's road estimate for every sample of a drive (one value per sample, in
@@ -1541,6 +1759,66 @@ mod tests {
         );
         assert!(err.to_string().contains("road too smooth"), "{err}");
         assert!(err.to_string().contains("rougher road"), "{err}");
+    }
+
+    #[test]
+    fn channels_out_of_step_or_scale_are_refused_by_name() {
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let data = blind_drive(&car, "calibration", 7);
+        let st = SelfCalibSettings::default();
+        assert!(self_calibrate(&data, 200.0, &st).is_ok());
+        // Channel `read` of every row taken `lag` rows later than the others.
+        let late = |read: fn(&mut DriveSample) -> &mut f64, lag: usize| {
+            let mut out = data.clone();
+            for k in (lag..out.len()).rev() {
+                let earlier = *read(&mut out[k - lag]);
+                *read(&mut out[k]) = earlier;
+            }
+            self_calibrate(&out, 200.0, &st)
+        };
+        type Read = fn(&mut DriveSample) -> &mut f64;
+        let cases: [(&str, Read, &str); 3] = [
+            (
+                "force",
+                |s| &mut s.m.f_damper_n,
+                "f_damper is 1 sample(s) (5.0 ms) late",
+            ),
+            (
+                "wheel",
+                |s| &mut s.m.zdd_us_mps2,
+                "z̈_us (wheel accelerometer) is 1 sample(s)",
+            ),
+            (
+                "body",
+                |s| &mut s.m.zdd_s_mps2,
+                "z̈_s (body accelerometer) is 1 sample(s)",
+            ),
+        ];
+        for (what, read, says) in cases {
+            let r = late(read, 1);
+            let text = r
+                .as_ref()
+                .map(|_| String::new())
+                .unwrap_or_else(|e| e.to_string());
+            assert_eq!(reason(r), Refusal::ChannelsDisagree, "{what}: {text}");
+            assert!(text.contains(says), "{what}: {text}");
+        }
+        // A deflection read on a linkage at a motion ratio of 0.7, its force at the damper.
+        let mut linkage = data.clone();
+        for s in &mut linkage {
+            s.m.z_def_m *= 0.7;
+            s.m.f_damper_n /= 0.7;
+        }
+        let err = self_calibrate(&linkage, 200.0, &st).unwrap_err();
+        assert!(err.to_string().contains("0.700 × (z̈_s − z̈_us)"), "{err}");
+        // Constant offsets are no disagreement.
+        let mut offset = data.clone();
+        for s in &mut offset {
+            s.m.z_def_m += 0.03;
+            s.m.zdd_s_mps2 += 0.1;
+            s.m.f_damper_n -= 20.0;
+        }
+        assert!(self_calibrate(&offset, 200.0, &st).is_ok());
     }
 
     #[test]
