@@ -1106,7 +1106,7 @@ pub fn check_physical(p: &QuarterCarParams) -> Result<(), SelfCalibError> {
 const MAX_CHANNEL_LAG: isize = 3;
 
 /// A channel counts as late when reading it `lag` samples later leaves at most this share of
-/// the residual variance it leaves in step. One sample of lag on a full-size car leaves 1 %
+/// the residual variance it leaves in step. One sample of lag on a full-size car leaves 1–5 %
 /// (the wheel accelerometer) or 0.1 % (the force); on the rig car, whose forces are within a
 /// few times their noise, lagged regressors fit 20–50 % better with every channel in step.
 const LAG_RESIDUAL_SHARE: f64 = 0.1;
