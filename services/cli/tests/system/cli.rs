@@ -478,6 +478,27 @@ fn strip_truth(from: &Path, to: &Path, max_rows: Option<usize>) {
     std::fs::write(to, out).unwrap();
 }
 
+/// The drive CSV `from` written to `to` with column `column` read one row late (each row takes
+/// the previous row's value), as a sensor on a slower bus would deliver it.
+fn one_row_late(from: &Path, to: &Path, column: &str) {
+    let text = std::fs::read_to_string(from).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    let at = header.split(',').position(|h| h == column).unwrap();
+    let mut out = format!("{header}\n");
+    let mut previous: Option<String> = None;
+    for line in lines {
+        let mut f: Vec<String> = line.split(',').map(str::to_string).collect();
+        let now = f[at].clone();
+        if let Some(p) = previous.replace(now) {
+            f[at] = p;
+        }
+        out += &f.join(",");
+        out.push('\n');
+    }
+    std::fs::write(to, out).unwrap();
+}
+
 #[test]
 fn identify_without_truth_writes_a_car_that_evaluates_well() {
     let dir = tmp("selfcal");
@@ -611,6 +632,13 @@ fn identify_refuses_a_drive_that_cannot_identify_the_car() {
             "0.0001",
         ],
         "not enough excitation",
+    );
+    // A damper force delivered 5 ms late: named, not fitted into a wrong car.
+    let late = dir.join("late-force.csv");
+    one_row_late(&cal, &late, "f_damper");
+    fails_with(
+        &["identify", s(&late), "--out", s(&vehicle)],
+        "channels disagree: f_damper is 1 sample(s) (5.0 ms) late",
     );
     assert!(!vehicle.exists(), "nothing written on refusal");
 }
