@@ -78,15 +78,7 @@ pub struct SimSource {
 }
 
 fn sim_options(vehicle: &VehicleConfig, noise: SensorNoise, noise_seed: u64) -> SimulationOptions {
-    let fs = vehicle.sample_rate_hz;
-    // RK4 at ≥ 1 kHz and an integer multiple of the output rate.
-    let internal = fs * (1000.0 / fs).ceil().max(1.0);
-    SimulationOptions {
-        sample_rate_hz: fs,
-        internal_rate_hz: internal,
-        noise,
-        noise_seed,
-    }
+    SimulationOptions::noisy_at(vehicle.sample_rate_hz, noise, noise_seed)
 }
 
 /// Builds segment `index` starting at `v0_mps` (None: drawn).

@@ -590,15 +590,9 @@ fn plan(
     })
 }
 
-/// Simulates plan `p` sampled at `sample_rate_hz` (the RK4 at the smallest multiple of it of
-/// at least 1 kHz).
+/// Simulates plan `p` sampled at `sample_rate_hz`.
 fn simulate(p: &DrivePlan, noise_seed: u64, sample_rate_hz: f64) -> Res<Drive> {
-    let opts = SimulationOptions {
-        sample_rate_hz,
-        internal_rate_hz: sample_rate_hz * (1000.0 / sample_rate_hz).ceil().max(1.0),
-        noise: SensorNoise::REALISTIC,
-        noise_seed,
-    };
+    let opts = SimulationOptions::noisy_at(sample_rate_hz, SensorNoise::REALISTIC, noise_seed);
     let mut sim = DriveSimulator::from_road(
         p.drive.clone(),
         p.damping.clone(),

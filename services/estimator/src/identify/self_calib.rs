@@ -1224,11 +1224,12 @@ fn channel_agreement(
     let curvature: Vec<f64> = (start as usize..end as usize)
         .map(|k| (zdef[k + 1] - 2.0 * zdef[k] + zdef[k - 1]) * fs * fs)
         .collect();
+    let wheels: Vec<Vec<f64>> = (-m..=m).map(|lu| rows(&wheel_n, lu)).collect();
     let mut kin = Vec::new();
     for ls in -m..=m {
         let body = rows(&body_n, ls);
-        for lu in -m..=m {
-            let (theta, fit) = regress(&[&body, &rows(&wheel_n, lu)], &curvature, 0)?;
+        for (lu, wheel) in (-m..=m).zip(&wheels) {
+            let (theta, fit) = regress(&[&body, wheel], &curvature, 0)?;
             kin.push(((ls, lu), theta, 1.0 - fit.r_squared));
         }
     }
@@ -1287,7 +1288,7 @@ fn channel_agreement(
     let slow_curvature = cascade(&slow, &curvature);
     let relative: Vec<f64> = rows(&body_n, body_lag)
         .iter()
-        .zip(rows(&wheel_n, 0))
+        .zip(&wheels[m as usize])
         .map(|(b, w)| b - w)
         .collect();
     // The accelerations on the curvature, not the other way: there the accelerometers' noise

@@ -265,6 +265,17 @@ impl SimulationOptions {
         }
     }
 
+    /// Output at `sample_rate_hz`, the RK4 at the smallest integer multiple of it of at least
+    /// 1 kHz, with `noise` on the sensors seeded by `noise_seed`.
+    pub fn noisy_at(sample_rate_hz: f64, noise: SensorNoise, noise_seed: u64) -> Self {
+        SimulationOptions {
+            sample_rate_hz,
+            internal_rate_hz: sample_rate_hz * (1000.0 / sample_rate_hz).ceil().max(1.0),
+            noise,
+            noise_seed,
+        }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
         check_range(
