@@ -38,7 +38,7 @@ use roadprof_estimator::identify::{
 };
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::model::OutputSignal;
-use roadprof_estimator::observe::KalmanSettings;
+use roadprof_estimator::observe::{KalmanSettings, SensorAlignment};
 use roadprof_estimator::pipeline::Estimate;
 use roadprof_estimator::preview::{CornerEvidence, RoadBehind, fused_class};
 use roadprof_estimator::sim::{
@@ -388,6 +388,10 @@ struct SelfCalibArgs {
     /// (0: the road taken as w = 2).
     #[arg(long, default_value_t = SelfCalibSettings::default().whiten_taps)]
     whiten_taps: usize,
+    /// Correct channels found out of step (up to ±3 samples) or a deflection of another scale,
+    /// and write the correction to the vehicle file's sensors table (false: refuse such a drive).
+    #[arg(long, default_value_t = SelfCalibSettings::default().correct_channels, action = clap::ArgAction::Set)]
+    correct_channels: bool,
 }
 
 impl Default for SelfCalibArgs {
@@ -403,6 +407,7 @@ impl Default for SelfCalibArgs {
             iv_grid_m: d.iv_grid_m,
             iv_weight_window_m: d.iv_weight_window_m,
             whiten_taps: d.whiten_taps,
+            correct_channels: d.correct_channels,
         }
     }
 }
@@ -421,6 +426,7 @@ impl SelfCalibArgs {
             iv_grid_m: self.iv_grid_m,
             iv_weight_window_m: self.iv_weight_window_m,
             whiten_taps: self.whiten_taps,
+            correct_channels: self.correct_channels,
             ..SelfCalibSettings::default()
         }
     }
@@ -675,12 +681,10 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
             .file_stem()
             .map_or("vehicle".into(), |s| s.to_string_lossy().into_owned())
     });
-    // The truth-based fit: the identification itself with --with-truth, else only a reference.
-    let truth_fit = if has_truth {
-        Some(identify_quarter_car(&drive.samples, fs))
-    } else {
-        None
-    };
+    // The truth-based fit: the identification itself with --with-truth, else only a reference
+    // (on the channels as the self-calibration corrected them).
+    let truth_fit_of =
+        |samples: &[DriveSample]| has_truth.then(|| identify_quarter_car(samples, fs));
     let mut text = String::new();
     use std::fmt::Write as _;
     let _ = writeln!(
@@ -696,8 +700,8 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
             "from the sensor columns alone"
         }
     );
-    let (params, noise) = if a.with_truth {
-        let qc = match truth_fit.clone() {
+    let (params, noise, sensors) = if a.with_truth {
+        let qc = match truth_fit_of(&drive.samples) {
             Some(Ok(qc)) => qc,
             Some(Err(e)) => bail!("quarter-car fit: {e}"),
             None => bail!("quarter-car fit: no true road"),
@@ -716,7 +720,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
             qc.damper_fit.r_squared,
             qc.k_s_from_tyre_n_per_m
         );
-        (qc.params, qc.noise)
+        (qc.params, qc.noise, SensorAlignment::IDENTITY)
     } else {
         let settings = a.self_calib.settings(a.road_scale);
         let mut more = Vec::with_capacity(a.also.len());
@@ -752,6 +756,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         };
         let sc =
             self_calibrate_pooled(&pooled, fs, &settings).map_err(|e| anyhow!("{what}: {e}"))?;
+        let truth_fit = truth_fit_of(&sc.sensors.applied_to(&drive.samples));
         let t = match &truth_fit {
             Some(Ok(t)) => Some(&t.params),
             _ => None,
@@ -792,10 +797,17 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
                 None => "the road's increments white (waviness 2)".into(),
             }
         );
+        if !sc.sensors.is_identity() {
+            let _ = writeln!(
+                text,
+                "channels corrected before the fit (written to [sensors], applied to every drive): {}",
+                sc.sensors.describe(fs)
+            );
+        }
         if let Some(Err(e)) = &truth_fit {
             let _ = writeln!(text, "(truth-based reference fit failed: {e})");
         }
-        (sc.params, sc.noise)
+        (sc.params, sc.noise, sc.sensors)
     };
     let mut vehicle = VehicleConfig {
         name,
@@ -806,6 +818,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         arx: None,
         wheelbase_m: a.wheelbase,
         track_m: a.track,
+        sensors,
     };
     vehicle
         .validate()
@@ -830,7 +843,12 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         kalman_road(&vehicle, &drive.samples, &KalmanSettings::default())
             .map_err(|e| anyhow!("Kalman road for the ARX fit: {e}"))?
     };
-    let y: Vec<f64> = drive.samples.iter().map(|s| output.of(&s.m)).collect();
+    let y: Vec<f64> = vehicle
+        .sensors
+        .applied_to(&drive.samples)
+        .iter()
+        .map(|s| output.of(&s.m))
+        .collect();
     let settings = ArxSettings {
         n_a: a.na,
         n_b: a.nb,

@@ -12,7 +12,7 @@ use roadprof_estimator::methods::{
     ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline,
 };
 use roadprof_estimator::model::OutputSignal;
-use roadprof_estimator::observe::{PaperObserverSettings, YkObserver};
+use roadprof_estimator::observe::{PaperObserverSettings, SensorAlignment, YkObserver};
 use roadprof_estimator::pipeline::RoadObserver;
 use roadprof_estimator::sim::{SimulationOptions, build_scenario, simulate};
 use roadprof_estimator::vehicle::SensorNoise;
@@ -89,33 +89,54 @@ fn bench_pipeline(c: &mut Criterion) {
     // gives it 2 s): `_fixed_wheel` is the per-sample path alone.
     let mut fixed_wheel = MethodSettings::default();
     fixed_wheel.observer.kalman.wheel_refit.enabled = false;
-    for (observer, classifier, settings, suffix) in [
+    // A car whose channels the vehicle file corrects (the force 1 sample late, the deflection
+    // on a linkage): `_aligned` adds the correction in front of the observer.
+    let installed = VehicleConfig {
+        sensors: SensorAlignment {
+            deflection_scale: 0.7,
+            f_damper_lag_samples: 1,
+            ..SensorAlignment::IDENTITY
+        },
+        ..vehicle.clone()
+    };
+    for (observer, classifier, settings, car, suffix) in [
         (
             ObserverMethod::Paper,
             ClassifierMethod::Paper,
             &defaults,
+            &vehicle,
             "",
         ),
         (
             ObserverMethod::Kalman,
             ClassifierMethod::Spatial,
             &defaults,
+            &vehicle,
             "",
         ),
         (
             ObserverMethod::Kalman,
             ClassifierMethod::Spatial,
             &fixed_wheel,
+            &vehicle,
             "_fixed_wheel",
+        ),
+        (
+            ObserverMethod::Kalman,
+            ClassifierMethod::Spatial,
+            &fixed_wheel,
+            &installed,
+            "_fixed_wheel_aligned",
         ),
         (
             ObserverMethod::Kalman,
             ClassifierMethod::Welch,
             &defaults,
+            &vehicle,
             "",
         ),
     ] {
-        let mut pipeline = match build_pipeline(observer, classifier, &vehicle, settings) {
+        let mut pipeline = match build_pipeline(observer, classifier, car, settings) {
             Ok(p) => p,
             Err(e) => panic!("pipeline: {e}"),
         };

@@ -205,6 +205,7 @@ fn vehicle_file(a: &Args, preset: &VehicleConfig, seed: u64) -> Res<VehicleConfi
         quarter_car: id.params,
         noise: id.noise,
         arx: None,
+        sensors: id.sensors,
         ..preset.clone()
     };
     v.validate().map_err(|e| e.to_string())?;

@@ -53,6 +53,7 @@ use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self
 use roadprof_estimator::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, class_coordinate};
 use roadprof_estimator::methods::{self, MethodSettings};
 use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
+use roadprof_estimator::observe::SensorAlignment;
 use roadprof_estimator::pipeline::{AlignedRoad, ClassifierStage, Estimate, RoadOutput};
 use roadprof_estimator::sim::road_ifft::{
     EventKind, Patchiness, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
@@ -91,10 +92,10 @@ fn calibrate(
     with_truth: bool,
     self_calib: &SelfCalibSettings,
 ) -> Res<(VehicleConfig, Option<(f64, f64)>)> {
-    let (params, noise, stated) = if with_truth {
+    let (params, noise, sensors, stated) = if with_truth {
         let id = identify_quarter_car(&cal.samples, cal.sample_rate_hz)
             .map_err(|e| format!("{name}: identification with truth: {e}"))?;
-        (id.params, id.noise, None)
+        (id.params, id.noise, SensorAlignment::IDENTITY, None)
     } else {
         let settings = SelfCalibSettings {
             road_scale,
@@ -103,7 +104,7 @@ fn calibrate(
         let id = self_calibrate(&cal.samples, cal.sample_rate_hz, &settings)
             .map_err(|e| format!("{name}: self-calibration: {e}"))?;
         let stated = (100.0 * id.m_us.rel_std_err(), 100.0 * id.k_t.rel_std_err());
-        (id.params, id.noise, Some(stated))
+        (id.params, id.noise, id.sensors, Some(stated))
     };
     let v = VehicleConfig {
         name: format!("{name} (self-calibrated)"),
@@ -115,6 +116,7 @@ fn calibrate(
         // The sensors do not tell the geometry; the suite drives corners alone.
         wheelbase_m: 2.7,
         track_m: 1.55,
+        sensors,
     };
     v.validate()
         .map_err(|e| format!("{name}: identified vehicle: {e}"))?;
@@ -474,6 +476,44 @@ fn sensor_offsets(car: &VehicleConfig, seed: u64) -> [f64; 4] {
         r.uniform_range(-0.2, 0.2),
         r.uniform_range(-0.01, 0.01) * weight,
     ]
+}
+
+/// How the channels of every car of `seed` are installed (`--installed`; the same on its
+/// calibration drive and on every drive of the seed): each of z̈_s, z̈_us and F −1…+2 samples
+/// late against z_def, the deflection read on a linkage of ratio 0.6–0.9 and the force at a
+/// damper of ratio 0.6–0.9 (which the masses absorb). Returns what the self-calibration should
+/// find, and the force's scale.
+fn installation(seed: u64) -> (SensorAlignment, f64) {
+    let mut r = Rng::stream(seed.wrapping_mul(0x100), 10);
+    let mut lag = || r.below(4) as i32 - 1;
+    let (body, wheel, force) = (lag(), lag(), lag());
+    let deflection_scale = r.uniform_range(0.6, 0.9);
+    let force_scale = 1.0 / r.uniform_range(0.6, 0.9);
+    let found = SensorAlignment {
+        deflection_scale,
+        zdd_s_lag_samples: body,
+        zdd_us_lag_samples: wheel,
+        f_damper_lag_samples: force,
+    };
+    (found, force_scale)
+}
+
+/// `drive` read through the installation of `seed` ([`installation`]).
+fn installed(drive: Drive, seed: u64) -> Drive {
+    let (found, force_scale) = installation(seed);
+    // Reading through an installation undoes its correction: each channel taken that many rows
+    // earlier, the deflection times the ratio.
+    let install = SensorAlignment {
+        deflection_scale: 1.0 / found.deflection_scale,
+        zdd_s_lag_samples: -found.zdd_s_lag_samples,
+        zdd_us_lag_samples: -found.zdd_us_lag_samples,
+        f_damper_lag_samples: -found.f_damper_lag_samples,
+    };
+    let mut samples = install.applied_to(&drive.samples);
+    for s in &mut samples {
+        s.m.f_damper_n *= force_scale;
+    }
+    Drive { samples, ..drive }
 }
 
 /// Streams of one drive's random choices, so that conditions differ only where they should.
@@ -999,6 +1039,9 @@ struct CalibrationRow {
     k_t_err_pct: f64,
     /// The self-calibration's stated relative standard errors of m_us and k_t, %.
     stated_se_pct: Option<(f64, f64)>,
+    /// Whether the self-calibration found the channels as installed (every lag, the
+    /// deflection's scale within 1 %; the identity without `--installed`).
+    channels_found: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -1186,6 +1229,9 @@ struct Args {
     /// `--calibration-offsets`: the calibration drives read through the car's offset sensors
     /// (those of the `offsets` condition, without a payload).
     calibration_offsets: bool,
+    /// `--installed`: every drive, calibration drives included, read through the car's
+    /// installation ([`installation`]): channels late or early, the deflection on a linkage.
+    installed: bool,
     /// The self-calibration's settings: `--whiten-taps N` (0: the calibration road taken as
     /// w = 2), `--iv-weight-window-m M` (the wheel's rows weighted, 0 = not).
     self_calib: SelfCalibSettings,
@@ -1212,6 +1258,7 @@ fn parse_args() -> Res<Args> {
         calibration_patchiness: None,
         sample_rate_hz: 200.0,
         calibration_offsets: false,
+        installed: false,
         self_calib: SelfCalibSettings::default(),
         settings: MethodSettings::default(),
     };
@@ -1244,6 +1291,7 @@ fn parse_args() -> Res<Args> {
             "--by-distance" => a.by_distance = true,
             "--by-change" => a.by_change = true,
             "--calibration-offsets" => a.calibration_offsets = true,
+            "--installed" => a.installed = true,
             "--true-road" => a.true_road = true,
             "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
             "--spatial" => {
@@ -1322,7 +1370,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--sample-rate HZ] [--whiten-taps N] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--installed] [--sample-rate HZ] [--whiten-taps N] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1423,6 +1471,11 @@ fn real_main() -> Res<()> {
             args.calibration_offsets,
             args.sample_rate_hz,
         )?;
+        let cal = if args.installed {
+            installed(cal, seed)
+        } else {
+            cal
+        };
         let fit = calibrate(
             &cal,
             car.road_scale,
@@ -1440,8 +1493,14 @@ fn real_main() -> Res<()> {
                 return Ok(());
             }
         };
-        let rel = |a: f64, b: f64| 100.0 * (a / b - 1.0);
+        // Through an installation the fit finds the car of the force's scale.
+        let (found, force_scale) = match args.installed {
+            true => installation(seed),
+            false => (SensorAlignment::IDENTITY, 1.0),
+        };
+        let rel = |a: f64, b: f64| 100.0 * (a / force_scale / b - 1.0);
         let (p, q) = (&v.quarter_car, &car.quarter_car);
+        let s = &v.sensors;
         let row = CalibrationRow {
             car: car.name.clone(),
             seed,
@@ -1450,6 +1509,8 @@ fn real_main() -> Res<()> {
             k_s_err_pct: rel(p.k_s_n_per_m, q.k_s_n_per_m),
             k_t_err_pct: rel(p.k_t_n_per_m, q.k_t_n_per_m),
             stated_se_pct,
+            channels_found: s.lags() == found.lags()
+                && (s.deflection_scale / found.deflection_scale - 1.0).abs() < 0.01,
         };
         if let Ok(mut g) = calibrated[i].lock() {
             *g = Some((v, row));
@@ -1486,6 +1547,11 @@ fn real_main() -> Res<()> {
             args.sample_rate_hz,
         )
         .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;
+        let drive = if args.installed {
+            installed(drive, seed)
+        } else {
+            drive
+        };
         let mut v = vehicle.clone();
         v.sample_rate_hz = drive.sample_rate_hz;
         let est = if args.true_road {
@@ -1623,6 +1689,22 @@ fn real_main() -> Res<()> {
         wall_time_s: t0.elapsed().as_secs_f64(),
     };
     let mut md = markdown(&report);
+    let found = report
+        .calibrations
+        .iter()
+        .filter(|c| c.channels_found)
+        .count();
+    if found < report.calibrations.len() || args.installed {
+        md.push_str(&format!(
+            "\nChannels found as {}: {found} of {} calibrations.\n",
+            if args.installed {
+                "installed (`--installed`)"
+            } else {
+                "recorded (in step, the deflection the travel)"
+            },
+            report.calibrations.len()
+        ));
+    }
     if !refusals.is_empty() {
         md.push_str("\nRefused calibrations (those cars' drives of that seed are not scored):\n\n");
         for r in &refusals {

@@ -20,8 +20,8 @@ use crate::classify::{
 use crate::error::{EstimatorError, Result};
 use crate::identify::arx_from_quarter_car;
 use crate::observe::{
-    KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings, SolutionStore,
-    WheelRefitObserver, YkObserver,
+    AlignedObserver, KalmanDesign, KalmanObserver, KalmanSettings, PaperObserverSettings,
+    SensorAlignment, SolutionStore, WheelRefitObserver, YkObserver,
 };
 use crate::pipeline::{Pipeline, RoadObserver, RoughnessClassifier};
 use crate::vehicle::VehicleConfig;
@@ -189,7 +189,15 @@ impl MethodSettings {
 /// solutions over speed); [`ObserverDesign::observer`] then starts any number of corners on it,
 /// each with its own state.
 #[derive(Clone)]
-pub enum ObserverDesign {
+pub struct ObserverDesign {
+    core: ObserverCore,
+    /// The car's channels as recorded against the model's ([`VehicleConfig::sensors`]).
+    sensors: SensorAlignment,
+}
+
+/// What an [`ObserverDesign`] holds of the method itself.
+#[derive(Clone)]
+enum ObserverCore {
     /// The Kalman observer's tables, shared by every corner.
     Kalman(Arc<KalmanDesign>),
     /// The paper's observer at rest: its coefficients are a few hundred bytes, so each corner
@@ -218,7 +226,7 @@ impl ObserverDesign {
         settings: &MethodSettings,
         store: Option<&dyn SolutionStore>,
     ) -> Result<ObserverDesign> {
-        match method {
+        let core = match method {
             ObserverMethod::Paper => {
                 let model = match &vehicle.arx {
                     Some(m)
@@ -240,26 +248,43 @@ impl ObserverDesign {
                     )?,
                 };
                 let observer = YkObserver::new(&model, &settings.observer.paper)?;
-                Ok(ObserverDesign::Paper(Box::new(observer)))
+                ObserverCore::Paper(Box::new(observer))
             }
-            ObserverMethod::Kalman => Ok(ObserverDesign::Kalman(Arc::new(
-                KalmanDesign::with_store(vehicle, &settings.observer.kalman, store)?,
-            ))),
-        }
+            ObserverMethod::Kalman => ObserverCore::Kalman(Arc::new(KalmanDesign::with_store(
+                vehicle,
+                &settings.observer.kalman,
+                store,
+            )?)),
+        };
+        vehicle.sensors.validate()?;
+        Ok(ObserverDesign {
+            core,
+            sensors: vehicle.sensors,
+        })
     }
 
     /// The method designed.
     pub fn method(&self) -> ObserverMethod {
-        match self {
-            ObserverDesign::Kalman(_) => ObserverMethod::Kalman,
-            ObserverDesign::Paper(_) => ObserverMethod::Paper,
+        match self.core {
+            ObserverCore::Kalman(_) => ObserverMethod::Kalman,
+            ObserverCore::Paper(_) => ObserverMethod::Paper,
         }
     }
 
-    /// One corner on this design, its state fresh.
+    /// One corner on this design, its state fresh, fed through the car's sensor alignment
+    /// where it has one.
     pub fn observer(&self) -> Box<dyn RoadObserver> {
-        match self {
-            ObserverDesign::Kalman(d) => {
+        let observer = self.method_observer();
+        if self.sensors.is_identity() {
+            return observer;
+        }
+        Box::new(AlignedObserver::new(observer, self.sensors))
+    }
+
+    /// One corner of the method itself, reading the channels as they come.
+    fn method_observer(&self) -> Box<dyn RoadObserver> {
+        match &self.core {
+            ObserverCore::Kalman(d) => {
                 let corner = KalmanObserver::from_design(Arc::clone(d));
                 if d.settings().wheel_refit.enabled {
                     // A worker thread that cannot start leaves the corner on its calibrated
@@ -272,7 +297,7 @@ impl ObserverDesign {
                     Box::new(corner)
                 }
             }
-            ObserverDesign::Paper(at_rest) => at_rest.clone(),
+            ObserverCore::Paper(at_rest) => at_rest.clone(),
         }
     }
 }
@@ -327,8 +352,8 @@ impl ClassifierDesign {
                 } else {
                     SpatialMode::SlopeEnergy
                 };
-                let design = match observer {
-                    Some(ObserverDesign::Kalman(k)) => SpatialDesign::with_observer_pass(
+                let design = match observer.map(|o| &o.core) {
+                    Some(ObserverCore::Kalman(k)) => SpatialDesign::with_observer_pass(
                         &s,
                         fs,
                         &|lo, hi, v| k.road_power_share(lo, hi, v),

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{EstimatorError, Result, check_range};
 use crate::model::ArxModel;
+use crate::observe::SensorAlignment;
 
 /// Physical quarter-car parameters (two masses, suspension spring, tyre spring, damper).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -145,6 +146,11 @@ pub struct VehicleConfig {
     /// Distance between the left and right wheels of an axle, m.
     #[serde(default = "default_track")]
     pub track_m: f64,
+    /// How the recorded channels depart from the model's (lags, the deflection's scale), as
+    /// the self-calibration found them; corrected in front of every observer. Absent = every
+    /// channel in step and the deflection the wheel's travel.
+    #[serde(default, skip_serializing_if = "SensorAlignment::is_identity")]
+    pub sensors: SensorAlignment,
 }
 
 fn default_rate() -> f64 {
@@ -234,6 +240,7 @@ impl VehicleConfig {
             arx: None,
             wheelbase_m,
             track_m,
+            sensors: SensorAlignment::IDENTITY,
         })
     }
 
@@ -251,6 +258,7 @@ impl VehicleConfig {
         check_range("track_m", self.track_m, 0.05, 5.0, "0.05 .. 5 m")?;
         self.quarter_car.validate()?;
         self.noise.validate()?;
+        self.sensors.validate()?;
         if let Some(arx) = &self.arx {
             if arx.a.first() != Some(&1.0) {
                 return Err(EstimatorError::OutOfRange {

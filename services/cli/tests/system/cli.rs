@@ -480,23 +480,43 @@ fn strip_truth(from: &Path, to: &Path, max_rows: Option<usize>) {
 
 /// The drive CSV `from` written to `to` with column `column` read one row late (each row takes
 /// the previous row's value), as a sensor on a slower bus would deliver it.
-fn one_row_late(from: &Path, to: &Path, column: &str) {
+/// Copies the drive CSV `from` to `to` with the values of `column` passed through `change`
+/// (all rows at once, in order; empty cells included).
+fn rewrite_column(from: &Path, to: &Path, column: &str, change: impl FnOnce(&mut [String])) {
     let text = std::fs::read_to_string(from).unwrap();
     let mut lines = text.lines();
     let header = lines.next().unwrap();
     let at = header.split(',').position(|h| h == column).unwrap();
+    let mut rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    let mut values: Vec<String> = rows.iter().map(|r| r[at].clone()).collect();
+    change(&mut values);
     let mut out = format!("{header}\n");
-    let mut previous: Option<String> = None;
-    for line in lines {
-        let mut f: Vec<String> = line.split(',').map(str::to_string).collect();
-        let now = f[at].clone();
-        if let Some(p) = previous.replace(now) {
-            f[at] = p;
-        }
-        out += &f.join(",");
+    for (row, value) in rows.iter_mut().zip(values) {
+        row[at] = value;
+        out += &row.join(",");
         out.push('\n');
     }
     std::fs::write(to, out).unwrap();
+}
+
+/// `column` of every row taken from the row before (the first row keeps its own).
+fn one_row_late(from: &Path, to: &Path, column: &str) {
+    rewrite_column(from, to, column, |v| {
+        let first = v[0].clone();
+        v.rotate_right(1);
+        v[0] = first;
+    });
+}
+
+/// `column` of every row times `factor`.
+fn scaled_column(from: &Path, to: &Path, column: &str, factor: f64) {
+    rewrite_column(from, to, column, |v| {
+        for x in v.iter_mut().filter(|x| !x.is_empty()) {
+            *x = (x.parse::<f64>().unwrap() * factor).to_string();
+        }
+    });
 }
 
 #[test]
@@ -633,12 +653,98 @@ fn identify_refuses_a_drive_that_cannot_identify_the_car() {
         ],
         "not enough excitation",
     );
-    // A damper force delivered 5 ms late: named, not fitted into a wrong car.
+    // A damper force delivered 5 ms late is refused by name where corrections are off (it
+    // would fit a wrong car); see `identify_corrects_a_late_channel_and_a_linkage` otherwise.
     let late = dir.join("late-force.csv");
     one_row_late(&cal, &late, "f_damper");
     fails_with(
-        &["identify", s(&late), "--out", s(&vehicle)],
+        &[
+            "identify",
+            s(&late),
+            "--out",
+            s(&vehicle),
+            "--correct-channels",
+            "false",
+        ],
         "channels disagree: f_damper is 1 sample(s) (5.0 ms) late",
     );
     assert!(!vehicle.exists(), "nothing written on refusal");
+    // A deflection in mm is refused, corrections or not.
+    let millimetres = dir.join("mm.csv");
+    scaled_column(&cal, &millimetres, "z_def", 1000.0);
+    fails_with(
+        &["identify", s(&millimetres), "--out", s(&vehicle)],
+        "not mm or cm",
+    );
+    assert!(!vehicle.exists(), "nothing written on refusal");
+}
+
+#[test]
+fn identify_corrects_a_late_channel_and_a_linkage() {
+    let dir = tmp("selfcal-align");
+    let path = |name: &str| dir.join(name);
+    for (scenario, seed, out) in [
+        ("calibration", 35, "cal.csv"),
+        ("random-iso", 36, "drive.csv"),
+    ] {
+        ok(&[
+            "simulate",
+            "--scenario",
+            scenario,
+            "--noise",
+            "realistic",
+            "--seed",
+            &seed.to_string(),
+            "--out",
+            s(&path(out)),
+        ]);
+        // The force one row late and the deflection read on a linkage of ratio 0.7.
+        let late = path(&format!("late-{out}"));
+        one_row_late(&path(out), &late, "f_damper");
+        scaled_column(&late, &path(&format!("installed-{out}")), "z_def", 0.7);
+    }
+    let clean = ok(&[
+        "identify",
+        s(&path("cal.csv")),
+        "--out",
+        s(&path("clean.toml")),
+    ]);
+    assert!(
+        !String::from_utf8_lossy(&clean.stdout).contains("channels corrected"),
+        "clean channels need no correction"
+    );
+    let out = ok(&[
+        "identify",
+        s(&path("installed-cal.csv")),
+        "--out",
+        s(&path("installed.toml")),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("f_damper 1 sample(s) (5.0 ms) late; z_def read at 0.70"),
+        "{text}"
+    );
+    let toml = std::fs::read_to_string(path("installed.toml")).unwrap();
+    assert!(
+        toml.contains("[sensors]") && toml.contains("f_damper_lag_samples = 1"),
+        "{toml}"
+    );
+    let accuracy = |drive: &str, vehicle: &str| {
+        let r = ok(&[
+            "evaluate",
+            s(&path(drive)),
+            "--vehicle",
+            s(&path(vehicle)),
+            "--json",
+        ]);
+        let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        v["metrics"]["overall_accuracy"].as_f64().unwrap()
+    };
+    let reference = accuracy("drive.csv", "clean.toml");
+    let through = accuracy("installed-drive.csv", "installed.toml");
+    assert!(reference > 0.95, "clean channels: {reference}");
+    assert!(
+        (through - reference).abs() < 0.005,
+        "corrected channels {through} against clean {reference}"
+    );
 }

@@ -73,11 +73,18 @@
 //! Before anything is written the drive must be long enough and fast enough, carry a damper
 //! force that moves, and excite the wheel above its sensor noise; after the fit every
 //! parameter must lie inside physical ranges (mass and stiffness ratios, natural frequencies,
-//! body damping ratio) and be determined to a stated relative standard error. The channels
-//! must agree with the corner's kinematics, d²z_def/dt² = z̈_s − z̈_us, and with the sprung
-//! equation in time: none late against the others (checked before the fit), and the
-//! deflection of the accelerations' scale (checked once the fit has a car). Each refusal is a
-//! [`Refusal`] with what was measured and what would help.
+//! body damping ratio) and be determined to a stated relative standard error. Each refusal is
+//! a [`Refusal`] with what was measured and what would help.
+//!
+//! # The channels against each other
+//! Before the fit the channels are set against the corner's kinematics, d²z_def/dt² = z̈_s −
+//! z̈_us, and the sprung equation in time. A channel found late (or early) by up to three
+//! samples, or a deflection read at another scale than the accelerations' (a sensor on a
+//! linkage reads the travel times its motion ratio; beyond ±5 %), is corrected
+//! ([`SensorAlignment::applied_to`]) and the whole identification runs on the corrected drive;
+//! the correction is reported ([`SelfCalibration::sensors`]) and goes into the vehicle file, so
+//! the observers read the drives the same way. A drive whose channels still disagree once
+//! corrected, or whose deflection's scale is beyond 0.2–5 (other units), is refused.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -87,6 +94,7 @@ use crate::error::{EstimatorError, check_range};
 use crate::identify::qc_identify::{
     EquationFit, SensorColumns, cascade, noise_levels, regress, rms,
 };
+use crate::observe::{DEFLECTION_SCALE_RANGE, MAX_SENSOR_LAG_SAMPLES, SensorAlignment};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of [`self_calibrate`], physical units.
@@ -139,6 +147,11 @@ pub struct SelfCalibSettings {
     /// and half of them were refused. Longer filters whiten the longer waves too, but every
     /// row needs that much road behind it since the last stop.
     pub whiten_taps: usize,
+    /// Whether channels found out of step (up to ±3 samples) or a deflection of another scale
+    /// than the accelerations' are corrected before the fit and reported (default true), or
+    /// only refused (false: for drives read through the car's alignment already, such as the
+    /// online wheel refit's windows).
+    pub correct_channels: bool,
 }
 
 impl Default for SelfCalibSettings {
@@ -155,6 +168,7 @@ impl Default for SelfCalibSettings {
             acc_noise_floor_mps2: 1e-3,
             iv_weight_window_m: 0.0,
             whiten_taps: 60,
+            correct_channels: true,
         }
     }
 }
@@ -243,6 +257,27 @@ pub enum SelfCalibError {
     Estimator(#[from] EstimatorError),
 }
 
+impl SelfCalibError {
+    /// This error of a drive whose channels were corrected by `sensors` first, saying so.
+    fn after_correcting(self, sensors: &SensorAlignment, fs: f64) -> SelfCalibError {
+        match self {
+            SelfCalibError::Refused {
+                reason,
+                detail,
+                help,
+            } => SelfCalibError::Refused {
+                reason,
+                detail: format!(
+                    "{detail} (on the channels corrected first: {})",
+                    sensors.describe(fs)
+                ),
+                help,
+            },
+            other => other,
+        }
+    }
+}
+
 /// A share as a percentage with enough digits to tell small ones apart (35.0, 0.011).
 fn percent(share: f64) -> String {
     let p = 100.0 * share;
@@ -292,6 +327,9 @@ pub struct SelfCalibration {
     pub moving_s: f64,
     /// Rows used.
     pub samples_used: usize,
+    /// How the drive's channels departed from the model's and were corrected before the fit
+    /// (the identity when they agreed): what the vehicle file's `[sensors]` holds.
+    pub sensors: SensorAlignment,
 }
 
 /// The cross-products two-stage least squares needs (Z'Z, Z'X, Z'y) over a set of rows; they
@@ -670,6 +708,17 @@ pub fn self_calibrate(
         10.0,
         "0 .. 10 m/s²",
     )?;
+    calibrate(samples, sample_rate_hz, settings, SensorAlignment::IDENTITY)
+}
+
+/// [`self_calibrate`] on `samples` whose channels have been corrected by `applied` already
+/// (the identity on the first pass).
+fn calibrate(
+    samples: &[DriveSample],
+    sample_rate_hz: f64,
+    settings: &SelfCalibSettings,
+    applied: SensorAlignment,
+) -> Result<SelfCalibration, SelfCalibError> {
     let fs = sample_rate_hz;
     let dt = 1.0 / fs;
     let n_all = samples.len();
@@ -793,7 +842,16 @@ pub fn self_calibrate(
         );
     }
     let agreement = channel_agreement(&f_zdef, &f_azs, &f_azus, &f_force, fs, skip)?;
-    check_lags(&agreement, fs)?;
+    if applied.is_identity() && settings.correct_channels {
+        let found = correction(&agreement)?;
+        if !found.is_identity() {
+            return calibrate(&found.applied_to(samples), fs, settings, found)
+                .map_err(|e| e.after_correcting(&found, fs));
+        }
+    } else {
+        check_lags(&agreement, fs)?;
+        check_scale(&agreement)?;
+    }
     let blocks = ((moving_s / settings.block_s).floor() as usize).clamp(4, 64);
     let (th, sprung_fit) = regress(&[&f_zdef, &f_force], &f_azs, skip)?;
     let m_s = -1.0 / th[1];
@@ -1027,11 +1085,7 @@ pub fn self_calibrate(
     let k_s_e = ParamEstimate::new(k_s, k_s_se);
     let c_e = ParamEstimate::new(c, c_se);
     let params = QuarterCarParams::fixed_damping(m_s, m_us, k_s, k_t, c);
-    if let Err(e) = check_physical(&params) {
-        // A car out of range whose deflection is of another scale is first of all that.
-        check_scale(&agreement, Some(&e))?;
-        return Err(e);
-    }
+    check_physical(&params)?;
     for (name, e) in [
         ("m_s", &m_s_e),
         ("k_s", &k_s_e),
@@ -1057,8 +1111,6 @@ pub fn self_calibrate(
             );
         }
     }
-    // Last: a car the fits accept can still be the wrong car.
-    check_scale(&agreement, None)?;
     Ok(SelfCalibration {
         params,
         noise,
@@ -1073,6 +1125,7 @@ pub fn self_calibrate(
         road_waviness: (d_hat != 0.0).then_some(2.0 + 2.0 * d_hat),
         moving_s,
         samples_used: n,
+        sensors: applied,
     })
 }
 
@@ -1103,7 +1156,7 @@ pub fn check_physical(p: &QuarterCarParams) -> Result<(), SelfCalibError> {
 }
 
 /// Largest lag, samples, the channels are searched over against each other.
-const MAX_CHANNEL_LAG: isize = 3;
+const MAX_CHANNEL_LAG: isize = MAX_SENSOR_LAG_SAMPLES as isize;
 
 /// A channel counts as late when reading it `lag` samples later leaves at most this share of
 /// the residual variance it leaves in step. One sample of lag on a full-size car leaves 1–5 %
@@ -1111,7 +1164,19 @@ const MAX_CHANNEL_LAG: isize = 3;
 /// few times their noise, lagged regressors fit 20–50 % better with every channel in step.
 const LAG_RESIDUAL_SHARE: f64 = 0.1;
 
-/// Largest relative error accepted of the deflection's scale against the accelerometers'.
+/// Relative error of the deflection's scale against the accelerometers' beyond which the
+/// deflection is rescaled. Clean drives read 0.9999–1.0003 (full-size cars) and 0.97–1.03 (the
+/// rig car, whose modes reach towards fs/20); a scale of 0.9 left uncorrected costs the
+/// team's urban drive 0.1 point, 0.7 costs it 5.
+const SCALE_TOLERANCE: f64 = 0.05;
+
+/// Unexplained share of the deflection's curvature above which the kinematics cannot tell
+/// the body's lag (see [`ChannelAgreement::kinematic_residual`]). The sprung equation alone
+/// reads a body and a force late by the same amount nearly as well as both in step, so it
+/// fixes only their lag against each other.
+const KINEMATICS_WEAK: f64 = 0.03;
+
+/// Largest relative error of the deflection's scale accepted once it has been corrected.
 const MAX_SCALE_ERROR: f64 = 0.1;
 
 /// How the channels agree with the corner's kinematics, d²z_def/dt² = z̈_s − z̈_us, and with
@@ -1122,16 +1187,76 @@ struct ChannelAgreement {
     scale: f64,
     /// Samples z̈_s, z̈_us and F are late against z_def: the lags that fit best.
     lags: [isize; 3],
-    /// Residual variance at those lags over that in step, per channel (1 where all are in
-    /// step): the kinematics' for the accelerometers, the sprung equation's for the force and
-    /// for a body accelerometer that only it shows late.
+    /// Share of the deflection's curvature the kinematics leave unexplained at the lags found
+    /// (1 − R²): 0.3–0.7 % on the full-size cars, 5–15 % on the rig car, whose wheel hop
+    /// reaches towards the Nyquist frequency.
+    kinematic_residual: f64,
+    /// Residual variance with each channel at its lag over that with it in step, the others
+    /// at theirs (1 where it is in step): the kinematics' for the wheel accelerometer, the
+    /// sprung equation's for the force, the smaller of the two for the body accelerometer.
     residual_share: [f64; 3],
 }
 
-/// Refuses a drive with a channel late against the others (see [`ChannelAgreement`]), naming
-/// it and by how much: the model holds only for samples of one instant, and a late channel
-/// lands the fit on wrong parameters without saying so (the force one sample late on the
-/// team's calibration drive: m_s +5.8 %, k_s −17 %, every standard error small).
+impl ChannelAgreement {
+    /// The lags that are sure (the residual falls to at most [`LAG_RESIDUAL_SHARE`] of its
+    /// in-step value), 0 elsewhere.
+    fn sure_lags(&self) -> [isize; 3] {
+        let mut lags = [0; 3];
+        for (i, lag) in lags.iter_mut().enumerate() {
+            if self.residual_share[i] <= LAG_RESIDUAL_SHARE {
+                *lag = self.lags[i];
+            }
+        }
+        lags
+    }
+}
+
+/// What must be corrected of the channels before the fit: the sure lags, and the deflection's
+/// scale where it is off by more than [`SCALE_TOLERANCE`]. The model holds only for samples of
+/// one instant, and a late channel lands the fit on wrong parameters without saying so (the
+/// force one sample late on the team's calibration drive: m_s +5.8 %, k_s −17 %, every
+/// standard error small); a deflection read through a linkage is absorbed by the masses but not
+/// by the kinematics z_def = z_s − z_us (a motion ratio of 0.7 on the team's urban drive: 93.6
+/// against 98.6 %). A scale outside [`DEFLECTION_SCALE_RANGE`] is refused: the column is more
+/// likely in other units.
+fn correction(a: &ChannelAgreement) -> Result<SensorAlignment, SelfCalibError> {
+    let (lo, hi) = DEFLECTION_SCALE_RANGE;
+    if !(a.scale.is_finite() && (lo..=hi).contains(&a.scale.abs())) {
+        return refuse(
+            Refusal::ChannelsDisagree,
+            format!(
+                "z_def's second derivative is {:.4} × (z̈_s − z̈_us) (1 when z_def = z_s − z_us)",
+                a.scale
+            ),
+            "z_def must be the wheel's travel against the body in m (not mm or cm), the accelerations in m/s²",
+        );
+    }
+    let [body, wheel, force] = a.sure_lags().map(|l| l as i32);
+    if a.kinematic_residual > KINEMATICS_WEAK && (body != 0 || force != 0) {
+        return refuse(
+            Refusal::ChannelsDisagree,
+            format!(
+                "z̈_s (body accelerometer) and f_damper are out of step, {} sample(s) apart in the sprung-mass equation, but the kinematics leave {:.1} % of z_def's curvature unexplained: which of them is late against z_def cannot be told",
+                (a.lags[0] - a.lags[2]).abs(),
+                100.0 * a.kinematic_residual
+            ),
+            "record the channels of one instant on one row (or a higher sample rate, at which the kinematics hold)",
+        );
+    }
+    Ok(SensorAlignment {
+        deflection_scale: if (a.scale - 1.0).abs() > SCALE_TOLERANCE {
+            a.scale
+        } else {
+            1.0
+        },
+        zdd_s_lag_samples: body,
+        zdd_us_lag_samples: wheel,
+        f_damper_lag_samples: force,
+    })
+}
+
+/// Refuses a drive with a channel still late against the others once corrected (see
+/// [`ChannelAgreement`]), naming it and by how much.
 fn check_lags(a: &ChannelAgreement, fs: f64) -> Result<(), SelfCalibError> {
     let names = [
         "z̈_s (body accelerometer)",
@@ -1140,7 +1265,7 @@ fn check_lags(a: &ChannelAgreement, fs: f64) -> Result<(), SelfCalibError> {
     ];
     let shares = a.residual_share;
     let late: Vec<String> = (0..3)
-        .filter(|&i| a.lags[i] != 0 && shares[i] <= LAG_RESIDUAL_SHARE)
+        .filter(|&i| a.sure_lags()[i] != 0)
         .map(|i| {
             format!(
                 "{} is {} sample(s) ({:.1} ms) {} against z_def (the fit's residual falls to {:.2} % of its in-step value)",
@@ -1158,27 +1283,23 @@ fn check_lags(a: &ChannelAgreement, fs: f64) -> Result<(), SelfCalibError> {
     refuse(
         Refusal::ChannelsDisagree,
         late.join("; "),
-        "align the channels in time (a sensor read through a slower bus or filter); the model holds only for samples of one instant",
+        "record the channels of one instant on one row (a sensor read through a slower bus or filter may lag by more than it can be re-aligned, or by a fraction of a sample)",
     )
 }
 
-/// Refuses a drive whose deflection is not the difference of the doubly integrated
-/// accelerations (see [`ChannelAgreement`]): a sensor on a linkage reads the travel times its
-/// motion ratio, which the masses absorb but the kinematics do not (a ratio of 0.7 on the team's
-/// urban drive: 93.6 against 98.6 %). Checked once the fit has a car (or has failed: `also`,
-/// the failure mentioned beside it), since a car the fit cannot hold reads no sure scale.
-fn check_scale(a: &ChannelAgreement, also: Option<&SelfCalibError>) -> Result<(), SelfCalibError> {
+/// Refuses a drive whose deflection is still not the difference of the doubly integrated
+/// accelerations once rescaled (see [`ChannelAgreement`]).
+fn check_scale(a: &ChannelAgreement) -> Result<(), SelfCalibError> {
     if (a.scale - 1.0).abs() <= MAX_SCALE_ERROR {
         return Ok(());
     }
-    let also = also.map_or(String::new(), |e| format!(" (and the fit: {e})"));
     refuse(
         Refusal::ChannelsDisagree,
         format!(
-            "z_def's second derivative is {:.3} × (z̈_s − z̈_us) (1 when z_def = z_s − z_us){also}",
+            "z_def's second derivative is {:.3} × (z̈_s − z̈_us) (1 when z_def = z_s − z_us)",
             a.scale
         ),
-        "z_def must be the wheel's travel against the body in m: rescale the deflection (a sensor on a linkage reads it times the motion ratio) or check the accelerometers' scale",
+        "z_def must be the wheel's travel against the body in m: check the accelerometers' scale and the deflection sensor's linearity",
     )
 }
 
@@ -1225,60 +1346,83 @@ fn channel_agreement(
         .map(|k| (zdef[k + 1] - 2.0 * zdef[k] + zdef[k - 1]) * fs * fs)
         .collect();
     let wheels: Vec<Vec<f64>> = (-m..=m).map(|lu| rows(&wheel_n, lu)).collect();
+    // The kinematics over the body's and the wheel's lags.
     let mut kin = Vec::new();
     for ls in -m..=m {
         let body = rows(&body_n, ls);
-        for (lu, wheel) in (-m..=m).zip(&wheels) {
-            let (theta, fit) = regress(&[&body, wheel], &curvature, 0)?;
-            kin.push(((ls, lu), theta, 1.0 - fit.r_squared));
+        for wheel in &wheels {
+            let (_, fit) = regress(&[&body, wheel], &curvature, 0)?;
+            kin.push(1.0 - fit.r_squared);
         }
     }
-    let in_step = kin
-        .iter()
-        .find(|k| k.0 == (0, 0))
-        .cloned()
-        .ok_or_else(|| EstimatorError::Numerical("no in-step fit".into()))?;
-    let best = kin
-        .iter()
-        .min_by(|a, b| a.2.total_cmp(&b.2))
-        .cloned()
-        .unwrap_or_else(|| in_step.clone());
+    // The sprung equation m_s z̈_s + k_s z_def + F = 0 over the body's and the force's lags.
+    let deflection = rows(zdef, 0);
+    let forces: Vec<Vec<f64>> = (-m..=m).map(|lf| rows(force, lf)).collect();
+    let mut sprung = Vec::new();
+    for ls in -m..=m {
+        let body = rows(azs, ls);
+        for f in &forces {
+            let (_, fit) = regress(&[&deflection, f], &body, 0)?;
+            sprung.push(1.0 - fit.r_squared);
+        }
+    }
+    // Residual variance of a fit at lags (ls, l) of a grid laid out as above.
+    let side = (2 * m + 1) as usize;
+    let at = |grid: &[f64], ls: isize, l: isize| grid[(ls + m) as usize * side + (l + m) as usize];
     let share = |best: f64, step: f64| if step > 0.0 { best / step } else { 1.0 };
-    // The body's acceleration as the kinematics read it: late only if clearly so (on the rig
-    // car a lag that fits a little better took the force along with it).
-    let body_lag = if share(best.2, in_step.2) <= LAG_RESIDUAL_SHARE {
-        best.0.0
+    // The lag of the other channel that fits best with the body at `ls`.
+    let best_other = |grid: &[f64], ls: isize| {
+        (-m..=m)
+            .min_by(|&a, &b| at(grid, ls, a).total_cmp(&at(grid, ls, b)))
+            .unwrap_or(0)
+    };
+    // The body's lag is read by both equations: the kinematics, where the wheel's acceleration
+    // dominates and can hide it, and the sprung equation, where a body and a force late by the
+    // same amount fit nearly as well as both in step. Each is scored by its residual over its
+    // in-step one, and the body's lag is the one whose two scores add to the least.
+    let score = |ls: isize| {
+        share(at(&kin, ls, best_other(&kin, ls)), at(&kin, 0, 0))
+            + share(at(&sprung, ls, best_other(&sprung, ls)), at(&sprung, 0, 0))
+    };
+    let candidate = (-m..=m)
+        .min_by(|&a, &b| score(a).total_cmp(&score(b)))
+        .unwrap_or(0);
+    // How sure the body's lag is. Where the kinematics hold, the scores above attribute it,
+    // and it is sure when the two equations together leave little of their in-step residual
+    // (the sprung equation's, or the kinematics'). Where they do not (the rig car), only the
+    // body's own evidence counts: the kinematics against the body in step, and the sprung
+    // equation against the body and the force both moved back by the body's lag, which keeps
+    // their lag against each other (all that equation is sure of).
+    let body_share = if candidate == 0 {
+        1.0
+    } else {
+        let (lu, lf) = (best_other(&kin, candidate), best_other(&sprung, candidate));
+        let kinematic = share(at(&kin, candidate, lu), at(&kin, 0, lu));
+        if at(&kin, candidate, lu) <= KINEMATICS_WEAK {
+            kinematic.min(share(at(&sprung, candidate, lf), at(&sprung, 0, 0)))
+        } else {
+            let moved_back = lf - candidate;
+            let sprung_share = if moved_back.abs() <= m {
+                share(at(&sprung, candidate, lf), at(&sprung, 0, moved_back))
+            } else {
+                1.0
+            };
+            kinematic.min(sprung_share)
+        }
+    };
+    let body_lag = if body_share <= LAG_RESIDUAL_SHARE {
+        candidate
     } else {
         0
     };
-    let body = rows(azs, body_lag);
-    let deflection = rows(zdef, 0);
-    // The sprung equation m_s z̈_s + k_s z_def + F = 0: the force shifted against the other
-    // two, or the body's acceleration against the other two (its lag can hide in the
-    // kinematics, where the wheel's acceleration dominates); whichever fits better is the one
-    // out of step.
-    let in_step_force = rows(force, 0);
-    let (mut force_fits, mut body_fits) = (Vec::new(), Vec::new());
-    for l in -m..=m {
-        let (_, fit) = regress(&[&deflection, &rows(force, l)], &body, 0)?;
-        force_fits.push((l, 1.0 - fit.r_squared));
-        let (_, fit) = regress(&[&deflection, &in_step_force], &rows(azs, body_lag + l), 0)?;
-        body_fits.push((l, 1.0 - fit.r_squared));
-    }
-    let best_of = |fits: &[(isize, f64)]| {
-        fits.iter()
-            .copied()
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap_or((0, fits[m as usize].1))
-    };
-    let force_in_step = force_fits[m as usize].1;
-    let (force_best, body_best) = (best_of(&force_fits), best_of(&body_fits));
-    let kinematic_share = share(best.2, in_step.2);
-    let sprung_share = share(body_best.1.min(force_best.1), force_in_step);
-    let (body_lag, body_share, force_lag) = if body_best.1 < force_best.1 && body_best.0 != 0 {
-        (body_lag + body_best.0, sprung_share, 0)
+    let (wheel_lag, force_lag) = (best_other(&kin, body_lag), best_other(&sprung, body_lag));
+    // How much each other channel's own shift explains, the body at its lag.
+    let wheel_share = share(at(&kin, body_lag, wheel_lag), at(&kin, body_lag, 0));
+    let force_share = share(at(&sprung, body_lag, force_lag), at(&sprung, body_lag, 0));
+    let wheel_sure = if wheel_share <= LAG_RESIDUAL_SHARE {
+        wheel_lag
     } else {
-        (body_lag, kinematic_share, force_best.0)
+        0
     };
     // The scale where the finite differences are exact enough: below fs/20 (a rig car's
     // wheel hop and road reach towards the Nyquist frequency, where Numerov's weights and the
@@ -1288,7 +1432,7 @@ fn channel_agreement(
     let slow_curvature = cascade(&slow, &curvature);
     let relative: Vec<f64> = rows(&body_n, body_lag)
         .iter()
-        .zip(&wheels[m as usize])
+        .zip(&wheels[(wheel_sure + m) as usize])
         .map(|(b, w)| b - w)
         .collect();
     // The accelerations on the curvature, not the other way: there the accelerometers' noise
@@ -1300,14 +1444,16 @@ fn channel_agreement(
     )?;
     Ok(ChannelAgreement {
         scale: 1.0 / inverse[0],
-        lags: [body_lag, best.0.1, force_lag],
-        residual_share: [body_share, kinematic_share, sprung_share],
+        kinematic_residual: at(&kin, body_lag, wheel_lag),
+        lags: [body_lag, wheel_lag, force_lag],
+        residual_share: [body_share, wheel_share, force_share],
     })
 }
 
 /// The Kalman observer's road estimate for every sample of a drive (one value per sample, in
-/// order; invalid outputs are kept as the observer gave them). Used as the input of the
-/// paper observer's ARX fit when no road truth exists: the self-calibrated car's best road.
+/// order; invalid outputs are kept as the observer gave them), the channels read through the
+/// vehicle's sensor alignment. Used as the input of the paper observer's ARX fit when no road
+/// truth exists: the self-calibrated car's best road.
 pub fn kalman_road(
     vehicle: &crate::vehicle::VehicleConfig,
     samples: &[DriveSample],
@@ -1319,12 +1465,13 @@ pub fn kalman_road(
         offset_window_s: 0.0,
         ..settings.clone()
     };
+    let aligned = vehicle.sensors.applied_to(samples);
     let corrected;
     let samples = if settings.offset_window_s > 0.0 {
-        corrected = crate::observe::offsets::SensorOffsets::removed_from_drive(samples);
+        corrected = crate::observe::offsets::SensorOffsets::removed_from_drive(&aligned);
         &corrected
     } else {
-        samples
+        &aligned
     };
     let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, &offline)?;
     let mut out = Vec::with_capacity(samples.len());
@@ -1763,55 +1910,113 @@ mod tests {
     }
 
     #[test]
-    fn channels_out_of_step_or_scale_are_refused_by_name() {
+    fn channels_out_of_step_or_of_another_scale_are_corrected_and_reported() {
         let car = VehicleConfig::preset("sedan").unwrap();
         let data = blind_drive(&car, "calibration", 7);
         let st = SelfCalibSettings::default();
-        assert!(self_calibrate(&data, 200.0, &st).is_ok());
-        // Channel `read` of every row taken `lag` rows later than the others.
-        let late = |read: fn(&mut DriveSample) -> &mut f64, lag: usize| {
-            let mut out = data.clone();
-            for k in (lag..out.len()).rev() {
-                let earlier = *read(&mut out[k - lag]);
-                *read(&mut out[k]) = earlier;
+        let clean = self_calibrate(&data, 200.0, &st).unwrap();
+        assert!(clean.sensors.is_identity(), "{:?}", clean.sensors);
+        // The corrected drive identifies the clean one's car: `ratio` is the force's scale
+        // the masses and stiffnesses absorb. The wheel's tolerance is half its standard error
+        // (a row lost at the drive's end moves the distance grid).
+        let same_car = |id: &SelfCalibration, ratio: f64, what: &str| {
+            for (got, want, tolerance) in [
+                (id.m_s.value, clean.m_s.value, 0.01),
+                (id.k_s.value, clean.k_s.value, 0.01),
+                (
+                    id.m_us.value,
+                    clean.m_us.value,
+                    0.5 * clean.m_us.rel_std_err(),
+                ),
+                (id.k_t.value, clean.k_t.value, 0.5 * clean.k_t.rel_std_err()),
+            ] {
+                assert!(
+                    (got * ratio / want - 1.0).abs() < tolerance,
+                    "{what}: {got} against {want}"
+                );
             }
-            self_calibrate(&out, 200.0, &st)
         };
+        // Channel `read` of every row taken `lag` rows later than the others (earlier when
+        // negative).
         type Read = fn(&mut DriveSample) -> &mut f64;
-        let cases: [(&str, Read, &str); 3] = [
+        let shifted = |read: Read, lag: i32| {
+            let mut out = data.clone();
+            for (k, row) in out.iter_mut().enumerate() {
+                let j = k as i64 - i64::from(lag);
+                *read(row) = match usize::try_from(j).ok().and_then(|j| data.get(j)) {
+                    Some(s) => *read(&mut s.clone()),
+                    None => f64::NAN,
+                };
+            }
+            out
+        };
+        let cases: [(&str, Read, i32, SensorAlignment); 4] = [
             (
-                "force",
+                "force late",
                 |s| &mut s.m.f_damper_n,
-                "f_damper is 1 sample(s) (5.0 ms) late",
+                1,
+                SensorAlignment {
+                    f_damper_lag_samples: 1,
+                    ..SensorAlignment::IDENTITY
+                },
+            ),
+            (
+                "force early",
+                |s| &mut s.m.f_damper_n,
+                -1,
+                SensorAlignment {
+                    f_damper_lag_samples: -1,
+                    ..SensorAlignment::IDENTITY
+                },
             ),
             (
                 "wheel",
                 |s| &mut s.m.zdd_us_mps2,
-                "z̈_us (wheel accelerometer) is 1 sample(s)",
+                2,
+                SensorAlignment {
+                    zdd_us_lag_samples: 2,
+                    ..SensorAlignment::IDENTITY
+                },
             ),
             (
                 "body",
                 |s| &mut s.m.zdd_s_mps2,
-                "z̈_s (body accelerometer) is 1 sample(s)",
+                1,
+                SensorAlignment {
+                    zdd_s_lag_samples: 1,
+                    ..SensorAlignment::IDENTITY
+                },
             ),
         ];
-        for (what, read, says) in cases {
-            let r = late(read, 1);
-            let text = r
-                .as_ref()
-                .map(|_| String::new())
-                .unwrap_or_else(|e| e.to_string());
-            assert_eq!(reason(r), Refusal::ChannelsDisagree, "{what}: {text}");
-            assert!(text.contains(says), "{what}: {text}");
+        for (what, read, lag, want) in cases {
+            let id = self_calibrate(&shifted(read, lag), 200.0, &st)
+                .unwrap_or_else(|e| panic!("{what}: {e}"));
+            assert_eq!(id.sensors, want, "{what}");
+            same_car(&id, 1.0, what);
         }
-        // A deflection read on a linkage at a motion ratio of 0.7, its force at the damper.
+        // A deflection read on a linkage at a motion ratio of 0.7, its force at the damper:
+        // rescaled, the car is the clean one's with every mass and stiffness over 0.7.
         let mut linkage = data.clone();
         for s in &mut linkage {
             s.m.z_def_m *= 0.7;
             s.m.f_damper_n /= 0.7;
         }
-        let err = self_calibrate(&linkage, 200.0, &st).unwrap_err();
-        assert!(err.to_string().contains("0.700 × (z̈_s − z̈_us)"), "{err}");
+        let id = self_calibrate(&linkage, 200.0, &st).unwrap();
+        assert!(
+            (id.sensors.deflection_scale - 0.7).abs() < 0.005,
+            "{:?}",
+            id.sensors
+        );
+        same_car(&id, 0.7, "linkage");
+        // A deflection in mm is refused by name.
+        let mut millimetres = data.clone();
+        for s in &mut millimetres {
+            s.m.z_def_m *= 1000.0;
+        }
+        let r = self_calibrate(&millimetres, 200.0, &st);
+        let text = r.as_ref().err().map(|e| e.to_string()).unwrap_or_default();
+        assert_eq!(reason(r), Refusal::ChannelsDisagree, "{text}");
+        assert!(text.contains("not mm or cm"), "{text}");
         // Constant offsets are no disagreement.
         let mut offset = data.clone();
         for s in &mut offset {
@@ -1819,7 +2024,37 @@ mod tests {
             s.m.zdd_s_mps2 += 0.1;
             s.m.f_damper_n -= 20.0;
         }
-        assert!(self_calibrate(&offset, 200.0, &st).is_ok());
+        let id = self_calibrate(&offset, 200.0, &st).unwrap();
+        assert!(id.sensors.is_identity(), "{:?}", id.sensors);
+    }
+
+    #[test]
+    fn channels_still_out_of_step_once_corrected_are_refused_by_name() {
+        let late_force = ChannelAgreement {
+            scale: 1.0,
+            kinematic_residual: 0.005,
+            lags: [0, 0, 1],
+            residual_share: [1.0, 1.0, 0.002],
+        };
+        let text = check_lags(&late_force, 200.0).unwrap_err().to_string();
+        assert!(
+            text.contains("f_damper is 1 sample(s) (5.0 ms) late"),
+            "{text}"
+        );
+        // A lag that fits only a little better is no lag.
+        let unsure = ChannelAgreement {
+            residual_share: [1.0, 1.0, 0.5],
+            ..late_force
+        };
+        check_lags(&unsure, 200.0).unwrap();
+        let off_scale = ChannelAgreement {
+            scale: 0.8,
+            kinematic_residual: 0.005,
+            lags: [0; 3],
+            residual_share: [1.0; 3],
+        };
+        let text = check_scale(&off_scale).unwrap_err().to_string();
+        assert!(text.contains("0.800 × (z̈_s − z̈_us)"), "{text}");
     }
 
     #[test]

@@ -7,7 +7,10 @@
 //!   of [`MassAdapter`]; [`WheelRefitObserver`] wraps it to re-identify the wheel (m_us, k_t)
 //!   from the drive while it runs.
 //! - [`YkObserver`]: the paper's Youla–Kučera adaptive observer, eqs. (3)–(17).
+//! - [`AlignedObserver`]: any of them fed through the car's [`SensorAlignment`] (late
+//!   channels waited for, the deflection rescaled to the wheel's travel).
 
+pub(crate) mod alignment;
 pub(crate) mod gap;
 pub(crate) mod kalman;
 pub(crate) mod mass_adapt;
@@ -15,6 +18,9 @@ pub(crate) mod offsets;
 pub(crate) mod wheel_refit;
 pub(crate) mod yk_observer;
 
+pub use alignment::{
+    AlignedObserver, DEFLECTION_SCALE_RANGE, MAX_SENSOR_LAG_SAMPLES, SensorAlignment,
+};
 pub use kalman::{
     DiscreteModel, KalmanDesign, KalmanObserver, KalmanSettings, RoadPrior, SolutionStore,
     solve_filter_dare,

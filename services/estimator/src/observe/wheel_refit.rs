@@ -416,6 +416,9 @@ fn work(shared: &Shared, calibrated: &KalmanDesign, settings: &WheelRefitSetting
         // whiten for it: with the whitening every 60 s block of the tests' drives was refused,
         // and it costs each block 18 m of rows after every stop.
         whiten_taps: 0,
+        // The window's channels come through the car's alignment already: one that still
+        // disagrees is not a window to learn from.
+        correct_channels: false,
         ..SelfCalibSettings::default()
     };
     loop {

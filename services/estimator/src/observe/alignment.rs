@@ -1,0 +1,460 @@
+//! The car's sensor installation as the self-calibration found it: channels read late (a slower
+//! bus, a filter in the sensor) and a deflection read through a linkage. The model holds only
+//! for samples of one instant and for the wheel's own travel; [`SensorAlignment`] says how the
+//! recorded channels depart from that, [`SensorAlignment::applied_to`] corrects a recorded
+//! drive and [`AlignedObserver`] corrects the channels in front of any observer, sample by
+//! sample.
+
+use serde::{Deserialize, Serialize};
+
+use crate::drive::{DriveSample, Measurement};
+use crate::error::{EstimatorError, Result, check_range};
+use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
+
+/// Largest lag, samples, a channel may have against the deflection (what the self-calibration
+/// searches and the vehicle file accepts).
+pub const MAX_SENSOR_LAG_SAMPLES: i32 = 3;
+
+/// Smallest and largest |deflection scale| accepted: beyond them the column is more likely in
+/// other units (mm, cm) than read through a linkage.
+pub const DEFLECTION_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
+
+/// How the recorded channels depart from the model's: the `[sensors]` table of a vehicle file.
+///
+/// A lag is the number of samples a channel comes late against the deflection (negative:
+/// early): its value for the instant of row k is on row k + lag. The deflection is read as
+/// `deflection_scale` × the wheel's travel z_s − z_us (a motion ratio; negative when the sensor
+/// is mounted the other way round).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorAlignment {
+    /// Metres of `z_def` per metre of wheel travel (default 1).
+    pub deflection_scale: f64,
+    /// Samples `zdd_s` (body accelerometer) is late against `z_def` (default 0).
+    pub zdd_s_lag_samples: i32,
+    /// Samples `zdd_us` (wheel accelerometer) is late against `z_def` (default 0).
+    pub zdd_us_lag_samples: i32,
+    /// Samples `f_damper` is late against `z_def` (default 0).
+    pub f_damper_lag_samples: i32,
+}
+
+impl Default for SensorAlignment {
+    fn default() -> Self {
+        SensorAlignment::IDENTITY
+    }
+}
+
+impl SensorAlignment {
+    /// Every channel in step, the deflection the wheel's travel: nothing to correct.
+    pub const IDENTITY: SensorAlignment = SensorAlignment {
+        deflection_scale: 1.0,
+        zdd_s_lag_samples: 0,
+        zdd_us_lag_samples: 0,
+        f_damper_lag_samples: 0,
+    };
+
+    /// True when nothing is corrected.
+    pub fn is_identity(&self) -> bool {
+        *self == SensorAlignment::IDENTITY
+    }
+
+    /// The lags of z̈_s, z̈_us and F, samples.
+    pub fn lags(&self) -> [i32; 3] {
+        [
+            self.zdd_s_lag_samples,
+            self.zdd_us_lag_samples,
+            self.f_damper_lag_samples,
+        ]
+    }
+
+    /// Validates every field, naming the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        let (lo, hi) = DEFLECTION_SCALE_RANGE;
+        let s = self.deflection_scale;
+        if !(s.is_finite() && (lo..=hi).contains(&s.abs())) {
+            return Err(EstimatorError::OutOfRange {
+                name: "sensors.deflection_scale",
+                value: s,
+                expected: "0.2 .. 5 in magnitude (metres of z_def per metre of wheel travel)",
+            });
+        }
+        let m = f64::from(MAX_SENSOR_LAG_SAMPLES);
+        for (name, lag) in [
+            ("sensors.zdd_s_lag_samples", self.zdd_s_lag_samples),
+            ("sensors.zdd_us_lag_samples", self.zdd_us_lag_samples),
+            ("sensors.f_damper_lag_samples", self.f_damper_lag_samples),
+        ] {
+            check_range(name, f64::from(lag), -m, m, "-3 .. 3 samples")?;
+        }
+        Ok(())
+    }
+
+    /// What is corrected, in words ("f_damper 1 sample (5.0 ms) late; z_def read at 0.700 ×
+    /// the wheel's travel"; "every channel in step" for the identity), at `fs` samples/s.
+    pub fn describe(&self, fs: f64) -> String {
+        let mut parts: Vec<String> = [
+            ("zdd_s", self.zdd_s_lag_samples),
+            ("zdd_us", self.zdd_us_lag_samples),
+            ("f_damper", self.f_damper_lag_samples),
+        ]
+        .into_iter()
+        .filter(|&(_, lag)| lag != 0)
+        .map(|(name, lag)| {
+            format!(
+                "{name} {} sample(s) ({:.1} ms) {}",
+                lag.abs(),
+                1e3 * f64::from(lag.abs()) / fs,
+                if lag > 0 { "late" } else { "early" }
+            )
+        })
+        .collect();
+        if self.deflection_scale != 1.0 {
+            parts.push(format!(
+                "z_def read at {:.3} × the wheel's travel",
+                self.deflection_scale
+            ));
+        }
+        if parts.is_empty() {
+            "every channel in step, z_def the wheel's travel".into()
+        } else {
+            parts.join("; ")
+        }
+    }
+
+    /// The same installation for a drive sampled at `to_hz` instead of `from_hz`: each lag is
+    /// a time, rounded to the new rate's samples (and held within ±3 of them).
+    pub fn at_rate(&self, from_hz: f64, to_hz: f64) -> SensorAlignment {
+        let m = MAX_SENSOR_LAG_SAMPLES;
+        let lag = |l: i32| {
+            let scaled = (f64::from(l) * to_hz / from_hz).round();
+            if scaled.is_finite() {
+                (scaled as i32).clamp(-m, m)
+            } else {
+                l
+            }
+        };
+        SensorAlignment {
+            zdd_s_lag_samples: lag(self.zdd_s_lag_samples),
+            zdd_us_lag_samples: lag(self.zdd_us_lag_samples),
+            f_damper_lag_samples: lag(self.f_damper_lag_samples),
+            ..*self
+        }
+    }
+
+    /// Samples the latest channel comes after the deflection (0 when none is late): what an
+    /// online correction must wait before a sample's channels are all in.
+    pub fn delay_samples(&self) -> usize {
+        self.lags().into_iter().max().unwrap_or(0).max(0) as usize
+    }
+
+    /// The measurement of one instant from the rows its channels are on: `reference` for the
+    /// deflection, time, speed and positions, then the rows holding z̈_s, z̈_us and F for that
+    /// instant (`None` where that row is outside the drive: the channel is missing).
+    fn compose(&self, reference: &Measurement, channels: [Option<&Measurement>; 3]) -> Measurement {
+        let [body, wheel, force] = channels;
+        Measurement {
+            z_def_m: reference.z_def_m / self.deflection_scale,
+            zdd_s_mps2: body.map_or(f64::NAN, |m| m.zdd_s_mps2),
+            zdd_us_mps2: wheel.map_or(f64::NAN, |m| m.zdd_us_mps2),
+            f_damper_n: force.map_or(f64::NAN, |m| m.f_damper_n),
+            ..*reference
+        }
+    }
+
+    /// A recorded drive with its channels corrected: each row holds the channels of its own
+    /// instant (a channel whose row for it lies outside the drive is missing there) and the
+    /// wheel's travel. The truth columns are the reference row's.
+    pub fn applied_to(&self, samples: &[DriveSample]) -> Vec<DriveSample> {
+        let n = samples.len() as i64;
+        let at = |k: usize, lag: i32| {
+            let j = k as i64 + i64::from(lag);
+            (0..n).contains(&j).then(|| &samples[j as usize].m)
+        };
+        samples
+            .iter()
+            .enumerate()
+            .map(|(k, s)| DriveSample {
+                m: self.compose(&s.m, self.lags().map(|lag| at(k, lag))),
+                ..*s
+            })
+            .collect()
+    }
+}
+
+/// Rows an [`AlignedObserver`] keeps: every lag from −3 to +3 reachable from one reference row.
+const RING: usize = 2 * MAX_SENSOR_LAG_SAMPLES as usize + 1;
+
+/// An observer fed through the car's [`SensorAlignment`]: each sample's channels are gathered
+/// from the rows they arrive on and the deflection rescaled to the wheel's travel, then
+/// handed on. A late channel is waited for ([`SensorAlignment::delay_samples`] more look-ahead);
+/// at the end of a drive the last instants go on with that channel missing. Allocation-free.
+pub struct AlignedObserver {
+    inner: Box<dyn RoadObserver>,
+    alignment: SensorAlignment,
+    rows: [Measurement; RING],
+    received: usize,
+}
+
+impl AlignedObserver {
+    /// Wraps `inner`. `alignment` is expected valid ([`SensorAlignment::validate`]; the
+    /// observer's design validates the vehicle's): lags beyond ±3 samples would read the
+    /// wrong rows.
+    pub fn new(inner: Box<dyn RoadObserver>, alignment: SensorAlignment) -> Self {
+        AlignedObserver {
+            inner,
+            alignment,
+            rows: [Measurement::default(); RING],
+            received: 0,
+        }
+    }
+
+    /// The measurement of the instant of row `r`, from the rows received so far.
+    fn instant(&self, r: usize) -> Measurement {
+        let newest = self.received - 1;
+        let row = |lag: i32| {
+            let j = r as i64 + i64::from(lag);
+            (j >= 0 && (j as usize) <= newest).then(|| &self.rows[j as usize % RING])
+        };
+        self.alignment
+            .compose(&self.rows[r % RING], self.alignment.lags().map(row))
+    }
+}
+
+impl RoadObserver for AlignedObserver {
+    fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
+        self.rows[self.received % RING] = *m;
+        self.received += 1;
+        let delay = self.alignment.delay_samples();
+        let r = (self.received - 1).checked_sub(delay)?;
+        let aligned = self.instant(r);
+        self.inner.step(&aligned)
+    }
+
+    fn lag_samples(&self) -> usize {
+        self.inner.lag_samples() + self.alignment.delay_samples()
+    }
+
+    fn finish(&mut self, out: &mut dyn FnMut(RoadOutput)) {
+        let first = self.received.saturating_sub(self.alignment.delay_samples());
+        for r in first..self.received {
+            let aligned = self.instant(r);
+            if let Some(o) = self.inner.step(&aligned) {
+                out(o);
+            }
+        }
+        self.inner.finish(out);
+    }
+
+    fn health(&self) -> ObserverHealth {
+        self.inner.health()
+    }
+
+    fn parameters(&self) -> &[f64] {
+        self.inner.parameters()
+    }
+
+    fn sprung_mass_kg(&self) -> Option<f64> {
+        self.inner.sprung_mass_kg()
+    }
+
+    fn wheel(&self) -> Option<(f64, f64)> {
+        self.inner.wheel()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An observer that hands back each sample's deflection, wheel acceleration and force
+    /// packed into the road output, with no look-ahead: what came in, in order.
+    struct Echo;
+
+    impl RoadObserver for Echo {
+        fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
+            Some(RoadOutput {
+                z_r_hat_m: m.z_def_m + 100.0 * m.zdd_us_mps2 + 10_000.0 * m.f_damper_n,
+                valid: m.zdd_s_mps2.is_finite() && m.f_damper_n.is_finite(),
+            })
+        }
+        fn health(&self) -> ObserverHealth {
+            ObserverHealth::default()
+        }
+    }
+
+    fn row(k: usize) -> DriveSample {
+        let x = k as f64;
+        DriveSample {
+            m: Measurement {
+                t_s: x,
+                v_mps: 10.0,
+                z_s_m: 0.0,
+                z_us_m: 0.0,
+                z_def_m: 0.7 * x,
+                zdd_s_mps2: x,
+                zdd_us_mps2: x,
+                f_damper_n: x,
+            },
+            z_r_true_m: None,
+            class_true: None,
+        }
+    }
+
+    #[test]
+    fn online_and_offline_corrections_agree_row_for_row() {
+        // The force 2 rows late, the wheel accelerometer 1 early, the deflection at 0.7.
+        let alignment = SensorAlignment {
+            deflection_scale: 0.7,
+            zdd_s_lag_samples: 0,
+            zdd_us_lag_samples: -1,
+            f_damper_lag_samples: 2,
+        };
+        let drive: Vec<DriveSample> = (0..20).map(row).collect();
+        let offline = alignment.applied_to(&drive);
+        // Row 5's instant: deflection 5 (rescaled), wheel from row 4, force from row 7.
+        let m = offline[5].m;
+        assert!((m.z_def_m - 5.0).abs() < 1e-12, "{m:?}");
+        assert_eq!((m.zdd_us_mps2, m.f_damper_n, m.t_s), (4.0, 7.0, 5.0));
+        assert!(offline[0].m.zdd_us_mps2.is_nan());
+        assert!(offline[18].m.f_damper_n.is_nan() && offline[19].m.f_damper_n.is_nan());
+
+        let mut online = AlignedObserver::new(Box::new(Echo), alignment);
+        assert_eq!(online.lag_samples(), 2);
+        let mut out = Vec::new();
+        for s in &drive {
+            out.extend(online.step(&s.m));
+        }
+        assert_eq!(out.len(), 18, "two rows wait for their force");
+        online.finish(&mut |o| out.push(o));
+        assert_eq!(out.len(), drive.len(), "one output per sample");
+        for (k, (o, s)) in out.iter().zip(&offline).enumerate() {
+            let mut echo = Echo;
+            let want = echo.step(&s.m).unwrap();
+            assert_eq!(o.valid, want.valid, "row {k}");
+            assert_eq!(o.z_r_hat_m.to_bits(), want.z_r_hat_m.to_bits(), "row {k}");
+        }
+    }
+
+    #[test]
+    fn the_identity_changes_nothing_and_bad_alignments_are_named() {
+        let drive: Vec<DriveSample> = (0..5).map(row).collect();
+        let same = SensorAlignment::IDENTITY.applied_to(&drive);
+        assert!(same.iter().zip(&drive).all(|(a, b)| a.m == b.m));
+        assert_eq!(SensorAlignment::IDENTITY.delay_samples(), 0);
+        for (bad, field) in [
+            (
+                SensorAlignment {
+                    deflection_scale: 1000.0,
+                    ..SensorAlignment::IDENTITY
+                },
+                "sensors.deflection_scale",
+            ),
+            (
+                SensorAlignment {
+                    deflection_scale: f64::NAN,
+                    ..SensorAlignment::IDENTITY
+                },
+                "sensors.deflection_scale",
+            ),
+            (
+                SensorAlignment {
+                    f_damper_lag_samples: 4,
+                    ..SensorAlignment::IDENTITY
+                },
+                "sensors.f_damper_lag_samples",
+            ),
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
+        }
+        let reversed = SensorAlignment {
+            deflection_scale: -1.0,
+            ..SensorAlignment::IDENTITY
+        };
+        reversed.validate().unwrap();
+    }
+
+    #[test]
+    fn a_car_with_a_late_force_and_a_linkage_is_classified_as_with_clean_channels() {
+        use crate::identify::{SelfCalibSettings, self_calibrate};
+        use crate::methods::{ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline};
+        use crate::sim::quarter_car::{SimulationOptions, simulate};
+        use crate::sim::scenario::build_scenario;
+        use crate::vehicle::{SensorNoise, VehicleConfig};
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let drive = |scenario: &str, seed: u64| {
+            let spec = build_scenario(scenario, &car, seed).unwrap();
+            let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, seed + 100);
+            simulate(&spec, &car.quarter_car, &opts, None)
+                .unwrap()
+                .samples
+        };
+        // The force one row late and the deflection read on a linkage of ratio 0.7, the force
+        // at its damper.
+        let installed = |clean: &[DriveSample]| {
+            let mut out = clean.to_vec();
+            for (k, s) in out.iter_mut().enumerate() {
+                s.m.z_def_m *= 0.7;
+                s.m.f_damper_n = match k.checked_sub(1) {
+                    Some(j) => clean[j].m.f_damper_n / 0.7,
+                    None => f64::NAN,
+                };
+            }
+            out
+        };
+        let identified = |cal: &[DriveSample]| {
+            let id = self_calibrate(cal, 200.0, &SelfCalibSettings::default()).unwrap();
+            VehicleConfig {
+                quarter_car: id.params,
+                noise: id.noise,
+                sensors: id.sensors,
+                ..car.clone()
+            }
+        };
+        let accuracy = |vehicle: &VehicleConfig, d: &[DriveSample]| {
+            let settings = MethodSettings::default();
+            let mut pipeline = build_pipeline(
+                ObserverMethod::Kalman,
+                ClassifierMethod::Spatial,
+                vehicle,
+                &settings,
+            )
+            .unwrap();
+            let mut out = Vec::new();
+            for s in d {
+                out.extend(pipeline.push(&s.m));
+            }
+            pipeline.finish(&mut |e| out.push(e));
+            assert_eq!(out.len(), d.len(), "one estimate per sample");
+            let (mut scored, mut right) = (0usize, 0usize);
+            for (s, e) in d.iter().zip(&out) {
+                if let Some(truth) = s.class_true {
+                    scored += 1;
+                    right += usize::from(e.roughness.class == Some(truth));
+                }
+            }
+            right as f64 / scored.max(1) as f64
+        };
+        let (cal, test) = (drive("calibration", 3), drive("urban", 4));
+        let reference = accuracy(&identified(&cal), &test);
+        let as_installed = identified(&installed(&cal));
+        assert_eq!(as_installed.sensors.f_damper_lag_samples, 1);
+        assert!((as_installed.sensors.deflection_scale - 0.7).abs() < 0.005);
+        let through = accuracy(&as_installed, &installed(&test));
+        assert!(reference > 0.9, "clean channels: {reference}");
+        assert!(
+            (through - reference).abs() < 0.003,
+            "corrected channels {through} against clean {reference}"
+        );
+        // The same car without its [sensors] reads the channels as they come, and wrong.
+        let uncorrected = VehicleConfig {
+            sensors: SensorAlignment::IDENTITY,
+            ..as_installed
+        };
+        let raw = accuracy(&uncorrected, &installed(&test));
+        assert!(
+            raw < reference - 0.02,
+            "uncorrected {raw} against clean {reference}"
+        );
+    }
+}
