@@ -756,7 +756,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
         };
         let sc =
             self_calibrate_pooled(&pooled, fs, &settings).map_err(|e| anyhow!("{what}: {e}"))?;
-        let truth_fit = truth_fit_of(&sc.sensors.applied_to(&drive.samples));
+        let truth_fit = truth_fit_of(&sc.sensors.applied_to(&drive.samples, fs));
         let t = match &truth_fit {
             Some(Ok(t)) => Some(&t.params),
             _ => None,
@@ -845,7 +845,7 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
     };
     let y: Vec<f64> = vehicle
         .sensors
-        .applied_to(&drive.samples)
+        .applied_to(&drive.samples, fs)
         .iter()
         .map(|s| output.of(&s.m))
         .collect();

@@ -481,16 +481,23 @@ fn sensor_offsets(car: &VehicleConfig, seed: u64) -> [f64; 4] {
 /// How the channels of every car of `seed` are installed (`--installed`; the same on its
 /// calibration drive and on every drive of the seed): each of z̈_s, z̈_us and F −1…+2 samples
 /// late against z_def, the deflection read on a linkage of ratio 0.6–0.9 and the force at a
-/// damper of ratio 0.6–0.9 (which the masses absorb). Returns what the self-calibration should
-/// find, and the force's scale.
+/// damper of ratio 0.6–0.9 (which the masses absorb); each accelerometer mounted upside down,
+/// the deflection sensor and the load cell the other way round, each one time in four (so
+/// some seeds have two reversed, which the self-calibration reads as a third). Returns what the
+/// self-calibration should find, and the force's scale.
 fn installation(seed: u64) -> (SensorAlignment, f64) {
     let mut r = Rng::stream(seed.wrapping_mul(0x100), 10);
     let mut lag = || r.below(4) as i32 - 1;
     let (body, wheel, force) = (lag(), lag(), lag());
     let deflection_scale = r.uniform_range(0.6, 0.9);
     let force_scale = 1.0 / r.uniform_range(0.6, 0.9);
+    let mut sign = || if r.below(4) == 0 { -1 } else { 1 };
+    let (body_sign, wheel_sign, deflection_sign, force_sign) = (sign(), sign(), sign(), sign());
     let found = SensorAlignment {
-        deflection_scale,
+        deflection_scale: f64::from(deflection_sign) * deflection_scale,
+        zdd_s_sign: body_sign,
+        zdd_us_sign: wheel_sign,
+        f_damper_sign: force_sign,
         zdd_s_lag_samples: body,
         zdd_us_lag_samples: wheel,
         f_damper_lag_samples: force,
@@ -505,11 +512,14 @@ fn installed(drive: Drive, seed: u64) -> Drive {
     // earlier, the deflection times the ratio.
     let install = SensorAlignment {
         deflection_scale: 1.0 / found.deflection_scale,
+        zdd_s_sign: found.zdd_s_sign,
+        zdd_us_sign: found.zdd_us_sign,
+        f_damper_sign: found.f_damper_sign,
         zdd_s_lag_samples: -found.zdd_s_lag_samples,
         zdd_us_lag_samples: -found.zdd_us_lag_samples,
         f_damper_lag_samples: -found.f_damper_lag_samples,
     };
-    let mut samples = install.applied_to(&drive.samples);
+    let mut samples = install.applied_to(&drive.samples, drive.sample_rate_hz);
     for s in &mut samples {
         s.m.f_damper_n *= force_scale;
     }
@@ -1042,6 +1052,8 @@ struct CalibrationRow {
     /// Whether the self-calibration found the channels as installed (every lag, the
     /// deflection's scale within 1 %; the identity without `--installed`).
     channels_found: bool,
+    /// The correction the self-calibration found, in words.
+    channels: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -1510,7 +1522,10 @@ fn real_main() -> Res<()> {
             k_t_err_pct: rel(p.k_t_n_per_m, q.k_t_n_per_m),
             stated_se_pct,
             channels_found: s.lags() == found.lags()
+                && [s.zdd_s_sign, s.zdd_us_sign, s.f_damper_sign]
+                    == [found.zdd_s_sign, found.zdd_us_sign, found.f_damper_sign]
                 && (s.deflection_scale / found.deflection_scale - 1.0).abs() < 0.01,
+            channels: s.describe(v.sample_rate_hz),
         };
         if let Ok(mut g) = calibrated[i].lock() {
             *g = Some((v, row));

@@ -193,6 +193,8 @@ pub struct ObserverDesign {
     core: ObserverCore,
     /// The car's channels as recorded against the model's ([`VehicleConfig::sensors`]).
     sensors: SensorAlignment,
+    /// The vehicle's sample rate, samples/s.
+    sample_rate_hz: f64,
 }
 
 /// What an [`ObserverDesign`] holds of the method itself.
@@ -260,6 +262,7 @@ impl ObserverDesign {
         Ok(ObserverDesign {
             core,
             sensors: vehicle.sensors,
+            sample_rate_hz: vehicle.sample_rate_hz,
         })
     }
 
@@ -278,7 +281,11 @@ impl ObserverDesign {
         if self.sensors.is_identity() {
             return observer;
         }
-        Box::new(AlignedObserver::new(observer, self.sensors))
+        Box::new(AlignedObserver::new(
+            observer,
+            self.sensors,
+            self.sample_rate_hz,
+        ))
     }
 
     /// One corner of the method itself, reading the channels as they come.

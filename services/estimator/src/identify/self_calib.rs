@@ -273,7 +273,15 @@ impl SelfCalibError {
                 ),
                 help,
             },
-            other => other,
+            // A car out of range on corrected channels is a refusal of that drive too.
+            SelfCalibError::Estimator(e) => SelfCalibError::Refused {
+                reason: Refusal::NotPhysical,
+                detail: format!(
+                    "{e} (on the channels corrected first: {})",
+                    sensors.describe(fs)
+                ),
+                help: "check the channels' units, signs and timing (the correction above is what the kinematics and the sprung-mass equation read)",
+            },
         }
     }
 }
@@ -841,11 +849,33 @@ fn calibrate(
             "check the force sensor: it must follow the damper (N, sign F = c·(ż_s − ż_us))",
         );
     }
-    let agreement = channel_agreement(&f_zdef, &f_azs, &f_azus, &f_force, fs, skip)?;
+    // The deflection's sign against the measured positions, where the drive has them: it
+    // settles which channel is reversed where the equations alone leave two readings.
+    let deflection_sign = if cols.have_abs {
+        let travel: Vec<f64> = cols
+            .z_s
+            .iter()
+            .zip(&cols.z_us)
+            .map(|(s, u)| s - u)
+            .collect();
+        let (theta, _) = regress(&[&cascade(&bp, &travel)], &f_zdef, skip)?;
+        Some(if theta[0] < 0.0 { -1.0 } else { 1.0 })
+    } else {
+        None
+    };
+    let agreement = channel_agreement(
+        &f_zdef,
+        &f_azs,
+        &f_azus,
+        &f_force,
+        deflection_sign,
+        fs,
+        skip,
+    )?;
     if applied.is_identity() && settings.correct_channels {
         let found = correction(&agreement)?;
         if !found.is_identity() {
-            return calibrate(&found.applied_to(samples), fs, settings, found)
+            return calibrate(&found.applied_to(samples, fs), fs, settings, found)
                 .map_err(|e| e.after_correcting(&found, fs));
         }
     } else {
@@ -1191,6 +1221,8 @@ struct ChannelAgreement {
     /// (1 − R²): 0.3–0.7 % on the full-size cars, 5–15 % on the rig car, whose wheel hop
     /// reaches towards the Nyquist frequency.
     kinematic_residual: f64,
+    /// The signs z̈_s, z̈_us and F read with (−1: reversed), a single reversal taken.
+    signs: [f64; 3],
     /// Residual variance with each channel at its lag over that with it in step, the others
     /// at theirs (1 where it is in step): the kinematics' for the wheel accelerometer, the
     /// sprung equation's for the force, the smaller of the two for the body accelerometer.
@@ -1249,6 +1281,9 @@ fn correction(a: &ChannelAgreement) -> Result<SensorAlignment, SelfCalibError> {
         } else {
             1.0
         },
+        zdd_s_sign: a.signs[0] as i32,
+        zdd_us_sign: a.signs[1] as i32,
+        f_damper_sign: a.signs[2] as i32,
         zdd_s_lag_samples: body,
         zdd_us_lag_samples: wheel,
         f_damper_lag_samples: force,
@@ -1290,7 +1325,7 @@ fn check_lags(a: &ChannelAgreement, fs: f64) -> Result<(), SelfCalibError> {
 /// Refuses a drive whose deflection is still not the difference of the doubly integrated
 /// accelerations once rescaled (see [`ChannelAgreement`]).
 fn check_scale(a: &ChannelAgreement) -> Result<(), SelfCalibError> {
-    if (a.scale - 1.0).abs() <= MAX_SCALE_ERROR {
+    if (a.scale - 1.0).abs() <= MAX_SCALE_ERROR && a.signs == [1.0; 3] {
         return Ok(());
     }
     refuse(
@@ -1313,6 +1348,7 @@ fn channel_agreement(
     azs: &[f64],
     azus: &[f64],
     force: &[f64],
+    deflection_sign: Option<f64>,
     fs: f64,
     skip: usize,
 ) -> Result<ChannelAgreement, EstimatorError> {
@@ -1430,10 +1466,48 @@ fn channel_agreement(
     let q = std::f64::consts::FRAC_1_SQRT_2;
     let slow = [Biquad::lowpass(0.05, q), Biquad::lowpass(0.05, q)];
     let slow_curvature = cascade(&slow, &curvature);
-    let relative: Vec<f64> = rows(&body_n, body_lag)
+    // The channels' signs (an accelerometer mounted upside down, a load cell or a deflection
+    // sensor of the other convention). In the sprung equation z̈_s = θ1 z_def + θ2 F both
+    // θ1 = −k_s/m_s and θ2 = −1/m_s are negative; one of the three channels reversed turns the
+    // signs of the two coefficients it touches: z̈_s both, F θ2 only, z_def θ1 only (which the
+    // kinematics' scale then reads as negative). Two reversed read as the third: with the
+    // deflection's sign known from the positions (`deflection_sign`) θ1 gives the body's and
+    // θ2 the force's; without them a single reversal is taken. In the kinematics, curvature =
+    // θ_b z̈_s + θ_w z̈_us with θ_w = −θ_b gives z̈_us's sign against the body's.
+    let (body, wheel) = (rows(&body_n, body_lag), &wheels[(wheel_sure + m) as usize]);
+    let (sprung_theta, _) = regress(
+        &[&deflection, &forces[(force_lag + m) as usize]],
+        &rows(azs, body_lag),
+        0,
+    )?;
+    let (body_sign, force_sign) = match deflection_sign {
+        Some(d) => {
+            let body_sign = if sprung_theta[0] * d > 0.0 { -1.0 } else { 1.0 };
+            (
+                body_sign,
+                if sprung_theta[1] * body_sign > 0.0 {
+                    -1.0
+                } else {
+                    1.0
+                },
+            )
+        }
+        None => match (sprung_theta[0] > 0.0, sprung_theta[1] > 0.0) {
+            (true, true) => (-1.0, 1.0),
+            (false, true) => (1.0, -1.0),
+            _ => (1.0, 1.0),
+        },
+    };
+    let (kinematic_theta, _) = regress(&[&body, wheel], &curvature, 0)?;
+    let wheel_sign = if kinematic_theta[0] * kinematic_theta[1] > 0.0 {
+        -body_sign
+    } else {
+        body_sign
+    };
+    let relative: Vec<f64> = body
         .iter()
-        .zip(&wheels[(wheel_sure + m) as usize])
-        .map(|(b, w)| b - w)
+        .zip(wheel)
+        .map(|(b, w)| body_sign * b - wheel_sign * w)
         .collect();
     // The accelerations on the curvature, not the other way: there the accelerometers' noise
     // is the larger (on the rig car the other way round read 0.32–0.46 from their noise).
@@ -1445,6 +1519,7 @@ fn channel_agreement(
     Ok(ChannelAgreement {
         scale: 1.0 / inverse[0],
         kinematic_residual: at(&kin, body_lag, wheel_lag),
+        signs: [body_sign, wheel_sign, force_sign],
         lags: [body_lag, wheel_lag, force_lag],
         residual_share: [body_share, wheel_share, force_share],
     })
@@ -1465,7 +1540,7 @@ pub fn kalman_road(
         offset_window_s: 0.0,
         ..settings.clone()
     };
-    let aligned = vehicle.sensors.applied_to(samples);
+    let aligned = vehicle.sensors.applied_to(samples, vehicle.sample_rate_hz);
     let corrected;
     let samples = if settings.offset_window_s > 0.0 {
         corrected = crate::observe::offsets::SensorOffsets::removed_from_drive(&aligned);
@@ -2008,6 +2083,43 @@ mod tests {
             id.sensors
         );
         same_car(&id, 0.7, "linkage");
+        // Channels of the other sign, one or two at a time (two are told apart by the
+        // positions), as a (z_def, z̈_s, z̈_us, F) sign pattern and the correction it needs.
+        for (signs, want) in [
+            ([1.0, -1.0, 1.0, 1.0], (1.0, -1, 1, 1)),
+            ([1.0, 1.0, -1.0, 1.0], (1.0, 1, -1, 1)),
+            ([1.0, 1.0, 1.0, -1.0], (1.0, 1, 1, -1)),
+            ([-1.0, 1.0, 1.0, 1.0], (-1.0, 1, 1, 1)),
+            ([-1.0, 1.0, 1.0, -1.0], (-1.0, 1, 1, -1)),
+            ([1.0, -1.0, -1.0, 1.0], (1.0, -1, -1, 1)),
+        ] {
+            let mut reversed = data.clone();
+            for s in &mut reversed {
+                s.m.z_def_m *= signs[0];
+                s.m.zdd_s_mps2 *= signs[1];
+                s.m.zdd_us_mps2 *= signs[2];
+                s.m.f_damper_n *= signs[3];
+            }
+            let what = format!("signs {signs:?}");
+            let id =
+                self_calibrate(&reversed, 200.0, &st).unwrap_or_else(|e| panic!("{what}: {e}"));
+            let s = id.sensors;
+            assert_eq!(
+                (
+                    s.deflection_scale.signum(),
+                    s.zdd_s_sign,
+                    s.zdd_us_sign,
+                    s.f_damper_sign
+                ),
+                want,
+                "{what}: {s:?}"
+            );
+            assert!(
+                (s.deflection_scale.abs() - 1.0).abs() < 0.01,
+                "{what}: {s:?}"
+            );
+            same_car(&id, 1.0, &what);
+        }
         // A deflection in mm is refused by name.
         let mut millimetres = data.clone();
         for s in &mut millimetres {
@@ -2033,6 +2145,7 @@ mod tests {
         let late_force = ChannelAgreement {
             scale: 1.0,
             kinematic_residual: 0.005,
+            signs: [1.0; 3],
             lags: [0, 0, 1],
             residual_share: [1.0, 1.0, 0.002],
         };
@@ -2050,6 +2163,7 @@ mod tests {
         let off_scale = ChannelAgreement {
             scale: 0.8,
             kinematic_residual: 0.005,
+            signs: [1.0; 3],
             lags: [0; 3],
             residual_share: [1.0; 3],
         };

@@ -30,6 +30,14 @@ pub const DEFLECTION_SCALE_RANGE: (f64, f64) = (0.2, 5.0);
 pub struct SensorAlignment {
     /// Metres of `z_def` per metre of wheel travel (default 1).
     pub deflection_scale: f64,
+    /// Sign `zdd_s` reads the body's acceleration with: 1, or −1 for an accelerometer mounted
+    /// upside down (default 1).
+    pub zdd_s_sign: i32,
+    /// Sign `zdd_us` reads the wheel's acceleration with (default 1).
+    pub zdd_us_sign: i32,
+    /// Sign `f_damper` reads the damper force with: 1 for the model's convention
+    /// F = c·(ż_s − ż_us), −1 for the other (default 1).
+    pub f_damper_sign: i32,
     /// Samples `zdd_s` (body accelerometer) is late against `z_def` (default 0).
     pub zdd_s_lag_samples: i32,
     /// Samples `zdd_us` (wheel accelerometer) is late against `z_def` (default 0).
@@ -48,6 +56,9 @@ impl SensorAlignment {
     /// Every channel in step, the deflection the wheel's travel: nothing to correct.
     pub const IDENTITY: SensorAlignment = SensorAlignment {
         deflection_scale: 1.0,
+        zdd_s_sign: 1,
+        zdd_us_sign: 1,
+        f_damper_sign: 1,
         zdd_s_lag_samples: 0,
         zdd_us_lag_samples: 0,
         f_damper_lag_samples: 0,
@@ -77,6 +88,19 @@ impl SensorAlignment {
                 value: s,
                 expected: "0.2 .. 5 in magnitude (metres of z_def per metre of wheel travel)",
             });
+        }
+        for (name, sign) in [
+            ("sensors.zdd_s_sign", self.zdd_s_sign),
+            ("sensors.zdd_us_sign", self.zdd_us_sign),
+            ("sensors.f_damper_sign", self.f_damper_sign),
+        ] {
+            if sign != 1 && sign != -1 {
+                return Err(EstimatorError::OutOfRange {
+                    name,
+                    value: f64::from(sign),
+                    expected: "1, or -1 for a channel of the opposite sign",
+                });
+            }
         }
         let m = f64::from(MAX_SENSOR_LAG_SAMPLES);
         for (name, lag) in [
@@ -108,6 +132,15 @@ impl SensorAlignment {
             )
         })
         .collect();
+        for (name, sign, what) in [
+            ("zdd_s", self.zdd_s_sign, "mounted upside down"),
+            ("zdd_us", self.zdd_us_sign, "mounted upside down"),
+            ("f_damper", self.f_damper_sign, "the other sign convention"),
+        ] {
+            if sign == -1 {
+                parts.push(format!("{name} reversed ({what})"));
+            }
+        }
         if self.deflection_scale != 1.0 {
             parts.push(format!(
                 "z_def read at {:.3} × the wheel's travel",
@@ -149,22 +182,37 @@ impl SensorAlignment {
 
     /// The measurement of one instant from the rows its channels are on: `reference` for the
     /// deflection, time, speed and positions, then the rows holding z̈_s, z̈_us and F for that
-    /// instant (`None` where that row is outside the drive: the channel is missing).
-    fn compose(&self, reference: &Measurement, channels: [Option<&Measurement>; 3]) -> Measurement {
+    /// instant (`None` where that row is outside the drive). A channel's row counts only if its
+    /// time is the reference's plus the lag, within half a sample at `fs`: across a gap in the
+    /// time column (rows lost), or where a time is missing, the channel is missing.
+    fn compose(
+        &self,
+        reference: &Measurement,
+        channels: [Option<&Measurement>; 3],
+        fs: f64,
+    ) -> Measurement {
+        let read = |row: Option<&Measurement>, lag: i32, value: fn(&Measurement) -> f64| {
+            let in_time = |m: &Measurement| {
+                lag == 0 || (m.t_s - reference.t_s - f64::from(lag) / fs).abs() <= 0.5 / fs
+            };
+            row.filter(|m| in_time(m)).map_or(f64::NAN, value)
+        };
         let [body, wheel, force] = channels;
+        let [l_body, l_wheel, l_force] = self.lags();
         Measurement {
             z_def_m: reference.z_def_m / self.deflection_scale,
-            zdd_s_mps2: body.map_or(f64::NAN, |m| m.zdd_s_mps2),
-            zdd_us_mps2: wheel.map_or(f64::NAN, |m| m.zdd_us_mps2),
-            f_damper_n: force.map_or(f64::NAN, |m| m.f_damper_n),
+            zdd_s_mps2: f64::from(self.zdd_s_sign) * read(body, l_body, |m| m.zdd_s_mps2),
+            zdd_us_mps2: f64::from(self.zdd_us_sign) * read(wheel, l_wheel, |m| m.zdd_us_mps2),
+            f_damper_n: f64::from(self.f_damper_sign) * read(force, l_force, |m| m.f_damper_n),
             ..*reference
         }
     }
 
     /// A recorded drive with its channels corrected: each row holds the channels of its own
     /// instant (a channel whose row for it lies outside the drive is missing there) and the
-    /// wheel's travel. The truth columns are the reference row's.
-    pub fn applied_to(&self, samples: &[DriveSample]) -> Vec<DriveSample> {
+    /// wheel's travel. The truth columns are the reference row's. `fs` is the drive's sample
+    /// rate, samples/s.
+    pub fn applied_to(&self, samples: &[DriveSample], fs: f64) -> Vec<DriveSample> {
         let n = samples.len() as i64;
         let at = |k: usize, lag: i32| {
             let j = k as i64 + i64::from(lag);
@@ -174,7 +222,7 @@ impl SensorAlignment {
             .iter()
             .enumerate()
             .map(|(k, s)| DriveSample {
-                m: self.compose(&s.m, self.lags().map(|lag| at(k, lag))),
+                m: self.compose(&s.m, self.lags().map(|lag| at(k, lag)), fs),
                 ..*s
             })
             .collect()
@@ -191,18 +239,25 @@ const RING: usize = 2 * MAX_SENSOR_LAG_SAMPLES as usize + 1;
 pub struct AlignedObserver {
     inner: Box<dyn RoadObserver>,
     alignment: SensorAlignment,
+    /// Sample rate, samples/s: a channel's row must lie its lag later in time.
+    sample_rate_hz: f64,
     rows: [Measurement; RING],
     received: usize,
 }
 
 impl AlignedObserver {
-    /// Wraps `inner`. `alignment` is expected valid ([`SensorAlignment::validate`]; the
+    /// Wraps `inner`, for samples `1 / sample_rate_hz` apart. `alignment` is expected valid ([`SensorAlignment::validate`]; the
     /// observer's design validates the vehicle's): lags beyond ±3 samples would read the
     /// wrong rows.
-    pub fn new(inner: Box<dyn RoadObserver>, alignment: SensorAlignment) -> Self {
+    pub fn new(
+        inner: Box<dyn RoadObserver>,
+        alignment: SensorAlignment,
+        sample_rate_hz: f64,
+    ) -> Self {
         AlignedObserver {
             inner,
             alignment,
+            sample_rate_hz,
             rows: [Measurement::default(); RING],
             received: 0,
         }
@@ -215,8 +270,11 @@ impl AlignedObserver {
             let j = r as i64 + i64::from(lag);
             (j >= 0 && (j as usize) <= newest).then(|| &self.rows[j as usize % RING])
         };
-        self.alignment
-            .compose(&self.rows[r % RING], self.alignment.lags().map(row))
+        self.alignment.compose(
+            &self.rows[r % RING],
+            self.alignment.lags().map(row),
+            self.sample_rate_hz,
+        )
     }
 }
 
@@ -302,43 +360,56 @@ mod tests {
 
     #[test]
     fn online_and_offline_corrections_agree_row_for_row() {
-        // The force 2 rows late, the wheel accelerometer 1 early, the deflection at 0.7.
+        // The force 2 rows late, the wheel accelerometer 1 early and upside down, the
+        // deflection at 0.7.
         let alignment = SensorAlignment {
             deflection_scale: 0.7,
+            zdd_us_sign: -1,
             zdd_s_lag_samples: 0,
             zdd_us_lag_samples: -1,
             f_damper_lag_samples: 2,
+            ..SensorAlignment::IDENTITY
         };
         let drive: Vec<DriveSample> = (0..20).map(row).collect();
-        let offline = alignment.applied_to(&drive);
-        // Row 5's instant: deflection 5 (rescaled), wheel from row 4, force from row 7.
+        let offline = alignment.applied_to(&drive, 1.0);
+        // Row 5's instant: deflection 5 (rescaled), wheel from row 4 (reversed), force from 7.
         let m = offline[5].m;
         assert!((m.z_def_m - 5.0).abs() < 1e-12, "{m:?}");
-        assert_eq!((m.zdd_us_mps2, m.f_damper_n, m.t_s), (4.0, 7.0, 5.0));
+        assert_eq!((m.zdd_us_mps2, m.f_damper_n, m.t_s), (-4.0, 7.0, 5.0));
         assert!(offline[0].m.zdd_us_mps2.is_nan());
         assert!(offline[18].m.f_damper_n.is_nan() && offline[19].m.f_damper_n.is_nan());
+        // The row of t = 10 s lost: the rows two on from t = 8 and 9 s are not their force's
+        // (t = 11, 12 s), the row before t = 11 s not its wheel's.
+        let gap: Vec<DriveSample> = (0..20).filter(|&k| k != 10).map(row).collect();
+        let gapped = alignment.applied_to(&gap, 1.0);
+        let at = |t: f64| gapped.iter().find(|s| s.m.t_s == t).unwrap().m;
+        assert!(at(8.0).f_damper_n.is_nan() && at(9.0).f_damper_n.is_nan());
+        assert!(at(11.0).zdd_us_mps2.is_nan());
+        assert_eq!((at(7.0).f_damper_n, at(11.0).f_damper_n), (9.0, 13.0));
 
-        let mut online = AlignedObserver::new(Box::new(Echo), alignment);
-        assert_eq!(online.lag_samples(), 2);
-        let mut out = Vec::new();
-        for s in &drive {
-            out.extend(online.step(&s.m));
-        }
-        assert_eq!(out.len(), 18, "two rows wait for their force");
-        online.finish(&mut |o| out.push(o));
-        assert_eq!(out.len(), drive.len(), "one output per sample");
-        for (k, (o, s)) in out.iter().zip(&offline).enumerate() {
-            let mut echo = Echo;
-            let want = echo.step(&s.m).unwrap();
-            assert_eq!(o.valid, want.valid, "row {k}");
-            assert_eq!(o.z_r_hat_m.to_bits(), want.z_r_hat_m.to_bits(), "row {k}");
+        for (drive, offline) in [(&drive, &offline), (&gap, &gapped)] {
+            let mut online = AlignedObserver::new(Box::new(Echo), alignment, 1.0);
+            assert_eq!(online.lag_samples(), 2);
+            let mut out = Vec::new();
+            for s in drive {
+                out.extend(online.step(&s.m));
+            }
+            assert_eq!(out.len(), drive.len() - 2, "two rows wait for their force");
+            online.finish(&mut |o| out.push(o));
+            assert_eq!(out.len(), drive.len(), "one output per sample");
+            for (k, (o, s)) in out.iter().zip(offline).enumerate() {
+                let mut echo = Echo;
+                let want = echo.step(&s.m).unwrap();
+                assert_eq!(o.valid, want.valid, "row {k}");
+                assert_eq!(o.z_r_hat_m.to_bits(), want.z_r_hat_m.to_bits(), "row {k}");
+            }
         }
     }
 
     #[test]
     fn the_identity_changes_nothing_and_bad_alignments_are_named() {
         let drive: Vec<DriveSample> = (0..5).map(row).collect();
-        let same = SensorAlignment::IDENTITY.applied_to(&drive);
+        let same = SensorAlignment::IDENTITY.applied_to(&drive, 1.0);
         assert!(same.iter().zip(&drive).all(|(a, b)| a.m == b.m));
         assert_eq!(SensorAlignment::IDENTITY.delay_samples(), 0);
         for (bad, field) in [
@@ -363,6 +434,13 @@ mod tests {
                 },
                 "sensors.f_damper_lag_samples",
             ),
+            (
+                SensorAlignment {
+                    zdd_s_sign: 0,
+                    ..SensorAlignment::IDENTITY
+                },
+                "sensors.zdd_s_sign",
+            ),
         ] {
             let e = bad.validate().unwrap_err().to_string();
             assert!(e.contains(field), "{e}");
@@ -375,7 +453,7 @@ mod tests {
     }
 
     #[test]
-    fn a_car_with_a_late_force_and_a_linkage_is_classified_as_with_clean_channels() {
+    fn a_car_with_a_late_force_a_linkage_and_a_reversed_accelerometer_reads_as_clean() {
         use crate::identify::{SelfCalibSettings, self_calibrate};
         use crate::methods::{ClassifierMethod, MethodSettings, ObserverMethod, build_pipeline};
         use crate::sim::quarter_car::{SimulationOptions, simulate};
@@ -389,12 +467,13 @@ mod tests {
                 .unwrap()
                 .samples
         };
-        // The force one row late and the deflection read on a linkage of ratio 0.7, the force
-        // at its damper.
+        // The force one row late, the deflection read on a linkage of ratio 0.7 with the force
+        // at its damper, and the wheel's accelerometer mounted upside down.
         let installed = |clean: &[DriveSample]| {
             let mut out = clean.to_vec();
             for (k, s) in out.iter_mut().enumerate() {
                 s.m.z_def_m *= 0.7;
+                s.m.zdd_us_mps2 = -s.m.zdd_us_mps2;
                 s.m.f_damper_n = match k.checked_sub(1) {
                     Some(j) => clean[j].m.f_damper_n / 0.7,
                     None => f64::NAN,
@@ -439,6 +518,7 @@ mod tests {
         let reference = accuracy(&identified(&cal), &test);
         let as_installed = identified(&installed(&cal));
         assert_eq!(as_installed.sensors.f_damper_lag_samples, 1);
+        assert_eq!(as_installed.sensors.zdd_us_sign, -1);
         assert!((as_installed.sensors.deflection_scale - 0.7).abs() < 0.005);
         let through = accuracy(&as_installed, &installed(&test));
         assert!(reference > 0.9, "clean channels: {reference}");
