@@ -16,20 +16,6 @@ pub fn load_vehicle(spec: &str) -> Result<VehicleConfig> {
     roadprof_service::config::load_vehicle(spec).map_err(|e| anyhow!("--vehicle {spec}: {e}"))
 }
 
-/// The vehicle as the estimators must see it for a drive sampled at `sample_rate_hz`: the
-/// physical model is rediscretised at the drive's rate (a preset or identified car runs at any
-/// rate; a channel's lag is carried over as a time); an identified ARX model, which only exists
-/// at its own rate, is checked when the paper's observer is built.
-pub fn vehicle_for_rate(vehicle: &VehicleConfig, sample_rate_hz: f64) -> VehicleConfig {
-    VehicleConfig {
-        sample_rate_hz,
-        sensors: vehicle
-            .sensors
-            .at_rate(vehicle.sample_rate_hz, sample_rate_hz),
-        ..vehicle.clone()
-    }
-}
-
 /// Writes a vehicle TOML with a short header explaining where it came from.
 pub fn save_vehicle(path: &Path, vehicle: &VehicleConfig, header: &str) -> Result<()> {
     let body = toml::to_string(vehicle).context("cannot encode the vehicle as TOML")?;

@@ -927,7 +927,7 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
     // corner's rows in them, for a drive of several corners).
     let head = head_rows(&mut reader)?;
     let probe = first_corner_samples(&head);
-    let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&probe, &vehicle));
+    let vehicle = vehicle.at_rate(drive_rate(&probe, &vehicle));
     let sink: Box<dyn Write + Send> = if a.out.as_os_str() == "-" {
         Box::new(std::io::stdout())
     } else {
@@ -1152,7 +1152,7 @@ fn cmd_evaluate(a: &EvaluateArgs) -> Result<()> {
     let mut json = serde_json::Map::new();
     for (corner, drive) in &drives.drives {
         let name = corner.map_or("-", Corner::name);
-        let vehicle = config::vehicle_for_rate(&vehicle, drive_rate(&drive.samples, &vehicle));
+        let vehicle = vehicle.at_rate(drive_rate(&drive.samples, &vehicle));
         if several && !a.json {
             println!("corner {name}");
         }
@@ -1213,8 +1213,7 @@ fn cmd_segments(a: &SegmentsArgs) -> Result<()> {
         )
     };
     let mut sink = BufWriter::new(sink);
-    let vehicle_for =
-        |d: &Drive| config::vehicle_for_rate(&vehicle, drive_rate(&d.samples, &vehicle));
+    let vehicle_for = |d: &Drive| vehicle.at_rate(drive_rate(&d.samples, &vehicle));
     let methods = segments::Methods {
         observer,
         classifier,

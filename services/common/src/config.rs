@@ -595,7 +595,7 @@ impl BootConfig {
     pub fn vehicle(&self) -> Result<VehicleConfig, ConfigError> {
         let mut v = load_vehicle(&self.pipeline.vehicle)?;
         if self.pipeline.sample_rate_hz > 0.0 {
-            v.sample_rate_hz = self.pipeline.sample_rate_hz;
+            v = v.at_rate(self.pipeline.sample_rate_hz);
         }
         v.validate().map_err(|e| ConfigError::Invalid {
             key: "pipeline.vehicle".into(),

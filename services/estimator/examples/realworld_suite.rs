@@ -1567,8 +1567,7 @@ fn real_main() -> Res<()> {
         } else {
             drive
         };
-        let mut v = vehicle.clone();
-        v.sample_rate_hz = drive.sample_rate_hz;
+        let v = vehicle.at_rate(drive.sample_rate_hz);
         let est = if args.true_road {
             classify_true_road(&v, &drive.samples)?
         } else {

@@ -244,6 +244,19 @@ impl VehicleConfig {
         })
     }
 
+    /// The vehicle as the estimators must see it for a drive sampled at `sample_rate_hz`: the
+    /// physical model is rediscretised at that rate (a preset or identified car runs at any
+    /// rate), and a channel's lag in [`SensorAlignment`] is carried over as a time. An
+    /// identified ARX model, which only exists at its own rate, is checked when the paper's
+    /// observer is built.
+    pub fn at_rate(&self, sample_rate_hz: f64) -> VehicleConfig {
+        VehicleConfig {
+            sample_rate_hz,
+            sensors: self.sensors.at_rate(self.sample_rate_hz, sample_rate_hz),
+            ..self.clone()
+        }
+    }
+
     /// Validates every field, naming the first bad one.
     pub fn validate(&self) -> Result<()> {
         check_range(

@@ -94,7 +94,7 @@ use crate::error::{EstimatorError, check_range};
 use crate::identify::qc_identify::{
     EquationFit, SensorColumns, cascade, noise_levels, regress, rms,
 };
-use crate::observe::{DEFLECTION_SCALE_RANGE, MAX_SENSOR_LAG_SAMPLES, SensorAlignment};
+use crate::observe::{DEFLECTION_SCALE_RANGE, SensorAlignment};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
 
 /// Settings of [`self_calibrate`], physical units.
@@ -1186,7 +1186,7 @@ pub fn check_physical(p: &QuarterCarParams) -> Result<(), SelfCalibError> {
 }
 
 /// Largest lag, samples, the channels are searched over against each other.
-const MAX_CHANNEL_LAG: isize = MAX_SENSOR_LAG_SAMPLES as isize;
+const MAX_CHANNEL_LAG: isize = 3;
 
 /// A channel counts as late when reading it `lag` samples later leaves at most this share of
 /// the residual variance it leaves in step. One sample of lag on a full-size car leaves 1–5 %

@@ -11,9 +11,9 @@ use crate::drive::{DriveSample, Measurement};
 use crate::error::{EstimatorError, Result, check_range};
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 
-/// Largest lag, samples, a channel may have against the deflection (what the self-calibration
-/// searches and the vehicle file accepts).
-pub const MAX_SENSOR_LAG_SAMPLES: i32 = 3;
+/// Largest lag, samples, a channel may have against the deflection in a vehicle file: the
+/// self-calibration's ±3 samples at 200 Hz (15 ms) carried over to a drive of up to 1 kHz.
+pub const MAX_SENSOR_LAG_SAMPLES: i32 = 16;
 
 /// Smallest and largest |deflection scale| accepted: beyond them the column is more likely in
 /// other units (mm, cm) than read through a linkage.
@@ -108,7 +108,7 @@ impl SensorAlignment {
             ("sensors.zdd_us_lag_samples", self.zdd_us_lag_samples),
             ("sensors.f_damper_lag_samples", self.f_damper_lag_samples),
         ] {
-            check_range(name, f64::from(lag), -m, m, "-3 .. 3 samples")?;
+            check_range(name, f64::from(lag), -m, m, "-16 .. 16 samples")?;
         }
         Ok(())
     }
@@ -155,7 +155,7 @@ impl SensorAlignment {
     }
 
     /// The same installation for a drive sampled at `to_hz` instead of `from_hz`: each lag is
-    /// a time, rounded to the new rate's samples (and held within ±3 of them).
+    /// a time, rounded to the new rate's samples (and held within ±16 of them).
     pub fn at_rate(&self, from_hz: f64, to_hz: f64) -> SensorAlignment {
         let m = MAX_SENSOR_LAG_SAMPLES;
         let lag = |l: i32| {
@@ -229,7 +229,8 @@ impl SensorAlignment {
     }
 }
 
-/// Rows an [`AlignedObserver`] keeps: every lag from −3 to +3 reachable from one reference row.
+/// Rows an [`AlignedObserver`] keeps: every lag from −16 to +16 reachable from one reference
+/// row.
 const RING: usize = 2 * MAX_SENSOR_LAG_SAMPLES as usize + 1;
 
 /// An observer fed through the car's [`SensorAlignment`]: each sample's channels are gathered
@@ -247,7 +248,7 @@ pub struct AlignedObserver {
 
 impl AlignedObserver {
     /// Wraps `inner`, for samples `1 / sample_rate_hz` apart. `alignment` is expected valid ([`SensorAlignment::validate`]; the
-    /// observer's design validates the vehicle's): lags beyond ±3 samples would read the
+    /// observer's design validates the vehicle's): lags beyond ±16 samples would read the
     /// wrong rows.
     pub fn new(
         inner: Box<dyn RoadObserver>,
@@ -429,7 +430,7 @@ mod tests {
             ),
             (
                 SensorAlignment {
-                    f_damper_lag_samples: 4,
+                    f_damper_lag_samples: 17,
                     ..SensorAlignment::IDENTITY
                 },
                 "sensors.f_damper_lag_samples",
@@ -450,6 +451,28 @@ mod tests {
             ..SensorAlignment::IDENTITY
         };
         reversed.validate().unwrap();
+        // A lag is a time: 2 samples at 200 Hz are 10 ms, 1 sample at 100 Hz, 10 at 1 kHz.
+        let late = SensorAlignment {
+            f_damper_lag_samples: 2,
+            zdd_us_lag_samples: -3,
+            ..SensorAlignment::IDENTITY
+        };
+        let at = |hz: f64| {
+            let a = late.at_rate(200.0, hz);
+            (a.f_damper_lag_samples, a.zdd_us_lag_samples)
+        };
+        assert_eq!(
+            (at(100.0), at(1000.0), at(200.0)),
+            ((1, -2), (10, -15), (2, -3))
+        );
+        let car = crate::vehicle::VehicleConfig {
+            sensors: late,
+            ..crate::vehicle::VehicleConfig::preset("sedan").unwrap()
+        };
+        let fast = car.at_rate(1000.0);
+        assert_eq!(fast.sample_rate_hz, 1000.0);
+        assert_eq!(fast.sensors.f_damper_lag_samples, 10);
+        fast.validate().unwrap();
     }
 
     #[test]
