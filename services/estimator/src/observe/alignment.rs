@@ -1,9 +1,10 @@
 //! The car's sensor installation as the self-calibration found it: channels read late (a slower
-//! bus, a filter in the sensor) and a deflection read through a linkage. The model holds only
-//! for samples of one instant and for the wheel's own travel; [`SensorAlignment`] says how the
-//! recorded channels depart from that, [`SensorAlignment::applied_to`] corrects a recorded
-//! drive and [`AlignedObserver`] corrects the channels in front of any observer, sample by
-//! sample.
+//! bus, a filter in the sensor), a deflection read through a linkage, channels of the other
+//! sign (an accelerometer upside down, a load cell of the other convention). The model holds
+//! only for samples of one instant, for the wheel's own travel and for its own signs;
+//! [`SensorAlignment`] says how the recorded channels depart from that,
+//! [`SensorAlignment::applied_to`] corrects a recorded drive and [`AlignedObserver`] corrects
+//! the channels in front of any observer, sample by sample.
 
 use serde::{Deserialize, Serialize};
 
@@ -234,9 +235,10 @@ impl SensorAlignment {
 const RING: usize = 2 * MAX_SENSOR_LAG_SAMPLES as usize + 1;
 
 /// An observer fed through the car's [`SensorAlignment`]: each sample's channels are gathered
-/// from the rows they arrive on and the deflection rescaled to the wheel's travel, then
-/// handed on. A late channel is waited for ([`SensorAlignment::delay_samples`] more look-ahead);
-/// at the end of a drive the last instants go on with that channel missing. Allocation-free.
+/// from the rows they arrive on, given their signs, and the deflection rescaled to the wheel's
+/// travel, then handed on. A late channel is waited for ([`SensorAlignment::delay_samples`]
+/// more look-ahead); at the end of a drive the last instants go on with that channel missing.
+/// Allocation-free.
 pub struct AlignedObserver {
     inner: Box<dyn RoadObserver>,
     alignment: SensorAlignment,
@@ -247,9 +249,9 @@ pub struct AlignedObserver {
 }
 
 impl AlignedObserver {
-    /// Wraps `inner`, for samples `1 / sample_rate_hz` apart. `alignment` is expected valid ([`SensorAlignment::validate`]; the
-    /// observer's design validates the vehicle's): lags beyond ±16 samples would read the
-    /// wrong rows.
+    /// Wraps `inner`, for samples `1 / sample_rate_hz` apart. `alignment` is expected valid
+    /// ([`SensorAlignment::validate`]; the observer's design validates the vehicle's): lags
+    /// beyond ±16 samples would read the wrong rows.
     pub fn new(
         inner: Box<dyn RoadObserver>,
         alignment: SensorAlignment,
