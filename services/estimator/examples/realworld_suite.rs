@@ -1242,7 +1242,8 @@ struct Args {
     /// (those of the `offsets` condition, without a payload).
     calibration_offsets: bool,
     /// `--installed`: every drive, calibration drives included, read through the car's
-    /// installation ([`installation`]): channels late or early, the deflection on a linkage.
+    /// installation ([`installation`]): channels late or early or reversed, the deflection on a
+    /// linkage.
     installed: bool,
     /// The self-calibration's settings: `--whiten-taps N` (0: the calibration road taken as
     /// w = 2), `--iv-weight-window-m M` (the wheel's rows weighted, 0 = not).
@@ -1521,9 +1522,10 @@ fn real_main() -> Res<()> {
             k_s_err_pct: rel(p.k_s_n_per_m, q.k_s_n_per_m),
             k_t_err_pct: rel(p.k_t_n_per_m, q.k_t_n_per_m),
             stated_se_pct,
-            channels_found: s.lags() == found.lags()
-                && [s.zdd_s_sign, s.zdd_us_sign, s.f_damper_sign]
-                    == [found.zdd_s_sign, found.zdd_us_sign, found.f_damper_sign]
+            channels_found: SensorAlignment {
+                deflection_scale: found.deflection_scale,
+                ..*s
+            } == found
                 && (s.deflection_scale / found.deflection_scale - 1.0).abs() < 0.01,
             channels: s.describe(v.sample_rate_hz),
         };

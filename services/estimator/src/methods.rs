@@ -228,6 +228,8 @@ impl ObserverDesign {
         settings: &MethodSettings,
         store: Option<&dyn SolutionStore>,
     ) -> Result<ObserverDesign> {
+        // Before the costly part: a bad `[sensors]` table is named at once.
+        vehicle.sensors.validate()?;
         let core = match method {
             ObserverMethod::Paper => {
                 let model = match &vehicle.arx {
@@ -258,7 +260,6 @@ impl ObserverDesign {
                 store,
             )?)),
         };
-        vehicle.sensors.validate()?;
         Ok(ObserverDesign {
             core,
             sensors: vehicle.sensors,

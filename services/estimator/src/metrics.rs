@@ -451,6 +451,23 @@ pub fn format_table(e: &Evaluation) -> String {
     s
 }
 
+/// Share of the scored samples of `drive` whose class `out` has right: [`evaluate`]'s overall
+/// accuracy (0 when nothing is scored), for the crate's tests of whole pipelines.
+#[cfg(test)]
+pub(crate) fn overall_accuracy(
+    drive: &[crate::drive::DriveSample],
+    out: &[crate::pipeline::Estimate],
+) -> f64 {
+    let scored: Vec<ScoredSample> = drive
+        .iter()
+        .zip(out)
+        .map(|(s, e)| ScoredSample::of(s, e))
+        .collect();
+    evaluate(&scored, None, &EvaluationOptions::default())
+        .overall_accuracy
+        .unwrap_or(0.0)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {

@@ -146,8 +146,8 @@ pub struct VehicleConfig {
     /// Distance between the left and right wheels of an axle, m.
     #[serde(default = "default_track")]
     pub track_m: f64,
-    /// How the recorded channels depart from the model's (lags, the deflection's scale), as
-    /// the self-calibration found them; corrected in front of every observer. Absent = every
+    /// How the recorded channels depart from the model's (lags, signs, the deflection's
+    /// scale), as the self-calibration found them; corrected in front of every observer. Absent = every
     /// channel in step and the deflection the wheel's travel.
     #[serde(default, skip_serializing_if = "SensorAlignment::is_identity")]
     pub sensors: SensorAlignment,

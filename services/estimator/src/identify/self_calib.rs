@@ -1298,9 +1298,9 @@ fn check_lags(a: &ChannelAgreement, fs: f64) -> Result<(), SelfCalibError> {
         "z̈_us (wheel accelerometer)",
         "f_damper",
     ];
-    let shares = a.residual_share;
+    let (shares, sure) = (a.residual_share, a.sure_lags());
     let late: Vec<String> = (0..3)
-        .filter(|&i| a.sure_lags()[i] != 0)
+        .filter(|&i| sure[i] != 0)
         .map(|i| {
             format!(
                 "{} is {} sample(s) ({:.1} ms) {} against z_def (the fit's residual falls to {:.2} % of its in-step value)",
@@ -1382,29 +1382,33 @@ fn channel_agreement(
         .map(|k| (zdef[k + 1] - 2.0 * zdef[k] + zdef[k - 1]) * fs * fs)
         .collect();
     let wheels: Vec<Vec<f64>> = (-m..=m).map(|lu| rows(&wheel_n, lu)).collect();
-    // The kinematics over the body's and the wheel's lags.
-    let mut kin = Vec::new();
+    // The kinematics over the body's and the wheel's lags, and the sprung equation
+    // m_s z̈_s + k_s z_def + F = 0 over the body's and the force's: each fit's residual
+    // variance and coefficients.
+    let (mut kin, mut kin_theta) = (Vec::new(), Vec::new());
     for ls in -m..=m {
         let body = rows(&body_n, ls);
         for wheel in &wheels {
-            let (_, fit) = regress(&[&body, wheel], &curvature, 0)?;
+            let (theta, fit) = regress(&[&body, wheel], &curvature, 0)?;
             kin.push(1.0 - fit.r_squared);
+            kin_theta.push(theta);
         }
     }
-    // The sprung equation m_s z̈_s + k_s z_def + F = 0 over the body's and the force's lags.
     let deflection = rows(zdef, 0);
     let forces: Vec<Vec<f64>> = (-m..=m).map(|lf| rows(force, lf)).collect();
-    let mut sprung = Vec::new();
+    let (mut sprung, mut sprung_theta) = (Vec::new(), Vec::new());
     for ls in -m..=m {
         let body = rows(azs, ls);
         for f in &forces {
-            let (_, fit) = regress(&[&deflection, f], &body, 0)?;
+            let (theta, fit) = regress(&[&deflection, f], &body, 0)?;
             sprung.push(1.0 - fit.r_squared);
+            sprung_theta.push(theta);
         }
     }
-    // Residual variance of a fit at lags (ls, l) of a grid laid out as above.
+    // Where the fit at lags (ls, l) sits in a grid laid out as above.
     let side = (2 * m + 1) as usize;
-    let at = |grid: &[f64], ls: isize, l: isize| grid[(ls + m) as usize * side + (l + m) as usize];
+    let cell = |ls: isize, l: isize| (ls + m) as usize * side + (l + m) as usize;
+    let at = |grid: &[f64], ls: isize, l: isize| grid[cell(ls, l)];
     let share = |best: f64, step: f64| if step > 0.0 { best / step } else { 1.0 };
     // The lag of the other channel that fits best with the body at `ls`.
     let best_other = |grid: &[f64], ls: isize| {
@@ -1474,12 +1478,7 @@ fn channel_agreement(
     // deflection's sign known from the positions (`deflection_sign`) θ1 gives the body's and
     // θ2 the force's; without them a single reversal is taken. In the kinematics, curvature =
     // θ_b z̈_s + θ_w z̈_us with θ_w = −θ_b gives z̈_us's sign against the body's.
-    let (body, wheel) = (rows(&body_n, body_lag), &wheels[(wheel_sure + m) as usize]);
-    let (sprung_theta, _) = regress(
-        &[&deflection, &forces[(force_lag + m) as usize]],
-        &rows(azs, body_lag),
-        0,
-    )?;
+    let sprung_theta = &sprung_theta[cell(body_lag, force_lag)];
     let (body_sign, force_sign) = match deflection_sign {
         Some(d) => {
             let body_sign = if sprung_theta[0] * d > 0.0 { -1.0 } else { 1.0 };
@@ -1498,15 +1497,15 @@ fn channel_agreement(
             _ => (1.0, 1.0),
         },
     };
-    let (kinematic_theta, _) = regress(&[&body, wheel], &curvature, 0)?;
+    let kinematic_theta = &kin_theta[cell(body_lag, wheel_sure)];
     let wheel_sign = if kinematic_theta[0] * kinematic_theta[1] > 0.0 {
         -body_sign
     } else {
         body_sign
     };
-    let relative: Vec<f64> = body
+    let relative: Vec<f64> = rows(&body_n, body_lag)
         .iter()
-        .zip(wheel)
+        .zip(&wheels[(wheel_sure + m) as usize])
         .map(|(b, w)| body_sign * b - wheel_sign * w)
         .collect();
     // The accelerations on the curvature, not the other way: there the accelerometers' noise

@@ -530,14 +530,7 @@ mod tests {
             }
             pipeline.finish(&mut |e| out.push(e));
             assert_eq!(out.len(), d.len(), "one estimate per sample");
-            let (mut scored, mut right) = (0usize, 0usize);
-            for (s, e) in d.iter().zip(&out) {
-                if let Some(truth) = s.class_true {
-                    scored += 1;
-                    right += usize::from(e.roughness.class == Some(truth));
-                }
-            }
-            right as f64 / scored.max(1) as f64
+            crate::metrics::overall_accuracy(d, &out)
         };
         let (cal, test) = (drive("calibration", 3), drive("urban", 4));
         let reference = accuracy(&identified(&cal), &test);

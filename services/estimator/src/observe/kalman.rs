@@ -2014,17 +2014,7 @@ mod tests {
         out
     }
 
-    /// Share of the scored samples of `drive` whose class `out` has right.
-    fn accuracy(drive: &[crate::drive::DriveSample], out: &[Estimate]) -> f64 {
-        let (mut scored, mut right) = (0usize, 0usize);
-        for (s, e) in drive.iter().zip(out) {
-            if let Some(truth) = s.class_true {
-                scored += 1;
-                right += usize::from(e.roughness.class == Some(truth));
-            }
-        }
-        right as f64 / scored.max(1) as f64
-    }
+    use crate::metrics::overall_accuracy as accuracy;
 
     #[test]
     fn two_class_drive_at_changing_speed_is_classified_end_to_end() {
