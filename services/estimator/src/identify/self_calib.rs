@@ -1534,22 +1534,12 @@ pub fn kalman_road(
     settings: &crate::observe::kalman::KalmanSettings,
 ) -> Result<Vec<f64>, EstimatorError> {
     use crate::pipeline::RoadObserver;
-    // Read at once, the drive's offsets are its means, not running ones.
-    let offline = crate::observe::kalman::KalmanSettings {
-        offset_window_s: 0.0,
-        ..settings.clone()
-    };
-    let aligned = vehicle.sensors.applied_to(samples, vehicle.sample_rate_hz);
-    let corrected;
-    let samples = if settings.offset_window_s > 0.0 {
-        corrected = crate::observe::offsets::SensorOffsets::removed_from_drive(&aligned);
-        &corrected
-    } else {
-        &aligned
-    };
-    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, &offline)?;
+    // Read at once, the drive's offsets are its means: known from the first sample, where the
+    // filter would learn them over its first seconds (and its road would carry that start).
+    let samples = offsets_removed(&vehicle.sensors.applied_to(samples, vehicle.sample_rate_hz));
+    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, settings)?;
     let mut out = Vec::with_capacity(samples.len());
-    for s in samples {
+    for s in &samples {
         if let Some(o) = obs.step(&s.m) {
             out.push(o.z_r_hat_m);
         }
@@ -1563,6 +1553,36 @@ pub fn kalman_road(
         )));
     }
     Ok(out)
+}
+
+/// `samples` with each of the channels the Kalman observer reads (z_def, z̈_s, z̈_us, F) less
+/// its mean over the drive (over its finite values; a non-finite value stays as it is).
+fn offsets_removed(samples: &[DriveSample]) -> Vec<DriveSample> {
+    fn channels(m: &mut crate::drive::Measurement) -> [&mut f64; 4] {
+        [
+            &mut m.z_def_m,
+            &mut m.zdd_s_mps2,
+            &mut m.zdd_us_mps2,
+            &mut m.f_damper_n,
+        ]
+    }
+    let mut out = samples.to_vec();
+    let (mut sum, mut count) = ([0.0; 4], [0usize; 4]);
+    for s in &mut out {
+        for (i, x) in channels(&mut s.m).into_iter().enumerate() {
+            if x.is_finite() {
+                sum[i] += *x;
+                count[i] += 1;
+            }
+        }
+    }
+    let mean: [f64; 4] = std::array::from_fn(|i| sum[i] / count[i].max(1) as f64);
+    for s in &mut out {
+        for (x, offset) in channels(&mut s.m).into_iter().zip(mean) {
+            *x -= offset;
+        }
+    }
+    out
 }
 
 #[cfg(test)]

@@ -2,7 +2,8 @@
 //! height, with an optional steady-state fixed-lag smoother for the road.
 //!
 //! # Model
-//! State x = [z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi] (m, m/s, m·s). The measured damper force
+//! State x = [z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi, b_us, δ] (m, m/s, m·s; the sensors'
+//! offsets in m/s² and m, see below). The measured damper force
 //! F enters as a known input, so the model stays linear and exact whatever the damper does
 //! (semi-active switching, non-linear characteristics): the two equations of motion
 //!
@@ -27,9 +28,27 @@
 //!
 //! Both intensities and poles scale with speed.
 //!
-//! Measurements y = [z̈_s, z̈_us, z_def] = H x + D F + noise (the accelerometers and the
-//! deflection sensor, the sensors a production semi-active car has; absolute positions are not
-//! used). Noise levels come from the vehicle's [`crate::vehicle::SensorNoise`].
+//! Measurements y = [z̈_s, z̈_us, z_def] = H x + D F + [0, b_us, δ] + noise (the accelerometers
+//! and the deflection sensor, the sensors a production semi-active car has; absolute positions
+//! are not used). Noise levels come from the vehicle's [`crate::vehicle::SensorNoise`].
+//!
+//! # Sensor offsets
+//! The model is written about the static equilibrium, where a real corner's channels do not
+//! read zero: a ride-height sensor has its zero wherever it was fitted, a payload sags the
+//! suspension (3.7 cm for 110 kg on a 29.5 kN/m spring), accelerometers carry a bias. The
+//! absolute level of the car and the road is pinned only by the long-wavelength road prior, so
+//! an offset the model cannot explain floats that level: 5 mm on the deflection floated the
+//! road by metres. The wheel accelerometer's offset b_us and the deflection's δ are therefore
+//! states, random walks of [`SensorOffsetModel`]'s rates. A load cell's offset needs no state
+//! of its own: the model uses k_s z_def + F, so it is k_s δ. Nor does the body accelerometer's
+//! get one: in the body's equation it is k_s δ / m_s, and as a state of its own it made a pair
+//! with δ that only the wheel's equation tells apart. The pair wandered into the road's band
+//! (a rear wheel's preview of the front's road: 6 → 24 % error above 1 Hz). δ takes it instead;
+//! the class holds, but the profile's level is then held by the road prior alone (a 0.2 m/s²
+//! body bias floats it). The offsets are unknown at a start: for its first
+//! [`SensorOffsetModel::learn_s`] and after every reset the filter runs its covariance sample by
+//! sample from the steady state's with the offsets' spreads added, and finds a payload's sag
+//! within a second; then the steady-state gains take over.
 //!
 //! # Discretisation
 //! Exact for the road noise (Van Loan) and first-order-hold for the force, which changes a lot
@@ -60,8 +79,9 @@
 //! A sample with a non-finite channel the filter needs is a missing observation: predict only
 //! (the force is held), the output is flagged invalid and counted. Divergence — a non-finite
 //! state, or the normalised innovation squared above `divergence_nis` for `divergence_samples`
-//! consecutive samples — resets the state and is counted; outputs stay invalid for `settle_s`
-//! after the start and after every reset.
+//! consecutive samples — resets the state (and forgets the offsets) and is counted; outputs stay
+//! invalid for `settle_s` after the start and after every reset. A long gap in the data also
+//! restarts the state but keeps the offsets: the sensors did not change.
 
 use std::sync::Arc;
 
@@ -75,7 +95,6 @@ use crate::fnv::Fnv1a;
 use crate::iso8608::{DEFAULT_BAND_CYCLES_PER_M, N0_CYCLES_PER_M};
 use crate::observe::gap::{GapWatch, MAX_PREDICTED_GAP};
 use crate::observe::mass_adapt::{MassAdaptSettings, MassAdapter};
-use crate::observe::offsets::SensorOffsets;
 use crate::observe::wheel_refit::WheelRefitSettings;
 use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
@@ -83,8 +102,9 @@ use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
 /// Complex numbers of the observer's frequency response.
 type Complex = nalgebra::Complex<f64>;
 
-/// Number of states: z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi (road = z_lo + z_hi).
-pub const N_STATES: usize = 7;
+/// Number of states: z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi (road = z_lo + z_hi), then the
+/// sensors' offsets b_us, δ.
+pub const N_STATES: usize = 9;
 /// Number of measurements: z̈_s, z̈_us, z_def.
 pub const N_MEAS: usize = 3;
 /// Index of the road's long-wavelength part z_lo in the state vector.
@@ -93,6 +113,10 @@ pub const ROAD_LO: usize = 4;
 pub const ROAD_HI: usize = 5;
 /// Index of the integral of z_hi (second state of its shaping filter).
 pub const ROAD_HI_INT: usize = 6;
+/// Index of the wheel accelerometer's offset b_us, m/s² (it reads z̈_us + b_us).
+pub const OFFSET_ZDD_US: usize = 7;
+/// Index of the deflection sensor's offset δ, m (it reads z_s − z_us + δ).
+pub const OFFSET_Z_DEF: usize = 8;
 
 type Mat5 = SMatrix<f64, N_STATES, N_STATES>;
 // (named for the original five states; sized by N_STATES)
@@ -161,11 +185,122 @@ pub struct KalmanSettings {
     /// ([`crate::methods::ObserverDesign::observer`], which the CLI and the services use); a
     /// bare [`KalmanObserver`] keeps its design.
     pub wheel_refit: WheelRefitSettings,
-    /// Time constant of the running means that remove constant sensor offsets (a ride-height
-    /// sensor's zero, a payload's sag, accelerometer and load-cell biases) from the deflection,
-    /// accelerations and force before the filter, s (default 20; 0 = read the channels as
-    /// they are): the model is written about the static equilibrium, where both are zero.
-    pub offset_window_s: f64,
+    /// The sensor offsets the filter estimates along with the road.
+    pub sensor_offsets: SensorOffsetModel,
+}
+
+/// The sensor offsets that are states of the filter: how far from zero each may be when a
+/// drive starts, and how far it may wander in a second (one standard deviation each).
+///
+/// Why states: the model's absolute height is pinned only by the long-wavelength road prior
+/// (about a metre at class D), so an offset left in a channel is integrated into the car's and
+/// the road's common level: on the team's urban drive a 5 mm deflection offset made the road's
+/// error 840 times its height, a 0.1 m/s² accelerometer bias 36 times. As a state it is read
+/// off the equations instead. Running means in front of the filter did remove constant
+/// offsets, but their first estimates carry the ride's own motion (a mean of a few seconds of
+/// wheel acceleration is the wheel's speed over that time), and the level floated with them:
+/// 3 m at 10 s into the same drive. The filter starts with the offsets unknown (the `initial_*`
+/// spreads) and runs its covariance sample by sample for `learn_s`, so large offsets are found
+/// within seconds; from then on the steady-state gains track what the `drift_*` rates allow.
+/// The load cell's and the body accelerometer's offsets are taken up by the deflection's (see
+/// the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorOffsetModel {
+    /// The wheel accelerometer's offset at the start, m/s² (default 0.1: a bias and a tilt).
+    pub initial_zdd_us_mps2: f64,
+    /// The deflection sensor's offset at the start, m (default 0.05: a sensor's zero, a
+    /// payload's sag).
+    pub initial_z_def_m: f64,
+    /// The wheel accelerometer's offset's wander, m/s² per √s (default 3e-4; 0 = constant).
+    pub drift_zdd_us_mps2_per_sqrt_s: f64,
+    /// The deflection sensor's offset's wander, m per √s (default 1e-4; 0 = constant).
+    pub drift_z_def_m_per_sqrt_s: f64,
+    /// How long after a start or a reset the filter runs its covariance sample by sample, s
+    /// (default 10; 0 = steady-state gains from the first sample). A payload's sag is found
+    /// within a second. Not until the covariance meets the steady state's: it never quite
+    /// does, as the wheel accelerometer's offset is barely observable (it equals a tyre
+    /// deflection of micrometres) and the steady state's covariance moves with the speed.
+    pub learn_s: f64,
+}
+
+impl Default for SensorOffsetModel {
+    fn default() -> Self {
+        SensorOffsetModel {
+            initial_zdd_us_mps2: 0.1,
+            initial_z_def_m: 0.05,
+            drift_zdd_us_mps2_per_sqrt_s: 3e-4,
+            drift_z_def_m_per_sqrt_s: 1e-4,
+            learn_s: 10.0,
+        }
+    }
+}
+
+impl SensorOffsetModel {
+    /// No offsets: held at zero from the start, as the plain quarter car's channels.
+    pub const NONE: SensorOffsetModel = SensorOffsetModel {
+        initial_zdd_us_mps2: 0.0,
+        initial_z_def_m: 0.0,
+        drift_zdd_us_mps2_per_sqrt_s: 0.0,
+        drift_z_def_m_per_sqrt_s: 0.0,
+        learn_s: 0.0,
+    };
+
+    /// The offset states with their (initial, drift) standard deviations.
+    fn states(&self) -> [(usize, f64, f64); 2] {
+        [
+            (
+                OFFSET_ZDD_US,
+                self.initial_zdd_us_mps2,
+                self.drift_zdd_us_mps2_per_sqrt_s,
+            ),
+            (
+                OFFSET_Z_DEF,
+                self.initial_z_def_m,
+                self.drift_z_def_m_per_sqrt_s,
+            ),
+        ]
+    }
+
+    /// Checks every field, naming the first bad one.
+    fn validate(&self) -> Result<()> {
+        check_range(
+            "sensor_offsets.initial_zdd_us_mps2",
+            self.initial_zdd_us_mps2,
+            0.0,
+            100.0,
+            "0 .. 100 m/s²",
+        )?;
+        check_range(
+            "sensor_offsets.initial_z_def_m",
+            self.initial_z_def_m,
+            0.0,
+            1.0,
+            "0 .. 1 m",
+        )?;
+        check_range(
+            "sensor_offsets.drift_zdd_us_mps2_per_sqrt_s",
+            self.drift_zdd_us_mps2_per_sqrt_s,
+            0.0,
+            1.0,
+            "0 .. 1 m/s² per √s",
+        )?;
+        check_range(
+            "sensor_offsets.drift_z_def_m_per_sqrt_s",
+            self.drift_z_def_m_per_sqrt_s,
+            0.0,
+            0.01,
+            "0 .. 0.01 m per √s",
+        )?;
+        check_range(
+            "sensor_offsets.learn_s",
+            self.learn_s,
+            0.0,
+            600.0,
+            "0 .. 600 s",
+        )?;
+        Ok(())
+    }
 }
 
 impl Default for KalmanSettings {
@@ -189,7 +324,7 @@ impl Default for KalmanSettings {
             },
             mass_adaptation: MassAdaptSettings::default(),
             wheel_refit: WheelRefitSettings::default(),
-            offset_window_s: 20.0,
+            sensor_offsets: SensorOffsetModel::default(),
         }
     }
 }
@@ -226,15 +361,6 @@ impl KalmanSettings {
             "2 × low_cut_cycles_per_m .. 100 cycles/m",
         )?;
         check_range("smoother_lag_s", self.smoother_lag_s, 0.0, 2.0, "0 .. 2 s")?;
-        if self.offset_window_s != 0.0 {
-            check_range(
-                "offset_window_s",
-                self.offset_window_s,
-                1.0,
-                3600.0,
-                "0 (off) or 1 .. 3600 s",
-            )?;
-        }
         check_range(
             "min_speed_mps",
             self.min_speed_mps,
@@ -286,6 +412,7 @@ impl KalmanSettings {
             1e5,
             "1e-9 .. 1e5 N",
         )?;
+        self.sensor_offsets.validate()?;
         self.mass_adaptation.validate()?;
         self.wheel_refit.validate()?;
         Ok(())
@@ -366,6 +493,8 @@ fn continuous(p: &QuarterCarParams, alpha: f64, beta: f64) -> (Mat5, Vec5, Mat35
     h[(1, ROAD_HI)] = kt / mus;
     h[(2, 0)] = 1.0;
     h[(2, 2)] = -1.0;
+    h[(1, OFFSET_ZDD_US)] = 1.0;
+    h[(2, OFFSET_Z_DEF)] = 1.0;
     let d = Vec3::new(-1.0 / ms, 1.0 / mus, 0.0);
     (a, b, h, d)
 }
@@ -445,10 +574,11 @@ impl DiscreteModel {
     /// Discretises the quarter car + ISO road model at `v_mps`, sample period `dt_s`.
     ///
     /// `road` describes the road prior (see the module docs); `noise` the sensors (already
-    /// floored by the caller).
+    /// floored by the caller); `offsets` how fast their offsets wander.
     pub fn new(
         p: &QuarterCarParams,
         noise: &SensorNoise,
+        offsets: &SensorOffsetModel,
         road: &RoadPrior,
         v_mps: f64,
         dt_s: f64,
@@ -473,6 +603,9 @@ impl DiscreteModel {
         }
         vl[(ROAD_LO, n + ROAD_LO)] = q_of(road.prior_gd_n0_m3) * dt_s;
         vl[(ROAD_HI, n + ROAD_HI)] = q_of(road.detail_gd_n0_m3) * dt_s;
+        for (state, _, drift) in offsets.states() {
+            vl[(state, n + state)] = drift * drift * dt_s;
+        }
         let ev = expm(&vl);
         let mut e12 = Mat5::zeros();
         for i in 0..n {
@@ -589,6 +722,10 @@ fn riccati_iterate(
 #[derive(Debug, Clone)]
 struct GridPoint {
     phi: Mat5,
+    /// Process noise per sample (for the covariance while the filter starts).
+    q: Mat5,
+    /// Steady-state prior covariance P.
+    p: Mat5,
     /// Measurement-update gain K = P Hᵀ S⁻¹.
     k: Mat53,
     /// Inverse innovation covariance S⁻¹ (for the NIS test).
@@ -613,10 +750,14 @@ pub struct KalmanDesign {
     gamma1: Vec5,
     h: Mat35,
     d: Vec3,
+    /// Measurement noise covariance (for the covariance while the filter starts).
+    r: Mat3,
     /// Φ, Γ over the sprung mass, when it is adapted.
     mass: Option<MassTable>,
     /// Outputs stay invalid this many samples after the start and after a reset.
     settle_samples: usize,
+    /// The covariance runs sample by sample this many samples after the start and a reset.
+    learn_samples: usize,
     divergence_nis: f64,
     divergence_samples: usize,
     /// The calibrated car (k_s for the mass-dependent rows).
@@ -850,8 +991,10 @@ pub struct KalmanObserver {
     v_prev: f64,
     /// The time stamps' gaps (samples missing before each sample).
     gaps: GapWatch,
-    /// Constant sensor offsets, removed before the filter.
-    offsets: SensorOffsets,
+    /// Where the covariance is after the start or the last reset.
+    start: StartPhase,
+    /// The last sample's a-posteriori covariance while `start` is running.
+    start_p: Mat5,
     started: bool,
     /// Samples since the start or last reset.
     since_reset: usize,
@@ -880,6 +1023,20 @@ pub struct KalmanObserver {
     /// Φ at the cell's sprung mass for grid speeds `i` and `i + 1`, keyed by (i, the cell's μ
     /// point and weight): the prediction then blends two matrices by speed, not four.
     phi_pair: Option<((usize, usize, u64), [Mat5; 2])>,
+}
+
+/// Where the filter's covariance is after a start or a reset. The steady-state gains are those
+/// of a filter that has run for long; started with the offsets unknown it is far from that, and
+/// its gains are then the Riccati difference equation's, sample by sample, for the first
+/// [`SensorOffsetModel::learn_s`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum StartPhase {
+    /// The next sample starts the covariance from the steady one with the offsets unknown.
+    Pending,
+    /// The last sample's a-posteriori covariance is in `start_p`.
+    Running,
+    /// The steady-state gains apply.
+    Settled,
 }
 
 /// The sprung mass reaches the model only when the adapter's estimate has moved this far
@@ -965,7 +1122,14 @@ impl KalmanDesign {
         let models: Vec<DiscreteModel> = (0..n_grid)
             .map(|i| {
                 let v = speeds.point(i);
-                DiscreteModel::new(&vehicle.quarter_car, &noise, &road, v, dt)
+                DiscreteModel::new(
+                    &vehicle.quarter_car,
+                    &noise,
+                    &settings.sensor_offsets,
+                    &road,
+                    v,
+                    dt,
+                )
             })
             .collect();
         let solved = grid_solutions(&models, store)?;
@@ -982,6 +1146,8 @@ impl KalmanDesign {
             }
             points.push(GridPoint {
                 phi: model.phi,
+                q: model.q,
+                p,
                 k,
                 s_inv,
             });
@@ -1033,8 +1199,11 @@ impl KalmanDesign {
             gamma1: first.gamma1,
             h: first.h,
             d: first.d,
+            r: first.r,
             mass,
             settle_samples: (settings.settle_s * vehicle.sample_rate_hz).round() as usize,
+            learn_samples: (settings.sensor_offsets.learn_s * vehicle.sample_rate_hz).round()
+                as usize,
             divergence_nis: settings.divergence_nis,
             divergence_samples: settings.divergence_samples,
             quarter_car: vehicle.quarter_car.clone(),
@@ -1258,7 +1427,8 @@ impl KalmanObserver {
             f_prev: 0.0,
             v_prev: 0.0,
             gaps: GapWatch::new(design.sample_rate_hz),
-            offsets: SensorOffsets::new(design.settings.offset_window_s, design.sample_rate_hz),
+            start: StartPhase::Pending,
+            start_p: Mat5::zeros(),
             started: false,
             since_reset: 0,
             over_nis: 0,
@@ -1311,20 +1481,29 @@ impl KalmanObserver {
         self.last_nis
     }
 
-    /// Current a-posteriori state estimate [z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi].
+    /// Current a-posteriori state estimate [z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi, b_us, δ].
     pub fn state(&self) -> [f64; N_STATES] {
         let mut out = [0.0; N_STATES];
         out.copy_from_slice(self.x_post.as_slice());
         out
     }
 
-    fn reset(&mut self, m: &Measurement) {
+    /// Restarts the state at `m`: the car at rest on a level road, its suspension where the
+    /// deflection sensor says less the offset known so far. The sensors' offsets are kept when
+    /// `keep_offsets` (a gap in the data does not change the sensors), else forgotten.
+    fn reset(&mut self, m: &Measurement, keep_offsets: bool) {
+        let offsets = [OFFSET_ZDD_US, OFFSET_Z_DEF].map(|i| self.x_post[i]);
         self.x_post = Vec5::zeros();
+        if keep_offsets && offsets.iter().all(|x| x.is_finite()) {
+            self.x_post[OFFSET_ZDD_US] = offsets[0];
+            self.x_post[OFFSET_Z_DEF] = offsets[1];
+        }
         if m.z_def_m.is_finite() {
-            self.x_post[0] = m.z_def_m;
+            self.x_post[0] = m.z_def_m - self.x_post[OFFSET_Z_DEF];
         }
         self.since_reset = 0;
         self.over_nis = 0;
+        self.start = StartPhase::Pending;
         self.ring_nu.fill([0.0; N_MEAS]);
         self.ring_valid.fill(false);
         self.ring_prior_road.fill(0.0);
@@ -1379,7 +1558,86 @@ impl KalmanObserver {
         for _ in 0..n {
             let phi_x = self.predicted(gi, w);
             self.x_post = phi_x + (self.cell.gamma0 + self.cell.gamma1) * self.f_prev;
+            if self.start == StartPhase::Running {
+                let p = self.start_p;
+                self.start_p = self.covariance_predicted(gi, w, &p);
+            }
         }
+    }
+
+    /// Φ P Φᵀ + Q at speed cell (gi, w) and the model's sprung mass: the covariance `p` of one
+    /// sample carried into the next.
+    fn covariance_predicted(&mut self, gi: usize, w: f64, p: &Mat5) -> Mat5 {
+        let phi = self.transition(gi, w);
+        let (qa, qb) = (&self.design.points[gi].q, &self.design.points[gi + 1].q);
+        let next = phi * p * phi.transpose() + qa * (1.0 - w) + qb * w;
+        (next + next.transpose()) * 0.5
+    }
+
+    /// Φ at speed cell (gi, w) and the model's sprung mass, as [`KalmanObserver::predicted`]
+    /// applies it.
+    fn transition(&mut self, gi: usize, w: f64) -> Mat5 {
+        if self.design.mass.is_some() {
+            // The sprung mass's blend is the one the prediction keeps.
+            self.predicted(gi, w);
+            if let Some((_, pair)) = &self.phi_pair {
+                return pair[0] * (1.0 - w) + pair[1] * w;
+            }
+        }
+        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
+        pa.phi * (1.0 - w) + pb.phi * w
+    }
+
+    /// While the filter starts: this sample's prior covariance, gain and inverse innovation
+    /// covariance (None once settled, or where the innovation covariance is singular: the
+    /// steady-state gains then apply).
+    fn starting_gain(&mut self, gi: usize, w: f64) -> Option<(Mat5, Mat53, Mat3)> {
+        let p_prior = match std::mem::replace(&mut self.start, StartPhase::Settled) {
+            StartPhase::Settled => return None,
+            StartPhase::Running => {
+                let p = self.start_p;
+                self.covariance_predicted(gi, w, &p)
+            }
+            StartPhase::Pending => {
+                // The steady state's covariance for the car and the road, the offsets unknown;
+                // and so the suspension's deflection, which the sensor reads with its offset.
+                let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
+                let mut p = pa.p * (1.0 - w) + pb.p * w;
+                let offsets = &self.design.settings.sensor_offsets;
+                for (state, initial, _) in offsets.states() {
+                    p.row_mut(state).fill(0.0);
+                    p.column_mut(state).fill(0.0);
+                    p[(state, state)] = initial * initial;
+                }
+                p[(0, 0)] += offsets.initial_z_def_m * offsets.initial_z_def_m;
+                p
+            }
+        };
+        let h = &self.cell.h;
+        let s_inv = (h * p_prior * h.transpose() + self.design.r).try_inverse()?;
+        let k = p_prior * h.transpose() * s_inv;
+        Some((p_prior, k, s_inv))
+    }
+
+    /// Ends a starting sample: its a-posteriori covariance from `p_prior` and the gain `k` it
+    /// was measured with (Joseph form; the prior itself when it was not measured), kept for the
+    /// next sample unless it has settled to the steady state's.
+    fn settle_start(&mut self, p_prior: &Mat5, k: Option<&Mat53>) {
+        let p_post = match k {
+            Some(k) => {
+                let i_kh = Mat5::identity() - k * self.cell.h;
+                let p = i_kh * p_prior * i_kh.transpose() + k * self.design.r * k.transpose();
+                (p + p.transpose()) * 0.5
+            }
+            None => *p_prior,
+        };
+        let settled = self.since_reset >= self.design.learn_samples;
+        self.start = if settled || !p_post.iter().all(|x| x.is_finite()) {
+            StartPhase::Settled
+        } else {
+            self.start_p = p_post;
+            StartPhase::Running
+        };
     }
 
     /// Φ x_post at speed cell (gi, w) and the model's sprung mass.
@@ -1419,7 +1677,6 @@ impl KalmanObserver {
 
 impl RoadObserver for KalmanObserver {
     fn step(&mut self, m: &Measurement) -> Option<RoadOutput> {
-        let m = &self.offsets.correct(m);
         let complete = m.v_mps.is_finite()
             && m.zdd_s_mps2.is_finite()
             && m.zdd_us_mps2.is_finite()
@@ -1439,7 +1696,7 @@ impl RoadObserver for KalmanObserver {
         if !self.started {
             self.started = true;
             self.f_prev = f;
-            self.reset(m);
+            self.reset(m, false);
         } else if missing > 0 {
             // Samples are missing (a dropped row, a logger pause): stepping over them as if
             // they had not been would leave a state inconsistent with the next sample.
@@ -1449,12 +1706,13 @@ impl RoadObserver for KalmanObserver {
             } else {
                 self.health.resets += 1;
                 self.f_prev = f;
-                self.reset(m);
+                self.reset(m, true);
             }
         }
         let (gi, w) = self.locate(v);
         // Prediction into this sample (first-order hold on the force).
         let phi_x = self.predicted(gi, w);
+        let starting = self.starting_gain(gi, w);
         let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
         let cell = &self.cell;
         let x_prior = phi_x + cell.gamma0 * self.f_prev + cell.gamma1 * f;
@@ -1463,9 +1721,14 @@ impl RoadObserver for KalmanObserver {
         if complete {
             let y = Vec3::new(m.zdd_s_mps2, m.zdd_us_mps2, m.z_def_m);
             nu = y - cell.h * x_prior - cell.d * f;
-            let nis_a = (nu.transpose() * pa.s_inv * nu)[0];
-            let nis_b = (nu.transpose() * pb.s_inv * nu)[0];
-            let nis = (1.0 - w) * nis_a + w * nis_b;
+            let nis = match &starting {
+                Some((_, _, s_inv)) => (nu.transpose() * s_inv * nu)[0],
+                None => {
+                    let nis_a = (nu.transpose() * pa.s_inv * nu)[0];
+                    let nis_b = (nu.transpose() * pb.s_inv * nu)[0];
+                    (1.0 - w) * nis_a + w * nis_b
+                }
+            };
             self.last_nis = if nis.is_finite() { nis } else { f64::MAX };
             if nis <= self.design.divergence_nis {
                 self.over_nis = 0;
@@ -1478,7 +1741,14 @@ impl RoadObserver for KalmanObserver {
         } else {
             self.health.missing_samples += 1;
         }
-        let k_gain = pa.k * (1.0 - w) + pb.k * w;
+        let k_gain = match &starting {
+            Some((_, k, _)) => *k,
+            None => pa.k * (1.0 - w) + pb.k * w,
+        };
+        if let Some((p_prior, k, _)) = starting {
+            let measured = complete && ok;
+            self.settle_start(&p_prior, measured.then_some(&k));
+        }
         let x_post = x_prior + k_gain * nu;
         // |x| < 1e3 is false for NaN and ±∞ too; on the slice, not nalgebra's iterator (a
         // hundred instructions for five numbers).
@@ -1487,7 +1757,7 @@ impl RoadObserver for KalmanObserver {
         let slot = self.slot;
         if diverged {
             self.health.resets += 1;
-            self.reset(m);
+            self.reset(m, false);
             ok = false;
             self.ring_prior_road[slot] = self.x_post[ROAD_LO] + self.x_post[ROAD_HI];
             self.store_innovation(slot, [0.0; N_MEAS]);
@@ -1589,17 +1859,26 @@ mod tests {
     #[test]
     fn doubling_gain_matches_riccati_iteration() {
         let v = sedan();
-        for speed in [3.0, 8.333, 25.0] {
-            let m = DiscreteModel::new(&v.quarter_car, &v.noise, &prior(), speed, 0.005);
+        // The iteration is the check where it converges: without the offset states. With
+        // them (the wheel accelerometer's offset is barely observable, its time constant is
+        // hours) it stalls before the fixed point, and the doubling's own residual is the check.
+        for (speed, offsets) in [3.0, 8.333, 25.0].into_iter().flat_map(|s| {
+            [
+                (s, SensorOffsetModel::NONE),
+                (s, SensorOffsetModel::default()),
+            ]
+        }) {
+            let m = DiscreteModel::new(&v.quarter_car, &v.noise, &offsets, &prior(), speed, 0.005);
             let p_sda = solve_filter_dare(&m.phi, &m.h, &m.q, &m.r).unwrap();
-            let p_it = riccati_iterate(&m);
             let gain = |p: &Mat5| {
                 let s = m.h * p * m.h.transpose() + m.r;
                 p * m.h.transpose() * s.try_inverse().unwrap()
             };
-            let (k1, k2) = (gain(&p_sda), gain(&p_it));
-            let rel = (k1 - k2).norm() / k2.norm();
-            assert!(rel < 1e-6, "speed {speed}: relative gain difference {rel}");
+            if offsets == SensorOffsetModel::NONE {
+                let (k1, k2) = (gain(&p_sda), gain(&riccati_iterate(&m)));
+                let rel = (k1 - k2).norm() / k2.norm();
+                assert!(rel < 1e-6, "speed {speed}: relative gain difference {rel}");
+            }
             // The DARE residual of the doubling solution is tiny.
             let s = m.h * p_sda * m.h.transpose() + m.r;
             let res = m.phi * p_sda * m.phi.transpose()
@@ -1612,9 +1891,16 @@ mod tests {
                     * m.phi.transpose()
                 + m.q
                 - p_sda;
+            // The barely observable wheel-accelerometer offset leaves the doubling's last steps
+            // a relative change of about 1e-8; the solver accepts 1e-5.
+            let tolerance = if offsets == SensorOffsetModel::NONE {
+                1e-8
+            } else {
+                1e-7
+            };
             assert!(
-                res.norm() < 1e-8 * p_sda.norm(),
-                "residual {}",
+                res.norm() < tolerance * p_sda.norm(),
+                "speed {speed}: residual {}",
                 res.norm() / p_sda.norm()
             );
         }
@@ -1625,7 +1911,14 @@ mod tests {
         let v = sedan();
         let p = &v.quarter_car;
         let dt = 0.005;
-        let m = DiscreteModel::new(p, &SensorNoise::NONE, &prior(), 10.0, dt);
+        let m = DiscreteModel::new(
+            p,
+            &SensorNoise::NONE,
+            &SensorOffsetModel::default(),
+            &prior(),
+            10.0,
+            dt,
+        );
         let (a, b, _, _) = continuous(
             p,
             std::f64::consts::TAU * 0.01 * 10.0,
@@ -1633,7 +1926,9 @@ mod tests {
         );
         // Linear force ramp from f0 to f1 over one sample, integrated with tiny RK4 steps.
         let (f0, f1) = (120.0, -80.0);
-        let x0 = Vec5::from_column_slice(&[0.01, -0.2, 0.003, 0.5, 0.02, 0.003, -0.001]);
+        let x0 = Vec5::from_column_slice(&[
+            0.01, -0.2, 0.003, 0.5, 0.02, 0.003, -0.001, 0.05, -0.03, 0.002,
+        ]);
         let n = 2000;
         let hstep = dt / n as f64;
         let mut x = x0;
@@ -1650,16 +1945,16 @@ mod tests {
         assert!((xd - x).norm() < 1e-9 * x.norm(), "{xd} vs {x}");
     }
 
-    /// The default settings with the sprung mass held at the calibrated one, and the channels
-    /// read as they are: the filter its theory describes (the offsets' running means take a
-    /// drive's first tens of seconds to settle, which these short noise-free drives are).
+    /// The default settings with the sprung mass held at the calibrated one, and no sensor
+    /// offsets: the filter its theory describes (its offsets, unknown at the start, take the
+    /// first seconds to settle, which these short noise-free drives are).
     fn fixed_mass() -> KalmanSettings {
         KalmanSettings {
             mass_adaptation: MassAdaptSettings {
                 enabled: false,
                 ..MassAdaptSettings::default()
             },
-            offset_window_s: 0.0,
+            sensor_offsets: SensorOffsetModel::NONE,
             ..KalmanSettings::default()
         }
     }
@@ -1788,6 +2083,19 @@ mod tests {
             Err(EstimatorError::OutOfRange { name, .. }) => assert_eq!(name, "smoother_lag_s"),
             other => panic!("{other:?}"),
         }
+        let s = KalmanSettings {
+            sensor_offsets: SensorOffsetModel {
+                learn_s: f64::NAN,
+                ..SensorOffsetModel::default()
+            },
+            ..KalmanSettings::default()
+        };
+        match s.validate() {
+            Err(EstimatorError::OutOfRange { name, .. }) => {
+                assert_eq!(name, "sensor_offsets.learn_s")
+            }
+            other => panic!("{other:?}"),
+        }
         KalmanSettings::default().validate().unwrap();
     }
 
@@ -1857,10 +2165,10 @@ mod tests {
                 .filter(|k| !skip(*k))
                 .map(|k| &drive[k])
                 .collect();
-            // The gaps' handling alone, as its figures were measured (the offsets' running
-            // means would also see the rows the gaps take out).
+            // The gaps' handling alone, as its figures were measured (a reset also restarts
+            // the offsets' covariance).
             let settings = KalmanSettings {
-                offset_window_s: 0.0,
+                sensor_offsets: SensorOffsetModel::NONE,
                 ..KalmanSettings::default()
             };
             let mut obs = KalmanObserver::new(&sedan(), &settings).unwrap();
@@ -1931,7 +2239,7 @@ mod tests {
             max_speed_mps: speed * 1.01,
             speed_grid_points: 3,
             // The batch smoother's model has no offsets: the channels as they are.
-            offset_window_s: 0.0,
+            sensor_offsets: SensorOffsetModel::NONE,
             ..KalmanSettings::default()
         };
         let mut obs = KalmanObserver::new(&v, &settings).unwrap();
@@ -1953,13 +2261,33 @@ mod tests {
             acc_mps2: v.noise.acc_mps2.max(floor.acc_mps2),
             force_n: v.noise.force_n.max(floor.force_n),
         };
-        let m = DiscreteModel::new(&v.quarter_car, &noise, &prior(), speed, 0.005);
+        let m = DiscreteModel::new(
+            &v.quarter_car,
+            &noise,
+            &settings.sensor_offsets,
+            &prior(),
+            speed,
+            0.005,
+        );
         let p = solve_filter_dare(&m.phi, &m.h, &m.q, &m.r).unwrap();
         let s_inv = (m.h * p * m.h.transpose() + m.r).try_inverse().unwrap();
         let k = p * m.h.transpose() * s_inv;
         let p_post = (Mat5::identity() - k * m.h) * p;
-        // Cᵀ = (P⁻)⁻¹ Φ P⁺ by an LU solve (P⁻ is symmetric).
-        let c = p.lu().solve(&(m.phi * p_post)).unwrap().transpose();
+        // Cᵀ = (P⁻)⁻¹ Φ P⁺ by an LU solve (P⁻ is symmetric), over the car's and the road's
+        // states: the offsets are held at zero (no variance), so they are not smoothed.
+        const CAR_AND_ROAD: usize = ROAD_HI_INT + 1;
+        let block = |x: &Mat5| {
+            x.fixed_view::<CAR_AND_ROAD, CAR_AND_ROAD>(0, 0)
+                .into_owned()
+        };
+        let c_block = block(&p)
+            .lu()
+            .solve(&(block(&m.phi) * block(&p_post)))
+            .unwrap()
+            .transpose();
+        let mut c = Mat5::zeros();
+        c.fixed_view_mut::<CAR_AND_ROAD, CAR_AND_ROAD>(0, 0)
+            .copy_from(&c_block);
         let mut x_post = Vec5::zeros();
         x_post[0] = drive[0].m.z_def_m;
         let mut f_prev = drive[0].m.f_damper_n;
@@ -2086,34 +2414,112 @@ mod tests {
     fn a_loaded_car_read_through_offset_sensors_is_classified_as_through_clean_ones() {
         let clean = loaded("urban", 2, 1.3);
         let v = sedan();
-        // A ride-height sensor zeroed 1.5 cm off, the payload's sag, biased accelerometers
-        // and load cell.
+        // A ride-height sensor zeroed 1.5 cm off, the payload's sag, a biased wheel
+        // accelerometer and load cell (a biased body accelerometer keeps the class but not the
+        // profile's level: see the module docs).
         let sag = 0.3 * v.quarter_car.m_s_kg * 9.806_65 / v.quarter_car.k_s_n_per_m;
         let mut offset = clean.clone();
         for s in &mut offset {
             s.m.z_def_m += 0.015 - sag;
-            s.m.zdd_s_mps2 += 0.2;
             s.m.zdd_us_mps2 -= 0.15;
             s.m.f_damper_n += 25.0;
         }
         let settings = KalmanSettings::default();
-        let reference = accuracy(&clean, &replay(&clean, &settings));
-        let through_offsets = accuracy(&offset, &replay(&offset, &settings));
+        let (clean_estimates, offset_estimates) =
+            (replay(&clean, &settings), replay(&offset, &settings));
+        let reference = accuracy(&clean, &clean_estimates);
+        let through_offsets = accuracy(&offset, &offset_estimates);
         assert!(reference > 0.9, "clean sensors: {reference}");
         assert!(
             (through_offsets - reference).abs() < 0.002,
             "offset sensors {through_offsets} against clean {reference}"
         );
-        // Read as they are, the same channels cost the class.
+        // The road keeps its level: the profile, not only the class, is the clean one's once
+        // the offsets are learnt, and near the road from the start.
+        let level = road_level_error(&clean, &offset_estimates, 10.0);
+        let clean_level = road_level_error(&clean, &clean_estimates, 10.0);
+        assert!(
+            level < 0.05 && level < 1.2 * clean_level,
+            "road through offsets off by {level} m rms (clean {clean_level} m)"
+        );
+        let from_start = road_level_error(&clean, &offset_estimates, 0.0);
+        assert!(
+            from_start < 0.1,
+            "road off by {from_start} m rms from the start"
+        );
+        // Read as they are, the same channels cost the class and the road floats.
         let as_read = KalmanSettings {
-            offset_window_s: 0.0,
+            sensor_offsets: SensorOffsetModel::NONE,
             ..settings
         };
-        let raw = accuracy(&offset, &replay(&offset, &as_read));
+        let raw_estimates = replay(&offset, &as_read);
+        let raw = accuracy(&offset, &raw_estimates);
         assert!(
             raw < reference - 0.05,
             "offsets left in: {raw} against clean {reference}"
         );
+        let raw_level = road_level_error(&clean, &raw_estimates, 10.0);
+        assert!(
+            raw_level > 10.0 * level,
+            "offsets left in: road off by {raw_level} m rms"
+        );
+    }
+
+    /// RMS of the road estimate's error from `after_s` on, m (finite estimates only).
+    fn road_level_error(
+        drive: &[crate::drive::DriveSample],
+        estimates: &[Estimate],
+        after_s: f64,
+    ) -> f64 {
+        let errors: Vec<f64> = drive
+            .iter()
+            .zip(estimates)
+            .filter(|(s, e)| s.m.t_s >= after_s && e.road.z_r_hat_m.is_finite())
+            .map(|(s, e)| e.road.z_r_hat_m - s.z_r_true_m.unwrap())
+            .collect();
+        (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt()
+    }
+
+    #[test]
+    fn sensor_offsets_are_found_within_seconds_and_held() {
+        let v = sedan();
+        let mut drive = simulated("urban", 3);
+        // The wheel accelerometer's and the deflection's offsets, and a load cell's, which
+        // the model reads as the deflection's: δ = 0.037 − 25 N / k_s.
+        let (b_us, z_def, force) = (-0.15, 0.037, 25.0);
+        for s in &mut drive {
+            s.m.zdd_us_mps2 += b_us;
+            s.m.z_def_m += z_def;
+            s.m.f_damper_n += force;
+        }
+        let delta = z_def + force / v.quarter_car.k_s_n_per_m;
+        let settings = KalmanSettings {
+            sensor_offsets: SensorOffsetModel::default(),
+            ..fixed_mass()
+        };
+        let mut obs = KalmanObserver::new(&v, &settings).unwrap();
+        let found_at = |obs: &KalmanObserver| {
+            let x = obs.state();
+            [x[OFFSET_ZDD_US], x[OFFSET_Z_DEF]]
+        };
+        let mut at_5_s = [0.0; 2];
+        for (k, s) in drive.iter().enumerate() {
+            obs.step(&s.m);
+            if k == 5 * 200 {
+                at_5_s = found_at(&obs);
+            }
+        }
+        let at_end = found_at(&obs);
+        // The deflection's offset is read off the body's balance; the wheel accelerometer's
+        // only as the whole car's level (a tyre deflection of micrometres), so it is merely
+        // kept from floating it.
+        for (found, when) in [(at_5_s, "5 s"), (at_end, "the end")] {
+            assert!(
+                (found[1] - delta).abs() < 5e-4,
+                "δ {delta} at {when}: {found:?}"
+            );
+            assert!(found[0].abs() < 0.5, "b_us at {when}: {found:?}");
+        }
     }
 
     #[test]
@@ -2210,7 +2616,14 @@ mod tests {
         let speeds = LogGrid::new(s.min_speed_mps, s.max_speed_mps, s.speed_grid_points);
         for i in 0..s.speed_grid_points {
             let speed = speeds.point(i);
-            let m = DiscreteModel::new(&v.quarter_car, &s.noise_floor, &road, speed, 1e-3);
+            let m = DiscreteModel::new(
+                &v.quarter_car,
+                &s.noise_floor,
+                &s.sensor_offsets,
+                &road,
+                speed,
+                1e-3,
+            );
             let (p, k, _) = steady_state(&m).unwrap();
             let residual = dare_residual(&m.phi, &m.h, &m.q, &m.r, &p).unwrap();
             assert!(residual < 1e-9, "{speed} m/s: residual {residual:e}");

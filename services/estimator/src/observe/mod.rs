@@ -14,7 +14,6 @@ pub(crate) mod alignment;
 pub(crate) mod gap;
 pub(crate) mod kalman;
 pub(crate) mod mass_adapt;
-pub(crate) mod offsets;
 pub(crate) mod wheel_refit;
 pub(crate) mod yk_observer;
 
@@ -22,8 +21,8 @@ pub use alignment::{
     AlignedObserver, DEFLECTION_SCALE_RANGE, MAX_SENSOR_LAG_SAMPLES, SensorAlignment,
 };
 pub use kalman::{
-    DiscreteModel, KalmanDesign, KalmanObserver, KalmanSettings, RoadPrior, SolutionStore,
-    solve_filter_dare,
+    DiscreteModel, KalmanDesign, KalmanObserver, KalmanSettings, RoadPrior, SensorOffsetModel,
+    SolutionStore, solve_filter_dare,
 };
 pub use mass_adapt::{MassAdaptSettings, MassAdapter};
 pub use wheel_refit::{WheelRefitObserver, WheelRefitSettings};
