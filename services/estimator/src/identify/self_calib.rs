@@ -1535,9 +1535,16 @@ pub fn kalman_road(
 ) -> Result<Vec<f64>, EstimatorError> {
     use crate::pipeline::RoadObserver;
     // Read at once, the drive's offsets are its means: known from the first sample, where the
-    // filter would learn them over its first seconds (and its road would carry that start).
+    // filter would learn them over its first seconds (and its road would carry that start). The
+    // filter then has none to find: its offset states would only take up the road's slow part,
+    // which the ARX fit needs (with them, its model of the team's calibration drive had a pole at
+    // |z| = 1.0001 and was refused).
     let samples = offsets_removed(&vehicle.sensors.applied_to(samples, vehicle.sample_rate_hz));
-    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, settings)?;
+    let settings = crate::observe::kalman::KalmanSettings {
+        sensor_offsets: crate::observe::kalman::SensorOffsetModel::NONE,
+        ..settings.clone()
+    };
+    let mut obs = crate::observe::kalman::KalmanObserver::new(vehicle, &settings)?;
     let mut out = Vec::with_capacity(samples.len());
     for s in &samples {
         if let Some(o) = obs.step(&s.m) {
