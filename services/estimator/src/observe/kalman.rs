@@ -1568,24 +1568,13 @@ impl KalmanObserver {
     /// Φ P Φᵀ + Q at speed cell (gi, w) and the model's sprung mass: the covariance `p` of one
     /// sample carried into the next.
     fn covariance_predicted(&mut self, gi: usize, w: f64, p: &Mat5) -> Mat5 {
-        let phi = self.transition(gi, w);
+        let phi = {
+            let (a, b) = self.phi_at(gi);
+            a * (1.0 - w) + b * w
+        };
         let (qa, qb) = (&self.design.points[gi].q, &self.design.points[gi + 1].q);
         let next = phi * p * phi.transpose() + qa * (1.0 - w) + qb * w;
         (next + next.transpose()) * 0.5
-    }
-
-    /// Φ at speed cell (gi, w) and the model's sprung mass, as [`KalmanObserver::predicted`]
-    /// applies it.
-    fn transition(&mut self, gi: usize, w: f64) -> Mat5 {
-        if self.design.mass.is_some() {
-            // The sprung mass's blend is the one the prediction keeps.
-            self.predicted(gi, w);
-            if let Some((_, pair)) = &self.phi_pair {
-                return pair[0] * (1.0 - w) + pair[1] * w;
-            }
-        }
-        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
-        pa.phi * (1.0 - w) + pb.phi * w
     }
 
     /// While the filter starts: this sample's prior covariance, gain and inverse innovation
@@ -1643,24 +1632,30 @@ impl KalmanObserver {
     /// Φ x_post at speed cell (gi, w) and the model's sprung mass.
     #[inline]
     fn predicted(&mut self, gi: usize, w: f64) -> Vec5 {
-        let (pa, pb) = (&self.design.points[gi], &self.design.points[gi + 1]);
-        match &self.design.mass {
-            None => (pa.phi * self.x_post) * (1.0 - w) + (pb.phi * self.x_post) * w,
-            Some(t) => {
-                // Bilinear in (log speed, 1/m_s): the mass blend is kept while the speed stays
-                // between the same grid points and the mass in use does not change.
-                let (j, u, n) = (self.cell.j, self.cell.u, t.n);
-                let key = (gi, j, u.to_bits());
-                let pair = match &self.phi_pair {
-                    Some((k, pair)) if *k == key => pair,
-                    _ => {
-                        let at = |i: usize| t.phi[i * n + j] * (1.0 - u) + t.phi[i * n + j + 1] * u;
-                        &self.phi_pair.insert((key, [at(gi), at(gi + 1)])).1
-                    }
-                };
-                (pair[0] * self.x_post) * (1.0 - w) + (pair[1] * self.x_post) * w
-            }
+        let x = self.x_post;
+        let (a, b) = self.phi_at(gi);
+        (a * x) * (1.0 - w) + (b * x) * w
+    }
+
+    /// Φ at grid speeds `gi` and `gi + 1` and the model's sprung mass. With the mass adapted it
+    /// is bilinear in (log speed, 1/m_s): the mass blend is kept while the speed stays between
+    /// the same grid points and the mass in use does not change.
+    fn phi_at(&mut self, gi: usize) -> (&Mat5, &Mat5) {
+        let Some(t) = &self.design.mass else {
+            let p = &self.design.points;
+            return (&p[gi].phi, &p[gi + 1].phi);
+        };
+        let (j, u, n) = (self.cell.j, self.cell.u, t.n);
+        let key = (gi, j, u.to_bits());
+        if self.phi_pair.as_ref().is_some_and(|(k, _)| *k != key) {
+            self.phi_pair = None;
         }
+        let at = |i: usize| t.phi[i * n + j] * (1.0 - u) + t.phi[i * n + j + 1] * u;
+        let pair = &self
+            .phi_pair
+            .get_or_insert_with(|| (key, [at(gi), at(gi + 1)]))
+            .1;
+        (&pair[0], &pair[1])
     }
 
     /// Grid index and weight of speed `v` (the last one kept).
