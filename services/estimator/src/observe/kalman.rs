@@ -44,8 +44,10 @@
 //! get one: in the body's equation it is k_s δ / m_s, and as a state of its own it made a pair
 //! with δ that only the wheel's equation tells apart. The pair wandered into the road's band
 //! (a rear wheel's preview of the front's road: 6 → 24 % error above 1 Hz). δ takes it instead;
-//! the class holds, but the profile's level is then held by the road prior alone (a 0.2 m/s²
-//! body bias floats it). The offsets are unknown at a start: for its first
+//! the class holds, but the profile's level is then held by the road prior alone: a bias b
+//! floats it by about b/α², α the long-wavelength prior's corner in rad/s, as the road's own
+//! vertical acceleration on a crest would (the two are one signal to these sensors; see
+//! `docs/results.md`). The offsets are unknown at a start: for its first
 //! [`SensorOffsetModel::learn_s`] and after every reset the filter runs its covariance sample by
 //! sample from the steady state's with the offsets' spreads added, and finds a payload's sag
 //! within a second; then the steady-state gains take over.
