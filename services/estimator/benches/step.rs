@@ -90,21 +90,34 @@ fn bench_pipeline(c: &mut Criterion) {
     let mut fixed_wheel = MethodSettings::default();
     fixed_wheel.observer.kalman.wheel_refit.enabled = false;
     // A car whose channels the vehicle file corrects (the force 1 sample late, the deflection
-    // on a linkage): `_aligned` adds the correction in front of the observer.
+    // on a linkage): `_aligned` adds the correction in front of the observer, on the same drive
+    // read through that installation (corrected, it is the drive again; uncorrected, the
+    // mismatch made the filter diverge and reset every 26 s, which is not the per-sample path).
+    const LINKAGE: f64 = 0.7;
+    let installed_samples: Vec<Measurement> = samples
+        .iter()
+        .enumerate()
+        .map(|(i, m)| Measurement {
+            z_def_m: m.z_def_m * LINKAGE,
+            f_damper_n: samples[i.saturating_sub(1)].f_damper_n,
+            ..*m
+        })
+        .collect();
     let installed = VehicleConfig {
         sensors: SensorAlignment {
-            deflection_scale: 0.7,
+            deflection_scale: LINKAGE,
             f_damper_lag_samples: 1,
             ..SensorAlignment::IDENTITY
         },
         ..vehicle.clone()
     };
-    for (observer, classifier, settings, car, suffix) in [
+    for (observer, classifier, settings, car, samples, suffix) in [
         (
             ObserverMethod::Paper,
             ClassifierMethod::Paper,
             &defaults,
             &vehicle,
+            &samples,
             "",
         ),
         (
@@ -112,6 +125,7 @@ fn bench_pipeline(c: &mut Criterion) {
             ClassifierMethod::Spatial,
             &defaults,
             &vehicle,
+            &samples,
             "",
         ),
         (
@@ -119,6 +133,7 @@ fn bench_pipeline(c: &mut Criterion) {
             ClassifierMethod::Spatial,
             &fixed_wheel,
             &vehicle,
+            &samples,
             "_fixed_wheel",
         ),
         (
@@ -126,6 +141,7 @@ fn bench_pipeline(c: &mut Criterion) {
             ClassifierMethod::Spatial,
             &fixed_wheel,
             &installed,
+            &installed_samples,
             "_fixed_wheel_aligned",
         ),
         (
@@ -133,6 +149,7 @@ fn bench_pipeline(c: &mut Criterion) {
             ClassifierMethod::Welch,
             &defaults,
             &vehicle,
+            &samples,
             "",
         ),
     ] {
