@@ -7,7 +7,7 @@
 //!     [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--first-seed N]
 //!     [--calibration-s S (length of each calibration drive, default 150)]
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
-//!     [--kalman KEY=VALUE (a Kalman observer setting)]
+//!     [--kalman KEY=VALUE (a Kalman observer setting; nested ones by their dotted path)]
 //!     [--by-distance] [--by-change] [--true-road]
 //! ```
 //!
@@ -814,10 +814,12 @@ fn with_setting<T: Serialize + serde::de::DeserializeOwned>(
         .split_once('=')
         .ok_or(format!("{flag}: expected KEY=VALUE"))?;
     let mut j = serde_json::to_value(settings).map_err(|e| e.to_string())?;
-    if j.get(k).is_none() {
+    // A nested setting by its dotted path, e.g. sensor_offsets.learn_s.
+    let pointer = format!("/{}", k.replace('.', "/"));
+    let Some(slot) = j.pointer_mut(&pointer) else {
         return Err(format!("{flag} {kv}: no setting {k}"));
-    }
-    j[k] = serde_json::from_str(v).map_err(|e| format!("{flag} {kv}: {e}"))?;
+    };
+    *slot = serde_json::from_str(v).map_err(|e| format!("{flag} {kv}: {e}"))?;
     serde_json::from_value(j).map_err(|e| format!("{flag} {kv}: {e}"))
 }
 

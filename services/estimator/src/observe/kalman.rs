@@ -46,8 +46,13 @@
 //! (a rear wheel's preview of the front's road: 6 → 24 % error above 1 Hz). δ takes it instead;
 //! the class holds, but the profile's level is then held by the road prior alone: a bias b
 //! floats it by about b/α², α the long-wavelength prior's corner in rad/s, as the road's own
-//! vertical acceleration on a crest would (the two are one signal to these sensors; see
-//! `docs/results.md`). The offsets are unknown at a start: for its first
+//! vertical acceleration on a crest would (the two are one signal to these sensors while the
+//! car moves; see `docs/results.md`). Where it stands they are not: the body does not
+//! accelerate there, so the channel's mean over the stops (each from its settling on) is the
+//! bias, and once it is clearly away from zero it is taken off the channel
+//! ([`SensorOffsetModel::standstill_below_mps`]). Its precision is that of a mean of a few
+//! seconds of noise, about 1e-3 m/s², so the level comes back near, not to, an unbiased
+//! sensor's. The offsets are unknown at a start: for its first
 //! [`SensorOffsetModel::learn_s`] and after every reset the filter runs its covariance sample by
 //! sample from the steady state's with the offsets' spreads added, and finds a payload's sag
 //! within a second; then the steady-state gains take over.
@@ -224,6 +229,21 @@ pub struct SensorOffsetModel {
     /// does, as the wheel accelerometer's offset is barely observable (it equals a tyre
     /// deflection of micrometres) and the steady state's covariance moves with the speed.
     pub learn_s: f64,
+    /// Below this speed the car stands, m/s (default 0.02; 0 = the stops are not used). Where
+    /// the car stands its body does not accelerate, so the body accelerometer's mean there is
+    /// its bias: the one offset the equations leave to the road's level (see the module docs).
+    pub standstill_below_mps: f64,
+    /// How long after the car stops its body is taken to have settled, s (default 2: the
+    /// body mode's ring after braking, at ≥ 1 Hz and a damping ratio ≥ 0.2, is down to a tenth).
+    pub standstill_settle_s: f64,
+    /// Standing time, pooled over the stops (after each one's settling), before the body
+    /// accelerometer's mean there is taken as its bias, s (default 2).
+    pub standstill_min_s: f64,
+    /// How far from zero that mean must be, in standard errors of a mean of white noise of the
+    /// spread read, to be taken as the bias (default 6: three standard errors with only a
+    /// quarter of the samples independent). A bias too small to pass changes the level by less
+    /// than the noise of its estimate would.
+    pub standstill_gate: f64,
 }
 
 impl Default for SensorOffsetModel {
@@ -234,6 +254,10 @@ impl Default for SensorOffsetModel {
             drift_zdd_us_mps2_per_sqrt_s: 3e-4,
             drift_z_def_m_per_sqrt_s: 1e-4,
             learn_s: 10.0,
+            standstill_below_mps: 0.02,
+            standstill_settle_s: 2.0,
+            standstill_min_s: 2.0,
+            standstill_gate: 6.0,
         }
     }
 }
@@ -246,6 +270,10 @@ impl SensorOffsetModel {
         drift_zdd_us_mps2_per_sqrt_s: 0.0,
         drift_z_def_m_per_sqrt_s: 0.0,
         learn_s: 0.0,
+        standstill_below_mps: 0.0,
+        standstill_settle_s: 2.0,
+        standstill_min_s: 2.0,
+        standstill_gate: 6.0,
     };
 
     /// The offset states with their (initial, drift) standard deviations.
@@ -300,6 +328,34 @@ impl SensorOffsetModel {
             0.0,
             600.0,
             "0 .. 600 s",
+        )?;
+        check_range(
+            "sensor_offsets.standstill_below_mps",
+            self.standstill_below_mps,
+            0.0,
+            1.4,
+            "0 .. 1.4 m/s (walking pace)",
+        )?;
+        check_range(
+            "sensor_offsets.standstill_settle_s",
+            self.standstill_settle_s,
+            0.0,
+            60.0,
+            "0 .. 60 s",
+        )?;
+        check_range(
+            "sensor_offsets.standstill_min_s",
+            self.standstill_min_s,
+            0.1,
+            600.0,
+            "0.1 .. 600 s",
+        )?;
+        check_range(
+            "sensor_offsets.standstill_gate",
+            self.standstill_gate,
+            0.0,
+            1000.0,
+            "0 .. 1000",
         )?;
         Ok(())
     }
@@ -1025,6 +1081,73 @@ pub struct KalmanObserver {
     /// Φ at the cell's sprung mass for grid speeds `i` and `i + 1`, keyed by (i, the cell's μ
     /// point and weight): the prediction then blends two matrices by speed, not four.
     phi_pair: Option<((usize, usize, u64), [Mat5; 2])>,
+    /// The body accelerometer's bias, read off the stops.
+    standstill: StandstillBias,
+}
+
+/// The body accelerometer's bias, read where the car stands (see
+/// [`SensorOffsetModel::standstill_below_mps`]): the mean of the channel over the stops so far,
+/// each from its settling on, once it is far enough from zero to tell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StandstillBias {
+    /// Speed below which the car stands, m/s (0 = off).
+    below_mps: f64,
+    /// Samples of each stop left out while the body settles.
+    settle_samples: usize,
+    /// Samples (pooled) before a bias is taken.
+    min_samples: usize,
+    /// Standard errors the mean must be from zero.
+    gate: f64,
+    /// Samples of the current stop so far.
+    run: usize,
+    /// Sums of the body accelerations read at the stops so far (this one included).
+    sum: f64,
+    sum_sq: f64,
+    count: usize,
+    /// The bias taken off the channel, m/s².
+    bias: f64,
+}
+
+impl StandstillBias {
+    fn new(model: &SensorOffsetModel, sample_rate_hz: f64) -> StandstillBias {
+        let samples = |s: f64| (s * sample_rate_hz).round() as usize;
+        StandstillBias {
+            below_mps: model.standstill_below_mps,
+            settle_samples: samples(model.standstill_settle_s),
+            min_samples: samples(model.standstill_min_s).max(2),
+            gate: model.standstill_gate,
+            run: 0,
+            sum: 0.0,
+            sum_sq: 0.0,
+            count: 0,
+            bias: 0.0,
+        }
+    }
+
+    /// Takes in one complete sample at speed `v_mps` (finite) reading `zdd_s_mps2`.
+    fn observe(&mut self, v_mps: f64, zdd_s_mps2: f64) {
+        if v_mps >= self.below_mps {
+            self.run = 0;
+            return;
+        }
+        self.run += 1;
+        if self.run <= self.settle_samples {
+            return;
+        }
+        self.sum += zdd_s_mps2;
+        self.sum_sq += zdd_s_mps2 * zdd_s_mps2;
+        self.count += 1;
+        if self.count >= self.min_samples {
+            let n = self.count as f64;
+            let mean = self.sum / n;
+            let std_err = ((self.sum_sq / n - mean * mean).max(0.0) / n).sqrt();
+            self.bias = if mean.abs() > self.gate * std_err {
+                mean
+            } else {
+                0.0
+            };
+        }
+    }
 }
 
 /// Where the filter's covariance is after a start or a reset. The steady-state gains are those
@@ -1443,6 +1566,7 @@ impl KalmanObserver {
             ring_loc: vec![at_rest; lag + 1],
             ring_valid: vec![false; lag + 1],
             last_loc: (0.0, at_rest.0, at_rest.1),
+            standstill: StandstillBias::new(&design.settings.sensor_offsets, design.sample_rate_hz),
             design,
         }
     }
@@ -1475,6 +1599,13 @@ impl KalmanObserver {
     /// The mass adaptation, when enabled (its raw estimate and bounds, for diagnosis).
     pub fn mass_adapter(&self) -> Option<&MassAdapter> {
         self.adapter.as_ref()
+    }
+
+    /// The body accelerometer's bias read off the stops so far and taken off the channel, m/s²
+    /// (0 until one is far enough from zero to tell; see
+    /// [`SensorOffsetModel::standstill_below_mps`]).
+    pub fn body_accelerometer_bias_mps2(&self) -> f64 {
+        self.standstill.bias
     }
 
     /// Normalised innovation squared of the latest complete sample (χ²₃ under the model: mean 3
@@ -1716,7 +1847,9 @@ impl RoadObserver for KalmanObserver {
         let mut nu = Vec3::zeros();
         let mut ok = complete;
         if complete {
-            let y = Vec3::new(m.zdd_s_mps2, m.zdd_us_mps2, m.z_def_m);
+            self.standstill.observe(v, m.zdd_s_mps2);
+            let zdd_s = m.zdd_s_mps2 - self.standstill.bias;
+            let y = Vec3::new(zdd_s, m.zdd_us_mps2, m.z_def_m);
             nu = y - cell.h * x_prior - cell.d * f;
             let nis = match &starting {
                 Some((_, _, s_inv)) => (nu.transpose() * s_inv * nu)[0],
@@ -2090,6 +2223,19 @@ mod tests {
         match s.validate() {
             Err(EstimatorError::OutOfRange { name, .. }) => {
                 assert_eq!(name, "sensor_offsets.learn_s")
+            }
+            other => panic!("{other:?}"),
+        }
+        let s = KalmanSettings {
+            sensor_offsets: SensorOffsetModel {
+                standstill_below_mps: 5.0,
+                ..SensorOffsetModel::default()
+            },
+            ..KalmanSettings::default()
+        };
+        match s.validate() {
+            Err(EstimatorError::OutOfRange { name, .. }) => {
+                assert_eq!(name, "sensor_offsets.standstill_below_mps")
             }
             other => panic!("{other:?}"),
         }
@@ -2475,6 +2621,75 @@ mod tests {
             .map(|(s, e)| e.road.z_r_hat_m - s.z_r_true_m.unwrap())
             .collect();
         (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt()
+    }
+
+    #[test]
+    fn a_body_accelerometer_bias_is_read_off_a_stop_and_the_level_comes_back() {
+        let clean = simulated("urban", 3);
+        let stop_end = clean
+            .iter()
+            .filter(|s| s.m.v_mps < 0.02)
+            .map(|s| s.m.t_s)
+            .fold(f64::NAN, f64::max);
+        assert!(stop_end.is_finite(), "the urban drive has a stop");
+        let bias = 0.1;
+        let mut biased = clean.clone();
+        for s in &mut biased {
+            s.m.zdd_s_mps2 += bias;
+        }
+        let mut v = sedan();
+        v.noise = SensorNoise::REALISTIC;
+        let read = |drive: &[crate::drive::DriveSample], settings: &KalmanSettings| {
+            let mut obs = KalmanObserver::new(&v, settings).unwrap();
+            let mut road = Vec::new();
+            for s in drive {
+                road.extend(obs.step(&s.m).map(|o| o.z_r_hat_m));
+            }
+            obs.finish(&mut |o| road.push(o.z_r_hat_m));
+            (obs.body_accelerometer_bias_mps2(), road)
+        };
+        let level_error = |road: &[f64], after_s: f64| {
+            let e: Vec<f64> = clean
+                .iter()
+                .zip(road)
+                .filter(|(s, r)| s.m.t_s >= after_s && r.is_finite())
+                .map(|(s, r)| r - s.z_r_true_m.unwrap())
+                .collect();
+            (e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64).sqrt()
+        };
+        let settings = KalmanSettings::default();
+        // A sensor without a bias: nothing is taken off it.
+        let (found_clean, clean_road) = read(&clean, &settings);
+        assert_eq!(found_clean, 0.0, "no bias, yet {found_clean} taken off");
+        let (found, road) = read(&biased, &settings);
+        assert!(
+            (found - bias).abs() < 0.005,
+            "bias {bias} m/s² read off the stop as {found}"
+        );
+        // Some way after the stop the road's level is back near the clean sensor's. Not to it:
+        // a mean over the 3 s the body stands still is good to about 1e-3 m/s², and the level
+        // is that sensitive (see the module docs).
+        let after = stop_end + 40.0;
+        let (level, clean_level) = (level_error(&road, after), level_error(&clean_road, after));
+        assert!(
+            level < 4.0 * clean_level,
+            "road off by {level} m rms after the stop (clean {clean_level} m)"
+        );
+        // Without the stops, the bias floats the level for good.
+        let off = KalmanSettings {
+            sensor_offsets: SensorOffsetModel {
+                standstill_below_mps: 0.0,
+                ..settings.sensor_offsets
+            },
+            ..settings.clone()
+        };
+        let (none, floated) = read(&biased, &off);
+        assert_eq!(none, 0.0);
+        let floated = level_error(&floated, after);
+        assert!(
+            floated > 10.0 * level,
+            "without the stops the road is off by {floated} m rms (with them {level} m)"
+        );
     }
 
     #[test]
