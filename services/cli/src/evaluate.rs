@@ -38,6 +38,9 @@ pub struct Run {
     /// refit's, see `observer.kalman.wheel_refit`), and the calibrated one; `None` for an
     /// observer without a physical model.
     pub wheel: Option<((f64, f64), (f64, f64))>,
+    /// The body accelerometer's bias the observer read off the stops and took off the channel,
+    /// m/s² (`None` for an observer that does not estimate it).
+    pub body_accelerometer_bias_mps2: Option<f64>,
 }
 
 /// Runs `observer`/`classifier` over `drive` and scores it against the drive's truth.
@@ -91,6 +94,7 @@ pub fn run(
             let q = &vehicle.quarter_car;
             (w, (q.m_us_kg, q.k_t_n_per_m))
         }),
+        body_accelerometer_bias_mps2: pipeline.observer().body_accelerometer_bias_mps2(),
         estimates,
     })
 }
@@ -122,6 +126,12 @@ impl Run {
                 self.health.wheel_refit_resets,
             );
         }
+        if let Some(b) = self.body_accelerometer_bias_mps2.filter(|b| *b != 0.0) {
+            let _ = writeln!(
+                s,
+                "body accelerometer bias read off the stops and taken off: {b:+.4} m/s²"
+            );
+        }
         s.push_str(&metrics::format_table(&self.evaluation));
         s
     }
@@ -137,6 +147,7 @@ impl Run {
             "look_ahead_s": self.lag_s,
             "samples_per_s": self.samples_per_s,
             "observer_resets": self.health.resets,
+            "body_accelerometer_bias_mps2": self.body_accelerometer_bias_mps2,
             "wheel": self.wheel.map(|((m_us, k_t), (m_cal, k_cal))| serde_json::json!({
                 "m_us_kg": m_us,
                 "k_t_n_per_m": k_t,

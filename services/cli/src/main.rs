@@ -1057,11 +1057,22 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         .map(|r| r.stats())
         .ok_or_else(|| anyhow!("{}: the reading thread failed", a.drive.display()))?;
     let (mut missing, mut resets, mut lag) = (0, 0, 0);
-    for c in corners.iter().flatten() {
+    let mut biases = Vec::new();
+    for (corner, c) in Corner::ALL.into_iter().zip(&corners) {
+        let Some(c) = c else { continue };
         let health = c.pipeline.observer().health();
         missing += health.missing_samples;
         resets += health.resets;
         lag = c.pipeline.lag_samples();
+        if let Some(b) = c.pipeline.observer().body_accelerometer_bias_mps2()
+            && b != 0.0
+        {
+            biases.push(if multi {
+                format!("corner {} {b:+.4}", corner.name())
+            } else {
+                format!("{b:+.4}")
+            });
+        }
     }
     eprintln!(
         "replayed {rows} samples ({observer}/{classifier}, look-ahead {:.3} s) in {secs:.3} s = {:.0} samples/s; missing observations: {}, observer resets: {}",
@@ -1070,6 +1081,12 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         read.missing_rows.max(missing),
         resets
     );
+    if !biases.is_empty() {
+        eprintln!(
+            "body accelerometer bias read off the stops and taken off, m/s²: {}",
+            biases.join(", ")
+        );
+    }
     if multi {
         report_corners(&corners, vehicle.sample_rate_hz);
     }

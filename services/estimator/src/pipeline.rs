@@ -68,6 +68,11 @@ pub trait RoadObserver: Send {
     fn wheel(&self) -> Option<(f64, f64)> {
         None
     }
+    /// The body accelerometer's bias the observer takes off the channel, m/s² (read off the
+    /// stops; 0 until one is clear); `None` for an observer that does not estimate it.
+    fn body_accelerometer_bias_mps2(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// What a classifier sees per sample.

@@ -748,3 +748,40 @@ fn identify_corrects_a_late_channel_and_a_linkage() {
         "corrected channels {through} against clean {reference}"
     );
 }
+
+#[test]
+fn evaluate_reports_the_body_accelerometer_bias_read_off_a_stop() {
+    let dir = tmp("stopbias");
+    let (clean, biased) = (dir.join("clean.csv"), dir.join("biased.csv"));
+    // The urban scenario stops once.
+    ok(&[
+        "simulate",
+        "--scenario",
+        "urban",
+        "--noise",
+        "realistic",
+        "--seed",
+        "3",
+        "--out",
+        s(&clean),
+    ]);
+    rewrite_column(&clean, &biased, "zdd_s", |v| {
+        for x in v.iter_mut() {
+            *x = (x.parse::<f64>().unwrap() + 0.1).to_string();
+        }
+    });
+    let bias_of = |drive: &Path| {
+        let r = ok(&["evaluate", s(drive), "--vehicle", "sedan", "--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+        v["body_accelerometer_bias_mps2"].as_f64().unwrap()
+    };
+    assert_eq!(bias_of(&clean), 0.0, "nothing taken off a clean sensor");
+    let found = bias_of(&biased);
+    assert!((found - 0.1).abs() < 0.005, "0.1 m/s² read as {found}");
+    let r = ok(&["evaluate", s(&biased), "--vehicle", "sedan"]);
+    let text = String::from_utf8_lossy(&r.stdout);
+    assert!(
+        text.contains("body accelerometer bias read off the stops and taken off: +0.09"),
+        "{text}"
+    );
+}

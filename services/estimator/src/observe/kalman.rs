@@ -1601,13 +1601,6 @@ impl KalmanObserver {
         self.adapter.as_ref()
     }
 
-    /// The body accelerometer's bias read off the stops so far and taken off the channel, m/s²
-    /// (0 until one is far enough from zero to tell; see
-    /// [`SensorOffsetModel::standstill_below_mps`]).
-    pub fn body_accelerometer_bias_mps2(&self) -> f64 {
-        self.standstill.bias
-    }
-
     /// Normalised innovation squared of the latest complete sample (χ²₃ under the model: mean 3
     /// when the model and noise levels fit the data), for health monitoring.
     pub fn last_nis(&self) -> f64 {
@@ -1945,6 +1938,11 @@ impl RoadObserver for KalmanObserver {
 
     fn sprung_mass_kg(&self) -> Option<f64> {
         Some(self.cell.m_s_kg)
+    }
+
+    /// Read off the stops so far (see [`SensorOffsetModel::standstill_below_mps`]).
+    fn body_accelerometer_bias_mps2(&self) -> Option<f64> {
+        Some(self.standstill.bias)
     }
 
     fn wheel(&self) -> Option<(f64, f64)> {
@@ -2646,7 +2644,7 @@ mod tests {
                 road.extend(obs.step(&s.m).map(|o| o.z_r_hat_m));
             }
             obs.finish(&mut |o| road.push(o.z_r_hat_m));
-            (obs.body_accelerometer_bias_mps2(), road)
+            (obs.body_accelerometer_bias_mps2().unwrap(), road)
         };
         let level_error = |road: &[f64], after_s: f64| {
             let e: Vec<f64> = clean
