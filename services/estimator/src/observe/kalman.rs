@@ -1126,6 +1126,11 @@ impl StandstillBias {
 
     /// Takes in one complete sample at speed `v_mps` (finite) reading `zdd_s_mps2`.
     fn observe(&mut self, v_mps: f64, zdd_s_mps2: f64) {
+        // A saturated or broken reading is no part of a mean: one would hold the bias for good.
+        let sane = zdd_s_mps2.abs() < super::MAX_SANE_ACCELERATION_MPS2;
+        if !sane {
+            return;
+        }
         if v_mps >= self.below_mps {
             self.run = 0;
             return;
@@ -2635,6 +2640,12 @@ mod tests {
         for s in &mut biased {
             s.m.zdd_s_mps2 += bias;
         }
+        // A broken reading in the middle of the stop is not part of the mean.
+        let in_stop = biased
+            .iter()
+            .position(|s| s.m.t_s > stop_end - 1.0)
+            .unwrap();
+        biased[in_stop].m.zdd_s_mps2 = 1e300;
         let mut v = sedan();
         v.noise = SensorNoise::REALISTIC;
         let read = |drive: &[crate::drive::DriveSample], settings: &KalmanSettings| {

@@ -302,7 +302,9 @@ impl MassAdapter {
         let c = self.c;
         // Absurd values (a saturated or broken channel) are gaps, not data: fed to the filters
         // they would ring for seconds.
-        let sane = m.zdd_s_mps2.abs() < 1e3 && m.z_def_m.abs() < 10.0 && m.f_damper_n.abs() < 1e7;
+        let sane = m.zdd_s_mps2.abs() < super::MAX_SANE_ACCELERATION_MPS2
+            && m.z_def_m.abs() < 10.0
+            && m.f_damper_n.abs() < 1e7;
         if !(sane && m.v_mps.is_finite()) {
             if self.warm > 0 {
                 self.restart_filters();

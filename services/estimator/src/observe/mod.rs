@@ -27,3 +27,7 @@ pub use kalman::{
 pub use mass_adapt::{MassAdaptSettings, MassAdapter};
 pub use wheel_refit::{WheelRefitObserver, WheelRefitSettings};
 pub use yk_observer::{GainLaw, PaperObserverSettings, YkObserver};
+
+/// Larger accelerations than this, m/s² (a hundred g), are a saturated or broken channel, not
+/// a reading: the online estimators (sprung mass, the body accelerometer's bias) leave them out.
+pub(crate) const MAX_SANE_ACCELERATION_MPS2: f64 = 1e3;
