@@ -124,6 +124,8 @@ pub const ROAD_HI_INT: usize = 6;
 pub const OFFSET_ZDD_US: usize = 7;
 /// Index of the deflection sensor's offset δ, m (it reads z_s − z_us + δ).
 pub const OFFSET_Z_DEF: usize = 8;
+/// The offset states, in the state vector's order.
+const OFFSET_STATES: [usize; 2] = [OFFSET_ZDD_US, OFFSET_Z_DEF];
 
 type Mat5 = SMatrix<f64, N_STATES, N_STATES>;
 // (named for the original five states; sized by N_STATES)
@@ -209,8 +211,8 @@ pub struct KalmanSettings {
 /// 3 m at 10 s into the same drive. The filter starts with the offsets unknown (the `initial_*`
 /// spreads) and runs its covariance sample by sample for `learn_s`, so large offsets are found
 /// within seconds; from then on the steady-state gains track what the `drift_*` rates allow.
-/// The load cell's and the body accelerometer's offsets are taken up by the deflection's (see
-/// the module docs).
+/// The load cell's offset is taken up by the deflection's; the body accelerometer's is read off
+/// the stops (the `standstill_*` fields; see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorOffsetModel {
@@ -1623,11 +1625,12 @@ impl KalmanObserver {
     /// deflection sensor says less the offset known so far. The sensors' offsets are kept when
     /// `keep_offsets` (a gap in the data does not change the sensors), else forgotten.
     fn reset(&mut self, m: &Measurement, keep_offsets: bool) {
-        let offsets = [OFFSET_ZDD_US, OFFSET_Z_DEF].map(|i| self.x_post[i]);
+        let offsets = OFFSET_STATES.map(|i| self.x_post[i]);
         self.x_post = Vec5::zeros();
         if keep_offsets && offsets.iter().all(|x| x.is_finite()) {
-            self.x_post[OFFSET_ZDD_US] = offsets[0];
-            self.x_post[OFFSET_Z_DEF] = offsets[1];
+            for (i, x) in OFFSET_STATES.into_iter().zip(offsets) {
+                self.x_post[i] = x;
+            }
         }
         if m.z_def_m.is_finite() {
             self.x_post[0] = m.z_def_m - self.x_post[OFFSET_Z_DEF];
@@ -2208,40 +2211,32 @@ mod tests {
 
     #[test]
     fn settings_are_validated_by_name() {
-        let s = KalmanSettings {
+        let refused_as = |s: KalmanSettings| match s.validate() {
+            Err(EstimatorError::OutOfRange { name, .. }) => name,
+            other => panic!("{other:?}"),
+        };
+        let offsets = |o: SensorOffsetModel| KalmanSettings {
+            sensor_offsets: o,
+            ..KalmanSettings::default()
+        };
+        let smoother = KalmanSettings {
             smoother_lag_s: -1.0,
             ..KalmanSettings::default()
         };
-        match s.validate() {
-            Err(EstimatorError::OutOfRange { name, .. }) => assert_eq!(name, "smoother_lag_s"),
-            other => panic!("{other:?}"),
-        }
-        let s = KalmanSettings {
-            sensor_offsets: SensorOffsetModel {
-                learn_s: f64::NAN,
-                ..SensorOffsetModel::default()
-            },
-            ..KalmanSettings::default()
-        };
-        match s.validate() {
-            Err(EstimatorError::OutOfRange { name, .. }) => {
-                assert_eq!(name, "sensor_offsets.learn_s")
-            }
-            other => panic!("{other:?}"),
-        }
-        let s = KalmanSettings {
-            sensor_offsets: SensorOffsetModel {
-                standstill_below_mps: 5.0,
-                ..SensorOffsetModel::default()
-            },
-            ..KalmanSettings::default()
-        };
-        match s.validate() {
-            Err(EstimatorError::OutOfRange { name, .. }) => {
-                assert_eq!(name, "sensor_offsets.standstill_below_mps")
-            }
-            other => panic!("{other:?}"),
-        }
+        assert_eq!(refused_as(smoother), "smoother_lag_s");
+        let learn = offsets(SensorOffsetModel {
+            learn_s: f64::NAN,
+            ..SensorOffsetModel::default()
+        });
+        assert_eq!(refused_as(learn), "sensor_offsets.learn_s");
+        let standstill = offsets(SensorOffsetModel {
+            standstill_below_mps: 5.0,
+            ..SensorOffsetModel::default()
+        });
+        assert_eq!(
+            refused_as(standstill),
+            "sensor_offsets.standstill_below_mps"
+        );
         KalmanSettings::default().validate().unwrap();
     }
 
