@@ -272,7 +272,14 @@ pub struct SpatialClassifierSettings {
     /// stands out φ times more than on a stationary road. φ comes from the scatter of 10 m
     /// levels one chunk apart inside decided segments, never across a detected change.
     pub dispersion_memory_m: f64,
-    /// Blocks searched for a level shift, m (default 60).
+    /// Blocks searched for a level shift, m (default 150, as far back as the level's longest
+    /// average `extended_average_m`, so that any shift inside the averaged road is tested and
+    /// not only guarded by the extension's agreement test). A small shift, the kind between two
+    /// in-class stretches, shows only with many blocks on both sides. The realworld_suite example
+    /// (docs/results.md) measured 150 against 60: highway +0.23, in-class +0.26, anything +0.35,
+    /// urban +0.08 points, class centres −0.04, every condition within −0.14…+0.35; the change
+    /// test's splits cost 20 per sample of the block's work, so a block's fit reaches the
+    /// decisions a few samples later.
     pub history_m: f64,
     /// Tolerated false change detections per km of road without changes (default 1).
     pub false_alarms_per_km: f64,
@@ -352,7 +359,7 @@ impl Default for SpatialClassifierSettings {
             waviness_other_sd: 0.3,
             waviness_memory_m: 1000.0,
             dispersion_memory_m: 1000.0,
-            history_m: 60.0,
+            history_m: 150.0,
             false_alarms_per_km: 1.0,
             provisional_false_alarms_per_km: 30.0,
             min_average_m: 2.0,
