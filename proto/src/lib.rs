@@ -426,7 +426,7 @@ pub mod event_kind {
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.RoadEstimate.v4")]
+#[type_name("roadprof.RoadEstimate.v5")]
 #[repr(C)]
 pub struct RoadEstimate {
     /// `seq` of the [`CornerSample`] this estimate describes.
@@ -450,6 +450,9 @@ pub struct RoadEstimate {
     pub m_us_kg: f64,
     /// Tyre stiffness of the observer's model, N/m (as `m_us_kg`); 0 without one. Bit-exact.
     pub k_t_n_per_m: f64,
+    /// The body accelerometer's bias the observer takes off the channel, m/s² (read off the
+    /// stops); 0 while none is, and for an observer that does not estimate it. Bit-exact.
+    pub body_accel_bias_mps2: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// [`estimate_flags`] bits.
@@ -476,6 +479,7 @@ impl Default for RoadEstimate {
             m_s_kg: 0.0,
             m_us_kg: 0.0,
             k_t_n_per_m: 0.0,
+            body_accel_bias_mps2: 0.0,
             corner: 0,
             flags: 0,
             reserved: [0; 2],
@@ -513,7 +517,7 @@ impl RoadEstimate {
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("roadprof.RoadState.v4")]
+#[type_name("roadprof.RoadState.v5")]
 #[repr(C)]
 pub struct RoadState {
     /// `seq` of the [`CornerSample`] this state describes.
@@ -556,6 +560,9 @@ pub struct RoadState {
     pub m_us_kg: f64,
     /// Tyre stiffness of the observer's model, N/m (as `m_us_kg`); 0 without one.
     pub k_t_n_per_m: f64,
+    /// The body accelerometer's bias the observer takes off the channel, m/s² (read off the
+    /// stops); 0 while none is, and for an observer that does not estimate it.
+    pub body_accel_bias_mps2: f64,
     /// [`Corner`] wire index.
     pub corner: u8,
     /// ISO class index (0 = A … 7 = H) or [`CLASS_NONE`] while no decision is made.
@@ -593,6 +600,7 @@ impl Default for RoadState {
             m_s_kg: 0.0,
             m_us_kg: 0.0,
             k_t_n_per_m: 0.0,
+            body_accel_bias_mps2: 0.0,
             corner: 0,
             class: CLASS_NONE,
             flags: 0,
@@ -1401,18 +1409,19 @@ mod tests {
         assert_eq!(offset_of!(CornerSample, corner), 90);
         assert_eq!(offset_of!(CornerSample, flags), 92);
 
-        assert_eq!(size_of::<RoadEstimate>(), 88);
+        assert_eq!(size_of::<RoadEstimate>(), 96);
         assert_eq!(align_of::<RoadEstimate>(), 8);
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
         assert_eq!(offset_of!(RoadEstimate, m_s_kg), 48);
         assert_eq!(offset_of!(RoadEstimate, m_us_kg), 56);
         assert_eq!(offset_of!(RoadEstimate, k_t_n_per_m), 64);
-        assert_eq!(offset_of!(RoadEstimate, corner), 72);
-        assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 76);
-        assert_eq!(offset_of!(RoadEstimate, wheel_refits), 80);
-        assert_eq!(offset_of!(RoadEstimate, wheel_refit_resets), 84);
+        assert_eq!(offset_of!(RoadEstimate, body_accel_bias_mps2), 72);
+        assert_eq!(offset_of!(RoadEstimate, corner), 80);
+        assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 84);
+        assert_eq!(offset_of!(RoadEstimate, wheel_refits), 88);
+        assert_eq!(offset_of!(RoadEstimate, wheel_refit_resets), 92);
 
-        assert_eq!(size_of::<RoadState>(), 160);
+        assert_eq!(size_of::<RoadState>(), 168);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
         assert_eq!(offset_of!(RoadState, waviness), 88);
@@ -1421,12 +1430,13 @@ mod tests {
         assert_eq!(offset_of!(RoadState, m_s_kg), 120);
         assert_eq!(offset_of!(RoadState, m_us_kg), 128);
         assert_eq!(offset_of!(RoadState, k_t_n_per_m), 136);
-        assert_eq!(offset_of!(RoadState, corner), 144);
-        assert_eq!(offset_of!(RoadState, class), 145);
-        assert_eq!(offset_of!(RoadState, event_kind), 147);
-        assert_eq!(offset_of!(RoadState, adaptation_resets), 148);
-        assert_eq!(offset_of!(RoadState, wheel_refits), 152);
-        assert_eq!(offset_of!(RoadState, wheel_refit_resets), 156);
+        assert_eq!(offset_of!(RoadState, body_accel_bias_mps2), 144);
+        assert_eq!(offset_of!(RoadState, corner), 152);
+        assert_eq!(offset_of!(RoadState, class), 153);
+        assert_eq!(offset_of!(RoadState, event_kind), 155);
+        assert_eq!(offset_of!(RoadState, adaptation_resets), 156);
+        assert_eq!(offset_of!(RoadState, wheel_refits), 160);
+        assert_eq!(offset_of!(RoadState, wheel_refit_resets), 164);
 
         assert_eq!(size_of::<RearPreview>(), 800);
         assert_eq!(align_of::<RearPreview>(), 8);
@@ -1473,8 +1483,8 @@ mod tests {
             names,
             [
                 "roadprof.CornerSample.v1",
-                "roadprof.RoadEstimate.v4",
-                "roadprof.RoadState.v4",
+                "roadprof.RoadEstimate.v5",
+                "roadprof.RoadState.v5",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v2",
                 "roadprof.SettingsResponse.v2",

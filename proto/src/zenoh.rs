@@ -129,6 +129,11 @@ pub struct StateMessage {
     /// without one. Added at the end, as `m_s_kg`.
     #[serde(default)]
     pub k_t_n_per_m: Option<f64>,
+    /// The body accelerometer's bias the observer takes off this corner's channel, m/s² (read
+    /// off the stops; 0 while none is); `null` for an observer without a physical model. Added
+    /// at the end, as `m_s_kg`.
+    #[serde(default)]
+    pub body_accel_bias_mps2: Option<f64>,
 }
 
 /// A short event on the road (pothole, bump, joint), part of a [`StateMessage`].
@@ -514,6 +519,7 @@ mod tests {
             m_s_kg: Some(412.5),
             m_us_kg: Some(41.25),
             k_t_n_per_m: Some(205000.0),
+            body_accel_bias_mps2: Some(-0.0625),
         }
     }
 
@@ -523,7 +529,7 @@ mod tests {
     fn state_json_golden() {
         assert_eq!(
             encode_state(&message()),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789,"waviness":2.125,"event":{"kind":"pothole","height_m":-0.034,"length_m":0.55,"distance_m":176.25},"m_s_kg":412.5,"m_us_kg":41.25,"k_t_n_per_m":205000.0}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":"C","gd_n0_m3":0.000256,"freq_hz":3.5,"amplitude_m":0.0042,"confidence":0.875,"status":"ok","stamp_ns":1767225600123456789,"waviness":2.125,"event":{"kind":"pothole","height_m":-0.034,"length_m":0.55,"distance_m":176.25},"m_s_kg":412.5,"m_us_kg":41.25,"k_t_n_per_m":205000.0,"body_accel_bias_mps2":-0.0625}"#
         );
     }
 
@@ -540,11 +546,12 @@ mod tests {
             m_s_kg: None,
             m_us_kg: None,
             k_t_n_per_m: None,
+            body_accel_bias_mps2: None,
             ..message()
         };
         assert_eq!(
             encode_state(&m),
-            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789,"waviness":null,"event":null,"m_s_kg":null,"m_us_kg":null,"k_t_n_per_m":null}"#
+            r#"{"v":1,"vehicle":"car-1","corner":"RL","seq":4242,"t_s":21.205,"distance_m":176.7,"speed_mps":8.333333333333334,"class":null,"gd_n0_m3":null,"freq_hz":null,"amplitude_m":0.0042,"confidence":0.0,"status":"standing","stamp_ns":1767225600123456789,"waviness":null,"event":null,"m_s_kg":null,"m_us_kg":null,"k_t_n_per_m":null,"body_accel_bias_mps2":null}"#
         );
     }
 
@@ -588,11 +595,21 @@ mod tests {
         let old = text.replace(r#","m_s_kg":412.5"#, "");
         assert_eq!(decode_state(old.as_bytes()).unwrap().m_s_kg, None);
         // And one from before the wheel, as "no wheel".
-        let old = text.replace(r#","m_us_kg":41.25,"k_t_n_per_m":205000.0"#, "");
+        let old = text.replace(
+            r#","m_us_kg":41.25,"k_t_n_per_m":205000.0,"body_accel_bias_mps2":-0.0625"#,
+            "",
+        );
         let d = decode_state(old.as_bytes()).unwrap();
         assert_eq!(
             (d.m_s_kg, d.m_us_kg, d.k_t_n_per_m),
             (Some(412.5), None, None)
+        );
+        // And one from before the body accelerometer's bias, as "none known".
+        let old = text.replace(r#","body_accel_bias_mps2":-0.0625"#, "");
+        let d = decode_state(old.as_bytes()).unwrap();
+        assert_eq!(
+            (d.k_t_n_per_m, d.body_accel_bias_mps2),
+            (Some(205000.0), None)
         );
         // A later compatible version may add fields.
         let extra = text.replace(r#""v":1,"#, r#""v":1,"new_field":[1,2],"#);

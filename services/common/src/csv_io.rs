@@ -24,7 +24,7 @@ pub const REQUIRED_COLUMNS: [&str; 8] = [
     "t_s", "v_mps", "z_s", "z_us", "z_def", "zdd_s", "zdd_us", "f_damper",
 ];
 /// The header of the estimate CSV written by replay.
-pub const ESTIMATE_HEADER: &str = "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event,m_s_kg,m_us_kg,k_t_n_per_m";
+pub const ESTIMATE_HEADER: &str = "t_s,z_r_hat_m,freq_hz,amplitude_m,gd_n0_m3,class,v_mps,psd_m2_per_hz,valid,waviness,event,m_s_kg,m_us_kg,k_t_n_per_m,body_accel_bias_mps2";
 
 /// What can be wrong with a drive CSV. Every variant names the file and, where it applies, the
 /// line (1-based, header = line 1) and column.
@@ -1110,12 +1110,13 @@ pub struct EstimateWriter<W: Write> {
     with_corner: bool,
     with_preview: bool,
     /// The last text of the columns that often repeat their value from row to row (the
-    /// segment's amplitude, level and waviness, the speed, the observer's masses and tyre).
+    /// segment's amplitude, level and waviness, the speed, the observer's masses, tyre and body
+    /// accelerometer's bias).
     repeats: [LastNumber; REPEATING_COLUMNS],
 }
 
 /// Columns of an estimate row kept in [`EstimateWriter`]'s repeat cache.
-const REPEATING_COLUMNS: usize = 7;
+const REPEATING_COLUMNS: usize = 8;
 
 /// The last finite number a column wrote and its text: a repeated value is copied, not
 /// formatted again (formatting was 14 % of a replay's CPU, and on a stable stretch the level,
@@ -1236,7 +1237,16 @@ impl<W: Write> EstimateWriter<W> {
 
     fn push_row(&mut self, e: &Estimate) {
         let r = &e.roughness;
-        let [amplitude, level, speed, waviness, mass, wheel_mass, tyre] = &mut self.repeats;
+        let [
+            amplitude,
+            level,
+            speed,
+            waviness,
+            mass,
+            wheel_mass,
+            tyre,
+            bias,
+        ] = &mut self.repeats;
         let (line, buf) = (&mut self.line, &mut self.buf);
         for v in [e.t_s, e.road.z_r_hat_m, r.freq_hz] {
             push_number(line, buf, v);
@@ -1260,11 +1270,12 @@ impl<W: Write> EstimateWriter<W> {
             push_event(line, buf, ev);
         }
         // The observer model's sprung mass, unsprung mass and tyre stiffness (0 = the observer
-        // has none), kept last.
+        // has none) and the body accelerometer's bias it takes off (0 = none), kept last.
         for (column, v) in [
             (mass, e.m_s_kg),
             (wheel_mass, e.m_us_kg),
             (tyre, e.k_t_n_per_m),
+            (bias, e.body_accel_bias_mps2),
         ] {
             line.push(',');
             column.push(line, buf, v);
@@ -1456,6 +1467,7 @@ mod tests {
                 m_s_kg: v,
                 m_us_kg: v,
                 k_t_n_per_m: v,
+                body_accel_bias_mps2: v,
                 roughness: Roughness {
                     amplitude_m: v,
                     gd_n0_m3: v,
@@ -1530,6 +1542,7 @@ mod tests {
                 m_s_kg: 412.5,
                 m_us_kg: 41.25,
                 k_t_n_per_m: 205000.0,
+                body_accel_bias_mps2: -0.0625,
                 ..Estimate::default()
             })
             .unwrap();
@@ -1539,14 +1552,24 @@ mod tests {
         let mut lines = plain.lines();
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         assert_eq!(
-            header[header.len() - 5..],
-            ["waviness", "event", "m_s_kg", "m_us_kg", "k_t_n_per_m"]
+            header[header.len() - 6..],
+            [
+                "waviness",
+                "event",
+                "m_s_kg",
+                "m_us_kg",
+                "k_t_n_per_m",
+                "body_accel_bias_mps2"
+            ]
         );
         let fields: Vec<&str> = lines.next().unwrap().split(',').collect();
         assert_eq!(fields.len(), header.len());
-        assert_eq!(fields[header.len() - 5], "2.13");
-        assert_eq!(fields[header.len() - 4], "");
-        assert_eq!(fields[header.len() - 3..], ["412.5", "41.25", "205000.0"]);
+        assert_eq!(fields[header.len() - 6], "2.13");
+        assert_eq!(fields[header.len() - 5], "");
+        assert_eq!(
+            fields[header.len() - 4..],
+            ["412.5", "41.25", "205000.0", "-0.0625"]
+        );
         let with = row(
             0.0,
             Some(RoadEvent {
@@ -1556,7 +1579,7 @@ mod tests {
                 distance_m: 176.25,
             }),
         );
-        let event = with.lines().nth(1).unwrap().rsplit(',').nth(3).unwrap();
+        let event = with.lines().nth(1).unwrap().rsplit(',').nth(4).unwrap();
         assert_eq!(event, "pothole:-0.034:0.55:176.25");
         assert!(with.lines().nth(1).unwrap().contains(",0.0,pothole"));
     }
@@ -1573,7 +1596,7 @@ mod tests {
     const HEADER: &str = "t_s,v_mps,z_s,z_us,z_def,zdd_s,zdd_us,f_damper,z_r_true,class_true\n";
 
     #[test]
-    fn estimate_rows_end_with_the_masses_and_the_tyre() {
+    fn estimate_rows_end_with_the_masses_the_tyre_and_the_bias() {
         let mut w = EstimateWriter::new(Vec::new()).unwrap();
         let e = Estimate {
             t_s: 1.5,
@@ -1581,6 +1604,7 @@ mod tests {
             m_s_kg: 412.5,
             m_us_kg: 41.25,
             k_t_n_per_m: 205000.0,
+            body_accel_bias_mps2: 0.0125,
             ..Estimate::default()
         };
         w.write(&e).unwrap();
@@ -1590,11 +1614,14 @@ mod tests {
             lines
                 .next()
                 .unwrap()
-                .ends_with(",valid,waviness,event,m_s_kg,m_us_kg,k_t_n_per_m")
+                .ends_with(",valid,waviness,event,m_s_kg,m_us_kg,k_t_n_per_m,body_accel_bias_mps2")
         );
         let row = lines.next().unwrap();
         assert_eq!(row.split(',').count(), ESTIMATE_HEADER.split(',').count());
-        assert!(row.ends_with(",0,0.0,,412.5,41.25,205000.0"), "{row}");
+        assert!(
+            row.ends_with(",0,0.0,,412.5,41.25,205000.0,0.0125"),
+            "{row}"
+        );
     }
 
     #[test]

@@ -177,6 +177,7 @@ pub fn road_estimate(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> RoadE
         m_s_kg: none_unless_finite(a.m_s_kg),
         m_us_kg: none_unless_finite(a.m_us_kg),
         k_t_n_per_m: none_unless_finite(a.k_t_n_per_m),
+        body_accel_bias_mps2: none_unless_finite(a.body_accel_bias_mps2),
         adaptation_resets: a.adaptation_resets,
         wheel_refits: a.wheel_refits,
         wheel_refit_resets: a.wheel_refit_resets,
@@ -208,6 +209,7 @@ pub fn aligned_road(e: &RoadEstimate) -> AlignedRoad {
         m_s_kg: e.m_s_kg,
         m_us_kg: e.m_us_kg,
         k_t_n_per_m: e.k_t_n_per_m,
+        body_accel_bias_mps2: e.body_accel_bias_mps2,
         adaptation_resets: e.adaptation_resets,
         wheel_refits: e.wheel_refits,
         wheel_refit_resets: e.wheel_refit_resets,
@@ -239,6 +241,7 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
     let m_s_kg = fin(e.m_s_kg);
     let m_us_kg = fin(e.m_us_kg);
     let k_t_n_per_m = fin(e.k_t_n_per_m);
+    let body_accel_bias_mps2 = fin(e.body_accel_bias_mps2);
     let (mut kind, mut depth, mut length, mut at) = (event_kind::NONE, 0.0, 0.0, 0.0);
     if let Some(ev) = &r.event {
         kind = event_kind_of(ev.kind).code();
@@ -275,6 +278,7 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
         m_s_kg,
         m_us_kg,
         k_t_n_per_m,
+        body_accel_bias_mps2,
         adaptation_resets: e.adaptation_resets,
         wheel_refits: e.wheel_refits,
         wheel_refit_resets: e.wheel_refit_resets,
@@ -305,6 +309,7 @@ pub fn estimate(s: &RoadState) -> Estimate {
         m_s_kg: s.m_s_kg,
         m_us_kg: s.m_us_kg,
         k_t_n_per_m: s.k_t_n_per_m,
+        body_accel_bias_mps2: s.body_accel_bias_mps2,
         adaptation_resets: s.adaptation_resets,
         wheel_refits: s.wheel_refits,
         wheel_refit_resets: s.wheel_refit_resets,
@@ -493,6 +498,7 @@ mod tests {
             m_s_kg: 412.3456789,
             m_us_kg: 41.23456789,
             k_t_n_per_m: 203_456.789,
+            body_accel_bias_mps2: -0.098_765_432_1,
             adaptation_resets: 3,
             wheel_refits: 5,
             wheel_refit_resets: 1,
@@ -524,6 +530,7 @@ mod tests {
             m_s_kg: a.m_s_kg,
             m_us_kg: a.m_us_kg,
             k_t_n_per_m: a.k_t_n_per_m,
+            body_accel_bias_mps2: a.body_accel_bias_mps2,
             adaptation_resets: a.adaptation_resets,
             wheel_refits: a.wheel_refits,
             wheel_refit_resets: a.wheel_refit_resets,
@@ -569,12 +576,24 @@ mod tests {
         assert!(json.contains("\"gd_n0_m3\":"), "{json}");
         assert!(json.contains("\"m_s_kg\":412.3456789"), "{json}");
         assert!(json.contains("\"k_t_n_per_m\":203456.789"), "{json}");
+        assert!(
+            json.contains("\"body_accel_bias_mps2\":-0.0987654321"),
+            "{json}"
+        );
         // A corrupt stiffness is "none" on the wire, never a NaN.
         let corrupt = AlignedRoad {
             k_t_n_per_m: f64::NAN,
             ..a
         };
         assert_eq!(road_estimate(Corner::FR, &corrupt, 0).k_t_n_per_m, 0.0);
+        let corrupt = AlignedRoad {
+            body_accel_bias_mps2: f64::NAN,
+            ..a
+        };
+        assert_eq!(
+            road_estimate(Corner::FR, &corrupt, 0).body_accel_bias_mps2,
+            0.0
+        );
         let corrupt = road_state(
             Corner::RR,
             &Estimate {

@@ -186,6 +186,9 @@ pub struct Estimate {
     pub m_us_kg: f64,
     /// Tyre stiffness of the observer's model then, N/m; 0 when the observer has none.
     pub k_t_n_per_m: f64,
+    /// The body accelerometer's bias the observer took off the channel then, m/s²; 0 while
+    /// none is (see [`RoadObserver::body_accelerometer_bias_mps2`]).
+    pub body_accel_bias_mps2: f64,
     /// The observer's adaptation resets so far, saturated (see [`AlignedRoad`]).
     pub adaptation_resets: u32,
     /// The observer's online wheel refits that took over so far, saturated.
@@ -213,6 +216,10 @@ pub struct AlignedRoad {
     /// Tyre stiffness of the observer's model when the estimate came out, N/m; 0 when the
     /// observer has none.
     pub k_t_n_per_m: f64,
+    /// The body accelerometer's bias the observer took off the channel when the estimate came
+    /// out, m/s²; 0 while none is, or when the observer does not estimate it (see
+    /// [`RoadObserver::body_accelerometer_bias_mps2`]).
+    pub body_accel_bias_mps2: f64,
     /// The observer's adaptation resets so far ([`ObserverHealth::adaptation_resets`],
     /// saturated), so that it reaches the services downstream.
     pub adaptation_resets: u32,
@@ -235,6 +242,7 @@ impl AlignedRoad {
             m_s_kg: self.m_s_kg,
             m_us_kg: self.m_us_kg,
             k_t_n_per_m: self.k_t_n_per_m,
+            body_accel_bias_mps2: self.body_accel_bias_mps2,
             adaptation_resets: self.adaptation_resets,
             wheel_refits: self.wheel_refits,
             wheel_refit_resets: self.wheel_refit_resets,
@@ -257,6 +265,10 @@ fn aligned(observer: &dyn RoadObserver, t_s: f64, v_mps: f64, road: RoadOutput) 
         m_s_kg: observer.sprung_mass_kg().unwrap_or(0.0),
         m_us_kg,
         k_t_n_per_m,
+        body_accel_bias_mps2: observer
+            .body_accelerometer_bias_mps2()
+            .filter(|b| b.is_finite())
+            .unwrap_or(0.0),
         adaptation_resets: saturated(health.adaptation_resets),
         wheel_refits: saturated(health.wheel_refits),
         wheel_refit_resets: saturated(health.wheel_refit_resets),

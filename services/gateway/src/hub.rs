@@ -66,6 +66,7 @@ pub fn state_message(vehicle: &str, s: &CornerState) -> StateMessage {
         m_s_kg: finite(s.m_s_kg),
         m_us_kg: finite(s.m_us_kg),
         k_t_n_per_m: finite(s.k_t_n_per_m),
+        body_accel_bias_mps2: finite(s.body_accel_bias_mps2),
     }
 }
 
@@ -518,6 +519,7 @@ mod tests {
             m_s_kg: 400.0,
             m_us_kg: 40.0,
             k_t_n_per_m: 200_000.0,
+            body_accel_bias_mps2: 0.0,
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,

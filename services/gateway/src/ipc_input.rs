@@ -108,6 +108,12 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         m_s_kg: unknown(rs.m_s_kg),
         m_us_kg: unknown(rs.m_us_kg),
         k_t_n_per_m: unknown(rs.k_t_n_per_m),
+        // 0 is a reading here (nothing taken off); without a model there is none.
+        body_accel_bias_mps2: if rs.m_s_kg > 0.0 {
+            rs.body_accel_bias_mps2
+        } else {
+            f64::NAN
+        },
         adaptation_resets: rs.adaptation_resets,
         wheel_refits: rs.wheel_refits,
         wheel_refit_resets: rs.wheel_refit_resets,

@@ -56,6 +56,7 @@ pub struct Metrics {
     sprung_mass: Family<CornerLabel, FGauge>,
     unsprung_mass: Family<CornerLabel, FGauge>,
     tyre_stiffness: Family<CornerLabel, FGauge>,
+    body_accel_bias: Family<CornerLabel, FGauge>,
     adaptation_resets: Family<CornerLabel, Counter>,
     /// Last cumulative adaptation-reset count seen per corner ([`Corner::index`]).
     last_adaptation_resets: [AtomicU64; 4],
@@ -100,6 +101,7 @@ impl Metrics {
             sprung_mass: Family::default(),
             unsprung_mass: Family::default(),
             tyre_stiffness: Family::default(),
+            body_accel_bias: Family::default(),
             adaptation_resets: Family::default(),
             last_adaptation_resets: Default::default(),
             wheel_refits: Family::default(),
@@ -181,6 +183,11 @@ impl Metrics {
             m.tyre_stiffness.clone(),
         );
         registry.register(
+            "body_accelerometer_bias_meters_per_second_squared",
+            "The body accelerometer's bias the observer reads off the stops and takes off the channel, per corner, m/s² (0 while none is clear; NaN when the observer has no physical model)",
+            m.body_accel_bias.clone(),
+        );
+        registry.register(
             "mass_adaptation_resets",
             "Times the observer's sprung-mass adaptation diverged and was reset to the calibrated value, per corner",
             m.adaptation_resets.clone(),
@@ -259,6 +266,7 @@ impl Metrics {
             (&self.sprung_mass, s.m_s_kg),
             (&self.unsprung_mass, s.m_us_kg),
             (&self.tyre_stiffness, s.k_t_n_per_m),
+            (&self.body_accel_bias, s.body_accel_bias_mps2),
         ] {
             family
                 .get_or_create(&label)
@@ -400,6 +408,7 @@ mod tests {
             m_s_kg: 400.0,
             m_us_kg: 40.0,
             k_t_n_per_m: 200_000.0,
+            body_accel_bias_mps2: -0.05,
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,
@@ -469,6 +478,7 @@ mod tests {
             m_s_kg: f64::NAN,
             m_us_kg: f64::NAN,
             k_t_n_per_m: f64::NAN,
+            body_accel_bias_mps2: f64::NAN,
             ..state(Corner::FR, None, f64::NAN)
         };
         m.on_state(&reset(2), None);
@@ -498,6 +508,9 @@ mod tests {
             200_000.0
         );
         assert!(value(&t, r#"roadprof_unsprung_mass_kg{corner="FR"}"#).is_nan());
+        let bias = r#"roadprof_body_accelerometer_bias_meters_per_second_squared{corner="#;
+        assert_eq!(value(&t, &format!(r#"{bias}"FL"}}"#)), -0.05);
+        assert!(value(&t, &format!(r#"{bias}"FR"}}"#)).is_nan());
         assert!(
             value(
                 &t,

@@ -67,6 +67,9 @@ pub struct CornerState {
     /// Tyre stiffness the observer's model uses for this corner, N/m (as `m_us_kg`); NaN when
     /// the observer has none.
     pub k_t_n_per_m: f64,
+    /// The body accelerometer's bias the observer takes off this corner's channel, m/s² (read
+    /// off the stops; 0 while none is); NaN when the observer has no physical model.
+    pub body_accel_bias_mps2: f64,
     /// Times the observer's online adaptation reset to the calibrated car so far (cumulative
     /// since the observer started).
     pub adaptation_resets: u32,

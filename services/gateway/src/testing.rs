@@ -73,6 +73,7 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         m_s_kg: 400.0,
         m_us_kg: 40.0,
         k_t_n_per_m: 200_000.0,
+        body_accel_bias_mps2: 0.0,
         adaptation_resets: 0,
         wheel_refits: 0,
         wheel_refit_resets: 0,

@@ -107,6 +107,10 @@ fn python_subscriber_receives_the_drive_with_the_classes_of_offline_replay() {
         .zip(reference_column(&reference, "k_t_n_per_m"))
         .map(|((t, m_us), (_, k_t))| (t.to_bits(), (m_us.parse().unwrap(), k_t.parse().unwrap())))
         .collect();
+    let biases: BTreeMap<u64, f64> = reference_column(&reference, "body_accel_bias_mps2")
+        .into_iter()
+        .map(|(t, b)| (t.to_bits(), b.parse().unwrap()))
+        .collect();
     // The subscriber listens, the gateway connects to it: it is there before the first state.
     let zport = free_port();
     let config = write_config(
@@ -175,6 +179,9 @@ fn python_subscriber_receives_the_drive_with_the_classes_of_offline_replay() {
         );
         assert_eq!(wheel, wheels[&t.to_bits()], "wheel at t = {t} s");
         assert!(wheel.0 > 0.0 && wheel.1 > 0.0, "{wheel:?}");
+        // And the body accelerometer's bias it took off (none on this clean drive).
+        let bias = m["body_accel_bias_mps2"].as_f64().unwrap();
+        assert_eq!(bias, biases[&t.to_bits()], "bias at t = {t} s");
         got.push((t, class));
     }
     // Every class change is published at once, so the subscriber saw every one, in order,
@@ -319,6 +326,17 @@ fn live_pipeline_prometheus_chromium_and_settings() {
         .filter(|v| v.is_finite())
     });
     assert!(tyre > 1e4, "k_t {tyre} N/m");
+    let bias = eventually("the body accelerometer's bias of FL", SHORT, || {
+        prometheus_query(
+            pport,
+            "roadprof_body_accelerometer_bias_meters_per_second_squared{corner=\"FL\"}",
+        )
+        .filter(|v| v.is_finite())
+    });
+    assert_eq!(
+        bias, 0.0,
+        "nothing is taken off this drive's clean accelerometer"
+    );
     signal(prometheus.child.id(), "TERM");
     prometheus.wait_exit(SHORT);
 

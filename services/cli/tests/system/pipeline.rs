@@ -67,20 +67,65 @@ fn replay_through_the_services_equals_offline_replay_bit_for_bit() {
         (2000, "f_damper") => Some(String::new()),
         _ => None,
     });
-    let reference = dir.join("reference.csv");
-    replay(&drive, &reference);
-
-    let got = dir.join("states.csv");
-    let mut tapper = tap("states", &got, &whole_drive("1"), &id);
-    let mut up = up_csv(&drive, "1", &[], &ipc_args(&id));
-    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
-    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
-    let a = std::fs::read_to_string(&reference).unwrap();
-    let b = without_corner(&got, "FL");
+    let (a, b, tapped) = offline_and_through_the_services(&dir, &drive, &id);
     assert_eq!(a.len(), b.len(), "row counts differ");
     assert!(a == b, "the services' states differ from offline replay");
-    assert!(tapper.text().contains("6000 rows"), "{}", tapper.text());
-    assert!(tapper.text().contains("0 lost"), "{}", tapper.text());
+    assert!(tapped.contains("6000 rows"), "{tapped}");
+    assert!(tapped.contains("0 lost"), "{tapped}");
+    assert_clean(&id);
+}
+
+/// One-corner `drive` replayed offline and through the services of test `id` (`up` with a
+/// `tap states` beside it): the estimate CSV of each, the tap's without its corner column,
+/// and what the tap said.
+fn offline_and_through_the_services(
+    dir: &Path,
+    drive: &Path,
+    id: &str,
+) -> (String, String, String) {
+    let reference = dir.join("reference.csv");
+    replay(drive, &reference);
+    let got = dir.join("states.csv");
+    let mut tapper = tap("states", &got, &whole_drive("1"), id);
+    let mut up = up_csv(drive, "1", &[], &ipc_args(id));
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    let offline = std::fs::read_to_string(&reference).unwrap();
+    (offline, without_corner(&got, "FL"), tapper.text())
+}
+
+#[test]
+fn the_body_accelerometer_bias_read_off_a_stop_reaches_the_states_as_offline() {
+    let id = unique("zbias");
+    let dir = scratch(&id);
+    // 50 s of the urban drive around its one stop (samples 33 344–34 397 at seed 3), the body
+    // accelerometer reading 0.1 m/s² high throughout.
+    let full = simulate(&dir, "full", "urban", 3);
+    let text = std::fs::read_to_string(&full).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    let at = header.split(',').position(|h| h == "zdd_s").unwrap();
+    let mut out = format!("{header}\n");
+    for line in lines.skip(30_000).take(10_000) {
+        let mut f: Vec<String> = line.split(',').map(str::to_string).collect();
+        f[at] = (f[at].parse::<f64>().unwrap() + 0.1).to_string();
+        out += &f.join(",");
+        out.push('\n');
+    }
+    let drive = dir.join("drive.csv");
+    std::fs::write(&drive, out).unwrap();
+    let (a, b, _) = offline_and_through_the_services(&dir, &drive, &id);
+    assert!(a == b, "the services' states differ from offline replay");
+    // Nothing is taken off before the stop; after it, the bias is.
+    let names: Vec<&str> = a.lines().next().unwrap().split(',').collect();
+    let col = names
+        .iter()
+        .position(|n| *n == "body_accel_bias_mps2")
+        .unwrap();
+    let bias = |line: &str| -> f64 { line.split(',').nth(col).unwrap().parse().unwrap() };
+    assert_eq!(bias(a.lines().nth(1).unwrap()), 0.0);
+    let last = bias(a.lines().last().unwrap());
+    assert!((last - 0.1).abs() < 0.005, "0.1 m/s² read as {last}");
     assert_clean(&id);
 }
 
