@@ -132,6 +132,13 @@ impl Run {
                 "body accelerometer bias read off the stops and taken off: {b:+.4} m/s²"
             );
         }
+        if self.health.moving_stops > 0 {
+            let _ = writeln!(
+                s,
+                "stops left out of that bias because the body moved there (a speed channel reading zero while driving?): {}",
+                self.health.moving_stops
+            );
+        }
         s.push_str(&metrics::format_table(&self.evaluation));
         s
     }
@@ -148,6 +155,7 @@ impl Run {
             "samples_per_s": self.samples_per_s,
             "observer_resets": self.health.resets,
             "body_accelerometer_bias_mps2": self.body_accelerometer_bias_mps2,
+            "moving_stops": self.health.moving_stops,
             "wheel": self.wheel.map(|((m_us, k_t), (m_cal, k_cal))| serde_json::json!({
                 "m_us_kg": m_us,
                 "k_t_n_per_m": k_t,

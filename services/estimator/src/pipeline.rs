@@ -38,6 +38,9 @@ pub struct ObserverHealth {
     pub wheel_refits_refused: u64,
     /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
     pub wheel_refit_resets: u64,
+    /// Stops left out of the body accelerometer's bias because the body moved there: the speed
+    /// read standing while the car drove (see [`RoadObserver::body_accelerometer_bias_mps2`]).
+    pub moving_stops: u64,
 }
 
 /// A road observer: sensors in, road height out.

@@ -48,8 +48,10 @@
 //! floats it by about b/α², α the long-wavelength prior's corner in rad/s, as the road's own
 //! vertical acceleration on a crest would (the two are one signal to these sensors while the
 //! car moves; see `docs/results.md`). Where it stands they are not: the body does not
-//! accelerate there, so the channel's mean over the stops (each from its settling on) is the
-//! bias, and once it is clearly away from zero it is taken off the channel
+//! accelerate there, so the channel's mean over the stops (each from its settling on, and only
+//! where the wheel accelerometer reads as little motion as the body's: a speed channel reading
+//! zero while the car drives is no stop) is the bias, and once it is clearly away from zero it
+//! is taken off the channel
 //! ([`SensorOffsetModel::standstill_below_mps`]). Its precision is that of a mean of a few
 //! seconds of noise, about 1e-3 m/s², so the level comes back near, not to, an unbiased
 //! sensor's. The offsets are unknown at a start: for its first
@@ -234,6 +236,10 @@ pub struct SensorOffsetModel {
     /// Below this speed the car stands, m/s (default 0.02; 0 = the stops are not used). Where
     /// the car stands its body does not accelerate, so the body accelerometer's mean there is
     /// its bias: the one offset the equations leave to the road's level (see the module docs).
+    /// A stop counts only where the wheel accelerometer's readings spread no more than 4 times
+    /// the body's (variances; both read only their noise where the car stands, the road shakes
+    /// the wheel far more while it rolls): a speed channel that reads zero while the car drives
+    /// makes no stop, and such stops are counted ([`ObserverHealth::moving_stops`]).
     pub standstill_below_mps: f64,
     /// How long after the car stops its body is taken to have settled, s (default 2: the
     /// body mode's ring after braking, at ≥ 1 Hz and a damping ratio ≥ 0.2, is down to a tenth).
@@ -1102,13 +1108,60 @@ struct StandstillBias {
     gate: f64,
     /// Samples of the current stop so far.
     run: usize,
-    /// Sums of the body accelerations read at the stops so far (this one included).
-    sum: f64,
-    sum_sq: f64,
-    count: usize,
+    /// Body accelerations read at the current stop (after its settling).
+    stop: Sums,
+    /// Wheel accelerations read at the current stop, for the test that the car stands.
+    stop_wheel: Sums,
+    /// Body accelerations over the stops before it at which the car stood.
+    pooled: Sums,
+    /// Stops left out because the car moved there (the speed read zero while it drove).
+    moving_stops: u64,
     /// The bias taken off the channel, m/s².
     bias: f64,
 }
+
+/// Sum, sum of squares and count of accelerations.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Sums {
+    sum: f64,
+    sum_sq: f64,
+    count: usize,
+}
+
+impl Sums {
+    fn add(&mut self, x: f64) {
+        self.sum += x;
+        self.sum_sq += x * x;
+        self.count += 1;
+    }
+
+    fn plus(&self, other: &Sums) -> Sums {
+        Sums {
+            sum: self.sum + other.sum,
+            sum_sq: self.sum_sq + other.sum_sq,
+            count: self.count + other.count,
+        }
+    }
+
+    /// Mean and variance (about the mean), for at least two values.
+    fn mean_var(&self) -> Option<(f64, f64)> {
+        (self.count >= 2).then(|| {
+            let n = self.count as f64;
+            let mean = self.sum / n;
+            (mean, (self.sum_sq / n - mean * mean).max(0.0))
+        })
+    }
+}
+
+/// A stop counts only while the wheel accelerometer's readings there spread at most this many
+/// times the body accelerometer's (variances). Standing, both read their noise alone: the
+/// ratio is 0.9 on the project's and on the team's urban drives. Rolling, the road shakes the
+/// wheel far more than the suspension lets through to the body: over 6 s windows of those
+/// drives the ratio is 18 at the least, 31 at the tenth percentile. The mean of the body's
+/// motion over a few seconds is no bias: with the speed channel reading zero over 8 s of the
+/// urban drive, it took 0.0057 m/s² into the bias of the next real stop. The test needs no
+/// noise level (a preset states none) and passes a wheel accelerometer up to twice as noisy.
+const STILL_WHEEL_TO_BODY: f64 = 4.0;
 
 impl StandstillBias {
     fn new(model: &SensorOffsetModel, sample_rate_hz: f64) -> StandstillBias {
@@ -1119,21 +1172,40 @@ impl StandstillBias {
             min_samples: samples(model.standstill_min_s).max(2),
             gate: model.standstill_gate,
             run: 0,
-            sum: 0.0,
-            sum_sq: 0.0,
-            count: 0,
+            stop: Sums::default(),
+            stop_wheel: Sums::default(),
+            pooled: Sums::default(),
+            moving_stops: 0,
             bias: 0.0,
         }
     }
 
-    /// Takes in one complete sample at speed `v_mps` (finite) reading `zdd_s_mps2`.
-    fn observe(&mut self, v_mps: f64, zdd_s_mps2: f64) {
+    /// True while the current stop's readings are those of a car standing.
+    fn standing(&self) -> bool {
+        match (self.stop.mean_var(), self.stop_wheel.mean_var()) {
+            (Some((_, body)), Some((_, wheel))) => wheel <= STILL_WHEEL_TO_BODY * body,
+            _ => false,
+        }
+    }
+
+    /// Takes in one complete sample at speed `v_mps` (finite) reading `zdd_s_mps2` on the body
+    /// and `zdd_us_mps2` on the wheel.
+    fn observe(&mut self, v_mps: f64, zdd_s_mps2: f64, zdd_us_mps2: f64) {
         // A saturated or broken reading is no part of a mean: one would hold the bias for good.
-        let sane = zdd_s_mps2.abs() < super::MAX_SANE_ACCELERATION_MPS2;
-        if !sane {
+        let sane = |a: f64| a.abs() < super::MAX_SANE_ACCELERATION_MPS2;
+        if !(sane(zdd_s_mps2) && sane(zdd_us_mps2)) {
             return;
         }
         if v_mps >= self.below_mps {
+            if self.stop.count > 0 {
+                if self.standing() {
+                    self.pooled = self.pooled.plus(&self.stop);
+                } else {
+                    self.moving_stops += 1;
+                }
+                self.stop = Sums::default();
+                self.stop_wheel = Sums::default();
+            }
             self.run = 0;
             return;
         }
@@ -1141,19 +1213,24 @@ impl StandstillBias {
         if self.run <= self.settle_samples {
             return;
         }
-        self.sum += zdd_s_mps2;
-        self.sum_sq += zdd_s_mps2 * zdd_s_mps2;
-        self.count += 1;
-        if self.count >= self.min_samples {
-            let n = self.count as f64;
-            let mean = self.sum / n;
-            let std_err = ((self.sum_sq / n - mean * mean).max(0.0) / n).sqrt();
-            self.bias = if mean.abs() > self.gate * std_err {
-                mean
-            } else {
-                0.0
-            };
-        }
+        self.stop.add(zdd_s_mps2);
+        self.stop_wheel.add(zdd_us_mps2);
+        let all = if self.standing() {
+            self.pooled.plus(&self.stop)
+        } else {
+            self.pooled
+        };
+        self.bias = match all.mean_var() {
+            Some((mean, var)) if all.count >= self.min_samples => {
+                let std_err = (var / all.count as f64).sqrt();
+                if mean.abs() > self.gate * std_err {
+                    mean
+                } else {
+                    0.0
+                }
+            }
+            _ => 0.0,
+        };
     }
 }
 
@@ -1848,7 +1925,7 @@ impl RoadObserver for KalmanObserver {
         let mut nu = Vec3::zeros();
         let mut ok = complete;
         if complete {
-            self.standstill.observe(v, m.zdd_s_mps2);
+            self.standstill.observe(v, m.zdd_s_mps2, m.zdd_us_mps2);
             let zdd_s = m.zdd_s_mps2 - self.standstill.bias;
             let y = Vec3::new(zdd_s, m.zdd_us_mps2, m.z_def_m);
             nu = y - cell.h * x_prior - cell.d * f;
@@ -1941,7 +2018,10 @@ impl RoadObserver for KalmanObserver {
     }
 
     fn health(&self) -> ObserverHealth {
-        self.health
+        ObserverHealth {
+            moving_stops: self.standstill.moving_stops,
+            ..self.health
+        }
     }
 
     fn sprung_mass_kg(&self) -> Option<f64> {
@@ -2693,6 +2773,48 @@ mod tests {
         assert!(
             floated > 10.0 * level,
             "without the stops the road is off by {floated} m rms (with them {level} m)"
+        );
+    }
+
+    #[test]
+    fn a_speed_channel_reading_zero_while_the_car_moves_is_no_stop() {
+        // The speed reads 0 for 8 s of driving (a sensor that drops to zero instead of to
+        // nothing): the body moves all the while, so its mean there is no bias.
+        let mut drive = simulated("urban", 3);
+        let moving: Vec<usize> = (0..drive.len())
+            .filter(|&i| drive[i].m.v_mps > 5.0)
+            .collect();
+        let from = moving[moving.len() / 3];
+        for s in &mut drive[from..from + 1600] {
+            s.m.v_mps = 0.0;
+        }
+        let mut v = sedan();
+        v.noise = SensorNoise::REALISTIC;
+        let mut obs = KalmanObserver::new(&v, &KalmanSettings::default()).unwrap();
+        let mut taken = 0.0f64;
+        for s in &drive[..from + 1600] {
+            obs.step(&s.m);
+            taken = taken.max(obs.body_accelerometer_bias_mps2().unwrap().abs());
+        }
+        assert_eq!(taken, 0.0, "{taken} m/s² taken off a sensor without a bias");
+        // The real stop after it still reads a real bias.
+        let mut biased = simulated("urban", 3);
+        for s in &mut biased {
+            s.m.zdd_s_mps2 += 0.1;
+        }
+        for s in &mut biased[from..from + 1600] {
+            s.m.v_mps = 0.0;
+        }
+        let mut obs = KalmanObserver::new(&v, &KalmanSettings::default()).unwrap();
+        for s in &biased {
+            obs.step(&s.m);
+        }
+        let found = obs.body_accelerometer_bias_mps2().unwrap();
+        assert!((found - 0.1).abs() < 0.005, "0.1 m/s² read as {found}");
+        assert_eq!(
+            obs.health().moving_stops,
+            1,
+            "the stop that was none is counted"
         );
     }
 
