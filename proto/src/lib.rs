@@ -5,10 +5,10 @@
 //! | service name (per vehicle id `V`) | payload | publisher → subscribers |
 //! |---|---|---|
 //! | `roadprof/V/samples` | [`CornerSample`] (96 B) | acquisition → observer, `tap`, gateway |
-//! | `roadprof/V/estimates` | [`RoadEstimate`] (64 B) | observer → classifier, `tap`, gateway |
-//! | `roadprof/V/states` | [`RoadState`] (136 B) | classifier → `up`, `tap`, gateway, damper controller |
+//! | `roadprof/V/estimates` | [`RoadEstimate`] (104 B) | observer → classifier, `tap`, gateway |
+//! | `roadprof/V/states` | [`RoadState`] (176 B) | classifier → `up`, `tap`, gateway, damper controller |
 //! | `roadprof/V/preview` | [`RearPreview`] (800 B) | vehicle → damper controller, `tap` |
-//! | `roadprof/V/segments` | [`SegmentRecord`] (104 B) | vehicle → gateway, `tap` |
+//! | `roadprof/V/segments` | [`SegmentRecord`] (136 B) | vehicle → gateway, `tap` |
 //! | `roadprof/V/vehicle` | [`VehicleState`] (80 B) | vehicle → gateway, `up`, `tap` |
 //! | `roadprof/V/positions` | [`PositionFix`] (48 B) | acquisition → vehicle, `tap` |
 //! | `roadprof/V/heartbeat` | [`Heartbeat`] (176 B) | every service → `up`, gateway |
@@ -426,7 +426,7 @@ pub mod event_kind {
 
 /// The observer's road height for one sample of one corner, aligned to that sample.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("roadprof.RoadEstimate.v5")]
+#[type_name("roadprof.RoadEstimate.v6")]
 #[repr(C)]
 pub struct RoadEstimate {
     /// `seq` of the [`CornerSample`] this estimate describes.
@@ -465,6 +465,12 @@ pub struct RoadEstimate {
     pub wheel_refits: u32,
     /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
     pub wheel_refit_resets: u32,
+    /// Stops left out of the body accelerometer's bias so far because the car moved there: the
+    /// speed channel read standing while the wheel's accelerometer saw a road (a speed sensor
+    /// fault worth a look).
+    pub moving_stops: u32,
+    /// Zero.
+    pub reserved_tail: [u8; 4],
 }
 
 impl Default for RoadEstimate {
@@ -486,6 +492,8 @@ impl Default for RoadEstimate {
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,
+            moving_stops: 0,
+            reserved_tail: [0; 4],
         }
     }
 }
@@ -517,7 +525,7 @@ impl RoadEstimate {
 ///
 /// Also the JSON record remote subscribers get (serde, field names as here).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("roadprof.RoadState.v5")]
+#[type_name("roadprof.RoadState.v6")]
 #[repr(C)]
 pub struct RoadState {
     /// `seq` of the [`CornerSample`] this state describes.
@@ -577,6 +585,12 @@ pub struct RoadState {
     pub wheel_refits: u32,
     /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
     pub wheel_refit_resets: u32,
+    /// Stops left out of the body accelerometer's bias so far because the car moved there: the
+    /// speed channel read standing while the wheel's accelerometer saw a road (a speed sensor
+    /// fault worth a look).
+    pub moving_stops: u32,
+    /// Zero.
+    pub reserved_tail: [u8; 4],
 }
 
 impl Default for RoadState {
@@ -608,6 +622,8 @@ impl Default for RoadState {
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,
+            moving_stops: 0,
+            reserved_tail: [0; 4],
         }
     }
 }
@@ -1400,6 +1416,29 @@ mod tests {
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
+    fn the_documented_message_sizes_are_the_real_ones() {
+        let readme = include_str!("../../README.md");
+        let crate_doc = include_str!("lib.rs");
+        for (name, size) in [
+            ("CornerSample", size_of::<CornerSample>()),
+            ("RoadEstimate", size_of::<RoadEstimate>()),
+            ("RoadState", size_of::<RoadState>()),
+            ("RearPreview", size_of::<RearPreview>()),
+            ("SegmentRecord", size_of::<SegmentRecord>()),
+            ("VehicleState", size_of::<VehicleState>()),
+            ("PositionFix", size_of::<PositionFix>()),
+        ] {
+            let readme_row = format!("| `{name}` ({size} B) |");
+            assert!(readme.contains(&readme_row), "README.md lacks {readme_row}");
+            let doc_row = format!("| [`{name}`] ({size} B) |");
+            assert!(
+                crate_doc.contains(&doc_row),
+                "the crate doc lacks {doc_row}"
+            );
+        }
+    }
+
+    #[test]
     fn layouts_are_pinned() {
         assert_eq!(size_of::<CornerSample>(), 96);
         assert_eq!(align_of::<CornerSample>(), 8);
@@ -1409,7 +1448,7 @@ mod tests {
         assert_eq!(offset_of!(CornerSample, corner), 90);
         assert_eq!(offset_of!(CornerSample, flags), 92);
 
-        assert_eq!(size_of::<RoadEstimate>(), 96);
+        assert_eq!(size_of::<RoadEstimate>(), 104);
         assert_eq!(align_of::<RoadEstimate>(), 8);
         assert_eq!(offset_of!(RoadEstimate, t_s), 24);
         assert_eq!(offset_of!(RoadEstimate, m_s_kg), 48);
@@ -1420,8 +1459,9 @@ mod tests {
         assert_eq!(offset_of!(RoadEstimate, adaptation_resets), 84);
         assert_eq!(offset_of!(RoadEstimate, wheel_refits), 88);
         assert_eq!(offset_of!(RoadEstimate, wheel_refit_resets), 92);
+        assert_eq!(offset_of!(RoadEstimate, moving_stops), 96);
 
-        assert_eq!(size_of::<RoadState>(), 168);
+        assert_eq!(size_of::<RoadState>(), 176);
         assert_eq!(align_of::<RoadState>(), 8);
         assert_eq!(offset_of!(RoadState, gd_n0_m3), 80);
         assert_eq!(offset_of!(RoadState, waviness), 88);
@@ -1437,6 +1477,7 @@ mod tests {
         assert_eq!(offset_of!(RoadState, adaptation_resets), 156);
         assert_eq!(offset_of!(RoadState, wheel_refits), 160);
         assert_eq!(offset_of!(RoadState, wheel_refit_resets), 164);
+        assert_eq!(offset_of!(RoadState, moving_stops), 168);
 
         assert_eq!(size_of::<RearPreview>(), 800);
         assert_eq!(align_of::<RearPreview>(), 8);
@@ -1483,8 +1524,8 @@ mod tests {
             names,
             [
                 "roadprof.CornerSample.v1",
-                "roadprof.RoadEstimate.v5",
-                "roadprof.RoadState.v5",
+                "roadprof.RoadEstimate.v6",
+                "roadprof.RoadState.v6",
                 "roadprof.Heartbeat.v1",
                 "roadprof.SettingsRequest.v2",
                 "roadprof.SettingsResponse.v2",

@@ -14,6 +14,9 @@ use roadprof_estimator::pipeline::{Estimate, ObserverHealth};
 use roadprof_estimator::vehicle::VehicleConfig;
 use serde::Serialize;
 
+/// What a count of [`ObserverHealth::moving_stops`] is called in the command's reports.
+pub const MOVING_STOPS: &str = "stops left out of the body accelerometer's bias because the car moved there (a speed channel reading zero while driving?)";
+
 use crate::csv_io::ReadStats;
 
 /// One method run over one drive.
@@ -40,7 +43,7 @@ pub struct Run {
     pub wheel: Option<((f64, f64), (f64, f64))>,
     /// The body accelerometer's bias the observer read off the stops and took off the channel,
     /// m/s² (`None` for an observer that does not estimate it).
-    pub body_accelerometer_bias_mps2: Option<f64>,
+    pub body_accel_bias_mps2: Option<f64>,
 }
 
 /// Runs `observer`/`classifier` over `drive` and scores it against the drive's truth.
@@ -94,7 +97,7 @@ pub fn run(
             let q = &vehicle.quarter_car;
             (w, (q.m_us_kg, q.k_t_n_per_m))
         }),
-        body_accelerometer_bias_mps2: pipeline.observer().body_accelerometer_bias_mps2(),
+        body_accel_bias_mps2: pipeline.observer().body_accel_bias_mps2(),
         estimates,
     })
 }
@@ -126,18 +129,14 @@ impl Run {
                 self.health.wheel_refit_resets,
             );
         }
-        if let Some(b) = self.body_accelerometer_bias_mps2.filter(|b| *b != 0.0) {
+        if let Some(b) = self.body_accel_bias_mps2.filter(|b| *b != 0.0) {
             let _ = writeln!(
                 s,
                 "body accelerometer bias read off the stops and taken off: {b:+.4} m/s²"
             );
         }
         if self.health.moving_stops > 0 {
-            let _ = writeln!(
-                s,
-                "stops left out of that bias because the body moved there (a speed channel reading zero while driving?): {}",
-                self.health.moving_stops
-            );
+            let _ = writeln!(s, "{MOVING_STOPS}: {}", self.health.moving_stops);
         }
         s.push_str(&metrics::format_table(&self.evaluation));
         s
@@ -154,7 +153,7 @@ impl Run {
             "look_ahead_s": self.lag_s,
             "samples_per_s": self.samples_per_s,
             "observer_resets": self.health.resets,
-            "body_accelerometer_bias_mps2": self.body_accelerometer_bias_mps2,
+            "body_accel_bias_mps2": self.body_accel_bias_mps2,
             "moving_stops": self.health.moving_stops,
             "wheel": self.wheel.map(|((m_us, k_t), (m_cal, k_cal))| serde_json::json!({
                 "m_us_kg": m_us,

@@ -1056,15 +1056,16 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
         .finish()
         .map(|r| r.stats())
         .ok_or_else(|| anyhow!("{}: the reading thread failed", a.drive.display()))?;
-    let (mut missing, mut resets, mut lag) = (0, 0, 0);
+    let (mut missing, mut resets, mut lag, mut moving_stops) = (0, 0, 0, 0);
     let mut biases = Vec::new();
     for (corner, c) in Corner::ALL.into_iter().zip(&corners) {
         let Some(c) = c else { continue };
         let health = c.pipeline.observer().health();
         missing += health.missing_samples;
         resets += health.resets;
+        moving_stops += health.moving_stops;
         lag = c.pipeline.lag_samples();
-        if let Some(b) = c.pipeline.observer().body_accelerometer_bias_mps2()
+        if let Some(b) = c.pipeline.observer().body_accel_bias_mps2()
             && b != 0.0
         {
             biases.push(if multi {
@@ -1086,6 +1087,9 @@ fn cmd_replay(a: &ReplayArgs) -> Result<()> {
             "body accelerometer bias read off the stops and taken off, m/s²: {}",
             biases.join(", ")
         );
+    }
+    if moving_stops > 0 {
+        eprintln!("{}: {moving_stops}", evaluate::MOVING_STOPS);
     }
     if multi {
         report_corners(&corners, vehicle.sample_rate_hz);

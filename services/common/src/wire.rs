@@ -181,6 +181,7 @@ pub fn road_estimate(corner: Corner, a: &AlignedRoad, source_t_ns: u64) -> RoadE
         adaptation_resets: a.adaptation_resets,
         wheel_refits: a.wheel_refits,
         wheel_refit_resets: a.wheel_refit_resets,
+        moving_stops: a.moving_stops,
         corner: corner as u8,
         flags,
         ..RoadEstimate::default()
@@ -213,6 +214,7 @@ pub fn aligned_road(e: &RoadEstimate) -> AlignedRoad {
         adaptation_resets: e.adaptation_resets,
         wheel_refits: e.wheel_refits,
         wheel_refit_resets: e.wheel_refit_resets,
+        moving_stops: e.moving_stops,
     }
 }
 
@@ -282,6 +284,7 @@ pub fn road_state(corner: Corner, e: &Estimate, distance_m: f64, source_t_ns: u6
         adaptation_resets: e.adaptation_resets,
         wheel_refits: e.wheel_refits,
         wheel_refit_resets: e.wheel_refit_resets,
+        moving_stops: e.moving_stops,
         corner: corner as u8,
         class: class_to_wire(r.class.map(wire_class)),
         flags,
@@ -313,6 +316,7 @@ pub fn estimate(s: &RoadState) -> Estimate {
         adaptation_resets: s.adaptation_resets,
         wheel_refits: s.wheel_refits,
         wheel_refit_resets: s.wheel_refit_resets,
+        moving_stops: s.moving_stops,
     }
 }
 
@@ -502,6 +506,7 @@ mod tests {
             adaptation_resets: 3,
             wheel_refits: 5,
             wheel_refit_resets: 1,
+            moving_stops: 2,
         };
         let w = road_estimate(Corner::FR, &a, 42);
         assert_eq!(aligned_road(&w), a);
@@ -534,6 +539,7 @@ mod tests {
             adaptation_resets: a.adaptation_resets,
             wheel_refits: a.wheel_refits,
             wheel_refit_resets: a.wheel_refit_resets,
+            moving_stops: a.moving_stops,
         };
         let s = road_state(Corner::RR, &e, 12.5, 7);
         assert_eq!(estimate(&s), e);

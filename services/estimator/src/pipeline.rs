@@ -39,7 +39,7 @@ pub struct ObserverHealth {
     /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
     pub wheel_refit_resets: u64,
     /// Stops left out of the body accelerometer's bias because the body moved there: the speed
-    /// read standing while the car drove (see [`RoadObserver::body_accelerometer_bias_mps2`]).
+    /// read standing while the car drove (see [`RoadObserver::body_accel_bias_mps2`]).
     pub moving_stops: u64,
 }
 
@@ -73,7 +73,7 @@ pub trait RoadObserver: Send {
     }
     /// The body accelerometer's bias the observer takes off the channel, m/s² (read off the
     /// stops; 0 until one is clear); `None` for an observer that does not estimate it.
-    fn body_accelerometer_bias_mps2(&self) -> Option<f64> {
+    fn body_accel_bias_mps2(&self) -> Option<f64> {
         None
     }
 }
@@ -190,7 +190,7 @@ pub struct Estimate {
     /// Tyre stiffness of the observer's model then, N/m; 0 when the observer has none.
     pub k_t_n_per_m: f64,
     /// The body accelerometer's bias the observer took off the channel then, m/s²; 0 while
-    /// none is (see [`RoadObserver::body_accelerometer_bias_mps2`]).
+    /// none is (see [`RoadObserver::body_accel_bias_mps2`]).
     pub body_accel_bias_mps2: f64,
     /// The observer's adaptation resets so far, saturated (see [`AlignedRoad`]).
     pub adaptation_resets: u32,
@@ -198,6 +198,8 @@ pub struct Estimate {
     pub wheel_refits: u32,
     /// The observer's restores of the calibrated wheel after a reset so far, saturated.
     pub wheel_refit_resets: u32,
+    /// The stops the observer left out of the body accelerometer's bias so far, saturated.
+    pub moving_stops: u32,
 }
 
 /// A road output paired with the time and speed of the sample it belongs to: what the observer
@@ -221,7 +223,7 @@ pub struct AlignedRoad {
     pub k_t_n_per_m: f64,
     /// The body accelerometer's bias the observer took off the channel when the estimate came
     /// out, m/s²; 0 while none is, or when the observer does not estimate it (see
-    /// [`RoadObserver::body_accelerometer_bias_mps2`]).
+    /// [`RoadObserver::body_accel_bias_mps2`]).
     pub body_accel_bias_mps2: f64,
     /// The observer's adaptation resets so far ([`ObserverHealth::adaptation_resets`],
     /// saturated), so that it reaches the services downstream.
@@ -232,6 +234,9 @@ pub struct AlignedRoad {
     /// The observer's restores of the calibrated wheel after a reset so far
     /// ([`ObserverHealth::wheel_refit_resets`], saturated).
     pub wheel_refit_resets: u32,
+    /// The stops the observer left out of the body accelerometer's bias so far
+    /// ([`ObserverHealth::moving_stops`], saturated).
+    pub moving_stops: u32,
 }
 
 impl AlignedRoad {
@@ -249,6 +254,7 @@ impl AlignedRoad {
             adaptation_resets: self.adaptation_resets,
             wheel_refits: self.wheel_refits,
             wheel_refit_resets: self.wheel_refit_resets,
+            moving_stops: self.moving_stops,
         }
     }
 }
@@ -269,12 +275,13 @@ fn aligned(observer: &dyn RoadObserver, t_s: f64, v_mps: f64, road: RoadOutput) 
         m_us_kg,
         k_t_n_per_m,
         body_accel_bias_mps2: observer
-            .body_accelerometer_bias_mps2()
+            .body_accel_bias_mps2()
             .filter(|b| b.is_finite())
             .unwrap_or(0.0),
         adaptation_resets: saturated(health.adaptation_resets),
         wheel_refits: saturated(health.wheel_refits),
         wheel_refit_resets: saturated(health.wheel_refit_resets),
+        moving_stops: saturated(health.moving_stops),
     }
 }
 

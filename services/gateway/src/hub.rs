@@ -523,6 +523,7 @@ mod tests {
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,
+            moving_stops: 0,
         }
     }
 

@@ -117,6 +117,7 @@ pub fn corner_state(rs: &RoadState, standing_mps: f64) -> Option<CornerState> {
         adaptation_resets: rs.adaptation_resets,
         wheel_refits: rs.wheel_refits,
         wheel_refit_resets: rs.wheel_refit_resets,
+        moving_stops: rs.moving_stops,
     })
 }
 

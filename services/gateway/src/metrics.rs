@@ -64,6 +64,8 @@ pub struct Metrics {
     last_wheel_refits: [AtomicU64; 4],
     wheel_refit_resets: Family<CornerLabel, Counter>,
     last_wheel_refit_resets: [AtomicU64; 4],
+    moving_stops: Family<CornerLabel, Counter>,
+    last_moving_stops: [AtomicU64; 4],
     latency: Histogram,
     vehicle_class: Gauge,
     vehicle_gd: FGauge,
@@ -108,6 +110,8 @@ impl Metrics {
             last_wheel_refits: Default::default(),
             wheel_refit_resets: Family::default(),
             last_wheel_refit_resets: Default::default(),
+            moving_stops: Family::default(),
+            last_moving_stops: Default::default(),
             latency: Histogram::new(latency_buckets()),
             vehicle_class: Gauge::default(),
             vehicle_gd: FGauge::default(),
@@ -202,6 +206,11 @@ impl Metrics {
             "Times a refit wheel was followed by an observer reset and the calibrated wheel restored, per corner",
             m.wheel_refit_resets.clone(),
         );
+        registry.register(
+            "moving_stops",
+            "Stops left out of the body accelerometer's bias because the car moved there (the speed read standing while the wheel saw a road: look at the speed sensor), per corner",
+            m.moving_stops.clone(),
+        );
         registry.register_with_unit(
             "end_to_end_latency",
             "Time from acquisition publishing a sample to the gateway receiving its road state",
@@ -290,6 +299,11 @@ impl Metrics {
                 &self.last_wheel_refit_resets[corner],
                 &self.wheel_refit_resets,
             ),
+            (
+                s.moving_stops,
+                &self.last_moving_stops[corner],
+                &self.moving_stops,
+            ),
         ] {
             let now = u64::from(now);
             let before = last.swap(now, Ordering::Relaxed);
@@ -360,6 +374,7 @@ impl Metrics {
             let _ = self.adaptation_resets.get_or_create(&label);
             let _ = self.wheel_refits.get_or_create(&label);
             let _ = self.wheel_refit_resets.get_or_create(&label);
+            let _ = self.moving_stops.get_or_create(&label);
         }
         for kind in ["state", "road"] {
             let _ = self.publications.get_or_create(&KindLabel { kind });
@@ -412,6 +427,7 @@ mod tests {
             adaptation_resets: 0,
             wheel_refits: 0,
             wheel_refit_resets: 0,
+            moving_stops: 0,
         }
     }
 
@@ -475,6 +491,7 @@ mod tests {
             adaptation_resets: n,
             wheel_refits: 2 * n,
             wheel_refit_resets: n,
+            moving_stops: n,
             m_s_kg: f64::NAN,
             m_us_kg: f64::NAN,
             k_t_n_per_m: f64::NAN,
@@ -525,6 +542,8 @@ mod tests {
             (r#"roadprof_wheel_refits_total{corner="FR"}"#, 8.0),
             (r#"roadprof_wheel_refit_resets_total{corner="FR"}"#, 4.0),
             (r#"roadprof_wheel_refits_total{corner="RL"}"#, 0.0),
+            (r#"roadprof_moving_stops_total{corner="FR"}"#, 4.0),
+            (r#"roadprof_moving_stops_total{corner="RL"}"#, 0.0),
         ] {
             assert_eq!(value(&t, series), want, "{series}");
         }

@@ -79,6 +79,9 @@ pub struct CornerState {
     /// Times a refit wheel was followed by an observer reset and the calibrated one restored
     /// (cumulative since the observer started).
     pub wheel_refit_resets: u32,
+    /// Stops left out of the body accelerometer's bias because the car moved there (cumulative
+    /// since the observer started).
+    pub moving_stops: u32,
 }
 
 /// One road-height estimate of one corner (what the observer publishes per sample).

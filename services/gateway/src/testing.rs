@@ -77,6 +77,7 @@ pub fn state(corner: Corner, seq: u64, class: Option<IsoClass>) -> CornerState {
         adaptation_resets: 0,
         wheel_refits: 0,
         wheel_refit_resets: 0,
+        moving_stops: 0,
     }
 }
 

@@ -773,7 +773,7 @@ fn evaluate_reports_the_body_accelerometer_bias_read_off_a_stop() {
     let bias_of = |drive: &Path| {
         let r = ok(&["evaluate", s(drive), "--vehicle", "sedan", "--json"]);
         let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
-        v["body_accelerometer_bias_mps2"].as_f64().unwrap()
+        v["body_accel_bias_mps2"].as_f64().unwrap()
     };
     assert_eq!(bias_of(&clean), 0.0, "nothing taken off a clean sensor");
     let found = bias_of(&biased);
@@ -783,5 +783,32 @@ fn evaluate_reports_the_body_accelerometer_bias_read_off_a_stop() {
     assert!(
         text.contains("body accelerometer bias read off the stops and taken off: +0.09"),
         "{text}"
+    );
+    // A speed channel reading 0 over 8 s of driving at 8.6–10.4 m/s: no stop for the bias,
+    // and replay says so.
+    let frozen = dir.join("frozen.csv");
+    rewrite_column(&biased, &frozen, "v_mps", |v| {
+        for x in &mut v[6_500..8_100] {
+            *x = "0".into();
+        }
+    });
+    let r = ok(&[
+        "replay",
+        s(&frozen),
+        "--vehicle",
+        "sedan",
+        "--out",
+        s(&dir.join("e.csv")),
+    ]);
+    let log = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        log.contains(
+            "because the car moved there (a speed channel reading zero while driving?): 1"
+        ),
+        "{log}"
+    );
+    assert!(
+        log.contains("body accelerometer bias read off the stops and taken off, m/s²: +0.09"),
+        "{log}"
     );
 }

@@ -417,3 +417,44 @@ fn live_pipeline_prometheus_chromium_and_settings() {
     let left = leftovers(&prefix(&id));
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }
+
+/// The value of `series` (name and labels, exactly as exported) in an OpenMetrics text.
+fn metric(text: &str, series: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' '))
+        .and_then(|v| v.trim().parse().ok())
+}
+
+#[test]
+fn a_stop_the_car_drove_through_reaches_the_metrics() {
+    // Needs no external program: the gateway's own HTTP endpoint, read with a plain client.
+    let id = unique("gwstop");
+    let dir = scratch(&id);
+    let full = simulate(&dir, "full", "urban", 3);
+    let drive = dir.join("drive.csv");
+    // The speed channel reads 0 for 8 s while the car drives at 8.6–10.4 m/s (rows 6 500–8 100
+    // of the urban drive at seed 3): a stop for the speed, none for the accelerometers.
+    edit_csv(&full, &drive, 16_000, &|i, col| {
+        (col == "v_mps" && (6_500..8_100).contains(&i)).then(|| "0".to_string())
+    });
+    let port = free_port();
+    let config = write_config(&dir, &id, 1, port, "listen = []");
+    let source = format!("csv:{}", drive.display());
+    // 1000 samples/s: the stop is over 8 s before the drive ends and the gateway with it.
+    let mut pipeline = up(&config, &["--source", &source, "--rate", "1000", "--quiet"]);
+    pipeline.wait_line("roadprof up: live page", SHORT);
+    let series = r#"roadprof_moving_stops_total{corner="FL"}"#;
+    let first = eventually("the moving-stops series", SHORT, || {
+        let (s, body) = http(port, "GET", "/metrics", &[], "");
+        (s == 200).then(|| metric(&body, series)).flatten()
+    });
+    assert_eq!(first, 0.0, "a stop counted before the drive reached it");
+    let counted = eventually("the moving stop counted", SHORT, || {
+        let (_, body) = http(port, "GET", "/metrics", &[], "");
+        metric(&body, series).filter(|v| *v > 0.0)
+    });
+    assert_eq!(counted, 1.0, "one stop the car drove through");
+    assert_eq!(pipeline.wait_exit(LONG), Some(0), "{}", pipeline.text());
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}

@@ -318,9 +318,9 @@ impl RoadObserver for AlignedObserver {
         self.inner.sprung_mass_kg()
     }
 
-    fn body_accelerometer_bias_mps2(&self) -> Option<f64> {
+    fn body_accel_bias_mps2(&self) -> Option<f64> {
         // That of the channel as corrected (its sign applied).
-        self.inner.body_accelerometer_bias_mps2()
+        self.inner.body_accel_bias_mps2()
     }
 
     fn wheel(&self) -> Option<(f64, f64)> {

@@ -2029,7 +2029,7 @@ impl RoadObserver for KalmanObserver {
     }
 
     /// Read off the stops so far (see [`SensorOffsetModel::standstill_below_mps`]).
-    fn body_accelerometer_bias_mps2(&self) -> Option<f64> {
+    fn body_accel_bias_mps2(&self) -> Option<f64> {
         Some(self.standstill.bias)
     }
 
@@ -2730,7 +2730,7 @@ mod tests {
                 road.extend(obs.step(&s.m).map(|o| o.z_r_hat_m));
             }
             obs.finish(&mut |o| road.push(o.z_r_hat_m));
-            (obs.body_accelerometer_bias_mps2().unwrap(), road)
+            (obs.body_accel_bias_mps2().unwrap(), road)
         };
         let level_error = |road: &[f64], after_s: f64| {
             let e: Vec<f64> = clean
@@ -2794,7 +2794,7 @@ mod tests {
         let mut taken = 0.0f64;
         for s in &drive[..from + 1600] {
             obs.step(&s.m);
-            taken = taken.max(obs.body_accelerometer_bias_mps2().unwrap().abs());
+            taken = taken.max(obs.body_accel_bias_mps2().unwrap().abs());
         }
         assert_eq!(taken, 0.0, "{taken} m/s² taken off a sensor without a bias");
         // The real stop after it still reads a real bias.
@@ -2809,7 +2809,7 @@ mod tests {
         for s in &biased {
             obs.step(&s.m);
         }
-        let found = obs.body_accelerometer_bias_mps2().unwrap();
+        let found = obs.body_accel_bias_mps2().unwrap();
         assert!((found - 0.1).abs() < 0.005, "0.1 m/s² read as {found}");
         assert_eq!(
             obs.health().moving_stops,

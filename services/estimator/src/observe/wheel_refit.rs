@@ -558,8 +558,8 @@ impl RoadObserver for WheelRefitObserver {
         self.inner.sprung_mass_kg()
     }
 
-    fn body_accelerometer_bias_mps2(&self) -> Option<f64> {
-        self.inner.body_accelerometer_bias_mps2()
+    fn body_accel_bias_mps2(&self) -> Option<f64> {
+        self.inner.body_accel_bias_mps2()
     }
 
     fn wheel(&self) -> Option<(f64, f64)> {
