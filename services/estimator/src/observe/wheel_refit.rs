@@ -39,8 +39,10 @@
 //! allocates (the design replaced is handed to the worker to free).
 //!
 //! Measured (`docs/results.md`, "Online wheel refit"): on 900 s drives with the tyre ±15 % off
-//! its calibration the median Gd(n0) error falls from 0.12–0.13 to 0.09 class; on 300 s drives,
-//! which hold one or two blocks, it changes the accuracy by ±0.2 points at most.
+//! its calibration the median Gd(n0) error falls from 0.12–0.13 to 0.09 class (120 s blocks). With
+//! 60 s blocks a 300 s drive holds four: the calibration's own error of 5–12 % in m_us and k_t
+//! is corrected within the drive, which is worth +0.5–0.7 points on the suite's urban and
+//! in-class drives.
 //!
 //! # Safeguards
 //! A reset of the observer (divergence) within `divergence_window_s` after a refit took over
@@ -65,9 +67,13 @@ use crate::pipeline::{ObserverHealth, RoadObserver, RoadOutput};
 pub struct WheelRefitSettings {
     /// Re-identify the wheel online (default true). False keeps the calibrated m_us and k_t.
     pub enabled: bool,
-    /// Length of each block identified, s of samples (default 120: the self-calibration
-    /// needs 60 s of driving above walking pace, and its standard errors fall as
-    /// 1/√duration).
+    /// Length of each block identified, s of samples (default 60, the shortest the
+    /// self-calibration takes). Its standard errors fall as 1/√duration, but the filter pools
+    /// the blocks, so shorter blocks lose nothing in the end and correct the calibration's
+    /// error sooner: with 60 s against 120 s (and `max_block_rel_std_err` 0.12 against 0.08)
+    /// the realworld_suite example (docs/results.md) read urban +0.66, in-class +0.45, sensor
+    /// offsets +0.67 points and the tyre ±15 % conditions' median Gd(n0) error 0.094–0.098 →
+    /// 0.087; highway −0.24, towards what the true wheel gives there.
     pub window_s: f64,
     /// A block's refit takes over this long after the block ends, s of samples (default 2: the
     /// worker needs tens of milliseconds; the observer waits for it if it is not done by then).
@@ -84,8 +90,10 @@ pub struct WheelRefitSettings {
     /// road's waviness (the self-calibration's known bias), added in quadrature (default 0.08).
     pub block_bias: f64,
     /// Largest relative standard error of a block's m_us and k_t for it to count (default
-    /// 0.08; the self-calibration's own limit, 0.15, is for whole calibration drives: blocks
-    /// of stop-and-go driving accepted at 12–15 % read k_t 20–34 % low where it was 15 % high).
+    /// 0.12: the bar of 0.08 set for 120 s blocks, × √2 for blocks half as long, so that the
+    /// same quality of driving passes; the self-calibration's own limit, 0.15, is for whole
+    /// calibration drives: 120 s blocks of stop-and-go driving accepted at 12–15 % read k_t
+    /// 20–34 % low where it was 15 % high).
     pub max_block_rel_std_err: f64,
     /// Largest move of m_us and of k_t per refit, relative to the value in use (default 0.1).
     pub max_step: f64,
@@ -106,13 +114,13 @@ impl Default for WheelRefitSettings {
     fn default() -> Self {
         WheelRefitSettings {
             enabled: true,
-            window_s: 120.0,
+            window_s: 60.0,
             apply_after_s: 2.0,
             calibration_rel_std_err: 0.08,
             k_t_change: 0.1,
             k_t_drift_per_hour: 0.1,
             block_bias: 0.08,
-            max_block_rel_std_err: 0.08,
+            max_block_rel_std_err: 0.12,
             max_step: 0.1,
             min_change: 0.03,
             min_ratio: 0.7,
