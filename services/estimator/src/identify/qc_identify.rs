@@ -107,6 +107,10 @@ pub(crate) fn cascade(sections: &[Biquad], x: &[f64]) -> Vec<f64> {
 }
 
 /// Least squares y ≈ X θ on rows from `skip` on; returns θ and the fit.
+///
+/// The normal equations are summed straight from the columns: the self-calibration's lag
+/// search runs this on every pair of lags of every refit block, and building X (and Xᵀ) as
+/// matrices cost more than the fit.
 pub(crate) fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f64>, EquationFit)> {
     let n = y.len().saturating_sub(skip);
     let p = cols.len();
@@ -115,18 +119,31 @@ pub(crate) fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f6
             "{n} samples for a {p}-parameter regression"
         )));
     }
-    let x = DMatrix::from_fn(n, p, |i, j| cols[j][i + skip]);
-    let yv = DVector::from_fn(n, |i, _| y[i + skip]);
-    let xtx = x.transpose() * &x;
-    let xty = x.transpose() * &yv;
+    let y = &y[skip..];
+    let x: Vec<&[f64]> = cols.iter().map(|c| &c[skip..skip + n]).collect();
+    let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(u, v)| u * v).sum() };
+    let mut xtx = DMatrix::zeros(p, p);
+    let mut xty = DVector::zeros(p);
+    for a in 0..p {
+        xty[a] = dot(x[a], y);
+        for b in a..p {
+            let s = dot(x[a], x[b]);
+            xtx[(a, b)] = s;
+            xtx[(b, a)] = s;
+        }
+    }
     let theta = xtx
         .lu()
         .solve(&xty)
         .ok_or_else(|| EstimatorError::Numerical("singular regression (no excitation?)".into()))?;
-    let res = &yv - &x * &theta;
-    let ss_res = res.norm_squared();
-    let mean = yv.mean();
-    let ss_tot: f64 = yv.iter().map(|v| (v - mean).powi(2)).sum();
+    let ss_res: f64 = (0..n)
+        .map(|i| {
+            let fitted: f64 = x.iter().zip(theta.iter()).map(|(c, t)| c[i] * t).sum();
+            (y[i] - fitted).powi(2)
+        })
+        .sum();
+    let mean = y.iter().sum::<f64>() / n as f64;
+    let ss_tot: f64 = y.iter().map(|v| (v - mean).powi(2)).sum();
     let fit = EquationFit {
         r_squared: if ss_tot > 0.0 {
             1.0 - ss_res / ss_tot

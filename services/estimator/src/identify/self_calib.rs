@@ -362,35 +362,37 @@ impl IvMoments {
         rows: &[usize],
     ) -> IvMoments {
         let (p, q) = (x.len(), z.len());
-        let mut m = IvMoments {
-            zz: DMatrix::zeros(q, q),
-            zx: DMatrix::zeros(q, p),
-            zy: DVector::zeros(q),
-            rows: rows.len(),
-        };
+        // Summed in flat row-major arrays (the same products in the same order as into the
+        // matrices, so the same bits): a matrix's index checks cost more than its products.
+        let (mut zz, mut zx, mut zy) = (vec![0.0; q * q], vec![0.0; q * p], vec![0.0; q]);
         let mut zr = vec![0.0; q];
+        let mut xr = vec![0.0; p];
         for &r in rows {
             let wr = weight.map_or(1.0, |w| w[r]);
-            for (j, zj) in z.iter().enumerate() {
-                zr[j] = zj[r];
+            for (v, zj) in zr.iter_mut().zip(z) {
+                *v = zj[r];
             }
+            for (v, xc) in xr.iter_mut().zip(x) {
+                *v = xc[r];
+            }
+            let yr = y[r];
             for a in 0..q {
                 let wz = wr * zr[a];
-                for (b, zb) in zr.iter().enumerate().skip(a) {
-                    m.zz[(a, b)] += wz * zb;
+                for (acc, zb) in zz[a * q + a..(a + 1) * q].iter_mut().zip(&zr[a..]) {
+                    *acc += wz * zb;
                 }
-                for (c, xc) in x.iter().enumerate() {
-                    m.zx[(a, c)] += wz * xc[r];
+                for (acc, xc) in zx[a * p..(a + 1) * p].iter_mut().zip(&xr) {
+                    *acc += wz * xc;
                 }
-                m.zy[a] += wz * y[r];
+                zy[a] += wz * yr;
             }
         }
-        for a in 0..q {
-            for b in 0..a {
-                m.zz[(a, b)] = m.zz[(b, a)];
-            }
+        IvMoments {
+            zz: DMatrix::from_fn(q, q, |a, b| zz[a.min(b) * q + a.max(b)]),
+            zx: DMatrix::from_row_slice(q, p, &zx),
+            zy: DVector::from_vec(zy),
+            rows: rows.len(),
         }
-        m
     }
 
     /// `self` without the rows of `part` (a subset of them).
@@ -1338,6 +1340,51 @@ fn check_scale(a: &ChannelAgreement) -> Result<(), SelfCalibError> {
     )
 }
 
+/// The sums of a regression's left-hand side that its fit quality needs.
+#[derive(Debug, Clone, Copy)]
+struct Moments {
+    rows: usize,
+    sum: f64,
+    sum_of_squares: f64,
+}
+
+impl Moments {
+    fn of(y: &[f64], dot: impl Fn(&[f64], &[f64]) -> f64) -> Moments {
+        Moments {
+            rows: y.len(),
+            sum: y.iter().sum(),
+            sum_of_squares: dot(y, y),
+        }
+    }
+}
+
+/// Least squares y ≈ θ1 a + θ2 b from the sums of products (`gram` = [[a·a, a·b], [·, b·b]],
+/// `xty` = [a·y, b·y]): θ and 1 − R² as [`regress`] gives them for two columns. The residual
+/// is y·y − θ·xty: a fit that leaves a share s of y·y unexplained loses log10(1/s) of its
+/// sixteen digits to that difference (3 at the 0.1–1 % of noisy drives), far from what the
+/// lag and scale tests, at shares of 3–10 %, could feel.
+fn fit_two(
+    gram: [[f64; 2]; 2],
+    xty: [f64; 2],
+    y: Moments,
+) -> Result<([f64; 2], f64), EstimatorError> {
+    let ([aa, ab], bb) = (gram[0], gram[1][1]);
+    let det = aa * bb - ab * ab;
+    if !(det > 1e-12 * aa * bb && det.is_finite()) {
+        return Err(EstimatorError::Numerical(
+            "singular regression (no excitation?)".into(),
+        ));
+    }
+    let theta = [
+        (bb * xty[0] - ab * xty[1]) / det,
+        (aa * xty[1] - ab * xty[0]) / det,
+    ];
+    let residual = (y.sum_of_squares - theta[0] * xty[0] - theta[1] * xty[1]).max(0.0);
+    let total = y.sum_of_squares - y.sum * y.sum / y.rows as f64;
+    let unexplained = if total > 0.0 { residual / total } else { 1.0 };
+    Ok((theta, unexplained))
+}
+
 /// Measures [`ChannelAgreement`] from the band-passed columns sampled at `fs`, from row
 /// `skip` on. The deflection's second difference is set against Numerov's weighting of the
 /// accelerations, (a[k−1] + 10 a[k] + a[k+1]) / 12, which reads a sine as the second
@@ -1373,35 +1420,69 @@ fn channel_agreement(
             (end - start).max(0)
         )));
     }
-    let rows = |x: &[f64], lag: isize| -> Vec<f64> {
-        ((start + lag) as usize..(end + lag) as usize)
-            .map(|k| x[k])
-            .collect()
-    };
     let curvature: Vec<f64> = (start as usize..end as usize)
         .map(|k| (zdef[k + 1] - 2.0 * zdef[k] + zdef[k - 1]) * fs * fs)
         .collect();
-    let wheels: Vec<Vec<f64>> = (-m..=m).map(|lu| rows(&wheel_n, lu)).collect();
     // The kinematics over the body's and the wheel's lags, and the sprung equation
     // m_s z̈_s + k_s z_def + F = 0 over the body's and the force's: each fit's residual
-    // variance and coefficients.
+    // variance and coefficients, from the sums of products of the lagged columns (each taken
+    // once; a regression per pair of lags read every row eight times).
+    fn lagged(x: &[f64], (start, end): (isize, isize), lag: isize) -> &[f64] {
+        &x[(start + lag) as usize..(end + lag) as usize]
+    }
+    let span = (start, end);
+    let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(u, v)| u * v).sum() };
+    let lags: Vec<isize> = (-m..=m).collect();
     let (mut kin, mut kin_theta) = (Vec::new(), Vec::new());
-    for ls in -m..=m {
-        let body = rows(&body_n, ls);
-        for wheel in &wheels {
-            let (theta, fit) = regress(&[&body, wheel], &curvature, 0)?;
-            kin.push(1.0 - fit.r_squared);
+    let curvature_moments = Moments::of(&curvature, dot);
+    let wheel_wheel: Vec<f64> = lags
+        .iter()
+        .map(|&l| dot(lagged(&wheel_n, span, l), lagged(&wheel_n, span, l)))
+        .collect();
+    let wheel_curvature: Vec<f64> = lags
+        .iter()
+        .map(|&l| dot(lagged(&wheel_n, span, l), &curvature))
+        .collect();
+    for &ls in &lags {
+        let body = lagged(&body_n, span, ls);
+        let (body_body, body_curvature) = (dot(body, body), dot(body, &curvature));
+        for (j, &lu) in lags.iter().enumerate() {
+            let (theta, unexplained) = fit_two(
+                [
+                    [body_body, dot(body, lagged(&wheel_n, span, lu))],
+                    [0.0, wheel_wheel[j]],
+                ],
+                [body_curvature, wheel_curvature[j]],
+                curvature_moments,
+            )?;
+            kin.push(unexplained);
             kin_theta.push(theta);
         }
     }
-    let deflection = rows(zdef, 0);
-    let forces: Vec<Vec<f64>> = (-m..=m).map(|lf| rows(force, lf)).collect();
+    let deflection = lagged(zdef, span, 0);
+    let deflection_deflection = dot(deflection, deflection);
+    let force_force: Vec<f64> = lags
+        .iter()
+        .map(|&l| dot(lagged(force, span, l), lagged(force, span, l)))
+        .collect();
+    let deflection_force: Vec<f64> = lags
+        .iter()
+        .map(|&l| dot(deflection, lagged(force, span, l)))
+        .collect();
     let (mut sprung, mut sprung_theta) = (Vec::new(), Vec::new());
-    for ls in -m..=m {
-        let body = rows(azs, ls);
-        for f in &forces {
-            let (theta, fit) = regress(&[&deflection, f], &body, 0)?;
-            sprung.push(1.0 - fit.r_squared);
+    for &ls in &lags {
+        let body = lagged(azs, span, ls);
+        let (body_moments, body_deflection) = (Moments::of(body, dot), dot(body, deflection));
+        for (j, &lf) in lags.iter().enumerate() {
+            let (theta, unexplained) = fit_two(
+                [
+                    [deflection_deflection, deflection_force[j]],
+                    [0.0, force_force[j]],
+                ],
+                [body_deflection, dot(body, lagged(force, span, lf))],
+                body_moments,
+            )?;
+            sprung.push(unexplained);
             sprung_theta.push(theta);
         }
     }
@@ -1503,9 +1584,9 @@ fn channel_agreement(
     } else {
         body_sign
     };
-    let relative: Vec<f64> = rows(&body_n, body_lag)
+    let relative: Vec<f64> = lagged(&body_n, span, body_lag)
         .iter()
-        .zip(&wheels[(wheel_sure + m) as usize])
+        .zip(lagged(&wheel_n, span, wheel_sure))
         .map(|(b, w)| body_sign * b - wheel_sign * w)
         .collect();
     // The accelerations on the curvature, not the other way: there the accelerometers' noise
