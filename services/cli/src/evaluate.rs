@@ -14,10 +14,10 @@ use roadprof_estimator::pipeline::{Estimate, ObserverHealth};
 use roadprof_estimator::vehicle::VehicleConfig;
 use serde::Serialize;
 
+use crate::csv_io::ReadStats;
+
 /// What a count of [`ObserverHealth::moving_stops`] is called in the command's reports.
 pub const MOVING_STOPS: &str = "stops left out of the body accelerometer's bias because the car moved there (a speed channel reading zero while driving?)";
-
-use crate::csv_io::ReadStats;
 
 /// One method run over one drive.
 pub struct Run {

@@ -39,7 +39,8 @@ pub struct ObserverHealth {
     /// Times a refit wheel was followed by an observer reset and the calibrated one restored.
     pub wheel_refit_resets: u64,
     /// Stops left out of the body accelerometer's bias because the body moved there: the speed
-    /// read standing while the car drove (see [`RoadObserver::body_accel_bias_mps2`]).
+    /// read standing while the car drove, long enough to tell (see
+    /// [`RoadObserver::body_accel_bias_mps2`]).
     pub moving_stops: u64,
 }
 

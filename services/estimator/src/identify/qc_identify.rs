@@ -121,7 +121,6 @@ pub(crate) fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f6
     }
     let y = &y[skip..];
     let x: Vec<&[f64]> = cols.iter().map(|c| &c[skip..skip + n]).collect();
-    let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(u, v)| u * v).sum() };
     let mut xtx = DMatrix::zeros(p, p);
     let mut xty = DVector::zeros(p);
     for a in 0..p {
@@ -153,6 +152,11 @@ pub(crate) fn regress(cols: &[&[f64]], y: &[f64], skip: usize) -> Result<(Vec<f6
         residual_rms: (ss_res / n as f64).sqrt(),
     };
     Ok((theta.iter().copied().collect(), fit))
+}
+
+/// Σ a_i b_i over the shorter of the two.
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(u, v)| u * v).sum()
 }
 
 pub(crate) fn rms(x: &[f64]) -> f64 {

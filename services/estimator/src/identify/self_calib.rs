@@ -92,7 +92,7 @@ use crate::drive::DriveSample;
 use crate::dsp::filters::Biquad;
 use crate::error::{EstimatorError, check_range};
 use crate::identify::qc_identify::{
-    EquationFit, SensorColumns, cascade, noise_levels, regress, rms,
+    EquationFit, SensorColumns, cascade, dot, noise_levels, regress, rms,
 };
 use crate::observe::{DEFLECTION_SCALE_RANGE, SensorAlignment};
 use crate::vehicle::{QuarterCarParams, SensorNoise};
@@ -1349,7 +1349,7 @@ struct Moments {
 }
 
 impl Moments {
-    fn of(y: &[f64], dot: impl Fn(&[f64], &[f64]) -> f64) -> Moments {
+    fn of(y: &[f64]) -> Moments {
         Moments {
             rows: y.len(),
             sum: y.iter().sum(),
@@ -1358,17 +1358,13 @@ impl Moments {
     }
 }
 
-/// Least squares y ≈ θ1 a + θ2 b from the sums of products (`gram` = [[a·a, a·b], [·, b·b]],
-/// `xty` = [a·y, b·y]): θ and 1 − R² as [`regress`] gives them for two columns. The residual
-/// is y·y − θ·xty: a fit that leaves a share s of y·y unexplained loses log10(1/s) of its
-/// sixteen digits to that difference (3 at the 0.1–1 % of noisy drives), far from what the
-/// lag and scale tests, at shares of 3–10 %, could feel.
-fn fit_two(
-    gram: [[f64; 2]; 2],
-    xty: [f64; 2],
-    y: Moments,
-) -> Result<([f64; 2], f64), EstimatorError> {
-    let ([aa, ab], bb) = (gram[0], gram[1][1]);
+/// Least squares y ≈ θ1 a + θ2 b from the sums of products (`gram` = [a·a, a·b, b·b], `xty` =
+/// [a·y, b·y]): θ and 1 − R² as [`regress`] gives them for two columns. The residual is
+/// y·y − θ·xty: a fit that leaves a share s of y·y unexplained loses log10(1/s) of its sixteen
+/// digits to that difference (3 at the 0.1–1 % of noisy drives), far from what the lag and
+/// scale tests, at shares of 3–10 %, could feel.
+fn fit_two(gram: [f64; 3], xty: [f64; 2], y: Moments) -> Result<([f64; 2], f64), EstimatorError> {
+    let [aa, ab, bb] = gram;
     let det = aa * bb - ab * ab;
     if !(det > 1e-12 * aa * bb && det.is_finite()) {
         return Err(EstimatorError::Numerical(
@@ -1431,61 +1427,61 @@ fn channel_agreement(
         &x[(start + lag) as usize..(end + lag) as usize]
     }
     let span = (start, end);
-    let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(u, v)| u * v).sum() };
     let lags: Vec<isize> = (-m..=m).collect();
-    let (mut kin, mut kin_theta) = (Vec::new(), Vec::new());
-    let curvature_moments = Moments::of(&curvature, dot);
-    let wheel_wheel: Vec<f64> = lags
-        .iter()
-        .map(|&l| dot(lagged(&wheel_n, span, l), lagged(&wheel_n, span, l)))
-        .collect();
-    let wheel_curvature: Vec<f64> = lags
-        .iter()
-        .map(|&l| dot(lagged(&wheel_n, span, l), &curvature))
-        .collect();
-    for &ls in &lags {
-        let body = lagged(&body_n, span, ls);
-        let (body_body, body_curvature) = (dot(body, body), dot(body, &curvature));
-        for (j, &lu) in lags.iter().enumerate() {
-            let (theta, unexplained) = fit_two(
-                [
-                    [body_body, dot(body, lagged(&wheel_n, span, lu))],
-                    [0.0, wheel_wheel[j]],
-                ],
-                [body_curvature, wheel_curvature[j]],
-                curvature_moments,
-            )?;
-            kin.push(unexplained);
-            kin_theta.push(theta);
+    // A column's products with itself and with a fixed one, at every lag.
+    let per_lag = |x: &[f64], other: &[f64]| -> (Vec<f64>, Vec<f64>) {
+        lags.iter()
+            .map(|&l| {
+                let column = lagged(x, span, l);
+                (dot(column, column), dot(column, other))
+            })
+            .unzip()
+    };
+    // Every pair (body's lag, other channel's lag), in the order of the grid below.
+    let over_lags = |fit: &dyn Fn(usize, usize) -> Result<([f64; 2], f64), EstimatorError>| {
+        let (mut unexplained, mut thetas) = (Vec::new(), Vec::new());
+        for i in 0..lags.len() {
+            for j in 0..lags.len() {
+                let (theta, share) = fit(i, j)?;
+                unexplained.push(share);
+                thetas.push(theta);
+            }
         }
-    }
+        Ok::<_, EstimatorError>((unexplained, thetas))
+    };
+    let (body_body, body_curvature) = per_lag(&body_n, &curvature);
+    let (wheel_wheel, wheel_curvature) = per_lag(&wheel_n, &curvature);
+    let curvature_moments = Moments::of(&curvature);
+    let (kin, kin_theta) = over_lags(&|i, j| {
+        let cross = dot(
+            lagged(&body_n, span, lags[i]),
+            lagged(&wheel_n, span, lags[j]),
+        );
+        fit_two(
+            [body_body[i], cross, wheel_wheel[j]],
+            [body_curvature[i], wheel_curvature[j]],
+            curvature_moments,
+        )
+    })?;
     let deflection = lagged(zdef, span, 0);
     let deflection_deflection = dot(deflection, deflection);
-    let force_force: Vec<f64> = lags
+    let (force_force, force_deflection) = per_lag(force, deflection);
+    let bodies: Vec<(Moments, f64)> = lags
         .iter()
-        .map(|&l| dot(lagged(force, span, l), lagged(force, span, l)))
+        .map(|&l| {
+            let body = lagged(azs, span, l);
+            (Moments::of(body), dot(body, deflection))
+        })
         .collect();
-    let deflection_force: Vec<f64> = lags
-        .iter()
-        .map(|&l| dot(deflection, lagged(force, span, l)))
-        .collect();
-    let (mut sprung, mut sprung_theta) = (Vec::new(), Vec::new());
-    for &ls in &lags {
-        let body = lagged(azs, span, ls);
-        let (body_moments, body_deflection) = (Moments::of(body, dot), dot(body, deflection));
-        for (j, &lf) in lags.iter().enumerate() {
-            let (theta, unexplained) = fit_two(
-                [
-                    [deflection_deflection, deflection_force[j]],
-                    [0.0, force_force[j]],
-                ],
-                [body_deflection, dot(body, lagged(force, span, lf))],
-                body_moments,
-            )?;
-            sprung.push(unexplained);
-            sprung_theta.push(theta);
-        }
-    }
+    let (sprung, sprung_theta) = over_lags(&|i, j| {
+        let (body_moments, body_deflection) = bodies[i];
+        let cross = dot(lagged(azs, span, lags[i]), lagged(force, span, lags[j]));
+        fit_two(
+            [deflection_deflection, force_deflection[j], force_force[j]],
+            [body_deflection, cross],
+            body_moments,
+        )
+    })?;
     // Where the fit at lags (ls, l) sits in a grid laid out as above.
     let side = (2 * m + 1) as usize;
     let cell = |ls: isize, l: isize| (ls + m) as usize * side + (l + m) as usize;

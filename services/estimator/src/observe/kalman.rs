@@ -239,7 +239,8 @@ pub struct SensorOffsetModel {
     /// A stop counts only where the wheel accelerometer's readings spread no more than 4 times
     /// the body's (variances; both read only their noise where the car stands, the road shakes
     /// the wheel far more while it rolls): a speed channel that reads zero while the car drives
-    /// makes no stop, and such stops are counted ([`ObserverHealth::moving_stops`]).
+    /// makes no stop, and such stops are counted
+    /// ([`ObserverHealth::moving_stops`]) where they last `standstill_min_s` after settling.
     pub standstill_below_mps: f64,
     /// How long after the car stops its body is taken to have settled, s (default 2: the
     /// body mode's ring after braking, at ≥ 1 Hz and a damping ratio ≥ 0.2, is down to a tenth).
@@ -1114,7 +1115,8 @@ struct StandstillBias {
     stop_wheel: Sums,
     /// Body accelerations over the stops before it at which the car stood.
     pooled: Sums,
-    /// Stops left out because the car moved there (the speed read zero while it drove).
+    /// Stops of at least `min_samples` after settling left out because the car moved there
+    /// (the speed read zero while it drove).
     moving_stops: u64,
     /// The bias taken off the channel, m/s².
     bias: f64,
@@ -1200,7 +1202,9 @@ impl StandstillBias {
             if self.stop.count > 0 {
                 if self.standing() {
                     self.pooled = self.pooled.plus(&self.stop);
-                } else {
+                } else if self.stop.count >= self.min_samples {
+                    // Counted only where the stop was long enough to tell: a few samples' spreads
+                    // would report a sound speed sensor.
                     self.moving_stops += 1;
                 }
                 self.stop = Sums::default();
@@ -2776,21 +2780,40 @@ mod tests {
         );
     }
 
-    #[test]
-    fn a_speed_channel_reading_zero_while_the_car_moves_is_no_stop() {
-        // The speed reads 0 for 8 s of driving (a sensor that drops to zero instead of to
-        // nothing): the body moves all the while, so its mean there is no bias.
+    /// The urban drive at seed 3, its body accelerometer `bias` m/s² off, with the speed
+    /// channel reading 0 over `rows` samples from a third of the way into its driving (a sensor
+    /// that drops to zero instead of to nothing); and where that starts.
+    fn speed_zeroed_while_driving(
+        bias: f64,
+        rows: usize,
+    ) -> (Vec<crate::drive::DriveSample>, usize) {
         let mut drive = simulated("urban", 3);
         let moving: Vec<usize> = (0..drive.len())
             .filter(|&i| drive[i].m.v_mps > 5.0)
             .collect();
         let from = moving[moving.len() / 3];
-        for s in &mut drive[from..from + 1600] {
+        for s in &mut drive {
+            s.m.zdd_s_mps2 += bias;
+        }
+        for s in &mut drive[from..from + rows] {
             s.m.v_mps = 0.0;
         }
+        (drive, from)
+    }
+
+    /// The sedan's observer with realistic sensor noise, default settings.
+    fn noisy_sedan_observer() -> KalmanObserver {
         let mut v = sedan();
         v.noise = SensorNoise::REALISTIC;
-        let mut obs = KalmanObserver::new(&v, &KalmanSettings::default()).unwrap();
+        KalmanObserver::new(&v, &KalmanSettings::default()).unwrap()
+    }
+
+    #[test]
+    fn a_speed_channel_reading_zero_while_the_car_moves_is_no_stop() {
+        // The speed reads 0 for 8 s of driving: the body moves all the while, so its mean there
+        // is no bias.
+        let (drive, from) = speed_zeroed_while_driving(0.0, 1600);
+        let mut obs = noisy_sedan_observer();
         let mut taken = 0.0f64;
         for s in &drive[..from + 1600] {
             obs.step(&s.m);
@@ -2798,14 +2821,8 @@ mod tests {
         }
         assert_eq!(taken, 0.0, "{taken} m/s² taken off a sensor without a bias");
         // The real stop after it still reads a real bias.
-        let mut biased = simulated("urban", 3);
-        for s in &mut biased {
-            s.m.zdd_s_mps2 += 0.1;
-        }
-        for s in &mut biased[from..from + 1600] {
-            s.m.v_mps = 0.0;
-        }
-        let mut obs = KalmanObserver::new(&v, &KalmanSettings::default()).unwrap();
+        let (biased, _) = speed_zeroed_while_driving(0.1, 1600);
+        let mut obs = noisy_sedan_observer();
         for s in &biased {
             obs.step(&s.m);
         }
@@ -2816,6 +2833,19 @@ mod tests {
             1,
             "the stop that was none is counted"
         );
+    }
+
+    #[test]
+    fn a_zero_speed_too_short_to_tell_is_not_counted_as_a_moving_stop() {
+        // 2.5 s of zero speed while driving: 0.5 s after the settling, less than the 2 s a stop
+        // needs to count. Too little to blame the speed sensor, and nothing taken off.
+        let (drive, from) = speed_zeroed_while_driving(0.0, 500);
+        let mut obs = noisy_sedan_observer();
+        for s in &drive[..from + 600] {
+            obs.step(&s.m);
+        }
+        assert_eq!(obs.health().moving_stops, 0);
+        assert_eq!(obs.body_accel_bias_mps2(), Some(0.0));
     }
 
     #[test]
