@@ -56,8 +56,8 @@ use roadprof_estimator::metrics::{EvaluationOptions, ScoredSample, evaluate};
 use roadprof_estimator::observe::SensorAlignment;
 use roadprof_estimator::pipeline::{AlignedRoad, ClassifierStage, Estimate, RoadOutput};
 use roadprof_estimator::sim::road_ifft::{
-    EventKind, Patchiness, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch, class_band_m3,
-    random_speed_profile,
+    EventKind, Hills, Patchiness, RoadEvent, RoughDrive, RoughRoad, RoughRoadSpec, Stretch,
+    class_band_m3, random_speed_profile,
 };
 use roadprof_estimator::sim::{
     DamperModel, DampingSchedule, DriveSimulator, KMH_TO_MPS, Rng, SimulationOptions, collect,
@@ -155,6 +155,15 @@ impl Geometry {
             Geometry::Calibration => ((25.0, 90.0), 2.0, 1, (60.0, 200.0), true),
         }
     }
+    /// The vertical alignment's (tangent lengths m, vertical curve m per % of grade change),
+    /// as roads are designed for these speeds.
+    fn alignment(self) -> ((f64, f64), f64) {
+        match self {
+            Geometry::Urban | Geometry::Calibration => ((100.0, 400.0), 12.0),
+            Geometry::Highway => ((400.0, 1500.0), 80.0),
+            Geometry::Mixed => ((150.0, 800.0), 30.0),
+        }
+    }
 }
 
 /// One condition of the suite.
@@ -187,6 +196,9 @@ struct Condition {
     /// The car's channels read with constant offsets ([`sensor_offsets`]) and the payload's
     /// sag on the deflection, as a real corner's sensors do.
     sensor_offsets: bool,
+    /// Hills: the road's largest grade (fraction), on the geometry's vertical alignment
+    /// ([`Geometry::alignment`]); `None` = a level road.
+    hills: Option<f64>,
     /// The issue's target for exact accuracy, %.
     target_exact_pct: Option<f64>,
 }
@@ -206,6 +218,7 @@ const BASE: Condition = Condition {
     waviness_below_n0: None,
     patchiness: None,
     sensor_offsets: false,
+    hills: None,
     target_exact_pct: None,
 };
 
@@ -355,6 +368,13 @@ fn conditions() -> Vec<Condition> {
             ..URBAN
         },
         Condition {
+            name: "hills",
+            what: "urban on a hilly road: grades up to ±8 % joined by 12 m/% vertical curves",
+            hills: Some(0.08),
+            target_exact_pct: None,
+            ..URBAN
+        },
+        Condition {
             name: "highway",
             what: "highway 80–130 km/h: in-class Gd, w 1.8–2.3, potholes, joints; calibration load",
             geometry: Geometry::Highway,
@@ -363,6 +383,17 @@ fn conditions() -> Vec<Condition> {
             potholes_per_km: 1.0,
             bumps_joints: true,
             target_exact_pct: Some(94.0),
+            ..BASE
+        },
+        Condition {
+            name: "hw-hills",
+            what: "highway on a hilly road: grades up to ±5 % joined by 80 m/% vertical curves",
+            geometry: Geometry::Highway,
+            in_class_gd: true,
+            waviness: (1.8, 2.3),
+            potholes_per_km: 1.0,
+            bumps_joints: true,
+            hills: Some(0.05),
             ..BASE
         },
         Condition {
@@ -590,6 +621,14 @@ fn plan(
         sd_ln_power: sd,
         length_m: len,
     });
+    spec.hills = cond.hills.map(|max_grade| {
+        let (tangent_m, curve_m_per_pct) = g.alignment();
+        Hills {
+            max_grade,
+            tangent_m,
+            curve_m_per_pct,
+        }
+    });
     spec.events = place_events(
         &mut stream(seed, g, 6),
         spec.full_length_m(),
@@ -666,32 +705,28 @@ fn simulate(p: &DrivePlan, noise_seed: u64, sample_rate_hz: f64) -> Res<Drive> {
     Ok(drive)
 }
 
-/// The calibration drive of `car`: an ordinary drive of `duration_s` (default 150 s) at
+/// The calibration drive of `car`: an ordinary drive of `--calibration-s` (default 150 s) at
 /// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3 per stretch, or
-/// `waviness` on every stretch; stationary stretches unless `patchiness`), damping switched,
-/// calibration load, linear damper; read through the car's offset sensors if `sensor_offsets`.
-fn calibration_drive(
-    car: &VehicleConfig,
-    seed: u64,
-    duration_s: f64,
-    waviness: Option<f64>,
-    patchiness: Option<(f64, f64)>,
-    sensor_offsets: bool,
-    sample_rate_hz: f64,
-) -> Res<Drive> {
+/// `--calibration-waviness` on every stretch; stationary stretches unless
+/// `--calibration-patchiness`; level unless `--calibration-hills`), damping switched,
+/// calibration load, linear damper; read through the car's offset sensors if
+/// `--calibration-offsets`.
+fn calibration_drive(car: &VehicleConfig, seed: u64, args: &Args) -> Res<Drive> {
     let cond = Condition {
         geometry: Geometry::Calibration,
         in_class_gd: true,
-        waviness: waviness.map_or((1.8, 2.3), |w| (w, w)),
-        patchiness,
-        sensor_offsets,
+        waviness: args.calibration_waviness.map_or((1.8, 2.3), |w| (w, w)),
+        patchiness: args.calibration_patchiness,
+        sensor_offsets: args.calibration_offsets,
+        hills: args.calibration_hills,
         ..BASE
     };
+    let sample_rate_hz = args.sample_rate_hz;
     let p = plan(
         &cond,
         car,
         seed,
-        duration_s,
+        args.calibration_s,
         &[IsoClass::B, IsoClass::C, IsoClass::D],
     )?;
     simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1, sample_rate_hz)
@@ -1243,6 +1278,9 @@ struct Args {
     /// `--calibration-offsets`: the calibration drives read through the car's offset sensors
     /// (those of the `offsets` condition, without a payload).
     calibration_offsets: bool,
+    /// `--calibration-hills G`: the calibration drives on a hilly road, grades up to ±G
+    /// (fraction), as the `hills` condition's.
+    calibration_hills: Option<f64>,
     /// `--installed`: every drive, calibration drives included, read through the car's
     /// installation ([`installation`]): channels late or early or reversed, the deflection on a
     /// linkage.
@@ -1273,6 +1311,7 @@ fn parse_args() -> Res<Args> {
         calibration_patchiness: None,
         sample_rate_hz: 200.0,
         calibration_offsets: false,
+        calibration_hills: None,
         installed: false,
         self_calib: SelfCalibSettings::default(),
         settings: MethodSettings::default(),
@@ -1306,6 +1345,9 @@ fn parse_args() -> Res<Args> {
             "--by-distance" => a.by_distance = true,
             "--by-change" => a.by_change = true,
             "--calibration-offsets" => a.calibration_offsets = true,
+            "--calibration-hills" => {
+                a.calibration_hills = Some(within(val()?, "--calibration-hills", (0.0, 0.3), "")?);
+            }
             "--installed" => a.installed = true,
             "--true-road" => a.true_road = true,
             "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
@@ -1358,6 +1400,16 @@ fn parse_args() -> Res<Args> {
                     .parse()
                     .map_err(|_| format!("--whiten-taps {v}: expected a whole number"))?;
             }
+            "--grade-window-m" => {
+                let v = val()?;
+                a.self_calib.grade_window_m = v
+                    .parse()
+                    .ok()
+                    .filter(|m: &f64| (0.0..=1e4).contains(m))
+                    .ok_or(format!(
+                        "--grade-window-m {v}: expected 0 (kept) .. 10000 m"
+                    ))?;
+            }
             "--iv-weight-window-m" => {
                 let m = num(val()?, "--iv-weight-window-m")?;
                 if !(0.0..=1000.0).contains(&m) {
@@ -1385,7 +1437,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--installed] [--sample-rate HZ] [--whiten-taps N] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }
@@ -1477,15 +1529,7 @@ fn real_main() -> Res<()> {
     bar.set_message("calibrating");
     run_jobs(n_cal, &|i| {
         let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
-        let cal = calibration_drive(
-            car,
-            seed,
-            args.calibration_s,
-            args.calibration_waviness,
-            args.calibration_patchiness,
-            args.calibration_offsets,
-            args.sample_rate_hz,
-        )?;
+        let cal = calibration_drive(car, seed, &args)?;
         let cal = if args.installed {
             installed(cal, seed)
         } else {

@@ -147,6 +147,16 @@ pub struct SelfCalibSettings {
     /// and half of them were refused. Longer filters whiten the longer waves too, but every
     /// row needs that much road behind it since the last stop.
     pub whiten_taps: usize,
+    /// Window over which the wheel equation's increments lose their local mean, m of road
+    /// (default 100; 0 = kept). A grade G lifts every height increment by G·Δx, far above an
+    /// ISO road's own (6 % is 18 mm per 0.3 m against 2–3 mm on a class-B road), and it is in
+    /// the instruments as much as in the error: on the realworld suite's calibration roads with
+    /// grades up to ±8 % (`--calibration-hills 0.08`) the full-size cars' m_us read +14…+18 %
+    /// on average (17–20 % rms) and 4 of 20 drives were refused; with 100 m, 9 % rms and none
+    /// refused (50 m: 6–9 % on hills but 10–11 % on level roads, 20 m: 13–17 % on level
+    /// roads). The same moving mean is taken off every variable, so the equation holds; the
+    /// road's own increments stay white but for a correlation of about Δx / window.
+    pub grade_window_m: f64,
     /// Whether channels found out of step (up to ±3 samples) or a deflection of another scale
     /// than the accelerations' are corrected before the fit and reported (default true), or
     /// only refused (false: for drives read through the car's alignment already, such as the
@@ -168,6 +178,7 @@ impl Default for SelfCalibSettings {
             acc_noise_floor_mps2: 1e-3,
             iv_weight_window_m: 0.0,
             whiten_taps: 60,
+            grade_window_m: 100.0,
             correct_channels: true,
         }
     }
@@ -698,6 +709,13 @@ pub fn self_calibrate(
         "0 (w = 2) .. 400 grid steps",
     )?;
     check_range(
+        "grade_window_m",
+        settings.grade_window_m,
+        0.0,
+        1e4,
+        "0 (kept) .. 10000 m",
+    )?;
+    check_range(
         "iv_weight_window_m",
         settings.iv_weight_window_m,
         0.0,
@@ -996,6 +1014,11 @@ fn calibrate(
         }
     }
     let n_rows = row_sample.len();
+    if settings.grade_window_m > 0.0 {
+        let positions: Vec<f64> = row_sample.iter().map(|&k| dist[k]).collect();
+        let half = 0.5 * settings.grade_window_m * settings.road_scale;
+        remove_local_mean(&mut table, 3 * l_incr, &positions, half);
+    }
     if (n_rows as f64) < 0.5 * settings.min_moving_s * fs {
         return refuse(
             Refusal::TooShort,
@@ -1159,6 +1182,32 @@ fn calibrate(
         samples_used: n,
         sensors: applied,
     })
+}
+
+/// Takes off every column of the row-major `table` (`width` values per row, rows at the
+/// non-decreasing `positions`) its mean over the rows within `half` of each row's position.
+fn remove_local_mean(table: &mut [f64], width: usize, positions: &[f64], half: f64) {
+    let n = positions.len();
+    let mut windows = Vec::with_capacity(n);
+    let (mut lo, mut hi) = (0, 0);
+    for &x in positions {
+        while positions[lo] < x - half {
+            lo += 1;
+        }
+        while hi + 1 < n && positions[hi + 1] <= x + half {
+            hi += 1;
+        }
+        windows.push((lo, hi));
+    }
+    let mut prefix = vec![0.0; n + 1];
+    for c in 0..width {
+        for i in 0..n {
+            prefix[i + 1] = prefix[i] + table[i * width + c];
+        }
+        for (i, &(lo, hi)) in windows.iter().enumerate() {
+            table[i * width + c] -= (prefix[hi + 1] - prefix[lo]) / (hi + 1 - lo) as f64;
+        }
+    }
 }
 
 /// Physical-range checks of an identified quarter car (ratios and frequencies, so any size of
@@ -1810,6 +1859,16 @@ mod tests {
     /// A blind 150 s drive of `car` at 8–20 m/s over B–D stretches of 100 m, every one of
     /// waviness `w`, from the IFFT road generator.
     fn wavy_drive(car: &VehicleConfig, w: f64, seed: u64) -> Vec<DriveSample> {
+        road_drive(car, w, None, seed)
+    }
+
+    /// [`wavy_drive`] on a road with the vertical alignment `hills`.
+    fn road_drive(
+        car: &VehicleConfig,
+        w: f64,
+        hills: Option<crate::sim::road_ifft::Hills>,
+        seed: u64,
+    ) -> Vec<DriveSample> {
         use crate::iso8608::IsoClass;
         use crate::sim::quarter_car::{DampingSchedule, DriveSimulator, collect};
         use crate::sim::road_ifft::{RoughDrive, RoughRoad, RoughRoadSpec, Stretch};
@@ -1826,7 +1885,9 @@ mod tests {
                 }
             })
             .collect();
-        let road = RoughRoad::build(&RoughRoadSpec::new(seed, stretches)).unwrap();
+        let mut spec = RoughRoadSpec::new(seed, stretches);
+        spec.hills = hills;
+        let road = RoughRoad::build(&spec).unwrap();
         let speed = SpeedProfile::new(vec![(0.0, 8.0), (50.0, 20.0), (100.0, 12.0), (150.0, 16.0)])
             .unwrap();
         let damping = DampingSchedule::constant(car.quarter_car.c_nominal_ns_per_m).unwrap();
@@ -1845,6 +1906,72 @@ mod tests {
             s.class_true = None;
         }
         drive.samples
+    }
+
+    #[test]
+    fn a_hilly_calibration_road_identifies_the_wheel_once_its_grades_are_taken_off() {
+        // Grades up to ±8 % lift every 0.3 m increment by up to 24 mm, in the instruments as in
+        // the error: kept, they read the wheel heavy or leave it undetermined.
+        let car = VehicleConfig::preset("sedan").unwrap();
+        let q = &car.quarter_car;
+        let hills = crate::sim::road_ifft::Hills {
+            max_grade: 0.08,
+            tangent_m: (100.0, 400.0),
+            curve_m_per_pct: 12.0,
+        };
+        let kept = SelfCalibSettings {
+            grade_window_m: 0.0,
+            ..SelfCalibSettings::default()
+        };
+        let mut kept_errors = Vec::new();
+        for seed in [31, 32] {
+            let drive = road_drive(&car, 2.0, Some(hills), seed);
+            kept_errors.push(match self_calibrate(&drive, 200.0, &kept) {
+                Ok(id) => (id.m_us.value / q.m_us_kg - 1.0).abs(),
+                Err(e) => {
+                    assert!(matches!(e, SelfCalibError::Refused { .. }), "{e}");
+                    f64::INFINITY
+                }
+            });
+            let id = self_calibrate(&drive, 200.0, &SelfCalibSettings::default()).unwrap();
+            for (param, e, want) in [("m_us", id.m_us, q.m_us_kg), ("k_t", id.k_t, q.k_t_n_per_m)] {
+                let err = e.value - want;
+                assert!(
+                    err.abs() < 0.12 * want && err.abs() < 3.0 * e.std_err,
+                    "seed {seed} {param}: {} against {want} ({e:?})",
+                    e.value
+                );
+            }
+        }
+        assert!(
+            kept_errors.iter().any(|e| *e > 0.12),
+            "the grades kept in cost nothing: m_us errors {kept_errors:?}"
+        );
+    }
+
+    #[test]
+    fn the_local_mean_is_taken_off_each_column_over_its_window_only() {
+        // Two columns on rows 0.5 m apart: a grade-like ramp plus a constant, and a constant.
+        let positions: Vec<f64> = (0..200).map(|i| 0.5 * i as f64).collect();
+        let mut table: Vec<f64> = positions
+            .iter()
+            .flat_map(|x| [0.01 * x + 3.0, 7.0])
+            .collect();
+        remove_local_mean(&mut table, 2, &positions, 10.0);
+        for (i, row) in table.chunks(2).enumerate() {
+            assert!(row[1].abs() < 1e-12, "constant left at row {i}: {}", row[1]);
+            // A line keeps nothing where its window is whole, and only its one-sided part
+            // near the ends.
+            if (20..180).contains(&i) {
+                assert!(row[0].abs() < 1e-12, "ramp left at row {i}: {}", row[0]);
+            } else {
+                assert!(
+                    row[0].abs() <= 0.01 * 10.0 / 2.0 + 1e-12,
+                    "row {i}: {}",
+                    row[0]
+                );
+            }
+        }
     }
 
     #[test]

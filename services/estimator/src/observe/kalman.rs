@@ -2,10 +2,13 @@
 //! height, with an optional steady-state fixed-lag smoother for the road.
 //!
 //! # Model
-//! State x = [z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi, b_us, δ] (m, m/s, m·s; the sensors'
-//! offsets in m/s² and m, see below). The measured damper force
-//! F enters as a known input, so the model stays linear and exact whatever the damper does
-//! (semi-active switching, non-linear characteristics): the two equations of motion
+//! State x = [z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi, b_us, δ, a_al] (m, m/s, m·s; the
+//! sensors' offsets in m/s² and m, see below; the alignment's acceleration in m/s²: heights
+//! are relative to the road's grades, crests and sags, whose acceleration acts on both masses
+//! as an inertial force; `alignment_accel_sd_mps2`, 0 by default, keeps it at zero). The
+//! measured damper force F enters as a known input, so the model stays linear and exact
+//! whatever the damper does (semi-active switching, non-linear characteristics): the two
+//! equations of motion
 //!
 //! ```text
 //! m_s  z̈_s  = −k_s (z_s − z_us) − F
@@ -112,8 +115,8 @@ use crate::vehicle::{QuarterCarParams, SensorNoise, VehicleConfig};
 type Complex = nalgebra::Complex<f64>;
 
 /// Number of states: z_s, ż_s, z_us, ż_us, z_lo, z_hi, ∫z_hi (road = z_lo + z_hi), then the
-/// sensors' offsets b_us, δ.
-pub const N_STATES: usize = 9;
+/// sensors' offsets b_us, δ, then the road's alignment acceleration a_al.
+pub const N_STATES: usize = 10;
 /// Number of measurements: z̈_s, z̈_us, z_def.
 pub const N_MEAS: usize = 3;
 /// Index of the road's long-wavelength part z_lo in the state vector.
@@ -126,6 +129,9 @@ pub const ROAD_HI_INT: usize = 6;
 pub const OFFSET_ZDD_US: usize = 7;
 /// Index of the deflection sensor's offset δ, m (it reads z_s − z_us + δ).
 pub const OFFSET_Z_DEF: usize = 8;
+/// Index of the vertical acceleration a_al the road's alignment (grades, crests, sags) gives the
+/// whole car, m/s²; the heights are relative to the alignment.
+pub const ALIGNMENT_ACC: usize = 9;
 /// The offset states, in the state vector's order.
 const OFFSET_STATES: [usize; 2] = [OFFSET_ZDD_US, OFFSET_Z_DEF];
 
@@ -159,6 +165,16 @@ pub struct KalmanSettings {
     /// Low-frequency cut of the long-wavelength prior, cycles/m (default 0.01, the ISO analysis
     /// band's lower edge): keeps the integrated white noise stationary.
     pub low_cut_cycles_per_m: f64,
+    /// Standard deviation of the vertical acceleration the road's alignment (grades, crests,
+    /// sags) gives the car, m/s² (default 0: level roads). On a crest or sag of curvature κ the
+    /// accelerometers read v²κ, and v̇·G when the speed changes on a grade G: tenths of a m/s²
+    /// for seconds, which the stationary road prior cannot follow, so it leaks into the road's
+    /// long octaves. With 0.03 the realworld suite's `hills` drives (grades to ±8 %) read
+    /// +0.9 points and its offset sensors +0.5, but the highway −0.1, patchy roads −0.3 and
+    /// the team's speed-step drive −0.24 (docs/results.md): for hilly regions, not the default.
+    pub alignment_accel_sd_mps2: f64,
+    /// Correlation time of the alignment's acceleration, s (default 10).
+    pub alignment_time_s: f64,
     /// Fixed-lag smoother look-ahead, s (0 = filter only, strictly causal). Default 0.05: the
     /// filtered road is shrunk by the one-sample ambiguity between road and unsprung position
     /// (the tyre deflection is seen at once, the wheel's own motion only over the next samples);
@@ -377,6 +393,8 @@ impl Default for KalmanSettings {
             detail_gd_n0_m3: 262_144e-6,
             detail_from_cycles_per_m: 0.25,
             low_cut_cycles_per_m: DEFAULT_BAND_CYCLES_PER_M.0,
+            alignment_accel_sd_mps2: 0.0,
+            alignment_time_s: 10.0,
             smoother_lag_s: 0.05,
             min_speed_mps: 0.5,
             max_speed_mps: 80.0,
@@ -426,6 +444,20 @@ impl KalmanSettings {
             2.0 * self.low_cut_cycles_per_m,
             100.0,
             "2 × low_cut_cycles_per_m .. 100 cycles/m",
+        )?;
+        check_range(
+            "alignment_accel_sd_mps2",
+            self.alignment_accel_sd_mps2,
+            0.0,
+            10.0,
+            "0 .. 10 m/s²",
+        )?;
+        check_range(
+            "alignment_time_s",
+            self.alignment_time_s,
+            0.1,
+            1000.0,
+            "0.1 .. 1000 s",
         )?;
         check_range("smoother_lag_s", self.smoother_lag_s, 0.0, 2.0, "0 .. 2 s")?;
         check_range(
@@ -497,9 +529,23 @@ pub struct RoadPrior {
     pub detail_from_cycles_per_m: f64,
     /// Low cut of the long-wavelength part, cycles/m.
     pub low_cut_cycles_per_m: f64,
+    /// Standard deviation of the alignment's vertical acceleration, m/s² (0 = a level road).
+    pub alignment_accel_sd_mps2: f64,
+    /// Correlation time of the alignment's vertical acceleration, s.
+    pub alignment_time_s: f64,
 }
 
 impl RoadPrior {
+    /// The alignment acceleration's pole, rad/s.
+    fn alignment_pole(&self, _v_mps: f64) -> f64 {
+        1.0 / self.alignment_time_s
+    }
+
+    /// The alignment acceleration's standard deviation, m/s².
+    fn alignment_sd(&self, _v_mps: f64) -> f64 {
+        self.alignment_accel_sd_mps2
+    }
+
     /// The prior of `settings` for roads scaled by `scale` (Gd(n0) scales by s, frequencies by 1/s).
     pub fn from_settings(settings: &KalmanSettings, scale: f64) -> RoadPrior {
         RoadPrior {
@@ -507,6 +553,8 @@ impl RoadPrior {
             detail_gd_n0_m3: settings.detail_gd_n0_m3 * scale,
             detail_from_cycles_per_m: settings.detail_from_cycles_per_m / scale,
             low_cut_cycles_per_m: settings.low_cut_cycles_per_m / scale,
+            alignment_accel_sd_mps2: settings.alignment_accel_sd_mps2,
+            alignment_time_s: settings.alignment_time_s,
         }
     }
 }
@@ -531,8 +579,13 @@ pub struct DiscreteModel {
 }
 
 /// Continuous-time matrices (A, B_F, H, D) of the quarter car with the road's long-wavelength
-/// pole `alpha` and detail pole `beta` (rad/s).
-fn continuous(p: &QuarterCarParams, alpha: f64, beta: f64) -> (Mat5, Vec5, Mat35, Vec3) {
+/// pole `alpha`, detail pole `beta` and alignment pole `gamma` (rad/s).
+fn continuous(
+    p: &QuarterCarParams,
+    alpha: f64,
+    beta: f64,
+    gamma: f64,
+) -> (Mat5, Vec5, Mat35, Vec3) {
     let (ms, mus, ks, kt) = (p.m_s_kg, p.m_us_kg, p.k_s_n_per_m, p.k_t_n_per_m);
     let mut a = Mat5::zeros();
     a[(0, 1)] = 1.0;
@@ -548,6 +601,11 @@ fn continuous(p: &QuarterCarParams, alpha: f64, beta: f64) -> (Mat5, Vec5, Mat35
     a[(ROAD_HI, ROAD_HI)] = -2.0 * beta;
     a[(ROAD_HI, ROAD_HI_INT)] = -beta * beta;
     a[(ROAD_HI_INT, ROAD_HI)] = 1.0;
+    // Heights relative to the alignment: its acceleration is an inertial force on both masses.
+    // The accelerometers read the absolute accelerations, which are the forces' alone (H).
+    a[(1, ALIGNMENT_ACC)] = -1.0;
+    a[(3, ALIGNMENT_ACC)] = -1.0;
+    a[(ALIGNMENT_ACC, ALIGNMENT_ACC)] = -gamma;
     let mut b = Vec5::zeros();
     b[1] = -1.0 / ms;
     b[3] = 1.0 / mus;
@@ -633,7 +691,7 @@ fn transition_at_mass(
         m_s_kg,
         ..p.clone()
     };
-    let (a, b, _, _) = continuous(&q, alpha, beta);
+    let (a, b, _, _) = continuous(&q, alpha, beta, road.alignment_pole(v_mps));
     hold_discretisation(&a, &b, dt_s)
 }
 
@@ -656,7 +714,7 @@ impl DiscreteModel {
         // One-sided temporal PSD Gd n0² v / f² of integrated white noise of intensity q: q/(2π² f²).
         let q_of =
             |gd: f64| 2.0 * std::f64::consts::PI.powi(2) * N0_CYCLES_PER_M.powi(2) * gd * v_mps;
-        let (a, b, h, d) = continuous(p, alpha, beta);
+        let (a, b, h, d) = continuous(p, alpha, beta, road.alignment_pole(v_mps));
         let n = N_STATES;
         let (phi, gamma0, gamma1) = hold_discretisation(&a, &b, dt_s);
 
@@ -670,6 +728,9 @@ impl DiscreteModel {
         }
         vl[(ROAD_LO, n + ROAD_LO)] = q_of(road.prior_gd_n0_m3) * dt_s;
         vl[(ROAD_HI, n + ROAD_HI)] = q_of(road.detail_gd_n0_m3) * dt_s;
+        // First-order Gauss–Markov: intensity 2γσ² keeps its variance at σ².
+        vl[(ALIGNMENT_ACC, n + ALIGNMENT_ACC)] =
+            2.0 * road.alignment_pole(v_mps) * road.alignment_sd(v_mps).powi(2) * dt_s;
         for (state, _, drift) in offsets.states() {
             vl[(state, n + state)] = drift * drift * dt_s;
         }
@@ -1548,7 +1609,7 @@ impl KalmanDesign {
     /// the force's input column, plus the direct part D. `None` where the car's matrix is
     /// singular.
     fn force_to_sensors(&self, f_hz: f64) -> Option<SVector<Complex, N_MEAS>> {
-        let (a, b, h, d) = continuous(&self.quarter_car, 0.0, 0.0);
+        let (a, b, h, d) = continuous(&self.quarter_car, 0.0, 0.0, 0.0);
         car_to_sensors(f_hz, &a, &h, |r| b[r], |r| d[r])
     }
 
@@ -1556,7 +1617,7 @@ impl KalmanDesign {
     /// through the tyre (the road states' column of A), plus the road's own column of H.
     /// `None` where the car's matrix is singular.
     fn road_to_sensors(&self, f_hz: f64) -> Option<SVector<Complex, N_MEAS>> {
-        let (a, _, h, _) = continuous(&self.quarter_car, 0.0, 0.0);
+        let (a, _, h, _) = continuous(&self.quarter_car, 0.0, 0.0, 0.0);
         car_to_sensors(f_hz, &a, &h, |r| a[(r, ROAD_LO)], |r| h[(r, ROAD_LO)])
     }
 
@@ -2143,6 +2204,7 @@ mod tests {
             p,
             std::f64::consts::TAU * 0.01 * 10.0,
             std::f64::consts::TAU * 0.25 * 10.0,
+            prior().alignment_pole(10.0),
         );
         // Linear force ramp from f0 to f1 over one sample, integrated with tiny RK4 steps.
         let (f0, f1) = (120.0, -80.0);

@@ -145,6 +145,66 @@ pub struct RoughRoadSpec {
     /// repairs, wear): `None` = stationary stretches.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub patchiness: Option<Patchiness>,
+    /// The road's vertical alignment, as a measured elevation profile holds it (grades joined
+    /// by parabolic vertical curves): `None` = a level road.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hills: Option<Hills>,
+}
+
+/// A road's vertical alignment: straight grades, each drawn uniformly in ±`max_grade`, over
+/// tangents of `tangent_m` length, joined by parabolic vertical curves of `curve_m_per_pct`
+/// metres per per cent of grade change (a road designer's K value; 15 m/% suits 60–80 km/h).
+/// Its wavelengths lie far below ISO 8608's band, so it does not change a stretch's class;
+/// what it does is tilt the car and give its accelerometers the curves' v²·ΔG/L.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hills {
+    /// Largest grade, fraction (0.06 = 6 %).
+    pub max_grade: f64,
+    /// Range of the tangents' lengths (lo, hi), full-size m.
+    pub tangent_m: (f64, f64),
+    /// Vertical curve length per per cent of grade change, full-size m.
+    pub curve_m_per_pct: f64,
+}
+
+impl Hills {
+    /// Heights of the alignment on `n` grid points `dx` apart, drawn from `rng`.
+    fn heights(&self, n: usize, dx: f64, rng: &mut Rng) -> Vec<f64> {
+        // Grade breaks (position, grade after it) until the road is covered.
+        let length = n as f64 * dx;
+        let mut breaks = vec![(0.0, rng.uniform_range(-self.max_grade, self.max_grade))];
+        let mut x = 0.0;
+        while x < length {
+            x += rng.uniform_range(self.tangent_m.0, self.tangent_m.1);
+            breaks.push((x, rng.uniform_range(-self.max_grade, self.max_grade)));
+        }
+        let mut heights = Vec::with_capacity(n);
+        let mut h = 0.0;
+        let mut k = 1;
+        for j in 0..n {
+            let x = j as f64 * dx;
+            while k + 1 < breaks.len() && x > breaks[k].0 + 0.5 * self.curve_length(&breaks, k) {
+                k += 1;
+            }
+            let (before, (at, after)) = (breaks[k - 1].1, breaks[k]);
+            let half = 0.5 * self.curve_length(&breaks, k);
+            let share = ((x - (at - half)) / (2.0 * half).max(dx)).clamp(0.0, 1.0);
+            heights.push(h);
+            h += dx * (before + share * (after - before));
+        }
+        heights
+    }
+
+    /// Length of the vertical curve at break `k`, m (at most the shorter neighbouring tangent).
+    fn curve_length(&self, breaks: &[(f64, f64)], k: usize) -> f64 {
+        let change_pct = 100.0 * (breaks[k].1 - breaks[k - 1].1).abs();
+        let room = (breaks[k].0 - breaks[k - 1].0).min(
+            breaks
+                .get(k + 1)
+                .map_or(f64::INFINITY, |next| next.0 - breaks[k].0),
+        );
+        (self.curve_m_per_pct * change_pct).min(room)
+    }
 }
 
 /// A slowly wandering local power: the random road's heights are multiplied by
@@ -175,6 +235,7 @@ impl RoughRoadSpec {
             length_scale: 1.0,
             waviness_below_n0: None,
             patchiness: None,
+            hills: None,
         }
     }
 
@@ -211,6 +272,24 @@ impl RoughRoadSpec {
         if let Some(p) = self.patchiness {
             check_range("patchiness.sd_ln_power", p.sd_ln_power, 0.0, 3.0, "0 .. 3")?;
             check_range("patchiness.length_m", p.length_m, 0.1, 1e5, "0.1 .. 1e5 m")?;
+        }
+        if let Some(h) = self.hills {
+            check_range("hills.max_grade", h.max_grade, 0.0, 0.3, "0 .. 0.3")?;
+            check_range("hills.tangent_m.0", h.tangent_m.0, 1.0, 1e5, "1 .. 1e5 m")?;
+            check_range(
+                "hills.tangent_m.1",
+                h.tangent_m.1,
+                h.tangent_m.0,
+                1e5,
+                "tangent_m.0 .. 1e5 m",
+            )?;
+            check_range(
+                "hills.curve_m_per_pct",
+                h.curve_m_per_pct,
+                0.0,
+                1e3,
+                "0 .. 1000 m/%",
+            )?;
         }
         let (lo, hi) = self.band_cycles_per_m;
         check_range("band.lo", lo, 1e-4, 100.0, "1e-4 .. 100 cycles/m")?;
@@ -361,6 +440,13 @@ impl RoughRoad {
             for h in grid.iter_mut() {
                 *h *= (0.5 * p.sd_ln_power * g - 0.25 * p.sd_ln_power * p.sd_ln_power).exp();
                 g = rho * g + innovation * rng.gaussian();
+            }
+        }
+        if let Some(hills) = spec.hills {
+            // Its own stream too.
+            let mut rng = Rng::stream(spec.seed, u64::MAX - 1);
+            for (g, h) in grid.iter_mut().zip(hills.heights(n_grid, dx, &mut rng)) {
+                *g += h;
             }
         }
         let mut events = spec.events.clone();
@@ -770,6 +856,61 @@ mod tests {
         });
         let err = RoughRoad::build(&bad).unwrap_err().to_string();
         assert!(err.contains("patchiness.sd_ln_power"), "{err}");
+    }
+
+    #[test]
+    fn hills_hold_their_grades_and_leave_the_band_and_the_class_alone() {
+        let flat = one_stretch(
+            IsoClass::C,
+            IsoClass::C.gd_geometric_mean_m3(),
+            2.0,
+            2000.0,
+            5,
+        );
+        let mut spec = RoughRoadSpec::new(
+            5,
+            vec![Stretch {
+                class: IsoClass::C,
+                length_m: 2000.0,
+                gd_n0_m3: IsoClass::C.gd_geometric_mean_m3(),
+                waviness: 2.0,
+            }],
+        );
+        spec.hills = Some(Hills {
+            max_grade: 0.06,
+            tangent_m: (150.0, 300.0),
+            curve_m_per_pct: 10.0,
+        });
+        let hilly = RoughRoad::build(&spec).unwrap();
+        let lift: Vec<f64> = (0..=2000)
+            .map(|x| hilly.height_at(x as f64) - flat.height_at(x as f64))
+            .collect();
+        let steepest = lift
+            .windows(2)
+            .map(|p| (p[1] - p[0]).abs())
+            .fold(0.0, f64::max);
+        assert!(steepest <= 0.06 + 1e-9, "a grade of {steepest}");
+        assert!(steepest > 0.02, "no hills: steepest grade {steepest}");
+        assert_eq!(hilly.stretch_at(1000.0).unwrap().class, IsoClass::C);
+        // Above 1/16 cycles/m the alignment adds under a hundredth of the road's power.
+        let band_power = |h: &[f64]| {
+            let per = periodogram(h, DEFAULT_DX_M);
+            per.iter()
+                .filter(|(n, _)| (1.0 / 16.0..2.5).contains(n))
+                .map(|(_, p)| p)
+                .sum::<f64>()
+        };
+        let n = (2000.0 / DEFAULT_DX_M) as usize;
+        let on_grid = |r: &RoughRoad| -> Vec<f64> {
+            (0..n)
+                .map(|j| r.height_at(j as f64 * DEFAULT_DX_M))
+                .collect()
+        };
+        let (hp, fp) = (band_power(&on_grid(&hilly)), band_power(&on_grid(&flat)));
+        assert!((hp / fp - 1.0).abs() < 0.01, "band power {hp} against {fp}");
+        let mut bad = spec.clone();
+        bad.hills.as_mut().unwrap().max_grade = 0.5;
+        assert!(RoughRoad::build(&bad).is_err());
     }
 
     #[test]
