@@ -863,21 +863,32 @@ fn identify(a: &IdentifyArgs) -> Result<(VehicleConfig, String)> {
     let arx = match identify_arx(&u, &y, fs, &settings) {
         Ok(fit) => fit,
         Err(e) => {
-            // Refuse, but say which lower order would have worked (an over-sized model on clean
-            // data typically gets a spurious unstable pole-zero pair).
+            // Say which lower order would have worked (an over-sized model on clean data
+            // typically gets a spurious unstable pole-zero pair).
             let hint = (1..a.na.min(a.nb))
                 .rev()
                 .find_map(|n| {
                     let lower = ArxSettings { n_a: n, n_b: n, ..settings };
                     identify_arx(&u, &y, fs, &lower).ok().map(|fit| {
                         format!(
-                            "; ARX nA={n} nB={n} is stable with {:.2} % held-out fit: rerun with --na {n} --nb {n}",
+                            "ARX nA={n} nB={n} is stable with {:.2} % held-out fit: rerun with --na {n} --nb {n}",
                             fit.fit_percent_holdout
                         )
                     })
                 })
-                .unwrap_or_default();
-            bail!("ARX fit of {}: {e}{hint}", a.calib.display());
+                .unwrap_or_else(|| "no lower order is stable".into());
+            if a.with_truth {
+                // The paper's rig procedure: the ARX model is what it is run for.
+                bail!("ARX fit of {}: {e}; {hint}", a.calib.display());
+            }
+            // The self-calibrated quarter car is the result; an ARX fit of its own road
+            // estimate is only the paper observer's model, which the quarter car also gives.
+            let _ = writeln!(
+                text,
+                "ARX nA={} nB={} d={} of the Kalman road estimate not written: {e}; the paper observer will use the ARX model of the identified quarter car ({hint})",
+                a.na, a.nb, a.delay
+            );
+            return Ok((vehicle, text));
         }
     };
     let _ = writeln!(

@@ -308,6 +308,20 @@ fn paper_sine_test_converges_fast_and_rebuilds_the_road() {
         "rerun with --na 4 --nb 4",
     );
     assert!(!vehicle.exists(), "nothing written on refusal");
+    // From the sensor columns alone the quarter car is the result: the same unstable ARX fit
+    // (of its own road estimate) is left out and named, and the car is written.
+    let self_calibrated = dir.join("self.toml");
+    let out = ok(&["identify", s(&calib), "--out", s(&self_calibrated)]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("not written") && text.contains("rerun with --na 4 --nb 4"),
+        "{text}"
+    );
+    let file = std::fs::read_to_string(&self_calibrated).unwrap();
+    assert!(
+        file.contains("m_us_kg") && !file.contains("[arx]"),
+        "{file}"
+    );
     ok(&[
         "identify",
         s(&calib),
