@@ -388,6 +388,10 @@ struct SelfCalibArgs {
     /// (0: the road taken as w = 2).
     #[arg(long, default_value_t = SelfCalibSettings::default().whiten_taps)]
     whiten_taps: usize,
+    /// Window over which the wheel equation's increments lose their local mean, m of full-size
+    /// road, so that the road's grades do not read in the wheel (0: kept).
+    #[arg(long, default_value_t = SelfCalibSettings::default().grade_window_m)]
+    grade_window_m: f64,
     /// Correct channels found out of step (up to ±3 samples) or a deflection of another scale,
     /// and write the correction to the vehicle file's sensors table (false: refuse such a drive).
     #[arg(long, default_value_t = SelfCalibSettings::default().correct_channels, action = clap::ArgAction::Set)]
@@ -407,6 +411,7 @@ impl Default for SelfCalibArgs {
             iv_grid_m: d.iv_grid_m,
             iv_weight_window_m: d.iv_weight_window_m,
             whiten_taps: d.whiten_taps,
+            grade_window_m: d.grade_window_m,
             correct_channels: d.correct_channels,
         }
     }
@@ -426,6 +431,7 @@ impl SelfCalibArgs {
             iv_grid_m: self.iv_grid_m,
             iv_weight_window_m: self.iv_weight_window_m,
             whiten_taps: self.whiten_taps,
+            grade_window_m: self.grade_window_m,
             correct_channels: self.correct_channels,
             ..SelfCalibSettings::default()
         }
