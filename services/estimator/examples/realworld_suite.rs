@@ -1400,6 +1400,10 @@ fn parse_args() -> Res<Args> {
                     .parse()
                     .map_err(|_| format!("--whiten-taps {v}: expected a whole number"))?;
             }
+            "--max-rel-std-err" => {
+                a.self_calib.max_rel_std_err =
+                    within(val()?, "--max-rel-std-err", (0.01, 1.0), "")?;
+            }
             "--grade-window-m" => {
                 let v = val()?;
                 a.self_calib.grade_window_m = v
@@ -1437,7 +1441,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--max-rel-std-err F] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }

@@ -106,11 +106,14 @@ pub struct SelfCalibSettings {
     /// Walking pace, m/s: slower samples are not used for the wheel (default 2.0; the road's
     /// temporal spectrum vanishes with the speed and the wheel sees no road).
     pub min_speed_mps: f64,
-    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.15: the
+    /// Largest relative standard error accepted for m_s, m_us, k_s, k_t (default 0.25). The
     /// default observer loses < 0.3 points of accuracy for ±10 % parameter errors and stays
-    /// within 0.1 point of the truth-calibrated car for m_us/k_t errors up to 17 %, but a k_t
-    /// 31 % low (stated error 19–24 %, stop-and-go calibration drives) cost 4–20 points; with
-    /// 0.15 a twice-the-error miss stays near 30 %).
+    /// within 0.1 point of the truth-calibrated car for m_us/k_t errors up to 17 %; the drive's
+    /// own wheel refit takes over from the calibrated wheel after its first minute. At 0.15
+    /// (the default until 2026-12-25) a fifth of the realworld suite's 90 s calibration drives
+    /// and one in twenty of its 120 s ones were refused at k_t errors of 15.1–17.8 % stated,
+    /// whose cars then read as well as the accepted ones (docs/results.md); an older fit's k_t
+    /// 31 % low at 19–24 % stated, before the refit, had cost 4–20 points.
     pub max_rel_std_err: f64,
     /// Block length for the jackknife standard errors, s of driving (default 10; at least 4
     /// and at most 64 blocks).
@@ -169,7 +172,7 @@ impl Default for SelfCalibSettings {
         SelfCalibSettings {
             min_moving_s: 60.0,
             min_speed_mps: 2.0,
-            max_rel_std_err: 0.15,
+            max_rel_std_err: 0.25,
             block_s: 10.0,
             iv_first_lag: 2,
             iv_lags: 5,
@@ -2066,7 +2069,12 @@ mod tests {
         // determined to about 4 %, within 3 standard errors of the car.
         let car = VehicleConfig::preset("sedan").unwrap();
         let data = blind_drive(&car, "urban", 6);
-        let plain = self_calibrate(&data, 200.0, &SelfCalibSettings::default());
+        // At the old bar of 15 %: the default accepts this one (its k_t is 7 % off).
+        let strict = SelfCalibSettings {
+            max_rel_std_err: 0.15,
+            ..SelfCalibSettings::default()
+        };
+        let plain = self_calibrate(&data, 200.0, &strict);
         assert!(
             matches!(plain, Err(SelfCalibError::Refused { reason: Refusal::NotDetermined, help, .. }) if help.contains("iv_weight_window_m")),
             "{plain:?}"
