@@ -706,7 +706,7 @@ fn simulate(p: &DrivePlan, noise_seed: u64, sample_rate_hz: f64) -> Res<Drive> {
 }
 
 /// The calibration drive of `car`: an ordinary drive of `--calibration-s` (default 150 s) at
-/// 25–90 km/h with one stop on an unknown B–D road (in-class Gd, w 1.8–2.3 per stretch, or
+/// 25–90 km/h with one stop on an unknown B–D road (A–B with `--calibration-smooth`) (in-class Gd, w 1.8–2.3 per stretch, or
 /// `--calibration-waviness` on every stretch; stationary stretches unless
 /// `--calibration-patchiness`; level unless `--calibration-hills`), damping switched,
 /// calibration load, linear damper; read through the car's offset sensors if
@@ -727,7 +727,11 @@ fn calibration_drive(car: &VehicleConfig, seed: u64, args: &Args) -> Res<Drive> 
         car,
         seed,
         args.calibration_s,
-        &[IsoClass::B, IsoClass::C, IsoClass::D],
+        if args.calibration_smooth {
+            &[IsoClass::A, IsoClass::B]
+        } else {
+            &[IsoClass::B, IsoClass::C, IsoClass::D]
+        },
     )?;
     simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1, sample_rate_hz)
 }
@@ -1281,6 +1285,8 @@ struct Args {
     /// `--calibration-hills G`: the calibration drives on a hilly road, grades up to ±G
     /// (fraction), as the `hills` condition's.
     calibration_hills: Option<f64>,
+    /// `--calibration-smooth`: the calibration drives on A–B roads instead of B–D.
+    calibration_smooth: bool,
     /// `--installed`: every drive, calibration drives included, read through the car's
     /// installation ([`installation`]): channels late or early or reversed, the deflection on a
     /// linkage.
@@ -1312,6 +1318,7 @@ fn parse_args() -> Res<Args> {
         sample_rate_hz: 200.0,
         calibration_offsets: false,
         calibration_hills: None,
+        calibration_smooth: false,
         installed: false,
         self_calib: SelfCalibSettings::default(),
         settings: MethodSettings::default(),
@@ -1345,6 +1352,7 @@ fn parse_args() -> Res<Args> {
             "--by-distance" => a.by_distance = true,
             "--by-change" => a.by_change = true,
             "--calibration-offsets" => a.calibration_offsets = true,
+            "--calibration-smooth" => a.calibration_smooth = true,
             "--calibration-hills" => {
                 a.calibration_hills = Some(within(val()?, "--calibration-hills", (0.0, 0.3), "")?);
             }
@@ -1441,7 +1449,7 @@ fn parse_args() -> Res<Args> {
             }
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
-                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--max-rel-std-err F] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
+                     [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--calibration-smooth] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--max-rel-std-err F] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
                      [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
                     .into());
             }

@@ -869,7 +869,7 @@ fn calibrate(
             format!(
                 "damper force {force_band:.3} N rms in 0.2–30 Hz against a noise floor of {force_floor:.3} N"
             ),
-            "check the force sensor: it must follow the damper (N, sign F = c·(ż_s − ż_us))",
+            "drive a rougher road or faster (on a smooth road a light car's damper force stays within the sensor's noise), or check the force sensor: it must follow the damper (N, sign F = c·(ż_s − ż_us))",
         );
     }
     // The deflection's sign against the measured positions, where the drive has them: it
