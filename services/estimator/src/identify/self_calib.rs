@@ -45,6 +45,10 @@
 //!    Sargan's overidentification statistic (how much of the residual the instruments
 //!    explain), and is used only when its drop from d = 0 passes an F test against the
 //!    minimum; otherwise the road is taken as w = 2. The road's waviness found is reported.
+//!    The road's grades are taken off first: a grade lifts every increment by G·Δx, in the
+//!    instruments as in the error, so every column of the differenced equation loses its
+//!    moving mean over `grade_window_m` of road (the same linear operation on every variable
+//!    leaves the equation intact).
 //! 4. **Uncertainty.** Every standard error is a delete-one-block jackknife one: the drive is
 //!    cut into B contiguous blocks of about `block_s` of driving, the fit is repeated B times
 //!    without one block (from the blocks' summed cross-products, so nothing is refitted from

@@ -19,6 +19,9 @@
 //! - Events are added to the random road at known places (truth: [`RoughRoad::event_at`]); they
 //!   do not change the class truth of the road around them (a pothole in a class-B road is a
 //!   class-B road with a pothole).
+//! - Hills ([`Hills`], optional): a vertical alignment of straight grades joined by parabolic
+//!   vertical curves, added to the heights; its own random stream, so switching it on moves no
+//!   other draw. It holds no power in the ISO band worth counting and no class truth.
 //! - Scale models: `height_scale`, `length_scale` map the full-size road onto a rig car
 //!   (`VehicleConfig::road_scale`): h_driven(x) = hs·h(x/ls). Spec lengths are full-size metres.
 //!
