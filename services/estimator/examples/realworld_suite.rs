@@ -196,6 +196,9 @@ struct Condition {
     /// The car's channels read with constant offsets ([`sensor_offsets`]) and the payload's
     /// sag on the deflection, as a real corner's sensors do.
     sensor_offsets: bool,
+    /// Fixed spectral amplitudes with random phases (harmonic superposition) instead of
+    /// Gaussian ones.
+    random_phase_only: bool,
     /// Hills: the road's largest grade (fraction), on the geometry's vertical alignment
     /// ([`Geometry::alignment`]); `None` = a level road.
     hills: Option<f64>,
@@ -219,6 +222,7 @@ const BASE: Condition = Condition {
     patchiness: None,
     sensor_offsets: false,
     hills: None,
+    random_phase_only: false,
     target_exact_pct: None,
 };
 
@@ -364,6 +368,20 @@ fn conditions() -> Vec<Condition> {
             name: "urban-patchy",
             what: "urban with the wandering roughness of `patchy` on every stretch",
             patchiness: Some((0.5, 10.0)),
+            target_exact_pct: None,
+            ..URBAN
+        },
+        Condition {
+            name: "harmonic",
+            what: "in-class-gd on roads of fixed amplitudes and random phases (harmonic superposition, as many road simulators make them)",
+            in_class_gd: true,
+            random_phase_only: true,
+            ..BASE
+        },
+        Condition {
+            name: "urban-harmonic",
+            what: "urban on roads of fixed amplitudes and random phases",
+            random_phase_only: true,
             target_exact_pct: None,
             ..URBAN
         },
@@ -621,6 +639,7 @@ fn plan(
         sd_ln_power: sd,
         length_m: len,
     });
+    spec.random_phase_only = cond.random_phase_only;
     spec.hills = cond.hills.map(|max_grade| {
         let (tangent_m, curve_m_per_pct) = g.alignment();
         Hills {

@@ -152,6 +152,16 @@ pub struct RoughRoadSpec {
     /// by parabolic vertical curves): `None` = a level road.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hills: Option<Hills>,
+    /// Spectral amplitudes drawn Gaussian (default: the periodogram scatters as a measured
+    /// road's does) or fixed with random phases only (the harmonic superposition many road
+    /// simulators use: every wave at its mean power).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub random_phase_only: bool,
+}
+
+/// Serde's test for leaving a default `false` out.
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// A road's vertical alignment: straight grades, each drawn uniformly in ±`max_grade`, over
@@ -239,6 +249,7 @@ impl RoughRoadSpec {
             waviness_below_n0: None,
             patchiness: None,
             hills: None,
+            random_phase_only: false,
         }
     }
 
@@ -351,16 +362,17 @@ pub struct RoughRoad {
     length_scale: f64,
 }
 
-/// One Gaussian realisation of Gd(n) = gd0·(n/n0)^-w on `len` grid points of step `dx`.
+/// One realisation of `stretch`'s Gd(n) = gd0·(n/n0)^-w on `len` points of `spec`'s grid,
+/// in its band: Gaussian coefficients, or fixed amplitudes with random phases
+/// (`random_phase_only`).
 fn realisation(
     planner: &mut FftPlanner<f64>,
     stretch: &Stretch,
-    waviness_below_n0: Option<f64>,
-    (lo, hi): (f64, f64),
-    dx: f64,
+    spec: &RoughRoadSpec,
     len: usize,
     rng: &mut Rng,
 ) -> Vec<f64> {
+    let ((lo, hi), dx) = (spec.band_cycles_per_m, spec.dx_m);
     let n_min = ((1.0 / lo) / dx).ceil() as usize;
     let n = len.max(n_min).max(2).next_power_of_two();
     let dn = 1.0 / (n as f64 * dx);
@@ -369,14 +381,21 @@ fn realisation(
     let k_hi = ((hi / dn).floor() as usize).min(n / 2 - 1);
     for (k, bin) in buf.iter_mut().enumerate().take(k_hi + 1).skip(k_lo) {
         let nk = k as f64 * dn;
-        let w = match waviness_below_n0 {
+        let w = match spec.waviness_below_n0 {
             Some(w_low) if nk < N0_CYCLES_PER_M => w_low,
             _ => stretch.waviness,
         };
         let gd = stretch.gd_n0_m3 * (nk / N0_CYCLES_PER_M).powf(-w);
         // E|X|² = 2·Gd·Δn: the one-sided PSD's power in the bin, as a cosine's mean square ×2.
         let sigma = (gd * dn).sqrt();
-        *bin = Complex64::new(sigma * rng.gaussian(), sigma * rng.gaussian());
+        *bin = if spec.random_phase_only {
+            Complex64::from_polar(
+                std::f64::consts::SQRT_2 * sigma,
+                std::f64::consts::TAU * rng.uniform(),
+            )
+        } else {
+            Complex64::new(sigma * rng.gaussian(), sigma * rng.gaussian())
+        };
     }
     planner.plan_fft_inverse(n).process(&mut buf);
     buf.truncate(len);
@@ -413,15 +432,7 @@ impl RoughRoad {
                 (((b + half) / dx).ceil() as usize).min(n_grid - 1)
             };
             let mut rng = Rng::stream(spec.seed, i as u64);
-            let r = realisation(
-                &mut planner,
-                stretch,
-                spec.waviness_below_n0,
-                spec.band_cycles_per_m,
-                dx,
-                j1 - j0 + 1,
-                &mut rng,
-            );
+            let r = realisation(&mut planner, stretch, spec, j1 - j0 + 1, &mut rng);
             for (j, v) in (j0..=j1).zip(r) {
                 let x = j as f64 * dx;
                 let mut w = 1.0;
@@ -727,6 +738,52 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_random_phase_road_has_the_spec_level_and_every_wave_at_its_mean_power() {
+        // A grid of exactly 2^20 points is one period of the synthesis: its plain FFT returns
+        // each wave's coefficient. Normalised by the spectrum, the Gaussian road's powers
+        // scatter as an exponential (coefficient of variation 1), fixed amplitudes not at all.
+        let n = 1usize << 20;
+        let road_of = |random_phase_only: bool| {
+            let mut spec = RoughRoadSpec::new(
+                4,
+                vec![Stretch {
+                    class: IsoClass::C,
+                    length_m: (n - 1) as f64 * DEFAULT_DX_M,
+                    gd_n0_m3: 1e-3,
+                    waviness: 2.0,
+                }],
+            );
+            spec.random_phase_only = random_phase_only;
+            RoughRoad::build(&spec).unwrap()
+        };
+        let spread_and_level = |road: &RoughRoad| {
+            let mut buf: Vec<Complex64> = road.grid()[..n]
+                .iter()
+                .map(|&h| Complex64::new(h, 0.0))
+                .collect();
+            FftPlanner::new().plan_fft_forward(n).process(&mut buf);
+            let dn = 1.0 / (n as f64 * DEFAULT_DX_M);
+            let r: Vec<f64> = (1..n / 2)
+                .map(|k| (k as f64 * dn, buf[k].norm_sqr()))
+                .filter(|(nk, _)| (0.1..1.0).contains(nk))
+                // |X_k|² = N²·Gd(n_k)·Δn/2 on average for a one-sided PSD Gd.
+                .map(|(nk, p)| p * 2.0 / ((n * n) as f64 * dn) / (nk / N0_CYCLES_PER_M).powi(-2))
+                .collect();
+            let mean = r.iter().sum::<f64>() / r.len() as f64;
+            let sd = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / r.len() as f64).sqrt();
+            (sd / mean, mean)
+        };
+        let (fixed, fixed_level) = spread_and_level(&road_of(true));
+        let (scattered, level) = spread_and_level(&road_of(false));
+        assert!((fixed_level / 1e-3 - 1.0).abs() < 0.01, "Gd {fixed_level}");
+        assert!((level / 1e-3 - 1.0).abs() < 0.05, "Gd {level}");
+        assert!(
+            fixed < 1e-6 && (scattered - 1.0).abs() < 0.05,
+            "{fixed} / {scattered}"
+        );
     }
 
     #[test]
