@@ -171,7 +171,9 @@ pub struct KalmanSettings {
     /// for seconds, which the stationary road prior cannot follow, so it leaks into the road's
     /// long octaves. With 0.03 the realworld suite's `hills` drives (grades to ±8 %) read
     /// +0.9 points and its offset sensors +0.5, but the highway −0.1, patchy roads −0.3 and
-    /// the team's speed-step drive −0.24 (docs/results.md): for hilly regions, not the default.
+    /// the team's 30 km/h drive −0.24 (docs/results.md): for hilly regions, not the default.
+    /// Its estimate follows a drive's true alignment acceleration about 3 s late, at about 60 %
+    /// of its amplitude (a test): the slow prior is what keeps it out of the road's band.
     pub alignment_accel_sd_mps2: f64,
     /// Correlation time of the alignment's acceleration, s (default 10).
     pub alignment_time_s: f64,
@@ -2509,6 +2511,101 @@ mod tests {
         crate::sim::quarter_car::simulate(&spec, &v.quarter_car, &opts, None)
             .unwrap()
             .samples
+    }
+
+    #[test]
+    fn the_alignment_state_follows_the_accelerations_of_crests_and_sags() {
+        // A class-B road over grades of ±8 % joined by 12 m/% vertical curves, at 8–20 m/s:
+        // the alignment's vertical acceleration (v²κ on the curves, v̇·G on the grades) is the
+        // second time-derivative of the hills' heights along the drive. With the state on, its
+        // estimate follows that; off, it stays at zero.
+        use crate::iso8608::IsoClass;
+        use crate::sim::quarter_car::{
+            DampingSchedule, DriveSimulator, SimulationOptions, collect,
+        };
+        use crate::sim::road_ifft::{Hills, RoughDrive, RoughRoad, RoughRoadSpec, Stretch};
+        use crate::sim::speed::SpeedProfile;
+        let v = sedan();
+        let stretch = Stretch {
+            class: IsoClass::B,
+            length_m: 3000.0,
+            gd_n0_m3: IsoClass::B.gd_geometric_mean_m3(),
+            waviness: 2.0,
+        };
+        let mut spec = RoughRoadSpec::new(9, vec![stretch]);
+        let level = RoughRoad::build(&spec).unwrap();
+        spec.hills = Some(Hills {
+            max_grade: 0.08,
+            tangent_m: (100.0, 400.0),
+            curve_m_per_pct: 12.0,
+        });
+        let road = RoughRoad::build(&spec).unwrap();
+        let speed = SpeedProfile::new(vec![(0.0, 8.0), (60.0, 20.0), (100.0, 12.0), (150.0, 16.0)])
+            .unwrap();
+        let drive = RoughDrive {
+            road: road.clone(),
+            speed: speed.clone(),
+        };
+        let damping = DampingSchedule::constant(v.quarter_car.c_nominal_ns_per_m).unwrap();
+        let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, 19);
+        let sim = DriveSimulator::from_road(drive.clone(), damping, 150.0, &v.quarter_car, &opts)
+            .unwrap();
+        let samples = collect(sim, None).unwrap().samples;
+        let dt = 0.005;
+        let alignment_height =
+            |t: f64| road.height_at(drive.distance_at(t)) - level.height_at(drive.distance_at(t));
+        let run = |sd: f64| -> Vec<f64> {
+            let settings = KalmanSettings {
+                alignment_accel_sd_mps2: sd,
+                ..KalmanSettings::default()
+            };
+            let mut obs = KalmanObserver::new(&v, &settings).unwrap();
+            samples
+                .iter()
+                .map(|s| {
+                    obs.step(&s.m);
+                    obs.state()[ALIGNMENT_ACC]
+                })
+                .collect()
+        };
+        let (on, off) = (run(0.03), run(0.0));
+        assert!(off.iter().all(|a| *a == 0.0), "the state moved while off");
+        // The true acceleration, from heights 1 s apart (the curves last seconds; the road's
+        // own roughness is not in these heights).
+        let h = 1.0;
+        let (mut truth, mut estimate) = (Vec::new(), Vec::new());
+        for (k, a) in on.iter().enumerate().skip((20.0 / dt) as usize) {
+            let t = k as f64 * dt;
+            if t + h > 150.0 {
+                break;
+            }
+            let second = (alignment_height(t + h) - 2.0 * alignment_height(t)
+                + alignment_height(t - h))
+                / (h * h);
+            truth.push(second);
+            estimate.push(*a);
+        }
+        let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+        let var = |x: &[f64], m: f64| x.iter().map(|v| (v - m).powi(2)).sum::<f64>();
+        // Correlation of the estimate `lag` samples later with the truth.
+        let corr = |lag: usize| {
+            let (t, e) = (&truth[..truth.len() - lag], &estimate[lag..]);
+            let (mt, me) = (mean(t), mean(e));
+            let cov: f64 = t.iter().zip(e).map(|(t, e)| (t - mt) * (e - me)).sum();
+            cov / (var(t, mt) * var(e, me)).sqrt()
+        };
+        let spread = (var(&truth, mean(&truth)) / truth.len() as f64).sqrt();
+        assert!(spread > 0.05, "the drive's curves give only {spread} m/s²");
+        // The slow prior (10 s) follows a few seconds late: measured r 0.43 at once, 0.91 3 s
+        // later, at about 60 % of the amplitude.
+        assert!(corr(0) > 0.3, "r = {} at once", corr(0));
+        let best = (0..=10)
+            .map(|half_s| corr((half_s as f64 * 0.5 / dt) as usize))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            best > 0.8,
+            "alignment estimate against the true acceleration: best r = {best}"
+        );
     }
 
     #[test]
