@@ -239,6 +239,19 @@ const URBAN: Condition = Condition {
     ..BASE
 };
 
+/// The highway drives, which `hw-hills` varies.
+const HIGHWAY: Condition = Condition {
+    name: "highway",
+    what: "highway 80–130 km/h: in-class Gd, w 1.8–2.3, potholes, joints; calibration load",
+    geometry: Geometry::Highway,
+    in_class_gd: true,
+    waviness: (1.8, 2.3),
+    potholes_per_km: 1.0,
+    bumps_joints: true,
+    target_exact_pct: Some(94.0),
+    ..BASE
+};
+
 fn conditions() -> Vec<Condition> {
     vec![
         Condition {
@@ -392,27 +405,13 @@ fn conditions() -> Vec<Condition> {
             target_exact_pct: None,
             ..URBAN
         },
-        Condition {
-            name: "highway",
-            what: "highway 80–130 km/h: in-class Gd, w 1.8–2.3, potholes, joints; calibration load",
-            geometry: Geometry::Highway,
-            in_class_gd: true,
-            waviness: (1.8, 2.3),
-            potholes_per_km: 1.0,
-            bumps_joints: true,
-            target_exact_pct: Some(94.0),
-            ..BASE
-        },
+        HIGHWAY,
         Condition {
             name: "hw-hills",
             what: "highway on a hilly road: grades up to ±5 % joined by 80 m/% vertical curves",
-            geometry: Geometry::Highway,
-            in_class_gd: true,
-            waviness: (1.8, 2.3),
-            potholes_per_km: 1.0,
-            bumps_joints: true,
             hills: Some(0.05),
-            ..BASE
+            target_exact_pct: None,
+            ..HIGHWAY
         },
         Condition {
             name: "anything",
@@ -725,11 +724,11 @@ fn simulate(p: &DrivePlan, noise_seed: u64, sample_rate_hz: f64) -> Res<Drive> {
 }
 
 /// The calibration drive of `car`: an ordinary drive of `--calibration-s` (default 150 s) at
-/// 25–90 km/h with one stop on an unknown B–D road (A–B with `--calibration-smooth`) (in-class Gd, w 1.8–2.3 per stretch, or
-/// `--calibration-waviness` on every stretch; stationary stretches unless
-/// `--calibration-patchiness`; level unless `--calibration-hills`), damping switched,
-/// calibration load, linear damper; read through the car's offset sensors if
-/// `--calibration-offsets`.
+/// 25–90 km/h with one stop on an unknown road of classes B–D (A–B with
+/// `--calibration-smooth`), in-class Gd, w 1.8–2.3 per stretch (or `--calibration-waviness` on
+/// every stretch), stationary stretches unless `--calibration-patchiness`, level unless
+/// `--calibration-hills`; damping switched, calibration load, linear damper; read through the
+/// car's offset sensors if `--calibration-offsets`.
 fn calibration_drive(car: &VehicleConfig, seed: u64, args: &Args) -> Res<Drive> {
     let cond = Condition {
         geometry: Geometry::Calibration,
@@ -740,7 +739,6 @@ fn calibration_drive(car: &VehicleConfig, seed: u64, args: &Args) -> Res<Drive> 
         hills: args.calibration_hills,
         ..BASE
     };
-    let sample_rate_hz = args.sample_rate_hz;
     let p = plan(
         &cond,
         car,
@@ -752,7 +750,7 @@ fn calibration_drive(car: &VehicleConfig, seed: u64, args: &Args) -> Res<Drive> 
             &[IsoClass::B, IsoClass::C, IsoClass::D]
         },
     )?;
-    simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1, sample_rate_hz)
+    simulate(&p, seed.wrapping_mul(7919) ^ 0xCA1, args.sample_rate_hz)
 }
 
 /// Per-drive scores, summed per condition later.

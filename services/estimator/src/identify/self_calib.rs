@@ -1021,11 +1021,6 @@ fn calibrate(
         }
     }
     let n_rows = row_sample.len();
-    if settings.grade_window_m > 0.0 {
-        let positions: Vec<f64> = row_sample.iter().map(|&k| dist[k]).collect();
-        let half = 0.5 * settings.grade_window_m * settings.road_scale;
-        remove_local_mean(&mut table, 3 * l_incr, &positions, half);
-    }
     if (n_rows as f64) < 0.5 * settings.min_moving_s * fs {
         return refuse(
             Refusal::TooShort,
@@ -1036,6 +1031,11 @@ fn calibrate(
             ),
             "drive longer without stops or sensor gaps",
         );
+    }
+    if settings.grade_window_m > 0.0 {
+        let positions: Vec<f64> = row_sample.iter().map(|&k| dist[k]).collect();
+        let half = 0.5 * settings.grade_window_m * settings.road_scale;
+        remove_local_mean(&mut table, 3 * l_incr, &positions, half);
     }
     let rows: Vec<usize> = (0..n_rows).collect();
     // Signal `sig`'s increment l·Δx back on every row, whitened by the fractional difference

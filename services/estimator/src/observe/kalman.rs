@@ -539,13 +539,8 @@ pub struct RoadPrior {
 
 impl RoadPrior {
     /// The alignment acceleration's pole, rad/s.
-    fn alignment_pole(&self, _v_mps: f64) -> f64 {
+    fn alignment_pole(&self) -> f64 {
         1.0 / self.alignment_time_s
-    }
-
-    /// The alignment acceleration's standard deviation, m/s².
-    fn alignment_sd(&self, _v_mps: f64) -> f64 {
-        self.alignment_accel_sd_mps2
     }
 
     /// The prior of `settings` for roads scaled by `scale` (Gd(n0) scales by s, frequencies by 1/s).
@@ -693,7 +688,7 @@ fn transition_at_mass(
         m_s_kg,
         ..p.clone()
     };
-    let (a, b, _, _) = continuous(&q, alpha, beta, road.alignment_pole(v_mps));
+    let (a, b, _, _) = continuous(&q, alpha, beta, road.alignment_pole());
     hold_discretisation(&a, &b, dt_s)
 }
 
@@ -716,7 +711,7 @@ impl DiscreteModel {
         // One-sided temporal PSD Gd n0² v / f² of integrated white noise of intensity q: q/(2π² f²).
         let q_of =
             |gd: f64| 2.0 * std::f64::consts::PI.powi(2) * N0_CYCLES_PER_M.powi(2) * gd * v_mps;
-        let (a, b, h, d) = continuous(p, alpha, beta, road.alignment_pole(v_mps));
+        let (a, b, h, d) = continuous(p, alpha, beta, road.alignment_pole());
         let n = N_STATES;
         let (phi, gamma0, gamma1) = hold_discretisation(&a, &b, dt_s);
 
@@ -732,7 +727,7 @@ impl DiscreteModel {
         vl[(ROAD_HI, n + ROAD_HI)] = q_of(road.detail_gd_n0_m3) * dt_s;
         // First-order Gauss–Markov: intensity 2γσ² keeps its variance at σ².
         vl[(ALIGNMENT_ACC, n + ALIGNMENT_ACC)] =
-            2.0 * road.alignment_pole(v_mps) * road.alignment_sd(v_mps).powi(2) * dt_s;
+            2.0 * road.alignment_pole() * road.alignment_accel_sd_mps2.powi(2) * dt_s;
         for (state, _, drift) in offsets.states() {
             vl[(state, n + state)] = drift * drift * dt_s;
         }
@@ -2206,7 +2201,7 @@ mod tests {
             p,
             std::f64::consts::TAU * 0.01 * 10.0,
             std::f64::consts::TAU * 0.25 * 10.0,
-            prior().alignment_pole(10.0),
+            prior().alignment_pole(),
         );
         // Linear force ramp from f0 to f1 over one sample, integrated with tiny RK4 steps.
         let (f0, f1) = (120.0, -80.0);
@@ -2542,18 +2537,17 @@ mod tests {
         let road = RoughRoad::build(&spec).unwrap();
         let speed = SpeedProfile::new(vec![(0.0, 8.0), (60.0, 20.0), (100.0, 12.0), (150.0, 16.0)])
             .unwrap();
-        let drive = RoughDrive {
-            road: road.clone(),
-            speed: speed.clone(),
-        };
+        let drive = RoughDrive { road, speed };
         let damping = DampingSchedule::constant(v.quarter_car.c_nominal_ns_per_m).unwrap();
         let opts = SimulationOptions::noisy(SensorNoise::REALISTIC, 19);
         let sim = DriveSimulator::from_road(drive.clone(), damping, 150.0, &v.quarter_car, &opts)
             .unwrap();
         let samples = collect(sim, None).unwrap().samples;
         let dt = 0.005;
-        let alignment_height =
-            |t: f64| road.height_at(drive.distance_at(t)) - level.height_at(drive.distance_at(t));
+        let alignment_height = |t: f64| {
+            let x = drive.distance_at(t);
+            drive.road.height_at(x) - level.height_at(x)
+        };
         let run = |sd: f64| -> Vec<f64> {
             let settings = KalmanSettings {
                 alignment_accel_sd_mps2: sd,

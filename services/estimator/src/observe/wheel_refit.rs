@@ -91,8 +91,8 @@ pub struct WheelRefitSettings {
     pub block_bias: f64,
     /// Largest relative standard error of a block's m_us and k_t for it to count (default
     /// 0.12: the bar of 0.08 set for 120 s blocks, × √2 for blocks half as long, so that the
-    /// same quality of driving passes; the self-calibration's own limit, 0.15, is for whole
-    /// calibration drives: 120 s blocks of stop-and-go driving accepted at 12–15 % read k_t
+    /// same quality of driving passes; the self-calibration's own limit, 0.25, is for whole
+    /// calibration drives, whose wheel this refit corrects: 120 s blocks of stop-and-go driving accepted at 12–15 % read k_t
     /// 20–34 % low where it was 15 % high).
     pub max_block_rel_std_err: f64,
     /// Largest move of m_us and of k_t per refit, relative to the value in use (default 0.1).

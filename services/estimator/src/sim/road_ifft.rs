@@ -155,13 +155,8 @@ pub struct RoughRoadSpec {
     /// Spectral amplitudes drawn Gaussian (default: the periodogram scatters as a measured
     /// road's does) or fixed with random phases only (the harmonic superposition many road
     /// simulators use: every wave at its mean power).
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub random_phase_only: bool,
-}
-
-/// Serde's test for leaving a default `false` out.
-fn is_false(b: &bool) -> bool {
-    !*b
 }
 
 /// A road's vertical alignment: straight grades, each drawn uniformly in ±`max_grade`, over
@@ -191,32 +186,35 @@ impl Hills {
             x += rng.uniform_range(self.tangent_m.0, self.tangent_m.1);
             breaks.push((x, rng.uniform_range(-self.max_grade, self.max_grade)));
         }
+        // Each break's vertical curve (its middle, half its length, the grades before and
+        // after): K per per cent of grade change, at most the shorter neighbouring tangent, so
+        // curves never overlap.
+        let curves: Vec<(f64, f64, f64, f64)> = (1..breaks.len())
+            .map(|k| {
+                let ((x0, before), (at, after)) = (breaks[k - 1], breaks[k]);
+                let room = (at - x0).min(breaks.get(k + 1).map_or(f64::INFINITY, |b| b.0 - at));
+                let change_pct = 100.0 * (after - before).abs();
+                (
+                    at,
+                    0.5 * (self.curve_m_per_pct * change_pct).min(room),
+                    before,
+                    after,
+                )
+            })
+            .collect();
         let mut heights = Vec::with_capacity(n);
-        let mut h = 0.0;
-        let mut k = 1;
+        let (mut h, mut k) = (0.0, 0);
         for j in 0..n {
             let x = j as f64 * dx;
-            while k + 1 < breaks.len() && x > breaks[k].0 + 0.5 * self.curve_length(&breaks, k) {
+            while k + 1 < curves.len() && x > curves[k].0 + curves[k].1 {
                 k += 1;
             }
-            let (before, (at, after)) = (breaks[k - 1].1, breaks[k]);
-            let half = 0.5 * self.curve_length(&breaks, k);
+            let (at, half, before, after) = curves[k];
             let share = ((x - (at - half)) / (2.0 * half).max(dx)).clamp(0.0, 1.0);
             heights.push(h);
             h += dx * (before + share * (after - before));
         }
         heights
-    }
-
-    /// Length of the vertical curve at break `k`, m (at most the shorter neighbouring tangent).
-    fn curve_length(&self, breaks: &[(f64, f64)], k: usize) -> f64 {
-        let change_pct = 100.0 * (breaks[k].1 - breaks[k - 1].1).abs();
-        let room = (breaks[k].0 - breaks[k - 1].0).min(
-            breaks
-                .get(k + 1)
-                .map_or(f64::INFINITY, |next| next.0 - breaks[k].0),
-        );
-        (self.curve_m_per_pct * change_pct).min(room)
     }
 }
 
