@@ -226,7 +226,7 @@ const BASE: Condition = Condition {
     target_exact_pct: None,
 };
 
-/// The urban drives, which `urban-patchy` varies.
+/// The urban drives, which `offsets`, `urban-patchy`, `urban-harmonic` and `hills` vary.
 const URBAN: Condition = Condition {
     name: "urban",
     what: "urban: in-class Gd, w 1.8–2.3, +20 % payload, friction, potholes",
