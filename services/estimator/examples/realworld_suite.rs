@@ -12,9 +12,8 @@
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
-//! (default `out/realworld-suite`). The full run is 19 conditions × 4 cars × 5 seeds of 300 s
-//! (380 drives + 20 calibration drives, under a minute on 2 cores); `--quick` is 2 seeds of
-//! 150 s.
+//! (default `out/realworld-suite`). The full run is 28 conditions × 4 cars × 5 seeds of 300 s
+//! (560 drives + 20 calibration drives, about 90 s on 2 cores); `--quick` is 2 seeds of 150 s.
 //!
 //! # What is simulated
 //! - Roads: stretches of ISO classes A–E, Gd(n0) at the class's geometric mean or log-uniform
@@ -135,6 +134,9 @@ enum Geometry {
     Mixed,
     /// The calibration drive: 25–90 km/h, one stop, 60–200 m stretches, damping switched.
     Calibration,
+    /// Residential streets and traffic: 5–30 km/h, three stops, 40–150 m stretches, damping
+    /// switched.
+    Slow,
 }
 
 impl Geometry {
@@ -144,6 +146,7 @@ impl Geometry {
             Geometry::Highway => 2,
             Geometry::Mixed => 3,
             Geometry::Calibration => 4,
+            Geometry::Slow => 5,
         }
     }
     /// (speed range km/h, max accel m/s², stops, stretch lengths m, switched damping).
@@ -153,13 +156,14 @@ impl Geometry {
             Geometry::Highway => ((80.0, 130.0), 1.0, 0, (200.0, 600.0), false),
             Geometry::Mixed => ((10.0, 130.0), 2.0, 2, (60.0, 400.0), true),
             Geometry::Calibration => ((25.0, 90.0), 2.0, 1, (60.0, 200.0), true),
+            Geometry::Slow => ((5.0, 30.0), 1.5, 3, (40.0, 150.0), true),
         }
     }
     /// The vertical alignment's (tangent lengths m, vertical curve m per % of grade change),
     /// as roads are designed for these speeds.
     fn alignment(self) -> ((f64, f64), f64) {
         match self {
-            Geometry::Urban | Geometry::Calibration => ((100.0, 400.0), 12.0),
+            Geometry::Urban | Geometry::Calibration | Geometry::Slow => ((100.0, 400.0), 12.0),
             Geometry::Highway => ((400.0, 1500.0), 80.0),
             Geometry::Mixed => ((150.0, 800.0), 30.0),
         }
@@ -226,7 +230,8 @@ const BASE: Condition = Condition {
     target_exact_pct: None,
 };
 
-/// The issue's urban drives, which `offsets`, `urban-patchy`, `urban-harmonic` and `hills` vary.
+/// The issue's urban drives, which `offsets`, `urban-patchy`, `urban-harmonic`, `hills` and `slow`
+/// vary.
 const URBAN: Condition = Condition {
     name: "urban",
     what: "urban: in-class Gd, w 1.8–2.3, +20 % payload, friction, potholes",
@@ -414,6 +419,14 @@ fn conditions() -> Vec<Condition> {
             ..HIGHWAY
         },
         Condition {
+            name: "slow",
+            what: "urban at 5–30 km/h with 3 stops and speed bumps (residential streets, traffic)",
+            geometry: Geometry::Slow,
+            bumps_joints: true,
+            target_exact_pct: None,
+            ..URBAN
+        },
+        Condition {
             name: "anything",
             what: "10–130 km/h, 2 stops: in-class Gd, w 1.5–2.5, payload −10…+35 %, k_t ±15 %, friction, potholes, bumps, joints",
             geometry: Geometry::Mixed,
@@ -463,7 +476,9 @@ fn place_events(
     if bumps_joints {
         // Speed bumps only where the geometry has slow streets; joints on fast roads.
         let (bumps, joints) = match geometry {
-            Geometry::Urban | Geometry::Calibration => ((1.0 * km).round() as usize, 0),
+            Geometry::Urban | Geometry::Calibration | Geometry::Slow => {
+                ((1.0 * km).round() as usize, 0)
+            }
             Geometry::Highway => (0, (1.0 * km).round() as usize),
             Geometry::Mixed => ((0.5 * km).round() as usize, (0.5 * km).round() as usize),
         };
