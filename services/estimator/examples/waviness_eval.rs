@@ -110,7 +110,10 @@ fn main() {
             "--max-avg" => cs.max_average_m = val().parse().unwrap_or(50.0),
             "--band-lo" => cs.band_cycles_per_m.0 = val().parse().unwrap_or(1.0 / 32.0),
             "--fixed-w" => cs.waviness_prior_sd = 0.0,
-            "--no-events" => cs.event_max_m = 0.0,
+            "--no-events" => {
+                cs.event_max_m = 0.0;
+                cs.hump_max_m = 0.0;
+            }
             other => panic!("unknown argument {other}"),
         }
     }

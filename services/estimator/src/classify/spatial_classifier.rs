@@ -112,6 +112,17 @@
 //! after it), length (where the deviation exceeds half the extreme) and distance. A longer run
 //! is a change of road: its blocks are released in order and the change detector sees them.
 //!
+//! Speed humps need a test of their own. A 1 − cos hump 2–4 m long is smooth: almost all of its
+//! slope lies below 1 cycle/m, where the short-event test does not look, and unscreened it
+//! entered the fit and the change test (the suite's slow streets reported none of them). A run
+//! may also start in the octaves from `hump_band_lo_cycles_per_m` up to the event band, with
+//! the same factor; it then goes on while those octaves stay above the square root of it, for
+//! up to `hump_max_m` (a hump and its lowest octave's ringing). A rougher road raises the event
+//! octaves about as much as the hump octaves, a hump hardly: a run whose event octaves read
+//! more than [`HUMP_TOP_SHARE`] of its hump octaves' level is released as a change of road. A
+//! hump under `hump_min_height_m` is held out of the level but not reported, and no hump starts
+//! within `hump_max_m` after an event (the road estimate rings after a deep pothole).
+//!
 //! # Welch variant
 //! [`SpatialMode::Welch`]: the classic estimate instead — Hann-windowed periodograms of the grid
 //! slope (pre-whitened, so the steep height spectrum cannot leak) on `welch_segment_m` segments
@@ -307,9 +318,24 @@ pub struct SpatialClassifierSettings {
     /// Distance after an invalid road sample whose blocks are discarded (filter settling), m
     /// (default 2).
     pub settle_m: f64,
-    /// Octaves at and above this frequency make the short-event test, cycles/m (default 0.5:
-    /// potholes, joints and short bumps are mostly above it).
+    /// Octaves at and above this frequency make the short-event test, cycles/m (default 1: the
+    /// top octave; potholes, joints and short bumps are mostly above it).
     pub event_band_lo_cycles_per_m: f64,
+    /// Octaves from this frequency up to `event_band_lo_cycles_per_m` make the hump test,
+    /// cycles/m (default 0.15: the three octaves below the top one). A speed hump is smooth: a
+    /// 1 − cos hump L long holds almost all of its slope below 2/L, under the short-event
+    /// octaves, and one of 2–4 m is tens to hundreds of times a class-B road's energy here.
+    pub hump_band_lo_cycles_per_m: f64,
+    /// Longest run of blocks outlying in the hump octaves that is still one event (a speed
+    /// hump, a dip, a crossing), m (default 12: a 4 m hump and the 6.4 m the lowest hump
+    /// octave rings after it; 0 = no hump test). A longer run, or one that reads as high in
+    /// the short-event octaves as in the hump octaves, is a change of road.
+    pub hump_max_m: f64,
+    /// Least height of a hump that is reported, m of full-size road (default 0.03). Speed
+    /// humps and cushions are 5–10 cm; a smooth rise or dip of 1–2 cm over a few metres is the
+    /// road's own long waves, or at walking pace the road estimate's error. Held out of the
+    /// level either way.
+    pub hump_min_height_m: f64,
     /// Tolerated false event reports per km of road without events (default 0.5).
     pub event_false_per_km: f64,
     /// Longest run of outlying blocks that is still a short event, m (default 3; a longer run is
@@ -367,6 +393,9 @@ impl Default for SpatialClassifierSettings {
             min_speed_mps: 1.0,
             settle_m: 2.0,
             event_band_lo_cycles_per_m: 1.0,
+            hump_band_lo_cycles_per_m: 0.15,
+            hump_max_m: 12.0,
+            hump_min_height_m: 0.03,
             event_false_per_km: 0.5,
             event_max_m: 3.0,
             road_scale: 1.0,
@@ -557,6 +586,27 @@ impl SpatialClassifierSettings {
             "band lo .. band hi / 2 cycles/m",
         )?;
         check_range(
+            "hump_band_lo_cycles_per_m",
+            self.hump_band_lo_cycles_per_m,
+            1e-3,
+            self.event_band_lo_cycles_per_m,
+            "0.001 .. event_band_lo_cycles_per_m (below the band: from the band's bottom)",
+        )?;
+        check_range(
+            "hump_max_m",
+            self.hump_max_m,
+            0.0,
+            (MAX_HELD as f64) * self.block_m,
+            "0 .. 16 blocks",
+        )?;
+        check_range(
+            "hump_min_height_m",
+            self.hump_min_height_m,
+            0.0,
+            1.0,
+            "0 .. 1 m",
+        )?;
+        check_range(
             "event_false_per_km",
             self.event_false_per_km,
             1e-9,
@@ -601,6 +651,16 @@ const EXP_ANCHOR: usize = 50;
 const W_COARSE: usize = 5;
 /// Most blocks held back as a possible short event.
 const MAX_HELD: usize = 16;
+
+/// Room for screened blocks waiting to enter the ring: a released run of held blocks and the
+/// blocks still queued before it, so that a release does not force all the queued work into
+/// one step.
+const TO_PUSH_CAP: usize = 2 * MAX_HELD + 2;
+
+/// Largest share of its level in the hump octaves a held hump may read in the event octaves
+/// (summed over the run). A rougher road raises both about alike (1 on w = 2 roads, 0.45 from
+/// w 1.8 to 2.3); the suite's humps read 0.01–0.1.
+const HUMP_TOP_SHARE: f64 = 0.25;
 
 /// Decided segments kept for the samples still in the look-ahead. A step down is often seen
 /// as a burst of changes one block apart while the octaves' ringing decays (five within 5 m
@@ -948,7 +1008,7 @@ struct BlockWork {
     incoming_len: usize,
     /// Screened blocks waiting to enter the ring (a released run of held blocks comes as
     /// several).
-    to_push: [Block; MAX_HELD + 2],
+    to_push: [Block; TO_PUSH_CAP],
     to_push_head: usize,
     to_push_len: usize,
     /// Where the newest stored block is in its change test and fit.
@@ -970,7 +1030,7 @@ impl Default for BlockWork {
             incoming: [Screen::Gap; MAX_HELD + 2],
             incoming_head: 0,
             incoming_len: 0,
-            to_push: [Block::default(); MAX_HELD + 2],
+            to_push: [Block::default(); TO_PUSH_CAP],
             to_push_head: 0,
             to_push_len: 0,
             phase: Phase::Idle,
@@ -1469,7 +1529,12 @@ pub struct SpatialDesign {
     /// Blocks after a split whose octave o the change test leaves out (its filter's ringing).
     change_skip: [usize; MAX_OCT],
     min_avg_blocks: usize,
+    /// Most blocks of a held run outlying in the short-event octaves.
     held_max: usize,
+    /// Most blocks of a held run in all (at least `held_max`).
+    hump_held_max: usize,
+    /// Octaves of the hump test (0 = none).
+    hump_mask: u8,
     /// χ² threshold by number of candidate splits (index = count).
     thresholds: Vec<f64>,
     /// The provisional changes' χ² threshold by number of candidate splits (empty = none).
@@ -1551,6 +1616,10 @@ pub struct SpatialClassifier {
     block_tainted: bool,
     /// Per octave: blocks starting before this distance are not used (filter settling).
     valid_from_x: [f64; MAX_OCT],
+    /// Distance from which a hump may start: not in the ringing of the road estimate after an
+    /// event (the observer's own body-mode error after a pothole reads as a hump at walking
+    /// pace).
+    hump_from_x: f64,
     blocks: Vec<Block>,
     /// Running pool sums, one per slot of `blocks` (see [`Chain`]).
     running: Vec<Pooled>,
@@ -1574,6 +1643,12 @@ pub struct SpatialClassifier {
     /// Blocks held back as a possible short event.
     held: [Block; MAX_HELD],
     held_len: usize,
+    /// Whether the held run started in the hump octaves alone.
+    held_hump: bool,
+    /// Sum of the held blocks' levels in the event octaves over the segment's.
+    held_top_sum: f64,
+    /// The same in the hump octaves.
+    held_hump_sum: f64,
     /// Recent grid heights (distance, height) for the event's size, a ring.
     zring: Vec<(f64, f64)>,
     zring_pos: usize,
@@ -1783,8 +1858,22 @@ impl SpatialDesign {
             .max(max_avg_blocks)
             .max(ext_avg_blocks);
         let held_max = ((s.event_max_m / s.block_m).floor() as usize).min(MAX_HELD);
+        let hump_held_max = ((s.hump_max_m / s.block_m).floor() as usize)
+            .min(MAX_HELD)
+            .max(held_max);
+        let mut hump_mask = 0u8;
+        if s.hump_max_m > 0.0 {
+            for (o, oct) in octaves.iter().enumerate().take(n_oct) {
+                if oct.lo >= s.hump_band_lo_cycles_per_m * (1.0 - 1e-9)
+                    && oct.lo < s.event_band_lo_cycles_per_m * (1.0 - 1e-9)
+                {
+                    hump_mask |= 1 << o;
+                }
+            }
+        }
         // Heights kept for an event's size: the held run plus a block and a metre each side.
-        let zring_len = (((s.event_max_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
+        let longest_run_m = s.event_max_m.max(s.hump_max_m);
+        let zring_len = (((longest_run_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
         let lookahead = (s.lookahead_s * sample_rate_hz).round() as usize;
         Ok(SpatialDesign {
             fs: sample_rate_hz,
@@ -1808,6 +1897,8 @@ impl SpatialDesign {
             change_skip,
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
             held_max,
+            hump_held_max,
+            hump_mask,
             thresholds,
             provisional_thresholds,
             // The heaviest tail a block's energy can have is one complex degree of freedom (an
@@ -1877,6 +1968,7 @@ impl SpatialClassifier {
             taint_until_x: 0.0,
             block_tainted: false,
             valid_from_x: [0.0; MAX_OCT],
+            hump_from_x: 0.0,
             blocks: vec![Block::default(); d.ring_blocks],
             running: vec![Pooled::default(); d.ring_blocks],
             chains: [Chain::empty(0, 0.0, true), Chain::empty(0, 0.0, false)],
@@ -1889,6 +1981,9 @@ impl SpatialClassifier {
             provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
+            held_hump: false,
+            held_top_sum: 0.0,
+            held_hump_sum: 0.0,
             zring: vec![(f64::NAN, 0.0); d.zring_len],
             zring_pos: 0,
             events: [RoadEvent::default(); 4],
@@ -2115,7 +2210,7 @@ impl SpatialClassifier {
                         self.block_work.incoming_len -= 1;
                         match item {
                             Screen::Block(b) => self.screen_block(b),
-                            Screen::Gap => self.held_len = 0,
+                            Screen::Gap => self.clear_held(),
                         }
                         continue;
                     }
@@ -2841,38 +2936,91 @@ impl SpatialClassifier {
         (g / seg.gd, k)
     }
 
+    /// The block's level in the hump octaves over the segment's, and its Gamma shape (0 where
+    /// none of them is in the block).
+    fn hump_ratio(&self, b: &Block, seg: &Segment) -> (f64, f64) {
+        let mask = self.design.hump_mask & b.mask;
+        if mask == 0 {
+            return (0.0, 0.0);
+        }
+        let (g, k) = self.block_level(b, seg.wi, mask);
+        (g / seg.gd, k)
+    }
+
+    /// Forgets the held run.
+    fn clear_held(&mut self) {
+        self.held_len = 0;
+        self.held_hump = false;
+        self.held_top_sum = 0.0;
+        self.held_hump_sum = 0.0;
+    }
+
+    /// Passes the held run on in order, as road.
+    fn release_held(&mut self) {
+        for i in 0..self.held_len {
+            let h = self.held[i];
+            self.push_block(h);
+        }
+        self.clear_held();
+    }
+
     /// The short-event test: a block far above the segment's level in the event octaves is held
-    /// back; a short run of them is an event, a long one a change of road.
+    /// back; a short run of them is an event, a long one a change of road. A run that starts
+    /// in the hump octaves alone (a smooth hump, whose slope lies below the event octaves) goes
+    /// on while they stay above, for up to `hump_max_m`; once its event octaves have read more
+    /// than [`HUMP_TOP_SHARE`] of its hump octaves' level, it is a rougher road.
     fn screen_block(&mut self, mut b: Block) {
         let seg = self.segments[0];
         // Test only against a level with a few metres of evidence behind it.
         let evidence = self.n_blocks - self.seg_start >= EVENT_MIN_BLOCKS;
-        let outlier = seg.gd > 0.0 && evidence && {
-            let (ratio, k) = self.event_ratio(&b, &seg);
-            // A run, once started, needs less to go on (see `event_end_factor`).
-            let f = if self.held_len > 0 {
-                self.design.event_end_factor
-            } else {
-                self.design.event_factor
-            };
-            k > 0.0 && ratio > f
+        let holding = self.held_len > 0;
+        // A run, once started, needs less to go on (see `event_end_factor`).
+        let f = if holding {
+            self.design.event_end_factor
+        } else {
+            self.design.event_factor
         };
-        if outlier && self.design.held_max > 0 {
-            if self.held_len < self.design.held_max {
+        let (mut top, mut hump, mut top_ratio, mut hump_ratio) = (false, false, 0.0, 0.0);
+        if seg.gd > 0.0 && evidence {
+            let (ratio, k) = self.event_ratio(&b, &seg);
+            let (h_ratio, hump_k) = self.hump_ratio(&b, &seg);
+            top = k > 0.0 && ratio > f;
+            hump = hump_k > 0.0 && h_ratio > f && (holding || b.x_start >= self.hump_from_x);
+            top_ratio = if k > 0.0 { ratio } else { 1.0 };
+            hump_ratio = h_ratio;
+        }
+        // A run goes on in the octaves it started in: a short event's in the event octaves, a
+        // hump's in the hump octaves.
+        let (outlier, humped) = if holding {
+            (if self.held_hump { hump } else { top }, self.held_hump)
+        } else {
+            (top || hump, hump && !top)
+        };
+        if outlier {
+            let limit = if humped {
+                self.design.hump_held_max
+            } else {
+                self.design.held_max
+            };
+            // A hump's slope lies below the event octaves; a rougher road raises both.
+            let rougher = humped
+                && self.held_len >= 1
+                && self.held_top_sum + top_ratio
+                    > HUMP_TOP_SHARE * (self.held_hump_sum + hump_ratio);
+            if self.held_len < limit && !rougher {
                 self.held[self.held_len] = b;
                 self.held_len += 1;
+                self.held_hump = humped;
+                self.held_top_sum += top_ratio;
+                self.held_hump_sum += hump_ratio;
                 return;
             }
             // Too long for a short event: a change of road; release the run in order.
-            for i in 0..self.held_len {
-                let h = self.held[i];
-                self.push_block(h);
-            }
-            self.held_len = 0;
+            self.release_held();
             self.push_block(b);
             return;
         }
-        if self.held_len > 0 {
+        if holding {
             let first = self.held[0];
             let last = self.held[self.held_len - 1];
             let x_end = last.x_start + last.len_m;
@@ -2880,12 +3028,18 @@ impl SpatialClassifier {
             // dispersion allows (a patch twice as rough as its stretch is no pothole).
             let peak = self.held[..self.held_len]
                 .iter()
-                .map(|h| self.event_ratio(h, &seg).0)
+                .map(|h| self.event_ratio(h, &seg).0.max(self.hump_ratio(h, &seg).0))
                 .fold(0.0, f64::max);
-            self.held_len = 0;
+            let min_height = if self.held_hump {
+                self.design.settings.hump_min_height_m * self.design.settings.road_scale
+            } else {
+                0.0
+            };
+            self.clear_held();
             if peak > self.design.event_factor * self.dispersion.phi {
-                self.report_event(first.x_start, x_end);
+                self.report_event(first.x_start, x_end, min_height);
             }
+            self.hump_from_x = x_end + self.design.settings.hump_max_m;
             // Every octave's filter rings after the event; skip its settling length.
             for (o, oct) in self
                 .design
@@ -2925,11 +3079,19 @@ impl SpatialClassifier {
 
     /// Sizes the event whose outlying blocks span [xa, xb] from the recent road heights and
     /// queues it for the decision.
-    fn report_event(&mut self, xa: f64, xb: f64) {
+    fn report_event(&mut self, xa: f64, xb: f64, min_height_m: f64) {
         // The band-pass lags its input: the event may begin up to half a block earlier.
         let (a, b) = (xa - 0.5 * self.design.settings.block_m, xb);
+        // Only the newest heights reach back to a metre before the event (the ring, oldest
+        // first, holds room for the longest run).
+        let n = self.zring.len();
+        let at = |i: usize| self.zring[(self.zring_pos + i) % n];
+        let first = (0..n)
+            .rev()
+            .find(|&i| at(i).0.is_nan() || at(i).0 < a - 1.0)
+            .map_or(0, |i| i + 1);
         let (mut s0, mut n0, mut s1, mut n1) = (0.0, 0usize, 0.0, 0usize);
-        for &(x, z) in &self.zring {
+        for (x, z) in (first..n).map(at) {
             if x.is_nan() {
                 continue;
             }
@@ -2954,7 +3116,7 @@ impl SpatialClassifier {
             }
         };
         let (mut lo, mut hi) = ((0.0, a), (0.0, a));
-        for &(x, z) in &self.zring {
+        for (x, z) in (first..n).map(at) {
             if x.is_nan() || x < a || x > b {
                 continue;
             }
@@ -2967,16 +3129,15 @@ impl SpatialClassifier {
             }
         }
         let (height, x_peak) = if -lo.0 > hi.0 { lo } else { hi };
-        if height == 0.0 || !height.is_finite() {
+        if height == 0.0 || !height.is_finite() || height.abs() < min_height_m {
             return;
         }
         // Length: the contiguous run around the extreme beyond half of it (ring is oldest first,
         // so distances ascend).
         let (mut x_from, mut x_to) = (x_peak, x_peak);
         let mut run_start: Option<f64> = None;
-        let n = self.zring.len();
-        for i in 0..=n {
-            let p = (i < n).then(|| self.zring[(self.zring_pos + i) % n]);
+        for i in first..=n {
+            let p = (i < n).then(|| at(i));
             let inside = p.is_some_and(|(x, z)| {
                 !x.is_nan()
                     && x >= a
@@ -2986,11 +3147,7 @@ impl SpatialClassifier {
             match (inside, run_start, p) {
                 (true, None, Some((x, _))) => run_start = Some(x),
                 (false, Some(x0), _) => {
-                    let x1 = if i > 0 {
-                        self.zring[(self.zring_pos + i - 1) % n].0
-                    } else {
-                        x0
-                    };
+                    let x1 = if i > first { at(i - 1).0 } else { x0 };
                     if x0 <= x_peak && x_peak <= x1 {
                         x_from = x0;
                         x_to = x1;
@@ -4149,21 +4306,117 @@ mod tests {
         assert!(e.height_m < -0.025 && e.height_m > -0.055, "{e:?}");
         assert!(e.length_m > 0.2 && e.length_m < 0.8, "{e:?}");
         assert!(b.iter().all(|(_, r)| r.event.is_none()));
-        // The road around it keeps its class and (almost) its level.
-        for ((x, ra), (_, rb)) in a.iter().zip(&b) {
+        assert_road_kept(&a, &b, class, (140.0, 200.0), "pothole");
+    }
+
+    /// The road around an event keeps its class (after the first 20 m) and, over `level_m`,
+    /// (almost) the level read on the same road without it.
+    fn assert_road_kept(
+        with: &[(f64, Roughness)],
+        without: &[(f64, Roughness)],
+        class: IsoClass,
+        level_m: (f64, f64),
+        what: &str,
+    ) {
+        for ((x, ra), (_, rb)) in with.iter().zip(without) {
             if *x > 20.0 {
-                assert_eq!(ra.class, Some(class), "at {x}");
+                assert_eq!(ra.class, Some(class), "{what} at {x}");
             }
-            if *x > 140.0 && *x < 200.0 {
+            if *x > level_m.0 && *x < level_m.1 {
                 let r = ra.gd_n0_m3 / rb.gd_n0_m3;
                 assert!(
                     r > 0.8 && r < 1.25,
-                    "at {x}: {} vs {}",
+                    "{what} at {x}: {} vs {}",
                     ra.gd_n0_m3,
                     rb.gd_n0_m3
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_speed_hump_is_reported_and_does_not_move_the_class() {
+        let class = IsoClass::B;
+        let gd = class.gd_geometric_mean_m3();
+        let road = Harmonics::new(gd, 400.0, 77);
+        // A 1 − cos hump 6 cm high and 3 m long at 150 m: smooth, so almost all of its slope
+        // lies under the short-event octaves.
+        let hump = |x: f64| {
+            let s = x - 150.0;
+            if (0.0..=3.0).contains(&s) {
+                0.06 * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * s / 3.0).cos())
+            } else {
+                0.0
+            }
+        };
+        let on = SpatialClassifierSettings::default();
+        let off = SpatialClassifierSettings {
+            hump_max_m: 0.0,
+            ..on.clone()
+        };
+        for speed in [4.0, 10.0] {
+            let duration = 200.0 / speed;
+            let mut with = SpatialClassifier::new(&on, 200.0).unwrap();
+            let mut old = SpatialClassifier::new(&off, 200.0).unwrap();
+            let mut without = SpatialClassifier::new(&on, 200.0).unwrap();
+            let a = run(
+                &mut with,
+                &|x| road.at(x) + hump(x),
+                &|_| speed,
+                duration,
+                200.0,
+            );
+            let c = run(
+                &mut old,
+                &|x| road.at(x) + hump(x),
+                &|_| speed,
+                duration,
+                200.0,
+            );
+            let b = run(&mut without, &|x| road.at(x), &|_| speed, duration, 200.0);
+            let events: Vec<RoadEvent> = a.iter().filter_map(|(_, r)| r.event).collect();
+            assert_eq!(events.len(), 1, "{speed} m/s: {events:?}");
+            let e = events[0];
+            assert_eq!(e.kind, FeatureKind::Bump, "{speed} m/s: {e:?}");
+            assert!((e.distance_m - 151.5).abs() < 2.0, "{speed} m/s: {e:?}");
+            assert!(
+                e.height_m > 0.04 && e.height_m < 0.075,
+                "{speed} m/s: {e:?}"
+            );
+            assert!(e.length_m > 0.8 && e.length_m < 3.0, "{speed} m/s: {e:?}");
+            // Without the hump test it is not reported (it is under the short-event octaves).
+            assert!(c.iter().all(|(_, r)| r.event.is_none()), "{speed} m/s");
+            assert!(b.iter().all(|(_, r)| r.event.is_none()), "{speed} m/s");
+            let what = format!("hump at {speed} m/s");
+            assert_road_kept(&a, &b, class, (140.0, f64::INFINITY), &what);
+        }
+    }
+
+    #[test]
+    fn a_rougher_road_is_not_held_as_a_hump() {
+        // Two classes rougher from 100 m on, whose long waves reach the hump octaves too: the
+        // change is found as quickly as without the hump test, and nothing is reported.
+        let (smooth, rough) = (
+            Harmonics::new(IsoClass::B.gd_geometric_mean_m3(), 300.0, 5),
+            Harmonics::new(IsoClass::D.gd_geometric_mean_m3(), 300.0, 6),
+        );
+        let road = |x: f64| if x < 100.0 { smooth.at(x) } else { rough.at(x) };
+        let on = SpatialClassifierSettings::default();
+        let off = SpatialClassifierSettings {
+            hump_max_m: 0.0,
+            ..on.clone()
+        };
+        let first_d = |settings: &SpatialClassifierSettings| {
+            let mut c = SpatialClassifier::new(settings, 200.0).unwrap();
+            let out = run(&mut c, &road, &|_| 8.0, 25.0, 200.0);
+            assert!(out.iter().all(|(_, r)| r.event.is_none()));
+            out.iter()
+                .find(|(x, r)| *x > 100.0 && r.class == Some(IsoClass::D))
+                .map(|(x, _)| *x)
+                .unwrap()
+        };
+        let (with, without) = (first_d(&on), first_d(&off));
+        assert!(with < 112.0 && with <= without + 1.0, "{with} vs {without}");
     }
 
     #[test]
