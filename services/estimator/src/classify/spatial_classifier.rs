@@ -1533,6 +1533,8 @@ pub struct SpatialDesign {
     held_max: usize,
     /// Most blocks of a held run in all (at least `held_max`).
     hump_held_max: usize,
+    /// Octaves of the short-event test.
+    event_mask: u8,
     /// Octaves of the hump test (0 = none).
     hump_mask: u8,
     /// χ² threshold by number of candidate splits (index = count).
@@ -1861,16 +1863,22 @@ impl SpatialDesign {
         let hump_held_max = ((s.hump_max_m / s.block_m).floor() as usize)
             .min(MAX_HELD)
             .max(held_max);
-        let mut hump_mask = 0u8;
-        if s.hump_max_m > 0.0 {
+        // Octaves whose bottom lies in [from, below) cycles/m.
+        let octaves_from = |from: f64, below: f64| {
+            let mut mask = 0u8;
             for (o, oct) in octaves.iter().enumerate().take(n_oct) {
-                if oct.lo >= s.hump_band_lo_cycles_per_m * (1.0 - 1e-9)
-                    && oct.lo < s.event_band_lo_cycles_per_m * (1.0 - 1e-9)
-                {
-                    hump_mask |= 1 << o;
+                if oct.lo >= from * (1.0 - 1e-9) && oct.lo < below * (1.0 - 1e-9) {
+                    mask |= 1 << o;
                 }
             }
-        }
+            mask
+        };
+        let event_mask = octaves_from(s.event_band_lo_cycles_per_m, f64::INFINITY);
+        let hump_mask = if s.hump_max_m > 0.0 {
+            octaves_from(s.hump_band_lo_cycles_per_m, s.event_band_lo_cycles_per_m)
+        } else {
+            0
+        };
         // Heights kept for an event's size: the held run plus a block and a metre each side.
         let longest_run_m = s.event_max_m.max(s.hump_max_m);
         let zring_len = (((longest_run_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
@@ -1898,6 +1906,7 @@ impl SpatialDesign {
             min_avg_blocks: ((min_m / unit_m).ceil() as usize).max(1),
             held_max,
             hump_held_max,
+            event_mask,
             hump_mask,
             thresholds,
             provisional_thresholds,
@@ -2927,7 +2936,7 @@ impl SpatialClassifier {
 
     /// A block's level in the event octaves over `seg`'s, and its Gamma shape there.
     fn event_ratio(&self, b: &Block, seg: &Segment) -> (f64, f64) {
-        let mut event_mask = self.event_mask() & b.mask;
+        let mut event_mask = self.design.event_mask & b.mask;
         if event_mask == 0 {
             // At speeds where the event octaves are not supported: the highest one that is.
             event_mask = b.mask & b.mask.wrapping_neg();
@@ -3058,23 +3067,6 @@ impl SpatialClassifier {
             }
         }
         self.push_block(b);
-    }
-
-    /// Octaves of the short-event test.
-    fn event_mask(&self) -> u8 {
-        let mut m = 0u8;
-        for (o, oct) in self
-            .design
-            .octaves
-            .iter()
-            .enumerate()
-            .take(self.design.n_oct)
-        {
-            if oct.lo >= self.design.settings.event_band_lo_cycles_per_m * (1.0 - 1e-9) {
-                m |= 1 << o;
-            }
-        }
-        m
     }
 
     /// Sizes the event whose outlying blocks span [xa, xb] from the recent road heights and
@@ -3517,6 +3509,25 @@ mod tests {
                 k += 1.0;
             }
             Harmonics { n, amp, phase }
+        }
+        /// The harmonics below `n` cycles/m and those at or above it.
+        fn split_at(&self, n: f64) -> (Harmonics, Harmonics) {
+            let part = |keep: &dyn Fn(f64) -> bool| {
+                let mut h = Harmonics {
+                    n: vec![],
+                    amp: vec![],
+                    phase: vec![],
+                };
+                for ((&ni, &a), &p) in self.n.iter().zip(&self.amp).zip(&self.phase) {
+                    if keep(ni) {
+                        h.n.push(ni);
+                        h.amp.push(a);
+                        h.phase.push(p);
+                    }
+                }
+                h
+            };
+            (part(&|ni| ni < n), part(&|ni| ni >= n))
         }
         fn at(&self, x: f64) -> f64 {
             self.n
@@ -4394,13 +4405,29 @@ mod tests {
 
     #[test]
     fn a_rougher_road_is_not_held_as_a_hump() {
-        // Two classes rougher from 100 m on, whose long waves reach the hump octaves too: the
-        // change is found as quickly as without the hump test, and nothing is reported.
+        // Two classes rougher from 100 m on, its long waves (under 1 cycle/m) 6 m before its
+        // short ones, both joined without a step: the first outlying blocks are in the hump
+        // octaves alone, as a hump's would be. The change is found as quickly as without the
+        // hump test (held as a hump until the short waves came, it was found 9 m later), and
+        // nothing is reported.
         let (smooth, rough) = (
             Harmonics::new(IsoClass::B.gd_geometric_mean_m3(), 300.0, 5),
             Harmonics::new(IsoClass::D.gd_geometric_mean_m3(), 300.0, 6),
         );
-        let road = |x: f64| if x < 100.0 { smooth.at(x) } else { rough.at(x) };
+        let (smooth_long, smooth_short) = smooth.split_at(1.0);
+        let (rough_long, rough_short) = rough.split_at(1.0);
+        // Each part joined without a step in height.
+        let joined = |x: f64, at: f64, before: &Harmonics, after: &Harmonics| {
+            if x < at {
+                before.at(x)
+            } else {
+                after.at(x) - after.at(at) + before.at(at)
+            }
+        };
+        let road = |x: f64| {
+            joined(x, 100.0, &smooth_long, &rough_long)
+                + joined(x, 106.0, &smooth_short, &rough_short)
+        };
         let on = SpatialClassifierSettings::default();
         let off = SpatialClassifierSettings {
             hump_max_m: 0.0,
