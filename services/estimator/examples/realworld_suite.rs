@@ -34,7 +34,9 @@
 //! Exact and ±1-class accuracy ([`metrics::evaluate`], time-based, scored = moving samples on an
 //! ISO road), the median and 90th percentile of |log4(Ĝd/Gd)| over decided samples (Ĝd the
 //! estimate's `gd_n0_m3`, Gd the stretch's true Gd(n0); 1 = one class), and the waviness error
-//! once the estimate carries one.
+//! once the estimate carries one. Beside them, the information ceiling of the exact accuracy
+//! ([`roadprof_estimator::ceiling`]): what an estimator reading the true road, told where every
+//! stretch starts and ends, could be expected to reach live and from whole stretches.
 //!
 //! Conditions that share a geometry (urban, highway, mixed) and a seed share the same class
 //! sequence, stretch lengths, realisation phases, speed profile and damping schedule, so the
@@ -47,6 +49,8 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
+use roadprof_estimator::ceiling::{StretchView, right_class_ceiling};
+use roadprof_estimator::classify::SpatialClassifierSettings;
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self_calibrate};
 use roadprof_estimator::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, class_coordinate};
@@ -797,12 +801,19 @@ struct Tally {
     /// `--by-change`: (scored, misclassified, estimate below the truth) by speed bin
     /// ([`SPEED_BINS`]), far (> 25 m) from any change.
     by_speed: [[u64; 3]; SPEED_BINS.len()],
+    /// `--by-change`: the live ceiling's expected misclassified samples in the same cells.
+    by_speed_ceiling_err: [f64; SPEED_BINS.len()],
     /// `--by-change`: (sum of the signed Gd(n0) error in classes, samples) on decided samples,
     /// by speed bin ([`SPEED_BINS`]) and by the stretch's true waviness ([`W_BINS`]).
     bias_by_speed: [(f64, u64); SPEED_BINS.len()],
     bias_by_w: [(f64, u64); W_BINS.len()],
     /// The same by the stretch's true class (A first).
     bias_by_class: [(f64, u64); 8],
+    /// Sums over the scored samples of the information ceiling's probability of the right class
+    /// ([`Ceiling`]): live (the stretch seen from its start to the look-ahead) and the whole
+    /// stretch (a replay that knows where each stretch ends).
+    ceiling_live: f64,
+    ceiling_whole: f64,
 }
 
 /// Upper edges of the true-waviness bins of the signed Gd(n0) error.
@@ -841,6 +852,8 @@ impl Tally {
         self.events_reported += o.events_reported;
         self.events_reported_true += o.events_reported_true;
         self.km += o.km;
+        self.ceiling_live += o.ceiling_live;
+        self.ceiling_whole += o.ceiling_whole;
         for i in 0..6 {
             self.diag[i][0] += o.diag[i][0];
             self.diag[i][1] += o.diag[i][1];
@@ -851,6 +864,13 @@ impl Tally {
                     *a += b;
                 }
             }
+        }
+        for (a, b) in self
+            .by_speed_ceiling_err
+            .iter_mut()
+            .zip(&o.by_speed_ceiling_err)
+        {
+            *a += b;
         }
         for (a, b) in self.by_speed.iter_mut().zip(&o.by_speed) {
             for (a, b) in a.iter_mut().zip(b) {
@@ -958,7 +978,54 @@ fn classify_true_road(vehicle: &VehicleConfig, samples: &[DriveSample]) -> Res<V
     one_per_sample("classifier", est, samples.len())
 }
 
-fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
+/// The information ceiling of each sample's class decision ([`roadprof_estimator::ceiling`]):
+/// what any estimator could reach on the true road, told where each stretch starts, in the
+/// classifier's band at the sample's speed and with its look-ahead. The stretch's waviness is
+/// known to the spread of the condition's per-stretch w (uniform in its range: sd = range/√12;
+/// known exactly on a condition of one w).
+#[derive(Debug, Clone, Copy)]
+struct Ceiling {
+    band_cycles_per_m: (f64, f64),
+    max_cycles_per_sample: f64,
+    min_temporal_hz: f64,
+    lookahead_s: f64,
+    waviness_sd: f64,
+}
+
+impl Ceiling {
+    fn new(spatial: &SpatialClassifierSettings, cond: &Condition) -> Ceiling {
+        Ceiling {
+            band_cycles_per_m: spatial.band_cycles_per_m,
+            max_cycles_per_sample: spatial.max_cycles_per_sample,
+            min_temporal_hz: spatial.min_temporal(),
+            lookahead_s: spatial.lookahead_s,
+            waviness_sd: (cond.waviness.1 - cond.waviness.0) / 12f64.sqrt(),
+        }
+    }
+
+    /// The views of the sample's stretch at full-size speed `v_mps`, `into_m` into a stretch of
+    /// `length_m` (full-size m): (live, whole stretch).
+    fn views(&self, v_mps: f64, fs_hz: f64, into_m: f64, length_m: f64) -> [StretchView; 2] {
+        let v = v_mps.abs();
+        let band = (
+            self.band_cycles_per_m.0.max(self.min_temporal_hz / v),
+            self.band_cycles_per_m
+                .1
+                .min(self.max_cycles_per_sample * fs_hz / v),
+        );
+        let view = |seen_m: f64| StretchView {
+            seen_m,
+            band_cycles_per_m: band,
+            waviness_sd: self.waviness_sd,
+        };
+        [
+            view((into_m + self.lookahead_s * v).min(length_m)),
+            view(length_m),
+        ]
+    }
+}
+
+fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate], ceiling: &Ceiling) -> Tally {
     let scored = ScoredSample::pair(&drive.samples, est);
     let ev = evaluate(&scored, None, &EvaluationOptions::default());
     let count = |f: Option<f64>| (f.unwrap_or(0.0) * ev.scored_samples as f64).round() as u64;
@@ -1012,11 +1079,37 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
         }
         last = Some(c);
     }
+    // Stretch starts along the road, full-size m; the last is cut where the drive ends.
+    let starts: Vec<f64> = road
+        .stretches()
+        .iter()
+        .scan(0.0, |x, st| {
+            let start = *x;
+            *x += st.length_m;
+            Some(start)
+        })
+        .collect();
+    let driven_full = driven / scale;
     let mut prev_st: Option<*const roadprof_estimator::sim::road_ifft::Stretch> = None;
     let mut x_change = 0.0;
     for (s, e) in drive.samples.iter().zip(est) {
         let Some(truth) = s.class_true else { continue };
         let x = plan.drive.distance_at(s.m.t_s);
+        let xf = x / scale;
+        let i = starts.partition_point(|&a| a <= xf).saturating_sub(1);
+        let mut p_live = 0.0;
+        if let Some(st) = road.stretches().get(i) {
+            let length = st.length_m.min(driven_full - starts[i]);
+            let [live, whole] = ceiling.views(
+                s.m.v_mps / scale,
+                drive.sample_rate_hz,
+                xf - starts[i],
+                length,
+            );
+            p_live = right_class_ceiling(st.gd_n0_m3, &live);
+            t.ceiling_live += p_live;
+            t.ceiling_whole += right_class_ceiling(st.gd_n0_m3, &whole);
+        }
         if !changes.is_empty() && (s.m.v_mps.abs() >= 1.0) {
             let i = changes.partition_point(|c| c.0 <= x);
             let near = [i.checked_sub(1), (i < changes.len()).then_some(i)]
@@ -1042,6 +1135,7 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate]) -> Tally {
                         .iter()
                         .position(|&b| s.m.v_mps.abs() < b)
                         .unwrap_or(0);
+                    t.by_speed_ceiling_err[sb] += 1.0 - p_live;
                     let c = &mut t.by_speed[sb];
                     c[0] += 1;
                     c[1] += u64::from(e.roughness.class != Some(truth));
@@ -1150,8 +1244,13 @@ struct ConditionRow {
     events_reported: u64,
     false_events_per_km: Option<f64>,
     target_exact_pct: Option<f64>,
+    /// The information ceiling of the exact accuracy, % ([`Ceiling`]): live, whole stretch.
+    ceiling_live_pct: Option<f64>,
+    ceiling_whole_pct: Option<f64>,
     /// Exact accuracy per car, %.
     per_car_exact_pct: Vec<(String, Option<f64>)>,
+    /// The live information ceiling per car, % (the cars drive their roads at their own scale).
+    per_car_ceiling_live_pct: Vec<(String, Option<f64>)>,
 }
 
 #[derive(Debug, Serialize)]
@@ -1203,8 +1302,8 @@ fn markdown(r: &Report) -> String {
         r.duration_s,
         r.command
     );
-    s += "| condition | drives | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | p90 | w err median | w err p90 | on events exact % | target exact % |\n";
-    s += "|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "| condition | drives | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | p90 | w err median | w err p90 | on events exact % | target exact % | ceiling % live / whole stretch |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
     for c in &r.conditions {
         s += &table_row(&[
             c.name.clone(),
@@ -1225,9 +1324,14 @@ fn markdown(r: &Report) -> String {
                 "—".into()
             },
             c.target_exact_pct.map_or("—".into(), |t| format!("≥ {t}")),
+            format!(
+                "{} / {}",
+                fmt(c.ceiling_live_pct, 2),
+                fmt(c.ceiling_whole_pct, 2)
+            ),
         ]);
     }
-    s += "\nExact accuracy per car, %:\n\n| condition |";
+    s += "\nExact accuracy per car, % (the live ceiling in brackets):\n\n| condition |";
     for car in &r.cars {
         s += &format!(" {car} |");
     }
@@ -1236,8 +1340,8 @@ fn markdown(r: &Report) -> String {
     s += "\n";
     for c in &r.conditions {
         s += &format!("| {} |", c.name);
-        for (_, v) in &c.per_car_exact_pct {
-            s += &format!(" {} |", fmt(*v, 2));
+        for ((_, v), (_, ceiling)) in c.per_car_exact_pct.iter().zip(&c.per_car_ceiling_live_pct) {
+            s += &format!(" {} ({}) |", fmt(*v, 2), fmt(*ceiling, 2));
         }
         s += "\n";
     }
@@ -1665,7 +1769,12 @@ fn real_main() -> Res<()> {
         } else {
             run_pipeline(&v, &drive.samples)?
         };
-        let t = score(&p, &drive, &est);
+        let t = score(
+            &p,
+            &drive,
+            &est,
+            &Ceiling::new(&args.settings.classifier.spatial, cond),
+        );
         if let Ok(mut g) = tallies[i].lock() {
             *g = t;
         }
@@ -1681,12 +1790,17 @@ fn real_main() -> Res<()> {
     for (ci, cond) in conds.iter().enumerate() {
         let mut all = Tally::default();
         let mut per_car = Vec::new();
+        let mut per_car_ceiling = Vec::new();
         for (k, car) in cars.iter().enumerate() {
             let mut c = Tally::default();
             for si in 0..seeds.len() {
                 c.add(&tallies[ci * n_cal + k * seeds.len() + si]);
             }
             per_car.push((car.name.clone(), pct(c.right, c.scored)));
+            per_car_ceiling.push((
+                car.name.clone(),
+                (c.scored > 0).then(|| 100.0 * c.ceiling_live / c.scored as f64),
+            ));
             all.add(&c);
         }
         if args.by_distance {
@@ -1724,10 +1838,17 @@ fn real_main() -> Res<()> {
                     percent_row(row.iter().map(|c| (c[2], c[1])), 6, "")
                 );
             }
+            let ceiling_err: Vec<String> = all
+                .by_speed
+                .iter()
+                .zip(&all.by_speed_ceiling_err)
+                .map(|(c, e)| format!("{:5.1}", 100.0 * e / c[0].max(1) as f64))
+                .collect();
             eprintln!(
-                "  far from changes (> 25 m) by speed < {:?} m/s: err % {} | share of scored % {} | errors below truth % {}",
+                "  far from changes (> 25 m) by speed < {:?} m/s: err % {} | live ceiling's err % {} | share of scored % {} | errors below truth % {}",
                 SPEED_BINS,
                 percent_row(all.by_speed.iter().map(|c| (c[1], c[0])), 5, " "),
+                ceiling_err.join(" "),
                 percent_row(all.by_speed.iter().map(|c| (c[0], scored)), 5, " "),
                 percent_row(all.by_speed.iter().map(|c| (c[2], c[1])), 5, " ")
             );
@@ -1769,7 +1890,12 @@ fn real_main() -> Res<()> {
             false_events_per_km: (all.km > 0.0)
                 .then(|| (all.events_reported - all.events_reported_true) as f64 / all.km),
             target_exact_pct: cond.target_exact_pct,
+            ceiling_live_pct: (all.scored > 0)
+                .then(|| 100.0 * all.ceiling_live / all.scored as f64),
+            ceiling_whole_pct: (all.scored > 0)
+                .then(|| 100.0 * all.ceiling_whole / all.scored as f64),
             per_car_exact_pct: per_car,
+            per_car_ceiling_live_pct: per_car_ceiling,
         });
     }
     let command: Vec<String> = std::env::args().skip(1).collect();

@@ -25,9 +25,10 @@
 //! - [`pipeline`]: the observer and classifier traits and their per-sample chain with
 //!   look-ahead alignment; [`methods`]: the methods by name, their settings, and their designs
 //!   (built once per vehicle and shared by the corners of a car).
-//! - [`metrics`]: the paper's classification metrics and road NRMSE; [`iri`]: the
-//!   International Roughness Index of a profile (Golden Car, TP 46); [`preview`]: the front
-//!   wheels' road on the distance axis, for the rear axle.
+//! - [`metrics`]: the paper's classification metrics and road NRMSE; [`ceiling`]: the
+//!   information ceiling of the class decision on a road seen over a given length and band;
+//!   [`iri`]: the International Roughness Index of a profile (Golden Car, TP 46); [`preview`]:
+//!   the front wheels' road on the distance axis, for the rear axle.
 //!
 //! Dependencies run downwards: `dsp` and the vocabulary are the ground (with `pipeline`'s
 //! traits and output types); `sim`, `observe` and `classify` stand on them and not on each
@@ -36,6 +37,7 @@
 //! paper's observer needs. The simulator is used by the other parts' tests only.
 
 pub mod alloc_count;
+pub mod ceiling;
 pub mod civil;
 pub mod classify;
 pub mod drive;
