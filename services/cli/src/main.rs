@@ -30,7 +30,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use roadprof_estimator::classify::Odometer;
+use roadprof_estimator::classify::{Odometer, SMOOTHED_LOOKAHEAD_S};
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{
     ArxSettings, Prefilter, SelfCalibSettings, identify_arx, identify_quarter_car, kalman_road,
@@ -280,6 +280,11 @@ struct MethodArgs {
     /// Override one setting, e.g. `--set observer.paper.lambda=0.999` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
+    /// Decide as a replay or a map can and a live car cannot: each sample from its stretch's
+    /// level averaged about it, read up to half a minute after it (sets
+    /// `classifier.spatial.lookahead_s` and `centred_level`; `--set` still wins).
+    #[arg(long)]
+    smooth: bool,
 }
 
 impl MethodArgs {
@@ -290,7 +295,15 @@ impl MethodArgs {
         methods::ClassifierMethod,
         MethodSettings,
     )> {
-        let settings = config::load_settings(self.config.as_deref(), &self.overrides)?;
+        let mut overrides = Vec::new();
+        if self.smooth {
+            overrides.push(format!(
+                "classifier.spatial.lookahead_s={SMOOTHED_LOOKAHEAD_S}"
+            ));
+            overrides.push("classifier.spatial.centred_level=true".into());
+        }
+        overrides.extend(self.overrides.iter().cloned());
+        let settings = config::load_settings(self.config.as_deref(), &overrides)?;
         Ok((
             self.observer.unwrap_or_default(),
             self.classifier.unwrap_or_default(),

@@ -8,7 +8,7 @@
 //!     [--calibration-s S (length of each calibration drive, default 150)]
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
 //!     [--kalman KEY=VALUE (a Kalman observer setting; nested ones by their dotted path)]
-//!     [--by-distance] [--by-change] [--true-road]
+//!     [--by-distance] [--by-change] [--true-road] [--smooth (decided as a replay can)]
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
@@ -1302,7 +1302,7 @@ fn markdown(r: &Report) -> String {
         r.duration_s,
         r.command
     );
-    s += "| condition | drives | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | p90 | w err median | w err p90 | on events exact % | target exact % | ceiling % live / whole stretch |\n";
+    s += "| condition | drives | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | p90 | w err median | w err p90 | on events exact % | target exact % | ceiling % at the look-ahead / whole stretch |\n";
     s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
     for c in &r.conditions {
         s += &table_row(&[
@@ -1331,7 +1331,8 @@ fn markdown(r: &Report) -> String {
             ),
         ]);
     }
-    s += "\nExact accuracy per car, % (the live ceiling in brackets):\n\n| condition |";
+    s +=
+        "\nExact accuracy per car, % (the ceiling at the look-ahead in brackets):\n\n| condition |";
     for car in &r.cars {
         s += &format!(" {car} |");
     }
@@ -1494,6 +1495,10 @@ fn parse_args() -> Res<Args> {
             }
             "--installed" => a.installed = true,
             "--true-road" => a.true_road = true,
+            // Decided as a replay or a map can (a later --spatial still changes it).
+            "--smooth" => {
+                a.settings.classifier.spatial = a.settings.classifier.spatial.clone().smoothed()
+            }
             "--first-seed" => a.first_seed = num(val()?, "--first-seed")? as u64,
             "--spatial" => {
                 // KEY=VALUE on the spatial classifier's settings (a JSON value), e.g.
@@ -1586,7 +1591,7 @@ fn parse_args() -> Res<Args> {
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
                      [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--calibration-smooth] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--max-rel-std-err F] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
-                     [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road]"
+                     [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road] [--smooth]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),

@@ -22,7 +22,7 @@
 //! Averaged over the samples of a drive this is the exact accuracy no estimator reaches with the
 //! same road seen, even one fed the true road and told where each stretch starts and ends.
 
-use crate::iso8608::{IsoClass, class_coordinate};
+use crate::iso8608::{IsoClass, N0_CYCLES_PER_M, class_coordinate};
 
 /// What an estimator has seen of one stretch of road, and what it knows beforehand.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,9 +34,6 @@ pub struct StretchView {
     /// Standard deviation of the stretch's waviness about its known mean (0: w known).
     pub waviness_sd: f64,
 }
-
-/// The spatial frequency Gd is read at, cycles/m (ISO 8608's n0).
-const N0_CYCLES_PER_M: f64 = 0.1;
 
 /// The smallest standard deviation of ln Gd(n0) an unbiased estimator can have from `view`
 /// (Cramér–Rao, with the waviness's prior); infinite when nothing was seen.

@@ -423,6 +423,44 @@ fn replays_and_evaluates(drive: &Path, vehicle: &str, work: &Path, long: bool) {
 }
 
 #[test]
+fn smooth_decides_with_a_long_look_ahead_that_set_can_still_change() {
+    let drive = data("urban_noisy.csv");
+    let look_ahead = |extra: &[&str]| {
+        let mut args = vec!["evaluate", s(&drive), "--vehicle", "sedan", "--json"];
+        args.extend_from_slice(extra);
+        let v: serde_json::Value = serde_json::from_slice(&ok(&args).stdout).unwrap();
+        assert_eq!(v["metrics"]["total_samples"], v["rows"], "{extra:?}: {v}");
+        v["look_ahead_s"].as_f64().unwrap()
+    };
+    let live = look_ahead(&[]);
+    let smooth = look_ahead(&["--smooth"]);
+    let changed = look_ahead(&["--smooth", "--set", "classifier.spatial.lookahead_s=5"]);
+    // The Kalman smoother's lag is in all three.
+    assert!(
+        (smooth - live - (30.0 - 0.45)).abs() < 1e-9,
+        "{live} {smooth}"
+    );
+    assert!(
+        (changed - live - (5.0 - 0.45)).abs() < 1e-9,
+        "{live} {changed}"
+    );
+    // A drive shorter than the look-ahead still gets one estimate per row, at its end.
+    let work = tmp("smooth");
+    let out = work.join("est.csv");
+    ok(&[
+        "replay",
+        s(&drive),
+        "--vehicle",
+        "sedan",
+        "--smooth",
+        "--out",
+        s(&out),
+    ]);
+    let rows = std::fs::read_to_string(&drive).unwrap().lines().count();
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), rows);
+}
+
+#[test]
 fn committed_drives_load_replay_and_evaluate() {
     let work = tmp("committed");
     for name in ["urban_noisy.csv", "rig_inove_sine.csv"] {

@@ -21,5 +21,5 @@ pub use paper_classifier::{
 };
 pub use segments::{IRI_GRID_M, MAX_INVALID_FRACTION, Odometer, RoadSegment, Segmenter, Track};
 pub use spatial_classifier::{
-    SpatialClassifier, SpatialClassifierSettings, SpatialDesign, SpatialMode,
+    SMOOTHED_LOOKAHEAD_S, SpatialClassifier, SpatialClassifierSettings, SpatialDesign, SpatialMode,
 };

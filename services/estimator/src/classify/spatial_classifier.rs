@@ -307,12 +307,20 @@ pub struct SpatialClassifierSettings {
     /// (default 2: at least two blocks).
     pub min_average_m: f64,
     /// Look-ahead of the decision, s (default 0.45; with the Kalman smoother's 0.05 s the total
-    /// is the 0.5 s budget; 0 = strictly causal). Lets the decision boundary sit on a detected
+    /// is the 0.5 s budget; 0 = strictly causal; at most 60, for replays and maps). Lets the decision boundary sit on a detected
     /// change instead of a detection delay after it. A consumer that can wait (a map, a replay)
     /// gains from more: the realworld_suite example (docs/results.md) read class centres /
     /// in-class / urban / highway 98.35 / 91.48 / 86.68 / 93.87 % at 0.45 s, 98.68 / 92.28 /
     /// 87.71 / 94.40 at 1 s and 98.77 / 92.98 / 88.86 / 94.70 at 2 s.
     pub lookahead_s: f64,
+    /// For a replay or a map (default false: the live rule, the latest level at the
+    /// look-ahead): a sample is decided with the level of its stretch, read within the
+    /// look-ahead and before the stretch's end, whose average holds it, the longest such and
+    /// of those the one centred nearest it; with none, the stretch's latest (once closed, its
+    /// final fit). A longer look-ahead alone reads the level further on, which leaves the
+    /// sample behind: on the realworld_suite example's highway drives (true road, sedan, 30
+    /// seeds) 10 s read 0.5 points less than 5 s, and 20 s 1.1 less.
+    pub centred_level: bool,
     /// Below this speed the car is standing still and no class is given, m/s (default 1).
     pub min_speed_mps: f64,
     /// Distance after an invalid road sample whose blocks are discarded (filter settling), m
@@ -354,6 +362,15 @@ pub struct SpatialClassifierSettings {
 }
 
 impl SpatialClassifierSettings {
+    /// These settings decided as a replay or a map can and a live car cannot: each sample from
+    /// its stretch's level averaged about it (`centred_level`), read up to
+    /// [`SMOOTHED_LOOKAHEAD_S`] after it.
+    pub fn smoothed(mut self) -> Self {
+        self.lookahead_s = SMOOTHED_LOOKAHEAD_S;
+        self.centred_level = true;
+        self
+    }
+
     /// The lowest temporal frequency an octave's lower edge may have, Hz: `min_temporal_hz`,
     /// raised to `min_temporal_body_ratio` × `body_mode_hz` when the body mode is known.
     pub fn min_temporal(&self) -> f64 {
@@ -390,6 +407,7 @@ impl Default for SpatialClassifierSettings {
             provisional_false_alarms_per_km: 30.0,
             min_average_m: 2.0,
             lookahead_s: 0.45,
+            centred_level: false,
             min_speed_mps: 1.0,
             settle_m: 2.0,
             event_band_lo_cycles_per_m: 1.0,
@@ -575,7 +593,8 @@ impl SpatialClassifierSettings {
             100.0,
             "0 .. 100",
         )?;
-        check_range("lookahead_s", self.lookahead_s, 0.0, 2.0, "0 .. 2 s")?;
+        check_range("lookahead_s", self.lookahead_s, 0.0, 60.0, "0 .. 60 s")?;
+
         check_speed("min_speed_mps", self.min_speed_mps)?;
         check_range("settle_m", self.settle_m, 0.0, 1e3, "0 .. 1000 m")?;
         check_range(
@@ -662,11 +681,26 @@ const TO_PUSH_CAP: usize = 2 * MAX_HELD + 2;
 /// w 1.8 to 2.3); the suite's humps read 0.01–0.1.
 const HUMP_TOP_SHARE: f64 = 0.25;
 
-/// Decided segments kept for the samples still in the look-ahead. A step down is often seen
-/// as a burst of changes one block apart while the octaves' ringing decays (five within 5 m
-/// on the suite's class-centre drives): with four kept, a burst left the samples before it
-/// without a class, for up to the whole look-ahead (1.8 s of every such burst at 2 s).
+/// Decided segments kept for the samples still in the look-ahead, per 2 s of it (at least
+/// once). A step down is often seen as a burst of changes one block apart while the octaves'
+/// ringing decays (five within 5 m on the suite's class-centre drives): with four kept, a
+/// burst left the samples before it without a class, for up to the whole look-ahead (1.8 s of
+/// every such burst at 2 s). A 30 s look-ahead with 16 read urban drives 1 point lower than
+/// 20 s: the samples' own segments had been dropped.
 const SEGMENT_HISTORY: usize = 16;
+/// Look-ahead each [`SEGMENT_HISTORY`] segments are kept for, s.
+const SEGMENT_HISTORY_S: f64 = 2.0;
+
+/// `lookahead_s` of a smoothed decision (a replay, a map; `SpatialClassifierSettings::smoothed`):
+/// the level's longest average, centred, is 75 m ahead, 3.75 s at 20 m/s.
+pub const SMOOTHED_LOOKAHEAD_S: f64 = 30.0;
+
+/// Fastest speed the look-ahead's queues are sized for, m/s (180 km/h): the levels kept for
+/// `centred_level` (at more, the oldest are overwritten sooner and a sample falls back on its
+/// stretch's latest level) and the events waiting for their sample (one per block at most).
+const LOOKAHEAD_MAX_SPEED_MPS: f64 = 50.0;
+/// Most levels kept for `centred_level` (a 60 s look-ahead at 50 m/s over 1 m blocks).
+const MAX_SNAPSHOTS: usize = 3000;
 
 /// Most doublings of the level's average beyond `max_average_m` (see `extended_average_m`):
 /// a bound on the work per block (from the default 75 m, eight reach 19 km).
@@ -1136,6 +1170,8 @@ struct SegmentDecision {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Segment {
     x_start: f64,
+    /// Start of the road the level averages (the segment's start or later).
+    x_from: f64,
     gd: f64,
     /// Index into the waviness grid.
     wi: usize,
@@ -1517,6 +1553,13 @@ pub struct SpatialDesign {
     n_oct: usize,
     grid_per_block: usize,
     lookahead: usize,
+    /// Decided segments kept (see [`SEGMENT_HISTORY`]).
+    segment_history: usize,
+    /// Events that may wait for their sample: one per block over the look-ahead's reach.
+    event_queue: usize,
+    /// Levels kept for `centred_level` (0 = off): one per block over the look-ahead's reach at
+    /// the fastest speed read.
+    snapshot_len: usize,
     max_avg_blocks: usize,
     /// Longest extended average, blocks (`max_avg_blocks` when the average is not extended).
     ext_avg_blocks: usize,
@@ -1637,7 +1680,7 @@ pub struct SpatialClassifier {
     n_blocks: usize,
     /// Decided stretches, newest first: every sample still in the look-ahead needs the one it
     /// lies on.
-    segments: [Segment; SEGMENT_HISTORY],
+    segments: Vec<Segment>,
     /// A level shift the change test sees above the provisional threshold but not above the
     /// change threshold: decides the samples from its split on while it lasts (see
     /// `provisional_false_alarms_per_km`).
@@ -1655,9 +1698,14 @@ pub struct SpatialClassifier {
     zring: Vec<(f64, f64)>,
     zring_pos: usize,
     /// Events found but not yet attached to a decided sample, oldest first.
-    events: [RoadEvent; 4],
+    events: Vec<RoadEvent>,
     events_len: usize,
     welch: Option<WelchState>,
+    /// The current segment's levels as they were decided, with the distance the newest block
+    /// reached then, oldest first (a ring; empty unless `centred_level` is set).
+    snapshots: Vec<(f64, Segment)>,
+    snapshots_head: usize,
+    snapshots_len: usize,
     /// Look-ahead ring of (x, v) of inputs not yet decided.
     pending: Vec<(f64, f64)>,
     pending_head: usize,
@@ -1883,6 +1931,12 @@ impl SpatialDesign {
         let longest_run_m = s.event_max_m.max(s.hump_max_m);
         let zring_len = (((longest_run_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
         let lookahead = (s.lookahead_s * sample_rate_hz).round() as usize;
+        let snapshot_len = if s.centred_level {
+            ((s.lookahead_s * LOOKAHEAD_MAX_SPEED_MPS / (s.block_m * s.road_scale)).ceil() as usize)
+                .clamp(2, MAX_SNAPSHOTS)
+        } else {
+            0
+        };
         Ok(SpatialDesign {
             fs: sample_rate_hz,
             dx,
@@ -1890,6 +1944,12 @@ impl SpatialDesign {
             n_oct,
             grid_per_block,
             lookahead,
+            segment_history: SEGMENT_HISTORY
+                * ((s.lookahead_s / SEGMENT_HISTORY_S).ceil() as usize).max(1),
+            event_queue: (s.lookahead_s * LOOKAHEAD_MAX_SPEED_MPS / (s.block_m * s.road_scale))
+                .ceil() as usize
+                + 4,
+            snapshot_len,
             max_avg_blocks,
             ext_avg_blocks,
             w_blocks,
@@ -1986,7 +2046,7 @@ impl SpatialClassifier {
             blocks_len: 0,
             seg_start: 0,
             n_blocks: 0,
-            segments: [Segment::default(); SEGMENT_HISTORY],
+            segments: vec![Segment::default(); d.segment_history],
             provisional: None,
             held: [Block::default(); MAX_HELD],
             held_len: 0,
@@ -1995,9 +2055,12 @@ impl SpatialClassifier {
             held_hump_sum: 0.0,
             zring: vec![(f64::NAN, 0.0); d.zring_len],
             zring_pos: 0,
-            events: [RoadEvent::default(); 4],
+            events: vec![RoadEvent::default(); d.event_queue],
             events_len: 0,
             welch: d.welch.as_ref().map(WelchState::new),
+            snapshots: vec![(0.0, Segment::default()); d.snapshot_len],
+            snapshots_head: 0,
+            snapshots_len: 0,
             pending: vec![(0.0, 0.0); d.lookahead + 1],
             pending_head: 0,
             pending_len: 0,
@@ -2589,6 +2652,7 @@ impl SpatialClassifier {
             };
             return Segment {
                 x_start: x0,
+                x_from: self.block_x(from),
                 gd: if k > 0.0 { ky / k } else { 0.0 },
                 wi: w2_index(),
                 oct_lo,
@@ -2626,11 +2690,22 @@ impl SpatialClassifier {
         }
         Segment {
             x_start: x0,
+            x_from: self.block_x(from),
             gd,
             wi,
             oct_lo,
             oct_hi,
             interim: false,
+        }
+    }
+
+    /// Start distance of absolute block `abs` (0 when it has left the ring).
+    fn block_x(&self, abs: usize) -> f64 {
+        let oldest = self.oldest_abs();
+        if abs >= oldest && abs - oldest < self.blocks_len {
+            self.block(abs - oldest).x_start
+        } else {
+            0.0
         }
     }
 
@@ -2773,6 +2848,7 @@ impl SpatialClassifier {
                 self.provisional = if gd > 0.0 {
                     Some(Segment {
                         x_start: x_split,
+                        x_from: x_split,
                         gd,
                         wi: sc.wi,
                         oct_lo,
@@ -2799,11 +2875,12 @@ impl SpatialClassifier {
         };
         self.chains[0] = Chain::empty(split, x_split, false);
         let wi = self.segments[0].wi;
-        let dropped = self.segments[SEGMENT_HISTORY - 1];
-        self.segments.copy_within(0..SEGMENT_HISTORY - 1, 1);
+        let kept = self.segments.len();
+        let dropped = self.segments[kept - 1];
+        self.segments.copy_within(0..kept - 1, 1);
         // The oldest kept segment also takes over what the dropped one decided, so that no
         // sample still in the look-ahead is left without a segment.
-        let oldest = &mut self.segments[SEGMENT_HISTORY - 1];
+        let oldest = &mut self.segments[kept - 1];
         let x_start = oldest.x_start.min(dropped.x_start);
         if oldest.gd <= 0.0 {
             *oldest = dropped;
@@ -2830,6 +2907,7 @@ impl SpatialClassifier {
     fn interim_segment(&self, x_start: f64, gd: f64, wi: usize) -> Option<Segment> {
         (gd > 0.0 && gd.is_finite()).then(|| Segment {
             x_start,
+            x_from: x_start,
             gd,
             wi,
             oct_lo: self.segments[0].oct_lo,
@@ -2849,6 +2927,7 @@ impl SpatialClassifier {
         let decided = n >= 1 && (!first_segment || n >= self.design.min_avg_blocks) && fit.gd > 0.0;
         if decided {
             self.segments[0] = fit;
+            self.keep_snapshot();
         } else if !self.segments[0].interim {
             self.segments[0].gd = 0.0;
         }
@@ -3164,7 +3243,8 @@ impl SpatialClassifier {
             distance_m: x_from,
         };
         if self.events_len == self.events.len() {
-            // Keep the newest; the oldest cannot have a sample left to ride on anyway.
+            // Keep the newest. Sized for one event per block over the look-ahead at
+            // `LOOKAHEAD_MAX_SPEED_MPS`, so the oldest has no sample left to ride on anyway.
             self.events.copy_within(1.., 0);
             self.events_len -= 1;
         }
@@ -3351,11 +3431,24 @@ impl SpatialClassifier {
         // The newest decided segment that starts at or before x: segments are newest first.
         // A provisional change, if any, is newer than every segment.
         let provisional = self.provisional.filter(|p| p.gd > 0.0 && x >= p.x_start);
-        let Some(seg) = provisional
-            .as_ref()
-            .or_else(|| self.segments.iter().find(|s| s.gd > 0.0 && x >= s.x_start))
-        else {
-            return unknown;
+        let centred;
+        let seg = match provisional.as_ref() {
+            Some(p) => p,
+            None => {
+                let Some(k) = self
+                    .segments
+                    .iter()
+                    .position(|s| s.gd > 0.0 && x >= s.x_start)
+                else {
+                    return unknown;
+                };
+                if self.snapshots_len == 0 {
+                    &self.segments[k]
+                } else {
+                    centred = self.level_for(k, x);
+                    &centred
+                }
+            }
         };
         let key = (seg.gd.to_bits(), seg.wi, seg.oct_lo, seg.oct_hi);
         let d = match self.decision_cache {
@@ -3379,6 +3472,78 @@ impl SpatialClassifier {
             waviness: d.w,
             event,
         }
+    }
+
+    /// Keeps the current segment's new level for `centred_level`, with the distance its newest
+    /// block reached.
+    fn keep_snapshot(&mut self) {
+        let cap = self.snapshots.len();
+        if cap == 0 || self.blocks_len == 0 {
+            return;
+        }
+        let newest = self.block(self.blocks_len - 1);
+        let at = newest.x_start + newest.len_m;
+        let slot = (self.snapshots_head + self.snapshots_len) % cap;
+        self.snapshots[slot] = (at, self.segments[0]);
+        if self.snapshots_len < cap {
+            self.snapshots_len += 1;
+        } else {
+            self.snapshots_head = (self.snapshots_head + 1) % cap;
+        }
+    }
+
+    /// The level that decides a sample at `x` on decided segment `k` (newest first): with
+    /// `centred_level`, the first kept level of the segment whose average is centred at or
+    /// beyond x and that was read before the segment's end; otherwise (or when none is kept)
+    /// its latest, for a closed segment its final fit.
+    fn level_for(&self, k: usize, x: f64) -> Segment {
+        let seg = self.segments[k];
+        if self.snapshots_len == 0 || seg.interim {
+            return seg;
+        }
+        let end = if k > 0 {
+            self.segments[k - 1].x_start
+        } else {
+            f64::INFINITY
+        };
+        let cap = self.snapshots.len();
+        let at = |i: usize| &self.snapshots[(self.snapshots_head + i) % cap];
+        // The first level read at or beyond x (they are kept in order of distance): no earlier
+        // average can be centred on x.
+        let (mut lo, mut hi) = (0, self.snapshots_len);
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if at(mid).0 < x {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        // Of the levels whose average holds x, the longest (the most precise), and of those as
+        // long (within a block), the one centred nearest x.
+        let block = self.design.settings.block_m * self.design.settings.road_scale;
+        let mut best: Option<(f64, f64, Segment)> = None;
+        // An average that holds x was read within its longest length past x.
+        let scan = self.design.ext_avg_blocks.max(self.design.max_avg_blocks) + 2;
+        for i in lo..self.snapshots_len.min(lo + scan) {
+            let (reached, snap) = at(i);
+            if *reached >= end {
+                break;
+            }
+            if snap.x_start != seg.x_start || snap.x_from > x {
+                continue;
+            }
+            let length = reached - snap.x_from;
+            let off = (0.5 * (snap.x_from + reached) - x).abs();
+            let better = match best {
+                None => true,
+                Some((l, o, _)) => length > l + block || (length > l - block && off < o),
+            };
+            if better {
+                best = Some((length, off, *snap));
+            }
+        }
+        best.map_or(seg, |(_, _, snap)| snap)
     }
 
     /// What a decision on `seg` says at any speed (see [`SegmentDecision`]).
@@ -3576,6 +3741,52 @@ mod tests {
         }
         cls.finish(&mut |r| out.push(r));
         xs.into_iter().zip(out).collect()
+    }
+
+    #[test]
+    fn a_smoothed_decision_reads_the_level_around_the_sample_not_behind_it() {
+        use crate::iso8608::class_coordinate;
+        // A class-B road whose roughness drifts up one class over 800 m (its heights scaled by
+        // 2^(x/800): far too slow for the change test). Live, the level averages the road
+        // behind the sample and reads low by the drift over half the average; smoothed, the
+        // average is centred on the sample.
+        let base = IsoClass::B.gd_geometric_mean_m3();
+        let truth = |x: f64| class_coordinate(base) + x / 800.0;
+        let live = SpatialClassifierSettings {
+            waviness_prior_sd: 0.0,
+            ..SpatialClassifierSettings::default()
+        };
+        let smoothed = live.clone().smoothed();
+        let speed = 20.0;
+        let (mut bias_live, mut bias_smoothed, mut n) = (0.0, 0.0, 0usize);
+        for seed in 1..=4 {
+            let road = Harmonics::new(base, 1000.0, seed);
+            let height = |x: f64| road.at(x) * 2f64.powf(x / 800.0);
+            let seconds = 900.0 / speed;
+            let mut a = SpatialClassifier::new(&live, 200.0).unwrap();
+            let mut b = SpatialClassifier::new(&smoothed, 200.0).unwrap();
+            let ra = run(&mut a, &height, &|_| speed, seconds, 200.0);
+            let rb = run(&mut b, &height, &|_| speed, seconds, 200.0);
+            assert_eq!(ra.len(), rb.len());
+            for ((x, la), (_, lb)) in ra.iter().zip(&rb) {
+                if !(250.0..750.0).contains(x) {
+                    continue;
+                }
+                assert!(la.gd_n0_m3 > 0.0 && lb.gd_n0_m3 > 0.0, "undecided at {x} m");
+                bias_live += class_coordinate(la.gd_n0_m3) - truth(*x);
+                bias_smoothed += class_coordinate(lb.gd_n0_m3) - truth(*x);
+                n += 1;
+            }
+        }
+        let (bias_live, bias_smoothed) = (bias_live / n as f64, bias_smoothed / n as f64);
+        assert!(
+            bias_live < -0.05,
+            "live {bias_live}, smoothed {bias_smoothed}"
+        );
+        assert!(
+            bias_smoothed.abs() < 0.2 * bias_live.abs(),
+            "live {bias_live}, smoothed {bias_smoothed}"
+        );
     }
 
     #[test]
@@ -4318,6 +4529,44 @@ mod tests {
         assert!(e.length_m > 0.2 && e.length_m < 0.8, "{e:?}");
         assert!(b.iter().all(|(_, r)| r.event.is_none()));
         assert_road_kept(&a, &b, class, (140.0, 200.0), "pothole");
+    }
+
+    #[test]
+    fn every_event_within_a_long_look_ahead_is_reported() {
+        // Twelve 4 cm potholes 20 m apart from 100 m on, at 20 m/s: a 30 s look-ahead holds all
+        // of them found before their samples are decided (it once kept four and lost the rest).
+        let gd = IsoClass::B.gd_geometric_mean_m3();
+        let road = Harmonics::new(gd, 600.0, 5);
+        let holes = |x: f64| {
+            let s = (x - 100.0).rem_euclid(20.0);
+            if (100.0..340.0).contains(&x) && s <= 0.5 {
+                let r = (s.min(0.5 - s) / 0.075).min(1.0);
+                -0.04 * 0.5 * (1.0 - (std::f64::consts::PI * r).cos())
+            } else {
+                0.0
+            }
+        };
+        for settings in [
+            SpatialClassifierSettings::default(),
+            SpatialClassifierSettings::default().smoothed(),
+        ] {
+            let mut cls = SpatialClassifier::new(&settings, 200.0).unwrap();
+            let out = run(&mut cls, &|x| road.at(x) + holes(x), &|_| 20.0, 25.0, 200.0);
+            let found: Vec<f64> = out
+                .iter()
+                .filter_map(|(_, r)| r.event.map(|e| e.distance_m))
+                .collect();
+            assert_eq!(
+                found.len(),
+                12,
+                "look-ahead {} s: {found:?}",
+                settings.lookahead_s
+            );
+            for (i, x) in found.iter().enumerate() {
+                let want = 100.0 + 20.0 * i as f64;
+                assert!((x - want).abs() < 1.0, "{found:?}");
+            }
+        }
     }
 
     /// The road around an event keeps its class (after the first 20 m) and, over `level_m`,
