@@ -2699,14 +2699,15 @@ impl SpatialClassifier {
         }
     }
 
-    /// Start distance of absolute block `abs` (0 when it has left the ring).
+    /// Start distance of absolute block `abs`, or of the nearest one kept (a level never
+    /// averages blocks that have left the ring; 0 before any block).
     fn block_x(&self, abs: usize) -> f64 {
-        let oldest = self.oldest_abs();
-        if abs >= oldest && abs - oldest < self.blocks_len {
-            self.block(abs - oldest).x_start
-        } else {
-            0.0
+        if self.blocks_len == 0 {
+            return 0.0;
         }
+        let oldest = self.oldest_abs();
+        let i = abs.saturating_sub(oldest).min(self.blocks_len - 1);
+        self.block(i).x_start
     }
 
     /// Starts the change test of the newest block: per-octave prefix sums of the Gamma shapes
@@ -3493,9 +3494,9 @@ impl SpatialClassifier {
     }
 
     /// The level that decides a sample at `x` on decided segment `k` (newest first): with
-    /// `centred_level`, the first kept level of the segment whose average is centred at or
-    /// beyond x and that was read before the segment's end; otherwise (or when none is kept)
-    /// its latest, for a closed segment its final fit.
+    /// `centred_level`, of the segment's kept levels read before its end whose average holds
+    /// x, the longest, and of those as long the one centred nearest x; otherwise (or when none
+    /// is kept) its latest, for a closed segment its final fit.
     fn level_for(&self, k: usize, x: f64) -> Segment {
         let seg = self.segments[k];
         if self.snapshots_len == 0 || seg.interim {
