@@ -328,6 +328,11 @@ pub fn setup<S: CornerStage>(
     Ok((config, adapter))
 }
 
+/// The look-ahead a live decision may take, s (the Kalman smoother's and the classifier's
+/// together); a stage set for more (`classifier.spatial.lookahead_s`, e.g. `--smooth`'s 30 s)
+/// is warned about at start.
+pub const LIVE_LOOK_AHEAD_S: f64 = 0.5;
+
 /// Runs `adapter` on the service's topics until SIGINT/SIGTERM or until `stop` is set (checked
 /// on every heartbeat tick; for running a service inside another process, e.g. a test).
 pub fn run<S: CornerStage>(
@@ -348,6 +353,13 @@ pub fn run<S: CornerStage>(
         adapter.vehicle.sample_rate_hz,
         adapter.lag_samples()
     ));
+    let lag_s = adapter.lag_samples() as f64 / adapter.vehicle.sample_rate_hz;
+    if lag_s > LIVE_LOOK_AHEAD_S + 1e-9 {
+        log::warn(&format!(
+            "look-ahead {lag_s:.2} s is over the {LIVE_LOOK_AHEAD_S} s a live decision may take: \
+             its outputs suit a map or a replay, not a damper controller"
+        ));
+    }
     let (input, output) = S::topics(vid);
     let ports = StagePorts {
         kind: S::KIND,
