@@ -34,7 +34,17 @@ pub fn save_vehicle(path: &Path, vehicle: &VehicleConfig, header: &str) -> Resul
 /// overrides (value parsed as TOML: numbers, booleans, strings, arrays) as one change through
 /// the settings tree (the services' and the gateway's validation), naming every bad field.
 pub fn load_settings(file: Option<&Path>, overrides: &[String]) -> Result<MethodSettings> {
-    let base: MethodSettings = match file {
+    load_settings_adjusted(file, |_| {}, overrides)
+}
+
+/// [`load_settings`] with `adjust` applied to the file's settings (or the defaults) before the
+/// overrides, so that `--set` still wins over what a flag such as `--smooth` sets.
+pub fn load_settings_adjusted(
+    file: Option<&Path>,
+    adjust: impl FnOnce(&mut MethodSettings),
+    overrides: &[String],
+) -> Result<MethodSettings> {
+    let mut base: MethodSettings = match file {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read settings file {}", path.display()))?;
@@ -47,6 +57,7 @@ pub fn load_settings(file: Option<&Path>, overrides: &[String]) -> Result<Method
         }
         None => MethodSettings::default(),
     };
+    adjust(&mut base);
     let mut patch = serde_json::Value::Object(serde_json::Map::new());
     for item in overrides {
         let (key, value) = item.split_once('=').ok_or_else(|| {

@@ -30,7 +30,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use roadprof_estimator::classify::{Odometer, SMOOTHED_LOOKAHEAD_S};
+use roadprof_estimator::classify::Odometer;
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{
     ArxSettings, Prefilter, SelfCalibSettings, identify_arx, identify_quarter_car, kalman_road,
@@ -295,15 +295,13 @@ impl MethodArgs {
         methods::ClassifierMethod,
         MethodSettings,
     )> {
-        let mut overrides = Vec::new();
-        if self.smooth {
-            overrides.push(format!(
-                "classifier.spatial.lookahead_s={SMOOTHED_LOOKAHEAD_S}"
-            ));
-            overrides.push("classifier.spatial.centred_level=true".into());
-        }
-        overrides.extend(self.overrides.iter().cloned());
-        let settings = config::load_settings(self.config.as_deref(), &overrides)?;
+        let smooth = |s: &mut MethodSettings| {
+            if self.smooth {
+                s.classifier.spatial = s.classifier.spatial.clone().smoothed();
+            }
+        };
+        let settings =
+            config::load_settings_adjusted(self.config.as_deref(), smooth, &self.overrides)?;
         Ok((
             self.observer.unwrap_or_default(),
             self.classifier.unwrap_or_default(),

@@ -1079,31 +1079,20 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate], ceiling: &Ceiling) -
         }
         last = Some(c);
     }
-    // Stretch starts along the road, full-size m; the last is cut where the drive ends.
-    let starts: Vec<f64> = road
-        .stretches()
-        .iter()
-        .scan(0.0, |x, st| {
-            let start = *x;
-            *x += st.length_m;
-            Some(start)
-        })
-        .collect();
     let driven_full = driven / scale;
     let mut prev_st: Option<*const roadprof_estimator::sim::road_ifft::Stretch> = None;
     let mut x_change = 0.0;
     for (s, e) in drive.samples.iter().zip(est) {
         let Some(truth) = s.class_true else { continue };
         let x = plan.drive.distance_at(s.m.t_s);
-        let xf = x / scale;
-        let i = starts.partition_point(|&a| a <= xf).saturating_sub(1);
         let mut p_live = 0.0;
-        if let Some(st) = road.stretches().get(i) {
-            let length = st.length_m.min(driven_full - starts[i]);
+        if let Some((st, start)) = road.stretch_and_start_at(x) {
+            // The last stretch is cut where the drive ends.
+            let length = st.length_m.min(driven_full - start);
             let [live, whole] = ceiling.views(
                 s.m.v_mps / scale,
                 drive.sample_rate_hz,
-                xf - starts[i],
+                x / scale - start,
                 length,
             );
             p_live = right_class_ceiling(st.gd_n0_m3, &live);
@@ -1268,7 +1257,12 @@ struct Report {
 }
 
 fn pct(num: u64, den: u64) -> Option<f64> {
-    (den > 0).then(|| 100.0 * num as f64 / den as f64)
+    mean_pct(num as f64, den)
+}
+
+/// `100 · sum / n`: the mean of `n` probabilities summed, in %.
+fn mean_pct(sum: f64, n: u64) -> Option<f64> {
+    (n > 0).then(|| 100.0 * sum / n as f64)
 }
 
 /// `100 · num / den` of each cell (0 for an empty denominator), `width` wide with one decimal
@@ -1802,10 +1796,7 @@ fn real_main() -> Res<()> {
                 c.add(&tallies[ci * n_cal + k * seeds.len() + si]);
             }
             per_car.push((car.name.clone(), pct(c.right, c.scored)));
-            per_car_ceiling.push((
-                car.name.clone(),
-                (c.scored > 0).then(|| 100.0 * c.ceiling_live / c.scored as f64),
-            ));
+            per_car_ceiling.push((car.name.clone(), mean_pct(c.ceiling_live, c.scored)));
             all.add(&c);
         }
         if args.by_distance {
@@ -1847,7 +1838,7 @@ fn real_main() -> Res<()> {
                 .by_speed
                 .iter()
                 .zip(&all.by_speed_ceiling_err)
-                .map(|(c, e)| format!("{:5.1}", 100.0 * e / c[0].max(1) as f64))
+                .map(|(c, e)| format!("{:5.1}", mean_pct(*e, c[0]).unwrap_or(0.0)))
                 .collect();
             eprintln!(
                 "  far from changes (> 25 m) by speed < {:?} m/s: err % {} | live ceiling's err % {} | share of scored % {} | errors below truth % {}",
@@ -1895,10 +1886,8 @@ fn real_main() -> Res<()> {
             false_events_per_km: (all.km > 0.0)
                 .then(|| (all.events_reported - all.events_reported_true) as f64 / all.km),
             target_exact_pct: cond.target_exact_pct,
-            ceiling_live_pct: (all.scored > 0)
-                .then(|| 100.0 * all.ceiling_live / all.scored as f64),
-            ceiling_whole_pct: (all.scored > 0)
-                .then(|| 100.0 * all.ceiling_whole / all.scored as f64),
+            ceiling_live_pct: mean_pct(all.ceiling_live, all.scored),
+            ceiling_whole_pct: mean_pct(all.ceiling_whole, all.scored),
             per_car_exact_pct: per_car,
             per_car_ceiling_live_pct: per_car_ceiling,
         });

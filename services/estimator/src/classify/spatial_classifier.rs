@@ -1931,9 +1931,11 @@ impl SpatialDesign {
         let longest_run_m = s.event_max_m.max(s.hump_max_m);
         let zring_len = (((longest_run_m + 2.0 * s.block_m + 2.0) / dx).ceil() as usize).max(4);
         let lookahead = (s.lookahead_s * sample_rate_hz).round() as usize;
+        // Blocks the look-ahead reaches at the fastest speed its queues are sized for.
+        let reach_blocks =
+            (s.lookahead_s * LOOKAHEAD_MAX_SPEED_MPS / (s.block_m * s.road_scale)).ceil() as usize;
         let snapshot_len = if s.centred_level {
-            ((s.lookahead_s * LOOKAHEAD_MAX_SPEED_MPS / (s.block_m * s.road_scale)).ceil() as usize)
-                .clamp(2, MAX_SNAPSHOTS)
+            reach_blocks.clamp(2, MAX_SNAPSHOTS)
         } else {
             0
         };
@@ -1946,9 +1948,7 @@ impl SpatialDesign {
             lookahead,
             segment_history: SEGMENT_HISTORY
                 * ((s.lookahead_s / SEGMENT_HISTORY_S).ceil() as usize).max(1),
-            event_queue: (s.lookahead_s * LOOKAHEAD_MAX_SPEED_MPS / (s.block_m * s.road_scale))
-                .ceil() as usize
-                + 4,
+            event_queue: reach_blocks + 4,
             snapshot_len,
             max_avg_blocks,
             ext_avg_blocks,
@@ -3499,7 +3499,7 @@ impl SpatialClassifier {
     /// is kept) its latest, for a closed segment its final fit.
     fn level_for(&self, k: usize, x: f64) -> Segment {
         let seg = self.segments[k];
-        if self.snapshots_len == 0 || seg.interim {
+        if seg.interim {
             return seg;
         }
         let end = if k > 0 {
@@ -4503,15 +4503,7 @@ mod tests {
         let gd = class.gd_geometric_mean_m3();
         let road = Harmonics::new(gd, 400.0, 77);
         // 4 cm deep, 0.5 m long, flat bottom, at 150 m.
-        let hole = |x: f64| {
-            let s = x - 150.0;
-            if (0.0..=0.5).contains(&s) {
-                let r = (s.min(0.5 - s) / 0.075).min(1.0);
-                -0.04 * 0.5 * (1.0 - (std::f64::consts::PI * r).cos())
-            } else {
-                0.0
-            }
-        };
+        let hole = |x: f64| pothole(x - 150.0);
         let settings = SpatialClassifierSettings::default();
         let mut with = SpatialClassifier::new(&settings, 200.0).unwrap();
         let mut without = SpatialClassifier::new(&settings, 200.0).unwrap();
@@ -4539,10 +4531,8 @@ mod tests {
         let gd = IsoClass::B.gd_geometric_mean_m3();
         let road = Harmonics::new(gd, 600.0, 5);
         let holes = |x: f64| {
-            let s = (x - 100.0).rem_euclid(20.0);
-            if (100.0..340.0).contains(&x) && s <= 0.5 {
-                let r = (s.min(0.5 - s) / 0.075).min(1.0);
-                -0.04 * 0.5 * (1.0 - (std::f64::consts::PI * r).cos())
+            if (100.0..340.0).contains(&x) {
+                pothole((x - 100.0).rem_euclid(20.0))
             } else {
                 0.0
             }
@@ -4567,6 +4557,17 @@ mod tests {
                 let want = 100.0 + 20.0 * i as f64;
                 assert!((x - want).abs() < 1.0, "{found:?}");
             }
+        }
+    }
+
+    /// A pothole 4 cm deep and 0.5 m long with a flat bottom and raised-cosine edges of 7.5 cm,
+    /// `s` m after its start.
+    fn pothole(s: f64) -> f64 {
+        if (0.0..=0.5).contains(&s) {
+            let r = (s.min(0.5 - s) / 0.075).min(1.0);
+            -0.04 * 0.5 * (1.0 - (std::f64::consts::PI * r).cos())
+        } else {
+            0.0
         }
     }
 

@@ -500,6 +500,11 @@ impl RoughRoad {
 
     /// The stretch under driven distance `x_m` (class, Gd(n0), w); `None` off the road.
     pub fn stretch_at(&self, x_m: f64) -> Option<&Stretch> {
+        self.stretch_and_start_at(x_m).map(|(st, _)| st)
+    }
+
+    /// [`RoughRoad::stretch_at`] with where that stretch starts, full-size m.
+    pub fn stretch_and_start_at(&self, x_m: f64) -> Option<(&Stretch, f64)> {
         let xf = x_m / self.length_scale;
         if !(xf >= 0.0 && xf <= self.full_length_m) {
             return None;
@@ -508,7 +513,7 @@ impl RoughRoad {
             .starts_m
             .partition_point(|&s| s <= xf)
             .saturating_sub(1);
-        self.stretches.get(i)
+        Some((self.stretches.get(i)?, *self.starts_m.get(i)?))
     }
 
     /// The event under driven distance `x_m`, if any.
