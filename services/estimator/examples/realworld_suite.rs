@@ -50,7 +50,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use roadprof_estimator::ceiling::{StretchView, right_class_ceiling};
-use roadprof_estimator::classify::SpatialClassifierSettings;
+use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter, SpatialClassifierSettings};
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self_calibrate};
 use roadprof_estimator::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, class_coordinate};
@@ -814,7 +814,17 @@ struct Tally {
     /// stretch (a replay that knows where each stretch ends).
     ceiling_live: f64,
     ceiling_whole: f64,
+    /// Road segments of [`SEGMENT_M`] full-size m ([`Segmenter`], what a map receives): those
+    /// scored, of them in the true class and within one class of it, and |Δ class| of their
+    /// Gd(n0) against the segment's true level.
+    segments: u64,
+    segments_right: u64,
+    segments_within_one: u64,
+    segment_gd_err: Vec<f32>,
 }
+
+/// Length of the scored road segments, full-size m (the map's default).
+const SEGMENT_M: f64 = 100.0;
 
 /// Upper edges of the true-waviness bins of the signed Gd(n0) error.
 const W_BINS: [f64; 5] = [1.85, 1.95, 2.05, 2.15, f64::INFINITY];
@@ -854,6 +864,10 @@ impl Tally {
         self.km += o.km;
         self.ceiling_live += o.ceiling_live;
         self.ceiling_whole += o.ceiling_whole;
+        self.segments += o.segments;
+        self.segments_right += o.segments_right;
+        self.segments_within_one += o.segments_within_one;
+        self.segment_gd_err.extend_from_slice(&o.segment_gd_err);
         for i in 0..6 {
             self.diag[i][0] += o.diag[i][0];
             self.diag[i][1] += o.diag[i][1];
@@ -1067,6 +1081,7 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate], ceiling: &Ceiling) -
     }
     t.events_true = on_road.len() as u64;
     t.events_found = found.iter().filter(|f| **f).count() as u64;
+    score_segments(plan, drive, est, &mut t);
     // Class changes along the drive: (distance, class before, class after).
     let mut changes: Vec<(f64, IsoClass, IsoClass)> = Vec::new();
     let mut last: Option<IsoClass> = None;
@@ -1184,6 +1199,67 @@ fn score(plan: &DrivePlan, drive: &Drive, est: &[Estimate], ceiling: &Ceiling) -
     t
 }
 
+/// Scores the road segments a map would receive from `est` ([`Segmenter`], [`SEGMENT_M`]): a
+/// segment's truth is the class holding most of its length and the length-weighted mean class
+/// coordinate of its stretches, both on the segmenter's own odometer.
+fn score_segments(plan: &DrivePlan, drive: &Drive, est: &[Estimate], t: &mut Tally) {
+    let road = &plan.drive.road;
+    let length_m = SEGMENT_M * road.length_scale();
+    let Ok(mut segmenter) = Segmenter::new(length_m) else {
+        return;
+    };
+    let mut segments: Vec<RoadSegment> = Vec::new();
+    for e in est {
+        segmenter.push(e, &mut |seg| segments.push(seg));
+    }
+    segmenter.finish(&mut |seg| segments.push(seg));
+    // Per segment index: length on each true class, and the length-weighted true coordinate.
+    let mut truth: Vec<([f64; 8], f64, f64)> = Vec::new();
+    let mut odometer = Odometer::default();
+    let mut x_prev = 0.0;
+    for (s, e) in drive.samples.iter().zip(est) {
+        let x = odometer.advance(e.t_s, e.v_mps);
+        let dx = x - x_prev;
+        x_prev = x;
+        let (Some(class), Some(st)) = (
+            s.class_true,
+            road.stretch_at(plan.drive.distance_at(s.m.t_s)),
+        ) else {
+            continue;
+        };
+        let k = (x / length_m).floor() as usize;
+        if truth.len() <= k {
+            truth.resize(k + 1, ([0.0; 8], 0.0, 0.0));
+        }
+        let cell = &mut truth[k];
+        cell.0[class.index()] += dx;
+        cell.1 += dx * class_coordinate(st.gd_n0_m3);
+        cell.2 += dx;
+    }
+    for seg in &segments {
+        let Some((lengths, coordinate_sum, covered)) = truth.get(seg.index as usize) else {
+            continue;
+        };
+        // Segments the road truth covers for at least half of their length are scored.
+        if *covered < 0.5 * (seg.end_m - seg.start_m) {
+            continue;
+        }
+        let true_class = (0..8)
+            .max_by(|&a, &b| lengths[a].total_cmp(&lengths[b]))
+            .and_then(IsoClass::from_index);
+        let (Some(true_class), Some(class)) = (true_class, seg.class) else {
+            continue;
+        };
+        t.segments += 1;
+        t.segments_right += u64::from(class == true_class);
+        t.segments_within_one += u64::from(class.index().abs_diff(true_class.index()) <= 1);
+        if seg.gd_n0_m3.is_finite() && seg.gd_n0_m3 > 0.0 {
+            let err = class_coordinate(seg.gd_n0_m3) - coordinate_sum / covered;
+            t.segment_gd_err.push(err.abs() as f32);
+        }
+    }
+}
+
 /// Quantile `q` (0..1) of `v` by the nearest-rank rule; `None` when empty.
 fn quantile(v: &mut [f32], q: f64) -> Option<f64> {
     if v.is_empty() {
@@ -1236,6 +1312,12 @@ struct ConditionRow {
     /// The information ceiling of the exact accuracy, % ([`Ceiling`]): live, whole stretch.
     ceiling_live_pct: Option<f64>,
     ceiling_whole_pct: Option<f64>,
+    /// Road segments scored ([`SEGMENT_M`]), exact and ±1-class accuracy of their class, %, and
+    /// the median |Δ class| of their Gd(n0).
+    segments: u64,
+    segment_exact_pct: Option<f64>,
+    segment_within_one_pct: Option<f64>,
+    segment_gd_err_median_class: Option<f64>,
     /// Exact accuracy per car, %.
     per_car_exact_pct: Vec<(String, Option<f64>)>,
     /// The live information ceiling per car, % (the cars drive their roads at their own scale).
@@ -1348,6 +1430,18 @@ fn markdown(r: &Report) -> String {
             fmt(c.events_found_pct, 1),
             c.events_reported.to_string(),
             fmt(c.false_events_per_km, 2),
+        ]);
+    }
+    s += &format!(
+        "\nRoad segments of {SEGMENT_M} m (full size), as a map receives them (the class reported over most of the segment's length, against the true class of most of its length):\n\n| condition | segments | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| |\n|---|---|---|---|---|\n"
+    );
+    for c in &r.conditions {
+        s += &table_row(&[
+            c.name.clone(),
+            c.segments.to_string(),
+            fmt(c.segment_exact_pct, 2),
+            fmt(c.segment_within_one_pct, 2),
+            fmt(c.segment_gd_err_median_class, 3),
         ]);
     }
     s += "\nConditions:\n\n";
@@ -1888,6 +1982,10 @@ fn real_main() -> Res<()> {
             target_exact_pct: cond.target_exact_pct,
             ceiling_live_pct: mean_pct(all.ceiling_live, all.scored),
             ceiling_whole_pct: mean_pct(all.ceiling_whole, all.scored),
+            segments: all.segments,
+            segment_exact_pct: pct(all.segments_right, all.segments),
+            segment_within_one_pct: pct(all.segments_within_one, all.segments),
+            segment_gd_err_median_class: quantile(&mut all.segment_gd_err, 0.5),
             per_car_exact_pct: per_car,
             per_car_ceiling_live_pct: per_car_ceiling,
         });

@@ -3,10 +3,11 @@
 //!
 //! Distance is the corner's odometer (trapezoidal integral of its speed over its time), so it
 //! is correct at any speed and stands still at a stop. Per segment:
-//! - the class: the most frequent per-sample class (ties go to the rougher class), i.e. what
-//!   the car reported over most of the stretch;
-//! - Gd(n0) and waviness: medians of the samples that have them (histograms in class
-//!   coordinate and in w, so the per-sample path never allocates);
+//! - the class: the per-sample class reported over most of the segment's length (each sample
+//!   weighs the distance driven up to it, so a stop or a slow pass does not outvote the rest of
+//!   the segment; ties go to the rougher class);
+//! - Gd(n0) and waviness: medians over the length of the samples that have them (weighted
+//!   histograms in class coordinate and in w, so the per-sample path never allocates);
 //! - the IRI of the estimated road: the road resampled on a 0.1 m grid along the odometer and
 //!   run through the Golden Car ([`crate::iri::IriMeter`], 11 m lead-in at the start of the
 //!   drive; its state runs on across segments). Invalid road samples hold the last valid
@@ -54,11 +55,12 @@ pub struct RoadSegment {
     pub t_start_s: f64,
     /// Time of its last sample in the segment, s.
     pub t_end_s: f64,
-    /// Most frequent class over the segment's samples; `None` when no sample had one.
+    /// The class reported over most of the segment's length; `None` when no moving sample had
+    /// one.
     pub class: Option<IsoClass>,
-    /// Median Gd(n0) of the samples that have one, m³; NaN when none did.
+    /// Median Gd(n0) over the length of the samples that have one, m³; NaN when none did.
     pub gd_n0_m3: f64,
-    /// Median waviness of the samples that have one; NaN when none did.
+    /// Median waviness over the length of the samples that have one; NaN when none did.
     pub waviness: f64,
     /// IRI of the estimated road over the segment, m/km; NaN when it cannot be given (the
     /// 11 m lead-in, or too many invalid road samples).
@@ -182,54 +184,59 @@ impl Track {
     }
 }
 
-/// A histogram on a fixed grid, for medians without storing the values.
+/// A weighted histogram on a fixed grid, for medians without storing the values.
 #[derive(Debug, Clone)]
 struct Histogram {
-    counts: Vec<u32>,
+    weights: Vec<f64>,
     lo: f64,
     step: f64,
-    total: u64,
+    total: f64,
 }
 
 impl Histogram {
     fn new(bins: usize, lo: f64, step: f64) -> Histogram {
         Histogram {
-            counts: vec![0; bins],
+            weights: vec![0.0; bins],
             lo,
             step,
-            total: 0,
+            total: 0.0,
         }
     }
 
-    fn add(&mut self, x: f64) {
-        if !x.is_finite() {
+    /// Adds `x` with `weight` (> 0; others are ignored).
+    fn add(&mut self, x: f64, weight: f64) {
+        if !(x.is_finite() && weight.is_finite() && weight > 0.0) {
             return;
         }
-        let last = self.counts.len() - 1;
+        let last = self.weights.len() - 1;
         let i = ((x - self.lo) / self.step).floor().clamp(0.0, last as f64) as usize;
-        self.counts[i] = self.counts[i].saturating_add(1);
-        self.total += 1;
+        self.weights[i] += weight;
+        self.total += weight;
     }
 
-    /// Median (centre of the bin holding it); NaN when empty.
+    /// Weighted median (centre of the bin holding it); NaN when empty.
     fn median(&self) -> f64 {
-        if self.total == 0 {
+        if self.total <= 0.0 {
             return f64::NAN;
         }
-        let half = self.total.div_ceil(2);
-        let mut seen = 0u64;
-        for (i, c) in self.counts.iter().enumerate() {
-            seen += u64::from(*c);
+        let half = 0.5 * self.total;
+        let mut seen = 0.0;
+        for (i, w) in self.weights.iter().enumerate() {
+            seen += w;
             if seen >= half {
                 return self.lo + (i as f64 + 0.5) * self.step;
             }
         }
-        f64::NAN
+        // Rounding left the running sum a hair under half: the last bin with weight.
+        self.weights
+            .iter()
+            .rposition(|w| *w > 0.0)
+            .map_or(f64::NAN, |i| self.lo + (i as f64 + 0.5) * self.step)
     }
 
     fn clear(&mut self) {
-        self.counts.fill(0);
-        self.total = 0;
+        self.weights.fill(0.0);
+        self.total = 0.0;
     }
 }
 
@@ -240,7 +247,8 @@ struct Tally {
     t_start_s: f64,
     t_end_s: f64,
     end_m: f64,
-    classes: [u64; 8],
+    /// Length over which each class was reported, m.
+    classes: [f64; 8],
     gd: Histogram,
     waviness: Histogram,
     events: u32,
@@ -255,7 +263,7 @@ impl Tally {
             t_start_s: f64::NAN,
             t_end_s: f64::NAN,
             end_m: 0.0,
-            classes: [0; 8],
+            classes: [0.0; 8],
             gd: Histogram::new(GD_BINS, GD_LO, GD_STEP),
             waviness: Histogram::new(W_BINS, W_LO, W_STEP),
             events: 0,
@@ -268,7 +276,7 @@ impl Tally {
         self.index = index;
         self.t_start_s = f64::NAN;
         self.t_end_s = f64::NAN;
-        self.classes = [0; 8];
+        self.classes = [0.0; 8];
         self.gd.clear();
         self.waviness.clear();
         self.events = 0;
@@ -276,7 +284,9 @@ impl Tally {
         self.invalid = 0;
     }
 
-    fn add(&mut self, e: &Estimate, distance_m: f64) {
+    /// Adds the sample at odometer `distance_m`, which covers the `step_m` driven since the one
+    /// before it.
+    fn add(&mut self, e: &Estimate, distance_m: f64, step_m: f64) {
         if self.samples == 0 {
             self.t_start_s = e.t_s;
         }
@@ -285,13 +295,13 @@ impl Tally {
         self.samples += 1;
         let r = &e.roughness;
         if let Some(c) = r.class {
-            self.classes[c.index()] += 1;
+            self.classes[c.index()] += step_m;
         }
         if r.gd_n0_m3.is_finite() && r.gd_n0_m3 > 0.0 {
-            self.gd.add(class_coordinate(r.gd_n0_m3));
+            self.gd.add(class_coordinate(r.gd_n0_m3), step_m);
         }
         if r.waviness.is_finite() && r.waviness > 0.0 {
-            self.waviness.add(r.waviness);
+            self.waviness.add(r.waviness, step_m);
         }
         if r.event.is_some() {
             self.events += 1;
@@ -308,11 +318,11 @@ impl Tally {
 
     /// The summary of a segment ending at `end_m`.
     fn summary_to(&self, length_m: f64, end_m: f64, iri: Option<&IriSegment>) -> RoadSegment {
-        // Most frequent class; the rougher one on a tie.
+        // The class over most of the length; the rougher one on a tie (`max_by` keeps the last
+        // of equals, and the classes run from A up).
         let class = (0..8)
-            .rev()
-            .max_by_key(|&i| self.classes[i])
-            .filter(|&i| self.classes[i] > 0)
+            .max_by(|&a, &b| self.classes[a].total_cmp(&self.classes[b]))
+            .filter(|&i| self.classes[i] > 0.0)
             .and_then(IsoClass::from_index);
         let gd_coordinate = self.gd.median();
         let trusted = (self.invalid as f64) <= MAX_INVALID_FRACTION * self.samples as f64;
@@ -384,6 +394,7 @@ impl Segmenter {
     /// Adds the next estimate of the corner (in time order); calls `out` for each segment it
     /// completes. Allocation-free.
     pub fn push(&mut self, e: &Estimate, out: &mut impl FnMut(RoadSegment)) {
+        let before = self.odometer.distance_m();
         let x = self.odometer.advance(e.t_s, e.v_mps);
         let index = (x / self.length_m).floor() as u64;
         if index != self.current.index && self.current.samples > 0 {
@@ -397,7 +408,7 @@ impl Segmenter {
         } else if self.current.samples == 0 {
             self.current.restart(index);
         }
-        self.current.add(e, x);
+        self.current.add(e, x, x - before);
         self.feed_iri(x, e, out);
     }
 
@@ -552,6 +563,30 @@ mod tests {
         assert!(segs[0].iri_m_per_km.is_finite());
         // The stop lies in segment 2 (200-300 m): it lasts 10 s longer than the others.
         assert!(segs[2].t_end_s - segs[2].t_start_s > 19.0, "{:?}", segs[2]);
+    }
+
+    #[test]
+    fn a_slow_pass_does_not_outvote_the_rest_of_the_segment() {
+        // 40 m at 1 m/s read as class D (40 s), then 60 m at 20 m/s read as class B (3 s): by
+        // samples D has 93 % of the segment, by length B has 60 %.
+        let dt = 0.005;
+        let slow_steps = 8000;
+        let segs = run(slow_steps + 700, dt, |k, t| {
+            let (v, class) = if k < slow_steps {
+                (1.0, IsoClass::D)
+            } else {
+                (20.0, IsoClass::B)
+            };
+            estimate(t, v, 0.0, class, class.gd_geometric_mean_m3(), false)
+        });
+        assert!(segs[0].samples > 8000, "{:?}", segs[0]);
+        assert_eq!(segs[0].class, Some(IsoClass::B), "{:?}", segs[0]);
+        let b = class_coordinate(IsoClass::B.gd_geometric_mean_m3());
+        assert!(
+            (class_coordinate(segs[0].gd_n0_m3) - b).abs() < 0.05,
+            "{:?}",
+            segs[0]
+        );
     }
 
     #[test]
