@@ -17,7 +17,7 @@
 
 use roadprof_estimator::EstimatorError;
 use roadprof_estimator::methods::{
-    ClassifierDesign, ClassifierMethod, MethodSettings, ObserverDesign, ObserverMethod,
+    ClassifierDesign, ClassifierMethod, MethodSettings, ObserverMethod,
 };
 use roadprof_estimator::observe::SolutionStore;
 use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
@@ -107,15 +107,7 @@ impl CornerStage for ClassifierCorner {
         settings: &MethodSettings,
         store: Option<&dyn SolutionStore>,
     ) -> Result<ClassifierDesign, EstimatorError> {
-        // The observer's design is only read here (its transfer, for the spatial classifier),
-        // through the same store as the observer service's, so one of them solves it.
-        let observer = match setup.classifier {
-            ClassifierMethod::Paper => None,
-            ClassifierMethod::Spatial | ClassifierMethod::Welch => Some(
-                ObserverDesign::with_store(setup.observer, vehicle, settings, store)?,
-            ),
-        };
-        ClassifierDesign::for_observer(setup.classifier, vehicle, settings, observer.as_ref())
+        ClassifierDesign::after_observer(setup.classifier, setup.observer, vehicle, settings, store)
     }
 
     fn build(design: &ClassifierDesign) -> Self {

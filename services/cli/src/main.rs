@@ -297,7 +297,7 @@ impl MethodArgs {
     )> {
         let smooth = |s: &mut MethodSettings| {
             if self.smooth {
-                s.classifier.spatial = s.classifier.spatial.clone().smoothed();
+                *s = std::mem::take(s).smoothed();
             }
         };
         let settings =

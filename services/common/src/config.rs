@@ -69,11 +69,52 @@ pub struct BootConfig {
 pub struct VehicleServiceConfig {
     /// Length of the road segments summarised per corner, m; 0 = off.
     pub segment_m: f64,
+    /// Which per-sample classes the segments summarise.
+    pub segment_classes: SegmentClasses,
 }
 
 impl Default for VehicleServiceConfig {
     fn default() -> Self {
-        VehicleServiceConfig { segment_m: 100.0 }
+        VehicleServiceConfig {
+            segment_m: 100.0,
+            segment_classes: SegmentClasses::default(),
+        }
+    }
+}
+
+/// `[vehicle] segment_classes`: the per-sample classes a corner's road segments summarise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SegmentClasses {
+    /// The vehicle service's own spatial classifier per corner on the road estimates, deciding
+    /// each sample from its stretch's level averaged about it, up to half a minute later (the
+    /// classifier's settings with `SpatialClassifierSettings::smoothed`, as `roadprof segments
+    /// --smooth`): a map can wait, and it is right more often. The live classes from the
+    /// classifier service when that is not the spatial classifier.
+    #[default]
+    Smoothed,
+    /// The classifier service's live classes (decided within 0.5 s).
+    Live,
+}
+
+impl SegmentClasses {
+    /// The name in the configuration.
+    pub fn name(self) -> &'static str {
+        match self {
+            SegmentClasses::Smoothed => "smoothed",
+            SegmentClasses::Live => "live",
+        }
+    }
+}
+
+impl std::str::FromStr for SegmentClasses {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "smoothed" => Ok(SegmentClasses::Smoothed),
+            "live" => Ok(SegmentClasses::Live),
+            other => Err(format!("{other}: expected `smoothed` or `live`")),
+        }
     }
 }
 

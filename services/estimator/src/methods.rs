@@ -173,6 +173,13 @@ pub struct MethodSettings {
 }
 
 impl MethodSettings {
+    /// These settings with the spatial classifier deciding as a replay or a map can and a live
+    /// car cannot ([`crate::classify::SpatialClassifierSettings::smoothed`]).
+    pub fn smoothed(mut self) -> MethodSettings {
+        self.classifier.spatial = std::mem::take(&mut self.classifier.spatial).smoothed();
+        self
+    }
+
     /// Validates every group, naming the first bad field.
     pub fn validate(&self) -> Result<()> {
         self.observer.paper.validate()?;
@@ -372,6 +379,26 @@ impl ClassifierDesign {
                 Ok(ClassifierDesign::Spatial(Arc::new(design)))
             }
         }
+    }
+
+    /// [`ClassifierDesign::for_observer`] for the estimate of an `observer` designed elsewhere
+    /// (another process): its design is only read here, for what it passes of the road, through
+    /// `store` (the one the observer's own process keeps its solutions in, so one of the two
+    /// solves it). The paper's classifier needs none of it.
+    pub fn after_observer(
+        method: ClassifierMethod,
+        observer: ObserverMethod,
+        vehicle: &VehicleConfig,
+        settings: &MethodSettings,
+        store: Option<&dyn SolutionStore>,
+    ) -> Result<ClassifierDesign> {
+        let observer = match method {
+            ClassifierMethod::Paper => None,
+            ClassifierMethod::Spatial | ClassifierMethod::Welch => Some(
+                ObserverDesign::with_store(observer, vehicle, settings, store)?,
+            ),
+        };
+        ClassifierDesign::for_observer(method, vehicle, settings, observer.as_ref())
     }
 
     /// One corner on this design, its state fresh.

@@ -34,13 +34,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::prelude::*;
 use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter, Track};
 use roadprof_estimator::iso8608::gd_at_class_coordinate;
+use roadprof_estimator::methods::{ClassifierDesign, ClassifierMethod};
+use roadprof_estimator::pipeline::{ClassifierStage, Estimate};
 use roadprof_estimator::preview::{CornerEvidence, FUSE_LEAD_M, FUSE_LOOKBACK_M, RoadBehind, fuse};
+use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_estimator::{EstimatorError, Result as CoreResult};
 use roadprof_proto::{
     CLASS_NONE, Corner, MAX_CORNERS, PREVIEW_DX_M, PREVIEW_POINTS, PositionFix, RearPreview,
     RoadEstimate, RoadState, SegmentRecord, ServiceKind, VehicleState, class_to_wire,
     estimate_flags, heartbeat_state, names, preview_flags, segment_flags, vehicle_flags,
 };
+use roadprof_service::config::SegmentClasses;
 use roadprof_service::ipc::{Ipc, IpcError, attach_heartbeat_tick};
 use roadprof_service::seq::SeqTracker;
 use roadprof_service::{BootConfig, CommonArgs, Ended, ServiceError, flow_of, log, wire};
@@ -99,6 +103,11 @@ pub struct WholeCar {
     behind: [RoadBehind; 2],
     /// Each corner's segmenter (`None` with segments off).
     segmenters: [Option<Segmenter>; MAX_CORNERS],
+    /// With smoothed segments: the classifier design each corner's own classifier runs on.
+    smoothing: Option<ClassifierDesign>,
+    /// With smoothed segments: each corner's classifier on its road estimates, whose
+    /// estimates the segmenter summarises (instead of the classifier service's states).
+    smoothers: [Option<ClassifierStage>; MAX_CORNERS],
     /// Each corner's class evidence on the road-position (front-axle) axis.
     evidence: [CornerEvidence; MAX_CORNERS],
     /// How far each corner has driven on the road-position axis (rears: odometer − wheelbase).
@@ -155,6 +164,8 @@ impl WholeCar {
             odometers: [Odometer::default(); MAX_CORNERS],
             behind: [behind_for(wheelbase_m)?, behind_for(wheelbase_m)?],
             segmenters: [seg.clone(), seg.clone(), seg.clone(), seg],
+            smoothing: None,
+            smoothers: Default::default(),
             evidence: std::array::from_fn(|_| CornerEvidence::bounded(span, EVIDENCE_MAX)),
             reach_m: [f64::NEG_INFINITY; MAX_CORNERS],
             next_segment: [0; MAX_CORNERS],
@@ -166,6 +177,80 @@ impl WholeCar {
             fixes_closed_early: false,
             fixes_dropped: 0,
         })
+    }
+
+    /// Segments from a classifier of the car's own per corner on `design` (e.g. the spatial
+    /// classifier with `SpatialClassifierSettings::smoothed`), fed with the corners' road
+    /// estimates, instead of from the classifier service's states. Nothing changes with
+    /// segments off.
+    pub fn with_segment_classifier(mut self, design: ClassifierDesign) -> WholeCar {
+        if self.segmenters[0].is_some() {
+            self.smoothers =
+                std::array::from_fn(|_| Some(ClassifierStage::new(design.classifier())));
+            self.smoothing = Some(design);
+        }
+        self
+    }
+
+    /// True when the segments come from the car's own classifier
+    /// ([`WholeCar::with_segment_classifier`]).
+    pub fn segments_smoothed(&self) -> bool {
+        self.smoothing.is_some()
+    }
+
+    /// Adds estimate `e` of `corner` to its segments.
+    fn segment_estimate(
+        &mut self,
+        corner: Corner,
+        e: &Estimate,
+        segment: &mut impl FnMut(SegmentRecord),
+    ) {
+        let c = corner.index();
+        let (track, behind) = (&self.track, self.behind_m(corner));
+        let next = &mut self.next_segment[c];
+        if let Some(s) = &mut self.segmenters[c] {
+            s.push(e, &mut |seg: RoadSegment| {
+                send_segment(corner, &seg, track, behind, next, segment)
+            });
+        }
+    }
+
+    /// The end of `corner`'s drive for its segments: what its own classifier still holds, the
+    /// last, partial segment, the end-of-drive marker; then both start afresh.
+    fn end_segments(&mut self, corner: Corner, segment: &mut impl FnMut(SegmentRecord)) {
+        let c = corner.index();
+        let (track, behind) = (&self.track, self.behind_m(corner));
+        let next = &mut self.next_segment[c];
+        if let Some(s) = &mut self.segmenters[c] {
+            let mut send =
+                |seg: RoadSegment| send_segment(corner, &seg, track, behind, next, segment);
+            if let Some(stage) = &mut self.smoothers[c] {
+                stage.finish(&mut |e| s.push(&e, &mut send));
+            }
+            s.finish(&mut send);
+            segment(SegmentRecord {
+                seq: *next,
+                corner: corner as u8,
+                flags: segment_flags::END_OF_DRIVE,
+                ..SegmentRecord::default()
+            });
+        }
+        self.next_segment[c] = 0;
+        if let Ok(s) = segmenter_for(self.segment_m) {
+            self.segmenters[c] = s;
+        }
+        if let Some(design) = &self.smoothing {
+            self.smoothers[c] = Some(ClassifierStage::new(design.classifier()));
+        }
+    }
+
+    /// How far behind the front-left odometer `corner` drives the same road, m.
+    fn behind_m(&self, corner: Corner) -> f64 {
+        if corner.is_rear() {
+            self.wheelbase_m
+        } else {
+            0.0
+        }
     }
 
     /// A position fix from the acquisition (or the end of its drive): placed on the front-left
@@ -265,15 +350,28 @@ impl WholeCar {
     }
 
     /// An estimate of `corner`: a front corner stores its road, a rear corner gets its preview
-    /// (`out`). An end-of-drive marker starts the corner's odometer (and road) afresh.
+    /// (`out`); with smoothed segments ([`WholeCar::with_segment_classifier`]) the corner's
+    /// classifier takes it, and the segments it completes go to `segment`. An end-of-drive
+    /// marker starts the corner's odometer (and road, and smoothed segments) afresh.
     pub fn on_estimate(
         &mut self,
         corner: Corner,
         e: &RoadEstimate,
         out: &mut impl FnMut(RearPreview),
+        segment: &mut impl FnMut(SegmentRecord),
     ) {
         let c = corner.index();
         let side = c % 2;
+        if self.segments_smoothed() {
+            if e.is_end_of_drive() {
+                self.end_segments(corner, segment);
+            } else if let Some(est) = self.smoothers[c]
+                .as_mut()
+                .and_then(|stage| stage.push(&wire::aligned_road(e)))
+            {
+                self.segment_estimate(corner, &est, segment);
+            }
+        }
         if e.is_end_of_drive() {
             self.odometers[c] = Odometer::default();
             if corner.is_rear() {
@@ -333,8 +431,9 @@ impl WholeCar {
         out(p);
     }
 
-    /// A state of `corner`: its segments (`segment`) and, for the front-axle samples whose
-    /// position every corner has now passed, the fused vehicle state (`vehicle`).
+    /// A state of `corner`: its segments (`segment`; unless they are smoothed) and, for the
+    /// front-axle samples whose position every corner has now passed, the fused vehicle state
+    /// (`vehicle`).
     pub fn on_state(
         &mut self,
         corner: Corner,
@@ -357,34 +456,10 @@ impl WholeCar {
                 self.place_fixes();
             }
         }
-        let behind = if corner.is_rear() {
-            self.wheelbase_m
-        } else {
-            0.0
-        };
-        let track = &self.track;
-        let place = |seg: &RoadSegment| wire::SegmentPlace {
-            mid: track.at(0.5 * (seg.start_m + seg.end_m) - behind),
-            start: track.at(seg.start_m - behind),
-            end: track.at(seg.end_m - behind),
-        };
+        let live_segments = !self.segments_smoothed();
         if rs.is_end_of_drive() {
-            if let Some(s) = &mut self.segmenters[c] {
-                let mut next = 0;
-                s.finish(&mut |seg: RoadSegment| {
-                    next = seg.index + 1;
-                    segment(wire::segment_record(corner, &seg, place(&seg)))
-                });
-                segment(SegmentRecord {
-                    seq: next.max(self.next_segment[c]),
-                    corner: corner as u8,
-                    flags: segment_flags::END_OF_DRIVE,
-                    ..SegmentRecord::default()
-                });
-            }
-            self.next_segment[c] = 0;
-            if let Ok(s) = segmenter_for(self.segment_m) {
-                self.segmenters[c] = s;
+            if live_segments {
+                self.end_segments(corner, segment);
             }
             if corner == Corner::FL {
                 // The last wheelbase is never confirmed: sent with what there is.
@@ -404,12 +479,8 @@ impl WholeCar {
             self.reach_m[c] = f64::NEG_INFINITY;
             return;
         }
-        if let Some(s) = &mut self.segmenters[c] {
-            let next = &mut self.next_segment[c];
-            s.push(&wire::estimate(rs), &mut |seg: RoadSegment| {
-                *next = seg.index + 1;
-                segment(wire::segment_record(corner, &seg, place(&seg)))
-            });
+        if live_segments {
+            self.segment_estimate(corner, &wire::estimate(rs), segment);
         }
         let road_x = if corner.is_rear() {
             rs.distance_m - self.wheelbase_m
@@ -480,16 +551,78 @@ impl WholeCar {
     }
 }
 
+/// Sends `seg` of `corner` with its midpoint's and ends' positions on `track` (a rear corner
+/// drives `behind_m` behind the front-left odometer the track is on), and notes the index
+/// after it in `next`.
+fn send_segment(
+    corner: Corner,
+    seg: &RoadSegment,
+    track: &Track,
+    behind_m: f64,
+    next: &mut u64,
+    segment: &mut impl FnMut(SegmentRecord),
+) {
+    *next = seg.index + 1;
+    let place = wire::SegmentPlace {
+        mid: track.at(0.5 * (seg.start_m + seg.end_m) - behind_m),
+        start: track.at(seg.start_m - behind_m),
+        end: track.at(seg.end_m - behind_m),
+    };
+    segment(wire::segment_record(corner, seg, place));
+}
+
+/// The design of the car's own segment classifier that `config` asks for: the spatial
+/// classifier with `SpatialClassifierSettings::smoothed` on the pipeline's method settings,
+/// after its observer (`[vehicle] segment_classes = "smoothed"` and the spatial classifier in
+/// the pipeline; `None` otherwise: the segments then summarise the classifier service's
+/// states).
+pub fn segment_classifier(
+    config: &BootConfig,
+    vehicle: &VehicleConfig,
+) -> Result<Option<ClassifierDesign>, ServiceError> {
+    if config.vehicle.segment_classes != SegmentClasses::Smoothed
+        || config.classifier_method()? != ClassifierMethod::Spatial
+    {
+        return Ok(None);
+    }
+    let settings = config.method_settings()?.smoothed();
+    let method_error = |source| ServiceError::Method {
+        stage: ServiceKind::Vehicle.name(),
+        source,
+    };
+    settings.validate().map_err(method_error)?;
+    let store = config.design_store();
+    let design = ClassifierDesign::after_observer(
+        ClassifierMethod::Spatial,
+        config.observer_method()?,
+        vehicle,
+        &settings,
+        store
+            .as_ref()
+            .map(|s| s as &dyn roadprof_estimator::observe::SolutionStore),
+    )
+    .map_err(method_error)?;
+    Ok(Some(design))
+}
+
 /// Runs the vehicle service on the pipeline of `config` until SIGINT/SIGTERM or `stop`.
 pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, ServiceError> {
     let vehicle = config.vehicle()?;
     let corners = config.pipeline.corners;
-    let mut car = WholeCar::new(vehicle.wheelbase_m, corners, config.vehicle.segment_m).map_err(
-        |source| ServiceError::Method {
-            stage: ServiceKind::Vehicle.name(),
-            source,
-        },
-    )?;
+    let method_error = |source| ServiceError::Method {
+        stage: ServiceKind::Vehicle.name(),
+        source,
+    };
+    let mut car = WholeCar::new(vehicle.wheelbase_m, corners, config.vehicle.segment_m)
+        .map_err(method_error)?;
+    let segments_from = match segment_classifier(config, &vehicle)? {
+        Some(design) if config.vehicle.segment_m > 0.0 => {
+            car = car.with_segment_classifier(design);
+            "smoothed classes of the road estimates"
+        }
+        _ if config.vehicle.segment_m > 0.0 => "the classifier service's live classes",
+        _ => "off",
+    };
     let vid = &config.pipeline.vehicle_id;
     let ipc = Ipc::new(&config.iceoryx2, vid, ServiceKind::Vehicle.name())?;
     let flow = flow_of(config);
@@ -508,7 +641,7 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
     let tick = attach_heartbeat_tick(&waitset)?;
     heartbeat.publish()?;
     log::info(&format!(
-        "ready: {} + {} + {} -> {}, {}, {} ({corners} corners, wheelbase {} m, segments {} m)",
+        "ready: {} + {} + {} -> {}, {}, {} ({corners} corners, wheelbase {} m, segments {} m: {segments_from})",
         names::estimates(vid),
         names::states(vid),
         names::positions(vid),
@@ -545,17 +678,30 @@ pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, Serv
                     if e.flags & estimate_flags::VALID == 0 && !e.is_end_of_drive() {
                         beat.invalid[c] += 1;
                     }
-                    car.on_estimate(corner, e, &mut |p| {
-                        if previews.send(p).is_ok() {
-                            beat.published[c] += 1;
-                        }
-                    });
+                    let (mut sent_previews, mut sent_segments) = (0, 0);
+                    car.on_estimate(
+                        corner,
+                        e,
+                        &mut |p| {
+                            if previews.send(p).is_ok() {
+                                sent_previews += 1;
+                            }
+                        },
+                        &mut |s| {
+                            if segments.send(s).is_ok() {
+                                sent_segments += 1;
+                            }
+                        },
+                    );
+                    beat.published[c] += sent_previews + sent_segments;
                 });
                 if let Err(e) = drained {
                     log::warn(&format!("estimates: {e}"));
                 }
-                if let Err(e) = previews.flush() {
-                    log::warn(&format!("preview: {e}"));
+                for p in [previews.flush(), segments.flush()] {
+                    if let Err(e) = p {
+                        log::warn(&format!("output: {e}"));
+                    }
                 }
             }
             if id.has_event_from(&g_states) || ticked {
@@ -651,6 +797,30 @@ pub struct VehicleArgs {
     /// Options every service accepts.
     #[command(flatten)]
     pub common: CommonArgs,
+    /// Length of the road segments, m (0 = off); `[vehicle] segment_m`.
+    #[arg(long)]
+    pub segment_m: Option<f64>,
+    /// What the segments summarise: `smoothed` (the car's own classifier deciding as a map can,
+    /// up to half a minute later) or `live` (the classifier service's states);
+    /// `[vehicle] segment_classes`.
+    #[arg(long)]
+    pub segment_classes: Option<SegmentClasses>,
+}
+
+impl VehicleArgs {
+    /// The boot configuration with every override of these options, validated.
+    pub fn load(&self) -> Result<BootConfig, ServiceError> {
+        let mut c = BootConfig::load(self.common.config.as_deref())?;
+        self.common.apply(&mut c);
+        if let Some(m) = self.segment_m {
+            c.vehicle.segment_m = m;
+        }
+        if let Some(k) = self.segment_classes {
+            c.vehicle.segment_classes = k;
+        }
+        c.validate()?;
+        Ok(c)
+    }
 }
 
 /// Entry point of the `roadprof-vehicle` binary (and of `roadprof service vehicle`): parses
@@ -660,7 +830,7 @@ pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
         "roadprof-vehicle",
         Some("roadprof vehicle service: rear-axle preview, road segments, fused vehicle state"),
         argv,
-        |a: &VehicleArgs| Ok(a.common.load()?),
+        |a: &VehicleArgs| a.load(),
         |config| run(&config, None),
     )
 }
@@ -702,11 +872,16 @@ mod tests {
         let mut last = None;
         for k in 0..2000 {
             for corner in Corner::ALL {
-                car.on_estimate(corner, &estimate(corner, k, v), &mut |p| {
-                    if corner == Corner::RL {
-                        last = Some(p);
-                    }
-                });
+                car.on_estimate(
+                    corner,
+                    &estimate(corner, k, v),
+                    &mut |p| {
+                        if corner == Corner::RL {
+                            last = Some(p);
+                        }
+                    },
+                    &mut |_| {},
+                );
             }
         }
         let p = last.unwrap();
@@ -728,7 +903,7 @@ mod tests {
         let mut standing = None;
         let mut e = estimate(Corner::RL, 2000, v);
         e.v_mps = 0.0;
-        car.on_estimate(Corner::RL, &e, &mut |p| standing = Some(p));
+        car.on_estimate(Corner::RL, &e, &mut |p| standing = Some(p), &mut |_| {});
         let s = standing.unwrap();
         assert_ne!(s.flags & preview_flags::STANDING, 0);
         assert!(s.eta_s.iter().all(|t| *t == 0.0));
@@ -824,7 +999,7 @@ mod tests {
                 });
             }
             for corner in Corner::ALL {
-                car.on_estimate(corner, &estimate(corner, k, v), &mut |_| {});
+                car.on_estimate(corner, &estimate(corner, k, v), &mut |_| {}, &mut |_| {});
             }
             for corner in Corner::ALL {
                 let rs = RoadState {
@@ -990,6 +1165,100 @@ mod tests {
         // The vehicle changes with the first corner, not the latest.
         let at = switched.unwrap();
         assert!((100.0..100.1).contains(&at), "{at}");
+    }
+
+    #[test]
+    fn smoothed_segments_summarise_the_road_estimates_not_the_live_states() {
+        use roadprof_estimator::iso8608::IsoClass;
+        use roadprof_estimator::methods::MethodSettings;
+        use roadprof_estimator::sim::{RoadPiece, RoadSpec};
+        use roadprof_estimator::vehicle::VehicleConfig;
+        // 360 m of class D road at 15 m/s (front corners only, on their true road), while the
+        // classifier service's states claim class A throughout.
+        let vehicle = VehicleConfig::preset("sedan").unwrap();
+        let settings = MethodSettings::default().smoothed();
+        let design = ClassifierDesign::new(ClassifierMethod::Spatial, &vehicle, &settings).unwrap();
+        let road = RoadSpec::new(7, vec![RoadPiece::iso(IsoClass::D, 400.0)])
+            .build()
+            .unwrap();
+        let mut car = WholeCar::new(L, 2, 100.0)
+            .unwrap()
+            .with_segment_classifier(design);
+        assert!(car.segments_smoothed());
+        let (v, dt) = (15.0, 1.0 / vehicle.sample_rate_hz);
+        let n = (360.0 / (v * dt)) as u64;
+        let mut segs = Vec::new();
+        for k in 0..n {
+            let t = k as f64 * dt;
+            for corner in [Corner::FL, Corner::FR] {
+                let e = RoadEstimate {
+                    seq: k,
+                    t_s: t,
+                    v_mps: v,
+                    z_r_hat_m: road.height_at(v * t + 0.3 * corner.index() as f64),
+                    corner: corner as u8,
+                    flags: estimate_flags::VALID,
+                    ..RoadEstimate::default()
+                };
+                car.on_estimate(corner, &e, &mut |_| {}, &mut |s| segs.push(s));
+                let rs = RoadState {
+                    seq: k,
+                    t_s: t,
+                    v_mps: v,
+                    distance_m: v * t,
+                    gd_n0_m3: 1.0e-6,
+                    class: 0,
+                    corner: corner as u8,
+                    flags: estimate_flags::VALID,
+                    ..RoadState::default()
+                };
+                car.on_state(corner, &rs, &mut |s| segs.push(s), &mut |_| {});
+            }
+        }
+        // Half a minute of look-ahead: at 15 m/s nothing is decided before the drive ends.
+        assert!(segs.is_empty(), "{segs:?}");
+        for corner in [Corner::FL, Corner::FR] {
+            let end = RoadEstimate {
+                seq: n,
+                t_s: n as f64 * dt,
+                ..RoadEstimate::end_of_drive(corner, n as f64 * dt, 0)
+            };
+            car.on_estimate(corner, &end, &mut |_| {}, &mut |s| segs.push(s));
+            let end_state = RoadState {
+                seq: n,
+                corner: corner as u8,
+                flags: estimate_flags::END_OF_DRIVE,
+                ..RoadState::default()
+            };
+            car.on_state(corner, &end_state, &mut |s| segs.push(s), &mut |_| {});
+        }
+        for corner in [Corner::FL, Corner::FR] {
+            let mine: Vec<&SegmentRecord> =
+                segs.iter().filter(|s| s.corner == corner as u8).collect();
+            // 0-100, 100-200, 200-300, 300-360, then the end-of-drive marker, once.
+            assert_eq!(mine.len(), 5, "{corner:?}: {mine:?}");
+            assert!(
+                mine[..4]
+                    .iter()
+                    .enumerate()
+                    .all(|(i, s)| s.seq == i as u64 && !s.is_end_of_drive() && s.class == 3)
+            );
+            assert!(mine[4].is_end_of_drive() && mine[4].seq == 4);
+        }
+        // The next drive starts afresh: its first segment is index 0 again.
+        let e = RoadEstimate {
+            t_s: 0.0,
+            v_mps: v,
+            corner: 0,
+            flags: estimate_flags::VALID,
+            ..RoadEstimate::default()
+        };
+        segs.clear();
+        car.on_estimate(Corner::FL, &e, &mut |_| {}, &mut |s| segs.push(s));
+        let end = RoadEstimate::end_of_drive(Corner::FL, 0.0, 0);
+        car.on_estimate(Corner::FL, &end, &mut |_| {}, &mut |s| segs.push(s));
+        assert_eq!(segs.len(), 1, "{segs:?}");
+        assert!(segs[0].is_end_of_drive() && segs[0].seq == 0);
     }
 
     #[test]

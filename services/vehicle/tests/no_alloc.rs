@@ -1,9 +1,12 @@
 //! The vehicle service's per-sample work (`WholeCar`: previews, segments, the fused vehicle
 //! state, position fixes) allocates nothing once a drive has started: a four-corner drive with
-//! 10 Hz fixes and 100 m segments run under a counting global allocator after warm-up.
+//! 10 Hz fixes and 100 m segments run under a counting global allocator after warm-up, with the
+//! segments from the classifier service's states and from the car's own smoothed classifier.
 #![allow(clippy::unwrap_used)]
 
 use roadprof_estimator::alloc_count::{CountingAllocator, thread_allocations};
+use roadprof_estimator::methods::{ClassifierDesign, ClassifierMethod, MethodSettings};
+use roadprof_estimator::vehicle::VehicleConfig;
 use roadprof_proto::{Corner, PositionFix, RoadEstimate, RoadState, estimate_flags};
 use roadprof_vehicle::WholeCar;
 
@@ -36,7 +39,8 @@ fn step(car: &mut WholeCar, k: u64, counts: &mut [u64; 3]) {
             flags: estimate_flags::VALID,
             ..RoadEstimate::default()
         };
-        car.on_estimate(corner, &e, &mut |_| counts[0] += 1);
+        let [previews, segments, _] = counts;
+        car.on_estimate(corner, &e, &mut |_| *previews += 1, &mut |_| *segments += 1);
     }
     for corner in Corner::ALL {
         // Classes change every 60 m: the segments and the fusion see changes too.
@@ -64,10 +68,25 @@ fn step(car: &mut WholeCar, k: u64, counts: &mut [u64; 3]) {
 
 #[test]
 fn the_whole_car_allocates_nothing_per_sample() {
-    let mut car = WholeCar::new(2.7, 4, 100.0).unwrap();
-    let mut counts = [0u64; 3];
     // Warm-up: the first segment (its IRI lead-in) and the first fixes.
-    let warm = 3_000u64; // 225 m
+    drive_allocates_nothing(WholeCar::new(2.7, 4, 100.0).unwrap(), 3_000);
+}
+
+#[test]
+fn the_whole_car_with_smoothed_segments_allocates_nothing_per_sample() {
+    let vehicle = VehicleConfig::preset("sedan").unwrap();
+    let settings = MethodSettings::default().smoothed();
+    let design = ClassifierDesign::new(ClassifierMethod::Spatial, &vehicle, &settings).unwrap();
+    let car = WholeCar::new(2.7, 4, 100.0)
+        .unwrap()
+        .with_segment_classifier(design);
+    // Warm-up: the classifier's half minute of look-ahead, then the first segment.
+    drive_allocates_nothing(car, 10_000);
+}
+
+/// Drives `car` for `warm` steps, then 20 000 more under the counting allocator.
+fn drive_allocates_nothing(mut car: WholeCar, warm: u64) {
+    let mut counts = [0u64; 3];
     for k in 0..warm {
         step(&mut car, k, &mut counts);
     }

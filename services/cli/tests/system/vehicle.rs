@@ -401,3 +401,82 @@ fn segments_over_iceoryx2_and_zenoh_agree_and_the_vehicle_has_a_class() {
     let left = leftovers(&prefix(&id));
     assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
 }
+
+/// The rows of a segments CSV without its header, sorted (the tap writes them as they come,
+/// corners interleaved).
+fn sorted_rows(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut rows: Vec<String> = text.lines().skip(1).map(str::to_string).collect();
+    rows.sort();
+    rows
+}
+
+#[test]
+fn the_maps_segments_are_the_offline_smoothed_segments_of_the_drive() {
+    let id = unique("vsmooth");
+    let dir = scratch(&id);
+    // Two front corners on roads of their own, 150 s each.
+    let mut parts = Vec::new();
+    for (corner, seed) in [("FL", 51), ("FR", 52)] {
+        let full = simulate(&dir, &format!("full-{corner}"), "urban", seed);
+        let part = dir.join(format!("{corner}.csv"));
+        edit_csv(&full, &part, 30_000, &|_, _| None);
+        parts.push((corner, part));
+    }
+    let merged = dir.join("two.csv");
+    let list: Vec<(&str, &Path, usize)> = parts
+        .iter()
+        .map(|(c, p)| (*c, p.as_path(), 30_000))
+        .collect();
+    merge_corners(&list, &merged);
+    let config = write_config(&dir, &id, "");
+    let live = dir.join("segments.csv");
+    let mut tapper = tap_with("segments", &live, &config, &["--corners", "2"]);
+    let source = format!("csv:{}", merged.display());
+    let mut up = run_up(
+        &config,
+        &[
+            "--source",
+            &source,
+            "--rate",
+            "max",
+            "--corners",
+            "2",
+            "--no-gateway",
+        ],
+    );
+    assert_eq!(up.wait_exit(LONG), Some(0), "{}", up.text());
+    assert_eq!(tapper.wait_exit(SHORT), Some(0), "{}", tapper.text());
+    let offline = |smooth: bool, name: &str| -> Vec<String> {
+        let out = dir.join(name);
+        let mut a = vec![
+            "segments".to_string(),
+            merged.display().to_string(),
+            "--vehicle".into(),
+            "sedan".into(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        if smooth {
+            a.push("--smooth".into());
+        }
+        let r = std::process::Command::new(roadprof())
+            .args(&a)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        sorted_rows(&out)
+    };
+    let got = sorted_rows(&live);
+    let smoothed = offline(true, "offline-smooth.csv");
+    assert!(smoothed.len() >= 2 * 10, "{smoothed:?}");
+    assert_eq!(
+        got, smoothed,
+        "the vehicle's segments differ from `segments --smooth`"
+    );
+    // And they are not the live classes' segments.
+    assert_ne!(got, offline(false, "offline-live.csv"));
+    eprintln!("{} segments, as `roadprof segments --smooth`", got.len());
+    let left = leftovers(&prefix(&id));
+    assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+}
