@@ -6,8 +6,11 @@
 //! - the class: the per-sample class reported over most of the segment's length (each sample
 //!   weighs the distance driven up to it, so a stop or a slow pass does not outvote the rest of
 //!   the segment; ties go to the rougher class);
-//! - Gd(n0) and waviness: medians over the length of the samples that have them (weighted
-//!   histograms in class coordinate and in w, so the per-sample path never allocates);
+//! - Gd(n0): the geometric mean over the length of the samples that have one (the mean of its
+//!   class coordinate), as a map averages segments; a segment across a change of road reads
+//!   between the two, where a median would read one of them;
+//! - waviness: the median over the length of the samples that have one (a weighted histogram,
+//!   so the per-sample path never allocates);
 //! - the IRI of the estimated road: the road resampled on a 0.1 m grid along the odometer and
 //!   run through the Golden Car ([`crate::iri::IriMeter`], 11 m lead-in at the start of the
 //!   drive; its state runs on across segments). Invalid road samples hold the last valid
@@ -33,10 +36,6 @@ pub const IRI_GRID_M: f64 = 0.1;
 /// IRI.
 pub const MAX_INVALID_FRACTION: f64 = 0.1;
 
-/// Bins of the Gd histogram: class coordinate −1.5 … 8.5 in steps of 1/50 class.
-const GD_BINS: usize = 500;
-const GD_LO: f64 = -1.5;
-const GD_STEP: f64 = 0.02;
 /// Bins of the waviness histogram: 0.5 … 4.5 in steps of 0.01.
 const W_BINS: usize = 400;
 const W_LO: f64 = 0.5;
@@ -58,7 +57,8 @@ pub struct RoadSegment {
     /// The class reported over most of the segment's length; `None` when no moving sample had
     /// one.
     pub class: Option<IsoClass>,
-    /// Median Gd(n0) over the length of the samples that have one, m³; NaN when none did.
+    /// Geometric mean of Gd(n0) over the length of the samples that have one, m³; NaN when none
+    /// did.
     pub gd_n0_m3: f64,
     /// Median waviness over the length of the samples that have one; NaN when none did.
     pub waviness: f64,
@@ -249,7 +249,9 @@ struct Tally {
     end_m: f64,
     /// Length over which each class was reported, m.
     classes: [f64; 8],
-    gd: Histogram,
+    /// Σ step × class coordinate of Gd(n0), and Σ step, over the samples that have one.
+    gd_coordinate_sum: f64,
+    gd_length_m: f64,
     waviness: Histogram,
     events: u32,
     samples: u64,
@@ -264,7 +266,8 @@ impl Tally {
             t_end_s: f64::NAN,
             end_m: 0.0,
             classes: [0.0; 8],
-            gd: Histogram::new(GD_BINS, GD_LO, GD_STEP),
+            gd_coordinate_sum: 0.0,
+            gd_length_m: 0.0,
             waviness: Histogram::new(W_BINS, W_LO, W_STEP),
             events: 0,
             samples: 0,
@@ -277,7 +280,8 @@ impl Tally {
         self.t_start_s = f64::NAN;
         self.t_end_s = f64::NAN;
         self.classes = [0.0; 8];
-        self.gd.clear();
+        self.gd_coordinate_sum = 0.0;
+        self.gd_length_m = 0.0;
         self.waviness.clear();
         self.events = 0;
         self.samples = 0;
@@ -297,8 +301,9 @@ impl Tally {
         if let Some(c) = r.class {
             self.classes[c.index()] += step_m;
         }
-        if r.gd_n0_m3.is_finite() && r.gd_n0_m3 > 0.0 {
-            self.gd.add(class_coordinate(r.gd_n0_m3), step_m);
+        if r.gd_n0_m3.is_finite() && r.gd_n0_m3 > 0.0 && step_m > 0.0 {
+            self.gd_coordinate_sum += step_m * class_coordinate(r.gd_n0_m3);
+            self.gd_length_m += step_m;
         }
         if r.waviness.is_finite() && r.waviness > 0.0 {
             self.waviness.add(r.waviness, step_m);
@@ -324,7 +329,11 @@ impl Tally {
             .max_by(|&a, &b| self.classes[a].total_cmp(&self.classes[b]))
             .filter(|&i| self.classes[i] > 0.0)
             .and_then(IsoClass::from_index);
-        let gd_coordinate = self.gd.median();
+        let gd_coordinate = if self.gd_length_m > 0.0 {
+            self.gd_coordinate_sum / self.gd_length_m
+        } else {
+            f64::NAN
+        };
         let trusted = (self.invalid as f64) <= MAX_INVALID_FRACTION * self.samples as f64;
         RoadSegment {
             index: self.index,
@@ -581,9 +590,11 @@ mod tests {
         });
         assert!(segs[0].samples > 8000, "{:?}", segs[0]);
         assert_eq!(segs[0].class, Some(IsoClass::B), "{:?}", segs[0]);
-        let b = class_coordinate(IsoClass::B.gd_geometric_mean_m3());
+        // Gd(n0): the mean class coordinate over the length, 60 % B and 40 % D.
+        let coordinate = |c: IsoClass| class_coordinate(c.gd_geometric_mean_m3());
+        let want = 0.6 * coordinate(IsoClass::B) + 0.4 * coordinate(IsoClass::D);
         assert!(
-            (class_coordinate(segs[0].gd_n0_m3) - b).abs() < 0.05,
+            (class_coordinate(segs[0].gd_n0_m3) - want).abs() < 0.01,
             "{:?}",
             segs[0]
         );
