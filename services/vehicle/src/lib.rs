@@ -1262,6 +1262,30 @@ mod tests {
     }
 
     #[test]
+    fn the_segment_classifier_is_the_smoothed_spatial_one_or_none() {
+        let mut config = BootConfig::default();
+        config.pipeline.design_cache = "off".into();
+        let vehicle = config.vehicle().unwrap();
+        let design = segment_classifier(&config, &vehicle).unwrap().unwrap();
+        // Half a minute of look-ahead: the smoothed settings, not the live ones.
+        let lag_s =
+            ClassifierStage::new(design.classifier()).lag_samples() as f64 / vehicle.sample_rate_hz;
+        assert!(lag_s >= 29.0, "{lag_s} s");
+        config.vehicle.segment_classes = SegmentClasses::Live;
+        assert!(segment_classifier(&config, &vehicle).unwrap().is_none());
+        config.vehicle.segment_classes = SegmentClasses::Smoothed;
+        config.pipeline.classifier = "paper".into();
+        assert!(segment_classifier(&config, &vehicle).unwrap().is_none());
+        assert_eq!("live".parse(), Ok(SegmentClasses::Live));
+        assert!(
+            "smooth"
+                .parse::<SegmentClasses>()
+                .unwrap_err()
+                .contains("`smoothed` or `live`")
+        );
+    }
+
+    #[test]
     fn bad_wheelbases_are_refused() {
         assert!(WholeCar::new(0.0, 4, 0.0).is_err());
         assert!(WholeCar::new(f64::NAN, 4, 0.0).is_err());
