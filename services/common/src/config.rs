@@ -97,16 +97,6 @@ pub enum SegmentClasses {
     Live,
 }
 
-impl SegmentClasses {
-    /// The name in the configuration.
-    pub fn name(self) -> &'static str {
-        match self {
-            SegmentClasses::Smoothed => "smoothed",
-            SegmentClasses::Live => "live",
-        }
-    }
-}
-
 impl std::str::FromStr for SegmentClasses {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {

@@ -586,10 +586,6 @@ pub fn segment_classifier(
         return Ok(None);
     }
     let settings = config.method_settings()?.smoothed();
-    let method_error = |source| ServiceError::Method {
-        stage: ServiceKind::Vehicle.name(),
-        source,
-    };
     settings.validate().map_err(method_error)?;
     let store = config.design_store();
     let design = ClassifierDesign::after_observer(
@@ -605,23 +601,27 @@ pub fn segment_classifier(
     Ok(Some(design))
 }
 
+/// A method error of the vehicle service (its segment classifier's design, its car).
+fn method_error(source: EstimatorError) -> ServiceError {
+    ServiceError::Method {
+        stage: ServiceKind::Vehicle.name(),
+        source,
+    }
+}
+
 /// Runs the vehicle service on the pipeline of `config` until SIGINT/SIGTERM or `stop`.
 pub fn run(config: &BootConfig, stop: Option<&AtomicBool>) -> Result<Ended, ServiceError> {
     let vehicle = config.vehicle()?;
     let corners = config.pipeline.corners;
-    let method_error = |source| ServiceError::Method {
-        stage: ServiceKind::Vehicle.name(),
-        source,
-    };
     let mut car = WholeCar::new(vehicle.wheelbase_m, corners, config.vehicle.segment_m)
         .map_err(method_error)?;
-    let segments_from = match segment_classifier(config, &vehicle)? {
-        Some(design) if config.vehicle.segment_m > 0.0 => {
-            car = car.with_segment_classifier(design);
-            "smoothed classes of the road estimates"
-        }
-        _ if config.vehicle.segment_m > 0.0 => "the classifier service's live classes",
-        _ => "off",
+    let segments_from = if config.vehicle.segment_m <= 0.0 {
+        "off"
+    } else if let Some(design) = segment_classifier(config, &vehicle)? {
+        car = car.with_segment_classifier(design);
+        "smoothed classes of the road estimates"
+    } else {
+        "the classifier service's live classes"
     };
     let vid = &config.pipeline.vehicle_id;
     let ipc = Ipc::new(&config.iceoryx2, vid, ServiceKind::Vehicle.name())?;

@@ -7,7 +7,7 @@
 //!   weighs the distance driven up to it, so a stop or a slow pass does not outvote the rest of
 //!   the segment; ties go to the rougher class);
 //! - Gd(n0): the geometric mean over the length of the samples that have one (the mean of its
-//!   class coordinate), as a map averages segments; a segment across a change of road reads
+//!   class coordinate), the summary of the road covered; a segment across a change of road reads
 //!   between the two, where a median would read one of them;
 //! - waviness: the median over the length of the samples that have one (a weighted histogram,
 //!   so the per-sample path never allocates);
