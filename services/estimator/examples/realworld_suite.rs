@@ -50,7 +50,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use roadprof_estimator::ceiling::{StretchView, right_class_ceiling};
-use roadprof_estimator::classify::{Odometer, RoadSegment, Segmenter, SpatialClassifierSettings};
+use roadprof_estimator::classify::{RoadSegment, Segmenter, SpatialClassifierSettings};
 use roadprof_estimator::drive::{Drive, DriveSample};
 use roadprof_estimator::identify::{SelfCalibSettings, identify_quarter_car, self_calibrate};
 use roadprof_estimator::iso8608::{DEFAULT_BAND_CYCLES_PER_M, IsoClass, class_coordinate};
@@ -1209,18 +1209,14 @@ fn score_segments(plan: &DrivePlan, drive: &Drive, est: &[Estimate], t: &mut Tal
         return;
     };
     let mut segments: Vec<RoadSegment> = Vec::new();
-    for e in est {
-        segmenter.push(e, &mut |seg| segments.push(seg));
-    }
-    segmenter.finish(&mut |seg| segments.push(seg));
-    // Per segment index: length on each true class, and the length-weighted true coordinate.
+    // Per segment index, on the segmenter's own odometer: length on each true class, and the
+    // length-weighted true coordinate.
     let mut truth: Vec<([f64; 8], f64, f64)> = Vec::new();
-    let mut odometer = Odometer::default();
-    let mut x_prev = 0.0;
     for (s, e) in drive.samples.iter().zip(est) {
-        let x = odometer.advance(e.t_s, e.v_mps);
+        let x_prev = segmenter.distance_m();
+        segmenter.push(e, &mut |seg| segments.push(seg));
+        let x = segmenter.distance_m();
         let dx = x - x_prev;
-        x_prev = x;
         let (Some(class), Some(st)) = (
             s.class_true,
             road.stretch_at(plan.drive.distance_at(s.m.t_s)),
@@ -1236,6 +1232,7 @@ fn score_segments(plan: &DrivePlan, drive: &Drive, est: &[Estimate], t: &mut Tal
         cell.1 += dx * class_coordinate(st.gd_n0_m3);
         cell.2 += dx;
     }
+    segmenter.finish(&mut |seg| segments.push(seg));
     for seg in &segments {
         let Some((lengths, coordinate_sum, covered)) = truth.get(seg.index as usize) else {
             continue;

@@ -1263,6 +1263,7 @@ mod tests {
 
     #[test]
     fn the_segment_classifier_is_the_smoothed_spatial_one_or_none() {
+        use roadprof_estimator::classify::SMOOTHED_LOOKAHEAD_S;
         let mut config = BootConfig::default();
         config.pipeline.design_cache = "off".into();
         let vehicle = config.vehicle().unwrap();
@@ -1270,7 +1271,7 @@ mod tests {
         // Half a minute of look-ahead: the smoothed settings, not the live ones.
         let lag_s =
             ClassifierStage::new(design.classifier()).lag_samples() as f64 / vehicle.sample_rate_hz;
-        assert!(lag_s >= 29.0, "{lag_s} s");
+        assert!(lag_s >= SMOOTHED_LOOKAHEAD_S - 1.0, "{lag_s} s");
         config.vehicle.segment_classes = SegmentClasses::Live;
         assert!(segment_classifier(&config, &vehicle).unwrap().is_none());
         config.vehicle.segment_classes = SegmentClasses::Smoothed;

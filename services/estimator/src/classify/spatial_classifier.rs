@@ -307,11 +307,12 @@ pub struct SpatialClassifierSettings {
     /// (default 2: at least two blocks).
     pub min_average_m: f64,
     /// Look-ahead of the decision, s (default 0.45; with the Kalman smoother's 0.05 s the total
-    /// is the 0.5 s budget; 0 = strictly causal; at most 60, for replays and maps). Lets the decision boundary sit on a detected
-    /// change instead of a detection delay after it. A consumer that can wait (a map, a replay)
-    /// gains from more: the realworld_suite example (docs/results.md) read class centres /
-    /// in-class / urban / highway 98.35 / 91.48 / 86.68 / 93.87 % at 0.45 s, 98.68 / 92.28 /
-    /// 87.71 / 94.40 at 1 s and 98.77 / 92.98 / 88.86 / 94.70 at 2 s.
+    /// is the 0.5 s budget; 0 = strictly causal; at most 60, for replays and maps). Lets the
+    /// decision boundary sit on a detected change instead of a detection delay after it. A
+    /// consumer that can wait (a map, a replay) gains from more: the realworld_suite example
+    /// (docs/results.md) read class centres / in-class / urban / highway 98.35 / 91.48 / 86.68
+    /// / 93.87 % at 0.45 s, 98.68 / 92.28 / 87.71 / 94.40 at 1 s and 98.77 / 92.98 / 88.86 /
+    /// 94.70 at 2 s.
     pub lookahead_s: f64,
     /// For a replay or a map (default false: the live rule, the latest level at the
     /// look-ahead): a sample is decided with the level of its stretch, read within the
@@ -594,7 +595,6 @@ impl SpatialClassifierSettings {
             "0 .. 100",
         )?;
         check_range("lookahead_s", self.lookahead_s, 0.0, 60.0, "0 .. 60 s")?;
-
         check_speed("min_speed_mps", self.min_speed_mps)?;
         check_range("settle_m", self.settle_m, 0.0, 1e3, "0 .. 1000 m")?;
         check_range(
