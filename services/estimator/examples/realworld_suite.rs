@@ -9,6 +9,7 @@
 //!     [--prior-sd SD] [--band-lo C_PER_M] [--spatial KEY=VALUE (a spatial classifier setting)]
 //!     [--kalman KEY=VALUE (a Kalman observer setting; nested ones by their dotted path)]
 //!     [--by-distance] [--by-change] [--true-road] [--smooth (decided as a replay can)]
+//!     [--segment-rows FILE (every scored segment as CSV)]
 //! ```
 //!
 //! Prints the table and writes it as `DIR/realworld_suite.md` and `DIR/realworld_suite.json`
@@ -821,6 +822,9 @@ struct Tally {
     segments_right: u64,
     segments_within_one: u64,
     segment_gd_err: Vec<f32>,
+    /// `--segment-rows`: per scored segment, (index, true class coordinate, estimated class
+    /// coordinate, true class, estimated class), the classes as indices from A.
+    segment_rows: Vec<(u64, f32, f32, u8, u8)>,
 }
 
 /// Length of the scored road segments, full-size m (the map's default).
@@ -1251,10 +1255,46 @@ fn score_segments(plan: &DrivePlan, drive: &Drive, est: &[Estimate], t: &mut Tal
         t.segments_right += u64::from(class == true_class);
         t.segments_within_one += u64::from(class.index().abs_diff(true_class.index()) <= 1);
         if seg.gd_n0_m3.is_finite() && seg.gd_n0_m3 > 0.0 {
-            let err = class_coordinate(seg.gd_n0_m3) - coordinate_sum / covered;
-            t.segment_gd_err.push(err.abs() as f32);
+            let (estimated, true_level) =
+                (class_coordinate(seg.gd_n0_m3), coordinate_sum / covered);
+            t.segment_gd_err.push((estimated - true_level).abs() as f32);
+            t.segment_rows.push((
+                seg.index,
+                true_level as f32,
+                estimated as f32,
+                true_class.index() as u8,
+                class.index() as u8,
+            ));
         }
     }
+}
+
+/// Writes every scored segment of `tallies` (in the drives' order: condition × car × seed) to
+/// `path` as CSV.
+fn write_segment_rows(
+    path: &std::path::Path,
+    tallies: &[Tally],
+    conds: &[Condition],
+    cars: &[VehicleConfig],
+    seeds: &[u64],
+) -> Res<()> {
+    use std::fmt::Write as _;
+    let mut csv = String::from(
+        "condition,car,seed,segment,true_coordinate,estimated_coordinate,true_class,estimated_class\n",
+    );
+    let n_cal = cars.len() * seeds.len();
+    for (i, t) in tallies.iter().enumerate() {
+        let (cond, rest) = (&conds[i / n_cal], i % n_cal);
+        let (car, seed) = (&cars[rest / seeds.len()], seeds[rest % seeds.len()]);
+        for (k, truth, est, c_true, c_est) in &t.segment_rows {
+            let _ = writeln!(
+                csv,
+                "{},{},{seed},{k},{truth:.4},{est:.4},{c_true},{c_est}",
+                cond.name, car.name
+            );
+        }
+    }
+    std::fs::write(path, csv).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// Quantile `q` (0..1) of `v` by the nearest-rank rule; `None` when empty.
@@ -1489,6 +1529,10 @@ struct Args {
     duration_s: Option<f64>,
     jobs: usize,
     out: std::path::PathBuf,
+    /// `--segment-rows FILE`: every scored segment as a CSV row (condition, car, seed, index,
+    /// true and estimated class coordinate, true and estimated class), for studying how the
+    /// segments' errors are shared between cars on the same road.
+    segment_rows: Option<std::path::PathBuf>,
     /// `--calibration truth`: the truth-based fit instead of the self-calibration.
     with_truth: bool,
     /// `--calibration-s`: length of each calibration drive, s.
@@ -1533,6 +1577,7 @@ fn parse_args() -> Res<Args> {
         duration_s: None,
         jobs: std::thread::available_parallelism().map_or(2, |n| n.get().min(2)),
         out: "out/realworld-suite".into(),
+        segment_rows: None,
         with_truth: false,
         calibration_s: 150.0,
         calibration_waviness: None,
@@ -1657,6 +1702,7 @@ fn parse_args() -> Res<Args> {
             }
             "--jobs" => a.jobs = num(val()?, "--jobs")? as usize,
             "--out" => a.out = val()?.into(),
+            "--segment-rows" => a.segment_rows = Some(val()?.into()),
             "--prior-sd" => {
                 let v: f64 = val()?
                     .parse()
@@ -1676,7 +1722,7 @@ fn parse_args() -> Res<Args> {
             "-h" | "--help" => {
                 return Err("usage: realworld_suite [--quick] [--seeds N] [--cars a,b] \
                      [--conditions a,b] [--duration S] [--jobs N] [--out DIR] [--calibration self|truth] [--calibration-s S] [--calibration-waviness W] [--calibration-patchiness SD,L] [--calibration-offsets] [--calibration-hills G] [--calibration-smooth] [--installed] [--sample-rate HZ] [--whiten-taps N] [--grade-window-m M] [--max-rel-std-err F] [--iv-weight-window-m M] [--prior-sd SD] [--band-lo C_PER_M] \
-                     [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road] [--smooth]"
+                     [--first-seed N] [--spatial KEY=VALUE] [--kalman KEY=VALUE] [--by-distance] [--by-change] [--true-road] [--smooth] [--segment-rows FILE]"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
@@ -1875,6 +1921,9 @@ fn real_main() -> Res<()> {
         .into_iter()
         .map(|m| m.into_inner().unwrap_or_default())
         .collect();
+    if let Some(path) = &args.segment_rows {
+        write_segment_rows(path, &tallies, &conds, &cars, &seeds)?;
+    }
 
     let mut rows = Vec::new();
     for (ci, cond) in conds.iter().enumerate() {
