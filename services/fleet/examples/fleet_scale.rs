@@ -21,6 +21,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
+use roadprof_estimator::iso8608::class_coordinate;
 use roadprof_fleet::{Network, NetworkSpec, tile_truth};
 use roadprof_map::tiles::Tile;
 use serde_json::Value;
@@ -257,6 +258,9 @@ struct Row {
     /// Class misses in tiles holding more than one road (junctions) / in tiles of one road.
     miss_junction: usize,
     miss_single: usize,
+    /// Of the misses elsewhere, those on a road whose nominal Gd(n0) is within
+    /// [`NEAR_LIMIT_CLASSES`] of a class limit.
+    miss_single_near_limit: usize,
 }
 
 struct Opts {
@@ -324,7 +328,15 @@ fn number_in(line: &str, after: &str) -> Option<f64> {
         .ok()
 }
 
-fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth>) -> Res<Row> {
+/// How close to a class limit (class coordinate) a road's nominal Gd(n0) counts as near it.
+const NEAR_LIMIT_CLASSES: f64 = 0.2;
+
+fn run_size(
+    o: &Opts,
+    n: usize,
+    network: &Network,
+    truth: &BTreeMap<Tile, roadprof_fleet::TileTruth>,
+) -> Res<Row> {
     let hz = clock_ticks();
     let rport = free_port()?;
     let hport = free_port()?;
@@ -451,6 +463,15 @@ fn run_size(o: &Opts, n: usize, truth: &BTreeMap<Tile, roadprof_fleet::TileTruth
             row.miss_junction += 1;
         } else {
             row.miss_single += 1;
+            let near = t
+                .roads
+                .first()
+                .and_then(|&r| network.roads.get(r))
+                .is_some_and(|r| {
+                    let k = class_coordinate(r.gd_n0_m3);
+                    0.5 - (k - k.round()).abs() < NEAR_LIMIT_CLASSES
+                });
+            row.miss_single_near_limit += usize::from(near);
         }
         let one_road = t.roads.len() == 1;
         single += usize::from(one_road);
@@ -511,7 +532,7 @@ fn main() {
     let mut rows = Vec::new();
     for &n in &o.sizes {
         eprintln!("fleet_scale: {n} vehicles …");
-        match run_size(&o, n, &truth) {
+        match run_size(&o, n, &network, &truth) {
             Ok(r) => {
                 eprintln!("{r:?}");
                 rows.push(r);
@@ -551,12 +572,12 @@ fn main() {
     }
     println!();
     println!(
-        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere | IRI within 10 % (all / one-road tiles) | IRI median error % | dropped |"
+        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere (of them near a limit) | IRI within 10 % (all / one-road tiles) | IRI median error % | dropped |"
     );
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     for r in &rows {
         println!(
-            "| {} | {} | {} | {} | {:.1} | {} / {} | {:.1} / {:.1} | {:.1} | {} |",
+            "| {} | {} | {} | {} | {:.1} | {} / {} ({}) | {:.1} / {:.1} | {:.1} | {} |",
             r.vehicles,
             r.tiles,
             r.tiles3,
@@ -564,6 +585,7 @@ fn main() {
             r.class_agree,
             r.miss_junction,
             r.miss_single,
+            r.miss_single_near_limit,
             r.iri_within,
             r.iri_within_single,
             r.iri_median_err,

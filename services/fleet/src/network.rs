@@ -15,6 +15,8 @@
 //!   ([`RoadSpec`], seeded per road so every vehicle sees the same road) makes the road's
 //!   profile (grid 2 cm, the default band), and the estimator's IRI ([`iri_profile`], the Golden
 //!   Car at 80 km/h) is run over it.
+//! - **Reading**: each road also draws, on a stream of its own, how the estimator reads it
+//!   ([`RoadReading`]): the part of a segment's error every vehicle on the road shares.
 
 use roadprof_estimator::IsoClass;
 use roadprof_estimator::iri::iri_profile;
@@ -22,6 +24,7 @@ use roadprof_estimator::sim::{Rng, RoadPiece, RoadSpec, great_circle_m};
 use serde::Serialize;
 
 use crate::FleetError;
+use crate::reading::RoadReading;
 
 /// Default centre of the network (Grenoble), degrees.
 pub const DEFAULT_CENTRE: (f64, f64) = (45.19, 5.72);
@@ -86,6 +89,10 @@ pub struct Road {
     pub waviness: f64,
     /// True IRI of the road's generated profile, m/km.
     pub iri_m_per_km: f64,
+    /// How the estimator reads this road: the error every vehicle on it shares (not part of
+    /// the truth written out).
+    #[serde(skip)]
+    pub reading: RoadReading,
 }
 
 impl Road {
@@ -272,6 +279,7 @@ impl Network {
                 gd_n0_m3: gd,
                 waviness,
                 iri_m_per_km: iri,
+                reading: RoadReading::generate(spec.seed, id, length),
             });
         }
         Ok(Network {

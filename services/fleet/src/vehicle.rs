@@ -4,12 +4,17 @@
 //!
 //! # Simulated, not estimated
 //! A segment's values are the **simulator's segment summary**: the length-weighted truth of the
-//! road it covered (across a junction, both roads by the length on each), with an error like
-//! the estimator's, drawn independently per corner:
-//! - class: the length-weighted majority true class, off by one class (up or down, inside A..H)
-//!   in [`CLASS_SLIP`] of the segments;
-//! - Gd(n0): the length-weighted geometric mean of the roads' true Gd(n0) times a log-normal
-//!   error of σ = [`GD_SIGMA_CLASSES`] of a class width (a factor 4);
+//! road it covered (across a junction, both roads by the length on each), with an error of the
+//! estimator's measured size and structure:
+//! - Gd(n0): each road covered is read at its nominal class coordinate plus the road's shared
+//!   reading error over the stretch driven, on the corner's wheel track
+//!   ([`crate::reading::RoadReading`]: a
+//!   100 m reading is off by 0.11 of a class, the same for every vehicle), plus the vehicle's
+//!   own constant bias N(0, [`VEHICLE_BIAS_SD`]) and each corner's own N(0, [`OWN_SD`]) per
+//!   segment; the segment's Gd(n0) is the length-weighted geometric mean of these readings;
+//! - class: the class of most of the length, each road read in the class of its reading (so a
+//!   road near a class limit is read on the wrong side of it by most vehicles, as the estimator
+//!   does);
 //! - IRI: the length-weighted true IRI times (1 + ε), ε ~ N(0, [`IRI_SIGMA`]);
 //! - waviness: the length-weighted true waviness + N(0, 0.05);
 //! - events: none are simulated (0);
@@ -20,6 +25,7 @@
 //! here: a fleet of hundreds of vehicles in one process could not afford it.
 
 use roadprof_estimator::IsoClass;
+use roadprof_estimator::iso8608::{class_coordinate, gd_at_class_coordinate};
 use roadprof_estimator::sim::Rng;
 use roadprof_proto::zenoh::SegmentMessage;
 use roadprof_proto::zenoh::WIRE_VERSION;
@@ -29,10 +35,12 @@ use crate::network::Network;
 
 /// Length of a segment along the odometer, m (the gateway's default).
 pub const SEGMENT_M: f64 = 100.0;
-/// Share of segments whose class is off by one.
-pub const CLASS_SLIP: f64 = 0.025;
-/// Standard deviation of the log-normal Gd(n0) error, in class widths (ln 4).
-pub const GD_SIGMA_CLASSES: f64 = 0.1;
+/// Standard deviation of a vehicle's constant reading bias, class coordinate (the suite's
+/// per calibrated car: 0.005–0.008).
+pub const VEHICLE_BIAS_SD: f64 = 0.006;
+/// Standard deviation of a corner's own reading error per segment, class coordinate (the suite:
+/// 0.013–0.019 per car, the bias included).
+pub const OWN_SD: f64 = 0.015;
 /// Relative standard deviation of the IRI error.
 pub const IRI_SIGMA: f64 = 0.05;
 /// Standard deviation of the GNSS error, m, east and north each.
@@ -59,8 +67,10 @@ pub struct Vehicle {
     seg_start_t_s: f64,
     seg_start: (f64, f64),
     seg_mid: Option<(f64, f64)>,
-    /// Length driven on each road in the current segment (road, m).
-    covered: Vec<(usize, f64)>,
+    /// The stretches driven in the current segment: (road, from, to), m along the road.
+    covered: Vec<(usize, f64, f64)>,
+    /// This vehicle's constant reading bias, class coordinate.
+    bias: f64,
     segments: u64,
     last_truth: Option<SegmentTruth>,
 }
@@ -81,6 +91,7 @@ impl Vehicle {
             None => (0.0, 0),
         };
         let speed_mps = rng.uniform_range(SPEED_KMH.0, SPEED_KMH.1) / 3.6;
+        let bias = VEHICLE_BIAS_SD * rng.gaussian();
         let start = network.roads.get(road).map_or((0.0, 0.0), |r| r.at(pos_m));
         Vehicle {
             id: id.to_string(),
@@ -96,6 +107,7 @@ impl Vehicle {
             seg_start: start,
             seg_mid: None,
             covered: Vec::new(),
+            bias,
             segments: 0,
             last_truth: None,
         }
@@ -164,13 +176,14 @@ impl Vehicle {
                 step = step.min(to_mid);
             }
             let step = step.max(0.0);
+            let from_m = self.pos_m;
             self.pos_m += if forward { step } else { -step };
             self.odometer_m += step;
             self.t_s += step / self.speed_mps;
             remaining -= step;
-            match self.covered.iter_mut().find(|(r, _)| *r == self.road) {
-                Some((_, l)) => *l += step,
-                None => self.covered.push((self.road, step)),
+            match self.covered.last_mut() {
+                Some((r, _, to)) if *r == self.road && *to == from_m => *to = self.pos_m,
+                _ => self.covered.push((self.road, from_m, self.pos_m)),
             }
             if self.seg_mid.is_none() && to_mid - step <= 1e-9 {
                 self.seg_mid = Some(road.at(self.pos_m));
@@ -223,29 +236,23 @@ impl Vehicle {
     }
 
     fn finish_segment(&mut self, network: &Network, end: (f64, f64)) -> Vec<SegmentMessage> {
-        let truth = SegmentTruth::of(network, &self.covered);
+        let lengths: Vec<(usize, f64)> = self
+            .covered
+            .iter()
+            .map(|&(r, a, b)| (r, (b - a).abs()))
+            .collect();
+        let truth = SegmentTruth::of(network, &lengths);
         let start = self.gnss(self.seg_start);
         let mid_true = self.seg_mid.unwrap_or(end);
         let mid = self.gnss(mid_true);
         let end_fix = self.gnss(end);
         let mut out = Vec::with_capacity(4);
         for corner in Corner::ALL {
-            let slip = self.rng.uniform() < CLASS_SLIP;
-            let class_index = if slip {
-                let up = self.rng.below(2) == 0;
-                let k = truth.class.index() as i64 + if up { 1 } else { -1 };
-                // At A or H the only neighbour is on the other side.
-                if k < 0 {
-                    1
-                } else if k > 7 {
-                    6
-                } else {
-                    k as usize
-                }
-            } else {
-                truth.class.index()
-            };
-            let gd = truth.gd_n0_m3 * (self.rng.gaussian() * GD_SIGMA_CLASSES * 4f64.ln()).exp();
+            let own = self.bias + OWN_SD * self.rng.gaussian();
+            let read = read_segment(network, &self.covered, track(corner), own);
+            let (class_index, gd) = read.map_or((truth.class.index(), truth.gd_n0_m3), |r| {
+                (r.class.index(), r.gd_n0_m3)
+            });
             let iri = (truth.iri_m_per_km * (1.0 + IRI_SIGMA * self.rng.gaussian())).max(0.0);
             let waviness = truth.waviness + 0.05 * self.rng.gaussian();
             out.push(SegmentMessage {
@@ -279,6 +286,60 @@ impl Vehicle {
         self.covered.clear();
         out
     }
+}
+
+/// The wheel track a corner runs on: 0 left, 1 right.
+fn track(corner: Corner) -> usize {
+    match corner {
+        Corner::FL | Corner::RL => 0,
+        Corner::FR | Corner::RR => 1,
+    }
+}
+
+/// A segment as one corner reads it: its class and Gd(n0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SegmentReading {
+    class: IsoClass,
+    gd_n0_m3: f64,
+}
+
+/// What a corner on `track` with its own error `own` (class coordinate) reads of the stretches
+/// `covered` (road, from, to): each road at its nominal level plus its shared reading error
+/// ([`crate::reading::RoadReading::error_over`]) and `own`, the class of most of the length (a tie gives the
+/// rougher class, as the estimator's segments do) and the geometric mean of Gd(n0) by length;
+/// `None` when no known road is covered.
+fn read_segment(
+    network: &Network,
+    covered: &[(usize, f64, f64)],
+    track: usize,
+    own: f64,
+) -> Option<SegmentReading> {
+    let mut by_class = [0.0f64; 8];
+    let (mut total, mut coordinate) = (0.0, 0.0);
+    for &(r, a, b) in covered {
+        let Some(road) = network.roads.get(r) else {
+            continue;
+        };
+        let len = (b - a).abs();
+        let k = class_coordinate(road.gd_n0_m3) + road.reading.error_over(track, a, b) + own;
+        let class = IsoClass::classify_gd(gd_at_class_coordinate(k))?;
+        by_class[class.index()] += len;
+        total += len;
+        coordinate += len * k;
+    }
+    if total <= 0.0 {
+        return None;
+    }
+    let mut best = 0;
+    for k in 1..8 {
+        if by_class[k] >= by_class[best] && by_class[k] > 0.0 {
+            best = k;
+        }
+    }
+    Some(SegmentReading {
+        class: IsoClass::from_index(best)?,
+        gd_n0_m3: gd_at_class_coordinate(coordinate / total),
+    })
 }
 
 /// The length-weighted truth of a stretch covering several roads.
@@ -399,10 +460,13 @@ mod tests {
     }
 
     #[test]
-    fn class_errors_are_rare_and_one_class() {
+    fn class_errors_are_the_estimators_and_shared_along_a_wheel_track() {
         let net = Network::generate(&NetworkSpec::default()).unwrap();
         let mut v = Vehicle::new("v", &net, 3, 0);
         let (mut n, mut off, mut iri_err) = (0u32, 0u32, 0.0);
+        let mut gd_err = Vec::new();
+        // Segments whose corners on the same track, and on the other, agree in class.
+        let (mut same_track, mut other_track, mut segments) = (0u32, 0u32, 0u32);
         for _ in 0..40_000 {
             // 0.5 s is at most 8.4 m: never two segments in one step.
             let msgs = v.advance(&net, 0.5);
@@ -416,11 +480,30 @@ mod tests {
                 assert!(d <= 1);
                 off += d as u32;
                 iri_err += (m.iri_m_per_km.unwrap() / truth.iri_m_per_km - 1.0).abs();
+                gd_err.push(
+                    (class_coordinate(m.gd_n0_m3.unwrap()) - class_coordinate(truth.gd_n0_m3))
+                        .abs(),
+                );
+            }
+            if let [fl, fr, rl, _rr] = msgs.as_slice() {
+                segments += 1;
+                same_track += u32::from(fl.class == rl.class);
+                other_track += u32::from(fl.class == fr.class);
             }
         }
         assert!(n > 4000, "{n}");
+        // The suite's smoothed 100 m segments: 7.3–10.1 % off on in-class and urban drives.
         let share = f64::from(off) / f64::from(n);
-        assert!((0.015..0.04).contains(&share), "{off} of {n}");
+        assert!((0.05..0.13).contains(&share), "{off} of {n}");
+        // Their median Gd(n0) error, 0.058–0.081 of a class.
+        gd_err.sort_by(f64::total_cmp);
+        let median = gd_err[gd_err.len() / 2];
+        assert!((0.055..0.095).contains(&median), "{median}");
+        // A front and a rear wheel read the same road; the two sides read two realisations.
+        let same = f64::from(same_track) / f64::from(segments);
+        let other = f64::from(other_track) / f64::from(segments);
+        assert!(same > 0.95, "same track {same}");
+        assert!(other < same - 0.05, "other track {other}, same {same}");
         // Mean |N(0, 0.05)| = 0.04.
         let mean = iri_err / f64::from(n);
         assert!((0.03..0.05).contains(&mean), "{mean}");
