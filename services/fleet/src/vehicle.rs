@@ -9,13 +9,15 @@
 //! - Gd(n0): each road covered is read at its nominal class coordinate plus the road's shared
 //!   reading error over the stretch driven, on the corner's wheel track
 //!   ([`crate::reading::RoadReading`]: a
-//!   100 m reading is off by 0.11 of a class, the same for every vehicle), plus the vehicle's
-//!   own constant bias N(0, [`VEHICLE_BIAS_SD`]) and each corner's own N(0, [`OWN_SD`]) per
+//!   100 m reading is off by 0.11 of a class, the same for every vehicle), plus the corner's
+//!   constant bias N(0, [`CORNER_BIAS_SD`]) (its calibration's) and its own N(0, [`OWN_SD`]) per
 //!   segment; the segment's Gd(n0) is the length-weighted geometric mean of these readings;
 //! - class: the class of most of the length, each road read in the class of its reading (so a
 //!   road near a class limit is read on the wrong side of it by most vehicles, as the estimator
 //!   does);
-//! - IRI: the length-weighted true IRI times (1 + ε), ε ~ N(0, [`IRI_SIGMA`]);
+//! - IRI: the length-weighted true IRI times (1 + b + ε): b is the corner's constant bias
+//!   (its calibration's), N([`IRI_BIAS_MEAN`], [`IRI_BIAS_SD`]), ε ~ N(0, [`IRI_OWN_SD`]) per
+//!   segment;
 //! - waviness: the length-weighted true waviness + N(0, 0.05);
 //! - events: none are simulated (0);
 //! - positions (start, end and midpoint): on the road polyline plus a GNSS error of
@@ -35,14 +37,21 @@ use crate::network::Network;
 
 /// Length of a segment along the odometer, m (the gateway's default).
 pub const SEGMENT_M: f64 = 100.0;
-/// Standard deviation of a vehicle's constant reading bias, class coordinate (the suite's
-/// per calibrated car: 0.005–0.008).
-pub const VEHICLE_BIAS_SD: f64 = 0.006;
+/// Standard deviation of a corner's constant reading bias, class coordinate (the suite's per
+/// self-calibrated quarter car: 0.005–0.008).
+pub const CORNER_BIAS_SD: f64 = 0.006;
 /// Standard deviation of a corner's own reading error per segment, class coordinate (the suite:
 /// 0.013–0.019 per car, the bias included).
 pub const OWN_SD: f64 = 0.015;
-/// Relative standard deviation of the IRI error.
-pub const IRI_SIGMA: f64 = 0.05;
+/// Mean of a corner's constant relative IRI bias (`iri_eval --self-calibrate`: the estimate
+/// is 2.3–2.9 % smooth on average, from the self-calibration's wheel parameters).
+pub const IRI_BIAS_MEAN: f64 = -0.025;
+/// Standard deviation of a corner's constant relative IRI bias (the same: 90 % of the 100 m
+/// segments within 6.0–6.5 %).
+pub const IRI_BIAS_SD: f64 = 0.03;
+/// Standard deviation of a corner's own relative IRI error per segment (with the car known
+/// exactly: median 1.1 %, p90 1.4 %).
+pub const IRI_OWN_SD: f64 = 0.01;
 /// Standard deviation of the GNSS error, m, east and north each.
 pub const GNSS_SIGMA_M: f64 = 2.0;
 /// Speed range of the vehicles, km/h.
@@ -69,8 +78,8 @@ pub struct Vehicle {
     seg_mid: Option<(f64, f64)>,
     /// The stretches driven in the current segment: (road, from, to), m along the road.
     covered: Vec<(usize, f64, f64)>,
-    /// This vehicle's constant reading bias, class coordinate.
-    bias: f64,
+    /// Each corner's constant bias: reading (class coordinate) and relative IRI.
+    bias: [(f64, f64); 4],
     segments: u64,
     last_truth: Option<SegmentTruth>,
 }
@@ -91,7 +100,12 @@ impl Vehicle {
             None => (0.0, 0),
         };
         let speed_mps = rng.uniform_range(SPEED_KMH.0, SPEED_KMH.1) / 3.6;
-        let bias = VEHICLE_BIAS_SD * rng.gaussian();
+        let bias = std::array::from_fn(|_| {
+            (
+                CORNER_BIAS_SD * rng.gaussian(),
+                IRI_BIAS_MEAN + IRI_BIAS_SD * rng.gaussian(),
+            )
+        });
         let start = network.roads.get(road).map_or((0.0, 0.0), |r| r.at(pos_m));
         Vehicle {
             id: id.to_string(),
@@ -248,12 +262,14 @@ impl Vehicle {
         let end_fix = self.gnss(end);
         let mut out = Vec::with_capacity(4);
         for corner in Corner::ALL {
-            let own = self.bias + OWN_SD * self.rng.gaussian();
+            let (reading_bias, iri_bias) = self.bias[corner.index()];
+            let own = reading_bias + OWN_SD * self.rng.gaussian();
             let read = read_segment(network, &self.covered, track(corner), own);
             let (class_index, gd) = read.map_or((truth.class.index(), truth.gd_n0_m3), |r| {
                 (r.class.index(), r.gd_n0_m3)
             });
-            let iri = (truth.iri_m_per_km * (1.0 + IRI_SIGMA * self.rng.gaussian())).max(0.0);
+            let iri_error = iri_bias + IRI_OWN_SD * self.rng.gaussian();
+            let iri = (truth.iri_m_per_km * (1.0 + iri_error)).max(0.0);
             let waviness = truth.waviness + 0.05 * self.rng.gaussian();
             out.push(SegmentMessage {
                 v: WIRE_VERSION,
@@ -504,8 +520,46 @@ mod tests {
         let other = f64::from(other_track) / f64::from(segments);
         assert!(same > 0.95, "same track {same}");
         assert!(other < same - 0.05, "other track {other}, same {same}");
-        // Mean |N(0, 0.05)| = 0.04.
+        // One vehicle's four corner biases about −2.5 % ± 3 %: a mean |error| of a few %.
         let mean = iri_err / f64::from(n);
-        assert!((0.03..0.05).contains(&mean), "{mean}");
+        assert!((0.01..0.06).contains(&mean), "{mean}");
+    }
+
+    #[test]
+    fn a_corners_iri_error_is_mostly_its_constant_bias() {
+        let net = Network::generate(&NetworkSpec::default()).unwrap();
+        // Per corner of 40 vehicles: the mean and the spread of its relative IRI errors.
+        let (mut means, mut spreads) = (Vec::new(), Vec::new());
+        for k in 0..40 {
+            let mut v = Vehicle::new("v", &net, 11, k);
+            let mut errors: [Vec<f64>; 4] = Default::default();
+            for _ in 0..1200 {
+                let msgs = v.advance(&net, 0.5);
+                let Some(truth) = v.last_truth() else {
+                    continue;
+                };
+                for m in &msgs {
+                    let e = m.iri_m_per_km.unwrap() / truth.iri_m_per_km - 1.0;
+                    errors[m.corner.index()].push(e);
+                }
+            }
+            for e in &errors {
+                assert!(e.len() > 50, "{} segments", e.len());
+                let mean = e.iter().sum::<f64>() / e.len() as f64;
+                let var = e.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / e.len() as f64;
+                means.push(mean);
+                spreads.push(var.sqrt());
+            }
+        }
+        let n = means.len() as f64;
+        let mean = means.iter().sum::<f64>() / n;
+        let between = (means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let within = spreads.iter().sum::<f64>() / n;
+        assert!((-0.035..-0.015).contains(&mean), "mean {mean}");
+        assert!(
+            (0.022..0.038).contains(&between),
+            "between corners {between}"
+        );
+        assert!((0.007..0.013).contains(&within), "within a corner {within}");
     }
 }
