@@ -16,6 +16,7 @@
 //! Exit status: 0 = stopped by SIGINT/SIGTERM; 1 = iceoryx2 failure; 2 = configuration error.
 
 use roadprof_estimator::EstimatorError;
+use roadprof_estimator::classify::Odometer;
 use roadprof_estimator::methods::{
     ClassifierDesign, ClassifierMethod, MethodSettings, ObserverMethod,
 };
@@ -26,27 +27,6 @@ use roadprof_proto::{Corner, RoadEstimate, RoadState, ServiceKind, estimate_flag
 use roadprof_service::adapter::{CornerStage, corner_service_main};
 use roadprof_service::wire;
 use roadprof_service::{BootConfig, ConfigError};
-
-/// Distance travelled, integrated over the states' (t, v).
-#[derive(Debug, Clone, Copy, Default)]
-struct Odometer {
-    last: Option<(f64, f64)>,
-    distance_m: f64,
-}
-
-impl Odometer {
-    fn advance(&mut self, t_s: f64, v_mps: f64) -> f64 {
-        if v_mps.is_finite() {
-            if let Some((t0, v0)) = self.last
-                && t_s > t0
-            {
-                self.distance_m += 0.5 * (v0 + v_mps) * (t_s - t0);
-            }
-            self.last = Some((t_s, v_mps));
-        }
-        self.distance_m
-    }
-}
 
 /// What the classifier service runs: its method, and the method of the observer that feeds it
 /// (the spatial classifier divides out the share of the road's power that observer passes, as
@@ -144,7 +124,7 @@ impl CornerStage for ClassifierCorner {
         RoadState::end_of_drive(
             corner,
             input.t_s,
-            self.odometer.distance_m,
+            self.odometer.distance_m(),
             input.source_t_ns,
         )
     }
@@ -159,19 +139,4 @@ impl CornerStage for ClassifierCorner {
 /// parses `argv` (program name first) and runs; returns the exit status.
 pub fn cli_main<I: IntoIterator<Item = String>>(argv: I) -> i32 {
     corner_service_main::<ClassifierCorner>(argv)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn odometer_integrates_trapezoids_and_skips_missing_speeds() {
-        let mut o = Odometer::default();
-        assert_eq!(o.advance(0.0, 10.0), 0.0);
-        assert_eq!(o.advance(1.0, 20.0), 15.0);
-        assert_eq!(o.advance(1.5, f64::NAN), 15.0);
-        // The gap is bridged from the last valid (t, v).
-        assert_eq!(o.advance(2.0, 20.0), 35.0);
-    }
 }

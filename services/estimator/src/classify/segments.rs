@@ -79,23 +79,23 @@ pub struct Odometer {
 }
 
 impl Odometer {
-    /// Distance after the sample at `t_s` with speed `v_mps` (the first sample is at 0 m). A
-    /// non-finite or negative speed, or time that does not advance, adds nothing.
+    /// Distance after the sample at `t_s` with speed `v_mps` (the first sample is at 0 m): the
+    /// trapezoid from the last sample with a speed. A sample whose speed or time is not finite
+    /// is skipped, so a gap of missing speeds is bridged from the valid samples on either side
+    /// of it; a negative speed counts as standing still; time that does not advance adds
+    /// nothing (and the integral goes on from that sample, so a clock that restarts does not
+    /// stall the odometer).
     pub fn advance(&mut self, t_s: f64, v_mps: f64) -> f64 {
-        let v = if v_mps.is_finite() {
-            v_mps.max(0.0)
-        } else {
-            0.0
-        };
-        if let Some((t0, v0)) = self.last {
-            let dt = t_s - t0;
-            if dt.is_finite() && dt > 0.0 {
-                self.distance_m += 0.5 * (v0 + v) * dt;
-            }
+        if !(v_mps.is_finite() && t_s.is_finite()) {
+            return self.distance_m;
         }
-        if t_s.is_finite() {
-            self.last = Some((t_s, v));
+        let v = v_mps.max(0.0);
+        if let Some((t0, v0)) = self.last
+            && t_s > t0
+        {
+            self.distance_m += 0.5 * (v0 + v) * (t_s - t0);
         }
+        self.last = Some((t_s, v));
         self.distance_m
     }
 
@@ -598,6 +598,23 @@ mod tests {
             "{:?}",
             segs[0]
         );
+    }
+
+    #[test]
+    fn the_odometer_bridges_missing_speeds_and_holds_when_time_does_not_advance() {
+        let mut o = Odometer::default();
+        assert_eq!(o.advance(0.0, 10.0), 0.0);
+        assert_eq!(o.advance(1.0, 20.0), 15.0);
+        assert_eq!(o.advance(1.5, f64::NAN), 15.0);
+        assert_eq!(o.advance(f64::NAN, 20.0), 15.0);
+        // The gap is bridged from the last valid (t, v): 0.5 · (20 + 20) · 1 s.
+        assert_eq!(o.advance(2.0, 20.0), 35.0);
+        // A clock that goes back adds nothing, and the integral goes on from there.
+        assert_eq!(o.advance(1.0, 20.0), 35.0);
+        assert_eq!(o.advance(2.0, 20.0), 55.0);
+        // Reversing reads as standing still.
+        assert_eq!(o.advance(3.0, -5.0), 65.0);
+        assert_eq!(o.distance_m(), 65.0);
     }
 
     #[test]
