@@ -19,8 +19,11 @@ use crate::{EstimatorError, Result};
 #[derive(Debug, Clone)]
 pub struct RoadBehind {
     grid: DistanceGrid,
-    /// Heights by grid index modulo the capacity.
+    /// Heights by grid index modulo the ring's length, a power of two (so that a lookup masks
+    /// the index instead of dividing it).
     ring: Vec<f64>,
+    /// How many of the newest grid points are kept: the span's, at most the ring's length.
+    kept: u64,
     /// Distance of the first height pushed: nothing before it was estimated.
     first_m: f64,
 }
@@ -45,7 +48,8 @@ impl RoadBehind {
         }
         Ok(RoadBehind {
             grid: DistanceGrid::new(dx_m),
-            ring: vec![0.0; n],
+            ring: vec![0.0; n.next_power_of_two()],
+            kept: n as u64,
             first_m: f64::INFINITY,
         })
     }
@@ -61,9 +65,9 @@ impl RoadBehind {
             self.first_m = x_m;
         }
         let ring = &mut self.ring;
-        let len = ring.len() as u64;
+        let mask = ring.len() as u64 - 1;
         self.grid
-            .push(x_m, z_m, |i, z| ring[(i % len) as usize] = z);
+            .push(x_m, z_m, |i, z| ring[(i & mask) as usize] = z);
     }
 
     /// The road height at odometer distance `x_m`, when it lies in the stored span (and not
@@ -74,13 +78,19 @@ impl RoadBehind {
             return None;
         }
         let pos = x_m / self.grid.dx_m();
-        let i = pos.floor() as u64;
+        if pos < 0.0 {
+            // The grid starts at 0 m.
+            return None;
+        }
+        // Truncation is the floor of a non-negative value, without a call into libm.
+        let i = pos as u64;
         let newest = next - 1;
-        let oldest = next.saturating_sub(self.ring.len() as u64);
+        let oldest = next.saturating_sub(self.kept);
         if i < oldest || i > newest {
             return None;
         }
-        let z = |k: u64| self.ring[(k % self.ring.len() as u64) as usize];
+        let mask = self.ring.len() as u64 - 1;
+        let z = |k: u64| self.ring[(k & mask) as usize];
         if i == newest {
             return (pos - i as f64 <= 1e-9).then(|| z(i));
         }
@@ -102,10 +112,8 @@ impl RoadBehind {
 /// [`CornerEvidence::bounded`] keeps only the last metres, for a live service.
 #[derive(Debug, Clone)]
 pub struct CornerEvidence {
-    /// (road position m, class coordinate, where the run of points of that class it ends
-    /// began m), positions non-decreasing. The run's start is kept so that the fusion's
-    /// "since when" is a lookup, not a walk back over the points.
-    points: VecDeque<(f64, f64, f64)>,
+    /// The points, positions non-decreasing.
+    points: VecDeque<EvidencePoint>,
     /// Points further than this behind the newest are dropped, m.
     span_m: f64,
     /// At most this many points are kept (the oldest go first).
@@ -120,6 +128,20 @@ impl Default for CornerEvidence {
             capacity: usize::MAX,
         }
     }
+}
+
+/// One corner's class evidence at a road position.
+#[derive(Debug, Clone, Copy)]
+struct EvidencePoint {
+    /// Road position, m.
+    x_m: f64,
+    /// Class coordinate.
+    k: f64,
+    /// Where the run of points of this class that it ends began, m: kept so that the fusion's
+    /// "since when" is a lookup, not a walk back over the points.
+    run_start_m: f64,
+    /// The class index `k` rounds to, kept so that the fusion's scans compare integers.
+    class: u8,
 }
 
 impl CornerEvidence {
@@ -138,18 +160,24 @@ impl CornerEvidence {
     pub fn push(&mut self, x_m: f64, gd_n0_m3: f64) {
         if x_m.is_finite() && gd_n0_m3.is_finite() && gd_n0_m3 > 0.0 {
             while let Some(front) = self.points.front() {
-                if self.points.len() >= self.capacity || front.0 < x_m - self.span_m {
+                if self.points.len() >= self.capacity || front.x_m < x_m - self.span_m {
                     self.points.pop_front();
                 } else {
                     break;
                 }
             }
             let k = crate::iso8608::class_coordinate(gd_n0_m3);
-            let run_start = match self.points.back() {
-                Some(&(_, last, start)) if class_index(last) == class_index(k) => start,
+            let class = class_index(k) as u8;
+            let run_start_m = match self.points.back() {
+                Some(last) if last.class == class => last.run_start_m,
                 _ => x_m,
             };
-            self.points.push_back((x_m, k, run_start));
+            self.points.push_back(EvidencePoint {
+                x_m,
+                k,
+                run_start_m,
+                class,
+            });
         }
     }
 
@@ -160,18 +188,18 @@ impl CornerEvidence {
 
     /// The farthest road position with evidence.
     pub fn reach_m(&self) -> Option<f64> {
-        self.points.back().map(|p| p.0)
+        self.points.back().map(|p| p.x_m)
     }
 
     /// The index of the point nearest road position `x_m`, within `tol_m`.
     fn nearest(&self, x_m: f64, tol_m: f64) -> Option<usize> {
-        let i = self.points.partition_point(|p| p.0 < x_m);
+        let i = self.points.partition_point(|p| p.x_m < x_m);
         [i.checked_sub(1), Some(i)]
             .into_iter()
             .flatten()
-            .filter_map(|k| self.points.get(k).map(|p| (k, p)))
-            .filter(|(_, p)| (p.0 - x_m).abs() <= tol_m)
-            .min_by(|a, b| (a.1.0 - x_m).abs().total_cmp(&(b.1.0 - x_m).abs()))
+            .filter_map(|k| self.points.get(k).map(|p| (k, (p.x_m - x_m).abs())))
+            .filter(|(_, d)| *d <= tol_m)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(k, _)| k)
     }
 
@@ -180,7 +208,7 @@ impl CornerEvidence {
     fn at(&self, x_m: f64, tol_m: f64) -> Option<f64> {
         self.nearest(x_m, tol_m)
             .and_then(|k| self.points.get(k))
-            .map(|p| p.1)
+            .map(|p| p.k)
     }
 
     /// What this corner says at `x_m`: its class coordinate there (within `tol_m`), where that
@@ -188,16 +216,16 @@ impl CornerEvidence {
     /// `lead_m` metres, where and with which coordinate the new class begins.
     fn reading(&self, x_m: f64, tol_m: f64, lead_m: f64, lookback_m: f64) -> Option<Reading> {
         let i = self.nearest(x_m, tol_m)?;
-        let &(_, now, run_start) = self.points.get(i)?;
-        let class = class_index(now);
+        let here = *self.points.get(i)?;
+        let (now, run_start) = (here.k, here.run_start_m);
         let next = self
             .points
             .range(i + 1..)
-            .take_while(|p| p.0 <= x_m + lead_m)
-            .find(|p| class_index(p.1) != class)
-            .map(|p| (p.0, p.1));
+            .take_while(|p| p.x_m <= x_m + lead_m)
+            .find(|p| p.class != here.class)
+            .map(|p| (p.x_m, p.k));
         // The run's start, or the oldest point kept when the run began before it.
-        let oldest = self.points.front().map_or(run_start, |p| p.0);
+        let oldest = self.points.front().map_or(run_start, |p| p.x_m);
         let start = run_start.max(oldest);
         let since = if start >= x_m - lookback_m {
             start
@@ -277,7 +305,7 @@ pub fn fuse(corners: &[CornerEvidence], x_m: f64, tol_m: f64, lead_m: f64) -> Op
     let mut now = [0u32; 8];
     for c in corners {
         if let Some(r) = c.nearest(x_m, tol_m).and_then(|i| c.points.get(i)) {
-            now[class_index(r.1)] += 1;
+            now[usize::from(r.class)] += 1;
         }
     }
     let mut votes = [0u32; 8];
