@@ -261,6 +261,10 @@ struct Row {
     /// Of the misses elsewhere, those on a road whose nominal Gd(n0) is within
     /// [`NEAR_LIMIT_CLASSES`] of a class limit.
     miss_single_near_limit: usize,
+    /// Scored tiles whose own Gd(n0) reads at least [`NEAR_LIMIT_CLASSES`] from a class limit,
+    /// and of them those in the true class.
+    tiles_clear: usize,
+    agree_clear: usize,
 }
 
 struct Opts {
@@ -457,7 +461,17 @@ fn run_size(
             continue;
         };
         row.tiles3 += 1;
-        if p["class"].as_str() == Some(t.class.letter().to_string().as_str()) {
+        let right = p["class"].as_str() == Some(t.class.letter().to_string().as_str());
+        let clear = p["gd_n0_m3"]
+            .as_f64()
+            .filter(|g| *g > 0.0)
+            .is_some_and(|g| {
+                let k = class_coordinate(g);
+                0.5 - (k - k.round()).abs() >= NEAR_LIMIT_CLASSES
+            });
+        row.tiles_clear += usize::from(clear);
+        row.agree_clear += usize::from(clear && right);
+        if right {
             agree += 1;
         } else if t.roads.len() > 1 {
             row.miss_junction += 1;
@@ -572,12 +586,12 @@ fn main() {
     }
     println!();
     println!(
-        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere (of them near a limit) | IRI within 10 % (all / one-road tiles) | IRI median error % | dropped |"
+        "| vehicles | map tiles | tiles ≥ 3 reports on the network | off the network | class agreement % | class misses at junctions / elsewhere (of them near a limit) | tiles read clear of a limit: share / agreement % | IRI within 10 % (all / one-road tiles) | IRI median error % | dropped |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|");
     for r in &rows {
         println!(
-            "| {} | {} | {} | {} | {:.1} | {} / {} ({}) | {:.1} / {:.1} | {:.1} | {} |",
+            "| {} | {} | {} | {} | {:.1} | {} / {} ({}) | {:.1} / {:.1} | {:.1} / {:.1} | {:.1} | {} |",
             r.vehicles,
             r.tiles,
             r.tiles3,
@@ -586,6 +600,8 @@ fn main() {
             r.miss_junction,
             r.miss_single,
             r.miss_single_near_limit,
+            r.tiles_clear as f64 / r.tiles3.max(1) as f64 * 100.0,
+            r.agree_clear as f64 / r.tiles_clear.max(1) as f64 * 100.0,
             r.iri_within,
             r.iri_within_single,
             r.iri_median_err,
