@@ -261,8 +261,8 @@ struct Row {
     /// Of the misses elsewhere, those on a road whose nominal Gd(n0) is within
     /// [`NEAR_LIMIT_CLASSES`] of a class limit.
     miss_single_near_limit: usize,
-    /// Scored tiles whose own Gd(n0) reads at least [`NEAR_LIMIT_CLASSES`] from a class limit,
-    /// and of them those in the true class.
+    /// Scored tiles whose own Gd(n0) reads at least [`NEAR_LIMIT_CLASSES`] inside the band of
+    /// their class (the map's `class_margin`), and of them those in the true class.
     tiles_clear: usize,
     agree_clear: usize,
 }
@@ -462,13 +462,9 @@ fn run_size(
         };
         row.tiles3 += 1;
         let right = p["class"].as_str() == Some(t.class.letter().to_string().as_str());
-        let clear = p["gd_n0_m3"]
+        let clear = p["class_margin"]
             .as_f64()
-            .filter(|g| *g > 0.0)
-            .is_some_and(|g| {
-                let k = class_coordinate(g);
-                0.5 - (k - k.round()).abs() >= NEAR_LIMIT_CLASSES
-            });
+            .is_some_and(|m| m >= NEAR_LIMIT_CLASSES);
         row.tiles_clear += usize::from(clear);
         row.agree_clear += usize::from(clear && right);
         if right {

@@ -86,6 +86,7 @@ pub fn feature(tile: Tile, state: &crate::aggregate::TileState) -> Value {
             "tile": tile.id(),
             "class": s.class.and_then(class_of_index).map(|c| c.letter().to_string()),
             "gd_n0_m3": s.gd_n0_m3,
+            "class_margin": s.class_margin(),
             "iri_m_per_km": s.iri_m_per_km,
             "reports": state.reports,
             "vehicles": state.vehicles,

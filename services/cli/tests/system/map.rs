@@ -192,6 +192,9 @@ fn map_aggregates_vehicles_survives_sigkill_and_drops_bad_messages() {
         let p = &f["properties"];
         assert_eq!(p["class"], "C", "{p}");
         assert_eq!(p["iri_m_per_km"].as_f64(), Some(4.0), "{p}");
+        // Every report at C's centre, 2.56e-4 m³: half a class from either limit.
+        let margin = p["class_margin"].as_f64().unwrap();
+        assert!((margin - 0.5).abs() < 1e-6, "{p}");
         assert!(p["reports"].as_u64().unwrap() >= 3);
         assert!(p["last_seen"].as_str().unwrap().ends_with('Z'));
         assert_eq!(f["geometry"]["coordinates"][0].as_array().unwrap().len(), 7);
