@@ -8,9 +8,8 @@
 //! estimator's measured size and structure:
 //! - Gd(n0): each road covered is read at its nominal class coordinate plus the road's shared
 //!   reading error over the stretch driven, on the corner's wheel track
-//!   ([`crate::reading::RoadReading`]: a
-//!   100 m reading is off by 0.11 of a class, the same for every vehicle), plus the corner's
-//!   constant bias N(0, [`CORNER_BIAS_SD`]) (its calibration's) and its own N(0, [`OWN_SD`]) per
+//!   ([`crate::reading::RoadReading`]: a 100 m reading is off by 0.11 of a class, the same for
+//!   every vehicle), plus the corner's constant bias N(0, [`CORNER_BIAS_SD`]) (its calibration's) and its own N(0, [`OWN_SD`]) per
 //!   segment; the segment's Gd(n0) is the length-weighted geometric mean of these readings;
 //! - class: the class of most of the length, each road read in the class of its reading (so a
 //!   road near a class limit is read on the wrong side of it by most vehicles, as the estimator
@@ -195,8 +194,16 @@ impl Vehicle {
             self.odometer_m += step;
             self.t_s += step / self.speed_mps;
             remaining -= step;
+            // The stretch goes on while the vehicle drives on along the same road (a turn back
+            // at a dead end starts a new one).
             match self.covered.last_mut() {
-                Some((r, _, to)) if *r == self.road && *to == from_m => *to = self.pos_m,
+                Some((r, a, to))
+                    if *r == self.road
+                        && *to == from_m
+                        && (*to - *a) * (self.pos_m - from_m) >= 0.0 =>
+                {
+                    *to = self.pos_m
+                }
                 _ => self.covered.push((self.road, from_m, self.pos_m)),
             }
             if self.seg_mid.is_none() && to_mid - step <= 1e-9 {
@@ -321,9 +328,9 @@ struct SegmentReading {
 
 /// What a corner on `track` with its own error `own` (class coordinate) reads of the stretches
 /// `covered` (road, from, to): each road at its nominal level plus its shared reading error
-/// ([`crate::reading::RoadReading::error_over`]) and `own`, the class of most of the length (a tie gives the
-/// rougher class, as the estimator's segments do) and the geometric mean of Gd(n0) by length;
-/// `None` when no known road is covered.
+/// ([`crate::reading::RoadReading::error_over`]) and `own`, the class of most of the length (a
+/// tie gives the rougher class, as the estimator's segments do) and the geometric mean of
+/// Gd(n0) by length; `None` when no known road is covered.
 fn read_segment(
     network: &Network,
     covered: &[(usize, f64, f64)],
