@@ -134,6 +134,7 @@
 // Several arrays are indexed by octave in parallel (sums, gains, masks); index loops say so.
 #![allow(clippy::needless_range_loop)]
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use rustfft::num_complex::Complex;
@@ -675,6 +676,8 @@ const MAX_HELD: usize = 16;
 /// blocks still queued before it, so that a release does not force all the queued work into
 /// one step.
 const TO_PUSH_CAP: usize = 2 * MAX_HELD + 2;
+/// How many outputs of `finish_block` may wait for the event test.
+const INCOMING_CAP: usize = MAX_HELD + 2;
 
 /// Largest share of its level in the hump octaves a held hump may read in the event octaves
 /// (summed over the run). A rougher road raises both about alike (1 on w = 2 roads, 0.45 from
@@ -1036,15 +1039,12 @@ struct Block {
 /// Blocks queued between `finish_block` and the fits (see [`SpatialClassifier::work`]).
 #[derive(Debug, Clone)]
 struct BlockWork {
-    /// Output of `finish_block`, waiting for the event test.
-    incoming: [Screen; MAX_HELD + 2],
-    incoming_head: usize,
-    incoming_len: usize,
+    /// Output of `finish_block`, waiting for the event test: at most [`INCOMING_CAP`], room
+    /// for which is allocated once.
+    incoming: VecDeque<Screen>,
     /// Screened blocks waiting to enter the ring (a released run of held blocks comes as
-    /// several).
-    to_push: [Block; TO_PUSH_CAP],
-    to_push_head: usize,
-    to_push_len: usize,
+    /// several): at most [`TO_PUSH_CAP`], room for which is allocated once.
+    to_push: VecDeque<Block>,
     /// Where the newest stored block is in its change test and fit.
     phase: Phase,
     /// The old segment's blocks [start, end) and start distance, after a change.
@@ -1061,12 +1061,8 @@ struct BlockWork {
 impl Default for BlockWork {
     fn default() -> Self {
         BlockWork {
-            incoming: [Screen::Gap; MAX_HELD + 2],
-            incoming_head: 0,
-            incoming_len: 0,
-            to_push: [Block::default(); TO_PUSH_CAP],
-            to_push_head: 0,
-            to_push_len: 0,
+            incoming: VecDeque::with_capacity(INCOMING_CAP),
+            to_push: VecDeque::with_capacity(TO_PUSH_CAP),
             phase: Phase::Idle,
             old: (0, 0, 0.0),
             scan: ChangeScan::default(),
@@ -1694,22 +1690,19 @@ pub struct SpatialClassifier {
     held_top_sum: f64,
     /// The same in the hump octaves.
     held_hump_sum: f64,
-    /// Recent grid heights (distance, height) for the event's size, a ring.
-    zring: Vec<(f64, f64)>,
-    zring_pos: usize,
+    /// Recent grid heights (distance, height) for the event's size, oldest first: always
+    /// full, the oldest dropped as a new one comes (NaN distances before any came).
+    zring: VecDeque<(f64, f64)>,
     /// Events found but not yet attached to a decided sample, oldest first.
     events: Vec<RoadEvent>,
     events_len: usize,
     welch: Option<WelchState>,
     /// The current segment's levels as they were decided, with the distance the newest block
     /// reached then, oldest first (a ring; empty unless `centred_level` is set).
-    snapshots: Vec<(f64, Segment)>,
-    snapshots_head: usize,
-    snapshots_len: usize,
-    /// Look-ahead ring of (x, v) of inputs not yet decided.
-    pending: Vec<(f64, f64)>,
-    pending_head: usize,
-    pending_len: usize,
+    snapshots: VecDeque<(f64, Segment)>,
+    /// (x, v) of the inputs not yet decided, oldest first: at most the look-ahead's, room for
+    /// which is allocated once.
+    pending: VecDeque<(f64, f64)>,
     t_prev: Option<f64>,
 }
 
@@ -2053,17 +2046,12 @@ impl SpatialClassifier {
             held_hump: false,
             held_top_sum: 0.0,
             held_hump_sum: 0.0,
-            zring: vec![(f64::NAN, 0.0); d.zring_len],
-            zring_pos: 0,
+            zring: std::iter::repeat_n((f64::NAN, 0.0), d.zring_len).collect(),
             events: vec![RoadEvent::default(); d.event_queue],
             events_len: 0,
             welch: d.welch.as_ref().map(WelchState::new),
-            snapshots: vec![(0.0, Segment::default()); d.snapshot_len],
-            snapshots_head: 0,
-            snapshots_len: 0,
-            pending: vec![(0.0, 0.0); d.lookahead + 1],
-            pending_head: 0,
-            pending_len: 0,
+            snapshots: VecDeque::with_capacity(d.snapshot_len),
+            pending: VecDeque::with_capacity(d.lookahead + 1),
             t_prev: None,
             decision_cache: None,
             block_work: BlockWork::default(),
@@ -2159,24 +2147,18 @@ impl SpatialClassifier {
 
     /// Queues a finished block for the fits (see [`SpatialClassifier::work`]).
     fn push_block(&mut self, b: Block) {
-        if self.block_work.to_push_len == self.block_work.to_push.len() {
+        if self.block_work.to_push.len() >= TO_PUSH_CAP {
             self.work_all();
         }
-        let cap = self.block_work.to_push.len();
-        self.block_work.to_push
-            [(self.block_work.to_push_head + self.block_work.to_push_len) % cap] = b;
-        self.block_work.to_push_len += 1;
+        self.block_work.to_push.push_back(b);
     }
 
     /// Queues what `finish_block` produced for the event test (see [`SpatialClassifier::work`]).
     fn queue_screen(&mut self, item: Screen) {
-        if self.block_work.incoming_len == self.block_work.incoming.len() {
+        if self.block_work.incoming.len() >= INCOMING_CAP {
             self.work_all();
         }
-        let cap = self.block_work.incoming.len();
-        self.block_work.incoming
-            [(self.block_work.incoming_head + self.block_work.incoming_len) % cap] = item;
-        self.block_work.incoming_len += 1;
+        self.block_work.incoming.push_back(item);
     }
 
     /// Does the queued block work, one heavy unit (a change test or a fit) per call unless
@@ -2266,20 +2248,12 @@ impl SpatialClassifier {
                     self.block_work.phase = Phase::Idle;
                 }
                 Phase::Idle => {
-                    if self.block_work.to_push_len > 0 {
-                        let cap = self.block_work.to_push.len();
-                        let b = self.block_work.to_push[self.block_work.to_push_head];
-                        self.block_work.to_push_head = (self.block_work.to_push_head + 1) % cap;
-                        self.block_work.to_push_len -= 1;
+                    if let Some(b) = self.block_work.to_push.pop_front() {
                         self.store_block(b);
                         self.block_work.phase = Phase::Detect;
                         continue;
                     }
-                    if self.block_work.incoming_len > 0 {
-                        let cap = self.block_work.incoming.len();
-                        let item = self.block_work.incoming[self.block_work.incoming_head];
-                        self.block_work.incoming_head = (self.block_work.incoming_head + 1) % cap;
-                        self.block_work.incoming_len -= 1;
+                    if let Some(item) = self.block_work.incoming.pop_front() {
                         match item {
                             Screen::Block(b) => self.screen_block(b),
                             Screen::Gap => self.clear_held(),
@@ -2290,7 +2264,7 @@ impl SpatialClassifier {
                 }
             }
             heavy += 1;
-            if heavy >= 1 && self.block_work.incoming_len <= WORK_SLACK {
+            if heavy >= 1 && self.block_work.incoming.len() <= WORK_SLACK {
                 return;
             }
         }
@@ -2307,8 +2281,8 @@ impl SpatialClassifier {
     /// All queued block work, now (the end of the drive, or a full queue).
     fn work_all(&mut self) {
         while self.block_work.phase != Phase::Idle
-            || self.block_work.to_push_len > 0
-            || self.block_work.incoming_len > 0
+            || !self.block_work.to_push.is_empty()
+            || !self.block_work.incoming.is_empty()
         {
             self.work();
         }
@@ -3157,7 +3131,7 @@ impl SpatialClassifier {
         // Only the newest heights reach back to a metre before the event (the ring, oldest
         // first, holds room for the longest run).
         let n = self.zring.len();
-        let at = |i: usize| self.zring[(self.zring_pos + i) % n];
+        let at = |i: usize| self.zring[i];
         let first = (0..n)
             .rev()
             .find(|&i| at(i).0.is_nan() || at(i).0 < a - 1.0)
@@ -3255,13 +3229,8 @@ impl SpatialClassifier {
 
     /// One grid point of height `z` at distance `x`.
     fn grid_point(&mut self, z: f64, v: f64, tainted: bool) {
-        let n = self.zring.len();
-        self.zring[self.zring_pos] = (self.next_grid_x, z);
-        self.zring_pos = if self.zring_pos + 1 == n {
-            0
-        } else {
-            self.zring_pos + 1
-        };
+        self.zring.pop_front();
+        self.zring.push_back((self.next_grid_x, z));
         let Some(zp) = self.prev_grid_z.replace(z) else {
             return;
         };
@@ -3443,7 +3412,7 @@ impl SpatialClassifier {
                 else {
                     return unknown;
                 };
-                if self.snapshots_len == 0 {
+                if self.snapshots.is_empty() {
                     &self.segments[k]
                 } else {
                     centred = self.level_for(k, x);
@@ -3478,19 +3447,16 @@ impl SpatialClassifier {
     /// Keeps the current segment's new level for `centred_level`, with the distance its newest
     /// block reached.
     fn keep_snapshot(&mut self) {
-        let cap = self.snapshots.len();
+        let cap = self.design.snapshot_len;
         if cap == 0 || self.blocks_len == 0 {
             return;
         }
         let newest = self.block(self.blocks_len - 1);
         let at = newest.x_start + newest.len_m;
-        let slot = (self.snapshots_head + self.snapshots_len) % cap;
-        self.snapshots[slot] = (at, self.segments[0]);
-        if self.snapshots_len < cap {
-            self.snapshots_len += 1;
-        } else {
-            self.snapshots_head = (self.snapshots_head + 1) % cap;
+        if self.snapshots.len() >= cap {
+            self.snapshots.pop_front();
         }
+        self.snapshots.push_back((at, self.segments[0]));
     }
 
     /// The level that decides a sample at `x` on decided segment `k` (newest first): with
@@ -3507,27 +3473,16 @@ impl SpatialClassifier {
         } else {
             f64::INFINITY
         };
-        let cap = self.snapshots.len();
-        let at = |i: usize| &self.snapshots[(self.snapshots_head + i) % cap];
         // The first level read at or beyond x (they are kept in order of distance): no earlier
         // average can be centred on x.
-        let (mut lo, mut hi) = (0, self.snapshots_len);
-        while lo < hi {
-            let mid = (lo + hi) / 2;
-            if at(mid).0 < x {
-                lo = mid + 1;
-            } else {
-                hi = mid;
-            }
-        }
+        let lo = self.snapshots.partition_point(|s| s.0 < x);
         // Of the levels whose average holds x, the longest (the most precise), and of those as
         // long (within a block), the one centred nearest x.
         let block = self.design.settings.block_m * self.design.settings.road_scale;
         let mut best: Option<(f64, f64, Segment)> = None;
         // An average that holds x was read within its longest length past x.
         let scan = self.design.ext_avg_blocks.max(self.design.max_avg_blocks) + 2;
-        for i in lo..self.snapshots_len.min(lo + scan) {
-            let (reached, snap) = at(i);
+        for (reached, snap) in self.snapshots.range(lo..).take(scan) {
             if *reached >= end {
                 break;
             }
@@ -3577,19 +3532,11 @@ impl SpatialClassifier {
     /// Queues (x, v) of the newest input; returns the input `lookahead` samples back once the
     /// queue holds that many (immediately with no look-ahead).
     fn pending_push(&mut self, x: f64, v: f64) -> Option<(f64, f64)> {
-        let cap = self.pending.len();
-        // Wrapped by a compare, not a division: this runs every sample.
-        let wrap = |i: usize| if i >= cap { i - cap } else { i };
-        let tail = wrap(self.pending_head + self.pending_len);
-        self.pending[tail] = (x, v);
-        self.pending_len += 1;
-        if self.pending_len < cap {
+        self.pending.push_back((x, v));
+        if self.pending.len() <= self.design.lookahead {
             return None;
         }
-        let out = self.pending[self.pending_head];
-        self.pending_head = wrap(self.pending_head + 1);
-        self.pending_len -= 1;
-        Some(out)
+        self.pending.pop_front()
     }
 }
 
@@ -3633,14 +3580,10 @@ impl RoughnessClassifier for SpatialClassifier {
 
     fn finish(&mut self, out: &mut dyn FnMut(Roughness)) {
         self.work_all();
-        let cap = self.pending.len();
-        for i in 0..self.pending_len {
-            let (x, v) = self.pending[(self.pending_head + i) % cap];
+        while let Some((x, v)) = self.pending.pop_front() {
             let r = self.decide(x, v);
             out(r);
         }
-        self.pending_len = 0;
-        self.pending_head = 0;
     }
 }
 
@@ -3880,7 +3823,8 @@ mod tests {
                 },
             };
             let _ = cls.step(&input);
-            worst_queue = worst_queue.max(cls.block_work.incoming_len + cls.block_work.to_push_len);
+            worst_queue =
+                worst_queue.max(cls.block_work.incoming.len() + cls.block_work.to_push.len());
         }
         // A run of held blocks released as a change of road enters the queue at once.
         let bound = WORK_SLACK + 1 + cls.design.held_max;
@@ -3888,7 +3832,7 @@ mod tests {
             worst_queue <= bound,
             "queue grew to {worst_queue} (bound {bound})"
         );
-        let left = cls.block_work.incoming_len + cls.block_work.to_push_len;
+        let left = cls.block_work.incoming.len() + cls.block_work.to_push.len();
         assert!(
             left <= WORK_SLACK + 1,
             "{left} units still queued at the end"
