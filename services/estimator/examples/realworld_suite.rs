@@ -822,8 +822,9 @@ struct Tally {
     segments_right: u64,
     segments_within_one: u64,
     segment_gd_err: Vec<f32>,
-    /// `--segment-rows`: per scored segment, (index, true class coordinate, estimated class
-    /// coordinate, true class, estimated class), the classes as indices from A.
+    /// Per scored segment (for `--segment-rows` and [`SharedSegmentErrors`]): (index, true
+    /// class coordinate, estimated class coordinate, true class, estimated class), the classes
+    /// as indices from A.
     segment_rows: Vec<(u64, f32, f32, u8, u8)>,
 }
 
@@ -1355,10 +1356,86 @@ struct ConditionRow {
     segment_exact_pct: Option<f64>,
     segment_within_one_pct: Option<f64>,
     segment_gd_err_median_class: Option<f64>,
+    /// How the segments' errors are shared between the full-size cars, which drive the same
+    /// roads ([`SharedSegmentErrors`]; `None` with fewer than two of them).
+    segment_errors_shared: Option<SharedSegmentErrors>,
     /// Exact accuracy per car, %.
     per_car_exact_pct: Vec<(String, Option<f64>)>,
     /// The live information ceiling per car, % (the cars drive their roads at their own scale).
     per_car_ceiling_live_pct: Vec<(String, Option<f64>)>,
+}
+
+/// How the segments' Gd(n0) errors (estimated minus true class coordinate) are shared between
+/// the full-size cars of a condition: they drive the same roads at the same speeds, each with
+/// its own sensor noise and calibration, so their segments of the same index and seed cover the
+/// same road.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct SharedSegmentErrors {
+    /// Standard deviation of the error over every full-size car's segments, class.
+    sd_class: f64,
+    /// Mean covariance of two cars' errors on the same segment over the variance.
+    common_share: f64,
+    /// What is each car's own: √(variance − covariance), class.
+    own_sd_class: f64,
+    /// When one car's segment is in the wrong class, how often another's is too, %.
+    wrong_together_pct: Option<f64>,
+}
+
+/// [`SharedSegmentErrors`] of condition `ci`; `None` with fewer than two full-size cars or no
+/// segment two of them share.
+fn shared_segment_errors(
+    tallies: &[Tally],
+    ci: usize,
+    cars: &[VehicleConfig],
+    seeds: &[u64],
+) -> Option<SharedSegmentErrors> {
+    let n_cal = cars.len() * seeds.len();
+    let full: Vec<usize> = (0..cars.len())
+        .filter(|&k| cars[k].road_scale == 1.0)
+        .collect();
+    if full.len() < 2 {
+        return None;
+    }
+    let rows = |k: usize, si: usize| &tallies[ci * n_cal + k * seeds.len() + si].segment_rows;
+    let error = |r: &(u64, f32, f32, u8, u8)| f64::from(r.2) - f64::from(r.1);
+    let all: Vec<f64> = (0..seeds.len())
+        .flat_map(|si| {
+            full.iter()
+                .flat_map(move |&k| rows(k, si).iter().map(error))
+        })
+        .collect();
+    let n = all.len() as f64;
+    let mean = all.iter().sum::<f64>() / n;
+    let var = all.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
+    let (mut cov, mut pairs, mut wrong, mut together) = (0.0, 0u64, 0u64, 0u64);
+    for si in 0..seeds.len() {
+        for (i, &a) in full.iter().enumerate() {
+            for &b in &full[i + 1..] {
+                let other: std::collections::HashMap<u64, &(u64, f32, f32, u8, u8)> =
+                    rows(b, si).iter().map(|r| (r.0, r)).collect();
+                for ra in rows(a, si) {
+                    let Some(rb) = other.get(&ra.0) else {
+                        continue;
+                    };
+                    cov += (error(ra) - mean) * (error(rb) - mean);
+                    pairs += 1;
+                    let (wa, wb) = (ra.3 != ra.4, rb.3 != rb.4);
+                    wrong += u64::from(wa) + u64::from(wb);
+                    together += 2 * u64::from(wa && wb);
+                }
+            }
+        }
+    }
+    if pairs == 0 || var.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    let cov = cov / pairs as f64;
+    Some(SharedSegmentErrors {
+        sd_class: var.sqrt(),
+        common_share: cov / var,
+        own_sd_class: (var - cov).max(0.0).sqrt(),
+        wrong_together_pct: pct(together, wrong),
+    })
 }
 
 #[derive(Debug, Serialize)]
@@ -1470,15 +1547,20 @@ fn markdown(r: &Report) -> String {
         ]);
     }
     s += &format!(
-        "\nRoad segments of {SEGMENT_M} m (full size), as a map receives them (the class reported over most of the segment's length, against the true class of most of its length):\n\n| condition | segments | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| |\n|---|---|---|---|---|\n"
+        "\nRoad segments of {SEGMENT_M} m (full size), as a map receives them (the class reported over most of the segment's length, against the true class of most of its length; how their Gd(n0) errors are shared between the full-size cars, which drive the same roads: the errors' sd, the share of their variance two cars have in common on the same segment, each car's own sd, and how often another car's segment is wrong when one's is):\n\n| condition | segments | exact % | ±1 % | median \\|log4(Ĝd/Gd)\\| | error sd, class | common to two cars | own sd | wrong together % |\n|---|---|---|---|---|---|---|---|---|\n"
     );
     for c in &r.conditions {
+        let shared = c.segment_errors_shared;
         s += &table_row(&[
             c.name.clone(),
             c.segments.to_string(),
             fmt(c.segment_exact_pct, 2),
             fmt(c.segment_within_one_pct, 2),
             fmt(c.segment_gd_err_median_class, 3),
+            fmt(shared.map(|e| e.sd_class), 3),
+            fmt(shared.map(|e| e.common_share), 2),
+            fmt(shared.map(|e| e.own_sd_class), 3),
+            fmt(shared.and_then(|e| e.wrong_together_pct), 1),
         ]);
     }
     s += "\nConditions:\n\n";
@@ -2032,6 +2114,7 @@ fn real_main() -> Res<()> {
             segment_exact_pct: pct(all.segments_right, all.segments),
             segment_within_one_pct: pct(all.segments_within_one, all.segments),
             segment_gd_err_median_class: quantile(&mut all.segment_gd_err, 0.5),
+            segment_errors_shared: shared_segment_errors(&tallies, ci, &cars, &seeds),
             per_car_exact_pct: per_car,
             per_car_ceiling_live_pct: per_car_ceiling,
         });
