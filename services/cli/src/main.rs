@@ -105,9 +105,10 @@ enum Command {
     /// The segment values are the simulator's segment summaries: the length-weighted truth of
     /// the road driven with an error of the estimator's measured size (Gd(n0) off by 0.11 of a
     /// class per 100 m, nearly all of it shared by every vehicle on the same wheel track, so
-    /// about 9 % of segments read in a neighbouring class; IRI noise of 5 %, GNSS noise of
-    /// 2 m), not the output of the estimator. --truth writes the roads and the truth per map tile as GeoJSON
-    /// for scoring a map.
+    /// about 8–10 % of segments read in a neighbouring class; IRI off by a constant bias per
+    /// corner of −2.5 ± 3 % and 1 % per segment; GNSS noise of 2 m), not the output of the
+    /// estimator. --truth writes the roads and the truth per map tile as GeoJSON for scoring a
+    /// map.
     Fleet(fleet_map::FleetArgs),
     /// Run the fleet roughness map: vehicles' segments in over Zenoh, aggregated per road tile
     /// into a crash-safe store, served as GeoJSON, a page, metrics and a Zenoh queryable.

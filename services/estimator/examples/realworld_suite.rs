@@ -1270,6 +1270,38 @@ fn score_segments(plan: &DrivePlan, drive: &Drive, est: &[Estimate], t: &mut Tal
     }
 }
 
+/// Where a run's calibrations and drives sit in its lists: drives are conditions × cars ×
+/// seeds, seeds fastest; calibrations the cars × seeds of one condition.
+#[derive(Debug, Clone, Copy)]
+struct DriveOrder {
+    cars: usize,
+    seeds: usize,
+}
+
+impl DriveOrder {
+    fn new(cars: usize, seeds: usize) -> DriveOrder {
+        DriveOrder { cars, seeds }
+    }
+
+    /// How many calibrations (cars × seeds).
+    fn calibrations(self) -> usize {
+        self.cars * self.seeds
+    }
+
+    /// Index of the drive of condition `ci`, car `k` and seed `si` (with `ci` 0, of the
+    /// calibration of car `k` and seed `si`).
+    fn index(self, ci: usize, k: usize, si: usize) -> usize {
+        (ci * self.cars + k) * self.seeds + si
+    }
+
+    /// (condition, car, seed) of drive `i` (of calibration `i`: condition 0).
+    fn parts(self, i: usize) -> (usize, usize, usize) {
+        let n = self.calibrations().max(1);
+        let rest = i % n;
+        (i / n, rest / self.seeds.max(1), rest % self.seeds.max(1))
+    }
+}
+
 /// Writes every scored segment of `tallies` (in the drives' order: condition × car × seed) to
 /// `path` as CSV.
 fn write_segment_rows(
@@ -1283,10 +1315,10 @@ fn write_segment_rows(
     let mut csv = String::from(
         "condition,car,seed,segment,true_coordinate,estimated_coordinate,true_class,estimated_class\n",
     );
-    let n_cal = cars.len() * seeds.len();
+    let order = DriveOrder::new(cars.len(), seeds.len());
     for (i, t) in tallies.iter().enumerate() {
-        let (cond, rest) = (&conds[i / n_cal], i % n_cal);
-        let (car, seed) = (&cars[rest / seeds.len()], seeds[rest % seeds.len()]);
+        let (ci, k, si) = order.parts(i);
+        let (cond, car, seed) = (&conds[ci], &cars[k], seeds[si]);
         for (k, truth, est, c_true, c_est) in &t.segment_rows {
             let _ = writeln!(
                 csv,
@@ -1389,14 +1421,14 @@ fn shared_segment_errors(
     cars: &[VehicleConfig],
     seeds: &[u64],
 ) -> Option<SharedSegmentErrors> {
-    let n_cal = cars.len() * seeds.len();
+    let order = DriveOrder::new(cars.len(), seeds.len());
     let full: Vec<usize> = (0..cars.len())
         .filter(|&k| cars[k].road_scale == 1.0)
         .collect();
     if full.len() < 2 {
         return None;
     }
-    let rows = |k: usize, si: usize| &tallies[ci * n_cal + k * seeds.len() + si].segment_rows;
+    let rows = |k: usize, si: usize| &tallies[order.index(ci, k, si)].segment_rows;
     let error = |r: &(u64, f32, f32, u8, u8)| f64::from(r.2) - f64::from(r.1);
     let all: Vec<f64> = (0..seeds.len())
         .flat_map(|si| {
@@ -1852,7 +1884,8 @@ fn real_main() -> Res<()> {
     let seeds: Vec<u64> = (args.first_seed..args.first_seed + args.seeds).collect();
     let classes = &IsoClass::ALL[..5];
 
-    let n_cal = cars.len() * seeds.len();
+    let order = DriveOrder::new(cars.len(), seeds.len());
+    let n_cal = order.calibrations();
     let n_drives = n_cal * conds.len();
     let bar = ProgressBar::new((n_cal + n_drives) as u64);
     bar.set_style(
@@ -1894,7 +1927,8 @@ fn real_main() -> Res<()> {
         (0..n_cal).map(|_| Mutex::new(None)).collect();
     bar.set_message("calibrating");
     run_jobs(n_cal, &|i| {
-        let (car, seed) = (&cars[i / seeds.len()], seeds[i % seeds.len()]);
+        let (_, k, si) = order.parts(i);
+        let (car, seed) = (&cars[k], seeds[si]);
         let cal = calibration_drive(car, seed, &args)?;
         let cal = if args.installed {
             installed(cal, seed)
@@ -1959,20 +1993,17 @@ fn real_main() -> Res<()> {
         .collect();
     bar.set_message("driving");
     run_jobs(n_drives, &|i| {
-        let (ci, rest) = (i / n_cal, i % n_cal);
-        let (cond, car, seed) = (
-            &conds[ci],
-            &cars[rest / seeds.len()],
-            seeds[rest % seeds.len()],
-        );
-        let Some((vehicle, _)) = &calibrated[rest] else {
+        let (ci, k, si) = order.parts(i);
+        let cal = order.index(0, k, si);
+        let (cond, car, seed) = (&conds[ci], &cars[k], seeds[si]);
+        let Some((vehicle, _)) = &calibrated[cal] else {
             return Ok(());
         };
         let p = plan(cond, car, seed, duration, classes)?;
         // The same sensor noise for every condition of a car and seed: only the condition moves.
         let drive = simulate(
             &p,
-            seed.wrapping_mul(7919) ^ ((rest as u64) << 32),
+            seed.wrapping_mul(7919) ^ ((cal as u64) << 32),
             args.sample_rate_hz,
         )
         .map_err(|e| format!("{} {} seed {seed}: {e}", cond.name, car.name))?;
@@ -2015,7 +2046,7 @@ fn real_main() -> Res<()> {
         for (k, car) in cars.iter().enumerate() {
             let mut c = Tally::default();
             for si in 0..seeds.len() {
-                c.add(&tallies[ci * n_cal + k * seeds.len() + si]);
+                c.add(&tallies[order.index(ci, k, si)]);
             }
             per_car.push((car.name.clone(), pct(c.right, c.scored)));
             per_car_ceiling.push((car.name.clone(), mean_pct(c.ceiling_live, c.scored)));

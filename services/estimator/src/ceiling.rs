@@ -22,7 +22,7 @@
 //! Averaged over the samples of a drive this is the exact accuracy no estimator reaches with the
 //! same road seen, even one fed the true road and told where each stretch starts and ends.
 
-use crate::iso8608::{IsoClass, N0_CYCLES_PER_M, class_coordinate};
+use crate::iso8608::{IsoClass, N0_CYCLES_PER_M};
 
 /// What an estimator has seen of one stretch of road, and what it knows beforehand.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,16 +72,19 @@ pub fn right_class_probability(gd_n0_m3: f64, sd_classes: f64) -> f64 {
     if sd_classes.is_nan() {
         return 0.0;
     }
+    let Some((lower, upper)) = class.band_distances(gd_n0_m3) else {
+        return 0.0;
+    };
+    // A side without a limit holds no error (checked by class: an infinite `sd_classes` would
+    // make ∞/∞).
     let k = class.index();
-    // Class limits lie at half-integer class coordinates.
-    let u = class_coordinate(gd_n0_m3) - (k as f64 - 0.5);
     let below = if k > 0 {
-        normal_tail(u / sd_classes)
+        normal_tail(lower / sd_classes)
     } else {
         0.0
     };
     let above = if k + 1 < IsoClass::ALL.len() {
-        normal_tail((1.0 - u) / sd_classes)
+        normal_tail(upper / sd_classes)
     } else {
         0.0
     };

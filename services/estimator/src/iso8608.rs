@@ -94,6 +94,35 @@ impl IsoClass {
         }
     }
 
+    /// How far `gd_n0_m3` lies inside this class's band, in classes (log4 of Gd(n0)): (above
+    /// its lower limit, below its upper limit); infinite on the side A and H have no limit,
+    /// negative on the side where the value lies outside the band. `None` for a non-finite or
+    /// non-positive value.
+    pub fn band_distances(self, gd_n0_m3: f64) -> Option<(f64, f64)> {
+        if !(gd_n0_m3.is_finite() && gd_n0_m3 > 0.0) {
+            return None;
+        }
+        // Class limits lie at half-integer class coordinates.
+        let u = class_coordinate(gd_n0_m3) - (self.index() as f64 - 0.5);
+        let lower = if self == IsoClass::A {
+            f64::INFINITY
+        } else {
+            u
+        };
+        let upper = if self == IsoClass::H {
+            f64::INFINITY
+        } else {
+            1.0 - u
+        };
+        Some((lower, upper))
+    }
+
+    /// How far `gd_n0_m3` lies inside this class's band: the distance to its nearer limit
+    /// ([`IsoClass::band_distances`]), negative outside the band.
+    pub fn margin(self, gd_n0_m3: f64) -> Option<f64> {
+        self.band_distances(gd_n0_m3).map(|(lo, hi)| lo.min(hi))
+    }
+
     /// The class whose band holds `gd_n0_m3`; `None` for a non-finite or non-positive value.
     pub fn classify_gd(gd_n0_m3: f64) -> Option<IsoClass> {
         if !(gd_n0_m3.is_finite() && gd_n0_m3 > 0.0) {
@@ -130,6 +159,29 @@ pub fn class_letter(class: Option<IsoClass>) -> char {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn band_distances_run_from_each_limit_and_are_open_at_a_and_h() {
+        let at = |k: f64| gd_at_class_coordinate(k);
+        let (lo, hi) = IsoClass::C.band_distances(at(2.3)).unwrap();
+        assert!(
+            (lo - 0.8).abs() < 1e-9 && (hi - 0.2).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        assert!((IsoClass::C.margin(at(2.3)).unwrap() - 0.2).abs() < 1e-9);
+        // Outside the band: negative on that side.
+        assert!((IsoClass::C.margin(at(2.6)).unwrap() + 0.1).abs() < 1e-9);
+        assert_eq!(
+            IsoClass::A.band_distances(at(-4.0)).unwrap().0,
+            f64::INFINITY
+        );
+        assert_eq!(
+            IsoClass::H.band_distances(at(12.0)).unwrap().1,
+            f64::INFINITY
+        );
+        assert_eq!(IsoClass::C.band_distances(f64::NAN), None);
+        assert_eq!(IsoClass::C.margin(0.0), None);
+    }
 
     #[test]
     fn limits_match_iso_table() {

@@ -21,7 +21,6 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
-use roadprof_estimator::iso8608::class_coordinate;
 use roadprof_fleet::{Network, NetworkSpec, tile_truth};
 use roadprof_map::tiles::Tile;
 use serde_json::Value;
@@ -477,10 +476,8 @@ fn run_size(
                 .roads
                 .first()
                 .and_then(|&r| network.roads.get(r))
-                .is_some_and(|r| {
-                    let k = class_coordinate(r.gd_n0_m3);
-                    0.5 - (k - k.round()).abs() < NEAR_LIMIT_CLASSES
-                });
+                .and_then(|r| r.class.margin(r.gd_n0_m3))
+                .is_some_and(|m| m < NEAR_LIMIT_CLASSES);
             row.miss_single_near_limit += usize::from(near);
         }
         let one_road = t.roads.len() == 1;

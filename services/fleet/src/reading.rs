@@ -29,6 +29,8 @@
 
 use roadprof_estimator::sim::Rng;
 
+use crate::vehicle::SEGMENT_M;
+
 /// Standard deviation of a 100 m segment's shared error, class coordinate (log4 of Gd(n0)):
 /// between the suite's in-class (0.092) and urban (0.120) drives.
 pub const SEGMENT_SD: f64 = 0.11;
@@ -40,8 +42,6 @@ pub const CELL_M: f64 = 10.0;
 pub const MARGIN_M: f64 = 30.0;
 /// The wheel tracks of a road (left, right).
 pub const TRACKS: usize = 2;
-
-const SEGMENT_M: f64 = 100.0;
 
 /// The shared error of readings of one road.
 #[derive(Debug, Clone, PartialEq)]

@@ -311,6 +311,14 @@ impl Vehicle {
     }
 }
 
+/// The class index with the most length in `by_class`; the rougher one on a tie (`max_by`
+/// keeps the last of equals), as the estimator's segments decide.
+fn majority(by_class: &[f64; 8]) -> usize {
+    (0..8)
+        .max_by(|&a, &b| by_class[a].total_cmp(&by_class[b]))
+        .unwrap_or(0)
+}
+
 /// The wheel track a corner runs on: 0 left, 1 right.
 fn track(corner: Corner) -> usize {
     match corner {
@@ -353,14 +361,8 @@ fn read_segment(
     if total <= 0.0 {
         return None;
     }
-    let mut best = 0;
-    for k in 1..8 {
-        if by_class[k] >= by_class[best] && by_class[k] > 0.0 {
-            best = k;
-        }
-    }
     Some(SegmentReading {
-        class: IsoClass::from_index(best)?,
+        class: IsoClass::from_index(majority(&by_class))?,
         gd_n0_m3: gd_at_class_coordinate(coordinate / total),
     })
 }
@@ -402,14 +404,8 @@ impl SegmentTruth {
                 waviness: 2.0,
             };
         }
-        let mut best = 0;
-        for k in 1..8 {
-            if by_class[k] > by_class[best] {
-                best = k;
-            }
-        }
         SegmentTruth {
-            class: IsoClass::from_index(best).unwrap_or(IsoClass::C),
+            class: IsoClass::from_index(majority(&by_class)).unwrap_or(IsoClass::C),
             gd_n0_m3: (log_gd / total).exp(),
             iri_m_per_km: iri / total,
             waviness: w / total,

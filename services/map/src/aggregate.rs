@@ -150,23 +150,7 @@ impl Summary {
     /// a class limit certain; a tile read 0.2 of a class or more inside its class was right
     /// 98.5–100 % of the time on the synthetic fleet, the others far less often.
     pub fn class_margin(&self) -> Option<f64> {
-        let class = f64::from(self.class?);
-        let k = self
-            .gd_n0_m3
-            .filter(|g| g.is_finite() && *g > 0.0)
-            .map(roadprof_estimator::iso8608::class_coordinate)?;
-        // A's band has no lower limit, H's no upper one.
-        let below = if class > 0.0 {
-            k - (class - 0.5)
-        } else {
-            f64::INFINITY
-        };
-        let above = if class < 7.0 {
-            class + 0.5 - k
-        } else {
-            f64::INFINITY
-        };
-        Some(below.min(above))
+        roadprof_estimator::IsoClass::from_index(usize::from(self.class?))?.margin(self.gd_n0_m3?)
     }
 }
 
@@ -497,34 +481,6 @@ fn tile_error(e: TileError) -> DropReason {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_class_margin_is_the_distance_inside_the_classs_band() {
-        use roadprof_estimator::iso8608::gd_at_class_coordinate;
-        let margin = |class: u8, k: f64| {
-            Summary {
-                class: Some(class),
-                gd_n0_m3: Some(gd_at_class_coordinate(k)),
-                iri_m_per_km: None,
-            }
-            .class_margin()
-            .unwrap()
-        };
-        // C's band is 1.5..2.5: at its centre half a class from either limit.
-        assert!((margin(2, 2.0) - 0.5).abs() < 1e-9);
-        assert!((margin(2, 2.4) - 0.1).abs() < 1e-9);
-        assert!((margin(2, 1.7) - 0.2).abs() < 1e-9);
-        // Voted C with a median Gd(n0) in D: outside its band.
-        assert!((margin(2, 2.7) + 0.2).abs() < 1e-9);
-        // A has no lower limit, H no upper one.
-        assert!((margin(0, -3.0) - 3.5).abs() < 1e-9);
-        assert!((margin(7, 9.0) - 2.5).abs() < 1e-9);
-        let none = Summary {
-            class: Some(2),
-            gd_n0_m3: None,
-            iri_m_per_km: None,
-        };
-        assert_eq!(none.class_margin(), None);
-    }
     use roadprof_proto::zenoh::encode_segment;
 
     pub(crate) fn segment(vehicle: &str, class: WireClass, iri: f64) -> SegmentMessage {
@@ -695,5 +651,34 @@ mod tests {
         assert!(Region::parse("1,2,3").is_err());
         assert!(Region::parse("a,b,c,d").is_err());
         assert!(Region::parse("0,0,190,1").is_err());
+    }
+
+    #[test]
+    fn the_class_margin_is_the_distance_inside_the_classs_band() {
+        use roadprof_estimator::iso8608::gd_at_class_coordinate;
+        let margin = |class: u8, k: f64| {
+            Summary {
+                class: Some(class),
+                gd_n0_m3: Some(gd_at_class_coordinate(k)),
+                iri_m_per_km: None,
+            }
+            .class_margin()
+            .unwrap()
+        };
+        // C's band is 1.5..2.5: at its centre half a class from either limit.
+        assert!((margin(2, 2.0) - 0.5).abs() < 1e-9);
+        assert!((margin(2, 2.4) - 0.1).abs() < 1e-9);
+        assert!((margin(2, 1.7) - 0.2).abs() < 1e-9);
+        // Voted C with a median Gd(n0) in D: outside its band.
+        assert!((margin(2, 2.7) + 0.2).abs() < 1e-9);
+        // A has no lower limit, H no upper one.
+        assert!((margin(0, -3.0) - 3.5).abs() < 1e-9);
+        assert!((margin(7, 9.0) - 2.5).abs() < 1e-9);
+        let none = Summary {
+            class: Some(2),
+            gd_n0_m3: None,
+            iri_m_per_km: None,
+        };
+        assert_eq!(none.class_margin(), None);
     }
 }
